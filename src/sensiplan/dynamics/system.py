@@ -1,0 +1,70 @@
+"""The generic robot/controller pair of paper eq. (1)-(2).
+
+A system is plain JAX functions; nothing downstream (sensitivity, tubes, Monte Carlo, planners)
+may know which robot it is. All Jacobians of eq. (3) come from autodiff of these functions.
+
+Reference vector (one time instant, produced by interpolating a DesiredTrajectory):
+    ref = [x_d (3), v_d (3), a_d (3), j_d (3), yaw_d, yaw_rate_d, yaw_acc_d]   (REF_DIM = 15)
+Systems with fewer flat outputs simply ignore the components they do not use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+REF_DIM = 15
+REF_POSITION = slice(0, 3)
+REF_VELOCITY = slice(3, 6)
+REF_ACCELERATION = slice(6, 9)
+REF_JERK = slice(9, 12)
+REF_YAW = 12
+REF_YAW_RATE = 13
+REF_YAW_ACC = 14
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopSystem:
+    """A robot f(q, u, p) tracked by a controller (g, h) that only knows p_c.
+
+    dynamics(q, u, p) -> dq/dt                                   (f, paper eq. 1)
+    controller_dynamics(xi, q, ref, p_c, k_c) -> dxi/dt          (g, paper eq. 2)
+    controller_output(xi, q, ref, p_c, k_c) -> u                 (h, paper eq. 2)
+    initial_state(ref0, p_c) -> (q0, xi0): the state the robot starts in when a desired
+        trajectory is given on its own (on its first desired state, at rest in attitude rate).
+
+    Hashing is by identity (eq=False) so a system can be a static argument of jax.jit;
+    p, p_c and k_c are traced arrays, so changing gains never recompiles.
+    """
+
+    name: str
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    param_names: tuple[str, ...]
+    controller_state_dim: int
+    dynamics: Callable
+    controller_dynamics: Callable
+    controller_output: Callable
+    initial_state: Callable
+    nominal_params: np.ndarray
+    default_gains: np.ndarray
+    delta_p: np.ndarray
+    input_min: np.ndarray
+    input_max: np.ndarray
+    # State index groups used for tubes and reports ("position", "orientation", ...).
+    state_groups: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    gain_names: tuple[str, ...] = ()
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def input_dim(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def param_dim(self) -> int:
+        return len(self.param_names)
