@@ -1,0 +1,397 @@
+"""CSV files of desired trajectories and of tubes.
+
+Desired-trajectory CSV
+----------------------
+One header row, then one row per sample. Required columns (any order)::
+
+    t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az
+
+with units s, m, m, m, rad, m/s, m/s, m/s, rad/s, m/s^2, m/s^2, m/s^2. Optional columns:
+``jx,jy,jz`` (desired jerk, m/s^3; all three or none) and ``yaw_acc`` (desired yaw
+acceleration, rad/s^2). When they are absent they are derived from the file:
+
+* jerk = finite differences of (ax, ay, az) over t, and yaw_acc = finite differences of
+  yaw_rate over t, both with ``numpy.gradient``: second-order central differences at interior
+  samples (exact for quadratics even across the shorter last interval) and one-sided
+  first-order differences at the first and last sample.
+
+Rules a file must satisfy (each violation raises :class:`TrajectoryFileError` naming the file,
+the row and the column; rows are counted as file lines, the header being row 1):
+
+* no missing, unknown or duplicated column; every row has one cell per column;
+* every cell is a finite number (no text, NaN or inf);
+* at least 2 samples;
+* ``t`` starts at 0 and grows by one constant step dt = t[1] - t[0] > 0, to a relative
+  tolerance of 1e-9. The LAST interval alone may be shorter than dt (but not zero): a
+  steering segment ends on its exact end state, which rarely falls on the sample grid.
+
+Blank lines and lines whose first character is ``#`` (comments) are skipped.
+
+Tubes CSV
+---------
+Header ``t``, the nominal state ``x,y,z,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz`` (m, m/s, unit
+quaternion scalar first, rad/s in the body frame), the nominal inputs ``u1..u4`` (squared rotor
+speeds, (rad/s)^2), the position radii ``r_x,r_y,r_z`` (m), the input radii ``r_u1..r_u4``
+((rad/s)^2), then the radii of the other states ``r_vx,r_vy,r_vz,r_qw,r_qx,r_qy,r_qz,
+r_wx,r_wy,r_wz`` (same units as the state). For another system the state and input names
+come from the system and the same pattern applies: ``t``, states, inputs, ``r_`` + the first
+three (position) states, ``r_`` + inputs, ``r_`` + the remaining states.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from sensiplan.trajectory import DesiredTrajectory
+
+REQUIRED_TRAJECTORY_COLUMNS: tuple[str, ...] = (
+    "t", "x", "y", "z", "yaw", "vx", "vy", "vz", "yaw_rate", "ax", "ay", "az",
+)
+JERK_COLUMNS: tuple[str, ...] = ("jx", "jy", "jz")
+YAW_ACCELERATION_COLUMN = "yaw_acc"
+OPTIONAL_TRAJECTORY_COLUMNS: tuple[str, ...] = (*JERK_COLUMNS, YAW_ACCELERATION_COLUMN)
+
+QUADROTOR_STATE_COLUMNS: tuple[str, ...] = (
+    "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+)
+QUADROTOR_INPUT_COLUMNS: tuple[str, ...] = ("u1", "u2", "u3", "u4")
+
+# Relative tolerance on the constant time step.
+TIME_STEP_RTOL = 1e-9
+
+
+class TrajectoryFileError(ValueError):
+    """A trajectory or tubes CSV file that cannot be used; the message names file, row, column."""
+
+
+class TubesLike(Protocol):
+    """What :func:`write_tubes_csv` needs: ``sensitivity.tubes.Tubes`` satisfies it."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    u: np.ndarray
+    r_q: np.ndarray
+    r_u: np.ndarray
+
+
+@dataclass(frozen=True)
+class TubeTable:
+    """Tubes as stored in a CSV file (no Pi / Theta).
+
+    t_s (T,) [s]; q (T, nq) nominal state; u (T, nu) nominal input; r_q (T, nq) state radii
+    (same units as q); r_u (T, nu) input radii (same units as u); state_names, input_names.
+    """
+
+    t_s: np.ndarray
+    q: np.ndarray
+    u: np.ndarray
+    r_q: np.ndarray
+    r_u: np.ndarray
+    state_names: tuple[str, ...] = QUADROTOR_STATE_COLUMNS
+    input_names: tuple[str, ...] = QUADROTOR_INPUT_COLUMNS
+
+
+# ----------------------------------------------------------------------------------------------
+# Low-level CSV reading shared by both file kinds.
+
+
+@dataclass(frozen=True)
+class _CsvTable:
+    header: list[str]
+    header_line: int
+    rows: list[list[float]]
+    lines: list[int]  # file line number of each row
+
+
+def _parse_numeric_csv(path: Path) -> _CsvTable:
+    """Read a CSV of numbers; every error names the file, the line and the column."""
+    try:
+        handle = open(path, newline="", encoding="utf-8")
+    except FileNotFoundError as exc:
+        raise TrajectoryFileError(f"{path}: file not found") from exc
+    except OSError as exc:
+        raise TrajectoryFileError(f"{path}: cannot be read ({exc.strerror})") from exc
+    header: list[str] | None = None
+    header_line = 0
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    with handle:
+        reader = csv.reader(handle)
+        try:
+            for cells in reader:
+                line = reader.line_num
+                if not cells or all(not c.strip() for c in cells):
+                    continue
+                if cells[0].lstrip().startswith("#"):
+                    continue
+                if header is None:
+                    header = [c.strip() for c in cells]
+                    header_line = line
+                    continue
+                if len(cells) != len(header):
+                    raise TrajectoryFileError(
+                        f"{path}: row {line} has {len(cells)} cells, the header (row "
+                        f"{header_line}) has {len(header)} columns"
+                    )
+                values = []
+                for name, cell in zip(header, cells, strict=True):
+                    text = cell.strip()
+                    try:
+                        value = float(text)
+                    except ValueError:
+                        raise TrajectoryFileError(
+                            f"{path}: row {line}, column '{name}': {text!r} is not a number"
+                        ) from None
+                    if not math.isfinite(value):
+                        raise TrajectoryFileError(
+                            f"{path}: row {line}, column '{name}': value {text!r} is not finite"
+                        )
+                    values.append(value)
+                rows.append(values)
+                lines.append(line)
+        except UnicodeDecodeError as exc:
+            raise TrajectoryFileError(f"{path}: not a UTF-8 text file ({exc.reason})") from exc
+        except csv.Error as exc:
+            raise TrajectoryFileError(f"{path}: row {reader.line_num}: bad CSV ({exc})") from exc
+    if header is None:
+        raise TrajectoryFileError(f"{path}: empty file (no header row, no samples)")
+    return _CsvTable(header=header, header_line=header_line, rows=rows, lines=lines)
+
+
+def _check_columns(
+    path: Path, table: _CsvTable, required: Sequence[str], optional: Sequence[str]
+) -> None:
+    seen: set[str] = set()
+    allowed = set(required) | set(optional)
+    for index, name in enumerate(table.header, start=1):
+        if name in seen:
+            raise TrajectoryFileError(
+                f"{path}: row {table.header_line}, column {index}: duplicated column '{name}'"
+            )
+        seen.add(name)
+        if name not in allowed:
+            raise TrajectoryFileError(
+                f"{path}: row {table.header_line}, column {index}: unknown column '{name}' "
+                f"(expected {','.join(required)}"
+                + (f" and optionally {','.join(optional)})" if optional else ")")
+            )
+    missing = [name for name in required if name not in seen]
+    if missing:
+        raise TrajectoryFileError(
+            f"{path}: row {table.header_line} (header): missing column(s) {', '.join(missing)}"
+        )
+
+
+def _check_time_column(path: Path, t: np.ndarray, lines: list[int]) -> None:
+    """t starts at 0, constant step, the last interval may be shorter (never zero)."""
+    if len(t) < 2:
+        raise TrajectoryFileError(
+            f"{path}: {len(t)} sample row(s); a trajectory needs at least 2"
+        )
+    dt = t[1] - t[0]
+    if not dt > 0.0:
+        raise TrajectoryFileError(
+            f"{path}: row {lines[1]}, column 't': value {t[1]!r} does not increase from "
+            f"the previous row ({t[0]!r})"
+        )
+    tol = TIME_STEP_RTOL * dt
+    if abs(t[0]) > tol:
+        raise TrajectoryFileError(
+            f"{path}: row {lines[0]}, column 't': value {t[0]!r}; time must start at 0"
+        )
+    last = len(t) - 1
+    for i in range(1, len(t)):
+        step = t[i] - t[i - 1]
+        # Rounding of the printed times adds an absolute error proportional to |t|.
+        tol_i = tol + 8.0 * np.finfo(float).eps * abs(t[i])
+        if not step > 0.0:
+            raise TrajectoryFileError(
+                f"{path}: row {lines[i]}, column 't': value {t[i]!r} does not increase from "
+                f"the previous row ({t[i - 1]!r})"
+            )
+        if i == last and step <= dt + tol_i:
+            continue  # a shorter final interval is allowed (exact end state)
+        if abs(step - dt) > tol_i:
+            raise TrajectoryFileError(
+                f"{path}: row {lines[i]}, column 't': value {t[i]!r} gives a step of "
+                f"{step:.12g} s, the file's step is {dt:.12g} s (uneven time step; only the "
+                f"last interval may be shorter)"
+            )
+
+
+# ----------------------------------------------------------------------------------------------
+# Desired trajectories.
+
+
+def read_desired_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:
+    """Read a desired-trajectory CSV (format in the module docstring).
+
+    Raises TrajectoryFileError with the file, row and column of the first problem found.
+    """
+    path = Path(path)
+    table = _parse_numeric_csv(path)
+    _check_columns(path, table, REQUIRED_TRAJECTORY_COLUMNS, OPTIONAL_TRAJECTORY_COLUMNS)
+    present_jerk = [c for c in JERK_COLUMNS if c in table.header]
+    if present_jerk and len(present_jerk) != len(JERK_COLUMNS):
+        missing = [c for c in JERK_COLUMNS if c not in table.header]
+        raise TrajectoryFileError(
+            f"{path}: row {table.header_line} (header): jerk columns must come as jx,jy,jz "
+            f"together; missing {', '.join(missing)}"
+        )
+    data = np.asarray(table.rows, dtype=float).reshape(len(table.rows), len(table.header))
+    col = {name: data[:, i] for i, name in enumerate(table.header)}
+    t = col["t"]
+    _check_time_column(path, t, table.lines)
+    t = t - t[0]  # exactly 0 at the start (within tolerance already)
+    acceleration = np.stack([col["ax"], col["ay"], col["az"]], axis=1)
+    if present_jerk:
+        jerk = np.stack([col["jx"], col["jy"], col["jz"]], axis=1)
+    else:
+        jerk = np.gradient(acceleration, t, axis=0)
+    if YAW_ACCELERATION_COLUMN in col:
+        yaw_acceleration = col[YAW_ACCELERATION_COLUMN]
+    else:
+        yaw_acceleration = np.gradient(col["yaw_rate"], t)
+    return DesiredTrajectory(
+        t_s=t,
+        position=np.stack([col["x"], col["y"], col["z"]], axis=1),
+        velocity=np.stack([col["vx"], col["vy"], col["vz"]], axis=1),
+        acceleration=acceleration,
+        jerk=jerk,
+        yaw=col["yaw"],
+        yaw_rate=col["yaw_rate"],
+        yaw_acceleration=yaw_acceleration,
+    )
+
+
+def _write_rows_atomic(path: Path, header: Sequence[str], data: np.ndarray) -> None:
+    """Write a header and float rows (shortest exact repr) via a temp file + os.replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle, lineterminator="\n")
+            writer.writerow(header)
+            for row in data:
+                writer.writerow([repr(float(v)) for v in row])
+        os.replace(tmp_name, path)
+    except BaseException:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+        raise
+
+
+def write_desired_trajectory(path: str | os.PathLike[str], traj: DesiredTrajectory) -> None:
+    """Write ``traj`` as a desired-trajectory CSV with all optional columns (jx,jy,jz,yaw_acc),
+    so that reading it back gives the same trajectory exactly. Written atomically."""
+    t = np.asarray(traj.t_s, dtype=float)
+    if t.shape[0] < 1:
+        raise ValueError("cannot write an empty trajectory")
+    t = t - t[0]
+    columns = [
+        t,
+        traj.position[:, 0], traj.position[:, 1], traj.position[:, 2],
+        traj.yaw,
+        traj.velocity[:, 0], traj.velocity[:, 1], traj.velocity[:, 2],
+        traj.yaw_rate,
+        traj.acceleration[:, 0], traj.acceleration[:, 1], traj.acceleration[:, 2],
+        traj.jerk[:, 0], traj.jerk[:, 1], traj.jerk[:, 2],
+        traj.yaw_acceleration,
+    ]
+    header = [*REQUIRED_TRAJECTORY_COLUMNS, *JERK_COLUMNS, YAW_ACCELERATION_COLUMN]
+    _write_rows_atomic(Path(path), header, np.stack(columns, axis=1))
+
+
+# ----------------------------------------------------------------------------------------------
+# Tubes.
+
+
+def tubes_csv_columns(
+    state_names: Sequence[str] = QUADROTOR_STATE_COLUMNS,
+    input_names: Sequence[str] = QUADROTOR_INPUT_COLUMNS,
+    num_position_states: int = 3,
+) -> list[str]:
+    """The TUBES.csv header for these state and input names (pattern in the module docstring)."""
+    position = list(state_names[:num_position_states])
+    others = list(state_names[num_position_states:])
+    return (
+        ["t", *state_names, *input_names]
+        + [f"r_{n}" for n in position]
+        + [f"r_{n}" for n in input_names]
+        + [f"r_{n}" for n in others]
+    )
+
+
+def write_tubes_csv(
+    path: str | os.PathLike[str],
+    tubes: TubesLike,
+    state_names: Sequence[str] = QUADROTOR_STATE_COLUMNS,
+    input_names: Sequence[str] = QUADROTOR_INPUT_COLUMNS,
+) -> None:
+    """Write tubes (t_s, q, u, r_q, r_u) as TUBES.csv, atomically (columns: module docstring).
+
+    The first three states are taken as the position (the quadrotor's x, y, z).
+    """
+    t = np.asarray(tubes.t_s, dtype=float)
+    q = np.asarray(tubes.q, dtype=float)
+    u = np.asarray(tubes.u, dtype=float)
+    r_q = np.asarray(tubes.r_q, dtype=float)
+    r_u = np.asarray(tubes.r_u, dtype=float)
+    n = t.shape[0]
+    nq, nu = len(state_names), len(input_names)
+    for name, value, shape in (
+        ("q", q, (n, nq)), ("u", u, (n, nu)), ("r_q", r_q, (n, nq)), ("r_u", r_u, (n, nu)),
+    ):
+        if value.shape != shape:
+            raise ValueError(f"tubes.{name} has shape {value.shape}, expected {shape}")
+    data = np.concatenate([t[:, None], q, u, r_q[:, :3], r_u, r_q[:, 3:]], axis=1)
+    _write_rows_atomic(Path(path), tubes_csv_columns(state_names, input_names), data)
+
+
+def read_tubes_csv(
+    path: str | os.PathLike[str],
+    state_names: Sequence[str] = QUADROTOR_STATE_COLUMNS,
+    input_names: Sequence[str] = QUADROTOR_INPUT_COLUMNS,
+) -> TubeTable:
+    """Read a TUBES.csv written by :func:`write_tubes_csv` (columns in any order).
+
+    Checks the columns and that every cell is a finite number and t strictly increases;
+    raises TrajectoryFileError naming file, row and column otherwise.
+    """
+    path = Path(path)
+    table = _parse_numeric_csv(path)
+    expected = tubes_csv_columns(state_names, input_names)
+    _check_columns(path, table, expected, ())
+    if len(table.rows) < 1:
+        raise TrajectoryFileError(f"{path}: no sample rows after the header")
+    data = np.asarray(table.rows, dtype=float).reshape(len(table.rows), len(table.header))
+    col = {name: data[:, i] for i, name in enumerate(table.header)}
+    t = col["t"]
+    for i in range(1, len(t)):
+        if not t[i] > t[i - 1]:
+            raise TrajectoryFileError(
+                f"{path}: row {table.lines[i]}, column 't': value {t[i]!r} does not increase "
+                f"from the previous row ({t[i - 1]!r})"
+            )
+
+    def stack(names: Sequence[str]) -> np.ndarray:
+        return np.stack([col[n] for n in names], axis=1)
+
+    return TubeTable(
+        t_s=t,
+        q=stack(state_names),
+        u=stack(input_names),
+        r_q=stack([f"r_{n}" for n in state_names]),
+        r_u=stack([f"r_{n}" for n in input_names]),
+        state_names=tuple(state_names),
+        input_names=tuple(input_names),
+    )

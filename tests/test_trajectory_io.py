@@ -1,0 +1,264 @@
+"""Desired-trajectory and tubes CSV files: round trips and every refusal (issue 2 item 7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import assert_close
+
+from sensiplan.trajectory import DesiredTrajectory
+from sensiplan.trajectory_io import (
+    REQUIRED_TRAJECTORY_COLUMNS,
+    TrajectoryFileError,
+    TubeTable,
+    read_desired_trajectory,
+    read_tubes_csv,
+    tubes_csv_columns,
+    write_desired_trajectory,
+    write_tubes_csv,
+)
+
+
+def _random_trajectory(seed: int, num_samples: int = 9, last_interval_s: float = 0.05):
+    rng = np.random.default_rng(seed)
+    t = np.arange(num_samples) * 0.05
+    t[-1] = t[-2] + last_interval_s
+    return DesiredTrajectory(
+        t_s=t,
+        position=rng.normal(size=(num_samples, 3)),
+        velocity=rng.normal(size=(num_samples, 3)),
+        acceleration=rng.normal(size=(num_samples, 3)),
+        jerk=rng.normal(size=(num_samples, 3)),
+        yaw=rng.normal(size=num_samples),
+        yaw_rate=rng.normal(size=num_samples),
+        yaw_acceleration=rng.normal(size=num_samples),
+    )
+
+
+def _assert_same_trajectory(a: DesiredTrajectory, b: DesiredTrajectory) -> None:
+    for name in ("t_s", "position", "velocity", "acceleration", "jerk", "yaw", "yaw_rate",
+                 "yaw_acceleration"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_desired_trajectory_round_trip_is_exact(tmp_path: Path) -> None:
+    traj = _random_trajectory(seed=1, last_interval_s=0.0173)
+    path = tmp_path / "traj.csv"
+    write_desired_trajectory(path, traj)
+    assert path.read_text().splitlines()[0] == (
+        "t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,jx,jy,jz,yaw_acc"
+    )
+    _assert_same_trajectory(read_desired_trajectory(path), traj)
+    # Writing what was read gives the same bytes.
+    again = tmp_path / "again.csv"
+    write_desired_trajectory(again, read_desired_trajectory(path))
+    assert again.read_bytes() == path.read_bytes()
+
+
+def _write_minimal_csv(path: Path, t: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+    header = list(REQUIRED_TRAJECTORY_COLUMNS)
+    lines = [",".join(header)]
+    for i, ti in enumerate(t):
+        lines.append(",".join([f"{ti:.6f}"] + [repr(float(columns[c][i])) for c in header[1:]]))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_missing_jerk_and_yaw_acceleration_come_from_finite_differences(tmp_path: Path) -> None:
+    # Quadratic acceleration and yaw rate: central differences are exact at interior samples,
+    # including across the shorter last interval; the end samples are first-order one-sided.
+    t = np.array([0.0, 0.05, 0.10, 0.15, 0.20, 0.23])
+    acc = np.stack([1.0 + 2.0 * t**2, -t + 0.5 * t**2, 3.0 * t**2], axis=1)
+    yaw_rate = 0.2 - 0.7 * t**2
+    cols = {c: np.zeros_like(t) for c in REQUIRED_TRAJECTORY_COLUMNS}
+    cols.update(ax=acc[:, 0], ay=acc[:, 1], az=acc[:, 2], yaw_rate=yaw_rate, x=np.sin(t))
+    path = tmp_path / "minimal.csv"
+    _write_minimal_csv(path, t, cols)
+    traj = read_desired_trajectory(path)
+    exact_jerk = np.stack([4.0 * t, -1.0 + t, 6.0 * t], axis=1)
+    assert_close(traj.jerk[1:-1], exact_jerk[1:-1], rtol=1e-9, atol=1e-12, what="interior jerk")
+    assert_close(traj.yaw_acceleration[1:-1], -1.4 * t[1:-1], rtol=1e-9, what="interior yaw acc")
+    # One-sided ends: the slope of the first / last interval.
+    assert_close(traj.jerk[0], (acc[1] - acc[0]) / 0.05, rtol=1e-9, what="first jerk")
+    assert_close(traj.jerk[-1], (acc[-1] - acc[-2]) / 0.03, rtol=1e-9, what="last jerk")
+    assert_close(traj.position[:, 0], np.sin(t), rtol=1e-15, what="x")
+    assert_close(traj.t_s, t, rtol=0, atol=1e-15, what="t")
+
+
+def test_comments_and_blank_lines_are_skipped_and_column_order_is_free(tmp_path: Path) -> None:
+    header = list(reversed(REQUIRED_TRAJECTORY_COLUMNS))
+    rows = []
+    for i in range(3):
+        values = {c: 0.0 for c in header}
+        values["t"] = 0.1 * i
+        values["x"] = 1.0 + i
+        rows.append(",".join(str(values[c]) for c in header))
+    path = tmp_path / "reordered.csv"
+    path.write_text("# made by hand\n" + ",".join(header) + "\n" + rows[0] + "\n\n"
+                    + rows[1] + "\n" + rows[2] + "\n")
+    traj = read_desired_trajectory(path)
+    assert_close(traj.position[:, 0], [1.0, 2.0, 3.0], what="x")
+    assert_close(traj.t_s, [0.0, 0.1, 0.2], rtol=1e-12, what="t")
+
+
+def _good_rows(num_rows: int = 4) -> tuple[list[str], list[list[str]]]:
+    header = list(REQUIRED_TRAJECTORY_COLUMNS)
+    rows = []
+    for i in range(num_rows):
+        row = ["0"] * len(header)
+        row[0] = f"{0.05 * i:.2f}"
+        rows.append(row)
+    return header, rows
+
+
+def _write(path: Path, header: list[str], rows: list[list[str]]) -> Path:
+    path.write_text("\n".join([",".join(header)] + [",".join(r) for r in rows]) + "\n")
+    return path
+
+
+def _refusal(path: Path) -> str:
+    with pytest.raises(TrajectoryFileError) as info:
+        read_desired_trajectory(path)
+    message = str(info.value)
+    assert str(path) in message, message
+    return message
+
+
+def test_missing_column_is_named(tmp_path: Path) -> None:
+    header, rows = _good_rows()
+    index = header.index("vy")
+    header.pop(index)
+    for row in rows:
+        row.pop(index)
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 1" in message and "missing column" in message and "vy" in message
+
+
+def test_unknown_and_duplicated_columns_are_named(tmp_path: Path) -> None:
+    header, rows = _good_rows()
+    message = _refusal(_write(tmp_path / "a.csv", [*header, "speed"], [r + ["1"] for r in rows]))
+    assert "row 1, column 13" in message and "unknown column 'speed'" in message
+    message = _refusal(_write(tmp_path / "b.csv", [*header, "x"], [r + ["1"] for r in rows]))
+    assert "row 1, column 13" in message and "duplicated column 'x'" in message
+
+
+def test_partial_jerk_columns_are_refused(tmp_path: Path) -> None:
+    header, rows = _good_rows()
+    message = _refusal(_write(tmp_path / "a.csv", [*header, "jx"], [r + ["1"] for r in rows]))
+    assert "jy" in message and "jz" in message and "row 1" in message
+
+
+def test_non_numeric_cell_is_named(tmp_path: Path) -> None:
+    header, rows = _good_rows()
+    rows[2][header.index("az")] = "fast"
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 4, column 'az'" in message and "'fast' is not a number" in message
+
+
+@pytest.mark.parametrize("bad", ["nan", "NaN", "inf", "-Infinity"])
+def test_nan_and_inf_are_named(tmp_path: Path, bad: str) -> None:
+    header, rows = _good_rows()
+    rows[1][header.index("yaw")] = bad
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 3, column 'yaw'" in message and "not finite" in message
+
+
+def test_time_must_start_at_zero(tmp_path: Path) -> None:
+    header, rows = _good_rows()
+    for i, row in enumerate(rows):
+        row[0] = f"{0.05 * (i + 1):.2f}"
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 2, column 't'" in message and "start at 0" in message
+
+
+def test_uneven_step_is_named(tmp_path: Path) -> None:
+    header, rows = _good_rows(5)
+    rows[2][0] = "0.11"
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 4, column 't'" in message and "uneven time step" in message
+
+
+def test_non_increasing_time_is_named(tmp_path: Path) -> None:
+    header, rows = _good_rows(4)
+    rows[3][0] = rows[2][0]
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 5, column 't'" in message and "does not increase" in message
+    header, rows = _good_rows(4)
+    rows[1][0] = "0"
+    message = _refusal(_write(tmp_path / "b.csv", header, rows))
+    assert "row 3, column 't'" in message and "does not increase" in message
+
+
+def test_shorter_last_interval_is_accepted_but_not_a_longer_one(tmp_path: Path) -> None:
+    header, rows = _good_rows(4)
+    rows[3][0] = "0.12"
+    traj = read_desired_trajectory(_write(tmp_path / "short.csv", header, rows))
+    assert_close(traj.intervals_s(), [0.05, 0.05, 0.02], rtol=1e-12, what="intervals")
+    rows[3][0] = "0.16"
+    message = _refusal(_write(tmp_path / "long.csv", header, rows))
+    assert "row 5, column 't'" in message and "uneven time step" in message
+
+
+def test_too_few_rows_and_empty_file(tmp_path: Path) -> None:
+    header, rows = _good_rows(1)
+    message = _refusal(_write(tmp_path / "one.csv", header, rows))
+    assert "1 sample row" in message and "at least 2" in message
+    message = _refusal(_write(tmp_path / "none.csv", header, []))
+    assert "0 sample row" in message
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    assert "empty file" in _refusal(empty)
+    missing = tmp_path / "does_not_exist.csv"
+    assert "file not found" in _refusal(missing)
+
+
+def test_ragged_row_is_named(tmp_path: Path) -> None:
+    header, rows = _good_rows(3)
+    rows[1] = rows[1][:-2]
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 3 has 10 cells" in message
+
+
+def test_tubes_csv_round_trip_and_columns(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    n = 7
+    table = TubeTable(
+        t_s=np.arange(n) * 0.05,
+        q=rng.normal(size=(n, 13)),
+        u=rng.uniform(3000, 6000, size=(n, 4)),
+        r_q=rng.uniform(0, 1e-2, size=(n, 13)),
+        r_u=rng.uniform(0, 100, size=(n, 4)),
+    )
+    path = tmp_path / "tubes.csv"
+    write_tubes_csv(path, table)
+    header = path.read_text().splitlines()[0].split(",")
+    assert header[:25] == (
+        "t,x,y,z,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz,u1,u2,u3,u4,r_x,r_y,r_z,r_u1,r_u2,r_u3,r_u4"
+    ).split(",")
+    assert header == tubes_csv_columns()
+    assert header[25:] == ["r_vx", "r_vy", "r_vz", "r_qw", "r_qx", "r_qy", "r_qz",
+                           "r_wx", "r_wy", "r_wz"]
+    back = read_tubes_csv(path)
+    for name in ("t_s", "q", "u", "r_q", "r_u"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(table, name), err_msg=name)
+
+
+def test_tubes_csv_refusals(tmp_path: Path) -> None:
+    n = 3
+    table = TubeTable(
+        t_s=np.arange(n) * 0.05, q=np.zeros((n, 13)), u=np.zeros((n, 4)),
+        r_q=np.zeros((n, 13)), r_u=np.zeros((n, 4)),
+    )
+    path = tmp_path / "tubes.csv"
+    write_tubes_csv(path, table)
+    lines = path.read_text().splitlines()
+    cells = lines[2].split(",")
+    cells[lines[0].split(",").index("r_u3")] = "oops"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join([lines[0], lines[1], ",".join(cells), lines[3]]) + "\n")
+    with pytest.raises(TrajectoryFileError, match=r"row 3, column 'r_u3': 'oops'"):
+        read_tubes_csv(bad)
+    with pytest.raises(ValueError, match="tubes.u has shape"):
+        write_tubes_csv(tmp_path / "x.csv", TubeTable(
+            t_s=table.t_s, q=table.q, u=np.zeros((n, 3)), r_q=table.r_q, r_u=table.r_u))
