@@ -1,0 +1,293 @@
+"""Helpers shared by the sub-commands: common options, input loading with user-facing errors,
+and outputs that record versions, parameters and the seed, written atomically.
+
+Options and their units
+-----------------------
+``--seed S``      integer >= 0 seeding every random draw of the command.
+``--gains G``     the controller's 12 gains ``Kx(3), Kv(3), K_R(3), K_Omega(3)`` of the Lee
+                  controller (paper ref. [24]): Kx [N/m], Kv [N s/m], K_R [N m/rad],
+                  K_Omega [N m s/rad], each in body/world axes x, y, z. All must be > 0.
+                  Default: the authors' gains Kx = 20,20,25  Kv = 9,9,12  K_R = 4.6,4.6,0.8
+                  K_Omega = 0.5,0.5,0.08 (or the scene's gains where a scene sets them).
+``--delta-p D``   the 6 half-ranges of the uncertain parameters ``m, x_cx, x_cy, J_x, J_y, J_z``:
+                  mass [kg], centre-of-mass offsets x and y [m], principal inertias
+                  [kg m^2]. All must be >= 0. Default: 7 % of m, 3 cm, 3 cm, 10 % of each J
+                  (or the scene's delta_p where a scene sets it).
+Numbers are separated by commas and/or spaces: ``--gains 20,20,25,9,9,12,4.6,4.6,0.8,0.5,0.5,0.08``
+or ``--gains 20 20 25 ...``.
+
+JSON files hold only standard JSON: arrays become lists, and a non-finite number is written as
+the string ``"inf"``, ``"-inf"`` or ``"nan"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.metadata
+import io
+import json
+import math
+import os
+import platform
+import re
+import sys
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensiplan.cli import CliError
+from sensiplan.trajectory import DesiredTrajectory
+from sensiplan.trajectory_io import TrajectoryFileError, read_desired_trajectory
+
+GAINS_HELP = (
+    "controller gains, 12 numbers Kx(3) [N/m], Kv(3) [N s/m], K_R(3) [N m/rad], "
+    "K_Omega(3) [N m s/rad], comma or space separated, all > 0 "
+    "(default: the authors' 20,20,25, 9,9,12, 4.6,4.6,0.8, 0.5,0.5,0.08)"
+)
+DELTA_P_HELP = (
+    "parameter half-ranges, 6 numbers: m [kg], x_cx [m], x_cy [m], J_x, J_y, J_z [kg m^2], "
+    "comma or space separated, all >= 0 (default: 7%% of m, 3 cm, 3 cm, 10%% of each J)"
+)
+_VERSION_PACKAGES = ("numpy", "jax", "jaxlib", "equinox", "scipy", "matplotlib", "ruckig", "coal")
+
+
+# ----------------------------------------------------------------------------------------------
+# Options.
+
+
+def add_seed_argument(parser: argparse.ArgumentParser, default: int = 0) -> None:
+    """Add ``--seed`` (integer >= 0)."""
+    parser.add_argument(
+        "--seed", type=_non_negative_int, default=default,
+        help=f"random seed, integer >= 0 (default {default})",
+    )
+
+
+def add_gains_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--gains`` (12 numbers, parsed later by :func:`parse_gains`)."""
+    parser.add_argument("--gains", nargs="+", metavar="G", default=None, help=GAINS_HELP)
+
+
+def add_delta_p_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--delta-p`` (6 numbers, parsed later by :func:`parse_delta_p`)."""
+    parser.add_argument(
+        "--delta-p", dest="delta_p", nargs="+", metavar="D", default=None, help=DELTA_P_HELP
+    )
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is negative; use an integer >= 0")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def parse_number_list(
+    tokens: str | Sequence[str], count: int, option: str, what: str,
+    check: Callable[[float], bool] | None = None, check_text: str = "",
+) -> np.ndarray:
+    """Parse ``count`` finite numbers given as comma/space separated tokens.
+
+    ``option`` (e.g. "--gains") and ``what`` (the expected layout with units) go into the error.
+    ``check`` is an extra condition on each value, described by ``check_text`` (e.g. "> 0").
+    """
+    if isinstance(tokens, str):
+        tokens = [tokens]
+    parts = [p for token in tokens for p in re.split(r"[,\s]+", token.strip()) if p]
+    values = []
+    for index, part in enumerate(parts, start=1):
+        try:
+            value = float(part)
+        except ValueError:
+            raise CliError(f"{option}: value {index} ({part!r}) is not a number") from None
+        if not math.isfinite(value):
+            raise CliError(f"{option}: value {index} ({part!r}) is not finite")
+        if check is not None and not check(value):
+            raise CliError(f"{option}: value {index} ({part!r}) must be {check_text}")
+        values.append(value)
+    if len(values) != count:
+        raise CliError(f"{option}: expected {count} numbers ({what}), got {len(values)}")
+    return np.asarray(values, dtype=float)
+
+
+def parse_gains(tokens: Sequence[str] | None, count: int = 12) -> np.ndarray | None:
+    """The ``--gains`` value as an array (None when the option was not given)."""
+    if tokens is None:
+        return None
+    return parse_number_list(
+        tokens, count, "--gains", "Kx(3), Kv(3), K_R(3), K_Omega(3)",
+        check=lambda v: v > 0.0, check_text="> 0",
+    )
+
+
+def parse_delta_p(tokens: Sequence[str] | None, count: int = 6) -> np.ndarray | None:
+    """The ``--delta-p`` value as an array (None when the option was not given)."""
+    if tokens is None:
+        return None
+    return parse_number_list(
+        tokens, count, "--delta-p", "m [kg], x_cx [m], x_cy [m], J_x, J_y, J_z [kg m^2]",
+        check=lambda v: v >= 0.0, check_text=">= 0",
+    )
+
+
+def positive_seconds(option: str, value: float, maximum: float | None = None) -> float:
+    """Check a time option: finite, > 0 and at most ``maximum`` [s]."""
+    if not math.isfinite(value) or value <= 0.0:
+        raise CliError(f"{option}: {value!r} must be a positive number of seconds")
+    if maximum is not None and value > maximum:
+        raise CliError(f"{option}: {value!r} s is larger than the maximum {maximum!r} s")
+    return float(value)
+
+
+# ----------------------------------------------------------------------------------------------
+# Inputs.
+
+
+def load_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:
+    """Read a desired-trajectory CSV; a malformed file becomes a one-line CliError."""
+    try:
+        return read_desired_trajectory(path)
+    except TrajectoryFileError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def load_scene(name_or_path: str) -> Any:
+    """Load a built-in scene by name or a scene file; its errors become a CliError."""
+    from sensiplan.scenes import load_scene as _load_scene
+
+    try:
+        return _load_scene(name_or_path)
+    except FileNotFoundError as exc:
+        raise CliError(f"scene {name_or_path!r}: no such built-in scene or file ({exc})") from exc
+    except (*_scene_error_types(), ValueError, OSError) as exc:
+        raise CliError(f"scene {name_or_path!r}: {exc}") from exc
+
+
+def _scene_error_types() -> tuple[type[BaseException], ...]:
+    try:
+        from sensiplan.scenes import SceneError
+    except ImportError:
+        return ()
+    return (SceneError,)
+
+
+# ----------------------------------------------------------------------------------------------
+# Outputs.
+
+
+def versions() -> dict[str, str]:
+    """Versions of sensiplan, Python, the platform and the numerical packages in use."""
+    from sensiplan import __version__
+
+    found = {"sensiplan": __version__, "python": sys.version.split()[0],
+             "platform": platform.platform()}
+    for name in _VERSION_PACKAGES:
+        try:
+            found[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return found
+
+
+def run_metadata(command: str, argv_args: argparse.Namespace, seed: int | None,
+                 parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """The record every output carries: command, its options, seed, parameters, versions."""
+    options = {k: v for k, v in vars(argv_args).items() if k != "func" and not callable(v)}
+    return {
+        "command": f"sensiplan {command}",
+        "options": options,
+        "seed": seed,
+        "parameters": dict(parameters),
+        "versions": versions(),
+        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    }
+
+
+def to_jsonable(value: Any) -> Any:
+    """Convert numpy values, paths and tuples to JSON types; non-finite floats to strings."""
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def prepare_output_path(path: str | os.PathLike[str], option: str) -> Path:
+    """Make the parent folder of an output; refuse a path that is a folder."""
+    path = Path(path)
+    if path.is_dir():
+        raise CliError(f"{option}: {path} is a folder; give a file name")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(
+            f"{option}: cannot create the folder {path.parent} ({exc.strerror})"
+        ) from exc
+    return path
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp_name, path)
+    except BaseException:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+        raise
+
+
+def write_json_atomic(path: str | os.PathLike[str], payload: Mapping[str, Any]) -> Path:
+    """Write ``payload`` as indented standard JSON via a temp file + os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(to_jsonable(payload), indent=2, allow_nan=False) + "\n"
+    _write_bytes_atomic(path, text.encode("utf-8"))
+    return path
+
+
+def write_npz_atomic(path: str | os.PathLike[str], arrays: Mapping[str, Any],
+                     metadata: Mapping[str, Any] | None = None) -> Path:
+    """Write arrays as a compressed .npz via a temp file + os.replace; ``metadata`` is stored
+    as the JSON string array ``metadata`` (read it with ``json.loads(str(f["metadata"]))``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    contents = {k: np.asarray(v) for k, v in arrays.items()}
+    if metadata is not None:
+        contents["metadata"] = np.array(json.dumps(to_jsonable(metadata), allow_nan=False))
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **contents)
+    _write_bytes_atomic(path, buffer.getvalue())
+    return path
