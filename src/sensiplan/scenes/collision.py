@@ -1,0 +1,414 @@
+"""Collision checking of the robot's body box against a scene, nominal and grown by tube radii.
+
+Two backends give the same answers (tests compare them on 10,000 random poses):
+
+* ``"jax"``: pure, vectorised JAX separating-axis tests, callable inside another jitted function
+  (``CollisionChecker.jax_collision_free``). Box-box: the 15 SAT axes (exact). Box-sphere: closest
+  point of the box (exact). Box-triangle (meshes): the 13 SAT axes (exact). Box-cylinder: SAT
+  against the circumscribed regular prism with ``CYLINDER_PRISM_SIDES`` sides, conservative by at
+  most ``radius * (1 / cos(pi / sides) - 1)`` (0.12 % of the radius): it may report a collision
+  when the true gap is below that band, never the reverse.
+* ``"coal"``: the coal library (``coal.Box`` / ``Sphere`` / ``Cylinder`` / ``BVHModelOBBRSS`` with
+  ``coal.collide``), exact for cylinders; ``clearance`` (signed distance) always uses coal.
+
+Robust growth by the tube radii r = (r_x, r_y, r_z) of one sample (world frame, m): the body box
+of half extents e is replaced by the body-aligned box of half extents ``e + |R|^T r``, which
+encloses the Minkowski sum of the rotated body box and the world axis-aligned box of the radii
+(exact when R is the identity or a signed permutation); see ``geometry.grown_half_extents``.
+
+Workspace: a pose is inside when all 8 corners of the (grown) box are inside the workspace box,
+i.e. ``c +- |R| e_grown`` lies within [workspace_min, workspace_max] (touching counts as inside).
+Touching an obstacle counts as a collision in both backends (only exact zero-gap contact; the
+tests keep a 1e-9 m band around contact out of the comparison).
+Meshes are triangle surfaces: a box entirely inside a closed mesh without touching a triangle is
+not reported by either backend (keep meshes as thin shells or fill them with primitives).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.scenes.geometry import grown_half_extents
+from sensiplan.scenes.scene import Box, Cylinder, Mesh, Scene, Sphere
+
+CYLINDER_PRISM_SIDES = 64
+BACKENDS = ("jax", "coal")
+
+
+# ----------------------------------------------------------------------------- pure JAX tests
+def _robot_world_boxes(positions, rotations, radii, half_extents, center_offset):
+    """World centres (N, 3) and grown body half extents (N, 3) of the robot box."""
+    centers = positions + jnp.einsum("nij,j->ni", rotations, center_offset)
+    halves = grown_half_extents(half_extents, rotations, radii)
+    return centers, halves
+
+
+def _separated_on_axes(axes, offset, robot_rot, robot_half, other_radius):
+    """SAT along world axes (..., K, 3): offset (..., 3) = other centre - robot centre;
+    other_radius (..., K) the other shape's support radius along each axis. True where some axis
+    separates (any axis, not necessarily unit, is a sound test)."""
+    robot_radius = jnp.sum(
+        robot_half[..., None, :] * jnp.abs(jnp.einsum("...ki,...ij->...kj", axes, robot_rot)), -1
+    )
+    distance = jnp.abs(jnp.einsum("...ki,...i->...k", axes, offset))
+    return jnp.any(distance > robot_radius + other_radius, axis=-1)
+
+
+def _cross_axes(a, b):
+    """All cross products a_i x b_j: a (..., I, 3), b (..., J, 3) -> (..., I*J, 3)."""
+    cross = jnp.cross(a[..., :, None, :], b[..., None, :, :])
+    return cross.reshape(*cross.shape[:-3], -1, 3)
+
+
+def boxes_hit(centers, rots, halves, box_centers, box_rots, box_halves):
+    """(N, B) bool: robot boxes (N) overlap obstacle boxes (B) (15-axis SAT, touching = hit)."""
+    r_a = rots[:, None]  # (N, 1, 3, 3), columns are the box axes
+    r_b = jnp.broadcast_to(box_rots[None], (centers.shape[0],) + box_rots.shape)
+    r_a = jnp.broadcast_to(r_a, r_b.shape)
+    axes_a = jnp.swapaxes(r_a, -1, -2)  # rows = axes
+    axes_b = jnp.swapaxes(r_b, -1, -2)
+    axes = jnp.concatenate([axes_a, axes_b, _cross_axes(axes_a, axes_b)], axis=-2)  # (N,B,15,3)
+    offset = box_centers[None] - centers[:, None]
+    other_radius = jnp.sum(
+        box_halves[None, :, None, :] * jnp.abs(jnp.einsum("nbki,nbij->nbkj", axes, r_b)), -1
+    )
+    return ~_separated_on_axes(axes, offset, r_a, halves[:, None], other_radius)
+
+
+def spheres_hit(centers, rots, halves, sphere_centers, sphere_radii):
+    """(N, S) bool: exact box-sphere overlap via the box's closest point (touching = hit)."""
+    local = jnp.einsum("nji,nsj->nsi", rots, sphere_centers[None] - centers[:, None])
+    closest = jnp.clip(local, -halves[:, None], halves[:, None])
+    gap2 = jnp.sum((local - closest) ** 2, -1)
+    return gap2 <= sphere_radii[None] ** 2
+
+
+def _prism_directions(sides: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vertex directions and unit face normals (sides, 2) of a regular polygon."""
+    theta = 2 * np.pi * np.arange(sides) / sides
+    vertices = np.stack([np.cos(theta), np.sin(theta)], -1)
+    normals = np.stack([np.cos(theta + np.pi / sides), np.sin(theta + np.pi / sides)], -1)
+    return vertices, normals
+
+
+def cylinders_hit(
+    centers,
+    rots,
+    halves,
+    cyl_centers,
+    cyl_rots,
+    cyl_radii,
+    cyl_half_lengths,
+    sides: int = CYLINDER_PRISM_SIDES,
+):
+    """(N, C) bool: robot box vs the circumscribed ``sides``-prism of each cylinder (conservative).
+
+    Axes: box faces (3), cylinder axis (1), prism side normals (sides/2 distinct), box edges x
+    cylinder axis (3), box edges x polygon edges (3 * sides/2): every SAT axis of box vs prism.
+    """
+    vertex_dirs, normal_dirs = _prism_directions(sides)
+    half = sides // 2 if sides % 2 == 0 else sides
+    n = centers.shape[0]
+    u = cyl_rots[:, :, 0]  # (C, 3) in-plane basis
+    v = cyl_rots[:, :, 1]
+    a = cyl_rots[:, :, 2]  # axis
+    face_normals = (
+        normal_dirs[None, :half, 0, None] * u[:, None]
+        + normal_dirs[None, :half, 1, None] * v[:, None]
+    )
+    edge_dirs = jnp.cross(a[:, None], face_normals)  # polygon edge directions (C, half, 3)
+    vertices = (
+        vertex_dirs[None, :, 0, None] * u[:, None] + vertex_dirs[None, :, 1, None] * v[:, None]
+    )
+    box_axes = jnp.swapaxes(rots, -1, -2)  # (N, 3, 3) rows
+    box_axes_b = jnp.broadcast_to(box_axes[:, None], (n, cyl_centers.shape[0], 3, 3))
+    fixed = jnp.concatenate([a[:, None], face_normals], axis=1)  # (C, 1+half, 3)
+    fixed_b = jnp.broadcast_to(fixed[None], (n,) + fixed.shape)
+    edges = jnp.concatenate([a[:, None], edge_dirs], axis=1)
+    edges_b = jnp.broadcast_to(edges[None], (n,) + edges.shape)
+    axes = jnp.concatenate([box_axes_b, fixed_b, _cross_axes(box_axes_b, edges_b)], axis=-2)
+    offset = cyl_centers[None] - centers[:, None]
+    circumradius = cyl_radii / np.cos(np.pi / sides)
+    along_axis = jnp.abs(jnp.einsum("ncki,ci->nck", axes, a)) * cyl_half_lengths[None, :, None]
+    in_plane = (
+        jnp.max(jnp.einsum("ncki,cvi->nckv", axes, vertices), -1) * circumradius[None, :, None]
+    )
+    other_radius = along_axis + in_plane
+    rots_b = jnp.broadcast_to(rots[:, None], (n, cyl_centers.shape[0], 3, 3))
+    return ~_separated_on_axes(axes, offset, rots_b, halves[:, None], other_radius)
+
+
+def triangles_hit(centers, rots, halves, triangles):
+    """(N, M) bool: robot box vs triangles (M, 3, 3) with the 13 SAT axes (touching = hit)."""
+    n, m = centers.shape[0], triangles.shape[0]
+    # Work in each box's frame: vertices (N, M, 3, 3).
+    local = jnp.einsum("nji,nmvj->nmvi", rots, triangles[None] - centers[:, None, None])
+    edges = local[:, :, [1, 2, 0]] - local  # (N, M, 3, 3)
+    normal = jnp.cross(edges[:, :, 0], edges[:, :, 1])[:, :, None]  # (N, M, 1, 3)
+    box_axes = jnp.broadcast_to(jnp.eye(3), (n, m, 3, 3))
+    axes = jnp.concatenate([box_axes, normal, _cross_axes(box_axes, edges)], axis=-2)  # 13
+    proj = jnp.einsum("nmki,nmvi->nmkv", axes, local)
+    box_radius = jnp.sum(jnp.abs(axes) * halves[:, None, None], -1)
+    separated = (jnp.min(proj, -1) > box_radius) | (jnp.max(proj, -1) < -box_radius)
+    return ~jnp.any(separated, -1)
+
+
+def inside_workspace(centers, rots, halves, workspace_min, workspace_max):
+    """(N,) bool: all corners of the boxes inside [workspace_min, workspace_max]."""
+    extent = jnp.einsum("nij,nj->ni", jnp.abs(rots), halves)
+    return jnp.all((centers - extent >= workspace_min) & (centers + extent <= workspace_max), -1)
+
+
+@dataclass(frozen=True)
+class SceneArrays:
+    """The scene's obstacles as stacked arrays (numpy; closed over by the JAX functions)."""
+
+    box_centers: np.ndarray
+    box_rotations: np.ndarray
+    box_half_extents: np.ndarray
+    sphere_centers: np.ndarray
+    sphere_radii: np.ndarray
+    cylinder_centers: np.ndarray
+    cylinder_rotations: np.ndarray
+    cylinder_radii: np.ndarray
+    cylinder_half_lengths: np.ndarray
+    triangles: np.ndarray
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> SceneArrays:
+        of = lambda kind: [o for o in scene.obstacles if isinstance(o, kind)]
+        boxes, spheres, cylinders, meshes = of(Box), of(Sphere), of(Cylinder), of(Mesh)
+        stack = lambda items, shape: np.array(items, dtype=float).reshape((-1,) + shape)
+        return cls(
+            stack([b.center for b in boxes], (3,)),
+            stack([b.rotation for b in boxes], (3, 3)),
+            stack([b.half_extents for b in boxes], (3,)),
+            stack([s.center for s in spheres], (3,)),
+            stack([s.radius for s in spheres], ()),
+            stack([c.center for c in cylinders], (3,)),
+            stack([c.rotation for c in cylinders], (3, 3)),
+            stack([c.radius for c in cylinders], ()),
+            stack([c.half_length for c in cylinders], ()),
+            np.concatenate([m.triangles for m in meshes]) if meshes else np.zeros((0, 3, 3)),
+        )
+
+
+def make_obstacle_free_fn(scene: Scene) -> Callable:
+    """Pure JAX ``(positions (N,3), rotations (N,3,3), radii (N,3)) -> bool (N,)``: the grown robot
+    box touches no obstacle (the workspace is not checked here)."""
+    arrays = SceneArrays.from_scene(scene)
+    half_extents = jnp.asarray(scene.robot.half_extents)
+    center_offset = jnp.asarray(scene.robot.center)
+
+    def obstacle_free(positions, rotations, radii):
+        centers, halves = _robot_world_boxes(
+            positions, rotations, radii, half_extents, center_offset
+        )
+        hit = jnp.zeros(positions.shape[0], dtype=bool)
+        if len(arrays.box_centers):
+            hit |= jnp.any(
+                boxes_hit(
+                    centers,
+                    rotations,
+                    halves,
+                    arrays.box_centers,
+                    arrays.box_rotations,
+                    arrays.box_half_extents,
+                ),
+                -1,
+            )
+        if len(arrays.sphere_centers):
+            hit |= jnp.any(
+                spheres_hit(centers, rotations, halves, arrays.sphere_centers, arrays.sphere_radii),
+                -1,
+            )
+        if len(arrays.cylinder_centers):
+            hit |= jnp.any(
+                cylinders_hit(
+                    centers,
+                    rotations,
+                    halves,
+                    arrays.cylinder_centers,
+                    arrays.cylinder_rotations,
+                    arrays.cylinder_radii,
+                    arrays.cylinder_half_lengths,
+                ),
+                -1,
+            )
+        if len(arrays.triangles):
+            hit |= jnp.any(triangles_hit(centers, rotations, halves, arrays.triangles), -1)
+        return ~hit
+
+    return obstacle_free
+
+
+def make_inside_workspace_fn(scene: Scene) -> Callable:
+    """Pure JAX ``(positions, rotations, radii) -> bool (N,)``: grown box inside the workspace."""
+    half_extents = jnp.asarray(scene.robot.half_extents)
+    center_offset = jnp.asarray(scene.robot.center)
+    lo, hi = jnp.asarray(scene.workspace_min), jnp.asarray(scene.workspace_max)
+
+    def inside(positions, rotations, radii):
+        centers, halves = _robot_world_boxes(
+            positions, rotations, radii, half_extents, center_offset
+        )
+        return inside_workspace(centers, rotations, halves, lo, hi)
+
+    return inside
+
+
+# ----------------------------------------------------------------------------- coal backend
+def _coal_geometry(obstacle):
+    import coal
+
+    if isinstance(obstacle, Box):
+        return coal.Box(*(2.0 * obstacle.half_extents)), obstacle.rotation, obstacle.center
+    if isinstance(obstacle, Sphere):
+        return coal.Sphere(obstacle.radius), np.eye(3), obstacle.center
+    if isinstance(obstacle, Cylinder):
+        return (
+            coal.Cylinder(obstacle.radius, 2.0 * obstacle.half_length),
+            obstacle.rotation,
+            obstacle.center,
+        )
+    model = coal.BVHModelOBBRSS()
+    model.beginModel(len(obstacle.faces), len(obstacle.vertices))
+    model.addVertices(np.asarray(obstacle.vertices, dtype=float))
+    model.addTriangles(np.asarray(obstacle.faces, dtype=np.int64))
+    model.endModel()
+    return model, np.eye(3), np.zeros(3)
+
+
+class CollisionChecker:
+    """Checks robot poses against a scene (see module docstring for the exact semantics).
+
+    positions (N, 3) [m] of the body origin, rotations (N, 3, 3) body->world, radii (N, 3) [m]
+    world-frame tube radii (None = nominal robot shape).
+    """
+
+    def __init__(self, scene: Scene, backend: str = "jax") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"CollisionChecker backend must be one of {BACKENDS}, got {backend!r}")
+        self.scene = scene
+        self.backend = backend
+        self.workspace_min = np.asarray(scene.workspace_min, dtype=float)
+        self.workspace_max = np.asarray(scene.workspace_max, dtype=float)
+        self.jax_obstacle_free = make_obstacle_free_fn(scene)
+        self.jax_inside_workspace = make_inside_workspace_fn(scene)
+        self._jitted = jax.jit(self.jax_collision_free)
+        self._coal = None
+
+    # -- pure JAX -------------------------------------------------------------------------
+    def jax_collision_free(self, positions, rotations, radii):
+        """Pure JAX: (N,3), (N,3,3), (N,3) -> bool (N,), grown robot box touches no obstacle and
+        stays inside the workspace. Safe to call inside another jitted function."""
+        return self.jax_obstacle_free(positions, rotations, radii) & self.jax_inside_workspace(
+            positions, rotations, radii
+        )
+
+    # -- numpy API ------------------------------------------------------------------------
+    @staticmethod
+    def _prepare(positions, rotations, radii):
+        positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+        rotations = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+        if len(rotations) != len(positions):
+            raise ValueError(f"{len(positions)} positions but {len(rotations)} rotations")
+        radii = (
+            np.zeros_like(positions) if radii is None else np.asarray(radii, float).reshape(-1, 3)
+        )
+        if len(radii) != len(positions):
+            raise ValueError(f"{len(positions)} positions but {len(radii)} radii")
+        return positions, rotations, radii
+
+    def collision_free(self, positions, rotations, radii=None) -> np.ndarray:
+        """bool (N,): no obstacle touched and inside the workspace (numpy in, numpy out)."""
+        positions, rotations, radii = self._prepare(positions, rotations, radii)
+        if self.backend == "jax":
+            return np.asarray(self._jitted(positions, rotations, radii))
+        inside = self.inside_workspace(positions, rotations, radii)
+        free = np.array(
+            [
+                not self._coal_colliding(p, r, d, first_only=True)
+                for p, r, d in zip(positions, rotations, radii, strict=True)
+            ],
+            dtype=bool,
+        )
+        return inside & free
+
+    def inside_workspace(self, positions, rotations, radii=None) -> np.ndarray:
+        """bool (N,): every corner of the grown robot box inside the workspace (numpy)."""
+        positions, rotations, radii = self._prepare(positions, rotations, radii)
+        halves = grown_half_extents(self.scene.robot.half_extents, rotations, radii)
+        centers = positions + rotations @ self.scene.robot.center
+        extent = np.einsum("nij,nj->ni", np.abs(rotations), halves)
+        return np.all(
+            (centers - extent >= self.workspace_min) & (centers + extent <= self.workspace_max), -1
+        )
+
+    def colliding_obstacles(self, position, rotation, radii=None) -> list[int]:
+        """Indices of the scene obstacles the (grown) robot box touches at one pose (coal)."""
+        radii = np.zeros(3) if radii is None else np.asarray(radii, float)
+        return self._coal_colliding(
+            np.asarray(position, float), np.asarray(rotation, float), radii, first_only=False
+        )
+
+    def clearance(self, positions, rotations) -> np.ndarray:
+        """Signed distance (N,) [m] of the nominal robot box to the scene, via coal: the smaller of
+        the distance to the nearest obstacle (negative = penetration depth, for primitives; meshes
+        give 0 when touching) and the workspace margin (min over corners and faces of the distance
+        to the workspace boundary, negative outside)."""
+        import coal
+
+        positions, rotations, _ = self._prepare(positions, rotations, None)
+        obstacles = self._coal_objects()
+        half = self.scene.robot.half_extents
+        robot = coal.Box(*(2.0 * half))
+        request = coal.DistanceRequest()
+        out = np.empty(len(positions))
+        for k, (p, rot) in enumerate(zip(positions, rotations, strict=True)):
+            center = p + rot @ self.scene.robot.center
+            tf = coal.Transform3s(rot, center)
+            best = np.inf
+            for geometry, obstacle_tf in obstacles:
+                result = coal.DistanceResult()
+                best = min(best, coal.distance(robot, tf, geometry, obstacle_tf, request, result))
+            extent = np.abs(rot) @ half
+            margin = min(
+                np.min(center - extent - self.workspace_min),
+                np.min(self.workspace_max - center - extent),
+            )
+            out[k] = min(best, margin)
+        return out
+
+    # -- coal internals -------------------------------------------------------------------
+    def _coal_objects(self):
+        import coal
+
+        if self._coal is None:
+            objects = []
+            for obstacle in self.scene.obstacles:
+                geometry, rot, center = _coal_geometry(obstacle)
+                objects.append((geometry, coal.Transform3s(rot, center)))
+            self._coal = objects
+        return self._coal
+
+    def _coal_colliding(self, position, rotation, radii, first_only: bool):
+        import coal
+
+        half = grown_half_extents(self.scene.robot.half_extents, rotation[None], radii[None])[0]
+        robot = coal.Box(*(2.0 * half))
+        tf = coal.Transform3s(rotation, position + rotation @ self.scene.robot.center)
+        request = coal.CollisionRequest()
+        hits = []
+        for index, (geometry, obstacle_tf) in enumerate(self._coal_objects()):
+            result = coal.CollisionResult()
+            if coal.collide(robot, tf, geometry, obstacle_tf, request, result):
+                if first_only:
+                    return True
+                hits.append(index)
+        return hits if not first_only else False

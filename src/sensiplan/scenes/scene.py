@@ -1,0 +1,627 @@
+"""Scene files: workspace, obstacles, robot shape, start/goal, bounds, waypoints, rings, events.
+
+A scene is a TOML file (format in ``scenes/README.md``) validated with pydantic v2. Every error is
+a ``SceneError`` whose message names the file, the field and the offending value, e.g.
+``window.toml: obstacles[2].half_extents: expected 3 positive numbers, got [1, -2, 0]``.
+Lengths in m, velocities in m/s, accelerations in m/s^2, angles in degrees in the file (fields
+ending ``_deg``) and radians in the loaded ``Scene``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from sensiplan.scenes.geometry import (
+    rotation_from_quaternion,
+    rotation_from_yaw_pitch_roll_deg,
+    rotation_z,
+    rotation_z_to_axis,
+)
+
+BUILTIN_SCENES = ("window", "rings")
+
+# Defaults from reference.md: the robot body box (0.50 x 0.50 x 0.19 m, body z from -0.15 to 0.04)
+# and the authors' Kinospline bounds (x, y, z, yaw).
+DEFAULT_ROBOT_HALF_EXTENTS = (0.25, 0.25, 0.095)
+DEFAULT_ROBOT_CENTER = (0.0, 0.0, -0.055)
+DEFAULT_V_MAX = (5.0, 5.0, 5.0, 0.5)
+DEFAULT_A_MAX = (1.5, 1.5, 1.5, 0.25)
+DEFAULT_J_MAX = (15.0, 15.0, 15.0, 8.0)
+
+
+class SceneError(ValueError):
+    """A scene file is malformed or describes an impossible problem."""
+
+
+# ----------------------------------------------------------------------------- field validators
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _vector(n: int, positive: bool = False, nonnegative: bool = False, nonzero: bool = False):
+    kind = "positive " if positive else "non-negative " if nonnegative else ""
+    what = f"expected {n} {kind}numbers" + (" (not all zero)" if nonzero else "")
+
+    def check(value: Any) -> list[float]:
+        if not isinstance(value, list | tuple) or len(value) != n:
+            raise ValueError(what)
+        if not all(_is_number(x) for x in value):
+            raise ValueError(what)
+        if positive and not all(x > 0 for x in value):
+            raise ValueError(what)
+        if nonnegative and not all(x >= 0 for x in value):
+            raise ValueError(what)
+        if nonzero and not any(x != 0 for x in value):
+            raise ValueError(what)
+        return [float(x) for x in value]
+
+    return BeforeValidator(check)
+
+
+def _scalar(positive: bool = False, nonnegative: bool = False):
+    what = (
+        "expected a positive number"
+        if positive
+        else ("expected a non-negative number" if nonnegative else "expected a number")
+    )
+
+    def check(value: Any) -> float:
+        if not _is_number(value):
+            raise ValueError(what)
+        if positive and not value > 0:
+            raise ValueError(what)
+        if nonnegative and not value >= 0:
+            raise ValueError(what)
+        return float(value)
+
+    return BeforeValidator(check)
+
+
+Vec3 = Annotated[list[float], _vector(3)]
+Vec4 = Annotated[list[float], _vector(4)]
+Vec6 = Annotated[list[float], _vector(6)]
+Vec12 = Annotated[list[float], _vector(12)]
+PositiveVec3 = Annotated[list[float], _vector(3, positive=True)]
+PositiveVec4 = Annotated[list[float], _vector(4, positive=True)]
+NonNegativeVec6 = Annotated[list[float], _vector(6, nonnegative=True)]
+Direction3 = Annotated[list[float], _vector(3, nonzero=True)]
+Quaternion = Annotated[list[float], _vector(4, nonzero=True)]
+Number = Annotated[float, _scalar()]
+PositiveNumber = Annotated[float, _scalar(positive=True)]
+NonNegativeNumber = Annotated[float, _scalar(nonnegative=True)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class _Oriented(_Strict):
+    yaw_pitch_roll_deg: Vec3 | None = None
+    quaternion: Quaternion | None = None
+
+    @model_validator(mode="after")
+    def _one_orientation(self):
+        if self.yaw_pitch_roll_deg is not None and self.quaternion is not None:
+            raise ValueError("give either yaw_pitch_roll_deg or quaternion, not both")
+        return self
+
+    def rotation(self) -> np.ndarray:
+        if self.quaternion is not None:
+            return rotation_from_quaternion(np.array(self.quaternion))
+        if self.yaw_pitch_roll_deg is not None:
+            return rotation_from_yaw_pitch_roll_deg(np.array(self.yaw_pitch_roll_deg))
+        return np.eye(3)
+
+
+class BoxSpec(_Oriented):
+    kind: Literal["box"]
+    name: str = ""
+    center: Vec3
+    half_extents: PositiveVec3
+
+
+class SphereSpec(_Strict):
+    kind: Literal["sphere"]
+    name: str = ""
+    center: Vec3
+    radius: PositiveNumber
+
+
+class CylinderSpec(_Strict):
+    kind: Literal["cylinder"]
+    name: str = ""
+    center: Vec3
+    axis: Direction3 = [0.0, 0.0, 1.0]
+    radius: PositiveNumber
+    length: PositiveNumber
+
+
+class MeshSpec(_Oriented):
+    kind: Literal["mesh"]
+    name: str = ""
+    path: str
+    position: Vec3 = [0.0, 0.0, 0.0]
+    scale: PositiveNumber = 1.0
+
+
+ObstacleSpec = Annotated[
+    BoxSpec | SphereSpec | CylinderSpec | MeshSpec, Field(discriminator="kind")
+]
+
+
+class WorkspaceSpec(_Strict):
+    min: Vec3
+    max: Vec3
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not all(lo < hi for lo, hi in zip(self.min, self.max, strict=True)):
+            raise ValueError(
+                f"min must be below max on every axis (min {self.min}, max {self.max})"
+            )
+        return self
+
+
+class RobotSpec(_Strict):
+    half_extents: PositiveVec3 = list(DEFAULT_ROBOT_HALF_EXTENTS)
+    center: Vec3 = list(DEFAULT_ROBOT_CENTER)
+    perch_tip: Vec3 | None = None
+
+
+class StateSpec(_Strict):
+    position: Vec3
+    yaw_deg: Number = 0.0
+    velocity: Vec3 = [0.0, 0.0, 0.0]
+    acceleration: Vec3 = [0.0, 0.0, 0.0]
+    yaw_rate_deg_s: Number = 0.0
+    yaw_acceleration_deg_s2: Number = 0.0
+
+    def vector(self) -> np.ndarray:
+        """Flat state [x, y, z, yaw, vx, vy, vz, yaw_rate, ax, ay, az, yaw_acc] (SI, rad)."""
+        return np.array(
+            [
+                *self.position,
+                math.radians(self.yaw_deg),
+                *self.velocity,
+                math.radians(self.yaw_rate_deg_s),
+                *self.acceleration,
+                math.radians(self.yaw_acceleration_deg_s2),
+            ]
+        )
+
+
+class WaypointSpec(StateSpec):
+    accuracy: bool = False
+
+
+class BoundsSpec(_Strict):
+    v_max: PositiveVec4 = list(DEFAULT_V_MAX)
+    a_max: PositiveVec4 = list(DEFAULT_A_MAX)
+    j_max: PositiveVec4 = list(DEFAULT_J_MAX)
+
+
+class RingSpec(_Strict):
+    center: Vec3
+    yaw_deg: Number | None = None
+    axis: Direction3 | None = None
+    inner_radius: PositiveNumber
+
+    @model_validator(mode="after")
+    def _one_direction(self):
+        if (self.yaw_deg is None) == (self.axis is None):
+            raise ValueError("give exactly one of yaw_deg or axis")
+        return self
+
+
+class OverridesSpec(_Strict):
+    delta_p: NonNegativeVec6 | None = None
+    gains: Annotated[list[float], _vector(12, positive=True)] | None = None
+    input_min: Vec4 | None = None
+    input_max: Vec4 | None = None
+
+
+def _when(value: Any) -> str | float:
+    what = 'expected a time in s (non-negative number) or "ring:<index>"'
+    if _is_number(value):
+        if value < 0:
+            raise ValueError(what)
+        return float(value)
+    if isinstance(value, str) and value.startswith("ring:") and value[5:].isdigit():
+        return value
+    raise ValueError(what)
+
+
+class EventSpec(_Strict):
+    when: Annotated[str | float, BeforeValidator(_when)]
+    delta_param: Vec6
+
+
+class SceneSpec(_Strict):
+    name: str
+    workspace: WorkspaceSpec
+    robot: RobotSpec = RobotSpec()
+    start: StateSpec
+    goal: StateSpec
+    bounds: BoundsSpec = BoundsSpec()
+    obstacles: list[ObstacleSpec] = []
+    waypoints: list[WaypointSpec] = []
+    rings: list[RingSpec] = []
+    overrides: OverridesSpec = OverridesSpec()
+    events: list[EventSpec] = []
+
+
+# ----------------------------------------------------------------------------- loaded scene
+@dataclass(frozen=True)
+class Box:
+    """Oriented box: world centre (3,) [m], rotation (3, 3) body->world, half extents (3,) [m]."""
+
+    center: np.ndarray
+    rotation: np.ndarray
+    half_extents: np.ndarray
+    name: str = ""
+    kind: str = "box"
+
+
+@dataclass(frozen=True)
+class Sphere:
+    center: np.ndarray
+    radius: float
+    name: str = ""
+    kind: str = "sphere"
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Solid cylinder: centre (3,), rotation (z column = axis), radius and half length [m]."""
+
+    center: np.ndarray
+    rotation: np.ndarray
+    radius: float
+    half_length: float
+    name: str = ""
+    kind: str = "cylinder"
+
+    @property
+    def axis(self) -> np.ndarray:
+        return self.rotation[:, 2]
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """Triangle surface in world coordinates: vertices (V, 3) [m], faces (F, 3) int."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    path: str
+    name: str = ""
+    kind: str = "mesh"
+
+    @property
+    def triangles(self) -> np.ndarray:
+        return self.vertices[self.faces]
+
+
+Obstacle = Box | Sphere | Cylinder | Mesh
+
+
+@dataclass(frozen=True)
+class RobotShape:
+    """Body-frame collision box: half extents (3,) [m] around a centre offset (3,) [m]; optional
+    perch tip (3,) [m] in the body frame (the point that must pass through rings)."""
+
+    half_extents: np.ndarray
+    center: np.ndarray
+    perch_tip: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    state: np.ndarray  # flat 12-vector
+    accuracy: bool
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.state[0:3]
+
+
+@dataclass(frozen=True)
+class Ring:
+    """A ring to catch: centre (3,) [m], unit axis (3,), inner radius [m]."""
+
+    center: np.ndarray
+    axis: np.ndarray
+    inner_radius: float
+
+
+@dataclass(frozen=True)
+class ParameterEvent:
+    """Parameter change ``delta_param`` added to the true parameters from an instant on: ``when`` is
+    a time [s] from the trajectory start or ``"ring:<i>"`` (the perch tip passing ring i)."""
+
+    when: str | float
+    delta_param: np.ndarray
+
+    @property
+    def ring_index(self) -> int | None:
+        return int(self.when[5:]) if isinstance(self.when, str) else None
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A loaded, validated scene (see module docstring for units)."""
+
+    name: str
+    workspace_min: np.ndarray
+    workspace_max: np.ndarray
+    obstacles: tuple[Obstacle, ...]
+    robot: RobotShape
+    start: Any  # FlatState
+    goal: Any  # FlatState
+    bounds: Any  # SteeringBounds
+    waypoints: tuple[Waypoint, ...] = ()
+    rings: tuple[Ring, ...] = ()
+    delta_p: np.ndarray | None = None
+    gains: np.ndarray | None = None
+    input_min: np.ndarray | None = None
+    input_max: np.ndarray | None = None
+    events: tuple[ParameterEvent, ...] = ()
+    source: str = ""
+    obstacle_labels: tuple[str, ...] = field(default=())
+
+    def label(self, index: int) -> str:
+        """``obstacles[i] (name)`` for messages."""
+        return self.obstacle_labels[index] if self.obstacle_labels else f"obstacles[{index}]"
+
+
+# ----------------------------------------------------------------------------- loading
+def _format_loc(loc: tuple) -> str:
+    text = ""
+    previous = None
+    for part in loc:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        elif (
+            previous is not None
+            and isinstance(previous, int)
+            and part in ("box", "sphere", "cylinder", "mesh")
+            and text.startswith("obstacles")
+        ):
+            pass  # the discriminated-union tag pydantic inserts after obstacles[i]
+        else:
+            text += ("." if text else "") + str(part)
+        previous = part
+    return text
+
+
+def _format_value(value: Any) -> str:
+    try:
+        return json.dumps(value)
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def _validation_message(filename: str, error: ValidationError) -> str:
+    lines = []
+    for err in error.errors():
+        loc = _format_loc(err["loc"])
+        kind = err["type"]
+        if kind == "missing":
+            lines.append(f"{filename}: {loc}: missing required field")
+            continue
+        if kind == "extra_forbidden":
+            lines.append(f"{filename}: {loc}: unknown field, got {_format_value(err['input'])}")
+            continue
+        if kind == "union_tag_invalid":
+            tag = err.get("ctx", {}).get("tag")
+            lines.append(
+                f'{filename}: {loc}.kind: expected one of "box", "sphere", "cylinder", '
+                f'"mesh", got {_format_value(tag)}'
+            )
+            continue
+        if kind == "union_tag_not_found":
+            lines.append(f"{filename}: {loc}.kind: missing required field")
+            continue
+        msg = err["msg"].removeprefix("Value error, ")
+        value = err["input"]
+        if isinstance(value, dict):
+            lines.append(f"{filename}: {loc or '(top level)'}: {msg}")
+        else:
+            lines.append(f"{filename}: {loc}: {msg}, got {_format_value(value)}")
+    return "\n".join(lines)
+
+
+def _resolve(name_or_path: str | Path) -> tuple[str, str, Path]:
+    """(file label, TOML text, directory for relative paths)."""
+    text_name = str(name_or_path)
+    if text_name in BUILTIN_SCENES:
+        resource = resources.files("sensiplan.scenes") / "builtin" / f"{text_name}.toml"
+        with resources.as_file(resource) as path:
+            return path.name, path.read_text(), path.parent
+    path = Path(name_or_path)
+    if not path.exists():
+        raise SceneError(
+            f"{text_name}: no such scene file (built-in scenes: {', '.join(BUILTIN_SCENES)})"
+        )
+    return path.name, path.read_text(), path.parent.resolve()
+
+
+def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
+    import trimesh
+
+    path = (base_dir / spec.path).resolve()
+    if not path.is_file():
+        raise SceneError(f"{filename}: {loc}.path: file not found, got {_format_value(spec.path)}")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds; name the file either way
+        raise SceneError(
+            f"{filename}: {loc}.path: cannot read mesh ({exc}), got {_format_value(spec.path)}"
+        ) from exc
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or len(faces) == 0:
+        raise SceneError(
+            f"{filename}: {loc}.path: mesh has no triangles, got {_format_value(spec.path)}"
+        )
+    vertices = np.asarray(mesh.vertices, dtype=float) * spec.scale
+    vertices = vertices @ spec.rotation().T + np.array(spec.position)
+    return Mesh(vertices=vertices, faces=faces, path=str(path), name=spec.name)
+
+
+def _build_obstacle(filename: str, index: int, spec: Any, base_dir: Path) -> Obstacle:
+    if isinstance(spec, BoxSpec):
+        return Box(np.array(spec.center), spec.rotation(), np.array(spec.half_extents), spec.name)
+    if isinstance(spec, SphereSpec):
+        return Sphere(np.array(spec.center), spec.radius, spec.name)
+    if isinstance(spec, CylinderSpec):
+        return Cylinder(
+            np.array(spec.center),
+            rotation_z_to_axis(np.array(spec.axis)),
+            spec.radius,
+            spec.length / 2.0,
+            spec.name,
+        )
+    return _load_mesh(filename, f"obstacles[{index}]", spec, base_dir)
+
+
+def _flat_state(vector: np.ndarray):
+    from sensiplan.steering.state import FlatState
+
+    return FlatState(vector)
+
+
+def _steering_bounds(spec: BoundsSpec):
+    from sensiplan.steering.bounds import SteeringBounds
+
+    return SteeringBounds(np.array(spec.v_max), np.array(spec.a_max), np.array(spec.j_max))
+
+
+def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None = None) -> Scene:
+    """Validate a parsed TOML dictionary and build the Scene (checks start/goal feasibility)."""
+    base_dir = base_dir or Path.cwd()
+    try:
+        spec = SceneSpec.model_validate(data)
+    except ValidationError as exc:
+        raise SceneError(_validation_message(filename, exc)) from None
+
+    obstacles = tuple(
+        _build_obstacle(filename, i, o, base_dir) for i, o in enumerate(spec.obstacles)
+    )
+    labels = tuple(
+        f"obstacles[{i}]" + (f" ({o.name})" if o.name else "") for i, o in enumerate(spec.obstacles)
+    )
+    rings = []
+    for ring in spec.rings:
+        if ring.axis is not None:
+            axis = np.array(ring.axis) / np.linalg.norm(ring.axis)
+        else:
+            axis = rotation_z(math.radians(ring.yaw_deg))[:, 0]
+        rings.append(Ring(np.array(ring.center), axis, ring.inner_radius))
+    for i, event in enumerate(spec.events):
+        if isinstance(event.when, str) and int(event.when[5:]) >= len(rings):
+            raise SceneError(
+                f"{filename}: events[{i}].when: the scene has {len(rings)} rings, got "
+                f"{_format_value(event.when)}"
+            )
+        if isinstance(event.when, str) and spec.robot.perch_tip is None:
+            raise SceneError(
+                f"{filename}: events[{i}].when: a ring event needs robot.perch_tip, "
+                f"got {_format_value(event.when)}"
+            )
+    ov = spec.overrides
+    if (
+        ov.input_min is not None
+        and ov.input_max is not None
+        and not all(lo < hi for lo, hi in zip(ov.input_min, ov.input_max, strict=True))
+    ):
+        raise SceneError(
+            f"{filename}: overrides.input_max: must exceed input_min "
+            f"{_format_value(ov.input_min)} on every rotor, got "
+            f"{_format_value(ov.input_max)}"
+        )
+
+    arr = lambda v: None if v is None else np.array(v, dtype=float)
+    scene = Scene(
+        name=spec.name,
+        workspace_min=np.array(spec.workspace.min),
+        workspace_max=np.array(spec.workspace.max),
+        obstacles=obstacles,
+        robot=RobotShape(
+            np.array(spec.robot.half_extents),
+            np.array(spec.robot.center),
+            arr(spec.robot.perch_tip),
+        ),
+        start=_flat_state(spec.start.vector()),
+        goal=_flat_state(spec.goal.vector()),
+        bounds=_steering_bounds(spec.bounds),
+        waypoints=tuple(Waypoint(w.vector(), w.accuracy) for w in spec.waypoints),
+        rings=tuple(rings),
+        delta_p=arr(ov.delta_p),
+        gains=arr(ov.gains),
+        input_min=arr(ov.input_min),
+        input_max=arr(ov.input_max),
+        events=tuple(ParameterEvent(e.when, np.array(e.delta_param)) for e in spec.events),
+        source=filename,
+        obstacle_labels=labels,
+    )
+    _check_states(scene, filename, spec)
+    return scene
+
+
+def _check_states(scene: Scene, filename: str, spec: SceneSpec) -> None:
+    """Refuse start/goal/waypoints in collision, outside the workspace or beyond the bounds."""
+    from sensiplan.scenes.collision import CollisionChecker
+
+    checker = CollisionChecker(scene, backend="coal")
+    v_max, a_max = np.array(spec.bounds.v_max), np.array(spec.bounds.a_max)
+    states = [("start", spec.start), ("goal", spec.goal)] + [
+        (f"waypoints[{i}]", w) for i, w in enumerate(spec.waypoints)
+    ]
+    for label, state in states:
+        vector = state.vector()
+        velocity = vector[4:8]
+        acceleration = vector[8:12]
+        for what, value, bound in (
+            ("velocity", velocity, v_max),
+            ("acceleration", acceleration, a_max),
+        ):
+            over = np.abs(value) > bound * (1 + 1e-12)
+            if over.any():
+                dof = ["x", "y", "z", "yaw"][int(np.argmax(over))]
+                raise SceneError(
+                    f"{filename}: {label}: {what} beyond the steering bounds on {dof} "
+                    f"(bound {_format_value(bound.tolist())}), got {_format_value(value.tolist())}"
+                )
+        position = vector[0:3][None]
+        rotation = rotation_z(vector[3])[None]
+        if not checker.inside_workspace(position, rotation)[0]:
+            raise SceneError(
+                f"{filename}: {label}.position: robot box leaves the workspace "
+                f"{scene.workspace_min.tolist()}..{scene.workspace_max.tolist()}, "
+                f"got {_format_value(list(state.position))}"
+            )
+        hit = checker.colliding_obstacles(position[0], rotation[0])
+        if hit:
+            raise SceneError(
+                f"{filename}: {label}.position: robot at rest collides with "
+                f"{', '.join(scene.label(i) for i in hit)}, got "
+                f"{_format_value(list(state.position))}"
+            )
+
+
+def load_scene(name_or_path: str | Path) -> Scene:
+    """Load a built-in scene by name ("window", "rings") or a TOML scene file by path."""
+    filename, text, base_dir = _resolve(name_or_path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{filename}: not valid TOML ({exc})") from None
+    return scene_from_dict(data, filename, base_dir)
