@@ -66,7 +66,8 @@ def desired_attitude(acceleration: np.ndarray, yaw_rad: np.ndarray) -> np.ndarra
     """Attitude a quadrotor needs to follow a desired acceleration [m/s^2] with a yaw [rad].
 
     Thrust axis b3 = (a + g e3) / |a + g e3|; b2 = b3 x c1 normalised with
-    c1 = (cos yaw, sin yaw, 0); b1 = b2 x b3 (the Lee controller's construction). Shapes (T, 3), (T,) -> (T, 3, 3).
+    c1 = (cos yaw, sin yaw, 0); b1 = b2 x b3 (the Lee controller's construction).
+    Shapes (T, 3), (T,) -> (T, 3, 3).
     """
     acc = np.atleast_2d(np.asarray(acceleration, dtype=float))
     yaw = np.atleast_1d(np.asarray(yaw_rad, dtype=float))
@@ -85,8 +86,8 @@ def grown_half_extents(half_extents: np.ndarray, rotations: np.ndarray, radii: n
     The Minkowski sum of the body box {R b : |b_i| <= e_i} and the world axis-aligned box
     {w : |w_k| <= r_k} is enclosed in the body-aligned box of half extents e + |R|^T r, because
     the body-frame coordinates of any w are R^T w with |(R^T w)_i| <= sum_k |R_ki| r_k. The bound
-    is exact when R is a signed permutation (for example the identity). Works for numpy and JAX arrays:
-    shapes (3,), (N, 3, 3), (N, 3) -> (N, 3).
+    is exact when R is a signed permutation (for example the identity). Works for numpy and JAX
+    arrays: shapes (3,), (N, 3, 3), (N, 3) -> (N, 3).
     """
     abs_rt = abs(rotations).swapaxes(-1, -2)
     return half_extents + (abs_rt @ radii[..., None])[..., 0]
