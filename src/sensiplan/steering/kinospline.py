@@ -80,20 +80,26 @@ class Kinospline:
         ruckig's ``at_time``; at and beyond the end the motion continues with zero jerk.
         """
         times = np.asarray(times_s, dtype=float).reshape(-1)
-        # index of the last phase that starts at or before t (zero-length phases are skipped)
-        phase = np.sum(times[:, None, None] >= self.phase_start_s[None, :, :], axis=2) - 1
-        phase = np.clip(phase, 0, self.phase_start_s.shape[1] - 1)
-        dof = np.arange(NUM_DOFS)[None, :]
-        dt = times[:, None] - self.phase_start_s[dof, phase]
-        jerk = self.phase_jerk[dof, phase]
+        n_phases = self.phase_start_s.shape[1]
+        # One searchsorted over all DOFs: DOF d's phase starts are shifted by d * offset, with
+        # offset larger than the whole motion, so the flattened keys stay sorted.
+        offset = 2.0 * (self.duration_s + 1.0) + float(np.max(np.abs(times), initial=0.0))
+        shifts = offset * np.arange(NUM_DOFS)
+        keys = (self.phase_start_s + shifts[:, None]).ravel()
+        flat = np.searchsorted(keys, times[:, None] + shifts[None, :], side="right") - 1
+        # last phase starting at or before t (zero-length phases are skipped); clip to the DOF
+        lowest = np.arange(NUM_DOFS) * n_phases
+        flat = np.clip(flat, lowest, lowest + n_phases - 1)
+        dt = times[:, None] - self.phase_start_s.ravel()[flat]
+        jerk = self.phase_jerk.ravel()[flat]
         position, velocity, acceleration = _integrate(
             dt,
-            self.phase_position[dof, phase],
-            self.phase_velocity[dof, phase],
-            self.phase_acceleration[dof, phase],
+            self.phase_position.ravel()[flat],
+            self.phase_velocity.ravel()[flat],
+            self.phase_acceleration.ravel()[flat],
             jerk,
         )
-        jerk = np.where(times[:, None] >= self.duration_s, 0.0, jerk)
+        jerk[times >= self.duration_s] = 0.0
         return position, velocity, acceleration, jerk
 
     def sample_times(self, sample_time_s: float = SAMPLE_TIME_S) -> np.ndarray:
@@ -103,9 +109,11 @@ class Kinospline:
         """
         count = int(math.floor(self.duration_s / sample_time_s)) + 1
         regular = np.arange(count) * sample_time_s
-        regular = regular[regular < self.duration_s - MIN_LAST_INTERVAL_S]
-        if regular.size == 0:
-            return np.array([self.duration_s]) if self.duration_s > 0 else np.zeros(1)
+        keep = regular < self.duration_s - MIN_LAST_INTERVAL_S
+        keep[0] = True
+        regular = regular[keep]
+        if self.duration_s - regular[-1] <= MIN_LAST_INTERVAL_S:
+            return regular  # a motion shorter than MIN_LAST_INTERVAL_S: the single sample t = 0
         return np.append(regular, self.duration_s)
 
     def sample(self, sample_time_s: float = SAMPLE_TIME_S) -> DesiredTrajectory:
@@ -115,8 +123,6 @@ class Kinospline:
         position[-1] = self.goal[0:4]
         velocity[-1] = self.goal[4:8]
         acceleration[-1] = self.goal[8:12]
-        if times[0] == times[-1]:  # zero-duration motion: one sample
-            times = times[:1]
         return DesiredTrajectory(
             t_s=times,
             position=position[:, 0:3],
@@ -134,37 +140,23 @@ class Kinospline:
         Checked at every phase boundary and at the interior velocity extremum of each phase.
         """
         used = self.phase_duration_s > 0
-        dt = self.phase_duration_s
-        _, v_end, a_end = _integrate(
-            dt, self.phase_position, self.phase_velocity, self.phase_acceleration, self.phase_jerk
+        velocity, acceleration, jerk = (
+            self.phase_velocity,
+            self.phase_acceleration,
+            self.phase_jerk,
         )
+        # each phase ends where the next one starts; the last one ends at the goal
         with np.errstate(divide="ignore", invalid="ignore"):
-            tau = -self.phase_acceleration / self.phase_jerk
-        interior = used & (self.phase_jerk != 0) & (tau > 0) & (tau < dt)
-        v_interior = np.where(
-            interior,
-            self.phase_velocity + np.where(interior, tau, 0.0) * self.phase_acceleration / 2.0,
-            0.0,
+            tau = -acceleration / jerk  # where the acceleration crosses zero inside a phase
+            interior = used & (tau > 0) & (tau < self.phase_duration_s)
+            v_interior = np.where(interior, velocity + 0.5 * tau * acceleration, 0.0)
+        v_peak = np.maximum(
+            np.maximum(np.abs(velocity).max(axis=1), np.abs(v_interior).max(axis=1)),
+            np.abs(self.goal[4:8]),
         )
-        v_all = np.concatenate(
-            [
-                np.abs(self.phase_velocity[:, :1]),
-                np.where(used, np.abs(v_end), 0.0),
-                np.abs(v_interior),
-                np.where(used, np.abs(self.phase_velocity), 0.0),
-            ],
-            axis=1,
-        )
-        a_all = np.concatenate(
-            [
-                np.abs(self.phase_acceleration[:, :1]),
-                np.where(used, np.abs(a_end), 0.0),
-                np.where(used, np.abs(self.phase_acceleration), 0.0),
-            ],
-            axis=1,
-        )
-        j_all = np.where(used, np.abs(self.phase_jerk), 0.0)
-        return v_all.max(axis=1), a_all.max(axis=1), j_all.max(axis=1)
+        a_peak = np.maximum(np.abs(acceleration).max(axis=1), np.abs(self.goal[8:12]))
+        j_peak = np.where(used, np.abs(jerk), 0.0).max(axis=1)
+        return v_peak, a_peak, j_peak
 
     def within_bounds(self, bounds: SteeringBounds, rtol: float = BOUND_RTOL) -> bool:
         """Whether |v|, |a|, |j| stay within the bounds (times 1 + rtol) over the whole motion."""
@@ -219,6 +211,9 @@ class KinosplineSteering:
             )
         self.bounds = bounds
         self.sample_time_s = sample_time_s
+        self._v_limit = (bounds.v_max * (1.0 + BOUND_RTOL) + BOUND_ATOL).tolist()
+        self._a_limit = (bounds.a_max * (1.0 + BOUND_RTOL) + BOUND_ATOL).tolist()
+        self._half_inv_jerk = (0.5 / bounds.j_max).tolist()
         self._ruckig = ruckig.Ruckig(NUM_DOFS)
         self._trajectory = ruckig.Trajectory(NUM_DOFS)
         self._input = ruckig.InputParameter(NUM_DOFS)
@@ -233,12 +228,27 @@ class KinosplineSteering:
         goal[_YAW] = shortest_turn_goal_yaw(start[_YAW], goal[_YAW])
         return goal
 
+    def _steerable(self, state: np.ndarray, as_goal: bool) -> bool:
+        """Scalar (fast) version of ``states_steerable`` for one state."""
+        values = state.tolist()
+        sign = -1.0 if as_goal else 1.0
+        for dof in range(NUM_DOFS):
+            position, velocity, acceleration = values[dof], values[4 + dof], values[8 + dof]
+            if not (math.isfinite(position) and math.isfinite(velocity)):
+                return False
+            v_lim = self._v_limit[dof]
+            braked = velocity + sign * acceleration * abs(acceleration) * self._half_inv_jerk[dof]
+            if not (
+                abs(velocity) <= v_lim
+                and abs(acceleration) <= self._a_limit[dof]
+                and abs(braked) <= v_lim
+            ):
+                return False
+        return True
+
     def _calculate(self, start: np.ndarray, goal: np.ndarray) -> bool:
         """Run ruckig on (start, goal); True when it produced a trajectory (in self._trajectory)."""
-        if not (
-            states_steerable(start[None], self.bounds, as_goal=False)[0]
-            and states_steerable(goal[None], self.bounds, as_goal=True)[0]
-        ):
+        if not (self._steerable(start, as_goal=False) and self._steerable(goal, as_goal=True)):
             return False
         inp = self._input
         inp.current_position = start[0:4]
@@ -255,32 +265,24 @@ class KinosplineSteering:
 
     def _read_profiles(self, start: np.ndarray, goal: np.ndarray) -> Kinospline:
         """Copy ruckig's per-DOF profiles (brake pre-phases + 7 phases) into a phase table."""
-        n_phases = 9
-        duration = np.zeros((NUM_DOFS, n_phases))
-        jerk = np.zeros((NUM_DOFS, n_phases))
-        position = np.zeros((NUM_DOFS, n_phases))
-        velocity = np.zeros((NUM_DOFS, n_phases))
-        acceleration = np.zeros((NUM_DOFS, n_phases))
-        for dof, profile in enumerate(self._trajectory.profiles[0]):
+        profiles = self._trajectory.profiles[0]
+        # per DOF: 2 brake pre-phases (zero length unless ruckig had to brake) + 7 phases
+        rows = []
+        for profile in profiles:
             brake = profile.brake
             if brake.duration > 0.0:
-                duration[dof, 0:2] = brake.t
-                jerk[dof, 0:2] = brake.j
-                position[dof, 0:2] = brake.p
-                velocity[dof, 0:2] = brake.v
-                acceleration[dof, 0:2] = brake.a
-            duration[dof, 2:] = profile.t
-            jerk[dof, 2:] = profile.j
-            position[dof, 2:] = profile.p[:7]
-            velocity[dof, 2:] = profile.v[:7]
-            acceleration[dof, 2:] = profile.a[:7]
-        # zero-length brake phases carry the profile start, so evaluation at t = 0 is right
-        for column in (0, 1):
-            unused = duration[:, column] == 0.0
-            position[unused, column] = position[unused, 2]
-            velocity[unused, column] = velocity[unused, 2]
-            acceleration[unused, column] = acceleration[unused, 2]
-            jerk[unused, column] = 0.0
+                rows.append(
+                    brake.t + profile.t + brake.j + profile.j + brake.p + profile.p[:7]
+                    + brake.v + profile.v[:7] + brake.a + profile.a[:7]
+                )  # fmt: skip
+            else:
+                p, v, a = profile.p, profile.v, profile.a
+                rows.append(
+                    [0.0, 0.0] + profile.t + [0.0, 0.0] + profile.j + [p[0], p[0]] + p[:7]
+                    + [v[0], v[0]] + v[:7] + [a[0], a[0]] + a[:7]
+                )  # fmt: skip
+        table = np.array(rows).reshape(NUM_DOFS, 5, 9)
+        duration, jerk, position, velocity, acceleration = (table[:, k] for k in range(5))
         start_times = np.cumsum(duration, axis=1) - duration
         return Kinospline(
             start=start,
