@@ -1,0 +1,194 @@
+"""`sensiplan simulate TRAJ.csv --runs N --seed S --sampling box|ellipsoid --out RUNS.npz
+[--scene NAME_OR_PATH --report VERDICT.json]`: Monte Carlo closed loops of a trajectory.
+
+N true parameter vectors are drawn (seeded) uniformly in the delta_p box or inside the delta_p
+ellipsoid; each closed loop starts on the first desired state and is tracked by the Lee
+controller, which only knows the nominal parameters p_c.
+
+RUNS.npz arrays:
+  t (T,) [s]; p (N, 6) true parameters [m kg, x_cx m, x_cy m, J_x, J_y, J_z kg m^2];
+  position (N, T, 3) [m]; nominal_position (T, 3) [m] (the run at p_c);
+  states (N, T, 13), inputs (N, T, 4) [(rad/s)^2]; nominal_states (T, 13),
+  nominal_inputs (T, 4); state_names, input_names, param_names (string arrays);
+  metadata: a JSON string (command, options, seed, sampling, gains, delta_p, versions).
+
+With --scene, the Monte Carlo verdict of the scene (paper Sect. VI-B: success = no collision of
+the robot's real shape along the whole run; clearance; input saturations; the scene's parameter
+events applied) is printed and, with --report, written as JSON: the verdict's fields at the top
+level (success_rate 0..1, runs, successes, collisions, min_clearance_m, saturated_runs,
+saturated_samples, seed, sampling) plus "metadata". The scene's gains / delta_p apply unless
+--gains / --delta-p override them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensiplan.cli import CliError
+from sensiplan.cli.common import (
+    add_delta_p_argument,
+    add_gains_argument,
+    add_seed_argument,
+    load_scene,
+    load_trajectory,
+    parse_delta_p,
+    parse_gains,
+    positive_int,
+    prepare_output_path,
+    run_metadata,
+    write_json_atomic,
+    write_npz_atomic,
+)
+
+MAX_RUNS = 100_000
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `simulate` sub-command."""
+    parser = subparsers.add_parser(
+        "simulate",
+        help="Monte Carlo closed loops of a desired trajectory (and a scene verdict)",
+        description=__doc__.split("\n\n")[0],
+    )
+    parser.add_argument("trajectory", type=Path, metavar="TRAJ.csv",
+                        help="desired trajectory CSV (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az)")
+    parser.add_argument("--runs", type=positive_int, default=30, metavar="N",
+                        help="number of Monte Carlo runs (default 30)")
+    parser.add_argument("--sampling", choices=("box", "ellipsoid"), default="box",
+                        help="draw p uniformly in the delta_p box or inside the delta_p "
+                             "ellipsoid (default box)")
+    parser.add_argument("--out", type=Path, default=None, metavar="RUNS.npz",
+                        help="write the runs (arrays listed in the description)")
+    parser.add_argument("--scene", default=None, metavar="NAME_OR_PATH",
+                        help="judge the runs against a scene (built-in name or TOML file)")
+    parser.add_argument("--report", type=Path, default=None, metavar="VERDICT.json",
+                        help="with --scene: write the verdict as JSON")
+    add_gains_argument(parser)
+    add_delta_p_argument(parser)
+    add_seed_argument(parser)
+    parser.set_defaults(func=run)
+
+
+def _scene_override(scene: Any, name: str) -> np.ndarray | None:
+    value = getattr(scene, name, None) if scene is not None else None
+    return None if value is None else np.asarray(value, dtype=float)
+
+
+def simulate_runs(system: Any, traj: Any, runs: int, seed: int, sampling: str,
+                  gains: np.ndarray, delta_p: np.ndarray) -> dict[str, np.ndarray]:
+    """Draw the parameters and roll out every closed loop plus the nominal one.
+
+    Returns the RUNS.npz arrays (t, p, position, nominal_position, states, inputs,
+    nominal_states, nominal_inputs)."""
+    from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
+
+    sampling_system = system
+    if not np.array_equal(np.asarray(system.delta_p, dtype=float), delta_p):
+        # The draw reads the ranges from the system: use a copy carrying the override.
+        sampling_system = dataclasses.replace(system, delta_p=delta_p)
+    params = np.asarray(sample_parameters(sampling_system, runs, seed, sampling), dtype=float)
+    states, inputs = monte_carlo_rollouts(system, traj, params, gains=gains)
+    nominal = np.asarray(system.nominal_params, dtype=float)[None, :]
+    nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, nominal, gains=gains)
+    states = np.asarray(states)
+    inputs = np.asarray(inputs)
+    nominal_states = np.asarray(nominal_states)[0]
+    return {
+        "t": np.asarray(traj.t_s, dtype=float),
+        "p": params,
+        "position": states[:, :, 0:3],
+        "nominal_position": nominal_states[:, 0:3],
+        "states": states,
+        "inputs": inputs,
+        "nominal_states": nominal_states,
+        "nominal_inputs": np.asarray(nominal_inputs)[0],
+    }
+
+
+def _print_verdict(scene_name: str, verdict: dict[str, Any]) -> None:
+    rate = verdict.get("success_rate")
+    clearance = verdict.get("min_clearance_m")
+    clearance_text = (f"{1e3 * clearance:.1f} mm" if isinstance(clearance, (int, float))
+                      else str(clearance))
+    print(f"verdict in scene {scene_name}: success rate {100 * rate:.1f} % "
+          f"({verdict.get('successes')}/{verdict.get('runs')} runs without collision)")
+    print(f"  collisions: {verdict.get('collisions')} runs; minimum clearance {clearance_text}; "
+          f"input saturation in {verdict.get('saturated_runs')} runs "
+          f"({verdict.get('saturated_samples')} samples)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `sensiplan simulate`."""
+    if args.out is None and args.scene is None:
+        raise CliError("nothing to do: give --out RUNS.npz and/or --scene NAME_OR_PATH")
+    if args.report is not None and args.scene is None:
+        raise CliError("--report needs --scene (the verdict is judged against a scene)")
+    if args.runs > MAX_RUNS:
+        raise CliError(f"--runs: {args.runs} is more than the maximum {MAX_RUNS}")
+    out = prepare_output_path(args.out, "--out") if args.out is not None else None
+    if out is not None and out.suffix.lower() != ".npz":
+        raise CliError(f"--out: {out} must end in .npz")
+    report = prepare_output_path(args.report, "--report") if args.report is not None else None
+    traj = load_trajectory(args.trajectory)
+    scene = load_scene(args.scene) if args.scene is not None else None
+
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+
+    system = make_quadrotor_system()
+    gains = parse_gains(args.gains, len(system.default_gains))
+    delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
+    if gains is None:
+        gains = _scene_override(scene, "gains")
+    if delta_p is None:
+        delta_p = _scene_override(scene, "delta_p")
+    gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
+    delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
+
+    parameters = {
+        "trajectory": str(args.trajectory),
+        "runs": args.runs,
+        "sampling": args.sampling,
+        "gains": gains,
+        "gain_names": list(system.gain_names),
+        "delta_p": delta_p,
+        "nominal_params": np.asarray(system.nominal_params),
+        "param_names": list(system.param_names),
+        "scene": getattr(scene, "name", None),
+    }
+    metadata = run_metadata("simulate", args, args.seed, parameters)
+    print(f"simulating {args.runs} closed loops of {args.trajectory} "
+          f"({traj.num_samples} samples, {traj.duration_s:.3f} s), p drawn in the delta_p "
+          f"{args.sampling}, seed {args.seed}")
+
+    if out is not None:
+        arrays = simulate_runs(system, traj, args.runs, args.seed, args.sampling, gains,
+                               delta_p)
+        deviation = np.linalg.norm(arrays["position"] - arrays["nominal_position"][None],
+                                   axis=2)
+        arrays.update(
+            state_names=np.array(system.state_names),
+            input_names=np.array(system.input_names),
+            param_names=np.array(system.param_names),
+        )
+        write_npz_atomic(out, arrays, metadata)
+        print(f"  largest distance from the nominal run: {1e3 * deviation.max():.3f} mm; "
+              f"wrote {out}")
+
+    if scene is not None:
+        from sensiplan.evaluation.verdict import monte_carlo_verdict
+
+        verdict = monte_carlo_verdict(system, scene, traj, runs=args.runs, seed=args.seed,
+                                      sampling=args.sampling, gains=gains, delta_p=delta_p)
+        verdict_dict = dict(verdict.to_dict())
+        _print_verdict(str(getattr(scene, "name", args.scene)), verdict_dict)
+        if report is not None:
+            write_json_atomic(report, {**verdict_dict, "trajectory": str(args.trajectory),
+                                       "scene": getattr(scene, "name", args.scene),
+                                       "metadata": metadata})
+            print(f"wrote {report}")
+    return 0

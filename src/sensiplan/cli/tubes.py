@@ -1,0 +1,182 @@
+"""`sensiplan tubes TRAJ.csv --out TUBES.csv`: closed-loop sensitivity tubes of a trajectory.
+
+The robot starts on the first desired state (position, velocity, the attitude implied by the
+desired acceleration and yaw, zero body rate, Pi = 0) and tracks the trajectory with the Lee
+controller at nominal parameters p_c; Pi = dq/dp and Theta = du/dp are integrated alongside
+(paper eq. 3) and turned into radii (eq. 4): ``ellipsoid`` r_i = sqrt(diag(Pi W Pi^T)),
+W = diag(delta_p^2), or ``box`` r_i = sum_j |Pi_ij| delta_p_j (first-order bound over the whole
+parameter box).
+
+Writes TUBES.csv (columns in ``sensiplan.trajectory_io``), TUBES.meta.json beside it (command,
+options, seed, gains, delta_p, versions, and the summary printed), and with --plot a figure.
+
+The tube estimator is one function per ``--tubes`` choice in ``TUBE_ESTIMATORS``; ``exact``
+integrates eq. 3. ``gru`` (the learned estimator) is refused until a model is available.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensiplan.cli import CliError
+from sensiplan.cli.common import (
+    add_delta_p_argument,
+    add_gains_argument,
+    add_seed_argument,
+    load_trajectory,
+    parse_delta_p,
+    parse_gains,
+    positive_seconds,
+    prepare_output_path,
+    run_metadata,
+    write_json_atomic,
+)
+
+MAX_INTERNAL_STEP_S = 0.05  # one RK4 step per 0.05 s sample at most
+
+
+def exact_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarray,
+                method: str, max_step_s: float) -> Any:
+    """Tubes by integrating the sensitivity ODE (paper eq. 3) along the nominal closed loop."""
+    from sensiplan.sensitivity.tubes import compute_tubes
+
+    return compute_tubes(system, traj, gains=gains, delta_p=delta_p, method=method,
+                         max_step_s=max_step_s)
+
+
+def gru_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarray,
+              method: str, max_step_s: float) -> Any:
+    """Learned tubes (paper Sect. III-B): not available until the learning module provides a
+    trained model."""
+    raise CliError("--tubes gru: no GRU model available in this build; use --tubes exact")
+
+
+# name -> estimator(system, traj, gains=, delta_p=, method=, max_step_s=) -> Tubes
+TUBE_ESTIMATORS: dict[str, Callable[..., Any]] = {"exact": exact_tubes, "gru": gru_tubes}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `tubes` sub-command."""
+    parser = subparsers.add_parser(
+        "tubes",
+        help="compute the sensitivity tubes of a desired trajectory",
+        description=__doc__.split("\n\n")[0],
+    )
+    parser.add_argument("trajectory", type=Path, metavar="TRAJ.csv",
+                        help="desired trajectory CSV (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az)")
+    parser.add_argument("--out", type=Path, required=True, metavar="TUBES.csv",
+                        help="output tubes CSV")
+    parser.add_argument("--method", choices=("ellipsoid", "box"), default="ellipsoid",
+                        help="radius formula: ellipsoid sqrt(diag(Pi W Pi^T)) (paper eq. 4) or "
+                             "box sum_j |Pi_ij| delta_p_j (default ellipsoid)")
+    parser.add_argument("--tubes", choices=tuple(TUBE_ESTIMATORS), default="exact",
+                        help="tube estimator: exact (integrated sensitivity) or gru (learned)")
+    parser.add_argument("--max-step", dest="max_step_s", type=float, default=0.01,
+                        metavar="S",
+                        help="largest internal RK4 step [s], at most 0.05 (default 0.01)")
+    parser.add_argument("--plot", type=Path, default=None, metavar="TUBES.png",
+                        help="also draw the tube figure (PNG, PDF or SVG)")
+    add_gains_argument(parser)
+    add_delta_p_argument(parser)
+    add_seed_argument(parser)
+    parser.set_defaults(func=run)
+
+
+def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) -> dict[str, Any]:
+    """Numbers printed and recorded: largest radii, input range, bound violations."""
+    t = np.asarray(tubes.t_s)
+    r_q = np.asarray(tubes.r_q)
+    u = np.asarray(tubes.u)
+    r_u = np.asarray(tubes.r_u)
+    low = u - r_u
+    high = u + r_u
+    violating = np.any(low < input_min, axis=1) | np.any(high > input_max, axis=1)
+    r_norm = np.linalg.norm(r_q[:, :3], axis=1)
+    return {
+        "num_samples": int(len(t)),
+        "duration_s": float(t[-1] - t[0]),
+        "max_position_radius_m": {name: float(r_q[:, i].max()) for i, name in enumerate("xyz")},
+        "max_position_radius_norm_m": float(r_norm.max()),
+        "time_of_max_position_radius_s": float(t[int(np.argmax(r_norm))]),
+        "max_input_radius": [float(v) for v in r_u.max(axis=0)],
+        "input_range": [float(u.min()), float(u.max())],
+        "input_tube_range": [float(low.min()), float(high.max())],
+        "input_bounds": [float(np.min(input_min)), float(np.max(input_max))],
+        "inputs_within_bounds": bool(not violating.any()),
+        "samples_outside_input_bounds": int(violating.sum()),
+    }
+
+
+def _print_summary(path: Path, summary: dict[str, Any], estimator: str, method: str,
+                   max_step_s: float) -> None:
+    r = summary["max_position_radius_m"]
+    lo, hi = summary["input_range"]
+    tlo, thi = summary["input_tube_range"]
+    blo, bhi = summary["input_bounds"]
+    status = ("inside the bounds" if summary["inputs_within_bounds"] else
+              f"OUTSIDE the bounds at {summary['samples_outside_input_bounds']} samples")
+    print(f"tubes of {path}: {summary['num_samples']} samples over {summary['duration_s']:.3f} s "
+          f"({estimator}, {method} bound, internal step <= {max_step_s:g} s)")
+    print(f"  max position radius: r_x {1e3 * r['x']:.3f} mm, r_y {1e3 * r['y']:.3f} mm, "
+          f"r_z {1e3 * r['z']:.3f} mm; |r| {1e3 * summary['max_position_radius_norm_m']:.3f} mm "
+          f"at t = {summary['time_of_max_position_radius_s']:.2f} s")
+    print(f"  inputs u in [{lo:.1f}, {hi:.1f}] (rad/s)^2, with the tube [{tlo:.1f}, {thi:.1f}]; "
+          f"admissible [{blo:g}, {bhi:g}]: {status}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `sensiplan tubes`."""
+    max_step_s = positive_seconds("--max-step", args.max_step_s, MAX_INTERNAL_STEP_S)
+    out = prepare_output_path(args.out, "--out")
+    plot_path = prepare_output_path(args.plot, "--plot") if args.plot is not None else None
+    if plot_path is not None and plot_path.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise CliError(f"--plot: {plot_path} must end in .png, .pdf or .svg")
+    traj = load_trajectory(args.trajectory)
+
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+
+    system = make_quadrotor_system()
+    gains = parse_gains(args.gains, len(system.default_gains))
+    delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
+    gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
+    delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
+
+    estimator = TUBE_ESTIMATORS[args.tubes]
+    tubes = estimator(system, traj, gains=gains, delta_p=delta_p, method=args.method,
+                      max_step_s=max_step_s)
+
+    from sensiplan.trajectory_io import write_tubes_csv
+
+    write_tubes_csv(out, tubes)
+    input_min = np.asarray(system.input_min, dtype=float)
+    input_max = np.asarray(system.input_max, dtype=float)
+    summary = summarize_tubes(tubes, input_min, input_max)
+    metadata = run_metadata("tubes", args, args.seed, {
+        "trajectory": str(args.trajectory),
+        "estimator": args.tubes,
+        "method": args.method,
+        "max_step_s": max_step_s,
+        "gains": gains,
+        "gain_names": list(system.gain_names),
+        "delta_p": delta_p,
+        "nominal_params": np.asarray(system.nominal_params),
+        "param_names": list(system.param_names),
+        "input_min": input_min,
+        "input_max": input_max,
+    })
+    meta_path = write_json_atomic(out.with_suffix(".meta.json"),
+                                  {**metadata, "summary": summary})
+    _print_summary(args.trajectory, summary, args.tubes, args.method, max_step_s)
+    print(f"wrote {out} and {meta_path}")
+    if plot_path is not None:
+        from sensiplan.plots.tubes import plot_tubes
+
+        plot_tubes(tubes, plot_path, input_min=input_min, input_max=input_max,
+                   title=f"Tubes of {args.trajectory.name} ({args.tubes}, {args.method} bound)")
+        print(f"wrote {plot_path}")
+    return 0
