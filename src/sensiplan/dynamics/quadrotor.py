@@ -1,0 +1,179 @@
+"""Quadrotor with an uncertain centre-of-mass offset (paper Sect. V-A).
+
+State q (13): [x y z | vx vy vz | qw qx qy qz | wx wy wz]
+    position of the geometric centre O_B in the world frame [m], its velocity in the world
+    frame [m/s], the unit quaternion rho (scalar first, body -> world) and the body angular
+    velocity omega expressed in the body frame [rad/s]. World frame ENU, z up.
+Inputs u (4): squared rotor speeds [(rad/s)^2], "+" layout: rotor 1 on +x_B, 2 on +y_B,
+    3 on -x_B, 4 on -y_B; rotors 1 and 3 give +z yaw torque.
+Parameters p (6): [m, x_cx, x_cy, J_x, J_y, J_z] — mass [kg], centre-of-mass offset from O_B in
+    the body frame [m] (x_cz = 0, not uncertain), principal inertia about the centre of mass
+    [kg m^2].
+
+Dynamics (paper eq. 5-6). With c = [x_cx, x_cy, 0], e3 = [0, 0, 1], g_B = R^T e3:
+    f_tot = f e3 - m g g_B - m [w]x [w]x c
+    tau_tot = tau - m g [c]x g_B - [w]x (J - m [c]x [c]x) w
+    S [alpha; eta] = [f_tot; tau_tot],  S = [[m I, -m [c]x], [m [c]x, J - m [c]x [c]x]]
+f and tau are the rotor thrust and torques about O_B. alpha is the inertial acceleration of O_B
+expressed in the BODY frame (the Newton equation about a non-centroid point, written in body
+axes: it contains no omega x v term), so with v in the world frame  dv/dt = R alpha.
+eta = d(omega)/dt. The paper prints the gyroscopic inertia as J - [c]x[c]x; the factor m is
+restored here (it is dimensionally required and is what S contains). The authors' code has a
+suspect sign on that term; this module follows the paper.
+
+S is inverted in closed form: its Schur complement is J itself, so
+    eta = J^-1 (tau_tot - c x f_tot),   alpha = f_tot / m + c x eta,
+which tests check against a dense solve of S.
+
+Inside f the quaternion is normalised (rho / |rho|) for the rotation, so a drift in its norm
+does not corrupt the forces; the kinematics d(rho)/dt = 1/2 rho (x) [0, omega] use rho itself,
+which keeps the attitude rate exact whatever the norm.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.dynamics.rotations import quaternion_multiply, quaternion_to_rotation
+from sensiplan.dynamics.system import ClosedLoopSystem
+
+GRAVITY_M_S2 = 9.81
+ARM_LENGTH_M = 0.23
+THRUST_COEFF_N_PER_U = 5.9e-4  # thrust per rotor = kf * u  [N / (rad/s)^2]
+DRAG_TORQUE_COEFF_NM_PER_U = 1e-5  # yaw drag torque per rotor = km * u  [N m / (rad/s)^2]
+# Rotor positions in the body frame (x, y), "+" layout, and their yaw torque signs.
+ROTOR_POSITIONS_M = np.array(
+    [[ARM_LENGTH_M, 0.0], [0.0, ARM_LENGTH_M], [-ARM_LENGTH_M, 0.0], [0.0, -ARM_LENGTH_M]]
+)
+ROTOR_YAW_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
+
+NOMINAL_PARAMS = np.array([1.113, 0.0, 0.0, 0.015, 0.015, 0.007])
+DELTA_P = np.array([0.07 * 1.113, 0.03, 0.03, 0.1 * 0.015, 0.1 * 0.015, 0.1 * 0.007])
+INPUT_MIN = np.zeros(4)
+INPUT_MAX = np.full(4, 20000.0)
+
+STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz")
+INPUT_NAMES = ("u1", "u2", "u3", "u4")
+PARAM_NAMES = ("m", "x_cx", "x_cy", "J_x", "J_y", "J_z")
+STATE_GROUPS = {
+    "position": (0, 1, 2),
+    "velocity": (3, 4, 5),
+    "orientation": (6, 7, 8, 9),
+    "angular_velocity": (10, 11, 12),
+}
+
+
+def allocation_matrix(com_xy: jax.Array) -> jax.Array:
+    """(4, 4) map from squared rotor speeds u to [f, tau_x, tau_y, tau_z]: total thrust [N]
+    and rotor torques [N m] about the point (com_xy[0], com_xy[1], 0) of the body frame.
+
+    tau = sum_i (r_i - c) x (0, 0, kf u_i) + km s_i u_i e3 for rotor positions r_i."""
+    com_xy = jnp.asarray(com_xy)
+    arm = jnp.asarray(ROTOR_POSITIONS_M) - com_xy[None, :]
+    kf = THRUST_COEFF_N_PER_U
+    return jnp.stack(
+        [
+            jnp.full(4, kf),
+            kf * arm[:, 1],
+            -kf * arm[:, 0],
+            DRAG_TORQUE_COEFF_NM_PER_U * jnp.asarray(ROTOR_YAW_SIGNS),
+        ]
+    )
+
+
+def hover_input(params: np.ndarray = NOMINAL_PARAMS) -> np.ndarray:
+    """Squared rotor speeds (4,) that hold a CoM-centred quadrotor of mass params[0] still."""
+    return np.full(4, params[0] * GRAVITY_M_S2 / (4 * THRUST_COEFF_N_PER_U))
+
+
+def body_accelerations(q: jax.Array, u: jax.Array, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(alpha, eta): inertial acceleration of O_B in body axes [m/s^2] and angular acceleration
+    [rad/s^2] from S [alpha; eta] = [f_tot; tau_tot] (paper Sect. V-A), solved in closed form."""
+    mass = p[0]
+    com = jnp.stack([p[1], p[2], jnp.zeros_like(p[1])])
+    inertia = jnp.stack([p[3], p[4], p[5]])
+    omega = q[10:13]
+    rot = quaternion_to_rotation(q[6:10])
+    wrench = allocation_matrix(jnp.zeros(2)) @ u
+    thrust, torque = wrench[0], wrench[1:4]
+    gravity_body = rot[2, :]  # R^T e3
+    f_tot = (
+        thrust * jnp.array([0.0, 0.0, 1.0])
+        - mass * GRAVITY_M_S2 * gravity_body
+        - mass * jnp.cross(omega, jnp.cross(omega, com))
+    )
+    # (J - m [c]x [c]x) w = J w - m c x (c x w)
+    inertia_o_omega = inertia * omega - mass * jnp.cross(com, jnp.cross(com, omega))
+    tau_tot = (
+        torque
+        - mass * GRAVITY_M_S2 * jnp.cross(com, gravity_body)
+        - jnp.cross(omega, inertia_o_omega)
+    )
+    eta = (tau_tot - jnp.cross(com, f_tot)) / inertia
+    alpha = f_tot / mass + jnp.cross(com, eta)
+    return alpha, eta
+
+
+def spatial_inertia(p: jax.Array) -> jax.Array:
+    """The paper's 6x6 spatial inertia S (used by tests to check the closed-form solve)."""
+    from sensiplan.dynamics.rotations import hat
+
+    mass = p[0]
+    com_hat = hat(jnp.stack([p[1], p[2], jnp.zeros_like(p[1])]))
+    inertia = jnp.diag(jnp.stack([p[3], p[4], p[5]]))
+    top = jnp.concatenate([mass * jnp.eye(3), -mass * com_hat], axis=1)
+    bottom = jnp.concatenate([mass * com_hat, inertia - mass * com_hat @ com_hat], axis=1)
+    return jnp.concatenate([top, bottom], axis=0)
+
+
+def quadrotor_dynamics(q: jax.Array, u: jax.Array, p: jax.Array) -> jax.Array:
+    """dq/dt (13,) of the quadrotor (paper eq. 6); state q (13,), inputs u (4,), params p (6,)."""
+    alpha, eta = body_accelerations(q, u, p)
+    rot = quaternion_to_rotation(q[6:10])
+    omega = q[10:13]
+    rho_dot = 0.5 * quaternion_multiply(q[6:10], jnp.concatenate([jnp.zeros(1), omega]))
+    return jnp.concatenate([q[3:6], rot @ alpha, rho_dot, eta])
+
+
+def make_quadrotor_system(
+    delta_p: np.ndarray | None = None,
+    gains: np.ndarray | None = None,
+    input_min: np.ndarray | None = None,
+    input_max: np.ndarray | None = None,
+) -> ClosedLoopSystem:
+    """The quadrotor of paper Sect. V-A tracked by the Lee controller (dynamics/lee.py).
+
+    delta_p (6,) uncertainty half-ranges [kg, m, m, kg m^2 x3] (default: reference values);
+    gains (12,) [Kx (N/m), Kv (N s/m), K_R (N m/rad), K_Omega (N m s/rad)] per axis;
+    input_min/max (4,) squared rotor speed limits [(rad/s)^2].
+    """
+    from sensiplan.dynamics import lee
+
+    def _vector(value, default, n, name):
+        out = np.array(default if value is None else value, dtype=float)
+        if out.shape != (n,) or not np.all(np.isfinite(out)):
+            raise ValueError(
+                f"make_quadrotor_system: {name} must be {n} finite numbers, got {value!r}"
+            )
+        return out
+
+    return ClosedLoopSystem(
+        name="quadrotor",
+        state_names=STATE_NAMES,
+        input_names=INPUT_NAMES,
+        param_names=PARAM_NAMES,
+        controller_state_dim=0,
+        dynamics=quadrotor_dynamics,
+        controller_dynamics=lee.lee_controller_dynamics,
+        controller_output=lee.lee_controller_output,
+        initial_state=lee.initial_state_on_reference,
+        nominal_params=NOMINAL_PARAMS.copy(),
+        default_gains=_vector(gains, lee.DEFAULT_GAINS, 12, "gains"),
+        delta_p=_vector(delta_p, DELTA_P, 6, "delta_p"),
+        input_min=_vector(input_min, INPUT_MIN, 4, "input_min"),
+        input_max=_vector(input_max, INPUT_MAX, 4, "input_max"),
+        state_groups=dict(STATE_GROUPS),
+        gain_names=lee.GAIN_NAMES,
+    )

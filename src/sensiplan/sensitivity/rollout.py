@@ -1,0 +1,399 @@
+"""Closed-loop rollout with the closed-loop sensitivity of paper eq. (3), for any ClosedLoopSystem.
+
+Between two reference samples the desired flat outputs are interpolated (quintic Hermite in
+x, y, z from position, velocity and acceleration at both ends; cubic Hermite in yaw from yaw
+and yaw rate), and each interval is integrated with `ceil(0.05 / max_step_s)` equal RK4
+substeps (fixed step, inside `jax.lax.scan`). With sensitivity, the tangent system
+
+    dPi/dt    = df/dq Pi + df/du Theta + df/dp,    Theta = dh/dq Pi + dh/dxi Pi_xi
+    dPi_xi/dt = dg/dq Pi + dg/dxi Pi_xi
+
+is integrated by the same RK4 stages: at each stage one `jax.linearize` of the closed-loop
+right-hand side (q, xi, p) -> (f(q, h(xi, q, r), p), g(xi, q, r)) is applied, `vmap`ped, to the
+np tangent columns (Pi[:, j], Pi_xi[:, j], e_j). The controller only sees p_c, so dh/dp = 0.
+Because the tangents ride on the same stages, Pi is the exact derivative of the discrete
+rollout: it equals finite differences of the nominal rollout to rounding.
+
+Zero-length intervals are exact identities (substep 0 s; the interpolant divides by a guarded
+length), so trajectories can be padded to a few bucket lengths to limit recompilation.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.dynamics.system import (
+    REF_ACCELERATION,
+    REF_DIM,
+    REF_POSITION,
+    REF_VELOCITY,
+    REF_YAW,
+    REF_YAW_RATE,
+    ClosedLoopSystem,
+)
+
+DEFAULT_MAX_STEP_S = 0.01
+NOMINAL_SAMPLE_TIME_S = 0.05
+
+
+class RolloutState(NamedTuple):
+    """Everything a rollout carries from one sample to the next.
+
+    q (nq,) state; xi (nxi,) controller state; Pi (nq, np) = dq/dp; Pi_xi (nxi, np) = dxi/dp.
+    """
+
+    q: jax.Array
+    xi: jax.Array
+    Pi: jax.Array
+    Pi_xi: jax.Array
+
+
+class RolloutOutput(NamedTuple):
+    """Rollout samples; index 0 is the initial state. With with_sensitivity=False, Pi, Pi_xi and
+    Theta are zeros (the carried Pi is not propagated)."""
+
+    q: jax.Array  # (T, nq)
+    xi: jax.Array  # (T, nxi)
+    u: jax.Array  # (T, nu)
+    Pi: jax.Array  # (T, nq, np)
+    Pi_xi: jax.Array  # (T, nxi, np)
+    Theta: jax.Array  # (T, nu, np)
+    final: RolloutState  # state at the last sample
+
+
+def substeps_per_interval(max_step_s: float) -> int:
+    """Number of RK4 substeps per sample interval: ceil(0.05 s / max_step_s)."""
+    if not (max_step_s > 0 and math.isfinite(max_step_s)):
+        raise ValueError(f"max_step_s must be a positive number of seconds, got {max_step_s!r}")
+    return max(1, math.ceil(NOMINAL_SAMPLE_TIME_S / max_step_s - 1e-9))
+
+
+def interpolate_reference(
+    ref0: jax.Array, ref1: jax.Array, duration_s: jax.Array, t_s: jax.Array
+) -> jax.Array:
+    """Reference vector (REF_DIM,) at time t_s [s] after sample ref0, ref1 being duration_s later.
+
+    x, y, z: the quintic through position, velocity and acceleration at both ends (its jerk is
+    the interpolant's); yaw: the cubic through yaw and yaw rate at both ends (its yaw
+    acceleration is the interpolant's). duration_s must be > 0 (callers guard zero intervals).
+    """
+    h = duration_s
+    p0, v0, a0 = ref0[REF_POSITION], ref0[REF_VELOCITY], ref0[REF_ACCELERATION]
+    p1, v1, a1 = ref1[REF_POSITION], ref1[REF_VELOCITY], ref1[REF_ACCELERATION]
+    d_p = p1 - p0 - v0 * h - 0.5 * a0 * h * h
+    d_v = v1 - v0 - a0 * h
+    d_a = a1 - a0
+    c3 = (10.0 * d_p - 4.0 * d_v * h + 0.5 * d_a * h * h) / h**3
+    c4 = (-15.0 * d_p + 7.0 * d_v * h - d_a * h * h) / h**4
+    c5 = (6.0 * d_p - 3.0 * d_v * h + 0.5 * d_a * h * h) / h**5
+    s = t_s
+    pos = p0 + s * (v0 + s * (0.5 * a0 + s * (c3 + s * (c4 + s * c5))))
+    vel = v0 + s * (a0 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
+    acc = a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
+    jerk = 6.0 * c3 + s * (24.0 * c4 + s * 60.0 * c5)
+
+    y0, w0, y1, w1 = ref0[REF_YAW], ref0[REF_YAW_RATE], ref1[REF_YAW], ref1[REF_YAW_RATE]
+    e_y = y1 - y0 - w0 * h
+    e_w = w1 - w0
+    d2 = (3.0 * e_y - e_w * h) / h**2
+    d3 = (-2.0 * e_y + e_w * h) / h**3
+    yaw = y0 + s * (w0 + s * (d2 + s * d3))
+    yaw_rate = w0 + s * (2.0 * d2 + s * 3.0 * d3)
+    yaw_acc = 2.0 * d2 + 6.0 * d3 * s
+    out = jnp.concatenate([pos, vel, acc, jerk, jnp.stack([yaw, yaw_rate, yaw_acc])])
+    return out
+
+
+def initial_rollout_state(
+    system: ClosedLoopSystem, ref0: np.ndarray | jax.Array, p_c: np.ndarray | None = None
+) -> RolloutState:
+    """The robot on its first desired state (system.initial_state), with Pi = 0, Pi_xi = 0.
+
+    For the quadrotor: desired position and velocity, the attitude implied by the desired
+    acceleration and yaw, zero body rate."""
+    ref0 = jnp.asarray(ref0, dtype=jnp.float64)
+    if ref0.shape != (REF_DIM,):
+        raise ValueError(
+            f"initial_rollout_state: ref0 must have shape ({REF_DIM},), got {ref0.shape}"
+        )
+    p_c = jnp.asarray(system.nominal_params if p_c is None else p_c, dtype=jnp.float64)
+    q0, xi0 = system.initial_state(ref0, p_c)
+    nq, npar = system.state_dim, system.param_dim
+    return RolloutState(
+        q=jnp.asarray(q0, dtype=jnp.float64).reshape(nq),
+        xi=jnp.asarray(xi0, dtype=jnp.float64).reshape(system.controller_state_dim),
+        Pi=jnp.zeros((nq, npar)),
+        Pi_xi=jnp.zeros((system.controller_state_dim, npar)),
+    )
+
+
+def _rk4(rhs, z, dt, refs):
+    """One RK4 step of dz/dt = rhs(z, ref) with refs = (ref(t), ref(t + dt/2), ref(t + dt))."""
+    r_a, r_m, r_b = refs
+    add = lambda a, b, c: jax.tree_util.tree_map(lambda x, y: x + c * y, a, b)
+    k1 = rhs(z, r_a)
+    k2 = rhs(add(z, k1, 0.5 * dt), r_m)
+    k3 = rhs(add(z, k2, 0.5 * dt), r_m)
+    k4 = rhs(add(z, k3, dt), r_b)
+    return jax.tree_util.tree_map(
+        lambda x, a, b, c, d: x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d), z, k1, k2, k3, k4
+    )
+
+
+def _rollout_single(
+    system: ClosedLoopSystem,
+    n_sub: int,
+    with_sensitivity: bool,
+    ref: jax.Array,
+    intervals_s: jax.Array,
+    init: RolloutState,
+    p_schedule: jax.Array,
+    gains: jax.Array,
+    p_c: jax.Array,
+) -> RolloutOutput:
+    npar = system.param_dim
+    eye_p = jnp.eye(npar)
+
+    def closed_loop(q, xi, p, r):
+        u = system.controller_output(xi, q, r, p_c, gains)
+        return system.dynamics(q, u, p), system.controller_dynamics(xi, q, r, p_c, gains)
+
+    def output(z, r):
+        q, xi = z[0], z[1]
+        if not with_sensitivity:
+            return system.controller_output(xi, q, r, p_c, gains), None
+        h = lambda q_, xi_: system.controller_output(xi_, q_, r, p_c, gains)
+        u, lin = jax.linearize(h, q, xi)
+        theta = jax.vmap(lin, in_axes=(1, 1), out_axes=1)(z[2], z[3])
+        return u, theta
+
+    def interval(z, inputs):
+        r0, r1, h, p = inputs
+        h_safe = jnp.where(h > 0, h, 1.0)
+        dt = h / n_sub
+        # Reference at every RK4 stage time of the interval: 0, dt/2, dt, ..., h.
+        stage_t = jnp.arange(2 * n_sub + 1) * (0.5 * dt)
+        stage_refs = jax.vmap(lambda t: interpolate_reference(r0, r1, h_safe, t))(stage_t)
+
+        if with_sensitivity:
+
+            def rhs(zz, r):
+                q, xi, pi, pi_xi = zz
+                (dq, dxi), lin = jax.linearize(lambda a, b, c: closed_loop(a, b, c, r), q, xi, p)
+                d_pi, d_pi_xi = jax.vmap(lin, in_axes=(1, 1, 1), out_axes=(1, 1))(pi, pi_xi, eye_p)
+                return dq, dxi, d_pi, d_pi_xi
+        else:
+
+            def rhs(zz, r):
+                return closed_loop(zz[0], zz[1], p, r)
+
+        def substep(zz, i):
+            refs = (stage_refs[2 * i], stage_refs[2 * i + 1], stage_refs[2 * i + 2])
+            return _rk4(rhs, zz, dt, refs), None
+
+        z, _ = jax.lax.scan(substep, z, jnp.arange(n_sub), unroll=True)
+        u, theta = output(z, r1)
+        return z, (z, u, theta)
+
+    if with_sensitivity:
+        z0 = (init.q, init.xi, init.Pi, init.Pi_xi)
+    else:
+        z0 = (init.q, init.xi)
+    u0, theta0 = output(z0, ref[0])
+    z_final, (zs, us, thetas) = jax.lax.scan(
+        interval, z0, (ref[:-1], ref[1:], intervals_s, p_schedule)
+    )
+    stack = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)
+    q = stack(init.q, zs[0])
+    xi = stack(init.xi, zs[1])
+    u = stack(u0, us)
+    t_len = ref.shape[0]
+    nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
+    if with_sensitivity:
+        pi = stack(init.Pi, zs[2])
+        pi_xi = stack(init.Pi_xi, zs[3])
+        theta = stack(theta0, thetas)
+        final = RolloutState(*z_final)
+    else:
+        pi = jnp.zeros((t_len, nq, npar))
+        pi_xi = jnp.zeros((t_len, nxi, npar))
+        theta = jnp.zeros((t_len, nu, npar))
+        final = RolloutState(z_final[0], z_final[1], init.Pi, init.Pi_xi)
+    return RolloutOutput(q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final)
+
+
+_STATIC = ("system", "n_sub", "with_sensitivity")
+_rollout_jit = jax.jit(_rollout_single, static_argnames=_STATIC)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _batched_rollout_jit(
+    system, n_sub, with_sensitivity, ref, intervals_s, init, p_sched, gains, p_c
+):
+    fn = lambda r, dt, z0, ps, k: _rollout_single(
+        system, n_sub, with_sensitivity, r, dt, z0, ps, k, p_c
+    )
+    return jax.vmap(fn)(ref, intervals_s, init, p_sched, gains)
+
+
+def _check_init(
+    system: ClosedLoopSystem, init: RolloutState, batch: tuple[int, ...]
+) -> RolloutState:
+    nq, nxi, npar = system.state_dim, system.controller_state_dim, system.param_dim
+    expected = {"q": (nq,), "xi": (nxi,), "Pi": (nq, npar), "Pi_xi": (nxi, npar)}
+    fields = {}
+    for name, shape in expected.items():
+        arr = jnp.asarray(getattr(init, name), dtype=jnp.float64)
+        if arr.shape != batch + shape:
+            raise ValueError(
+                f"rollout: init.{name} has shape {arr.shape}, expected {batch + shape} "
+                f"for system {system.name!r}"
+            )
+        fields[name] = arr
+    return RolloutState(**fields)
+
+
+def _normalise_inputs(system, ref, intervals_s, p, gains, p_c, batch):
+    ref = jnp.asarray(ref, dtype=jnp.float64)
+    intervals_s = jnp.asarray(intervals_s, dtype=jnp.float64)
+    nb = len(batch)
+    if ref.ndim != nb + 2 or ref.shape[-1] != REF_DIM or ref.shape[:nb] != batch:
+        raise ValueError(f"rollout: ref must have shape {batch + ('T', REF_DIM)}, got {ref.shape}")
+    t_len = ref.shape[nb]
+    if t_len < 1:
+        raise ValueError("rollout: ref needs at least one sample")
+    if intervals_s.shape != batch + (t_len - 1,):
+        raise ValueError(
+            f"rollout: intervals_s must have shape {batch + (t_len - 1,)}, got {intervals_s.shape}"
+        )
+    if not isinstance(intervals_s, jax.core.Tracer) and not bool(jnp.all(intervals_s >= 0)):
+        raise ValueError("rollout: intervals_s must be >= 0 (zero-length intervals pad an edge)")
+    npar = system.param_dim
+    p = jnp.asarray(system.nominal_params if p is None else p, dtype=jnp.float64)
+    if p.shape == (npar,) or p.shape == batch + (npar,):
+        p = jnp.broadcast_to(p[..., None, :], batch + (t_len - 1, npar))
+    elif p.shape == (t_len - 1, npar):
+        p = jnp.broadcast_to(p, batch + (t_len - 1, npar))
+    elif p.shape != batch + (t_len - 1, npar):
+        raise ValueError(
+            f"rollout: p must have shape ({npar},), {batch + (npar,)} or "
+            f"{batch + (t_len - 1, npar)} (a per-interval schedule), got {p.shape}"
+        )
+    gains = jnp.asarray(system.default_gains if gains is None else gains, dtype=jnp.float64)
+    nk = len(system.default_gains)
+    if gains.shape == (nk,):
+        gains = jnp.broadcast_to(gains, batch + (nk,))
+    elif gains.shape != batch + (nk,):
+        raise ValueError(
+            f"rollout: gains must have shape ({nk},) or {batch + (nk,)}, got {gains.shape}"
+        )
+    p_c = jnp.asarray(system.nominal_params if p_c is None else p_c, dtype=jnp.float64)
+    if p_c.shape != (npar,):
+        raise ValueError(f"rollout: p_c must have shape ({npar},), got {p_c.shape}")
+    return ref, intervals_s, p, gains, p_c
+
+
+def closed_loop_rollout(
+    system: ClosedLoopSystem,
+    ref: np.ndarray | jax.Array,
+    intervals_s: np.ndarray | jax.Array,
+    init: RolloutState,
+    p: np.ndarray | jax.Array | None = None,
+    gains: np.ndarray | jax.Array | None = None,
+    p_c: np.ndarray | jax.Array | None = None,
+    *,
+    max_step_s: float = DEFAULT_MAX_STEP_S,
+    with_sensitivity: bool = True,
+) -> RolloutOutput:
+    """Simulate the closed loop along a reference and, optionally, its sensitivity (eq. 3).
+
+    ref (T, REF_DIM) reference samples; intervals_s (T-1,) [s] between them (0 = padding);
+    init the carried RolloutState; p the true parameters (np,) or a per-interval schedule
+    (T-1, np) (default p_c: the nominal run); gains (nk,) (default system.default_gains);
+    p_c (np,) what the controller believes (default system.nominal_params).
+    With a schedule, Pi is the sensitivity to a common shift of every interval's parameters.
+    Returns a RolloutOutput whose sample 0 is init.
+    """
+    ref, intervals_s, p_sched, gains, p_c = _normalise_inputs(
+        system, ref, intervals_s, p, gains, p_c, ()
+    )
+    init = _check_init(system, init, ())
+    return _rollout_jit(
+        system,
+        substeps_per_interval(max_step_s),
+        bool(with_sensitivity),
+        ref,
+        intervals_s,
+        init,
+        p_sched,
+        gains,
+        p_c,
+    )
+
+
+def batched_closed_loop_rollout(
+    system: ClosedLoopSystem,
+    ref: np.ndarray | jax.Array,
+    intervals_s: np.ndarray | jax.Array,
+    init: RolloutState,
+    p: np.ndarray | jax.Array | None = None,
+    gains: np.ndarray | jax.Array | None = None,
+    p_c: np.ndarray | jax.Array | None = None,
+    *,
+    max_step_s: float = DEFAULT_MAX_STEP_S,
+    with_sensitivity: bool = True,
+) -> RolloutOutput:
+    """closed_loop_rollout for B trajectories of equal length in one vmapped, jitted call.
+
+    ref (B, T, REF_DIM); intervals_s (B, T-1); init a RolloutState with a leading B axis;
+    p None, (np,) shared, (B, np), (T-1, np) shared schedule, or (B, T-1, np); gains None,
+    (nk,) shared or (B, nk). Every output has a leading B axis.
+    """
+    ref_arr = jnp.asarray(ref)
+    if ref_arr.ndim != 3:
+        raise ValueError(
+            f"batched rollout: ref must have shape (B, T, {REF_DIM}), got {ref_arr.shape}"
+        )
+    batch = (ref_arr.shape[0],)
+    ref, intervals_s, p_sched, gains, p_c = _normalise_inputs(
+        system, ref_arr, intervals_s, p, gains, p_c, batch
+    )
+    init = _check_init(system, init, batch)
+    return _batched_rollout_jit(
+        system,
+        substeps_per_interval(max_step_s),
+        bool(with_sensitivity),
+        ref,
+        intervals_s,
+        init,
+        p_sched,
+        gains,
+        p_c,
+    )
+
+
+def stack_rollout_states(states: list[RolloutState]) -> RolloutState:
+    """Stack RolloutStates (e.g. parents' final states) into one with a leading batch axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+
+def pad_reference(
+    ref: np.ndarray, intervals_s: np.ndarray, length: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pad (T, REF_DIM) samples and (T-1,) intervals to `length` samples by repeating the last
+    sample with zero-length intervals (the rollout's outputs there repeat the last real sample)."""
+    ref = np.asarray(ref, dtype=float)
+    intervals_s = np.asarray(intervals_s, dtype=float)
+    t_len = ref.shape[0]
+    if length < t_len:
+        raise ValueError(f"pad_reference: cannot pad {t_len} samples down to {length}")
+    extra = length - t_len
+    ref_p = np.concatenate([ref, np.repeat(ref[-1:], extra, axis=0)], axis=0)
+    dt_p = np.concatenate([intervals_s, np.zeros(extra)])
+    return ref_p, dt_p
