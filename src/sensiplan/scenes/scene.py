@@ -18,7 +18,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    model_validator,
+)
 
 from sensiplan.scenes.geometry import (
     rotation_from_quaternion,
@@ -200,7 +208,7 @@ class StateSpec(_Strict):
 
 
 class WaypointSpec(StateSpec):
-    accuracy: bool = False
+    accuracy: StrictBool = False
 
 
 class BoundsSpec(_Strict):

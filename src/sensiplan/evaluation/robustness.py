@@ -1,0 +1,125 @@
+"""Robust edge validity: paper Alg. 2, IsRobust.
+
+An edge (the T samples of one closed-loop rollout with its tubes) is robust when at every sample
+the robot box grown by the position radii (r_x, r_y, r_z) is collision-free and inside the
+workspace, and every input satisfies ``u - r_u >= u_min`` and ``u + r_u <= u_max``.
+The core (`robust_sample_flags`, `robust_samples_ok`) is pure JAX so an estimator can call it
+inside its jitted edge evaluation; `robust_edge_check` is the numpy convenience wrapper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.dynamics.rotations import quaternion_to_rotation
+
+POSITION = slice(0, 3)
+ORIENTATION = slice(6, 10)
+
+
+def poses_from_states(q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Positions (..., 3) [m] and rotations (..., 3, 3) from quadrotor states (..., 13)
+    ``[x y z vx vy vz qw qx qy qz wx wy wz]`` (pure JAX, any leading shape)."""
+    q = jnp.asarray(q)
+    flat = q.reshape(-1, q.shape[-1])
+    rotations = jax.vmap(quaternion_to_rotation)(flat[:, ORIENTATION])
+    return q[..., POSITION], rotations.reshape(q.shape[:-1] + (3, 3))
+
+
+def robust_sample_flags(
+    collision_fn: Callable,
+    workspace_fn: Callable | None,
+    positions: jax.Array,
+    rotations: jax.Array,
+    r_pos: jax.Array,
+    u: jax.Array,
+    r_u: jax.Array,
+    u_min: jax.Array,
+    u_max: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Per-sample (pose_ok (T,), inputs_ok (T,)) booleans, pure JAX.
+
+    collision_fn / workspace_fn: ``(positions (T,3), rotations (T,3,3), radii (T,3)) -> bool (T,)``
+    (e.g. ``CollisionChecker.jax_obstacle_free`` and ``.jax_inside_workspace``; workspace_fn may be
+    None when collision_fn already checks the workspace, like ``.jax_collision_free``).
+    r_pos (T, 3) [m] world position radii; u, r_u (T, nu) inputs and their radii;
+    u_min, u_max (nu,).
+    """
+    pose_ok = collision_fn(positions, rotations, r_pos)
+    if workspace_fn is not None:
+        pose_ok = pose_ok & workspace_fn(positions, rotations, r_pos)
+    inputs_ok = jnp.all((u - r_u >= u_min) & (u + r_u <= u_max), axis=-1)
+    return pose_ok, inputs_ok
+
+
+def robust_samples_ok(
+    collision_fn: Callable,
+    workspace_fn: Callable | None,
+    positions: jax.Array,
+    rotations: jax.Array,
+    r_pos: jax.Array,
+    u: jax.Array,
+    r_u: jax.Array,
+    u_min: jax.Array,
+    u_max: jax.Array,
+    mask: jax.Array | None = None,
+) -> jax.Array:
+    """Scalar bool, pure JAX: every sample with mask True is robust (see `robust_sample_flags`).
+    mask (T,) marks the real samples of a padded edge (None = all)."""
+    pose_ok, inputs_ok = robust_sample_flags(
+        collision_fn, workspace_fn, positions, rotations, r_pos, u, r_u, u_min, u_max
+    )
+    ok = pose_ok & inputs_ok
+    if mask is not None:
+        ok = ok | ~mask
+    return jnp.all(ok)
+
+
+@dataclass(frozen=True)
+class RobustCheck:
+    """Outcome of `robust_edge_check`: ``valid``; ``first_invalid`` sample index (-1 when valid);
+    ``reason`` ("" | "collision" | "input bounds"); per-sample ``pose_ok`` and ``inputs_ok``."""
+
+    valid: bool
+    first_invalid: int
+    reason: str
+    pose_ok: np.ndarray
+    inputs_ok: np.ndarray
+
+
+def robust_edge_check(
+    checker,
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    r_pos: np.ndarray | None,
+    u: np.ndarray,
+    r_u: np.ndarray | None,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+    mask: np.ndarray | None = None,
+) -> RobustCheck:
+    """IsRobust (paper Alg. 2) of one edge, numpy in and out, with the failing sample and why.
+
+    checker: a `sensiplan.scenes.CollisionChecker` (its backend decides jax or coal);
+    positions (T, 3) [m], rotations (T, 3, 3), r_pos (T, 3) [m] (None = nominal shape), u (T, nu),
+    r_u (T, nu) (None = zero), u_min / u_max (nu,), mask (T,) real samples (None = all).
+    """
+    positions = np.asarray(positions, dtype=float)
+    u = np.asarray(u, dtype=float)
+    r_pos = np.zeros_like(positions) if r_pos is None else np.asarray(r_pos, dtype=float)
+    r_u = np.zeros_like(u) if r_u is None else np.asarray(r_u, dtype=float)
+    pose_ok = checker.collision_free(positions, rotations, r_pos)
+    inputs_ok = np.all((u - r_u >= np.asarray(u_min)) & (u + r_u <= np.asarray(u_max)), axis=-1)
+    ok = pose_ok & inputs_ok
+    if mask is not None:
+        ok = ok | ~np.asarray(mask, dtype=bool)
+    if ok.all():
+        return RobustCheck(True, -1, "", pose_ok, inputs_ok)
+    first = int(np.argmin(ok))
+    reason = "collision" if not pose_ok[first] else "input bounds"
+    return RobustCheck(False, first, reason, pose_ok, inputs_ok)
