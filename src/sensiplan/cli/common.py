@@ -175,9 +175,13 @@ def load_scene(name_or_path: str) -> Any:
 
     try:
         return _load_scene(name_or_path)
+    except _scene_error_types() as exc:  # its message already names the file and field
+        raise CliError(str(exc)) from exc
     except FileNotFoundError as exc:
         raise CliError(f"scene {name_or_path!r}: no such built-in scene or file ({exc})") from exc
-    except (*_scene_error_types(), ValueError, OSError) as exc:
+    except UnicodeDecodeError as exc:
+        raise CliError(f"scene {name_or_path!r}: not a UTF-8 TOML text file") from exc
+    except (ValueError, OSError) as exc:
         raise CliError(f"scene {name_or_path!r}: {exc}") from exc
 
 

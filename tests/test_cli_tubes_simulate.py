@@ -1,0 +1,265 @@
+"""`sensiplan tubes` and `sensiplan simulate` (issue 2 item 7, issue 3 item 5), run in-process.
+
+Every command's files are checked against a direct call of the library on the same inputs.
+Trajectories are 1 s long (21 samples) and Monte Carlo runs few, to stay fast.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import assert_close
+
+from sensiplan.cli import main
+from sensiplan.trajectory import DesiredTrajectory
+from sensiplan.trajectory_io import (
+    read_desired_trajectory,
+    read_tubes_csv,
+    tubes_csv_columns,
+    write_desired_trajectory,
+)
+
+RUNS = 4
+SEED = 7
+
+
+def _short_manoeuvre(start: np.ndarray, travel: np.ndarray, duration_s: float = 1.0,
+                     yaw_turn_rad: float = 0.2) -> DesiredTrajectory:
+    """Minimum-jerk move of ``travel`` [m] from ``start`` [m] with exact derivatives."""
+    t = np.arange(0.0, duration_s + 1e-9, 0.05)
+    s = t / duration_s
+    shape = [10 * s**3 - 15 * s**4 + 6 * s**5,
+             (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s,
+             (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2,
+             (60 - 360 * s + 360 * s**2) / duration_s**3]
+    return DesiredTrajectory(
+        t_s=t,
+        position=start[None, :] + shape[0][:, None] * travel[None, :],
+        velocity=shape[1][:, None] * travel[None, :],
+        acceleration=shape[2][:, None] * travel[None, :],
+        jerk=shape[3][:, None] * travel[None, :],
+        yaw=yaw_turn_rad * shape[0],
+        yaw_rate=yaw_turn_rad * shape[1],
+        yaw_acceleration=yaw_turn_rad * shape[2],
+    )
+
+
+@pytest.fixture(scope="module")
+def trajectory_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1 s move inside the window scene's room, on the start side of the wall."""
+    path = tmp_path_factory.mktemp("traj") / "move.csv"
+    write_desired_trajectory(path, _short_manoeuvre(np.array([-2.0, -1.0, 1.5]),
+                                                    np.array([0.6, 0.3, -0.2])))
+    return path
+
+
+@pytest.fixture(scope="module")
+def system():
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+
+    return make_quadrotor_system()
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_tubes_writes_documented_columns_equal_to_library(
+    trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sensiplan.sensitivity.tubes import compute_tubes
+
+    out = tmp_path / "tubes.csv"
+    png = tmp_path / "tubes.png"
+    code, stdout, stderr = _run(["tubes", trajectory_csv, "--out", out, "--plot", png,
+                                 "--method", "box", "--seed", "3"], capsys)
+    assert code == 0, stderr
+    assert "max position radius" in stdout and "admissible" in stdout
+    header = out.read_text().splitlines()[0].split(",")
+    assert header == tubes_csv_columns()
+    assert header[:25] == (
+        "t,x,y,z,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz,u1,u2,u3,u4,r_x,r_y,r_z,r_u1,r_u2,r_u3,r_u4"
+    ).split(",")
+    table = read_tubes_csv(out)
+    direct = compute_tubes(system, read_desired_trajectory(trajectory_csv), method="box")
+    assert_close(table.t_s, direct.t_s, rtol=1e-15, what="t")
+    assert_close(table.q, direct.q, rtol=1e-12, atol=1e-15, what="nominal state")
+    assert_close(table.u, direct.u, rtol=1e-12, what="nominal input")
+    assert_close(table.r_q, direct.r_q, rtol=1e-12, atol=1e-18, what="state radii")
+    assert_close(table.r_u, direct.r_u, rtol=1e-12, atol=1e-15, what="input radii")
+    assert table.r_q[-1, :3].max() > 0.0, "a moving robot with uncertain mass has a tube"
+    meta = json.loads(out.with_suffix(".meta.json").read_text())
+    assert meta["seed"] == 3 and meta["parameters"]["method"] == "box"
+    assert_close(meta["parameters"]["gains"], system.default_gains, what="recorded gains")
+    assert_close(meta["parameters"]["delta_p"], system.delta_p, what="recorded delta_p")
+    assert "sensiplan" in meta["versions"] and "jax" in meta["versions"]
+    assert meta["summary"]["max_position_radius_norm_m"] == pytest.approx(
+        np.linalg.norm(direct.r_q[:, :3], axis=1).max(), rel=1e-12)
+    assert png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tubes_gain_and_delta_p_overrides_reach_the_computation(
+    trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sensiplan.sensitivity.tubes import compute_tubes
+
+    gains = np.asarray(system.default_gains, dtype=float) * 1.3
+    delta_p = np.asarray(system.delta_p, dtype=float) * np.array([2.0, 0.5, 0.5, 1.0, 1.0, 3.0])
+    out = tmp_path / "tubes.csv"
+    code, _, stderr = _run(["tubes", trajectory_csv, "--out", out,
+                            "--gains", ",".join(repr(float(g)) for g in gains),
+                            "--delta-p", *[repr(float(d)) for d in delta_p]], capsys)
+    assert code == 0, stderr
+    table = read_tubes_csv(out)
+    direct = compute_tubes(system, read_desired_trajectory(trajectory_csv), gains=gains,
+                           delta_p=delta_p, method="ellipsoid")
+    default = compute_tubes(system, read_desired_trajectory(trajectory_csv))
+    assert_close(table.r_q, direct.r_q, rtol=1e-12, atol=1e-18, what="overridden radii")
+    assert_close(table.u, direct.u, rtol=1e-12, what="inputs with overridden gains")
+    assert not np.allclose(table.r_q[:, :3], default.r_q[:, :3], rtol=1e-3), (
+        "the overrides must change the tubes")
+
+
+@pytest.mark.parametrize(
+    ("option", "values", "expected"),
+    [
+        ("--gains", ["1,2,3"], "--gains: expected 12 numbers"),
+        ("--gains", ["20,20,25,9,9,12,4.6,4.6,0.8,0.5,0.5,0.08,1"], "expected 12 numbers"),
+        ("--gains", ["20,20,25,9,9,12,4.6,4.6,0.8,0.5,0.5,fast"], "value 12 ('fast') is not a"),
+        ("--gains", ["20,20,25,9,9,12,4.6,4.6,0.8,0.5,0.5,0"], "value 12 ('0') must be > 0"),
+        ("--delta-p", ["0.07,0.03,0.03,0.0015,0.0015"], "--delta-p: expected 6 numbers"),
+        ("--delta-p", ["0.07,0.03,0.03,0.0015,0.0015,nan"], "value 6 ('nan') is not finite"),
+        ("--delta-p=-0.07,0.03,0.03,0.0015,0.0015,0.0007", [], "value 1 ('-0.07') must be >= 0"),
+    ],
+)
+def test_bad_gains_and_delta_p_are_refused_cleanly(
+    trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    option: str, values: list[str], expected: str,
+) -> None:
+    out = tmp_path / "tubes.csv"
+    code, stdout, stderr = _run(["tubes", trajectory_csv, "--out", out, option, *values], capsys)
+    assert code == 2
+    assert expected in stderr and stderr.startswith("sensiplan tubes: error:"), stderr
+    assert "Traceback" not in stderr and not out.exists()
+
+
+def test_malformed_trajectory_is_refused_with_row_and_column(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    lines = ["t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az"]
+    lines += [f"{0.05 * i:.2f}" + ",0" * 11 for i in range(4)]
+    lines[3] = lines[3].replace("0.10,0,0", "0.10,0,oops", 1)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    for command in (["tubes", bad, "--out", tmp_path / "t.csv"],
+                    ["simulate", bad, "--runs", "2", "--out", tmp_path / "r.npz"]):
+        code, _, stderr = _run(command, capsys)
+        assert code == 2
+        assert f"{bad}: row 4, column 'y': 'oops' is not a number" in stderr, stderr
+        assert "Traceback" not in stderr
+
+
+def test_gru_estimator_is_refused_until_a_model_exists(
+    trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "t.csv",
+                            "--tubes", "gru"], capsys)
+    assert code == 2 and "no GRU model available" in stderr
+
+
+def test_simulate_writes_documented_arrays_equal_to_library(
+    trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
+
+    out = tmp_path / "runs.npz"
+    code, stdout, stderr = _run(["simulate", trajectory_csv, "--runs", RUNS, "--seed", SEED,
+                                 "--sampling", "ellipsoid", "--out", out], capsys)
+    assert code == 0, stderr
+    traj = read_desired_trajectory(trajectory_csv)
+    num_samples = traj.num_samples
+    with np.load(out) as runs:
+        assert runs["t"].shape == (num_samples,)
+        assert runs["p"].shape == (RUNS, 6)
+        assert runs["position"].shape == (RUNS, num_samples, 3)
+        assert runs["nominal_position"].shape == (num_samples, 3)
+        assert runs["states"].shape == (RUNS, num_samples, 13)
+        assert runs["inputs"].shape == (RUNS, num_samples, 4)
+        params = sample_parameters(system, RUNS, SEED, "ellipsoid")
+        assert_close(runs["p"], params, rtol=1e-15, what="drawn parameters")
+        states, inputs = monte_carlo_rollouts(system, traj, np.asarray(params))
+        assert_close(runs["states"], states, rtol=1e-12, atol=1e-15, what="states")
+        assert_close(runs["inputs"], inputs, rtol=1e-12, what="inputs")
+        assert_close(runs["position"], np.asarray(states)[:, :, :3], rtol=1e-12, what="pos")
+        nominal, _ = monte_carlo_rollouts(system, traj, np.asarray(system.nominal_params)[None])
+        assert_close(runs["nominal_position"], np.asarray(nominal)[0, :, :3], rtol=1e-12,
+                     what="nominal position")
+        assert_close(runs["nominal_position"], traj.position, atol=0.05,
+                     what="nominal run tracks the desired path")
+        # The draws differ from p_c, inside the ellipsoid.
+        scaled = (runs["p"] - system.nominal_params) / system.delta_p
+        assert np.all(np.sum(scaled**2, axis=1) <= 1.0 + 1e-12)
+        assert np.abs(runs["position"] - runs["nominal_position"][None]).max() > 0.0
+        meta = json.loads(str(runs["metadata"]))
+        assert list(runs["state_names"][:3]) == ["x", "y", "z"]
+    assert meta["seed"] == SEED and meta["parameters"]["sampling"] == "ellipsoid"
+    assert meta["parameters"]["runs"] == RUNS and "numpy" in meta["versions"]
+
+
+def test_simulate_with_scene_writes_the_verdict_of_a_direct_call(
+    trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sensiplan.evaluation.verdict import monte_carlo_verdict
+
+    from sensiplan.scenes import load_scene
+
+    report = tmp_path / "verdict" / "verdict.json"
+    code, stdout, stderr = _run(["simulate", trajectory_csv, "--scene", "window", "--runs",
+                                 RUNS, "--seed", SEED, "--sampling", "box", "--report",
+                                 report], capsys)
+    assert code == 0, stderr
+    assert "success rate" in stdout and "minimum clearance" in stdout
+    written = json.loads(report.read_text())
+    assert 0.0 <= written["success_rate"] <= 1.0
+    scene = load_scene("window")
+    direct = monte_carlo_verdict(
+        system, scene, read_desired_trajectory(trajectory_csv), runs=RUNS, seed=SEED,
+        sampling="box",
+        gains=np.asarray(system.default_gains if scene.gains is None else scene.gains),
+        delta_p=np.asarray(system.delta_p if scene.delta_p is None else scene.delta_p),
+    ).to_dict()
+    assert written["success_rate"] == direct["success_rate"]
+    for key in ("runs", "successes", "collisions", "saturated_runs", "saturated_samples",
+                "seed", "sampling"):
+        assert written[key] == direct[key], key
+    assert written["min_clearance_m"] == pytest.approx(direct["min_clearance_m"], rel=1e-12)
+    assert written["metadata"]["seed"] == SEED and "jax" in written["metadata"]["versions"]
+    assert not list(report.parent.glob(".*.tmp")), "no temp file left behind"
+
+
+def test_simulate_refuses_incomplete_or_bad_requests(
+    trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cases = [
+        (["--runs", "2"], "nothing to do"),
+        (["--runs", "2", "--out", tmp_path / "r.npz", "--report", tmp_path / "v.json"],
+         "--report needs --scene"),
+        (["--runs", "2", "--scene", "no_such_scene_anywhere"], "no_such_scene_anywhere"),
+        (["--runs", "2", "--out", tmp_path / "r.txt"], "must end in .npz"),
+        (["--runs", "2", "--out", tmp_path / "r.npz", "--gains", "1", "2"],
+         "--gains: expected 12 numbers"),
+    ]
+    for extra, expected in cases:
+        code, _, stderr = _run(["simulate", trajectory_csv, *extra], capsys)
+        assert code == 2, (extra, stderr)
+        assert expected in stderr and "Traceback" not in stderr, stderr
+    assert not (tmp_path / "r.npz").exists()
+    with pytest.raises(SystemExit) as info:  # argparse refuses a run count below 1
+        main(["simulate", str(trajectory_csv), "--runs", "0", "--out", str(tmp_path / "r.npz")])
+    assert info.value.code == 2
+    assert "must be at least 1" in capsys.readouterr().err
