@@ -318,15 +318,16 @@ def test_duration_lower_bound_is_below_the_real_duration():
     ).sample_many(500)
     ratios = []
     for pool in (states, rest_states):
-        start = pool[0]
-        goals = pool[1:]
-        lower = steering.duration_lower_bound(start, goals)
-        exact = steering.durations(start, goals)
-        assert np.all(np.isfinite(exact))
-        assert np.all(lower <= exact), float(np.max(lower - exact))
-        ratios.append(float(np.median(lower / exact)))
-    # and it is not vacuous: typically within a few tens of percent of the real duration
-    assert min(ratios) > 0.6, ratios
+        for first in range(0, 500, 100):  # several starts against the whole pool
+            start = pool[first]
+            goals = np.delete(pool, first, axis=0)
+            lower = steering.duration_lower_bound(start, goals)
+            exact = steering.durations(start, goals)
+            assert np.all(np.isfinite(exact))
+            assert np.all(lower <= exact), float(np.max(lower - exact))
+            ratios.append(float(np.median(lower / exact)))
+    # and it is tight: the median ratio is 0.97 (moving states) and 0.99 (rest states)
+    assert min(ratios) > 0.9, ratios
     # a FlatState start and a list of FlatStates work too
     as_states = [FlatState(g) for g in states[1:4]]
     assert_close(steering.duration_lower_bound(FlatState(states[0]), as_states),
