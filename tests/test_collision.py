@@ -1,0 +1,298 @@
+"""Collision checking: 1 mm inside/outside per obstacle kind, growth, jax vs coal agreement."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import assert_close
+from scipy.spatial.transform import Rotation
+
+from sensiplan.evaluation.robustness import robust_edge_check, robust_samples_ok
+from sensiplan.scenes import (
+    CYLINDER_PRISM_SIDES,
+    CollisionChecker,
+    Cylinder,
+    grown_half_extents,
+    load_scene,
+)
+from sensiplan.scenes.geometry import rotation_from_yaw_pitch_roll_deg
+
+MM = 1e-3
+KINDS_TOML = """
+name = "every kind"
+[workspace]
+min = [-3, -3, 0]
+max = [3, 3, 3]
+[start]
+position = [-2.5, 0, 1]
+[goal]
+position = [2.5, 0, 1]
+[[obstacles]]
+kind = "box"
+name = "axis-aligned box"
+center = [-1.5, -1.5, 1.0]
+half_extents = [0.3, 0.4, 0.5]
+[[obstacles]]
+kind = "box"
+name = "rotated box"
+center = [-1.5, 1.5, 1.2]
+half_extents = [0.4, 0.3, 0.2]
+yaw_pitch_roll_deg = [30, 20, 10]
+[[obstacles]]
+kind = "sphere"
+center = [0, 0, 1.5]
+radius = 0.3
+[[obstacles]]
+kind = "cylinder"
+center = [1.5, 1.5, 1.2]
+axis = [1, 1, 0.5]
+radius = 0.2
+length = 1.0
+[[obstacles]]
+kind = "mesh"
+path = "cube.obj"
+position = [1.5, -1.5, 1.0]
+yaw_pitch_roll_deg = [15, 0, 0]
+"""
+
+
+@pytest.fixture(scope="module")
+def kinds_scene(tmp_path_factory):
+    import trimesh
+
+    folder: Path = tmp_path_factory.mktemp("kinds")
+    trimesh.creation.box(extents=(0.4, 0.4, 0.4)).export(folder / "cube.obj")
+    (folder / "kinds.toml").write_text(KINDS_TOML)
+    return load_scene(folder / "kinds.toml")
+
+
+@pytest.fixture(scope="module")
+def window_scene():
+    return load_scene("window")
+
+
+def _both(scene):
+    return [CollisionChecker(scene, "jax"), CollisionChecker(scene, "coal")]
+
+
+def _origin_for_box_center(center, rotation, scene):
+    """Body origin that puts the robot box centre at ``center`` for this rotation."""
+    return center - rotation @ scene.robot.center
+
+
+def _classify_pair(scene, rotation, outside_center, inside_center):
+    """(free, free) for the two robot-box centres with both backends, as a (2, 2) array."""
+    positions = np.stack(
+        [_origin_for_box_center(c, rotation, scene) for c in (outside_center, inside_center)]
+    )
+    rotations = np.stack([rotation, rotation])
+    return np.array([c.collision_free(positions, rotations) for c in _both(scene)])
+
+
+def test_one_millimetre_inside_and_outside_every_obstacle_kind(kinds_scene):
+    scene = kinds_scene
+    e = scene.robot.half_extents
+    box, rotated, sphere, cylinder, mesh = scene.obstacles
+    cases = []
+    # Axis-aligned box: robot (yaw 0) approaches its -x face.
+    face = box.center[0] - box.half_extents[0]
+    c = np.array([face - e[0], box.center[1], box.center[2]])
+    cases.append(("box", np.eye(3), c - [MM, 0, 0], c + [MM, 0, 0]))
+    # Rotated box: the robot shares its attitude and approaches its local +y face.
+    n = rotated.rotation[:, 1]
+    c = rotated.center + (rotated.half_extents[1] + e[1]) * n
+    cases.append(("rotated box", rotated.rotation, c + MM * n, c - MM * n))
+    # A rolled robot's lowest corner against the rotated box's... and a tilted robot above the
+    # axis-aligned box top: lowest corner z = c_z - sum_i |R_zi| e_i.
+    tilt = rotation_from_yaw_pitch_roll_deg(np.array([20.0, 15.0, -25.0]))
+    top = box.center[2] + box.half_extents[2]
+    c = np.array([box.center[0], box.center[1], top + np.abs(tilt[2]) @ e])
+    cases.append(("box top, tilted robot", tilt, c + [0, 0, MM], c - [0, 0, MM]))
+    # Sphere: robot face (yaw 0) towards the sphere along +x, and a robot corner towards it.
+    c = sphere.center - [sphere.radius + e[0], 0, 0]
+    cases.append(("sphere face", np.eye(3), c - [MM, 0, 0], c + [MM, 0, 0]))
+    corner_dir = e / np.linalg.norm(e)
+    c = sphere.center - (sphere.radius + np.linalg.norm(e)) * corner_dir
+    cases.append(("sphere corner", np.eye(3), c - MM * corner_dir, c + MM * corner_dir))
+    # Cylinder side: the robot in the cylinder's frame (body z along the axis), +x face to the side.
+    u = cylinder.rotation[:, 0]
+    c = cylinder.center - (cylinder.radius + e[0]) * u
+    cases.append(("cylinder side", cylinder.rotation, c - MM * u, c + MM * u))
+    # Cylinder end cap.
+    a = cylinder.axis
+    c = cylinder.center + (cylinder.half_length + e[2]) * a
+    cases.append(("cylinder cap", cylinder.rotation, c + MM * a, c - MM * a))
+    # Mesh cube (0.4 m, yawed 15 deg): the robot shares the yaw and approaches its local -x face.
+    yaw15 = rotation_from_yaw_pitch_roll_deg(np.array([15.0, 0.0, 0.0]))
+    nx = yaw15[:, 0]
+    c = mesh.vertices.mean(0) - (0.2 + e[0]) * nx
+    cases.append(("mesh face", yaw15, c - MM * nx, c + MM * nx))
+    for name, rotation, outside, inside in cases:
+        result = _classify_pair(scene, rotation, outside, inside)
+        assert result.tolist() == [[True, False], [True, False]], f"{name}: (jax, coal) {result}"
+
+
+def test_one_millimetre_inside_and_outside_the_workspace(window_scene):
+    scene = window_scene
+    e = scene.robot.half_extents
+    c = np.array([-2.0, -1.0, scene.workspace_max[2] - e[2]])
+    result = _classify_pair(scene, np.eye(3), c - [0, 0, MM], c + [0, 0, MM])
+    assert result.tolist() == [[True, False], [True, False]]
+    tilt = rotation_from_yaw_pitch_roll_deg(np.array([0.0, 0.0, 30.0]))
+    c = np.array([-2.0, scene.workspace_min[1] + np.abs(tilt[1]) @ e, 1.5])
+    result = _classify_pair(scene, tilt, c + [0, MM, 0], c - [0, MM, 0])
+    assert result.tolist() == [[True, False], [True, False]]
+
+
+def test_growth_encloses_the_minkowski_sum_and_is_exact_at_identity():
+    rng = np.random.default_rng(3)
+    e = np.array([0.25, 0.25, 0.095])
+    rotations = Rotation.random(200, random_state=4).as_matrix()
+    radii = rng.uniform(0.0, 0.2, (200, 3))
+    grown = grown_half_extents(e, rotations, radii)
+    # Points of the Minkowski sum: corners of the rotated body box plus corners of the radii box.
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    body = np.einsum("nij,kj->nki", rotations, signs * e)
+    world = signs[None] * radii[:, None]
+    sums = body[:, :, None] + world[:, None]  # (N, 8, 8, 3) extreme points of the sum
+    local = np.einsum("nji,nabj->nabi", rotations, sums)
+    assert np.all(np.abs(local) <= grown[:, None, None] + 1e-12)
+    # Tight: at the identity it equals e + r (the sum itself).
+    assert_close(grown_half_extents(e, np.eye(3)[None], radii[:1]), e + radii[:1])
+
+
+def _random_poses(scene, n, seed, near=None):
+    rng = np.random.default_rng(seed)
+    lo, hi = scene.workspace_min, scene.workspace_max
+    positions = rng.uniform(lo, hi, (n, 3))
+    if near is not None:  # half of them near the obstacles, where contact is decided
+        k = n // 2
+        centers = near[rng.integers(0, len(near), k)]
+        positions[:k] = centers + rng.normal(0.0, 0.45, (k, 3))
+    rotations = Rotation.random(n, random_state=seed).as_matrix()
+    radii = rng.uniform(0.0, 0.08, (n, 3)) * (rng.random((n, 1)) < 0.5)
+    return positions, rotations, radii
+
+
+def test_robust_check_never_less_strict_than_nominal(kinds_scene):
+    checker = CollisionChecker(kinds_scene, "jax")
+    centers = np.array(
+        [
+            getattr(o, "center", None) if hasattr(o, "center") else o.vertices.mean(0)
+            for o in kinds_scene.obstacles
+        ]
+    )
+    positions, rotations, _ = _random_poses(kinds_scene, 4096, 7, centers)
+    radii = np.random.default_rng(8).uniform(0.0, 0.1, (4096, 3))
+    nominal = checker.collision_free(positions, rotations)
+    robust = checker.collision_free(positions, rotations, radii)
+    assert not np.any(robust & ~nominal)
+    assert (nominal & ~robust).sum() > 50, "the radii should make some free poses collide"
+
+
+def _compare_backends(scene, n, seed):
+    centers = np.array(
+        [o.center if hasattr(o, "center") else o.vertices.mean(0) for o in scene.obstacles]
+    )
+    positions, rotations, radii = _random_poses(scene, n, seed, centers)
+    jax_free = CollisionChecker(scene, "jax").collision_free(positions, rotations, radii)
+    coal_checker = CollisionChecker(scene, "coal")
+    coal_free = coal_checker.collision_free(positions, rotations, radii)
+    return positions, rotations, radii, jax_free, coal_free, coal_checker
+
+
+def test_jax_and_coal_agree_on_10000_poses_in_the_window_scene(window_scene):
+    *_, jax_free, coal_free, _ = _compare_backends(window_scene, 10_000, 11)
+    assert 0.2 < jax_free.mean() < 0.8
+    assert np.array_equal(jax_free, coal_free), f"{(jax_free != coal_free).sum()} disagreements"
+
+
+def test_jax_and_coal_agree_on_10000_poses_with_every_obstacle_kind(kinds_scene):
+    import coal
+
+    positions, rotations, radii, jax_free, coal_free, checker = _compare_backends(
+        kinds_scene, 10_000, 12
+    )
+    assert 0.2 < jax_free.mean() < 0.8
+    disagree = np.flatnonzero(jax_free != coal_free)
+    # The only allowed disagreement: jax (circumscribed prism) reports a collision with a cylinder
+    # that coal (exact) clears by less than radius * (sec(pi / sides) - 1).
+    cylinders = [(i, o) for i, o in enumerate(kinds_scene.obstacles) if isinstance(o, Cylinder)]
+    for k in disagree:
+        assert coal_free[k] and not jax_free[k], f"pose {k}: jax says free, coal collides"
+        half = grown_half_extents(
+            kinds_scene.robot.half_extents, rotations[k][None], radii[k][None]
+        )[0]
+        robot = coal.Box(*(2 * half))
+        tf = coal.Transform3s(rotations[k], positions[k] + rotations[k] @ kinds_scene.robot.center)
+        gaps = []
+        for i, cyl in cylinders:
+            geometry, obstacle_tf = checker._coal_objects()[i]
+            gap = coal.distance(
+                robot, tf, geometry, obstacle_tf, coal.DistanceRequest(), coal.DistanceResult()
+            )
+            gaps.append(gap / (cyl.radius * (1 / np.cos(np.pi / CYLINDER_PRISM_SIDES) - 1)))
+        assert min(gaps) <= 1.0 + 1e-6, f"pose {k}: gap {min(gaps)} bands outside the prism band"
+    assert len(disagree) <= 10, f"{len(disagree)} poses in the cylinder band"
+
+
+def test_clearance_sign_matches_collision(window_scene):
+    positions, rotations, _ = _random_poses(window_scene, 300, 5)
+    checker = CollisionChecker(window_scene, "coal")
+    free = checker.collision_free(positions, rotations)
+    clearance = checker.clearance(positions, rotations)
+    assert np.all(clearance[free] > 0) and np.all(clearance[~free] <= 1e-9)
+    # An exact value: robot at rest 0.3 m in front of the wall (x), far from floor and edges.
+    e, c = window_scene.robot.half_extents, window_scene.robot.center
+    origin = np.array([-0.05 - e[0] - 0.3, -1.0, 1.5 - c[2]])
+    assert_close(checker.clearance(origin[None], np.eye(3)[None]), [0.3], rtol=1e-6)
+
+
+def test_jax_collision_function_inside_jit_and_robust_core(window_scene):
+    checker = CollisionChecker(window_scene, "jax")
+    t = 20
+    # A straight edge through the middle of the window at hover attitude.
+    x = np.linspace(-1.0, 1.0, t)
+    positions = np.stack([x, np.full(t, 0.6), np.full(t, 1.0 + 0.055)], -1)
+    rotations = np.broadcast_to(np.eye(3), (t, 3, 3))
+    u = np.full((t, 4), 4627.0)
+    u_min, u_max = np.zeros(4), np.full(4, 2.0e4)
+
+    @jax.jit
+    def edge_ok(positions, rotations, r_pos, u, r_u, mask):
+        return robust_samples_ok(
+            checker.jax_obstacle_free,
+            checker.jax_inside_workspace,
+            positions,
+            rotations,
+            r_pos,
+            u,
+            r_u,
+            jnp.asarray(u_min),
+            jnp.asarray(u_max),
+            mask,
+        )
+
+    mask = np.ones(t, bool)
+    small, large = np.full((t, 3), 0.05), np.full((t, 3), 0.3)
+    zero_u = np.zeros((t, 4))
+    assert bool(edge_ok(positions, rotations, small, u, zero_u, mask))
+    assert not bool(edge_ok(positions, rotations, large, u, zero_u, mask))  # 0.3 m won't fit
+    assert not bool(edge_ok(positions, rotations, small, u, np.full((t, 4), 5000.0), mask))
+    # Masked-out samples do not count.
+    bad = positions.copy()
+    bad[-1] = [0.05, -1.0, 1.0]  # inside the wall
+    assert not bool(edge_ok(bad, rotations, small, u, zero_u, mask))
+    assert bool(edge_ok(bad, rotations, small, u, zero_u, np.arange(t) < t - 1))
+    # The numpy wrapper says which sample and why, on both backends.
+    for backend in ("jax", "coal"):
+        c = CollisionChecker(window_scene, backend)
+        result = robust_edge_check(c, bad, rotations, small, u, None, u_min, u_max)
+        assert (result.valid, result.first_invalid, result.reason) == (False, t - 1, "collision")
+        high = u.copy()
+        high[3, 2] = 2.0e4 + 1.0
+        result = robust_edge_check(c, positions, rotations, small, high, None, u_min, u_max)
+        assert (result.valid, result.first_invalid, result.reason) == (False, 3, "input bounds")
+        assert robust_edge_check(c, positions, rotations, small, u, None, u_min, u_max).valid
