@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -26,6 +27,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from sensiplan.trajectory_io import TubesLike  # noqa: E402
 
 _AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
+_AXIS_STYLES = ("-", "--", "-.")
 _INPUT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
 
 
@@ -47,6 +49,67 @@ def tube_magnification(position: np.ndarray, radii: np.ndarray, fraction: float 
     if extent <= 0.0 or largest <= 0.0:
         return 1.0
     return _nice_factor(fraction * extent / largest)
+
+
+def _plot_inputs(fig: plt.Figure, cell: Any, t: np.ndarray, u: np.ndarray, r_u: np.ndarray,
+                 input_min: np.ndarray | None, input_max: np.ndarray | None) -> None:
+    """One strip per input: u_i, its tube u_i +- r_u_i, and a bound when it is near."""
+    nu = u.shape[1]
+    strips = cell.subgridspec(nu, 1, hspace=0.0)
+    lo = float(np.min(u - r_u))
+    hi = float(np.max(u + r_u))
+    pad = 0.1 * max(hi - lo, 1.0)
+    view_lo, view_hi = lo - pad, hi + pad
+    levels: list[tuple[str, np.ndarray]] = []
+    outside = np.zeros(len(t), dtype=bool)
+    if input_min is not None:
+        input_min = np.broadcast_to(np.asarray(input_min, dtype=float), (nu,))
+        outside |= np.any(u - r_u < input_min, axis=1)
+        levels.append(("min", input_min))
+    if input_max is not None:
+        input_max = np.broadcast_to(np.asarray(input_max, dtype=float), (nu,))
+        outside |= np.any(u + r_u > input_max, axis=1)
+        levels.append(("max", input_max))
+    near = 0.5 * (hi - lo + 1.0)
+    for _, level in levels:  # widen the view to bounds that lie near the inputs
+        for value in level:
+            if lo - near <= value <= hi + near:
+                view_lo, view_hi = min(view_lo, value - pad), max(view_hi, value + pad)
+    first = None
+    for i in range(nu):
+        ax = fig.add_subplot(strips[i, 0], sharex=first, sharey=first)
+        first = first or ax
+        color = _INPUT_COLORS[i % len(_INPUT_COLORS)]
+        ax.fill_between(t, u[:, i] - r_u[:, i], u[:, i] + r_u[:, i], color=color, alpha=0.3,
+                        lw=0, label="tube")
+        ax.plot(t, u[:, i], color=color, lw=1.2, label="nominal")
+        for name, level in levels:
+            if view_lo <= level[i] <= view_hi:
+                ax.axhline(level[i], color="crimson", ls="--", lw=1.0, label=f"u_{name}")
+        low_i = input_min[i] if input_min is not None else -np.inf
+        high_i = input_max[i] if input_max is not None else np.inf
+        bad = (u[:, i] - r_u[:, i] < low_i) | (u[:, i] + r_u[:, i] > high_i)
+        if bad.any():
+            ax.plot(t[bad], u[bad, i], "x", color="crimson", ms=4, label="outside bounds")
+        ax.set_ylim(view_lo, view_hi)
+        ax.set_ylabel(f"$u_{i + 1}$", rotation=0, labelpad=12)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        ax.text(0.99, 0.92, f"max $r_{{u{i + 1}}}$ = {r_u[:, i].max():.0f}",
+                transform=ax.transAxes, ha="right", va="top", fontsize=7)
+        if i < nu - 1:
+            ax.tick_params(labelbottom=False)
+        if i == 0:
+            title = "Inputs [(rad/s)$^2$] with their tubes $u \\pm r_u$"
+            if input_min is not None and input_max is not None:
+                verdict = (f"OUTSIDE at {int(outside.sum())} samples" if outside.any()
+                           else "inside")
+                title += (f"; admissible [{np.min(input_min):g}, {np.max(input_max):g}]: "
+                          f"{verdict}")
+            ax.set_title(title, fontsize=10)
+            ax.legend(loc="upper left", fontsize=7, ncol=3)
+        if i == nu - 1:
+            ax.set_xlabel("time [s]")
 
 
 def plot_tubes(
@@ -73,14 +136,14 @@ def plot_tubes(
     fig = plt.figure(figsize=(13, 9), layout="constrained")
     grid = fig.add_gridspec(2, 2)
     ax_r = fig.add_subplot(grid[0, 0])
-    ax_u = fig.add_subplot(grid[0, 1])
     ax_top = fig.add_subplot(grid[1, 0])
     ax_3d = fig.add_subplot(grid[1, 1], projection="3d")
 
     # 1. Position radii.
     for i, name in enumerate("xyz"):
-        ax_r.plot(t, 1e3 * r_pos[:, i], color=_AXIS_COLORS[i], label=f"$r_{name}$")
-    ax_r.plot(t, 1e3 * r_norm, color="black", lw=1.0, ls="--", label="$|r|$")
+        ax_r.plot(t, 1e3 * r_pos[:, i], color=_AXIS_COLORS[i], ls=_AXIS_STYLES[i],
+                  lw=2.0 - 0.4 * i, label=f"$r_{name}$")
+    ax_r.plot(t, 1e3 * r_norm, color="black", lw=1.0, ls=":", label="$|r|$")
     k = int(np.argmax(r_norm))
     align = "right" if t[k] > t[0] + 0.75 * (t[-1] - t[0]) else "center"
     ax_r.annotate(f"max |r| = {1e3 * r_norm[k]:.2f} mm at {t[k]:.2f} s",
@@ -92,45 +155,8 @@ def plot_tubes(
     ax_r.grid(alpha=0.3)
     ax_r.legend(loc="upper left", fontsize=8)
 
-    # 2. Inputs with tubes and bounds.
-    for i in range(u.shape[1]):
-        color = _INPUT_COLORS[i % len(_INPUT_COLORS)]
-        ax_u.fill_between(t, u[:, i] - r_u[:, i], u[:, i] + r_u[:, i], color=color, alpha=0.25,
-                          lw=0)
-        ax_u.plot(t, u[:, i], color=color, lw=1.2, label=f"$u_{i + 1} \\pm r_{{u{i + 1}}}$")
-    lo = float(np.min(u - r_u))
-    hi = float(np.max(u + r_u))
-    pad = 0.15 * max(hi - lo, 1.0)
-    view_lo, view_hi = lo - pad, hi + pad
-    outside = np.zeros(len(t), dtype=bool)
-    for bound, name in ((input_min, "min"), (input_max, "max")):
-        if bound is None:
-            continue
-        bound = np.asarray(bound, dtype=float)
-        level = float(bound.max() if name == "min" else bound.min())
-        if name == "min":
-            outside |= np.any(u - r_u < bound, axis=1)
-        else:
-            outside |= np.any(u + r_u > bound, axis=1)
-        # Draw a bound only when it lies near the inputs; the text below always gives both.
-        if lo - 0.5 * (hi - lo + 1.0) <= level <= hi + 0.5 * (hi - lo + 1.0):
-            ax_u.axhline(level, color="crimson", ls="--", lw=1.0, label=f"$u_{{{name}}}$")
-            view_lo, view_hi = min(view_lo, level - pad), max(view_hi, level + pad)
-    if outside.any():
-        ax_u.plot(t[outside], np.max(u + r_u, axis=1)[outside], "x", color="crimson",
-                  label="tube outside bounds")
-    ax_u.set_ylim(view_lo, view_hi)
-    if input_min is not None and input_max is not None:
-        verdict = (f"tube OUTSIDE at {int(outside.sum())} samples" if outside.any()
-                   else "tube inside")
-        ax_u.text(0.99, 0.02,
-                  f"admissible [{np.min(input_min):g}, {np.max(input_max):g}]: {verdict}",
-                  transform=ax_u.transAxes, ha="right", va="bottom", fontsize=8,
-                  color="crimson")
-    ax_u.set(xlabel="time [s]", ylabel="squared rotor speed [(rad/s)$^2$]",
-             title="Inputs with their tubes")
-    ax_u.grid(alpha=0.3)
-    ax_u.legend(loc="upper right", fontsize=8, ncol=2)
+    # 2. Inputs with tubes and bounds: one strip per input, shared scale.
+    _plot_inputs(fig, grid[0, 1], t, u, r_u, input_min, input_max)
 
     # 3. Top view with the magnified x-y tube.
     factor = tube_magnification(position, r_pos)
@@ -140,7 +166,7 @@ def plot_tubes(
                                  2 * factor * r_pos[j, 0], 2 * factor * r_pos[j, 1],
                                  facecolor="tab:orange", edgecolor="none", alpha=0.35))
     ax_top.fill([], [], color="tab:orange", alpha=0.35,
-                label=f"x-y tube (radii x{factor:g})")
+                label="x-y tube (to scale)" if factor == 1.0 else f"x-y tube (radii x{factor:g})")
     ax_top.plot(position[:, 0], position[:, 1], color="black", lw=1.2, label="nominal path")
     ax_top.plot(*position[0, :2], "o", color="tab:green", label="start")
     ax_top.plot(*position[-1, :2], "s", color="tab:red", label="end")
