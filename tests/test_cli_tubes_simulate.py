@@ -263,3 +263,24 @@ def test_simulate_refuses_incomplete_or_bad_requests(
         main(["simulate", str(trajectory_csv), "--runs", "0", "--out", str(tmp_path / "r.npz")])
     assert info.value.code == 2
     assert "must be at least 1" in capsys.readouterr().err
+
+
+def test_plot_tubes_marks_inputs_outside_bounds(tmp_path: Path) -> None:
+    from sensiplan.plots.tubes import plot_tubes, tube_magnification
+    from sensiplan.trajectory_io import TubeTable
+
+    rng = np.random.default_rng(0)
+    n = 30
+    t = np.arange(n) * 0.05
+    q = np.zeros((n, 13))
+    q[:, 0] = np.linspace(0.0, 2.0, n)
+    q[:, 6] = 1.0
+    r_q = np.full((n, 13), 0.004)
+    u = 19_500.0 + rng.uniform(-100, 100, size=(n, 4))
+    r_u = np.full((n, 4), 800.0)  # u + r_u > 20000 everywhere
+    path = plot_tubes(TubeTable(t, q, u, r_q, r_u), tmp_path / "sub" / "tubes.png",
+                      input_min=np.zeros(4), input_max=np.full(4, 20_000.0))
+    assert path.read_bytes()[:4] == b"\x89PNG"
+    # 4 mm radii on a 2 m path: magnified to about 4 % of the extent, by a 1-2-5 factor.
+    assert tube_magnification(q[:, :3], r_q[:, :3]) == 20.0
+    assert tube_magnification(q[:, :3], np.zeros((n, 3))) == 1.0
