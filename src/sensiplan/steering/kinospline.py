@@ -90,15 +90,18 @@ class Kinospline:
         # last phase starting at or before t (zero-length phases are skipped); clip to the DOF
         lowest = np.arange(NUM_DOFS) * n_phases
         flat = np.clip(flat, lowest, lowest + n_phases - 1)
-        dt = times[:, None] - self.phase_start_s.ravel()[flat]
-        jerk = self.phase_jerk.ravel()[flat]
-        position, velocity, acceleration = _integrate(
-            dt,
-            self.phase_position.ravel()[flat],
-            self.phase_velocity.ravel()[flat],
-            self.phase_acceleration.ravel()[flat],
-            jerk,
-        )
+        table = np.stack(
+            (
+                self.phase_start_s,
+                self.phase_position,
+                self.phase_velocity,
+                self.phase_acceleration,
+                self.phase_jerk,
+            )
+        ).reshape(5, -1)[:, flat]  # one gather: (5, T, 4)
+        dt = times[:, None] - table[0]
+        jerk = table[4]
+        position, velocity, acceleration = _integrate(dt, table[1], table[2], table[3], jerk)
         jerk[times >= self.duration_s] = 0.0
         return position, velocity, acceleration, jerk
 
