@@ -3,8 +3,8 @@
 Two backends give the same answers (tests compare them on 10,000 random poses):
 
 * ``"jax"``: pure, vectorised JAX separating-axis tests, callable inside another jitted function
-  (``CollisionChecker.jax_collision_free``). Box-box: the 15 SAT axes (exact). Box-sphere: closest
-  point of the box (exact). Box-triangle (meshes): the 13 SAT axes (exact). Box-cylinder: SAT
+  (``CollisionChecker.jax_collision_free``). Box-box: the 15 SAT axes (exact up to a 1e-12 m
+  slack). Box-sphere: closest point of the box (exact). Box-triangle (meshes): the 13 SAT axes (exact). Box-cylinder: SAT
   against the circumscribed regular prism with ``CYLINDER_PRISM_SIDES`` sides, conservative by at
   most ``radius * (1 / cos(pi / sides) - 1)`` (0.12 % of the radius): it may report a collision
   when the true gap is below that band, never the reverse.
@@ -66,18 +66,32 @@ def _cross_axes(a, b):
 
 
 def boxes_hit(centers, rots, halves, box_centers, box_rots, box_halves):
-    """(N, B) bool: robot boxes (N) overlap obstacle boxes (B) (15-axis SAT, touching = hit)."""
-    r_a = rots[:, None]  # (N, 1, 3, 3), columns are the box axes
-    r_b = jnp.broadcast_to(box_rots[None], (centers.shape[0],) + box_rots.shape)
-    r_a = jnp.broadcast_to(r_a, r_b.shape)
-    axes_a = jnp.swapaxes(r_a, -1, -2)  # rows = axes
-    axes_b = jnp.swapaxes(r_b, -1, -2)
-    axes = jnp.concatenate([axes_a, axes_b, _cross_axes(axes_a, axes_b)], axis=-2)  # (N,B,15,3)
-    offset = box_centers[None] - centers[:, None]
-    other_radius = jnp.sum(
-        box_halves[None, :, None, :] * jnp.abs(jnp.einsum("nbki,nbij->nbkj", axes, r_b)), -1
+    """(N, B) bool: robot boxes (N) overlap obstacle boxes (B), touching = hit.
+
+    The 15-axis separating-axis test in the robot box frame (Gottschalk et al., OBBTree):
+    R = A^T B, t = A^T (c_b - c_a); face axes of A and B, then the 9 edge-edge axes A_i x B_j.
+    ``|R| + 1e-12`` keeps near-parallel edge pairs from inventing a separation (conservative).
+    """
+    r = jnp.einsum("nki,bkj->nbij", rots, box_rots)  # (N, B, 3, 3), R_ij = A_i . B_j
+    abs_r = jnp.abs(r) + 1e-12
+    t = jnp.einsum("nki,nbk->nbi", rots, box_centers[None] - centers[:, None])  # (N, B, 3)
+    a = jnp.broadcast_to(halves[:, None], t.shape)
+    b = jnp.broadcast_to(box_halves[None], t.shape)
+    sep_a = jnp.abs(t) > a + jnp.einsum("nbij,nbj->nbi", abs_r, b)
+    sep_b = jnp.abs(jnp.einsum("nbi,nbij->nbj", t, r)) > jnp.einsum("nbi,nbij->nbj", a, abs_r) + b
+    roll = lambda x, k, axis: jnp.roll(x, -k, axis=axis)
+    ra = roll(a, 1, -1)[..., :, None] * roll(abs_r, 2, -2) + roll(a, 2, -1)[..., :, None] * roll(
+        abs_r, 1, -2
     )
-    return ~_separated_on_axes(axes, offset, r_a, halves[:, None], other_radius)
+    rb = roll(b, 1, -1)[..., None, :] * roll(abs_r, 2, -1) + roll(b, 2, -1)[..., None, :] * roll(
+        abs_r, 1, -1
+    )
+    dist = jnp.abs(
+        roll(t, 2, -1)[..., :, None] * roll(r, 1, -2)
+        - roll(t, 1, -1)[..., :, None] * roll(r, 2, -2)
+    )
+    sep_cross = jnp.any(dist > ra + rb, axis=(-1, -2))
+    return ~(jnp.any(sep_a, -1) | jnp.any(sep_b, -1) | sep_cross)
 
 
 def spheres_hit(centers, rots, halves, sphere_centers, sphere_radii):
