@@ -6,8 +6,9 @@ Two backends give the same answers (tests compare them on 10,000 random poses):
   (``CollisionChecker.jax_collision_free``). Box-box: the 15 SAT axes (exact up to a 1e-12 m
   slack). Box-sphere: closest point of the box (exact). Box-triangle (meshes): the 13 SAT axes
   (exact). Box-cylinder: SAT against the circumscribed regular prism with
-  ``CYLINDER_PRISM_SIDES`` sides, conservative by at most ``radius * (1 / cos(pi / sides) - 1)`` (0.12 % of the radius): it may report a collision
-  when the true gap is below that band, never the reverse.
+  ``CYLINDER_PRISM_SIDES`` sides, conservative by at most ``radius * (1 / cos(pi / sides) - 1)``
+  (0.12 % of the radius): it may report a collision when the true gap is below that band, never
+  the reverse.
 * ``"coal"``: the coal library (``coal.Box`` / ``Sphere`` / ``Cylinder`` / ``BVHModelOBBRSS`` with
   ``coal.collide``), exact for cylinders; ``clearance`` (signed distance) always uses coal.
 
