@@ -6,6 +6,7 @@ Trajectories are 1 s long (21 samples) and Monte Carlo runs few, to stay fast.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -98,6 +99,8 @@ def test_tubes_writes_documented_columns_equal_to_library(
     assert_close(meta["parameters"]["gains"], system.default_gains, what="recorded gains")
     assert_close(meta["parameters"]["delta_p"], system.delta_p, what="recorded delta_p")
     assert "sensiplan" in meta["versions"] and "jax" in meta["versions"]
+    assert meta["parameters"]["trajectory_sha256"] == hashlib.sha256(
+        trajectory_csv.read_bytes()).hexdigest()
     assert meta["summary"]["max_position_radius_norm_m"] == pytest.approx(
         np.linalg.norm(direct.r_q[:, :3], axis=1).max(), rel=1e-12)
     assert png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"

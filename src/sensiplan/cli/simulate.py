@@ -34,6 +34,7 @@ from sensiplan.cli.common import (
     add_delta_p_argument,
     add_gains_argument,
     add_seed_argument,
+    file_sha256,
     load_scene,
     load_trajectory,
     parse_delta_p,
@@ -151,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
 
     parameters = {
         "trajectory": str(args.trajectory),
+        "trajectory_sha256": file_sha256(args.trajectory),
         "runs": args.runs,
         "sampling": args.sampling,
         "gains": gains,

@@ -28,6 +28,7 @@ from sensiplan.cli.common import (
     add_delta_p_argument,
     add_gains_argument,
     add_seed_argument,
+    file_sha256,
     load_trajectory,
     parse_delta_p,
     parse_gains,
@@ -158,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize_tubes(tubes, input_min, input_max)
     metadata = run_metadata("tubes", args, args.seed, {
         "trajectory": str(args.trajectory),
+        "trajectory_sha256": file_sha256(args.trajectory),
         "estimator": args.tubes,
         "method": args.method,
         "max_step_s": max_step_s,
