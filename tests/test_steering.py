@@ -410,3 +410,32 @@ def test_sampler_input_errors_name_the_field():
         StateSampler([0, 0, 0], [1, 1])
     with pytest.raises(ValueError, match="n must be a non-negative integer"):
         StateSampler([0, 0, 0], [1, 1, 1]).sample_many(-1)
+
+
+def test_phase_table_with_ruckig_brake_phases_matches_at_time():
+    """Starts beyond the bounds make ruckig prepend brake phases; steer refuses them, but the
+    phase table reader must still reproduce ruckig's trajectory (brake phases included)."""
+    steering = KinosplineSteering(BOUNDS)
+    start = FlatState.from_components(
+        [0, 0, 1], velocity=[4.99, -4.0, 0], acceleration=[1.4, -1.5, 0]
+    )
+    start = start.vector
+    goal = FlatState.from_position([2, 1, 1]).vector
+    inp = steering._input
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (
+        start[0:4], start[4:8], start[8:12]
+    )  # fmt: skip
+    inp.target_position, inp.target_velocity, inp.target_acceleration = (
+        goal[0:4], goal[4:8], goal[8:12]
+    )  # fmt: skip
+    assert steering._ruckig.calculate(inp, steering._trajectory) == ruckig.Result.Working
+    assert steering._trajectory.profiles[0][0].brake.duration > 0
+    spline = steering._read_profiles(start, goal)
+    grid = np.linspace(0.0, spline.duration_s, 777)
+    position, velocity, acceleration, _ = spline.evaluate(grid)
+    reference = np.array([np.array(steering._trajectory.at_time(t)[:3]) for t in grid])
+    assert_close(position, reference[:, 0], atol=1e-9, what="position with brake")
+    assert_close(velocity, reference[:, 1], atol=1e-9, what="velocity with brake")
+    assert_close(acceleration, reference[:, 2], atol=1e-9, what="acceleration with brake")
+    assert not spline.within_bounds(BOUNDS)  # braking from there overshoots v_max
+    assert steering.steer(start, goal) is None
