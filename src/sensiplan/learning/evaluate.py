@@ -1,0 +1,112 @@
+"""Accuracy of the tube network: paper Table I, coverage and the safety offset.
+
+Conventions (all on real, unpadded samples):
+* Table I: MAE of the norms, mean_k | ||y_hat_k|| - ||y_k|| | for the groups r_q = (r_x, r_y, r_z)
+  [m], u = (u1..u4) and r_u = (r_u1..r_u4) [(rad/s)^2] (the paper's wording). The mean norm of
+  the error vector, mean_k ||y_hat_k - y_k|| (never smaller), is reported beside it.
+* Safety offset: per output, the 75th percentile of |y_hat - y| on the validation set (the
+  authors' choice). The estimator adds it to the radii: r_q + o_rq, and r_u + o_ru + o_u (an
+  error in the predicted nominal input widens the input interval as much as one in its radius).
+* Coverage: the share of samples where the predicted tube is smaller than the exact one,
+  - position: some axis i with r_hat_i (+ offset) < r_i;
+  - input: some rotor where [u_hat - r_u_hat', u_hat + r_u_hat'] does not contain
+    [u - r_u, u + r_u] (r_u_hat' = r_u_hat, or with the offsets above);
+  - norm: ||r_hat_q|| (+ ||offset||) < ||r_q|| (the quantity drawn in Fig. 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sensiplan.learning.gru import R_Q, R_U, GruModel, U, predict_jit
+
+GROUPS = {"r_q": R_Q, "u": U, "r_u": R_U}
+
+
+def predict_sequences(
+    model: GruModel, inputs: np.ndarray, mask: np.ndarray, batch_size: int = 256
+) -> np.ndarray:
+    """Predictions (N, P, 11) [physical units] for inputs (N, P, 7) from h_0 = 0."""
+    import jax.numpy as jnp
+
+    out = []
+    n = inputs.shape[0]
+    for s in range(0, n, batch_size):
+        x = inputs[s:s + batch_size]
+        m = mask[s:s + batch_size]
+        pad = batch_size - x.shape[0] if n > batch_size else 0
+        if pad:  # keep one compiled shape
+            x = np.concatenate([x, np.repeat(x[-1:], pad, 0)])
+            m = np.concatenate([m, np.repeat(m[-1:], pad, 0)])
+        h0 = model.initial_hidden(x.shape[0])
+        y, _ = predict_jit(model, jnp.asarray(x, jnp.float32), h0, jnp.asarray(m))
+        out.append(np.asarray(y)[: x.shape[0] - pad])
+    return np.concatenate(out).astype(np.float64)
+
+
+def table_one(pred: np.ndarray, labels: np.ndarray, mask: np.ndarray) -> dict[str, dict]:
+    """{"r_q": {"mae_of_norms": ..., "mean_error_norm": ...}, "u": ..., "r_u": ...}."""
+    p = pred[mask].astype(np.float64)
+    y = labels[mask].astype(np.float64)
+    result = {}
+    for name, cols in GROUPS.items():
+        pn = np.linalg.norm(p[:, cols], axis=1)
+        yn = np.linalg.norm(y[:, cols], axis=1)
+        result[name] = {
+            "mae_of_norms": float(np.mean(np.abs(pn - yn))),
+            "mean_error_norm": float(np.mean(np.linalg.norm(p[:, cols] - y[:, cols], axis=1))),
+            "mean_true_norm": float(np.mean(yn)),
+        }
+    return result
+
+
+def safety_offset(pred: np.ndarray, labels: np.ndarray, mask: np.ndarray,
+                  percentile: float = 75.0) -> np.ndarray:
+    """Per-output percentile of |y_hat - y| over real samples, shape (11,) [output units]."""
+    err = np.abs(pred[mask].astype(np.float64) - labels[mask].astype(np.float64))
+    return np.percentile(err, percentile, axis=0)
+
+
+def padded_radii(pred: np.ndarray, offset: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(r_q (..., 3) [m], r_u (..., 4) [(rad/s)^2]) of predictions, with the safety offset added
+    when given (see module docstring)."""
+    r_q = np.asarray(pred[..., R_Q], dtype=np.float64)
+    r_u = np.asarray(pred[..., R_U], dtype=np.float64)
+    if offset is not None:
+        offset = np.asarray(offset, dtype=np.float64)
+        r_q = r_q + offset[R_Q]
+        r_u = r_u + offset[R_U] + offset[U]
+    return r_q, r_u
+
+
+def coverage(pred: np.ndarray, labels: np.ndarray, mask: np.ndarray,
+             offset: np.ndarray | None = None) -> dict[str, float]:
+    """Shares (0..1) of real samples where the predicted tube is smaller than the exact one."""
+    p = pred[mask].astype(np.float64)
+    y = labels[mask].astype(np.float64)
+    r_q, r_u = padded_radii(p, offset)
+    under_q = np.any(r_q < y[:, R_Q], axis=1)
+    u_hat = p[:, U]
+    lo_ok = u_hat - r_u <= y[:, U] - y[:, R_U]
+    hi_ok = u_hat + r_u >= y[:, U] + y[:, R_U]
+    under_u = ~np.all(lo_ok & hi_ok, axis=1)
+    under_norm = np.linalg.norm(r_q, axis=1) < np.linalg.norm(y[:, R_Q], axis=1)
+    return {
+        "position_any_axis_smaller": float(np.mean(under_q)),
+        "position_norm_smaller": float(np.mean(under_norm)),
+        "input_interval_not_covered": float(np.mean(under_u)),
+        "samples": int(p.shape[0]),
+    }
+
+
+def evaluate_split(model: GruModel, inputs: np.ndarray, labels: np.ndarray, mask: np.ndarray,
+                   offset: np.ndarray | None) -> dict:
+    """Table I row, coverage with and without the offset, for one split."""
+    pred = predict_sequences(model, inputs, mask)
+    with_offset = coverage(pred, labels, mask, offset) if offset is not None else None
+    return {
+        "table_one": table_one(pred, labels, mask),
+        "coverage_without_offset": coverage(pred, labels, mask, None),
+        "coverage_with_offset": with_offset,
+        "trajectories": int(inputs.shape[0]),
+    }

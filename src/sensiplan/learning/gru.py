@@ -1,0 +1,315 @@
+"""The tube network of paper Sect. III-B / V-B: one GRU layer and a small MLP head (equinox).
+
+Per time step the network reads the desired state's
+    x = [vx, vy, vz, yaw_rate, ax, ay, az]            (INPUT_NAMES; m/s, rad/s, m/s^2)
+and writes
+    y = [r_x, r_y, r_z, u1..u4, r_u1..r_u4]           (OUTPUT_NAMES; m, (rad/s)^2)
+Inputs and outputs are z-scored with statistics stored in the model (`Normalizer`), so
+`GruModel.predict` works in physical units. Everything is float32 (the rest of the package runs
+in float64; the conversion happens at the model's boundary).
+
+The hidden state goes in and comes out: a tree node keeps `h_F` of its edge and the next edge
+starts from it (paper Alg. 2), so predicting two edges one after the other equals predicting the
+joined sequence in one call.
+
+The time loop only carries the recurrent half of the GRU: the input projection W_ih x + b of all
+steps is one matrix product before the scan, and the head runs on all hidden states after it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+INPUT_NAMES: tuple[str, ...] = ("vx", "vy", "vz", "yaw_rate", "ax", "ay", "az")
+INPUT_UNITS: tuple[str, ...] = ("m/s", "m/s", "m/s", "rad/s", "m/s^2", "m/s^2", "m/s^2")
+OUTPUT_NAMES: tuple[str, ...] = (
+    "r_x", "r_y", "r_z", "u1", "u2", "u3", "u4", "r_u1", "r_u2", "r_u3", "r_u4",
+)
+OUTPUT_UNITS: tuple[str, ...] = ("m",) * 3 + ("(rad/s)^2",) * 8
+INPUT_DIM = len(INPUT_NAMES)
+OUTPUT_DIM = len(OUTPUT_NAMES)
+# Column groups of the output vector.
+R_Q = slice(0, 3)
+U = slice(3, 7)
+R_U = slice(7, 11)
+DTYPE = jnp.float32
+
+
+def default_head_widths(hidden_size: int) -> tuple[int, ...]:
+    """The head's hidden widths for a GRU of `hidden_size` (the authors: 512 -> 256-128)."""
+    return (max(hidden_size // 2, 32), max(hidden_size // 4, 16))
+
+
+class Normalizer(eqx.Module):
+    """z-score statistics: x_z = (x - mean) / std for inputs and outputs (float32 arrays)."""
+
+    input_mean: jax.Array
+    input_std: jax.Array
+    output_mean: jax.Array
+    output_std: jax.Array
+
+    @staticmethod
+    def identity() -> Normalizer:
+        return Normalizer(
+            jnp.zeros(INPUT_DIM, DTYPE), jnp.ones(INPUT_DIM, DTYPE),
+            jnp.zeros(OUTPUT_DIM, DTYPE), jnp.ones(OUTPUT_DIM, DTYPE),
+        )
+
+    @staticmethod
+    def from_stats(input_mean, input_std, output_mean, output_std) -> Normalizer:
+        """Build from arrays of length 7 / 11; a zero std (constant column) becomes 1."""
+        def std(v):
+            v = np.asarray(v, dtype=np.float64)
+            return jnp.asarray(np.where(v > 1e-12, v, 1.0), DTYPE)
+
+        return Normalizer(
+            jnp.asarray(input_mean, DTYPE), std(input_std),
+            jnp.asarray(output_mean, DTYPE), std(output_std),
+        )
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {k: [float(v) for v in np.asarray(getattr(self, k))]
+                for k in ("input_mean", "input_std", "output_mean", "output_std")}
+
+
+class GruModel(eqx.Module):
+    """One GRU layer of `hidden_size` units and an MLP head (tanh) to the 11 outputs."""
+
+    cell: eqx.nn.GRUCell
+    head: tuple[eqx.nn.Linear, ...]
+    normalizer: Normalizer
+    hidden_size: int = eqx.field(static=True)
+    head_widths: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(
+        self,
+        hidden_size: int,
+        head_widths: Sequence[int] | None = None,
+        *,
+        key: jax.Array,
+        normalizer: Normalizer | None = None,
+    ) -> None:
+        if int(hidden_size) < 1:
+            raise ValueError(f"hidden_size must be >= 1, got {hidden_size}")
+        self.hidden_size = int(hidden_size)
+        widths = tuple(int(w) for w in (head_widths if head_widths is not None
+                                        else default_head_widths(self.hidden_size)))
+        self.head_widths = widths
+        keys = jax.random.split(key, len(widths) + 2)
+        self.cell = eqx.nn.GRUCell(INPUT_DIM, self.hidden_size, dtype=DTYPE, key=keys[0])
+        sizes = (self.hidden_size, *widths, OUTPUT_DIM)
+        self.head = tuple(
+            eqx.nn.Linear(a, b, dtype=DTYPE, key=k)
+            for a, b, k in zip(sizes[:-1], sizes[1:], keys[1:], strict=False)
+        )
+        self.normalizer = normalizer if normalizer is not None else Normalizer.identity()
+
+    # ------------------------------------------------------------------ core (z-space)
+    def initial_hidden(self, batch: int | None = None) -> jax.Array:
+        """The root's hidden state h_0 = 0, shape (H,) or (batch, H)."""
+        shape = (self.hidden_size,) if batch is None else (batch, self.hidden_size)
+        return jnp.zeros(shape, DTYPE)
+
+    def _head(self, h: jax.Array) -> jax.Array:
+        for i, layer in enumerate(self.head):
+            h = h @ layer.weight.T + layer.bias
+            if i < len(self.head) - 1:
+                h = jnp.tanh(h)
+        return h
+
+    def forward_z(
+        self, x_z: jax.Array, h0: jax.Array, mask: jax.Array | None = None
+    ) -> tuple[jax.Array, jax.Array]:
+        """Normalised inputs (B, T, 7), hidden (B, H), optional mask (B, T) of real steps ->
+        (normalised outputs (B, T, 11), final hidden (B, H)). Masked steps keep the hidden state,
+        so h_F of a padded sequence is the hidden state after its last real step."""
+        cell = self.cell
+        x_z = x_z.astype(DTYPE)
+        h0 = h0.astype(DTYPE)
+        batch, steps = x_z.shape[0], x_z.shape[1]
+        if mask is None:
+            mask = jnp.ones((batch, steps), bool)
+        hidden = self.hidden_size
+        igates = jnp.einsum("bti,gi->tbg", x_z, cell.weight_ih) + cell.bias  # (T, B, 3H)
+        w_hh_t = cell.weight_hh.T  # (H, 3H)
+
+        def step(h, inputs):
+            ig, m = inputs
+            hg = h @ w_hh_t
+            reset = jax.nn.sigmoid(ig[:, :hidden] + hg[:, :hidden])
+            upd = jax.nn.sigmoid(ig[:, hidden:2 * hidden] + hg[:, hidden:2 * hidden])
+            new = jnp.tanh(ig[:, 2 * hidden:] + reset * (hg[:, 2 * hidden:] + cell.bias_n))
+            h_next = new + upd * (h - new)
+            h_next = jnp.where(m[:, None], h_next, h)
+            return h_next, h_next
+
+        h_final, hs = jax.lax.scan(step, h0, (igates, mask.T))
+        y_z = self._head(jnp.swapaxes(hs, 0, 1))  # (B, T, 11)
+        return y_z, h_final
+
+    # ------------------------------------------------------------------ physical units
+    def predict(
+        self, x: jax.Array, h0: jax.Array | None = None, mask: jax.Array | None = None
+    ) -> tuple[jax.Array, jax.Array]:
+        """Physical inputs (T, 7) or (B, T, 7) [m/s, rad/s, m/s^2] and hidden (H,)/(B, H) ->
+        (outputs (T, 11)/(B, T, 11) [m, (rad/s)^2], final hidden). Radii are clipped at 0."""
+        single = x.ndim == 2
+        x = jnp.asarray(x, DTYPE)
+        if single:
+            x = x[None]
+            h0 = None if h0 is None else jnp.asarray(h0)[None]
+            mask = None if mask is None else jnp.asarray(mask)[None]
+        if h0 is None:
+            h0 = self.initial_hidden(x.shape[0])
+        norm = self.normalizer
+        x_z = (x - norm.input_mean) / norm.input_std
+        y_z, h_final = self.forward_z(x_z, h0, mask)
+        y = y_z * norm.output_std + norm.output_mean
+        y = y.at[..., R_Q].set(jnp.maximum(y[..., R_Q], 0.0))
+        y = y.at[..., R_U].set(jnp.maximum(y[..., R_U], 0.0))
+        if single:
+            return y[0], h_final[0]
+        return y, h_final
+
+
+@eqx.filter_jit
+def predict_jit(
+    model: GruModel, x: jax.Array, h0: jax.Array, mask: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Jitted batched `GruModel.predict`: x (B, T, 7), h0 (B, H), mask (B, T)."""
+    return model.predict(x, h0, mask)
+
+
+def features_from_reference(ref: np.ndarray) -> np.ndarray:
+    """Network inputs from packed reference samples (..., 15) -> (..., 7) float32
+    [vx, vy, vz, yaw_rate, ax, ay, az] (layout of dynamics/system.py)."""
+    from sensiplan.dynamics.system import REF_ACCELERATION, REF_VELOCITY, REF_YAW_RATE
+
+    ref = np.asarray(ref)
+    return np.concatenate(
+        [
+            ref[..., REF_VELOCITY],
+            ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
+            ref[..., REF_ACCELERATION],
+        ],
+        axis=-1,
+    ).astype(np.float32)
+
+
+def count_parameters(model: GruModel) -> int:
+    """Number of trainable scalars (GRU + head, not the normalisation statistics)."""
+    leaves = jax.tree_util.tree_leaves(eqx.filter((model.cell, model.head), eqx.is_array))
+    return int(sum(leaf.size for leaf in leaves))
+
+
+# ---------------------------------------------------------------------- saving and loading
+WEIGHTS_FILE = "weights.eqx"
+CARD_FILE = "card.json"
+
+
+class ModelError(ValueError):
+    """A model directory that cannot be used (missing file, bad card, mismatching card)."""
+
+
+def save_model(directory, model: GruModel, card: dict) -> None:
+    """Write `weights.eqx` (equinox leaf serialisation) and `card.json` atomically into
+    `directory`. The card must already hold everything but the architecture, which is added."""
+    import json
+    import os
+    from pathlib import Path
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    card = dict(card)
+    card["architecture"] = {
+        "type": "gru",
+        "hidden_size": model.hidden_size,
+        "head_widths": list(model.head_widths),
+        "head_activation": "tanh",
+        "input_dim": INPUT_DIM,
+        "output_dim": OUTPUT_DIM,
+        "dtype": "float32",
+        "parameters": count_parameters(model),
+    }
+    card["inputs"] = [{"name": n, "unit": u} for n, u in zip(INPUT_NAMES, INPUT_UNITS, strict=True)]
+    card["outputs"] = [{"name": n, "unit": u}
+                       for n, u in zip(OUTPUT_NAMES, OUTPUT_UNITS, strict=True)]
+    card["normalization"] = model.normalizer.to_dict()
+    tmp = directory / (WEIGHTS_FILE + ".tmp")
+    with open(tmp, "wb") as f:
+        eqx.tree_serialise_leaves(f, model)
+    os.replace(tmp, directory / WEIGHTS_FILE)
+    tmp = directory / (CARD_FILE + ".tmp")
+    tmp.write_text(json.dumps(card, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, directory / CARD_FILE)
+
+
+def read_card(directory) -> dict:
+    """The model card of `directory` as a dict; ModelError naming the file when unreadable."""
+    import json
+    from pathlib import Path
+
+    path = Path(directory) / CARD_FILE
+    if not path.is_file():
+        raise ModelError(f"{path}: model card not found (is {directory} a model directory?)")
+    try:
+        card = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{path}: not valid JSON ({exc})") from exc
+    for key in ("architecture", "normalization", "delta_p", "gains", "sample_time_s"):
+        if key not in card:
+            raise ModelError(f"{path}: field '{key}' missing")
+    return card
+
+
+def load_model(directory) -> tuple[GruModel, dict]:
+    """Load (model, card) from a directory written by `save_model`."""
+    from pathlib import Path
+
+    directory = Path(directory)
+    card = read_card(directory)
+    arch = card["architecture"]
+    try:
+        hidden = int(arch["hidden_size"])
+        widths = tuple(int(w) for w in arch["head_widths"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{directory / CARD_FILE}: field 'architecture' invalid ({exc})") from exc
+    skeleton = GruModel(hidden, widths, key=jax.random.PRNGKey(0))
+    path = directory / WEIGHTS_FILE
+    if not path.is_file():
+        raise ModelError(f"{path}: weights file not found")
+    try:
+        with open(path, "rb") as f:
+            model = eqx.tree_deserialise_leaves(f, skeleton)
+    except Exception as exc:  # equinox raises plain errors on shape mismatch / truncation
+        raise ModelError(f"{path}: cannot read weights for hidden_size={hidden} ({exc})") from exc
+    return model, card
+
+
+def check_card(
+    card: dict,
+    *,
+    delta_p=None,
+    gains=None,
+    sample_time_s: float | None = None,
+    source: str = "model card",
+    rtol: float = 1e-9,
+) -> None:
+    """Refuse a model trained for another delta_p, gains or sample time: ModelError naming the
+    field and both values. Arguments left as None are not checked."""
+    checks = (("delta_p", delta_p), ("gains", gains), ("sample_time_s", sample_time_s))
+    for field_name, expected in checks:
+        if expected is None:
+            continue
+        stored = np.atleast_1d(np.asarray(card.get(field_name), dtype=float))
+        want = np.atleast_1d(np.asarray(expected, dtype=float))
+        if stored.shape != want.shape or not np.allclose(stored, want, rtol=rtol, atol=0.0):
+            raise ModelError(
+                f"{source}: field '{field_name}' is {stored.tolist()} but the scene/system uses "
+                f"{want.tolist()}; the GRU is only valid for the values it was trained with"
+            )
