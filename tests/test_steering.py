@@ -280,6 +280,12 @@ def test_infeasible_pairs_return_none_and_infinite_duration():
                                          acceleration=[1.4, 0, 0])  # fmt: skip
     assert steering.steer(rest, mirrored) is None
     assert steering.steer(mirrored, rest) is not None
+    not_finite = rest.vector.copy()
+    for index in (0, 3, 6, 9):
+        not_finite[index] = np.nan
+        assert steering.steer(rest, not_finite) is None and steering.steer(not_finite, rest) is None
+        assert steering.duration(rest, not_finite) == math.inf
+        not_finite[index] = 0.0
     with pytest.raises(ValueError, match=r"goal must be a FlatState or a \(12,\) vector"):
         steering.steer(rest, np.zeros(5))
     with pytest.raises(ValueError, match="sample_time_s must be positive"):
