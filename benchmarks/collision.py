@@ -86,6 +86,12 @@ def main() -> None:
         lambda: robust_edge_check(cc, positions, rotations, r_pos, u, r_u, u_min, u_max), 3, 50
     )
     rows.append(("coal, 1 edge (python loop over samples)", t))
+    fc = CollisionChecker(scene, "fcl")
+    assert robust_edge_check(fc, positions, rotations, r_pos, u, r_u, u_min, u_max).valid
+    t = _best_of(
+        lambda: robust_edge_check(fc, positions, rotations, r_pos, u, r_u, u_min, u_max), 3, 50
+    )
+    rows.append(("python-fcl, 1 edge (python loop over samples)", t))
 
     print(f"robust check of a {SAMPLES}-sample edge, window scene ({len(scene.obstacles)} boxes)")
     print(f"{'path':<46} {'time/edge [ms]':>15} {'edges/s':>12} {'ratio to 0.1 ms':>16}")

@@ -3,6 +3,7 @@
 from sensiplan.scenes.collision import (
     BACKENDS,
     CYLINDER_PRISM_SIDES,
+    LIBRARY_BACKEND,
     CollisionChecker,
     SceneArrays,
     make_inside_workspace_fn,
@@ -31,6 +32,7 @@ __all__ = [
     "CYLINDER_PRISM_SIDES",
     "Box",
     "CollisionChecker",
+    "LIBRARY_BACKEND",
     "Cylinder",
     "Mesh",
     "ParameterEvent",
