@@ -11,10 +11,11 @@ Two backends give the same answers (tests compare them on 10,000 random poses):
   the reverse.
 * ``"coal"``: the coal library (``coal.Box`` / ``Sphere`` / ``Cylinder`` / ``BVHModelOBBRSS`` with
   ``coal.collide``), exact for cylinders; ``clearance`` (signed distance) always uses coal.
-* ``"fcl"``: the same queries through python-fcl (``fcl.collide``), measured faster per query than
-  coal's bindings (benchmarks/collision.py: about 1.4 against 2.5 us per box-box query), so it is
-  ``LIBRARY_BACKEND``, the library path used for one-off checks; python-fcl 0.7 has no signed
-  penetration depth, so clearances stay with coal.
+* ``"fcl"``: the same queries through python-fcl (``fcl.collide``). Measured (benchmarks/
+  collision.py, see scenes/README.md): raw box-box queries cost about the same in both (2-5 us,
+  Python-binding bound; coal is ~2x slower only when a new CollisionResult is made per query),
+  and a 20-sample robust edge takes 0.49 ms with fcl against 0.59 ms with coal, so fcl is
+  ``LIBRARY_BACKEND``. python-fcl 0.7 has no signed penetration depth: clearances use coal.
 
 Robust growth by the tube radii r = (r_x, r_y, r_z) of one sample (world frame, m): the body box
 of half extents e is replaced by the body-aligned box of half extents ``e + |R|^T r``, which
