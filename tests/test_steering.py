@@ -119,7 +119,7 @@ def test_flat_state_constructors_and_accessors():
 # ---- steering -----------------------------------------------------------------------------
 def test_rest_to_rest_duration_equals_closed_form_time_optimum():
     rng = np.random.default_rng(3)
-    steering = KinosplineSteering(BOUNDS)
+    steering = KinosplineSteering(BOUNDS, snap_to_samples=False)
     # distances from tiny (pure jerk) to long (cruise at v_max) in every regime
     for scale in (0.002, 0.05, 0.5, 3.0, 40.0):
         for _ in range(20):
@@ -207,7 +207,7 @@ def test_steer_reaches_goal_exactly_and_samples_on_the_grid():
 
 
 def test_every_sample_and_a_dense_grid_respect_the_bounds_and_match_ruckig():
-    steering = KinosplineSteering(BOUNDS)
+    steering = KinosplineSteering(BOUNDS, snap_to_samples=False)
     states = _random_pairs(25, seed=12)
     tol = 1e-6
     for start, goal in zip(states[:-1], states[1:], strict=True):
@@ -293,7 +293,7 @@ def test_infeasible_pairs_return_none_and_infinite_duration():
 
 
 def test_yaw_takes_the_shortest_turn():
-    steering = KinosplineSteering(BOUNDS)
+    steering = KinosplineSteering(BOUNDS, snap_to_samples=False)
     start = FlatState.from_position([0, 0, 1], yaw=3.0)
     goal = FlatState.from_position([0, 0, 1], yaw=-3.0)
     traj = steering.steer(start, goal)
@@ -349,7 +349,7 @@ def test_double_integrator_time_matches_closed_form_and_high_jerk_ruckig():
     # moving start and goal: ruckig with a huge jerk approaches the double integrator from above
     rng = np.random.default_rng(15)
     stiff = SteeringBounds(v_max=[2, 2, 2, 2], a_max=[1, 1, 1, 1], j_max=[1e5] * 4)
-    steering = KinosplineSteering(stiff)
+    steering = KinosplineSteering(stiff, snap_to_samples=False)
     for _ in range(200):
         start = np.zeros(12)
         goal = np.zeros(12)
@@ -445,3 +445,40 @@ def test_phase_table_with_ruckig_brake_phases_matches_at_time():
     assert_close(acceleration, reference[:, 2], atol=1e-9, what="acceleration with brake")
     assert not spline.within_bounds(BOUNDS)  # braking from there overshoots v_max
     assert steering.steer(start, goal) is None
+
+
+def test_snapped_motions_lie_on_the_sample_grid_within_bounds():
+    """Default steering rounds each duration up to whole samples: uniform 0.05 s intervals,
+    exact end state, bounds kept, and at most one sample time longer than the optimum."""
+    snapped = KinosplineSteering(BOUNDS)
+    exact = KinosplineSteering(BOUNDS, snap_to_samples=False)
+    sampler = StateSampler(np.array([-3.0, -2.0, 0.0]), np.array([3.0, 2.0, 2.5]), BOUNDS, seed=7)
+    draws = sampler.sample_many(201)
+    checked = 0
+    for start, goal in zip(draws[:-1], draws[1:], strict=True):
+        optimum = exact.duration(start, goal)
+        traj = snapped.steer(start, goal)
+        if not np.isfinite(optimum):
+            continue
+        assert traj is not None
+        duration = traj.duration_s
+        assert abs(duration / 0.05 - round(duration / 0.05)) < 1e-6
+        assert optimum - 1e-9 <= duration <= optimum + 0.05 + 1e-9
+        np.testing.assert_allclose(traj.intervals_s(), 0.05, atol=1e-9)
+        end = np.concatenate(
+            [
+                traj.position[-1],
+                [traj.yaw[-1]],
+                traj.velocity[-1],
+                [traj.yaw_rate[-1]],
+                traj.acceleration[-1],
+                [traj.yaw_acceleration[-1]],
+            ]
+        )
+        goal_vec = np.asarray(goal, dtype=float).copy()
+        goal_vec[3] = start[3] + np.mod(goal_vec[3] - start[3] + np.pi, 2 * np.pi) - np.pi
+        np.testing.assert_allclose(end, goal_vec, atol=1e-9)
+        spline = snapped.solve(start, goal)
+        assert spline.within_bounds(BOUNDS, rtol=1e-6)
+        checked += 1
+    assert checked >= 150

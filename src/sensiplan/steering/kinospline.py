@@ -194,12 +194,21 @@ def states_steerable(
 class KinosplineSteering:
     """Steering between flat states with synchronised time-optimal jerk-limited motions.
 
-    bounds: per-DOF v/a/j bounds (default ``SteeringBounds.default()``); sample_time_s [s]:
+    bounds: per-DOF v/a/j bounds (default ``SteeringBounds.default()``); snap_to_samples: round
+    each duration up to a whole number of samples (ruckig's ``minimum_duration``), so that every
+    motion, and every chain of motions along a tree path, lies on one uniform 0.05 s grid (CSV
+    files, the GRU and the tubes all assume a constant sample time); the cost is under one
+    sample time per motion. Off, durations are the exact time optimum; sample_time_s [s]:
     spacing of the desired-trajectory samples. One instance reuses one ruckig solver, so it is
     not thread-safe; make one per thread.
     """
 
-    def __init__(self, bounds: SteeringBounds | None = None, sample_time_s: float = SAMPLE_TIME_S):
+    def __init__(
+        self,
+        bounds: SteeringBounds | None = None,
+        sample_time_s: float = SAMPLE_TIME_S,
+        snap_to_samples: bool = True,
+    ):
         if bounds is None:
             bounds = SteeringBounds.default()
         if not isinstance(bounds, SteeringBounds):
@@ -214,6 +223,7 @@ class KinosplineSteering:
             )
         self.bounds = bounds
         self.sample_time_s = sample_time_s
+        self.snap_to_samples = bool(snap_to_samples)
         self._v_limit = (bounds.v_max * (1.0 + BOUND_RTOL) + BOUND_ATOL).tolist()
         self._a_limit = (bounds.a_max * (1.0 + BOUND_RTOL) + BOUND_ATOL).tolist()
         self._half_inv_jerk = (0.5 / bounds.j_max).tolist()
@@ -264,7 +274,38 @@ class KinosplineSteering:
             result = self._ruckig.calculate(inp, self._trajectory)
         except (RuckigErrorType, RuntimeError, ValueError):
             return False
-        return result == ruckig.Result.Working and math.isfinite(self._trajectory.duration)
+        if result != ruckig.Result.Working or not math.isfinite(self._trajectory.duration):
+            return False
+        if self.snap_to_samples:
+            return self._snap_duration()
+        return True
+
+    def _snap_duration(self) -> bool:
+        """Stretch the motion in self._trajectory to the next whole number of samples.
+
+        ruckig synchronises every DOF to ``minimum_duration``; where that duration falls into a
+        blocked interval of some DOF it returns a longer one, so the next multiples are tried.
+        """
+        step = self.sample_time_s
+        duration = self._trajectory.duration
+        samples = math.ceil(duration / step - 1e-9)
+        if abs(samples * step - duration) <= 1e-9:
+            return True
+        try:
+            for extra in range(8):
+                self._input.minimum_duration = (samples + extra) * step
+                try:
+                    result = self._ruckig.calculate(self._input, self._trajectory)
+                except (RuckigErrorType, RuntimeError, ValueError):
+                    return False
+                if result != ruckig.Result.Working:
+                    return False
+                snapped = self._trajectory.duration
+                if abs(snapped - round(snapped / step) * step) <= 1e-9:
+                    return True
+            return False
+        finally:
+            self._input.minimum_duration = None
 
     def _read_profiles(self, start: np.ndarray, goal: np.ndarray) -> Kinospline:
         """Copy ruckig's per-DOF profiles (brake pre-phases + 7 phases) into a phase table."""
