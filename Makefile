@@ -23,4 +23,4 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
 bench: $(STAMP)
-	$(PY) benchmarks/tubes.py
+	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
