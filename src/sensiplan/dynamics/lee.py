@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensiplan.dynamics.quadrotor import GRAVITY_M_S2, allocation_matrix
+from sensiplan.dynamics.quadrotor import GRAVITY_M_S2, inverse_allocation
 from sensiplan.dynamics.rotations import (
     quaternion_to_rotation,
     rotation_from_thrust_and_yaw,
@@ -36,6 +36,7 @@ from sensiplan.dynamics.rotations import (
 )
 from sensiplan.dynamics.system import (
     REF_ACCELERATION,
+    REF_DIM,
     REF_JERK,
     REF_POSITION,
     REF_VELOCITY,
@@ -80,8 +81,16 @@ def desired_body_rate_and_acceleration(ref: jax.Array) -> tuple[jax.Array, jax.A
     )
 
 
+def lee_reference_features(ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
+    """[omega_d (3), omegadot_d (3)]: the state-independent feed-forward of a reference (15,).
+    The rollout precomputes it for all stage times (ClosedLoopSystem.reference_features)."""
+    del p_c, k_c
+    return jnp.concatenate(desired_body_rate_and_acceleration(ref))
+
+
 def lee_wrench(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
-    """[f (N), tau (3, N m)] commanded by the Lee controller for state q (13,) and ref (15,)."""
+    """[f (N), tau (3, N m)] commanded by the Lee controller for state q (13,) and ref (15,)
+    (or ref (21,) = [ref, omega_d, omegadot_d] with the feed-forward already computed)."""
     mass = p_c[0]
     inertia = p_c[3:6]
     kx, kv, kr, kw = k_c[0:3], k_c[3:6], k_c[6:9], k_c[9:12]
@@ -92,7 +101,10 @@ def lee_wrench(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> 
     force = -kx * e_x - kv * e_v + mass * (GRAVITY_M_S2 * _E3 + ref[REF_ACCELERATION])
     rot_d = rotation_from_thrust_and_yaw(force, ref[REF_YAW])
     thrust = jnp.dot(force, rot[:, 2])
-    omega_d, omega_dot_d = desired_body_rate_and_acceleration(ref)
+    if ref.shape[0] >= REF_DIM + 6:
+        omega_d, omega_dot_d = ref[REF_DIM : REF_DIM + 3], ref[REF_DIM + 3 : REF_DIM + 6]
+    else:
+        omega_d, omega_dot_d = desired_body_rate_and_acceleration(ref)
     rel = rot.T @ rot_d
     err_m = rot_d.T @ rot - rel
     e_r = 0.5 * vee(err_m)
@@ -113,7 +125,7 @@ def lee_controller_output(
     """Squared rotor speeds u (4,) [(rad/s)^2] = M(p_c)^-1 [f, tau] (h of paper eq. 2)."""
     del xi
     wrench = lee_wrench(q, ref, p_c, k_c)
-    return jnp.linalg.solve(allocation_matrix(p_c[1:3]), wrench)
+    return inverse_allocation(wrench, p_c[1:3])
 
 
 def lee_controller_dynamics(
@@ -143,5 +155,6 @@ __all__ = [
     "initial_state_on_reference",
     "lee_controller_dynamics",
     "lee_controller_output",
+    "lee_reference_features",
     "lee_wrench",
 ]

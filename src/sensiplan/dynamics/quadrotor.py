@@ -83,6 +83,24 @@ def allocation_matrix(com_xy: jax.Array) -> jax.Array:
     )
 
 
+def inverse_allocation(wrench: jax.Array, com_xy: jax.Array) -> jax.Array:
+    """Squared rotor speeds u (4,) producing wrench = [f (N), tau (3, N m)] about the point
+    (com_xy, 0): the closed-form inverse of allocation_matrix(com_xy) for the "+" layout.
+
+    Moving the reference point only adds c x (f e3) to the torque, so tau_O = tau_c + c x f e3
+    is formed first and the symmetric "+" allocation about O_B is inverted by hand."""
+    thrust = wrench[0]
+    tau_x = wrench[1] + com_xy[1] * thrust  # torque about O_B
+    tau_y = wrench[2] - com_xy[0] * thrust
+    total = thrust / THRUST_COEFF_N_PER_U
+    yaw = wrench[3] / DRAG_TORQUE_COEFF_NM_PER_U
+    roll = tau_x / (THRUST_COEFF_N_PER_U * ARM_LENGTH_M)  # u2 - u4
+    pitch = tau_y / (THRUST_COEFF_N_PER_U * ARM_LENGTH_M)  # u3 - u1
+    odd = 0.5 * (total + yaw)  # u1 + u3
+    even = 0.5 * (total - yaw)  # u2 + u4
+    return 0.5 * jnp.stack([odd - pitch, even + roll, odd + pitch, even - roll])
+
+
 def hover_input(params: np.ndarray = NOMINAL_PARAMS) -> np.ndarray:
     """Squared rotor speeds (4,) that hold a CoM-centred quadrotor of mass params[0] still."""
     return np.full(4, params[0] * GRAVITY_M_S2 / (4 * THRUST_COEFF_N_PER_U))
@@ -176,4 +194,5 @@ def make_quadrotor_system(
         input_max=_vector(input_max, INPUT_MAX, 4, "input_max"),
         state_groups=dict(STATE_GROUPS),
         gain_names=lee.GAIN_NAMES,
+        reference_features=lee.lee_reference_features,
     )

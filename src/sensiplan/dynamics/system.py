@@ -34,6 +34,11 @@ class ClosedLoopSystem:
     controller_output(xi, q, ref, p_c, k_c) -> u                 (h, paper eq. 2)
     initial_state(ref0, p_c) -> (q0, xi0): the state the robot starts in when a desired
         trajectory is given on its own (on its first desired state, at rest in attitude rate).
+    reference_features(ref, p_c, k_c) -> extra (optional): state-independent quantities the
+        controller derives from the reference alone (e.g. the Lee controller's feed-forward
+        body rate). The rollout evaluates it once per integration stage time, vectorised over
+        the whole trajectory, and passes concatenate([ref, extra]) to g and h; g and h must
+        also accept the plain (REF_DIM,) ref and then compute those quantities themselves.
 
     Hashing is by identity (eq=False) so a system can be a static argument of jax.jit;
     p, p_c and k_c are traced arrays, so changing gains never recompiles.
@@ -56,6 +61,7 @@ class ClosedLoopSystem:
     # State index groups used for tubes and reports ("position", "orientation", ...).
     state_groups: dict[str, tuple[int, ...]] = field(default_factory=dict)
     gain_names: tuple[str, ...] = ()
+    reference_features: Callable | None = None
 
     @property
     def state_dim(self) -> int:

@@ -40,6 +40,8 @@ from sensiplan.dynamics.system import (
 
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
+UNROLL = 1
+STAGE_LOOP = False
 
 
 class RolloutState(NamedTuple):
@@ -146,6 +148,23 @@ def _rk4(rhs, z, dt, refs):
     )
 
 
+def _stage_references(system, n_sub, ref, intervals_s, p_c, gains):
+    """Controller references at every RK4 stage time, (T-1, 2 n_sub + 1, nr), and at the
+    samples, (T, nr): interpolated, then extended by system.reference_features, all vectorised
+    outside the time loop."""
+    h_safe = jnp.where(intervals_s > 0, intervals_s, 1.0)
+    frac = jnp.arange(2 * n_sub + 1) / (2.0 * n_sub)
+    stage_t = intervals_s[:, None] * frac[None, :]
+    interp = jax.vmap(interpolate_reference, in_axes=(None, None, None, 0))
+    stage_refs = jax.vmap(interp)(ref[:-1], ref[1:], h_safe, stage_t)
+    sample_refs = ref
+    if system.reference_features is not None:
+        feats = lambda r: jnp.concatenate([r, system.reference_features(r, p_c, gains)])
+        stage_refs = jax.vmap(jax.vmap(feats))(stage_refs)
+        sample_refs = jax.vmap(feats)(ref)
+    return stage_refs, sample_refs
+
+
 def _rollout_single(
     system: ClosedLoopSystem,
     n_sub: int,
@@ -159,68 +178,84 @@ def _rollout_single(
 ) -> RolloutOutput:
     npar = system.param_dim
     eye_p = jnp.eye(npar)
+    stage_refs, sample_refs = _stage_references(system, n_sub, ref, intervals_s, p_c, gains)
 
     def closed_loop(q, xi, p, r):
         u = system.controller_output(xi, q, r, p_c, gains)
         return system.dynamics(q, u, p), system.controller_dynamics(xi, q, r, p_c, gains)
 
-    def output(z, r):
-        q, xi = z[0], z[1]
-        if not with_sensitivity:
-            return system.controller_output(xi, q, r, p_c, gains), None
-        h = lambda q_, xi_: system.controller_output(xi_, q_, r, p_c, gains)
-        u, lin = jax.linearize(h, q, xi)
-        theta = jax.vmap(lin, in_axes=(1, 1), out_axes=1)(z[2], z[3])
-        return u, theta
-
-    def interval(z, inputs):
-        r0, r1, h, p = inputs
-        h_safe = jnp.where(h > 0, h, 1.0)
-        dt = h / n_sub
-        # Reference at every RK4 stage time of the interval: 0, dt/2, dt, ..., h.
-        stage_t = jnp.arange(2 * n_sub + 1) * (0.5 * dt)
-        stage_refs = jax.vmap(lambda t: interpolate_reference(r0, r1, h_safe, t))(stage_t)
-
-        if with_sensitivity:
-
-            def rhs(zz, r):
-                q, xi, pi, pi_xi = zz
-                (dq, dxi), lin = jax.linearize(lambda a, b, c: closed_loop(a, b, c, r), q, xi, p)
-                d_pi, d_pi_xi = jax.vmap(lin, in_axes=(1, 1, 1), out_axes=(1, 1))(pi, pi_xi, eye_p)
-                return dq, dxi, d_pi, d_pi_xi
-        else:
-
-            def rhs(zz, r):
-                return closed_loop(zz[0], zz[1], p, r)
-
-        def substep(zz, i):
-            refs = (stage_refs[2 * i], stage_refs[2 * i + 1], stage_refs[2 * i + 2])
-            return _rk4(rhs, zz, dt, refs), None
-
-        z, _ = jax.lax.scan(substep, z, jnp.arange(n_sub), unroll=True)
-        u, theta = output(z, r1)
-        return z, (z, u, theta)
-
+    # Inside the loop the sensitivities are carried transposed, (np, nq) and (np, nxi), so the
+    # vmapped tangent axis is the leading one and no transposes are needed per stage.
     if with_sensitivity:
-        z0 = (init.q, init.xi, init.Pi, init.Pi_xi)
+
+        def rhs(zz, r, p):
+            q, xi, pi_t, pi_xi_t = zz
+            (dq, dxi), lin = jax.linearize(lambda a, b, c: closed_loop(a, b, c, r), q, xi, p)
+            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
+            return dq, dxi, d_pi_t, d_pi_xi_t
+
+        z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
     else:
+
+        def rhs(zz, r, p):
+            return closed_loop(zz[0], zz[1], p, r)
+
         z0 = (init.q, init.xi)
-    u0, theta0 = output(z0, ref[0])
-    z_final, (zs, us, thetas) = jax.lax.scan(
-        interval, z0, (ref[:-1], ref[1:], intervals_s, p_schedule)
-    )
+
+    # One flat scan over all RK4 substeps; the state is kept at the end of every interval.
+    n_int = intervals_s.shape[0]
+    sub_dt = jnp.repeat(intervals_s / n_sub, n_sub)
+    sub_p = jnp.repeat(p_schedule, n_sub, axis=0)
+    # Stage references of substep i of interval k: stage times 2i, 2i+1, 2i+2.
+    idx = 2 * jnp.arange(n_sub)[:, None] + jnp.arange(3)[None, :]
+    sub_refs = stage_refs[:, idx].reshape(n_int * n_sub, 3, -1)
+
+    if STAGE_LOOP:
+
+        def substep(zz, inputs):
+            refs, dt, p = inputs
+            c = jnp.array([0.0, 0.5, 0.5, 1.0])
+            b = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0
+            r_idx = jnp.array([0, 1, 1, 2])
+
+            def stage(i, carry):
+                k, acc = carry
+                y = jax.tree_util.tree_map(lambda x, kk: x + c[i] * dt * kk, zz, k)
+                k = rhs(y, refs[r_idx[i]], p)
+                acc = jax.tree_util.tree_map(lambda a, kk: a + b[i] * kk, acc, k)
+                return k, acc
+
+            zero = jax.tree_util.tree_map(jnp.zeros_like, zz)
+            _, acc = jax.lax.fori_loop(0, 4, stage, (zero, zero))
+            out = jax.tree_util.tree_map(lambda x, a: x + dt * a, zz, acc)
+            return out, out
+    else:
+
+        def substep(zz, inputs):
+            refs, dt, p = inputs
+            out = _rk4(lambda y, r: rhs(y, r, p), zz, dt, (refs[0], refs[1], refs[2]))
+            return out, out
+
+    z_final, z_sub = jax.lax.scan(substep, z0, (sub_refs, sub_dt, sub_p), unroll=UNROLL)
+    zs = jax.tree_util.tree_map(lambda a: a[n_sub - 1 :: n_sub], z_sub)
     stack = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)
-    q = stack(init.q, zs[0])
-    xi = stack(init.xi, zs[1])
-    u = stack(u0, us)
+    states = jax.tree_util.tree_map(stack, z0, zs)
+    q, xi = states[0], states[1]
     t_len = ref.shape[0]
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
+    h_out = lambda q_, xi_, r: system.controller_output(xi_, q_, r, p_c, gains)
     if with_sensitivity:
-        pi = stack(init.Pi, zs[2])
-        pi_xi = stack(init.Pi_xi, zs[3])
-        theta = stack(theta0, thetas)
-        final = RolloutState(*z_final)
+        pi = jnp.swapaxes(states[2], 1, 2)
+        pi_xi = jnp.swapaxes(states[3], 1, 2)
+
+        def output(q_, xi_, pi_t, pi_xi_t, r):
+            u_, lin = jax.linearize(lambda a, b: h_out(a, b, r), q_, xi_)
+            return u_, jax.vmap(lin)(pi_t, pi_xi_t).T
+
+        u, theta = jax.vmap(output)(q, xi, states[2], states[3], sample_refs)
+        final = RolloutState(z_final[0], z_final[1], z_final[2].T, z_final[3].T)
     else:
+        u = jax.vmap(h_out)(q, xi, sample_refs)
         pi = jnp.zeros((t_len, nq, npar))
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
