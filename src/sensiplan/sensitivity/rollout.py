@@ -432,3 +432,54 @@ def pad_reference(
     ref_p = np.concatenate([ref, np.repeat(ref[-1:], extra, axis=0)], axis=0)
     dt_p = np.concatenate([intervals_s, np.zeros(extra)])
     return ref_p, dt_p
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _parameter_batch_jit(
+    system, n_sub, with_sensitivity, ref, intervals_s, init, p_sched, gains, p_c
+):
+    fn = lambda ps: _rollout_single(
+        system, n_sub, with_sensitivity, ref, intervals_s, init, ps, gains, p_c
+    )
+    return jax.vmap(fn)(p_sched)
+
+
+def parameter_batch_rollout(
+    system: ClosedLoopSystem,
+    ref: np.ndarray | jax.Array,
+    intervals_s: np.ndarray | jax.Array,
+    init: RolloutState,
+    params: np.ndarray | jax.Array,
+    gains: np.ndarray | jax.Array | None = None,
+    p_c: np.ndarray | jax.Array | None = None,
+    *,
+    max_step_s: float = DEFAULT_MAX_STEP_S,
+    with_sensitivity: bool = False,
+) -> RolloutOutput:
+    """One reference flown with N true-parameter vectors in one vmapped call (Monte Carlo,
+    particles). params (N, np) or per-interval schedules (N, T-1, np); every output has a
+    leading N axis."""
+    ref, intervals_s, _, gains, p_c = _normalise_inputs(
+        system, ref, intervals_s, None, gains, p_c, ()
+    )
+    params = jnp.asarray(params, dtype=jnp.float64)
+    npar, t_len = system.param_dim, ref.shape[0]
+    if params.ndim == 2 and params.shape[1] == npar:
+        params = jnp.broadcast_to(params[:, None, :], (params.shape[0], t_len - 1, npar))
+    elif params.ndim != 3 or params.shape[1:] != (t_len - 1, npar):
+        raise ValueError(
+            f"parameter batch: params must have shape (N, {npar}) or (N, {t_len - 1}, {npar}), "
+            f"got {params.shape}"
+        )
+    init = _check_init(system, init, ())
+    return _parameter_batch_jit(
+        system,
+        substeps_per_interval(max_step_s),
+        bool(with_sensitivity),
+        ref,
+        intervals_s,
+        init,
+        params,
+        gains,
+        p_c,
+    )

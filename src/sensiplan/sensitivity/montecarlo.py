@@ -1,0 +1,96 @@
+"""Monte Carlo simulation of the closed loop with sampled true parameters.
+
+The controller always uses p_c (the nominal parameters) and the given gains; only the robot's
+true parameters p vary. All runs of one trajectory go through one vmapped, jitted call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sensiplan.dynamics.system import ClosedLoopSystem
+from sensiplan.sensitivity.rollout import (
+    DEFAULT_MAX_STEP_S,
+    RolloutState,
+    initial_rollout_state,
+    parameter_batch_rollout,
+)
+from sensiplan.trajectory import DesiredTrajectory
+
+SAMPLING_METHODS = ("box", "ellipsoid")
+
+
+def sample_parameters(
+    system: ClosedLoopSystem,
+    n: int,
+    seed: int,
+    sampling: str = "box",
+    delta_p: np.ndarray | None = None,
+    p_c: np.ndarray | None = None,
+) -> np.ndarray:
+    """n true-parameter vectors (n, np) around p_c (default system.nominal_params), seeded.
+
+    sampling "box": p_c + dp with dp_j uniform in [-delta_p_j, delta_p_j];
+    "ellipsoid": dp uniform inside {dp : sum_j (dp_j / delta_p_j)^2 <= 1} (uniform direction,
+    radius U^(1/np)). delta_p defaults to system.delta_p (parameter units)."""
+    if sampling not in SAMPLING_METHODS:
+        raise ValueError(
+            f"sample_parameters: sampling must be one of {SAMPLING_METHODS}, got {sampling!r}"
+        )
+    if int(n) != n or n < 0:
+        raise ValueError(f"sample_parameters: n must be a non-negative integer, got {n!r}")
+    npar = system.param_dim
+    dp = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
+    if dp.shape != (npar,) or not np.all(np.isfinite(dp)) or np.any(dp < 0):
+        raise ValueError(
+            f"sample_parameters: delta_p must be {npar} finite values >= 0 "
+            f"({', '.join(system.param_names)}), got {delta_p!r}"
+        )
+    center = np.asarray(system.nominal_params if p_c is None else p_c, dtype=float)
+    rng = np.random.default_rng(seed)
+    n = int(n)
+    if sampling == "box":
+        unit = rng.uniform(-1.0, 1.0, size=(n, npar))
+    else:
+        direction = rng.standard_normal((n, npar))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        radius = rng.uniform(0.0, 1.0, size=(n, 1)) ** (1.0 / npar)
+        unit = direction * radius
+    return center[None, :] + unit * dp[None, :]
+
+
+def monte_carlo_rollouts(
+    system: ClosedLoopSystem,
+    traj: DesiredTrajectory,
+    params: np.ndarray,
+    gains: np.ndarray | None = None,
+    init: RolloutState | None = None,
+    *,
+    p_c: np.ndarray | None = None,
+    max_step_s: float = DEFAULT_MAX_STEP_S,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fly traj once per true-parameter vector, in one batched call.
+
+    params (N, np), or (N, T-1, np) per-interval schedules (parameter-change events); the
+    controller uses p_c (default system.nominal_params) and gains (default system's).
+    init defaults to the robot on the first desired state. Returns (states (N, T, nq),
+    inputs (N, T, nu)) as numpy arrays."""
+    ref = traj.reference_samples()
+    p_nominal = system.nominal_params if p_c is None else np.asarray(p_c, dtype=float)
+    if init is None:
+        init = initial_rollout_state(system, ref[0], p_nominal)
+    params = np.asarray(params, dtype=float)
+    if not np.all(np.isfinite(params)):
+        raise ValueError("monte_carlo_rollouts: params contain non-finite values")
+    out = parameter_batch_rollout(
+        system,
+        ref,
+        traj.intervals_s(),
+        init,
+        params,
+        gains=gains,
+        p_c=p_nominal,
+        max_step_s=max_step_s,
+        with_sensitivity=False,
+    )
+    return np.asarray(out.q), np.asarray(out.u)

@@ -1,0 +1,128 @@
+"""Uncertainty tubes (paper eq. 4) from the closed-loop sensitivities.
+
+For a parameter deviation dp with |dp_j| <= delta_p_j, the first-order deviation of state i is
+Pi_i dp. Two radii are offered:
+- "ellipsoid" (the paper's): r_i = sqrt(Pi_i W Pi_i^T), W = diag(delta_p^2). It is the exact
+  maximum of |Pi_i dp| over the ellipsoid sum_j (dp_j / delta_p_j)^2 <= 1 (Cauchy-Schwarz), so
+  it does NOT cover the corners of the parameter box.
+- "box": r_i = sum_j |Pi_ij| delta_p_j, the exact maximum of |Pi_i dp| over the whole box.
+The same formulas with Theta give the input radii.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.dynamics.system import ClosedLoopSystem
+from sensiplan.sensitivity.rollout import (
+    DEFAULT_MAX_STEP_S,
+    RolloutState,
+    closed_loop_rollout,
+    initial_rollout_state,
+)
+from sensiplan.trajectory import DesiredTrajectory
+
+TUBE_METHODS = ("ellipsoid", "box")
+
+
+def tube_radii(
+    sensitivity: jax.Array | np.ndarray,
+    delta_p: jax.Array | np.ndarray,
+    method: str = "ellipsoid",
+) -> jax.Array:
+    """Tube radii (..., n) from a sensitivity (..., n, np) (Pi or Theta) and delta_p (np,).
+
+    Units: those of the state (or input) component; delta_p in the parameters' units.
+    method "ellipsoid": sqrt(diag(Pi W Pi^T)), W = diag(delta_p^2); "box": sum_j |Pi_ij| delta_p_j.
+    Pure JAX, usable inside jit."""
+    if method not in TUBE_METHODS:
+        raise ValueError(f"tube_radii: method must be one of {TUBE_METHODS}, got {method!r}")
+    sens = jnp.asarray(sensitivity)
+    dp = jnp.asarray(delta_p)
+    if dp.ndim != 1 or sens.shape[-1] != dp.shape[0]:
+        raise ValueError(
+            f"tube_radii: delta_p shape {dp.shape} does not match sensitivity shape {sens.shape}"
+        )
+    if method == "ellipsoid":
+        return jnp.sqrt(jnp.sum((sens * dp) ** 2, axis=-1))
+    return jnp.sum(jnp.abs(sens) * dp, axis=-1)
+
+
+@dataclass(frozen=True)
+class Tubes:
+    """Nominal closed-loop run and its uncertainty tubes at the T samples of a trajectory.
+
+    t_s (T,) [s]; q (T, nq) nominal state; u (T, nu) nominal input; r_q (T, nq) state radii;
+    r_u (T, nu) input radii; Pi (T, nq, np); Theta (T, nu, np); method "ellipsoid" | "box";
+    final: the RolloutState at the last sample (to continue from)."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    u: np.ndarray
+    r_q: np.ndarray
+    r_u: np.ndarray
+    Pi: np.ndarray
+    Theta: np.ndarray
+    method: str = "ellipsoid"
+    final: RolloutState | None = None
+
+    def group_radii(self, system: ClosedLoopSystem, group: str) -> np.ndarray:
+        """Radii (T, k) of a named state group, e.g. "position" -> r_x, r_y, r_z."""
+        if group not in system.state_groups:
+            raise KeyError(
+                f"state group {group!r} unknown for {system.name}; "
+                f"known: {sorted(system.state_groups)}"
+            )
+        return self.r_q[:, list(system.state_groups[group])]
+
+
+def compute_tubes(
+    system: ClosedLoopSystem,
+    traj: DesiredTrajectory,
+    init: RolloutState | None = None,
+    gains: np.ndarray | None = None,
+    delta_p: np.ndarray | None = None,
+    method: str = "ellipsoid",
+    *,
+    p_c: np.ndarray | None = None,
+    max_step_s: float = DEFAULT_MAX_STEP_S,
+) -> Tubes:
+    """Simulate the nominal closed loop (p = p_c) along traj with its sensitivity, and return
+    the tubes. init defaults to the robot on the first desired state with Pi = 0; delta_p
+    defaults to system.delta_p; gains to system.default_gains."""
+    ref = traj.reference_samples()
+    p_nominal = system.nominal_params if p_c is None else np.asarray(p_c, dtype=float)
+    if init is None:
+        init = initial_rollout_state(system, ref[0], p_nominal)
+    dp = system.delta_p if delta_p is None else np.asarray(delta_p, dtype=float)
+    if dp.shape != (system.param_dim,) or not np.all(np.isfinite(dp)) or np.any(dp < 0):
+        raise ValueError(
+            f"compute_tubes: delta_p must be {system.param_dim} finite values >= 0 "
+            f"({', '.join(system.param_names)}), got {delta_p!r}"
+        )
+    out = closed_loop_rollout(
+        system,
+        ref,
+        traj.intervals_s(),
+        init,
+        p=p_nominal,
+        gains=gains,
+        p_c=p_nominal,
+        max_step_s=max_step_s,
+        with_sensitivity=True,
+    )
+    return Tubes(
+        t_s=np.asarray(traj.t_s),
+        q=np.asarray(out.q),
+        u=np.asarray(out.u),
+        r_q=np.asarray(tube_radii(out.Pi, dp, method)),
+        r_u=np.asarray(tube_radii(out.Theta, dp, method)),
+        Pi=np.asarray(out.Pi),
+        Theta=np.asarray(out.Theta),
+        method=method,
+        final=out.final,
+    )
