@@ -34,6 +34,8 @@ from sensiplan.scenes.geometry import (
     rotation_z,
     rotation_z_to_axis,
 )
+from sensiplan.steering.bounds import SteeringBounds
+from sensiplan.steering.state import FlatState
 
 BUILTIN_SCENES = ("window", "rings")
 
@@ -372,9 +374,9 @@ class Scene:
     workspace_max: np.ndarray
     obstacles: tuple[Obstacle, ...]
     robot: RobotShape
-    start: Any  # FlatState
-    goal: Any  # FlatState
-    bounds: Any  # SteeringBounds
+    start: FlatState
+    goal: FlatState
+    bounds: SteeringBounds
     waypoints: tuple[Waypoint, ...] = ()
     rings: tuple[Ring, ...] = ()
     delta_p: np.ndarray | None = None
@@ -500,15 +502,11 @@ def _build_obstacle(filename: str, index: int, spec: Any, base_dir: Path) -> Obs
     return _load_mesh(filename, f"obstacles[{index}]", spec, base_dir)
 
 
-def _flat_state(vector: np.ndarray):
-    from sensiplan.steering.state import FlatState
-
+def _flat_state(vector: np.ndarray) -> FlatState:
     return FlatState(vector)
 
 
-def _steering_bounds(spec: BoundsSpec):
-    from sensiplan.steering.bounds import SteeringBounds
-
+def _steering_bounds(spec: BoundsSpec) -> SteeringBounds:
     return SteeringBounds(np.array(spec.v_max), np.array(spec.a_max), np.array(spec.j_max))
 
 
