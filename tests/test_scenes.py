@@ -334,3 +334,20 @@ scale = 2.0
     assert_close(mesh.vertices.min(0), [1.1, -1.9, 0.6], atol=1e-12, what="scaled, moved cube")
     assert_close(mesh.vertices.max(0), [1.9, -1.1, 1.4], atol=1e-12)
     assert_close(scene.goal.yaw, np.pi / 2)
+
+
+def test_mesh_files_stl_and_unreadable(tmp_path: Path):
+    import trimesh
+
+    trimesh.creation.box(extents=(0.2, 0.2, 0.2)).export(tmp_path / "cube.stl")
+    (tmp_path / "empty.obj").write_text("# no faces here\n")
+    data = _window_dict()
+    data["obstacles"].append({"kind": "mesh", "path": "cube.stl", "position": [2.0, 1.0, 2.0]})
+    scene = scene_from_dict(data, "window.toml", tmp_path)
+    assert_close(scene.obstacles[-1].vertices.min(0), [1.9, 0.9, 1.9], atol=1e-9)
+    assert len(scene.obstacles[-1].faces) == 12
+    data["obstacles"][-1]["path"] = "empty.obj"
+    with pytest.raises(SceneError) as info:
+        scene_from_dict(data, "window.toml", tmp_path)
+    assert str(info.value).startswith("window.toml: obstacles[5].path: ")
+    assert str(info.value).endswith('got "empty.obj"')
