@@ -14,9 +14,6 @@ from sensiplan.evaluation import event_start_samples, monte_carlo_verdict, param
 from sensiplan.scenes import load_scene, scene_from_dict
 from sensiplan.trajectory import DesiredTrajectory
 
-# The verdict simulates through sensitivity/montecarlo.py (issue 2, being written alongside).
-pytest.importorskip("sensiplan.sensitivity.montecarlo")
-
 RUNS = 12  # one batch shape (RUNS, 61 samples) for every rollout here: one compilation
 DURATION_S = 3.0
 HOVER_Z_OFFSET = 0.055  # body origin above the robot box centre

@@ -152,10 +152,7 @@ def monte_carlo_verdict(
     u_min = scene.input_min if scene.input_min is not None else system.input_min
     u_max = scene.input_max if scene.input_max is not None else system.input_max
 
-    sampler_system = system
-    if not np.array_equal(delta_p, system.delta_p):
-        sampler_system = dataclasses.replace(system, delta_p=delta_p)
-    params = np.asarray(sample_parameters(sampler_system, runs, seed, sampling), dtype=float)
+    params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p), float)
     starts = event_start_samples(scene, traj)
     if scene.events:
         params = parameter_schedule(
