@@ -26,6 +26,7 @@ from sensiplan.evaluation.robustness import poses_from_states
 from sensiplan.scenes.collision import CollisionChecker
 from sensiplan.scenes.geometry import desired_attitude
 from sensiplan.scenes.scene import Scene
+from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
 from sensiplan.trajectory import DesiredTrajectory
 
 #: Clearance (coal, one query per pose and obstacle) is computed on at most this many poses;
@@ -135,8 +136,6 @@ def monte_carlo_verdict(
     input limits: the scene's overrides, else the system's. ``sampling`` is passed to
     `sample_parameters` ("box": uniform in the delta_p box).
     """
-    from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
-
     if runs < 1:
         raise ValueError(f"monte_carlo_verdict: runs must be at least 1, got {runs}")
     if delta_p is None:
