@@ -277,6 +277,11 @@ def test_jax_collision_function_inside_jit_and_robust_core(window_scene):
             mask,
         )
 
+    # jax_collision_free inside another jitted function: obstacles and workspace together.
+    wrapped = jax.jit(lambda p, r, d: jnp.sum(checker.jax_collision_free(p, r, d)))
+    off_room = positions + np.array([0.0, 0.0, 1.5])  # the box top goes above z = 2.5
+    assert int(wrapped(positions, rotations, np.zeros((t, 3)))) == t
+    assert int(wrapped(off_room, rotations, np.zeros((t, 3)))) == 0
     mask = np.ones(t, bool)
     small, large = np.full((t, 3), 0.05), np.full((t, 3), 0.3)
     zero_u = np.zeros((t, 4))
