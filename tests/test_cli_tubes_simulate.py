@@ -59,9 +59,9 @@ def trajectory_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def system():
-    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+    from sensiplan.cli.common import quadrotor_system
 
-    return make_quadrotor_system()
+    return quadrotor_system()  # the object the commands use: jitted code is shared
 
 
 def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -218,7 +218,6 @@ def test_simulate_with_scene_writes_the_verdict_of_a_direct_call(
     trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from sensiplan.evaluation.verdict import monte_carlo_verdict
-
     from sensiplan.scenes import load_scene
 
     report = tmp_path / "verdict" / "verdict.json"

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import hashlib
 import importlib.metadata
 import io
@@ -160,6 +161,19 @@ def positive_seconds(option: str, value: float, maximum: float | None = None) ->
 
 # ----------------------------------------------------------------------------------------------
 # Inputs.
+
+
+@functools.cache
+def quadrotor_system() -> Any:
+    """The default quadrotor + Lee controller, built once per process.
+
+    A ClosedLoopSystem is a static argument of the jitted rollouts, hashed by identity: reusing
+    one object lets repeated commands in one process (tests, notebooks) skip re-tracing.
+    Gains and delta_p overrides are passed to the computations, never baked into the system.
+    """
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+
+    return make_quadrotor_system()
 
 
 def load_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:

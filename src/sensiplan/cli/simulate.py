@@ -23,7 +23,6 @@ saturated_samples, seed, sampling) plus "metadata". The scene's gains / delta_p 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,7 @@ from sensiplan.cli.common import (
     parse_gains,
     positive_int,
     prepare_output_path,
+    quadrotor_system,
     run_metadata,
     write_json_atomic,
     write_npz_atomic,
@@ -88,11 +88,8 @@ def simulate_runs(system: Any, traj: Any, runs: int, seed: int, sampling: str,
     nominal_states, nominal_inputs)."""
     from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
 
-    sampling_system = system
-    if not np.array_equal(np.asarray(system.delta_p, dtype=float), delta_p):
-        # The draw reads the ranges from the system: use a copy carrying the override.
-        sampling_system = dataclasses.replace(system, delta_p=delta_p)
-    params = np.asarray(sample_parameters(sampling_system, runs, seed, sampling), dtype=float)
+    params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p),
+                        dtype=float)
     states, inputs = monte_carlo_rollouts(system, traj, params, gains=gains)
     nominal = np.asarray(system.nominal_params, dtype=float)[None, :]
     nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, nominal, gains=gains)
@@ -138,9 +135,7 @@ def run(args: argparse.Namespace) -> int:
     traj = load_trajectory(args.trajectory)
     scene = load_scene(args.scene) if args.scene is not None else None
 
-    from sensiplan.dynamics.quadrotor import make_quadrotor_system
-
-    system = make_quadrotor_system()
+    system = quadrotor_system()
     gains = parse_gains(args.gains, len(system.default_gains))
     delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
     if gains is None:

@@ -34,6 +34,7 @@ from sensiplan.cli.common import (
     parse_gains,
     positive_seconds,
     prepare_output_path,
+    quadrotor_system,
     run_metadata,
     write_json_atomic,
 )
@@ -139,9 +140,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--plot: {plot_path} must end in .png, .pdf or .svg")
     traj = load_trajectory(args.trajectory)
 
-    from sensiplan.dynamics.quadrotor import make_quadrotor_system
-
-    system = make_quadrotor_system()
+    system = quadrotor_system()
     gains = parse_gains(args.gains, len(system.default_gains))
     delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
     gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
