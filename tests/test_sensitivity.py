@@ -1,0 +1,200 @@
+"""Closed-loop sensitivity (eq. 3) against finite differences, chaining, padding, batching,
+parameter schedules and tube radii (eq. 4) (issue 2)."""
+
+import itertools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import assert_close
+from test_dynamics import MANOEUVRE, QUAD, TINY
+
+from sensiplan.sensitivity import (
+    batched_closed_loop_rollout,
+    closed_loop_rollout,
+    compute_tubes,
+    initial_rollout_state,
+    pad_reference,
+    parameter_batch_rollout,
+    stack_rollout_states,
+    tube_radii,
+)
+
+# A 1 s edge (21 samples) in the middle of the manoeuvre, where it moves fastest.
+EDGE = MANOEUVRE.slice(30, 51)
+
+
+def _fd_check(system, ref, intervals, init, rel_step, tol, what):
+    """Pi, Pi_xi and Theta of the rollout against central differences in each parameter, all
+    2 np perturbed runs in one batched call. The relative error is measured per block (state
+    group x parameter; all inputs; all controller states): max |FD - AD| / max |AD| over the
+    block and all samples. (Entries far below their block's scale are dominated by the
+    differences' rounding, ~1e-9 absolute, and cannot be compared one by one.)"""
+    out = closed_loop_rollout(system, ref, intervals, init)
+    npar = system.param_dim
+    steps = rel_step * system.delta_p
+    params = np.repeat(system.nominal_params[None], 2 * npar, axis=0)
+    for j in range(npar):
+        params[2 * j, j] += steps[j]
+        params[2 * j + 1, j] -= steps[j]
+    runs = parameter_batch_rollout(system, ref, intervals, init, params)
+    groups = list(system.state_groups.items())
+    worst = 0.0
+    for name, ad, fd_of, blocks in (
+        ("Pi", out.Pi, runs.q, groups),
+        ("Pi_xi", out.Pi_xi, runs.xi, [("xi", tuple(range(system.controller_state_dim)))]),
+        ("Theta", out.Theta, runs.u, [("u", tuple(range(system.input_dim)))]),
+    ):
+        ad = np.asarray(ad)
+        if ad.size == 0:
+            continue
+        fd_of = np.asarray(fd_of)
+        for j in range(npar):
+            fd = (fd_of[2 * j] - fd_of[2 * j + 1]) / (2 * steps[j])
+            for block, idx in blocks:
+                idx = list(idx)
+                scale = np.max(np.abs(ad[:, idx, j]))
+                err = np.max(np.abs(fd[:, idx] - ad[:, idx, j])) / scale
+                worst = max(worst, err)
+                assert err < tol, (
+                    f"{what}: {name} {block} / {system.param_names[j]}: rel. error {err:.2e}"
+                )
+    print(f"{what}: worst relative error of Pi/Pi_xi/Theta vs central differences {worst:.2e}")
+    assert np.max(np.abs(np.asarray(out.Pi))) > 1e-3
+    return out
+
+
+def test_quadrotor_sensitivity_matches_central_differences():
+    ref = EDGE.reference_samples()
+    init = initial_rollout_state(QUAD, ref[0])
+    _fd_check(QUAD, ref, EDGE.intervals_s(), init, 1e-3, 1e-5, "quadrotor")
+
+
+def test_tiny_system_sensitivity_matches_central_differences():
+    t = np.arange(21) * 0.05
+    ref = np.zeros((21, 15))
+    ref[:, 0] = np.sin(2 * t)
+    ref[:, 3] = 2 * np.cos(2 * t)
+    ref[:, 6] = -4 * np.sin(2 * t)
+    init = initial_rollout_state(TINY, ref[0])._replace(
+        q=jnp.array([0.1, -0.2]), xi=jnp.array([0.05])
+    )
+    _fd_check(TINY, ref, np.full(20, 0.05), init, 1e-3, 1e-5, "double integrator")
+
+
+def _halves(traj, split):
+    """One-shot reference and the two halves [0, split], [split, T-1], each padded to T samples."""
+    ref, dt = traj.reference_samples(), traj.intervals_s()
+    t_len = len(ref)
+    first = pad_reference(ref[: split + 1], dt[:split], t_len)
+    second = pad_reference(ref[split:], dt[split:], t_len)
+    return (ref, dt), first, second
+
+
+def test_chained_equals_one_shot_and_padding_is_identity():
+    (ref, dt), (ref1, dt1), (ref2, dt2) = _halves(MANOEUVRE, 40)
+    init = initial_rollout_state(QUAD, ref[0])
+    one = closed_loop_rollout(QUAD, ref, dt, init)
+    a = closed_loop_rollout(QUAD, ref1, dt1, init)
+    b = closed_loop_rollout(QUAD, ref2, dt2, a.final)
+    n = len(ref)
+    for name in ("q", "u", "Pi", "Theta"):
+        whole = np.asarray(getattr(one, name))
+        chained = np.concatenate(
+            [np.asarray(getattr(a, name))[:41], np.asarray(getattr(b, name))[1 : n - 40]]
+        )
+        scale = np.max(np.abs(whole))
+        assert_close(chained, whole, rtol=0, atol=1e-12 * scale, what=f"chained {name}")
+        # Beyond the real end, the padded samples repeat the last real one exactly.
+        padded = np.asarray(getattr(a, name))[41:]
+        assert np.array_equal(
+            padded, np.broadcast_to(np.asarray(getattr(a, name))[40], padded.shape)
+        )
+    assert_close(a.final.Pi, one.Pi[40], rtol=0, atol=1e-12 * np.max(np.abs(np.asarray(one.Pi))))
+    assert np.max(np.abs(np.asarray(one.Pi[-1]))) > 1e-2
+
+
+def test_batched_equals_individual_rollouts():
+    ref = EDGE.reference_samples()
+    dt = EDGE.intervals_s()
+    ref_b = np.stack([ref, ref + np.r_[np.full(3, 0.1), np.zeros(12)]])
+    init0 = initial_rollout_state(QUAD, ref_b[0, 0])
+    init1 = initial_rollout_state(QUAD, ref_b[1, 0])._replace(Pi=jnp.full((13, 6), 0.01))
+    p_b = np.stack([QUAD.nominal_params, QUAD.nominal_params + 0.5 * QUAD.delta_p])
+    gains_b = np.stack([QUAD.default_gains, 1.2 * QUAD.default_gains])
+    out = batched_closed_loop_rollout(
+        QUAD, ref_b, np.stack([dt, dt]), stack_rollout_states([init0, init1]), p=p_b, gains=gains_b
+    )
+    for i, init in enumerate((init0, init1)):
+        single = closed_loop_rollout(QUAD, ref_b[i], dt, init, p=p_b[i], gains=gains_b[i])
+        for name in ("q", "u", "Pi", "Theta"):
+            assert_close(
+                getattr(out, name)[i], getattr(single, name), rtol=1e-10, atol=1e-10, what=name
+            )
+
+
+def test_parameter_schedule_equals_chained_runs_with_each_parameter():
+    """A per-interval schedule that switches p at sample 40 equals running the first half with
+    the first p and continuing with the second (an event such as catching a ring)."""
+    (ref, dt), (ref1, dt1), (ref2, dt2) = _halves(MANOEUVRE, 40)
+    init = initial_rollout_state(QUAD, ref[0])
+    p_a = QUAD.nominal_params
+    p_b = QUAD.nominal_params + QUAD.delta_p * np.array([1, 1, -1, 1, -1, 1])
+    schedule = np.where(np.arange(80)[:, None] < 40, p_a, p_b)
+    states, _ = parameter_batch_rollout(QUAD, ref, dt, init, schedule[None])[:2]
+    a = closed_loop_rollout(QUAD, ref1, dt1, init, p=p_a, with_sensitivity=False)
+    b = closed_loop_rollout(QUAD, ref2, dt2, a.final, p=p_b, with_sensitivity=False)
+    chained = np.concatenate([np.asarray(a.q)[:41], np.asarray(b.q)[1:41]])
+    assert_close(states[0], chained, rtol=0, atol=1e-12)
+    # and differs from flying p_a throughout by a visible amount
+    nominal = closed_loop_rollout(QUAD, ref, dt, init, with_sensitivity=False)
+    assert np.max(np.abs(np.asarray(states[0])[:, :3] - np.asarray(nominal.q)[:, :3])) > 1e-3
+
+
+def test_halving_the_step_changes_radii_by_under_1_percent():
+    tubes = compute_tubes(QUAD, MANOEUVRE)
+    fine = compute_tubes(QUAD, MANOEUVRE, max_step_s=0.005)
+    for name, coarse_r, fine_r in (("r_q", tubes.r_q, fine.r_q), ("r_u", tubes.r_u, fine.r_u)):
+        # relative to each component's largest radius over the trajectory
+        change = np.max(np.abs(coarse_r - fine_r), axis=0) / np.max(fine_r, axis=0)
+        print(f"{name}: largest change from halving the step {change.max():.2e}")
+        assert change.max() < 0.01
+    assert tubes.r_q[-1, 0:3].min() > 1e-3  # tubes are not trivially zero
+
+
+def test_tube_radii_ellipsoid_and_box_match_brute_force():
+    rng = np.random.default_rng(3)
+    pi = rng.standard_normal((4, 5, 3))
+    dp = np.array([0.1, 0.02, 0.5])
+    w = np.diag(dp**2)
+    ell = np.asarray(tube_radii(pi, dp, "ellipsoid"))
+    assert_close(ell, np.sqrt(np.einsum("tij,jk,tik->ti", pi, w, pi)), rtol=1e-12)
+    corners = np.array(list(itertools.product([-1.0, 1.0], repeat=3))) * dp
+    box = np.asarray(tube_radii(pi, dp, "box"))
+    assert_close(box, np.max(np.abs(np.einsum("tij,cj->tic", pi, corners)), axis=-1), rtol=1e-12)
+    # The ellipsoid radius is the maximum over the ellipsoid (Cauchy-Schwarz, attained).
+    unit = rng.standard_normal((20000, 3))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    reach = np.max(np.abs(np.einsum("tij,cj->tic", pi, unit * dp)), axis=-1)
+    assert np.all(reach <= ell + 1e-12) and np.all(reach > 0.99 * ell)
+    with pytest.raises(ValueError, match="method"):
+        tube_radii(pi, dp, "sphere")
+    with pytest.raises(ValueError, match="delta_p"):
+        tube_radii(pi, dp[:2])
+
+
+def test_rollout_rejects_bad_shapes():
+    ref = EDGE.reference_samples()
+    init = initial_rollout_state(QUAD, ref[0])
+    with pytest.raises(ValueError, match="intervals_s"):
+        closed_loop_rollout(QUAD, ref, np.full(5, 0.05), init)
+    with pytest.raises(ValueError, match="intervals_s must be >= 0"):
+        closed_loop_rollout(QUAD, ref, np.full(20, -0.05), init)
+    with pytest.raises(ValueError, match=r"p must have shape"):
+        closed_loop_rollout(QUAD, ref, np.full(20, 0.05), init, p=np.ones(5))
+    with pytest.raises(ValueError, match=r"init.Pi"):
+        closed_loop_rollout(QUAD, ref, np.full(20, 0.05), init._replace(Pi=jnp.zeros((13, 5))))
+    with pytest.raises(ValueError, match="max_step_s"):
+        closed_loop_rollout(QUAD, ref, np.full(20, 0.05), init, max_step_s=0.0)
+    with pytest.raises(ValueError, match="delta_p"):
+        compute_tubes(QUAD, EDGE, delta_p=[0.1, -1, 0, 0, 0, 0])
