@@ -167,6 +167,24 @@ def test_malformed_trajectory_is_refused_with_row_and_column(
         assert "Traceback" not in stderr
 
 
+def test_diverging_closed_loop_is_refused_without_writing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Desired free fall: no thrust direction, the controller's attitude is undefined.
+    n = 21
+    acceleration = np.zeros((n, 3))
+    acceleration[:, 2] = -9.81
+    fall = DesiredTrajectory(
+        t_s=np.arange(n) * 0.05, position=np.tile([0.0, 0.0, 1.0], (n, 1)),
+        velocity=np.zeros((n, 3)), acceleration=acceleration, jerk=np.zeros((n, 3)),
+        yaw=np.zeros(n), yaw_rate=np.zeros(n), yaw_acceleration=np.zeros(n))
+    path = tmp_path / "fall.csv"
+    write_desired_trajectory(path, fall)
+    out = tmp_path / "t.csv"
+    code, _, stderr = _run(["tubes", path, "--out", out], capsys)
+    assert code == 2 and "the closed loop diverged" in stderr and not out.exists(), stderr
+
+
 def test_gru_estimator_is_refused_until_a_model_exists(
     trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -173,8 +173,13 @@ def run(args: argparse.Namespace) -> int:
             param_names=np.array(system.param_names),
         )
         write_npz_atomic(out, arrays, metadata)
-        print(f"  largest distance from the nominal run: {1e3 * deviation.max():.3f} mm; "
-              f"wrote {out}")
+        finite_runs = np.all(np.isfinite(arrays["states"]), axis=(1, 2))
+        if not finite_runs.all():
+            print(f"  warning: {int((~finite_runs).sum())} of {args.runs} runs diverged "
+                  f"(non-finite states, kept as NaN/inf in {out})")
+        largest = float(deviation[finite_runs].max()) if finite_runs.any() else float("nan")
+        print(f"  largest distance from the nominal run: {1e3 * largest:.3f} mm "
+              f"(finite runs); wrote {out}")
 
     if scene is not None:
         from sensiplan.evaluation.verdict import monte_carlo_verdict

@@ -150,6 +150,17 @@ def run(args: argparse.Namespace) -> int:
     tubes = estimator(system, traj, gains=gains, delta_p=delta_p, method=args.method,
                       max_step_s=max_step_s)
 
+    finite = np.all(np.isfinite(np.concatenate(
+        [np.asarray(a).reshape(len(traj.t_s), -1) for a in (tubes.q, tubes.u, tubes.r_q,
+                                                             tubes.r_u)], axis=1)), axis=1)
+    if not finite.all():
+        first = int(np.argmin(finite))
+        raise CliError(
+            f"{args.trajectory}: the closed loop diverged (non-finite state, input or radius "
+            f"from sample {first}, t = {traj.t_s[first]:.3f} s); is the trajectory feasible "
+            f"for the quadrotor (e.g. no free fall, thrust direction defined)?"
+        )
+
     from sensiplan.trajectory_io import write_tubes_csv
 
     write_tubes_csv(out, tubes)
