@@ -61,11 +61,12 @@ _VERSION_PACKAGES = ("numpy", "jax", "jaxlib", "equinox", "scipy", "matplotlib",
 # Options.
 
 
-def add_seed_argument(parser: argparse.ArgumentParser, default: int = 0) -> None:
-    """Add ``--seed`` (integer >= 0)."""
+def add_seed_argument(parser: argparse.ArgumentParser, default: int = 0,
+                      note: str = "") -> None:
+    """Add ``--seed`` (integer >= 0); ``note`` is appended to its help."""
     parser.add_argument(
         "--seed", type=_non_negative_int, default=default,
-        help=f"random seed, integer >= 0 (default {default})",
+        help=f"random seed, integer >= 0 (default {default}){note}",
     )
 
 

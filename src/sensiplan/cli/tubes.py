@@ -85,7 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also draw the tube figure (PNG, PDF or SVG)")
     add_gains_argument(parser)
     add_delta_p_argument(parser)
-    add_seed_argument(parser)
+    add_seed_argument(parser, note="; recorded in the outputs (exact tubes draw nothing)")
     parser.set_defaults(func=run)
 
 
