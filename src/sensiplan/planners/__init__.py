@@ -1,1 +1,116 @@
-"""planners"""
+"""Tree planners (RRT, RRT*, SARRT, RandUP-RRT, R-SARRT, R-SARRT*) and tube estimators.
+
+``build_planner(name, scene, ...)`` wires a planner to its estimator(s) the way the paper's
+Sect. VI-B compares them; the classes can also be built by hand from a ``PlanningProblem`` and
+any ``TubeEstimator``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any
+
+from sensiplan.planners.core import (
+    EdgeResult,
+    Node,
+    NodeState,
+    PlannerResult,
+    PlanningProblem,
+    Tree,
+    TreeParameters,
+    TreePlanner,
+    TubeEstimator,
+)
+from sensiplan.planners.estimators import (
+    EstimatorContext,
+    ExactEstimator,
+    NominalEstimator,
+    ParticleEstimator,
+    available_estimators,
+    make_estimator,
+    register_estimator,
+)
+from sensiplan.planners.rrt import RRT, RSARRT, RandUPRRT, RRTParameters
+from sensiplan.planners.rrt_star import RRTStar, RRTStarParameters, RSARRTStar
+from sensiplan.planners.sarrt import SARRT, SARRTParameters
+
+#: Planner name -> class, in the order of paper Table II.
+PLANNERS: dict[str, type[TreePlanner]] = {
+    cls.name: cls for cls in (RRT, RandUPRRT, SARRT, RSARRT, RRTStar, RSARRTStar)
+}
+#: Planners whose tube method can be chosen (``exact`` or ``gru``).
+TUBE_PLANNERS = ("sarrt", "r-sarrt", "r-sarrt-star")
+
+
+def planner_parameters(name: str, **values: Any) -> TreeParameters:
+    """The planner's Parameters dataclass with the given fields set (unknown ones ignored)."""
+    cls = PLANNERS[name].Parameters
+    known = {f.name for f in fields(cls)}
+    return cls(**{k: v for k, v in values.items() if k in known and v is not None})
+
+
+def build_planner(
+    name: str,
+    problem: PlanningProblem,
+    context: EstimatorContext,
+    *,
+    tubes: str = "exact",
+    parameters: TreeParameters | None = None,
+    estimators: dict[str, Any] | None = None,
+) -> TreePlanner:
+    """A planner wired to its estimator(s).
+
+    rrt, rrt-star: nominal; randup-rrt: particles; r-sarrt, r-sarrt-star: ``tubes`` (exact or
+    gru), with the nominal check as prescreen; sarrt: nominal tree, ``tubes`` path check.
+    ``estimators`` caches built estimators by name so a benchmark compiles them once.
+    """
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    cache = estimators if estimators is not None else {}
+
+    def get(estimator_name: str) -> Any:
+        if estimator_name not in cache:
+            cache[estimator_name] = make_estimator(estimator_name, context)
+        return cache[estimator_name]
+
+    cls = PLANNERS[name]
+    nominal = get("nominal")
+    if name == "sarrt":
+        return SARRT(problem, nominal, parameters, path_estimator=get(tubes))
+    if name in ("rrt", "rrt-star"):
+        return cls(problem, nominal, parameters)
+    estimator = get("particles") if name == "randup-rrt" else get(tubes)
+    return cls(problem, estimator, parameters, prescreen_estimator=nominal)
+
+
+__all__ = [
+    "PLANNERS",
+    "RRT",
+    "RSARRT",
+    "SARRT",
+    "TUBE_PLANNERS",
+    "EdgeResult",
+    "EstimatorContext",
+    "ExactEstimator",
+    "Node",
+    "NodeState",
+    "NominalEstimator",
+    "ParticleEstimator",
+    "PlannerResult",
+    "PlanningProblem",
+    "RRTParameters",
+    "RRTStar",
+    "RRTStarParameters",
+    "RSARRTStar",
+    "RandUPRRT",
+    "SARRTParameters",
+    "Tree",
+    "TreeParameters",
+    "TreePlanner",
+    "TubeEstimator",
+    "available_estimators",
+    "build_planner",
+    "make_estimator",
+    "planner_parameters",
+    "register_estimator",
+]

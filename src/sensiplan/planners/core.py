@@ -1,0 +1,730 @@
+"""The tree-planner core shared by every planner of this package.
+
+A planner grows a tree of flat states (steering states, ``FlatState`` 12-vectors) joined by
+steered desired trajectories (``DesiredTrajectory`` edges). It never looks at dynamics, tubes or
+obstacles itself: it asks a :class:`TubeEstimator` whether an edge is valid when flown from its
+parent node, and stores the opaque :data:`NodeState` the estimator hands back (nothing, a
+``RolloutState`` with Pi, a stack of particle states, a GRU hidden state ...) so that the next edge
+continues exactly where the parent ended.
+
+Conventions (paper Sect. VI-B): extension range 1 s of spline time (a longer steered edge is cut at
+1 s and its desired state there becomes the new node), goal bias 0.05, an exact connection to the
+goal state attempted from every new node, stop at the first solution (RRT family) or at a time or
+iteration limit. Every random draw comes from generators seeded from ``Parameters.seed``.
+
+Nearest neighbour under the steering distance (the time-optimal spline duration): the vectorised
+``duration_lower_bound`` of the steering prefilters all nodes, then the exact duration is computed
+for the ``nearest_candidates`` nodes with the smallest lower bounds and the smallest exact duration
+wins. The lower bound is computed from the random state to the nodes with both states' velocities
+negated (time reversal: duration(a -> b) = duration(rev(b) -> rev(a)) under symmetric bounds, since
+reversing time negates velocity and jerk and keeps position and acceleration).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+from sensiplan.trajectory import DesiredTrajectory
+
+#: What an estimator stores in a node: any pytree (or None). The planner never looks inside.
+NodeState = Any
+
+FLAT_DIM = 12
+#: Index ranges of the flat 12-vector [x, y, z, yaw, vx, vy, vz, yaw_rate, ax, ay, az, yaw_acc].
+FLAT_POSITION = slice(0, 3)
+FLAT_YAW = 3
+FLAT_VELOCITY = slice(4, 7)
+FLAT_YAW_RATE = 7
+FLAT_ACCELERATION = slice(8, 11)
+FLAT_YAW_ACC = 11
+_VELOCITY_COMPONENTS = np.array([4, 5, 6, 7])
+
+
+# ----------------------------------------------------------------------------------------------
+# Estimator interface
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EdgeResult:
+    """Verdict on one edge flown from its parent node.
+
+    valid: the whole edge, from its first sample on, passed the estimator's check.
+    child: the estimator's state at the edge's last sample (stored in the child node); None when
+        invalid (or for stateless estimators).
+    reason: empty when valid, else a short human-readable cause ("collision", "inputs", ...).
+    first_invalid_sample: index of the first failing sample of the edge, -1 when valid.
+    """
+
+    valid: bool
+    child: NodeState | None
+    reason: str = ""
+    first_invalid_sample: int = -1
+
+
+@runtime_checkable
+class TubeEstimator(Protocol):
+    """What a planner asks about edges. Implementations: nominal, exact, particles, gru.
+
+    ``path_dependent`` is False when a node's state does not depend on how the node was reached
+    (the nominal check): then a rewire needs no re-simulation of the subtree.
+    """
+
+    name: str
+    path_dependent: bool
+
+    def root(self, start: Any) -> NodeState:
+        """The state of the tree's root, the robot resting on the desired start state."""
+        ...
+
+    def evaluate(
+        self, parents: Sequence[NodeState], edges: Sequence[DesiredTrajectory]
+    ) -> list[EdgeResult]:
+        """Check each edge flown from the matching parent state (batched where possible)."""
+        ...
+
+
+# ----------------------------------------------------------------------------------------------
+# Flat states (adapter around steering.FlatState so the core only handles 12-vectors)
+# ----------------------------------------------------------------------------------------------
+
+
+def flat_vector(state: Any) -> np.ndarray:
+    """The 12-vector of a FlatState (or of anything array-like of length 12)."""
+    vector = getattr(state, "vector", state)
+    array = np.asarray(vector, dtype=float).reshape(-1)
+    if array.shape != (FLAT_DIM,):
+        raise ValueError(f"a flat state has 12 components, got shape {array.shape}")
+    return array
+
+
+def make_flat_state(vector: np.ndarray) -> Any:
+    """A steering FlatState built from a 12-vector."""
+    from sensiplan.steering import FlatState
+
+    return FlatState(np.asarray(vector, dtype=float))
+
+
+def same_flat_state(a: np.ndarray, b: np.ndarray, atol: float = 1e-9) -> bool:
+    """Equal flat states, yaw compared modulo 2 pi (steering unwraps to the shortest turn)."""
+    difference = np.asarray(a, float) - np.asarray(b, float)
+    difference[FLAT_YAW] = (difference[FLAT_YAW] + np.pi) % (2.0 * np.pi) - np.pi
+    return bool(np.all(np.abs(difference) <= atol))
+
+
+def flat_vector_at(trajectory: DesiredTrajectory, index: int) -> np.ndarray:
+    """The 12-vector flat state of a desired trajectory at sample ``index``."""
+    vector = np.empty(FLAT_DIM)
+    vector[FLAT_POSITION] = trajectory.position[index]
+    vector[FLAT_YAW] = trajectory.yaw[index]
+    vector[FLAT_VELOCITY] = trajectory.velocity[index]
+    vector[FLAT_YAW_RATE] = trajectory.yaw_rate[index]
+    vector[FLAT_ACCELERATION] = trajectory.acceleration[index]
+    vector[FLAT_YAW_ACC] = trajectory.yaw_acceleration[index]
+    return vector
+
+
+def time_reversed(vectors: np.ndarray) -> np.ndarray:
+    """Flat states with velocities negated (time reversal), shape (..., 12)."""
+    reversed_ = np.array(vectors, dtype=float, copy=True)
+    reversed_[..., _VELOCITY_COMPONENTS] *= -1.0
+    return reversed_
+
+
+def truncate_edge(
+    trajectory: DesiredTrajectory, range_s: float
+) -> tuple[DesiredTrajectory, np.ndarray, bool]:
+    """Cut a steered edge at ``range_s`` of spline time.
+
+    Returns (edge, end flat 12-vector, truncated). The cut is made at the last sample whose time
+    is at most ``range_s`` (1e-9 s tolerance); with 0.05 s samples and a 1 s range that is exactly
+    t = 1 s, so the new node is the spline's desired state at 1 s and the edge ends on it.
+    """
+    relative = trajectory.t_s - trajectory.t_s[0]
+    if relative[-1] <= range_s + 1e-9:
+        return trajectory, flat_vector_at(trajectory, trajectory.num_samples - 1), False
+    last = int(np.searchsorted(relative, range_s + 1e-9, side="right")) - 1
+    last = max(last, 1)
+    edge = trajectory.slice(0, last + 1)
+    return edge, flat_vector_at(trajectory, last), True
+
+
+# ----------------------------------------------------------------------------------------------
+# Problem, tree, result
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PlanningProblem:
+    """Start and goal flat states, the steering function and the sampling box.
+
+    steering: a ``KinosplineSteering`` (``steer``, ``duration``, ``duration_lower_bound``).
+    workspace_min/max (3,) [m]: where random states are drawn (``StateSampler``).
+    """
+
+    start: Any
+    goal: Any
+    steering: Any
+    workspace_min: np.ndarray
+    workspace_max: np.ndarray
+    bounds: Any
+    sampler_factory: Callable[[int], Any] | None = None
+
+    @classmethod
+    def from_scene(cls, scene: Any, sample_time_s: float = 0.05) -> PlanningProblem:
+        """The scene's start, goal, steering bounds and workspace."""
+        from sensiplan.steering import KinosplineSteering
+
+        return cls(
+            start=scene.start,
+            goal=scene.goal,
+            steering=KinosplineSteering(scene.bounds, sample_time_s=sample_time_s),
+            workspace_min=np.asarray(scene.workspace_min, dtype=float),
+            workspace_max=np.asarray(scene.workspace_max, dtype=float),
+            bounds=scene.bounds,
+        )
+
+    def make_sampler(self, seed: int) -> Any:
+        """A seeded random-state sampler over the workspace box."""
+        if self.sampler_factory is not None:
+            return self.sampler_factory(seed)
+        from sensiplan.steering import StateSampler
+
+        return StateSampler(self.workspace_min, self.workspace_max, self.bounds, seed=seed)
+
+
+@dataclass
+class Node:
+    """A tree node: a flat state, its parent and the edge that reaches it.
+
+    index: position in the tree; parent: parent index (-1 at the root); edge: the desired
+    trajectory from the parent (None at the root); cost_s: spline time from the root [s];
+    state: the estimator's opaque NodeState at this node; children: child indices; alive: False
+    once pruned (SARRT cuts) - dead nodes are never neighbours again.
+    """
+
+    index: int
+    flat: np.ndarray
+    parent: int
+    edge: DesiredTrajectory | None
+    cost_s: float
+    state: NodeState
+    children: list[int] = field(default_factory=list)
+    alive: bool = True
+    is_goal: bool = False
+
+
+class Tree:
+    """Nodes plus a growing (N, 12) array of their flat states for vectorised neighbour queries."""
+
+    def __init__(self) -> None:
+        self.nodes: list[Node] = []
+        self._flats = np.zeros((64, FLAT_DIM))
+        self._alive = np.zeros(64, dtype=bool)
+        self._searchable = np.zeros(64, dtype=bool)
+
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    @property
+    def num_alive(self) -> int:
+        return int(self._alive[: len(self.nodes)].sum())
+
+    def add(
+        self,
+        flat: np.ndarray,
+        parent: int,
+        edge: DesiredTrajectory | None,
+        state: NodeState,
+        *,
+        is_goal: bool = False,
+    ) -> Node:
+        """Append a node (searchable as a neighbour unless it is the goal)."""
+        index = len(self.nodes)
+        if index >= len(self._flats):
+            grow = len(self._flats)
+            self._flats = np.concatenate([self._flats, np.zeros((grow, FLAT_DIM))])
+            self._alive = np.concatenate([self._alive, np.zeros(grow, dtype=bool)])
+            self._searchable = np.concatenate([self._searchable, np.zeros(grow, dtype=bool)])
+        cost = 0.0 if parent < 0 else self.nodes[parent].cost_s + float(edge.duration_s)
+        node = Node(index, np.asarray(flat, float), parent, edge, cost, state, is_goal=is_goal)
+        self.nodes.append(node)
+        self._flats[index] = node.flat
+        self._alive[index] = True
+        self._searchable[index] = not is_goal
+        if parent >= 0:
+            self.nodes[parent].children.append(index)
+        return node
+
+    def searchable_indices(self) -> np.ndarray:
+        """Indices of alive, non-goal nodes."""
+        n = len(self.nodes)
+        return np.flatnonzero(self._alive[:n] & self._searchable[:n])
+
+    def flats(self, indices: np.ndarray) -> np.ndarray:
+        return self._flats[indices]
+
+    def path_to(self, index: int) -> list[int]:
+        """Node indices from the root to ``index``."""
+        path = []
+        while index >= 0:
+            path.append(index)
+            index = self.nodes[index].parent
+        return path[::-1]
+
+    def subtree(self, index: int) -> list[int]:
+        """``index`` and its alive descendants, parents before children (breadth first)."""
+        order = [index]
+        head = 0
+        while head < len(order):
+            order.extend(c for c in self.nodes[order[head]].children if self.nodes[c].alive)
+            head += 1
+        return order
+
+    def kill_subtree(self, index: int) -> int:
+        """Prune ``index`` and its subtree; returns how many nodes were removed."""
+        removed = self.subtree(index)
+        parent = self.nodes[index].parent
+        if parent >= 0:
+            self.nodes[parent].children.remove(index)
+        for i in removed:
+            self.nodes[i].alive = False
+            self._alive[i] = False
+        return len(removed)
+
+    def reparent(self, index: int, parent: int, edge: DesiredTrajectory, state: NodeState) -> None:
+        """Give ``index`` a new parent and edge, and update the costs of its subtree."""
+        node = self.nodes[index]
+        if node.parent >= 0:
+            self.nodes[node.parent].children.remove(index)
+        node.parent = parent
+        node.edge = edge
+        node.state = state
+        self.nodes[parent].children.append(index)
+        for i in self.subtree(index):
+            n = self.nodes[i]
+            n.cost_s = self.nodes[n.parent].cost_s + float(n.edge.duration_s)
+
+
+@dataclass
+class PlannerResult:
+    """What ``solve`` returns.
+
+    status: "solved", "failed" (iteration budget spent or no valid tree) or "timeout".
+    trajectory: the desired trajectory from start to goal (None unless solved).
+    path: node indices root -> goal; edges: the desired trajectory of each path edge.
+    planning_time_s: wall time of ``solve`` [s]; cost_s: trajectory duration [s] (inf if unsolved).
+    stats: counters (edge evaluations, estimator time, rewires, cuts, ...).
+    """
+
+    status: str
+    trajectory: DesiredTrajectory | None
+    path: list[int]
+    edges: list[DesiredTrajectory]
+    iterations: int
+    tree_size: int
+    planning_time_s: float
+    cost_s: float
+    reason: str
+    stats: dict[str, Any] = field(default_factory=dict)
+    cost_history: list[tuple[float, float]] = field(default_factory=list)
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (no arrays)."""
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "planning_time_s": self.planning_time_s,
+            "iterations": self.iterations,
+            "tree_size": self.tree_size,
+            "duration_s": self.cost_s if math.isfinite(self.cost_s) else None,
+            "path_nodes": len(self.path),
+            "stats": self.stats,
+            "cost_history": [[t, c] for t, c in self.cost_history],
+        }
+
+
+#: Progress callback: (iterations, alive tree size, elapsed seconds, best cost or inf).
+ProgressCallback = Callable[[int, int, float, float], None]
+
+
+# ----------------------------------------------------------------------------------------------
+# The planner base class
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TreeParameters:
+    """Parameters shared by the tree planners.
+
+    range_s: extension range, spline time [s] (paper: 1 s). goal_bias: probability of sampling the
+    goal (paper: 0.05). nearest_candidates: nodes whose exact steering duration is computed after
+    the lower-bound prefilter. connect_goal: attempt the exact goal connection from every new node.
+    max_goal_connection_s: goal connections longer than this spline time [s] are not attempted.
+    prescreen: screen edges with the cheap nominal check (desired states, robot shape) before the
+    estimator runs; it only ever rejects, so robustness is unaffected. seed: all random draws.
+    """
+
+    range_s: float = 1.0
+    goal_bias: float = 0.05
+    nearest_candidates: int = 4
+    connect_goal: bool = True
+    max_goal_connection_s: float = 12.0
+    prescreen: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.range_s > 0:
+            raise ValueError(f"range_s must be > 0 s, got {self.range_s}")
+        if not 0.0 <= self.goal_bias <= 1.0:
+            raise ValueError(f"goal_bias must be in [0, 1], got {self.goal_bias}")
+        if self.nearest_candidates < 1:
+            raise ValueError(f"nearest_candidates must be >= 1, got {self.nearest_candidates}")
+
+
+class TreePlanner:
+    """Shared machinery: tree, sampling, nearest neighbour, extension, goal connection.
+
+    Subclasses implement ``_iterate`` (one planner iteration) and may override ``_on_goal``.
+    """
+
+    name: ClassVar[str] = "tree"
+    Parameters: ClassVar[type] = TreeParameters
+    Node: ClassVar[type] = Node
+
+    def __init__(
+        self,
+        problem: PlanningProblem,
+        estimator: TubeEstimator,
+        parameters: TreeParameters | None = None,
+        *,
+        prescreen_estimator: TubeEstimator | None = None,
+    ) -> None:
+        self.problem = problem
+        self.estimator = estimator
+        self.parameters = parameters if parameters is not None else self.Parameters()
+        if not isinstance(self.parameters, self.Parameters):
+            raise TypeError(
+                f"{type(self).__name__} takes {self.Parameters.__name__}, "
+                f"got {type(self.parameters).__name__}"
+            )
+        same = prescreen_estimator is None or prescreen_estimator is estimator
+        self.prescreen_estimator = (
+            None if same or not self.parameters.prescreen else (prescreen_estimator)
+        )
+        self._start = flat_vector(problem.start)
+        self._goal = flat_vector(problem.goal)
+        self.clear()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def clear(self) -> None:
+        """Forget the tree and restart every random generator from the seed."""
+        self.tree = Tree()
+        seed = int(self.parameters.seed)
+        seeds = np.random.SeedSequence(seed).generate_state(2)
+        self.rng = np.random.default_rng(int(seeds[0]))
+        self.sampler = self.problem.make_sampler(int(seeds[1]))
+        self.goal_index = -1
+        self.iterations = 0
+        self.stats: dict[str, Any] = {
+            "edge_evaluations": 0,
+            "estimator_calls": 0,
+            "estimator_time_s": 0.0,
+            "prescreen_rejections": 0,
+            "steer_failures": 0,
+            "goal_attempts": 0,
+        }
+        self.cost_history: list[tuple[float, float]] = []
+        self._root_ready = False
+
+    def _ensure_root(self) -> None:
+        if not self._root_ready:
+            self.tree.add(self._start, -1, None, self.estimator.root(self.problem.start))
+            self._root_ready = True
+
+    # -- estimator access ----------------------------------------------------------------------
+
+    def _evaluate(
+        self,
+        parents: Sequence[int],
+        edges: Sequence[DesiredTrajectory],
+        states: Sequence[NodeState] | None = None,
+    ) -> list[EdgeResult]:
+        """Evaluate edges from tree nodes (or from given parent states), with the prescreen."""
+        if not edges:
+            return []
+        parent_states = (
+            [self.tree.nodes[p].state for p in parents] if states is None else list(states)
+        )
+        results: list[EdgeResult | None] = [None] * len(edges)
+        todo = list(range(len(edges)))
+        if self.prescreen_estimator is not None:
+            screened = self.prescreen_estimator.evaluate([None] * len(edges), list(edges))
+            todo = []
+            for i, verdict in enumerate(screened):
+                if verdict.valid:
+                    todo.append(i)
+                else:
+                    results[i] = EdgeResult(
+                        False, None, "prescreen:" + verdict.reason, verdict.first_invalid_sample
+                    )
+                    self.stats["prescreen_rejections"] += 1
+        if todo:
+            started = time.perf_counter()
+            verdicts = self.estimator.evaluate(
+                [parent_states[i] for i in todo], [edges[i] for i in todo]
+            )
+            self.stats["estimator_time_s"] += time.perf_counter() - started
+            self.stats["estimator_calls"] += 1
+            self.stats["edge_evaluations"] += len(todo)
+            for i, verdict in zip(todo, verdicts, strict=True):
+                results[i] = verdict
+        return results  # type: ignore[return-value]
+
+    # -- sampling and neighbours ---------------------------------------------------------------
+
+    def _sample(self) -> np.ndarray:
+        if self.rng.random() < self.parameters.goal_bias:
+            return self._goal.copy()
+        return flat_vector(self.sampler.sample())
+
+    def _lower_bounds_to(self, target: np.ndarray, indices: np.ndarray) -> np.ndarray:
+        """Lower bounds of duration(node -> target) for the given nodes (time-reversal trick)."""
+        steering = self.problem.steering
+        return np.asarray(
+            steering.duration_lower_bound(
+                time_reversed(target), time_reversed(self.tree.flats(indices))
+            ),
+            dtype=float,
+        )
+
+    def _lower_bounds_from(self, source: np.ndarray, indices: np.ndarray) -> np.ndarray:
+        """Lower bounds of duration(source -> node) for the given nodes."""
+        return np.asarray(
+            self.problem.steering.duration_lower_bound(source, self.tree.flats(indices)),
+            dtype=float,
+        )
+
+    def _duration(self, a: np.ndarray, b: np.ndarray) -> float:
+        return float(self.problem.steering.duration(a, b))
+
+    def _nearest(self, target: np.ndarray) -> int:
+        """The alive node with the smallest steering duration to ``target`` (-1 if none)."""
+        indices = self.tree.searchable_indices()
+        if len(indices) == 0:
+            return -1
+        k = min(self.parameters.nearest_candidates, len(indices))
+        bounds = self._lower_bounds_to(target, indices)
+        if k < len(indices):
+            candidates = indices[np.argpartition(bounds, k - 1)[:k]]
+        else:
+            candidates = indices
+        durations = [self._duration(self.tree.nodes[i].flat, target) for i in candidates]
+        best = int(np.argmin(durations))
+        if not math.isfinite(durations[best]):
+            return -1
+        return int(candidates[best])
+
+    def _steer(self, a: np.ndarray, b: np.ndarray) -> DesiredTrajectory | None:
+        trajectory = self.problem.steering.steer(a, b)
+        if trajectory is None or trajectory.num_samples < 2:
+            self.stats["steer_failures"] += 1
+            return None
+        return trajectory
+
+    # -- goal ----------------------------------------------------------------------------------
+
+    def _goal_edge(self, index: int) -> DesiredTrajectory | None:
+        """The exact steered edge from node ``index`` to the goal, or None."""
+        node = self.tree.nodes[index]
+        if same_flat_state(node.flat, self._goal):
+            return None
+        edge = self._steer(node.flat, self._goal)
+        if edge is None or edge.duration_s > self.parameters.max_goal_connection_s:
+            return None
+        return edge
+
+    def _try_connect_goal(self, indices: Sequence[int]) -> bool:
+        """Attempt the exact goal connection from each node (one batched evaluation).
+
+        The shortest valid connection becomes the goal node; True when one was found.
+        """
+        for index in indices:
+            if same_flat_state(self.tree.nodes[index].flat, self._goal):
+                self._set_goal(index)
+                return True
+        candidates = [(i, e) for i in indices if (e := self._goal_edge(i)) is not None]
+        if not candidates:
+            return False
+        self.stats["goal_attempts"] += len(candidates)
+        verdicts = self._evaluate([i for i, _ in candidates], [e for _, e in candidates])
+        valid = [
+            (self.tree.nodes[i].cost_s + e.duration_s, i, e, v.child)
+            for (i, e), v in zip(candidates, verdicts, strict=True)
+            if v.valid
+        ]
+        if not valid:
+            return False
+        _, parent, edge, child = min(valid, key=lambda item: item[0])
+        goal = self.tree.add(self._goal, parent, edge, child, is_goal=True)
+        self._set_goal(goal.index)
+        return True
+
+    def _set_goal(self, index: int) -> None:
+        self.goal_index = index
+        self.tree.nodes[index].is_goal = True
+        self.tree._searchable[index] = False
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def _extension_edge(
+        self, target: np.ndarray
+    ) -> tuple[int, DesiredTrajectory, np.ndarray] | None:
+        """Nearest node, the steered edge towards ``target`` cut at the range, and its end."""
+        near = self._nearest(target)
+        if near < 0:
+            return None
+        trajectory = self._steer(self.tree.nodes[near].flat, target)
+        if trajectory is None:
+            return None
+        edge, end, _ = truncate_edge(trajectory, self.parameters.range_s)
+        return near, edge, end
+
+    def _extend_many(self, targets: Sequence[np.ndarray]) -> list[int]:
+        """RRT extensions towards each target (all edges in one batched evaluation, nearest
+        neighbours taken in the tree as it was before this batch). New node indices."""
+        candidates = [c for t in targets if (c := self._extension_edge(t)) is not None]
+        if not candidates:
+            return []
+        verdicts = self._evaluate([c[0] for c in candidates], [c[1] for c in candidates])
+        added = []
+        for (near, edge, end), verdict in zip(candidates, verdicts, strict=True):
+            if verdict.valid:
+                node = self.tree.add(end, near, edge, verdict.child)
+                if same_flat_state(end, self._goal) and self.goal_index < 0:
+                    self._set_goal(node.index)
+                added.append(node.index)
+        return added
+
+    def _iterate(self) -> None:
+        raise NotImplementedError
+
+    def _finished(self) -> bool:
+        """Stop condition beyond the limits: RRT planners stop at the first solution."""
+        return self.goal_index >= 0
+
+    def _best_cost(self) -> float:
+        return self.tree.nodes[self.goal_index].cost_s if self.goal_index >= 0 else math.inf
+
+    def solve(
+        self,
+        time_limit_s: float = 120.0,
+        max_iterations: int | None = None,
+        progress: ProgressCallback | None = None,
+    ) -> PlannerResult:
+        """Grow the tree until the planner's stop condition, ``time_limit_s`` [s] of wall time
+        or ``max_iterations`` iterations. Calling it again continues the same tree."""
+        if not time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
+        started = time.perf_counter()
+        self._solve_started = started
+        self._time_limit_s = float(time_limit_s)
+        self._ensure_root()
+        reason = ""
+        status = ""
+        last_report = -1.0
+        if self.parameters.connect_goal and self.goal_index < 0 and len(self.tree) == 1:
+            self._try_connect_goal([0])
+            self._after_iteration()
+        while True:
+            elapsed = time.perf_counter() - started
+            if self._finished():
+                status, reason = "solved", self._finish_reason()
+                break
+            if elapsed >= time_limit_s:
+                status = "solved" if self.goal_index >= 0 else "timeout"
+                reason = f"time limit of {time_limit_s:g} s reached"
+                break
+            if max_iterations is not None and self.iterations >= max_iterations:
+                status = "solved" if self.goal_index >= 0 else "failed"
+                reason = f"iteration limit of {max_iterations} reached"
+                break
+            self._iterate()
+            self.iterations += 1
+            self._after_iteration()
+            if progress is not None and elapsed - last_report >= 0.2:
+                last_report = elapsed
+                progress(self.iterations, self.tree.num_alive, elapsed, self._best_cost())
+        planning_time = time.perf_counter() - started
+        if progress is not None:
+            progress(self.iterations, self.tree.num_alive, planning_time, self._best_cost())
+        return self._result(status, reason, planning_time)
+
+    def _after_iteration(self) -> None:
+        cost = self._best_cost()
+        if math.isfinite(cost) and (not self.cost_history or cost < self.cost_history[-1][1]):
+            self.cost_history.append((time.perf_counter() - self._solve_started, cost))
+
+    def _finish_reason(self) -> str:
+        return "first solution found"
+
+    def _result(self, status: str, reason: str, planning_time: float) -> PlannerResult:
+        path: list[int] = []
+        edges: list[DesiredTrajectory] = []
+        trajectory = None
+        if status == "solved":
+            path = self.tree.path_to(self.goal_index)
+            edges = [self.tree.nodes[i].edge for i in path[1:]]
+            trajectory = (
+                DesiredTrajectory.concatenate(edges) if edges else _resting_trajectory(self._start)
+            )
+        stats = dict(self.stats)
+        stats["nodes_created"] = len(self.tree)
+        return PlannerResult(
+            status=status,
+            trajectory=trajectory,
+            path=path,
+            edges=edges,
+            iterations=self.iterations,
+            tree_size=self.tree.num_alive,
+            planning_time_s=planning_time,
+            cost_s=self._best_cost() if status == "solved" else math.inf,
+            reason=reason,
+            stats=stats,
+            cost_history=list(self.cost_history),
+        )
+
+    def describe(self) -> dict[str, Any]:
+        """Planner name, estimator name and parameters, for result files."""
+        return {
+            "planner": self.name,
+            "estimator": getattr(self.estimator, "name", type(self.estimator).__name__),
+            "parameters": asdict(self.parameters),
+        }
+
+
+def _resting_trajectory(flat: np.ndarray) -> DesiredTrajectory:
+    """Two samples 0.05 s apart at rest on ``flat`` (start already equals goal)."""
+    t = np.array([0.0, 0.05])
+    zeros = np.zeros((2, 3))
+    return DesiredTrajectory(
+        t_s=t,
+        position=np.tile(flat[FLAT_POSITION], (2, 1)),
+        velocity=zeros,
+        acceleration=zeros,
+        jerk=zeros,
+        yaw=np.full(2, flat[FLAT_YAW]),
+        yaw_rate=np.zeros(2),
+        yaw_acceleration=np.zeros(2),
+    )

@@ -1,0 +1,589 @@
+"""Tube estimators: how a planner learns whether an edge is valid from its parent node.
+
+Every estimator evaluates a batch of candidate edges with ONE jitted call per (batch size,
+length) bucket: the edges are padded to a few bucket lengths by repeating their last sample with
+zero-length intervals (identities in the rollout) and masked, and the batch is padded to a few
+batch sizes by repeating its first edge. Inside that call the rollout, the tubes and the robust
+check of every sample (from the edge's first sample on) are fused; the call returns per edge the
+verdict, the first failing sample and the child node's state.
+
+Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more, e.g. ``gru``):
+
+- ``nominal``: the desired states themselves, robot box at the desired position in the attitude
+  implied by the desired acceleration and yaw (Lee's feed-forward rotation), no tubes, inside the
+  workspace (the authors' RRT). Stateless (``path_dependent = False``), NodeState is None.
+- ``exact``: the closed loop with sensitivity (paper eq. 3) from the parent's ``RolloutState``
+  (q, xi, Pi, Pi_xi); tubes r_q (x, y, z) and r_u (paper eq. 4, ellipsoid: sqrt(diag(Pi W Pi^T)),
+  W = diag(delta_p^2)); every sample's robot box grown by r_q collision-free and inside the
+  workspace, u - r_u >= u_min and u + r_u <= u_max. The child stores the final RolloutState.
+- ``particles``: RandUP (paper ref. [8]) with 20 particles, the nominal parameters plus 19 drawn
+  once per plan uniformly in the delta_p box (``reseed``); each particle's closed loop is carried
+  in the node (a RolloutState stack with a leading particle axis, no sensitivity) and checked with
+  the robot shape (no padding) and the input bounds.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.dynamics.system import ClosedLoopSystem
+from sensiplan.planners.core import EdgeResult, NodeState, flat_vector
+from sensiplan.sensitivity.rollout import (
+    DEFAULT_MAX_STEP_S,
+    RolloutState,
+    batched_closed_loop_rollout,
+    initial_rollout_state,
+)
+from sensiplan.trajectory import DesiredTrajectory
+
+#: Padded edge lengths (samples). 1 s edges at 0.05 s have 21 samples.
+LENGTH_BUCKETS: tuple[int, ...] = (24, 64, 160, 400)
+#: Padded batch sizes; a larger batch is split into chunks of the largest.
+BATCH_BUCKETS: tuple[int, ...] = (1, 4, 16)
+#: Batch sizes of the rollout estimators (each one costs a compilation of the rollout).
+ROLLOUT_BATCH_BUCKETS: tuple[int, ...] = (1, 8)
+#: Samples per rollout chunk: 20 intervals of 0.05 s, i.e. one 1 s extension.
+ROLLOUT_CHUNK_SAMPLES = 21
+
+REASON_OK, REASON_COLLISION, REASON_INPUTS = 0, 1, 2
+_REASONS = {REASON_OK: "", REASON_COLLISION: "collision", REASON_INPUTS: "input bounds"}
+
+
+def bucket_size(n: int, buckets: Sequence[int]) -> int:
+    """The smallest bucket >= n; beyond the largest, the next multiple of the largest."""
+    for b in buckets:
+        if n <= b:
+            return b
+    largest = buckets[-1]
+    return int(math.ceil(n / largest) * largest)
+
+
+@dataclass
+class EstimatorContext:
+    """What every estimator is built from.
+
+    system: the closed-loop system; scene: obstacles, workspace and robot box; checker: its
+    ``CollisionChecker`` (``jax_collision_free`` is used inside jitted calls); gains (nk,);
+    delta_p (np,) parameter half-ranges; input_min/max (nu,); seed: draws made by estimators
+    (RandUP particles); max_step_s [s]: RK4 substep bound; options: estimator-specific extras.
+    """
+
+    system: ClosedLoopSystem
+    scene: Any
+    checker: Any
+    gains: np.ndarray
+    delta_p: np.ndarray
+    input_min: np.ndarray
+    input_max: np.ndarray
+    seed: int = 0
+    max_step_s: float = DEFAULT_MAX_STEP_S
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_scene(
+        cls,
+        scene: Any,
+        *,
+        gains: np.ndarray | None = None,
+        delta_p: np.ndarray | None = None,
+        seed: int = 0,
+        max_step_s: float = DEFAULT_MAX_STEP_S,
+    ) -> EstimatorContext:
+        """The quadrotor with the scene's overrides (gains, delta_p, input bounds) unless given."""
+        from sensiplan.dynamics.quadrotor import make_quadrotor_system
+        from sensiplan.scenes import CollisionChecker
+
+        system = make_quadrotor_system(
+            delta_p=delta_p if delta_p is not None else scene.delta_p,
+            gains=gains if gains is not None else scene.gains,
+            input_min=scene.input_min,
+            input_max=scene.input_max,
+        )
+        return cls(
+            system=system,
+            scene=scene,
+            checker=CollisionChecker(scene, backend="jax"),
+            gains=np.asarray(system.default_gains, float),
+            delta_p=np.asarray(system.delta_p, float),
+            input_min=np.asarray(system.input_min, float),
+            input_max=np.asarray(system.input_max, float),
+            seed=int(seed),
+            max_step_s=float(max_step_s),
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+# Registry
+# ----------------------------------------------------------------------------------------------
+
+EstimatorFactory = Callable[..., Any]
+_REGISTRY: dict[str, EstimatorFactory] = {}
+#: Estimators provided by other modules: importing the module registers the name.
+_LAZY_MODULES: dict[str, str] = {"gru": "sensiplan.learning.estimator"}
+
+
+def register_estimator(name: str, factory: EstimatorFactory) -> None:
+    """Make ``make_estimator(name, context, **options)`` call ``factory(context, **options)``."""
+    _REGISTRY[name] = factory
+
+
+def available_estimators() -> list[str]:
+    """Registered names plus the lazily importable ones."""
+    return sorted(set(_REGISTRY) | set(_LAZY_MODULES))
+
+
+def make_estimator(name: str, context: EstimatorContext, **options: Any) -> Any:
+    """Build the estimator registered under ``name``; ValueError names the known ones."""
+    if name not in _REGISTRY and name in _LAZY_MODULES:
+        try:
+            importlib.import_module(_LAZY_MODULES[name])
+        except ModuleNotFoundError as error:
+            raise ValueError(
+                f"estimator {name!r} is not available in this build ({error.name} is missing)"
+            ) from error
+    if name not in _REGISTRY:
+        raise ValueError(
+            f"unknown tube estimator {name!r}; known: {', '.join(available_estimators())}"
+        )
+    return _REGISTRY[name](context, **options)
+
+
+# ----------------------------------------------------------------------------------------------
+# Padding and batching
+# ----------------------------------------------------------------------------------------------
+
+
+def _padded_reference(
+    edge: DesiredTrajectory, length: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(length, 15) reference, (length-1,) intervals and (length,) mask of one edge."""
+    ref = edge.reference_samples()
+    intervals = edge.intervals_s()
+    extra = length - len(ref)
+    mask = np.zeros(length, dtype=bool)
+    mask[: len(ref)] = True
+    ref = np.concatenate([ref, np.repeat(ref[-1:], extra, axis=0)])
+    intervals = np.concatenate([intervals, np.zeros(extra)])
+    return ref, intervals, mask
+
+
+def _batches(
+    edges: Sequence[DesiredTrajectory], batch_buckets: Sequence[int]
+) -> list[tuple[int, int, list[int]]]:
+    """Groups (padded length, padded batch size, edge indices) covering every edge."""
+    by_length: dict[int, list[int]] = {}
+    for i, edge in enumerate(edges):
+        by_length.setdefault(bucket_size(edge.num_samples, LENGTH_BUCKETS), []).append(i)
+    groups = []
+    largest = batch_buckets[-1]
+    for length, members in sorted(by_length.items()):
+        for start in range(0, len(members), largest):
+            chunk = members[start : start + largest]
+            groups.append((length, bucket_size(len(chunk), batch_buckets), chunk))
+    return groups
+
+
+def _stack(states: Sequence[Any]) -> Any:
+    return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *states)
+
+
+def _unstack(batched: Any, count: int) -> list[Any]:
+    host = jax.tree_util.tree_map(np.asarray, batched)
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], host) for i in range(count)]
+
+
+def _first_failure(ok: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(valid, first failing sample or -1) of per-sample flags over the masked samples."""
+    bad = mask & ~ok
+    valid = ~jnp.any(bad, axis=-1)
+    first = jnp.where(valid, -1, jnp.argmax(bad, axis=-1))
+    return valid, first
+
+
+def _results(valid, first, reason, children: list[Any] | None, count: int) -> list[EdgeResult]:
+    valid, first, reason = np.asarray(valid), np.asarray(first), np.asarray(reason)
+    out = []
+    for i in range(count):
+        if bool(valid[i]):
+            out.append(EdgeResult(True, None if children is None else children[i], "", -1))
+        else:
+            out.append(EdgeResult(False, None, _REASONS[int(reason[i])], int(first[i])))
+    return out
+
+
+class _BatchedEstimator:
+    """Shared evaluate(): bucket, pad, call the subclass's jitted batch, unpack.
+
+    Stateless estimators (``chunk_samples = None``) pad each edge to a length bucket. Stateful
+    ones (rollouts) cut every edge into chunks of ``chunk_samples`` samples (the last sample of a
+    chunk is the first of the next) and run all edges of a call chunk by chunk, carrying each
+    edge's state: every jitted call then has the same (batch bucket, chunk) shape, so one
+    compilation per batch bucket serves every edge length. A 1 s edge (21 samples) is exactly
+    one chunk, i.e. one jitted call per batch of extensions; an edge that fails in a chunk is
+    not simulated further.
+    """
+
+    name = "batched"
+    path_dependent = True
+    chunk_samples: int | None = None
+    batch_buckets: tuple[int, ...] = BATCH_BUCKETS
+
+    def _call(self, parents: Any, ref: np.ndarray, intervals: np.ndarray, mask: np.ndarray):
+        """(valid (B,), first (B,), reason (B,), children pytree with leading B or None)."""
+        raise NotImplementedError
+
+    def evaluate(
+        self, parents: Sequence[NodeState], edges: Sequence[DesiredTrajectory]
+    ) -> list[EdgeResult]:
+        if len(parents) != len(edges):
+            raise ValueError(f"{len(parents)} parent states for {len(edges)} edges")
+        if not edges:
+            return []
+        if self.chunk_samples is not None:
+            return self._evaluate_chunked(parents, edges)
+        results: list[EdgeResult | None] = [None] * len(edges)
+        for length, batch, members in _batches(edges, self.batch_buckets):
+            padded = members + [members[0]] * (batch - len(members))
+            packed = [_padded_reference(edges[i], length) for i in padded]
+            ref = np.stack([p[0] for p in packed])
+            intervals = np.stack([p[1] for p in packed])
+            mask = np.stack([p[2] for p in packed])
+            parent_batch = _stack([parents[i] for i in padded]) if self.path_dependent else None
+            valid, first, reason, children = self._call(parent_batch, ref, intervals, mask)
+            child_list = None if children is None else _unstack(children, len(members))
+            for i, result in zip(
+                members, _results(valid, first, reason, child_list, len(members)), strict=True
+            ):
+                results[i] = result
+        return results  # type: ignore[return-value]
+
+    def _evaluate_chunked(
+        self, parents: Sequence[NodeState], edges: Sequence[DesiredTrajectory]
+    ) -> list[EdgeResult]:
+        chunk = int(self.chunk_samples)
+        step = chunk - 1
+        refs = [e.reference_samples() for e in edges]
+        intervals = [e.intervals_s() for e in edges]
+        n_chunks = [max(1, math.ceil((len(r) - 1) / step)) for r in refs]
+        states = list(parents)
+        results: list[EdgeResult | None] = [None] * len(edges)
+        largest = self.batch_buckets[-1]
+        for k in range(max(n_chunks)):
+            active = [i for i in range(len(edges)) if results[i] is None and k < n_chunks[i]]
+            for start in range(0, len(active), largest):
+                members = active[start : start + largest]
+                batch = bucket_size(len(members), self.batch_buckets)
+                padded = members + [members[0]] * (batch - len(members))
+                ref = np.empty((batch, chunk, refs[0].shape[1]))
+                dts = np.zeros((batch, step))
+                mask = np.zeros((batch, chunk), dtype=bool)
+                for row, i in enumerate(padded):
+                    piece = refs[i][k * step : k * step + chunk]
+                    ref[row, : len(piece)] = piece
+                    ref[row, len(piece) :] = piece[-1]
+                    piece_dt = intervals[i][k * step : k * step + step]
+                    dts[row, : len(piece_dt)] = piece_dt
+                    mask[row, : len(piece)] = True
+                valid, first, reason, children = self._call(
+                    _stack([states[i] for i in padded]), ref, dts, mask
+                )
+                valid, first, reason = np.asarray(valid), np.asarray(first), np.asarray(reason)
+                child_list = _unstack(children, len(members))
+                for row, i in enumerate(members):
+                    if not bool(valid[row]):
+                        results[i] = EdgeResult(
+                            False, None, _REASONS[int(reason[row])], k * step + int(first[row])
+                        )
+                        continue
+                    states[i] = child_list[row]
+                    if k == n_chunks[i] - 1:
+                        results[i] = EdgeResult(True, states[i], "", -1)
+        return results  # type: ignore[return-value]
+
+    def warmup(self, batches: Sequence[int] | None = None, lengths: Sequence[int] = (21,)) -> None:
+        """Compile the jitted call for the given batch sizes (default: every batch bucket) and,
+        for padded estimators, edge sample counts."""
+        root = self.root(_rest_state())
+        for n in lengths:
+            edge = _rest_edge(n)
+            for b in batches if batches is not None else self.batch_buckets:
+                self.evaluate([root] * b, [edge] * b)
+
+
+def _rest_state() -> np.ndarray:
+    state = np.zeros(12)
+    state[2] = 1.0
+    return state
+
+
+def _rest_edge(n: int) -> DesiredTrajectory:
+    t = np.arange(n) * 0.05
+    zeros = np.zeros((n, 3))
+    position = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return DesiredTrajectory(
+        t, position, zeros, zeros, zeros, np.zeros(n), np.zeros(n), np.zeros(n)
+    )
+
+
+def _ref_from_flat(flat: np.ndarray) -> np.ndarray:
+    """The reference vector (15,) of a flat 12-vector (zero jerk)."""
+    from sensiplan.dynamics.system import (
+        REF_ACCELERATION,
+        REF_DIM,
+        REF_POSITION,
+        REF_VELOCITY,
+        REF_YAW,
+        REF_YAW_ACC,
+        REF_YAW_RATE,
+    )
+
+    ref = np.zeros(REF_DIM)
+    ref[REF_POSITION] = flat[0:3]
+    ref[REF_YAW] = flat[3]
+    ref[REF_VELOCITY] = flat[4:7]
+    ref[REF_YAW_RATE] = flat[7]
+    ref[REF_ACCELERATION] = flat[8:11]
+    ref[REF_YAW_ACC] = flat[11]
+    return ref
+
+
+def _poses(q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    from sensiplan.evaluation.robustness import poses_from_states
+
+    return poses_from_states(q)
+
+
+# ----------------------------------------------------------------------------------------------
+# nominal
+# ----------------------------------------------------------------------------------------------
+
+
+class NominalEstimator(_BatchedEstimator):
+    """Desired states checked with the robot shape, no tubes, no dynamics (stateless)."""
+
+    name = "nominal"
+    path_dependent = False
+
+    def __init__(self, context: EstimatorContext) -> None:
+        from sensiplan.dynamics.lee import feedforward_rotation
+
+        self.context = context
+        collision = context.checker.jax_collision_free
+
+        def batch(ref, mask):
+            positions = ref[..., 0:3].reshape(-1, 3)
+            acc = ref[..., 6:9].reshape(-1, 3)
+            yaw = ref[..., 12].reshape(-1)
+            rotations = jax.vmap(feedforward_rotation)(acc, yaw)
+            ok = collision(positions, rotations, jnp.zeros_like(positions)).reshape(mask.shape)
+            valid, first = _first_failure(ok, mask)
+            return valid, first, jnp.where(valid, REASON_OK, REASON_COLLISION)
+
+        self._batch = jax.jit(batch)
+
+    def root(self, start: Any) -> NodeState:
+        return None
+
+    def _call(self, parents, ref, intervals, mask):
+        valid, first, reason = self._batch(ref, mask)
+        return valid, first, reason, None
+
+
+register_estimator("nominal", lambda context, **options: NominalEstimator(context, **options))
+
+
+# ----------------------------------------------------------------------------------------------
+# exact
+# ----------------------------------------------------------------------------------------------
+
+
+def ellipsoid_radii(sensitivity: jax.Array, delta_p: jax.Array) -> jax.Array:
+    """Tube radii sqrt(diag(S W S^T)), W = diag(delta_p^2), over the second-to-last axis of
+    S (..., n, np) -> (..., n) (paper eq. 4)."""
+    return jnp.sqrt(jnp.sum((sensitivity * delta_p) ** 2, axis=-1))
+
+
+class ExactEstimator(_BatchedEstimator):
+    """Closed loop + sensitivity from the parent's RolloutState; robust check with exact tubes."""
+
+    name = "exact"
+    path_dependent = True
+    chunk_samples = ROLLOUT_CHUNK_SAMPLES
+    batch_buckets = ROLLOUT_BATCH_BUCKETS
+
+    def __init__(self, context: EstimatorContext) -> None:
+        self.context = context
+        system = context.system
+        collision = context.checker.jax_collision_free
+        from sensiplan.evaluation.robustness import robust_sample_flags
+
+        def batch(init, ref, intervals, mask, gains, p_c, delta_p, u_min, u_max):
+            out = batched_closed_loop_rollout(
+                system,
+                ref,
+                intervals,
+                init,
+                None,
+                gains,
+                p_c,
+                max_step_s=context.max_step_s,
+                with_sensitivity=True,
+            )
+            b, t = mask.shape
+            positions, rotations = _poses(out.q.reshape(b * t, -1))
+            r_pos = ellipsoid_radii(out.Pi[..., 0:3, :], delta_p).reshape(b * t, 3)
+            r_u = ellipsoid_radii(out.Theta, delta_p).reshape(b * t, -1)
+            pose_ok, inputs_ok = robust_sample_flags(
+                collision,
+                None,
+                positions,
+                rotations,
+                r_pos,
+                out.u.reshape(b * t, -1),
+                r_u,
+                u_min,
+                u_max,
+            )
+            pose_ok, inputs_ok = pose_ok.reshape(b, t), inputs_ok.reshape(b, t)
+            valid, first = _first_failure(pose_ok & inputs_ok, mask)
+            first_pose_ok = jnp.take_along_axis(pose_ok, jnp.maximum(first, 0)[:, None], 1)[:, 0]
+            reason = jnp.where(
+                valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION)
+            )
+            return valid, first, reason, out.final
+
+        self._batch = jax.jit(batch)
+        self._constants = tuple(
+            jnp.asarray(x, dtype=jnp.float64)
+            for x in (
+                context.gains,
+                system.nominal_params,
+                context.delta_p,
+                context.input_min,
+                context.input_max,
+            )
+        )
+
+    def root(self, start: Any) -> NodeState:
+        state = initial_rollout_state(self.context.system, _ref_from_flat(flat_vector(start)))
+        return jax.tree_util.tree_map(np.asarray, state)
+
+    def _call(self, parents, ref, intervals, mask):
+        return self._batch(parents, ref, intervals, mask, *self._constants)
+
+
+register_estimator("exact", lambda context, **options: ExactEstimator(context, **options))
+
+
+# ----------------------------------------------------------------------------------------------
+# particles (RandUP)
+# ----------------------------------------------------------------------------------------------
+
+
+class ParticleEstimator(_BatchedEstimator):
+    """RandUP: nominal + (num_particles - 1) uniform parameter draws in the delta_p box."""
+
+    name = "particles"
+    path_dependent = True
+    chunk_samples = ROLLOUT_CHUNK_SAMPLES
+    batch_buckets = (1, 4)
+
+    def __init__(self, context: EstimatorContext, num_particles: int = 20) -> None:
+        if num_particles < 1:
+            raise ValueError(f"num_particles must be >= 1, got {num_particles}")
+        self.context = context
+        self.num_particles = int(num_particles)
+        system = context.system
+        collision = context.checker.jax_collision_free
+        from sensiplan.evaluation.robustness import robust_sample_flags
+
+        def batch(init, ref, intervals, mask, params, gains, p_c, u_min, u_max):
+            b, t = mask.shape
+            n = params.shape[0]
+            flat_init = jax.tree_util.tree_map(lambda x: x.reshape((b * n,) + x.shape[2:]), init)
+            rep = lambda x: jnp.repeat(x, n, axis=0)
+            out = batched_closed_loop_rollout(
+                system,
+                rep(ref),
+                rep(intervals),
+                flat_init,
+                jnp.tile(params, (b, 1)),
+                gains,
+                p_c,
+                max_step_s=context.max_step_s,
+                with_sensitivity=False,
+            )
+            positions, rotations = _poses(out.q.reshape(b * n * t, -1))
+            u = out.u.reshape(b * n * t, -1)
+            pose_ok, inputs_ok = robust_sample_flags(
+                collision,
+                None,
+                positions,
+                rotations,
+                jnp.zeros_like(positions),
+                u,
+                jnp.zeros_like(u),
+                u_min,
+                u_max,
+            )
+            pose_ok = jnp.all(pose_ok.reshape(b, n, t), axis=1)
+            inputs_ok = jnp.all(inputs_ok.reshape(b, n, t), axis=1)
+            valid, first = _first_failure(pose_ok & inputs_ok, mask)
+            first_pose_ok = jnp.take_along_axis(pose_ok, jnp.maximum(first, 0)[:, None], 1)[:, 0]
+            reason = jnp.where(
+                valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION)
+            )
+            final = jax.tree_util.tree_map(lambda x: x.reshape((b, n) + x.shape[1:]), out.final)
+            return valid, first, reason, final
+
+        self._batch = jax.jit(batch)
+        self._constants = tuple(
+            jnp.asarray(x, dtype=jnp.float64)
+            for x in (context.gains, system.nominal_params, context.input_min, context.input_max)
+        )
+        self.reseed(context.seed)
+
+    def reseed(self, seed: int) -> None:
+        """Draw the particles' parameters again (once per plan): row 0 is p_c."""
+        system = self.context.system
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5A4D]))
+        p_c = np.asarray(system.nominal_params, float)
+        draws = rng.uniform(-1.0, 1.0, size=(self.num_particles - 1, len(p_c)))
+        self.parameters = np.concatenate([p_c[None], p_c + draws * self.context.delta_p])
+
+    def root(self, start: Any) -> NodeState:
+        state = initial_rollout_state(self.context.system, _ref_from_flat(flat_vector(start)))
+        return jax.tree_util.tree_map(
+            lambda x: np.repeat(np.asarray(x)[None], self.num_particles, axis=0), state
+        )
+
+    def _call(self, parents, ref, intervals, mask):
+        return self._batch(
+            parents, ref, intervals, mask, jnp.asarray(self.parameters), *self._constants
+        )
+
+
+register_estimator("particles", lambda context, **options: ParticleEstimator(context, **options))
+
+__all__ = [
+    "BATCH_BUCKETS",
+    "LENGTH_BUCKETS",
+    "EstimatorContext",
+    "ExactEstimator",
+    "NominalEstimator",
+    "ParticleEstimator",
+    "RolloutState",
+    "available_estimators",
+    "bucket_size",
+    "ellipsoid_radii",
+    "make_estimator",
+    "register_estimator",
+]
