@@ -1,0 +1,132 @@
+"""Speed of the closed-loop rollout with and without sensitivity (issue 2 benchmark).
+
+Prints one table: compile time, one nominal rollout and one with sensitivity for a 1 s edge
+(21 samples, 20 intervals) and a 5 s trajectory (101 samples), the per-trajectory time when 32
+are batched, and a 30-run Monte Carlo of the 5 s trajectory, each with its ratio to the issue's
+target where there is one (< 1 meets it). Times are medians of repeats, with
+block_until_ready. The persistent compilation cache is switched off so compile times are real.
+
+    .venv/bin/python benchmarks/tubes.py [--repeats N] [--max-step-s S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from functools import partial
+
+os.environ["SENSIPLAN_JAX_CACHE"] = "off"
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sensiplan.dynamics import make_quadrotor_system  # noqa: E402
+from sensiplan.sensitivity import (  # noqa: E402
+    batched_closed_loop_rollout,
+    closed_loop_rollout,
+    initial_rollout_state,
+    monte_carlo_rollouts,
+    sample_parameters,
+    stack_rollout_states,
+)
+from sensiplan.trajectory import DesiredTrajectory  # noqa: E402
+
+
+def min_jerk(duration_s: float, distance_m: float, dt_s: float = 0.05) -> DesiredTrajectory:
+    """Rest-to-rest quintic along (1, 1, 0.5)/1.5 * distance, yaw 0 -> 0.5 rad."""
+    t = np.arange(0.0, duration_s + 1e-9, dt_s)
+    tau = t / duration_s
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration_s
+    dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration_s**2
+    ddds = (60 - 360 * tau + 360 * tau**2) / duration_s**3
+    d = np.array([1.0, 1.0, 0.5]) / 1.5 * distance_m
+    return DesiredTrajectory(
+        t_s=t,
+        position=np.array([0.0, 0.0, 1.0]) + s[:, None] * d,
+        velocity=ds[:, None] * d,
+        acceleration=dds[:, None] * d,
+        jerk=ddds[:, None] * d,
+        yaw=0.5 * s,
+        yaw_rate=0.5 * ds,
+        yaw_acceleration=0.5 * dds,
+    )
+
+
+def timed(fn, repeats: int) -> tuple[float, float]:
+    """(first call incl. compilation, median of `repeats` further calls) in seconds."""
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return first, statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--max-step-s", type=float, default=0.01)
+    parser.add_argument("--batch", type=int, default=32)
+    args = parser.parse_args()
+    system = make_quadrotor_system()
+    edge, long = min_jerk(1.0, 1.0), min_jerk(5.0, 4.0)
+    rows = []  # (what, seconds, target seconds or None)
+    for label, traj in (("1 s edge (21 samples)", edge), ("5 s trajectory (101 samples)", long)):
+        ref, dt = traj.reference_samples(), traj.intervals_s()
+        init = initial_rollout_state(system, ref[0])
+        for sens in (False, True):
+            kind = "sensitivity" if sens else "nominal"
+            run = partial(
+                closed_loop_rollout,
+                system,
+                ref,
+                dt,
+                init,
+                max_step_s=args.max_step_s,
+                with_sensitivity=sens,
+            )
+            first, median = timed(run, args.repeats)
+            target = {(0, True): 3e-3, (1, True): 10e-3}.get((traj is long, sens))
+            rows.append((f"compile: {label}, {kind}", first - median, None))
+            rows.append((f"{label}, {kind}, alone", median, target))
+            b = args.batch
+            ref_b, dt_b = np.repeat(ref[None], b, 0), np.repeat(dt[None], b, 0)
+            init_b = stack_rollout_states([init] * b)
+            run_b = partial(
+                batched_closed_loop_rollout,
+                system,
+                ref_b,
+                dt_b,
+                init_b,
+                max_step_s=args.max_step_s,
+                with_sensitivity=sens,
+            )
+            first_b, median_b = timed(run_b, max(3, args.repeats // 4))
+            target_b = 1e-3 if (traj is edge and sens) else None
+            rows.append((f"compile: {label}, {kind}, batch of {b}", first_b - median_b, None))
+            rows.append(
+                (f"{label}, {kind}, per trajectory in a batch of {b}", median_b / b, target_b)
+            )
+    params = sample_parameters(system, 30, seed=0, sampling="box")
+    mc = partial(monte_carlo_rollouts, system, long, params, max_step_s=args.max_step_s)
+    first, median = timed(mc, max(3, args.repeats // 4))
+    rows.append(("compile: Monte Carlo 30 runs, 5 s", first - median, None))
+    rows.append(("Monte Carlo, 30 runs of the 5 s trajectory (all runs)", median, None))
+
+    print(f"devices: {jax.devices()}, cpu count {os.cpu_count()}, max_step_s {args.max_step_s}")
+    print(f"{'what':<66} {'time':>10} {'target':>9} {'ratio':>6}")
+    for what, seconds, target in rows:
+        t_txt = f"{seconds * 1e3:8.2f} ms" if seconds < 1 else f"{seconds:8.2f} s "
+        tgt = f"{target * 1e3:6.1f} ms" if target else f"{'-':>9}"
+        ratio = f"{seconds / target:6.2f}" if target else f"{'-':>6}"
+        print(f"{what:<66} {t_txt:>10} {tgt} {ratio}")
+
+
+if __name__ == "__main__":
+    main()
