@@ -36,6 +36,7 @@ Padded samples repeat the last real one (the rollout contract's zero-length inte
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -88,13 +89,9 @@ class DatasetConfig:
     gains: tuple[float, ...] | None = None
 
     def make_system(self):
-        """The quadrotor with this dataset's delta_p and gains (None = the reference values)."""
-        from sensiplan.dynamics.quadrotor import make_quadrotor_system
-
-        return make_quadrotor_system(
-            delta_p=None if self.delta_p is None else np.asarray(self.delta_p, float),
-            gains=None if self.gains is None else np.asarray(self.gains, float),
-        )
+        """The quadrotor with this dataset's delta_p and gains (None = the reference values);
+        one object per (delta_p, gains), so the jitted rollout compiles once per process."""
+        return _cached_system(self.delta_p, self.gains)
 
     @staticmethod
     def for_profile(n: int, seed: int, profile: str, **overrides) -> DatasetConfig:
@@ -118,6 +115,16 @@ class DatasetConfig:
 
     def shard_ranges(self) -> list[tuple[int, int]]:
         return [(s, min(s + self.shard_size, self.n)) for s in range(0, self.n, self.shard_size)]
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_system(delta_p: tuple | None, gains: tuple | None):
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+
+    return make_quadrotor_system(
+        delta_p=None if delta_p is None else np.asarray(delta_p, float),
+        gains=None if gains is None else np.asarray(gains, float),
+    )
 
 
 def code_version() -> dict:

@@ -172,6 +172,8 @@ def train_model(
             best_model = eqx.tree_deserialise_leaves(f, model)
         state = saved
         log(f"resuming from epoch {state['epoch']} (best validation loss {state['best_val']})")
+    if "initial_val_loss" not in state:
+        state["initial_val_loss"] = _dataset_loss(model, xva, yva, va.mask, 256)
     step = _make_step(optimizer)
     n_train = xtr.shape[0]
     bs = min(settings.batch_size, n_train)
@@ -225,6 +227,7 @@ def train_model(
                     "manifest": {k: v for k, v in manifest.items() if k != "shards"}},
         "training": {"settings": settings_dict, "epochs_run": state["epoch"],
                      "best_epoch": state["best_epoch"], "best_val_loss": state["best_val"],
+                     "initial_val_loss": state["initial_val_loss"],
                      "stopped": state["stopped"], "train_seconds": round(state["train_seconds"], 1),
                      "history": state["history"]},
         "safety_offset": {"percentile": settings.offset_percentile,

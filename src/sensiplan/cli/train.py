@@ -1,0 +1,98 @@
+"""`sensiplan train DATA --out MODEL`: train the GRU tube network on a dataset directory.
+
+    sensiplan train data/train --out models/h64 --hidden 64 --epochs 100 --seed 0
+    sensiplan train data/train --out models/h64 --test-data data/test   # also scores the test set
+
+Writes MODEL/weights.eqx, MODEL/card.json (inputs/outputs, normalisation, delta_p, gains,
+sample time, dataset manifest, training settings and curve, validation errors, safety offset,
+command/options/seed/versions), MODEL/training_curve.png. Re-running the same command after an
+interruption resumes from MODEL/checkpoint/ (removed at the end unless --keep-checkpoint).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from sensiplan.cli import CliError
+from sensiplan.cli.common import add_seed_argument, positive_int, run_metadata
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "train", help="train the GRU tube network", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("data", metavar="DATA", help="dataset directory written by `sensiplan dataset`")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model directory")
+    p.add_argument("--hidden", type=positive_int, default=64, help="GRU hidden size (default 64)")
+    p.add_argument("--head", nargs="+", type=positive_int, default=None, metavar="W",
+                   help="MLP head widths (default H/2, H/4)")
+    p.add_argument("--epochs", type=positive_int, default=100, help="maximum epochs (default 100)")
+    p.add_argument("--batch-size", type=positive_int, default=128,
+                   help="sequences per step (default 128)")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
+    p.add_argument("--patience", type=positive_int, default=10,
+                   help="early stopping: epochs without validation improvement (default 10)")
+    p.add_argument("--test-data", default=None, metavar="TEST",
+                   help="a test dataset to score and record in the card (Table I test columns)")
+    p.add_argument("--keep-checkpoint", action="store_true", help="keep MODEL/checkpoint/")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_seed_argument(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import math
+
+    from sensiplan.learning.dataset import DatasetError, load_dataset
+    from sensiplan.learning.evaluate import evaluate_split
+    from sensiplan.learning.gru import save_model
+    from sensiplan.learning.train import TrainSettings, remove_checkpoint, train_model
+
+    if not (math.isfinite(args.lr) and 0 < args.lr < 1):
+        raise CliError(f"--lr: {args.lr!r} must be within (0, 1)")
+    try:
+        data = load_dataset(args.data, require_complete=True)
+        test = load_dataset(args.test_data, require_complete=True) if args.test_data else None
+    except DatasetError as exc:
+        raise CliError(str(exc)) from exc
+    if test is not None:
+        for key in ("delta_p", "gains", "sample_time_s"):
+            if test.manifest.get(key) != data.manifest.get(key):
+                raise CliError(f"{args.test_data}/manifest.json: field '{key}' is "
+                               f"{test.manifest.get(key)} but the training data has "
+                               f"{data.manifest.get(key)}")
+    settings = TrainSettings(
+        hidden_size=args.hidden, head_widths=tuple(args.head) if args.head else None,
+        epochs=args.epochs, batch_size=args.batch_size, learning_rate=float(args.lr),
+        patience=args.patience, seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    meta = run_metadata("train", args, args.seed, {"settings": settings.__dict__})
+    try:
+        model, card = train_model(data, args.out, settings, progress=not args.no_progress,
+                                  extra_card={"run": meta})
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    if test is not None:
+        import numpy as np
+
+        offset = np.asarray(card["safety_offset"]["values"])
+        card["errors"]["test"] = evaluate_split(model, test.inputs, test.labels, test.mask, offset)
+        card["errors"]["test"]["directory"] = str(args.test_data)
+        save_model(args.out, model, card)
+    if not args.keep_checkpoint:
+        remove_checkpoint(args.out)
+    tr = card["training"]
+    val = card["errors"]["validation"]["table_one"]
+    print(f"{args.out}: H={args.hidden}, {tr['epochs_run']} epochs ({tr['stopped']}), best epoch "
+          f"{tr['best_epoch']}, training {tr['train_seconds']:.0f} s, this run "
+          f"{time.perf_counter() - t0:.0f} s")
+    print(f"validation MAE of norms: r_q {val['r_q']['mae_of_norms']:.3e} m, u "
+          f"{val['u']['mae_of_norms']:.1f}, r_u {val['r_u']['mae_of_norms']:.1f} (rad/s)^2")
+    if test is not None:
+        te = card["errors"]["test"]["table_one"]
+        print(f"test MAE of norms: r_q {te['r_q']['mae_of_norms']:.3e} m, u "
+              f"{te['u']['mae_of_norms']:.1f}, r_u {te['r_u']['mae_of_norms']:.1f} (rad/s)^2")
+    return 0

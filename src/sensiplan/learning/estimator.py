@@ -1,0 +1,233 @@
+"""The `gru` tube estimator (paper Alg. 2 with learned tubes) and GRU tubes for one trajectory.
+
+Node state (`GruNodeState`): the nominal closed-loop state at the node (a `RolloutState`; its
+Pi / Pi_xi stay zero, no sensitivity is integrated), the GRU hidden state h (H,) float32 after the
+node's desired state, and the network's output y (11,) at the node (used for the edge's first
+sample, which is the parent's last one).
+
+Edge evaluation (batched, one jitted call per (batch, length) bucket):
+1. SimulateExecution: the nominal closed loop (p = p_c, no sensitivity) from the parent's
+   RolloutState gives the states to check.
+2. GRU(pi_d, h_0): the network reads the desired states of samples 1..T-1 (sample 0 is the
+   parent's last, already read) starting from the parent's hidden state, and returns the radii
+   and h_F. Chaining edges therefore equals one prediction over the joined trajectory.
+3. IsRobust: every sample's robot box grown by r_q + offset collision-free and inside the
+   workspace, and u -/+ (r_u + offset) within the input bounds, where u is the nominal input of
+   the simulation of step 1 (exact, and computed anyway; the GRU's u is not needed for the check).
+
+The safety offset (card "safety_offset", the 75th percentile of the absolute validation error)
+is applied unless the estimator is built with `offset=False`. A model whose card differs from
+the context in delta_p, gains or sample time is refused (ModelError naming the field).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sensiplan.learning.gru import (
+    R_Q,
+    R_U,
+    GruModel,
+    ModelError,
+    U,
+    check_card,
+    features_from_reference,
+    load_model,
+)
+from sensiplan.sensitivity.rollout import (
+    RolloutState,
+    batched_closed_loop_rollout,
+    closed_loop_rollout,
+    initial_rollout_state,
+)
+
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "default"
+
+
+class GruNodeState(NamedTuple):
+    """What a tree node stores for the gru estimator (a pytree)."""
+
+    rollout: RolloutState
+    hidden: Any  # (H,) float32
+    output: Any  # (11,) float32, physical units
+
+
+def resolve_model_dir(model: str | Path | None) -> Path:
+    """The model directory to use: `model`, or the shipped default."""
+    path = DEFAULT_MODEL_DIR if model is None else Path(model)
+    if not (path / "card.json").is_file():
+        raise ModelError(f"{path}: no GRU model here (card.json missing)")
+    return path
+
+
+def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=None):
+    """load_model + check_card against the scene/system values (ModelError naming the field)."""
+    path = resolve_model_dir(model_dir)
+    model, card = load_model(path)
+    check_card(card, delta_p=delta_p, gains=gains, sample_time_s=sample_time_s,
+               source=str(path / "card.json"))
+    return model, card
+
+
+def _features_jax(ref: jax.Array) -> jax.Array:
+    """jnp version of gru.features_from_reference: (..., 15) -> (..., 7) float32."""
+    return jnp.concatenate([ref[..., 3:6], ref[..., 13:14], ref[..., 6:9]], axis=-1).astype(
+        jnp.float32)
+
+
+def _offsets(card: dict, use_offset: bool) -> tuple[np.ndarray, np.ndarray]:
+    values = np.asarray(card.get("safety_offset", {}).get("values", np.zeros(11)), float)
+    if values.shape != (11,):
+        raise ModelError(f"model card: field 'safety_offset.values' must hold 11 numbers, got "
+                         f"{values.shape}")
+    if not use_offset:
+        values = np.zeros(11)
+    return values[R_Q], values[R_U]
+
+
+def _make_gru_estimator_class():
+    from sensiplan.planners.core import flat_vector
+    from sensiplan.planners.estimators import (
+        REASON_COLLISION,
+        REASON_INPUTS,
+        REASON_OK,
+        _BatchedEstimator,
+        _first_failure,
+        _poses,
+        _ref_from_flat,
+        register_estimator,
+    )
+
+    class GruEstimator(_BatchedEstimator):
+        """Nominal simulation + GRU tubes from the parent's hidden state (paper Alg. 2)."""
+
+        name = "gru"
+        path_dependent = True
+
+        def __init__(self, context, model: str | Path | None = None, offset: bool = True,
+                     sample_time_s: float = 0.05) -> None:
+            from sensiplan.evaluation.robustness import robust_sample_flags
+
+            self.context = context
+            self.model_dir = resolve_model_dir(model)
+            self.model, self.card = load_checked_model(
+                self.model_dir, delta_p=context.delta_p, gains=context.gains,
+                sample_time_s=sample_time_s)
+            self.sample_time_s = float(sample_time_s)
+            off_q, off_u = _offsets(self.card, offset)
+            system = context.system
+            collision = context.checker.jax_collision_free
+
+            @eqx.filter_jit
+            def batch(net, init, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
+                out = batched_closed_loop_rollout(
+                    system, ref, intervals, init, None, gains, p_c,
+                    max_step_s=context.max_step_s, with_sensitivity=False,
+                )
+                y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
+                y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
+                b, t = mask.shape
+                positions, rotations = _poses(out.q.reshape(b * t, -1))
+                r_pos = (y[..., R_Q] + off_q).astype(jnp.float64).reshape(b * t, 3)
+                r_u = (y[..., R_U] + off_u).astype(jnp.float64).reshape(b * t, -1)
+                pose_ok, inputs_ok = robust_sample_flags(
+                    collision, None, positions, rotations, r_pos,
+                    out.u.reshape(b * t, -1), r_u, u_min, u_max,
+                )
+                pose_ok, inputs_ok = pose_ok.reshape(b, t), inputs_ok.reshape(b, t)
+                valid, first = _first_failure(pose_ok & inputs_ok, mask)
+                idx = jnp.maximum(first, 0)[:, None]
+                first_pose_ok = jnp.take_along_axis(pose_ok, idx, 1)[:, 0]
+                reason = jnp.where(valid, REASON_OK,
+                                   jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION))
+                last = jnp.sum(mask, axis=1) - 1
+                y_last = jnp.take_along_axis(y, last[:, None, None], 1)[:, 0]
+                return valid, first, reason, GruNodeState(out.final, h_final, y_last)
+
+            self._batch = batch
+            self._constants = tuple(
+                jnp.asarray(x, dtype=jnp.float64)
+                for x in (context.gains, system.nominal_params, context.input_min,
+                          context.input_max)
+            )
+
+        def root(self, start: Any) -> GruNodeState:
+            """The robot resting on the start state; h = GRU after reading the start state."""
+            ref0 = _ref_from_flat(flat_vector(start))
+            state = initial_rollout_state(self.context.system, ref0)
+            x = jnp.asarray(features_from_reference(ref0[None]))
+            y, h = self.model.predict(x, self.model.initial_hidden())
+            return GruNodeState(jax.tree_util.tree_map(np.asarray, state), np.asarray(h),
+                                np.asarray(y[0]))
+
+        def evaluate(self, parents: Sequence[GruNodeState], edges) -> list:
+            for edge in edges:
+                if edge.num_samples >= 3:
+                    dt = float(edge.t_s[1] - edge.t_s[0])
+                    if abs(dt - self.sample_time_s) > 1e-6:
+                        raise ModelError(
+                            f"{self.model_dir / 'card.json'}: field 'sample_time_s' is "
+                            f"{self.sample_time_s} but an edge is sampled every {dt} s")
+            return super().evaluate(parents, edges)
+
+        def _call(self, parents, ref, intervals, mask):
+            return self._batch(self.model, parents.rollout, jnp.asarray(parents.hidden),
+                               jnp.asarray(parents.output), jnp.asarray(ref),
+                               jnp.asarray(intervals), jnp.asarray(mask), *self._constants)
+
+    register_estimator("gru", lambda context, **options: GruEstimator(context, **options))
+    return GruEstimator
+
+
+try:
+    GruEstimator = _make_gru_estimator_class()
+except ImportError:  # planners not part of this build: predict_tubes still works
+    GruEstimator = None
+
+
+# ---------------------------------------------------------------------------- one trajectory
+class GruTubes(NamedTuple):
+    """GRU tubes of one trajectory, in the `Tubes` layout (what write_tubes_csv needs).
+
+    t_s (T,) [s]; q (T, 13) nominal simulated state; u (T, 4) GRU nominal inputs [(rad/s)^2];
+    r_q (T, 13) [state units]: GRU radii for x, y, z, NaN for states the GRU does not predict;
+    r_u (T, 4) GRU input radii; u_simulated (T, 4) the nominal simulation's inputs;
+    offset_applied: whether the card's safety offset was added to the radii."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    u: np.ndarray
+    r_q: np.ndarray
+    r_u: np.ndarray
+    u_simulated: np.ndarray
+    offset_applied: bool
+
+
+def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,
+                  max_step_s: float = 0.01, offset: bool = False) -> GruTubes:
+    """GRU-predicted tubes along a desired trajectory starting from the root (h_0 = 0), and
+    the nominal states from a rollout without sensitivity. Checks the card against `system`'s
+    delta_p, the gains used and the trajectory's sample time (ModelError naming the field)."""
+    gains = np.asarray(system.default_gains if gains is None else gains, float)
+    dt = float(traj.t_s[1] - traj.t_s[0]) if traj.num_samples >= 3 else None
+    check_card(card, delta_p=system.delta_p, gains=gains, sample_time_s=dt)
+    ref = traj.reference_samples()
+    init = initial_rollout_state(system, jnp.asarray(ref[0]))
+    out = closed_loop_rollout(system, jnp.asarray(ref), jnp.asarray(traj.intervals_s()), init,
+                              gains=jnp.asarray(gains), max_step_s=max_step_s,
+                              with_sensitivity=False)
+    y, _ = model.predict(jnp.asarray(features_from_reference(ref)))
+    y = np.asarray(y, dtype=np.float64)
+    off_q, off_u = _offsets(card, offset)
+    q = np.asarray(out.q)
+    r_q = np.full(q.shape, np.nan)
+    r_q[:, 0:3] = y[:, R_Q] + off_q
+    return GruTubes(t_s=np.asarray(traj.t_s), q=q, u=y[:, U], r_q=r_q, r_u=y[:, R_U] + off_u,
+                    u_simulated=np.asarray(out.u), offset_applied=bool(offset))

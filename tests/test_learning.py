@@ -1,0 +1,272 @@
+"""Learned tubes (issue 5): dataset shards and resume, training, save/load, chained prediction,
+card checks, and the gru estimator's hidden-state chaining."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import assert_close
+
+from sensiplan.learning import dataset as ds
+from sensiplan.learning.gru import (
+    GruModel,
+    ModelError,
+    Normalizer,
+    check_card,
+    load_model,
+    save_model,
+)
+
+TINY = dict(duration_s=1.0, shard_size=2, max_step_s=0.025)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """A 5-trajectory dataset (3 shards) generated in one go."""
+    config = ds.DatasetConfig.for_profile(5, 11, "train", **TINY)
+    directory = tmp_path_factory.mktemp("full")
+    manifest = ds.generate_dataset(directory, config, progress=False)
+    return config, directory, manifest
+
+
+def test_shard_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    arrays = {"index": np.arange(3, dtype=np.int64), "inputs": rng.normal(size=(3, 32, 7)).astype(
+        np.float32), "labels": rng.normal(size=(3, 32, 11)).astype(np.float32),
+        "boundary_Pi": rng.normal(size=(3, 2, 13, 6))}
+    path = tmp_path / ds.shard_name(4)
+    ds.write_shard(path, arrays)
+    back = ds.read_shard(path)
+    assert sorted(back) == sorted(arrays)
+    for key, value in arrays.items():
+        assert back[key].dtype == value.dtype
+        np.testing.assert_array_equal(back[key], value)
+    assert not list(tmp_path.glob("*.tmp"))
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ds.DatasetError, match="bad.npz"):
+        ds.read_shard(tmp_path / "bad.npz")
+
+
+def test_generated_dataset_contents(uninterrupted):
+    config, directory, manifest = uninterrupted
+    assert manifest["complete"] and manifest["num_trajectories"] == 5
+    assert manifest["config"]["seed"] == 11 and len(manifest["delta_p"]) == 6
+    assert len(manifest["gains"]) == 12 and manifest["sample_time_s"] == 0.05
+    data = ds.load_dataset(directory, require_complete=True)
+    assert data.inputs.shape[0] == 5 and data.inputs.shape[2] == 7
+    np.testing.assert_array_equal(data.index, np.arange(5))
+    # one second at 0.05 s: 21 samples (plus the exact ends of cut segments)
+    assert np.all(data.length >= 21)
+    real = data.labels[data.mask]
+    assert np.all(real[:, 0:3] >= 0) and np.all(real[:, 7:11] >= 0)
+    # the root has Pi = 0: zero radii at sample 0, growing afterwards
+    assert_close(data.labels[:, 0, 0:3], 0.0, atol=1e-12, what="r_q at the root")
+    assert np.all(data.labels[np.arange(5), data.length - 1, 0:3] > 1e-6)
+    # hover-like inputs: positive rotor commands around 4,600 (rad/s)^2
+    assert 2000 < float(np.median(real[:, 3:7])) < 8000
+    shard = ds.read_shard(directory / ds.shard_name(0))
+    # carried-over conditions: the boundary state is the rollout state at that sample
+    b = int(shard["boundary"][0, 0])
+    assert b > 0 and np.all(np.isfinite(shard["boundary_Pi"][0, 0]))
+    r = ds.ellipsoid_radii(shard["boundary_Pi"][0, 0], np.asarray(manifest["delta_p"]))
+    assert_close(r[:3], shard["labels"][0, b, 0:3], rtol=1e-5, what="radii from boundary Pi")
+
+
+def test_interrupted_generation_resumes_identically(uninterrupted, tmp_path):
+    config, full_dir, _ = uninterrupted
+    partial = ds.generate_dataset(tmp_path, config, max_shards=1, progress=False)
+    assert not partial["complete"] and partial["num_trajectories"] == 2
+    # a kill in the middle of writing the next shard leaves a stray temp file and no entry
+    (tmp_path / (ds.shard_name(1) + ".x.tmp")).write_bytes(b"partial")
+    resumed = ds.generate_dataset(tmp_path, config, progress=False)
+    assert resumed["complete"] and resumed["num_trajectories"] == 5
+    assert [s["shard"] for s in resumed["shards"]] == [0, 1, 2]
+    for k in range(3):
+        a = ds.read_shard(full_dir / ds.shard_name(k))
+        b = ds.read_shard(tmp_path / ds.shard_name(k))
+        assert sorted(a) == sorted(b)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"shard {k} {key}")
+    other = ds.DatasetConfig.for_profile(5, 12, "train", **TINY)
+    with pytest.raises(ds.DatasetError, match="config.seed"):
+        ds.generate_dataset(tmp_path, other, progress=False)
+
+
+def test_test_profile_differs():
+    train = ds.DatasetConfig.for_profile(1, 0, "train")
+    test = ds.DatasetConfig.for_profile(1, 0, "test")
+    a, seg_a, _ = ds.random_desired_trajectory(train, 0)
+    b, seg_b, _ = ds.random_desired_trajectory(test, 0)
+    assert abs(a.duration_s - 15.0) < 0.06 and abs(b.duration_s - 15.0) < 0.06
+    assert len(seg_b) < len(seg_a)  # long uncut manoeuvres
+    again, _, _ = ds.random_desired_trajectory(train, 0)
+    np.testing.assert_array_equal(again.reference_samples(), a.reference_samples())
+
+
+# ------------------------------------------------------------------ synthetic sequences
+def _synthetic(n: int, steps: int, seed: int) -> ds.LoadedDataset:
+    """Labels are a causal function of the inputs (leaky integrals), so a GRU can learn them."""
+    rng = np.random.default_rng(seed)
+    x = np.cumsum(rng.normal(scale=0.3, size=(n, steps, 7)), axis=1).astype(np.float32)
+    leak = np.zeros((n, 7))
+    y = np.zeros((n, steps, 11), np.float32)
+    for t in range(steps):
+        leak = 0.9 * leak + 0.1 * np.abs(x[:, t])
+        y[:, t, 0:3] = 1e-3 * leak[:, 0:3]
+        y[:, t, 3:7] = 4600 + 100 * x[:, t, 4:7].sum(-1, keepdims=True) + 10 * x[:, t, 0:4]
+        y[:, t, 7:11] = 50 * leak[:, 3:7]
+    length = rng.integers(steps // 2, steps + 1, n)
+    mask = np.arange(steps)[None] < length[:, None]
+    manifest = {"delta_p": [0.078, 0.03, 0.03, 0.0015, 0.0015, 0.0007], "gains": [1.0] * 12,
+                "sample_time_s": 0.05}
+    return ds.LoadedDataset(x, y, mask, length, np.arange(n), np.zeros((n, steps)),
+                            -np.ones((n, 1), np.int32), manifest, "synthetic")
+
+
+def test_training_reduces_loss_and_model_round_trips(tmp_path):
+    from sensiplan.learning.train import TrainSettings, train_model
+
+    data = _synthetic(40, 24, seed=1)
+    settings = TrainSettings(hidden_size=16, epochs=8, batch_size=8, learning_rate=1e-2,
+                             patience=50, seed=3)
+    model, card = train_model(data, tmp_path / "m", settings, progress=False)
+    hist = card["training"]["history"]
+    assert len(hist) == 8
+    assert hist[-1]["train_loss"] < 0.5 * hist[0]["train_loss"]
+    initial = card["training"]["initial_val_loss"]
+    assert card["training"]["best_val_loss"] < 0.8 * initial
+    assert (tmp_path / "m" / "training_curve.png").stat().st_size > 1000
+    offset = card["safety_offset"]["values"]
+    assert len(offset) == 11 and all(v >= 0 for v in offset)
+    assert card["errors"]["validation"]["table_one"]["r_q"]["mae_of_norms"] >= 0
+    loaded, card2 = load_model(tmp_path / "m")
+    assert card2["architecture"]["hidden_size"] == 16
+    x = jnp.asarray(data.inputs[:3])
+    y1, h1 = model.predict(x)
+    y2, h2 = loaded.predict(x)
+    np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))
+    np.testing.assert_array_equal(np.asarray(h1), np.asarray(h2))
+    # the normalisation statistics travel with the weights
+    assert_close(loaded.normalizer.output_mean, model.normalizer.output_mean)
+
+
+def test_training_resumes_from_checkpoint(tmp_path):
+    from sensiplan.learning.train import TrainSettings, train_model
+
+    data = _synthetic(20, 12, seed=2)
+    full = TrainSettings(hidden_size=8, epochs=4, batch_size=8, patience=50, seed=0)
+    _, card_full = train_model(data, tmp_path / "a", full, progress=False)
+    # stop after 2 epochs, then resume to 4: same history as one uninterrupted run
+    import dataclasses
+
+    train_model(data, tmp_path / "b", dataclasses.replace(full, epochs=2), progress=False)
+    state = json.loads((tmp_path / "b" / "checkpoint" / "state.json").read_text())
+    state["settings"]["epochs"] = 4
+    (tmp_path / "b" / "checkpoint" / "state.json").write_text(json.dumps(state))
+    _, card_res = train_model(data, tmp_path / "b", full, progress=False)
+    losses = lambda c: [h["val_loss"] for h in c["training"]["history"]]
+    assert_close(losses(card_res), losses(card_full), rtol=1e-6, what="resumed history")
+
+
+def test_chained_prediction_equals_joined():
+    model = GruModel(32, key=jax.random.PRNGKey(5), normalizer=Normalizer.from_stats(
+        np.zeros(7), np.ones(7), np.full(11, 0.01), np.full(11, 0.5)))
+    x = jnp.asarray(np.random.default_rng(4).normal(size=(2, 41, 7)), jnp.float32)
+    joined, h_joined = model.predict(x)
+    # root reads sample 0; edge 1 samples 1..20; edge 2 samples 21..40 from edge 1's h_F
+    y0, h0 = model.predict(x[:, :1])
+    y1, h1 = model.predict(x[:, 1:21], h0)
+    y2, h2 = model.predict(x[:, 21:], h1)
+    chained = jnp.concatenate([y0, y1, y2], axis=1)
+    assert_close(chained, joined, rtol=1e-5, atol=1e-6, what="chained outputs")
+    assert_close(h2, h_joined, rtol=1e-5, atol=1e-6, what="final hidden")
+    # padded steps (mask False) leave the hidden state unchanged
+    padded = jnp.concatenate([x[:, 1:21], jnp.repeat(x[:, 20:21], 7, axis=1)], axis=1)
+    mask = jnp.arange(27)[None].repeat(2, 0) < 20
+    _, h_pad = model.predict(padded, h0, mask)
+    assert_close(h_pad, h1, rtol=1e-6, atol=1e-7, what="hidden after padding")
+
+
+def test_card_mismatch_refused(tmp_path):
+    model = GruModel(8, key=jax.random.PRNGKey(0))
+    dp = [0.07791, 0.03, 0.03, 0.0015, 0.0015, 0.0007]
+    card = {"delta_p": dp, "gains": [20.0] * 12, "sample_time_s": 0.05}
+    save_model(tmp_path, model, card)
+    _, loaded = load_model(tmp_path)
+    check_card(loaded, delta_p=dp, gains=[20.0] * 12, sample_time_s=0.05)
+    wrong = list(dp)
+    wrong[0] = 0.1
+    with pytest.raises(ModelError, match="'delta_p'"):
+        check_card(loaded, delta_p=wrong, source=str(tmp_path / "card.json"))
+    with pytest.raises(ModelError, match="'gains'"):
+        check_card(loaded, gains=[21.0] * 12)
+    with pytest.raises(ModelError, match="'sample_time_s'"):
+        check_card(loaded, sample_time_s=0.1)
+    (tmp_path / "weights.eqx").write_bytes(b"junk")
+    with pytest.raises(ModelError, match="weights.eqx"):
+        load_model(tmp_path)
+
+
+# ------------------------------------------------------------------ the gru estimator
+EMPTY_SCENE = textwrap.dedent("""
+    name = "empty"
+    [workspace]
+    min = [-3.0, -3.0, 0.0]
+    max = [3.0, 3.0, 3.0]
+    [robot]
+    half_extents = [0.25, 0.25, 0.095]
+    center = [0.0, 0.0, -0.055]
+    [start]
+    position = [-2.0, -2.0, 1.5]
+    yaw_deg = 0.0
+    [goal]
+    position = [2.0, 2.0, 1.5]
+    yaw_deg = 0.0
+""")
+
+
+def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
+    from sensiplan.learning.estimator import GruEstimator
+    from sensiplan.learning.gru import features_from_reference
+    from sensiplan.planners.estimators import EstimatorContext
+    from sensiplan.scenes import load_scene
+    from sensiplan.steering import FlatState, KinosplineSteering
+    from sensiplan.trajectory import DesiredTrajectory
+
+    scene_path = tmp_path / "empty.toml"
+    scene_path.write_text(EMPTY_SCENE)
+    scene = load_scene(str(scene_path))
+    # The time-optimal splines bang the jerk, so rotor commands swing by thousands of (rad/s)^2
+    # near the ends of edges; open the input bounds so that validity does not hide the chaining.
+    import dataclasses
+
+    context = dataclasses.replace(EstimatorContext.from_scene(scene), input_min=np.full(4, -1e9),
+                                  input_max=np.full(4, 1e9))
+    model = GruModel(16, key=jax.random.PRNGKey(1), normalizer=Normalizer.from_stats(
+        np.zeros(7), np.ones(7), np.full(11, 1e-3), np.full(11, 1e-3)))
+    card = {"delta_p": context.delta_p.tolist(), "gains": context.gains.tolist(),
+            "sample_time_s": 0.05, "safety_offset": {"values": [0.0] * 11}}
+    save_model(tmp_path / "model", model, card)
+    est = GruEstimator(context, model=tmp_path / "model")
+    steering = KinosplineSteering(scene.bounds)
+    a = FlatState.from_position([-2.0, -2.0, 1.5])
+    b = FlatState.from_components([-1.5, -1.8, 1.6], velocity=[0.8, 0.3, 0.1])
+    c = FlatState.from_position([-1.0, -1.5, 1.5])
+    e1, e2 = steering.steer(a, b), steering.steer(b, c)
+    root = est.root(a)
+    [r1] = est.evaluate([root], [e1])
+    assert r1.valid, r1.reason
+    [r2] = est.evaluate([r1.child], [e2])
+    assert r2.valid, r2.reason
+    joined = DesiredTrajectory.concatenate([e1, e2])
+    _, h = model.predict(jnp.asarray(features_from_reference(joined.reference_samples())))
+    assert_close(r2.child.hidden, h, rtol=1e-5, atol=1e-6, what="hidden after two edges")
+    bad = dict(card, delta_p=[0.1, 0.03, 0.03, 0.0015, 0.0015, 0.0007])
+    save_model(tmp_path / "bad", model, bad)
+    with pytest.raises(ModelError, match="delta_p"):
+        GruEstimator(context, model=tmp_path / "bad")
