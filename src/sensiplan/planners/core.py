@@ -177,17 +177,30 @@ class PlanningProblem:
     sampler_factory: Callable[[int], Any] | None = None
 
     @classmethod
-    def from_scene(cls, scene: Any, sample_time_s: float = 0.05) -> PlanningProblem:
-        """The scene's start, goal, steering bounds and workspace."""
-        from sensiplan.steering import KinosplineSteering
+    def from_scene(
+        cls, scene: Any, sample_time_s: float = 0.05, jerk_max: float | None = None
+    ) -> PlanningProblem:
+        """The scene's start, goal, steering bounds and workspace.
 
+        jerk_max [m/s^3]: if given, replaces the x, y, z jerk bound of the steering (and of the
+        sampler) by min(scene bound, jerk_max); yaw keeps the scene's bound.
+        """
+        from sensiplan.steering import KinosplineSteering, SteeringBounds
+
+        bounds = scene.bounds
+        if jerk_max is not None:
+            if not jerk_max > 0:
+                raise ValueError(f"jerk_max must be > 0 m/s^3, got {jerk_max}")
+            j_max = np.array(bounds.j_max, dtype=float)
+            j_max[:3] = np.minimum(j_max[:3], float(jerk_max))
+            bounds = SteeringBounds(bounds.v_max, bounds.a_max, j_max)
         return cls(
             start=scene.start,
             goal=scene.goal,
-            steering=KinosplineSteering(scene.bounds, sample_time_s=sample_time_s),
+            steering=KinosplineSteering(bounds, sample_time_s=sample_time_s),
             workspace_min=np.asarray(scene.workspace_min, dtype=float),
             workspace_max=np.asarray(scene.workspace_max, dtype=float),
-            bounds=scene.bounds,
+            bounds=bounds,
         )
 
     def make_sampler(self, seed: int) -> Any:

@@ -92,32 +92,48 @@ class EstimatorContext:
         cls,
         scene: Any,
         *,
+        system: ClosedLoopSystem | None = None,
         gains: np.ndarray | None = None,
         delta_p: np.ndarray | None = None,
         seed: int = 0,
         max_step_s: float = DEFAULT_MAX_STEP_S,
     ) -> EstimatorContext:
-        """The quadrotor with the scene's overrides (gains, delta_p, input bounds) unless given."""
-        from sensiplan.dynamics.quadrotor import make_quadrotor_system
+        """The quadrotor (or ``system``) with, unless given, the scene's gains, delta_p and input
+        bounds where the scene overrides them, else the system's defaults."""
         from sensiplan.scenes import CollisionChecker
 
-        system = make_quadrotor_system(
-            delta_p=delta_p if delta_p is not None else scene.delta_p,
-            gains=gains if gains is not None else scene.gains,
-            input_min=scene.input_min,
-            input_max=scene.input_max,
-        )
+        if system is None:
+            from sensiplan.dynamics.quadrotor import make_quadrotor_system
+
+            system = make_quadrotor_system()
+
+        def pick(given: Any, scene_value: Any, default: Any) -> np.ndarray:
+            value = given if given is not None else scene_value
+            return np.asarray(default if value is None else value, dtype=float)
+
         return cls(
             system=system,
             scene=scene,
             checker=CollisionChecker(scene, backend="jax"),
-            gains=np.asarray(system.default_gains, float),
-            delta_p=np.asarray(system.delta_p, float),
-            input_min=np.asarray(system.input_min, float),
-            input_max=np.asarray(system.input_max, float),
+            gains=pick(gains, scene.gains, system.default_gains),
+            delta_p=pick(delta_p, scene.delta_p, system.delta_p),
+            input_min=pick(None, scene.input_min, system.input_min),
+            input_max=pick(None, scene.input_max, system.input_max),
             seed=int(seed),
             max_step_s=float(max_step_s),
         )
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready record of the settings the estimators use."""
+        return {
+            "system": self.system.name,
+            "gains": self.gains.tolist(),
+            "delta_p": self.delta_p.tolist(),
+            "input_min": self.input_min.tolist(),
+            "input_max": self.input_max.tolist(),
+            "max_step_s": self.max_step_s,
+            "tube_method": "ellipsoid",
+        }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -458,7 +474,8 @@ class ExactEstimator(_BatchedEstimator):
             reason = jnp.where(
                 valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION)
             )
-            return valid, first, reason, out.final
+            samples = (out.q, out.u, ellipsoid_radii(out.Pi, delta_p), r_u.reshape(b, t, -1))
+            return valid, first, reason, out.final, samples
 
         self._batch = jax.jit(batch)
         self._constants = tuple(
@@ -477,7 +494,48 @@ class ExactEstimator(_BatchedEstimator):
         return jax.tree_util.tree_map(np.asarray, state)
 
     def _call(self, parents, ref, intervals, mask):
-        return self._batch(parents, ref, intervals, mask, *self._constants)
+        return self._batch(parents, ref, intervals, mask, *self._constants)[:4]
+
+    def tubes(self, trajectory: DesiredTrajectory) -> Any:
+        """Exact tubes (``sensitivity.tubes.Tubes``, ellipsoid) of a whole trajectory from rest on
+        its first sample, computed chunk by chunk with this estimator's compiled call (no new
+        compilation for a new trajectory length)."""
+        from sensiplan.sensitivity.tubes import Tubes
+
+        ref = trajectory.reference_samples()
+        dts = trajectory.intervals_s()
+        chunk = self.chunk_samples
+        step = chunk - 1
+        state = initial_rollout_state(self.context.system, ref[0])
+        state = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], state)
+        pieces: list[list[np.ndarray]] = [[], [], [], []]
+        n = len(ref)
+        for k in range(max(1, math.ceil((n - 1) / step))):
+            piece = ref[k * step : k * step + chunk]
+            padded = np.concatenate([piece, np.repeat(piece[-1:], chunk - len(piece), 0)])
+            piece_dt = dts[k * step : k * step + step]
+            padded_dt = np.concatenate([piece_dt, np.zeros(step - len(piece_dt))])
+            mask = np.zeros((1, chunk), dtype=bool)
+            mask[0, : len(piece)] = True
+            *_, final, samples = self._batch(
+                state, padded[None], padded_dt[None], mask, *self._constants
+            )
+            keep = slice(0 if k == 0 else 1, len(piece))
+            for store, value in zip(pieces, samples, strict=True):
+                store.append(np.asarray(value)[0, keep])
+            state = jax.tree_util.tree_map(np.asarray, final)
+        q, u, r_q, r_u = (np.concatenate(p) for p in pieces)
+        return Tubes(
+            t_s=np.asarray(trajectory.t_s),
+            q=q,
+            u=u,
+            r_q=r_q,
+            r_u=r_u,
+            Pi=np.zeros((0,)),
+            Theta=np.zeros((0,)),
+            method="ellipsoid",
+            final=jax.tree_util.tree_map(lambda x: x[0], state),
+        )
 
 
 register_estimator("exact", lambda context, **options: ExactEstimator(context, **options))

@@ -1,0 +1,380 @@
+"""`sensiplan plan SCENE [--planner P] [--tubes exact|gru] [--seed S] [--time-limit T]
+[--max-iterations N] [--jerk-max J] [--mc-runs M] [--out DIR]`: plan a trajectory and verify
+it by Monte Carlo.
+
+Planners (paper Sect. VI-B): rrt, rrt-star (nominal check of the desired states), sarrt (nominal
+RRT, solution path checked with tubes, non-robust nodes cut), randup-rrt (20 particles), r-sarrt
+(paper Alg. 2, robust edges with tubes), r-sarrt-star (its duration-optimal version). The default
+is r-sarrt with exact tubes, the fastest robust setup.
+
+DIR receives:
+  result.json    status (solved | failed | timeout) and why, planning_time_s (JIT compilation
+                 excluded; compile_time_s and total_time_s beside it), iterations, tree_size,
+                 duration_s, verdict (the Monte Carlo verdict: success_rate 0..1, runs, ...), the
+                 seed, versions and every parameter;
+  trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
+  tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory;
+  plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision).
+JERK BOUND: the authors' Kinosplines bound jerk at 15 m/s^3 AND snap at 30 m/s^4, so their jerk
+ramps up over 0.5 s. The ruckig steering here has no snap bound: jerk steps of 15 m/s^3 make the
+Lee controller's rotor commands jump by thousands of (rad/s)^2, and almost no edge then passes the
+robust input check u +- r_u within [0, 20000] (r-sarrt times out on `window`). Planning therefore
+uses min(scene bound, --jerk-max) for x, y, z, 5 m/s^3 by default; `--jerk-max scene` keeps the
+scene's bound. result.json records the bounds used.
+
+Without a solution only result.json is written (stale files of an earlier run are removed) and
+the exit status is 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensiplan.cli import CliError
+from sensiplan.cli.common import (
+    add_seed_argument,
+    load_scene,
+    positive_int,
+    positive_seconds,
+    quadrotor_system,
+    run_metadata,
+    write_json_atomic,
+)
+
+#: Default x, y, z steering jerk bound [m/s^3] (see the JERK BOUND paragraph of the docstring).
+DEFAULT_JERK_MAX = 5.0
+PLANNER_NAMES = ("rrt", "rrt-star", "sarrt", "randup-rrt", "r-sarrt", "r-sarrt-star")
+DEFAULT_PLANNER = "r-sarrt"
+TUBE_METHODS = ("exact", "gru")
+OUTPUT_FILES = ("result.json", "trajectory.csv", "tubes.csv", "plan.png")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `plan` sub-command."""
+    parser = subparsers.add_parser(
+        "plan",
+        help="plan a robust trajectory through a scene and verify it by Monte Carlo",
+        description=__doc__.split("\n\n")[0],
+        epilog="\n\n".join(__doc__.split("\n\n")[1:]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "scene", metavar="SCENE", help="built-in scene name (window, rings) or TOML"
+    )
+    add_planning_arguments(parser)
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder (default out/plan-SCENE)",
+    )
+    parser.set_defaults(func=run)
+
+
+def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool = True) -> None:
+    """Options shared by `plan` and `benchmark`."""
+    if planner_option:
+        parser.add_argument(
+            "--planner",
+            default=DEFAULT_PLANNER,
+            metavar="P",
+            help=f"one of {', '.join(PLANNER_NAMES)} (default {DEFAULT_PLANNER})",
+        )
+    parser.add_argument(
+        "--tubes",
+        default="exact",
+        metavar="METHOD",
+        help="tube method of sarrt, r-sarrt, r-sarrt-star: exact (sensitivity "
+        "integration) or gru (learned; needs --model) (default exact)",
+    )
+    parser.add_argument(
+        "--model", type=Path, default=None, metavar="PATH", help="trained GRU model for --tubes gru"
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="planning time limit per plan [s] (default 60)",
+    )
+    parser.add_argument(
+        "--max-iterations",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="iteration limit per plan (default: none)",
+    )
+    parser.add_argument(
+        "--jerk-max",
+        default=str(DEFAULT_JERK_MAX),
+        metavar="J",
+        help="x, y, z jerk bound of the steering [m/s^3], at most the scene's, or 'scene' for "
+        f"the scene's own bound (default {DEFAULT_JERK_MAX:g}; see JERK BOUND below)",
+    )
+    parser.add_argument(
+        "--mc-runs",
+        type=positive_int,
+        default=30,
+        metavar="M",
+        help="Monte Carlo runs of the verdict (default 30)",
+    )
+    add_seed_argument(parser)
+
+
+def check_planner(name: str) -> str:
+    if name not in PLANNER_NAMES:
+        raise CliError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")
+    return name
+
+
+def parse_jerk_max(text: str) -> float | None:
+    """``--jerk-max``: a positive number [m/s^3] or 'scene' (None: the scene's bound)."""
+    if str(text).strip().lower() == "scene":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise CliError(f"--jerk-max: {text!r} is neither a number of m/s^3 nor 'scene'") from None
+    if not math.isfinite(value) or value <= 0:
+        raise CliError(f"--jerk-max: {text!r} must be a positive number of m/s^3 or 'scene'")
+    return value
+
+
+def check_tubes(args: argparse.Namespace) -> None:
+    """Refuse an unknown tube method and `--tubes gru` without a usable model."""
+    if args.tubes not in TUBE_METHODS:
+        raise CliError(f"--tubes: unknown tube method {args.tubes!r}; choose exact or gru")
+    if args.tubes == "gru":
+        if args.model is None:
+            raise CliError(
+                "--tubes gru needs a trained model: pass --model PATH "
+                "(train one with `sensiplan train`)"
+            )
+        if not Path(args.model).exists():
+            raise CliError(f"--model: {args.model} does not exist")
+
+
+def build_context(scene: Any, args: argparse.Namespace) -> Any:
+    """The estimator context (cached quadrotor, the scene's overrides) plus the GRU model path."""
+    from sensiplan.planners import EstimatorContext
+
+    context = EstimatorContext.from_scene(scene, system=quadrotor_system(), seed=args.seed)
+    if args.tubes == "gru":
+        context.options["model_path"] = str(args.model)
+    return context
+
+
+def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
+    """Build the estimators the planner needs; a GRU that cannot be loaded is a CliError."""
+    from sensiplan.planners import make_estimator
+
+    needed = ["nominal"]
+    if planner == "randup-rrt":
+        needed.append("particles")
+    elif planner in ("sarrt", "r-sarrt", "r-sarrt-star"):
+        needed.append(tubes)
+    estimators = {}
+    for name in needed:
+        try:
+            estimators[name] = make_estimator(
+                name,
+                context,
+                **({"model_path": context.options["model_path"]} if name == "gru" else {}),
+            )
+        except (ValueError, OSError, TypeError) as error:
+            raise CliError(f"--tubes {name}: {error}") from error
+    return estimators
+
+
+class StatusLine:
+    """A one-line progress display on stderr, redrawn in place."""
+
+    def __init__(self, label: str, stream: Any = None) -> None:
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.width = 0
+
+    def __call__(self, iterations: int, nodes: int, elapsed: float, best: float) -> None:
+        best_text = f"best {best:.2f} s" if math.isfinite(best) else "no solution yet"
+        self.show(
+            f"{self.label}: {elapsed:6.1f} s  iteration {iterations}  nodes {nodes}  {best_text}"
+        )
+
+    def show(self, text: str) -> None:
+        pad = max(0, self.width - len(text))
+        self.width = len(text)
+        self.stream.write("\r" + text + " " * pad)
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.width = 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from sensiplan.evaluation.benchmark import plan_once, verdict_of, warm_up
+    from sensiplan.planners import PlanningProblem
+
+    planner_name = check_planner(args.planner)
+    check_tubes(args)
+    time_limit = positive_seconds("--time-limit", args.time_limit)
+    scene = load_scene(args.scene)
+    out_dir = Path(args.out) if args.out is not None else Path("out") / f"plan-{scene.name}"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise CliError(f"--out: cannot create the folder {out_dir} ({error.strerror})") from error
+    if not out_dir.is_dir():
+        raise CliError(f"--out: {out_dir} is not a folder")
+    started = time.perf_counter()
+    context = build_context(scene, args)
+    problem = PlanningProblem.from_scene(scene, jerk_max=parse_jerk_max(args.jerk_max))
+    status = StatusLine(f"{planner_name} on {scene.name}")
+    status.show(f"{planner_name} on {scene.name}: compiling the edge checks ...")
+    estimators = make_estimators(context, planner_name, args.tubes)
+    compile_time = warm_up(estimators, all_batch_sizes=planner_name.endswith("-star"))
+    result, planner = plan_once(
+        planner_name,
+        scene,
+        problem,
+        context,
+        tubes=args.tubes,
+        seed=args.seed,
+        time_limit_s=time_limit,
+        max_iterations=args.max_iterations,
+        estimators=estimators,
+        progress=status,
+    )
+    status.done()
+    verdict = None
+    tubes = None
+    if result.solved:
+        print(f"verifying with {args.mc_runs} Monte Carlo runs ...", file=sys.stderr)
+        verdict = verdict_of(result, context, scene, args.mc_runs, args.seed)
+        tubes = _write_solution(out_dir, scene, context, estimators, result, verdict, args)
+    else:
+        for name in OUTPUT_FILES[1:]:
+            (out_dir / name).unlink(missing_ok=True)
+    total = time.perf_counter() - started
+    payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
+    if tubes is not None:
+        payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
+    write_json_atomic(out_dir / "result.json", payload)
+    print(_summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir))
+    return 0 if result.solved else 1
+
+
+def _write_solution(
+    out_dir: Path,
+    scene: Any,
+    context: Any,
+    estimators: dict,
+    result: Any,
+    verdict: dict,
+    args: argparse.Namespace,
+) -> Any:
+    """trajectory.csv, tubes.csv and plan.png of a solved plan; returns the tubes."""
+    from sensiplan.evaluation.benchmark import verification_trajectory
+    from sensiplan.plots.plan import plot_plan
+    from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
+    from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
+
+    traj = result.trajectory
+    write_desired_trajectory(out_dir / "trajectory.csv", traj)
+    exact = estimators.get("exact")
+    if exact is None:
+        from sensiplan.planners import make_estimator
+
+        exact = make_estimator("exact", context)
+    tubes = exact.tubes(traj)
+    write_tubes_csv(out_dir / "tubes.csv", tubes)
+    params = np.asarray(
+        sample_parameters(context.system, args.mc_runs, args.seed, "box", delta_p=context.delta_p),
+        float,
+    )
+    flown = verification_trajectory(traj)
+    states, _ = monte_carlo_rollouts(context.system, flown, params, gains=context.gains)
+    success = [t is None for t in verdict["first_collision_time_s"]]
+    plot_plan(
+        out_dir / "plan.png",
+        scene,
+        traj.position,
+        tubes.q[:, 0:3],
+        tubes.r_q[:, 0:3],
+        np.asarray(states)[:, : traj.num_samples, 0:3],
+        success,
+        title=(
+            f"{args.planner} ({args.tubes} tubes) on {scene.name}, seed {args.seed}: "
+            f"duration {result.cost_s:.2f} s, Monte Carlo success "
+            f"{100 * verdict['success_rate']:.0f} % of {verdict['runs']}"
+        ),
+    )
+    return tubes
+
+
+def _result_payload(args, scene, context, planner, result, verdict, compile_time, total) -> dict:
+    meta = run_metadata(
+        "plan",
+        args,
+        args.seed,
+        {
+            **planner.describe(),
+            "tubes": args.tubes if args.planner in ("sarrt", "r-sarrt", "r-sarrt-star") else None,
+            "time_limit_s": args.time_limit,
+            "max_iterations": args.max_iterations,
+            "mc_runs": args.mc_runs,
+        "steering_bounds": planner.problem.bounds.to_dict(),
+        "scene_bounds": scene.bounds.to_dict(),
+            "estimator_context": context.describe(),
+            "scene": scene.name,
+            "scene_source": getattr(scene, "source", ""),
+        },
+    )
+    summary = result.to_dict()
+    return {
+        "status": result.status,
+        "reason": result.reason,
+        "planner": args.planner,
+        "scene": scene.name,
+        "seed": args.seed,
+        "planning_time_s": result.planning_time_s,
+        "compile_time_s": compile_time,
+        "total_time_s": total,
+        "iterations": result.iterations,
+        "tree_size": result.tree_size,
+        "duration_s": summary["duration_s"],
+        "verdict": verdict,
+        "stats": summary["stats"],
+        "cost_history": summary["cost_history"],
+        **meta,
+    }
+
+
+def _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir) -> str:
+    head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
+    if not result.solved:
+        return (
+            head + f"no trajectory ({result.status}: {result.reason}) after "
+            f"{result.iterations} iterations and {result.planning_time_s:.1f} s of planning, "
+            f"tree of {result.tree_size} nodes. Wrote {out_dir / 'result.json'}."
+        )
+    return (
+        head + f"planned a {result.cost_s:.2f} s trajectory through {len(result.path) - 1} edges "
+        f"in {result.planning_time_s:.2f} s ({result.iterations} iterations, tree of "
+        f"{result.tree_size} nodes; {compile_time:.1f} s of JIT compilation before, "
+        f"{total:.1f} s in all including verification). Monte Carlo verdict: "
+        f"{verdict['successes']}/{verdict['runs']} runs without collision "
+        f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
+        f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "
+        f"input saturation. Files in {out_dir}: {', '.join(OUTPUT_FILES)}."
+    )

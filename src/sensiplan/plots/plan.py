@@ -1,0 +1,161 @@
+"""The plan figure (paper Fig. 5): scene, planned path, its tube, Monte Carlo runs.
+
+Three panels: a 3-D view, the top view (x-y) and the side view (x-z). Box obstacles are drawn
+as translucent grey boxes (other obstacle kinds as their centres), the planned desired path in
+black, the nominal closed loop's position tube as a translucent band (radii magnified by a stated
+factor so that millimetre tubes are visible on metre paths), and the Monte Carlo runs in green
+(no collision) or red (collision).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon, Rectangle  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+
+_BOX_FACES = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))
+
+
+def _box_corners(center: np.ndarray, rotation: np.ndarray, half: np.ndarray) -> np.ndarray:
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    return center + (signs * half) @ np.asarray(rotation).T
+
+
+def _band(points: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Polygon (2N, 2) of a 2-D path widened by +-radii along its normals."""
+    tangent = np.gradient(points, axis=0)
+    norm = np.linalg.norm(tangent, axis=1, keepdims=True)
+    tangent = np.where(norm > 1e-12, tangent / np.maximum(norm, 1e-12), [1.0, 0.0])
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    width = np.abs(normal[:, :1]) * radii[:, :1] + np.abs(normal[:, 1:]) * radii[:, 1:]
+    return np.concatenate([points + normal * width, (points - normal * width)[::-1]])
+
+
+def tube_magnification(radii: np.ndarray, extent_m: float, fraction: float = 0.02) -> float:
+    """A round factor (1, 2, 5 x 10^k) that makes the largest radius ~``fraction`` of the extent."""
+    largest = float(np.max(radii)) if radii.size else 0.0
+    if largest <= 0 or extent_m <= 0:
+        return 1.0
+    target = fraction * extent_m / largest
+    if target <= 1:
+        return 1.0
+    exponent = np.floor(np.log10(target))
+    for mantissa in (5.0, 2.0, 1.0):
+        if mantissa * 10**exponent <= target:
+            return float(mantissa * 10**exponent)
+    return float(10**exponent)
+
+
+def plot_plan(
+    path: str | os.PathLike[str],
+    scene: Any,
+    desired_position: np.ndarray,
+    nominal_position: np.ndarray | None = None,
+    position_radii: np.ndarray | None = None,
+    runs_position: np.ndarray | None = None,
+    runs_success: Sequence[bool] | None = None,
+    title: str = "",
+) -> Path:
+    """Write the plan figure as PNG.
+
+    desired_position (T, 3) [m]; nominal_position (T, 3) [m] and position_radii (T, 3) [m] the
+    nominal closed loop and its tube; runs_position (N, T, 3) [m] Monte Carlo runs with
+    runs_success (N,) booleans. Returns the written path.
+    """
+    path = Path(path)
+    desired_position = np.asarray(desired_position, float)
+    fig = plt.figure(figsize=(16, 5.5))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    ax_xy = fig.add_subplot(1, 3, 2)
+    ax_xz = fig.add_subplot(1, 3, 3)
+    lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
+    for obstacle in scene.obstacles:
+        if getattr(obstacle, "kind", "") == "box":
+            corners = _box_corners(obstacle.center, obstacle.rotation, obstacle.half_extents)
+            faces = [[corners[i] for i in face] for face in _BOX_FACES]
+            ax3.add_collection3d(
+                Poly3DCollection(faces, facecolor="0.6", edgecolor="0.4", alpha=0.15, lw=0.3)
+            )
+            for ax, (a, b) in ((ax_xy, (0, 1)), (ax_xz, (0, 2))):
+                if ax is ax_xy and corners[:, 2].max() <= lo[2] + 0.3:
+                    continue  # a floor slab would hide the whole top view
+                pts = corners[:, [a, b]]
+                ax.add_patch(
+                    Rectangle(pts.min(0), *(pts.max(0) - pts.min(0)), color="0.6", alpha=0.5)
+                )
+        else:
+            c = np.asarray(obstacle.center, float)
+            ax3.scatter(*c, color="0.4", marker="s")
+            ax_xy.plot(c[0], c[1], "s", color="0.4")
+            ax_xz.plot(c[0], c[2], "s", color="0.4")
+
+    legend: dict[str, Any] = {}
+    if runs_position is not None and runs_success is not None:
+        for run, ok in zip(np.asarray(runs_position), runs_success, strict=True):
+            color = "tab:green" if ok else "tab:red"
+            label = "MC run, no collision" if ok else "MC run, collision"
+            (line,) = ax3.plot(run[:, 0], run[:, 1], run[:, 2], color=color, lw=0.6, alpha=0.6)
+            ax_xy.plot(run[:, 0], run[:, 1], color=color, lw=0.6, alpha=0.6)
+            ax_xz.plot(run[:, 0], run[:, 2], color=color, lw=0.6, alpha=0.6)
+            legend[label] = line
+    magnification = 1.0
+    if nominal_position is not None and position_radii is not None:
+        nominal_position = np.asarray(nominal_position, float)
+        radii = np.asarray(position_radii, float)
+        magnification = tube_magnification(radii, float(np.max(hi - lo)))
+        for ax, (a, b) in ((ax_xy, (0, 1)), (ax_xz, (0, 2))):
+            band = _band(nominal_position[:, [a, b]], magnification * radii[:, [a, b]])
+            patch = Polygon(band, closed=True, color="tab:blue", alpha=0.3, lw=0)
+            ax.add_patch(patch)
+        legend[f"position tube (x{magnification:g})"] = patch
+    (line,) = ax3.plot(*desired_position.T, color="black", lw=1.8)
+    ax_xy.plot(desired_position[:, 0], desired_position[:, 1], color="black", lw=1.8)
+    ax_xz.plot(desired_position[:, 0], desired_position[:, 2], color="black", lw=1.8)
+    legend["planned desired path"] = line
+    for ax in (ax3, ax_xy, ax_xz):
+        ends = (desired_position[0], desired_position[-1])
+        kwargs = dict(marker="o", color="black", ls="")
+        if ax is ax3:
+            ax.plot(*np.stack(ends).T, **kwargs)
+        else:
+            a, b = (0, 1) if ax is ax_xy else (0, 2)
+            ax.plot([e[a] for e in ends], [e[b] for e in ends], **kwargs)
+    ax3.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]))
+    ax3.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
+    ax3.set_box_aspect(tuple(hi - lo))
+    ax_xy.set(
+        xlim=(lo[0], hi[0]),
+        ylim=(lo[1], hi[1]),
+        xlabel="x [m]",
+        ylabel="y [m]",
+        title="top view",
+        aspect="equal",
+    )
+    ax_xz.set(
+        xlim=(lo[0], hi[0]),
+        ylim=(lo[2], hi[2]),
+        xlabel="x [m]",
+        ylabel="z [m]",
+        title="side view",
+        aspect="equal",
+    )
+    fig.legend(list(legend.values()), list(legend.keys()), loc="lower center", ncol=4)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
