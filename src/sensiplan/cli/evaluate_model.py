@@ -1,0 +1,122 @@
+"""`sensiplan evaluate-model MODEL DATA [TEST]`: paper Table I and tube coverage of a GRU model.
+
+    sensiplan evaluate-model src/sensiplan/models/default out/learning/train out/learning/test
+
+DATA is the training dataset: the model card's split (seed, 20 %) picks the same validation
+trajectories as during training. TEST (optional) is a test set (`sensiplan dataset --test-set`).
+Prints the MAE of the norms of r_q [m], u and r_u [(rad/s)^2] (Table I) on validation and test,
+and the share of samples where the predicted tube is smaller than the exact one, without and
+with the card's safety offset. Writes EVAL.json (all numbers, command, seed, versions) and
+a Fig. 3-style plot along one test trajectory (--plot, default MODEL_eval_fig3.png next to
+--out).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from sensiplan.cli import CliError
+from sensiplan.cli.common import add_seed_argument, run_metadata, write_json_atomic
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "evaluate-model", help="Table I and coverage of a GRU tube model", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("model", metavar="MODEL", help="model directory (weights.eqx + card.json)")
+    p.add_argument("data", metavar="DATA", help="the training dataset (validation split)")
+    p.add_argument("test", metavar="TEST", nargs="?", default=None, help="a test dataset")
+    p.add_argument("--out", default="out/evaluate_model/eval.json", help="JSON report")
+    p.add_argument("--plot", default=None, help="Fig. 3 PNG (default: beside --out)")
+    p.add_argument("--trajectory", type=int, default=0,
+                   help="row of the test set (or validation set) drawn in the plot (default 0)")
+    add_seed_argument(p)
+    p.set_defaults(func=run)
+
+
+def _row(name: str, t1: dict) -> str:
+    return (f"{name:<12} {t1['r_q']['mae_of_norms']:>10.2e} {t1['u']['mae_of_norms']:>9.1f} "
+            f"{t1['r_u']['mae_of_norms']:>9.1f}")
+
+
+def _cov(name: str, c: dict) -> str:
+    return (f"{name:<28} {100 * c['position_any_axis_smaller']:>7.1f} "
+            f"{100 * c['position_norm_smaller']:>7.1f} "
+            f"{100 * c['input_interval_not_covered']:>7.1f}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sensiplan.learning.dataset import DatasetError, load_dataset
+    from sensiplan.learning.evaluate import evaluate_split, predict_sequences
+    from sensiplan.learning.gru import ModelError, check_card, load_model
+    from sensiplan.learning.train import split_indices
+    from sensiplan.plots.learning import plot_prediction_norms
+
+    try:
+        model, card = load_model(args.model)
+    except ModelError as exc:
+        raise CliError(str(exc)) from exc
+    settings = card.get("training", {}).get("settings", {})
+    split_seed = int(settings.get("seed", args.seed))
+    fraction = float(settings.get("validation_fraction", 0.2))
+    splits = {}
+    try:
+        data = load_dataset(args.data, require_complete=True)
+        _, val_rows = split_indices(data.size, fraction, split_seed)
+        splits["validation"] = data.subset(val_rows)
+        if args.test:
+            splits["test"] = load_dataset(args.test, require_complete=True)
+    except DatasetError as exc:
+        raise CliError(str(exc)) from exc
+    for split in splits.values():
+        try:
+            check_card(card, delta_p=split.manifest["delta_p"], gains=split.manifest["gains"],
+                       sample_time_s=split.manifest["sample_time_s"],
+                       source=f"{args.model}/card.json vs {split.directory}/manifest.json")
+        except ModelError as exc:
+            raise CliError(str(exc)) from exc
+    offset = np.asarray(card["safety_offset"]["values"], float)
+    results = {name: evaluate_split(model, s.inputs, s.labels, s.mask, offset)
+               for name, s in splits.items()}
+    print(f"model {args.model}: H={card['architecture']['hidden_size']}, "
+          f"{card['architecture']['parameters']} parameters")
+    print("Table I: MAE of the norms   r_q [m]   u [(rad/s)^2]   r_u [(rad/s)^2]")
+    for name, r in results.items():
+        print(_row(name, r["table_one"]))
+    print(_row("paper val", {"r_q": {"mae_of_norms": 2.6e-4}, "u": {"mae_of_norms": 17.3},
+                             "r_u": {"mae_of_norms": 64.5}}))
+    print(_row("paper test", {"r_q": {"mae_of_norms": 1.1e-3}, "u": {"mae_of_norms": 71.0},
+                              "r_u": {"mae_of_norms": 279.8}}))
+    print("predicted tube smaller than exact [% of samples]: r_q any axis, ||r_q||, u interval")
+    for name, r in results.items():
+        print(_cov(f"{name} without offset", r["coverage_without_offset"]))
+        print(_cov(f"{name} with offset", r["coverage_with_offset"]))
+    out = Path(args.out)
+    plot_path = Path(args.plot) if args.plot else out.with_name(out.stem + "_fig3.png")
+    split = splits.get("test", splits["validation"])
+    row = args.trajectory
+    if not 0 <= row < split.size:
+        raise CliError(
+            f"--trajectory: {row} is not a row of {split.directory} (0..{split.size - 1})")
+    n = int(split.length[row])
+    pred = predict_sequences(model, split.inputs[row:row + 1], split.mask[row:row + 1])[0, :n]
+    plot_prediction_norms(split.t_s[row, :n], split.labels[row, :n].astype(float), pred,
+                          plot_path, offset=offset,
+                          title=f"{Path(args.model).name}: trajectory {int(split.index[row])} of "
+                                f"{Path(split.directory).name}")
+    report = {"run": run_metadata("evaluate-model", args, args.seed,
+                                  {"model": str(args.model), "data": args.data, "test": args.test}),
+              "model_card_architecture": card["architecture"], "safety_offset": offset,
+              "results": results, "plot": str(plot_path),
+              "paper_table_one": {"validation": {"r_q": 2.6e-4, "u": 17.3, "r_u": 64.5},
+                                  "test": {"r_q": 1.1e-3, "u": 71.0, "r_u": 279.8}}}
+    try:
+        write_json_atomic(out, report)
+    except OSError as exc:
+        raise CliError(f"--out {out}: {exc}") from exc
+    print(f"wrote {out} and {plot_path}")
+    return 0
