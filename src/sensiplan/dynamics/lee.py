@@ -88,6 +88,23 @@ def lee_reference_features(ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> ja
     return jnp.concatenate(desired_body_rate_and_acceleration(ref))
 
 
+def lee_yaw_reference_features(ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
+    """[omega_d (3), omegadot_d (3)] = [0, 0, yaw_rate_d, 0, 0, yaw_acc_d]: yaw feed-forward only.
+
+    The default. ruckig's jerk-limited splines switch jerk instantly, so the flatness body rate
+    (omega_d ~ jerk / g) jumps by up to ~1.5 rad/s at every phase switch and K_Omega turns each
+    jump into a torque spike: on random steering edges 60 % then drive a rotor command (with
+    its tube) below 0, against 0 % with yaw-only feed-forward, for a tracking error of a few cm
+    instead of a few mm. Robust planning checks u +- r_u against the limits, so it needs the
+    smooth inputs; the flatness feed-forward stays available (feedforward="flatness")."""
+    del p_c, k_c
+    zero = jnp.zeros(2, dtype=ref.dtype)
+    return jnp.concatenate([zero, ref[REF_YAW_RATE][None], zero, ref[REF_YAW_ACC][None]])
+
+
+FEEDFORWARD_MODES = ("yaw", "flatness")
+
+
 def lee_wrench(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
     """[f (N), tau (3, N m)] commanded by the Lee controller for state q (13,) and ref (15,)
     (or ref (21,) = [ref, omega_d, omegadot_d] with the feed-forward already computed)."""
@@ -148,6 +165,8 @@ def initial_state_on_reference(ref0: jax.Array, p_c: jax.Array) -> tuple[jax.Arr
 
 __all__ = [
     "DEFAULT_GAINS",
+    "FEEDFORWARD_MODES",
+    "lee_yaw_reference_features",
     "GAIN_NAMES",
     "desired_body_rate",
     "desired_body_rate_and_acceleration",

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.rotations import quaternion_multiply, quaternion_to_rotation
-from sensiplan.dynamics.system import ClosedLoopSystem
+from sensiplan.dynamics.system import REF_DIM, ClosedLoopSystem
 
 GRAVITY_M_S2 = 9.81
 ARM_LENGTH_M = 0.23
@@ -155,19 +155,34 @@ def quadrotor_dynamics(q: jax.Array, u: jax.Array, p: jax.Array) -> jax.Array:
     return jnp.concatenate([q[3:6], rot @ alpha, rho_dot, eta])
 
 
+_SYSTEM_CACHE: dict[tuple, ClosedLoopSystem] = {}
+
+
 def make_quadrotor_system(
     delta_p: np.ndarray | None = None,
     gains: np.ndarray | None = None,
     input_min: np.ndarray | None = None,
     input_max: np.ndarray | None = None,
+    feedforward: str = "yaw",
 ) -> ClosedLoopSystem:
     """The quadrotor of paper Sect. V-A tracked by the Lee controller (dynamics/lee.py).
 
     delta_p (6,) uncertainty half-ranges [kg, m, m, kg m^2 x3] (default: reference values);
     gains (12,) [Kx (N/m), Kv (N s/m), K_R (N m/rad), K_Omega (N m s/rad)] per axis;
-    input_min/max (4,) squared rotor speed limits [(rad/s)^2].
+    input_min/max (4,) squared rotor speed limits [(rad/s)^2]; feedforward "yaw" (default:
+    omega_d = yaw rate only) or "flatness" (omega_d, omegadot_d from the desired jerk; see
+    lee.lee_yaw_reference_features for why it is not the default).
+
+    Equal arguments return the same instance: a system is a static argument of the jitted
+    rollout, compared by identity, so a fresh instance would mean a fresh compilation.
     """
     from sensiplan.dynamics import lee
+
+    if feedforward not in lee.FEEDFORWARD_MODES:
+        raise ValueError(
+            f"make_quadrotor_system: feedforward must be one of {lee.FEEDFORWARD_MODES}, "
+            f"got {feedforward!r}"
+        )
 
     def _vector(value, default, n, name):
         out = np.array(default if value is None else value, dtype=float)
@@ -177,22 +192,50 @@ def make_quadrotor_system(
             )
         return out
 
+    vectors = (
+        _vector(gains, lee.DEFAULT_GAINS, 12, "gains"),
+        _vector(delta_p, DELTA_P, 6, "delta_p"),
+        _vector(input_min, INPUT_MIN, 4, "input_min"),
+        _vector(input_max, INPUT_MAX, 4, "input_max"),
+    )
+    key = (feedforward,) + tuple(v.tobytes() for v in vectors)
+    if key not in _SYSTEM_CACHE:
+        _SYSTEM_CACHE[key] = _build_quadrotor_system(*vectors, feedforward)
+    return _SYSTEM_CACHE[key]
+
+
+def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
+    from sensiplan.dynamics import lee
+
+    features = (
+        lee.lee_reference_features if feedforward == "flatness" else lee.lee_yaw_reference_features
+    )
+
+    def controller_output(xi, q, ref, p_c, k_c):
+        # A bare 15-vector reference gets this system's feed-forward appended, so callers that
+        # skip the rollout's precomputed features still see the same controller.
+        if ref.shape[0] == REF_DIM:
+            ref = jnp.concatenate([ref, features(ref, p_c, k_c)])
+        return lee.lee_controller_output(xi, q, ref, p_c, k_c)
+
+    for vector in (gains, delta_p, input_min, input_max):
+        vector.setflags(write=False)  # shared by every caller of the cached instance
     return ClosedLoopSystem(
-        name="quadrotor",
+        name="quadrotor" if feedforward == "yaw" else "quadrotor-flatness-ff",
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
         param_names=PARAM_NAMES,
         controller_state_dim=0,
         dynamics=quadrotor_dynamics,
         controller_dynamics=lee.lee_controller_dynamics,
-        controller_output=lee.lee_controller_output,
+        controller_output=controller_output,
         initial_state=lee.initial_state_on_reference,
         nominal_params=NOMINAL_PARAMS.copy(),
-        default_gains=_vector(gains, lee.DEFAULT_GAINS, 12, "gains"),
-        delta_p=_vector(delta_p, DELTA_P, 6, "delta_p"),
-        input_min=_vector(input_min, INPUT_MIN, 4, "input_min"),
-        input_max=_vector(input_max, INPUT_MAX, 4, "input_max"),
+        default_gains=gains,
+        delta_p=delta_p,
+        input_min=input_min,
+        input_max=input_max,
         state_groups=dict(STATE_GROUPS),
         gain_names=lee.GAIN_NAMES,
-        reference_features=lee.lee_reference_features,
+        reference_features=features,
     )
