@@ -1,0 +1,19 @@
+"""Accuracy optimisation (A-Optim, paper Sect. IV-C) of a robust trajectory and its gains."""
+
+from sensiplan.optimisation.aoptim import (
+    AOptim,
+    AOptimParameters,
+    AOptimResult,
+    TrajectoryScore,
+    accuracy_cost,
+    splice_segment,
+)
+
+__all__ = [
+    "AOptim",
+    "AOptimParameters",
+    "AOptimResult",
+    "TrajectoryScore",
+    "accuracy_cost",
+    "splice_segment",
+]

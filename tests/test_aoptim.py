@@ -1,0 +1,124 @@
+"""A-Optim: eq. 5 cost, shortcut splicing, and an optimisation that keeps its promises."""
+
+import numpy as np
+from helpers import assert_close
+
+from sensiplan.dynamics.quadrotor import make_quadrotor_system
+from sensiplan.optimisation import AOptim, AOptimParameters, accuracy_cost, splice_segment
+from sensiplan.scenes import CollisionChecker, scene_from_dict
+from sensiplan.steering import FlatState, KinosplineSteering, SteeringBounds
+from sensiplan.trajectory import DesiredTrajectory
+
+OPEN_SCENE = {
+    "name": "open",
+    "workspace": {"min": [-4.0, -4.0, 0.0], "max": [4.0, 4.0, 3.0]},
+    "robot": {"half_extents": [0.25, 0.25, 0.095], "center": [0.0, 0.0, -0.055]},
+    "start": {"position": [-1.5, -1.0, 1.5]},
+    "goal": {"position": [1.5, 1.0, 1.5]},
+}
+
+
+def _three_leg_trajectory(steering):
+    """start -> waypoint A -> waypoint B -> goal, with the waypoint sample indices."""
+    states = [
+        FlatState.from_position([-1.5, -1.0, 1.5]),
+        FlatState.from_components([-0.3, 0.2, 1.2], 0.0, [0.8, 0.3, 0.0], 0.0, [0, 0, 0], 0.0),
+        FlatState.from_components([0.8, 0.6, 1.6], 0.2, [0.5, 0.2, 0.0], 0.0, [0, 0, 0], 0.0),
+        FlatState.from_position([1.5, 1.0, 1.5]),
+    ]
+    legs = [steering.steer(a, b) for a, b in zip(states[:-1], states[1:], strict=True)]
+    assert all(leg is not None for leg in legs)
+    traj = DesiredTrajectory.concatenate(legs)
+    ends = np.cumsum([leg.num_samples - 1 for leg in legs])
+    return traj, ends[:2]
+
+
+def test_accuracy_cost_is_weighted_mean_plus_population_variance():
+    lambdas = np.array([0.01, 0.03, 0.02])
+    mean = (0.01 + 0.03 + 0.02) / 3
+    var = ((0.01 - mean) ** 2 + (0.03 - mean) ** 2 + (0.02 - mean) ** 2) / 3
+    assert_close(accuracy_cost(lambdas, 0.5, 0.5), 0.5 * mean + 0.5 * var, rtol=1e-14)
+    assert_close(accuracy_cost(lambdas, 1.0, 0.0), mean, rtol=1e-14)
+
+
+def test_splice_keeps_times_continuous_and_shifts_later_samples():
+    steering = KinosplineSteering(SteeringBounds.default())
+    traj, _ = _three_leg_trajectory(steering)
+    i, j = 5, 40
+    start = np.concatenate(
+        [
+            traj.position[i],
+            [traj.yaw[i]],
+            traj.velocity[i],
+            [traj.yaw_rate[i]],
+            traj.acceleration[i],
+            [traj.yaw_acceleration[i]],
+        ]
+    )
+    goal = np.concatenate(
+        [
+            traj.position[j],
+            [traj.yaw[j]],
+            traj.velocity[j],
+            [traj.yaw_rate[j]],
+            traj.acceleration[j],
+            [traj.yaw_acceleration[j]],
+        ]
+    )
+    segment = steering.steer(start, goal)
+    spliced = splice_segment(traj, i, j, segment)
+    assert spliced.num_samples == traj.num_samples - (j - i + 1) + segment.num_samples
+    assert np.all(np.diff(spliced.t_s) > 0)
+    assert_close(spliced.intervals_s(), 0.05, atol=1e-9, what="uniform grid kept")
+    k = i + segment.num_samples - 1  # sample j of the original
+    assert_close(spliced.position[k], traj.position[j], atol=1e-12)
+    assert_close(spliced.position[k:], traj.position[j:], atol=1e-12)
+    assert_close(
+        spliced.duration_s - traj.duration_s, segment.duration_s - (traj.t_s[j] - traj.t_s[i])
+    )
+
+
+def test_optimisation_lowers_the_cost_stays_robust_and_keeps_the_waypoints():
+    system = make_quadrotor_system()
+    scene = scene_from_dict(OPEN_SCENE, "open.toml")
+    steering = KinosplineSteering(scene.bounds)
+    traj, waypoints = _three_leg_trajectory(steering)
+    optimiser = AOptim(system, CollisionChecker(scene), steering, AOptimParameters(iterations=25))
+    result = optimiser.optimise(traj, waypoints, seed=3)
+
+    assert result.initial.robust
+    assert result.final.robust
+    assert result.final.cost <= result.initial.cost
+    assert result.accepted >= 1, "25 random gain/shortcut draws should improve something"
+    # The reported score is that of the returned trajectory under the returned gains
+    # (candidates are scored with their own gains, not the previous ones).
+    rescored = optimiser.score(result.trajectory, result.waypoint_indices, result.gains)
+    assert_close(rescored.cost, result.final.cost, rtol=1e-9)
+    assert_close(rescored.lambdas, result.final.lambdas, rtol=1e-9)
+    # The accuracy waypoints are still samples of the optimised trajectory.
+    assert_close(
+        result.trajectory.position[result.waypoint_indices], traj.position[waypoints], atol=1e-12
+    )
+    assert_close(
+        result.trajectory.velocity[result.waypoint_indices], traj.velocity[waypoints], atol=1e-12
+    )
+    lo, hi = optimiser.parameters.gain_scale_range
+    ratio = result.gains / system.default_gains
+    assert np.all((ratio >= lo - 1e-12) & (ratio <= hi + 1e-12))
+
+
+def test_lambda_is_the_p_norm_of_the_radii_of_interest_from_an_independent_tube_computation():
+    from sensiplan.sensitivity import compute_tubes
+
+    system = make_quadrotor_system()
+    scene = scene_from_dict(OPEN_SCENE, "open.toml")
+    steering = KinosplineSteering(scene.bounds)
+    traj, waypoints = _three_leg_trajectory(steering)
+    gains = system.default_gains * 1.2
+    optimiser = AOptim(system, CollisionChecker(scene), steering)
+    score = optimiser.score(traj, waypoints, gains)
+    tubes = compute_tubes(system, traj, gains=gains)
+    groups = system.state_groups
+    idx = [i for g in ("position", "orientation", "angular_velocity") for i in groups[g]]
+    expected = np.sum(tubes.r_q[waypoints][:, idx] ** 8, axis=1) ** (1 / 8)
+    assert_close(score.lambdas, expected, rtol=1e-9)
