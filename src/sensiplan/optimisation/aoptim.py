@@ -69,7 +69,8 @@ class AOptimParameters:
         lo, hi = self.gain_scale_range
         if not (0.0 < lo <= hi):
             raise ValueError(
-                f"AOptimParameters.gain_scale_range must satisfy 0 < lo <= hi, got {self.gain_scale_range}"
+                "AOptimParameters.gain_scale_range must satisfy 0 < lo <= hi, "
+                f"got {self.gain_scale_range}"
             )
         if self.iterations < 0:
             raise ValueError(f"AOptimParameters.iterations must be >= 0, got {self.iterations}")
