@@ -41,7 +41,8 @@ from sensiplan.dynamics.system import (
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
 UNROLL = 1
-STAGE_LOOP = False
+STAGE_LOOP = True
+JVP_MODE = "linearize"
 
 
 class RolloutState(NamedTuple):
@@ -190,8 +191,14 @@ def _rollout_single(
 
         def rhs(zz, r, p):
             q, xi, pi_t, pi_xi_t = zz
-            (dq, dxi), lin = jax.linearize(lambda a, b, c: closed_loop(a, b, c, r), q, xi, p)
-            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
+            fn = lambda a, b, c: closed_loop(a, b, c, r)
+            if JVP_MODE == "linearize":
+                (dq, dxi), lin = jax.linearize(fn, q, xi, p)
+                d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
+            else:
+                dq, dxi = fn(q, xi, p)
+                tangent = lambda t1, t2, t3: jax.jvp(fn, (q, xi, p), (t1, t2, t3))[1]
+                d_pi_t, d_pi_xi_t = jax.vmap(tangent)(pi_t, pi_xi_t, eye_p)
             return dq, dxi, d_pi_t, d_pi_xi_t
 
         z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
@@ -294,9 +301,23 @@ def _check_init(
     return RolloutState(**fields)
 
 
+def _as_float_array(value):
+    """numpy float64 for host data (so checks and broadcasts cost no device dispatch), the
+    jax array itself (as float64) for jax arrays and tracers."""
+    if isinstance(value, jax.Array):
+        return value.astype(jnp.float64)
+    return np.asarray(value, dtype=np.float64)
+
+
+def _broadcast(value, shape):
+    return (np if isinstance(value, np.ndarray) else jnp).broadcast_to(value, shape)
+
+
 def _normalise_inputs(system, ref, intervals_s, p, gains, p_c, batch):
-    ref = jnp.asarray(ref, dtype=jnp.float64)
-    intervals_s = jnp.asarray(intervals_s, dtype=jnp.float64)
+    """Check shapes and fill defaults; p becomes a (batch..., T-1, np) schedule and gains
+    (batch..., nk)."""
+    ref = _as_float_array(ref)
+    intervals_s = _as_float_array(intervals_s)
     nb = len(batch)
     if ref.ndim != nb + 2 or ref.shape[-1] != REF_DIM or ref.shape[:nb] != batch:
         raise ValueError(f"rollout: ref must have shape {batch + ('T', REF_DIM)}, got {ref.shape}")
@@ -307,28 +328,28 @@ def _normalise_inputs(system, ref, intervals_s, p, gains, p_c, batch):
         raise ValueError(
             f"rollout: intervals_s must have shape {batch + (t_len - 1,)}, got {intervals_s.shape}"
         )
-    if not isinstance(intervals_s, jax.core.Tracer) and not bool(jnp.all(intervals_s >= 0)):
+    if not isinstance(intervals_s, jax.core.Tracer) and not np.all(np.asarray(intervals_s) >= 0):
         raise ValueError("rollout: intervals_s must be >= 0 (zero-length intervals pad an edge)")
     npar = system.param_dim
-    p = jnp.asarray(system.nominal_params if p is None else p, dtype=jnp.float64)
+    p = _as_float_array(system.nominal_params if p is None else p)
     if p.shape == (npar,) or p.shape == batch + (npar,):
-        p = jnp.broadcast_to(p[..., None, :], batch + (t_len - 1, npar))
+        p = _broadcast(p[..., None, :], batch + (t_len - 1, npar))
     elif p.shape == (t_len - 1, npar):
-        p = jnp.broadcast_to(p, batch + (t_len - 1, npar))
+        p = _broadcast(p, batch + (t_len - 1, npar))
     elif p.shape != batch + (t_len - 1, npar):
         raise ValueError(
             f"rollout: p must have shape ({npar},), {batch + (npar,)} or "
             f"{batch + (t_len - 1, npar)} (a per-interval schedule), got {p.shape}"
         )
-    gains = jnp.asarray(system.default_gains if gains is None else gains, dtype=jnp.float64)
+    gains = _as_float_array(system.default_gains if gains is None else gains)
     nk = len(system.default_gains)
     if gains.shape == (nk,):
-        gains = jnp.broadcast_to(gains, batch + (nk,))
+        gains = _broadcast(gains, batch + (nk,))
     elif gains.shape != batch + (nk,):
         raise ValueError(
             f"rollout: gains must have shape ({nk},) or {batch + (nk,)}, got {gains.shape}"
         )
-    p_c = jnp.asarray(system.nominal_params if p_c is None else p_c, dtype=jnp.float64)
+    p_c = _as_float_array(system.nominal_params if p_c is None else p_c)
     if p_c.shape != (npar,):
         raise ValueError(f"rollout: p_c must have shape ({npar},), got {p_c.shape}")
     return ref, intervals_s, p, gains, p_c
@@ -390,7 +411,7 @@ def batched_closed_loop_rollout(
     p None, (np,) shared, (B, np), (T-1, np) shared schedule, or (B, T-1, np); gains None,
     (nk,) shared or (B, nk). Every output has a leading B axis.
     """
-    ref_arr = jnp.asarray(ref)
+    ref_arr = _as_float_array(ref)
     if ref_arr.ndim != 3:
         raise ValueError(
             f"batched rollout: ref must have shape (B, T, {REF_DIM}), got {ref_arr.shape}"
@@ -462,10 +483,10 @@ def parameter_batch_rollout(
     ref, intervals_s, _, gains, p_c = _normalise_inputs(
         system, ref, intervals_s, None, gains, p_c, ()
     )
-    params = jnp.asarray(params, dtype=jnp.float64)
+    params = _as_float_array(params)
     npar, t_len = system.param_dim, ref.shape[0]
     if params.ndim == 2 and params.shape[1] == npar:
-        params = jnp.broadcast_to(params[:, None, :], (params.shape[0], t_len - 1, npar))
+        params = _broadcast(params[:, None, :], (params.shape[0], t_len - 1, npar))
     elif params.ndim != 3 or params.shape[1:] != (t_len - 1, npar):
         raise ValueError(
             f"parameter batch: params must have shape (N, {npar}) or (N, {t_len - 1}, {npar}), "
