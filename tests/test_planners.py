@@ -1,0 +1,238 @@
+"""Tree planners and tube estimators (issue 4): every planner on an open and a wall-with-gap
+scene, trajectory continuity and bounds, robust re-evaluation from scratch, rewire states, seeds.
+
+Estimators are built once per scene (module cache) so each jitted edge check is traced once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import assert_close
+
+from sensiplan.planners import (
+    PLANNERS,
+    EstimatorContext,
+    PlanningProblem,
+    build_planner,
+    make_estimator,
+    planner_parameters,
+)
+from sensiplan.planners.core import time_reversed, truncate_edge
+from sensiplan.scenes import scene_from_dict
+
+JERK_MAX = 5.0
+
+
+def _scene_dict(obstacles: list[dict], start: list[float], goal: list[float]) -> dict:
+    return {
+        "name": "test",
+        "workspace": {"min": [-1.6, -1.2, 0.0], "max": [1.6, 1.2, 2.2]},
+        "start": {"position": start},
+        "goal": {"position": goal},
+        "obstacles": obstacles,
+    }
+
+
+def _wall_with_gap(gap_z: tuple[float, float]) -> list[dict]:
+    """A wall at x in [-0.05, 0.05] across the room, open for y in [-0.45, 0.45] and gap_z."""
+    lo, hi = gap_z
+    return [
+        {"kind": "box", "center": [0.0, -0.825, 1.1], "half_extents": [0.05, 0.375, 1.1]},
+        {"kind": "box", "center": [0.0, 0.825, 1.1], "half_extents": [0.05, 0.375, 1.1]},
+        {"kind": "box", "center": [0.0, 0.0, lo / 2], "half_extents": [0.05, 0.45, lo / 2]},
+        {"kind": "box", "center": [0.0, 0.0, (hi + 2.2) / 2],
+         "half_extents": [0.05, 0.45, (2.2 - hi) / 2]},
+    ]
+
+
+SCENES = {
+    "open": _scene_dict([], [-0.9, -0.3, 1.0], [0.9, 0.3, 1.1]),
+    "gap": _scene_dict(_wall_with_gap((0.6, 1.5)), [-1.0, 0.5, 1.0], [1.0, -0.5, 1.1]),
+}
+_CACHE: dict[str, tuple] = {}
+
+
+def setup(scene_name: str):
+    """(scene, problem, context, estimator cache) of a test scene, built once."""
+    if scene_name not in _CACHE:
+        scene = scene_from_dict(SCENES[scene_name], f"<{scene_name}>")
+        problem = PlanningProblem.from_scene(scene, jerk_max=JERK_MAX)
+        context = EstimatorContext.from_scene(scene, seed=0)
+        _CACHE[scene_name] = (scene, problem, context, {})
+    return _CACHE[scene_name]
+
+
+def plan(name: str, scene_name: str, seed: int = 0, iterations: int = 400, **overrides):
+    _, problem, context, estimators = setup(scene_name)
+    if name.endswith("star"):
+        overrides.setdefault("convergence_iterations", 15)
+    parameters = planner_parameters(name, seed=seed, **overrides)
+    planner = build_planner(name, problem, context, parameters=parameters, estimators=estimators)
+    if "particles" in estimators:
+        estimators["particles"].reseed(seed)
+    return planner, planner.solve(time_limit_s=60.0, max_iterations=iterations)
+
+
+def check_trajectory(traj, problem, edges) -> None:
+    """Continuous through the edge junctions, from start to goal, within the steering bounds."""
+    bounds = problem.bounds
+    tol = 1e-6
+    assert np.all(np.diff(traj.t_s) > 0) and np.all(np.diff(traj.t_s) <= 0.05 + 1e-9)
+    assert_close(traj.position[0], problem.start.position, atol=1e-9, what="starts at start")
+    assert_close(traj.position[-1], problem.goal.position, atol=1e-9, what="ends at goal")
+    for previous, following in zip(edges[:-1], edges[1:], strict=True):
+        for field in ("position", "velocity", "acceleration", "yaw", "yaw_rate"):
+            assert_close(getattr(following, field)[0], getattr(previous, field)[-1], atol=1e-9,
+                         what=f"{field} continuous at an edge junction")
+    assert np.all(np.abs(traj.velocity) <= bounds.v_max[:3] * (1 + tol) + tol)
+    assert np.all(np.abs(traj.acceleration) <= bounds.a_max[:3] * (1 + tol) + tol)
+    assert np.all(np.abs(traj.jerk) <= bounds.j_max[:3] * (1 + tol) + tol)
+    assert np.all(np.abs(traj.yaw_rate) <= bounds.v_max[3] * (1 + tol) + tol)
+    # positions integrate the velocities (no jumps inside edges either)
+    steps = np.linalg.norm(np.diff(traj.position, axis=0), axis=1)
+    assert np.all(steps <= np.linalg.norm(bounds.v_max[:3]) * 0.05 + 1e-9)
+
+
+@pytest.mark.parametrize("scene_name", ["open", "gap"])
+@pytest.mark.parametrize("name", list(PLANNERS))
+def test_planner_solves_and_trajectory_is_feasible(name: str, scene_name: str) -> None:
+    _, problem, context, estimators = setup(scene_name)
+    planner, result = plan(name, scene_name, iterations=40 if name.endswith("star") else 600)
+    assert result.status == "solved", result.reason
+    assert result.cost_s == pytest.approx(result.trajectory.duration_s, abs=1e-9)
+    check_trajectory(result.trajectory, problem, result.edges)
+    # every planner's desired states avoid the wall with the real robot shape
+    assert estimators["nominal"].evaluate([None], [result.trajectory])[0].valid
+
+
+@pytest.mark.parametrize("name", ["r-sarrt", "sarrt", "r-sarrt-star"])
+def test_robust_plan_passes_exact_check_from_scratch(name: str) -> None:
+    _, problem, context, estimators = setup("gap")
+    _, result = plan(name, "gap", seed=1, iterations=60 if name.endswith("star") else 600)
+    assert result.solved, result.reason
+    exact = estimators["exact"]
+    whole = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
+    assert whole.valid, whole.reason
+    # edge by edge from the root gives the same final state as the whole trajectory
+    state = exact.root(problem.start)
+    for edge in result.edges:
+        verdict = exact.evaluate([state], [edge])[0]
+        assert verdict.valid
+        state = verdict.child
+    assert_close(state.q, whole.child.q, rtol=1e-9, atol=1e-12, what="chained final state")
+    assert_close(state.Pi, whole.child.Pi, rtol=1e-8, atol=1e-12, what="chained final Pi")
+
+
+def test_randup_plan_passes_particle_check_from_scratch() -> None:
+    _, problem, context, estimators = setup("gap")
+    _, result = plan("randup-rrt", "gap", seed=2)
+    assert result.solved
+    particles = estimators["particles"]
+    verdict = particles.evaluate([particles.root(problem.start)], [result.trajectory])[0]
+    assert verdict.valid, verdict.reason
+    assert verdict.child.q.shape == (particles.num_particles, 13)
+
+
+def _rest_at(problem, offset) -> np.ndarray:
+    state = problem.start.vector.copy()
+    state[0:3] += np.asarray(offset, float)
+    return state
+
+
+def test_rewired_node_states_equal_fresh_resimulation() -> None:
+    """A detour root -> A -> B -> D, then C near the root offers B a shorter way: the rewire is
+    kept, and B's and D's stored states equal a fresh re-simulation from the root through C."""
+    _, problem, context, estimators = setup("open")
+    parameters = planner_parameters("r-sarrt-star", seed=0, neighbor_radius_s=4.0,
+                                    max_neighbors=10)
+    planner = build_planner("r-sarrt-star", problem, context, parameters=parameters,
+                            estimators=estimators)
+    planner._ensure_root()
+    exact = estimators["exact"]
+    tree = planner.tree
+
+    def add(parent: int, offset) -> int:
+        target = _rest_at(problem, offset)
+        edge = problem.steering.steer(tree.nodes[parent].flat, target)
+        verdict = exact.evaluate([tree.nodes[parent].state], [edge])[0]
+        assert verdict.valid
+        return tree.add(target, parent, edge, verdict.child).index
+
+    a = add(0, [0.0, 0.5, 0.3])
+    b = add(a, [0.5, 0.0, 0.0])
+    d = add(b, [0.8, 0.1, 0.0])
+    c = add(0, [0.25, 0.0, 0.0])
+    old_state = tree.nodes[d].state
+    planner._rewire(c)
+    assert planner.stats["rewires_accepted"] >= 1
+    assert tree.nodes[b].parent == c and tree.nodes[d].parent == b
+    assert planner.rewired_nodes >= {b, d}
+    assert np.max(np.abs(old_state.Pi - tree.nodes[d].state.Pi)) > 0, "states were updated"
+    for index in (b, d):
+        state = exact.root(problem.start)
+        for i in tree.path_to(index)[1:]:
+            verdict = exact.evaluate([state], [tree.nodes[i].edge])[0]
+            assert verdict.valid
+            state = verdict.child
+        assert_close(tree.nodes[index].state.q, state.q, rtol=1e-9, atol=1e-12,
+                     what=f"node {index} q")
+        assert_close(tree.nodes[index].state.Pi, state.Pi, rtol=1e-8, atol=1e-12,
+                     what=f"node {index} Pi")
+        total = sum(tree.nodes[i].edge.duration_s for i in tree.path_to(index)[1:])
+        assert tree.nodes[index].cost_s == pytest.approx(total, abs=1e-9)
+
+
+def test_same_seed_same_plan() -> None:
+    _, first = plan("r-sarrt", "gap", seed=5)
+    _, second = plan("r-sarrt", "gap", seed=5)
+    assert first.solved and second.solved
+    assert first.iterations == second.iterations
+    np.testing.assert_array_equal(first.trajectory.position, second.trajectory.position)
+    _, other = plan("rrt", "open", seed=6)
+    _, again = plan("rrt", "open", seed=6)
+    np.testing.assert_array_equal(other.trajectory.position, again.trajectory.position)
+
+
+def test_batched_evaluation_equals_single_edges() -> None:
+    _, problem, context, estimators = setup("gap")
+    exact = estimators.setdefault("exact", make_estimator("exact", context))
+    steering = problem.steering
+    start = problem.start.vector
+    rng = np.random.default_rng(0)
+    edges = []
+    for _ in range(5):
+        goal = start.copy()
+        goal[0:3] += rng.uniform(-0.4, 0.4, 3)
+        edges.append(steering.steer(start, goal))
+    root = exact.root(problem.start)
+    batched = exact.evaluate([root] * len(edges), edges)
+    for edge, verdict in zip(edges, batched, strict=True):
+        single = exact.evaluate([root], [edge])[0]
+        assert single.valid == verdict.valid
+        if single.valid:
+            assert_close(verdict.child.q, single.child.q, rtol=1e-10, atol=1e-13)
+
+
+def test_truncation_and_nearest_lower_bound() -> None:
+    _, problem, _, _ = setup("open")
+    steering = problem.steering
+    start = problem.start.vector
+    far = start.copy()
+    far[0] += 2.0
+    traj = steering.steer(start, far)
+    edge, end, truncated = truncate_edge(traj, 1.0)
+    assert truncated and edge.duration_s == pytest.approx(1.0, abs=1e-9)
+    assert_close(end[0:3], traj.position[20], what="new node is the spline state at 1 s")
+    # the time-reversal lower bound never exceeds the exact node -> target duration
+    nodes = np.array([problem.make_sampler(i).sample().vector for i in range(8)])
+    target = problem.make_sampler(99).sample().vector
+    bounds = steering.duration_lower_bound(time_reversed(target), time_reversed(nodes))
+    exact = np.array([steering.duration(n, target) for n in nodes])
+    assert np.all(bounds <= exact + 1e-9)
+
+
+def test_unknown_estimator_is_refused() -> None:
+    _, _, context, _ = setup("open")
+    with pytest.raises(ValueError, match="unknown tube estimator"):
+        make_estimator("tea-leaves", context)
