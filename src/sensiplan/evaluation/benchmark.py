@@ -196,7 +196,11 @@ def _jsonable(value: Any) -> Any:
         return None
     if hasattr(value, "item"):
         return _jsonable(value.item())
-    return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if value is None or isinstance(value, str | int | float | bool):
+        return value
+    return str(value)
 
 
 def _write_text_atomic(path: Path, text: str) -> None:

@@ -1,0 +1,214 @@
+"""`sensiplan benchmark SCENE [--planners a,b,c] [--plans N] [--mc-runs M] [--seed S]
+[--time-limit T] [--max-iterations I] [--tubes exact|gru] [--jerk-max J] [--out DIR]`:
+paper Table II (success rate, planning time mean ± std and median) for several planners.
+
+Plan i of every planner uses seed S + i (planner draws and Monte Carlo draws). After every plan
+its record is appended to DIR/records.jsonl and DIR/table.md, table.csv and table.json are
+rewritten, all atomically; running the same command again resumes at the first missing plan
+(a DIR holding a benchmark with other settings is refused). Definitions of the columns:
+``sensiplan.evaluation.benchmark``. Planning times exclude JIT compilation (estimators are
+compiled before the first plan). The jerk bound is the one of `sensiplan plan` (see its help).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from sensiplan.cli import CliError
+from sensiplan.cli.common import load_scene, positive_int, positive_seconds, run_metadata
+from sensiplan.cli.plan import (
+    PLANNER_NAMES,
+    add_planning_arguments,
+    build_context,
+    check_planner,
+    check_tubes,
+    make_estimators,
+    parse_jerk_max,
+)
+
+DEFAULT_PLANNERS = ",".join(PLANNER_NAMES)
+#: Settings that must match for a benchmark folder to be resumed.
+_CONFIG_KEYS = (
+    "scene",
+    "plans",
+    "mc_runs",
+    "seed",
+    "time_limit",
+    "max_iterations",
+    "tubes",
+    "jerk_max",
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `benchmark` sub-command."""
+    parser = subparsers.add_parser(
+        "benchmark",
+        help="paper Table II: success rate and planning time of several planners",
+        description=__doc__.split("\n\n")[0],
+        epilog="\n\n".join(__doc__.split("\n\n")[1:]),
+    )
+    parser.add_argument("scene", metavar="SCENE", help="built-in scene name or TOML file")
+    parser.add_argument(
+        "--planners",
+        default=DEFAULT_PLANNERS,
+        metavar="LIST",
+        help=f"comma-separated planners (default {DEFAULT_PLANNERS})",
+    )
+    parser.add_argument(
+        "--plans", type=positive_int, default=20, metavar="N", help="plans per planner (default 20)"
+    )
+    add_planning_arguments(parser, planner_option=False)
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder (default out/benchmark-SCENE)",
+    )
+    parser.set_defaults(func=run, time_limit=120.0)
+
+
+def _parse_planners(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise CliError("--planners: give at least one planner")
+    for name in names:
+        check_planner(name)
+    if len(set(names)) != len(names):
+        raise CliError(f"--planners: {text!r} names a planner twice")
+    return names
+
+
+def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
+    path = out_dir / "config.json"
+    if path.exists():
+        try:
+            stored = json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise CliError(f"{path}: not a benchmark configuration ({error})") from error
+        different = [k for k in _CONFIG_KEYS if stored.get(k) != config.get(k)]
+        if different:
+            raise CliError(
+                f"--out: {out_dir} holds a benchmark with other settings "
+                f"({', '.join(different)}); choose another folder to start a new one"
+            )
+    else:
+        from sensiplan.evaluation.benchmark import _write_text_atomic
+
+        _write_text_atomic(path, json.dumps(config, indent=2) + "\n")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sensiplan.evaluation.benchmark import (
+        PlanRecord,
+        RecordStore,
+        plan_once,
+        summarize,
+        table_markdown,
+        verdict_of,
+        warm_up,
+        write_tables,
+    )
+    from sensiplan.planners import PlanningProblem
+
+    planners = _parse_planners(args.planners)
+    check_tubes(args)
+    time_limit = positive_seconds("--time-limit", args.time_limit)
+    jerk_max = parse_jerk_max(args.jerk_max)
+    scene = load_scene(args.scene)
+    out_dir = Path(args.out) if args.out is not None else Path("out") / f"benchmark-{scene.name}"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise CliError(f"--out: cannot create the folder {out_dir} ({error.strerror})") from error
+    config = {
+        "scene": scene.name,
+        "plans": args.plans,
+        "mc_runs": args.mc_runs,
+        "seed": args.seed,
+        "time_limit": time_limit,
+        "max_iterations": args.max_iterations,
+        "tubes": args.tubes,
+        "jerk_max": jerk_max,
+    }
+    _check_config(out_dir, config)
+    try:
+        store = RecordStore(out_dir / "records.jsonl")
+    except ValueError as error:
+        raise CliError(str(error)) from error
+
+    context = build_context(scene, args)
+    problem = PlanningProblem.from_scene(scene, jerk_max=jerk_max)
+    estimators: dict[str, Any] = {}
+    for name in planners:
+        estimators.update(make_estimators(context, name, args.tubes))
+    todo = [(p, i) for p in planners for i in range(args.plans) if not store.has(p, i)]
+    print(
+        f"benchmark on {scene.name}: {len(todo)} plans to run "
+        f"({len(planners) * args.plans - len(todo)} already in {out_dir}); compiling ...",
+        file=sys.stderr,
+    )
+    compile_time = warm_up(estimators, all_batch_sizes=True)
+    metadata = run_metadata(
+        "benchmark",
+        args,
+        args.seed,
+        {
+            **config,
+            "planners": planners,
+            "compile_time_s": compile_time,
+            "steering_bounds": problem.bounds.to_dict(),
+            "estimator_context": context.describe(),
+        },
+    )
+    bar = tqdm(todo, desc="plans", unit="plan", file=sys.stderr, dynamic_ncols=True)
+    for planner_name, index in bar:
+        seed = args.seed + index
+        bar.set_postfix_str(f"{planner_name} #{index}")
+        result, _ = plan_once(
+            planner_name,
+            scene,
+            problem,
+            context,
+            tubes=args.tubes,
+            seed=seed,
+            time_limit_s=time_limit,
+            max_iterations=args.max_iterations,
+            estimators=estimators,
+        )
+        verdict = verdict_of(result, context, scene, args.mc_runs, seed)
+        store.append(
+            PlanRecord(
+                planner=planner_name,
+                tubes=args.tubes,
+                plan_index=index,
+                seed=seed,
+                status=result.status,
+                reason=result.reason,
+                planning_time_s=result.planning_time_s,
+                iterations=result.iterations,
+                tree_size=result.tree_size,
+                duration_s=result.cost_s if result.solved else None,
+                mc_runs=args.mc_runs if verdict else 0,
+                mc_successes=verdict["successes"] if verdict else None,
+                success_rate=verdict["success_rate"] if verdict else None,
+                stats=result.stats,
+            )
+        )
+        write_tables(out_dir, summarize(store.records, planners), metadata)
+    bar.close()
+    rows = summarize(store.records, planners)
+    write_tables(out_dir, rows, metadata)
+    print(table_markdown(rows))
+    print(
+        f"Table II of {len(store.records)} plans on {scene.name} written to "
+        f"{out_dir}/table.md, table.csv, table.json (records: records.jsonl)."
+    )
+    return 0

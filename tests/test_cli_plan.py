@@ -1,0 +1,126 @@
+"""`sensiplan plan` and `sensiplan benchmark` (issue 4): refusals, outputs, failure status, resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from sensiplan.cli import main
+
+OPEN_SCENE = """
+name = "open-test"
+[workspace]
+min = [-1.6, -1.2, 0.0]
+max = [1.6, 1.2, 2.2]
+[start]
+position = [-0.9, -0.3, 1.0]
+[goal]
+position = [0.9, 0.3, 1.1]
+"""
+
+BLOCKED_SCENE = OPEN_SCENE.replace('"open-test"', '"blocked-test"') + """
+[[obstacles]]
+kind = "box"
+name = "wall without a gap"
+center = [0.0, 0.0, 1.1]
+half_extents = [0.05, 1.2, 1.1]
+"""
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_plan_refuses_unknown_planner(tmp_path, capsys) -> None:
+    code = main(["plan", "window", "--planner", "a-star", "--out", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "unknown planner 'a-star'" in err and "r-sarrt" in err
+
+
+def test_plan_refuses_unreadable_scene(tmp_path, capsys) -> None:
+    broken = _write(tmp_path, "broken.toml", "name = [unclosed")
+    assert main(["plan", str(broken), "--out", str(tmp_path / "o")]) == 2
+    assert "broken.toml" in capsys.readouterr().err
+    assert main(["plan", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing.toml" in capsys.readouterr().err
+
+
+def test_plan_refuses_gru_without_model(tmp_path, capsys) -> None:
+    assert main(["plan", "window", "--tubes", "gru", "--out", str(tmp_path / "o")]) == 2
+    assert "--tubes gru needs a trained model" in capsys.readouterr().err
+    missing = tmp_path / "nope.eqx"
+    assert main(["plan", "window", "--tubes", "gru", "--model", str(missing)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_plan_refuses_bad_jerk_bound(tmp_path, capsys) -> None:
+    assert main(["plan", "window", "--jerk-max", "-3", "--out", str(tmp_path / "o")]) == 2
+    assert "--jerk-max" in capsys.readouterr().err
+
+
+def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None:
+    scene = _write(tmp_path, "blocked.toml", BLOCKED_SCENE)
+    out = tmp_path / "out"
+    (out).mkdir()
+    (out / "trajectory.csv").write_text("stale")
+    code = main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "30",
+                 "--out", str(out)])
+    assert code == 1
+    result = json.loads((out / "result.json").read_text())
+    assert result["status"] == "failed"
+    assert "iteration limit of 30" in result["reason"]
+    assert result["verdict"] is None and result["iterations"] == 30
+    assert result["seed"] == 0 and "versions" in result and result["parameters"]["planner"] == "rrt"
+    assert not (out / "trajectory.csv").exists(), "stale outputs of an earlier run are removed"
+    assert "no trajectory" in capsys.readouterr().out
+
+
+def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
+    scene = _write(tmp_path, "open.toml", OPEN_SCENE)
+    out = tmp_path / "out"
+    code = main(["plan", str(scene), "--planner", "r-sarrt", "--mc-runs", "3", "--seed", "2",
+                 "--out", str(out)])
+    assert code == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["status"] == "solved"
+    assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
+    assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
+    assert result["parameters"]["estimator"] == "exact"
+    assert result["parameters"]["steering_bounds"]["j_max"][:3] == [5.0, 5.0, 5.0]
+    header = (out / "trajectory.csv").read_text().splitlines()[0]
+    assert header.startswith("t,x,y,z,yaw")
+    tubes_lines = (out / "tubes.csv").read_text().splitlines()
+    assert "r_x" in tubes_lines[0] and len(tubes_lines) == len(
+        (out / "trajectory.csv").read_text().splitlines())
+    assert (out / "plan.png").stat().st_size > 10_000
+    captured = capsys.readouterr()
+    assert "Monte Carlo verdict" in captured.out and "iteration" in captured.err
+
+
+def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
+    scene = _write(tmp_path, "open.toml", OPEN_SCENE)
+    out = tmp_path / "bench"
+    args = ["benchmark", str(scene), "--planners", "rrt", "--plans", "2", "--mc-runs", "2",
+            "--time-limit", "20", "--out", str(out)]
+    assert main(args) == 0
+    records = (out / "records.jsonl").read_text().splitlines()
+    assert len(records) == 2
+    table = json.loads((out / "table.json").read_text())
+    row = table["rows"][0]
+    assert row["planner"] == "rrt" and row["plans"] == 2
+    assert row["plan_time_median_s"] >= 0 and row["solved"] == 2
+    assert "| rrt |" in (out / "table.md").read_text()
+    assert (out / "table.csv").read_text().startswith("planner,plans,solved,success_pct")
+    # an interrupted run: drop the last record, run again -> only that plan is redone
+    (out / "records.jsonl").write_text(records[0] + "\n")
+    capsys.readouterr()
+    assert main(args) == 0
+    again = (out / "records.jsonl").read_text().splitlines()
+    assert len(again) == 2 and again[0] == records[0]
+    assert "1 plans to run (1 already" in capsys.readouterr().err
+    # other settings in the same folder are refused
+    assert main([*args[:-2], "--seed", "7", "--out", str(out)]) == 2
+    assert "other settings" in capsys.readouterr().err
