@@ -1,4 +1,4 @@
-"""`sensiplan plan` and `sensiplan benchmark` (issue 4): refusals, outputs, failure status, resume."""
+"""`sensiplan plan` and `sensiplan benchmark` (issue 4): refusals, outputs, failure, resume."""
 
 from __future__ import annotations
 
