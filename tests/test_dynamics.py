@@ -201,17 +201,20 @@ def test_hover_holds_still_for_5_s():
     assert_close(np.asarray(out.u), np.tile(quadrotor.hover_input(), (81, 1)), rtol=1e-9)
 
 
-def test_tracks_3_m_4_s_manoeuvre_within_5_cm():
+@pytest.mark.parametrize("feedforward", ["yaw", "flatness"])
+def test_tracks_3_m_4_s_manoeuvre_within_5_cm(feedforward):
+    system = make_quadrotor_system(feedforward=feedforward)
     ref = MANOEUVRE.reference_samples()
     assert abs(np.linalg.norm(ref[-1, 0:3] - ref[0, 0:3]) - 3.0) < 1e-12
-    init = initial_rollout_state(QUAD, ref[0])
-    out = closed_loop_rollout(QUAD, ref, MANOEUVRE.intervals_s(), init, with_sensitivity=False)
+    init = initial_rollout_state(system, ref[0])
+    out = closed_loop_rollout(system, ref, MANOEUVRE.intervals_s(), init, with_sensitivity=False)
     err = np.linalg.norm(np.asarray(out.q)[:, 0:3] - ref[:, 0:3], axis=1)
-    print(f"max tracking error {err.max() * 100:.2f} cm")
+    print(f"{feedforward} feed-forward: max tracking error {err.max() * 100:.2f} cm")
     assert err.max() < 0.05
-    yaw = np.asarray(
-        [Rotation.from_quat(np.roll(q[6:10], -1)).as_euler("ZYX")[0] for q in np.asarray(out.q)]
-    )
+    if feedforward == "flatness":  # the full feed-forward tracks this smooth motion closely
+        assert err.max() < 0.005
+    quats = np.asarray(out.q)[:, 6:10]
+    yaw = Rotation.from_quat(np.roll(quats, -1, axis=1)).as_euler("ZYX")[:, 0]
     assert np.max(np.abs(yaw - ref[:, 12])) < 0.05
     # The inputs stay well inside the limits on this gentle manoeuvre.
     assert np.all(np.asarray(out.u) > 0) and np.all(np.asarray(out.u) < 20000)
