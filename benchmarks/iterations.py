@@ -55,9 +55,13 @@ def run_one(family: str, estimator: str, scene, context, cache: dict, seconds: f
         cache["gru"] = make_estimator("gru", context, model=model)
     params = planner_parameters(name, seed=seed, connect_goal=False, goal_bias=0.0)
     problem = PlanningProblem.from_scene(scene)
-    # warm-up (compiles the estimator's buckets), not counted
-    build_planner(name, problem, context, tubes=tubes, parameters=params,
-                  estimators=cache).solve(time_limit_s=min(8.0, seconds))
+    # warm-up (compiles the estimator's length/batch buckets), not counted
+    warm = build_planner(name, problem, context, tubes=tubes, parameters=params,
+                         estimators=cache)
+    for est in cache.values():
+        if hasattr(est, "warmup"):
+            est.warmup(lengths=(21, 60), batches=(1, 4, 16))
+    warm.solve(time_limit_s=min(5.0, seconds))
     planner = build_planner(name, problem, context, tubes=tubes, parameters=params,
                             estimators=cache)
     curve: list[tuple[float, int]] = []

@@ -34,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--patience", type=positive_int, default=10,
                    help="early stopping: epochs without validation improvement (default 10)")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop after the epoch that reaches this much training time [min]")
     p.add_argument("--test-data", default=None, metavar="TEST",
                    help="a test dataset to score and record in the card (Table I test columns)")
     p.add_argument("--keep-checkpoint", action="store_true", help="keep MODEL/checkpoint/")
@@ -52,6 +54,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.lr) and 0 < args.lr < 1):
         raise CliError(f"--lr: {args.lr!r} must be within (0, 1)")
+    if args.max_minutes is not None and not (math.isfinite(args.max_minutes)
+                                             and args.max_minutes > 0):
+        raise CliError(f"--max-minutes: {args.max_minutes!r} must be a positive number")
     try:
         data = load_dataset(args.data, require_complete=True)
         test = load_dataset(args.test_data, require_complete=True) if args.test_data else None
@@ -66,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     settings = TrainSettings(
         hidden_size=args.hidden, head_widths=tuple(args.head) if args.head else None,
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=float(args.lr),
-        patience=args.patience, seed=args.seed,
+        patience=args.patience, seed=args.seed, max_minutes=args.max_minutes,
     )
     t0 = time.perf_counter()
     meta = run_metadata("train", args, args.seed, {"settings": settings.__dict__})

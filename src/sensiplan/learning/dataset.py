@@ -137,6 +137,10 @@ def code_version() -> dict:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                                 text=True, timeout=5, check=True).stdout.strip()
         info["git_commit"] = commit
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--",
+                                "src/sensiplan"], capture_output=True, text=True, timeout=5,
+                               check=True).stdout.split("\n")
+        info["uncommitted_files"] = sorted(line[3:] for line in dirty if line.strip())
     except (OSError, subprocess.SubprocessError):
         info["git_commit"] = "unknown"
     import equinox

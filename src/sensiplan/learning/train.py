@@ -37,7 +37,9 @@ class TrainSettings:
     """hidden_size: GRU units; head_widths: MLP widths (None = default for hidden_size);
     epochs: maximum epochs; batch_size: sequences per step; learning_rate: Adam step;
     patience: epochs without validation improvement before stopping; validation_fraction;
-    grad_clip: global-norm clip (0 = none); seed; offset_percentile: safety-offset percentile."""
+    grad_clip: global-norm clip (0 = none); seed; offset_percentile: safety-offset percentile;
+    max_minutes: stop after the epoch during which this much training time was reached
+    (summed over resumed runs; None = no limit)."""
 
     hidden_size: int = 64
     head_widths: tuple[int, ...] | None = None
@@ -49,6 +51,7 @@ class TrainSettings:
     grad_clip: float = 1.0
     seed: int = 0
     offset_percentile: float = 75.0
+    max_minutes: float | None = None
 
 
 def split_indices(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -200,6 +203,9 @@ def train_model(
         state["epoch"] = epoch + 1
         if state["epoch"] - state["best_epoch"] >= settings.patience:
             state["stopped"] = f"early stop: no improvement for {settings.patience} epochs"
+        elif (settings.max_minutes is not None
+              and state["train_seconds"] >= 60.0 * settings.max_minutes):
+            state["stopped"] = f"time limit: {settings.max_minutes:g} min of training"
         bar.set_postfix(train=f"{np.mean(losses):.4f}", val=f"{val:.4f}")
         bar.update(1)
         _save_checkpoint(ckpt, model, opt_state, best_model, state)
