@@ -1,6 +1,6 @@
 """Speed of the planners' edge evaluation and the gain of batching (issue 4).
 
-Measures, on the `window` scene (jerk bound 5 m/s^3 as in `sensiplan plan`):
+Measures, on the `window` scene (its own steering bounds, as `sensiplan plan`):
 1. one estimator call per estimator (nominal, exact, particles) for 1, 4 and 8 one-second edges
    (21 samples): milliseconds per call and per edge;
 2. R-SARRT* with its choose-parent candidates and rewires evaluated in one batched call
@@ -97,7 +97,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("out/bench-planners.json"))
     args = parser.parse_args()
     scene = load_scene("window")
-    problem = PlanningProblem.from_scene(scene, jerk_max=5.0)
+    problem = PlanningProblem.from_scene(scene)
     context = EstimatorContext.from_scene(scene)
     calls = edge_call_times(context, problem, args.repeats)
     print("| estimator | batch | ms per call | ms per edge |\n|---|---|---|---|")

@@ -89,7 +89,7 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
-    assert result["parameters"]["steering_bounds"]["j_max"][:3] == [5.0, 5.0, 5.0]
+    assert result["parameters"]["steering_bounds"]["j_max"][:3] == [15.0, 15.0, 15.0]
     header = (out / "trajectory.csv").read_text().splitlines()[0]
     assert header.startswith("t,x,y,z,yaw")
     tubes_lines = (out / "tubes.csv").read_text().splitlines()

@@ -21,7 +21,7 @@ from sensiplan.planners import (
 from sensiplan.planners.core import time_reversed, truncate_edge
 from sensiplan.scenes import scene_from_dict
 
-JERK_MAX = 5.0
+JERK_MAX = None  # the scene bound (15 m/s^3 by default)
 
 
 def _scene_dict(obstacles: list[dict], start: list[float], goal: list[float]) -> dict:

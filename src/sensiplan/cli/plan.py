@@ -15,12 +15,12 @@ DIR receives:
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory;
   plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision).
-JERK BOUND: the authors' Kinosplines bound jerk at 15 m/s^3 AND snap at 30 m/s^4, so their jerk
-ramps up over 0.5 s. The ruckig steering here has no snap bound: jerk steps of 15 m/s^3 make the
-Lee controller's rotor commands jump by thousands of (rad/s)^2, and almost no edge then passes the
-robust input check u +- r_u within [0, 20000] (r-sarrt times out on `window`). Planning therefore
-uses min(scene bound, --jerk-max) for x, y, z, 5 m/s^3 by default; `--jerk-max scene` keeps the
-scene's bound. result.json records the bounds used.
+JERK BOUND: `--jerk-max J` caps the x, y, z jerk bound of the steering at min(scene bound, J)
+[m/s^3]; the default `scene` keeps the scene's bound (15 m/s^3 on `window`, the authors'). The
+authors' Kinosplines also bound snap (30 m/s^4), which this ruckig steering cannot: with the
+earlier flatness (jerk) feed-forward of the Lee controller, jerk steps made the rotor commands
+jump and r-sarrt timed out on `window`; with the yaw-only feed-forward now default it plans in
+about a second. result.json records the bounds used.
 
 Without a solution only result.json is written (stale files of an earlier run are removed) and
 the exit status is 1.
@@ -48,8 +48,8 @@ from sensiplan.cli.common import (
     write_json_atomic,
 )
 
-#: Default x, y, z steering jerk bound [m/s^3] (see the JERK BOUND paragraph of the docstring).
-DEFAULT_JERK_MAX = 5.0
+#: Default of --jerk-max: the scene's own jerk bound (see the JERK BOUND paragraph).
+DEFAULT_JERK_MAX = "scene"
 PLANNER_NAMES = ("rrt", "rrt-star", "sarrt", "randup-rrt", "r-sarrt", "r-sarrt-star")
 DEFAULT_PLANNER = "r-sarrt"
 TUBE_METHODS = ("exact", "gru")
@@ -114,10 +114,10 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
     )
     parser.add_argument(
         "--jerk-max",
-        default=str(DEFAULT_JERK_MAX),
+        default=DEFAULT_JERK_MAX,
         metavar="J",
-        help="x, y, z jerk bound of the steering [m/s^3], at most the scene's, or 'scene' for "
-        f"the scene's own bound (default {DEFAULT_JERK_MAX:g}; see JERK BOUND below)",
+        help="cap on the x, y, z jerk bound of the steering [m/s^3], or 'scene' for the "
+        "scene's own bound (default scene; see JERK BOUND below)",
     )
     parser.add_argument(
         "--mc-runs",
