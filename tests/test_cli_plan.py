@@ -18,13 +18,16 @@ position = [-0.9, -0.3, 1.0]
 position = [0.9, 0.3, 1.1]
 """
 
-BLOCKED_SCENE = OPEN_SCENE.replace('"open-test"', '"blocked-test"') + """
+BLOCKED_SCENE = (
+    OPEN_SCENE.replace('"open-test"', '"blocked-test"')
+    + """
 [[obstacles]]
 kind = "box"
 name = "wall without a gap"
 center = [0.0, 0.0, 1.1]
 half_extents = [0.05, 1.2, 1.1]
 """
+)
 
 
 def _write(tmp_path: Path, name: str, text: str) -> Path:
@@ -49,11 +52,15 @@ def test_plan_refuses_unreadable_scene(tmp_path, capsys) -> None:
 
 
 def test_plan_refuses_gru_without_model(tmp_path, capsys) -> None:
-    assert main(["plan", "window", "--tubes", "gru", "--out", str(tmp_path / "o")]) == 2
-    assert "--tubes gru needs a trained model" in capsys.readouterr().err
-    missing = tmp_path / "nope.eqx"
-    assert main(["plan", "window", "--tubes", "gru", "--model", str(missing)]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    empty = tmp_path / "no-model"
+    empty.mkdir()
+    assert main(["plan", "window", "--tubes", "gru", "--model", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert "--tubes gru needs a trained model" in err and "no-model" in err
+    assert main(["plan", "window", "--tubes", "gru", "--model", str(tmp_path / "nope")]) == 2
+    assert "needs a trained model" in capsys.readouterr().err
+    assert main(["plan", "window", "--tubes", "kalman"]) == 2
+    assert "unknown tube method" in capsys.readouterr().err
 
 
 def test_plan_refuses_bad_jerk_bound(tmp_path, capsys) -> None:
@@ -66,8 +73,9 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     out = tmp_path / "out"
     (out).mkdir()
     (out / "trajectory.csv").write_text("stale")
-    code = main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "30",
-                 "--out", str(out)])
+    code = main(
+        ["plan", str(scene), "--planner", "rrt", "--max-iterations", "30", "--out", str(out)]
+    )
     assert code == 1
     result = json.loads((out / "result.json").read_text())
     assert result["status"] == "failed"
@@ -81,8 +89,20 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
 def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "open.toml", OPEN_SCENE)
     out = tmp_path / "out"
-    code = main(["plan", str(scene), "--planner", "r-sarrt", "--mc-runs", "3", "--seed", "2",
-                 "--out", str(out)])
+    code = main(
+        [
+            "plan",
+            str(scene),
+            "--planner",
+            "r-sarrt",
+            "--mc-runs",
+            "3",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     result = json.loads((out / "result.json").read_text())
     assert result["status"] == "solved"
@@ -94,7 +114,8 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert header.startswith("t,x,y,z,yaw")
     tubes_lines = (out / "tubes.csv").read_text().splitlines()
     assert "r_x" in tubes_lines[0] and len(tubes_lines) == len(
-        (out / "trajectory.csv").read_text().splitlines())
+        (out / "trajectory.csv").read_text().splitlines()
+    )
     assert (out / "plan.png").stat().st_size > 10_000
     captured = capsys.readouterr()
     assert "Monte Carlo verdict" in captured.out and "iteration" in captured.err
@@ -103,8 +124,20 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
 def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "open.toml", OPEN_SCENE)
     out = tmp_path / "bench"
-    args = ["benchmark", str(scene), "--planners", "rrt", "--plans", "2", "--mc-runs", "2",
-            "--time-limit", "20", "--out", str(out)]
+    args = [
+        "benchmark",
+        str(scene),
+        "--planners",
+        "rrt",
+        "--plans",
+        "2",
+        "--mc-runs",
+        "2",
+        "--time-limit",
+        "20",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     records = (out / "records.jsonl").read_text().splitlines()
     assert len(records) == 2

@@ -93,10 +93,14 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         default="exact",
         metavar="METHOD",
         help="tube method of sarrt, r-sarrt, r-sarrt-star: exact (sensitivity "
-        "integration) or gru (learned; needs --model) (default exact)",
+        "integration) or gru (learned; --model or the shipped model) (default exact)",
     )
     parser.add_argument(
-        "--model", type=Path, default=None, metavar="PATH", help="trained GRU model for --tubes gru"
+        "--model",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="trained GRU model folder for --tubes gru (default: the shipped one)",
     )
     parser.add_argument(
         "--time-limit",
@@ -153,13 +157,18 @@ def check_tubes(args: argparse.Namespace) -> None:
     if args.tubes not in TUBE_METHODS:
         raise CliError(f"--tubes: unknown tube method {args.tubes!r}; choose exact or gru")
     if args.tubes == "gru":
-        if args.model is None:
+        try:
+            from sensiplan.learning.estimator import resolve_model_dir
+
+            resolve_model_dir(args.model)
+        except ImportError as error:
+            raise CliError(f"--tubes gru is not available in this build ({error})") from error
+        except ValueError as error:
+            where = "the shipped default" if args.model is None else str(args.model)
             raise CliError(
-                "--tubes gru needs a trained model: pass --model PATH "
-                "(train one with `sensiplan train`)"
-            )
-        if not Path(args.model).exists():
-            raise CliError(f"--model: {args.model} does not exist")
+                f"--tubes gru needs a trained model: none found at {where} ({error}); pass "
+                "--model DIR with a model from `sensiplan train`"
+            ) from error
 
 
 def build_context(scene: Any, args: argparse.Namespace) -> Any:
@@ -167,7 +176,7 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
     from sensiplan.planners import EstimatorContext
 
     context = EstimatorContext.from_scene(scene, system=quadrotor_system(), seed=args.seed)
-    if args.tubes == "gru":
+    if args.tubes == "gru" and args.model is not None:
         context.options["model_path"] = str(args.model)
     return context
 
@@ -184,11 +193,8 @@ def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
     estimators = {}
     for name in needed:
         try:
-            estimators[name] = make_estimator(
-                name,
-                context,
-                **({"model_path": context.options["model_path"]} if name == "gru" else {}),
-            )
+            options = {"model": context.options.get("model_path")} if name == "gru" else {}
+            estimators[name] = make_estimator(name, context, **options)
         except (ValueError, OSError, TypeError) as error:
             raise CliError(f"--tubes {name}: {error}") from error
     return estimators
@@ -333,8 +339,8 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
             "time_limit_s": args.time_limit,
             "max_iterations": args.max_iterations,
             "mc_runs": args.mc_runs,
-        "steering_bounds": planner.problem.bounds.to_dict(),
-        "scene_bounds": scene.bounds.to_dict(),
+            "steering_bounds": planner.problem.bounds.to_dict(),
+            "scene_bounds": scene.bounds.to_dict(),
             "estimator_context": context.describe(),
             "scene": scene.name,
             "scene_source": getattr(scene, "source", ""),
