@@ -41,6 +41,7 @@ _CONFIG_KEYS = (
     "max_iterations",
     "tubes",
     "jerk_max",
+    "convergence_iterations",
 )
 
 
@@ -137,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         "max_iterations": args.max_iterations,
         "tubes": args.tubes,
         "jerk_max": jerk_max,
+        "convergence_iterations": args.convergence_iterations,
     }
     _check_config(out_dir, config)
     try:
@@ -182,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
             time_limit_s=time_limit,
             max_iterations=args.max_iterations,
             estimators=estimators,
+            parameter_overrides={"convergence_iterations": args.convergence_iterations},
         )
         verdict = verdict_of(result, context, scene, args.mc_runs, seed)
         store.append(

@@ -124,6 +124,14 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         "scene's own bound (default scene; see JERK BOUND below)",
     )
     parser.add_argument(
+        "--convergence-iterations",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="rrt-star, r-sarrt-star: stop when the best duration improved by less than 1 %% "
+        "over the last N iterations (default 300)",
+    )
+    parser.add_argument(
         "--mc-runs",
         type=positive_int,
         default=30,
@@ -260,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
         max_iterations=args.max_iterations,
         estimators=estimators,
         progress=status,
+        parameter_overrides={"convergence_iterations": args.convergence_iterations},
     )
     status.done()
     verdict = None
