@@ -319,20 +319,31 @@ def _write_solution(
     )
     flown = verification_trajectory(traj)
     states, _ = monte_carlo_rollouts(context.system, flown, params, gains=context.gains)
-    success = [t is None for t in verdict["first_collision_time_s"]]
+    first_times = verdict["first_collision_time_s"]
+    success = [t is None for t in first_times]
+    elapsed = flown.t_s - flown.t_s[0]
+    first_index = [
+        None if t is None else int(np.searchsorted(elapsed, t - 1e-9)) for t in first_times
+    ]
+    check = (
+        "nominal check"
+        if args.planner in ("rrt", "rrt-star")
+        else ("20 particles" if args.planner == "randup-rrt" else f"{args.tubes} tubes")
+    )
     plot_plan(
         out_dir / "plan.png",
         scene,
         traj.position,
         tubes.q[:, 0:3],
         tubes.r_q[:, 0:3],
-        np.asarray(states)[:, : traj.num_samples, 0:3],
+        np.asarray(states)[:, :, 0:3],
         success,
         title=(
-            f"{args.planner} ({args.tubes} tubes) on {scene.name}, seed {args.seed}: "
-            f"duration {result.cost_s:.2f} s, Monte Carlo success "
-            f"{100 * verdict['success_rate']:.0f} % of {verdict['runs']}"
+            f"{args.planner} ({check}) on {scene.name}, seed {args.seed}: duration "
+            f"{result.cost_s:.2f} s, Monte Carlo success {100 * verdict['success_rate']:.0f} % "
+            f"of {verdict['runs']} (tube: exact, from the root)"
         ),
+        runs_first_collision=first_index,
     )
     return tubes
 

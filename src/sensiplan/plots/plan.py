@@ -65,6 +65,7 @@ def plot_plan(
     runs_position: np.ndarray | None = None,
     runs_success: Sequence[bool] | None = None,
     title: str = "",
+    runs_first_collision: Sequence[int | None] | None = None,
 ) -> Path:
     """Write the plan figure as PNG.
 
@@ -74,10 +75,11 @@ def plot_plan(
     """
     path = Path(path)
     desired_position = np.asarray(desired_position, float)
-    fig = plt.figure(figsize=(16, 5.5))
-    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
-    ax_xy = fig.add_subplot(1, 3, 2)
-    ax_xz = fig.add_subplot(1, 3, 3)
+    fig = plt.figure(figsize=(17, 5.5))
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.15, 1.0, 1.0), wspace=0.28)
+    ax3 = fig.add_subplot(grid[0, 0], projection="3d")
+    ax_xy = fig.add_subplot(grid[0, 1])
+    ax_xz = fig.add_subplot(grid[0, 2])
     lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
     for obstacle in scene.obstacles:
         if getattr(obstacle, "kind", "") == "box":
@@ -108,6 +110,14 @@ def plot_plan(
             ax_xy.plot(run[:, 0], run[:, 1], color=color, lw=0.6, alpha=0.6)
             ax_xz.plot(run[:, 0], run[:, 2], color=color, lw=0.6, alpha=0.6)
             legend[label] = line
+        for run, first in zip(np.asarray(runs_position), runs_first_collision or (), strict=False):
+            if first is None or first >= len(run):
+                continue
+            point = run[first]
+            marker = ax3.scatter(*point, color="red", marker="x", s=40, zorder=5)
+            ax_xy.plot(point[0], point[1], "x", color="red", ms=7)
+            ax_xz.plot(point[0], point[2], "x", color="red", ms=7)
+            legend["first collision"] = marker
     magnification = 1.0
     if nominal_position is not None and position_radii is not None:
         nominal_position = np.asarray(nominal_position, float)
