@@ -56,16 +56,24 @@ def min_jerk(duration_s: float, distance_m: float, dt_s: float = 0.05) -> Desire
 
 
 def timed(fn, repeats: int) -> tuple[float, float]:
-    """(first call incl. compilation, median of `repeats` further calls) in seconds."""
+    """(first call incl. compilation, median wall time of `repeats` further calls) in seconds;
+    the median process CPU time of those calls is kept in LAST_CPU_S (less sensitive to other
+    load on the machine than wall time)."""
+    global LAST_CPU_S
     start = time.perf_counter()
     jax.block_until_ready(fn())
     first = time.perf_counter() - start
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    LAST_CPU_S = statistics.median(cpu)
     return first, statistics.median(times)
+
+
+LAST_CPU_S = 0.0
 
 
 def main() -> None:
@@ -76,7 +84,7 @@ def main() -> None:
     args = parser.parse_args()
     system = make_quadrotor_system()
     edge, long = min_jerk(1.0, 1.0), min_jerk(5.0, 4.0)
-    rows = []  # (what, seconds, target seconds or None)
+    rows = []  # (what, wall seconds, target seconds or None, CPU seconds or None)
     for label, traj in (("1 s edge (21 samples)", edge), ("5 s trajectory (101 samples)", long)):
         ref, dt = traj.reference_samples(), traj.intervals_s()
         init = initial_rollout_state(system, ref[0])
@@ -93,8 +101,8 @@ def main() -> None:
             )
             first, median = timed(run, args.repeats)
             target = {(0, True): 3e-3, (1, True): 10e-3}.get((traj is long, sens))
-            rows.append((f"compile: {label}, {kind}", first - median, None))
-            rows.append((f"{label}, {kind}, alone", median, target))
+            rows.append((f"compile: {label}, {kind}", first - median, None, None))
+            rows.append((f"{label}, {kind}, alone", median, target, LAST_CPU_S))
             b = args.batch
             ref_b, dt_b = np.repeat(ref[None], b, 0), np.repeat(dt[None], b, 0)
             init_b = stack_rollout_states([init] * b)
@@ -109,23 +117,24 @@ def main() -> None:
             )
             first_b, median_b = timed(run_b, max(3, args.repeats // 4))
             target_b = 1e-3 if (traj is edge and sens) else None
-            rows.append((f"compile: {label}, {kind}, batch of {b}", first_b - median_b, None))
-            rows.append(
-                (f"{label}, {kind}, per trajectory in a batch of {b}", median_b / b, target_b)
-            )
+            per_traj = f"{label}, {kind}, per trajectory, batch of {b}"
+            rows.append((f"compile: {label}, {kind}, batch of {b}", first_b - median_b, None, None))
+            rows.append((per_traj, median_b / b, target_b, LAST_CPU_S / b))
     params = sample_parameters(system, 30, seed=0, sampling="box")
     mc = partial(monte_carlo_rollouts, system, long, params, max_step_s=args.max_step_s)
     first, median = timed(mc, max(3, args.repeats // 4))
-    rows.append(("compile: Monte Carlo 30 runs, 5 s", first - median, None))
-    rows.append(("Monte Carlo, 30 runs of the 5 s trajectory (all runs)", median, None))
+    rows.append(("compile: Monte Carlo 30 runs, 5 s", first - median, None, None))
+    rows.append(("Monte Carlo, 30 runs of the 5 s trajectory (all runs)", median, None, LAST_CPU_S))
 
     print(f"devices: {jax.devices()}, cpu count {os.cpu_count()}, max_step_s {args.max_step_s}")
-    print(f"{'what':<66} {'time':>10} {'target':>9} {'ratio':>6}")
-    for what, seconds, target in rows:
+    print(f"load average {os.getloadavg()[0]:.1f} (wall times grow with other load; CPU time less)")
+    print(f"{'what':<60} {'wall':>11} {'cpu':>9} {'target':>9} {'ratio':>6}")
+    for what, seconds, target, cpu in rows:
         t_txt = f"{seconds * 1e3:8.2f} ms" if seconds < 1 else f"{seconds:8.2f} s "
+        c_txt = f"{cpu * 1e3:6.2f} ms" if cpu is not None else f"{'':>9}"
         tgt = f"{target * 1e3:6.1f} ms" if target else f"{'-':>9}"
         ratio = f"{seconds / target:6.2f}" if target else f"{'-':>6}"
-        print(f"{what:<66} {t_txt:>10} {tgt} {ratio}")
+        print(f"{what:<60} {t_txt:>11} {c_txt} {tgt} {ratio}")
 
 
 if __name__ == "__main__":

@@ -122,16 +122,17 @@ def lee_wrench(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> 
         omega_d, omega_dot_d = ref[REF_DIM : REF_DIM + 3], ref[REF_DIM + 3 : REF_DIM + 6]
     else:
         omega_d, omega_dot_d = desired_body_rate_and_acceleration(ref)
-    rel = rot.T @ rot_d
-    err_m = rot_d.T @ rot - rel
+    # Small products as elementwise products and sums: XLA fuses them, a dot is its own kernel.
+    rel = jnp.sum(rot[:, :, None] * rot_d[:, None, :], axis=0)  # R^T R_d
+    err_m = rel.T - rel  # R_d^T R - R^T R_d
     e_r = 0.5 * vee(err_m)
-    omega_d_body = rel @ omega_d
+    omega_d_body = jnp.sum(rel * omega_d[None, :], axis=1)
     e_w = omega - omega_d_body
     torque = (
         -kr * e_r
         - kw * e_w
         + jnp.cross(omega, inertia * omega)
-        - inertia * (jnp.cross(omega, omega_d_body) - rel @ omega_dot_d)
+        - inertia * (jnp.cross(omega, omega_d_body) - jnp.sum(rel * omega_dot_d[None, :], axis=1))
     )
     return jnp.concatenate([thrust[None], torque])
 

@@ -114,7 +114,9 @@ def body_accelerations(q: jax.Array, u: jax.Array, p: jax.Array) -> tuple[jax.Ar
     inertia = jnp.stack([p[3], p[4], p[5]])
     omega = q[10:13]
     rot = quaternion_to_rotation(q[6:10])
-    wrench = allocation_matrix(jnp.zeros(2)) @ u
+    # allocation_matrix(0) @ u as an elementwise product and sum (XLA fuses it; a 4x4 dot
+    # would be a separate kernel)
+    wrench = jnp.sum(allocation_matrix(jnp.zeros(2)) * u[None, :], axis=1)
     thrust, torque = wrench[0], wrench[1:4]
     gravity_body = rot[2, :]  # R^T e3
     f_tot = (
@@ -152,7 +154,8 @@ def quadrotor_dynamics(q: jax.Array, u: jax.Array, p: jax.Array) -> jax.Array:
     rot = quaternion_to_rotation(q[6:10])
     omega = q[10:13]
     rho_dot = 0.5 * quaternion_multiply(q[6:10], jnp.concatenate([jnp.zeros(1), omega]))
-    return jnp.concatenate([q[3:6], rot @ alpha, rho_dot, eta])
+    world_acc = jnp.sum(rot * alpha[None, :], axis=1)  # R alpha, fusible (no dot kernel)
+    return jnp.concatenate([q[3:6], world_acc, rho_dot, eta])
 
 
 _SYSTEM_CACHE: dict[tuple, ClosedLoopSystem] = {}
