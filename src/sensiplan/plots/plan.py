@@ -162,7 +162,7 @@ def plot_plan(
     fig.legend(list(legend.values()), list(legend.keys()), loc="lower center", ncol=4)
     if title:
         fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.16, top=0.9)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
