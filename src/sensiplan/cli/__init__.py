@@ -11,6 +11,7 @@ import sys
 _COMMAND_MODULES = (
     "plan",
     "benchmark",
+    "optimise",
     "tubes",
     "simulate",
     "dataset",
