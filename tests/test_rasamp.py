@@ -1,0 +1,76 @@
+"""RA-SAMP pieces: legs joined at the waypoints, ring-plane crossings, CLI refusals."""
+
+import dataclasses
+
+import numpy as np
+from helpers import assert_close
+
+from sensiplan.cli import main
+from sensiplan.optimisation.rasamp import perch_crossings, plan_through_waypoints
+from sensiplan.planners import PlanningProblem
+from sensiplan.scenes import load_scene
+
+
+@dataclasses.dataclass
+class _Leg:
+    trajectory: object
+    planning_time_s: float = 0.01
+    status: str = "solved"
+
+    @property
+    def solved(self):
+        return self.status == "solved"
+
+    def to_dict(self):
+        return {"status": self.status, "duration_s": self.trajectory.duration_s}
+
+
+def test_legs_are_joined_exactly_at_the_waypoints():
+    scene = load_scene("rings")
+    problem = PlanningProblem.from_scene(scene)
+    calls = []
+
+    def solve_leg(leg_problem, k):
+        calls.append(k)
+        return _Leg(leg_problem.steering.steer(leg_problem.start, leg_problem.goal))
+
+    plan = plan_through_waypoints(scene, problem, solve_leg)
+    assert calls == list(range(len(scene.waypoints) + 1))
+    assert plan.status == "solved"
+    for index, waypoint in zip(plan.waypoint_indices, scene.waypoints, strict=True):
+        assert_close(plan.trajectory.position[index], waypoint.state[0:3], atol=1e-12)
+        assert_close(plan.trajectory.velocity[index], waypoint.state[4:7], atol=1e-12)
+    assert plan.accuracy_indices == [
+        i for i, w in zip(plan.waypoint_indices, scene.waypoints, strict=True) if w.accuracy
+    ]
+    assert_close(plan.trajectory.intervals_s(), 0.05, atol=1e-9, what="one uniform grid")
+
+
+def test_a_failed_leg_stops_the_plan():
+    scene = load_scene("rings")
+    problem = PlanningProblem.from_scene(scene)
+
+    def solve_leg(leg_problem, k):
+        traj = leg_problem.steering.steer(leg_problem.start, leg_problem.goal)
+        return _Leg(traj, status="timeout" if k == 1 else "solved")
+
+    plan = plan_through_waypoints(scene, problem, solve_leg)
+    assert plan.trajectory is None and plan.status == "timeout" and len(plan.legs) == 2
+
+
+def test_perch_crossing_miss_is_the_radial_offset_in_the_ring_plane():
+    center = np.array([1.0, 2.0, 1.5])
+    axis = np.array([0.0, 1.0, 0.0])
+    offset = np.array([0.012, 0.0, -0.005])
+    s = np.linspace(-0.5, 0.5, 41)
+    tips = center + offset + s[:, None] * axis  # crosses the plane at s = 0
+    away = tips + np.array([0.0, 5.0, 0.0])  # never crosses within the window
+    misses = perch_crossings(np.stack([tips, away]), center, axis, (0, len(s)))
+    assert_close(misses[0], np.hypot(0.012, 0.005), rtol=1e-12)
+    assert misses[1] == np.inf
+
+
+def test_optimise_refuses_a_scene_without_accuracy_waypoints(capsys, tmp_path):
+    code = main(["optimise", "window", "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert "no waypoint with accuracy = true" in capsys.readouterr().err
