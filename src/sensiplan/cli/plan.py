@@ -129,7 +129,7 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         default=None,
         metavar="N",
         help="rrt-star, r-sarrt-star: stop when the best duration improved by less than 1 %% "
-        "over the last N iterations (default 300)",
+        "over the last N iterations (default 3000)",
     )
     parser.add_argument(
         "--mc-runs",

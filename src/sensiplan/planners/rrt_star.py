@@ -52,7 +52,7 @@ class RRTStarParameters(TreeParameters):
     max_neighbors: int = 8
     k_factor: float = 2.0
     batch_neighbors: bool = True
-    convergence_iterations: int = 300
+    convergence_iterations: int = 3000
     convergence_tolerance: float = 0.01
 
     def __post_init__(self) -> None:
