@@ -1,11 +1,13 @@
 """Tube estimators: how a planner learns whether an edge is valid from its parent node.
 
-Every estimator evaluates a batch of candidate edges with ONE jitted call per (batch size,
-length) bucket: the edges are padded to a few bucket lengths by repeating their last sample with
-zero-length intervals (identities in the rollout) and masked, and the batch is padded to a few
-batch sizes by repeating its first edge. Inside that call the rollout, the tubes and the robust
-check of every sample (from the edge's first sample on) are fused; the call returns per edge the
-verdict, the first failing sample and the child node's state.
+Every estimator evaluates a batch of candidate edges with one jitted call per batch (rollout,
+tubes and the robust check of every sample, from the edge's first sample on, fused), returning
+per edge the verdict, the first failing sample and the child node's state. Shapes are fixed so
+that compilations are few: the batch is padded to a few sizes by repeating its first edge; the
+nominal estimator pads each edge to a bucket length (repeating the last sample, masked); the
+rollout estimators cut edges into chunks of 21 samples (one 1 s extension, so an extension is a
+single call) carried chunk to chunk, which serves every edge length with one compilation per
+batch size (see ``_BatchedEstimator``).
 
 Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more, e.g. ``gru``):
 
