@@ -40,9 +40,6 @@ from sensiplan.dynamics.system import (
 
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
-UNROLL = 1
-STAGE_LOOP = True
-JVP_MODE = "linearize"
 
 
 class RolloutState(NamedTuple):
@@ -136,19 +133,6 @@ def initial_rollout_state(
     )
 
 
-def _rk4(rhs, z, dt, refs):
-    """One RK4 step of dz/dt = rhs(z, ref) with refs = (ref(t), ref(t + dt/2), ref(t + dt))."""
-    r_a, r_m, r_b = refs
-    add = lambda a, b, c: jax.tree_util.tree_map(lambda x, y: x + c * y, a, b)
-    k1 = rhs(z, r_a)
-    k2 = rhs(add(z, k1, 0.5 * dt), r_m)
-    k3 = rhs(add(z, k2, 0.5 * dt), r_m)
-    k4 = rhs(add(z, k3, dt), r_b)
-    return jax.tree_util.tree_map(
-        lambda x, a, b, c, d: x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d), z, k1, k2, k3, k4
-    )
-
-
 def _stage_references(system, n_sub, ref, intervals_s, p_c, gains):
     """Controller references at every RK4 stage time, (T-1, 2 n_sub + 1, nr), and at the
     samples, (T, nr): interpolated, then extended by system.reference_features, all vectorised
@@ -192,13 +176,8 @@ def _rollout_single(
         def rhs(zz, r, p):
             q, xi, pi_t, pi_xi_t = zz
             fn = lambda a, b, c: closed_loop(a, b, c, r)
-            if JVP_MODE == "linearize":
-                (dq, dxi), lin = jax.linearize(fn, q, xi, p)
-                d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
-            else:
-                dq, dxi = fn(q, xi, p)
-                tangent = lambda t1, t2, t3: jax.jvp(fn, (q, xi, p), (t1, t2, t3))[1]
-                d_pi_t, d_pi_xi_t = jax.vmap(tangent)(pi_t, pi_xi_t, eye_p)
+            (dq, dxi), lin = jax.linearize(fn, q, xi, p)
+            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
             return dq, dxi, d_pi_t, d_pi_xi_t
 
         z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
@@ -217,33 +196,27 @@ def _rollout_single(
     idx = 2 * jnp.arange(n_sub)[:, None] + jnp.arange(3)[None, :]
     sub_refs = stage_refs[:, idx].reshape(n_int * n_sub, 3, -1)
 
-    if STAGE_LOOP:
+    # RK4 (stages c = 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6) with the four stages in a
+    # fori_loop: one copy of the stage in the compiled program instead of four.
+    def substep(zz, inputs):
+        refs, dt, p = inputs
+        c = jnp.array([0.0, 0.5, 0.5, 1.0])
+        b = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0
+        r_idx = jnp.array([0, 1, 1, 2])
 
-        def substep(zz, inputs):
-            refs, dt, p = inputs
-            c = jnp.array([0.0, 0.5, 0.5, 1.0])
-            b = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0
-            r_idx = jnp.array([0, 1, 1, 2])
+        def stage(i, carry):
+            k, acc = carry
+            y = jax.tree_util.tree_map(lambda x, kk: x + c[i] * dt * kk, zz, k)
+            k = rhs(y, refs[r_idx[i]], p)
+            acc = jax.tree_util.tree_map(lambda a, kk: a + b[i] * kk, acc, k)
+            return k, acc
 
-            def stage(i, carry):
-                k, acc = carry
-                y = jax.tree_util.tree_map(lambda x, kk: x + c[i] * dt * kk, zz, k)
-                k = rhs(y, refs[r_idx[i]], p)
-                acc = jax.tree_util.tree_map(lambda a, kk: a + b[i] * kk, acc, k)
-                return k, acc
+        zero = jax.tree_util.tree_map(jnp.zeros_like, zz)
+        _, acc = jax.lax.fori_loop(0, 4, stage, (zero, zero))
+        out = jax.tree_util.tree_map(lambda x, a: x + dt * a, zz, acc)
+        return out, out
 
-            zero = jax.tree_util.tree_map(jnp.zeros_like, zz)
-            _, acc = jax.lax.fori_loop(0, 4, stage, (zero, zero))
-            out = jax.tree_util.tree_map(lambda x, a: x + dt * a, zz, acc)
-            return out, out
-    else:
-
-        def substep(zz, inputs):
-            refs, dt, p = inputs
-            out = _rk4(lambda y, r: rhs(y, r, p), zz, dt, (refs[0], refs[1], refs[2]))
-            return out, out
-
-    z_final, z_sub = jax.lax.scan(substep, z0, (sub_refs, sub_dt, sub_p), unroll=UNROLL)
+    z_final, z_sub = jax.lax.scan(substep, z0, (sub_refs, sub_dt, sub_p))
     zs = jax.tree_util.tree_map(lambda a: a[n_sub - 1 :: n_sub], z_sub)
     stack = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)
     states = jax.tree_util.tree_map(stack, z0, zs)
