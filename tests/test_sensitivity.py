@@ -198,3 +198,21 @@ def test_rollout_rejects_bad_shapes():
         closed_loop_rollout(QUAD, ref, np.full(20, 0.05), init, max_step_s=0.0)
     with pytest.raises(ValueError, match="delta_p"):
         compute_tubes(QUAD, EDGE, delta_p=[0.1, -1, 0, 0, 0, 0])
+
+
+def test_hover_sensitivity_settles_to_the_static_closed_form():
+    """At hover the loop settles where forces and torques balance, which gives Pi in closed form:
+    a mass error dm leaves a height error -g dm / Kz; a CoM offset dc_x needs a tilt
+    K_R,y theta = m g dc_x, whose horizontal thrust m g theta is held by Kx e_x:
+    dx/dx_cx = (m g)^2 / (K_R,y Kx,x) (and the same in y)."""
+    ref = np.zeros((81, 15))
+    ref[:, 2] = 1.0
+    out = closed_loop_rollout(QUAD, ref, np.full(80, 8.0 / 80), initial_rollout_state(QUAD, ref[0]))
+    pi = np.asarray(out.Pi[-1])
+    m, g = QUAD.nominal_params[0], 9.81
+    kx, kr = QUAD.default_gains[0:3], QUAD.default_gains[6:9]
+    assert_close(pi[2, 0], -g / kx[2], rtol=1e-6, what="dz/dm")
+    assert_close(pi[0, 1], (m * g) ** 2 / (kr[1] * kx[0]), rtol=1e-3, what="dx/dx_cx")
+    assert_close(pi[1, 2], (m * g) ** 2 / (kr[0] * kx[1]), rtol=1e-3, what="dy/dx_cy")
+    # inertia errors leave no static offset
+    assert np.max(np.abs(pi[0:3, 3:6])) < 1e-9
