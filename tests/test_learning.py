@@ -270,3 +270,18 @@ def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
     save_model(tmp_path / "bad", model, bad)
     with pytest.raises(ModelError, match="delta_p"):
         GruEstimator(context, model=tmp_path / "bad")
+
+
+def test_cli_errors_name_the_file(tmp_path, capsys):
+    from sensiplan.cli import main
+
+    assert main(["train", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
+    assert "manifest.json" in capsys.readouterr().err
+    assert main(["evaluate-model", str(tmp_path / "nope"), str(tmp_path)]) == 2
+    assert "card.json" in capsys.readouterr().err
+    (tmp_path / "manifest.json").write_text("{not json")
+    assert main(["dataset", "--n", "2", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "manifest.json" in err and "JSON" in err
+    assert main(["dataset", "--n", "2", "--out", str(tmp_path / "d"), "--duration", "0"]) == 2
+    assert "--duration" in capsys.readouterr().err
