@@ -231,3 +231,19 @@ def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,
     r_q[:, 0:3] = y[:, R_Q] + off_q
     return GruTubes(t_s=np.asarray(traj.t_s), q=q, u=y[:, U], r_q=r_q, r_u=y[:, R_U] + off_u,
                     u_simulated=np.asarray(out.u), offset_applied=bool(offset))
+
+
+def gru_tubes(system, traj, *, gains=None, delta_p=None, method: str = "ellipsoid",
+              max_step_s: float = 0.01, model: str | Path | None = None,
+              offset: bool = False) -> GruTubes:
+    """`sensiplan tubes --tubes gru`: load `model` (default: the shipped one), refuse a card
+    whose delta_p / gains / sample time differ from the ones in use, and predict the tubes.
+    Only the ellipsoid radii were learned; method "box" is refused (ModelError)."""
+    if method != "ellipsoid":
+        raise ModelError(f"--method {method}: the GRU was trained on ellipsoid radii (eq. 4) only")
+    dt = float(traj.t_s[1] - traj.t_s[0]) if traj.num_samples >= 3 else None
+    net, card = load_checked_model(
+        model, delta_p=system.delta_p if delta_p is None else delta_p,
+        gains=system.default_gains if gains is None else gains, sample_time_s=dt)
+    return predict_tubes(net, card, system, traj, gains=gains, max_step_s=max_step_s,
+                         offset=offset)
