@@ -50,10 +50,11 @@ def _short_manoeuvre(start: np.ndarray, travel: np.ndarray, duration_s: float = 
 
 @pytest.fixture(scope="module")
 def trajectory_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 1 s move inside the window scene's room, on the start side of the wall."""
+    """A 2 s move inside the window scene's room, on the start side of the wall (within the
+    steering bounds: the default yaw-only feed-forward tracks it to a few cm)."""
     path = tmp_path_factory.mktemp("traj") / "move.csv"
     write_desired_trajectory(path, _short_manoeuvre(np.array([-2.0, -1.0, 1.5]),
-                                                    np.array([0.6, 0.3, -0.2])))
+                                                    np.array([0.6, 0.3, -0.2]), duration_s=2.0))
     return path
 
 
