@@ -5,7 +5,8 @@ Measures, on the `window` scene (its own steering bounds, as `sensiplan plan`):
    (21 samples): milliseconds per call and per edge;
 2. R-SARRT* with its choose-parent candidates and rewires evaluated in one batched call
    (``batch_neighbors=True``) against one call per edge (``False``), same seeds, a fixed
-   iteration budget: planning time, iterations per second and edge evaluations.
+   iteration budget: planning time, iterations per second and edge evaluations;
+3. R-SARRT extending 1 or 4 random states per iteration (all in one batched call).
 Times are medians over repeats after compilation. Results are printed as Markdown and written as
 JSON to --out (default out/bench-planners.json).
 
@@ -89,6 +90,32 @@ def batching_gain(context, problem, iterations: int, seeds: int) -> list[dict]:
     return rows
 
 
+def samples_per_iteration_gain(context, problem, seeds: int) -> list[dict]:
+    """R-SARRT with 1 or 4 random states extended per iteration (one batched call for all)."""
+    estimators: dict = {}
+    build_planner("r-sarrt", problem, context, estimators=estimators)
+    warm_up(estimators, all_batch_sizes=True)
+    rows = []
+    for k in (1, 4):
+        for seed in range(seeds):
+            parameters = planner_parameters("r-sarrt", seed=seed, samples_per_iteration=k)
+            planner = build_planner(
+                "r-sarrt", problem, context, parameters=parameters, estimators=estimators
+            )
+            result = planner.solve(time_limit_s=120.0)
+            rows.append(
+                {
+                    "samples_per_iteration": k,
+                    "seed": seed,
+                    "status": result.status,
+                    "planning_time_s": result.planning_time_s,
+                    "edge_evaluations": result.stats["edge_evaluations"],
+                    "estimator_calls": result.stats["estimator_calls"],
+                }
+            )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=10)
@@ -116,8 +143,19 @@ def main() -> None:
     for batched in (True, False):
         mine = [r["planning_time_s"] for r in gain if r["batch_neighbors"] == batched]
         print(f"batch_neighbors={batched}: total {sum(mine):.2f} s over {len(mine)} runs")
+    extend = samples_per_iteration_gain(context, problem, args.seeds)
+    print("\n| samples per iteration | seeds | solved | median time (s) | total time (s) |")
+    print("|---|---|---|---|---|")
+    for k in (1, 4):
+        mine = [r for r in extend if r["samples_per_iteration"] == k]
+        times = [r["planning_time_s"] for r in mine]
+        solved = sum(r["status"] == "solved" for r in mine)
+        print(
+            f"| {k} | {len(mine)} | {solved} | {statistics.median(times):.2f} | {sum(times):.2f} |"
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"edge_calls": calls, "batching": gain}, indent=2) + "\n")
+    payload = {"edge_calls": calls, "batching": gain, "samples_per_iteration": extend}
+    args.out.write_text(json.dumps(payload, indent=2) + "\n")
 
 
 if __name__ == "__main__":
