@@ -9,7 +9,14 @@ from __future__ import annotations
 
 import os
 
-import jax
+# Rollouts are long chains of tiny kernels: Eigen's intra-op thread pool only adds hand-off
+# cost to them (measured on 2 cores: 1 s sensitivity edge 6.4 -> 2.4 ms, 30-run Monte Carlo
+# 101 -> 25 ms). Batched calls still use the cores through XLA's own parallelism. A user's own
+# XLA_FLAGS take precedence.
+if "XLA_FLAGS" not in os.environ:
+    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
