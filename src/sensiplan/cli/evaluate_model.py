@@ -32,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("test", metavar="TEST", nargs="?", default=None, help="a test dataset")
     p.add_argument("--out", default="out/evaluate_model/eval.json", help="JSON report")
     p.add_argument("--plot", default=None, help="Fig. 3 PNG (default: beside --out)")
+    p.add_argument("--update-card", action="store_true",
+                   help="also store the results in MODEL/card.json (errors.validation/test)")
     p.add_argument("--trajectory", type=int, default=0,
                    help="row of the test set (or validation set) drawn in the plot (default 0)")
     add_seed_argument(p)
@@ -46,7 +48,8 @@ def _row(name: str, t1: dict) -> str:
 def _cov(name: str, c: dict) -> str:
     return (f"{name:<28} {100 * c['position_any_axis_smaller']:>7.1f} "
             f"{100 * c['position_norm_smaller']:>7.1f} "
-            f"{100 * c['input_interval_not_covered']:>7.1f}")
+            f"{100 * c['input_interval_not_covered']:>7.1f} "
+            f"{100 * c['input_radius_any_smaller']:>7.1f}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
                              "r_u": {"mae_of_norms": 64.5}}))
     print(_row("paper test", {"r_q": {"mae_of_norms": 1.1e-3}, "u": {"mae_of_norms": 71.0},
                               "r_u": {"mae_of_norms": 279.8}}))
-    print("predicted tube smaller than exact [% of samples]: r_q any axis, ||r_q||, u interval")
+    print("predicted tube smaller than exact [% of samples]: r_q any axis, ||r_q||, "
+          "u +- r_u interval, r_u any rotor")
     for name, r in results.items():
         print(_cov(f"{name} without offset", r["coverage_without_offset"]))
         print(_cov(f"{name} with offset", r["coverage_with_offset"]))
@@ -118,5 +122,12 @@ def run(args: argparse.Namespace) -> int:
         write_json_atomic(out, report)
     except OSError as exc:
         raise CliError(f"--out {out}: {exc}") from exc
+    if args.update_card:
+        from sensiplan.learning.gru import save_model
+
+        card.setdefault("errors", {}).update(
+            {name: dict(r, directory=str(splits[name].directory)) for name, r in results.items()})
+        card["errors"]["evaluated_by"] = report["run"]
+        save_model(args.model, model, card)
     print(f"wrote {out} and {plot_path}")
     return 0

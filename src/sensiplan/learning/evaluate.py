@@ -11,6 +11,8 @@ Conventions (all on real, unpadded samples):
   - position: some axis i with r_hat_i (+ offset) < r_i;
   - input: some rotor where [u_hat - r_u_hat', u_hat + r_u_hat'] does not contain
     [u - r_u, u + r_u] (r_u_hat' = r_u_hat, or with the offsets above);
+  - input radius: some rotor with r_u_hat (+ o_ru) < r_u: what matters to the gru estimator,
+    which takes u from its nominal simulation and only the radii from the network;
   - norm: ||r_hat_q|| (+ ||offset||) < ||r_q|| (the quantity drawn in Fig. 3).
 """
 
@@ -91,10 +93,13 @@ def coverage(pred: np.ndarray, labels: np.ndarray, mask: np.ndarray,
     hi_ok = u_hat + r_u >= y[:, U] + y[:, R_U]
     under_u = ~np.all(lo_ok & hi_ok, axis=1)
     under_norm = np.linalg.norm(r_q, axis=1) < np.linalg.norm(y[:, R_Q], axis=1)
+    r_u_only = p[:, R_U] + (0.0 if offset is None else np.asarray(offset, float)[R_U])
+    under_ru = np.any(r_u_only < y[:, R_U], axis=1)
     return {
         "position_any_axis_smaller": float(np.mean(under_q)),
         "position_norm_smaller": float(np.mean(under_norm)),
         "input_interval_not_covered": float(np.mean(under_u)),
+        "input_radius_any_smaller": float(np.mean(under_ru)),
         "samples": int(p.shape[0]),
     }
 
