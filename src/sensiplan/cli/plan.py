@@ -15,6 +15,7 @@ DIR receives:
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory;
   plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision).
+
 JERK BOUND: `--jerk-max J` caps the x, y, z jerk bound of the steering at min(scene bound, J)
 [m/s^3]; the default `scene` keeps the scene's bound (15 m/s^3 on `window`, the authors'). The
 authors' Kinosplines also bound snap (30 m/s^4), which this ruckig steering cannot: with the
