@@ -236,3 +236,41 @@ def test_unknown_estimator_is_refused() -> None:
     _, _, context, _ = setup("open")
     with pytest.raises(ValueError, match="unknown tube estimator"):
         make_estimator("tea-leaves", context)
+
+
+class _RejectFirstEdges:
+    """Wraps an estimator; its first ``count`` evaluate calls declare every edge non-robust."""
+
+    def __init__(self, inner, count: int) -> None:
+        self.inner, self.count = inner, count
+        self.name, self.path_dependent = "reject-first", True
+
+    def root(self, start):
+        return self.inner.root(start)
+
+    def evaluate(self, parents, edges):
+        if self.count > 0:
+            self.count -= 1
+            from sensiplan.planners import EdgeResult
+
+            return [EdgeResult(False, None, "collision", 0) for _ in edges]
+        return self.inner.evaluate(parents, edges)
+
+
+def test_sarrt_cuts_non_robust_nodes_and_continues() -> None:
+    from sensiplan.planners import SARRT
+
+    _, problem, context, estimators = setup("open")
+    exact = estimators.setdefault("exact", make_estimator("exact", context))
+    path_estimator = _RejectFirstEdges(exact, count=2)
+    nominal = estimators.setdefault("nominal", make_estimator("nominal", context))
+    planner = SARRT(problem, nominal, planner_parameters("sarrt", seed=3),
+                    path_estimator=path_estimator)
+    result = planner.solve(time_limit_s=60.0, max_iterations=2000)
+    assert result.solved
+    assert planner.stats["cuts"] == 2 and planner.stats["cut_nodes"] >= 2
+    dead = [n.index for n in planner.tree.nodes if not n.alive]
+    assert len(dead) == planner.stats["cut_nodes"]
+    assert not set(dead) & set(result.path), "cut nodes never come back into a solution"
+    verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
+    assert verdict.valid
