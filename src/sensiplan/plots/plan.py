@@ -76,7 +76,7 @@ def plot_plan(
     path = Path(path)
     desired_position = np.asarray(desired_position, float)
     fig = plt.figure(figsize=(17, 5.5))
-    grid = fig.add_gridspec(1, 3, width_ratios=(1.15, 1.0, 1.0), wspace=0.28)
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.15, 1.0, 1.0), wspace=0.42)
     ax3 = fig.add_subplot(grid[0, 0], projection="3d")
     ax_xy = fig.add_subplot(grid[0, 1])
     ax_xz = fig.add_subplot(grid[0, 2])
@@ -142,6 +142,7 @@ def plot_plan(
             ax.plot([e[a] for e in ends], [e[b] for e in ends], **kwargs)
     ax3.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]))
     ax3.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
+    ax3.zaxis.labelpad = 2  # keep the 3-D z label clear of the top view's y label
     ax3.set_box_aspect(tuple(hi - lo))
     ax_xy.set(
         xlim=(lo[0], hi[0]),
