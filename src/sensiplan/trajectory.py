@@ -56,7 +56,9 @@ class DesiredTrajectory:
         ):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
-                raise ValueError(f"DesiredTrajectory.{name} has shape {value.shape}, expected {shape}")
+                raise ValueError(
+                    f"DesiredTrajectory.{name} has shape {value.shape}, expected {shape}"
+                )
             object.__setattr__(self, name, value)
         object.__setattr__(self, "t_s", np.asarray(self.t_s, dtype=float))
 
