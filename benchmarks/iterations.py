@@ -73,6 +73,43 @@ def run_one(family: str, estimator: str, scene, context, cache: dict, seconds: f
                                       if isinstance(v, int | float)}}
 
 
+def edge_timing(scene, context, cache: dict, model: str | None, seed: int,
+                repeats: int = 20) -> dict:
+    """Median wall time [ms] of one `evaluate` call on 1 and on 16 random 1 s edges from the
+    root, per estimator (compiled first)."""
+    from sensiplan.planners import make_estimator
+    from sensiplan.planners.core import truncate_edge
+    from sensiplan.steering import KinosplineSteering, StateSampler
+
+    steering = KinosplineSteering(scene.bounds)
+    sampler = StateSampler(scene.workspace_min, scene.workspace_max, scene.bounds, seed=seed)
+    edges = []
+    while len(edges) < 16:
+        traj = steering.steer(scene.start, sampler.sample())
+        if traj is not None:
+            edges.append(truncate_edge(traj, 1.0)[0])
+    out = {}
+    for name in ("nominal", "gru", "exact"):
+        if name not in cache:
+            cache[name] = make_estimator(name, context, **({"model": model} if name == "gru"
+                                                           else {}))
+        est = cache[name]
+        root = est.root(scene.start)
+        row = {}
+        for batch in (1, 16):
+            est.evaluate([root] * batch, edges[:batch])  # compile
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                est.evaluate([root] * batch, edges[:batch])
+                times.append(time.perf_counter() - t0)
+            row[f"batch_{batch}_ms"] = 1e3 * float(np.median(times))
+        out[name] = row
+        print(f"edge evaluation {name:>8}: 1 edge {row['batch_1_ms']:7.2f} ms, 16 edges "
+              f"{row['batch_16_ms']:7.2f} ms (median of {repeats})", flush=True)
+    return out
+
+
 def time_to_reach(curve: list, n: int) -> float | None:
     for t, it in curve:
         if it >= n:
@@ -105,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
         scene = load_scene(str(scene_path))
     context = EstimatorContext.from_scene(scene, seed=args.seed)
     cache: dict = {}
+    edges = edge_timing(scene, context, cache, args.model, args.seed)
+    for b in ("batch_1_ms", "batch_16_ms"):
+        print(f"per-edge speed-up of gru over exact ({b[:-3]}): "
+              f"{edges['exact'][b] / edges['gru'][b]:.2f}x")
     runs = []
     for family in args.families:
         for est in args.estimators:
@@ -143,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     plot_iterations(curves, out / "iterations.png", title="(obstacle-free)")
     report = {"settings": vars(args), "seed": args.seed, "versions": versions(),
               "sensiplan": sensiplan.__version__, "cpu_count": os.cpu_count(),
-              "runs": runs, "summary": summary}
+              "edge_timing_ms": edges, "runs": runs, "summary": summary}
     tmp = out / ".iterations.json.tmp"
     tmp.write_text(json.dumps(report, indent=2, default=float) + "\n")
     os.replace(tmp, out / "iterations.json")
