@@ -186,12 +186,26 @@ def test_diverging_closed_loop_is_refused_without_writing(
     assert code == 2 and "the closed loop diverged" in stderr and not out.exists(), stderr
 
 
-def test_gru_estimator_is_refused_until_a_model_exists(
+def test_gru_tubes_compare_column_by_column_with_exact(
     trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "t.csv",
-                            "--tubes", "gru"], capsys)
-    assert code == 2 and "no GRU model available" in stderr
+    """--tubes gru (shipped model) writes the same TUBES.csv columns as exact (minus the radii
+    it does not predict): identical simulated states, radii and inputs close to exact."""
+    from sensiplan.trajectory_io import read_tubes_csv
+
+    exact_out, gru_out = tmp_path / "exact.csv", tmp_path / "gru.csv"
+    assert _run(["tubes", trajectory_csv, "--out", exact_out], capsys)[0] == 0
+    code, _, stderr = _run(["tubes", trajectory_csv, "--out", gru_out, "--tubes", "gru"], capsys)
+    assert code == 0, stderr
+    exact, gru = read_tubes_csv(exact_out), read_tubes_csv(gru_out)
+    assert_close(gru.q, exact.q, rtol=0, atol=1e-12, what="nominal states come from simulation")
+    norm = lambda r: np.linalg.norm(r[:, :3], axis=1)  # noqa: E731
+    assert np.abs(norm(gru.r_q) - norm(exact.r_q)).mean() < 2e-3  # [m]
+    assert np.abs(gru.u - exact.u).max() < 0.1 * np.abs(exact.u).max()
+    assert np.all(np.isnan(gru.r_q[:, 3:]))  # not predicted: the columns are absent
+    code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "x.csv", "--tubes",
+                            "gru", "--model", tmp_path / "nowhere"], capsys)
+    assert code == 2 and "nowhere" in stderr
 
 
 def test_simulate_writes_documented_arrays_equal_to_library(

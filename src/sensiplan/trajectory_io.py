@@ -353,8 +353,16 @@ def write_tubes_csv(
     ):
         if value.shape != shape:
             raise ValueError(f"tubes.{name} has shape {value.shape}, expected {shape}")
-    data = np.concatenate([t[:, None], q, u, r_q[:, :3], r_u, r_q[:, 3:]], axis=1)
-    _write_rows_atomic(Path(path), tubes_csv_columns(state_names, input_names), data)
+    header = tubes_csv_columns(state_names, input_names)
+    others = r_q[:, 3:]
+    if others.size and np.all(np.isnan(others)):
+        # An estimator that predicts only the position radii (the GRU): the further radius
+        # columns are optional and left out rather than written as NaN.
+        data = np.concatenate([t[:, None], q, u, r_q[:, :3], r_u], axis=1)
+        header = header[: data.shape[1]]
+    else:
+        data = np.concatenate([t[:, None], q, u, r_q[:, :3], r_u, others], axis=1)
+    _write_rows_atomic(Path(path), header, data)
 
 
 def read_tubes_csv(
@@ -362,7 +370,8 @@ def read_tubes_csv(
     state_names: Sequence[str] = QUADROTOR_STATE_COLUMNS,
     input_names: Sequence[str] = QUADROTOR_INPUT_COLUMNS,
 ) -> TubeTable:
-    """Read a TUBES.csv written by :func:`write_tubes_csv` (columns in any order).
+    """Read a TUBES.csv written by :func:`write_tubes_csv` (columns in any order; the radius
+    columns beyond r_x, r_y, r_z may be absent, and are then NaN in ``r_q``).
 
     Checks the columns and that every cell is a finite number and t strictly increases;
     raises TrajectoryFileError naming file, row and column otherwise.
@@ -370,7 +379,8 @@ def read_tubes_csv(
     path = Path(path)
     table = _parse_numeric_csv(path)
     expected = tubes_csv_columns(state_names, input_names)
-    _check_columns(path, table, expected, ())
+    further = [f"r_{n}" for n in state_names[3:]]  # optional: absent for position-only tubes
+    _check_columns(path, table, [c for c in expected if c not in further], further)
     if len(table.rows) < 1:
         raise TrajectoryFileError(f"{path}: no sample rows after the header")
     data = np.asarray(table.rows, dtype=float).reshape(len(table.rows), len(table.header))
@@ -384,7 +394,8 @@ def read_tubes_csv(
             )
 
     def stack(names: Sequence[str]) -> np.ndarray:
-        return np.stack([col[n] for n in names], axis=1)
+        nan = np.full(len(t), np.nan)
+        return np.stack([col.get(n, nan) for n in names], axis=1)
 
     return TubeTable(
         t_s=t,

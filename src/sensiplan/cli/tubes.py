@@ -11,7 +11,7 @@ Writes TUBES.csv (columns in ``sensiplan.trajectory_io``), TUBES.meta.json besid
 options, seed, gains, delta_p, versions, and the summary printed), and with --plot a figure.
 
 The tube estimator is one function per ``--tubes`` choice in ``TUBE_ESTIMATORS``; ``exact``
-integrates eq. 3. ``gru`` (the learned estimator) is refused until a model is available.
+integrates eq. 3; ``gru`` predicts with a trained GRU (the shipped model unless ``--model``).
 """
 
 from __future__ import annotations
@@ -52,10 +52,22 @@ def exact_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarra
 
 
 def gru_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarray,
-              method: str, max_step_s: float) -> Any:
-    """Learned tubes (paper Sect. III-B): not available until the learning module provides a
-    trained model."""
-    raise CliError("--tubes gru: no GRU model available in this build; use --tubes exact")
+              method: str, max_step_s: float, model: Path | None = None,
+              offset: bool = False) -> Any:
+    """Learned tubes (paper Sect. III-B): the GRU's inputs and position/input radii along the
+    simulated nominal closed loop (the states come from the simulation). ``model``: a folder
+    from `sensiplan train` (default: the shipped model); ``offset``: add the card's safety
+    offset. A model whose card differs in delta_p, gains or sample time is refused."""
+    try:
+        from sensiplan.learning.estimator import ModelError
+        from sensiplan.learning.estimator import gru_tubes as predict
+    except ImportError as error:  # pragma: no cover - the learning module ships with the package
+        raise CliError(f"--tubes gru is not available in this build ({error})") from error
+    try:
+        return predict(system, traj, gains=gains, delta_p=delta_p, method=method,
+                       max_step_s=max_step_s, model=model, offset=offset)
+    except (ModelError, ValueError, OSError) as error:
+        raise CliError(f"--tubes gru: {error}") from error
 
 
 # name -> estimator(system, traj, gains=, delta_p=, method=, max_step_s=) -> Tubes
@@ -78,6 +90,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "box sum_j |Pi_ij| delta_p_j (default ellipsoid)")
     parser.add_argument("--tubes", choices=tuple(TUBE_ESTIMATORS), default="exact",
                         help="tube estimator: exact (integrated sensitivity) or gru (learned)")
+    parser.add_argument("--model", type=Path, default=None, metavar="DIR",
+                        help="--tubes gru: trained model folder (default: the shipped model)")
+    parser.add_argument("--safety-offset", action="store_true",
+                        help="--tubes gru: add the model card's safety offset to the radii "
+                        "(the planners do; off by default so columns compare with exact)")
     parser.add_argument("--max-step", dest="max_step_s", type=float, default=0.01,
                         metavar="S",
                         help="largest internal RK4 step [s], at most 0.05 (default 0.01)")
@@ -147,11 +164,13 @@ def run(args: argparse.Namespace) -> int:
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
 
     estimator = TUBE_ESTIMATORS[args.tubes]
+    extra = {"model": args.model, "offset": args.safety_offset} if args.tubes == "gru" else {}
     tubes = estimator(system, traj, gains=gains, delta_p=delta_p, method=args.method,
-                      max_step_s=max_step_s)
+                      max_step_s=max_step_s, **extra)
 
     finite = np.all(np.isfinite(np.concatenate(
-        [np.asarray(a).reshape(len(traj.t_s), -1) for a in (tubes.q, tubes.u, tubes.r_q,
+        [np.asarray(a).reshape(len(traj.t_s), -1) for a in (tubes.q, tubes.u,
+                                                             np.asarray(tubes.r_q)[:, :3],
                                                              tubes.r_u)], axis=1)), axis=1)
     if not finite.all():
         first = int(np.argmin(finite))
