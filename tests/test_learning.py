@@ -195,10 +195,13 @@ def test_chained_prediction_equals_joined():
 def test_card_mismatch_refused(tmp_path):
     model = GruModel(8, key=jax.random.PRNGKey(0))
     dp = [0.07791, 0.03, 0.03, 0.0015, 0.0015, 0.0007]
-    card = {"delta_p": dp, "gains": [20.0] * 12, "sample_time_s": 0.05}
+    card = {"delta_p": dp, "gains": [20.0] * 12, "sample_time_s": 0.05, "system": "quadrotor"}
     save_model(tmp_path, model, card)
     _, loaded = load_model(tmp_path)
-    check_card(loaded, delta_p=dp, gains=[20.0] * 12, sample_time_s=0.05)
+    check_card(loaded, delta_p=dp, gains=[20.0] * 12, sample_time_s=0.05,
+               system_name="quadrotor")
+    with pytest.raises(ModelError, match="'system'"):
+        check_card(loaded, system_name="quadrotor-flatness-ff")
     wrong = list(dp)
     wrong[0] = 0.1
     with pytest.raises(ModelError, match="'delta_p'"):
@@ -250,7 +253,8 @@ def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
     model = GruModel(16, key=jax.random.PRNGKey(1), normalizer=Normalizer.from_stats(
         np.zeros(7), np.ones(7), np.full(11, 1e-3), np.full(11, 1e-3)))
     card = {"delta_p": context.delta_p.tolist(), "gains": context.gains.tolist(),
-            "sample_time_s": 0.05, "safety_offset": {"values": [0.0] * 11}}
+            "sample_time_s": 0.05, "safety_offset": {"values": [0.0] * 11},
+            "system": context.system.name}
     save_model(tmp_path / "model", model, card)
     est = GruEstimator(context, model=tmp_path / "model")
     steering = KinosplineSteering(scene.bounds)

@@ -67,12 +67,13 @@ def resolve_model_dir(model: str | Path | None) -> Path:
     return path
 
 
-def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=None):
+def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=None,
+                       system_name=None):
     """load_model + check_card against the scene/system values (ModelError naming the field)."""
     path = resolve_model_dir(model_dir)
     model, card = load_model(path)
     check_card(card, delta_p=delta_p, gains=gains, sample_time_s=sample_time_s,
-               source=str(path / "card.json"))
+               source=str(path / "card.json"), system_name=system_name)
     return model, card
 
 
@@ -119,7 +120,7 @@ def _make_gru_estimator_class():
             self.model_dir = resolve_model_dir(model)
             self.model, self.card = load_checked_model(
                 self.model_dir, delta_p=context.delta_p, gains=context.gains,
-                sample_time_s=sample_time_s)
+                sample_time_s=sample_time_s, system_name=context.system.name)
             self.sample_time_s = float(sample_time_s)
             off_q, off_u = _offsets(self.card, offset)
             system = context.system
@@ -244,6 +245,7 @@ def gru_tubes(system, traj, *, gains=None, delta_p=None, method: str = "ellipsoi
     dt = float(traj.t_s[1] - traj.t_s[0]) if traj.num_samples >= 3 else None
     net, card = load_checked_model(
         model, delta_p=system.delta_p if delta_p is None else delta_p,
-        gains=system.default_gains if gains is None else gains, sample_time_s=dt)
+        gains=system.default_gains if gains is None else gains, sample_time_s=dt,
+        system_name=system.name)
     return predict_tubes(net, card, system, traj, gains=gains, max_step_s=max_step_s,
                          offset=offset)
