@@ -81,7 +81,19 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--max-step-s", type=float, default=0.01)
     parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument(
+        "--xla-pool",
+        choices=("pinned", "default"),
+        default="pinned",
+        help="pinned: one XLA thread on the idlest core, as the sensiplan commands run "
+        "(sensiplan._jax_setup.run_xla_on_one_core); default: XLA's own pool",
+    )
     args = parser.parse_args()
+    if args.xla_pool == "pinned":
+        from sensiplan._jax_setup import run_xla_on_one_core
+
+        run_xla_on_one_core()
+    print(f"XLA thread pool: {args.xla_pool}")
     system = make_quadrotor_system()
     edge, long = min_jerk(1.0, 1.0), min_jerk(5.0, 4.0)
     rows = []  # (what, wall seconds, target seconds or None, CPU seconds or None)

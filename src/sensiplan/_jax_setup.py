@@ -28,3 +28,51 @@ if _cache_dir and _cache_dir.lower() != "off":
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     except OSError:  # read-only home: run without the cache
         pass
+
+
+def _idlest_core(allowed: set[int]) -> int:
+    """The allowed core with the most idle time over ~30 ms (/proc/stat), else the lowest."""
+    import time
+
+    def idle() -> dict[int, int]:
+        out = {}
+        try:
+            with open("/proc/stat") as stat:
+                for line in stat:
+                    name, *fields = line.split()
+                    if name.startswith("cpu") and name[3:].isdigit():
+                        out[int(name[3:])] = int(fields[3]) + int(fields[4])
+        except OSError:
+            pass
+        return out
+
+    before = idle()
+    time.sleep(0.03)
+    after = idle()
+    scores = {c: after.get(c, 0) - before.get(c, 0) for c in allowed}
+    return max(sorted(allowed), key=lambda c: (scores[c], -c))
+
+
+def run_xla_on_one_core() -> None:
+    """Create JAX's CPU backend with a one-thread pool pinned to the idlest core.
+
+    XLA:CPU sizes its thread pool by the process's CPU affinity and runs each executable on it;
+    with two pool threads a rollout's thousands of tiny kernels bounce between cores (measured:
+    1 s sensitivity edge 3.5-4.0 ms, with one pinned pool thread 2.2-2.6 ms; 5 s trajectory
+    19 -> 10 ms). Only the pool is pinned: the caller's affinity is restored afterwards. Must be
+    called before the first JAX computation to have an effect (later it only initialises
+    nothing new); single-process commands call it, multi-process ones (dataset) do not.
+    """
+    if not hasattr(os, "sched_getaffinity"):
+        return
+    try:
+        allowed = os.sched_getaffinity(0)
+        if len(allowed) > 1:
+            os.sched_setaffinity(0, {_idlest_core(allowed)})
+        try:
+            jax.devices()
+            jax.numpy.zeros(1).block_until_ready()
+        finally:
+            os.sched_setaffinity(0, allowed)
+    except OSError:  # affinity not permitted here: run as is
+        pass

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # Sub-command modules, in the order `sensiplan --help` lists them.
@@ -50,6 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    # One pinned XLA thread makes rollouts ~1.6x faster (see _jax_setup). Not for the
+    # multi-process dataset generator, nor inside a test runner whose workers share the cores.
+    if args.command != "dataset" and "PYTEST_CURRENT_TEST" not in os.environ:
+        from sensiplan._jax_setup import run_xla_on_one_core
+
+        run_xla_on_one_core()
     try:
         return int(args.func(args) or 0)
     except CliError as exc:
