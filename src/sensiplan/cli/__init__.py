@@ -52,8 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     # One pinned XLA thread makes rollouts ~1.6x faster (see _jax_setup). Not for the
-    # multi-process dataset generator, nor inside a test runner whose workers share the cores.
-    if args.command != "dataset" and "PYTEST_CURRENT_TEST" not in os.environ:
+    # multi-process dataset generator or training, nor inside a test runner whose workers
+    # share the cores.
+    if args.command not in ("dataset", "train") and "PYTEST_CURRENT_TEST" not in os.environ:
         from sensiplan._jax_setup import run_xla_on_one_core
 
         run_xla_on_one_core()
