@@ -45,26 +45,8 @@ def test_splice_keeps_times_continuous_and_shifts_later_samples():
     steering = KinosplineSteering(SteeringBounds.default())
     traj, _ = _three_leg_trajectory(steering)
     i, j = 5, 40
-    start = np.concatenate(
-        [
-            traj.position[i],
-            [traj.yaw[i]],
-            traj.velocity[i],
-            [traj.yaw_rate[i]],
-            traj.acceleration[i],
-            [traj.yaw_acceleration[i]],
-        ]
-    )
-    goal = np.concatenate(
-        [
-            traj.position[j],
-            [traj.yaw[j]],
-            traj.velocity[j],
-            [traj.yaw_rate[j]],
-            traj.acceleration[j],
-            [traj.yaw_acceleration[j]],
-        ]
-    )
+    start = FlatState.from_trajectory_sample(traj, i)
+    goal = FlatState.from_trajectory_sample(traj, j)
     segment = steering.steer(start, goal)
     spliced = splice_segment(traj, i, j, segment)
     assert spliced.num_samples == traj.num_samples - (j - i + 1) + segment.num_samples

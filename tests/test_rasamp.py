@@ -74,3 +74,49 @@ def test_optimise_refuses_a_scene_without_accuracy_waypoints(capsys, tmp_path):
     code = main(["optimise", "window", "--out", str(tmp_path / "out")])
     assert code == 2
     assert "no waypoint with accuracy = true" in capsys.readouterr().err
+
+
+def _ring_scene(ring_y_m: float):
+    from sensiplan.scenes import scene_from_dict
+
+    return scene_from_dict(
+        {
+            "name": "one-ring",
+            "workspace": {"min": [-3.0, -2.0, 0.0], "max": [3.0, 2.0, 3.0]},
+            "robot": {
+                "half_extents": [0.25, 0.25, 0.095],
+                "center": [0.0, 0.0, -0.055],
+                "perch_tip": [0.3, 0.0, 0.0],
+            },
+            "start": {"position": [-1.5, 0.0, 1.5]},
+            "goal": {"position": [1.0, 0.0, 1.5]},
+            "rings": [
+                {"center": [0.0, ring_y_m, 1.5], "axis": [1.0, 0.0, 0.0], "inner_radius": 0.02}
+            ],
+        },
+        "one-ring.toml",
+    )
+
+
+def test_ring_catches_without_uncertainty_equal_the_nominal_crossing():
+    """delta_p = 0: every run is the nominal closed loop, so the miss equals the crossing of the
+    perch tip computed independently from compute_tubes' nominal states."""
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
+    from sensiplan.dynamics.rotations import quaternion_to_rotation
+    from sensiplan.optimisation.rasamp import ring_catches
+    from sensiplan.sensitivity import compute_tubes
+
+    system = make_quadrotor_system()
+    centred, off = _ring_scene(0.0), _ring_scene(0.05)
+    traj = PlanningProblem.from_scene(centred).steering.steer(centred.start, centred.goal)
+    tubes = compute_tubes(system, traj)
+    rot = np.stack([np.asarray(quaternion_to_rotation(q[6:10])) for q in tubes.q])
+    tips = tubes.q[:, :3] + rot @ np.array([0.3, 0.0, 0.0])
+    for scene in (centred, off):
+        ring = scene.rings[0]
+        expected = perch_crossings(tips[None], ring.center, ring.axis, (0, len(tips)))[0]
+        report = ring_catches(system, scene, traj, runs=3, seed=0, delta_p=np.zeros(6))
+        assert_close(report.miss_m[0], expected, rtol=1e-9, atol=1e-12)
+        assert report.caught[0].all() == (expected <= 0.02)
+    assert ring_catches(system, centred, traj, 3, 0, delta_p=np.zeros(6)).all_caught_rate == 1.0
+    assert ring_catches(system, off, traj, 3, 0, delta_p=np.zeros(6)).all_caught_rate == 0.0

@@ -36,6 +36,7 @@ from sensiplan.sensitivity.rollout import (
     pad_reference,
 )
 from sensiplan.sensitivity.tubes import tube_radii
+from sensiplan.steering.state import FlatState
 from sensiplan.trajectory import DesiredTrajectory
 
 DEFAULT_ACCURACY_GROUPS = ("position", "orientation", "angular_velocity")
@@ -118,20 +119,6 @@ def accuracy_cost(lambdas: np.ndarray, w_mean: float = 0.5, w_variance: float = 
     if lambdas.size == 0:
         raise ValueError("accuracy_cost needs at least one accuracy waypoint")
     return float(w_mean * lambdas.mean() + w_variance * lambdas.var())
-
-
-def _flat_state_at(traj: DesiredTrajectory, index: int) -> np.ndarray:
-    """Flat 12-vector [x y z yaw, v.., yaw_rate, a.., yaw_acc] of sample `index`."""
-    return np.concatenate(
-        [
-            traj.position[index],
-            [traj.yaw[index]],
-            traj.velocity[index],
-            [traj.yaw_rate[index]],
-            traj.acceleration[index],
-            [traj.yaw_acceleration[index]],
-        ]
-    )
 
 
 def splice_segment(
@@ -344,7 +331,9 @@ class AOptim:
         if later.size == 0:
             return None
         j = int(i + 1 + rng.choice(later))
-        segment = self.steering.steer(_flat_state_at(traj, i), _flat_state_at(traj, j))
+        segment = self.steering.steer(
+            FlatState.from_trajectory_sample(traj, i), FlatState.from_trajectory_sample(traj, j)
+        )
         if segment is None:
             return None
         return i, j, segment
