@@ -262,3 +262,26 @@ def test_tubes_csv_refusals(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="tubes.u has shape"):
         write_tubes_csv(tmp_path / "x.csv", TubeTable(
             t_s=table.t_s, q=table.q, u=np.zeros((n, 3)), r_q=table.r_q, r_u=table.r_u))
+
+
+def test_atomic_writes_leave_no_temp_file_and_usual_permissions(tmp_path):
+    import os
+    import stat
+
+    import pytest
+
+    from sensiplan.atomic import atomic_open
+
+    target = tmp_path / "out" / "result.json"
+    with atomic_open(target, "w") as handle:
+        handle.write("{}")
+    assert target.read_text() == "{}"
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~umask
+    with pytest.raises(RuntimeError):
+        with atomic_open(target, "w") as handle:
+            handle.write("half")
+            raise RuntimeError("killed")
+    assert target.read_text() == "{}"  # the old file survives a failed write
+    assert sorted(p.name for p in target.parent.iterdir()) == ["result.json"]

@@ -43,7 +43,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +50,7 @@ from typing import Protocol
 
 import numpy as np
 
+from sensiplan.atomic import atomic_open
 from sensiplan.trajectory import DesiredTrajectory
 
 REQUIRED_TRAJECTORY_COLUMNS: tuple[str, ...] = (
@@ -275,19 +275,11 @@ def read_desired_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:
 
 def _write_rows_atomic(path: Path, header: Sequence[str], data: np.ndarray) -> None:
     """Write a header and float rows (shortest exact repr) via a temp file + os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as handle:
-            writer = csv.writer(handle, lineterminator="\n")
-            writer.writerow(header)
-            for row in data:
-                writer.writerow([repr(float(v)) for v in row])
-        os.replace(tmp_name, path)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
+    with atomic_open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle, lineterminator="\n")
+        writer.writerow(header)
+        for row in data:
+            writer.writerow([repr(float(v)) for v in row])
 
 
 def write_desired_trajectory(path: str | os.PathLike[str], traj: DesiredTrajectory) -> None:

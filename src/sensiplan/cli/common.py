@@ -34,13 +34,13 @@ import os
 import platform
 import re
 import sys
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from sensiplan.atomic import atomic_open
 from sensiplan.cli import CliError
 from sensiplan.trajectory import DesiredTrajectory
 from sensiplan.trajectory_io import TrajectoryFileError, read_desired_trajectory
@@ -287,15 +287,8 @@ def prepare_output_path(path: str | os.PathLike[str], option: str) -> Path:
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp_name, path)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
+    with atomic_open(path) as handle:
+        handle.write(data)
 
 
 def write_json_atomic(path: str | os.PathLike[str], payload: Mapping[str, Any]) -> Path:

@@ -24,7 +24,6 @@ import json
 import math
 import os
 import statistics
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from sensiplan.atomic import atomic_open
 from sensiplan.planners import (
     EstimatorContext,
     PlannerResult,
@@ -204,16 +204,8 @@ def _jsonable(value: Any) -> Any:
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
 
 
 def summarize(records: Sequence[PlanRecord], planners: Sequence[str]) -> list[dict[str, Any]]:

@@ -39,9 +39,7 @@ from __future__ import annotations
 import functools
 import json
 import math
-import os
 import subprocess
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -50,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensiplan.atomic import atomic_open
 from sensiplan.learning.gru import features_from_reference
 
 MANIFEST_FILE = "manifest.json"
@@ -154,16 +153,8 @@ def code_version() -> dict:
 
 def atomic_write_bytes(path: Path, write: Callable) -> None:
     """Call write(file_object) on a temp file beside `path`, then os.replace it into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path) as f:
+        write(f)
 
 
 def atomic_write_json(path: Path, data: dict) -> None:

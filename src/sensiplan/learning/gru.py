@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sensiplan.atomic import atomic_open
+
 INPUT_NAMES: tuple[str, ...] = ("vx", "vy", "vz", "yaw_rate", "ax", "ay", "az")
 INPUT_UNITS: tuple[str, ...] = ("m/s", "m/s", "m/s", "rad/s", "m/s^2", "m/s^2", "m/s^2")
 OUTPUT_NAMES: tuple[str, ...] = (
@@ -220,7 +222,6 @@ def save_model(directory, model: GruModel, card: dict) -> None:
     """Write `weights.eqx` (equinox leaf serialisation) and `card.json` atomically into
     `directory`. The card must already hold everything but the architecture, which is added."""
     import json
-    import os
     from pathlib import Path
 
     directory = Path(directory)
@@ -240,13 +241,10 @@ def save_model(directory, model: GruModel, card: dict) -> None:
     card["outputs"] = [{"name": n, "unit": u}
                        for n, u in zip(OUTPUT_NAMES, OUTPUT_UNITS, strict=True)]
     card["normalization"] = model.normalizer.to_dict()
-    tmp = directory / (WEIGHTS_FILE + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_open(directory / WEIGHTS_FILE) as f:
         eqx.tree_serialise_leaves(f, model)
-    os.replace(tmp, directory / WEIGHTS_FILE)
-    tmp = directory / (CARD_FILE + ".tmp")
-    tmp.write_text(json.dumps(card, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, directory / CARD_FILE)
+    with atomic_open(directory / CARD_FILE, "w") as f:
+        f.write(json.dumps(card, indent=2, sort_keys=False) + "\n")
 
 
 def read_card(directory) -> dict:

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from sensiplan.atomic import save_figure_atomic  # noqa: E402
+
 
 def plot_aoptim(
     path: str | Path,
@@ -51,6 +53,6 @@ def plot_aoptim(
         ax.legend(title="triangles: accuracy waypoints", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
     return path

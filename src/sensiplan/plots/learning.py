@@ -3,20 +3,17 @@ trajectory) and Fig. 4 (planner iterations against planning time). Files only (A
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from sensiplan.atomic import save_figure_atomic
+
 
 def _save(fig, path) -> Path:
     """Save atomically (temp file + os.replace) and close."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
+    path = save_figure_atomic(fig, path, dpi=120)
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 
+from sensiplan.atomic import save_figure_atomic  # noqa: E402
 from sensiplan.trajectory_io import TubesLike  # noqa: E402
 
 _AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -192,7 +193,7 @@ def plot_tubes(
     fig.suptitle(title or "Closed-loop sensitivity tubes")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    save_figure_atomic(fig, path, dpi=dpi)
     plt.close(fig)
     return path
 
