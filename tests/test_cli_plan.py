@@ -157,3 +157,22 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     # other settings in the same folder are refused
     assert main([*args[:-2], "--seed", "7", "--out", str(out)]) == 2
     assert "other settings" in capsys.readouterr().err
+
+
+def test_plan_figure_outline_is_the_convex_hull_of_the_projected_obstacle():
+    """The 2-D outline of an obstacle is the convex hull of its projected points: every point
+    lies inside it (brute force over the edges) and its vertices are among the points."""
+    import numpy as np
+
+    from sensiplan.plots.plan import _hull_2d
+
+    rng = np.random.default_rng(4)
+    points = rng.normal(size=(300, 2))
+    hull = _hull_2d(points)
+    edges = np.roll(hull, -1, axis=0) - hull
+    rel = points[:, None, :] - hull[None, :, :]
+    cross = edges[None, :, 0] * rel[:, :, 1] - edges[None, :, 1] * rel[:, :, 0]
+    assert np.all(cross >= -1e-9), "a point lies outside the outline"
+    assert all(np.min(np.linalg.norm(points - v, axis=1)) < 1e-9 for v in hull)
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
+    assert len(_hull_2d(square)) == 4

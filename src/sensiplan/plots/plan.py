@@ -20,7 +20,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.patches import Polygon, Rectangle  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from sensiplan.atomic import save_figure_atomic  # noqa: E402
@@ -31,6 +31,55 @@ _BOX_FACES = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 
 def _box_corners(center: np.ndarray, rotation: np.ndarray, half: np.ndarray) -> np.ndarray:
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
     return center + (signs * half) @ np.asarray(rotation).T
+
+
+def _surface(obstacle: Any, n: int = 24) -> tuple[np.ndarray, list]:
+    """(points (P, 3), faces) of a sphere, cylinder or mesh obstacle for drawing [m]."""
+    if obstacle.kind == "mesh":
+        triangles = np.asarray(obstacle.triangles, float)
+        return triangles.reshape(-1, 3), list(triangles[:: max(1, len(triangles) // 2000)])
+    angle = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    if obstacle.kind == "sphere":
+        polar = np.linspace(0.0, np.pi, n // 2 + 1)
+        unit = np.stack(
+            [
+                np.outer(np.sin(polar), np.cos(angle)),
+                np.outer(np.sin(polar), np.sin(angle)),
+                np.outer(np.cos(polar), np.ones(n)),
+            ],
+            axis=-1,
+        )
+        grid = np.asarray(obstacle.center, float) + obstacle.radius * unit  # (n/2+1, n, 3)
+    else:  # cylinder: two rims about its axis
+        rim = obstacle.radius * np.stack([np.cos(angle), np.sin(angle), np.zeros(n)], axis=1)
+        ends = [rim + [0.0, 0.0, z] for z in (-obstacle.half_length, obstacle.half_length)]
+        grid = np.stack(ends) @ np.asarray(obstacle.rotation, float).T + obstacle.center
+    faces = [
+        [grid[i, j], grid[i, (j + 1) % n], grid[i + 1, (j + 1) % n], grid[i + 1, j]]
+        for i in range(grid.shape[0] - 1)
+        for j in range(n)
+    ]
+    return grid.reshape(-1, 3), faces
+
+
+def _hull_2d(points: np.ndarray) -> np.ndarray:
+    """Convex hull (K, 2) of 2-D points, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted({(float(x), float(y)) for x, y in np.round(points, 12)})
+    if len(pts) < 3:
+        return np.asarray(pts)
+
+    def half(seq):
+        out: list[tuple[float, float]] = []
+        for p in seq:
+            while len(out) >= 2 and (
+                (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])
+            ) <= 0:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+
+    return np.asarray(half(pts) + half(pts[::-1]))
 
 
 def _band(points: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -84,24 +133,21 @@ def plot_plan(
     ax_xz = fig.add_subplot(grid[0, 2])
     lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
     for obstacle in scene.obstacles:
-        if getattr(obstacle, "kind", "") == "box":
+        kind = getattr(obstacle, "kind", "")
+        if kind == "box":
             corners = _box_corners(obstacle.center, obstacle.rotation, obstacle.half_extents)
             faces = [[corners[i] for i in face] for face in _BOX_FACES]
-            ax3.add_collection3d(
-                Poly3DCollection(faces, facecolor="0.6", edgecolor="0.4", alpha=0.15, lw=0.3)
-            )
-            for ax, (a, b) in ((ax_xy, (0, 1)), (ax_xz, (0, 2))):
-                if ax is ax_xy and corners[:, 2].max() <= lo[2] + 0.3:
-                    continue  # a floor slab would hide the whole top view
-                pts = corners[:, [a, b]]
-                ax.add_patch(
-                    Rectangle(pts.min(0), *(pts.max(0) - pts.min(0)), color="0.6", alpha=0.5)
-                )
         else:
-            c = np.asarray(obstacle.center, float)
-            ax3.scatter(*c, color="0.4", marker="s")
-            ax_xy.plot(c[0], c[1], "s", color="0.4")
-            ax_xz.plot(c[0], c[2], "s", color="0.4")
+            corners, faces = _surface(obstacle)
+        ax3.add_collection3d(
+            Poly3DCollection(faces, facecolor="0.6", edgecolor="0.4", alpha=0.15, lw=0.3)
+        )
+        for ax, (a, b) in ((ax_xy, (0, 1)), (ax_xz, (0, 2))):
+            if ax is ax_xy and corners[:, 2].max() <= lo[2] + 0.3:
+                continue  # a floor slab would hide the whole top view
+            # The view of a convex obstacle is the hull of its projected points (exact for
+            # boxes, to the sampling for spheres and cylinders; a mesh's outline hull).
+            ax.add_patch(Polygon(_hull_2d(corners[:, [a, b]]), color="0.6", alpha=0.5))
 
     legend: dict[str, Any] = {}
     if runs_position is not None and runs_success is not None:
