@@ -4,7 +4,13 @@ import numpy as np
 from helpers import assert_close
 
 from sensiplan.dynamics.quadrotor import make_quadrotor_system
-from sensiplan.optimisation import AOptim, AOptimParameters, accuracy_cost, splice_segment
+from sensiplan.optimisation import (
+    AOptim,
+    AOptimParameters,
+    accuracy_cost,
+    shifted_indices,
+    splice_segment,
+)
 from sensiplan.scenes import CollisionChecker, scene_from_dict
 from sensiplan.steering import FlatState, KinosplineSteering, SteeringBounds
 from sensiplan.trajectory import DesiredTrajectory
@@ -84,6 +90,8 @@ def test_optimisation_lowers_the_cost_stays_robust_and_keeps_the_waypoints():
     assert_close(
         result.trajectory.velocity[result.waypoint_indices], traj.velocity[waypoints], atol=1e-12
     )
+    assert np.all(np.diff(result.waypoint_indices) > 0)
+    assert result.waypoint_indices.max() < result.trajectory.num_samples
     lo, hi = optimiser.parameters.gain_scale_range
     ratio = result.gains / system.default_gains
     assert np.all((ratio >= lo - 1e-12) & (ratio <= hi + 1e-12))
@@ -104,3 +112,31 @@ def test_lambda_is_the_p_norm_of_the_radii_of_interest_from_an_independent_tube_
     idx = [i for g in ("position", "orientation", "angular_velocity") for i in groups[g]]
     expected = np.sum(tubes.r_q[waypoints][:, idx] ** 8, axis=1) ** (1 / 8)
     assert_close(score.lambdas, expected, rtol=1e-9)
+
+
+def test_indices_follow_a_shortcut_that_ends_on_a_waypoint():
+    """A detour (start -> side state -> waypoint) shortcut from its start to the waypoint
+    removes samples; the waypoint's index must move with it (it is sample j itself)."""
+    steering = KinosplineSteering(SteeringBounds.default())
+    a = FlatState.from_position([-1.0, 0.0, 1.5])
+    side = FlatState.from_position([0.0, 1.2, 1.5])
+    waypoint = FlatState.from_position([1.0, 0.0, 1.5])
+    after = FlatState.from_position([1.5, 0.5, 1.5])
+    legs = [
+        steering.steer(a, side),
+        steering.steer(side, waypoint),
+        steering.steer(waypoint, after),
+    ]
+    traj = DesiredTrajectory.concatenate(legs)
+    j = legs[0].num_samples - 1 + legs[1].num_samples - 1  # the waypoint's sample
+    segment = steering.steer(
+        FlatState.from_trajectory_sample(traj, 0), FlatState.from_trajectory_sample(traj, j)
+    )
+    spliced = splice_segment(traj, 0, j, segment)
+    removed = (j + 1) - segment.num_samples
+    assert removed > 0, "the direct segment is shorter than the detour"
+    fixed = np.array([0, j, traj.num_samples - 1])
+    moved = shifted_indices(fixed, j, removed)
+    assert moved.tolist() == [0, j - removed, spliced.num_samples - 1]
+    assert_close(spliced.position[moved[1]], traj.position[j], atol=1e-12)
+    assert_close(spliced.position[moved[2]], traj.position[-1], atol=1e-12)

@@ -102,6 +102,14 @@ def run(args: argparse.Namespace) -> int:
             f"scene {scene.name!r} has no waypoint with accuracy = true: A-Optim needs at least "
             "one (add [[waypoints]] with accuracy = true to the scene file)"
         )
+    system = quadrotor_system()
+    groups = tuple(g.strip() for g in str(args.accuracy_groups).split(",") if g.strip())
+    unknown = [g for g in groups if g not in system.state_groups]
+    if not groups or unknown:  # checked before any planning
+        raise CliError(
+            f"--accuracy-groups: unknown group(s) {unknown or groups!r}; choose from "
+            f"{', '.join(sorted(system.state_groups))}"
+        )
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"optimise-{scene.name}"
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -109,7 +117,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--out: cannot create the folder {out_dir} ({error.strerror})") from error
 
     started = time.perf_counter()
-    system = quadrotor_system()
     context = EstimatorContext.from_scene(scene, system=system, seed=args.seed)
     problem = PlanningProblem.from_scene(scene)
     estimators = {"nominal": make_estimator("nominal", context)}
@@ -156,13 +163,6 @@ def run(args: argparse.Namespace) -> int:
         return 1
 
     steering = problem.steering
-    groups = tuple(g.strip() for g in str(args.accuracy_groups).split(",") if g.strip())
-    unknown = [g for g in groups if g not in system.state_groups]
-    if not groups or unknown:
-        raise CliError(
-            f"--accuracy-groups: unknown group(s) {unknown or groups!r}; choose from "
-            f"{', '.join(sorted(system.state_groups))}"
-        )
     params = AOptimParameters(iterations=args.iterations, accuracy_groups=groups)
     optimiser = AOptim(
         system,

@@ -122,10 +122,10 @@ def _print_verdict(scene_name: str, verdict: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `sensiplan simulate`."""
-    if args.out is None and args.scene is None:
-        raise CliError("nothing to do: give --out RUNS.npz and/or --scene NAME_OR_PATH")
     if args.report is not None and args.scene is None:
         raise CliError("--report needs --scene (the verdict is judged against a scene)")
+    if args.out is None and args.scene is None:
+        raise CliError("nothing to do: give --out RUNS.npz and/or --scene NAME_OR_PATH")
     if args.runs > MAX_RUNS:
         raise CliError(f"--runs: {args.runs} is more than the maximum {MAX_RUNS}")
     out = prepare_output_path(args.out, "--out") if args.out is not None else None

@@ -6,6 +6,7 @@ from sensiplan.optimisation.aoptim import (
     AOptimResult,
     TrajectoryScore,
     accuracy_cost,
+    shifted_indices,
     splice_segment,
 )
 
@@ -15,5 +16,6 @@ __all__ = [
     "AOptimResult",
     "TrajectoryScore",
     "accuracy_cost",
+    "shifted_indices",
     "splice_segment",
 ]

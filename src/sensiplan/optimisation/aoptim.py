@@ -140,6 +140,13 @@ def splice_segment(
     return DesiredTrajectory.from_reference_samples(times, ref)
 
 
+def shifted_indices(indices: np.ndarray, j: int, removed: int) -> np.ndarray:
+    """Sample indices after ``splice_segment(traj, i, j, segment)`` removed ``removed`` samples:
+    sample j itself (the segment's end, often a waypoint) and every later one move back."""
+    indices = np.asarray(indices)
+    return np.where(indices >= j, indices - removed, indices)
+
+
 class AOptim:
     """Robust random-shortcut accuracy optimisation (paper Sect. IV-C).
 
@@ -286,8 +293,8 @@ class AOptim:
                     i, j, segment = shortcut
                     candidate = splice_segment(best_traj, i, j, segment)
                     removed = (j - i + 1) - segment.num_samples
-                    cand_fixed = np.where(best_fixed > j, best_fixed - removed, best_fixed)
-                    cand_acc = np.where(best_acc > j, best_acc - removed, best_acc)
+                    cand_fixed = shifted_indices(best_fixed, j, removed)
+                    cand_acc = shifted_indices(best_acc, j, removed)
             if candidate.num_samples > padded:
                 continue  # longer than the incoming trajectory: never cheaper in practice
             if candidate is best_traj and candidate_gains is best_gains:

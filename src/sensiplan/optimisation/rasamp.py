@@ -134,7 +134,9 @@ def ring_catches(
         raise ValueError(f"scene {scene.name!r} has no rings to catch")
     if scene.robot.perch_tip is None:
         raise ValueError(f"scene {scene.name!r}: robot.perch_tip is needed to catch rings")
-    if delta_p is None:  # the same precedence as monte_carlo_verdict
+    if gains is None and scene.gains is not None:  # the same precedence as monte_carlo_verdict
+        gains = scene.gains
+    if delta_p is None:
         delta_p = scene.delta_p if scene.delta_p is not None else system.delta_p
     delta_p = np.asarray(delta_p, dtype=float)
     params = np.asarray(sample_parameters(system, runs, seed, "box", delta_p=delta_p), float)
