@@ -144,7 +144,9 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     table = json.loads((out / "table.json").read_text())
     row = table["rows"][0]
     assert row["planner"] == "rrt" and row["plans"] == 2
-    assert row["plan_time_median_s"] >= 0 and row["solved"] == 2
+    assert row["solved"] == 2
+    times = sorted(json.loads(line)["planning_time_s"] for line in records)
+    assert abs(row["plan_time_median_s"] - (times[0] + times[1]) / 2) < 1e-9  # the records' median
     assert "| rrt |" in (out / "table.md").read_text()
     assert (out / "table.csv").read_text().startswith("planner,plans,solved,success_pct")
     # an interrupted run: drop the last record, run again -> only that plan is redone
