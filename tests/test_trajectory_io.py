@@ -177,6 +177,7 @@ def test_uneven_step_is_named(tmp_path: Path) -> None:
     rows[2][0] = "0.11"
     message = _refusal(_write(tmp_path / "a.csv", header, rows))
     assert "row 4, column 't'" in message and "uneven time step" in message
+    assert "value 0.11 gives" in message and "np.float64" not in message  # plain numbers
 
 
 def test_non_increasing_time_is_named(tmp_path: Path) -> None:
@@ -184,6 +185,7 @@ def test_non_increasing_time_is_named(tmp_path: Path) -> None:
     rows[3][0] = rows[2][0]
     message = _refusal(_write(tmp_path / "a.csv", header, rows))
     assert "row 5, column 't'" in message and "does not increase" in message
+    assert "np.float64" not in message and "(0.1)" in message
     header, rows = _good_rows(4)
     rows[1][0] = "0"
     message = _refusal(_write(tmp_path / "b.csv", header, rows))

@@ -200,13 +200,13 @@ def _check_time_column(path: Path, t: np.ndarray, lines: list[int]) -> None:
     dt = t[1] - t[0]
     if not dt > 0.0:
         raise TrajectoryFileError(
-            f"{path}: row {lines[1]}, column 't': value {t[1]!r} does not increase from "
-            f"the previous row ({t[0]!r})"
+            f"{path}: row {lines[1]}, column 't': value {float(t[1])!r} does not increase from "
+            f"the previous row ({float(t[0])!r})"
         )
     tol = TIME_STEP_RTOL * dt
     if abs(t[0]) > tol:
         raise TrajectoryFileError(
-            f"{path}: row {lines[0]}, column 't': value {t[0]!r}; time must start at 0"
+            f"{path}: row {lines[0]}, column 't': value {float(t[0])!r}; time must start at 0"
         )
     last = len(t) - 1
     for i in range(1, len(t)):
@@ -215,14 +215,14 @@ def _check_time_column(path: Path, t: np.ndarray, lines: list[int]) -> None:
         tol_i = tol + 8.0 * np.finfo(float).eps * abs(t[i])
         if not step > 0.0:
             raise TrajectoryFileError(
-                f"{path}: row {lines[i]}, column 't': value {t[i]!r} does not increase from "
-                f"the previous row ({t[i - 1]!r})"
+                f"{path}: row {lines[i]}, column 't': value {float(t[i])!r} does not increase from "
+                f"the previous row ({float(t[i - 1])!r})"
             )
         if i == last and step <= dt + tol_i:
             continue  # a shorter final interval is allowed (exact end state)
         if abs(step - dt) > tol_i:
             raise TrajectoryFileError(
-                f"{path}: row {lines[i]}, column 't': value {t[i]!r} gives a step of "
+                f"{path}: row {lines[i]}, column 't': value {float(t[i])!r} gives a step of "
                 f"{step:.12g} s, the file's step is {dt:.12g} s (uneven time step; only the "
                 f"last interval may be shorter)"
             )
@@ -381,8 +381,8 @@ def read_tubes_csv(
     for i in range(1, len(t)):
         if not t[i] > t[i - 1]:
             raise TrajectoryFileError(
-                f"{path}: row {table.lines[i]}, column 't': value {t[i]!r} does not increase "
-                f"from the previous row ({t[i - 1]!r})"
+                f"{path}: row {table.lines[i]}, column 't': value {float(t[i])!r} does not "
+                f"increase from the previous row ({float(t[i - 1])!r})"
             )
 
     def stack(names: Sequence[str]) -> np.ndarray:
