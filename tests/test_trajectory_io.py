@@ -287,3 +287,31 @@ def test_atomic_writes_leave_no_temp_file_and_usual_permissions(tmp_path):
             raise RuntimeError("killed")
     assert target.read_text() == "{}"  # the old file survives a failed write
     assert sorted(p.name for p in target.parent.iterdir()) == ["result.json"]
+
+
+def test_atomic_write_fsyncs_the_file_before_the_rename_and_the_folder_after(
+    tmp_path, monkeypatch
+):
+    import os
+    import stat
+
+    from sensiplan.atomic import atomic_open
+
+    events: list[tuple[str, str]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        kind = "folder" if stat.S_ISDIR(os.fstat(fd).st_mode) else "file"
+        events.append(("fsync", kind))
+        real_fsync(fd)
+
+    def replace(src, dst) -> None:
+        events.append(("replace", os.path.basename(dst)))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    with atomic_open(tmp_path / "a.json", "w") as handle:
+        handle.write("{}")
+    assert events == [("fsync", "file"), ("replace", "a.json"), ("fsync", "folder")]
+    assert (tmp_path / "a.json").read_text() == "{}"
