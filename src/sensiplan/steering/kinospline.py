@@ -1,11 +1,11 @@
-"""Kinospline steering: per-DOF time-optimal, jerk-limited motions from ruckig, synchronised.
+"""Kinospline steering: synchronised snap-bounded motions (paper ref. [25]) and the shared
+phase table.
 
-``KinosplineSteering.steer(start, goal)`` asks ruckig (offline: ``Ruckig(4)`` without a control
-cycle) for the time-optimal motion of each of x, y, z, yaw under symmetric velocity,
-acceleration and jerk bounds, with all four DOFs stretched to one common duration
-(``Synchronization.Time``). The result is piecewise constant jerk; it is read back from
-ruckig's profiles into a phase table (:class:`Kinospline`) and sampled in one vectorised numpy
-pass every ``sample_time_s`` from t = 0, plus the exact end state.
+``KinosplineSteering.steer(start, goal)`` builds, per DOF x, y, z, yaw, a fourth-order profile
+whose snap is piecewise +-s_max or 0 (``snap_profile``: velocity blocks, cruise, velocity
+blocks), all four ending together after one duration, rounded up to whole samples by default.
+The result is a :class:`Kinospline` phase table (constant snap per phase), sampled in one
+compiled pass every ``sample_time_s`` from t = 0, plus the exact end state.
 
 Yaw is an angle: the goal yaw is replaced by the yaw reached with the shortest turn from the
 start yaw (``start_yaw + wrap(goal_yaw - start_yaw)``), so a trajectory may leave [-pi, pi].
@@ -13,14 +13,20 @@ start yaw (``start_yaw + wrap(goal_yaw - start_yaw)``), so a trajectory may leav
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 
 import numpy as np
-import ruckig
 from numpy.typing import ArrayLike
 
-from sensiplan.steering.bounds import NUM_DOFS, SteeringBounds
+from sensiplan.steering import snap_profile
+from sensiplan.steering.bounds import (
+    NUM_DOFS,
+    SteeringBounds,
+    stop_velocity_change,
+    transition_duration,
+)
 from sensiplan.steering.state import FlatState, as_flat_vector, as_flat_vectors
 from sensiplan.trajectory import SAMPLE_TIME_S, DesiredTrajectory
 
@@ -29,9 +35,9 @@ MIN_LAST_INTERVAL_S = 1e-9
 #: Relative and absolute slack on the bounds when checking states and profiles.
 BOUND_RTOL = 1e-9
 BOUND_ATOL = 1e-12
+#: Largest end-state error of a solved profile before the exact goal is written [m, m/s, ...].
+END_STATE_TOLERANCE = 1e-9
 _YAW = 3
-#: What ruckig raises on invalid input (a RuntimeError subclass in its Python binding).
-RuckigErrorType = getattr(ruckig, "RuckigError", RuntimeError)
 
 
 def wrap_angle(angle: ArrayLike) -> np.ndarray:
@@ -44,23 +50,22 @@ def shortest_turn_goal_yaw(start_yaw: float, goal_yaw: float) -> float:
     return float(start_yaw + wrap_angle(goal_yaw - start_yaw))
 
 
-def _integrate(dt, position, velocity, acceleration, jerk):
-    """Constant-jerk motion over dt from the given phase-start values (ruckig's formula)."""
-    return (
-        position + dt * (velocity + dt * (acceleration / 2.0 + dt * jerk / 6.0)),
-        velocity + dt * (acceleration + dt * jerk / 2.0),
-        acceleration + dt * jerk,
-    )
+def goal_with_shortest_yaw(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """A copy of goal (12,) whose yaw is unwrapped next to the start's (shortest turn)."""
+    goal = np.array(goal, dtype=float)
+    goal[_YAW] = shortest_turn_goal_yaw(start[_YAW], goal[_YAW])
+    return goal
 
 
 @dataclass(frozen=True)
 class Kinospline:
-    """A synchronised piecewise-constant-jerk motion of the four DOFs x, y, z, yaw.
+    """A synchronised piecewise-constant-snap motion of the four DOFs x, y, z, yaw.
 
     start, goal (12,) flat-state vectors (goal yaw unwrapped to the shortest turn);
     duration_s [s]; phase tables of shape (4, P) per DOF: phase_start_s [s] (non-decreasing),
-    phase_duration_s [s], and the position, velocity, acceleration and (constant) jerk at the
-    start of each phase (units m.. or rad.., per DOF).
+    phase_duration_s [s], and the position, velocity, acceleration, jerk at the start of each
+    phase and its (constant) snap (units m.. or rad.., per DOF). snap_bounded: False for
+    jerk-limited motions (ruckig), whose jerk steps between phases (snap 0 within them).
     """
 
     start: np.ndarray
@@ -72,38 +77,33 @@ class Kinospline:
     phase_velocity: np.ndarray
     phase_acceleration: np.ndarray
     phase_jerk: np.ndarray
+    phase_snap: np.ndarray
+    snap_bounded: bool = True
 
-    def evaluate(self, times_s: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Position, velocity, acceleration, jerk at times (T,) in [0, duration_s], each (T, 4).
+    def evaluate(
+        self, times_s: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration, jerk, snap at times (T,), each (T, 4).
 
-        Jerk is right-continuous (the jerk of the phase that starts at or before t), like
-        ruckig's ``at_time``; at and beyond the end the motion continues with zero jerk.
+        Jerk and snap are right-continuous (the phase that starts at or before t); at and
+        beyond the end the motion continues with zero jerk and snap.
         """
         times = np.asarray(times_s, dtype=float).reshape(-1)
-        n_phases = self.phase_start_s.shape[1]
-        # One searchsorted over all DOFs: DOF d's phase starts are shifted by d * offset, with
-        # offset larger than the whole motion, so the flattened keys stay sorted.
-        offset = 2.0 * (self.duration_s + 1.0) + float(np.max(np.abs(times), initial=0.0))
-        shifts = offset * np.arange(NUM_DOFS)
-        keys = (self.phase_start_s + shifts[:, None]).ravel()
-        flat = np.searchsorted(keys, times[:, None] + shifts[None, :], side="right") - 1
-        # last phase starting at or before t (zero-length phases are skipped); clip to the DOF
-        lowest = np.arange(NUM_DOFS) * n_phases
-        flat = np.clip(flat, lowest, lowest + n_phases - 1)
-        table = np.stack(
-            (
-                self.phase_start_s,
-                self.phase_position,
-                self.phase_velocity,
-                self.phase_acceleration,
-                self.phase_jerk,
-            )
-        ).reshape(5, -1)[:, flat]  # one gather: (5, T, 4)
-        dt = times[:, None] - table[0]
-        jerk = table[4]
-        position, velocity, acceleration = _integrate(dt, table[1], table[2], table[3], jerk)
-        jerk[times >= self.duration_s] = 0.0
-        return position, velocity, acceleration, jerk
+        order = np.argsort(times, kind="stable")
+        values = snap_profile.evaluate_phases(
+            np.ascontiguousarray(times[order]),
+            self.phase_start_s,
+            self.phase_duration_s,
+            self.phase_position,
+            self.phase_velocity,
+            self.phase_acceleration,
+            self.phase_jerk,
+            self.phase_snap,
+            float(self.duration_s),
+        )
+        out = np.empty_like(values)
+        out[:, order] = values
+        return out[0], out[1], out[2], out[3], out[4]
 
     def sample_times(self, sample_time_s: float = SAMPLE_TIME_S) -> np.ndarray:
         """0, dt, 2 dt, ... below the duration, then the duration itself (T,) [s].
@@ -120,9 +120,10 @@ class Kinospline:
         return np.append(regular, self.duration_s)
 
     def sample(self, sample_time_s: float = SAMPLE_TIME_S) -> DesiredTrajectory:
-        """The desired trajectory at ``sample_times``; the last sample is the goal exactly."""
+        """The desired trajectory at ``sample_times``; the last sample is the goal exactly
+        (jerk and snap 0 there)."""
         times = self.sample_times(sample_time_s)
-        position, velocity, acceleration, jerk = self.evaluate(times)
+        position, velocity, acceleration, jerk, snap = self.evaluate(times)
         position[-1] = self.goal[0:4]
         velocity[-1] = self.goal[4:8]
         acceleration[-1] = self.goal[8:12]
@@ -135,73 +136,72 @@ class Kinospline:
             yaw=position[:, _YAW],
             yaw_rate=velocity[:, _YAW],
             yaw_acceleration=acceleration[:, _YAW],
+            snap=snap[:, 0:3],
         )
 
-    def peak_magnitudes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact per-DOF maxima over the motion of |v|, |a|, |j|, each (4,).
+    def peak_magnitudes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Exact per-DOF maxima over the motion of |v|, |a|, |j|, |s|, each (4,).
 
-        Checked at every phase boundary and at the interior velocity extremum of each phase.
+        Velocity extrema are taken at phase boundaries and where the acceleration crosses zero
+        inside a phase, acceleration extrema at boundaries and where the jerk does.
         """
-        used = self.phase_duration_s > 0
-        velocity, acceleration, jerk = (
+        peaks = snap_profile.peak_magnitudes(
+            self.phase_duration_s,
             self.phase_velocity,
             self.phase_acceleration,
             self.phase_jerk,
+            self.phase_snap,
         )
-        # each phase ends where the next one starts; the last one ends at the goal
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tau = -acceleration / jerk  # where the acceleration crosses zero inside a phase
-            interior = used & (tau > 0) & (tau < self.phase_duration_s)
-            v_interior = np.where(interior, velocity + 0.5 * tau * acceleration, 0.0)
-        v_peak = np.maximum(
-            np.maximum(np.abs(velocity).max(axis=1), np.abs(v_interior).max(axis=1)),
-            np.abs(self.goal[4:8]),
-        )
-        a_peak = np.maximum(np.abs(acceleration).max(axis=1), np.abs(self.goal[8:12]))
-        j_peak = np.where(used, np.abs(jerk), 0.0).max(axis=1)
-        return v_peak, a_peak, j_peak
+        v_peak = np.maximum(peaks[0], np.abs(self.goal[4:8]))
+        a_peak = np.maximum(peaks[1], np.abs(self.goal[8:12]))
+        return v_peak, a_peak, peaks[2], peaks[3]
 
     def within_bounds(self, bounds: SteeringBounds, rtol: float = BOUND_RTOL) -> bool:
-        """Whether |v|, |a|, |j| stay within the bounds (times 1 + rtol) over the whole motion."""
-        v_peak, a_peak, j_peak = self.peak_magnitudes()
+        """Whether |v|, |a|, |j| (and |s| for a snap-bounded motion) stay within the bounds
+        (times 1 + rtol) over the whole motion."""
+        v_peak, a_peak, j_peak, s_peak = self.peak_magnitudes()
         slack = 1.0 + rtol
-        return bool(
+        ok = (
             np.all(v_peak <= bounds.v_max * slack + BOUND_ATOL)
             and np.all(a_peak <= bounds.a_max * slack + BOUND_ATOL)
             and np.all(j_peak <= bounds.j_max * slack + BOUND_ATOL)
         )
+        if self.snap_bounded:
+            ok = ok and np.all(s_peak <= bounds.s_max * slack + BOUND_ATOL)
+        return bool(ok)
 
 
 def states_steerable(
     states: np.ndarray, bounds: SteeringBounds, as_goal: bool, rtol: float = BOUND_RTOL
 ) -> np.ndarray:
-    """Per row of (N, 12) states: can a bounded motion start (as_goal False) or end there?
+    """Per row of (N, 12) states: can a snap-bounded motion start (as_goal False) or end there?
 
-    |v| <= v_max, |a| <= a_max and the velocity reached when the acceleration is braked to
-    zero at full jerk, v + a|a| / (2 j_max) (start) or v - a|a| / (2 j_max) (goal), within
-    +-v_max; all per DOF with slack rtol. Returns bool (N,).
+    |v| <= v_max, |a| <= a_max and the velocity reached when the acceleration is brought to
+    zero as fast as the jerk and snap bounds allow, v + dv_stop(a) (start) or v - dv_stop(a)
+    (goal), within +-v_max; all per DOF with slack rtol. Returns bool (N,).
     """
+    states = np.asarray(states, dtype=float)
     velocity = states[:, 4:8]
     acceleration = states[:, 8:12]
     v_lim = bounds.v_max * (1.0 + rtol) + BOUND_ATOL
     a_lim = bounds.a_max * (1.0 + rtol) + BOUND_ATOL
     sign = -1.0 if as_goal else 1.0
-    braked = velocity + sign * acceleration * np.abs(acceleration) / (2.0 * bounds.j_max)
+    braked = velocity + sign * stop_velocity_change(acceleration, bounds.j_max, bounds.s_max)
     ok = (np.abs(velocity) <= v_lim) & (np.abs(acceleration) <= a_lim) & (np.abs(braked) <= v_lim)
     return np.all(ok & np.all(np.isfinite(states), axis=1, keepdims=True), axis=1)
 
 
-class KinosplineSteering:
-    """Steering between flat states with synchronised time-optimal jerk-limited motions.
+class SteeringMethod(abc.ABC):
+    """A steering function between flat states: ``solve`` gives the synchronised motion.
 
-    bounds: per-DOF v/a/j bounds (default ``SteeringBounds.default()``); snap_to_samples: round
-    each duration up to a whole number of samples (ruckig's ``minimum_duration``), so that every
-    motion, and every chain of motions along a tree path, lies on one uniform 0.05 s grid (CSV
-    files, the GRU and the tubes all assume a constant sample time); the cost is under one
-    sample time per motion. Off, durations are the exact time optimum; sample_time_s [s]:
-    spacing of the desired-trajectory samples. One instance reuses one ruckig solver, so it is
-    not thread-safe; make one per thread.
+    bounds: per-DOF bounds (default ``SteeringBounds.default()``); sample_time_s [s]: spacing
+    of the desired-trajectory samples; snap_to_samples: round each duration up to a whole
+    number of samples, so that every motion, and every chain of motions along a tree path,
+    lies on one uniform grid (CSV files, the GRU and the tubes assume a constant sample time).
     """
+
+    #: Whether the motions bound snap (and so have continuous jerk).
+    snap_bounded: bool = True
 
     def __init__(
         self,
@@ -209,149 +209,33 @@ class KinosplineSteering:
         sample_time_s: float = SAMPLE_TIME_S,
         snap_to_samples: bool = True,
     ):
+        name = type(self).__name__
         if bounds is None:
             bounds = SteeringBounds.default()
         if not isinstance(bounds, SteeringBounds):
-            raise TypeError(
-                f"KinosplineSteering bounds must be a SteeringBounds, got {type(bounds).__name__}"
-            )
+            raise TypeError(f"{name} bounds must be a SteeringBounds, got {type(bounds).__name__}")
         sample_time_s = float(sample_time_s)
         if not math.isfinite(sample_time_s) or sample_time_s <= 0.0:
             raise ValueError(
-                "KinosplineSteering sample_time_s must be positive and finite, "
-                f"got {sample_time_s!r}"
+                f"{name} sample_time_s must be positive and finite, got {sample_time_s!r}"
             )
         self.bounds = bounds
         self.sample_time_s = sample_time_s
         self.snap_to_samples = bool(snap_to_samples)
-        self._v_limit = (bounds.v_max * (1.0 + BOUND_RTOL) + BOUND_ATOL).tolist()
-        self._a_limit = (bounds.a_max * (1.0 + BOUND_RTOL) + BOUND_ATOL).tolist()
-        self._half_inv_jerk = (0.5 / bounds.j_max).tolist()
-        self._ruckig = ruckig.Ruckig(NUM_DOFS)
-        self._trajectory = ruckig.Trajectory(NUM_DOFS)
-        self._input = ruckig.InputParameter(NUM_DOFS)
-        self._input.max_velocity = bounds.v_max.tolist()
-        self._input.max_acceleration = bounds.a_max.tolist()
-        self._input.max_jerk = bounds.j_max.tolist()
-        self._input.synchronization = ruckig.Synchronization.Time
 
-    # ---- core ---------------------------------------------------------------------------
-    def _goal_with_shortest_yaw(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        goal = goal.copy()
-        goal[_YAW] = shortest_turn_goal_yaw(start[_YAW], goal[_YAW])
-        return goal
-
-    def _steerable(self, state: np.ndarray, as_goal: bool) -> bool:
-        """Scalar (fast) version of ``states_steerable`` for one state."""
-        values = state.tolist()
-        sign = -1.0 if as_goal else 1.0
-        for dof in range(NUM_DOFS):
-            position, velocity, acceleration = values[dof], values[4 + dof], values[8 + dof]
-            if not (math.isfinite(position) and math.isfinite(velocity)):
-                return False
-            v_lim = self._v_limit[dof]
-            braked = velocity + sign * acceleration * abs(acceleration) * self._half_inv_jerk[dof]
-            if not (
-                abs(velocity) <= v_lim
-                and abs(acceleration) <= self._a_limit[dof]
-                and abs(braked) <= v_lim
-            ):
-                return False
-        return True
-
-    def _calculate(self, start: np.ndarray, goal: np.ndarray) -> bool:
-        """Run ruckig on (start, goal); True when it produced a trajectory (in self._trajectory)."""
-        if not (self._steerable(start, as_goal=False) and self._steerable(goal, as_goal=True)):
-            return False
-        inp = self._input
-        inp.current_position = start[0:4]
-        inp.current_velocity = start[4:8]
-        inp.current_acceleration = start[8:12]
-        inp.target_position = goal[0:4]
-        inp.target_velocity = goal[4:8]
-        inp.target_acceleration = goal[8:12]
-        try:
-            result = self._ruckig.calculate(inp, self._trajectory)
-        except (RuckigErrorType, RuntimeError, ValueError):
-            return False
-        if result != ruckig.Result.Working or not math.isfinite(self._trajectory.duration):
-            return False
-        if self.snap_to_samples:
-            return self._snap_duration()
-        return True
-
-    def _snap_duration(self) -> bool:
-        """Stretch the motion in self._trajectory to the next whole number of samples.
-
-        ruckig synchronises every DOF to ``minimum_duration``; where that duration falls into a
-        blocked interval of some DOF it returns a longer one, so the next multiples are tried.
-        """
-        step = self.sample_time_s
-        duration = self._trajectory.duration
-        samples = math.ceil(duration / step - 1e-9)
-        if abs(samples * step - duration) <= 1e-9:
-            return True
-        try:
-            for extra in range(8):
-                self._input.minimum_duration = (samples + extra) * step
-                try:
-                    result = self._ruckig.calculate(self._input, self._trajectory)
-                except (RuckigErrorType, RuntimeError, ValueError):
-                    return False
-                if result != ruckig.Result.Working:
-                    return False
-                snapped = self._trajectory.duration
-                if abs(snapped - round(snapped / step) * step) <= 1e-9:
-                    return True
-            return False
-        finally:
-            self._input.minimum_duration = None
-
-    def _read_profiles(self, start: np.ndarray, goal: np.ndarray) -> Kinospline:
-        """Copy ruckig's per-DOF profiles (brake pre-phases + 7 phases) into a phase table."""
-        profiles = self._trajectory.profiles[0]
-        # per DOF: 2 brake pre-phases (zero length unless ruckig had to brake) + 7 phases
-        rows = []
-        for profile in profiles:
-            brake = profile.brake
-            if brake.duration > 0.0:
-                rows.append(
-                    brake.t + profile.t + brake.j + profile.j + brake.p + profile.p[:7]
-                    + brake.v + profile.v[:7] + brake.a + profile.a[:7]
-                )  # fmt: skip
-            else:
-                p, v, a = profile.p, profile.v, profile.a
-                rows.append(
-                    [0.0, 0.0] + profile.t + [0.0, 0.0] + profile.j + [p[0], p[0]] + p[:7]
-                    + [v[0], v[0]] + v[:7] + [a[0], a[0]] + a[:7]
-                )  # fmt: skip
-        table = np.array(rows).reshape(NUM_DOFS, 5, 9)
-        duration, jerk, position, velocity, acceleration = (table[:, k] for k in range(5))
-        start_times = np.cumsum(duration, axis=1) - duration
-        return Kinospline(
-            start=start,
-            goal=goal,
-            duration_s=float(self._trajectory.duration),
-            phase_start_s=start_times,
-            phase_duration_s=duration,
-            phase_position=position,
-            phase_velocity=velocity,
-            phase_acceleration=acceleration,
-            phase_jerk=jerk,
-        )
-
-    # ---- public API ---------------------------------------------------------------------
+    @abc.abstractmethod
     def solve(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> Kinospline | None:
-        """The synchronised motion from start to goal, or None when ruckig refuses the pair or
-        a state lies outside the bounds (never raises for a well-shaped pair)."""
-        start_vector = np.array(as_flat_vector(start, "start"), dtype=float)
-        goal_vector = self._goal_with_shortest_yaw(start_vector, as_flat_vector(goal, "goal"))
-        if not self._calculate(start_vector, goal_vector):
-            return None
-        spline = self._read_profiles(start_vector, goal_vector)
-        if not spline.within_bounds(self.bounds):
-            return None
-        return spline
+        """The synchronised motion from start to goal, or None when infeasible (never raises
+        for a well-shaped pair)."""
+
+    @abc.abstractmethod
+    def duration(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> float:
+        """Synchronised duration of ``solve(start, goal)`` [s]; inf when infeasible. This is
+        the steering distance for nearest-neighbour search."""
+
+    @abc.abstractmethod
+    def explain(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> str:
+        """Why ``solve`` refuses the pair, one phrase ("ok" when it does not)."""
 
     def steer(
         self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike
@@ -369,17 +253,6 @@ class KinosplineSteering:
         """``steer`` for each (start, goal) pair."""
         return [self.steer(start, goal) for start, goal in pairs]
 
-    def duration(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> float:
-        """Minimum synchronised duration from start to goal [s]; inf when infeasible.
-
-        This is the steering distance for nearest-neighbour search.
-        """
-        start_vector = as_flat_vector(start, "start")
-        goal_vector = self._goal_with_shortest_yaw(start_vector, as_flat_vector(goal, "goal"))
-        if not self._calculate(start_vector, goal_vector):
-            return math.inf
-        return float(self._trajectory.duration)
-
     def durations(self, start: FlatState | ArrayLike, goals: ArrayLike) -> np.ndarray:
         """``duration`` from one start to each of goals (N, 12) [s], (N,)."""
         goal_vectors = as_flat_vectors(goals, "goals")
@@ -388,14 +261,106 @@ class KinosplineSteering:
     def duration_lower_bound(self, start: FlatState | ArrayLike, goals: ArrayLike) -> np.ndarray:
         """A provable lower bound on ``duration(start, goal)`` for each of goals (N, 12) [s], (N,).
 
-        Per DOF it is the larger of |a_goal - a_start| / j_max and the exact minimum time of the
-        double integrator (|v| <= v_max, |a| <= a_max, jerk unbounded), which relaxes the
-        jerk-limited problem; the synchronised duration is at least the largest over DOFs.
-        Vectorised numpy, no ruckig call.
+        Per DOF it is the larger of the time to change the acceleration (jerk- and, for
+        snap-bounded steering, snap-limited) and the exact minimum time of the double
+        integrator (|v| <= v_max, |a| <= a_max, jerk unbounded), which relaxes the problem;
+        the synchronised duration is at least the largest over DOFs. Vectorised numpy.
         """
         start_vector = as_flat_vector(start, "start")
         goal_vectors = as_flat_vectors(goals, "goals")
-        return flat_state_duration_lower_bound(start_vector, goal_vectors, self.bounds)
+        return flat_state_duration_lower_bound(
+            start_vector, goal_vectors, self.bounds, snap_bounded=self.snap_bounded
+        )
+
+
+class KinosplineSteering(SteeringMethod):
+    """Snap-bounded Kinospline steering (paper ref. [25]), synchronised over x, y, z, yaw.
+
+    Each DOF runs the Kinospline structure of ``snap_profile`` (velocity block, cruise,
+    velocity block, snap in {+s_max, 0, -s_max}, jerk 0 at both ends); the slowest DOF sets the
+    duration (rounded up to whole samples by default) and the others lower their cruise speed
+    to end with it exactly. Compiled with numba (``cache=True``: the first call in a fresh
+    install compiles for a few seconds, later processes load the cache). Stateless and
+    thread-safe.
+    """
+
+    snap_bounded = True
+
+    def __init__(
+        self,
+        bounds: SteeringBounds | None = None,
+        sample_time_s: float = SAMPLE_TIME_S,
+        snap_to_samples: bool = True,
+    ):
+        super().__init__(bounds, sample_time_s, snap_to_samples)
+        self._limits = tuple(
+            np.ascontiguousarray(array, dtype=float)
+            for array in (self.bounds.v_max, self.bounds.a_max, self.bounds.j_max,
+                          self.bounds.s_max)
+        )  # fmt: skip
+
+    def _run(self, start: np.ndarray, goal: np.ndarray):
+        v_max, a_max, j_max, s_max = self._limits
+        return snap_profile.solve_synchronised(
+            start, goal, v_max, a_max, j_max, s_max, self.sample_time_s, self.snap_to_samples
+        )
+
+    def _vectors(self, start, goal) -> tuple[np.ndarray, np.ndarray]:
+        start_vector = np.array(as_flat_vector(start, "start"), dtype=float)
+        goal_vector = goal_with_shortest_yaw(start_vector, as_flat_vector(goal, "goal"))
+        return start_vector, goal_vector
+
+    def solve(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> Kinospline | None:
+        """The synchronised motion from start to goal, or None when a state lies outside the
+        bounds or is not finite (``explain`` says which); never raises for a well-shaped pair."""
+        start_vector, goal_vector = self._vectors(start, goal)
+        status, _, duration, _, durations, snaps = self._run(start_vector, goal_vector)
+        if status != snap_profile.STATUS_OK:
+            return None
+        t0, position, velocity, acceleration, jerk, end = snap_profile.phase_table(
+            start_vector, durations, snaps
+        )
+        target = (goal_vector[0:4], goal_vector[4:8], goal_vector[8:12], np.zeros(NUM_DOFS))
+        scale = np.maximum(1.0, np.abs(goal_vector[0:4] - start_vector[0:4]))
+        errors = [np.abs(end[0] - target[0]) / scale] + [
+            np.abs(end[k] - target[k]) for k in range(1, 4)
+        ]
+        if max(float(np.max(error)) for error in errors) > END_STATE_TOLERANCE:
+            return None
+        spline = Kinospline(
+            start=start_vector,
+            goal=goal_vector,
+            duration_s=float(duration),
+            phase_start_s=t0,
+            phase_duration_s=durations,
+            phase_position=position,
+            phase_velocity=velocity,
+            phase_acceleration=acceleration,
+            phase_jerk=jerk,
+            phase_snap=snaps,
+            snap_bounded=True,
+        )
+        if not spline.within_bounds(self.bounds):
+            return None
+        return spline
+
+    def duration(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> float:
+        """Synchronised duration from start to goal [s] (the one ``solve`` gives); inf when
+        infeasible. This is the steering distance for nearest-neighbour search."""
+        start_vector, goal_vector = self._vectors(start, goal)
+        status, _, duration, _, _, _ = self._run(start_vector, goal_vector)
+        return float(duration) if status == snap_profile.STATUS_OK else math.inf
+
+    def explain(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> str:
+        """Why ``solve`` refuses the pair, naming the DOF ("ok" when it does not)."""
+        start_vector, goal_vector = self._vectors(start, goal)
+        status, dof, _, _, _, _ = self._run(start_vector, goal_vector)
+        message = snap_profile.STATUS_MESSAGES[int(status)]
+        if dof >= 0:
+            message += f" on {('x', 'y', 'z', 'yaw')[dof]}"
+        if status == snap_profile.STATUS_OK and self.solve(start_vector, goal_vector) is None:
+            return "the profile missed the goal or a bound (numerical)"
+        return message
 
 
 def double_integrator_min_time(
@@ -439,17 +404,21 @@ def double_integrator_min_time(
 
 
 def flat_state_duration_lower_bound(
-    start: np.ndarray, goals: np.ndarray, bounds: SteeringBounds
+    start: np.ndarray, goals: np.ndarray, bounds: SteeringBounds, snap_bounded: bool = True
 ) -> np.ndarray:
     """Lower bound on the synchronised steering duration from start (12,) to goals (N, 12) [s].
 
-    See ``KinosplineSteering.duration_lower_bound``. Yaw distance is the shortest turn.
+    See ``SteeringMethod.duration_lower_bound``. Yaw distance is the shortest turn.
     """
     distance = goals[:, 0:4] - start[None, 0:4]
     distance[:, _YAW] = wrap_angle(distance[:, _YAW])
     t_double_integrator = double_integrator_min_time(
         distance, start[None, 4:8], goals[:, 4:8], bounds.v_max, bounds.a_max
     )
-    t_jerk = np.abs(goals[:, 8:12] - start[None, 8:12]) / bounds.j_max
-    per_dof = np.maximum(t_double_integrator, t_jerk)
+    change = np.abs(goals[:, 8:12] - start[None, 8:12])
+    if snap_bounded:
+        t_acceleration = transition_duration(change, bounds.j_max, bounds.s_max)
+    else:
+        t_acceleration = change / bounds.j_max
+    per_dof = np.maximum(t_double_integrator, t_acceleration)
     return per_dof.max(axis=1) * (1.0 - 1e-9)

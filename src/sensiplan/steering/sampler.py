@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sensiplan.steering.bounds import NUM_DOFS, SteeringBounds
-from sensiplan.steering.state import FLAT_STATE_DIM, FlatState, jerk_feasible
+from sensiplan.steering.bounds import NUM_DOFS, SteeringBounds, stop_velocity_change
+from sensiplan.steering.state import FLAT_STATE_DIM, FlatState
 
 
 def _workspace_corner(name: str, value: ArrayLike) -> np.ndarray:
@@ -26,9 +26,11 @@ class StateSampler:
 
     Position uniform in [workspace_min, workspace_max] (3,) [m]; yaw uniform in [-pi, pi]; per
     DOF (x, y, z, yaw) velocity uniform in +-v_max and acceleration uniform in +-a_max, kept
-    only when jerk-feasible, |a| <= sqrt(2 j_max (v_max - |v|)) (rejection sampling, so the
-    (v, a) pair is uniform over the feasible region). With ``rest=True`` velocity and
-    acceleration are zero. Such states can start and end a bounded motion.
+    only when |v| + |dv_stop(a)| <= v_max, dv_stop(a) the velocity gained while a is brought to
+    0 within the jerk and snap bounds (``snap_feasible``; rejection sampling, so the (v, a)
+    pair is uniform over the feasible region). With ``rest=True`` velocity and acceleration are
+    zero. Such states can start and end a bounded motion, snap-bounded or jerk-limited (the
+    snap-limited stop gain is the larger).
     """
 
     def __init__(
@@ -57,7 +59,8 @@ class StateSampler:
         self._rng = np.random.default_rng(seed)
 
     def _velocity_acceleration(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        v_max, a_max, j_max = self.bounds.v_max, self.bounds.a_max, self.bounds.j_max
+        v_max, a_max = self.bounds.v_max, self.bounds.a_max
+        j_max, s_max = self.bounds.j_max, self.bounds.s_max
         velocity = np.empty((n, NUM_DOFS))
         acceleration = np.empty((n, NUM_DOFS))
         missing = np.ones((n, NUM_DOFS), dtype=bool)
@@ -66,7 +69,8 @@ class StateSampler:
             rows, dofs = np.nonzero(missing)
             v = self._rng.uniform(-1.0, 1.0, count) * v_max[dofs]
             a = self._rng.uniform(-1.0, 1.0, count) * a_max[dofs]
-            accepted = jerk_feasible(v, a, v_max[dofs], j_max[dofs])
+            gain = np.abs(stop_velocity_change(a, j_max[dofs], s_max[dofs]))
+            accepted = np.abs(v) + gain <= v_max[dofs]
             velocity[rows[accepted], dofs[accepted]] = v[accepted]
             acceleration[rows[accepted], dofs[accepted]] = a[accepted]
             missing[rows[accepted], dofs[accepted]] = False

@@ -1,4 +1,4 @@
-"""Steering: flat states, bounds, ruckig Kinosplines, lower bound and the state sampler."""
+"""Steering: flat states, bounds, jerk-limited (ruckig) steering, lower bound, state sampler."""
 
 import math
 import time
@@ -10,7 +10,7 @@ from helpers import assert_close
 
 from sensiplan.steering import (
     FlatState,
-    KinosplineSteering,
+    RuckigSteering,
     StateSampler,
     SteeringBounds,
     double_integrator_min_time,
@@ -119,7 +119,7 @@ def test_flat_state_constructors_and_accessors():
 # ---- steering -----------------------------------------------------------------------------
 def test_rest_to_rest_duration_equals_closed_form_time_optimum():
     rng = np.random.default_rng(3)
-    steering = KinosplineSteering(BOUNDS, snap_to_samples=False)
+    steering = RuckigSteering(BOUNDS, snap_to_samples=False)
     # distances from tiny (pure jerk) to long (cruise at v_max) in every regime
     for scale in (0.002, 0.05, 0.5, 3.0, 40.0):
         for _ in range(20):
@@ -183,7 +183,7 @@ def _random_pairs(count: int, seed: int) -> np.ndarray:
 
 
 def test_steer_reaches_goal_exactly_and_samples_on_the_grid():
-    steering = KinosplineSteering(BOUNDS, sample_time_s=0.05)
+    steering = RuckigSteering(BOUNDS, sample_time_s=0.05)
     states = _random_pairs(60, seed=11)
     for start, goal in zip(states[:-1], states[1:], strict=True):
         traj = steering.steer(FlatState(start), FlatState(goal))
@@ -207,7 +207,7 @@ def test_steer_reaches_goal_exactly_and_samples_on_the_grid():
 
 
 def test_every_sample_and_a_dense_grid_respect_the_bounds_and_match_ruckig():
-    steering = KinosplineSteering(BOUNDS, snap_to_samples=False)
+    steering = RuckigSteering(BOUNDS, snap_to_samples=False)
     states = _random_pairs(25, seed=12)
     tol = 1e-6
     for start, goal in zip(states[:-1], states[1:], strict=True):
@@ -240,7 +240,7 @@ def test_every_sample_and_a_dense_grid_respect_the_bounds_and_match_ruckig():
         assert np.all(np.abs(slope) <= BOUNDS.j_max + tol)
         # the exact phase-table peaks agree with the dense grid (never smaller)
         spline = steering.solve(start, goal)
-        v_peak, a_peak, j_peak = spline.peak_magnitudes()
+        v_peak, a_peak, j_peak, _ = spline.peak_magnitudes()
         assert np.all(v_peak >= np.abs(dense[:, 1]).max(axis=0) - 1e-9)
         assert np.all(a_peak >= np.abs(dense[:, 2]).max(axis=0) - 1e-9)
         assert np.all(v_peak <= BOUNDS.v_max + tol) and np.all(j_peak <= BOUNDS.j_max + tol)
@@ -249,7 +249,7 @@ def test_every_sample_and_a_dense_grid_respect_the_bounds_and_match_ruckig():
 def test_ten_thousand_sampler_draws_steer_to_each_other():
     sampler = StateSampler(WORKSPACE_MIN, WORKSPACE_MAX, BOUNDS, seed=2024)
     states = sampler.sample_many(10_000)
-    steering = KinosplineSteering(BOUNDS)
+    steering = RuckigSteering(BOUNDS)
     began = time.perf_counter()
     trajectories = [steering.steer(states[i], states[i + 1]) for i in range(len(states) - 1)]
     elapsed = time.perf_counter() - began
@@ -261,7 +261,7 @@ def test_ten_thousand_sampler_draws_steer_to_each_other():
 
 
 def test_infeasible_pairs_return_none_and_infinite_duration():
-    steering = KinosplineSteering(BOUNDS)
+    steering = RuckigSteering(BOUNDS)
     rest = FlatState.from_position([0.0, 0.0, 1.0])
     too_fast = FlatState.from_components([0, 0, 1], velocity=[5.5, 0, 0])
     too_hard = FlatState.from_components([0, 0, 1], acceleration=[0, 0, 1.6])
@@ -289,11 +289,11 @@ def test_infeasible_pairs_return_none_and_infinite_duration():
     with pytest.raises(ValueError, match=r"goal must be a FlatState or a \(12,\) vector"):
         steering.steer(rest, np.zeros(5))
     with pytest.raises(ValueError, match="sample_time_s must be positive"):
-        KinosplineSteering(BOUNDS, sample_time_s=0.0)
+        RuckigSteering(BOUNDS, sample_time_s=0.0)
 
 
 def test_yaw_takes_the_shortest_turn():
-    steering = KinosplineSteering(BOUNDS, snap_to_samples=False)
+    steering = RuckigSteering(BOUNDS, snap_to_samples=False)
     start = FlatState.from_position([0, 0, 1], yaw=3.0)
     goal = FlatState.from_position([0, 0, 1], yaw=-3.0)
     traj = steering.steer(start, goal)
@@ -309,7 +309,7 @@ def test_yaw_takes_the_shortest_turn():
 
 
 def test_zero_length_motion_is_one_sample():
-    steering = KinosplineSteering(BOUNDS)
+    steering = RuckigSteering(BOUNDS)
     state = FlatState.from_position([1, 2, 1])
     traj = steering.steer(state, state)
     assert traj.num_samples == 1 and traj.duration_s == 0.0
@@ -317,7 +317,7 @@ def test_zero_length_motion_is_one_sample():
 
 
 def test_duration_lower_bound_is_below_the_real_duration():
-    steering = KinosplineSteering(BOUNDS)
+    steering = RuckigSteering(BOUNDS)
     states = _random_pairs(1500, seed=13)
     rest_states = StateSampler(
         WORKSPACE_MIN, WORKSPACE_MAX, BOUNDS, seed=14, rest=True
@@ -349,7 +349,7 @@ def test_double_integrator_time_matches_closed_form_and_high_jerk_ruckig():
     # moving start and goal: ruckig with a huge jerk approaches the double integrator from above
     rng = np.random.default_rng(15)
     stiff = SteeringBounds(v_max=[2, 2, 2, 2], a_max=[1, 1, 1, 1], j_max=[1e5] * 4)
-    steering = KinosplineSteering(stiff, snap_to_samples=False)
+    steering = RuckigSteering(stiff, snap_to_samples=False)
     for _ in range(200):
         start = np.zeros(12)
         goal = np.zeros(12)
@@ -362,7 +362,7 @@ def test_double_integrator_time_matches_closed_form_and_high_jerk_ruckig():
 
 
 def test_steer_many_and_durations_agree_with_single_calls():
-    steering = KinosplineSteering(BOUNDS)
+    steering = RuckigSteering(BOUNDS)
     states = _random_pairs(6, seed=16)
     pairs = list(zip(states[:-1], states[1:], strict=True))
     many = steering.steer_many(pairs)
@@ -384,9 +384,18 @@ def test_sampler_draws_inside_the_workspace_and_jerk_feasible():
         np.abs(states[:, 8:12])
         <= np.sqrt(2 * BOUNDS.j_max * (BOUNDS.v_max - np.abs(states[:, 4:8])))
     )
-    # uniform: means near 0 and spread near the uniform's standard deviation
-    assert_close(states[:, 4:8].std(axis=0), BOUNDS.v_max / math.sqrt(3), rtol=0.03)
-    assert_close(states[:, 8:12].std(axis=0), BOUNDS.a_max / math.sqrt(3), rtol=0.03)
+    # and snap-feasible: with the default bounds every acceleration change is a jerk
+    # triangle, so the stop gain is |a|^1.5 / sqrt(s_max) (closed form, independent of the code)
+    gain = np.abs(states[:, 8:12]) ** 1.5 / np.sqrt(BOUNDS.s_max)
+    assert np.all(np.abs(states[:, 4:8]) + gain <= BOUNDS.v_max * (1 + 1e-12))
+    # uniform over the feasible set {|v| <= v_max - |a|^1.5 / sqrt(s)}: spread from a dense grid
+    for dof in range(4):
+        a_grid = np.linspace(-BOUNDS.a_max[dof], BOUNDS.a_max[dof], 2001)
+        half_width = BOUNDS.v_max[dof] - np.abs(a_grid) ** 1.5 / np.sqrt(BOUNDS.s_max[dof])
+        v_var = np.sum(2 * half_width**3 / 3) / np.sum(2 * half_width)  # E[v^2] per slice
+        a_var = np.sum(a_grid**2 * 2 * half_width) / np.sum(2 * half_width)
+        assert_close(states[:, 4 + dof].std(), math.sqrt(v_var), rtol=0.03, what="v spread")
+        assert_close(states[:, 8 + dof].std(), math.sqrt(a_var), rtol=0.03, what="a spread")
     assert_close(states[:, 0:3].mean(axis=0), (WORKSPACE_MIN + WORKSPACE_MAX) / 2, atol=0.05)
     # seeded: the same seed gives the same draws; a single draw is a FlatState
     again = StateSampler(WORKSPACE_MIN, WORKSPACE_MAX, BOUNDS, seed=5).sample_many(20_000)
@@ -403,7 +412,7 @@ def test_sampler_rejects_infeasible_accelerations_near_the_velocity_limit():
     states = StateSampler([0, 0, 0], [1, 1, 1], tight, seed=6).sample_many(5000)
     assert np.all(jerk_feasible(states[:, 4:8], states[:, 8:12], tight.v_max, tight.j_max))
     assert np.abs(states[:, 8:12]).max() > 1.3  # the box is still explored (sqrt(2) is the cap)
-    steering = KinosplineSteering(tight)
+    steering = RuckigSteering(tight)
     assert all(steering.steer(states[i], states[i + 1]) is not None for i in range(300))
 
 
@@ -421,7 +430,7 @@ def test_sampler_input_errors_name_the_field():
 def test_phase_table_with_ruckig_brake_phases_matches_at_time():
     """Starts beyond the bounds make ruckig prepend brake phases; steer refuses them, but the
     phase table reader must still reproduce ruckig's trajectory (brake phases included)."""
-    steering = KinosplineSteering(BOUNDS)
+    steering = RuckigSteering(BOUNDS)
     start = FlatState.from_components(
         [0, 0, 1], velocity=[4.99, -4.0, 0], acceleration=[1.4, -1.5, 0]
     )
@@ -438,7 +447,7 @@ def test_phase_table_with_ruckig_brake_phases_matches_at_time():
     assert steering._trajectory.profiles[0][0].brake.duration > 0
     spline = steering._read_profiles(start, goal)
     grid = np.linspace(0.0, spline.duration_s, 777)
-    position, velocity, acceleration, _ = spline.evaluate(grid)
+    position, velocity, acceleration, _, _ = spline.evaluate(grid)
     reference = np.array([np.array(steering._trajectory.at_time(t)[:3]) for t in grid])
     assert_close(position, reference[:, 0], atol=1e-9, what="position with brake")
     assert_close(velocity, reference[:, 1], atol=1e-9, what="velocity with brake")
@@ -450,8 +459,8 @@ def test_phase_table_with_ruckig_brake_phases_matches_at_time():
 def test_snapped_motions_lie_on_the_sample_grid_within_bounds():
     """Default steering rounds each duration up to whole samples: uniform 0.05 s intervals,
     exact end state, bounds kept, and at most one sample time longer than the optimum."""
-    snapped = KinosplineSteering(BOUNDS)
-    exact = KinosplineSteering(BOUNDS, snap_to_samples=False)
+    snapped = RuckigSteering(BOUNDS)
+    exact = RuckigSteering(BOUNDS, snap_to_samples=False)
     sampler = StateSampler(np.array([-3.0, -2.0, 0.0]), np.array([3.0, 2.0, 2.5]), BOUNDS, seed=7)
     draws = sampler.sample_many(201)
     checked = 0
