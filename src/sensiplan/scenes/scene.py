@@ -34,7 +34,7 @@ from sensiplan.scenes.geometry import (
     rotation_z,
     rotation_z_to_axis,
 )
-from sensiplan.steering.bounds import SteeringBounds
+from sensiplan.steering.bounds import SteeringBounds, stop_velocity_change
 from sensiplan.steering.state import FlatState
 
 BUILTIN_SCENES = ("window", "rings")
@@ -46,6 +46,7 @@ DEFAULT_ROBOT_CENTER = (0.0, 0.0, -0.055)
 DEFAULT_V_MAX = (5.0, 5.0, 5.0, 0.5)
 DEFAULT_A_MAX = (1.5, 1.5, 1.5, 0.25)
 DEFAULT_J_MAX = (15.0, 15.0, 15.0, 8.0)
+DEFAULT_S_MAX = (30.0, 30.0, 30.0, 16.0)
 
 
 class SceneError(ValueError):
@@ -217,6 +218,7 @@ class BoundsSpec(_Strict):
     v_max: PositiveVec4 = list(DEFAULT_V_MAX)
     a_max: PositiveVec4 = list(DEFAULT_A_MAX)
     j_max: PositiveVec4 = list(DEFAULT_J_MAX)
+    s_max: PositiveVec4 = list(DEFAULT_S_MAX)
 
 
 class RingSpec(_Strict):
@@ -507,7 +509,9 @@ def _flat_state(vector: np.ndarray) -> FlatState:
 
 
 def _steering_bounds(spec: BoundsSpec) -> SteeringBounds:
-    return SteeringBounds(np.array(spec.v_max), np.array(spec.a_max), np.array(spec.j_max))
+    return SteeringBounds(
+        np.array(spec.v_max), np.array(spec.a_max), np.array(spec.j_max), np.array(spec.s_max)
+    )
 
 
 def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None = None) -> Scene:
@@ -605,6 +609,21 @@ def _check_states(scene: Scene, filename: str, spec: SceneSpec) -> None:
                 raise SceneError(
                     f"{filename}: {label}: {what} beyond the steering bounds on {dof} "
                     f"(bound {_format_value(bound.tolist())}), got {_format_value(value.tolist())}"
+                )
+        # the velocity reached while the acceleration is brought to 0 (jerk and snap bounded)
+        for as_goal, role in ((False, "start"), (True, "goal")):
+            if label != role and not label.startswith("waypoints"):
+                continue
+            braked = velocity + (-1.0 if as_goal else 1.0) * stop_velocity_change(
+                acceleration, scene.bounds.j_max, scene.bounds.s_max
+            )
+            over = np.abs(braked) > v_max * (1 + 1e-9)
+            if over.any():
+                dof = ["x", "y", "z", "yaw"][int(np.argmax(over))]
+                raise SceneError(
+                    f"{filename}: {label}: bringing the acceleration to 0 within the jerk and "
+                    f"snap bounds takes the velocity beyond v_max on {dof} (reaches "
+                    f"{_format_value(braked.tolist())}, bound {_format_value(v_max.tolist())})"
                 )
         position = vector[0:3][None]
         rotation = rotation_z(vector[3])[None]
