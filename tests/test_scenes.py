@@ -163,6 +163,22 @@ BROKEN = [
         "window.toml: bounds.v_max: expected 4 positive numbers, got [5, 5, 0, 0.5]",
     ),
     (
+        ("bounds", "s_max"),
+        [30, 30, -1, 16],
+        "window.toml: bounds.s_max: expected 4 positive numbers, got [30, 30, -1, 16]",
+    ),
+    (
+        ("bounds", "s_max"),
+        [30, 30, 30],
+        "window.toml: bounds.s_max: expected 4 positive numbers, got [30, 30, 30]",
+    ),
+    (
+        ("start",),
+        {"position": [-2.0, -1.0, 1.5], "velocity": [4.9, 0.0, 0.0], "acceleration": [1.4, 0, 0]},
+        "window.toml: start: bringing the acceleration to 0 within the jerk and snap bounds takes"
+        " the velocity beyond v_max on x",
+    ),
+    (
         ("start", "position"),
         [-0.0, -1.0, 1.5],
         "window.toml: start.position: robot at rest collides"
