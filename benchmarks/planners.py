@@ -149,7 +149,7 @@ def main() -> None:
     for k in (1, 4):
         mine = [r for r in extend if r["samples_per_iteration"] == k]
         times = [r["planning_time_s"] for r in mine]
-        solved = sum(r["status"] == "solved" for r in mine)
+        solved = sum(r["status"] == "exact_solution" for r in mine)
         print(
             f"| {k} | {len(mine)} | {solved} | {statistics.median(times):.2f} | {sum(times):.2f} |"
         )

@@ -99,7 +99,7 @@ def check_trajectory(traj, problem, edges) -> None:
 def test_planner_solves_and_trajectory_is_feasible(name: str, scene_name: str) -> None:
     _, problem, context, estimators = setup(scene_name)
     planner, result = plan(name, scene_name, iterations=40 if name.endswith("star") else 600)
-    assert result.status == "solved", result.reason
+    assert result.status == "exact_solution", result.reason
     assert result.cost_s == pytest.approx(result.trajectory.duration_s, abs=1e-9)
     check_trajectory(result.trajectory, problem, result.edges)
     # every planner's desired states avoid the wall with the real robot shape
@@ -274,3 +274,37 @@ def test_sarrt_cuts_non_robust_nodes_and_continues() -> None:
     assert not set(dead) & set(result.path), "cut nodes never come back into a solution"
     verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
     assert verdict.valid
+
+
+@pytest.mark.parametrize("name", ["rrt", "r-sarrt"])
+def test_start_or_goal_inside_an_obstacle_is_reported_in_ompl_words(name: str) -> None:
+    import dataclasses
+
+    from sensiplan.planners import PlannerStatus
+    from sensiplan.planners.core import make_flat_state
+
+    _, problem, context, estimators = setup("gap")
+    in_wall = problem.goal.vector.copy()
+    in_wall[0:3] = [0.0, -0.825, 1.1]  # the centre of a wall box
+    for field, status in (("goal", PlannerStatus.INVALID_GOAL),
+                          ("start", PlannerStatus.INVALID_START)):
+        bad = dataclasses.replace(problem, **{field: make_flat_state(in_wall)})
+        planner = build_planner(name, bad, context, parameters=planner_parameters(name),
+                                estimators=estimators)
+        result = planner.solve(time_limit_s=10.0, max_iterations=50)
+        assert result.status == status and result.status == status.value
+        assert not result.solved and result.trajectory is None and result.iterations == 0
+        assert field in result.reason and "collision" in result.reason
+
+
+def test_status_words_are_ompls_and_legacy_words_map() -> None:
+    from sensiplan.planners import PlannerStatus, planner_status
+
+    assert [s.value for s in PlannerStatus] == [
+        "exact_solution", "approximate_solution", "timeout", "invalid_start", "invalid_goal",
+        "infeasible"]
+    assert planner_status("solved") is PlannerStatus.EXACT_SOLUTION
+    assert planner_status("failed") is PlannerStatus.TIMEOUT
+    assert planner_status("timeout") is PlannerStatus.TIMEOUT
+    with pytest.raises(ValueError):
+        planner_status("great success")

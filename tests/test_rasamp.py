@@ -15,11 +15,11 @@ from sensiplan.scenes import load_scene
 class _Leg:
     trajectory: object
     planning_time_s: float = 0.01
-    status: str = "solved"
+    status: str = "exact_solution"
 
     @property
     def solved(self):
-        return self.status == "solved"
+        return self.status == "exact_solution"
 
     def to_dict(self):
         return {"status": self.status, "duration_s": self.trajectory.duration_s}
@@ -36,7 +36,7 @@ def test_legs_are_joined_exactly_at_the_waypoints():
 
     plan = plan_through_waypoints(scene, problem, solve_leg)
     assert calls == list(range(len(scene.waypoints) + 1))
-    assert plan.status == "solved"
+    assert plan.status == "exact_solution"
     for index, waypoint in zip(plan.waypoint_indices, scene.waypoints, strict=True):
         assert_close(plan.trajectory.position[index], waypoint.state[0:3], atol=1e-12)
         assert_close(plan.trajectory.velocity[index], waypoint.state[4:7], atol=1e-12)
@@ -52,7 +52,7 @@ def test_a_failed_leg_stops_the_plan():
 
     def solve_leg(leg_problem, k):
         traj = leg_problem.steering.steer(leg_problem.start, leg_problem.goal)
-        return _Leg(traj, status="timeout" if k == 1 else "solved")
+        return _Leg(traj, status="timeout" if k == 1 else "exact_solution")
 
     plan = plan_through_waypoints(scene, problem, solve_leg)
     assert plan.trajectory is None and plan.status == "timeout" and len(plan.legs) == 2

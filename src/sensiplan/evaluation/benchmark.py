@@ -7,7 +7,7 @@ atomically after every plan, so an interrupted benchmark resumes at the first mi
 (planner, plan index) pair.
 
 Aggregation per planner (``summarize``):
-- ``solved``: plans that returned a trajectory within the limits;
+- ``solved``: plans whose status is ``exact_solution`` (a trajectory within the limits);
 - ``success_pct``: Monte Carlo success over all runs of the solved plans (successes / runs, %),
   the paper's "success (no crash)";
 - planning time mean, std (population) and median [s] over ALL plans, a failed plan counting
@@ -36,9 +36,11 @@ from sensiplan.atomic import atomic_open
 from sensiplan.planners import (
     EstimatorContext,
     PlannerResult,
+    PlannerStatus,
     PlanningProblem,
     build_planner,
     planner_parameters,
+    planner_status,
 )
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -57,7 +59,8 @@ TABLE_COLUMNS = (
 
 @dataclass
 class PlanRecord:
-    """One benchmark plan (times in s; success_rate 0..1 or None when not solved)."""
+    """One benchmark plan (times in s; success_rate 0..1 or None when not solved; status a
+    ``PlannerStatus`` word)."""
 
     planner: str
     tubes: str
@@ -162,7 +165,8 @@ def verdict_of(
 
 
 class RecordStore:
-    """``records.jsonl`` of PlanRecords, rewritten atomically after each append."""
+    """``records.jsonl`` of PlanRecords, rewritten atomically after each append. Status words
+    of earlier versions ("solved", "failed") are read as today's (``planner_status``)."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
@@ -172,8 +176,10 @@ class RecordStore:
                 if not line.strip():
                     continue
                 try:
-                    self.records.append(PlanRecord(**json.loads(line)))
-                except (json.JSONDecodeError, TypeError) as error:
+                    record = PlanRecord(**json.loads(line))
+                    record.status = str(planner_status(record.status))
+                    self.records.append(record)
+                except (json.JSONDecodeError, TypeError, ValueError) as error:
                     raise ValueError(
                         f"{self.path}: line {number} is not a plan record ({error})"
                     ) from error
@@ -215,7 +221,7 @@ def summarize(records: Sequence[PlanRecord], planners: Sequence[str]) -> list[di
         mine = [r for r in records if r.planner == name]
         if not mine:
             continue
-        solved = [r for r in mine if r.status == "solved"]
+        solved = [r for r in mine if r.status == PlannerStatus.EXACT_SOLUTION]
         runs = sum(r.mc_runs for r in solved if r.mc_successes is not None)
         successes = sum(r.mc_successes for r in solved if r.mc_successes is not None)
         times = [r.planning_time_s for r in mine]

@@ -27,14 +27,15 @@ class WaypointPlan:
 
     trajectory: the concatenation (None unless every leg was solved); waypoint_indices: sample
     index of each intermediate waypoint in it; accuracy_indices: those flagged for accuracy;
-    legs: each leg's PlannerResult.to_dict(); status: "solved" or the first failing leg's status.
+    legs: each leg's PlannerResult.to_dict(); status: "exact_solution" or the first failing
+    leg's status (a ``PlannerStatus`` word).
     """
 
     trajectory: DesiredTrajectory | None
     waypoint_indices: list[int]
     accuracy_indices: list[int]
     legs: list[dict[str, Any]] = field(default_factory=list)
-    status: str = "solved"
+    status: str = "exact_solution"
     planning_time_s: float = 0.0
 
 
@@ -65,7 +66,7 @@ def plan_through_waypoints(
     ends = np.cumsum([r.trajectory.num_samples - 1 for r in results])[:-1]
     waypoint_indices = [int(i) for i in ends]
     accuracy = [i for i, w in zip(waypoint_indices, scene.waypoints, strict=True) if w.accuracy]
-    return WaypointPlan(trajectory, waypoint_indices, accuracy, legs, "solved", total)
+    return WaypointPlan(trajectory, waypoint_indices, accuracy, legs, "exact_solution", total)
 
 
 @dataclass

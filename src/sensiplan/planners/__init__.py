@@ -15,11 +15,13 @@ from sensiplan.planners.core import (
     Node,
     NodeState,
     PlannerResult,
+    PlannerStatus,
     PlanningProblem,
     Tree,
     TreeParameters,
     TreePlanner,
     TubeEstimator,
+    planner_status,
 )
 from sensiplan.planners.estimators import (
     EstimatorContext,
@@ -97,6 +99,7 @@ __all__ = [
     "NominalEstimator",
     "ParticleEstimator",
     "PlannerResult",
+    "PlannerStatus",
     "PlanningProblem",
     "RRTParameters",
     "RRTStar",
@@ -112,5 +115,6 @@ __all__ = [
     "build_planner",
     "make_estimator",
     "planner_parameters",
+    "planner_status",
     "register_estimator",
 ]

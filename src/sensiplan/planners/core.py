@@ -26,6 +26,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -164,7 +165,8 @@ def truncate_edge(
 class PlanningProblem:
     """Start and goal flat states, the steering function and the sampling box.
 
-    steering: a ``KinosplineSteering`` (``steer``, ``duration``, ``duration_lower_bound``).
+    steering: a ``sensiplan.steering.SteeringMethod`` (``steer``, ``duration``,
+    ``duration_lower_bound``, ``snap_bounded``).
     workspace_min/max (3,) [m]: where random states are drawn (``StateSampler``).
     """
 
@@ -178,14 +180,20 @@ class PlanningProblem:
 
     @classmethod
     def from_scene(
-        cls, scene: Any, sample_time_s: float = 0.05, jerk_max: float | None = None
+        cls,
+        scene: Any,
+        sample_time_s: float = 0.05,
+        jerk_max: float | None = None,
+        steering: str = "kinospline",
     ) -> PlanningProblem:
         """The scene's start, goal, steering bounds and workspace.
 
         jerk_max [m/s^3]: if given, replaces the x, y, z jerk bound of the steering (and of the
-        sampler) by min(scene bound, jerk_max); yaw keeps the scene's bound.
+        sampler) by min(scene bound, jerk_max); yaw keeps the scene's bound. steering: a name
+        of ``sensiplan.steering.STEERING_METHODS`` ("kinospline", snap-bounded, the default;
+        "ruckig", jerk-limited).
         """
-        from sensiplan.steering import KinosplineSteering, SteeringBounds
+        from sensiplan.steering import SteeringBounds, make_steering
 
         bounds = scene.bounds
         if jerk_max is not None:
@@ -193,11 +201,11 @@ class PlanningProblem:
                 raise ValueError(f"jerk_max must be > 0 m/s^3, got {jerk_max}")
             j_max = np.array(bounds.j_max, dtype=float)
             j_max[:3] = np.minimum(j_max[:3], float(jerk_max))
-            bounds = SteeringBounds(bounds.v_max, bounds.a_max, j_max)
+            bounds = SteeringBounds(bounds.v_max, bounds.a_max, j_max, bounds.s_max)
         return cls(
             start=scene.start,
             goal=scene.goal,
-            steering=KinosplineSteering(bounds, sample_time_s=sample_time_s),
+            steering=make_steering(steering, bounds, sample_time_s=sample_time_s),
             workspace_min=np.asarray(scene.workspace_min, dtype=float),
             workspace_max=np.asarray(scene.workspace_max, dtype=float),
             bounds=bounds,
@@ -325,11 +333,41 @@ class Tree:
             n.cost_s = self.nodes[n.parent].cost_s + float(n.edge.duration_s)
 
 
+class PlannerStatus(StrEnum):
+    """How a ``solve`` ended, in the words of OMPL's ``ompl::base::PlannerStatus`` (README).
+
+    exact_solution: a path reaching the goal state exactly; timeout: the time or iteration
+    limit came first; invalid_start / invalid_goal: the start / goal state itself fails the
+    planner's stateless check. approximate_solution and infeasible are never returned by these
+    planners (the goal connection is exact, and sampling cannot prove infeasibility) but belong
+    to the vocabulary, e.g. of OMPL benchmark logs.
+    """
+
+    EXACT_SOLUTION = "exact_solution"
+    APPROXIMATE_SOLUTION = "approximate_solution"
+    TIMEOUT = "timeout"
+    INVALID_START = "invalid_start"
+    INVALID_GOAL = "invalid_goal"
+    INFEASIBLE = "infeasible"
+
+
+#: Status words of earlier result files and the status each one now is.
+LEGACY_STATUS: dict[str, PlannerStatus] = {
+    "solved": PlannerStatus.EXACT_SOLUTION,
+    "failed": PlannerStatus.TIMEOUT,  # the iteration limit (OMPL: any termination condition)
+}
+
+
+def planner_status(word: str) -> PlannerStatus:
+    """The PlannerStatus of a status word, today's or a legacy one (ValueError otherwise)."""
+    return LEGACY_STATUS.get(word) or PlannerStatus(word)
+
+
 @dataclass
 class PlannerResult:
     """What ``solve`` returns.
 
-    status: "solved", "failed" (iteration budget spent or no valid tree) or "timeout".
+    status: a ``PlannerStatus`` (exact_solution, timeout, invalid_start, invalid_goal).
     trajectory: the desired trajectory from start to goal (None unless solved).
     path: node indices root -> goal; edges: the desired trajectory of each path edge.
     planning_time_s: wall time of ``solve`` [s]; cost_s: trajectory duration [s] (inf if unsolved).
@@ -350,7 +388,7 @@ class PlannerResult:
 
     @property
     def solved(self) -> bool:
-        return self.status == "solved"
+        return self.status == PlannerStatus.EXACT_SOLUTION
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no arrays)."""
@@ -608,10 +646,17 @@ class TreePlanner:
         near = self._nearest(target)
         if near < 0:
             return None
-        trajectory = self._steer(self.tree.nodes[near].flat, target)
+        start = self.tree.nodes[near].flat
+        trajectory = self._steer(start, target)
         if trajectory is None:
             return None
-        edge, end, _ = truncate_edge(trajectory, self.parameters.range_s)
+        edge, end, truncated = truncate_edge(trajectory, self.parameters.range_s)
+        if truncated and self.problem.steering.snap_bounded:
+            # The cut state has (in general) nonzero jerk, and snap-bounded edges start and end
+            # with jerk 0: steer to it again so that the jerk stays continuous through the node.
+            edge = self._steer(start, end)
+            if edge is None:
+                return None
         return near, edge, end
 
     def _extend_many(self, targets: Sequence[np.ndarray]) -> list[int]:
@@ -653,9 +698,13 @@ class TreePlanner:
         started = time.perf_counter()
         self._solve_started = started
         self._time_limit_s = float(time_limit_s)
+        if not self._root_ready:
+            invalid = self._invalid_endpoint()
+            if invalid is not None:
+                return self._result(*invalid, time.perf_counter() - started)
         self._ensure_root()
         reason = ""
-        status = ""
+        status = PlannerStatus.TIMEOUT
         last_report = -1.0
         if self.parameters.connect_goal and self.goal_index < 0 and len(self.tree) == 1:
             self._try_connect_goal([0])
@@ -663,14 +712,14 @@ class TreePlanner:
         while True:
             elapsed = time.perf_counter() - started
             if self._finished():
-                status, reason = "solved", self._finish_reason()
+                status, reason = PlannerStatus.EXACT_SOLUTION, self._finish_reason()
                 break
             if elapsed >= time_limit_s:
-                status = "solved" if self.goal_index >= 0 else "timeout"
+                status = self._status_at_limit()
                 reason = f"time limit of {time_limit_s:g} s reached"
                 break
             if max_iterations is not None and self.iterations >= max_iterations:
-                status = "solved" if self.goal_index >= 0 else "failed"
+                status = self._status_at_limit()
                 reason = f"iteration limit of {max_iterations} reached"
                 break
             self._iterate()
@@ -684,6 +733,32 @@ class TreePlanner:
             progress(self.iterations, self.tree.num_alive, planning_time, self._best_cost())
         return self._result(status, reason, planning_time)
 
+    def _status_at_limit(self) -> PlannerStatus:
+        """At a time or iteration limit: an exact solution if the goal is in the tree (RRT*
+        family), else timeout (OMPL's word for any termination condition)."""
+        return PlannerStatus.EXACT_SOLUTION if self.goal_index >= 0 else PlannerStatus.TIMEOUT
+
+    def _invalid_endpoint(self) -> tuple[PlannerStatus, str] | None:
+        """(invalid_start or invalid_goal, reason) when the start or the goal state fails the
+        stateless check (the prescreen, else the planner's own estimator when it is not path
+        dependent: the robot shape at that desired state collides or leaves the workspace);
+        None when both pass or the planner has no stateless check."""
+        checker = self.prescreen_estimator
+        if checker is None and not getattr(self.estimator, "path_dependent", True):
+            checker = self.estimator
+        if checker is None:
+            return None
+        for status, flat in (
+            (PlannerStatus.INVALID_START, self._start),
+            (PlannerStatus.INVALID_GOAL, self._goal),
+        ):
+            verdict = checker.evaluate([None], [_state_trajectory(flat)])[0]
+            if not verdict.valid:
+                where = "start" if status == PlannerStatus.INVALID_START else "goal"
+                return status, f"the {where} state fails the {checker.name} check " + (
+                    f"({verdict.reason})")
+        return None
+
     def _after_iteration(self) -> None:
         cost = self._best_cost()
         if math.isfinite(cost) and (not self.cost_history or cost < self.cost_history[-1][1]):
@@ -696,7 +771,7 @@ class TreePlanner:
         path: list[int] = []
         edges: list[DesiredTrajectory] = []
         trajectory = None
-        if status == "solved":
+        if status == PlannerStatus.EXACT_SOLUTION:
             path = self.tree.path_to(self.goal_index)
             edges = [self.tree.nodes[i].edge for i in path[1:]]
             trajectory = (
@@ -712,7 +787,7 @@ class TreePlanner:
             iterations=self.iterations,
             tree_size=self.tree.num_alive,
             planning_time_s=planning_time,
-            cost_s=self._best_cost() if status == "solved" else math.inf,
+            cost_s=self._best_cost() if status == PlannerStatus.EXACT_SOLUTION else math.inf,
             reason=reason,
             stats=stats,
             cost_history=list(self.cost_history),
@@ -725,6 +800,22 @@ class TreePlanner:
             "estimator": getattr(self.estimator, "name", type(self.estimator).__name__),
             "parameters": asdict(self.parameters),
         }
+
+
+def _state_trajectory(flat: np.ndarray) -> DesiredTrajectory:
+    """Two samples 0.05 s apart, both the flat state ``flat`` (velocity, acceleration and yaw
+    rate kept, zero jerk): what a per-sample check sees of that one state."""
+    t = np.array([0.0, 0.05])
+    return DesiredTrajectory(
+        t_s=t,
+        position=np.tile(flat[FLAT_POSITION], (2, 1)),
+        velocity=np.tile(flat[FLAT_VELOCITY], (2, 1)),
+        acceleration=np.tile(flat[FLAT_ACCELERATION], (2, 1)),
+        jerk=np.zeros((2, 3)),
+        yaw=np.full(2, flat[FLAT_YAW]),
+        yaw_rate=np.full(2, flat[FLAT_YAW_RATE]),
+        yaw_acceleration=np.full(2, flat[FLAT_YAW_ACC]),
+    )
 
 
 def _resting_trajectory(flat: np.ndarray) -> DesiredTrajectory:
