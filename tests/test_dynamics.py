@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from sensiplan.dynamics import lee, quadrotor, rotations
 from sensiplan.dynamics.double_integrator import make_double_integrator_system
 from sensiplan.dynamics.quadrotor import make_quadrotor_system
+from sensiplan.dynamics.system import REF_DIM
 from sensiplan.sensitivity import closed_loop_rollout, initial_rollout_state
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -19,8 +20,9 @@ TINY = make_double_integrator_system()
 
 
 def min_jerk_reference(t, start, goal, yaw0, yaw1, duration_s):
-    """Reference vectors (len(t), 15) of a rest-to-rest quintic (minimum-jerk) point-to-point
-    motion in x, y, z and yaw, with exact analytic derivatives; held at the goal after."""
+    """Reference vectors (len(t), REF_DIM) of a rest-to-rest quintic (minimum-jerk)
+    point-to-point motion in x, y, z and yaw, with exact analytic derivatives (snap included);
+    held at the goal after."""
     start, goal, t = np.asarray(start, float), np.asarray(goal, float), np.asarray(t, float)
     tau = np.clip(t / duration_s, 0.0, 1.0)
     moving = (t <= duration_s).astype(float)
@@ -28,8 +30,9 @@ def min_jerk_reference(t, start, goal, yaw0, yaw1, duration_s):
     ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration_s * moving
     dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration_s**2 * moving
     ddds = (60 - 360 * tau + 360 * tau**2) / duration_s**3 * moving
+    dddds = (-360 + 720 * tau) / duration_s**4 * moving
     delta, dyaw = goal - start, yaw1 - yaw0
-    ref = np.zeros((len(t), 15))
+    ref = np.zeros((len(t), REF_DIM))
     ref[:, 0:3] = start + s[:, None] * delta
     ref[:, 3:6] = ds[:, None] * delta
     ref[:, 6:9] = dds[:, None] * delta
@@ -37,6 +40,7 @@ def min_jerk_reference(t, start, goal, yaw0, yaw1, duration_s):
     ref[:, 12] = yaw0 + s * dyaw
     ref[:, 13] = ds * dyaw
     ref[:, 14] = dds * dyaw
+    ref[:, 15:18] = dddds[:, None] * delta
     return ref
 
 
@@ -162,7 +166,7 @@ def test_desired_body_rate_matches_finite_differences_of_attitude():
 
 
 def test_lee_controller_hovers_at_nominal_and_uses_only_p_c():
-    ref = np.zeros(15)
+    ref = np.zeros(REF_DIM)
     ref[2] = 1.0
     init = initial_rollout_state(QUAD, ref)
     u = np.asarray(
@@ -190,7 +194,7 @@ def test_lee_controller_hovers_at_nominal_and_uses_only_p_c():
 def test_hover_holds_still_for_5_s():
     """Nominal hover: drift under 1e-9 m over 5 s (81 samples, 1/16 s apart: the manoeuvre's
     shape, so no extra compilation)."""
-    ref = np.zeros((81, 15))
+    ref = np.zeros((81, REF_DIM))
     ref[:, 0:3] = [0.3, -0.2, 1.5]
     ref[:, 12] = 0.4
     init = initial_rollout_state(QUAD, ref[0])
@@ -270,7 +274,7 @@ def test_tiny_system_sensitivity_matches_matrix_exponential(n_samples):
     dt = 0.1
     t = np.arange(n_samples) * dt
     xd0, vd0, ad0, jd = 0.5, -0.3, 0.8, -0.6
-    ref = np.zeros((n_samples, 15))
+    ref = np.zeros((n_samples, REF_DIM))
     ref[:, 0] = xd0 + vd0 * t + ad0 * t**2 / 2 + jd * t**3 / 6
     ref[:, 3] = vd0 + ad0 * t + jd * t**2 / 2
     ref[:, 6] = ad0 + jd * t
@@ -318,7 +322,7 @@ def test_quadrotor_rejects_bad_configuration():
 
 
 def test_initial_state_attitude_matches_desired_acceleration():
-    ref = np.zeros(15)
+    ref = np.zeros(REF_DIM)
     ref[6:9] = [1.0, -0.5, 0.3]
     ref[12] = 0.7
     q0 = np.asarray(initial_rollout_state(QUAD, ref).q)

@@ -9,6 +9,7 @@ import pytest
 from helpers import assert_close
 from test_dynamics import MANOEUVRE, QUAD, TINY
 
+from sensiplan.dynamics.system import REF_DIM
 from sensiplan.sensitivity import (
     batched_closed_loop_rollout,
     closed_loop_rollout,
@@ -72,7 +73,7 @@ def test_quadrotor_sensitivity_matches_central_differences():
 
 def test_tiny_system_sensitivity_matches_central_differences():
     t = np.arange(21) * 0.05
-    ref = np.zeros((21, 15))
+    ref = np.zeros((21, REF_DIM))
     ref[:, 0] = np.sin(2 * t)
     ref[:, 3] = 2 * np.cos(2 * t)
     ref[:, 6] = -4 * np.sin(2 * t)
@@ -117,7 +118,7 @@ def test_chained_equals_one_shot_and_padding_is_identity():
 def test_batched_equals_individual_rollouts():
     ref = EDGE.reference_samples()
     dt = EDGE.intervals_s()
-    ref_b = np.stack([ref, ref + np.r_[np.full(3, 0.1), np.zeros(12)]])
+    ref_b = np.stack([ref, ref + np.r_[np.full(3, 0.1), np.zeros(REF_DIM - 3)]])
     init0 = initial_rollout_state(QUAD, ref_b[0, 0])
     init1 = initial_rollout_state(QUAD, ref_b[1, 0])._replace(Pi=jnp.full((13, 6), 0.01))
     p_b = np.stack([QUAD.nominal_params, QUAD.nominal_params + 0.5 * QUAD.delta_p])
@@ -205,7 +206,7 @@ def test_hover_sensitivity_settles_to_the_static_closed_form():
     a mass error dm leaves a height error -g dm / Kz; a CoM offset dc_x needs a tilt
     K_R,y theta = m g dc_x, whose horizontal thrust m g theta is held by Kx e_x:
     dx/dx_cx = (m g)^2 / (K_R,y Kx,x) (and the same in y)."""
-    ref = np.zeros((81, 15))
+    ref = np.zeros((81, REF_DIM))
     ref[:, 2] = 1.0
     out = closed_loop_rollout(QUAD, ref, np.full(80, 8.0 / 80), initial_rollout_state(QUAD, ref[0]))
     pi = np.asarray(out.Pi[-1])

@@ -16,6 +16,7 @@ from sensiplan.dynamics.system import (
     REF_DIM,
     REF_JERK,
     REF_POSITION,
+    REF_SNAP,
     REF_VELOCITY,
     REF_YAW,
     REF_YAW_ACC,
@@ -31,7 +32,8 @@ class DesiredTrajectory:
 
     t_s (T,) strictly increasing [s]; position (T, 3) [m]; velocity (T, 3) [m/s];
     acceleration (T, 3) [m/s^2]; jerk (T, 3) [m/s^3]; yaw (T,) [rad]; yaw_rate (T,) [rad/s];
-    yaw_acceleration (T,) [rad/s^2].
+    yaw_acceleration (T,) [rad/s^2]; snap (T, 3) [m/s^4] (optional, last so that positional
+    callers keep working; None -> zeros).
     """
 
     t_s: np.ndarray
@@ -42,9 +44,12 @@ class DesiredTrajectory:
     yaw: np.ndarray
     yaw_rate: np.ndarray
     yaw_acceleration: np.ndarray
+    snap: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.t_s)
+        if self.snap is None:
+            object.__setattr__(self, "snap", np.zeros((n, 3)))
         for name, shape in (
             ("position", (n, 3)),
             ("velocity", (n, 3)),
@@ -53,6 +58,7 @@ class DesiredTrajectory:
             ("yaw", (n,)),
             ("yaw_rate", (n,)),
             ("yaw_acceleration", (n,)),
+            ("snap", (n, 3)),
         ):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
@@ -84,6 +90,7 @@ class DesiredTrajectory:
         ref[:, REF_YAW] = self.yaw
         ref[:, REF_YAW_RATE] = self.yaw_rate
         ref[:, REF_YAW_ACC] = self.yaw_acceleration
+        ref[:, REF_SNAP] = self.snap
         return ref
 
     @classmethod
@@ -98,6 +105,7 @@ class DesiredTrajectory:
             yaw=ref[:, REF_YAW],
             yaw_rate=ref[:, REF_YAW_RATE],
             yaw_acceleration=ref[:, REF_YAW_ACC],
+            snap=ref[:, REF_SNAP],
         )
 
     def slice(self, start: int, stop: int) -> DesiredTrajectory:

@@ -4,7 +4,9 @@ A system is plain JAX functions; nothing downstream (sensitivity, tubes, Monte C
 may know which robot it is. All Jacobians of eq. (3) come from autodiff of these functions.
 
 Reference vector (one time instant, produced by interpolating a DesiredTrajectory):
-    ref = [x_d (3), v_d (3), a_d (3), j_d (3), yaw_d, yaw_rate_d, yaw_acc_d]   (REF_DIM = 15)
+    ref = [x_d (3), v_d (3), a_d (3), j_d (3), yaw_d, yaw_rate_d, yaw_acc_d, s_d (3)]
+    (REF_DIM = 18; units m, m/s, m/s^2, m/s^3, rad, rad/s, rad/s^2, m/s^4). The snap s_d was
+    appended last, so the indices of the other components are those of the earlier 15-vector.
 Systems with fewer flat outputs simply ignore the components they do not use.
 """
 
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-REF_DIM = 15
+REF_DIM = 18
 REF_POSITION = slice(0, 3)
 REF_VELOCITY = slice(3, 6)
 REF_ACCELERATION = slice(6, 9)
@@ -23,6 +25,7 @@ REF_JERK = slice(9, 12)
 REF_YAW = 12
 REF_YAW_RATE = 13
 REF_YAW_ACC = 14
+REF_SNAP = slice(15, 18)
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,10 +38,12 @@ class ClosedLoopSystem:
     initial_state(ref0, p_c) -> (q0, xi0): the state the robot starts in when a desired
         trajectory is given on its own (on its first desired state, at rest in attitude rate).
     reference_features(ref, p_c, k_c) -> extra (optional): state-independent quantities the
-        controller derives from the reference alone (e.g. the Lee controller's feed-forward
-        body rate). The rollout evaluates it once per integration stage time, vectorised over
-        the whole trajectory, and passes concatenate([ref, extra]) to g and h; g and h must
-        also accept the plain (REF_DIM,) ref and then compute those quantities themselves.
+        controller derives from the reference alone (e.g. the Lee controller's yaw-only or
+        flatness feed-forward body rate). The rollout evaluates it once per integration stage
+        time, vectorised over the whole trajectory, and passes concatenate([ref, extra]) to g
+        and h; g and h must also accept the plain (REF_DIM,) ref and then compute those
+        quantities themselves. None (e.g. the Lee controller's default feed-forward, which
+        depends on the state): g and h get the plain ref and compute everything themselves.
 
     Hashing is by identity (eq=False) so a system can be a static argument of jax.jit;
     p, p_c and k_c are traced arrays, so changing gains never recompiles.

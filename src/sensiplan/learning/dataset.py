@@ -228,6 +228,7 @@ def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None) ->
     import jax
     import jax.numpy as jnp
 
+    from sensiplan.dynamics.system import REF_DIM
     from sensiplan.sensitivity.rollout import batched_closed_loop_rollout, initial_rollout_state
 
     if system is None:
@@ -237,7 +238,7 @@ def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None) ->
     pad = _padded_length(int(lengths.max()))
     batch = len(items)
     max_segments = max(len(b) for _, b, _ in items)
-    refs = np.zeros((batch, pad, 15))
+    refs = np.zeros((batch, pad, REF_DIM))
     t_s = np.zeros((batch, pad))
     for b, (traj, _, _) in enumerate(items):
         ref = traj.reference_samples()

@@ -78,9 +78,13 @@ def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=Non
 
 
 def _features_jax(ref: jax.Array) -> jax.Array:
-    """jnp version of gru.features_from_reference: (..., 15) -> (..., 7) float32."""
-    return jnp.concatenate([ref[..., 3:6], ref[..., 13:14], ref[..., 6:9]], axis=-1).astype(
-        jnp.float32)
+    """jnp version of gru.features_from_reference: (..., REF_DIM) -> (..., 7) float32
+    [vx, vy, vz, yaw_rate, ax, ay, az] (jerk and snap are not network inputs)."""
+    from sensiplan.dynamics.system import REF_ACCELERATION, REF_VELOCITY, REF_YAW_RATE
+
+    return jnp.concatenate(
+        [ref[..., REF_VELOCITY], ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
+         ref[..., REF_ACCELERATION]], axis=-1).astype(jnp.float32)
 
 
 def _offsets(card: dict, use_offset: bool) -> tuple[np.ndarray, np.ndarray]:

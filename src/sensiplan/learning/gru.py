@@ -188,8 +188,9 @@ def predict_jit(
 
 
 def features_from_reference(ref: np.ndarray) -> np.ndarray:
-    """Network inputs from packed reference samples (..., 15) -> (..., 7) float32
-    [vx, vy, vz, yaw_rate, ax, ay, az] (layout of dynamics/system.py)."""
+    """Network inputs from packed reference samples (..., REF_DIM) -> (..., 7) float32
+    [vx, vy, vz, yaw_rate, ax, ay, az] (layout of dynamics/system.py; jerk and snap are not
+    inputs, so models trained on the 15-vector reference keep their meaning)."""
     from sensiplan.dynamics.system import REF_ACCELERATION, REF_VELOCITY, REF_YAW_RATE
 
     ref = np.asarray(ref)

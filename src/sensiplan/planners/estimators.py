@@ -182,7 +182,7 @@ def make_estimator(name: str, context: EstimatorContext, **options: Any) -> Any:
 def _padded_reference(
     edge: DesiredTrajectory, length: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(length, 15) reference, (length-1,) intervals and (length,) mask of one edge."""
+    """(length, REF_DIM) reference, (length-1,) intervals and (length,) mask of one edge."""
     ref = edge.reference_samples()
     intervals = edge.intervals_s()
     extra = length - len(ref)
@@ -352,7 +352,7 @@ def _rest_edge(n: int) -> DesiredTrajectory:
 
 
 def _ref_from_flat(flat: np.ndarray) -> np.ndarray:
-    """The reference vector (15,) of a flat 12-vector (zero jerk)."""
+    """The reference vector (REF_DIM,) of a flat 12-vector (zero jerk and snap)."""
     from sensiplan.dynamics.system import (
         REF_ACCELERATION,
         REF_DIM,
@@ -392,14 +392,15 @@ class NominalEstimator(_BatchedEstimator):
 
     def __init__(self, context: EstimatorContext) -> None:
         from sensiplan.dynamics.lee import feedforward_rotation
+        from sensiplan.dynamics.system import REF_ACCELERATION, REF_POSITION, REF_YAW
 
         self.context = context
         collision = context.checker.jax_collision_free
 
         def batch(ref, mask):
-            positions = ref[..., 0:3].reshape(-1, 3)
-            acc = ref[..., 6:9].reshape(-1, 3)
-            yaw = ref[..., 12].reshape(-1)
+            positions = ref[..., REF_POSITION].reshape(-1, 3)
+            acc = ref[..., REF_ACCELERATION].reshape(-1, 3)
+            yaw = ref[..., REF_YAW].reshape(-1)
             rotations = jax.vmap(feedforward_rotation)(acc, yaw)
             ok = collision(positions, rotations, jnp.zeros_like(positions)).reshape(mask.shape)
             valid, first = _first_failure(ok, mask)

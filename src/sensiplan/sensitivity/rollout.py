@@ -1,9 +1,10 @@
 """Closed-loop rollout with the closed-loop sensitivity of paper eq. (3), for any ClosedLoopSystem.
 
-Between two reference samples the desired flat outputs are interpolated (quintic Hermite in
-x, y, z from position, velocity and acceleration at both ends; cubic Hermite in yaw from yaw
-and yaw rate), and each interval is integrated with `ceil(0.05 / max_step_s)` equal RK4
-substeps (fixed step, inside `jax.lax.scan`). With sensitivity, the tangent system
+Between two reference samples the desired flat outputs are interpolated (degree-7 Hermite in
+x, y, z from position, velocity, acceleration and jerk at both ends, which also gives the snap;
+quintic Hermite in yaw from yaw, yaw rate and yaw acceleration), and each interval is
+integrated with `ceil(0.05 / max_step_s)` equal RK4 substeps (fixed step, inside
+`jax.lax.scan`). With sensitivity, the tangent system
 
     dPi/dt    = df/dq Pi + df/du Theta + df/dp,    Theta = dh/dq Pi + dh/dxi Pi_xi
     dPi_xi/dt = dg/dq Pi + dg/dxi Pi_xi
@@ -31,9 +32,11 @@ import numpy as np
 from sensiplan.dynamics.system import (
     REF_ACCELERATION,
     REF_DIM,
+    REF_JERK,
     REF_POSITION,
     REF_VELOCITY,
     REF_YAW,
+    REF_YAW_ACC,
     REF_YAW_RATE,
     ClosedLoopSystem,
 )
@@ -74,40 +77,73 @@ def substeps_per_interval(max_step_s: float) -> int:
     return max(1, math.ceil(NOMINAL_SAMPLE_TIME_S / max_step_s - 1e-9))
 
 
-def interpolate_reference(
-    ref0: jax.Array, ref1: jax.Array, duration_s: jax.Array, t_s: jax.Array
-) -> jax.Array:
-    """Reference vector (REF_DIM,) at time t_s [s] after sample ref0, ref1 being duration_s later.
+def _hermite7(p0, v0, a0, j0, p1, v1, a1, j1, h, s):
+    """(p, v, a, jerk, snap) at s in [0, h] of the degree-7 polynomial through position,
+    velocity, acceleration and jerk at both ends (per component).
 
-    x, y, z: the quintic through position, velocity and acceleration at both ends (its jerk is
-    the interpolant's); yaw: the cubic through yaw and yaw rate at both ends (its yaw
-    acceleration is the interpolant's). duration_s must be > 0 (callers guard zero intervals).
-    """
-    h = duration_s
-    p0, v0, a0 = ref0[REF_POSITION], ref0[REF_VELOCITY], ref0[REF_ACCELERATION]
-    p1, v1, a1 = ref1[REF_POSITION], ref1[REF_VELOCITY], ref1[REF_ACCELERATION]
+    p(s) = p0 + v0 s + a0 s^2/2 + j0 s^3/6 + sum_{k=4..7} C_k (s/h)^k, with C_4..C_7 the solution
+    of the four end conditions (the inverse of [[1,1,1,1],[4,5,6,7],[12,20,30,42],
+    [24,60,120,210]] written out)."""
+    big_p = p1 - p0 - h * (v0 + h * (0.5 * a0 + h * j0 / 6.0))
+    big_v = h * (v1 - v0 - h * (a0 + 0.5 * h * j0))
+    big_a = h * h * (a1 - a0 - h * j0)
+    big_j = h**3 * (j1 - j0)
+    c4 = 35.0 * big_p - 15.0 * big_v + 2.5 * big_a - big_j / 6.0
+    c5 = -84.0 * big_p + 39.0 * big_v - 7.0 * big_a + 0.5 * big_j
+    c6 = 70.0 * big_p - 34.0 * big_v + 6.5 * big_a - 0.5 * big_j
+    c7 = -20.0 * big_p + 10.0 * big_v - 2.0 * big_a + big_j / 6.0
+    tau = s / h
+    pos = p0 + s * (v0 + s * (0.5 * a0 + s * j0 / 6.0)) + tau**4 * (
+        c4 + tau * (c5 + tau * (c6 + tau * c7))
+    )
+    vel = v0 + s * (a0 + 0.5 * s * j0) + tau**3 * (
+        4.0 * c4 + tau * (5.0 * c5 + tau * (6.0 * c6 + tau * 7.0 * c7))
+    ) / h
+    acc = a0 + s * j0 + tau**2 * (
+        12.0 * c4 + tau * (20.0 * c5 + tau * (30.0 * c6 + tau * 42.0 * c7))
+    ) / h**2
+    jerk = j0 + tau * (24.0 * c4 + tau * (60.0 * c5 + tau * (120.0 * c6 + tau * 210.0 * c7))) / h**3
+    snap = (24.0 * c4 + tau * (120.0 * c5 + tau * (360.0 * c6 + tau * 840.0 * c7))) / h**4
+    return pos, vel, acc, jerk, snap
+
+
+def _hermite5(p0, v0, a0, p1, v1, a1, h, s):
+    """(p, v, a) at s in [0, h] of the quintic through p, v, a at both ends (per component)."""
     d_p = p1 - p0 - v0 * h - 0.5 * a0 * h * h
     d_v = v1 - v0 - a0 * h
     d_a = a1 - a0
     c3 = (10.0 * d_p - 4.0 * d_v * h + 0.5 * d_a * h * h) / h**3
     c4 = (-15.0 * d_p + 7.0 * d_v * h - d_a * h * h) / h**4
     c5 = (6.0 * d_p - 3.0 * d_v * h + 0.5 * d_a * h * h) / h**5
-    s = t_s
     pos = p0 + s * (v0 + s * (0.5 * a0 + s * (c3 + s * (c4 + s * c5))))
     vel = v0 + s * (a0 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
     acc = a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
-    jerk = 6.0 * c3 + s * (24.0 * c4 + s * 60.0 * c5)
+    return pos, vel, acc
 
-    y0, w0, y1, w1 = ref0[REF_YAW], ref0[REF_YAW_RATE], ref1[REF_YAW], ref1[REF_YAW_RATE]
-    e_y = y1 - y0 - w0 * h
-    e_w = w1 - w0
-    d2 = (3.0 * e_y - e_w * h) / h**2
-    d3 = (-2.0 * e_y + e_w * h) / h**3
-    yaw = y0 + s * (w0 + s * (d2 + s * d3))
-    yaw_rate = w0 + s * (2.0 * d2 + s * 3.0 * d3)
-    yaw_acc = 2.0 * d2 + 6.0 * d3 * s
-    out = jnp.concatenate([pos, vel, acc, jerk, jnp.stack([yaw, yaw_rate, yaw_acc])])
-    return out
+
+def interpolate_reference(
+    ref0: jax.Array, ref1: jax.Array, duration_s: jax.Array, t_s: jax.Array
+) -> jax.Array:
+    """Reference vector (REF_DIM,) at time t_s [s] after sample ref0, ref1 being duration_s later.
+
+    x, y, z: the degree-7 Hermite polynomial through position, velocity, acceleration and jerk
+    at both ends (so jerk is continuous across samples; the snap is the interpolant's); yaw: the
+    quintic through yaw, yaw rate and yaw acceleration at both ends. Every component of the
+    result (jerk and snap included) is the interpolant's. duration_s must be > 0 (callers
+    guard zero intervals).
+    """
+    h, s = duration_s, t_s
+    pos, vel, acc, jerk, snap = _hermite7(
+        ref0[REF_POSITION], ref0[REF_VELOCITY], ref0[REF_ACCELERATION], ref0[REF_JERK],
+        ref1[REF_POSITION], ref1[REF_VELOCITY], ref1[REF_ACCELERATION], ref1[REF_JERK],
+        h, s,
+    )  # fmt: skip
+    yaw, yaw_rate, yaw_acc = _hermite5(
+        ref0[REF_YAW], ref0[REF_YAW_RATE], ref0[REF_YAW_ACC],
+        ref1[REF_YAW], ref1[REF_YAW_RATE], ref1[REF_YAW_ACC],
+        h, s,
+    )  # fmt: skip
+    return jnp.concatenate([pos, vel, acc, jerk, jnp.stack([yaw, yaw_rate, yaw_acc]), snap])
 
 
 def initial_rollout_state(
@@ -240,6 +276,13 @@ def _rollout_single(
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
         final = RolloutState(z_final[0], z_final[1], init.Pi, init.Pi_xi)
+    # A padded sample (zero-length interval, same reference as the sample before) has the same
+    # state as that sample; its outputs are copied from it rather than recomputed, so they are
+    # equal bit for bit (a vectorised recomputation may round differently at another index).
+    repeat = (intervals_s == 0) & jnp.all(ref[1:] == ref[:-1], axis=1)
+    idx = jnp.arange(t_len)
+    src = jax.lax.cummax(jnp.where(jnp.concatenate([jnp.zeros(1, bool), repeat]), 0, idx))
+    u, theta = u[src], theta[src]
     return RolloutOutput(q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final)
 
 
