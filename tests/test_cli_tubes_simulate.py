@@ -187,12 +187,24 @@ def test_diverging_closed_loop_is_refused_without_writing(
 
 
 def test_gru_tubes_compare_column_by_column_with_exact(
-    trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """--tubes gru (shipped model) writes the same TUBES.csv columns as exact (minus the radii
-    it does not predict): identical simulated states, radii and inputs close to exact."""
+    it does not predict): identical simulated states, radii and inputs close to exact.
+
+    The shipped GRU was trained on the yaw-only feed-forward closed loop ("quadrotor"): the
+    default system ("lee" feed-forward) refuses it, so until it is retrained the commands are
+    run here with the yaw-only system."""
+    from sensiplan.cli import tubes as tubes_command
+    from sensiplan.dynamics.quadrotor import make_quadrotor_system
     from sensiplan.trajectory_io import read_tubes_csv
 
+    code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "refused.csv",
+                            "--tubes", "gru"], capsys)
+    assert code == 2 and "'system'" in stderr and "quadrotor-lee-ff" in stderr, stderr
+    monkeypatch.setattr(tubes_command, "quadrotor_system",
+                        lambda: make_quadrotor_system(feedforward="yaw"))
     exact_out, gru_out = tmp_path / "exact.csv", tmp_path / "gru.csv"
     assert _run(["tubes", trajectory_csv, "--out", exact_out], capsys)[0] == 0
     code, _, stderr = _run(["tubes", trajectory_csv, "--out", gru_out, "--tubes", "gru"], capsys)

@@ -179,16 +179,19 @@ def test_lee_controller_hovers_at_nominal_and_uses_only_p_c():
         )
     )
     assert_close(u, quadrotor.hover_input(), rtol=1e-12)
-    # With the 21-vector (precomputed feed-forward) the output is the same.
+    # Every feed-forward, with or without the precomputed [omega_d, omegadot_d], hovers alike.
     feats = lee.lee_reference_features(jnp.asarray(ref), None, None)
-    u21 = lee.lee_controller_output(
-        jnp.zeros(0),
-        init.q,
-        jnp.concatenate([jnp.asarray(ref), feats]),
-        jnp.asarray(QUAD.nominal_params),
-        jnp.asarray(QUAD.default_gains),
-    )
-    assert_close(u21, u, rtol=1e-14)
+    for feedforward, r in (("flatness", jnp.concatenate([jnp.asarray(ref), feats])),
+                           ("flatness", jnp.asarray(ref)), ("yaw", jnp.asarray(ref))):
+        u_mode = lee.lee_controller_output(
+            jnp.zeros(0),
+            init.q,
+            r,
+            jnp.asarray(QUAD.nominal_params),
+            jnp.asarray(QUAD.default_gains),
+            feedforward,
+        )
+        assert_close(u_mode, u, rtol=1e-14, what=feedforward)
 
 
 def test_hover_holds_still_for_5_s():
@@ -205,7 +208,7 @@ def test_hover_holds_still_for_5_s():
     assert_close(np.asarray(out.u), np.tile(quadrotor.hover_input(), (81, 1)), rtol=1e-9)
 
 
-@pytest.mark.parametrize("feedforward", ["yaw", "flatness"])
+@pytest.mark.parametrize("feedforward", ["lee", "yaw", "flatness"])
 def test_tracks_3_m_4_s_manoeuvre_within_5_cm(feedforward):
     system = make_quadrotor_system(feedforward=feedforward)
     ref = MANOEUVRE.reference_samples()
@@ -215,7 +218,7 @@ def test_tracks_3_m_4_s_manoeuvre_within_5_cm(feedforward):
     err = np.linalg.norm(np.asarray(out.q)[:, 0:3] - ref[:, 0:3], axis=1)
     print(f"{feedforward} feed-forward: max tracking error {err.max() * 100:.2f} cm")
     assert err.max() < 0.05
-    if feedforward == "flatness":  # the full feed-forward tracks this smooth motion closely
+    if feedforward != "yaw":  # a full feed-forward tracks this smooth motion closely
         assert err.max() < 0.005
     quats = np.asarray(out.q)[:, 6:10]
     yaw = Rotation.from_quat(np.roll(quats, -1, axis=1)).as_euler("ZYX")[:, 0]

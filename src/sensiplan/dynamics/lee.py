@@ -13,12 +13,23 @@ The rotor commands are u = M(c)^-1 [f, tau] with the allocation M built about th
 of mass c = (p_c[1], p_c[2], 0). No saturation is applied here: the planners check u +- r_u
 against the input limits instead (paper Alg. 2).
 
-Feed-forward (differential flatness): the attitude the desired trajectory implies is
-R_ff(a_d, yaw_d) = rotation with body z along a_d + g e3 and heading yaw_d (independent of m).
-omega_d = vee(R_ff^T dR_ff/dt), with dR_ff/dt the directional derivative of R_ff along
-(d a_d/dt, d yaw_d/dt) = (j_d, yaw_rate_d), computed exactly with jax.jvp. omegadot_d is the time
-derivative of that omega_d along (j_d, snap = 0, yaw_rate_d, yaw_acc_d): the reference carries no
-snap, so the snap contribution is left out (it is small for the smooth splines planned here).
+Feed-forward (omega_d, omegadot_d), FEEDFORWARD_MODES:
+
+* "lee" (default; Lee et al. 2010): the derivatives of the COMMANDED attitude R_d(A, yaw_d),
+  omega_d = vee(R_d^T dR_d/dt) and omegadot_d = d(omega_d)/dt, with
+      dA/dt   = -Kx e_v - Kv e_a + m j_d,         e_a = a_hat - a_d
+      d2A/dt2 = -Kx e_a - Kv e_j + m s_d,         e_j = j_hat - j_d
+  where the robot's acceleration and jerk are predicted from the state with the nominal model
+  the controller knows: a_hat = (f/m) R e3 - g e3 and
+  j_hat = (f_dot/m) R e3 + (f/m) R hat(omega) e3, f_dot = dA/dt . R e3 + A . R hat(omega) e3.
+  The derivatives of rotation_from_thrust_and_yaw along (dA/dt, yaw_rate_d) and then along
+  (d2A/dt2, yaw_acc_d) are exact (nested jax.jvp, no finite differences). This feed-forward
+  depends on the state, so it is computed inside the controller (g, h) and the system has no
+  reference_features; the sensitivities (autodiff of h) include its dependence on q.
+* "flatness": the same derivatives of the feed-forward attitude R_ff(a_d, yaw_d) (body z along
+  a_d + g e3, independent of the state and of m) along (j_d, s_d, yaw_rate_d, yaw_acc_d),
+  precomputed by the rollout for every stage time (reference_features).
+* "yaw": omega_d = [0, 0, yaw_rate_d], omegadot_d = [0, 0, yaw_acc_d] (reference_features).
 """
 
 from __future__ import annotations
@@ -39,6 +50,7 @@ from sensiplan.dynamics.system import (
     REF_DIM,
     REF_JERK,
     REF_POSITION,
+    REF_SNAP,
     REF_VELOCITY,
     REF_YAW,
     REF_YAW_ACC,
@@ -61,67 +73,154 @@ def feedforward_rotation(acceleration_d: jax.Array, yaw_d: jax.Array) -> jax.Arr
     return rotation_from_thrust_and_yaw(acceleration_d + GRAVITY_M_S2 * _E3, yaw_d)
 
 
-def desired_body_rate(
-    acceleration_d: jax.Array, jerk_d: jax.Array, yaw_d: jax.Array, yaw_rate_d: jax.Array
-) -> jax.Array:
-    """omega_d (3,) [rad/s] in the desired body frame: vee(R_ff^T dR_ff/dt)."""
-    rot, rot_dot = jax.jvp(feedforward_rotation, (acceleration_d, yaw_d), (jerk_d, yaw_rate_d))
-    skew = rot.T @ rot_dot
+def _skew_vee(rot: jax.Array, rot_dot: jax.Array) -> jax.Array:
+    """vee of the skew part of R^T dR/dt (3,): the body rate of a rotation R(t)."""
+    # R^T dR as an elementwise product and sum: XLA fuses it, a dot is its own kernel.
+    skew = jnp.sum(rot[:, :, None] * rot_dot[:, None, :], axis=0)
     return vee(0.5 * (skew - skew.T))
 
 
-def desired_body_rate_and_acceleration(ref: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(omega_d, omegadot_d) [rad/s, rad/s^2] from a reference vector (REF_DIM,); snap taken 0."""
-    acc, jerk = ref[REF_ACCELERATION], ref[REF_JERK]
-    yaw, yaw_rate, yaw_acc = ref[REF_YAW], ref[REF_YAW_RATE], ref[REF_YAW_ACC]
-    return jax.jvp(
-        desired_body_rate,
-        (acc, jerk, yaw, yaw_rate),
-        (jerk, jnp.zeros_like(jerk), yaw_rate, yaw_acc),
+def _attitude_and_rate(
+    thrust_dir: jax.Array, yaw: jax.Array, thrust_dir_dot: jax.Array, yaw_rate: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(R, omega): R = rotation_from_thrust_and_yaw(thrust_dir, yaw) and its body rate
+    vee(R^T dR/dt) along (d thrust_dir/dt, d yaw/dt), exact (jax.jvp)."""
+    rot, rot_dot = jax.jvp(
+        rotation_from_thrust_and_yaw, (thrust_dir, yaw), (thrust_dir_dot, yaw_rate)
     )
+    return rot, _skew_vee(rot, rot_dot)
+
+
+def attitude_rate_and_acceleration(
+    thrust_dir: jax.Array,
+    thrust_dir_dot: jax.Array,
+    thrust_dir_ddot: jax.Array,
+    yaw: jax.Array,
+    yaw_rate: jax.Array,
+    yaw_acc: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(R, omega, omegadot) of R(t) = rotation_from_thrust_and_yaw(b(t), yaw(t)) given b and its
+    first two time derivatives (3,) and yaw, yaw rate, yaw acceleration: omega = vee(R^T dR/dt)
+    [rad/s], omegadot its time derivative [rad/s^2], both exact (nested jax.jvp)."""
+    (rot, omega), (_, omega_dot) = jax.jvp(
+        _attitude_and_rate,
+        (thrust_dir, yaw, thrust_dir_dot, yaw_rate),
+        (thrust_dir_dot, yaw_rate, thrust_dir_ddot, yaw_acc),
+    )
+    return rot, omega, omega_dot
+
+
+def desired_body_rate(
+    acceleration_d: jax.Array, jerk_d: jax.Array, yaw_d: jax.Array, yaw_rate_d: jax.Array
+) -> jax.Array:
+    """omega_d (3,) [rad/s] in the desired body frame: vee(R_ff^T dR_ff/dt) (flatness)."""
+    return _attitude_and_rate(acceleration_d + GRAVITY_M_S2 * _E3, yaw_d, jerk_d, yaw_rate_d)[1]
+
+
+def desired_body_rate_and_acceleration(ref: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(omega_d, omegadot_d) [rad/s, rad/s^2] of the flatness attitude R_ff(a_d, yaw_d) from a
+    reference vector (REF_DIM,): derivatives along (j_d, s_d, yaw_rate_d, yaw_acc_d)."""
+    _, omega, omega_dot = attitude_rate_and_acceleration(
+        ref[REF_ACCELERATION] + GRAVITY_M_S2 * _E3,
+        ref[REF_JERK],
+        ref[REF_SNAP],
+        ref[REF_YAW],
+        ref[REF_YAW_RATE],
+        ref[REF_YAW_ACC],
+    )
+    return omega, omega_dot
 
 
 def lee_reference_features(ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
-    """[omega_d (3), omegadot_d (3)]: the state-independent feed-forward of a reference (15,).
-    The rollout precomputes it for all stage times (ClosedLoopSystem.reference_features)."""
+    """[omega_d (3), omegadot_d (3)] of the flatness feed-forward (state-independent) for a
+    reference (REF_DIM,). The rollout precomputes it for all stage times
+    (ClosedLoopSystem.reference_features)."""
     del p_c, k_c
     return jnp.concatenate(desired_body_rate_and_acceleration(ref))
 
 
 def lee_yaw_reference_features(ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
-    """[omega_d (3), omegadot_d (3)] = [0, 0, yaw_rate_d, 0, 0, yaw_acc_d]: yaw feed-forward only.
-
-    The default. ruckig's jerk-limited splines switch jerk instantly, so the flatness body rate
-    (omega_d ~ jerk / g) jumps by up to ~1.5 rad/s at every phase switch and K_Omega turns each
-    jump into a torque spike: on random steering edges 60 % then drive a rotor command (with
-    its tube) below 0, against 0 % with yaw-only feed-forward, for a tracking error of a few cm
-    instead of a few mm. Robust planning checks u +- r_u against the limits, so it needs the
-    smooth inputs; the flatness feed-forward stays available (feedforward="flatness")."""
+    """[omega_d (3), omegadot_d (3)] = [0, 0, yaw_rate_d, 0, 0, yaw_acc_d]: yaw feed-forward only
+    (feedforward="yaw"). History: it was the default while the steering's jerk-limited splines
+    switched jerk instantly, which made the flatness body rate jump at every switch."""
     del p_c, k_c
     zero = jnp.zeros(2, dtype=ref.dtype)
     return jnp.concatenate([zero, ref[REF_YAW_RATE][None], zero, ref[REF_YAW_ACC][None]])
 
 
-FEEDFORWARD_MODES = ("yaw", "flatness")
+FEEDFORWARD_MODES = ("lee", "yaw", "flatness")
+DEFAULT_FEEDFORWARD = "lee"
+# The rollout precomputes these state-independent feed-forwards (reference_features); "lee"
+# depends on the state and is computed inside the controller.
+REFERENCE_FEATURES = {"yaw": lee_yaw_reference_features, "flatness": lee_reference_features}
 
 
-def lee_wrench(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
-    """[f (N), tau (3, N m)] commanded by the Lee controller for state q (13,) and ref (15,)
-    (or ref (21,) = [ref, omega_d, omegadot_d] with the feed-forward already computed)."""
+def commanded_force(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
+    """A = -Kx e_x - Kv e_v + m (g e3 + a_d) (3,) [N]: the force the controller asks for."""
+    kx, kv = k_c[0:3], k_c[3:6]
+    e_x = q[0:3] - ref[REF_POSITION]
+    e_v = q[3:6] - ref[REF_VELOCITY]
+    return -kx * e_x - kv * e_v + p_c[0] * (GRAVITY_M_S2 * _E3 + ref[REF_ACCELERATION])
+
+
+def commanded_attitude(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> jax.Array:
+    """R_d (3, 3): body z along the commanded force A, heading yaw_d (the attitude in e_R)."""
+    return rotation_from_thrust_and_yaw(commanded_force(q, ref, p_c, k_c), ref[REF_YAW])
+
+
+def commanded_attitude_feedforward(
+    q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(A, R_d, omega_d, omegadot_d) of the "lee" feed-forward: omega_d = vee(R_d^T dR_d/dt),
+    omegadot_d its derivative, along dA/dt and d2A/dt2 from the nominal model's predicted
+    acceleration and jerk (module docstring). q (13,), ref (REF_DIM,)."""
     mass = p_c[0]
-    inertia = p_c[3:6]
-    kx, kv, kr, kw = k_c[0:3], k_c[3:6], k_c[6:9], k_c[9:12]
-    pos, vel, omega = q[0:3], q[3:6], q[10:13]
+    kx, kv = k_c[0:3], k_c[3:6]
+    vel, omega = q[3:6], q[10:13]
     rot = quaternion_to_rotation(q[6:10])
-    e_x = pos - ref[REF_POSITION]
+    force = commanded_force(q, ref, p_c, k_c)
+    b3 = rot[:, 2]
+    b3_dot = rot[:, 0] * omega[1] - rot[:, 1] * omega[0]  # R hat(omega) e3
+    thrust = jnp.sum(force * b3)
     e_v = vel - ref[REF_VELOCITY]
-    force = -kx * e_x - kv * e_v + mass * (GRAVITY_M_S2 * _E3 + ref[REF_ACCELERATION])
-    rot_d = rotation_from_thrust_and_yaw(force, ref[REF_YAW])
-    thrust = jnp.dot(force, rot[:, 2])
-    if ref.shape[0] >= REF_DIM + 6:
-        omega_d, omega_dot_d = ref[REF_DIM : REF_DIM + 3], ref[REF_DIM + 3 : REF_DIM + 6]
+    e_a = thrust / mass * b3 - GRAVITY_M_S2 * _E3 - ref[REF_ACCELERATION]
+    force_dot = -kx * e_v - kv * e_a + mass * ref[REF_JERK]
+    thrust_dot = jnp.sum(force_dot * b3) + jnp.sum(force * b3_dot)
+    e_j = (thrust_dot * b3 + thrust * b3_dot) / mass - ref[REF_JERK]
+    force_ddot = -kx * e_a - kv * e_j + mass * ref[REF_SNAP]
+    rot_d, omega_d, omega_dot_d = attitude_rate_and_acceleration(
+        force, force_dot, force_ddot, ref[REF_YAW], ref[REF_YAW_RATE], ref[REF_YAW_ACC]
+    )
+    return force, rot_d, omega_d, omega_dot_d
+
+
+def lee_wrench(
+    q: jax.Array,
+    ref: jax.Array,
+    p_c: jax.Array,
+    k_c: jax.Array,
+    feedforward: str = DEFAULT_FEEDFORWARD,
+) -> jax.Array:
+    """[f (N), tau (3, N m)] commanded by the Lee controller for state q (13,) and ref (REF_DIM,)
+    with the feed-forward `feedforward` (module docstring). For "yaw" and "flatness" the ref may
+    also be (REF_DIM + 6,) = [ref, omega_d, omegadot_d] with the feed-forward precomputed."""
+    if feedforward not in FEEDFORWARD_MODES:
+        raise ValueError(f"lee_wrench: feedforward must be one of {FEEDFORWARD_MODES}")
+    inertia = p_c[3:6]
+    kr, kw = k_c[6:9], k_c[9:12]
+    omega = q[10:13]
+    rot = quaternion_to_rotation(q[6:10])
+    if feedforward == "lee":
+        force, rot_d, omega_d, omega_dot_d = commanded_attitude_feedforward(q, ref, p_c, k_c)
     else:
-        omega_d, omega_dot_d = desired_body_rate_and_acceleration(ref)
+        force = commanded_force(q, ref, p_c, k_c)
+        rot_d = rotation_from_thrust_and_yaw(force, ref[REF_YAW])
+        if ref.shape[0] >= REF_DIM + 6:
+            omega_d, omega_dot_d = ref[REF_DIM : REF_DIM + 3], ref[REF_DIM + 3 : REF_DIM + 6]
+        else:
+            feats = REFERENCE_FEATURES[feedforward](ref[:REF_DIM], p_c, k_c)
+            omega_d, omega_dot_d = feats[0:3], feats[3:6]
+    thrust = jnp.dot(force, rot[:, 2])
     # Small products as elementwise products and sums: XLA fuses them, a dot is its own kernel.
     rel = jnp.sum(rot[:, :, None] * rot_d[:, None, :], axis=0)  # R^T R_d
     err_m = rel.T - rel  # R_d^T R - R^T R_d
@@ -138,11 +237,16 @@ def lee_wrench(q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array) -> 
 
 
 def lee_controller_output(
-    xi: jax.Array, q: jax.Array, ref: jax.Array, p_c: jax.Array, k_c: jax.Array
+    xi: jax.Array,
+    q: jax.Array,
+    ref: jax.Array,
+    p_c: jax.Array,
+    k_c: jax.Array,
+    feedforward: str = DEFAULT_FEEDFORWARD,
 ) -> jax.Array:
     """Squared rotor speeds u (4,) [(rad/s)^2] = M(p_c)^-1 [f, tau] (h of paper eq. 2)."""
     del xi
-    wrench = lee_wrench(q, ref, p_c, k_c)
+    wrench = lee_wrench(q, ref, p_c, k_c, feedforward)
     return inverse_allocation(wrench, p_c[1:3])
 
 
@@ -165,10 +269,15 @@ def initial_state_on_reference(ref0: jax.Array, p_c: jax.Array) -> tuple[jax.Arr
 
 
 __all__ = [
+    "DEFAULT_FEEDFORWARD",
     "DEFAULT_GAINS",
     "FEEDFORWARD_MODES",
-    "lee_yaw_reference_features",
     "GAIN_NAMES",
+    "REFERENCE_FEATURES",
+    "attitude_rate_and_acceleration",
+    "commanded_attitude",
+    "commanded_attitude_feedforward",
+    "commanded_force",
     "desired_body_rate",
     "desired_body_rate_and_acceleration",
     "feedforward_rotation",
@@ -177,4 +286,5 @@ __all__ = [
     "lee_controller_output",
     "lee_reference_features",
     "lee_wrench",
+    "lee_yaw_reference_features",
 ]

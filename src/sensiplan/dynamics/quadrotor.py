@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.rotations import quaternion_multiply, quaternion_to_rotation
-from sensiplan.dynamics.system import REF_DIM, ClosedLoopSystem
+from sensiplan.dynamics.system import ClosedLoopSystem
 
 GRAVITY_M_S2 = 9.81
 ARM_LENGTH_M = 0.23
@@ -159,6 +159,13 @@ def quadrotor_dynamics(q: jax.Array, u: jax.Array, p: jax.Array) -> jax.Array:
 
 
 _SYSTEM_CACHE: dict[tuple, ClosedLoopSystem] = {}
+# ClosedLoopSystem.name per Lee feed-forward mode. "quadrotor" stays the yaw-only closed loop
+# that the shipped GRU (models/default) was trained on.
+SYSTEM_NAMES = {
+    "lee": "quadrotor-lee-ff",
+    "flatness": "quadrotor-flatness-ff",
+    "yaw": "quadrotor",
+}
 
 
 def make_quadrotor_system(
@@ -166,15 +173,17 @@ def make_quadrotor_system(
     gains: np.ndarray | None = None,
     input_min: np.ndarray | None = None,
     input_max: np.ndarray | None = None,
-    feedforward: str = "yaw",
+    feedforward: str = "lee",
 ) -> ClosedLoopSystem:
     """The quadrotor of paper Sect. V-A tracked by the Lee controller (dynamics/lee.py).
 
     delta_p (6,) uncertainty half-ranges [kg, m, m, kg m^2 x3] (default: reference values);
     gains (12,) [Kx (N/m), Kv (N s/m), K_R (N m/rad), K_Omega (N m s/rad)] per axis;
-    input_min/max (4,) squared rotor speed limits [(rad/s)^2]; feedforward "yaw" (default:
-    omega_d = yaw rate only) or "flatness" (omega_d, omegadot_d from the desired jerk; see
-    lee.lee_yaw_reference_features for why it is not the default).
+    input_min/max (4,) squared rotor speed limits [(rad/s)^2]; feedforward (dynamics/lee.py):
+    "lee" (default: omega_d, omegadot_d are the derivatives of the commanded attitude R_d,
+    state-dependent, computed inside the controller), "flatness" (derivatives of the attitude
+    R_ff(a_d, yaw_d) along jerk and snap) or "yaw" (omega_d = yaw rate only). Each mode has
+    its own system name (SYSTEM_NAMES), which the GRU model cards record and check.
 
     Equal arguments return the same instance: a system is a static argument of the jitted
     rollout, compared by identity, so a fresh instance would mean a fresh compilation.
@@ -210,21 +219,15 @@ def make_quadrotor_system(
 def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
     from sensiplan.dynamics import lee
 
-    features = (
-        lee.lee_reference_features if feedforward == "flatness" else lee.lee_yaw_reference_features
-    )
-
     def controller_output(xi, q, ref, p_c, k_c):
-        # A bare 15-vector reference gets this system's feed-forward appended, so callers that
-        # skip the rollout's precomputed features still see the same controller.
-        if ref.shape[0] == REF_DIM:
-            ref = jnp.concatenate([ref, features(ref, p_c, k_c)])
-        return lee.lee_controller_output(xi, q, ref, p_c, k_c)
+        # "yaw" / "flatness": the rollout passes [ref, omega_d, omegadot_d] (reference_features);
+        # a bare (REF_DIM,) reference gets them computed inside, the same controller either way.
+        return lee.lee_controller_output(xi, q, ref, p_c, k_c, feedforward)
 
     for vector in (gains, delta_p, input_min, input_max):
         vector.setflags(write=False)  # shared by every caller of the cached instance
     return ClosedLoopSystem(
-        name="quadrotor" if feedforward == "yaw" else "quadrotor-flatness-ff",
+        name=SYSTEM_NAMES[feedforward],
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
         param_names=PARAM_NAMES,
@@ -240,5 +243,5 @@ def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
         input_max=input_max,
         state_groups=dict(STATE_GROUPS),
         gain_names=lee.GAIN_NAMES,
-        reference_features=features,
+        reference_features=lee.REFERENCE_FEATURES.get(feedforward),
     )
