@@ -1,12 +1,20 @@
 """The `sensiplan` command line. Each sub-command lives in its own module with a
-`register(subparsers)` function that adds its parser and sets `func(args) -> int`."""
+`register(subparsers)` function that adds its parser and sets `func(args) -> int`.
+
+Exit statuses (every command): 0 solved / done, 1 no solution (a planner or a leg found no
+trajectory), 2 bad input (options, input files, an output that cannot be written or is in use by
+another run; one line on stderr, no traceback), 130 interrupted (Ctrl-C; one line on stderr).
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import os
+import signal
 import sys
+from collections.abc import Callable
+from typing import Any
 
 # Sub-command modules, in the order `sensiplan --help` lists them.
 _COMMAND_MODULES = (
@@ -21,14 +29,44 @@ _COMMAND_MODULES = (
 )
 
 
+EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_STATUS_HELP = (
+    "exit status: 0 solved (or done), 1 no solution, 2 bad input (options, input files, an "
+    "output that cannot be written or is in use by another run), 130 interrupted (Ctrl-C)"
+)
+
+
 class CliError(Exception):
     """A user-facing error: printed as one line, exit code 2, no traceback."""
+
+
+#: ``done()`` callbacks of progress lines drawn with "\r" and not ended by a newline yet;
+#: ``main`` calls them before printing its own line (see ``open_progress_line``).
+_open_lines: list[Callable[[], None]] = []
+
+
+def open_progress_line(done: Callable[[], None]) -> None:
+    """Register the ``done`` (end the line) callback of a progress line that is being drawn."""
+    if done not in _open_lines:
+        _open_lines.append(done)
+
+
+def close_progress_line(done: Callable[[], None]) -> None:
+    """Forget a progress line that has been ended."""
+    if done in _open_lines:
+        _open_lines.remove(done)
+
+
+def _end_progress_lines() -> None:
+    while _open_lines:
+        _open_lines.pop()()
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sensiplan",
         description="Robust quadrotor motion planning with closed-loop sensitivity tubes.",
+        epilog=EXIT_STATUS_HELP[:1].upper() + EXIT_STATUS_HELP[1:] + ".",
     )
     from sensiplan import __version__
 
@@ -46,26 +84,74 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
-    # One pinned XLA thread makes rollouts ~1.6x faster (see _jax_setup). Not for the
-    # multi-process dataset generator or training, nor inside a test runner whose workers
-    # share the cores.
-    if args.command not in ("dataset", "train") and "PYTEST_CURRENT_TEST" not in os.environ:
-        from sensiplan._jax_setup import run_xla_on_one_core
+    """Run one command; returns its exit status (see the module docstring)."""
+    from sensiplan.cli import outputs
 
-        run_xla_on_one_core()
+    command = "sensiplan"
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _unraisable_hook(previous_hook)
+    interrupted = False
+    previous_sigint: Any = None
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_BAD_INPUT
+        command = f"sensiplan {args.command}"
+        outputs.current_command = command
+        # One pinned XLA thread makes rollouts ~1.6x faster (see _jax_setup). Not for the
+        # multi-process dataset generator or training, nor inside a test runner whose workers
+        # share the cores.
+        if args.command not in ("dataset", "train") and "PYTEST_CURRENT_TEST" not in os.environ:
+            from sensiplan._jax_setup import run_xla_on_one_core
+
+            run_xla_on_one_core()
         return int(args.func(args) or 0)
     except CliError as exc:
-        print(f"sensiplan {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        _end_progress_lines()
+        print(f"{command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print(f"sensiplan {args.command}: interrupted", file=sys.stderr)
-        return 130
+        interrupted = True
+        # A second Ctrl-C must not turn the clean-up below into a traceback.
+        previous_sigint = _set_sigint(signal.SIG_IGN)
+        _end_progress_lines()
+        print(f"{command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        outputs.release_locks()
+        _open_lines.clear()
+        if argv is not None or not interrupted:
+            # In-process callers (tests) get Python's handlers back; the command line keeps
+            # them off while the interpreter shuts down after an interrupt.
+            sys.unraisablehook = previous_hook
+            if interrupted:
+                _set_sigint(previous_sigint)
+
+
+def _set_sigint(handler: Any) -> Any:
+    """Set the SIGINT handler (main thread only; elsewhere a no-op); returns the previous."""
+    import threading
+
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is threading.main_thread() and handler is not None:
+        signal.signal(signal.SIGINT, handler)
+    return previous
+
+
+def _unraisable_hook(default: Callable[[Any], None]) -> Callable[[Any], None]:
+    """An ``unraisablehook`` for a command's run: a Ctrl-C that landed in a finaliser or a
+    garbage-collector callback (where Python only reports it) is raised again in the main
+    thread, so that it stops the run."""
+
+    def hook(unraisable: Any) -> None:
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+            return
+        default(unraisable)
+
+    return hook
 
 
 if __name__ == "__main__":

@@ -273,17 +273,11 @@ def to_jsonable(value: Any) -> Any:
 
 
 def prepare_output_path(path: str | os.PathLike[str], option: str) -> Path:
-    """Make the parent folder of an output; refuse a path that is a folder."""
-    path = Path(path)
-    if path.is_dir():
-        raise CliError(f"{option}: {path} is a folder; give a file name")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(
-            f"{option}: cannot create the folder {path.parent} ({exc.strerror})"
-        ) from exc
-    return path
+    """Make the parent folder of an output file, check that it can be written and lock the
+    file (``sensiplan.cli.outputs.prepare_output_file``); refuse a path that is a folder."""
+    from sensiplan.cli.outputs import prepare_output_file
+
+    return prepare_output_file(path, option)
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:

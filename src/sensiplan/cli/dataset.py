@@ -23,6 +23,7 @@ from sensiplan.cli.common import (
     parse_gains,
     positive_int,
 )
+from sensiplan.cli.outputs import prepare_output_dir
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -67,8 +68,7 @@ def run(args: argparse.Namespace) -> int:
         delta_p=None if delta_p is None else tuple(float(v) for v in delta_p),
         gains=None if gains is None else tuple(float(v) for v in gains),
     )
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        raise CliError(f"--out: {args.out} exists and is not a directory")
+    prepare_output_dir(args.out, "--out")
     t0 = time.perf_counter()
     try:
         manifest = generate_dataset(args.out, config, workers=args.workers,

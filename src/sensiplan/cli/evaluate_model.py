@@ -19,7 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from sensiplan.cli import CliError
-from sensiplan.cli.common import add_seed_argument, run_metadata, write_json_atomic
+from sensiplan.cli.common import (
+    add_seed_argument,
+    prepare_output_path,
+    run_metadata,
+    write_json_atomic,
+)
+from sensiplan.cli.outputs import prepare_output_dir
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,6 +65,11 @@ def run(args: argparse.Namespace) -> int:
     from sensiplan.learning.train import split_indices
     from sensiplan.plots.learning import plot_prediction_norms
 
+    out = prepare_output_path(args.out, "--out")
+    plot_path = prepare_output_path(
+        Path(args.plot) if args.plot else out.with_name(out.stem + "_fig3.png"), "--plot")
+    if args.update_card:
+        prepare_output_dir(args.model, "MODEL (--update-card)")
     try:
         model, card = load_model(args.model)
     except ModelError as exc:
@@ -99,8 +110,6 @@ def run(args: argparse.Namespace) -> int:
     for name, r in results.items():
         print(_cov(f"{name} without offset", r["coverage_without_offset"]))
         print(_cov(f"{name} with offset", r["coverage_with_offset"]))
-    out = Path(args.out)
-    plot_path = Path(args.plot) if args.plot else out.with_name(out.stem + "_fig3.png")
     split = splits.get("test", splits["validation"])
     row = args.trajectory
     if not 0 <= row < split.size:

@@ -33,6 +33,7 @@ from sensiplan.cli.common import (
     run_metadata,
     write_json_atomic,
 )
+from sensiplan.cli.outputs import prepare_output_dir
 
 ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
 
@@ -111,10 +112,7 @@ def run(args: argparse.Namespace) -> int:
             f"{', '.join(sorted(system.state_groups))}"
         )
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"optimise-{scene.name}"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise CliError(f"--out: cannot create the folder {out_dir} ({error.strerror})") from error
+    out_dir = prepare_output_dir(out_dir, "--out")
 
     started = time.perf_counter()
     context = EstimatorContext.from_scene(scene, system=system, seed=args.seed)
@@ -227,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
         title=f"A-Optim on {scene.name} (seed {args.seed})",
     )
     payload = {
-        "status": "solved",
+        "status": "exact_solution",
         "scene": scene.name,
         "seed": args.seed,
         "legs": plan.legs,

@@ -8,7 +8,8 @@ RRT, solution path checked with tubes, non-robust nodes cut), randup-rrt (20 par
 is r-sarrt with exact tubes, the fastest robust setup.
 
 DIR receives:
-  result.json    status (solved | failed | timeout) and why, planning_time_s (JIT compilation
+  result.json    status (exact_solution | timeout | invalid_start | invalid_goal, OMPL's
+                 words, see planners/README.md) and why, planning_time_s (JIT compilation
                  excluded; compile_time_s and total_time_s beside it), iterations, tree_size,
                  duration_s, verdict (the Monte Carlo verdict: success_rate 0..1, runs, ...), the
                  seed, versions and every parameter;
@@ -23,8 +24,10 @@ earlier flatness (jerk) feed-forward of the Lee controller, jerk steps made the 
 jump and r-sarrt timed out on `window`; with the yaw-only feed-forward now default it plans in
 about a second. result.json records the bounds used.
 
-Without a solution only result.json is written (stale files of an earlier run are removed) and
-the exit status is 1.
+Without a solution only result.json is written and the exit status is 1; the trajectory.csv,
+tubes.csv and plan.png that an earlier run wrote (listed with their SHA-256 under "files" in its
+result.json, and unchanged since) are removed, any other file is kept. DIR is checked for
+writing before any work and locked while the run writes (a second run into it is refused).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from sensiplan.cli import CliError
+from sensiplan.cli import CliError, close_progress_line, open_progress_line
 from sensiplan.cli.common import (
     add_seed_argument,
     load_scene,
@@ -47,6 +50,12 @@ from sensiplan.cli.common import (
     quadrotor_system,
     run_metadata,
     write_json_atomic,
+)
+from sensiplan.cli.outputs import (
+    file_manifest,
+    prepare_output_dir,
+    recorded_outputs,
+    remove_unchanged_outputs,
 )
 
 #: Default of --jerk-max: the scene's own jerk bound (see the JERK BOUND paragraph).
@@ -228,8 +237,10 @@ class StatusLine:
         self.width = len(text)
         self.stream.write("\r" + text + " " * pad)
         self.stream.flush()
+        open_progress_line(self.done)
 
     def done(self) -> None:
+        close_progress_line(self.done)
         if self.width:
             self.stream.write("\n")
             self.stream.flush()
@@ -245,12 +256,8 @@ def run(args: argparse.Namespace) -> int:
     time_limit = positive_seconds("--time-limit", args.time_limit)
     scene = load_scene(args.scene)
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"plan-{scene.name}"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise CliError(f"--out: cannot create the folder {out_dir} ({error.strerror})") from error
-    if not out_dir.is_dir():
-        raise CliError(f"--out: {out_dir} is not a folder")
+    out_dir = prepare_output_dir(out_dir, "--out")
+    earlier_files = recorded_outputs(out_dir / "result.json")
     started = time.perf_counter()
     context = build_context(scene, args)
     problem = PlanningProblem.from_scene(scene, jerk_max=parse_jerk_max(args.jerk_max))
@@ -279,12 +286,12 @@ def run(args: argparse.Namespace) -> int:
         verdict = verdict_of(result, context, scene, args.mc_runs, args.seed)
         tubes = _write_solution(out_dir, scene, context, estimators, result, verdict, args)
     else:
-        for name in OUTPUT_FILES[1:]:
-            (out_dir / name).unlink(missing_ok=True)
+        remove_unchanged_outputs(out_dir, earlier_files, OUTPUT_FILES[1:])
     total = time.perf_counter() - started
     payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
     if tubes is not None:
         payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
+    payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
     write_json_atomic(out_dir / "result.json", payload)
     print(_summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir))
     return 0 if result.solved else 1

@@ -16,6 +16,7 @@ import time
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import add_seed_argument, positive_int, run_metadata
+from sensiplan.cli.outputs import prepare_output_dir
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -57,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes)
                                              and args.max_minutes > 0):
         raise CliError(f"--max-minutes: {args.max_minutes!r} must be a positive number")
+    prepare_output_dir(args.out, "--out")
     try:
         data = load_dataset(args.data, require_complete=True)
         test = load_dataset(args.test_data, require_complete=True) if args.test_data else None

@@ -1,0 +1,293 @@
+"""Output paths of the sub-commands: checked before any work starts, locked while a run writes.
+
+``prepare_output_dir(path, option)`` creates the folder if it is missing and refuses, with a
+``CliError`` (one line naming the path and why, exit status 2): a path that names an existing
+file, a file in place of one of its parent folders, a folder that cannot be created, and a
+folder this process cannot write into. Writing is tested by creating and removing a probe file,
+which also catches a read-only mount and holds for root (who ignores file modes).
+``prepare_output_file(path, option)`` does the same for the folder of an output file and refuses
+a path that is a folder or another non-regular file (a device, a pipe).
+
+Both then lock the output: ``DIR/.sensiplan.lock`` for a folder, ``.NAME.lock`` beside a file.
+The lock is an ``fcntl.flock`` on that file, which records the owner's pid, command, host and
+start time. A second run refuses the output (``CliError``) while the flock is held or while the
+recorded pid is alive on this host. A lock file whose flock is free and whose pid no longer runs
+was left by a run that was killed: it is taken over with a note on stderr. ``release_locks()``
+removes the lock files this process holds; ``sensiplan.cli.main`` calls it when the command
+ends, however it ends (result, error, Ctrl-C).
+
+``file_manifest`` / ``recorded_outputs`` / ``remove_unchanged_outputs`` let a command remove
+the files an earlier run of it wrote (listed with their SHA-256 in its result file) without
+touching files it did not write.
+"""
+
+from __future__ import annotations
+
+import datetime
+import errno
+import fcntl
+import hashlib
+import json
+import os
+import socket
+import sys
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sensiplan.cli import CliError
+
+LOCK_NAME = ".sensiplan.lock"
+#: What the lock records as the owner's command; ``sensiplan.cli.main`` sets it.
+current_command = "sensiplan"
+
+
+@dataclass
+class _HeldLock:
+    path: Path
+    fd: int
+
+
+_HELD: list[_HeldLock] = []
+
+
+# ----------------------------------------------------------------------------------------------
+# Checks.
+
+
+def prepare_output_dir(path: str | os.PathLike[str], option: str = "--out",
+                       lock: bool = True) -> Path:
+    """Create the output folder ``path`` if needed, check that it can be written and lock it."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise CliError(f"{option}: {path} is a file, not a folder; give a folder path")
+    _make_folder(path, option)
+    _check_writable(path, option)
+    if lock:
+        _acquire(path / LOCK_NAME, option, f"the folder {path}")
+    return path
+
+
+def prepare_output_file(path: str | os.PathLike[str], option: str,
+                        lock: bool = True) -> Path:
+    """Create the folder of the output file ``path`` if needed, check that it can be written
+    (a file there is replaced, a folder or other non-regular file is refused) and lock it."""
+    path = Path(path)
+    if path.is_dir():
+        raise CliError(f"{option}: {path} is a folder; give a file name")
+    if path.exists() and not path.is_file():
+        raise CliError(f"{option}: {path} exists and is not a regular file")
+    folder = path.parent
+    _make_folder(folder, option)
+    _check_writable(folder, option)
+    if lock:
+        _acquire(folder / f".{path.name}.lock", option, f"the file {path}")
+    return path
+
+
+def _make_folder(folder: Path, option: str) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        blocker = _file_in_the_way(folder)
+        if blocker is not None:
+            raise CliError(
+                f"{option}: cannot create the folder {folder}: {blocker} is a file, not a folder"
+            ) from error
+        raise CliError(
+            f"{option}: cannot create the folder {folder} ({_why(error)} in "
+            f"{_existing_ancestor(folder)})"
+        ) from error
+
+
+def _check_writable(folder: Path, option: str) -> None:
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".sensiplan-write-test-", dir=folder)
+    except OSError as error:
+        raise CliError(
+            f"{option}: cannot write into the folder {folder} ({_why(error)})"
+        ) from error
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _file_in_the_way(folder: Path) -> Path | None:
+    for candidate in [*reversed(folder.parents), folder]:
+        if candidate.exists() and not candidate.is_dir():
+            return candidate
+    return None
+
+
+def _existing_ancestor(folder: Path) -> Path:
+    for candidate in folder.parents:
+        if candidate.exists():
+            return candidate
+    return Path(folder.anchor or ".")
+
+
+def _why(error: OSError) -> str:
+    text = error.strerror or str(error)
+    return text[:1].lower() + text[1:]
+
+
+# ----------------------------------------------------------------------------------------------
+# Locks.
+
+
+def _acquire(lock_path: Path, option: str, what: str) -> None:
+    """Take the lock file ``lock_path`` for this process (see the module docstring)."""
+    if any(held.path == lock_path for held in _HELD):
+        return  # this run holds it already (e.g. --out and --report naming one file)
+    for _ in range(5):
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as error:
+            raise CliError(f"{option}: cannot create the lock file {lock_path} "
+                           f"({_why(error)})") from error
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as error:
+            owner = _read_record(fd)
+            os.close(fd)
+            if error.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise CliError(f"{option}: cannot lock {lock_path} ({_why(error)})") from error
+            raise CliError(_busy_message(option, what, lock_path, owner)) from None
+        if not _same_file(fd, lock_path):  # removed by its owner between our open and flock
+            os.close(fd)
+            continue
+        owner = _read_record(fd)
+        pid = owner.get("pid") if owner else None
+        if isinstance(pid, int) and pid != os.getpid():
+            if owner.get("host") == socket.gethostname() and _pid_alive(pid):
+                os.close(fd)
+                raise CliError(_busy_message(option, what, lock_path, owner))
+            print(
+                f"{current_command}: note: took over the stale lock {lock_path} of pid {pid} "
+                f"({owner.get('command', 'sensiplan')}, started {owner.get('started', '?')}), "
+                "which no longer runs",
+                file=sys.stderr,
+            )
+        _write_record(fd)
+        _HELD.append(_HeldLock(lock_path, fd))
+        return
+    raise CliError(f"{option}: cannot lock {lock_path} (it keeps being removed and recreated)")
+
+
+def release_locks() -> None:
+    """Remove the lock files this process holds and drop their flocks."""
+    while _HELD:
+        held = _HELD.pop()
+        try:
+            if _same_file(held.fd, held.path):
+                held.path.unlink()
+        except OSError:
+            pass
+        finally:
+            os.close(held.fd)
+
+
+def held_locks() -> list[Path]:
+    """The lock files this process holds."""
+    return [held.path for held in _HELD]
+
+
+def _busy_message(option: str, what: str, lock_path: Path, owner: Mapping[str, Any]) -> str:
+    pid = owner.get("pid", "?") if owner else "?"
+    command = owner.get("command", "a sensiplan run") if owner else "a sensiplan run"
+    started = owner.get("started", "?") if owner else "?"
+    return (
+        f"{option}: {what} is in use by another run (pid {pid}, {command}, started {started}; "
+        f"lock {lock_path}); wait for it to end or choose another output"
+    )
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        return os.stat(path).st_ino == os.fstat(fd).st_ino
+    except OSError:
+        return False
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    except OSError:
+        return False
+    return True
+
+
+def _read_record(fd: int) -> dict[str, Any]:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        data = os.read(fd, 4096)
+        record = json.loads(data.decode("utf-8")) if data.strip() else {}
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
+def _write_record(fd: int) -> None:
+    record = {
+        "pid": os.getpid(),
+        "command": current_command,
+        "host": socket.gethostname(),
+        "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+    }
+    os.ftruncate(fd, 0)
+    os.lseek(fd, 0, os.SEEK_SET)
+    os.write(fd, (json.dumps(record) + "\n").encode("utf-8"))
+
+
+# ----------------------------------------------------------------------------------------------
+# Files written by a run.
+
+
+def file_manifest(folder: str | os.PathLike[str], names: Iterable[str]) -> dict[str, str]:
+    """{name: hex SHA-256} of the files ``names`` present in ``folder``."""
+    folder = Path(folder)
+    manifest = {}
+    for name in names:
+        path = folder / name
+        if path.is_file():
+            manifest[name] = _sha256(path)
+    return manifest
+
+
+def recorded_outputs(result_path: str | os.PathLike[str]) -> dict[str, str]:
+    """The ``files`` manifest ({name: SHA-256}) of an earlier result JSON; {} when the file is
+    missing, unreadable or has none."""
+    try:
+        files = json.loads(Path(result_path).read_text(encoding="utf-8")).get("files")
+    except (OSError, ValueError, AttributeError):
+        return {}
+    if not isinstance(files, dict):
+        return {}
+    return {str(k): str(v) for k, v in files.items() if isinstance(v, str)}
+
+
+def remove_unchanged_outputs(folder: str | os.PathLike[str], recorded: Mapping[str, str],
+                             names: Iterable[str]) -> list[str]:
+    """Remove each of ``names`` that ``recorded`` lists and whose bytes still have the recorded
+    SHA-256 (a file rewritten since, or never recorded, is kept); returns the removed names."""
+    folder = Path(folder)
+    removed = []
+    for name in names:
+        path = folder / name
+        if name in recorded and path.is_file() and _sha256(path) == recorded[name]:
+            path.unlink(missing_ok=True)
+            removed.append(name)
+    return removed
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
