@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -72,17 +73,27 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     scene = _write(tmp_path, "blocked.toml", BLOCKED_SCENE)
     out = tmp_path / "out"
     (out).mkdir()
+    # an earlier solved run's files: trajectory.csv as it recorded it, tubes.csv rewritten
+    # since (e.g. by another run), plan.png never recorded
     (out / "trajectory.csv").write_text("stale")
+    (out / "tubes.csv").write_text("fresh")
+    (out / "plan.png").write_text("not ours")
+    recorded = {name: hashlib.sha256(text.encode()).hexdigest()
+                for name, text in (("trajectory.csv", "stale"), ("tubes.csv", "old tubes"))}
+    (out / "result.json").write_text(json.dumps({"status": "exact_solution", "files": recorded}))
     code = main(
         ["plan", str(scene), "--planner", "rrt", "--max-iterations", "30", "--out", str(out)]
     )
     assert code == 1
     result = json.loads((out / "result.json").read_text())
-    assert result["status"] == "failed"
+    assert result["status"] == "timeout"
     assert "iteration limit of 30" in result["reason"]
     assert result["verdict"] is None and result["iterations"] == 30
     assert result["seed"] == 0 and "versions" in result and result["parameters"]["planner"] == "rrt"
-    assert not (out / "trajectory.csv").exists(), "stale outputs of an earlier run are removed"
+    assert not (out / "trajectory.csv").exists(), "an earlier run's unchanged output is removed"
+    assert (out / "tubes.csv").read_text() == "fresh" and (out / "plan.png").exists()
+    assert result["files"] == {}
+    assert sorted(p.name for p in out.iterdir()) == ["plan.png", "result.json", "tubes.csv"]
     assert "no trajectory" in capsys.readouterr().out
 
 
@@ -105,7 +116,7 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     )
     assert code == 0
     result = json.loads((out / "result.json").read_text())
-    assert result["status"] == "solved"
+    assert result["status"] == "exact_solution"
     assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
@@ -117,6 +128,12 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
         (out / "trajectory.csv").read_text().splitlines()
     )
     assert (out / "plan.png").stat().st_size > 10_000
+    assert result["files"] == {
+        name: hashlib.sha256((out / name).read_bytes()).hexdigest()
+        for name in ("trajectory.csv", "tubes.csv", "plan.png")
+    }
+    assert sorted(p.name for p in out.iterdir()) == [
+        "plan.png", "result.json", "trajectory.csv", "tubes.csv"], "no lock or probe is left"
     captured = capsys.readouterr()
     assert "Monte Carlo verdict" in captured.out and "iteration" in captured.err
 
@@ -135,12 +152,26 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
         "2",
         "--time-limit",
         "20",
+        "--ompl-log",
+        str(tmp_path / "bench.log"),
         "--out",
         str(out),
     ]
     assert main(args) == 0
     records = (out / "records.jsonl").read_text().splitlines()
     assert len(records) == 2
+    # the OMPL benchmark log, read by an independent parser of the format
+    from test_ompl_log import OMPL_STATUS, parse_ompl_log
+
+    log = parse_ompl_log((tmp_path / "bench.log").read_text())
+    assert list(log["planners"]) == ["rrt"] and log["runs_per_planner"] == 2
+    assert log["time_limit_s"] == 20.0 and log["experiment"] == "open-test"
+    for run, line in zip(log["planners"]["rrt"]["runs"], records, strict=True):
+        record = json.loads(line)
+        assert run["time"] == record["planning_time_s"] and run["seed"] == record["seed"]
+        assert OMPL_STATUS[run["status"]] == "Exact solution" and run["solved"] is True
+        assert run["best cost"] == record["duration_s"]
+        assert run["monte carlo success rate"] == record["success_rate"]
     table = json.loads((out / "table.json").read_text())
     row = table["rows"][0]
     assert row["planner"] == "rrt" and row["plans"] == 2
@@ -159,6 +190,8 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     # other settings in the same folder are refused
     assert main([*args[:-2], "--seed", "7", "--out", str(out)]) == 2
     assert "other settings" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.json", "records.jsonl", "table.csv", "table.json", "table.md"]
 
 
 def test_plan_figure_outline_is_the_convex_hull_of_the_projected_obstacle():

@@ -8,6 +8,11 @@ rewritten, all atomically; running the same command again resumes at the first m
 (a DIR holding a benchmark with other settings is refused). Definitions of the columns:
 ``sensiplan.evaluation.benchmark``. Planning times exclude JIT compilation (estimators are
 compiled before the first plan). The jerk bound is the one of `sensiplan plan` (see its help).
+
+With --ompl-log FILE the records are also written, after every plan, as an OMPL benchmark log
+(the format of ompl::tools::Benchmark, read by ompl_benchmark_statistics.py and Planner Arena;
+statuses and properties: ``sensiplan.evaluation.ompl_log``). DIR (and FILE) are checked for
+writing before any work and locked while the run writes: a second run into them is refused.
 """
 
 from __future__ import annotations
@@ -19,7 +24,14 @@ from pathlib import Path
 from typing import Any
 
 from sensiplan.cli import CliError
-from sensiplan.cli.common import load_scene, positive_int, positive_seconds, run_metadata
+from sensiplan.cli.common import (
+    load_scene,
+    positive_int,
+    positive_seconds,
+    prepare_output_path,
+    run_metadata,
+)
+from sensiplan.cli.outputs import prepare_output_dir
 from sensiplan.cli.plan import (
     PLANNER_NAMES,
     add_planning_arguments,
@@ -71,6 +83,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="output folder (default out/benchmark-SCENE)",
     )
+    parser.add_argument(
+        "--ompl-log",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write the records as an OMPL benchmark log (for ompl_benchmark_statistics.py "
+        "and Planner Arena)",
+    )
     parser.set_defaults(func=run, time_limit=120.0)
 
 
@@ -105,8 +125,11 @@ def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import datetime
+
     from tqdm import tqdm
 
+    from sensiplan import __version__
     from sensiplan.evaluation.benchmark import (
         PlanRecord,
         RecordStore,
@@ -117,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         warm_up,
         write_tables,
     )
+    from sensiplan.evaluation.ompl_log import write_ompl_log
     from sensiplan.planners import PlanningProblem
 
     planners = _parse_planners(args.planners)
@@ -125,10 +149,9 @@ def run(args: argparse.Namespace) -> int:
     jerk_max = parse_jerk_max(args.jerk_max)
     scene = load_scene(args.scene)
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"benchmark-{scene.name}"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise CliError(f"--out: cannot create the folder {out_dir} ({error.strerror})") from error
+    out_dir = prepare_output_dir(out_dir, "--out")
+    ompl_log = prepare_output_path(args.ompl_log, "--ompl-log") if args.ompl_log else None
+    started = datetime.datetime.now()
     config = {
         "scene": scene.name,
         "plans": args.plans,
@@ -170,48 +193,55 @@ def run(args: argparse.Namespace) -> int:
             "estimator_context": context.describe(),
         },
     )
-    bar = tqdm(todo, desc="plans", unit="plan", file=sys.stderr, dynamic_ncols=True)
-    for planner_name, index in bar:
-        seed = args.seed + index
-        bar.set_postfix_str(f"{planner_name} #{index}")
-        result, _ = plan_once(
-            planner_name,
-            scene,
-            problem,
-            context,
-            tubes=args.tubes,
-            seed=seed,
-            time_limit_s=time_limit,
-            max_iterations=args.max_iterations,
-            estimators=estimators,
-            parameter_overrides={"convergence_iterations": args.convergence_iterations},
-        )
-        verdict = verdict_of(result, context, scene, args.mc_runs, seed)
-        store.append(
-            PlanRecord(
-                planner=planner_name,
-                tubes=args.tubes,
-                plan_index=index,
-                seed=seed,
-                status=result.status,
-                reason=result.reason,
-                planning_time_s=result.planning_time_s,
-                iterations=result.iterations,
-                tree_size=result.tree_size,
-                duration_s=result.cost_s if result.solved else None,
-                mc_runs=args.mc_runs if verdict else 0,
-                mc_successes=verdict["successes"] if verdict else None,
-                success_rate=verdict["success_rate"] if verdict else None,
-                stats=result.stats,
-            )
-        )
+
+    def write_outputs() -> None:
         write_tables(out_dir, summarize(store.records, planners), metadata)
-    bar.close()
-    rows = summarize(store.records, planners)
-    write_tables(out_dir, rows, metadata)
-    print(table_markdown(rows))
+        if ompl_log is not None:
+            write_ompl_log(ompl_log, store.records, planners, config, version=__version__,
+                           started=started)
+
+    # The bar is closed (its line ended) however the loop ends, Ctrl-C included.
+    with tqdm(todo, desc="plans", unit="plan", file=sys.stderr, dynamic_ncols=True) as bar:
+        for planner_name, index in bar:
+            seed = args.seed + index
+            bar.set_postfix_str(f"{planner_name} #{index}")
+            result, _ = plan_once(
+                planner_name,
+                scene,
+                problem,
+                context,
+                tubes=args.tubes,
+                seed=seed,
+                time_limit_s=time_limit,
+                max_iterations=args.max_iterations,
+                estimators=estimators,
+                parameter_overrides={"convergence_iterations": args.convergence_iterations},
+            )
+            verdict = verdict_of(result, context, scene, args.mc_runs, seed)
+            store.append(
+                PlanRecord(
+                    planner=planner_name,
+                    tubes=args.tubes,
+                    plan_index=index,
+                    seed=seed,
+                    status=result.status,
+                    reason=result.reason,
+                    planning_time_s=result.planning_time_s,
+                    iterations=result.iterations,
+                    tree_size=result.tree_size,
+                    duration_s=result.cost_s if result.solved else None,
+                    mc_runs=args.mc_runs if verdict else 0,
+                    mc_successes=verdict["successes"] if verdict else None,
+                    success_rate=verdict["success_rate"] if verdict else None,
+                    stats=result.stats,
+                )
+            )
+            write_outputs()
+    write_outputs()
+    print(table_markdown(summarize(store.records, planners)))
     print(
         f"Table II of {len(store.records)} plans on {scene.name} written to "
-        f"{out_dir}/table.md, table.csv, table.json (records: records.jsonl)."
+        f"{out_dir}/table.md, table.csv, table.json (records: records.jsonl)"
+        + (f"; OMPL log: {ompl_log}." if ompl_log is not None else ".")
     )
     return 0

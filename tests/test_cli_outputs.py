@@ -1,0 +1,298 @@
+"""Safe outputs (issue 10 item 5): --out checked before any work, locks, earlier files,
+Ctrl-C and the documented exit statuses. Every refusal here happens before planning, so no
+edge check is compiled."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from sensiplan.cli import main
+from sensiplan.cli.outputs import LOCK_NAME
+
+TRAJECTORY = Path(__file__).resolve().parent.parent / "examples" / "maneuver.csv"
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _one_line(err: str) -> str:
+    lines = err.splitlines()
+    assert len(lines) == 1, f"expected one line on stderr, got {lines!r}"
+    assert "Traceback" not in err
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------------------------
+# Unwritable --out, as a user whose file modes are enforced (root ignores them).
+
+
+def _as_nobody() -> list[str]:
+    """setpriv prefix running a command as nobody, or skip when that is impossible here."""
+    setpriv = shutil.which("setpriv")
+    if os.geteuid() != 0:
+        pytest.skip("not root: cannot switch to the user nobody (the mode test needs it)")
+    if setpriv is None:
+        pytest.skip("setpriv (util-linux) is not installed: cannot run as the user nobody")
+    prefix = [setpriv, "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
+    probe = subprocess.run([*prefix, sys.executable, "-c", "import sensiplan.cli"],
+                           capture_output=True, text=True, timeout=120)
+    if probe.returncode != 0:
+        pytest.skip(f"the user nobody cannot import sensiplan here: {probe.stderr[-300:]}")
+    return prefix
+
+
+@pytest.fixture
+def readonly_dir():
+    """A folder owned by root, mode 0755, under a folder everybody can enter (and beside it a
+    folder everybody can write, for numba's cache of the steering code)."""
+    base = Path(tempfile.mkdtemp(prefix="sensiplan-ro-", dir="/tmp"))
+    base.chmod(0o755)
+    folder = base / "results"
+    folder.mkdir()
+    folder.chmod(0o755)
+    cache = base / "numba-cache"
+    cache.mkdir()
+    cache.chmod(0o777)
+    yield folder
+    shutil.rmtree(base)
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["plan", "window", "--out", "{dir}/plan"], "--out"),
+        (["plan", "window", "--out", "{dir}"], "--out"),
+        (["benchmark", "window", "--plans", "1", "--out", "{dir}/bench"], "--out"),
+        (["tubes", str(TRAJECTORY), "--out", "{dir}/tubes.csv"], "--out"),
+        (["simulate", str(TRAJECTORY), "--out", "{dir}/runs.npz"], "--out"),
+        (["dataset", "--n", "2", "--out", "{dir}/data"], "--out"),
+    ],
+)
+def test_unwritable_out_is_refused_before_any_work(argv, option, readonly_dir) -> None:
+    prefix = _as_nobody()
+    argv = [a.replace("{dir}", str(readonly_dir)) for a in argv]
+    started = time.perf_counter()
+    run = subprocess.run(
+        [*prefix, sys.executable, "-c",
+         "import sys; from sensiplan.cli import main; sys.exit(main(sys.argv[1:]))", *argv],
+        capture_output=True, text=True, timeout=120,
+        env={**os.environ, "SENSIPLAN_JAX_CACHE": "off",
+             "NUMBA_CACHE_DIR": str(readonly_dir.parent / "numba-cache")},
+    )
+    elapsed = time.perf_counter() - started
+    assert run.returncode == 2, (run.stdout, run.stderr)
+    line = _one_line(run.stderr)
+    assert line.startswith(f"sensiplan {argv[0]}: error: {option}: ")
+    assert str(readonly_dir) in line and "permission denied" in line
+    assert run.stdout == ""
+    assert list(readonly_dir.iterdir()) == [], "nothing is left behind"
+    assert elapsed < 60, f"the refusal took {elapsed:.1f} s"
+
+
+def test_out_naming_a_file_or_crossing_a_file_is_refused(tmp_path, capsys) -> None:
+    existing = tmp_path / "result.txt"
+    existing.write_text("keep me")
+    code, out, err = _run(["plan", "window", "--out", existing], capsys)
+    assert code == 2 and out == ""
+    assert _one_line(err) == (
+        f"sensiplan plan: error: --out: {existing} is a file, not a folder; give a folder path"
+    )
+    code, _, err = _run(["plan", "window", "--out", existing / "sub"], capsys)
+    assert code == 2
+    assert _one_line(err) == (
+        f"sensiplan plan: error: --out: cannot create the folder {existing / 'sub'}: "
+        f"{existing} is a file, not a folder"
+    )
+    code, _, err = _run(["tubes", TRAJECTORY, "--out", existing / "tubes.csv"], capsys)
+    assert code == 2 and f"{existing} is a file, not a folder" in _one_line(err)
+    code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path], capsys)
+    assert code == 2 and "is a folder; give a file name" in _one_line(err)
+    assert existing.read_text() == "keep me"
+
+
+# ----------------------------------------------------------------------------------------------
+# Locks.
+
+_HOLDER = textwrap.dedent("""
+    import fcntl, json, os, socket, sys, time
+    fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o666)
+    if sys.argv[2] == "flock":
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    os.write(fd, json.dumps({"pid": os.getpid(), "command": "sensiplan plan",
+                             "host": socket.gethostname(), "started": "now"}).encode())
+    print("ready", flush=True)
+    time.sleep(120)
+""")
+
+
+@pytest.fixture
+def lock_holder():
+    """Start a live process holding (mode "flock") or only naming (mode "pid") a lock file."""
+    processes = []
+
+    def start(lock_path: Path, mode: str) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, "-c", _HOLDER, str(lock_path), mode],
+                                stdout=subprocess.PIPE, text=True)
+        processes.append(proc)
+        assert proc.stdout.readline().strip() == "ready"
+        return proc
+
+    yield start
+    for proc in processes:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.mark.parametrize("mode", ["flock", "pid"])
+def test_busy_out_folder_is_refused(tmp_path, capsys, lock_holder, mode) -> None:
+    out = tmp_path / "plan"
+    out.mkdir()
+    holder = lock_holder(out / LOCK_NAME, mode)
+    code, stdout, err = _run(["plan", "window", "--out", out], capsys)
+    assert code == 2 and stdout == ""
+    line = _one_line(err)
+    assert line.startswith(f"sensiplan plan: error: --out: the folder {out} is in use by "
+                           f"another run (pid {holder.pid}, sensiplan plan, started now;")
+    assert (out / LOCK_NAME).exists(), "the other run's lock is left alone"
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+
+
+def test_busy_out_file_is_refused(tmp_path, capsys, lock_holder) -> None:
+    holder = lock_holder(tmp_path / ".tubes.csv.lock", "flock")
+    code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
+    assert code == 2
+    assert f"the file {tmp_path / 'tubes.csv'} is in use by another run (pid {holder.pid}" in (
+        _one_line(err))
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_stale_lock_is_taken_over_with_a_note_and_released_on_error(tmp_path, capsys) -> None:
+    pid = _dead_pid()
+    lock = tmp_path / ".tubes.csv.lock"
+    lock.write_text(json.dumps({"pid": pid, "command": "sensiplan tubes", "started": "then",
+                                "host": os.uname().nodename}))
+    broken = tmp_path / "broken.csv"
+    broken.write_text("t,x\n0,1\n")
+    code, _, err = _run(["tubes", broken, "--out", tmp_path / "tubes.csv"], capsys)
+    assert code == 2
+    note, error = err.splitlines()
+    assert note == (f"sensiplan tubes: note: took over the stale lock {lock} of pid {pid} "
+                    "(sensiplan tubes, started then), which no longer runs")
+    assert error.startswith(f"sensiplan tubes: error: {broken}")
+    assert not lock.exists(), "the lock is released when the command fails"
+
+
+def test_lock_is_released_on_ctrl_c_with_one_line(tmp_path, capsys, monkeypatch) -> None:
+    import sensiplan.cli.common as common
+
+    def interrupted(path):
+        assert (tmp_path / ".tubes.csv.lock").exists(), "the lock is held while working"
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(common, "load_trajectory", interrupted)
+    monkeypatch.setattr("sensiplan.cli.tubes.load_trajectory", interrupted)
+    code, out, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
+    assert code == 130 and out == ""
+    assert _one_line(err) == "sensiplan tubes: interrupted"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_second_run_after_the_first_ends_takes_the_folder(tmp_path, capsys) -> None:
+    broken = tmp_path / "broken.csv"
+    broken.write_text("t,x\n0,1\n")
+    for _ in range(2):
+        code, _, err = _run(["tubes", broken, "--out", tmp_path / "o" / "t.csv"], capsys)
+        assert code == 2 and "note" not in err and "in use" not in err
+    assert list((tmp_path / "o").iterdir()) == []
+
+
+# ----------------------------------------------------------------------------------------------
+# Files of earlier runs.
+
+
+def test_only_unchanged_files_of_an_earlier_run_are_removed(tmp_path) -> None:
+    from sensiplan.cli.outputs import file_manifest, recorded_outputs, remove_unchanged_outputs
+
+    (tmp_path / "trajectory.csv").write_text("old plan")
+    (tmp_path / "tubes.csv").write_text("old tubes")
+    manifest = file_manifest(tmp_path, ["trajectory.csv", "tubes.csv", "plan.png"])
+    assert manifest == {
+        "trajectory.csv": hashlib.sha256(b"old plan").hexdigest(),
+        "tubes.csv": hashlib.sha256(b"old tubes").hexdigest(),
+    }
+    (tmp_path / "result.json").write_text(json.dumps({"files": manifest}))
+    (tmp_path / "tubes.csv").write_text("fresh tubes of another run")
+    (tmp_path / "plan.png").write_text("a figure nobody recorded")
+    recorded = recorded_outputs(tmp_path / "result.json")
+    removed = remove_unchanged_outputs(tmp_path, recorded,
+                                       ["trajectory.csv", "tubes.csv", "plan.png"])
+    assert removed == ["trajectory.csv"]
+    assert (tmp_path / "tubes.csv").read_text() == "fresh tubes of another run"
+    assert (tmp_path / "plan.png").exists()
+    assert recorded_outputs(tmp_path / "missing.json") == {}
+    (tmp_path / "bad.json").write_text("[1, 2")
+    assert recorded_outputs(tmp_path / "bad.json") == {}
+
+
+# ----------------------------------------------------------------------------------------------
+# Ctrl-C and exit statuses.
+
+
+def test_ctrl_c_during_a_status_line_ends_the_line_first(tmp_path, capsys, monkeypatch) -> None:
+    import sensiplan.evaluation.benchmark as benchmark
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(benchmark, "warm_up", interrupted)
+    code, out, err = _run(["plan", "window", "--out", tmp_path / "o"], capsys)
+    assert code == 130 and out == ""
+    assert err.endswith(" ...\nsensiplan plan: interrupted\n"), repr(err)
+    assert "Traceback" not in err
+    assert not (tmp_path / "o" / LOCK_NAME).exists()
+
+
+def test_ctrl_c_in_benchmark_gives_one_line_and_no_tqdm_traceback(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    import sensiplan.evaluation.benchmark as benchmark
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(benchmark, "warm_up", lambda *a, **k: 0.0)
+    monkeypatch.setattr(benchmark, "plan_once", interrupted)
+    code, out, err = _run(["benchmark", "window", "--planners", "rrt", "--plans", "1",
+                           "--out", tmp_path / "b"], capsys)
+    assert code == 130 and out == ""
+    assert err.endswith("\nsensiplan benchmark: interrupted\n") and "Traceback" not in err
+    assert not (tmp_path / "b" / LOCK_NAME).exists()
+
+
+def test_exit_statuses_are_documented_in_the_help(capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert ("Exit status: 0 solved (or done), 1 no solution, 2 bad input (options, input files, "
+            "an output that cannot be written or is in use by another run), 130 interrupted "
+            "(Ctrl-C).") in text
