@@ -211,3 +211,30 @@ def test_plan_figure_outline_is_the_convex_hull_of_the_projected_obstacle():
     assert all(np.min(np.linalg.norm(points - v, axis=1)) < 1e-9 for v in hull)
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
     assert len(_hull_2d(square)) == 4
+
+
+def test_plan_figure_states_the_tube_magnification_and_its_rule(monkeypatch, tmp_path):
+    import numpy as np
+
+    import sensiplan.plots.plan as plan_plot
+    from sensiplan.cli.common import load_scene
+
+    figures = []
+    monkeypatch.setattr(plan_plot, "save_figure_atomic",
+                        lambda fig, path, **kwargs: figures.append(fig))
+    scene = load_scene("window")  # longest workspace side 5 m
+    path = np.linspace([-2.0, -1.0, 1.5], [1.0, 1.0, 1.0], 50)
+    for largest_m, factor in ((0.003, 20), (0.0004, 200), (0.2, 1)):
+        assert plan_plot.tube_magnification(np.full((50, 3), largest_m), 5.0) == factor
+        plan_plot.plot_plan(tmp_path / "p.png", scene, path, path, np.full((50, 3), largest_m))
+        fig = figures.pop()
+        texts = [t.get_text() for t in fig.texts] + [
+            t.get_text() for legend in fig.legends for t in legend.get_texts()]
+        if factor == 1:
+            assert "position tube (to scale)" in texts
+            assert f"Tube drawn to scale (largest radius {1e3 * largest_m:.3g} mm)." in texts
+        else:
+            assert f"position tube, radii x{factor}" in texts
+            assert (f"Tube radii drawn x{factor} (largest true radius {1e3 * largest_m:.3g} mm): "
+                    "the largest factor 1, 2 or 5 x 10^k that draws it at most 2 % of the "
+                    "workspace's longest side.") in texts

@@ -2,9 +2,14 @@
 
 Three panels: a 3-D view, the top view (x-y) and the side view (x-z). Box obstacles are drawn
 as translucent grey boxes (other obstacle kinds as their centres), the planned desired path in
-black, the nominal closed loop's position tube as a translucent band (radii magnified by a stated
-factor so that millimetre tubes are visible on metre paths), and the Monte Carlo runs in green
-(no collision) or red (collision).
+black, the nominal closed loop's position tube as a translucent band, and the Monte Carlo runs in
+green (no collision) or red (collision).
+
+Tube magnification: millimetre tubes vanish on metre paths, so the band's radii are drawn
+multiplied by the factor of ``tube_magnification``: the largest of 1, 2, 5 x 10^k that draws
+the largest radius at most 2 % of the workspace's longest side (1: to scale). The factor
+therefore differs between plans; the legend and a line under the title state it, with the
+largest true radius.
 """
 
 from __future__ import annotations
@@ -93,7 +98,8 @@ def _band(points: np.ndarray, radii: np.ndarray) -> np.ndarray:
 
 
 def tube_magnification(radii: np.ndarray, extent_m: float, fraction: float = 0.02) -> float:
-    """A round factor (1, 2, 5 x 10^k) that makes the largest radius ~``fraction`` of the extent."""
+    """The largest factor 1, 2 or 5 x 10^k (at least 1) that draws the largest radius at most
+    ``fraction`` of ``extent_m``."""
     largest = float(np.max(radii)) if radii.size else 0.0
     if largest <= 0 or extent_m <= 0:
         return 1.0
@@ -167,6 +173,7 @@ def plot_plan(
             ax_xz.plot(point[0], point[2], "x", color="red", ms=7)
             legend["first collision"] = marker
     magnification = 1.0
+    note = ""
     if nominal_position is not None and position_radii is not None:
         nominal_position = np.asarray(nominal_position, float)
         radii = np.asarray(position_radii, float)
@@ -175,7 +182,17 @@ def plot_plan(
             band = _band(nominal_position[:, [a, b]], magnification * radii[:, [a, b]])
             patch = Polygon(band, closed=True, color="tab:blue", alpha=0.3, lw=0)
             ax.add_patch(patch)
-        legend[f"position tube (x{magnification:g})"] = patch
+        largest_mm = 1e3 * float(np.max(radii)) if radii.size else 0.0
+        if magnification == 1.0:
+            legend["position tube (to scale)"] = patch
+            note = f"Tube drawn to scale (largest radius {largest_mm:.3g} mm)."
+        else:
+            legend[f"position tube, radii x{magnification:g}"] = patch
+            note = (
+                f"Tube radii drawn x{magnification:g} (largest true radius {largest_mm:.3g} mm): "
+                "the largest factor 1, 2 or 5 x 10^k that draws it at most 2 % of the "
+                "workspace's longest side."
+            )
     (line,) = ax3.plot(*desired_position.T, color="black", lw=1.8)
     ax_xy.plot(desired_position[:, 0], desired_position[:, 1], color="black", lw=1.8)
     ax_xz.plot(desired_position[:, 0], desired_position[:, 2], color="black", lw=1.8)
@@ -211,7 +228,9 @@ def plot_plan(
     fig.legend(list(legend.values()), list(legend.keys()), loc="lower center", ncol=4)
     if title:
         fig.suptitle(title)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.16, top=0.9)
+    if note:
+        fig.text(0.5, 0.905, note, ha="center", va="top", fontsize=9)
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.16, top=0.86)
     save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
     return path
