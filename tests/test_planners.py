@@ -232,6 +232,31 @@ def test_truncation_and_nearest_lower_bound() -> None:
     assert np.all(bounds <= exact + 1e-9)
 
 
+def test_jerk_free_truncation_keeps_the_jerk_continuous() -> None:
+    """Snap-bounded edges start and end with jerk 0; a cut at range_s with jerk != 0 would step
+    it. The jerk-free cut lands on a zero-jerk sample at most range_s in (or the first after)."""
+    from sensiplan.steering import StateSampler
+
+    _, problem, _, _ = setup("open")
+    steering = problem.steering
+    assert steering.snap_bounded
+    states = StateSampler([-2, -1, 0.5], [2, 1, 2], problem.bounds, seed=5).sample_many(200)
+    lengths = []
+    for start, goal in zip(states[:-1], states[1:], strict=True):
+        traj = steering.steer(start, goal)
+        edge, end, truncated = truncate_edge(traj, 1.0, jerk_free=True)
+        assert truncated  # all these motions last longer than 1 s
+        assert np.all(np.abs(edge.jerk[-1]) <= 1e-12), "cut where the jerk is 0"
+        assert_close(end[0:3], edge.position[-1], what="the node is the edge's last sample")
+        lengths.append(edge.duration_s)
+        # a child edge starts with jerk 0: the path's jerk moves by at most s_max * dt
+        child = steering.steer(end, states[0])
+        joined = np.concatenate([edge.jerk, child.jerk[1:]])
+        assert np.all(np.abs(np.diff(joined, axis=0)) <= problem.bounds.s_max[:3] * 0.05 + 1e-9)
+    lengths = np.array(lengths)
+    assert np.median(lengths) == pytest.approx(1.0) and np.mean(lengths <= 1.0 + 1e-9) > 0.9
+
+
 def test_unknown_estimator_is_refused() -> None:
     _, _, context, _ = setup("open")
     with pytest.raises(ValueError, match="unknown tube estimator"):

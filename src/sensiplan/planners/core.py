@@ -139,19 +139,37 @@ def time_reversed(vectors: np.ndarray) -> np.ndarray:
 
 
 def truncate_edge(
-    trajectory: DesiredTrajectory, range_s: float
+    trajectory: DesiredTrajectory, range_s: float, jerk_free: bool = False
 ) -> tuple[DesiredTrajectory, np.ndarray, bool]:
     """Cut a steered edge at ``range_s`` of spline time.
 
     Returns (edge, end flat 12-vector, truncated). The cut is made at the last sample whose time
     is at most ``range_s`` (1e-9 s tolerance); with 0.05 s samples and a 1 s range that is exactly
     t = 1 s, so the new node is the spline's desired state at 1 s and the edge ends on it.
+
+    jerk_free (snap-bounded steering, whose edges start and end with jerk 0): the cut is made
+    at the last sample at most ``range_s`` in where the x, y, z jerk is 0 (each on an
+    acceleration plateau or a cruise), else at the first such sample after it, else not at all;
+    so the jerk, which the feed-forward body rate follows, stays continuous through the new
+    node. (Yaw's jerk may step there; the feed-forward uses yaw rate and yaw acceleration, which
+    stay continuous.)
     """
     relative = trajectory.t_s - trajectory.t_s[0]
     if relative[-1] <= range_s + 1e-9:
         return trajectory, flat_vector_at(trajectory, trajectory.num_samples - 1), False
     last = int(np.searchsorted(relative, range_s + 1e-9, side="right")) - 1
     last = max(last, 1)
+    if jerk_free:
+        jerk = np.abs(trajectory.jerk).max(axis=1)
+        calm = np.flatnonzero(jerk[1:-1] <= 1e-12) + 1  # interior samples with zero jerk
+        before = calm[calm <= last]
+        after = calm[calm > last]
+        if len(before):
+            last = int(before[-1])
+        elif len(after):
+            last = int(after[0])
+        else:
+            return trajectory, flat_vector_at(trajectory, trajectory.num_samples - 1), False
     edge = trajectory.slice(0, last + 1)
     return edge, flat_vector_at(trajectory, last), True
 
@@ -650,13 +668,9 @@ class TreePlanner:
         trajectory = self._steer(start, target)
         if trajectory is None:
             return None
-        edge, end, truncated = truncate_edge(trajectory, self.parameters.range_s)
-        if truncated and self.problem.steering.snap_bounded:
-            # The cut state has (in general) nonzero jerk, and snap-bounded edges start and end
-            # with jerk 0: steer to it again so that the jerk stays continuous through the node.
-            edge = self._steer(start, end)
-            if edge is None:
-                return None
+        edge, end, _ = truncate_edge(
+            trajectory, self.parameters.range_s, jerk_free=self.problem.steering.snap_bounded
+        )
         return near, edge, end
 
     def _extend_many(self, targets: Sequence[np.ndarray]) -> list[int]:
