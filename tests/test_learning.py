@@ -21,6 +21,7 @@ from sensiplan.learning.gru import (
     load_model,
     save_model,
 )
+from sensiplan.steering import SteeringBounds
 
 TINY = dict(duration_s=1.0, shard_size=2, max_step_s=0.025)
 
@@ -106,6 +107,12 @@ def test_test_profile_differs():
     assert len(seg_b) < len(seg_a)  # long uncut manoeuvres
     again, _, _ = ds.random_desired_trajectory(train, 0)
     np.testing.assert_array_equal(again.reference_samples(), a.reference_samples())
+    # snap-bounded segments are cut where the jerk is 0, so the joined reference keeps a
+    # continuous jerk: between two samples it moves by at most s_max * dt
+    bounds = SteeringBounds.default()
+    for traj in (a, b):
+        step = np.abs(np.diff(traj.jerk, axis=0))
+        assert np.all(step <= bounds.s_max[:3] * 0.05 * (1 + 1e-9) + 1e-9), step.max()
 
 
 # ------------------------------------------------------------------ synthetic sequences
@@ -210,6 +217,10 @@ def test_card_mismatch_refused(tmp_path):
         check_card(loaded, gains=[21.0] * 12)
     with pytest.raises(ModelError, match="'sample_time_s'"):
         check_card(loaded, sample_time_s=0.1)
+    # a card without a recorded steering predates the snap-bounded steering: ruckig
+    check_card(loaded, steering="ruckig")
+    with pytest.raises(ModelError, match="'dataset.manifest.config.steering' is 'ruckig'"):
+        check_card(loaded, steering="kinospline")
     (tmp_path / "weights.eqx").write_bytes(b"junk")
     with pytest.raises(ModelError, match="weights.eqx"):
         load_model(tmp_path)

@@ -108,6 +108,27 @@ class DesiredTrajectory:
             snap=ref[:, REF_SNAP],
         )
 
+    def cut_index(self, limit_s: float, jerk_free: bool = False) -> int | None:
+        """The sample to cut this trajectory at so that it lasts at most ``limit_s`` [s], or None
+        when it is no longer than that (1e-9 s tolerance; at least one interval is kept).
+
+        jerk_free (snap-bounded references, which start and end with jerk 0): the last sample
+        within ``limit_s`` whose x, y, z jerk is 0, else the first such sample after it, else
+        None; so that a reference continued from the cut keeps a continuous jerk.
+        """
+        relative = self.t_s - self.t_s[0]
+        if relative[-1] <= limit_s + 1e-9:
+            return None
+        last = max(int(np.searchsorted(relative, limit_s + 1e-9, side="right")) - 1, 1)
+        if not jerk_free:
+            return last
+        calm = np.flatnonzero(np.abs(self.jerk[1:-1]).max(axis=1) <= 1e-12) + 1
+        before = calm[calm <= last]
+        if len(before):
+            return int(before[-1])
+        after = calm[calm > last]
+        return int(after[0]) if len(after) else None
+
     def slice(self, start: int, stop: int) -> DesiredTrajectory:
         """Samples start..stop-1, times kept as they are."""
         ref = self.reference_samples()[start:stop]

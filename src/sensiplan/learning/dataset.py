@@ -70,7 +70,9 @@ class DatasetConfig:
     workspace_min/max (3,) [m]; extension_s (lo, hi) [s] or None (no cut);
     shard_size: trajectories per shard; max_step_s: RK4 step of the rollout [s];
     sample_time_s: desired-state spacing [s]; bounds: SteeringBounds as a dict;
-    delta_p (6,) / gains (12,): None = the quadrotor's reference values.
+    delta_p (6,) / gains (12,): None = the quadrotor's reference values; steering: a name of
+    ``sensiplan.steering.STEERING_METHODS`` (segments are cut where the jerk is 0 when the
+    steering bounds snap).
     """
 
     n: int
@@ -86,6 +88,7 @@ class DatasetConfig:
     bounds: dict = field(default_factory=dict)
     delta_p: tuple[float, ...] | None = None
     gains: tuple[float, ...] | None = None
+    steering: str = "kinospline"
 
     def make_system(self):
         """The quadrotor with this dataset's delta_p and gains (None = the reference values);
@@ -162,23 +165,22 @@ def atomic_write_json(path: Path, data: dict) -> None:
 
 
 # --------------------------------------------------------------------------- trajectories
-def _cut(traj, limit_s: float):
-    """The first samples of `traj` up to `limit_s` after its start (at least two samples)."""
-    rel = traj.t_s - traj.t_s[0]
-    k = int(np.searchsorted(rel, limit_s + 1e-9, side="right")) - 1
-    k = max(1, min(k, traj.num_samples - 1))
-    return traj if k == traj.num_samples - 1 else traj.slice(0, k + 1)
+def _cut(traj, limit_s: float, jerk_free: bool):
+    """The first samples of `traj` up to `limit_s` after its start (at least two samples); with
+    jerk_free, cut where the jerk is 0 (``DesiredTrajectory.cut_index``)."""
+    k = traj.cut_index(limit_s, jerk_free=jerk_free)
+    return traj if k is None else traj.slice(0, k + 1)
 
 
 def random_desired_trajectory(config: DatasetConfig, index: int, steering=None):
     """Trajectory `index` of the dataset `config`: (DesiredTrajectory, boundary sample indices,
     waypoint flat-state vectors (S + 1, 12)). Deterministic in (seed, index, profile)."""
-    from sensiplan.steering import FlatState, KinosplineSteering, StateSampler, SteeringBounds
+    from sensiplan.steering import FlatState, StateSampler, SteeringBounds, make_steering
     from sensiplan.trajectory import DesiredTrajectory
 
     bounds = SteeringBounds(**config.bounds) if config.bounds else SteeringBounds.default()
     if steering is None:
-        steering = KinosplineSteering(bounds, sample_time_s=config.sample_time_s)
+        steering = make_steering(config.steering, bounds, sample_time_s=config.sample_time_s)
     rng = np.random.default_rng([config.seed, index, PROFILES[config.profile]])
     wmin = np.asarray(config.workspace_min, float)
     wmax = np.asarray(config.workspace_max, float)
@@ -201,7 +203,7 @@ def random_desired_trajectory(config: DatasetConfig, index: int, steering=None):
         limit = config.duration_s - elapsed
         if config.extension_s is not None:
             limit = min(limit, float(rng.uniform(*config.extension_s)))
-        segment = _cut(segment, limit)
+        segment = _cut(segment, limit, jerk_free=steering.snap_bounded)
         parts.append(segment)
         elapsed += segment.duration_s
         samples += segment.num_samples - 1
@@ -488,7 +490,9 @@ def _pad_to(a: np.ndarray, length: int, axis: int = 1, edge: bool = True) -> np.
         return a
     widths = [(0, 0)] * a.ndim
     widths[axis] = (0, extra)
-    return np.pad(a, widths, mode="edge" if edge else "constant", constant_values=-1)
+    if edge:
+        return np.pad(a, widths, mode="edge")
+    return np.pad(a, widths, mode="constant", constant_values=-1)
 
 
 def load_dataset(directory, require_complete: bool = False) -> LoadedDataset:

@@ -68,12 +68,12 @@ def resolve_model_dir(model: str | Path | None) -> Path:
 
 
 def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=None,
-                       system_name=None):
+                       system_name=None, steering=None):
     """load_model + check_card against the scene/system values (ModelError naming the field)."""
     path = resolve_model_dir(model_dir)
     model, card = load_model(path)
     check_card(card, delta_p=delta_p, gains=gains, sample_time_s=sample_time_s,
-               source=str(path / "card.json"), system_name=system_name)
+               source=str(path / "card.json"), system_name=system_name, steering=steering)
     return model, card
 
 
@@ -124,7 +124,8 @@ def _make_gru_estimator_class():
             self.model_dir = resolve_model_dir(model)
             self.model, self.card = load_checked_model(
                 self.model_dir, delta_p=context.delta_p, gains=context.gains,
-                sample_time_s=sample_time_s, system_name=context.system.name)
+                sample_time_s=sample_time_s, system_name=context.system.name,
+                steering=context.options.get("steering"))
             self.sample_time_s = float(sample_time_s)
             off_q, off_u = _offsets(self.card, offset)
             system = context.system

@@ -299,15 +299,26 @@ def check_card(
     source: str = "model card",
     rtol: float = 1e-9,
     system_name: str | None = None,
+    steering: str | None = None,
 ) -> None:
-    """Refuse a model trained for another delta_p, gains, sample time or closed-loop system
-    (``system_name``: e.g. the Lee controller's feed-forward mode changes the name): ModelError
-    naming the field and both values. Arguments left as None are not checked."""
+    """Refuse a model trained for another delta_p, gains, sample time, closed-loop system
+    (``system_name``: e.g. the Lee controller's feed-forward mode changes the name) or steering
+    method (``steering``; a card whose dataset predates the field was made with "ruckig"):
+    ModelError naming the field and both values. Arguments left as None are not checked."""
     if system_name is not None and card.get("system") != system_name:
         raise ModelError(
             f"{source}: field 'system' is {card.get('system')!r} but the planner uses "
             f"{system_name!r}; the GRU is only valid for the closed loop it was trained on"
         )
+    if steering is not None:
+        config = card.get("dataset", {}).get("manifest", {}).get("config", {})
+        trained = config.get("steering", "ruckig")
+        if trained != steering:
+            raise ModelError(
+                f"{source}: field 'dataset.manifest.config.steering' is {trained!r} but the "
+                f"planner uses {steering!r}; the GRU is only valid for the references it was "
+                "trained on"
+            )
     checks = (("delta_p", delta_p), ("gains", gains), ("sample_time_s", sample_time_s))
     for field_name, expected in checks:
         if expected is None:

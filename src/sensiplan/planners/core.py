@@ -154,22 +154,9 @@ def truncate_edge(
     node. (Yaw's jerk may step there; the feed-forward uses yaw rate and yaw acceleration, which
     stay continuous.)
     """
-    relative = trajectory.t_s - trajectory.t_s[0]
-    if relative[-1] <= range_s + 1e-9:
+    last = trajectory.cut_index(range_s, jerk_free=jerk_free)
+    if last is None:
         return trajectory, flat_vector_at(trajectory, trajectory.num_samples - 1), False
-    last = int(np.searchsorted(relative, range_s + 1e-9, side="right")) - 1
-    last = max(last, 1)
-    if jerk_free:
-        jerk = np.abs(trajectory.jerk).max(axis=1)
-        calm = np.flatnonzero(jerk[1:-1] <= 1e-12) + 1  # interior samples with zero jerk
-        before = calm[calm <= last]
-        after = calm[calm > last]
-        if len(before):
-            last = int(before[-1])
-        elif len(after):
-            last = int(after[0])
-        else:
-            return trajectory, flat_vector_at(trajectory, trajectory.num_samples - 1), False
     edge = trajectory.slice(0, last + 1)
     return edge, flat_vector_at(trajectory, last), True
 
