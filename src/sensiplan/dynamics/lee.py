@@ -74,10 +74,10 @@ def feedforward_rotation(acceleration_d: jax.Array, yaw_d: jax.Array) -> jax.Arr
 
 
 def _skew_vee(rot: jax.Array, rot_dot: jax.Array) -> jax.Array:
-    """vee of the skew part of R^T dR/dt (3,): the body rate of a rotation R(t)."""
-    # R^T dR as an elementwise product and sum: XLA fuses it, a dot is its own kernel.
-    skew = jnp.sum(rot[:, :, None] * rot_dot[:, None, :], axis=0)
-    return vee(0.5 * (skew - skew.T))
+    """vee(R^T dR/dt) (3,): the body rate of a rotation R(t), from the three entries
+    (R^T dR)_21, _02, _10 = col_2(R) . col_1(dR), col_0(R) . col_2(dR), col_1(R) . col_0(dR)
+    (R^T dR is skew for a rotation; the other three entries would only repeat these)."""
+    return jnp.sum(rot[:, jnp.array([2, 0, 1])] * rot_dot[:, jnp.array([1, 2, 0])], axis=0)
 
 
 def _attitude_and_rate(

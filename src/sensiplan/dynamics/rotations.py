@@ -97,9 +97,11 @@ def rotation_from_thrust_and_yaw(b3: jax.Array, yaw: jax.Array) -> jax.Array:
     """Rotation whose body z axis is b3 (3,) (normalised here) and whose body x axis is the
     projection of the heading [cos yaw, sin yaw, 0] onto the plane normal to b3 (Lee et al. 2010).
     Columns: b1, b2 = b3 x b1c / |b3 x b1c|, b3."""
-    b3 = b3 / jnp.linalg.norm(b3)
+    # x * rsqrt(x . x) rather than x / norm(x): fewer kernels in the nested derivatives the Lee
+    # feed-forward takes of this function (and their linearisation in the sensitivity).
+    b3 = b3 * jax.lax.rsqrt(jnp.sum(b3 * b3))
     b1c = jnp.array([jnp.cos(yaw), jnp.sin(yaw), 0.0])
     b2 = jnp.cross(b3, b1c)
-    b2 = b2 / jnp.linalg.norm(b2)
+    b2 = b2 * jax.lax.rsqrt(jnp.sum(b2 * b2))
     b1 = jnp.cross(b2, b3)
     return jnp.stack([b1, b2, b3], axis=1)

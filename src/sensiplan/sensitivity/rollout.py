@@ -228,9 +228,13 @@ def _rollout_single(
     n_int = intervals_s.shape[0]
     sub_dt = jnp.repeat(intervals_s / n_sub, n_sub)
     sub_p = jnp.repeat(p_schedule, n_sub, axis=0)
-    # Stage references of substep i of interval k: stage times 2i, 2i+1, 2i+2.
-    idx = 2 * jnp.arange(n_sub)[:, None] + jnp.arange(3)[None, :]
-    sub_refs = stage_refs[:, idx].reshape(n_int * n_sub, 3, -1)
+    # Stage references of substep i of interval k: stage times 2i, 2i+1, 2i+2, kept as three
+    # separate (nr,) rows per substep rather than one (3, nr) block: XLA's CPU runtime runs a
+    # loop body sequentially (without its concurrent scheduler's per-thunk overhead) only when
+    # every buffer in it is <= 512 bytes, and (3, nr) f64 crosses that once nr > 21.
+    sub_refs = tuple(
+        stage_refs[:, 2 * jnp.arange(n_sub) + j].reshape(n_int * n_sub, -1) for j in range(3)
+    )
 
     # RK4 (stages c = 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6) with the four stages in a
     # fori_loop: one copy of the stage in the compiled program instead of four.
@@ -239,11 +243,12 @@ def _rollout_single(
         c = jnp.array([0.0, 0.5, 0.5, 1.0])
         b = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0
         r_idx = jnp.array([0, 1, 1, 2])
+        ref_of = lambda i: jax.lax.select_n(r_idx[i], *refs)
 
         def stage(i, carry):
             k, acc = carry
             y = jax.tree_util.tree_map(lambda x, kk: x + c[i] * dt * kk, zz, k)
-            k = rhs(y, refs[r_idx[i]], p)
+            k = rhs(y, ref_of(i), p)
             acc = jax.tree_util.tree_map(lambda a, kk: a + b[i] * kk, acc, k)
             return k, acc
 
