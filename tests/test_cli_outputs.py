@@ -296,3 +296,24 @@ def test_exit_statuses_are_documented_in_the_help(capsys) -> None:
     assert ("Exit status: 0 solved (or done), 1 no solution, 2 bad input (options, input files, "
             "an output that cannot be written or is in use by another run), 130 interrupted "
             "(Ctrl-C).") in text
+
+
+def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path, capsys,
+                                                             monkeypatch) -> None:
+    """Python only reports a KeyboardInterrupt raised in a __del__ or gc callback; main raises
+    it again so that the command stops (observed: a Ctrl-C in a JAX gc callback)."""
+
+    class Finaliser:
+        def __del__(self):
+            raise KeyboardInterrupt
+
+    def work(path):
+        Finaliser()  # collected at once: its KeyboardInterrupt is "unraisable"
+        time.sleep(10)
+        raise AssertionError("not interrupted")
+
+    monkeypatch.setattr("sensiplan.cli.tubes.load_trajectory", work)
+    started = time.perf_counter()
+    code, out, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
+    assert code == 130 and _one_line(err) == "sensiplan tubes: interrupted"
+    assert time.perf_counter() - started < 5

@@ -3,7 +3,8 @@
 
 Exit statuses (every command): 0 solved / done, 1 no solution (a planner or a leg found no
 trajectory), 2 bad input (options, input files, an output that cannot be written or is in use by
-another run; one line on stderr, no traceback), 130 interrupted (Ctrl-C; one line on stderr).
+another run, a write that fails; one line on stderr, no traceback), 130 interrupted (Ctrl-C; one
+line on stderr).
 """
 
 from __future__ import annotations
@@ -112,22 +113,34 @@ def main(argv: list[str] | None = None) -> int:
         _end_progress_lines()
         print(f"{command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as exc:  # e.g. a disk that fills up while the outputs are written
+        _end_progress_lines()
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"{command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         interrupted = True
         # A second Ctrl-C must not turn the clean-up below into a traceback.
         previous_sigint = _set_sigint(signal.SIG_IGN)
+        had_line = bool(_open_lines)
         _end_progress_lines()
-        print(f"{command}: interrupted", file=sys.stderr)
+        # On a terminal, write over the "^C" it echoed (unless a progress line was ended).
+        start = "\r" if not had_line and sys.stderr.isatty() else ""
+        print(f"{start}{command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
         outputs.release_locks()
         _open_lines.clear()
-        if argv is not None or not interrupted:
-            # In-process callers (tests) get Python's handlers back; the command line keeps
-            # them off while the interpreter shuts down after an interrupt.
-            sys.unraisablehook = previous_hook
-            if interrupted:
-                _set_sigint(previous_sigint)
+        if interrupted and argv is None:
+            # The command line, interrupted: end the process now. Finalising the interpreter
+            # while JAX's threads may still compile can crash (seen once: SIGSEGV after the
+            # message), which would replace exit status 130.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
+        sys.unraisablehook = previous_hook
+        if interrupted:
+            _set_sigint(previous_sigint)
 
 
 def _set_sigint(handler: Any) -> Any:
@@ -143,11 +156,17 @@ def _set_sigint(handler: Any) -> Any:
 def _unraisable_hook(default: Callable[[Any], None]) -> Callable[[Any], None]:
     """An ``unraisablehook`` for a command's run: a Ctrl-C that landed in a finaliser or a
     garbage-collector callback (where Python only reports it) is raised again in the main
-    thread, so that it stops the run."""
+    thread 50 ms later (a SIGINT sent by a timer thread, so not inside this hook), so that it
+    stops the run."""
+    import threading
+
+    main_thread = threading.main_thread().ident
 
     def hook(unraisable: Any) -> None:
         if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
-            signal.raise_signal(signal.SIGINT)
+            timer = threading.Timer(0.05, signal.pthread_kill, (main_thread, signal.SIGINT))
+            timer.daemon = True
+            timer.start()
             return
         default(unraisable)
 
