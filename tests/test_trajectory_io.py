@@ -34,12 +34,13 @@ def _random_trajectory(seed: int, num_samples: int = 9, last_interval_s: float =
         yaw=rng.normal(size=num_samples),
         yaw_rate=rng.normal(size=num_samples),
         yaw_acceleration=rng.normal(size=num_samples),
+        snap=rng.normal(size=(num_samples, 3)),
     )
 
 
 def _assert_same_trajectory(a: DesiredTrajectory, b: DesiredTrajectory) -> None:
     for name in ("t_s", "position", "velocity", "acceleration", "jerk", "yaw", "yaw_rate",
-                 "yaw_acceleration"):
+                 "yaw_acceleration", "snap"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
@@ -48,7 +49,7 @@ def test_desired_trajectory_round_trip_is_exact(tmp_path: Path) -> None:
     path = tmp_path / "traj.csv"
     write_desired_trajectory(path, traj)
     assert path.read_text().splitlines()[0] == (
-        "t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,jx,jy,jz,yaw_acc"
+        "t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,jx,jy,jz,yaw_acc,sx,sy,sz"
     )
     _assert_same_trajectory(read_desired_trajectory(path), traj)
     # Writing what was read gives the same bytes.
@@ -65,25 +66,90 @@ def _write_minimal_csv(path: Path, t: np.ndarray, columns: dict[str, np.ndarray]
     path.write_text("\n".join(lines) + "\n")
 
 
-def test_missing_jerk_and_yaw_acceleration_come_from_finite_differences(tmp_path: Path) -> None:
-    # Quadratic acceleration and yaw rate: central differences are exact at interior samples,
-    # including across the shorter last interval; the end samples are first-order one-sided.
+def _polynomial_columns(t: np.ndarray, coeffs: np.ndarray) -> dict[str, np.ndarray]:
+    """x, y, z (polynomials, coefficients highest first, one column each) and their v, a, j, s
+    at t, under the CSV's column names (jerk and snap as jx..jz, sx..sz)."""
+    names = (("x", "y", "z"), ("vx", "vy", "vz"), ("ax", "ay", "az"), ("jx", "jy", "jz"),
+             ("sx", "sy", "sz"))
+    cols = {}
+    for axis in range(3):
+        c = coeffs[:, axis]
+        for group in names:
+            cols[group[axis]] = np.polyval(c, t)
+            c = np.polyder(c)
+    return cols
+
+
+def test_missing_jerk_and_snap_come_from_the_interpolant(tmp_path: Path) -> None:
+    """Without jx..jz and sx..sz: jerk from the quintics through p, v, a of the intervals
+    beside each sample, snap from the degree-7 Hermite through p, v, a, jerk: both exact for a
+    quintic (every sample, the ends and the shorter last interval included); with the jerk in
+    the file, the snap is exact for a degree-7 polynomial. yaw_acc still comes from finite
+    differences of yaw_rate (exact at interior samples for a quadratic yaw rate)."""
+    from sensiplan.trajectory_io import derivation_note, read_desired_trajectory_and_derived
+
+    rng = np.random.default_rng(2)
     t = np.array([0.0, 0.05, 0.10, 0.15, 0.20, 0.23])
-    acc = np.stack([1.0 + 2.0 * t**2, -t + 0.5 * t**2, 3.0 * t**2], axis=1)
-    yaw_rate = 0.2 - 0.7 * t**2
-    cols = {c: np.zeros_like(t) for c in REQUIRED_TRAJECTORY_COLUMNS}
-    cols.update(ax=acc[:, 0], ay=acc[:, 1], az=acc[:, 2], yaw_rate=yaw_rate, x=np.sin(t))
+    quintic = np.concatenate([np.zeros((2, 3)), rng.normal(size=(6, 3))])
+    cols = _polynomial_columns(t, quintic)
+    cols.update(yaw=np.zeros_like(t), yaw_rate=0.2 - 0.7 * t**2)
     path = tmp_path / "minimal.csv"
     _write_minimal_csv(path, t, cols)
-    traj = read_desired_trajectory(path)
-    exact_jerk = np.stack([4.0 * t, -1.0 + t, 6.0 * t], axis=1)
-    assert_close(traj.jerk[1:-1], exact_jerk[1:-1], rtol=1e-9, atol=1e-12, what="interior jerk")
+    traj, derived = read_desired_trajectory_and_derived(path)
+    assert derived == ("jerk", "snap", "yaw_acc")
+    for name, got, group in (("jerk", traj.jerk, "j"), ("snap", traj.snap, "s")):
+        want = np.stack([cols[f"{group}{c}"] for c in "xyz"], axis=1)
+        assert_close(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max(), what=name)
     assert_close(traj.yaw_acceleration[1:-1], -1.4 * t[1:-1], rtol=1e-9, what="interior yaw acc")
-    # One-sided ends: the slope of the first / last interval.
-    assert_close(traj.jerk[0], (acc[1] - acc[0]) / 0.05, rtol=1e-9, what="first jerk")
-    assert_close(traj.jerk[-1], (acc[-1] - acc[-2]) / 0.03, rtol=1e-9, what="last jerk")
-    assert_close(traj.position[:, 0], np.sin(t), rtol=1e-15, what="x")
     assert_close(traj.t_s, t, rtol=0, atol=1e-15, what="t")
+    note = derivation_note(path)
+    assert note is not None and "\n" not in note
+    assert str(path) in note and "jx,jy,jz or sx,sy,sz" in note
+    assert "jerk and snap from the reference interpolant" in note
+
+    # degree 7 with its jerk in the file: the snap is the interpolant's, exact
+    septic = rng.normal(size=(8, 3))
+    cols = _polynomial_columns(t, septic)
+    cols.update(yaw=np.zeros_like(t), yaw_rate=np.zeros_like(t))
+    header = [*REQUIRED_TRAJECTORY_COLUMNS, "jx", "jy", "jz", "yaw_acc"]
+    cols["yaw_acc"] = np.zeros_like(t)
+    lines = [",".join(header)] + [",".join([f"{ti:.6f}"] + [repr(float(cols[c][i]))
+                                                          for c in header[1:]])
+                                  for i, ti in enumerate(t)]
+    path = tmp_path / "with_jerk.csv"
+    path.write_text("\n".join(lines) + "\n")
+    traj, derived = read_desired_trajectory_and_derived(path)
+    assert derived == ("snap",)
+    want = np.stack([cols[f"s{c}"] for c in "xyz"], axis=1)
+    assert_close(traj.snap, want, rtol=1e-8, atol=1e-8 * np.abs(want).max(), what="snap")
+    note = derivation_note(path)
+    assert "has no sx,sy,sz columns" in note and "takes snap from the reference" in note
+    # a file with every column needs no note
+    full = tmp_path / "full.csv"
+    write_desired_trajectory(full, traj)
+    assert derivation_note(full) is None
+
+
+def test_derived_jerk_and_snap_converge_on_a_smooth_trajectory(tmp_path: Path) -> None:
+    """On sines (not polynomials) the derived jerk and snap approach the exact ones as the
+    sample step shrinks: halving it divides the worst error by more than 4 (measured: jerk
+    5.9e-4 -> 7.6e-5 m/s^3, snap 2.2e-5 -> 1.4e-6 m/s^4 from 0.1 s to 0.05 s; the finite
+    differences of the acceleration used before were 0.81 -> 0.42 m/s^3, first order at the
+    ends)."""
+    from sensiplan.trajectory import interpolant_jerk_at_samples, interpolant_snap_at_samples
+
+    errors = []
+    for dt in (0.1, 0.05):
+        t = np.arange(0.0, 2.0 + 1e-9, dt)
+        w = np.array([1.3, 2.1, 0.7])
+        p, v, a = np.sin(w * t[:, None]), w * np.cos(w * t[:, None]), -w**2 * np.sin(w * t[:, None])
+        j, s = -w**3 * np.cos(w * t[:, None]), w**4 * np.sin(w * t[:, None])
+        jerk = interpolant_jerk_at_samples(t, p, v, a)
+        snap = interpolant_snap_at_samples(t, p, v, a, j)
+        errors.append((np.abs(jerk - j).max(), np.abs(snap - s).max()))
+    (j1, s1), (j2, s2) = errors
+    assert j2 < j1 / 4 and s2 < s1 / 4, errors
+    assert j2 < 2e-4 and s2 < 1e-5, errors
 
 
 def test_comments_and_blank_lines_are_skipped_and_column_order_is_free(tmp_path: Path) -> None:
@@ -143,10 +209,22 @@ def test_unknown_and_duplicated_columns_are_named(tmp_path: Path) -> None:
     assert "row 1, column 13" in message and "duplicated column 'x'" in message
 
 
-def test_partial_jerk_columns_are_refused(tmp_path: Path) -> None:
+def test_partial_jerk_and_snap_columns_are_refused(tmp_path: Path) -> None:
     header, rows = _good_rows()
     message = _refusal(_write(tmp_path / "a.csv", [*header, "jx"], [r + ["1"] for r in rows]))
     assert "jy" in message and "jz" in message and "row 1" in message
+    message = _refusal(_write(tmp_path / "b.csv", [*header, "sz", "sx"],
+                              [r + ["1", "2"] for r in rows]))
+    assert "snap columns" in message and "missing sy" in message and "row 1" in message
+
+
+def test_bad_snap_cell_is_named(tmp_path: Path) -> None:
+    header, rows = _good_rows()
+    header = [*header, "sx", "sy", "sz"]
+    rows = [r + ["0", "0", "0"] for r in rows]
+    rows[1][header.index("sy")] = "steep"
+    message = _refusal(_write(tmp_path / "a.csv", header, rows))
+    assert "row 3, column 'sy'" in message and "'steep' is not a number" in message
 
 
 def test_non_numeric_cell_is_named(tmp_path: Path) -> None:

@@ -26,6 +26,93 @@ from sensiplan.dynamics.system import (
 SAMPLE_TIME_S = 0.05
 
 
+def hermite7(p0, v0, a0, j0, p1, v1, a1, j1, h, s):
+    """(p, v, a, jerk, snap) at s in [0, h] of the degree-7 polynomial through position,
+    velocity, acceleration and jerk at s = 0 and s = h (elementwise; numpy or jax arrays).
+
+    p(s) = p0 + v0 s + a0 s^2/2 + j0 s^3/6 + sum_{k=4..7} C_k (s/h)^k, with C_4..C_7 the solution
+    of the four end conditions (the inverse of [[1,1,1,1],[4,5,6,7],[12,20,30,42],
+    [24,60,120,210]] written out). h must be > 0. The rollout's interpolant in x, y, z."""
+    big_p = p1 - p0 - h * (v0 + h * (0.5 * a0 + h * j0 / 6.0))
+    big_v = h * (v1 - v0 - h * (a0 + 0.5 * h * j0))
+    big_a = h * h * (a1 - a0 - h * j0)
+    big_j = h**3 * (j1 - j0)
+    c4 = 35.0 * big_p - 15.0 * big_v + 2.5 * big_a - big_j / 6.0
+    c5 = -84.0 * big_p + 39.0 * big_v - 7.0 * big_a + 0.5 * big_j
+    c6 = 70.0 * big_p - 34.0 * big_v + 6.5 * big_a - 0.5 * big_j
+    c7 = -20.0 * big_p + 10.0 * big_v - 2.0 * big_a + big_j / 6.0
+    tau = s / h
+    pos = p0 + s * (v0 + s * (0.5 * a0 + s * j0 / 6.0)) + tau**4 * (
+        c4 + tau * (c5 + tau * (c6 + tau * c7))
+    )
+    vel = v0 + s * (a0 + 0.5 * s * j0) + tau**3 * (
+        4.0 * c4 + tau * (5.0 * c5 + tau * (6.0 * c6 + tau * 7.0 * c7))
+    ) / h
+    acc = a0 + s * j0 + tau**2 * (
+        12.0 * c4 + tau * (20.0 * c5 + tau * (30.0 * c6 + tau * 42.0 * c7))
+    ) / h**2
+    jerk = j0 + tau * (24.0 * c4 + tau * (60.0 * c5 + tau * (120.0 * c6 + tau * 210.0 * c7))) / h**3
+    snap = (24.0 * c4 + tau * (120.0 * c5 + tau * (360.0 * c6 + tau * 840.0 * c7))) / h**4
+    return pos, vel, acc, jerk, snap
+
+
+def hermite5(p0, v0, a0, p1, v1, a1, h, s):
+    """(p, v, a, jerk) at s in [0, h] of the quintic through position, velocity and
+    acceleration at s = 0 and s = h (elementwise; numpy or jax arrays; h > 0). The rollout's
+    interpolant in yaw."""
+    d_p = p1 - p0 - v0 * h - 0.5 * a0 * h * h
+    d_v = v1 - v0 - a0 * h
+    d_a = a1 - a0
+    c3 = (10.0 * d_p - 4.0 * d_v * h + 0.5 * d_a * h * h) / h**3
+    c4 = (-15.0 * d_p + 7.0 * d_v * h - d_a * h * h) / h**4
+    c5 = (6.0 * d_p - 3.0 * d_v * h + 0.5 * d_a * h * h) / h**5
+    pos = p0 + s * (v0 + s * (0.5 * a0 + s * (c3 + s * (c4 + s * c5))))
+    vel = v0 + s * (a0 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
+    acc = a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
+    jerk = 6.0 * c3 + s * (24.0 * c4 + s * 60.0 * c5)
+    return pos, vel, acc, jerk
+
+
+def _mean_of_sides(at_start: np.ndarray, at_end: np.ndarray) -> np.ndarray:
+    """Per sample: the mean of the value at the end of the interval before it (at_end[k - 1])
+    and at the start of the interval after it (at_start[k]); the one side at the first and
+    last sample. at_start, at_end (T-1, ...) -> (T, ...)."""
+    out = np.zeros((at_start.shape[0] + 1, *at_start.shape[1:]))
+    out[:-1] += at_start
+    out[1:] += at_end
+    out[1:-1] *= 0.5
+    return out
+
+
+def interpolant_jerk_at_samples(
+    t_s: np.ndarray, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray
+) -> np.ndarray:
+    """Jerk (T, 3) [m/s^3] at the samples of a trajectory given without it: at each sample the
+    mean of the end jerks of the quintics through p, v, a of the two intervals beside it (one
+    side at the ends). Exact when x, y, z are quintics over both intervals."""
+    h = np.diff(np.asarray(t_s, float))[:, None]
+    p, v, a = (np.asarray(x, float) for x in (position, velocity, acceleration))
+    ends = (p[:-1], v[:-1], a[:-1], p[1:], v[1:], a[1:], h)
+    return _mean_of_sides(hermite5(*ends, 0.0)[3], hermite5(*ends, h)[3])
+
+
+def interpolant_snap_at_samples(
+    t_s: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    acceleration: np.ndarray,
+    jerk: np.ndarray,
+) -> np.ndarray:
+    """Snap (T, 3) [m/s^4] at the samples of a trajectory given without it: at each sample the
+    mean of the end snaps of the rollout's interpolant (the degree-7 Hermite through p, v, a,
+    jerk) on the two intervals beside it (one side at the ends). Exact when x, y, z are
+    degree-7 polynomials over both intervals and the jerk is exact."""
+    h = np.diff(np.asarray(t_s, float))[:, None]
+    p, v, a, j = (np.asarray(x, float) for x in (position, velocity, acceleration, jerk))
+    ends = (p[:-1], v[:-1], a[:-1], j[:-1], p[1:], v[1:], a[1:], j[1:], h)
+    return _mean_of_sides(hermite7(*ends, 0.0)[4], hermite7(*ends, h)[4])
+
+
 @dataclass(frozen=True)
 class DesiredTrajectory:
     """Desired flat outputs at T sample times.

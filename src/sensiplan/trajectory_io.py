@@ -7,13 +7,23 @@ One header row, then one row per sample. Required columns (any order)::
     t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az
 
 with units s, m, m, m, rad, m/s, m/s, m/s, rad/s, m/s^2, m/s^2, m/s^2. Optional columns:
-``jx,jy,jz`` (desired jerk, m/s^3; all three or none) and ``yaw_acc`` (desired yaw
-acceleration, rad/s^2). When they are absent they are derived from the file:
+``jx,jy,jz`` (desired jerk, m/s^3; all three or none), ``sx,sy,sz`` (desired snap, m/s^4; all
+three or none) and ``yaw_acc`` (desired yaw acceleration, rad/s^2). When they are absent they
+are derived from the file:
 
-* jerk = finite differences of (ax, ay, az) over t, and yaw_acc = finite differences of
-  yaw_rate over t, both with ``numpy.gradient``: second-order central differences at interior
-  samples (exact for quadratics even across the shorter last interval) and one-sided
-  first-order differences at the first and last sample.
+* jerk from the reference interpolant: at each sample, the mean of the end jerks of the
+  quintics through (p, v, a) of the two intervals beside it (one side at the first and last
+  sample); exact when x, y, z are quintics over both intervals
+  (``trajectory.interpolant_jerk_at_samples``);
+* snap from the rollout's interpolant, the degree-7 Hermite through (p, v, a, jerk) (the jerk
+  read or derived as above): at each sample the mean of the end snaps of the two intervals
+  beside it (``trajectory.interpolant_snap_at_samples``);
+* yaw_acc = finite differences of yaw_rate over t with ``numpy.gradient``: second-order
+  central differences at interior samples (exact for quadratics even across the shorter last
+  interval) and one-sided first-order differences at the first and last sample.
+
+:func:`derivation_note` gives the one line `sensiplan tubes` and `sensiplan simulate` print
+when jerk or snap were derived.
 
 Rules a file must satisfy (each violation raises :class:`TrajectoryFileError` naming the file,
 the row and the column; rows are counted as file lines, the header being row 1):
@@ -51,14 +61,21 @@ from typing import Protocol
 import numpy as np
 
 from sensiplan.atomic import atomic_open
-from sensiplan.trajectory import DesiredTrajectory
+from sensiplan.trajectory import (
+    DesiredTrajectory,
+    interpolant_jerk_at_samples,
+    interpolant_snap_at_samples,
+)
 
 REQUIRED_TRAJECTORY_COLUMNS: tuple[str, ...] = (
     "t", "x", "y", "z", "yaw", "vx", "vy", "vz", "yaw_rate", "ax", "ay", "az",
 )
 JERK_COLUMNS: tuple[str, ...] = ("jx", "jy", "jz")
 YAW_ACCELERATION_COLUMN = "yaw_acc"
-OPTIONAL_TRAJECTORY_COLUMNS: tuple[str, ...] = (*JERK_COLUMNS, YAW_ACCELERATION_COLUMN)
+SNAP_COLUMNS: tuple[str, ...] = ("sx", "sy", "sz")
+OPTIONAL_TRAJECTORY_COLUMNS: tuple[str, ...] = (
+    *JERK_COLUMNS, YAW_ACCELERATION_COLUMN, *SNAP_COLUMNS,
+)
 
 QUADROTOR_STATE_COLUMNS: tuple[str, ...] = (
     "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
@@ -232,44 +249,97 @@ def _check_time_column(path: Path, t: np.ndarray, lines: list[int]) -> None:
 # Desired trajectories.
 
 
-def read_desired_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:
-    """Read a desired-trajectory CSV (format in the module docstring).
+def _check_triplet(path: Path, table: _CsvTable, columns: Sequence[str], what: str) -> bool:
+    """Whether the three columns are present; a partial set is refused (header row named)."""
+    present = [c for c in columns if c in table.header]
+    if present and len(present) != len(columns):
+        missing = [c for c in columns if c not in table.header]
+        raise TrajectoryFileError(
+            f"{path}: row {table.header_line} (header): {what} columns must come as "
+            f"{','.join(columns)} together; missing {', '.join(missing)}"
+        )
+    return bool(present)
+
+
+def read_desired_trajectory_and_derived(
+    path: str | os.PathLike[str],
+) -> tuple[DesiredTrajectory, tuple[str, ...]]:
+    """Read a desired-trajectory CSV (format in the module docstring) and name what was derived
+    rather than read: a subset of ("jerk", "snap", "yaw_acc"), in that order.
 
     Raises TrajectoryFileError with the file, row and column of the first problem found.
     """
     path = Path(path)
     table = _parse_numeric_csv(path)
     _check_columns(path, table, REQUIRED_TRAJECTORY_COLUMNS, OPTIONAL_TRAJECTORY_COLUMNS)
-    present_jerk = [c for c in JERK_COLUMNS if c in table.header]
-    if present_jerk and len(present_jerk) != len(JERK_COLUMNS):
-        missing = [c for c in JERK_COLUMNS if c not in table.header]
-        raise TrajectoryFileError(
-            f"{path}: row {table.header_line} (header): jerk columns must come as jx,jy,jz "
-            f"together; missing {', '.join(missing)}"
-        )
+    has_jerk = _check_triplet(path, table, JERK_COLUMNS, "jerk")
+    has_snap = _check_triplet(path, table, SNAP_COLUMNS, "snap")
     data = np.asarray(table.rows, dtype=float).reshape(len(table.rows), len(table.header))
     col = {name: data[:, i] for i, name in enumerate(table.header)}
     t = col["t"]
     _check_time_column(path, t, table.lines)
     t = t - t[0]  # exactly 0 at the start (within tolerance already)
-    acceleration = np.stack([col["ax"], col["ay"], col["az"]], axis=1)
-    if present_jerk:
-        jerk = np.stack([col["jx"], col["jy"], col["jz"]], axis=1)
+    triplet = lambda names: np.stack([col[n] for n in names], axis=1)  # noqa: E731
+    position, velocity = triplet(("x", "y", "z")), triplet(("vx", "vy", "vz"))
+    acceleration = triplet(("ax", "ay", "az"))
+    derived = []
+    if has_jerk:
+        jerk = triplet(JERK_COLUMNS)
     else:
-        jerk = np.gradient(acceleration, t, axis=0)
+        jerk = interpolant_jerk_at_samples(t, position, velocity, acceleration)
+        derived.append("jerk")
+    if has_snap:
+        snap = triplet(SNAP_COLUMNS)
+    else:
+        snap = interpolant_snap_at_samples(t, position, velocity, acceleration, jerk)
+        derived.append("snap")
     if YAW_ACCELERATION_COLUMN in col:
         yaw_acceleration = col[YAW_ACCELERATION_COLUMN]
     else:
         yaw_acceleration = np.gradient(col["yaw_rate"], t)
-    return DesiredTrajectory(
+        derived.append("yaw_acc")
+    traj = DesiredTrajectory(
         t_s=t,
-        position=np.stack([col["x"], col["y"], col["z"]], axis=1),
-        velocity=np.stack([col["vx"], col["vy"], col["vz"]], axis=1),
+        position=position,
+        velocity=velocity,
         acceleration=acceleration,
         jerk=jerk,
         yaw=col["yaw"],
         yaw_rate=col["yaw_rate"],
         yaw_acceleration=yaw_acceleration,
+        snap=snap,
+    )
+    return traj, tuple(derived)
+
+
+def read_desired_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:
+    """Read a desired-trajectory CSV (format in the module docstring).
+
+    Raises TrajectoryFileError with the file, row and column of the first problem found.
+    """
+    return read_desired_trajectory_and_derived(path)[0]
+
+
+def derivation_note(path: str | os.PathLike[str]) -> str | None:
+    """One line saying that the file gives no jerk and/or snap and where the feed-forward takes
+    them from (the reference interpolant; module docstring), or None when both are in the file.
+    The file must be readable (read it with read_desired_trajectory first)."""
+    derived = [d for d in read_desired_trajectory_and_derived(path)[1] if d != "yaw_acc"]
+    if not derived:
+        return None
+    columns = " or ".join(
+        ",".join(JERK_COLUMNS if d == "jerk" else SNAP_COLUMNS) for d in derived
+    )
+    how = {
+        "jerk": "jerk: mean at each sample of the end jerks of the quintics through p, v, a "
+        "of the two intervals beside it",
+        "snap": "snap: the same mean of the end snaps of the degree-7 Hermite through p, v, a, "
+        "jerk",
+    }
+    return (
+        f"note: {path} has no {columns} columns; the feed-forward takes "
+        f"{' and '.join(derived)} from the reference interpolant "
+        f"({'; '.join(how[d] for d in derived)})"
     )
 
 
@@ -283,8 +353,9 @@ def _write_rows_atomic(path: Path, header: Sequence[str], data: np.ndarray) -> N
 
 
 def write_desired_trajectory(path: str | os.PathLike[str], traj: DesiredTrajectory) -> None:
-    """Write ``traj`` as a desired-trajectory CSV with all optional columns (jx,jy,jz,yaw_acc),
-    so that reading it back gives the same trajectory exactly. Written atomically."""
+    """Write ``traj`` as a desired-trajectory CSV with all optional columns
+    (jx,jy,jz,yaw_acc,sx,sy,sz), so that reading it back gives the same trajectory exactly.
+    Written atomically."""
     t = np.asarray(traj.t_s, dtype=float)
     if t.shape[0] < 1:
         raise ValueError("cannot write an empty trajectory")
@@ -298,8 +369,9 @@ def write_desired_trajectory(path: str | os.PathLike[str], traj: DesiredTrajecto
         traj.acceleration[:, 0], traj.acceleration[:, 1], traj.acceleration[:, 2],
         traj.jerk[:, 0], traj.jerk[:, 1], traj.jerk[:, 2],
         traj.yaw_acceleration,
+        traj.snap[:, 0], traj.snap[:, 1], traj.snap[:, 2],
     ]
-    header = [*REQUIRED_TRAJECTORY_COLUMNS, *JERK_COLUMNS, YAW_ACCELERATION_COLUMN]
+    header = [*REQUIRED_TRAJECTORY_COLUMNS, *JERK_COLUMNS, YAW_ACCELERATION_COLUMN, *SNAP_COLUMNS]
     _write_rows_atomic(Path(path), header, np.stack(columns, axis=1))
 
 

@@ -40,6 +40,7 @@ from sensiplan.dynamics.system import (
     REF_YAW_RATE,
     ClosedLoopSystem,
 )
+from sensiplan.trajectory import hermite5, hermite7
 
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
@@ -77,50 +78,6 @@ def substeps_per_interval(max_step_s: float) -> int:
     return max(1, math.ceil(NOMINAL_SAMPLE_TIME_S / max_step_s - 1e-9))
 
 
-def _hermite7(p0, v0, a0, j0, p1, v1, a1, j1, h, s):
-    """(p, v, a, jerk, snap) at s in [0, h] of the degree-7 polynomial through position,
-    velocity, acceleration and jerk at both ends (per component).
-
-    p(s) = p0 + v0 s + a0 s^2/2 + j0 s^3/6 + sum_{k=4..7} C_k (s/h)^k, with C_4..C_7 the solution
-    of the four end conditions (the inverse of [[1,1,1,1],[4,5,6,7],[12,20,30,42],
-    [24,60,120,210]] written out)."""
-    big_p = p1 - p0 - h * (v0 + h * (0.5 * a0 + h * j0 / 6.0))
-    big_v = h * (v1 - v0 - h * (a0 + 0.5 * h * j0))
-    big_a = h * h * (a1 - a0 - h * j0)
-    big_j = h**3 * (j1 - j0)
-    c4 = 35.0 * big_p - 15.0 * big_v + 2.5 * big_a - big_j / 6.0
-    c5 = -84.0 * big_p + 39.0 * big_v - 7.0 * big_a + 0.5 * big_j
-    c6 = 70.0 * big_p - 34.0 * big_v + 6.5 * big_a - 0.5 * big_j
-    c7 = -20.0 * big_p + 10.0 * big_v - 2.0 * big_a + big_j / 6.0
-    tau = s / h
-    pos = p0 + s * (v0 + s * (0.5 * a0 + s * j0 / 6.0)) + tau**4 * (
-        c4 + tau * (c5 + tau * (c6 + tau * c7))
-    )
-    vel = v0 + s * (a0 + 0.5 * s * j0) + tau**3 * (
-        4.0 * c4 + tau * (5.0 * c5 + tau * (6.0 * c6 + tau * 7.0 * c7))
-    ) / h
-    acc = a0 + s * j0 + tau**2 * (
-        12.0 * c4 + tau * (20.0 * c5 + tau * (30.0 * c6 + tau * 42.0 * c7))
-    ) / h**2
-    jerk = j0 + tau * (24.0 * c4 + tau * (60.0 * c5 + tau * (120.0 * c6 + tau * 210.0 * c7))) / h**3
-    snap = (24.0 * c4 + tau * (120.0 * c5 + tau * (360.0 * c6 + tau * 840.0 * c7))) / h**4
-    return pos, vel, acc, jerk, snap
-
-
-def _hermite5(p0, v0, a0, p1, v1, a1, h, s):
-    """(p, v, a) at s in [0, h] of the quintic through p, v, a at both ends (per component)."""
-    d_p = p1 - p0 - v0 * h - 0.5 * a0 * h * h
-    d_v = v1 - v0 - a0 * h
-    d_a = a1 - a0
-    c3 = (10.0 * d_p - 4.0 * d_v * h + 0.5 * d_a * h * h) / h**3
-    c4 = (-15.0 * d_p + 7.0 * d_v * h - d_a * h * h) / h**4
-    c5 = (6.0 * d_p - 3.0 * d_v * h + 0.5 * d_a * h * h) / h**5
-    pos = p0 + s * (v0 + s * (0.5 * a0 + s * (c3 + s * (c4 + s * c5))))
-    vel = v0 + s * (a0 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
-    acc = a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
-    return pos, vel, acc
-
-
 def interpolate_reference(
     ref0: jax.Array, ref1: jax.Array, duration_s: jax.Array, t_s: jax.Array
 ) -> jax.Array:
@@ -133,12 +90,12 @@ def interpolate_reference(
     guard zero intervals).
     """
     h, s = duration_s, t_s
-    pos, vel, acc, jerk, snap = _hermite7(
+    pos, vel, acc, jerk, snap = hermite7(
         ref0[REF_POSITION], ref0[REF_VELOCITY], ref0[REF_ACCELERATION], ref0[REF_JERK],
         ref1[REF_POSITION], ref1[REF_VELOCITY], ref1[REF_ACCELERATION], ref1[REF_JERK],
         h, s,
     )  # fmt: skip
-    yaw, yaw_rate, yaw_acc = _hermite5(
+    yaw, yaw_rate, yaw_acc, _ = hermite5(
         ref0[REF_YAW], ref0[REF_YAW_RATE], ref0[REF_YAW_ACC],
         ref1[REF_YAW], ref1[REF_YAW_RATE], ref1[REF_YAW_ACC],
         h, s,
