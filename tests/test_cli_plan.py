@@ -128,6 +128,14 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
         (out / "trajectory.csv").read_text().splitlines()
     )
     assert (out / "plan.png").stat().st_size > 10_000
+    import numpy as np
+
+    from sensiplan.trajectory_io import read_desired_trajectory, read_tubes_csv
+
+    tracking = np.linalg.norm(read_tubes_csv(out / "tubes.csv").q[:, 0:3]
+                              - read_desired_trajectory(out / "trajectory.csv").position,
+                              axis=1).max()  # the nominal closed loop's largest |x - x_d|
+    assert abs(result["nominal_tracking_error_max_m"] - tracking) <= 1e-12 * tracking
     assert result["files"] == {
         name: hashlib.sha256((out / name).read_bytes()).hexdigest()
         for name in ("trajectory.csv", "tubes.csv", "plan.png")

@@ -35,7 +35,8 @@ def _short_manoeuvre(start: np.ndarray, travel: np.ndarray, duration_s: float = 
     shape = [10 * s**3 - 15 * s**4 + 6 * s**5,
              (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s,
              (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2,
-             (60 - 360 * s + 360 * s**2) / duration_s**3]
+             (60 - 360 * s + 360 * s**2) / duration_s**3,
+             (-360 + 720 * s) / duration_s**4]
     return DesiredTrajectory(
         t_s=t,
         position=start[None, :] + shape[0][:, None] * travel[None, :],
@@ -45,6 +46,7 @@ def _short_manoeuvre(start: np.ndarray, travel: np.ndarray, duration_s: float = 
         yaw=yaw_turn_rad * shape[0],
         yaw_rate=yaw_turn_rad * shape[1],
         yaw_acceleration=yaw_turn_rad * shape[2],
+        snap=shape[4][:, None] * travel[None, :],
     )
 
 
@@ -104,6 +106,12 @@ def test_tubes_writes_documented_columns_equal_to_library(
         trajectory_csv.read_bytes()).hexdigest()
     assert meta["summary"]["max_position_radius_norm_m"] == pytest.approx(
         np.linalg.norm(direct.r_q[:, :3], axis=1).max(), rel=1e-12)
+    tracking = np.linalg.norm(direct.q[:, :3] - read_desired_trajectory(trajectory_csv).position,
+                              axis=1).max()
+    assert meta["summary"]["nominal_tracking_error_max_m"] == pytest.approx(tracking, rel=1e-12)
+    assert 0.0 < tracking < 0.01  # the default (lee) feed-forward on this minimum-jerk move
+    assert f"nominal tracking error: max |x - x_d| {1e3 * tracking:.3f} mm" in stdout
+    assert "reference interpolant" not in stdout  # the file has jerk and snap
     assert png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"
 
 
@@ -150,6 +158,31 @@ def test_bad_gains_and_delta_p_are_refused_cleanly(
     assert code == 2
     assert expected in stderr and stderr.startswith("sensiplan tubes: error:"), stderr
     assert "Traceback" not in stderr and not out.exists()
+
+
+def test_missing_jerk_and_snap_are_taken_from_the_interpolant_and_said_once(
+    trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A file without jx..jz / sx..sz: tubes and simulate print one line saying so, and the
+    values used are the interpolant's (exact here: the minimum-jerk move is a quintic)."""
+    full = read_desired_trajectory(trajectory_csv)
+    lines = trajectory_csv.read_text().splitlines()
+    header = lines[0].split(",")
+    keep = [i for i, name in enumerate(header) if name not in ("jx", "jy", "jz", "sx", "sy", "sz")]
+    bare = tmp_path / "bare.csv"
+    bare.write_text("\n".join(",".join(line.split(",")[i] for i in keep) for line in lines)
+                    + "\n")
+    derived = read_desired_trajectory(bare)
+    assert_close(derived.jerk, full.jerk, rtol=1e-8, atol=1e-8, what="derived jerk")
+    assert_close(derived.snap, full.snap, rtol=1e-6, atol=1e-6, what="derived snap")
+    for command in (["tubes", bare, "--out", tmp_path / "t.csv"],
+                    ["simulate", bare, "--runs", "2", "--out", tmp_path / "r.npz"]):
+        code, stdout, stderr = _run(command, capsys)
+        assert code == 0, stderr
+        notes = [line for line in stdout.splitlines() if "reference interpolant" in line]
+        assert len(notes) == 1, stdout
+        assert "no jx,jy,jz or sx,sy,sz columns" in notes[0]
+        assert "jerk and snap from the reference interpolant" in notes[0]
 
 
 def test_malformed_trajectory_is_refused_with_row_and_column(

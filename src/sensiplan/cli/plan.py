@@ -291,6 +291,9 @@ def run(args: argparse.Namespace) -> int:
     payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
     if tubes is not None:
         payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
+        # max over samples of |x - x_d| of the nominal closed loop (the tubes' nominal states)
+        error = np.linalg.norm(np.asarray(tubes.q)[:, 0:3] - result.trajectory.position, axis=1)
+        payload["nominal_tracking_error_max_m"] = float(np.max(error))
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
     write_json_atomic(out_dir / "result.json", payload)
     print(_summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir))

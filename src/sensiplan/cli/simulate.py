@@ -133,6 +133,11 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--out: {out} must end in .npz")
     report = prepare_output_path(args.report, "--report") if args.report is not None else None
     traj = load_trajectory(args.trajectory)
+    from sensiplan.trajectory_io import derivation_note
+
+    note = derivation_note(args.trajectory)  # jerk / snap not in the file: say where from
+    if note is not None:
+        print(note)
     scene = load_scene(args.scene) if args.scene is not None else None
 
     system = quadrotor_system()

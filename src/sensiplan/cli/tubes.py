@@ -146,6 +146,9 @@ def _print_summary(path: Path, summary: dict[str, Any], estimator: str, method: 
           f"at t = {summary['time_of_max_position_radius_s']:.2f} s")
     print(f"  inputs u in [{lo:.1f}, {hi:.1f}] (rad/s)^2, with the tube [{tlo:.1f}, {thi:.1f}]; "
           f"admissible [{blo:g}, {bhi:g}]: {status}")
+    if "nominal_tracking_error_max_m" in summary:
+        print(f"  nominal tracking error: max |x - x_d| "
+              f"{1e3 * summary['nominal_tracking_error_max_m']:.3f} mm")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -156,6 +159,11 @@ def run(args: argparse.Namespace) -> int:
     if plot_path is not None and plot_path.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise CliError(f"--plot: {plot_path} must end in .png, .pdf or .svg")
     traj = load_trajectory(args.trajectory)
+    from sensiplan.trajectory_io import derivation_note
+
+    note = derivation_note(args.trajectory)  # jerk / snap not in the file: say where from
+    if note is not None:
+        print(note)
 
     system = quadrotor_system()
     gains = parse_gains(args.gains, len(system.default_gains))
@@ -186,6 +194,9 @@ def run(args: argparse.Namespace) -> int:
     input_min = np.asarray(system.input_min, dtype=float)
     input_max = np.asarray(system.input_max, dtype=float)
     summary = summarize_tubes(tubes, input_min, input_max)
+    # max over samples of |x - x_d| of the nominal closed loop
+    summary["nominal_tracking_error_max_m"] = float(np.max(np.linalg.norm(
+        np.asarray(tubes.q)[:, :3] - traj.position, axis=1)))
     metadata = run_metadata("tubes", args, args.seed, {
         "trajectory": str(args.trajectory),
         "trajectory_sha256": file_sha256(args.trajectory),
