@@ -35,7 +35,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit as _numba_njit
+
+
+def njit(cache: bool = True):
+    """numba's njit, with the compiled code cached on disk (next to this file, or in
+    NUMBA_CACHE_DIR / the user's cache folder) where one of them is writable; without a
+    writable place the kernels are compiled in memory, once per process."""
+
+    def decorate(function):
+        try:
+            return _numba_njit(cache=cache)(function)
+        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+            return _numba_njit(cache=False)(function)
+
+    return decorate
 
 #: Constant-snap phases per DOF: 7 (block 1) + 1 (cruise) + 7 (block 2).
 PHASES_PER_DOF = 15
