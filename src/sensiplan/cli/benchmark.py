@@ -161,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         "max_iterations": args.max_iterations,
         "tubes": args.tubes,
         "jerk_max": jerk_max,
+        "steering": args.steering,
         "convergence_iterations": args.convergence_iterations,
     }
     _check_config(out_dir, config)
@@ -170,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from error
 
     context = build_context(scene, args)
-    problem = PlanningProblem.from_scene(scene, jerk_max=jerk_max)
+    problem = PlanningProblem.from_scene(scene, jerk_max=jerk_max, steering=args.steering)
     estimators: dict[str, Any] = {}
     for name in planners:
         estimators.update(make_estimators(context, name, args.tubes))

@@ -70,6 +70,17 @@ def add_seed_argument(parser: argparse.ArgumentParser, default: int = 0,
     )
 
 
+def add_steering_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--steering`` (a name of sensiplan.steering.STEERING_METHODS)."""
+    from sensiplan.steering import STEERING_METHODS
+
+    parser.add_argument(
+        "--steering", choices=tuple(STEERING_METHODS), default="kinospline",
+        help="steering method: kinospline (snap-bounded, the paper's, default) or ruckig "
+        "(jerk-limited, for comparison)",
+    )
+
+
 def add_gains_argument(parser: argparse.ArgumentParser) -> None:
     """Add ``--gains`` (12 numbers, parsed later by :func:`parse_gains`)."""
     parser.add_argument("--gains", nargs="+", metavar="G", default=None, help=GAINS_HELP)

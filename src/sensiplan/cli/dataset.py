@@ -19,6 +19,7 @@ from sensiplan.cli.common import (
     add_delta_p_argument,
     add_gains_argument,
     add_seed_argument,
+    add_steering_argument,
     parse_delta_p,
     parse_gains,
     positive_int,
@@ -47,6 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="RK4 step of the rollout [s] (default 0.01)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_seed_argument(p)
+    add_steering_argument(p)
     add_delta_p_argument(p)
     add_gains_argument(p)
     p.set_defaults(func=run)
@@ -67,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         max_step_s=float(args.max_step),
         delta_p=None if delta_p is None else tuple(float(v) for v in delta_p),
         gains=None if gains is None else tuple(float(v) for v in gains),
+        steering=args.steering,
     )
     prepare_output_dir(args.out, "--out")
     t0 = time.perf_counter()

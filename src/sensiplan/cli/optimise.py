@@ -26,6 +26,7 @@ import numpy as np
 from sensiplan.cli import CliError
 from sensiplan.cli.common import (
     add_seed_argument,
+    add_steering_argument,
     load_scene,
     positive_int,
     positive_seconds,
@@ -84,6 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--out", type=Path, default=None, metavar="DIR", help="output folder (out/optimise-SCENE)"
     )
     add_seed_argument(parser)
+    add_steering_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -116,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     context = EstimatorContext.from_scene(scene, system=system, seed=args.seed)
-    problem = PlanningProblem.from_scene(scene)
+    context.options["steering"] = args.steering
+    problem = PlanningProblem.from_scene(scene, steering=args.steering)
     estimators = {"nominal": make_estimator("nominal", context)}
     estimators["exact"] = make_estimator("exact", context)
     print(f"{args.planner} legs on {scene.name}: compiling the edge checks ...", file=sys.stderr)
@@ -228,6 +231,7 @@ def run(args: argparse.Namespace) -> int:
         "status": "exact_solution",
         "scene": scene.name,
         "seed": args.seed,
+        "steering": args.steering,
         "legs": plan.legs,
         "leg_planning_time_s": plan.planning_time_s,
         "compile_time_s": compile_time,

@@ -1,6 +1,6 @@
 """`sensiplan plan SCENE [--planner P] [--tubes exact|gru] [--seed S] [--time-limit T]
-[--max-iterations N] [--jerk-max J] [--mc-runs M] [--out DIR]`: plan a trajectory and verify
-it by Monte Carlo.
+[--max-iterations N] [--steering S] [--jerk-max J] [--mc-runs M] [--out DIR]`: plan a
+trajectory and verify it by Monte Carlo.
 
 Planners (paper Sect. VI-B): rrt, rrt-star (nominal check of the desired states), sarrt (nominal
 RRT, solution path checked with tubes, non-robust nodes cut), randup-rrt (20 particles), r-sarrt
@@ -17,12 +17,12 @@ DIR receives:
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory;
   plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision).
 
-JERK BOUND: `--jerk-max J` caps the x, y, z jerk bound of the steering at min(scene bound, J)
-[m/s^3]; the default `scene` keeps the scene's bound (15 m/s^3 on `window`, the authors'). The
-authors' Kinosplines also bound snap (30 m/s^4), which this ruckig steering cannot: with the
-earlier flatness (jerk) feed-forward of the Lee controller, jerk steps made the rotor commands
-jump and r-sarrt timed out on `window`; with the yaw-only feed-forward now default it plans in
-about a second. result.json records the bounds used.
+STEERING: `--steering kinospline` (default) plans with the snap-bounded Kinosplines of the paper
+(the scene's `[bounds] s_max`), `--steering ruckig` with jerk-limited ruckig profiles for
+comparison (the controller keeps its full Lee feed-forward, see dynamics/README.md).
+`--jerk-max J` caps the x, y, z jerk bound of the steering at min(scene bound, J) [m/s^3]; the
+default `scene` keeps the scene's bound (15 m/s^3 on `window`, the authors'). result.json records
+the steering and the bounds used.
 
 Without a solution only result.json is written and the exit status is 1; the trajectory.csv,
 tubes.csv and plan.png that an earlier run wrote (listed with their SHA-256 under "files" in its
@@ -44,6 +44,7 @@ import numpy as np
 from sensiplan.cli import CliError, close_progress_line, open_progress_line
 from sensiplan.cli.common import (
     add_seed_argument,
+    add_steering_argument,
     load_scene,
     positive_int,
     positive_seconds,
@@ -58,7 +59,7 @@ from sensiplan.cli.outputs import (
     remove_unchanged_outputs,
 )
 
-#: Default of --jerk-max: the scene's own jerk bound (see the JERK BOUND paragraph).
+#: Default of --jerk-max: the scene's own jerk bound (see the STEERING paragraph).
 DEFAULT_JERK_MAX = "scene"
 PLANNER_NAMES = ("rrt", "rrt-star", "sarrt", "randup-rrt", "r-sarrt", "r-sarrt-star")
 DEFAULT_PLANNER = "r-sarrt"
@@ -131,7 +132,7 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         default=DEFAULT_JERK_MAX,
         metavar="J",
         help="cap on the x, y, z jerk bound of the steering [m/s^3], or 'scene' for the "
-        "scene's own bound (default scene; see JERK BOUND below)",
+        "scene's own bound (default scene; see STEERING below)",
     )
     parser.add_argument(
         "--convergence-iterations",
@@ -149,6 +150,7 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         help="Monte Carlo runs of the verdict (default 30)",
     )
     add_seed_argument(parser)
+    add_steering_argument(parser)
 
 
 def check_planner(name: str) -> str:
@@ -194,6 +196,7 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
     from sensiplan.planners import EstimatorContext
 
     context = EstimatorContext.from_scene(scene, system=quadrotor_system(), seed=args.seed)
+    context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     if args.tubes == "gru" and args.model is not None:
         context.options["model_path"] = str(args.model)
     return context
@@ -260,7 +263,9 @@ def run(args: argparse.Namespace) -> int:
     earlier_files = recorded_outputs(out_dir / "result.json")
     started = time.perf_counter()
     context = build_context(scene, args)
-    problem = PlanningProblem.from_scene(scene, jerk_max=parse_jerk_max(args.jerk_max))
+    problem = PlanningProblem.from_scene(
+        scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering
+    )
     status = StatusLine(f"{planner_name} on {scene.name}")
     status.show(f"{planner_name} on {scene.name}: compiling the edge checks ...")
     estimators = make_estimators(context, planner_name, args.tubes)
@@ -367,6 +372,7 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
         {
             **planner.describe(),
             "tubes": args.tubes if args.planner in ("sarrt", "r-sarrt", "r-sarrt-star") else None,
+            "steering": args.steering,
             "time_limit_s": args.time_limit,
             "max_iterations": args.max_iterations,
             "mc_runs": args.mc_runs,

@@ -150,8 +150,9 @@ def shifted_indices(indices: np.ndarray, j: int, removed: int) -> np.ndarray:
 class AOptim:
     """Robust random-shortcut accuracy optimisation (paper Sect. IV-C).
 
-    system: the closed loop; checker: a `sensiplan.scenes.CollisionChecker`; steering: an
-    object with ``steer(start, goal) -> DesiredTrajectory | None`` (`KinosplineSteering`);
+    system: the closed loop; checker: a `sensiplan.scenes.CollisionChecker`; steering: a
+    `sensiplan.steering.SteeringMethod` (with snap-bounded steering, shortcuts join samples
+    whose x, y, z jerk is 0, so the reference keeps a continuous jerk);
     delta_p (np,): parameter ranges (default system.delta_p); input_min/max (nu,).
     """
 
@@ -333,8 +334,18 @@ class AOptim:
             return None
         k = int(rng.choice(usable))
         lo, hi = int(fixed[k]), int(fixed[k + 1])
-        i = int(rng.integers(lo, hi))
-        later = np.flatnonzero(t[i + 1 : hi + 1] - t[i] >= self.parameters.min_shortcut_s)
+        # A snap-bounded segment starts and ends with jerk 0: join samples where the x, y, z
+        # jerk is 0, so that the spliced reference keeps a continuous jerk.
+        calm = np.ones(traj.num_samples, dtype=bool)
+        if self.steering.snap_bounded:
+            calm = np.abs(traj.jerk).max(axis=1) <= 1e-12
+        starts = lo + np.flatnonzero(calm[lo:hi])
+        if starts.size == 0:
+            return None
+        i = int(rng.choice(starts))
+        later = np.flatnonzero(
+            (t[i + 1 : hi + 1] - t[i] >= self.parameters.min_shortcut_s) & calm[i + 1 : hi + 1]
+        )
         if later.size == 0:
             return None
         j = int(i + 1 + rng.choice(later))
