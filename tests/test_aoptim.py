@@ -95,6 +95,9 @@ def test_optimisation_lowers_the_cost_stays_robust_and_keeps_the_waypoints():
     lo, hi = optimiser.parameters.gain_scale_range
     ratio = result.gains / system.default_gains
     assert np.all((ratio >= lo - 1e-12) & (ratio <= hi + 1e-12))
+    # shortcuts join zero-jerk samples: the jerk stays continuous (steps <= s_max * dt)
+    steps = np.abs(np.diff(result.trajectory.jerk, axis=0))
+    assert np.all(steps <= scene.bounds.s_max[:3] * 0.05 + 1e-9), steps.max()
 
 
 def test_lambda_is_the_p_norm_of_the_radii_of_interest_from_an_independent_tube_computation():
