@@ -44,6 +44,8 @@ from sensiplan.trajectory import hermite5, hermite7
 
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
+# Parameters per vmapped tangent group inside the time loop (see _rollout_single).
+TANGENT_GROUP = 3
 
 
 class RolloutState(NamedTuple):
@@ -163,17 +165,29 @@ def _rollout_single(
         return system.dynamics(q, u, p), system.controller_dynamics(xi, q, r, p_c, gains)
 
     # Inside the loop the sensitivities are carried transposed, (np, nq) and (np, nxi), so the
-    # vmapped tangent axis is the leading one and no transposes are needed per stage.
+    # vmapped tangent axis is the leading one and no transposes are needed per stage, and split
+    # into groups of TANGENT_GROUP parameters, each its own vmap: for the quadrotor every buffer
+    # of the stage is then <= 512 bytes ((3, 13) f64 = 312), which lets XLA's CPU runtime run
+    # the loop body sequentially (measured 13-20 % faster than one (6, 13) group).
+    groups = [slice(i, min(i + TANGENT_GROUP, npar)) for i in range(0, npar, TANGENT_GROUP)]
     if with_sensitivity:
 
         def rhs(zz, r, p):
             q, xi, pi_t, pi_xi_t = zz
             fn = lambda a, b, c: closed_loop(a, b, c, r)
             (dq, dxi), lin = jax.linearize(fn, q, xi, p)
-            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
-            return dq, dxi, d_pi_t, d_pi_xi_t
+            outs = [
+                jax.vmap(lin)(a, b, eye_p[g])
+                for a, b, g in zip(pi_t, pi_xi_t, groups, strict=True)
+            ]
+            return dq, dxi, tuple(o[0] for o in outs), tuple(o[1] for o in outs)
 
-        z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
+        z0 = (
+            init.q,
+            init.xi,
+            tuple(init.Pi.T[g] for g in groups),
+            tuple(init.Pi_xi.T[g] for g in groups),
+        )
     else:
 
         def rhs(zz, r, p):
@@ -223,6 +237,9 @@ def _rollout_single(
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
     h_out = lambda q_, xi_, r: system.controller_output(xi_, q_, r, p_c, gains)
     if with_sensitivity:
+        join = lambda parts, axis: jnp.concatenate(parts, axis=axis)
+        states = (states[0], states[1], join(states[2], 1), join(states[3], 1))
+        z_final = (z_final[0], z_final[1], join(z_final[2], 0), join(z_final[3], 0))
         pi = jnp.swapaxes(states[2], 1, 2)
         pi_xi = jnp.swapaxes(states[3], 1, 2)
 
