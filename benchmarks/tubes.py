@@ -42,6 +42,7 @@ def min_jerk(duration_s: float, distance_m: float, dt_s: float = 0.05) -> Desire
     ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration_s
     dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration_s**2
     ddds = (60 - 360 * tau + 360 * tau**2) / duration_s**3
+    dddds = (-360 + 720 * tau) / duration_s**4
     d = np.array([1.0, 1.0, 0.5]) / 1.5 * distance_m
     return DesiredTrajectory(
         t_s=t,
@@ -52,6 +53,7 @@ def min_jerk(duration_s: float, distance_m: float, dt_s: float = 0.05) -> Desire
         yaw=0.5 * s,
         yaw_rate=0.5 * ds,
         yaw_acceleration=0.5 * dds,
+        snap=dddds[:, None] * d,
     )
 
 
