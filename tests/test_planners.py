@@ -244,7 +244,7 @@ def test_jerk_free_truncation_keeps_the_jerk_continuous() -> None:
     lengths = []
     for start, goal in zip(states[:-1], states[1:], strict=True):
         traj = steering.steer(start, goal)
-        edge, end, truncated = truncate_edge(traj, 1.0, jerk_free=True)
+        edge, end, truncated = truncate_edge(traj, 1.0, steering.cut_points(traj))
         assert truncated  # all these motions last longer than 1 s
         assert np.all(np.abs(edge.jerk[-1]) <= 1e-12), "cut where the jerk is 0"
         assert_close(end[0:3], edge.position[-1], what="the node is the edge's last sample")

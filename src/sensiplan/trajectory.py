@@ -195,25 +195,37 @@ class DesiredTrajectory:
             snap=ref[:, REF_SNAP],
         )
 
-    def cut_index(self, limit_s: float, jerk_free: bool = False) -> int | None:
+    def flat_states(self) -> np.ndarray:
+        """The samples as flat-state vectors (T, 12): [x, y, z, yaw, velocities, accelerations]
+        (DOF order x, y, z, yaw, as ``sensiplan.steering.FlatState``)."""
+        return np.concatenate(
+            [
+                self.position, self.yaw[:, None], self.velocity, self.yaw_rate[:, None],
+                self.acceleration, self.yaw_acceleration[:, None],
+            ],
+            axis=1,
+        )  # fmt: skip
+
+    def cut_index(self, limit_s: float, allowed: np.ndarray | None = None) -> int | None:
         """The sample to cut this trajectory at so that it lasts at most ``limit_s`` [s], or None
         when it is no longer than that (1e-9 s tolerance; at least one interval is kept).
 
-        jerk_free (snap-bounded references, which start and end with jerk 0): the last sample
-        within ``limit_s`` whose x, y, z jerk is 0, else the first such sample after it, else
-        None; so that a reference continued from the cut keeps a continuous jerk.
+        allowed (T,) bool: samples where a cut may be made (e.g. ``SteeringMethod.cut_points``:
+        for snap-bounded steering, where the jerk is 0 and a new motion can start); the cut is
+        then the last allowed sample within ``limit_s``, else the first allowed one after it,
+        else None.
         """
         relative = self.t_s - self.t_s[0]
         if relative[-1] <= limit_s + 1e-9:
             return None
         last = max(int(np.searchsorted(relative, limit_s + 1e-9, side="right")) - 1, 1)
-        if not jerk_free:
+        if allowed is None:
             return last
-        calm = np.flatnonzero(np.abs(self.jerk[1:-1]).max(axis=1) <= 1e-12) + 1
-        before = calm[calm <= last]
+        candidates = np.flatnonzero(np.asarray(allowed, dtype=bool)[1:-1]) + 1
+        before = candidates[candidates <= last]
         if len(before):
             return int(before[-1])
-        after = calm[calm > last]
+        after = candidates[candidates > last]
         return int(after[0]) if len(after) else None
 
     def slice(self, start: int, stop: int) -> DesiredTrajectory:

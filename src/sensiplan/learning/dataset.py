@@ -165,10 +165,10 @@ def atomic_write_json(path: Path, data: dict) -> None:
 
 
 # --------------------------------------------------------------------------- trajectories
-def _cut(traj, limit_s: float, jerk_free: bool):
-    """The first samples of `traj` up to `limit_s` after its start (at least two samples); with
-    jerk_free, cut where the jerk is 0 (``DesiredTrajectory.cut_index``)."""
-    k = traj.cut_index(limit_s, jerk_free=jerk_free)
+def _cut(traj, limit_s: float, allowed):
+    """The first samples of `traj` up to `limit_s` after its start (at least two samples), cut
+    at an allowed sample (``DesiredTrajectory.cut_index``)."""
+    k = traj.cut_index(limit_s, allowed)
     return traj if k is None else traj.slice(0, k + 1)
 
 
@@ -203,7 +203,7 @@ def random_desired_trajectory(config: DatasetConfig, index: int, steering=None):
         limit = config.duration_s - elapsed
         if config.extension_s is not None:
             limit = min(limit, float(rng.uniform(*config.extension_s)))
-        segment = _cut(segment, limit, jerk_free=steering.snap_bounded)
+        segment = _cut(segment, limit, steering.cut_points(segment))
         parts.append(segment)
         elapsed += segment.duration_s
         samples += segment.num_samples - 1

@@ -334,17 +334,16 @@ class AOptim:
             return None
         k = int(rng.choice(usable))
         lo, hi = int(fixed[k]), int(fixed[k + 1])
-        # A snap-bounded segment starts and ends with jerk 0: join samples where the x, y, z
-        # jerk is 0, so that the spliced reference keeps a continuous jerk.
-        calm = np.ones(traj.num_samples, dtype=bool)
-        if self.steering.snap_bounded:
-            calm = np.abs(traj.jerk).max(axis=1) <= 1e-12
-        starts = lo + np.flatnonzero(calm[lo:hi])
+        # A snap-bounded segment starts and ends with jerk 0: join samples where the jerk is
+        # 0 (and the steering can start / end there), so that the reference stays continuous.
+        startable = self.steering.cut_points(traj, as_goal=False)
+        reachable = self.steering.cut_points(traj, as_goal=True)
+        starts = lo + np.flatnonzero(startable[lo:hi])
         if starts.size == 0:
             return None
         i = int(rng.choice(starts))
         later = np.flatnonzero(
-            (t[i + 1 : hi + 1] - t[i] >= self.parameters.min_shortcut_s) & calm[i + 1 : hi + 1]
+            (t[i + 1 : hi + 1] - t[i] >= self.parameters.min_shortcut_s) & reachable[i + 1 : hi + 1]
         )
         if later.size == 0:
             return None

@@ -139,7 +139,7 @@ def time_reversed(vectors: np.ndarray) -> np.ndarray:
 
 
 def truncate_edge(
-    trajectory: DesiredTrajectory, range_s: float, jerk_free: bool = False
+    trajectory: DesiredTrajectory, range_s: float, allowed: np.ndarray | None = None
 ) -> tuple[DesiredTrajectory, np.ndarray, bool]:
     """Cut a steered edge at ``range_s`` of spline time.
 
@@ -147,14 +147,14 @@ def truncate_edge(
     is at most ``range_s`` (1e-9 s tolerance); with 0.05 s samples and a 1 s range that is exactly
     t = 1 s, so the new node is the spline's desired state at 1 s and the edge ends on it.
 
-    jerk_free (snap-bounded steering, whose edges start and end with jerk 0): the cut is made
-    at the last sample at most ``range_s`` in where the x, y, z jerk is 0 (each on an
-    acceleration plateau or a cruise), else at the first such sample after it, else not at all;
-    so the jerk, which the feed-forward body rate follows, stays continuous through the new
-    node. (Yaw's jerk may step there; the feed-forward uses yaw rate and yaw acceleration, which
-    stay continuous.)
+    allowed (T,) bool: where a cut may be made (``SteeringMethod.cut_points``: with snap-bounded
+    steering, whose edges start and end with jerk 0, samples with zero x, y, z jerk from which a
+    new edge can start); the cut is the last such sample within ``range_s``, else the first after
+    it, else none. So the jerk, which the feed-forward body rate follows, stays continuous
+    through the new node. (Yaw's jerk may step there; the feed-forward uses yaw rate and yaw
+    acceleration, which stay continuous.)
     """
-    last = trajectory.cut_index(range_s, jerk_free=jerk_free)
+    last = trajectory.cut_index(range_s, allowed)
     if last is None:
         return trajectory, flat_vector_at(trajectory, trajectory.num_samples - 1), False
     edge = trajectory.slice(0, last + 1)
@@ -173,6 +173,10 @@ class PlanningProblem:
     steering: a ``sensiplan.steering.SteeringMethod`` (``steer``, ``duration``,
     ``duration_lower_bound``, ``snap_bounded``).
     workspace_min/max (3,) [m]: where random states are drawn (``StateSampler``).
+    yaw: the yaw mode ("free": the paper's; "fixed", "goal", "velocity": drawn states and a yaw
+    corridor every edge keeps to), sampling: ``SamplingOptions`` of guided sampling or None (the
+    paper's uniform draws), scene: the scene the guide path is searched in; see
+    ``planners/sampling.py``. cache: the guide paths found for this problem.
     """
 
     start: Any
@@ -182,6 +186,10 @@ class PlanningProblem:
     workspace_max: np.ndarray
     bounds: Any
     sampler_factory: Callable[[int], Any] | None = None
+    yaw: str = "free"
+    sampling: Any = None
+    scene: Any = None
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def from_scene(
@@ -190,16 +198,24 @@ class PlanningProblem:
         sample_time_s: float = 0.05,
         jerk_max: float | None = None,
         steering: str = "kinospline",
+        yaw: str | None = None,
+        sampling: str | Any = None,
     ) -> PlanningProblem:
         """The scene's start, goal, steering bounds and workspace.
+
+        yaw: a yaw mode, sampling: "guided", "uniform" or ``SamplingOptions``; None takes the
+        scene's ``[planning]`` value, else the defaults (``DEFAULT_YAW_MODE`` "goal",
+        ``DEFAULT_SAMPLING`` "guided"; planners/sampling.py says why).
 
         jerk_max [m/s^3]: if given, replaces the x, y, z jerk bound of the steering (and of the
         sampler) by min(scene bound, jerk_max); yaw keeps the scene's bound. steering: a name
         of ``sensiplan.steering.STEERING_METHODS`` ("kinospline", snap-bounded, the default;
         "ruckig", jerk-limited).
         """
+        from sensiplan.planners.sampling import resolve_planning_modes
         from sensiplan.steering import SteeringBounds, make_steering
 
+        yaw, sampling = resolve_planning_modes(scene, yaw, sampling)
         bounds = scene.bounds
         if jerk_max is not None:
             if not jerk_max > 0:
@@ -214,15 +230,29 @@ class PlanningProblem:
             workspace_min=np.asarray(scene.workspace_min, dtype=float),
             workspace_max=np.asarray(scene.workspace_max, dtype=float),
             bounds=bounds,
+            yaw=yaw,
+            sampling=sampling,
+            scene=scene,
         )
 
     def make_sampler(self, seed: int) -> Any:
-        """A seeded random-state sampler over the workspace box."""
+        """A seeded random-state sampler: ``StateSampler`` over the workspace box for the paper's
+        draws (yaw "free", sampling None), else ``planners.sampling.ModeSampler``."""
         if self.sampler_factory is not None:
             return self.sampler_factory(seed)
+        if self.yaw != "free" or self.sampling is not None:
+            from sensiplan.planners.sampling import ModeSampler
+
+            return ModeSampler(self, seed)
         from sensiplan.steering import StateSampler
 
         return StateSampler(self.workspace_min, self.workspace_max, self.bounds, seed=seed)
+
+    def yaw_corridor(self) -> Any:
+        """The yaw corridor every edge keeps to (None for "free"; planners/sampling.py)."""
+        from sensiplan.planners.sampling import yaw_corridor
+
+        return yaw_corridor(self.yaw, self.start, self.goal)
 
 
 @dataclass
@@ -480,6 +510,8 @@ class TreePlanner:
         )
         self._start = flat_vector(problem.start)
         self._goal = flat_vector(problem.goal)
+        corridor = getattr(problem, "yaw_corridor", None)
+        self._yaw_corridor = corridor() if corridor is not None else None
         self.clear()
 
     # -- state ---------------------------------------------------------------------------------
@@ -499,6 +531,7 @@ class TreePlanner:
             "estimator_time_s": 0.0,
             "prescreen_rejections": 0,
             "steer_failures": 0,
+            "yaw_rejections": 0,
             "goal_attempts": 0,
         }
         self.cost_history: list[tuple[float, float]] = []
@@ -553,6 +586,9 @@ class TreePlanner:
     def _sample(self) -> np.ndarray:
         if self.rng.random() < self.parameters.goal_bias:
             return self._goal.copy()
+        inform = getattr(self.sampler, "inform", None)
+        if inform is not None:  # informed sampling (planners/sampling.py) needs the best cost
+            inform(self._best_cost())
         return flat_vector(self.sampler.sample())
 
     def _lower_bounds_to(self, target: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -596,6 +632,9 @@ class TreePlanner:
         trajectory = self.problem.steering.steer(a, b)
         if trajectory is None or trajectory.num_samples < 2:
             self.stats["steer_failures"] += 1
+            return None
+        if self._yaw_corridor is not None and not self._yaw_corridor.admits(trajectory):
+            self.stats["yaw_rejections"] += 1  # the yaw mode's corridor (planners/sampling.py)
             return None
         return trajectory
 
@@ -656,7 +695,7 @@ class TreePlanner:
         if trajectory is None:
             return None
         edge, end, _ = truncate_edge(
-            trajectory, self.parameters.range_s, jerk_free=self.problem.steering.snap_bounded
+            trajectory, self.parameters.range_s, self.problem.steering.cut_points(trajectory)
         )
         return near, edge, end
 
@@ -780,6 +819,8 @@ class TreePlanner:
             )
         stats = dict(self.stats)
         stats["nodes_created"] = len(self.tree)
+        if isinstance(getattr(self.sampler, "stats", None), dict):
+            stats["sampler"] = dict(self.sampler.stats)
         return PlannerResult(
             status=status,
             trajectory=trajectory,

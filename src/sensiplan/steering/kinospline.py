@@ -237,6 +237,20 @@ class SteeringMethod(abc.ABC):
     def explain(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> str:
         """Why ``solve`` refuses the pair, one phrase ("ok" when it does not)."""
 
+    def cut_points(self, trajectory: DesiredTrajectory, as_goal: bool = False) -> np.ndarray:
+        """(T,) bool: samples of a trajectory made by this steering where it may be cut so that
+        a new motion starts there (as_goal=False) or ends there (as_goal=True) seamlessly.
+
+        Every sample for jerk-limited steering (jerk steps anyway). For snap-bounded steering,
+        whose motions start and end with jerk 0: samples where the x, y, z jerk is 0 and the
+        state can start (end) a motion within the bounds from (to) jerk 0 (``states_steerable``,
+        which also covers yaw, whose jerk the samples do not carry).
+        """
+        if not self.snap_bounded:
+            return np.ones(trajectory.num_samples, dtype=bool)
+        calm = np.abs(trajectory.jerk).max(axis=1) <= 1e-12
+        return calm & states_steerable(trajectory.flat_states(), self.bounds, as_goal=as_goal)
+
     def steer(
         self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike
     ) -> DesiredTrajectory | None:

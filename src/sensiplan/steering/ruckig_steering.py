@@ -64,6 +64,8 @@ class RuckigSteering(SteeringMethod):
     not thread-safe; make one per thread.
     """
 
+    snap_bounded = False
+
     def __init__(
         self,
         bounds: SteeringBounds | None = None,
