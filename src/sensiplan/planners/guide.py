@@ -1,0 +1,490 @@
+"""A geometric guide path for the robot box: Dijkstra (A*) on a voxel grid of the free space.
+
+The guided sampler (``planners/sampling.py``) draws tree states near this path. It is a sampling
+hint only: every edge the planners add is still checked by their own estimators.
+
+Free space (``free_space_grid``): voxel centres p = workspace_min + (i + 1/2) h (h the resolution,
+0.04 m by default) where the robot box at rest attitude R = Rz(yaw), grown by ``margin_m`` per
+world axis (``e + |R|^T m``, as the robust check grows it), touches no obstacle and stays inside
+the workspace; with several yaws a voxel is free only when it is free at every one (the ``goal``
+yaw mode turns the robot between the start and goal yaw). The test is the separating-axis test of
+two convex polytopes with the robot rotation fixed, so every axis and both support radii are
+computed once per obstacle and a voxel costs one projection of its centre: boxes (15 axes) and
+mesh triangles (13) exactly, spheres exactly (closest point), cylinders as the circumscribed
+``CYLINDER_PRISM_SIDES``-prism (conservative by 0.12 % of the radius, as the jax backend).
+
+With the margin m = h / 2 a point whose nearest voxel centre is free is itself free (it lies
+within h / 2 of that centre on every axis, and the box grown by h / 2 covers every such shift),
+so the straight segment between two 26-neighbouring free centres is free, and so is the guide.
+
+Search: Dijkstra with the Euclidean A* heuristic over the 26-neighbourhood, the cost of a step its
+length times the mean of ``1 + clearance_weight * max(0, 1 - d / clearance_ref_m)`` at its two
+voxels, d the voxel's clearance (chamfer distance to the nearest blocked voxel): the path keeps to
+the middle of openings where it can. It is then smoothed (kept only if every point, checked
+every h / 4, still has a free nearest voxel), resampled every ``spacing_m`` with unit tangents
+(central differences over +-0.15 m) and the clearance at each point.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sensiplan.scenes.collision import CYLINDER_PRISM_SIDES
+from sensiplan.scenes.geometry import grown_half_extents, rotation_z
+from sensiplan.scenes.scene import Box, Cylinder, Mesh, Scene, Sphere
+from sensiplan.steering.snap_profile import njit
+
+GUIDE_RESOLUTION_M = 0.04
+#: Finer grid tried when the default one has no path (skipped above this many voxels).
+FALLBACK_RESOLUTION_M = 0.02
+MAX_FALLBACK_VOXELS = 20_000_000
+#: Path spacing after resampling [m] and the half window of the tangent differences [m].
+GUIDE_SPACING_M = 0.05
+TANGENT_HALF_WINDOW_M = 0.15
+
+_NEIGHBOURS = np.array(
+    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+     if (i, j, k) != (0, 0, 0)],
+    dtype=np.int64,
+)
+
+
+# ----------------------------------------------------------------------------- free space
+@dataclass(frozen=True)
+class FreeSpaceGrid:
+    """Voxels of the workspace where the (grown) robot box is free.
+
+    origin (3,) [m] = workspace_min; voxel (i, j, k) has its centre at origin + (idx + 1/2) h.
+    free (nx, ny, nz) bool; clearance_m (nx, ny, nz) [m]: chamfer distance from the voxel centre to
+    the nearest blocked centre minus h / 2, plus the margin (about how far the box could move
+    before touching something), 0 where blocked. yaws: the robot yaws tested [rad].
+    """
+
+    origin: np.ndarray
+    resolution_m: float
+    free: np.ndarray
+    clearance_m: np.ndarray
+    yaws: tuple[float, ...]
+    margin_m: float
+    build_time_s: float = 0.0
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(int(n) for n in self.free.shape)  # type: ignore[return-value]
+
+    def centres(self, indices: np.ndarray) -> np.ndarray:
+        """Voxel centres (N, 3) [m] of integer indices (N, 3)."""
+        return self.origin + (np.asarray(indices, float) + 0.5) * self.resolution_m
+
+    def nearest_index(self, positions: np.ndarray) -> np.ndarray:
+        """Index (N, 3) of the voxel whose centre is nearest (clipped into the grid)."""
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        index = np.floor((positions - self.origin) / self.resolution_m).astype(np.int64)
+        return np.clip(index, 0, np.array(self.shape) - 1)
+
+    def is_free(self, positions: np.ndarray) -> np.ndarray:
+        """bool (N,): the nearest voxel centre is free (then the robot box is free there, see the
+        module docstring) and the point lies inside the grid."""
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        index = self.nearest_index(positions)
+        inside = np.all(
+            (positions >= self.origin)
+            & (positions <= self.origin + np.array(self.shape) * self.resolution_m),
+            axis=1,
+        )
+        return inside & self.free[index[:, 0], index[:, 1], index[:, 2]]
+
+    def clearance_at(self, positions: np.ndarray) -> np.ndarray:
+        index = self.nearest_index(positions)
+        return self.clearance_m[index[:, 0], index[:, 1], index[:, 2]]
+
+
+def _sat_blocked(
+    centres: np.ndarray,
+    rotation: np.ndarray,
+    half: np.ndarray,
+    vertices: np.ndarray,
+    normals: np.ndarray,
+    edges: np.ndarray,
+) -> np.ndarray:
+    """bool (N,): the box (centres (N, 3), fixed rotation, half extents) touches the convex
+    polytope with these vertices, face normals and edge directions (separating-axis test)."""
+    body = rotation.T  # rows = body axes in world coordinates
+    crosses = np.cross(body[:, None, :], edges[None, :, :]).reshape(-1, 3)
+    axes = np.concatenate([body, normals, crosses])
+    norms = np.linalg.norm(axes, axis=1)
+    axes = axes[norms > 1e-9] / norms[norms > 1e-9, None]
+    robot_radius = np.abs(axes @ body.T) @ half  # (K,)
+    projected = vertices @ axes.T  # (V, K)
+    low, high = projected.min(axis=0), projected.max(axis=0)
+    centre = centres @ axes.T  # (N, K)
+    return np.all((centre + robot_radius >= low) & (centre - robot_radius <= high), axis=1)
+
+
+def _box_polytope(box: Box):
+    signs = np.array([(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    vertices = box.center + (signs * box.half_extents) @ box.rotation.T
+    axes = box.rotation.T
+    return vertices, axes, axes
+
+
+def _cylinder_polytope(cylinder: Cylinder, sides: int = CYLINDER_PRISM_SIDES):
+    u, v, a = cylinder.rotation[:, 0], cylinder.rotation[:, 1], cylinder.rotation[:, 2]
+    theta = 2.0 * np.pi * np.arange(sides) / sides
+    radius = cylinder.radius / np.cos(np.pi / sides)
+    ring = np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * v
+    vertices = np.concatenate(
+        [
+            cylinder.center + cylinder.half_length * a + radius * ring,
+            cylinder.center - cylinder.half_length * a + radius * ring,
+        ]
+    )
+    half = sides // 2 if sides % 2 == 0 else sides
+    phi = theta[:half] + np.pi / sides
+    side_normals = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v
+    normals = np.concatenate([a[None], side_normals])
+    edges = np.concatenate([a[None], np.cross(a[None], side_normals)])
+    return vertices, normals, edges
+
+
+def _triangle_polytope(triangle: np.ndarray):
+    edges = triangle[[1, 2, 0]] - triangle
+    normal = np.cross(edges[0], edges[1])[None]
+    return triangle, normal, edges
+
+
+def _index_range(grid_origin, h, shape, low, high):
+    """Voxel index slices whose centres may lie within [low, high] (3,)."""
+    first = np.maximum(np.floor((low - grid_origin) / h - 0.5).astype(int), 0)
+    last = np.minimum(np.ceil((high - grid_origin) / h - 0.5).astype(int), np.array(shape) - 1)
+    return first, last
+
+
+def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -> np.ndarray:
+    """bool grid: robot box at Rz(yaw) grown by margin touches an obstacle or leaves the room."""
+    rotation = rotation_z(yaw)
+    half = grown_half_extents(
+        np.asarray(scene.robot.half_extents, float), rotation[None], np.full((1, 3), margin)
+    )[0]
+    offset = rotation @ np.asarray(scene.robot.center, float)
+    extent = np.abs(rotation) @ half  # world half extents of the box
+    blocked = np.zeros(shape, dtype=bool)
+    # workspace: box centre +- extent inside [min, max]
+    axes_centres = [origin[d] + (np.arange(shape[d]) + 0.5) * h + offset[d] for d in range(3)]
+    for d in range(3):
+        outside = (axes_centres[d] - extent[d] < scene.workspace_min[d]) | (
+            axes_centres[d] + extent[d] > scene.workspace_max[d]
+        )
+        view = [None, None, None]
+        view[d] = slice(None)
+        blocked |= outside[tuple(view)]
+    reach = extent  # box centre within reach of an obstacle's bounding box
+    for obstacle in scene.obstacles:
+        pieces: list[tuple] = []
+        if isinstance(obstacle, Box):
+            pieces.append(_box_polytope(obstacle))
+        elif isinstance(obstacle, Cylinder):
+            pieces.append(_cylinder_polytope(obstacle))
+        elif isinstance(obstacle, Mesh):
+            pieces.extend(_triangle_polytope(t) for t in obstacle.triangles)
+        if isinstance(obstacle, Sphere):
+            low = obstacle.center - obstacle.radius - reach - offset
+            high = obstacle.center + obstacle.radius + reach - offset
+            boxes = [(low, high, None)]
+        else:
+            boxes = [
+                (p[0].min(0) - reach - offset, p[0].max(0) + reach - offset, p) for p in pieces
+            ]
+        for low, high, polytope in boxes:
+            first, last = _index_range(origin, h, shape, low, high)
+            if np.any(last < first):
+                continue
+            index = np.stack(
+                np.meshgrid(
+                    *[np.arange(first[d], last[d] + 1) for d in range(3)], indexing="ij"
+                ),
+                axis=-1,
+            ).reshape(-1, 3)
+            centres = origin + (index + 0.5) * h + offset
+            if polytope is None:
+                local = (obstacle.center - centres) @ rotation  # sphere centre in the body frame
+                closest = np.clip(local, -half, half)
+                hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
+            else:
+                hit = _sat_blocked(centres, rotation, half, *polytope)
+            hit_index = index[hit]
+            blocked[hit_index[:, 0], hit_index[:, 1], hit_index[:, 2]] = True
+    return blocked
+
+
+@njit(cache=True)
+def _chamfer(blocked: np.ndarray) -> np.ndarray:
+    """Distance in voxels from each voxel to the nearest blocked one (two-pass 3x3x3 chamfer
+    with weights 1, sqrt 2, sqrt 3; within a few per cent of the Euclidean distance)."""
+    nx, ny, nz = blocked.shape
+    big = 1e9
+    d = np.empty((nx, ny, nz))
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                d[i, j, k] = 0.0 if blocked[i, j, k] else big
+    for sweep in range(2):
+        step = 1 if sweep == 0 else -1
+        for ii in range(nx):
+            i = ii if step == 1 else nx - 1 - ii
+            for jj in range(ny):
+                j = jj if step == 1 else ny - 1 - jj
+                for kk in range(nz):
+                    k = kk if step == 1 else nz - 1 - kk
+                    best = d[i, j, k]
+                    if best == 0.0:
+                        continue
+                    for di in range(-1, 2):
+                        for dj in range(-1, 2):
+                            for dk in range(-1, 2):
+                                # the neighbours already visited in this sweep's order
+                                order = (di * 9 + dj * 3 + dk) * step
+                                if order >= 0:
+                                    continue
+                                a, b, c = i + di, j + dj, k + dk
+                                if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
+                                    continue
+                                w = math.sqrt(di * di + dj * dj + dk * dk)
+                                if d[a, b, c] + w < best:
+                                    best = d[a, b, c] + w
+                    d[i, j, k] = best
+    return d
+
+
+def free_space_grid(
+    scene: Scene,
+    yaws: tuple[float, ...] = (0.0,),
+    resolution_m: float = GUIDE_RESOLUTION_M,
+    margin_m: float | None = None,
+) -> FreeSpaceGrid:
+    """The free-space voxel grid of the scene for the robot box at the given yaws [rad]
+    (margin default resolution / 2, see the module docstring)."""
+    started = time.perf_counter()
+    h = float(resolution_m)
+    margin = h / 2.0 if margin_m is None else float(margin_m)
+    origin = np.asarray(scene.workspace_min, float)
+    shape = tuple(
+        int(n) for n in np.maximum(np.floor((scene.workspace_max - origin) / h + 1e-9), 1)
+    )
+    blocked = np.zeros(shape, dtype=bool)
+    for yaw in yaws:
+        blocked |= _blocked_at_yaw(scene, origin, h, shape, float(yaw), margin)
+    distance = _chamfer(blocked) * h
+    clearance = np.where(blocked, 0.0, np.maximum(distance - h / 2.0, 0.0) + margin)
+    return FreeSpaceGrid(
+        origin=origin,
+        resolution_m=h,
+        free=~blocked,
+        clearance_m=clearance,
+        yaws=tuple(float(y) for y in yaws),
+        margin_m=margin,
+        build_time_s=time.perf_counter() - started,
+    )
+
+
+# ----------------------------------------------------------------------------- search
+@njit(cache=True)
+def _search(free, weight, start, goal, neighbours):
+    """A* (Euclidean heuristic, admissible since every weight >= 1) over the 26-neighbourhood of
+    the flattened grid; returns the voxel path start..goal as flat indices (empty if none)."""
+    nx, ny, nz = free.shape
+    n = nx * ny * nz
+    cost = np.full(n, np.inf)
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    gi, gj, gk = goal // (ny * nz), (goal // nz) % ny, goal % nz
+    cost[start] = 0.0
+    heap = [(0.0, start)]
+    steps = np.empty(len(neighbours))
+    for m in range(len(neighbours)):
+        di, dj, dk = neighbours[m]
+        steps[m] = math.sqrt(di * di + dj * dj + dk * dk)
+    while len(heap) > 0:
+        _, u = heapq.heappop(heap)
+        if closed[u]:
+            continue
+        closed[u] = True
+        if u == goal:
+            break
+        ui, uj, uk = u // (ny * nz), (u // nz) % ny, u % nz
+        for m in range(len(neighbours)):
+            a = ui + neighbours[m, 0]
+            b = uj + neighbours[m, 1]
+            c = uk + neighbours[m, 2]
+            if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
+                continue
+            if not free[a, b, c]:
+                continue
+            v = (a * ny + b) * nz + c
+            if closed[v]:
+                continue
+            candidate = cost[u] + steps[m] * 0.5 * (weight[ui, uj, uk] + weight[a, b, c])
+            if candidate < cost[v]:
+                cost[v] = candidate
+                parent[v] = u
+                h = math.sqrt((a - gi) ** 2 + (b - gj) ** 2 + (c - gk) ** 2)
+                heapq.heappush(heap, (candidate + h, v))
+    if not closed[goal]:
+        return np.empty(0, dtype=np.int64)
+    length = 1
+    v = goal
+    while v != start:
+        v = parent[v]
+        length += 1
+    path = np.empty(length, dtype=np.int64)
+    v = goal
+    for m in range(length - 1, -1, -1):
+        path[m] = v
+        v = parent[v]
+    return path
+
+
+def _nearest_free_voxel(grid: FreeSpaceGrid, position: np.ndarray, reach: int = 4) -> int:
+    """Flat index of the free voxel nearest to position within ``reach`` voxels, else -1."""
+    centre = grid.nearest_index(position[None])[0]
+    low = np.maximum(centre - reach, 0)
+    high = np.minimum(centre + reach + 1, np.array(grid.shape))
+    index = np.stack(
+        np.meshgrid(*[np.arange(low[d], high[d]) for d in range(3)], indexing="ij"), -1
+    ).reshape(-1, 3)
+    index = index[grid.free[index[:, 0], index[:, 1], index[:, 2]]]
+    if len(index) == 0:
+        return -1
+    best = index[np.argmin(np.linalg.norm(grid.centres(index) - position, axis=1))]
+    ny, nz = grid.shape[1], grid.shape[2]
+    return int((best[0] * ny + best[1]) * nz + best[2])
+
+
+@dataclass(frozen=True)
+class GuidePath:
+    """The guide: points (K, 3) [m] every ``spacing`` of arc length from start to goal,
+    arc_length_m (K,), unit tangents (K, 3), clearance_m (K,) (the grid's, see FreeSpaceGrid),
+    the grid it was found on and the time it took [s]."""
+
+    points: np.ndarray
+    arc_length_m: np.ndarray
+    tangents: np.ndarray
+    clearance_m: np.ndarray
+    grid: FreeSpaceGrid = field(repr=False)
+    smoothed: bool = True
+    search_time_s: float = 0.0
+
+    @property
+    def length_m(self) -> float:
+        return float(self.arc_length_m[-1])
+
+    def at(self, arc_length: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Point (N, 3), tangent (N, 3) and clearance (N,) at arc lengths (N,) [m] (linear
+        interpolation between the resampled points, tangents renormalised)."""
+        s = np.clip(np.asarray(arc_length, float), 0.0, self.length_m)
+        points = np.stack([np.interp(s, self.arc_length_m, self.points[:, d]) for d in range(3)], 1)
+        tangents = np.stack(
+            [np.interp(s, self.arc_length_m, self.tangents[:, d]) for d in range(3)], 1
+        )
+        tangents /= np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-12)
+        clearance = np.interp(s, self.arc_length_m, self.clearance_m)
+        return points, tangents, clearance
+
+    def progress(self, positions: np.ndarray) -> np.ndarray:
+        """Fraction of the length (N,) in [0, 1] at the guide point nearest to each position."""
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        distance = np.linalg.norm(positions[:, None, :] - self.points[None], axis=2)
+        return self.arc_length_m[np.argmin(distance, axis=1)] / max(self.length_m, 1e-12)
+
+
+def _resample(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(steps)])
+    count = max(int(math.ceil(arc[-1] / spacing)), 1)
+    s = np.linspace(0.0, arc[-1], count + 1)
+    resampled = np.stack([np.interp(s, arc, points[:, d]) for d in range(3)], 1)
+    return resampled, s
+
+
+def _smooth(points: np.ndarray, grid: FreeSpaceGrid, rounds: int = 30) -> np.ndarray | None:
+    """Laplacian smoothing with fixed ends; None when the result leaves the free voxels."""
+    smooth = points.copy()
+    for _ in range(rounds):
+        smooth[1:-1] = 0.5 * smooth[1:-1] + 0.25 * (smooth[:-2] + smooth[2:])
+    dense, _ = _resample(smooth, grid.resolution_m / 4.0)
+    # the ends are the start and goal states themselves (free at rest, maybe not with the margin)
+    near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
+        np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m
+    )
+    return smooth if bool(np.all(grid.is_free(dense) | near_end)) else None
+
+
+def _tangents(points: np.ndarray, arc: np.ndarray, half_window: float) -> np.ndarray:
+    ahead = np.stack(
+        [np.interp(np.minimum(arc + half_window, arc[-1]), arc, points[:, d]) for d in range(3)], 1
+    )
+    behind = np.stack(
+        [np.interp(np.maximum(arc - half_window, 0.0), arc, points[:, d]) for d in range(3)], 1
+    )
+    tangent = ahead - behind
+    norm = np.linalg.norm(tangent, axis=1, keepdims=True)
+    fallback = points[-1] - points[0]
+    fallback = fallback / max(np.linalg.norm(fallback), 1e-12)
+    return np.where(norm > 1e-12, tangent / np.maximum(norm, 1e-12), fallback)
+
+
+def guide_path(
+    scene: Scene,
+    start: np.ndarray,
+    goal: np.ndarray,
+    yaws: tuple[float, ...] = (0.0,),
+    resolution_m: float = GUIDE_RESOLUTION_M,
+    clearance_weight: float = 4.0,
+    clearance_ref_m: float = 0.4,
+    spacing_m: float = GUIDE_SPACING_M,
+    fallback: bool = True,
+) -> GuidePath | None:
+    """The guide path from the start to the goal position (3,) [m] for the robot box at the
+    given yaws (module docstring), or None when the free-space grid connects them at neither
+    ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M."""
+    started = time.perf_counter()
+    start = np.asarray(start, float)[:3]
+    goal = np.asarray(goal, float)[:3]
+    resolutions = [float(resolution_m)]
+    volume = float(np.prod(scene.workspace_max - scene.workspace_min))
+    if fallback and FALLBACK_RESOLUTION_M < resolution_m:
+        if volume / FALLBACK_RESOLUTION_M**3 <= MAX_FALLBACK_VOXELS:
+            resolutions.append(FALLBACK_RESOLUTION_M)
+    for h in resolutions:
+        grid = free_space_grid(scene, yaws, h)
+        first = _nearest_free_voxel(grid, start)
+        last = _nearest_free_voxel(grid, goal)
+        if first < 0 or last < 0:
+            continue
+        weight = 1.0 + clearance_weight * np.maximum(0.0, 1.0 - grid.clearance_m / clearance_ref_m)
+        flat = _search(grid.free, weight, first, last, _NEIGHBOURS)
+        if len(flat) == 0:
+            continue
+        ny, nz = grid.shape[1], grid.shape[2]
+        index = np.stack([flat // (ny * nz), (flat // nz) % ny, flat % nz], axis=1)
+        voxels = grid.centres(index)
+        points = np.concatenate([start[None], voxels, goal[None]])
+        smooth = _smooth(points, grid)
+        smoothed = smooth is not None
+        points = smooth if smoothed else points
+        resampled, arc = _resample(points, spacing_m)
+        return GuidePath(
+            points=resampled,
+            arc_length_m=arc,
+            tangents=_tangents(resampled, arc, TANGENT_HALF_WINDOW_M),
+            clearance_m=grid.clearance_at(resampled),
+            grid=grid,
+            smoothed=smoothed,
+            search_time_s=time.perf_counter() - started,
+        )
+    return None

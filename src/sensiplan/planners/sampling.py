@@ -1,0 +1,350 @@
+"""Where the tree planners draw their random states: yaw modes and guided sampling.
+
+Only the draws change; every planner keeps its algorithm (paper Sect. VI-B): nearest neighbour,
+extension, estimator checks, goal connection and stop rules are those of ``planners/core.py``.
+
+Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
+
+* ``free``: yaw uniform in [-pi, pi] with random yaw rate and acceleration (``StateSampler``,
+  the paper). Nothing limits how the yaw winds along a plan.
+* ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
+  connection turns to the goal yaw.
+* ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
+  of the drawn state (its arc-length fraction along the guide path, else its projection on the
+  start-goal segment): yaw = yaw_s + p wrap(yaw_g - yaw_s), yaw rate = wrap(...) dp/dt (0 when
+  moving backwards), yaw acceleration 0.
+* ``velocity``: facing the direction of travel where moving (|v_xy| >= ``VELOCITY_YAW_MIN_SPEED``):
+  yaw = atan2(v_y, v_x), yaw rate the heading rate (v_x a_y - v_y a_x) / |v_xy|^2, both within the
+  corridor and the bounds; slower states take the ``goal`` yaw.
+
+In every mode but ``free`` the planners' steering is held to a **yaw corridor**
+(``YawCorridor.admits``, called by ``TreePlanner._steer``; a refused edge counts as a
+``yaw_rejections`` in the stats): with d = wrap(yaw_g - yaw_s), ``fixed`` and ``goal`` keep every
+sample's yaw within [yaw_s, yaw_s + d] and never turning against d (yaw and yaw rate samples,
+1e-6 rad tolerance), so the total yaw change of a plan is |d| (on the 0.05 s samples the plan is
+made of); ``velocity`` keeps the yaw within yaw_s + d / 2 +- (pi - 10 deg), so no plan winds a full
+turn. A corridor constrains the problem, as the steering bounds do; it is not part of a planner.
+
+Guided sampling (``SamplingOptions``; scene ``[planning] sampling``, CLI ``--sampling``;
+``uniform`` = the paper's draws): with probability ``guide_fraction`` a state near the guide
+path (``planners/guide.py``): a point at an arc length drawn uniformly, moved by a Gaussian of
+standard deviation clip(clearance / 2, 0.01, 0.3) m per axis, velocity along the guide's tangent
+at a speed drawn uniformly up to min(``speed_cap_fraction`` v_max, sqrt(2 a_max clearance)) (a
+speed from which the robot can stop within the clearance) with 10 % isotropic noise,
+acceleration 0; with probability ``goal_fraction`` the goal state itself (goal-biased connection
+attempts, on top of the planners' own ``goal_bias``); otherwise a ``StateSampler`` draw. The yaw
+of every draw follows the yaw mode. With ``informed`` and a solution of duration c (RRT* family),
+a draw is kept only if lb(start -> x) + lb(x -> goal) < c (lb: the steering's vectorised
+duration lower bound), the RRT*-style informed set in time; after 256 refused draws an
+unconstrained one is used.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sensiplan.steering.kinospline import wrap_angle
+from sensiplan.steering.sampler import StateSampler
+from sensiplan.steering.state import FlatState
+
+YAW_MODES = ("free", "fixed", "goal", "velocity")
+DEFAULT_YAW_MODE = "goal"
+SAMPLING_MODES = ("guided", "uniform")
+DEFAULT_SAMPLING = "guided"
+#: Below this horizontal speed [m/s] the ``velocity`` mode uses the ``goal`` yaw.
+VELOCITY_YAW_MIN_SPEED = 0.3
+#: The ``velocity`` corridor is yaw_s + d / 2 +- (pi - this) [rad].
+VELOCITY_CORRIDOR_MARGIN = math.radians(10.0)
+#: Tolerance of the corridor checks on yaw [rad] and yaw rate [rad/s] samples.
+YAW_TOLERANCE = 1e-6
+#: Informed sampling: draws per batch and batches before an unconstrained draw is used.
+INFORMED_BATCH = 32
+INFORMED_BATCHES = 8
+
+
+def check_yaw_mode(mode: str) -> str:
+    if mode not in YAW_MODES:
+        raise ValueError(f"unknown yaw mode {mode!r}; choose one of {', '.join(YAW_MODES)}")
+    return mode
+
+
+# ----------------------------------------------------------------------------- yaw corridor
+@dataclass(frozen=True)
+class YawCorridor:
+    """The yaws an edge may take: every sample within [low, high] (+- YAW_TOLERANCE) and, if
+    ``direction`` is not None, yaw never decreasing along ``direction`` (+1, -1; 0: constant)
+    and yaw rate never against it."""
+
+    mode: str
+    low: float
+    high: float
+    direction: int | None
+
+    def admits(self, trajectory: Any) -> bool:
+        yaw = np.asarray(trajectory.yaw, float)
+        tol = YAW_TOLERANCE
+        if yaw.min() < self.low - tol or yaw.max() > self.high + tol:
+            return False
+        if self.direction is None:
+            return True
+        rate = np.asarray(trajectory.yaw_rate, float)
+        if self.direction == 0:
+            return bool(np.all(np.abs(rate) <= tol))
+        return bool(
+            np.all(self.direction * np.diff(yaw) >= -tol) and np.all(self.direction * rate >= -tol)
+        )
+
+
+def yaw_corridor(mode: str, start: Any, goal: Any) -> YawCorridor | None:
+    """The corridor of a yaw mode between start and goal flat states (None for ``free``)."""
+    check_yaw_mode(mode)
+    if mode == "free":
+        return None
+    start_yaw = float(np.asarray(getattr(start, "vector", start))[3])
+    turn = float(wrap_angle(float(np.asarray(getattr(goal, "vector", goal))[3]) - start_yaw))
+    if mode == "velocity":
+        centre = start_yaw + turn / 2.0
+        half = math.pi - VELOCITY_CORRIDOR_MARGIN
+        return YawCorridor(mode, centre - half, centre + half, None)
+    direction = 0 if abs(turn) <= YAW_TOLERANCE else (1 if turn > 0 else -1)
+    return YawCorridor(mode, min(start_yaw, start_yaw + turn), max(start_yaw, start_yaw + turn),
+                       direction)
+
+
+# ----------------------------------------------------------------------------- options
+@dataclass(frozen=True)
+class SamplingOptions:
+    """Guided sampling (module docstring). guide: draw near the guide path (guide_fraction of the
+    draws); goal_fraction: draws of the goal state; informed: informed sampling once a
+    solution exists; resolution_m: the guide grid; speed_cap_fraction: cap of guided speeds as a
+    fraction of v_max."""
+
+    guide: bool = True
+    guide_fraction: float = 0.7
+    goal_fraction: float = 0.1
+    informed: bool = True
+    resolution_m: float = 0.04
+    speed_cap_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"SamplingOptions.{name} must be in [0, 1], got {value}")
+        if self.guide_fraction + self.goal_fraction > 1.0:
+            raise ValueError("SamplingOptions: guide_fraction + goal_fraction must be <= 1")
+        if not self.resolution_m > 0:
+            raise ValueError(f"SamplingOptions.resolution_m must be > 0, got {self.resolution_m}")
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def sampling_options(name: str) -> SamplingOptions | None:
+    """``guided`` -> SamplingOptions(), ``uniform`` -> None (the paper's StateSampler)."""
+    if name == "guided":
+        return SamplingOptions()
+    if name == "uniform":
+        return None
+    raise ValueError(f"unknown sampling {name!r}; choose one of {', '.join(SAMPLING_MODES)}")
+
+
+def resolve_planning_modes(
+    scene: Any, yaw: str | None, sampling: str | SamplingOptions | None
+) -> tuple[str, SamplingOptions | None]:
+    """(yaw mode, SamplingOptions or None) from explicit values, else the scene's ``[planning]``
+    table (``scene.yaw_mode``, ``scene.sampling_mode``), else the defaults."""
+    if yaw is None:
+        yaw = getattr(scene, "yaw_mode", None) or DEFAULT_YAW_MODE
+    check_yaw_mode(yaw)
+    if sampling is None:
+        sampling = getattr(scene, "sampling_mode", None) or DEFAULT_SAMPLING
+    if isinstance(sampling, str):
+        sampling = sampling_options(sampling)
+    elif not isinstance(sampling, SamplingOptions):
+        raise TypeError(
+            f"sampling must be a name or SamplingOptions, got {type(sampling).__name__}"
+        )
+    return yaw, sampling
+
+
+def guide_yaws(mode: str, start_yaw: float, goal_yaw: float) -> tuple[float, ...]:
+    """The robot yaws the guide grid is built for: the start yaw, and for ``goal`` every
+    22.5 deg of the turn to the goal yaw (free only if free at all of them)."""
+    turn = float(wrap_angle(goal_yaw - start_yaw))
+    if mode != "goal" or abs(turn) < math.radians(1.0):
+        return (float(start_yaw),)
+    count = int(math.ceil(abs(turn) / (math.pi / 8))) + 1
+    return tuple(float(y) for y in start_yaw + np.linspace(0.0, turn, count))
+
+
+def problem_guide(problem: Any) -> Any:
+    """The guide path of a PlanningProblem (computed once per start, goal and yaws, kept in
+    ``problem.cache``); None when there is none or the problem has no scene."""
+    if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
+        return None
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
+           tuple(np.round(yaws, 9)), problem.sampling.resolution_m)
+    if key not in problem.cache:
+        from sensiplan.planners.guide import guide_path
+
+        problem.cache[key] = guide_path(
+            problem.scene, start[:3], goal[:3], yaws, problem.sampling.resolution_m
+        )
+    return problem.cache[key]
+
+
+# ----------------------------------------------------------------------------- the sampler
+class ModeSampler:
+    """Random flat states for a PlanningProblem: its yaw mode and, when ``problem.sampling`` is
+    set, guided draws, goal draws and informed sampling (module docstring). ``sample()`` ->
+    FlatState, ``inform(best_cost_s)`` (the planner calls it before each draw), ``stats``."""
+
+    def __init__(self, problem: Any, seed: int) -> None:
+        self.problem = problem
+        self.mode = check_yaw_mode(problem.yaw)
+        self.options: SamplingOptions | None = problem.sampling
+        self.bounds = problem.bounds
+        self.start = np.array(problem.start.vector, float)
+        self.goal = np.array(problem.goal.vector, float)
+        self.turn = float(wrap_angle(self.goal[3] - self.start[3]))
+        self.corridor = yaw_corridor(self.mode, self.start, self.goal)
+        self._rng = np.random.default_rng(seed)
+        self._uniform = StateSampler(
+            problem.workspace_min, problem.workspace_max, problem.bounds,
+            seed=int(self._rng.integers(2**31 - 1)),
+        )
+        started = time.perf_counter()
+        self.guide = problem_guide(problem)
+        self.best_cost_s = math.inf
+        self.stats: dict[str, Any] = {
+            "yaw": self.mode,
+            "sampling": "uniform" if self.options is None else "guided",
+            "guide_found": self.guide is not None,
+            "guide_length_m": None if self.guide is None else self.guide.length_m,
+            "guide_time_s": time.perf_counter() - started,
+            "draws_guided": 0,
+            "draws_goal": 0,
+            "draws_uniform": 0,
+            "informed_refused": 0,
+            "informed_fallbacks": 0,
+        }
+        segment = self.goal[:3] - self.start[:3]
+        self._segment = segment
+        self._segment_length = float(np.linalg.norm(segment))
+
+    # -- planner hook ------------------------------------------------------------------------
+    def inform(self, best_cost_s: float) -> None:
+        """The duration of the best solution so far [s] (inf: none)."""
+        self.best_cost_s = float(best_cost_s)
+
+    # -- draws -------------------------------------------------------------------------------
+    def sample(self) -> FlatState:
+        options = self.options
+        informed = options is not None and options.informed and math.isfinite(self.best_cost_s)
+        if not informed:
+            return FlatState(self._draw())
+        steering = self.problem.steering
+        from sensiplan.planners.core import time_reversed
+
+        for _ in range(INFORMED_BATCHES):
+            candidates = np.stack([self._draw() for _ in range(INFORMED_BATCH)])
+            to = np.asarray(steering.duration_lower_bound(self.start, candidates), float)
+            back = np.asarray(
+                steering.duration_lower_bound(time_reversed(self.goal), time_reversed(candidates)),
+                float,
+            )
+            keep = np.flatnonzero(to + back < self.best_cost_s)
+            self.stats["informed_refused"] += int(keep[0]) if len(keep) else INFORMED_BATCH
+            if len(keep):
+                return FlatState(candidates[keep[0]])
+        self.stats["informed_fallbacks"] += 1
+        return FlatState(self._draw())
+
+    def _draw(self) -> np.ndarray:
+        options = self.options
+        u = self._rng.random()
+        if options is not None and u < options.goal_fraction:
+            self.stats["draws_goal"] += 1
+            return self.goal.copy()
+        if (
+            options is not None
+            and self.guide is not None
+            and u < options.goal_fraction + options.guide_fraction
+        ):
+            self.stats["draws_guided"] += 1
+            return self._guided()
+        self.stats["draws_uniform"] += 1
+        state = np.array(self._uniform.sample_many(1)[0])
+        if self.mode != "free":
+            progress, rate = self._progress(state[0:3], state[4:7])
+            self._set_yaw(state, progress, rate)
+        return state
+
+    def _guided(self) -> np.ndarray:
+        guide, bounds = self.guide, self.bounds
+        s = self._rng.uniform(0.0, guide.length_m)
+        point, tangent, clearance = (a[0] for a in guide.at(np.array([s])))
+        sigma = float(np.clip(clearance / 2.0, 0.01, 0.3))
+        position = point + self._rng.normal(0.0, sigma, 3)
+        position = np.clip(position, self.problem.workspace_min, self.problem.workspace_max)
+        a_max = float(np.min(bounds.a_max[:3]))
+        cap = self.options.speed_cap_fraction * float(np.min(bounds.v_max[:3]))
+        speed = self._rng.uniform(0.0, min(cap, math.sqrt(2.0 * a_max * max(clearance, 0.0))))
+        velocity = speed * tangent + self._rng.normal(0.0, 0.1 * speed + 1e-12, 3)
+        velocity = np.clip(velocity, -bounds.v_max[:3], bounds.v_max[:3])
+        state = np.zeros(12)
+        state[0:3] = position
+        state[4:7] = velocity
+        if self.mode == "free":
+            yaw = self._uniform.sample_many(1)[0]  # the paper's yaw DOF draw
+            state[3], state[7], state[11] = yaw[3], yaw[7], yaw[11]
+        else:
+            length = max(guide.length_m, 1e-9)
+            rate = float(velocity @ tangent) / length
+            self._set_yaw(state, s / length, rate)
+        return state
+
+    def _progress(self, position: np.ndarray, velocity: np.ndarray) -> tuple[float, float]:
+        """Progress in [0, 1] of a position and its rate [1/s] for a velocity."""
+        if self.guide is not None:
+            progress = float(self.guide.progress(position[None])[0])
+            _, tangent, _ = self.guide.at(np.array([progress * self.guide.length_m]))
+            return progress, float(velocity @ tangent[0]) / max(self.guide.length_m, 1e-9)
+        if self._segment_length < 1e-9:
+            return 1.0, 0.0
+        direction = self._segment / self._segment_length
+        progress = float((position - self.start[:3]) @ direction) / self._segment_length
+        return float(np.clip(progress, 0.0, 1.0)), float(velocity @ direction) / (
+            self._segment_length)
+
+    def _set_yaw(self, state: np.ndarray, progress: float, progress_rate: float) -> None:
+        """Yaw, yaw rate and yaw acceleration of ``state`` (12,) for the yaw mode."""
+        yaw_max_rate = 0.9 * float(self.bounds.v_max[3])
+        start_yaw = self.start[3]
+        progress = float(np.clip(progress, 0.0, 1.0))
+        yaw = start_yaw + self.turn * progress
+        rate = self.turn * max(progress_rate, 0.0) if 0.0 < progress < 1.0 else 0.0
+        if self.mode == "fixed":
+            yaw, rate = start_yaw, 0.0
+        elif self.mode == "velocity":
+            vx, vy = state[4], state[5]
+            speed2 = vx * vx + vy * vy
+            if speed2 >= VELOCITY_YAW_MIN_SPEED**2:
+                heading = math.atan2(vy, vx)
+                centre = start_yaw + self.turn / 2.0
+                heading = centre + float(wrap_angle(heading - centre))
+                yaw = float(np.clip(heading, self.corridor.low, self.corridor.high))
+                rate = (vx * state[9] - vy * state[8]) / speed2
+        state[3] = yaw
+        state[7] = float(np.clip(rate, -yaw_max_rate, yaw_max_rate))
+        state[11] = 0.0
