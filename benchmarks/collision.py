@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-import sensiplan  # noqa: F401  (x64)
+import sensiplan
 from sensiplan.evaluation.robustness import robust_edge_check, robust_samples_ok
 from sensiplan.scenes import CollisionChecker, load_scene
 
@@ -34,6 +34,7 @@ def _best_of(fn, repeats: int, inner: int) -> float:
 
 
 def main() -> None:
+    sensiplan.configure_jax()
     scene = load_scene("window")
     rng = np.random.default_rng(0)
     x = np.linspace(-1.5, 1.5, SAMPLES)

@@ -129,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="out/bench/iterations")
     args = parser.parse_args(argv)
     import sensiplan
+
+    sensiplan.configure_jax()
     from sensiplan.cli.common import versions
     from sensiplan.planners import EstimatorContext
     from sensiplan.plots.learning import plot_iterations

@@ -21,7 +21,7 @@ import statistics
 import time
 from pathlib import Path
 
-import sensiplan  # noqa: F401  (x64 + compilation cache)
+import sensiplan
 from sensiplan.evaluation.benchmark import warm_up
 from sensiplan.planners import (
     EstimatorContext,
@@ -117,6 +117,7 @@ def samples_per_iteration_gain(context, problem, seeds: int) -> list[dict]:
 
 
 def main() -> None:
+    sensiplan.configure_jax()
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--iterations", type=int, default=150)

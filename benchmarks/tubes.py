@@ -17,13 +17,12 @@ import statistics
 import time
 from functools import partial
 
-os.environ["SENSIPLAN_JAX_CACHE"] = "off"
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-from sensiplan.dynamics import make_quadrotor_system  # noqa: E402
-from sensiplan.sensitivity import (  # noqa: E402
+import sensiplan
+from sensiplan.dynamics import make_quadrotor_system
+from sensiplan.sensitivity import (
     batched_closed_loop_rollout,
     closed_loop_rollout,
     initial_rollout_state,
@@ -31,7 +30,7 @@ from sensiplan.sensitivity import (  # noqa: E402
     sample_parameters,
     stack_rollout_states,
 )
-from sensiplan.trajectory import DesiredTrajectory  # noqa: E402
+from sensiplan.trajectory import DesiredTrajectory
 
 
 def min_jerk(duration_s: float, distance_m: float, dt_s: float = 0.05) -> DesiredTrajectory:
@@ -79,6 +78,7 @@ LAST_CPU_S = 0.0
 
 
 def main() -> None:
+    sensiplan.configure_jax(cache_dir="off")  # compile times are measured: no cache
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--max-step-s", type=float, default=0.01)
@@ -88,11 +88,11 @@ def main() -> None:
         choices=("pinned", "default"),
         default="pinned",
         help="pinned: one XLA thread on the idlest core, as the sensiplan commands run "
-        "(sensiplan._jax_setup.run_xla_on_one_core); default: XLA's own pool",
+        "(sensiplan.jax_config.run_xla_on_one_core); default: XLA's own pool",
     )
     args = parser.parse_args()
     if args.xla_pool == "pinned":
-        from sensiplan._jax_setup import run_xla_on_one_core
+        from sensiplan.jax_config import run_xla_on_one_core
 
         run_xla_on_one_core()
     print(f"XLA thread pool: {args.xla_pool}")

@@ -6,4 +6,6 @@ os.environ.setdefault(
 )
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import sensiplan  # noqa: E402,F401  (float64 before any test builds arrays)
+import sensiplan  # noqa: E402
+
+sensiplan.configure_jax()  # float64 before any test builds arrays

@@ -1,33 +1,64 @@
-"""JAX configuration shared by the whole package.
+"""JAX settings for sensiplan, applied on request (importing sensiplan changes nothing).
 
 Sensitivities need float64 (finite-difference checks at 1e-5 relative error and radii of
-1e-4 m on 10 m trajectories), so x64 is switched on before any array is made. A persistent
-compilation cache keeps repeated CLI calls and the test suite from recompiling.
+1e-4 m on 10 m trajectories); the rollouts refuse to run without it. A persistent compilation
+cache keeps repeated commands and the test suite from recompiling. The command line calls
+``configure_jax()`` first thing; library users call it once before their first computation:
+
+    import sensiplan
+    sensiplan.configure_jax()
 """
 
 from __future__ import annotations
 
 import os
 
-# Rollouts are long chains of tiny kernels: Eigen's intra-op thread pool only adds hand-off
-# cost to them (measured on 2 cores: 1 s sensitivity edge 6.4 -> 2.4 ms, 30-run Monte Carlo
-# 101 -> 25 ms). Batched calls still use the cores through XLA's own parallelism. A user's own
-# XLA_FLAGS take precedence.
-if "XLA_FLAGS" not in os.environ:
-    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+#: The XLA flag set when the user has none: rollouts are long chains of tiny kernels, and
+#: Eigen's intra-op thread pool only adds hand-off cost to them (measured on 2 cores: 1 s
+#: sensitivity edge 6.4 -> 2.4 ms, 30-run Monte Carlo 101 -> 25 ms). Batched calls still use
+#: the cores through XLA's own parallelism.
+XLA_FLAGS_DEFAULT = "--xla_cpu_multi_thread_eigen=false"
+#: Where compiled programs are cached unless SENSIPLAN_JAX_CACHE says otherwise ("off": none).
+DEFAULT_CACHE_DIR = os.path.join("~", ".cache", "sensiplan", "jax")
 
-import jax  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
+def configure_jax(cache_dir: str | None = None, one_core: bool = False) -> None:
+    """float64, XLA's flags (when the user set none) and the persistent compilation cache.
 
-_cache_dir = os.environ.get("SENSIPLAN_JAX_CACHE", os.path.expanduser("~/.cache/sensiplan/jax"))
-if _cache_dir and _cache_dir.lower() != "off":
-    try:
-        os.makedirs(_cache_dir, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", _cache_dir)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    except OSError:  # read-only home: run without the cache
-        pass
+    cache_dir: the compilation cache folder (default: $SENSIPLAN_JAX_CACHE, else
+    ~/.cache/sensiplan/jax; "off" for none; a folder that cannot be made is skipped).
+    one_core: also run XLA's CPU thread pool on one pinned core (``run_xla_on_one_core``), as
+    the single-process commands do. Call it before the first JAX computation: XLA reads its
+    flags when the backend starts. Calling it again is harmless.
+    """
+    if "XLA_FLAGS" not in os.environ:
+        os.environ["XLA_FLAGS"] = XLA_FLAGS_DEFAULT
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    if cache_dir is None:
+        cache_dir = os.environ.get("SENSIPLAN_JAX_CACHE", DEFAULT_CACHE_DIR)
+    if cache_dir and cache_dir.lower() != "off":
+        try:
+            cache_dir = os.path.expanduser(cache_dir)
+            os.makedirs(cache_dir, exist_ok=True)
+            jax.config.update("jax_compilation_cache_dir", cache_dir)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+        except OSError:  # read-only home: run without the cache
+            pass
+    if one_core:
+        run_xla_on_one_core()
+
+
+def require_float64(what: str) -> None:
+    """Raise a clear RuntimeError when JAX runs in float32 (configure_jax() not called)."""
+    import jax
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            f"{what} needs float64: call sensiplan.configure_jax() (or set "
+            "jax.config.update('jax_enable_x64', True)) before the first computation"
+        )
 
 
 def _idlest_core(allowed: set[int]) -> int:
@@ -70,6 +101,8 @@ def run_xla_on_one_core() -> None:
         if len(allowed) > 1:
             os.sched_setaffinity(0, {_idlest_core(allowed)})
         try:
+            import jax
+
             jax.devices()
             jax.numpy.zeros(1).block_until_ready()
         finally:

@@ -17,6 +17,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from sensiplan.jax_config import configure_jax
+
 # Sub-command modules, in the order `sensiplan --help` lists them.
 _COMMAND_MODULES = (
     "plan",
@@ -94,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     interrupted = False
     previous_sigint: Any = None
     try:
+        configure_jax()  # float64, XLA flags, compilation cache: before any JAX computation
         parser = build_parser()
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
@@ -101,11 +104,11 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
         command = f"sensiplan {args.command}"
         outputs.current_command = command
-        # One pinned XLA thread makes rollouts ~1.6x faster (see _jax_setup). Not for the
+        # One pinned XLA thread makes rollouts ~1.6x faster (see jax_config). Not for the
         # multi-process dataset generator or training, nor inside a test runner whose workers
         # share the cores.
         if args.command not in ("dataset", "train") and "PYTEST_CURRENT_TEST" not in os.environ:
-            from sensiplan._jax_setup import run_xla_on_one_core
+            from sensiplan.jax_config import run_xla_on_one_core
 
             run_xla_on_one_core()
         return int(args.func(args) or 0)

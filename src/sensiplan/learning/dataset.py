@@ -334,7 +334,9 @@ def read_manifest(directory: Path) -> dict:
 
 
 def _worker_init() -> None:
-    import sensiplan  # noqa: F401  (x64 + compilation cache in the worker)
+    import sensiplan
+
+    sensiplan.configure_jax()  # float64 + compilation cache in the worker
 
 
 def _worker_shard(config_dict: dict, k: int, start: int, stop: int, directory: str) -> tuple:

@@ -40,6 +40,7 @@ from sensiplan.dynamics.system import (
     REF_YAW_RATE,
     ClosedLoopSystem,
 )
+from sensiplan.jax_config import require_float64
 from sensiplan.trajectory import hermite5, hermite7
 
 DEFAULT_MAX_STEP_S = 0.01
@@ -112,6 +113,7 @@ def initial_rollout_state(
 
     For the quadrotor: desired position and velocity, the attitude implied by the desired
     acceleration and yaw, zero body rate."""
+    require_float64("initial_rollout_state")
     ref0 = jnp.asarray(ref0, dtype=jnp.float64)
     if ref0.shape != (REF_DIM,):
         raise ValueError(
@@ -311,6 +313,7 @@ def _broadcast(value, shape):
 def _normalise_inputs(system, ref, intervals_s, p, gains, p_c, batch):
     """Check shapes and fill defaults; p becomes a (batch..., T-1, np) schedule and gains
     (batch..., nk)."""
+    require_float64("the closed-loop rollout")
     ref = _as_float_array(ref)
     intervals_s = _as_float_array(intervals_s)
     nb = len(batch)

@@ -1,0 +1,63 @@
+"""The package as a library: importing it changes nothing; JAX settings are explicit."""
+
+import os
+import subprocess
+import sys
+
+SUBPACKAGES = (
+    "sensiplan", "sensiplan.dynamics", "sensiplan.sensitivity", "sensiplan.steering",
+    "sensiplan.scenes", "sensiplan.evaluation", "sensiplan.planners", "sensiplan.learning",
+    "sensiplan.optimisation", "sensiplan.plots", "sensiplan.cli",
+)  # fmt: skip
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SENSIPLAN_JAX_CACHE")}
+    env["HOME"] = os.environ.get("HOME", "/tmp")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, env=env)  # fmt: skip
+
+
+def test_import_has_no_side_effects_and_configure_jax_applies_the_settings(tmp_path):
+    cache = tmp_path / "cache"
+    code = f"""
+import importlib, os
+for name in {SUBPACKAGES!r}:
+    importlib.import_module(name)
+import jax
+assert not jax.config.jax_enable_x64, "float64 switched on by an import"
+assert "XLA_FLAGS" not in os.environ, os.environ.get("XLA_FLAGS")
+assert jax.config.jax_compilation_cache_dir in (None, ""), jax.config.jax_compilation_cache_dir
+import numpy as np
+from sensiplan.dynamics import make_quadrotor_system
+from sensiplan.sensitivity import compute_tubes
+from sensiplan.steering import FlatState, KinosplineSteering
+traj = KinosplineSteering().steer(FlatState.from_position([0, 0, 1]),
+                                  FlatState.from_position([1, 0, 1]))
+try:
+    compute_tubes(make_quadrotor_system(), traj)
+except RuntimeError as error:
+    assert "sensiplan.configure_jax()" in str(error), error
+else:
+    raise AssertionError("a float32 rollout was not refused")
+import sensiplan
+sensiplan.configure_jax(cache_dir={str(cache)!r})
+assert jax.config.jax_enable_x64
+assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false"
+assert jax.config.jax_compilation_cache_dir == {str(cache)!r}
+tubes = compute_tubes(make_quadrotor_system(), traj)
+assert tubes.r_q.dtype == np.float64 and tubes.r_q[:, :3].max() > 0
+print("ok")
+"""
+    run = _python(code)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr[-2000:]
+
+
+def test_a_user_xla_flag_is_kept():
+    run = subprocess.run(
+        [sys.executable, "-c", "import os, sensiplan; sensiplan.configure_jax(cache_dir='off'); "
+         "print(os.environ['XLA_FLAGS'])"],
+        capture_output=True, text=True, timeout=120,
+        env={**os.environ, "XLA_FLAGS": "--xla_dump_to=/dev/null"},
+    )  # fmt: skip
+    assert run.stdout.strip() == "--xla_dump_to=/dev/null", run.stderr
