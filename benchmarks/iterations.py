@@ -132,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
 
     sensiplan.configure_jax()
     from sensiplan.cli.common import versions
+    from sensiplan.dynamics import make_quadrotor_system
     from sensiplan.planners import EstimatorContext
     from sensiplan.plots.learning import plot_iterations
     from sensiplan.scenes import load_scene
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         scene_path = Path(tmp) / "empty-room.toml"
         scene_path.write_text(EMPTY_ROOM)
         scene = load_scene(str(scene_path))
-    context = EstimatorContext.from_scene(scene, seed=args.seed)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=args.seed)
     cache: dict = {}
     edges = edge_timing(scene, context, cache, args.model, args.seed)
     for b in ("batch_1_ms", "batch_16_ms"):

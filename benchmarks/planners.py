@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import sensiplan
+from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.evaluation.benchmark import warm_up
 from sensiplan.planners import (
     EstimatorContext,
@@ -126,7 +127,7 @@ def main() -> None:
     args = parser.parse_args()
     scene = load_scene("window")
     problem = PlanningProblem.from_scene(scene)
-    context = EstimatorContext.from_scene(scene)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
     calls = edge_call_times(context, problem, args.repeats)
     print("| estimator | batch | ms per call | ms per edge |\n|---|---|---|---|")
     for r in calls:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from helpers import assert_close
 
+from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.learning import dataset as ds
 from sensiplan.learning.gru import (
     GruModel,
@@ -259,8 +260,8 @@ def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
     # near the ends of edges; open the input bounds so that validity does not hide the chaining.
     import dataclasses
 
-    context = dataclasses.replace(EstimatorContext.from_scene(scene), input_min=np.full(4, -1e9),
-                                  input_max=np.full(4, 1e9))
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
+    context = dataclasses.replace(context, input_min=np.full(4, -1e9), input_max=np.full(4, 1e9))
     model = GruModel(16, key=jax.random.PRNGKey(1), normalizer=Normalizer.from_stats(
         np.zeros(7), np.ones(7), np.full(11, 1e-3), np.full(11, 1e-3)))
     card = {"delta_p": context.delta_p.tolist(), "gains": context.gains.tolist(),

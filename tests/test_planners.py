@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from helpers import assert_close
 
+from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.planners import (
     PLANNERS,
     EstimatorContext,
@@ -58,7 +59,7 @@ def setup(scene_name: str):
     if scene_name not in _CACHE:
         scene = scene_from_dict(SCENES[scene_name], f"<{scene_name}>")
         problem = PlanningProblem.from_scene(scene, jerk_max=JERK_MAX)
-        context = EstimatorContext.from_scene(scene, seed=0)
+        context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
         _CACHE[scene_name] = (scene, problem, context, {})
     return _CACHE[scene_name]
 
@@ -299,6 +300,9 @@ def test_sarrt_cuts_non_robust_nodes_and_continues() -> None:
     assert not set(dead) & set(result.path), "cut nodes never come back into a solution"
     verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
     assert verdict.valid
+    # issue 11: the cut (non-robust) solutions are not in the cost history, the robust one is
+    assert len(result.cost_history) == 1
+    assert result.cost_history[0][1] == pytest.approx(result.cost_s)
 
 
 @pytest.mark.parametrize("name", ["rrt", "r-sarrt"])

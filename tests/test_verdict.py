@@ -146,7 +146,7 @@ def test_ring_event_starts_where_the_perch_tip_is_nearest_the_ring():
     traj = DesiredTrajectory(
         t, pos, vel, np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, -np.pi / 4), zero, zero
     )
-    assert event_start_samples(scene, traj) == [23]
+    assert event_start_samples(make_quadrotor_system(), scene, traj) == [23]
     params = np.random.default_rng(0).normal(size=(3, 6))
     delta = scene.events[0].delta_param
     schedule = parameter_schedule(params, [delta], [23], n)
@@ -156,7 +156,8 @@ def test_ring_event_starts_where_the_perch_tip_is_nearest_the_ring():
     # A time event: from the first sample at or after the time.
     data = copy.deepcopy(_window_dict())
     data["events"] = [{"when": 0.52, "delta_param": [0.1] * 6}]
-    assert event_start_samples(scene_from_dict(data, "t.toml"), traj) == [11]
+    timed = scene_from_dict(data, "t.toml")
+    assert event_start_samples(make_quadrotor_system(), timed, traj) == [11]
 
 
 def test_verdict_rejects_bad_arguments(system, window):

@@ -60,6 +60,16 @@ def _initial_state(ref0: jax.Array, p_c: jax.Array) -> tuple[jax.Array, jax.Arra
     return jnp.stack([ref0[REF_POSITION][0], ref0[REF_VELOCITY][0]]), jnp.zeros(1)
 
 
+def _pose(q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The mass on the world x axis, never rotated."""
+    return jnp.stack([q[0], 0.0 * q[0], 0.0 * q[0]]), jnp.eye(3, dtype=q.dtype)
+
+
+def _reference_pose(ref: jax.Array) -> tuple[jax.Array, jax.Array]:
+    x = ref[REF_POSITION][0]
+    return jnp.stack([x, 0.0 * x, 0.0 * x]), jnp.eye(3, dtype=ref.dtype)
+
+
 def make_double_integrator_system() -> ClosedLoopSystem:
     """The damped mass + PID pair above, with delta_p = [0.2 kg, 0.1 N s/m]."""
     return ClosedLoopSystem(
@@ -72,6 +82,8 @@ def make_double_integrator_system() -> ClosedLoopSystem:
         controller_dynamics=pid_controller_dynamics,
         controller_output=pid_controller_output,
         initial_state=_initial_state,
+        pose=_pose,
+        reference_pose=_reference_pose,
         nominal_params=DOUBLE_INTEGRATOR_NOMINAL_PARAMS.copy(),
         default_gains=DOUBLE_INTEGRATOR_GAINS.copy(),
         delta_p=DOUBLE_INTEGRATOR_DELTA_P.copy(),

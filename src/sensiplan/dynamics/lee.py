@@ -258,6 +258,12 @@ def lee_controller_dynamics(
     return jnp.zeros_like(xi)
 
 
+def reference_pose(ref: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The pose a reference sample asks for: desired position (3,) [m] and the attitude (3, 3)
+    implied by the desired acceleration and yaw (flatness)."""
+    return ref[REF_POSITION], feedforward_rotation(ref[REF_ACCELERATION], ref[REF_YAW])
+
+
 def initial_state_on_reference(ref0: jax.Array, p_c: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(q0 (13,), xi0 (0,)): on the desired position and velocity, in the attitude implied by
     the desired acceleration and yaw, with zero body rate."""
@@ -273,6 +279,7 @@ __all__ = [
     "DEFAULT_GAINS",
     "FEEDFORWARD_MODES",
     "GAIN_NAMES",
+    "reference_pose",
     "REFERENCE_FEATURES",
     "attitude_rate_and_acceleration",
     "commanded_attitude",

@@ -168,6 +168,11 @@ SYSTEM_NAMES = {
 }
 
 
+def quadrotor_pose(q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Body origin position (3,) [m] and rotation (3, 3) of a state (13,) (world frame)."""
+    return q[0:3], quaternion_to_rotation(q[6:10])
+
+
 def make_quadrotor_system(
     delta_p: np.ndarray | None = None,
     gains: np.ndarray | None = None,
@@ -236,6 +241,8 @@ def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
         controller_dynamics=lee.lee_controller_dynamics,
         controller_output=controller_output,
         initial_state=lee.initial_state_on_reference,
+        pose=quadrotor_pose,
+        reference_pose=lee.reference_pose,
         nominal_params=NOMINAL_PARAMS.copy(),
         default_gains=gains,
         delta_p=delta_p,

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import jax
 import numpy as np
 
 REF_DIM = 18
@@ -37,6 +38,11 @@ class ClosedLoopSystem:
     controller_output(xi, q, ref, p_c, k_c) -> u                 (h, paper eq. 2)
     initial_state(ref0, p_c) -> (q0, xi0): the state the robot starts in when a desired
         trajectory is given on its own (on its first desired state, at rest in attitude rate).
+    pose(q) -> (position (3,) [m], rotation (3, 3)): where the robot's body frame is in a
+        state, for collision checks and Monte Carlo verdicts.
+    reference_pose(ref) -> (position (3,), rotation (3, 3)): the body pose a reference sample
+        asks for (the nominal check of desired states; e.g. the quadrotor's attitude implied by
+        the desired acceleration and yaw).
     reference_features(ref, p_c, k_c) -> extra (optional): state-independent quantities the
         controller derives from the reference alone (e.g. the Lee controller's yaw-only or
         flatness feed-forward body rate). The rollout evaluates it once per integration stage
@@ -58,6 +64,8 @@ class ClosedLoopSystem:
     controller_dynamics: Callable
     controller_output: Callable
     initial_state: Callable
+    pose: Callable
+    reference_pose: Callable
     nominal_params: np.ndarray
     default_gains: np.ndarray
     delta_p: np.ndarray
@@ -79,3 +87,23 @@ class ClosedLoopSystem:
     @property
     def param_dim(self) -> int:
         return len(self.param_names)
+
+    @property
+    def position_indices(self) -> tuple[int, ...]:
+        """State indices of the body origin's world position (state_groups["position"]); the
+        planners and verdicts need three (x, y, z)."""
+        return tuple(self.state_groups["position"])
+
+    def poses(self, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Positions (..., 3) and rotations (..., 3, 3) of states q (..., nq) (vmapped pose)."""
+        flat = q.reshape(-1, q.shape[-1])
+        positions, rotations = jax.vmap(self.pose)(flat)
+        return positions.reshape(q.shape[:-1] + (3,)), rotations.reshape(q.shape[:-1] + (3, 3))
+
+    def reference_poses(self, ref: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Positions (..., 3) and rotations (..., 3, 3) asked for by reference samples
+        (..., REF_DIM) (vmapped reference_pose)."""
+        flat = ref.reshape(-1, ref.shape[-1])
+        positions, rotations = jax.vmap(self.reference_pose)(flat)
+        shape = ref.shape[:-1]
+        return positions.reshape(shape + (3,)), rotations.reshape(shape + (3, 3))

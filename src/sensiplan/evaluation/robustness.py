@@ -16,19 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensiplan.dynamics.rotations import quaternion_to_rotation
-
-POSITION = slice(0, 3)
-ORIENTATION = slice(6, 10)
+from sensiplan.dynamics.system import ClosedLoopSystem
 
 
-def poses_from_states(q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Positions (..., 3) [m] and rotations (..., 3, 3) from quadrotor states (..., 13)
-    ``[x y z vx vy vz qw qx qy qz wx wy wz]`` (pure JAX, any leading shape)."""
-    q = jnp.asarray(q)
-    flat = q.reshape(-1, q.shape[-1])
-    rotations = jax.vmap(quaternion_to_rotation)(flat[:, ORIENTATION])
-    return q[..., POSITION], rotations.reshape(q.shape[:-1] + (3, 3))
+def poses_from_states(system: ClosedLoopSystem, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Positions (..., 3) [m] and rotations (..., 3, 3) of states (..., nq), from the system's
+    own ``pose`` (pure JAX, any leading shape)."""
+    return system.poses(jnp.asarray(q))
 
 
 def robust_sample_flags(

@@ -19,12 +19,12 @@ import dataclasses
 from dataclasses import dataclass
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.evaluation.robustness import poses_from_states
 from sensiplan.scenes.collision import CollisionChecker
-from sensiplan.scenes.geometry import desired_attitude
 from sensiplan.scenes.scene import Scene
 from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
 from sensiplan.trajectory import DesiredTrajectory
@@ -72,8 +72,11 @@ class Verdict:
         return out
 
 
-def event_start_samples(scene: Scene, traj: DesiredTrajectory) -> list[int]:
-    """Sample index from which each scene event's parameter change applies."""
+def event_start_samples(
+    system: ClosedLoopSystem, scene: Scene, traj: DesiredTrajectory
+) -> list[int]:
+    """Sample index from which each scene event's parameter change applies (a ring event: the
+    sample where the desired pose's perch tip is nearest the ring)."""
     starts = []
     elapsed = traj.t_s - traj.t_s[0]
     for event in scene.events:
@@ -82,8 +85,8 @@ def event_start_samples(scene: Scene, traj: DesiredTrajectory) -> list[int]:
             after = np.flatnonzero(elapsed >= float(event.when) - 1e-12)
             starts.append(int(after[0]) if len(after) else traj.num_samples)
         else:
-            rotations = desired_attitude(traj.acceleration, traj.yaw)
-            tips = traj.position + rotations @ scene.robot.perch_tip
+            positions, rotations = system.reference_poses(jnp.asarray(traj.reference_samples()))
+            tips = np.asarray(positions) + np.asarray(rotations) @ scene.robot.perch_tip
             distance = np.linalg.norm(tips - scene.rings[ring].center, axis=-1)
             starts.append(int(np.argmin(distance)))
     return starts
@@ -152,7 +155,7 @@ def monte_carlo_verdict(
     u_max = scene.input_max if scene.input_max is not None else system.input_max
 
     params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p), float)
-    starts = event_start_samples(scene, traj)
+    starts = event_start_samples(system, scene, traj)
     if scene.events:
         params = parameter_schedule(
             params, [e.delta_param for e in scene.events], starts, traj.num_samples
@@ -163,7 +166,7 @@ def monte_carlo_verdict(
 
     finite = np.all(np.isfinite(states), axis=-1)  # (N, T)
     safe_states = np.where(finite[..., None], states, 0.0)
-    positions, rotations = poses_from_states(safe_states.reshape(n * t, -1))
+    positions, rotations = poses_from_states(system, safe_states.reshape(n * t, -1))
     positions, rotations = np.asarray(positions), np.asarray(rotations)
     free, inside = _checks(scene, positions, rotations)
     free, inside = free.reshape(n, t) & finite, inside.reshape(n, t) & finite

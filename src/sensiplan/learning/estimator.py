@@ -105,7 +105,6 @@ def _make_gru_estimator_class():
         REASON_OK,
         _BatchedEstimator,
         _first_failure,
-        _poses,
         _ref_from_flat,
         register_estimator,
     )
@@ -140,7 +139,7 @@ def _make_gru_estimator_class():
                 y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
                 y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
                 b, t = mask.shape
-                positions, rotations = _poses(out.q.reshape(b * t, -1))
+                positions, rotations = system.poses(out.q.reshape(b * t, -1))
                 r_pos = (y[..., R_Q] + off_q).astype(jnp.float64).reshape(b * t, 3)
                 r_u = (y[..., R_U] + off_u).astype(jnp.float64).reshape(b * t, -1)
                 pose_ok, inputs_ok = robust_sample_flags(
@@ -192,10 +191,7 @@ def _make_gru_estimator_class():
     return GruEstimator
 
 
-try:
-    GruEstimator = _make_gru_estimator_class()
-except ImportError:  # planners not part of this build: predict_tubes still works
-    GruEstimator = None
+GruEstimator = _make_gru_estimator_class()
 
 
 # ---------------------------------------------------------------------------- one trajectory

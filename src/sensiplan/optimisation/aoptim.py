@@ -167,6 +167,7 @@ class AOptim:
         input_max: np.ndarray | None = None,
     ) -> None:
         self.system = system
+        self._position = np.asarray(system.position_indices)
         self.checker = checker
         self.steering = steering
         self.parameters = parameters or AOptimParameters()
@@ -190,13 +191,13 @@ class AOptim:
         method = self.parameters.tube_method
         r_q = tube_radii(Pi, self.delta_p, method=method)
         r_u = tube_radii(Theta, self.delta_p, method=method)
-        positions, rotations = poses_from_states(q)
+        positions, rotations = poses_from_states(self.system, q)
         robust = robust_samples_ok(
             self.checker.jax_collision_free,
             None,
             positions,
             rotations,
-            r_q[:, 0:3],
+            r_q[:, self._position],
             u,
             r_u,
             jnp.asarray(self.input_min),

@@ -12,6 +12,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
@@ -142,19 +143,20 @@ def ring_catches(
     delta_p = np.asarray(delta_p, dtype=float)
     params = np.asarray(sample_parameters(system, runs, seed, "box", delta_p=delta_p), float)
     if scene.events:
-        starts = event_start_samples(scene, traj)
+        starts = event_start_samples(system, scene, traj)
         params = parameter_schedule(
             params, [e.delta_param for e in scene.events], starts, traj.num_samples
         )
     states, _ = monte_carlo_rollouts(system, traj, params, gains=gains)
     states = np.asarray(states)
     n, t = states.shape[:2]
-    positions, rotations = poses_from_states(states.reshape(n * t, -1))
+    positions, rotations = poses_from_states(system, states.reshape(n * t, -1))
     tips = (np.asarray(positions) + np.asarray(rotations) @ scene.robot.perch_tip).reshape(n, t, 3)
 
-    from sensiplan.scenes.geometry import desired_attitude
-
-    desired_tips = traj.position + desired_attitude(traj.acceleration, traj.yaw) @ (
+    desired_positions, desired_rotations = system.reference_poses(
+        jnp.asarray(traj.reference_samples())
+    )
+    desired_tips = np.asarray(desired_positions) + np.asarray(desired_rotations) @ (
         scene.robot.perch_tip
     )
     half = int(round(window_s / max(float(np.median(traj.intervals_s())), 1e-9)))

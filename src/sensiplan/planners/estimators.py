@@ -94,20 +94,15 @@ class EstimatorContext:
         cls,
         scene: Any,
         *,
-        system: ClosedLoopSystem | None = None,
+        system: ClosedLoopSystem,
         gains: np.ndarray | None = None,
         delta_p: np.ndarray | None = None,
         seed: int = 0,
         max_step_s: float = DEFAULT_MAX_STEP_S,
     ) -> EstimatorContext:
-        """The quadrotor (or ``system``) with, unless given, the scene's gains, delta_p and input
-        bounds where the scene overrides them, else the system's defaults."""
+        """``system`` with, unless given, the scene's gains, delta_p and input bounds where the
+        scene overrides them, else the system's defaults."""
         from sensiplan.scenes import CollisionChecker
-
-        if system is None:
-            from sensiplan.dynamics.quadrotor import make_quadrotor_system
-
-            system = make_quadrotor_system()
 
         def pick(given: Any, scene_value: Any, default: Any) -> np.ndarray:
             value = given if given is not None else scene_value
@@ -373,12 +368,6 @@ def _ref_from_flat(flat: np.ndarray) -> np.ndarray:
     return ref
 
 
-def _poses(q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    from sensiplan.evaluation.robustness import poses_from_states
-
-    return poses_from_states(q)
-
-
 # ----------------------------------------------------------------------------------------------
 # nominal
 # ----------------------------------------------------------------------------------------------
@@ -391,17 +380,12 @@ class NominalEstimator(_BatchedEstimator):
     path_dependent = False
 
     def __init__(self, context: EstimatorContext) -> None:
-        from sensiplan.dynamics.lee import feedforward_rotation
-        from sensiplan.dynamics.system import REF_ACCELERATION, REF_POSITION, REF_YAW
-
         self.context = context
         collision = context.checker.jax_collision_free
+        system = context.system
 
         def batch(ref, mask):
-            positions = ref[..., REF_POSITION].reshape(-1, 3)
-            acc = ref[..., REF_ACCELERATION].reshape(-1, 3)
-            yaw = ref[..., REF_YAW].reshape(-1)
-            rotations = jax.vmap(feedforward_rotation)(acc, yaw)
+            positions, rotations = system.reference_poses(ref.reshape(-1, ref.shape[-1]))
             ok = collision(positions, rotations, jnp.zeros_like(positions)).reshape(mask.shape)
             valid, first = _first_failure(ok, mask)
             return valid, first, jnp.where(valid, REASON_OK, REASON_COLLISION)
@@ -441,6 +425,7 @@ class ExactEstimator(_BatchedEstimator):
     def __init__(self, context: EstimatorContext) -> None:
         self.context = context
         system = context.system
+        position = jnp.asarray(system.position_indices)
         collision = context.checker.jax_collision_free
         from sensiplan.evaluation.robustness import robust_sample_flags
 
@@ -457,8 +442,8 @@ class ExactEstimator(_BatchedEstimator):
                 with_sensitivity=True,
             )
             b, t = mask.shape
-            positions, rotations = _poses(out.q.reshape(b * t, -1))
-            r_pos = ellipsoid_radii(out.Pi[..., 0:3, :], delta_p).reshape(b * t, 3)
+            positions, rotations = system.poses(out.q.reshape(b * t, -1))
+            r_pos = ellipsoid_radii(out.Pi[..., position, :], delta_p).reshape(b * t, 3)
             r_u = ellipsoid_radii(out.Theta, delta_p).reshape(b * t, -1)
             pose_ok, inputs_ok = robust_sample_flags(
                 collision,
@@ -582,7 +567,7 @@ class ParticleEstimator(_BatchedEstimator):
                 max_step_s=context.max_step_s,
                 with_sensitivity=False,
             )
-            positions, rotations = _poses(out.q.reshape(b * n * t, -1))
+            positions, rotations = system.poses(out.q.reshape(b * n * t, -1))
             u = out.u.reshape(b * n * t, -1)
             pose_ok, inputs_ok = robust_sample_flags(
                 collision,
