@@ -283,6 +283,18 @@ BROKEN = [
         "window.toml: waypoints[0].position: robot at"
         " rest collides with obstacles[1] (wall left of the window), got [0.05, 0.0, 1.0]",
     ),
+    (
+        ("planning",),
+        {"yaw": "sideways"},
+        'window.toml: planning.yaw: expected one of "free", "fixed", "goal", "velocity", '
+        'got "sideways"',
+    ),
+    (
+        ("planning",),
+        {"sampling": 3},
+        'window.toml: planning.sampling: expected one of "guided", "uniform", got 3',
+    ),
+    (("planning",), {"yaw_mode": "goal"}, 'window.toml: planning.yaw_mode: unknown field'),
 ]
 
 
@@ -296,6 +308,20 @@ def test_malformed_field_gives_clear_message(path, value, message, tmp_path):
     with pytest.raises(SceneError) as info:
         scene_from_dict(data, "window.toml", tmp_path)
     assert str(info.value).startswith(message), str(info.value)
+
+
+def test_planning_table_sets_yaw_and_sampling(tmp_path):
+    from sensiplan.planners.sampling import SAMPLING_MODES
+    from sensiplan.planners.sampling import YAW_MODES as PLANNER_YAW_MODES
+    from sensiplan.scenes.scene import SAMPLING_MODES as SCENE_SAMPLING_MODES
+    from sensiplan.scenes.scene import YAW_MODES
+
+    assert YAW_MODES == PLANNER_YAW_MODES and set(SCENE_SAMPLING_MODES) == set(SAMPLING_MODES)
+    plain = scene_from_dict(_window_dict(), "window.toml", tmp_path)
+    assert plain.yaw_mode is None and plain.sampling_mode is None
+    data = _set(_window_dict(), ("planning",), {"yaw": "velocity", "sampling": "uniform"})
+    scene = scene_from_dict(data, "window.toml", tmp_path)
+    assert scene.yaw_mode == "velocity" and scene.sampling_mode == "uniform"
 
 
 def test_load_scene_file_errors(tmp_path: Path):

@@ -22,7 +22,9 @@ length times the mean of ``1 + clearance_weight * max(0, 1 - d / clearance_ref_m
 voxels, d the voxel's clearance (chamfer distance to the nearest blocked voxel): the path keeps to
 the middle of openings where it can. It is then smoothed (kept only if every point, checked
 every h / 4, still has a free nearest voxel), resampled every ``spacing_m`` with unit tangents
-(central differences over +-0.15 m) and the clearance at each point.
+(central differences over +-0.15 m) and the clearance at each point; where the clearance is
+below 0.3 m each point is moved across the tangent to the middle of the free interval on both
+perpendicular axes (a voxel path is otherwise up to h / 2 off the middle of a narrow opening).
 """
 
 from __future__ import annotations
@@ -219,6 +221,45 @@ def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -
                 hit = _sat_blocked(centres, rotation, half, *polytope)
             hit_index = index[hit]
             blocked[hit_index[:, 0], hit_index[:, 1], hit_index[:, 2]] = True
+    return blocked
+
+
+def robot_blocked(
+    scene: Scene, positions: np.ndarray, yaw: float = 0.0, margin_m: float = 0.0
+) -> np.ndarray:
+    """bool (N,): the robot box at body-origin positions (N, 3), attitude Rz(yaw), grown by
+    margin_m per world axis, touches an obstacle or leaves the workspace (the grid's test at
+    arbitrary points)."""
+    positions = np.asarray(positions, float).reshape(-1, 3)
+    rotation = rotation_z(yaw)
+    half = grown_half_extents(
+        np.asarray(scene.robot.half_extents, float), rotation[None], np.full((1, 3), margin_m)
+    )[0]
+    centres = positions + rotation @ np.asarray(scene.robot.center, float)
+    extent = np.abs(rotation) @ half
+    blocked = np.any(
+        (centres - extent < scene.workspace_min) | (centres + extent > scene.workspace_max), axis=1
+    )
+    for obstacle in scene.obstacles:
+        if isinstance(obstacle, Sphere):
+            near = np.all(np.abs(centres - obstacle.center) <= obstacle.radius + extent, axis=1)
+            local = (obstacle.center - centres[near]) @ rotation
+            closest = np.clip(local, -half, half)
+            hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
+            blocked[np.flatnonzero(near)[hit]] = True
+            continue
+        if isinstance(obstacle, Box):
+            pieces = [_box_polytope(obstacle)]
+        elif isinstance(obstacle, Cylinder):
+            pieces = [_cylinder_polytope(obstacle)]
+        else:
+            pieces = [_triangle_polytope(t) for t in obstacle.triangles]
+        for polytope in pieces:
+            low, high = polytope[0].min(0) - extent, polytope[0].max(0) + extent
+            near = np.all((centres >= low) & (centres <= high), axis=1)
+            if np.any(near):
+                hit = _sat_blocked(centres[near], rotation, half, *polytope)
+                blocked[np.flatnonzero(near)[hit]] = True
     return blocked
 
 
@@ -424,6 +465,63 @@ def _smooth(points: np.ndarray, grid: FreeSpaceGrid, rounds: int = 30) -> np.nda
     return smooth if bool(np.all(grid.is_free(dense) | near_end)) else None
 
 
+def _perpendicular_axes(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to a unit tangent, the first from the world axis least
+    aligned with it (so a passage along x is centred in y and z)."""
+    axis = np.eye(3)[int(np.argmin(np.abs(tangent)))]
+    first = axis - (axis @ tangent) * tangent
+    first /= np.linalg.norm(first)
+    return first, np.cross(tangent, first)
+
+
+def _centre(
+    scene: Scene, points: np.ndarray, tangents: np.ndarray, grid: FreeSpaceGrid,
+    narrow_m: float = 0.3, reach_m: float = 0.4, step_m: float = 0.0025,
+) -> np.ndarray | None:
+    """Points where the grid clearance is below narrow_m moved, across the tangent, to the middle
+    of the robot box's free interval on either perpendicular axis (``robot_blocked`` at every
+    grid yaw, every step_m up to reach_m), the shifts blended along the path; None when nothing
+    moved or the result, checked every 2 step_m with a step_m margin (so the points between
+    checks are covered too), is not free."""
+    narrow = grid.clearance_at(points) < narrow_m
+    narrow[[0, -1]] = False
+    if not np.any(narrow):
+        return None
+
+    def blocked(positions: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(positions), dtype=bool)
+        for yaw in grid.yaws:
+            out |= robot_blocked(scene, positions, yaw, margin)
+        return out
+
+    margin = 0.0
+    steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
+    shift = np.zeros_like(points)
+    for i in np.flatnonzero(narrow):
+        point = points[i].copy()
+        if blocked(point[None])[0]:
+            continue
+        for axis in _perpendicular_axes(tangents[i]):
+            ends = []
+            for sign in (1.0, -1.0):
+                hit = np.flatnonzero(blocked(point + sign * steps[:, None] * axis))
+                ends.append(steps[hit[0] - 1] if len(hit) and hit[0] > 0 else
+                            (0.0 if len(hit) else steps[-1]))
+            point = point + 0.5 * (ends[0] - ends[1]) * axis
+        shift[i] = point - points[i]
+    kernel = np.ones(5) / 5.0
+    smooth = np.stack([np.convolve(shift[:, d], kernel, mode="same") for d in range(3)], 1)
+    smooth[narrow] = shift[narrow]  # the full shift inside the passage, blended at its ends
+    smooth[[0, -1]] = 0.0  # the path still starts at the start and ends at the goal
+    centred = points + smooth
+    dense, _ = _resample(centred, 2.0 * step_m)
+    margin = step_m
+    near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
+        np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m
+    )
+    return centred if bool(np.all(~blocked(dense) | near_end)) else None
+
+
 def _tangents(points: np.ndarray, arc: np.ndarray, half_window: float) -> np.ndarray:
     ahead = np.stack(
         [np.interp(np.minimum(arc + half_window, arc[-1]), arc, points[:, d]) for d in range(3)], 1
@@ -478,10 +576,15 @@ def guide_path(
         smoothed = smooth is not None
         points = smooth if smoothed else points
         resampled, arc = _resample(points, spacing_m)
+        tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
+        centred = _centre(scene, resampled, tangents, grid)
+        if centred is not None:
+            resampled, arc = _resample(centred, spacing_m)
+            tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
         return GuidePath(
             points=resampled,
             arc_length_m=arc,
-            tangents=_tangents(resampled, arc, TANGENT_HALF_WINDOW_M),
+            tangents=tangents,
             clearance_m=grid.clearance_at(resampled),
             grid=grid,
             smoothed=smoothed,

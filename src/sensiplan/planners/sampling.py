@@ -65,6 +65,48 @@ YAW_TOLERANCE = 1e-6
 #: Informed sampling: draws per batch and batches before an unconstrained draw is used.
 INFORMED_BATCH = 32
 INFORMED_BATCHES = 8
+#: How guided speeds are drawn: "profile" (a speed profile along the guide, see
+#: guide_speed_profile), "clearance" (uniform up to sqrt(2 a_max clearance)).
+GUIDE_SPEEDS = ("profile", "clearance")
+#: Profile speeds: the tangential and lateral accelerations as fractions of a_max, the
+#: clearance below which the lateral acceleration is scaled down [m] and the fraction of the
+#: profile speed a draw takes at least.
+PROFILE_ACCELERATION_FRACTION = 0.5
+PROFILE_CLEARANCE_M = 0.3
+PROFILE_MIN_FRACTION = 0.5
+#: Guided positions: Gaussian of standard deviation clip(POSITION_SIGMA_FRACTION d, 0.003, 0.3) m
+#: per axis, d the smallest guide clearance within CLEARANCE_WINDOW_M of arc length (so states
+#: are tight on the guide before a narrow opening too); velocity noise 10 % of the speed times
+#: clip(d / PROFILE_CLEARANCE_M, 0.05, 1).
+POSITION_SIGMA_FRACTION = 0.25
+CLEARANCE_WINDOW_M = 0.5
+
+
+def guide_speed_profile(
+    guide: Any, bounds: Any, cap_fraction: float, start_speed: float = 0.0,
+    goal_speed: float = 0.0,
+) -> np.ndarray:
+    """Speeds (K,) [m/s] along the guide's points: at most cap_fraction v_max, at most
+    sqrt(a_lat / curvature) with a_lat = PROFILE_ACCELERATION_FRACTION a_max scaled by
+    clip(clearance / PROFILE_CLEARANCE_M, 0.1, 1) (slow where a turn is tight and narrow), and
+    reachable from the start speed and down to the goal speed with PROFILE_ACCELERATION_FRACTION
+    a_max along the path (forward and backward passes)."""
+    s = np.asarray(guide.arc_length_m, float)
+    a = PROFILE_ACCELERATION_FRACTION * float(np.min(bounds.a_max[:3]))
+    cap = cap_fraction * float(np.min(bounds.v_max[:3]))
+    if len(s) < 2:
+        return np.zeros(len(s))
+    curvature = np.linalg.norm(np.gradient(guide.tangents, s, axis=0), axis=1)
+    lateral = a * np.clip(np.asarray(guide.clearance_m) / PROFILE_CLEARANCE_M, 0.1, 1.0)
+    speed = np.minimum(cap, np.sqrt(lateral / np.maximum(curvature, 1e-9)))
+    speed[0] = min(speed[0], start_speed)
+    speed[-1] = min(speed[-1], goal_speed)
+    step = np.diff(s)
+    for i in range(1, len(s)):
+        speed[i] = min(speed[i], math.sqrt(speed[i - 1] ** 2 + 2.0 * a * step[i - 1]))
+    for i in range(len(s) - 2, -1, -1):
+        speed[i] = min(speed[i], math.sqrt(speed[i + 1] ** 2 + 2.0 * a * step[i]))
+    return speed
 
 
 def check_yaw_mode(mode: str) -> str:
@@ -130,6 +172,7 @@ class SamplingOptions:
     informed: bool = True
     resolution_m: float = 0.04
     speed_cap_fraction: float = 0.5
+    speeds: str = "profile"
 
     def __post_init__(self) -> None:
         for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction"):
@@ -140,6 +183,11 @@ class SamplingOptions:
             raise ValueError("SamplingOptions: guide_fraction + goal_fraction must be <= 1")
         if not self.resolution_m > 0:
             raise ValueError(f"SamplingOptions.resolution_m must be > 0, got {self.resolution_m}")
+        if self.speeds not in GUIDE_SPEEDS:
+            raise ValueError(
+                f"SamplingOptions.speeds must be one of {', '.join(GUIDE_SPEEDS)}, "
+                f"got {self.speeds!r}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
@@ -238,6 +286,19 @@ class ModeSampler:
             "informed_refused": 0,
             "informed_fallbacks": 0,
         }
+        self._profile = None
+        self._window_clearance = None
+        if self.guide is not None:
+            arc = self.guide.arc_length_m
+            near = np.abs(arc[:, None] - arc[None, :]) <= CLEARANCE_WINDOW_M
+            self._window_clearance = np.min(
+                np.where(near, self.guide.clearance_m[None, :], np.inf), axis=1
+            )
+        if self.guide is not None and self.options.speeds == "profile":
+            self._profile = guide_speed_profile(
+                self.guide, self.bounds, self.options.speed_cap_fraction,
+                float(np.linalg.norm(self.start[4:7])), float(np.linalg.norm(self.goal[4:7])),
+            )
         segment = self.goal[:3] - self.start[:3]
         self._segment = segment
         self._segment_length = float(np.linalg.norm(segment))
@@ -294,13 +355,19 @@ class ModeSampler:
         guide, bounds = self.guide, self.bounds
         s = self._rng.uniform(0.0, guide.length_m)
         point, tangent, clearance = (a[0] for a in guide.at(np.array([s])))
-        sigma = float(np.clip(clearance / 2.0, 0.01, 0.3))
+        narrow = float(np.interp(s, guide.arc_length_m, self._window_clearance))
+        sigma = float(np.clip(POSITION_SIGMA_FRACTION * narrow, 0.003, 0.3))
         position = point + self._rng.normal(0.0, sigma, 3)
         position = np.clip(position, self.problem.workspace_min, self.problem.workspace_max)
-        a_max = float(np.min(bounds.a_max[:3]))
-        cap = self.options.speed_cap_fraction * float(np.min(bounds.v_max[:3]))
-        speed = self._rng.uniform(0.0, min(cap, math.sqrt(2.0 * a_max * max(clearance, 0.0))))
-        velocity = speed * tangent + self._rng.normal(0.0, 0.1 * speed + 1e-12, 3)
+        if self._profile is not None:
+            top = float(np.interp(s, guide.arc_length_m, self._profile))
+            speed = top * self._rng.uniform(PROFILE_MIN_FRACTION, 1.0)
+        else:
+            a_max = float(np.min(bounds.a_max[:3]))
+            cap = self.options.speed_cap_fraction * float(np.min(bounds.v_max[:3]))
+            speed = self._rng.uniform(0.0, min(cap, math.sqrt(2.0 * a_max * max(clearance, 0.0))))
+        noise = 0.1 * speed * float(np.clip(narrow / PROFILE_CLEARANCE_M, 0.05, 1.0))
+        velocity = speed * tangent + self._rng.normal(0.0, noise + 1e-12, 3)
         velocity = np.clip(velocity, -bounds.v_max[:3], bounds.v_max[:3])
         state = np.zeros(12)
         state[0:3] = position

@@ -5,6 +5,7 @@ from the root along the whole path (each edge flown from the robust state that t
 ended in). The first non-robust node and its whole subtree are cut from the tree and the search
 goes on; the plan is returned when a solution passes the check. Robust states of path nodes that
 passed are cached (an RRT never rewires, so a node's path from the root never changes).
+``cost_history`` lists only solutions that passed the check (a cut one is not a solution).
 """
 
 from __future__ import annotations
@@ -46,14 +47,21 @@ class SARRT(RRT):
         self._robust_states: dict[int, NodeState] = {}
         self.stats.update({"path_checks": 0, "cuts": 0, "cut_nodes": 0, "path_check_time_s": 0.0})
 
+    def _after_iteration(self) -> None:
+        """Nothing: a solution joins ``cost_history`` only once it has passed the robust path
+        check (``_finished``); a nominal solution that is cut never appears there."""
+
     def _finished(self) -> bool:
         if self.goal_index < 0:
             return False
         started = time.perf_counter()
         try:
-            return self._check_solution_path()
+            robust = self._check_solution_path()
         finally:
             self.stats["path_check_time_s"] += time.perf_counter() - started
+        if robust:
+            super()._after_iteration()
+        return robust
 
     def _check_solution_path(self) -> bool:
         """True if the current solution is robust; otherwise cut its first non-robust node."""

@@ -38,6 +38,9 @@ from sensiplan.steering.bounds import SteeringBounds, stop_velocity_change
 from sensiplan.steering.state import FlatState
 
 BUILTIN_SCENES = ("window", "rings")
+#: ``[planning]`` values (the same as sensiplan.planners.sampling.YAW_MODES / SAMPLING_MODES).
+YAW_MODES = ("free", "fixed", "goal", "velocity")
+SAMPLING_MODES = ("guided", "uniform")
 
 # Defaults from reference.md: the robot body box (0.50 x 0.50 x 0.19 m, body z from -0.15 to 0.04)
 # and the authors' Kinospline bounds (x, y, z, yaw).
@@ -257,6 +260,22 @@ class EventSpec(_Strict):
     delta_param: Vec6
 
 
+def _one_of(names: tuple[str, ...]):
+    what = "expected one of " + ", ".join(f'"{n}"' for n in names)
+
+    def check(value: Any) -> str:
+        if not isinstance(value, str) or value not in names:
+            raise ValueError(what)
+        return value
+
+    return BeforeValidator(check)
+
+
+class PlanningSpec(_Strict):
+    yaw: Annotated[str, _one_of(YAW_MODES)] | None = None
+    sampling: Annotated[str, _one_of(SAMPLING_MODES)] | None = None
+
+
 class SceneSpec(_Strict):
     name: str
     workspace: WorkspaceSpec
@@ -269,6 +288,7 @@ class SceneSpec(_Strict):
     rings: list[RingSpec] = []
     overrides: OverridesSpec = OverridesSpec()
     events: list[EventSpec] = []
+    planning: PlanningSpec = PlanningSpec()
 
 
 # ----------------------------------------------------------------------------- loaded scene
@@ -388,6 +408,8 @@ class Scene:
     events: tuple[ParameterEvent, ...] = ()
     source: str = ""
     obstacle_labels: tuple[str, ...] = field(default=())
+    yaw_mode: str | None = None  # [planning] yaw (None: not set in the file)
+    sampling_mode: str | None = None  # [planning] sampling
 
     def label(self, index: int) -> str:
         """``obstacles[i] (name)`` for messages."""
@@ -581,6 +603,8 @@ def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None
         events=tuple(ParameterEvent(e.when, np.array(e.delta_param)) for e in spec.events),
         source=filename,
         obstacle_labels=labels,
+        yaw_mode=spec.planning.yaw,
+        sampling_mode=spec.planning.sampling,
     )
     _check_states(scene, filename, spec)
     return scene

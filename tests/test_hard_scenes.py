@@ -1,0 +1,300 @@
+"""Issue 11: hard test scenes (solvable, checked by an independent grid search), the guide path
+(avoids obstacles, checked with coal), the yaw modes (drawn states, the corridor, no plan winds
+the yaw) and a two-opening scene solved by R-SARRT with a real tree search."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensiplan.dynamics import make_quadrotor_system
+from sensiplan.planners import (
+    EstimatorContext,
+    PlanningProblem,
+    build_planner,
+    make_estimator,
+    planner_parameters,
+)
+from sensiplan.planners.guide import guide_path, robot_blocked
+from sensiplan.planners.sampling import (
+    ModeSampler,
+    SamplingOptions,
+    YawCorridor,
+    yaw_corridor,
+)
+from sensiplan.scenes import Box, CollisionChecker, Cylinder, Sphere, load_scene, scene_from_dict
+from sensiplan.scenes.geometry import rotation_z
+from sensiplan.steering import states_steerable
+from sensiplan.trajectory import DesiredTrajectory
+
+SCENES = Path(__file__).parent / "scenes"
+HARD = ("two_openings", "slalom", "slot", "clutter")
+
+
+def _scene(name: str):
+    return load_scene(SCENES / f"{name}.toml")
+
+
+# ----------------------------------------------------------------------------- solvability
+def _independent_free_grid(scene, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Free voxel centres of the robot box at yaw 0 grown by h / 2 (so 6-neighbour steps between
+    free centres are free), from closed-form Minkowski sums: axis-aligned boxes, spheres (point
+    to box distance), vertical cylinders (disc to rectangle, z overlap). Independent of
+    planners/guide.py; returns (free mask, origin)."""
+    lo, hi = scene.workspace_min, scene.workspace_max
+    shape = tuple(int(n) for n in np.floor((hi - lo) / h))
+    axes = [lo[d] + (np.arange(shape[d]) + 0.5) * h for d in range(3)]
+    cx, cy, cz = np.meshgrid(*axes, indexing="ij", sparse=True)
+    e = scene.robot.half_extents + h / 2
+    off = scene.robot.center
+    bx, by, bz = cx + off[0], cy + off[1], cz + off[2]  # robot box centres
+    free = (
+        (bx - e[0] >= lo[0]) & (bx + e[0] <= hi[0]) & (by - e[1] >= lo[1]) & (by + e[1] <= hi[1])
+        & (bz - e[2] >= lo[2]) & (bz + e[2] <= hi[2])
+    )
+    for obstacle in scene.obstacles:
+        if isinstance(obstacle, Box):
+            assert np.allclose(obstacle.rotation, np.eye(3)), "test scenes use axis-aligned boxes"
+            c, he = obstacle.center, obstacle.half_extents
+            hit = (
+                (np.abs(bx - c[0]) <= he[0] + e[0]) & (np.abs(by - c[1]) <= he[1] + e[1])
+                & (np.abs(bz - c[2]) <= he[2] + e[2])
+            )
+        elif isinstance(obstacle, Sphere):
+            c = obstacle.center
+            dx = np.maximum(np.abs(bx - c[0]) - e[0], 0.0)
+            dy = np.maximum(np.abs(by - c[1]) - e[1], 0.0)
+            dz = np.maximum(np.abs(bz - c[2]) - e[2], 0.0)
+            hit = dx**2 + dy**2 + dz**2 <= obstacle.radius**2
+        else:
+            assert isinstance(obstacle, Cylinder) and np.allclose(obstacle.axis, [0, 0, 1])
+            c = obstacle.center
+            dx = np.maximum(np.abs(bx - c[0]) - e[0], 0.0)
+            dy = np.maximum(np.abs(by - c[1]) - e[1], 0.0)
+            hit = (dx**2 + dy**2 <= obstacle.radius**2) & (
+                np.abs(bz - c[2]) <= obstacle.half_length + e[2]
+            )
+        free = free & ~hit
+    return np.broadcast_to(free, shape).copy(), lo
+
+
+@pytest.mark.parametrize("name", HARD)
+def test_hard_scene_is_solvable_by_an_independent_grid_search(name: str) -> None:
+    from scipy import ndimage
+
+    scene = _scene(name)
+    h = 0.03
+    free, origin = _independent_free_grid(scene, h)
+    labels, _ = ndimage.label(free)  # 6-connectivity: axis steps of h between free centres
+    start, goal = (
+        tuple(np.floor((np.asarray(p) - origin) / h).astype(int))
+        for p in (scene.start.position, scene.goal.position)
+    )
+
+    def nearest_free_label(index):
+        window = tuple(slice(max(i - 2, 0), i + 3) for i in index)
+        values = labels[window]
+        return set(values[values > 0].tolist())
+
+    assert nearest_free_label(start) & nearest_free_label(goal), f"{name}: start and goal apart"
+    # ... and hard: the straight start-goal segment is not free for the nominal robot
+    segment = np.linspace(scene.start.position, scene.goal.position, 400)
+    assert robot_blocked(scene, segment).any() or name == "slot"
+
+
+def test_hard_scenes_have_the_issue_geometry() -> None:
+    # two openings 0.72 x 0.45 and 0.66 x 0.40 m; the slot 0.60 x 0.29 m on the start-goal axis
+    scene = _scene("two_openings")
+    walls = [o for o in scene.obstacles if o.name.startswith("wall")]
+    assert len(walls) == 8
+    slot = _scene("slot")
+    y = np.linspace(-0.3 + 1e-6, 0.3 - 1e-6, 7)
+    probe = np.stack([np.full_like(y, -0.9), y, np.full_like(y, 1.0)], 1)
+    inside = [any(np.all(np.abs(p - o.center) <= o.half_extents) for o in slot.obstacles)
+              for p in probe]
+    assert not any(inside)
+    assert np.allclose(slot.start.position[1:], slot.goal.position[1:])
+    columns = [o for o in _scene("slalom").obstacles if isinstance(o, Cylinder)]
+    assert len(columns) == 5 and all(c.half_length * 2 == 2.5 for c in columns)
+    clutter = _scene("clutter")
+    assert len(clutter.obstacles) == 17
+    assert {type(o) for o in clutter.obstacles} == {Box, Sphere}
+    assert np.allclose(clutter.workspace_max - clutter.workspace_min, [6, 6, 3])
+
+
+# ----------------------------------------------------------------------------- guide path
+@pytest.mark.parametrize("name", (*HARD, "window"))
+def test_guide_path_avoids_obstacles(name: str) -> None:
+    scene = load_scene("window") if name == "window" else _scene(name)
+    guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
+    assert guide is not None
+    assert np.allclose(guide.points[0], scene.start.position)
+    assert np.allclose(guide.points[-1], scene.goal.position)
+    # independent check: coal (exact cylinders) on the path every 1 cm
+    steps = np.linalg.norm(np.diff(guide.points, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(steps)])
+    s = np.linspace(0.0, arc[-1], int(arc[-1] / 0.01) + 2)
+    dense = np.stack([np.interp(s, arc, guide.points[:, d]) for d in range(3)], 1)
+    checker = CollisionChecker(scene, backend="coal")
+    free = checker.collision_free(dense, np.repeat(rotation_z(0.0)[None], len(dense), 0))
+    assert free.all(), f"{name}: guide collides at {dense[~free][:3]}"
+    assert np.allclose(np.linalg.norm(guide.tangents, axis=1), 1.0)
+    assert np.all(guide.clearance_m > 0)
+
+
+def test_guide_is_centred_in_the_openings() -> None:
+    scene = _scene("two_openings")
+    guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
+    for x, middle in ((-1.0, (-0.94, 0.83)), (1.0, (0.93, 1.555))):
+        point = guide.points[np.argmin(np.abs(guide.points[:, 0] - x))]
+        assert np.allclose(point[1:], middle, atol=0.006), point
+
+
+def test_no_guide_through_a_closed_wall() -> None:
+    data = {
+        "name": "closed",
+        "workspace": {"min": [-1.5, -1.0, 0.0], "max": [1.5, 1.0, 2.0]},
+        "start": {"position": [-1.0, 0.0, 1.0]},
+        "goal": {"position": [1.0, 0.0, 1.0]},
+        "obstacles": [{"kind": "box", "center": [0, 0, 1], "half_extents": [0.05, 1.0, 1.0]}],
+    }
+    scene = scene_from_dict(data, "closed.toml")
+    assert guide_path(scene, scene.start.position, scene.goal.position, fallback=False) is None
+
+
+# ----------------------------------------------------------------------------- yaw modes
+def _yaw_trajectory(yaw: np.ndarray, rate: np.ndarray | None = None) -> DesiredTrajectory:
+    n = len(yaw)
+    zeros = np.zeros((n, 3))
+    rate = np.gradient(yaw, 0.05) if rate is None else rate
+    return DesiredTrajectory(np.arange(n) * 0.05, zeros, zeros, zeros, zeros, yaw, rate,
+                             np.zeros(n))
+
+
+def test_yaw_corridor_of_each_mode() -> None:
+    start = np.zeros(12)
+    start[3] = math.radians(170)
+    goal = np.zeros(12)
+    goal[3] = math.radians(-170)  # wrapped difference +20 deg
+    assert yaw_corridor("free", start, goal) is None
+    corridor = yaw_corridor("goal", start, goal)
+    assert corridor.direction == 1
+    assert corridor.low == pytest.approx(start[3])
+    assert corridor.high == pytest.approx(math.radians(190))
+    forward = np.linspace(corridor.low, corridor.high, 30)
+    assert corridor.admits(_yaw_trajectory(forward))
+    assert not corridor.admits(_yaw_trajectory(forward[::-1]))  # against the turn
+    assert not corridor.admits(_yaw_trajectory(forward - 0.01))  # outside
+    bump = np.concatenate([forward[:15], forward[14:5:-1], forward[5:]])
+    assert not corridor.admits(_yaw_trajectory(bump))
+    fixed = yaw_corridor("fixed", start, start)
+    assert fixed.direction == 0
+    assert fixed.admits(_yaw_trajectory(np.full(5, start[3]), np.zeros(5)))
+    assert not fixed.admits(_yaw_trajectory(np.full(5, start[3] + 1e-3), np.zeros(5)))
+    velocity = yaw_corridor("velocity", start, goal)
+    assert velocity.direction is None
+    assert velocity.high - velocity.low < 2 * math.pi
+    assert velocity.admits(_yaw_trajectory(start[3] + np.linspace(-2.5, 2.8, 40)))
+    assert not velocity.admits(_yaw_trajectory(start[3] + np.linspace(0, 2 * math.pi, 40)))
+    assert isinstance(velocity, YawCorridor)
+
+
+@pytest.mark.parametrize("mode", ["fixed", "goal", "velocity", "free"])
+@pytest.mark.parametrize("guided", [True, False])
+def test_drawn_states_follow_the_yaw_mode(mode: str, guided: bool) -> None:
+    scene = _scene("clutter")
+    sampling = "guided" if guided else "uniform"
+    problem = PlanningProblem.from_scene(scene, yaw=mode, sampling=sampling)
+    problem.goal = problem.goal.with_yaw(math.radians(60))
+    sampler = ModeSampler(problem, seed=3)
+    states = np.stack([sampler.sample().vector for _ in range(600)])
+    assert states_steerable(states, problem.bounds, as_goal=False).all()
+    assert states_steerable(states, problem.bounds, as_goal=True).all()
+    states = states[~np.all(states == problem.goal.vector, axis=1)]  # goal draws are the goal
+    yaw, rate = states[:, 3], states[:, 7]
+    if mode == "fixed":
+        assert np.all(yaw == 0.0) and np.all(rate == 0.0)
+    elif mode == "goal":
+        assert np.all((yaw >= -1e-12) & (yaw <= math.radians(60) + 1e-12))
+        assert np.all(rate >= 0.0) and np.any(rate > 0.0)
+        assert np.all(states[:, 11] == 0.0)
+    elif mode == "velocity":
+        moving = np.hypot(states[:, 4], states[:, 5]) >= 0.3
+        heading = np.arctan2(states[moving, 5], states[moving, 4])
+        corridor = yaw_corridor("velocity", problem.start, problem.goal)
+        assert np.all((yaw >= corridor.low) & (yaw <= corridor.high))
+        facing = np.abs(np.remainder(yaw[moving] - heading + math.pi, 2 * math.pi) - math.pi)
+        assert np.mean(facing < 1e-9) > 0.9  # the rest: clipped at the corridor's ends
+    else:
+        assert yaw.min() < -2.5 and yaw.max() > 2.5  # the paper's uniform yaw
+    if guided:
+        assert sampler.stats["guide_found"] and sampler.stats["draws_guided"] > 300
+        assert sampler.stats["draws_goal"] > 20
+
+
+def _small_window_scene(start_yaw_deg: float, goal_yaw_deg: float):
+    """A 3.2 x 2.4 x 2.2 m room with a wall and a 0.9 x 0.9 m window (cheap nominal plans)."""
+    wall = [
+        {"kind": "box", "center": [0.0, -0.825, 1.1], "half_extents": [0.05, 0.375, 1.1]},
+        {"kind": "box", "center": [0.0, 0.825, 1.1], "half_extents": [0.05, 0.375, 1.1]},
+        {"kind": "box", "center": [0.0, 0.0, 0.3], "half_extents": [0.05, 0.45, 0.3]},
+        {"kind": "box", "center": [0.0, 0.0, 1.85], "half_extents": [0.05, 0.45, 0.35]},
+    ]
+    data = {
+        "name": "small-window",
+        "workspace": {"min": [-1.6, -1.2, 0.0], "max": [1.6, 1.2, 2.2]},
+        "start": {"position": [-1.0, 0.6, 1.0], "yaw_deg": start_yaw_deg},
+        "goal": {"position": [1.0, -0.6, 1.1], "yaw_deg": goal_yaw_deg},
+        "obstacles": wall,
+    }
+    return scene_from_dict(data, "small-window.toml")
+
+
+@pytest.mark.parametrize(
+    "mode, start_deg, goal_deg",
+    [("goal", 170.0, -170.0), ("goal", 0.0, 90.0), ("fixed", -150.0, 160.0),
+     ("velocity", 0.0, 0.0), ("goal", 30.0, 30.0)],
+)
+def test_no_plan_winds_the_yaw(mode: str, start_deg: float, goal_deg: float) -> None:
+    scene = _small_window_scene(start_deg, goal_deg)
+    problem = PlanningProblem.from_scene(scene, yaw=mode)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    wrapped = abs(math.remainder(math.radians(goal_deg - start_deg), 2 * math.pi))
+    for seed in range(3):
+        estimators = {"nominal": make_estimator("nominal", context)}
+        planner = build_planner("rrt", problem, context, estimators=estimators,
+                                parameters=planner_parameters("rrt", seed=seed))
+        result = planner.solve(time_limit_s=20.0, max_iterations=3000)
+        assert result.solved, result.reason
+        yaw = result.trajectory.yaw
+        total = float(np.sum(np.abs(np.diff(yaw))))
+        assert yaw.max() - yaw.min() < 2 * math.pi - 0.1, "never a full turn"
+        if mode in ("goal", "fixed"):
+            assert total <= wrapped + 1e-5, (total, wrapped)
+            assert math.isclose(yaw[-1] - yaw[0], math.copysign(wrapped, yaw[-1] - yaw[0]),
+                                abs_tol=1e-9)
+
+
+# ----------------------------------------------------------------------------- R-SARRT
+def test_r_sarrt_solves_two_openings_with_a_tree_search() -> None:
+    scene = _scene("two_openings")
+    problem = PlanningProblem.from_scene(scene)  # defaults: yaw goal, guided sampling
+    assert problem.yaw == "goal" and isinstance(problem.sampling, SamplingOptions)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                            parameters=planner_parameters("r-sarrt", seed=1))
+    result = planner.solve(time_limit_s=25.0, max_iterations=600)
+    assert result.solved, result.reason
+    assert result.iterations > 10 and len(result.path) >= 4, "a tree search, not one edge"
+    assert np.all(result.trajectory.yaw == 0.0)
+    exact = estimators["exact"]
+    verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
+    assert verdict.valid, verdict.reason
+    # the plan passes both openings: x crosses both walls
+    x = result.trajectory.position[:, 0]
+    assert x.min() < -1.2 and x.max() > 1.2
