@@ -23,7 +23,7 @@ from pathlib import Path
 
 import sensiplan
 from sensiplan.dynamics import make_quadrotor_system
-from sensiplan.evaluation.benchmark import warm_up
+from sensiplan.experiments.benchmark import warm_up
 from sensiplan.planners import (
     EstimatorContext,
     PlanningProblem,

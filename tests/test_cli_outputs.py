@@ -258,7 +258,7 @@ def test_only_unchanged_files_of_an_earlier_run_are_removed(tmp_path) -> None:
 
 
 def test_ctrl_c_during_a_status_line_ends_the_line_first(tmp_path, capsys, monkeypatch) -> None:
-    import sensiplan.evaluation.benchmark as benchmark
+    import sensiplan.experiments.benchmark as benchmark
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
@@ -274,7 +274,7 @@ def test_ctrl_c_during_a_status_line_ends_the_line_first(tmp_path, capsys, monke
 def test_ctrl_c_in_benchmark_gives_one_line_and_no_tqdm_traceback(
     tmp_path, capsys, monkeypatch
 ) -> None:
-    import sensiplan.evaluation.benchmark as benchmark
+    import sensiplan.experiments.benchmark as benchmark
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

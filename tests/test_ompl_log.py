@@ -117,7 +117,7 @@ def parse_ompl_log(text: str) -> dict[str, Any]:
 
 
 def _record(**fields):
-    from sensiplan.evaluation.benchmark import PlanRecord
+    from sensiplan.experiments.benchmark import PlanRecord
 
     values = dict(planner="rrt", tubes="exact", plan_index=0, seed=3, status="exact_solution",
                   reason="", planning_time_s=0.123456789, iterations=12, tree_size=9,
@@ -128,7 +128,7 @@ def _record(**fields):
 
 
 def test_log_of_records_parses_back_with_every_value() -> None:
-    from sensiplan.evaluation.ompl_log import ompl_log_text
+    from sensiplan.experiments.ompl_log import ompl_log_text
 
     records = [
         _record(),
@@ -172,7 +172,7 @@ def test_log_of_records_parses_back_with_every_value() -> None:
 
 
 def test_every_status_has_its_ompl_index() -> None:
-    from sensiplan.evaluation.ompl_log import OMPL_STATUS_INDEX, OMPL_STATUS_NAMES
+    from sensiplan.experiments.ompl_log import OMPL_STATUS_INDEX, OMPL_STATUS_NAMES
     from sensiplan.planners import PlannerStatus
 
     assert list(OMPL_STATUS_NAMES) == OMPL_STATUS

@@ -6,12 +6,13 @@ Plan i of every planner uses seed S + i (planner draws and Monte Carlo draws). A
 its record is appended to DIR/records.jsonl and DIR/table.md, table.csv and table.json are
 rewritten, all atomically; running the same command again resumes at the first missing plan
 (a DIR holding a benchmark with other settings is refused). Definitions of the columns:
-``sensiplan.evaluation.benchmark``. Planning times exclude JIT compilation (estimators are
-compiled before the first plan). The jerk bound is the one of `sensiplan plan` (see its help).
+``sensiplan.experiments.benchmark``. Planning times exclude JIT compilation (estimators are
+compiled before the first plan). The jerk bound, --yaw and --sampling are those of `sensiplan
+plan` (see its help); for the paper's Table II use `--yaw free --sampling uniform`.
 
 With --ompl-log FILE the records are also written, after every plan, as an OMPL benchmark log
 (the format of ompl::tools::Benchmark, read by ompl_benchmark_statistics.py and Planner Arena;
-statuses and properties: ``sensiplan.evaluation.ompl_log``). DIR (and FILE) are checked for
+statuses and properties: ``sensiplan.experiments.ompl_log``). DIR (and FILE) are checked for
 writing before any work and locked while the run writes: a second run into them is refused.
 """
 
@@ -54,6 +55,8 @@ _CONFIG_KEYS = (
     "tubes",
     "jerk_max",
     "convergence_iterations",
+    "yaw",
+    "sampling",
 )
 
 
@@ -119,7 +122,7 @@ def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
                 f"({', '.join(different)}); choose another folder to start a new one"
             )
     else:
-        from sensiplan.evaluation.benchmark import _write_text_atomic
+        from sensiplan.experiments.benchmark import _write_text_atomic
 
         _write_text_atomic(path, json.dumps(config, indent=2) + "\n")
 
@@ -130,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sensiplan import __version__
-    from sensiplan.evaluation.benchmark import (
+    from sensiplan.experiments.benchmark import (
         PlanRecord,
         RecordStore,
         plan_once,
@@ -140,14 +143,16 @@ def run(args: argparse.Namespace) -> int:
         warm_up,
         write_tables,
     )
-    from sensiplan.evaluation.ompl_log import write_ompl_log
+    from sensiplan.experiments.ompl_log import write_ompl_log
     from sensiplan.planners import PlanningProblem
+    from sensiplan.planners.sampling import resolve_planning_modes
 
     planners = _parse_planners(args.planners)
     check_tubes(args)
     time_limit = positive_seconds("--time-limit", args.time_limit)
     jerk_max = parse_jerk_max(args.jerk_max)
     scene = load_scene(args.scene)
+    yaw, sampling = resolve_planning_modes(scene, args.yaw, args.sampling)
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"benchmark-{scene.name}"
     out_dir = prepare_output_dir(out_dir, "--out")
     ompl_log = prepare_output_path(args.ompl_log, "--ompl-log") if args.ompl_log else None
@@ -163,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
         "jerk_max": jerk_max,
         "steering": args.steering,
         "convergence_iterations": args.convergence_iterations,
+        "yaw": yaw,
+        "sampling": "uniform" if sampling is None else "guided",
     }
     _check_config(out_dir, config)
     try:
@@ -171,7 +178,9 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from error
 
     context = build_context(scene, args)
-    problem = PlanningProblem.from_scene(scene, jerk_max=jerk_max, steering=args.steering)
+    problem = PlanningProblem.from_scene(
+        scene, jerk_max=jerk_max, steering=args.steering, yaw=yaw, sampling=sampling
+    )
     estimators: dict[str, Any] = {}
     for name in planners:
         estimators.update(make_estimators(context, name, args.tubes))

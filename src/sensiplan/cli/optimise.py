@@ -90,8 +90,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sensiplan.evaluation.benchmark import plan_once, warm_up
     from sensiplan.evaluation.verdict import monte_carlo_verdict
+    from sensiplan.experiments.benchmark import plan_once, warm_up
     from sensiplan.optimisation import AOptim, AOptimParameters
     from sensiplan.optimisation.rasamp import plan_through_waypoints, ring_catches
     from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator

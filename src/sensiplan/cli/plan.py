@@ -24,6 +24,15 @@ comparison (the controller keeps its full Lee feed-forward, see dynamics/README.
 default `scene` keeps the scene's bound (15 m/s^3 on `window`, the authors'). result.json records
 the steering and the bounds used.
 
+YAW: `--yaw goal` (default) turns the robot from the start yaw to the goal yaw with its progress
+and never the other way, so no plan winds the yaw beyond the wrapped start-to-goal difference
+and the robot box keeps the attitude the scene's openings were drawn for; `fixed` keeps the
+start yaw until the final connection, `velocity` faces the direction of travel (never a full
+turn), `free` draws yaw uniformly as the paper does (use it, with `--sampling uniform`, for the
+paper's Table II). `--sampling guided` (default) draws most states near a guide path searched
+in a voxel grid of the free space, with velocities along it (planners/README.md); `uniform` is
+the paper's sampler. The scene's `[planning]` table can set either; result.json records both.
+
 Without a solution only result.json is written and the exit status is 1; the trajectory.csv,
 tubes.csv and plan.png that an earlier run wrote (listed with their SHA-256 under "files" in its
 result.json, and unchanged since) are removed, any other file is kept. DIR is checked for
@@ -62,6 +71,9 @@ from sensiplan.cli.outputs import (
 #: Default of --jerk-max: the scene's own jerk bound (see the STEERING paragraph).
 DEFAULT_JERK_MAX = "scene"
 PLANNER_NAMES = ("rrt", "rrt-star", "sarrt", "randup-rrt", "r-sarrt", "r-sarrt-star")
+#: --yaw and --sampling choices (sensiplan.planners.sampling.YAW_MODES / SAMPLING_MODES).
+YAW_MODES = ("free", "fixed", "goal", "velocity")
+SAMPLING_MODES = ("guided", "uniform")
 DEFAULT_PLANNER = "r-sarrt"
 TUBE_METHODS = ("exact", "gru")
 OUTPUT_FILES = ("result.json", "trajectory.csv", "tubes.csv", "plan.png")
@@ -149,8 +161,29 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         metavar="M",
         help="Monte Carlo runs of the verdict (default 30)",
     )
+    parser.add_argument(
+        "--yaw",
+        choices=YAW_MODES,
+        default=None,
+        help="yaw of the drawn states: free (uniform, the paper), fixed (the start yaw), goal "
+        "(start to goal yaw with the progress), velocity (facing the direction of travel) "
+        "(default: the scene's [planning] yaw, else goal; see YAW below)",
+    )
+    parser.add_argument(
+        "--sampling",
+        choices=SAMPLING_MODES,
+        default=None,
+        help="guided (states near a guide path through the free space, goal draws, informed "
+        "once solved) or uniform (the paper's) (default: the scene's [planning] sampling, "
+        "else guided)",
+    )
     add_seed_argument(parser)
     add_steering_argument(parser)
+
+
+def sampling_name(problem: Any) -> str:
+    """"guided" or "uniform" (the paper's draws) for result files."""
+    return "uniform" if problem.sampling is None else "guided"
 
 
 def check_planner(name: str) -> str:
@@ -251,7 +284,7 @@ class StatusLine:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sensiplan.evaluation.benchmark import plan_once, verdict_of, warm_up
+    from sensiplan.experiments.benchmark import plan_once, verdict_of, warm_up
     from sensiplan.planners import PlanningProblem
 
     planner_name = check_planner(args.planner)
@@ -264,7 +297,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     context = build_context(scene, args)
     problem = PlanningProblem.from_scene(
-        scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering
+        scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering, yaw=args.yaw,
+        sampling=args.sampling,
     )
     status = StatusLine(f"{planner_name} on {scene.name}")
     status.show(f"{planner_name} on {scene.name}: compiling the edge checks ...")
@@ -315,7 +349,7 @@ def _write_solution(
     args: argparse.Namespace,
 ) -> Any:
     """trajectory.csv, tubes.csv and plan.png of a solved plan; returns the tubes."""
-    from sensiplan.evaluation.benchmark import verification_trajectory
+    from sensiplan.experiments.benchmark import verification_trajectory
     from sensiplan.plots.plan import plot_plan
     from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
     from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
@@ -373,6 +407,8 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
             **planner.describe(),
             "tubes": args.tubes if args.planner in ("sarrt", "r-sarrt", "r-sarrt-star") else None,
             "steering": args.steering,
+            "yaw": planner.problem.yaw,
+            "sampling": sampling_name(planner.problem),
             "time_limit_s": args.time_limit,
             "max_iterations": args.max_iterations,
             "mc_runs": args.mc_runs,
