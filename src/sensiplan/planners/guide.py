@@ -546,10 +546,12 @@ def guide_path(
     clearance_ref_m: float = 0.4,
     spacing_m: float = GUIDE_SPACING_M,
     fallback: bool = True,
+    centre: bool = True,
 ) -> GuidePath | None:
     """The guide path from the start to the goal position (3,) [m] for the robot box at the
     given yaws (module docstring), or None when the free-space grid connects them at neither
-    ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M."""
+    ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M. ``centre``: move the
+    points of narrow parts to the middle of the free interval (module docstring)."""
     started = time.perf_counter()
     start = np.asarray(start, float)[:3]
     goal = np.asarray(goal, float)[:3]
@@ -577,7 +579,7 @@ def guide_path(
         points = smooth if smoothed else points
         resampled, arc = _resample(points, spacing_m)
         tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
-        centred = _centre(scene, resampled, tangents, grid)
+        centred = _centre(scene, resampled, tangents, grid) if centre else None
         if centred is not None:
             resampled, arc = _resample(centred, spacing_m)
             tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)

@@ -75,11 +75,10 @@ PROFILE_ACCELERATION_FRACTION = 0.5
 PROFILE_CLEARANCE_M = 0.3
 PROFILE_MIN_FRACTION = 0.5
 #: Guided positions: Gaussian of standard deviation clip(POSITION_SIGMA_FRACTION d, 0.003, 0.3) m
-#: per axis, d the smallest guide clearance within CLEARANCE_WINDOW_M of arc length (so states
+#: per axis, d the smallest guide clearance within ``SamplingOptions.narrow_window_m`` (so states
 #: are tight on the guide before a narrow opening too); velocity noise 10 % of the speed times
 #: clip(d / PROFILE_CLEARANCE_M, 0.05, 1).
 POSITION_SIGMA_FRACTION = 0.25
-CLEARANCE_WINDOW_M = 0.5
 
 
 def guide_speed_profile(
@@ -164,7 +163,10 @@ class SamplingOptions:
     """Guided sampling (module docstring). guide: draw near the guide path (guide_fraction of the
     draws); goal_fraction: draws of the goal state; informed: informed sampling once a
     solution exists; resolution_m: the guide grid; speed_cap_fraction: cap of guided speeds as a
-    fraction of v_max."""
+    fraction of v_max; speeds: "profile" or "clearance" (GUIDE_SPEEDS); centre: the guide is
+    moved to the middle of narrow openings (guide.py); narrow_window_m: the position spread
+    uses the smallest clearance within this arc length (0: the local clearance). The last
+    three exist to measure each part's effect (benchmarks/hard_scenes.py)."""
 
     guide: bool = True
     guide_fraction: float = 0.7
@@ -173,6 +175,8 @@ class SamplingOptions:
     resolution_m: float = 0.04
     speed_cap_fraction: float = 0.5
     speeds: str = "profile"
+    centre: bool = True
+    narrow_window_m: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction"):
@@ -241,12 +245,13 @@ def problem_guide(problem: Any) -> Any:
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
     key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
-           tuple(np.round(yaws, 9)), problem.sampling.resolution_m)
+           tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre)
     if key not in problem.cache:
         from sensiplan.planners.guide import guide_path
 
         problem.cache[key] = guide_path(
-            problem.scene, start[:3], goal[:3], yaws, problem.sampling.resolution_m
+            problem.scene, start[:3], goal[:3], yaws, problem.sampling.resolution_m,
+            centre=problem.sampling.centre,
         )
     return problem.cache[key]
 
@@ -290,7 +295,7 @@ class ModeSampler:
         self._window_clearance = None
         if self.guide is not None:
             arc = self.guide.arc_length_m
-            near = np.abs(arc[:, None] - arc[None, :]) <= CLEARANCE_WINDOW_M
+            near = np.abs(arc[:, None] - arc[None, :]) <= self.options.narrow_window_m
             self._window_clearance = np.min(
                 np.where(near, self.guide.clearance_m[None, :], np.inf), axis=1
             )
