@@ -226,18 +226,12 @@ def test_gru_tubes_compare_column_by_column_with_exact(
     """--tubes gru (shipped model) writes the same TUBES.csv columns as exact (minus the radii
     it does not predict): identical simulated states, radii and inputs close to exact.
 
-    The shipped GRU was trained on the yaw-only feed-forward closed loop ("quadrotor"): the
-    default system ("lee" feed-forward) refuses it, so until it is retrained the commands are
-    run here with the yaw-only system."""
+    The shipped GRU was trained on the default closed loop (full Lee feed-forward,
+    "quadrotor-lee-ff"); a system with another feed-forward refuses it."""
     from sensiplan.cli import tubes as tubes_command
     from sensiplan.dynamics.quadrotor import make_quadrotor_system
     from sensiplan.trajectory_io import read_tubes_csv
 
-    code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "refused.csv",
-                            "--tubes", "gru"], capsys)
-    assert code == 2 and "'system'" in stderr and "quadrotor-lee-ff" in stderr, stderr
-    monkeypatch.setattr(tubes_command, "quadrotor_system",
-                        lambda: make_quadrotor_system(feedforward="yaw"))
     exact_out, gru_out = tmp_path / "exact.csv", tmp_path / "gru.csv"
     assert _run(["tubes", trajectory_csv, "--out", exact_out], capsys)[0] == 0
     code, _, stderr = _run(["tubes", trajectory_csv, "--out", gru_out, "--tubes", "gru"], capsys)
@@ -251,6 +245,11 @@ def test_gru_tubes_compare_column_by_column_with_exact(
     code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "x.csv", "--tubes",
                             "gru", "--model", tmp_path / "nowhere"], capsys)
     assert code == 2 and "nowhere" in stderr
+    monkeypatch.setattr(tubes_command, "quadrotor_system",
+                        lambda: make_quadrotor_system(feedforward="yaw"))
+    code, _, stderr = _run(["tubes", trajectory_csv, "--out", tmp_path / "refused.csv",
+                            "--tubes", "gru"], capsys)
+    assert code == 2 and "'system'" in stderr and "'quadrotor'" in stderr, stderr
 
 
 def test_simulate_writes_documented_arrays_equal_to_library(

@@ -215,10 +215,9 @@ def test_flatness_feedforward_includes_snap():
 
 def test_default_feedforward_tracks_random_smooth_trajectories_within_10_mm():
     """Sums of sines (|v| <= 3 m/s, 4 s, sampled every 0.05 s with exact p, v, a, jerk, snap),
-    flown at nominal parameters from the first desired state (attitude of a_d, zero body
-    rate). The largest error is the start transient (zero initial body rate); after 2 s it
-    is ~0.01 mm with "lee". Measured max errors, seeds 0..2: lee 2.8 / 2.4 / 0.4 mm,
-    flatness 4.4 / 3.8 / 0.6 mm, yaw 47 / 64 / 29 mm."""
+    flown at nominal parameters from the first desired state (attitude of a_d, the flatness
+    body rate of the reference). The printed maxima are the measurement (yaw-only: tens of mm;
+    with a zero initial body rate "lee" had a 0.4-2.8 mm start transient)."""
     t = np.arange(81) * 0.05
     worst = {}
     for mode in ("lee", "flatness", "yaw"):
@@ -234,9 +233,9 @@ def test_default_feedforward_tracks_random_smooth_trajectories_within_10_mm():
             errors.append(np.linalg.norm(np.asarray(out.q)[:, 0:3] - ref[:, 0:3], axis=1).max())
         worst[mode] = max(errors)
         print(f"{mode} feed-forward: max tracking error per seed "
-              + ", ".join(f"{1e3 * e:.2f}" for e in errors) + " mm")
+              + ", ".join(f"{1e6 * e:.2f}" for e in errors) + " um")
     assert worst["lee"] < 0.010
-    assert worst["lee"] < worst["flatness"] < worst["yaw"]
+    assert worst["lee"] < 1e-3 and worst["flatness"] < 1e-3 < 0.01 < worst["yaw"]
 
 
 def test_feedforward_modes_have_their_own_names_and_features():

@@ -266,11 +266,15 @@ def reference_pose(ref: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 def initial_state_on_reference(ref0: jax.Array, p_c: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(q0 (13,), xi0 (0,)): on the desired position and velocity, in the attitude implied by
-    the desired acceleration and yaw, with zero body rate."""
+    the desired acceleration and yaw, turning at the body rate that attitude has (flatness,
+    from the desired jerk and yaw rate; zero for a reference at rest), so that a reference
+    that starts in motion starts without a transient."""
     del p_c
     ref0 = jnp.asarray(ref0)
-    rho = rotation_to_quaternion(feedforward_rotation(ref0[REF_ACCELERATION], ref0[REF_YAW]))
-    q0 = jnp.concatenate([ref0[REF_POSITION], ref0[REF_VELOCITY], rho, jnp.zeros(3)])
+    acceleration, yaw = ref0[REF_ACCELERATION], ref0[REF_YAW]
+    rho = rotation_to_quaternion(feedforward_rotation(acceleration, yaw))
+    omega = desired_body_rate(acceleration, ref0[REF_JERK], yaw, ref0[REF_YAW_RATE])
+    q0 = jnp.concatenate([ref0[REF_POSITION], ref0[REF_VELOCITY], rho, omega])
     return q0, jnp.zeros(0)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -21,8 +22,13 @@ from sensiplan.dynamics.system import ClosedLoopSystem
 
 def poses_from_states(system: ClosedLoopSystem, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Positions (..., 3) [m] and rotations (..., 3, 3) of states (..., nq), from the system's
-    own ``pose`` (pure JAX, any leading shape)."""
-    return system.poses(jnp.asarray(q))
+    own ``pose`` (pure JAX, any leading shape; compiled once per system and shape)."""
+    return _poses_jit(system, jnp.asarray(q))
+
+
+@partial(jax.jit, static_argnames=("system",))
+def _poses_jit(system: ClosedLoopSystem, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return system.poses(q)
 
 
 def robust_sample_flags(

@@ -112,7 +112,7 @@ def initial_rollout_state(
     """The robot on its first desired state (system.initial_state), with Pi = 0, Pi_xi = 0.
 
     For the quadrotor: desired position and velocity, the attitude implied by the desired
-    acceleration and yaw, zero body rate."""
+    acceleration and yaw, at that attitude's body rate (zero for a reference at rest)."""
     require_float64("initial_rollout_state")
     ref0 = jnp.asarray(ref0, dtype=jnp.float64)
     if ref0.shape != (REF_DIM,):
@@ -120,6 +120,12 @@ def initial_rollout_state(
             f"initial_rollout_state: ref0 must have shape ({REF_DIM},), got {ref0.shape}"
         )
     p_c = jnp.asarray(system.nominal_params if p_c is None else p_c, dtype=jnp.float64)
+    return _initial_rollout_state_jit(system, ref0, p_c)
+
+
+@partial(jax.jit, static_argnames=("system",))
+def _initial_rollout_state_jit(system: ClosedLoopSystem, ref0: jax.Array, p_c: jax.Array):
+    # One compiled program instead of a dozen eager operations compiled one by one.
     q0, xi0 = system.initial_state(ref0, p_c)
     nq, npar = system.state_dim, system.param_dim
     return RolloutState(
