@@ -6,6 +6,9 @@ import hashlib
 import json
 from pathlib import Path
 
+import pytest
+from helpers import assert_close
+
 from sensiplan.cli import main
 
 OPEN_SCENE = """
@@ -62,6 +65,13 @@ def test_plan_refuses_gru_without_model(tmp_path, capsys) -> None:
     assert "needs a trained model" in capsys.readouterr().err
     assert main(["plan", "window", "--tubes", "kalman"]) == 2
     assert "unknown tube method" in capsys.readouterr().err
+
+
+def test_plan_refuses_an_unknown_yaw_mode(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["plan", "window", "--yaw", "sideways", "--out", str(tmp_path / "o")])
+    assert info.value.code == 2
+    assert "argument --yaw: invalid choice: 'sideways'" in capsys.readouterr().err
 
 
 def test_plan_refuses_bad_jerk_bound(tmp_path, capsys) -> None:
@@ -121,6 +131,8 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
     assert result["parameters"]["steering_bounds"]["j_max"][:3] == [15.0, 15.0, 15.0]
+    # issue 11 defaults: yaw from start to goal, guided sampling (recorded in result.json)
+    assert (result["parameters"]["yaw"], result["parameters"]["sampling"]) == ("goal", "guided")
     header = (out / "trajectory.csv").read_text().splitlines()[0]
     assert header.startswith("t,x,y,z,yaw")
     tubes_lines = (out / "tubes.csv").read_text().splitlines()
@@ -136,6 +148,18 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
                               - read_desired_trajectory(out / "trajectory.csv").position,
                               axis=1).max()  # the nominal closed loop's largest |x - x_d|
     assert abs(result["nominal_tracking_error_max_m"] - tracking) <= 1e-12 * tracking
+    # tubes.csv is the library's compute_tubes of trajectory.csv (independent path: no
+    # estimator, the whole trajectory in one rollout), to the CSV's printed precision
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.sensitivity import compute_tubes
+
+    written = read_tubes_csv(out / "tubes.csv")
+    library = compute_tubes(make_quadrotor_system(),
+                            read_desired_trajectory(out / "trajectory.csv"))  # fmt: skip
+    assert_close(written.q, np.asarray(library.q), rtol=1e-9, atol=1e-10, what="tubes.csv q")
+    assert_close(written.u, np.asarray(library.u), rtol=1e-9, atol=1e-7, what="tubes.csv u")
+    assert_close(written.r_q, np.asarray(library.r_q), rtol=1e-7, atol=1e-12, what="r_q")
+    assert_close(written.r_u, np.asarray(library.r_u), rtol=1e-7, atol=1e-9, what="r_u")
     assert result["files"] == {
         name: hashlib.sha256((out / name).read_bytes()).hexdigest()
         for name in ("trajectory.csv", "tubes.csv", "plan.png")
