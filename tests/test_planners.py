@@ -15,6 +15,7 @@ from sensiplan.planners import (
     PLANNERS,
     EstimatorContext,
     PlanningProblem,
+    TubeEstimator,
     build_planner,
     make_estimator,
     planner_parameters,
@@ -264,12 +265,14 @@ def test_unknown_estimator_is_refused() -> None:
         make_estimator("tea-leaves", context)
 
 
-class _RejectFirstEdges:
+class _RejectFirstEdges(TubeEstimator):
     """Wraps an estimator; its first ``count`` evaluate calls declare every edge non-robust."""
+
+    name = "reject-first"
+    path_dependent = True
 
     def __init__(self, inner, count: int) -> None:
         self.inner, self.count = inner, count
-        self.name, self.path_dependent = "reject-first", True
 
     def root(self, start):
         return self.inner.root(start)

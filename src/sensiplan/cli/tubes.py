@@ -1,7 +1,7 @@
 """`sensiplan tubes TRAJ.csv --out TUBES.csv`: closed-loop sensitivity tubes of a trajectory.
 
 The robot starts on the first desired state (position, velocity, the attitude implied by the
-desired acceleration and yaw, turning at its body rate, Pi = 0) and tracks the trajectory with the Lee
+desired acceleration and yaw, turning at its body rate, Pi = 0) and tracks it with the Lee
 controller at nominal parameters p_c; Pi = dq/dp and Theta = du/dp are integrated alongside
 (paper eq. 3) and turned into radii (eq. 4): ``ellipsoid`` r_i = sqrt(diag(Pi W Pi^T)),
 W = diag(delta_p^2), or ``box`` r_i = sum_j |Pi_ij| delta_p_j (first-order bound over the whole

@@ -103,13 +103,13 @@ def _make_gru_estimator_class():
         REASON_COLLISION,
         REASON_INPUTS,
         REASON_OK,
-        _BatchedEstimator,
+        BatchedEstimator,
         _first_failure,
         _ref_from_flat,
         register_estimator,
     )
 
-    class GruEstimator(_BatchedEstimator):
+    class GruEstimator(BatchedEstimator):
         """Nominal simulation + GRU tubes from the parent's hidden state (paper Alg. 2)."""
 
         name = "gru"

@@ -22,12 +22,13 @@ reversing time negates velocity and jerk and keeps position and acceleration).
 
 from __future__ import annotations
 
+import abc
 import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -69,26 +70,27 @@ class EdgeResult:
     first_invalid_sample: int = -1
 
 
-@runtime_checkable
-class TubeEstimator(Protocol):
-    """What a planner asks about edges. Implementations: nominal, exact, particles, gru.
+class TubeEstimator(abc.ABC):
+    """What a planner asks about edges (abstract). Implementations, registered by name in
+    ``planners.estimators``: nominal, exact, particles, gru.
 
-    ``path_dependent`` is False when a node's state does not depend on how the node was reached
-    (the nominal check): then a rewire needs no re-simulation of the subtree.
+    ``name``: the registry name; ``path_dependent`` is False when a node's state does not
+    depend on how the node was reached (the nominal check): then a rewire needs no
+    re-simulation of the subtree.
     """
 
-    name: str
-    path_dependent: bool
+    name: ClassVar[str]
+    path_dependent: ClassVar[bool]
 
+    @abc.abstractmethod
     def root(self, start: Any) -> NodeState:
         """The state of the tree's root, the robot resting on the desired start state."""
-        ...
 
+    @abc.abstractmethod
     def evaluate(
         self, parents: Sequence[NodeState], edges: Sequence[DesiredTrajectory]
     ) -> list[EdgeResult]:
         """Check each edge flown from the matching parent state (batched where possible)."""
-        ...
 
 
 # ----------------------------------------------------------------------------------------------
@@ -784,7 +786,7 @@ class TreePlanner:
         dependent: the robot shape at that desired state collides or leaves the workspace);
         None when both pass or the planner has no stateless check."""
         checker = self.prescreen_estimator
-        if checker is None and not getattr(self.estimator, "path_dependent", True):
+        if checker is None and not self.estimator.path_dependent:
             checker = self.estimator
         if checker is None:
             return None
@@ -839,7 +841,7 @@ class TreePlanner:
         """Planner name, estimator name and parameters, for result files."""
         return {
             "planner": self.name,
-            "estimator": getattr(self.estimator, "name", type(self.estimator).__name__),
+            "estimator": self.estimator.name,
             "parameters": asdict(self.parameters),
         }
 

@@ -7,7 +7,7 @@ that compilations are few: the batch is padded to a few sizes by repeating its f
 nominal estimator pads each edge to a bucket length (repeating the last sample, masked); the
 rollout estimators cut edges into chunks of 21 samples (one 1 s extension, so an extension is a
 single call) carried chunk to chunk, which serves every edge length with one compilation per
-batch size (see ``_BatchedEstimator``).
+batch size (see ``BatchedEstimator``).
 
 Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more, e.g. ``gru``):
 
@@ -26,18 +26,19 @@ Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more,
 
 from __future__ import annotations
 
+import abc
 import importlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
-from sensiplan.planners.core import EdgeResult, NodeState, flat_vector
+from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.sensitivity.rollout import (
     DEFAULT_MAX_STEP_S,
     RolloutState,
@@ -232,8 +233,8 @@ def _results(valid, first, reason, children: list[Any] | None, count: int) -> li
     return out
 
 
-class _BatchedEstimator:
-    """Shared evaluate(): bucket, pad, call the subclass's jitted batch, unpack.
+class BatchedEstimator(TubeEstimator):
+    """Shared evaluate() (abstract): bucket, pad, call the subclass's jitted batch, unpack.
 
     Stateless estimators (``chunk_samples = None``) pad each edge to a length bucket. Stateful
     ones (rollouts) cut every edge into chunks of ``chunk_samples`` samples (the last sample of a
@@ -244,14 +245,12 @@ class _BatchedEstimator:
     not simulated further.
     """
 
-    name = "batched"
-    path_dependent = True
-    chunk_samples: int | None = None
-    batch_buckets: tuple[int, ...] = BATCH_BUCKETS
+    chunk_samples: ClassVar[int | None] = None
+    batch_buckets: ClassVar[tuple[int, ...]] = BATCH_BUCKETS
 
+    @abc.abstractmethod
     def _call(self, parents: Any, ref: np.ndarray, intervals: np.ndarray, mask: np.ndarray):
         """(valid (B,), first (B,), reason (B,), children pytree with leading B or None)."""
-        raise NotImplementedError
 
     def evaluate(
         self, parents: Sequence[NodeState], edges: Sequence[DesiredTrajectory]
@@ -373,7 +372,7 @@ def _ref_from_flat(flat: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
-class NominalEstimator(_BatchedEstimator):
+class NominalEstimator(BatchedEstimator):
     """Desired states checked with the robot shape, no tubes, no dynamics (stateless)."""
 
     name = "nominal"
@@ -414,7 +413,7 @@ def ellipsoid_radii(sensitivity: jax.Array, delta_p: jax.Array) -> jax.Array:
     return jnp.sqrt(jnp.sum((sensitivity * delta_p) ** 2, axis=-1))
 
 
-class ExactEstimator(_BatchedEstimator):
+class ExactEstimator(BatchedEstimator):
     """Closed loop + sensitivity from the parent's RolloutState; robust check with exact tubes."""
 
     name = "exact"
@@ -534,7 +533,7 @@ register_estimator("exact", lambda context, **options: ExactEstimator(context, *
 # ----------------------------------------------------------------------------------------------
 
 
-class ParticleEstimator(_BatchedEstimator):
+class ParticleEstimator(BatchedEstimator):
     """RandUP: nominal + (num_particles - 1) uniform parameter draws in the delta_p box."""
 
     name = "particles"

@@ -222,7 +222,7 @@ class RRTStar(TreePlanner):
         """New estimator states of ``index``'s subtree when ``index`` starts from ``state``;
         None when some edge of the subtree becomes invalid. One batched call per tree level."""
         new_states: dict[int, NodeState] = {index: state}
-        if not getattr(self.estimator, "path_dependent", True):
+        if not self.estimator.path_dependent:
             for i in self.tree.subtree(index)[1:]:
                 new_states[i] = self.tree.nodes[i].state
             return new_states
