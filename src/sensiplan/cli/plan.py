@@ -237,13 +237,9 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
 
 def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
     """Build the estimators the planner needs; a GRU that cannot be loaded is a CliError."""
-    from sensiplan.planners import make_estimator
+    from sensiplan.planners import make_estimator, planner_estimators
 
-    needed = ["nominal"]
-    if planner == "randup-rrt":
-        needed.append("particles")
-    elif planner in ("sarrt", "r-sarrt", "r-sarrt-star"):
-        needed.append(tubes)
+    needed = sorted(set(planner_estimators(planner, tubes).values()))
     estimators = {}
     for name in needed:
         try:

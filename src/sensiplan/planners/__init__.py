@@ -41,7 +41,6 @@ PLANNERS: dict[str, type[TreePlanner]] = {
     cls.name: cls for cls in (RRT, RandUPRRT, SARRT, RSARRT, RRTStar, RSARRTStar)
 }
 #: Planners whose tube method can be chosen (``exact`` or ``gru``).
-TUBE_PLANNERS = ("sarrt", "r-sarrt", "r-sarrt-star")
 
 
 def planner_parameters(name: str, **values: Any) -> TreeParameters:
@@ -49,6 +48,23 @@ def planner_parameters(name: str, **values: Any) -> TreeParameters:
     cls = PLANNERS[name].Parameters
     known = {f.name for f in fields(cls)}
     return cls(**{k: v for k, v in values.items() if k in known and v is not None})
+
+
+def planner_estimators(name: str, tubes: str = "exact") -> dict[str, str]:
+    """The one planner-to-estimator table: role -> estimator name for planner ``name``.
+
+    rrt, rrt-star: the nominal check ("edges"); randup-rrt: particles, nominal prescreen;
+    r-sarrt, r-sarrt-star: ``tubes`` (exact or gru), nominal prescreen; sarrt: nominal edges
+    and a ``tubes`` path check.
+    """
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    if name in ("rrt", "rrt-star"):
+        return {"edges": "nominal"}
+    if name == "sarrt":
+        return {"edges": "nominal", "path": tubes}
+    edges = "particles" if name == "randup-rrt" else tubes
+    return {"edges": edges, "prescreen": "nominal"}
 
 
 def build_planner(
@@ -66,8 +82,7 @@ def build_planner(
     gru), with the nominal check as prescreen; sarrt: nominal tree, ``tubes`` path check.
     ``estimators`` caches built estimators by name so a benchmark compiles them once.
     """
-    if name not in PLANNERS:
-        raise ValueError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    roles = planner_estimators(name, tubes)
     cache = estimators if estimators is not None else {}
 
     def get(estimator_name: str) -> Any:
@@ -76,13 +91,12 @@ def build_planner(
         return cache[estimator_name]
 
     cls = PLANNERS[name]
-    nominal = get("nominal")
-    if name == "sarrt":
-        return SARRT(problem, nominal, parameters, path_estimator=get(tubes))
-    if name in ("rrt", "rrt-star"):
-        return cls(problem, nominal, parameters)
-    estimator = get("particles") if name == "randup-rrt" else get(tubes)
-    return cls(problem, estimator, parameters, prescreen_estimator=nominal)
+    if "path" in roles:
+        return cls(problem, get(roles["edges"]), parameters, path_estimator=get(roles["path"]))
+    if "prescreen" in roles:
+        return cls(problem, get(roles["edges"]), parameters,
+                   prescreen_estimator=get(roles["prescreen"]))  # fmt: skip
+    return cls(problem, get(roles["edges"]), parameters)
 
 
 __all__ = [
@@ -90,7 +104,6 @@ __all__ = [
     "RRT",
     "RSARRT",
     "SARRT",
-    "TUBE_PLANNERS",
     "EdgeResult",
     "EstimatorContext",
     "ExactEstimator",
@@ -113,6 +126,7 @@ __all__ = [
     "TubeEstimator",
     "available_estimators",
     "build_planner",
+    "planner_estimators",
     "make_estimator",
     "planner_parameters",
     "planner_status",

@@ -44,7 +44,6 @@ class RRT(TreePlanner):
 
     name: ClassVar[str] = "rrt"
     Parameters: ClassVar[type] = RRTParameters
-    default_estimator: ClassVar[str] = "nominal"
 
     def _iterate(self) -> None:
         targets = [self._sample() for _ in range(self.parameters.samples_per_iteration)]
@@ -59,7 +58,6 @@ class RandUPRRT(RRT):
     saturation; no padding. Use with the ``particles`` estimator."""
 
     name: ClassVar[str] = "randup-rrt"
-    default_estimator: ClassVar[str] = "particles"
 
 
 class RSARRT(RRT):
@@ -68,4 +66,3 @@ class RSARRT(RRT):
     inputs u +- r_u within bounds). Use with the ``exact`` or ``gru`` estimator."""
 
     name: ClassVar[str] = "r-sarrt"
-    default_estimator: ClassVar[str] = "exact"

@@ -72,7 +72,6 @@ class RRTStar(TreePlanner):
 
     name: ClassVar[str] = "rrt-star"
     Parameters: ClassVar[type] = RRTStarParameters
-    default_estimator: ClassVar[str] = "nominal"
 
     def clear(self) -> None:
         super().clear()
@@ -310,4 +309,3 @@ class RSARRTStar(RRTStar):
     """R-SARRT*: RRT* with robust edges (exact or GRU tubes); rewired subtrees re-simulated."""
 
     name: ClassVar[str] = "r-sarrt-star"
-    default_estimator: ClassVar[str] = "exact"

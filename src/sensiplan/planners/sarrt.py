@@ -28,7 +28,6 @@ class SARRT(RRT):
 
     name: ClassVar[str] = "sarrt"
     Parameters: ClassVar[type] = SARRTParameters
-    default_estimator: ClassVar[str] = "nominal"
 
     def __init__(
         self,
