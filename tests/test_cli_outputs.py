@@ -298,22 +298,30 @@ def test_exit_statuses_are_documented_in_the_help(capsys) -> None:
             "(Ctrl-C).") in text
 
 
-def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path, capsys,
-                                                             monkeypatch) -> None:
+def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path) -> None:
     """Python only reports a KeyboardInterrupt raised in a __del__ or gc callback; main raises
-    it again so that the command stops (observed: a Ctrl-C in a JAX gc callback)."""
+    it again so that the command stops (observed: a Ctrl-C in a JAX gc callback). Run in its
+    own process, so that neither pytest's unraisable-exception hook nor its workers' signal
+    handling stand in between."""
+    script = textwrap.dedent(f"""
+        import sys, time
+        import sensiplan.cli.tubes as tubes
 
-    class Finaliser:
-        def __del__(self):
-            raise KeyboardInterrupt
+        class Finaliser:
+            def __del__(self):
+                raise KeyboardInterrupt
 
-    def work(path):
-        Finaliser()  # collected at once: its KeyboardInterrupt is "unraisable"
-        time.sleep(10)
-        raise AssertionError("not interrupted")
+        def work(path):
+            Finaliser()  # collected at once: its KeyboardInterrupt is "unraisable"
+            time.sleep(10)
+            raise AssertionError("not interrupted")
 
-    monkeypatch.setattr("sensiplan.cli.tubes.load_trajectory", work)
-    started = time.perf_counter()
-    code, out, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
-    assert code == 130 and _one_line(err) == "sensiplan tubes: interrupted"
-    assert time.perf_counter() - started < 5
+        tubes.load_trajectory = work
+        from sensiplan.cli import main
+        sys.exit(main(["tubes", {str(TRAJECTORY)!r}, "--out", {str(tmp_path / "t.csv")!r}]))
+    """)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "SENSIPLAN_JAX_CACHE": "off"})
+    # without the hook the sleep ends and the AssertionError exits with 1 and a traceback
+    assert run.returncode == 130, (run.returncode, run.stderr[-2000:])
+    assert _one_line(run.stderr) == "sensiplan tubes: interrupted"

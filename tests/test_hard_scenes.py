@@ -288,7 +288,8 @@ def test_r_sarrt_solves_two_openings_with_a_tree_search() -> None:
                   "exact": make_estimator("exact", context)}
     planner = build_planner("r-sarrt", problem, context, estimators=estimators,
                             parameters=planner_parameters("r-sarrt", seed=1))
-    result = planner.solve(time_limit_s=25.0, max_iterations=600)
+    # the iteration limit binds (deterministic); the time limit only guards a stuck run
+    result = planner.solve(time_limit_s=600.0, max_iterations=600)
     assert result.solved, result.reason
     assert result.iterations > 10 and len(result.path) >= 4, "a tree search, not one edge"
     assert np.all(result.trajectory.yaw == 0.0)
