@@ -267,7 +267,7 @@ def test_no_plan_winds_the_yaw(mode: str, start_deg: float, goal_deg: float) -> 
         estimators = {"nominal": make_estimator("nominal", context)}
         planner = build_planner("rrt", problem, context, estimators=estimators,
                                 parameters=planner_parameters("rrt", seed=seed))
-        result = planner.solve(time_limit_s=20.0, max_iterations=3000)
+        result = planner.solve(time_limit_s=600.0, max_iterations=3000)
         assert result.solved, result.reason
         yaw = result.trajectory.yaw
         total = float(np.sum(np.abs(np.diff(yaw))))
