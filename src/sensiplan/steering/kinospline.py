@@ -320,18 +320,14 @@ class KinosplineSteering(SteeringMethod):
         )
 
     def _vectors(self, start, goal) -> tuple[np.ndarray, np.ndarray]:
-        start_vector = np.array(as_flat_vector(start, "start"), dtype=float)
-        goal_vector = goal_with_shortest_yaw(start_vector, as_flat_vector(goal, "goal"))
-        for vector in (start_vector, goal_vector):
-            # a sample on a bound can exceed it by rounding (e.g. -1.5000000000000004 on an
-            # acceleration plateau); the kernel would then plan a transition the phase table does
-            # not integrate the same way. Clip what lies within the bound's slack.
-            limits = ((slice(4, 8), self.bounds.v_max), (slice(8, 12), self.bounds.a_max))
-            for part, limit in limits:
-                values = vector[part]
-                within = np.abs(values) <= limit * (1.0 + BOUND_RTOL) + BOUND_ATOL
-                vector[part] = np.where(within, np.clip(values, -limit, limit), values)
-        return start_vector, goal_vector
+        """(start, goal) vectors: the goal yaw unwrapped to the shortest turn, and values within
+        a bound's rounding slack clipped onto it (``snap_profile.prepare_pair``)."""
+        v_max, a_max, _, _ = self._limits
+        return snap_profile.prepare_pair(
+            np.asarray(as_flat_vector(start, "start"), dtype=float),
+            np.asarray(as_flat_vector(goal, "goal"), dtype=float),
+            v_max, a_max, BOUND_RTOL, BOUND_ATOL,
+        )  # fmt: skip
 
     def solve(self, start: FlatState | ArrayLike, goal: FlatState | ArrayLike) -> Kinospline | None:
         """The synchronised motion from start to goal, or None when a state lies outside the

@@ -539,3 +539,22 @@ def dof_min_time(p0, v0, a0, p1, v1, a1, v_max, a_max, j_max, s_max):
     best, _ = _dof_min_time(p1 - p0, v0, a0, v1, a1, v_max, a_max, j_max, s_max,
                             grid_v, grid_d, grid_x)  # fmt: skip
     return best
+
+
+@njit(cache=True)
+def prepare_pair(start, goal, v_max, a_max, rtol, atol):
+    """Copies of start and goal (12,) for a steering call: the goal yaw unwrapped next to the
+    start's (shortest turn), and velocities / accelerations that exceed a bound by no more than
+    its rounding slack (rtol, atol) clipped onto it (a plateau sample at -1.5000000000000004
+    would otherwise be planned from -1.5 but integrated from itself)."""
+    s = start.copy()
+    g = goal.copy()
+    two_pi = 2.0 * math.pi
+    g[3] = s[3] + ((g[3] - s[3] + math.pi) % two_pi) - math.pi
+    for vector in (s, g):
+        for d in range(4):
+            for k, limit in ((4 + d, v_max[d]), (8 + d, a_max[d])):
+                value = vector[k]
+                if abs(value) <= limit * (1.0 + rtol) + atol:
+                    vector[k] = min(max(value, -limit), limit)
+    return s, g
