@@ -26,17 +26,32 @@ made of); ``velocity`` keeps the yaw within yaw_s + d / 2 +- (pi - 10 deg), so n
 turn. A corridor constrains the problem, as the steering bounds do; it is not part of a planner.
 
 Guided sampling (``SamplingOptions``; scene ``[planning] sampling``, CLI ``--sampling``;
-``uniform`` = the paper's draws): with probability ``guide_fraction`` a state near the guide
-path (``planners/guide.py``): a point at an arc length drawn uniformly, moved by a Gaussian of
-standard deviation clip(clearance / 2, 0.01, 0.3) m per axis, velocity along the guide's tangent
-at a speed drawn uniformly up to min(``speed_cap_fraction`` v_max, sqrt(2 a_max clearance)) (a
-speed from which the robot can stop within the clearance) with 10 % isotropic noise,
-acceleration 0; with probability ``goal_fraction`` the goal state itself (goal-biased connection
-attempts, on top of the planners' own ``goal_bias``); otherwise a ``StateSampler`` draw. The yaw
-of every draw follows the yaw mode. With ``informed`` and a solution of duration c (RRT* family),
-a draw is kept only if lb(start -> x) + lb(x -> goal) < c (lb: the steering's vectorised
-duration lower bound), the RRT*-style informed set in time; after 256 refused draws an
-unconstrained one is used.
+``uniform`` = the paper's draws). The guide path (``planners/guide.py``: a clearance-weighted
+A* path of the robot box through a voxel grid of the free space, moved to the middle of narrow
+openings) is found once per problem. Each draw is then, with probability ``guide_fraction``
+(0.7), a state near the guide: a point at an arc length drawn uniformly, moved by a Gaussian of
+standard deviation clip(0.25 d, 3 mm, 0.3 m) per axis, d the smallest clearance of the guide
+within ``narrow_window_m`` (0.5 m) of that point (so states are tight on the guide before and
+in a narrow opening, loose in the open); velocity along the guide's tangent at 50-100 % of the
+guide's speed profile (``guide_speed_profile``: at most ``speed_cap_fraction`` v_max = 2.5 m/s,
+slower where a turn is tight and narrow, reachable from the start and down to the goal with
+a_max / 2), plus isotropic noise of 10 % of the speed scaled down in narrow parts;
+acceleration 0. With probability ``goal_fraction`` (0.1) it is the goal state itself
+(goal-biased connection attempts, on top of the planners' own ``goal_bias``); otherwise a
+``StateSampler`` draw (uniform position, velocity and acceleration). The yaw of every draw
+follows the yaw mode. With ``informed`` and a solution of duration c (RRT* family), a draw is
+kept only if lb(start -> x) + lb(x -> goal) < c (lb: the steering's vectorised duration lower
+bound), the RRT*-style informed set in time; after 256 refused draws an unconstrained one is
+used. ``speeds="clearance"`` (uniform up to sqrt(2 a_max d)), ``centre=False`` and
+``narrow_window_m=0`` switch single parts off for ``benchmarks/hard_scenes.py``.
+
+Why these defaults: ``goal`` is what a user who writes a start and a goal yaw expects (the robot
+turns once, the short way, and never spins: under ``free`` issue 11 saw a slalom plan turn a
+full -360 deg, 12.6 s at the 0.5 rad/s yaw limit, and docs/results.md a full turn through the
+two openings), and it keeps the robot box at the attitude the
+scene's openings were drawn for (a 0.5 m square yawed 45 deg is 0.71 m wide). Guided sampling
+is what lets the planners through narrow openings within seconds (docs/results.md); ``free``
+with ``uniform`` keeps the paper's sampler for its Table II.
 """
 
 from __future__ import annotations
