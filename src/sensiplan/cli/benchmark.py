@@ -178,8 +178,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from error
 
     context = build_context(scene, args)
+    # the resolved sampling is None for "uniform", which from_scene would read as "not given"
     problem = PlanningProblem.from_scene(
-        scene, jerk_max=jerk_max, steering=args.steering, yaw=yaw, sampling=sampling
+        scene, jerk_max=jerk_max, steering=args.steering, yaw=yaw,
+        sampling="uniform" if sampling is None else sampling,
     )
     estimators: dict[str, Any] = {}
     for name in planners:
