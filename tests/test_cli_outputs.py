@@ -8,6 +8,7 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -320,8 +321,11 @@ def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path) -> None:
         from sensiplan.cli import main
         sys.exit(main(["tubes", {str(TRAJECTORY)!r}, "--out", {str(tmp_path / "t.csv")!r}]))
     """)
+    # pytest workers may ignore SIGINT, and an ignored signal stays ignored across exec: give
+    # the command the default disposition a terminal would
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         timeout=120, env={**os.environ, "SENSIPLAN_JAX_CACHE": "off"})
+                         timeout=120, env={**os.environ, "SENSIPLAN_JAX_CACHE": "off"},
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # without the hook the sleep ends and the AssertionError exits with 1 and a traceback
     assert run.returncode == 130, (run.returncode, run.stderr[-2000:])
     assert _one_line(run.stderr) == "sensiplan tubes: interrupted"
