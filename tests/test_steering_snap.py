@@ -87,8 +87,6 @@ def test_sampled_trajectory_carries_snap_and_a_continuous_jerk():
         assert traj.t_s[0] == 0.0 and np.allclose(np.diff(traj.t_s), 0.05, atol=1e-12)
         assert np.all(np.abs(np.diff(traj.jerk, axis=0)) <= BOUNDS.s_max[:3] * 0.05 * (1 + 1e-9))
         assert _within(traj.snap, BOUNDS.s_max[:3]) and np.any(traj.snap != 0.0)
-        # snap is the derivative of jerk: the trapezoid rule of snap over a sample interval
-        # bounds the jerk change (snap is piecewise constant, right-continuous at the samples)
         assert_close(traj.position[-1], goal[0:3], atol=1e-12, what="goal written exactly")
 
 
@@ -102,12 +100,10 @@ def test_durations_never_below_ruckig_and_rest_to_rest_one_dof_closed_form():
     )  # fmt: skip
     assert np.all(ratios >= 1.0 - 1e-9), ratios.min()
     print(f"\nsnap / jerk-limited duration: median {np.median(ratios):.3f}, max {ratios.max():.3f}")
-    # rest to rest, one DOF, triangular jerk (the jerk bound is never reached with the authors'
-    # bounds): accelerating to vp takes 2 t_a with t_a the acceleration transition
-    # 2 sqrt(a_p / s), covering ... ; with a plateau at a_max the time-optimal profile is known
-    # in closed form. Check the short-distance case: no velocity or acceleration plateau, so
-    # the velocity block from rest to vp is the jerk triangle pair with vp = a_p^1.5 * 2/sqrt(s)
-    # ... and the distance covered by block + mirror is vp * block duration.
+    # Rest to rest, one DOF, short distances (no acceleration plateau, no cruise; the jerk bound
+    # is never reached with the authors' bounds): each velocity block is two jerk triangles of
+    # 2 sqrt(a_p / s), and accelerating plus braking covers v_peak * block duration, with
+    # v_peak = a_p * block / 2. Solve that for a_p by bisection, independently of the code.
     s, a_max = BOUNDS.s_max[0], BOUNDS.a_max[0]
     for distance in (1e-3, 0.02, 0.3):
         def covered(a_p):
