@@ -192,15 +192,16 @@ def test_robust_check_never_less_strict_than_nominal(kinds_scene):
     assert (nominal & ~robust).sum() > 50, "the radii should make some free poses collide"
 
 
-def _compare_backends(scene, n, seed):
+def _compare_backends(scene, n, seed, body_growth=None):
     centers = np.array(
         [o.center if hasattr(o, "center") else o.vertices.mean(0) for o in scene.obstacles]
     )
     positions, rotations, radii = _random_poses(scene, n, seed, centers)
-    jax_free = CollisionChecker(scene, "jax").collision_free(positions, rotations, radii)
+    args = (positions, rotations, radii, body_growth)
+    jax_free = CollisionChecker(scene, "jax").collision_free(*args)
     coal_checker = CollisionChecker(scene, "coal")
-    coal_free = coal_checker.collision_free(positions, rotations, radii)
-    fcl_free = CollisionChecker(scene, "fcl").collision_free(positions, rotations, radii)
+    coal_free = coal_checker.collision_free(*args)
+    fcl_free = CollisionChecker(scene, "fcl").collision_free(*args)
     assert np.array_equal(fcl_free, coal_free), f"coal vs fcl: {(fcl_free != coal_free).sum()}"
     return positions, rotations, radii, jax_free, coal_free, coal_checker
 
@@ -238,6 +239,58 @@ def test_jax_and_coal_agree_on_10000_poses_with_every_obstacle_kind(kinds_scene)
             gaps.append(gap / (cyl.radius * (1 / np.cos(np.pi / CYLINDER_PRISM_SIDES) - 1)))
         assert min(gaps) <= 1.0 + 1e-6, f"pose {k}: gap {min(gaps)} bands outside the prism band"
     assert len(disagree) <= 10, f"{len(disagree)} poses in the cylinder band"
+
+
+def test_backends_agree_with_a_body_growth_on_random_poses(window_scene):
+    growth = np.random.default_rng(21).uniform(0.0, 0.06, (3000, 3))
+    _, rotations, radii, jax_free, coal_free, _ = _compare_backends(window_scene, 3000, 22, growth)
+    assert np.array_equal(jax_free, coal_free), f"{(jax_free != coal_free).sum()} disagreements"
+    # The growth matters: the same poses without it are free more often.
+    *_, plain_free, _, _ = _compare_backends(window_scene, 3000, 22)
+    assert not np.any(jax_free & ~plain_free) and (plain_free & ~jax_free).sum() > 30
+
+
+def test_only_the_body_growth_makes_a_hit(kinds_scene):
+    """A robot pitched 30 deg whose radii-grown box (0.01 m along world y and z) is 2 cm from the
+    axis-aligned box's -x face: free; a body-frame growth of 0.03 m along body x is not;
+    the jax functions with and without the keyword, and every backend, agree."""
+    scene = kinds_scene
+    box = scene.obstacles[0]
+    rotation = rotation_from_yaw_pitch_roll_deg(np.array([0.0, 30.0, 0.0]))
+    radii = np.array([[0.0, 0.01, 0.01]])
+    growth = np.array([[0.03, 0.0, 0.0]])
+    grown = grown_half_extents(scene.robot.half_extents, rotation[None], radii)[0]
+    reach = np.abs(rotation[0]) @ grown  # world x half extent of the radii-grown robot box
+    center = np.array([box.center[0] - box.half_extents[0] - reach - 0.02, *box.center[1:]])
+    position = _origin_for_box_center(center, rotation, scene)[None]
+    for checker in _both(scene):
+        assert checker.collision_free(position, rotation[None], radii).tolist() == [True]
+        assert checker.collision_free(position, rotation[None], radii, growth).tolist() == [False]
+        assert checker.collision_free(position, rotation[None], radii, growth * 0.5).tolist() == [
+            True
+        ]  # 0.015 m * cos 30 deg = 0.013 m < 0.02 m
+    checker = CollisionChecker(scene, "jax")
+    args = [jnp.asarray(a) for a in (position, rotation[None], radii)]
+    assert bool(checker.jax_obstacle_free(*args)[0])
+    assert bool(checker.jax_obstacle_free(*args, None)[0])
+    assert not bool(checker.jax_obstacle_free(*args, body_growth=jnp.asarray(growth))[0])
+    assert not bool(checker.jax_collision_free(*args, jnp.asarray(growth))[0])
+    assert checker.colliding_obstacles(position[0], rotation, radii[0], growth[0]) == [0]
+    assert checker.colliding_obstacles(position[0], rotation, radii[0]) == []
+
+
+def test_body_growth_reaches_the_workspace_check(window_scene):
+    scene = window_scene
+    e, c = scene.robot.half_extents, scene.robot.center
+    origin = np.array([-2.0, -1.0, scene.workspace_max[2] - e[2] - c[2] - 0.01])[None]
+    rotation = np.eye(3)[None]
+    for checker in _both(scene):
+        assert checker.inside_workspace(origin, rotation).tolist() == [True]
+        assert checker.inside_workspace(origin, rotation, None, [[0, 0, 0.011]]).tolist() == [False]
+    fn = CollisionChecker(scene, "jax").jax_inside_workspace
+    zero = jnp.zeros((1, 3))
+    assert bool(fn(origin, rotation, zero)[0])
+    assert not bool(fn(origin, rotation, zero, jnp.array([[0.0, 0.0, 0.011]]))[0])
 
 
 def test_clearance_sign_matches_collision(window_scene):

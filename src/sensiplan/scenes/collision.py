@@ -48,10 +48,10 @@ LIBRARY_BACKEND = "fcl"
 
 
 # ----------------------------------------------------------------------------- pure JAX tests
-def _robot_world_boxes(positions, rotations, radii, half_extents, center_offset):
-    """World centres (N, 3) and grown body half extents (N, 3) of the robot box."""
+def _robot_world_boxes(positions, rotations, radii, half_extents, center_offset, body_growth=None):
+    """World centres (N, 3) and grown body half extents (N, 3) of the robot box [m]."""
     centers = positions + jnp.einsum("nij,j->ni", rotations, center_offset)
-    halves = grown_half_extents(half_extents, rotations, radii)
+    halves = grown_half_extents(half_extents, rotations, radii, body_growth)
     return centers, halves
 
 
@@ -220,15 +220,19 @@ class SceneArrays:
 
 
 def make_obstacle_free_fn(scene: Scene) -> Callable:
-    """Pure JAX ``(positions (N,3), rotations (N,3,3), radii (N,3)) -> bool (N,)``: the grown robot
-    box touches no obstacle (the workspace is not checked here)."""
+    """Pure JAX ``(positions, rotations, radii, body_growth=None) -> bool (N,)``: the grown robot
+    box touches no obstacle (the workspace is not checked here).
+
+    positions (N, 3) [m] of the body origin, rotations (N, 3, 3) body->world, radii (N, 3) [m]
+    world-frame tube radii, body_growth (N, 3) [m] extra body-frame half extents added after the
+    radii growth (None = 0; see ``geometry.grown_half_extents``)."""
     arrays = SceneArrays.from_scene(scene)
     half_extents = jnp.asarray(scene.robot.half_extents)
     center_offset = jnp.asarray(scene.robot.center)
 
-    def obstacle_free(positions, rotations, radii):
+    def obstacle_free(positions, rotations, radii, body_growth=None):
         centers, halves = _robot_world_boxes(
-            positions, rotations, radii, half_extents, center_offset
+            positions, rotations, radii, half_extents, center_offset, body_growth
         )
         hit = jnp.zeros(positions.shape[0], dtype=bool)
         if len(arrays.box_centers):
@@ -269,14 +273,15 @@ def make_obstacle_free_fn(scene: Scene) -> Callable:
 
 
 def make_inside_workspace_fn(scene: Scene) -> Callable:
-    """Pure JAX ``(positions, rotations, radii) -> bool (N,)``: grown box inside the workspace."""
+    """Pure JAX ``(positions, rotations, radii, body_growth=None) -> bool (N,)``: every corner of
+    the grown box (arguments and units as ``make_obstacle_free_fn``) inside the workspace."""
     half_extents = jnp.asarray(scene.robot.half_extents)
     center_offset = jnp.asarray(scene.robot.center)
     lo, hi = jnp.asarray(scene.workspace_min), jnp.asarray(scene.workspace_max)
 
-    def inside(positions, rotations, radii):
+    def inside(positions, rotations, radii, body_growth=None):
         centers, halves = _robot_world_boxes(
-            positions, rotations, radii, half_extents, center_offset
+            positions, rotations, radii, half_extents, center_offset, body_growth
         )
         return inside_workspace(centers, rotations, halves, lo, hi)
 
@@ -325,16 +330,18 @@ class CollisionChecker:
         self._coal = None
 
     # -- pure JAX -------------------------------------------------------------------------
-    def jax_collision_free(self, positions, rotations, radii):
-        """Pure JAX: (N,3), (N,3,3), (N,3) -> bool (N,), grown robot box touches no obstacle and
-        stays inside the workspace. Safe to call inside another jitted function."""
-        return self.jax_obstacle_free(positions, rotations, radii) & self.jax_inside_workspace(
-            positions, rotations, radii
-        )
+    def jax_collision_free(self, positions, rotations, radii, body_growth=None):
+        """Pure JAX: (N,3) [m], (N,3,3), (N,3) [m][, (N,3) [m]] -> bool (N,): the grown robot box
+        touches no obstacle and stays inside the workspace. ``body_growth`` is added to the half
+        extents in the body frame after the radii growth (None = 0). Safe to call inside another
+        jitted function."""
+        return self.jax_obstacle_free(
+            positions, rotations, radii, body_growth
+        ) & self.jax_inside_workspace(positions, rotations, radii, body_growth)
 
     # -- numpy API ------------------------------------------------------------------------
     @staticmethod
-    def _prepare(positions, rotations, radii):
+    def _prepare(positions, rotations, radii, body_growth=None):
         positions = np.asarray(positions, dtype=float).reshape(-1, 3)
         rotations = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
         if len(rotations) != len(positions):
@@ -344,39 +351,59 @@ class CollisionChecker:
         )
         if len(radii) != len(positions):
             raise ValueError(f"{len(positions)} positions but {len(radii)} radii")
-        return positions, rotations, radii
+        growth = (
+            np.zeros_like(positions)
+            if body_growth is None
+            else np.broadcast_to(np.asarray(body_growth, float), positions.shape)
+        )
+        return positions, rotations, radii, growth
 
-    def collision_free(self, positions, rotations, radii=None) -> np.ndarray:
-        """bool (N,): no obstacle touched and inside the workspace (numpy in, numpy out)."""
-        positions, rotations, radii = self._prepare(positions, rotations, radii)
+    def collision_free(self, positions, rotations, radii=None, body_growth=None) -> np.ndarray:
+        """bool (N,): no obstacle touched and inside the workspace (numpy in, numpy out).
+
+        positions (N, 3) [m], rotations (N, 3, 3), radii (N, 3) [m] world-frame tube radii or
+        None, body_growth (N, 3) [m] body-frame half-extent growth added after the radii or None.
+        """
+        positions, rotations, radii, growth = self._prepare(
+            positions, rotations, radii, body_growth
+        )
         if self.backend == "jax":
-            return np.asarray(self._jitted(positions, rotations, radii))
-        inside = self.inside_workspace(positions, rotations, radii)
+            return np.asarray(self._jitted(positions, rotations, radii, growth))
+        inside = self.inside_workspace(positions, rotations, radii, growth)
         colliding = self._fcl_colliding if self.backend == "fcl" else self._coal_colliding
         free = np.array(
             [
-                not colliding(p, r, d, first_only=True)
-                for p, r, d in zip(positions, rotations, radii, strict=True)
+                not colliding(p, r, d, first_only=True, body_growth=g)
+                for p, r, d, g in zip(positions, rotations, radii, growth, strict=True)
             ],
             dtype=bool,
         )
         return inside & free
 
-    def inside_workspace(self, positions, rotations, radii=None) -> np.ndarray:
-        """bool (N,): every corner of the grown robot box inside the workspace (numpy)."""
-        positions, rotations, radii = self._prepare(positions, rotations, radii)
-        halves = grown_half_extents(self.scene.robot.half_extents, rotations, radii)
+    def inside_workspace(self, positions, rotations, radii=None, body_growth=None) -> np.ndarray:
+        """bool (N,): every corner of the grown robot box inside the workspace (numpy; arguments
+        and units as ``collision_free``)."""
+        positions, rotations, radii, growth = self._prepare(
+            positions, rotations, radii, body_growth
+        )
+        halves = grown_half_extents(self.scene.robot.half_extents, rotations, radii, growth)
         centers = positions + rotations @ self.scene.robot.center
         extent = np.einsum("nij,nj->ni", np.abs(rotations), halves)
         return np.all(
             (centers - extent >= self.workspace_min) & (centers + extent <= self.workspace_max), -1
         )
 
-    def colliding_obstacles(self, position, rotation, radii=None) -> list[int]:
-        """Indices of the scene obstacles the (grown) robot box touches at one pose (coal)."""
+    def colliding_obstacles(self, position, rotation, radii=None, body_growth=None) -> list[int]:
+        """Indices of the scene obstacles the (grown) robot box touches at one pose (coal);
+        position (3,) [m], rotation (3, 3), radii and body_growth (3,) [m] or None."""
         radii = np.zeros(3) if radii is None else np.asarray(radii, float)
+        growth = None if body_growth is None else np.asarray(body_growth, float)[None]
         return self._coal_colliding(
-            np.asarray(position, float), np.asarray(rotation, float), radii, first_only=False
+            np.asarray(position, float),
+            np.asarray(rotation, float),
+            radii,
+            first_only=False,
+            body_growth=growth,
         )
 
     def clearance(self, positions, rotations) -> np.ndarray:
@@ -386,7 +413,7 @@ class CollisionChecker:
         to the workspace boundary, negative outside)."""
         import coal
 
-        positions, rotations, _ = self._prepare(positions, rotations, None)
+        positions, rotations, _, _ = self._prepare(positions, rotations, None)
         obstacles = self._coal_objects()
         half = self.scene.robot.half_extents
         robot = coal.Box(*(2.0 * half))
@@ -420,11 +447,13 @@ class CollisionChecker:
             self._coal = objects
         return self._coal
 
-    def _coal_colliding(self, position, rotation, radii, first_only: bool):
+    def _coal_colliding(self, position, rotation, radii, first_only: bool, body_growth=None):
         import coal
 
         objects = self._coal_objects()
-        half = grown_half_extents(self.scene.robot.half_extents, rotation[None], radii[None])[0]
+        half = grown_half_extents(
+            self.scene.robot.half_extents, rotation[None], radii[None], body_growth
+        )[0]
         robot = coal.Box(*(2.0 * half))
         tf = coal.Transform3s(rotation, position + rotation @ self.scene.robot.center)
         request, result = self._coal_request
@@ -464,11 +493,13 @@ class CollisionChecker:
             self._fcl = (objects, fcl.CollisionRequest())
         return self._fcl
 
-    def _fcl_colliding(self, position, rotation, radii, first_only: bool):
+    def _fcl_colliding(self, position, rotation, radii, first_only: bool, body_growth=None):
         import fcl
 
         objects, request = self._fcl_objects()
-        half = grown_half_extents(self.scene.robot.half_extents, rotation[None], radii[None])[0]
+        half = grown_half_extents(
+            self.scene.robot.half_extents, rotation[None], radii[None], body_growth
+        )[0]
         robot = fcl.CollisionObject(
             fcl.Box(*(2.0 * half)),
             fcl.Transform(rotation, position + rotation @ self.scene.robot.center),

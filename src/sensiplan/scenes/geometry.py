@@ -80,17 +80,25 @@ def desired_attitude(acceleration: np.ndarray, yaw_rad: np.ndarray) -> np.ndarra
     return np.stack([b1, b2, b3], axis=-1)
 
 
-def grown_half_extents(half_extents: np.ndarray, rotations: np.ndarray, radii: np.ndarray):
-    """Body-frame half extents of the box enclosing the rotated body box (+) the world box of radii.
+def grown_half_extents(
+    half_extents: np.ndarray,
+    rotations: np.ndarray,
+    radii: np.ndarray,
+    body_growth: np.ndarray | None = None,
+):
+    """Body-frame half extents [m] of the box enclosing the rotated body box (+) the world box of
+    radii, plus an optional body-frame growth: ``e + |R|^T r + body_growth``.
 
     The Minkowski sum of the body box {R b : |b_i| <= e_i} and the world axis-aligned box
     {w : |w_k| <= r_k} is enclosed in the body-aligned box of half extents e + |R|^T r, because
     the body-frame coordinates of any w are R^T w with |(R^T w)_i| <= sum_k |R_ki| r_k. The bound
-    is exact when R is a signed permutation (for example the identity). Works for numpy and JAX
-    arrays: shapes (3,), (N, 3, 3), (N, 3) -> (N, 3).
+    is exact when R is a signed permutation (for example the identity). ``body_growth`` (N, 3) or
+    (3,) [m] is then added as is, in the body frame (for example an attitude margin); None means
+    zero. Works for numpy and JAX arrays: shapes (3,), (N, 3, 3), (N, 3)[, (N, 3)] -> (N, 3).
     """
     abs_rt = abs(rotations).swapaxes(-1, -2)
-    return half_extents + (abs_rt @ radii[..., None])[..., 0]
+    grown = half_extents + (abs_rt @ radii[..., None])[..., 0]
+    return grown if body_growth is None else grown + body_growth
 
 
 def box_corners(center: np.ndarray, rotation: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
