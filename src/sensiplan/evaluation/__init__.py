@@ -1,5 +1,12 @@
-"""Evaluation: robust edge validity (paper Alg. 2, IsRobust) and the Monte Carlo verdict."""
+"""Evaluation: robust edge validity (paper Alg. 2, IsRobust), continuous-time margins and the
+Monte Carlo verdict."""
 
+from sensiplan.evaluation.continuous import (
+    motion_margins,
+    neighbour_max,
+    rotation_angle,
+    rotation_growth,
+)
 from sensiplan.evaluation.robustness import (
     RobustCheck,
     poses_from_states,
@@ -8,22 +15,32 @@ from sensiplan.evaluation.robustness import (
     robust_samples_ok,
 )
 from sensiplan.evaluation.verdict import (
-    MAX_CLEARANCE_POSES,
+    CHECK_METHOD,
+    DEFAULT_CHECK_STEP_S,
     Verdict,
+    dense_times,
     event_start_samples,
     monte_carlo_verdict,
     parameter_schedule,
+    tube_containment,
 )
 
 __all__ = [
-    "MAX_CLEARANCE_POSES",
+    "CHECK_METHOD",
+    "DEFAULT_CHECK_STEP_S",
     "RobustCheck",
     "Verdict",
+    "dense_times",
     "event_start_samples",
+    "motion_margins",
+    "neighbour_max",
     "monte_carlo_verdict",
     "parameter_schedule",
     "poses_from_states",
     "robust_edge_check",
     "robust_sample_flags",
     "robust_samples_ok",
+    "rotation_angle",
+    "rotation_growth",
+    "tube_containment",
 ]

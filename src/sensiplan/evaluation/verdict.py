@@ -1,37 +1,64 @@
-"""The Monte Carlo verdict of a desired trajectory in a scene (paper Sect. VI-B).
+"""The Monte Carlo verdict of a desired trajectory in a scene (paper Sect. VI-B), continuous.
 
-N closed loops with parameters drawn uniformly in the delta_p box (seeded) are simulated in one
-batched call (`sensitivity.montecarlo.monte_carlo_rollouts`); every sample of every run is checked
-with the robot's real (nominal, ungrown) box. A run succeeds when it never touches an obstacle,
-never leaves the workspace and stays finite. Reported: success rate, counts, first collision time
-per run, minimum clearance (coal signed distance) and input saturation counts.
+N closed loops with parameters drawn in the delta_p box (or ellipsoid; seeded, the same draws
+whatever the check step) are simulated in fixed-size chunks of runs
+(`sensitivity.montecarlo.monte_carlo_rollouts` with dense output). The robot's real
+(nominal, ungrown) box is checked at every RK4 substep (``check_step_s`` <= 0.0025 s by default)
+grown by a margin that covers the motion between two substeps (`evaluation.continuous.
+motion_margins`: half the chord to the neighbouring substep per world axis, half the rotation
+angle through `rotation_growth`, plus the second-order remainder), so a run judged
+collision-free stays clear along its whole motion, not only at the samples
+(``check_method = "substeps+motion-margin"``). A run succeeds when it never touches an
+obstacle, never leaves the workspace and stays finite. Reported: success rate, counts, first
+collision time per run, each run's minimum clearance (coal signed distance, on a stride of the
+substeps refined around each run's smallest values), input saturation counts, and, when the
+nominal tubes are given, ``tube_containment``: the share of Monte Carlo samples whose real
+robot box lies inside the nominal box grown by the tubes (position and orientation).
 
 Scene events change the true parameters during the run (unknown to the controller): an event at a
 time t applies ``delta_param`` to every interval starting at or after the first sample with
 t_s - t_s[0] >= t; a ``"ring:i"`` event applies it from the sample where the desired trajectory's
 perch tip (position + R_d perch_tip, R_d the attitude implied by the desired acceleration and
 yaw) is nearest ring i's centre. The rollout then receives a per-interval schedule (N, T-1, np).
+
+Memory is bounded by one chunk of runs (``RUN_CHUNK`` runs x the substeps of the trajectory)
+and one chunk of collision queries (``CHECK_CHUNK`` poses), whatever the number of runs.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
-from sensiplan.evaluation.robustness import poses_from_states
+from sensiplan.evaluation.continuous import motion_margins, rotation_growth
 from sensiplan.scenes.collision import CollisionChecker
 from sensiplan.scenes.scene import Scene
-from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
+from sensiplan.sensitivity.montecarlo import sample_parameters
+from sensiplan.sensitivity.rollout import (
+    initial_rollout_state,
+    parameter_batch_rollout,
+    substeps_per_interval,
+)
+from sensiplan.sensitivity.tubes import Tubes
 from sensiplan.trajectory import DesiredTrajectory
 
-#: Clearance (coal, one query per pose and obstacle) is computed on at most this many poses;
-#: beyond it every k-th sample of each run is used (``Verdict.clearance_stride`` says which k).
-MAX_CLEARANCE_POSES = 20_000
+#: Default RK4 substep of the verdict's rollouts [s]: every substep is checked.
+DEFAULT_CHECK_STEP_S = 0.0025
+#: Runs simulated per rollout call (the last chunk is padded): bounds the states held at once.
+RUN_CHUNK = 8
+#: Poses per collision query call (the last chunk is padded): bounds the check's work arrays.
+CHECK_CHUNK = 4096
+#: Clearance (coal, one query per pose and obstacle): poses per run on the stride, then every
+#: substep within one stride of the run's three smallest strided values.
+CLEARANCE_POSES_PER_RUN = 400
+CHECK_METHOD = "substeps+motion-margin"
 
 
 @dataclass(frozen=True)
@@ -39,12 +66,16 @@ class Verdict:
     """Monte Carlo outcome; ``to_dict()`` gives the JSON-ready form.
 
     success_rate in [0, 1]; runs, successes; collisions = runs touching an obstacle (a diverged
-    run counts too);
-    workspace_exits = runs leaving the workspace; diverged = runs with non-finite states;
-    first_collision_time_s per run (None = never; obstacle or workspace, from the trajectory start);
-    min_clearance_m over all runs and (every clearance_stride-th) samples, negative when
-    penetrating; saturated_samples = samples (over all runs) with some u < u_min or u > u_max,
-    saturated_runs = runs with any; event_samples = the sample index each scene event starts at.
+    run counts too); workspace_exits = runs leaving the workspace; diverged = runs with
+    non-finite states; first_collision_time_s per run (None = never; obstacle or workspace, from
+    the trajectory start, at the substep); min_clearance_m over all runs and run_min_clearance_m
+    per run [m] (coal signed distance of the real box, negative when penetrating; see
+    CLEARANCE_POSES_PER_RUN); check_method and check_step_s [s] (the largest substep);
+    max_motion_margin_m: the largest translation margin added between substeps;
+    saturated_samples = samples (over all runs) with some u < u_min or u > u_max, saturated_runs
+    = runs with any; event_samples = the sample index each scene event starts at;
+    tube_containment: share of (run, sample) pairs whose real box lies in the nominal box grown
+    by the tubes (None without tubes), tube_bound the tubes' radius method.
     """
 
     success_rate: float
@@ -55,7 +86,10 @@ class Verdict:
     diverged: int
     first_collision_time_s: tuple[float | None, ...]
     min_clearance_m: float
-    clearance_stride: int
+    run_min_clearance_m: tuple[float, ...]
+    check_method: str
+    check_step_s: float
+    max_motion_margin_m: float
     saturated_runs: int
     saturated_samples: int
     seed: int
@@ -63,12 +97,13 @@ class Verdict:
     delta_p: tuple[float, ...]
     event_samples: tuple[int, ...]
     scene: str
+    tube_containment: float | None = None
+    tube_bound: str | None = None
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
-        out["first_collision_time_s"] = list(self.first_collision_time_s)
-        out["delta_p"] = list(self.delta_p)
-        out["event_samples"] = list(self.event_samples)
+        for key in ("first_collision_time_s", "run_min_clearance_m", "delta_p", "event_samples"):
+            out[key] = list(getattr(self, key))
         return out
 
 
@@ -102,22 +137,128 @@ def parameter_schedule(
     return schedule
 
 
-_CHECKS: dict[int, tuple[Scene, object]] = {}
+def _padded_chunks(n: int, chunk: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(padded, real) index arrays covering range(n): padded has the fixed length ``chunk``
+    (the last chunk repeats its first index), real the indices it really covers."""
+    out = []
+    for start in range(0, n, chunk):
+        real = np.arange(start, min(n, start + chunk))
+        out.append((np.concatenate([real, np.full(chunk - len(real), start)]), real))
+    return out
 
 
-def _checks(scene: Scene, positions: np.ndarray, rotations: np.ndarray):
-    """(obstacle_free, inside_workspace) bool (M,) of the nominal robot box; the jitted check is
-    kept per scene so repeated verdicts do not recompile."""
-    if id(scene) not in _CHECKS or _CHECKS[id(scene)][0] is not scene:
+@partial(jax.jit, static_argnames=("system",))
+def _margined_poses(system: ClosedLoopSystem, q_dense, half_extents, center):
+    """Poses, finite flags, world translation margins and body rotation growth of dense runs
+    (n, K, nq) (non-finite states replaced by zeros for the geometry)."""
+    finite = jnp.all(jnp.isfinite(q_dense), axis=-1)
+    safe = jnp.where(finite[..., None], q_dense, 0.0)
+    positions, rotations = system.poses(safe)
+    translation, angle = motion_margins(positions, rotations)
+    growth = rotation_growth(jnp.repeat(angle[..., None], 3, -1), half_extents, center)
+    return positions, rotations, finite, translation, growth
+
+
+class _Checks:
+    """The scene's jitted (obstacle_free, inside_workspace) of a fixed chunk of poses, kept per
+    scene so repeated verdicts do not recompile."""
+
+    _cache: dict[int, tuple[Scene, _Checks]] = {}
+
+    def __init__(self, scene: Scene) -> None:
         checker = CollisionChecker(scene, "jax")
 
-        def both(p, r):
-            zero = jax.numpy.zeros_like(p)
-            return checker.jax_obstacle_free(p, r, zero), checker.jax_inside_workspace(p, r, zero)
+        def both(p, r, radii, growth):
+            return (
+                checker.jax_obstacle_free(p, r, radii, growth),
+                checker.jax_inside_workspace(p, r, radii, growth),
+            )
 
-        _CHECKS[id(scene)] = (scene, jax.jit(both))
-    free, inside = _CHECKS[id(scene)][1](positions, rotations)
-    return np.asarray(free), np.asarray(inside)
+        self._both = jax.jit(both)
+
+    @classmethod
+    def of(cls, scene: Scene) -> _Checks:
+        kept = cls._cache.get(id(scene))
+        if kept is None or kept[0] is not scene:
+            kept = (scene, cls(scene))
+            cls._cache[id(scene)] = kept
+        return kept[1]
+
+    def __call__(self, positions, rotations, radii, growth) -> tuple[np.ndarray, np.ndarray]:
+        m = len(positions)
+        free, inside = np.empty(m, bool), np.empty(m, bool)
+        for idx, real in _padded_chunks(m, CHECK_CHUNK):
+            f, i = self._both(positions[idx], rotations[idx], radii[idx], growth[idx])
+            free[real], inside[real] = np.asarray(f)[: len(real)], np.asarray(i)[: len(real)]
+        return free, inside
+
+
+def dense_times(traj: DesiredTrajectory, n_sub: int) -> np.ndarray:
+    """Times [s] from the trajectory start of the dense rollout rows ((T-1) n_sub + 1,)."""
+    elapsed = traj.t_s - traj.t_s[0]
+    steps = traj.intervals_s() / n_sub
+    inner = elapsed[:-1, None] + steps[:, None] * np.arange(n_sub)[None, :]
+    return np.concatenate([inner.reshape(-1), elapsed[-1:]])
+
+
+def _run_clearances(
+    checker: CollisionChecker, positions: np.ndarray, rotations: np.ndarray, finite: np.ndarray
+) -> np.ndarray:
+    """Minimum signed distance (n,) of each run's real box over its dense poses (n, K): coal on a
+    stride of at most CLEARANCE_POSES_PER_RUN poses, then every pose within one stride of the
+    three smallest strided values."""
+    n, k = finite.shape
+    stride = max(1, math.ceil(k / CLEARANCE_POSES_PER_RUN))
+    out = np.full(n, np.nan)
+    for run in range(n):
+        idx = np.flatnonzero(finite[run])
+        if not len(idx):
+            continue
+        coarse = idx[::stride]
+        values = checker.clearance(positions[run, coarse], rotations[run, coarse])
+        best = float(values.min())
+        if stride > 1:
+            near = set()
+            for j in np.argsort(values)[:3]:
+                centre = coarse[j]
+                near.update(range(max(0, centre - stride), min(k, centre + stride + 1)))
+            fine = np.array(sorted(i for i in near if finite[run, i]), dtype=int)
+            if len(fine):
+                best = min(
+                    best, float(checker.clearance(positions[run, fine], rotations[run, fine]).min())
+                )
+        out[run] = best
+    return out
+
+
+def tube_containment(
+    scene: Scene,
+    tubes: Tubes,
+    run_positions: np.ndarray,
+    run_rotations: np.ndarray,
+    finite: np.ndarray,
+) -> float:
+    """Share of (run, sample) pairs (finite ones) whose real robot box, posed at run_positions
+    (n, T, 3) / run_rotations (n, T, 3, 3), lies inside the nominal box of ``tubes`` grown by its
+    position and orientation radii (all 8 corners, 1e-12 m slack)."""
+    if tubes.r_pos is None or tubes.r_rot is None or tubes.positions is None:
+        raise ValueError("tube_containment needs tubes with r_pos, r_rot and nominal poses")
+    robot = scene.robot
+    e = np.asarray(robot.half_extents, float)
+    c = np.asarray(robot.center, float)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    corners_body = c + signs * e  # (8, 3) relative to the body origin
+    real = run_positions[:, :, None, :] + np.einsum("ntij,kj->ntki", run_rotations, corners_body)
+    p_nom, r_nom = tubes.positions, tubes.rotations
+    half = (
+        e
+        + np.einsum("tji,tj->ti", np.abs(r_nom), tubes.r_pos)
+        + np.asarray(rotation_growth(jnp.asarray(tubes.r_rot), e, c))
+    )
+    centre = p_nom + r_nom @ c
+    local = np.einsum("tji,ntkj->ntki", r_nom, real - centre[None, :, None, :])
+    inside = np.all(np.abs(local) <= half[None, :, None, :] + 1e-12, axis=(-1, -2))
+    return float(inside[finite].mean()) if finite.any() else float("nan")
 
 
 def monte_carlo_verdict(
@@ -130,17 +271,24 @@ def monte_carlo_verdict(
     gains: np.ndarray | None = None,
     delta_p: np.ndarray | None = None,
     *,
-    max_clearance_poses: int = MAX_CLEARANCE_POSES,
+    check_step_s: float = DEFAULT_CHECK_STEP_S,
+    tubes: Tubes | None = None,
+    run_chunk: int = RUN_CHUNK,
 ) -> Verdict:
-    """Simulate ``runs`` closed loops of ``traj`` with seeded random parameters and judge them.
+    """Simulate ``runs`` closed loops of ``traj`` with seeded random parameters and judge them
+    in continuous time (module docstring).
 
     delta_p (np,) overrides the half-ranges (default: the scene's override, else system.delta_p);
     gains (nk,) the controller gains (default: the scene's override, else system.default_gains);
     input limits: the scene's overrides, else the system's. ``sampling`` is passed to
-    `sample_parameters` ("box": uniform in the delta_p box).
+    `sample_parameters` ("box": uniform in the delta_p box). check_step_s [s]: the largest RK4
+    substep (every substep is checked). tubes: the nominal tubes of ``traj`` (with pose radii,
+    `sensitivity.compute_tubes`) for ``tube_containment``.
     """
     if runs < 1:
         raise ValueError(f"monte_carlo_verdict: runs must be at least 1, got {runs}")
+    if not (check_step_s > 0 and math.isfinite(check_step_s)):
+        raise ValueError(f"monte_carlo_verdict: check_step_s must be > 0, got {check_step_s!r}")
     if delta_p is None:
         delta_p = scene.delta_p if scene.delta_p is not None else system.delta_p
     delta_p = np.asarray(delta_p, dtype=float)
@@ -151,53 +299,94 @@ def monte_carlo_verdict(
         )
     if gains is None and scene.gains is not None:
         gains = scene.gains
+    if tubes is not None and len(tubes.t_s) != traj.num_samples:
+        raise ValueError(
+            f"monte_carlo_verdict: tubes have {len(tubes.t_s)} samples, the trajectory "
+            f"{traj.num_samples}"
+        )
     u_min = scene.input_min if scene.input_min is not None else system.input_min
     u_max = scene.input_max if scene.input_max is not None else system.input_max
 
     params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p), float)
     starts = event_start_samples(system, scene, traj)
+    t_len = traj.num_samples
     if scene.events:
-        params = parameter_schedule(
-            params, [e.delta_param for e in scene.events], starts, traj.num_samples
-        )
-    states, inputs = monte_carlo_rollouts(system, traj, params, gains=gains)
-    states, inputs = np.asarray(states), np.asarray(inputs)
-    n, t = states.shape[:2]
-
-    finite = np.all(np.isfinite(states), axis=-1)  # (N, T)
-    safe_states = np.where(finite[..., None], states, 0.0)
-    positions, rotations = poses_from_states(system, safe_states.reshape(n * t, -1))
-    positions, rotations = np.asarray(positions), np.asarray(rotations)
-    free, inside = _checks(scene, positions, rotations)
-    free, inside = free.reshape(n, t) & finite, inside.reshape(n, t) & finite
-    ok = free & inside
-    success = ok.all(axis=1)
-    elapsed = traj.t_s - traj.t_s[0]
-    first = tuple(
-        None if s else float(elapsed[int(np.argmin(row))])
-        for s, row in zip(success, ok, strict=True)
-    )
-
-    stride = max(1, int(np.ceil(n * t / max_clearance_poses)))
-    picked = np.zeros((n, t), dtype=bool)
-    picked[:, ::stride] = True
-    picked &= finite
+        schedule = parameter_schedule(params, [e.delta_param for e in scene.events], starts, t_len)
+    else:
+        schedule = np.repeat(params[:, None], t_len - 1, axis=1)
+    ref = traj.reference_samples()
+    init = initial_rollout_state(system, ref[0])
+    n_sub = substeps_per_interval(check_step_s)
+    times = dense_times(traj, n_sub)
+    half = jnp.asarray(scene.robot.half_extents, dtype=jnp.float64)
+    centre = jnp.asarray(scene.robot.center, dtype=jnp.float64)
+    checks = _Checks.of(scene)
     clearance_checker = CollisionChecker(scene, "coal")
-    flat = picked.reshape(-1)
-    clearance = clearance_checker.clearance(positions[flat], rotations[flat])
-    min_clearance = float(clearance.min()) if len(clearance) else float("nan")
 
-    saturated = np.any((inputs < u_min) | (inputs > u_max), axis=-1)  # (N, T)
+    ok_runs = np.zeros(runs, bool)
+    hit_runs = np.zeros(runs, bool)
+    exit_runs = np.zeros(runs, bool)
+    diverged_runs = np.zeros(runs, bool)
+    first: list[float | None] = [None] * runs
+    run_clearance = np.full(runs, np.nan)
+    saturated = np.zeros((runs, t_len), bool)
+    margin_max = 0.0
+    contained = 0
+    contained_of = 0
+    for idx, rows in _padded_chunks(runs, min(run_chunk, runs)):
+        count = len(rows)
+        out = parameter_batch_rollout(
+            system, ref, traj.intervals_s(), init, schedule[idx], gains=gains,
+            max_step_s=check_step_s, dense=True,
+        )  # fmt: skip
+        positions, rotations, finite, translation, growth = (
+            np.asarray(a)[:count] for a in _margined_poses(system, out.q_dense, half, centre)
+        )
+        n, k = finite.shape
+        margin_max = max(margin_max, float(np.max(translation[finite], initial=0.0)))
+        free, inside = checks(
+            positions.reshape(n * k, 3),
+            rotations.reshape(n * k, 3, 3),
+            translation.reshape(n * k, 3),
+            growth.reshape(n * k, 3),
+        )
+        free, inside = free.reshape(n, k) & finite, inside.reshape(n, k) & finite
+        good = free & inside
+        ok_runs[rows] = good.all(axis=1)
+        hit_runs[rows] = (~free).any(axis=1)
+        exit_runs[rows] = (~inside).any(axis=1)
+        diverged_runs[rows] = (~finite).any(axis=1)
+        for row, run in enumerate(rows):
+            if not ok_runs[run]:
+                first[run] = float(times[int(np.argmin(good[row]))])
+        run_clearance[rows] = _run_clearances(clearance_checker, positions, rotations, finite)
+        u = np.asarray(out.u)[:count]
+        saturated[rows] = np.any((u < u_min) | (u > u_max), axis=-1)
+        if tubes is not None:
+            at_samples = slice(0, None, n_sub)
+            sample_finite = finite[:, at_samples]
+            share = tube_containment(
+                scene, tubes, positions[:, at_samples], rotations[:, at_samples], sample_finite
+            )
+            if sample_finite.any():
+                contained += share * int(sample_finite.sum())
+                contained_of += int(sample_finite.sum())
+
+    finite_clearance = run_clearance[np.isfinite(run_clearance)]
+    step = float(np.max(traj.intervals_s(), initial=0.0)) / n_sub
     return Verdict(
-        success_rate=float(success.mean()),
-        runs=int(n),
-        successes=int(success.sum()),
-        collisions=int((~free).any(axis=1).sum()),
-        workspace_exits=int((~inside).any(axis=1).sum()),
-        diverged=int((~finite).any(axis=1).sum()),
-        first_collision_time_s=first,
-        min_clearance_m=min_clearance,
-        clearance_stride=stride,
+        success_rate=float(ok_runs.mean()),
+        runs=int(runs),
+        successes=int(ok_runs.sum()),
+        collisions=int(hit_runs.sum()),
+        workspace_exits=int(exit_runs.sum()),
+        diverged=int(diverged_runs.sum()),
+        first_collision_time_s=tuple(first),
+        min_clearance_m=float(finite_clearance.min()) if len(finite_clearance) else float("nan"),
+        run_min_clearance_m=tuple(float(x) for x in run_clearance),
+        check_method=CHECK_METHOD,
+        check_step_s=step,
+        max_motion_margin_m=margin_max,
         saturated_runs=int(saturated.any(axis=1).sum()),
         saturated_samples=int(saturated.sum()),
         seed=int(seed),
@@ -205,4 +394,6 @@ def monte_carlo_verdict(
         delta_p=tuple(float(x) for x in delta_p),
         event_samples=tuple(starts),
         scene=scene.name,
+        tube_containment=(contained / contained_of) if tubes is not None and contained_of else None,
+        tube_bound=None if tubes is None else tubes.method,
     )

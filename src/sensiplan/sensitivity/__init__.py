@@ -19,13 +19,22 @@ from sensiplan.sensitivity.rollout import (
     stack_rollout_states,
     substeps_per_interval,
 )
-from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, compute_tubes, tube_radii
+from sensiplan.sensitivity.tubes import (
+    TUBE_METHODS,
+    Tubes,
+    compute_tubes,
+    pose_sensitivities,
+    pose_tube_radii,
+    tube_radii,
+)
 
 __all__ = [
     "SAMPLING_METHODS",
     "TUBE_METHODS",
     "Tubes",
     "compute_tubes",
+    "pose_sensitivities",
+    "pose_tube_radii",
     "monte_carlo_rollouts",
     "parameter_batch_rollout",
     "sample_parameters",

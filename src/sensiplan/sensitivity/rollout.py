@@ -63,7 +63,12 @@ class RolloutState(NamedTuple):
 
 class RolloutOutput(NamedTuple):
     """Rollout samples; index 0 is the initial state. With with_sensitivity=False, Pi, Pi_xi and
-    Theta are zeros (the carried Pi is not propagated)."""
+    Theta are zeros (the carried Pi is not propagated).
+
+    With ``dense=True`` the rollout also returns the state (and, with sensitivity, Pi) at every
+    RK4 substep: q_dense ((T-1) n_sub + 1, nq), Pi_dense ((T-1) n_sub + 1, nq, np), row
+    k n_sub being sample k (row 0 the initial state); None otherwise. They cost no extra
+    integration (the substep states are computed anyway)."""
 
     q: jax.Array  # (T, nq)
     xi: jax.Array  # (T, nxi)
@@ -72,6 +77,8 @@ class RolloutOutput(NamedTuple):
     Pi_xi: jax.Array  # (T, nxi, np)
     Theta: jax.Array  # (T, nu, np)
     final: RolloutState  # state at the last sample
+    q_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq), with dense=True
+    Pi_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq, np), dense and with sensitivity
 
 
 def substeps_per_interval(max_step_s: float) -> int:
@@ -157,6 +164,7 @@ def _rollout_single(
     system: ClosedLoopSystem,
     n_sub: int,
     with_sensitivity: bool,
+    dense: bool,
     ref: jax.Array,
     intervals_s: jax.Array,
     init: RolloutState,
@@ -185,8 +193,7 @@ def _rollout_single(
             fn = lambda a, b, c: closed_loop(a, b, c, r)
             (dq, dxi), lin = jax.linearize(fn, q, xi, p)
             outs = [
-                jax.vmap(lin)(a, b, eye_p[g])
-                for a, b, g in zip(pi_t, pi_xi_t, groups, strict=True)
+                jax.vmap(lin)(a, b, eye_p[g]) for a, b, g in zip(pi_t, pi_xi_t, groups, strict=True)
             ]
             return dq, dxi, tuple(o[0] for o in outs), tuple(o[1] for o in outs)
 
@@ -240,6 +247,15 @@ def _rollout_single(
     zs = jax.tree_util.tree_map(lambda a: a[n_sub - 1 :: n_sub], z_sub)
     stack = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)
     states = jax.tree_util.tree_map(stack, z0, zs)
+    q_dense = pi_dense = None
+    if dense:
+        q_dense = stack(z0[0], z_sub[0])
+        if with_sensitivity:
+            pi_dense = jnp.swapaxes(
+                jnp.concatenate([stack(a, b) for a, b in zip(z0[2], z_sub[2], strict=True)], 1),
+                1,
+                2,
+            )
     q, xi = states[0], states[1]
     t_len = ref.shape[0]
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
@@ -270,19 +286,22 @@ def _rollout_single(
     idx = jnp.arange(t_len)
     src = jax.lax.cummax(jnp.where(jnp.concatenate([jnp.zeros(1, bool), repeat]), 0, idx))
     u, theta = u[src], theta[src]
-    return RolloutOutput(q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final)
+    return RolloutOutput(
+        q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final,
+        q_dense=q_dense, Pi_dense=pi_dense,
+    )  # fmt: skip
 
 
-_STATIC = ("system", "n_sub", "with_sensitivity")
+_STATIC = ("system", "n_sub", "with_sensitivity", "dense")
 _rollout_jit = jax.jit(_rollout_single, static_argnames=_STATIC)
 
 
 @partial(jax.jit, static_argnames=_STATIC)
 def _batched_rollout_jit(
-    system, n_sub, with_sensitivity, ref, intervals_s, init, p_sched, gains, p_c
+    system, n_sub, with_sensitivity, dense, ref, intervals_s, init, p_sched, gains, p_c
 ):
     fn = lambda r, dt, z0, ps, k: _rollout_single(
-        system, n_sub, with_sensitivity, r, dt, z0, ps, k, p_c
+        system, n_sub, with_sensitivity, dense, r, dt, z0, ps, k, p_c
     )
     return jax.vmap(fn)(ref, intervals_s, init, p_sched, gains)
 
@@ -370,6 +389,7 @@ def closed_loop_rollout(
     *,
     max_step_s: float = DEFAULT_MAX_STEP_S,
     with_sensitivity: bool = True,
+    dense: bool = False,
 ) -> RolloutOutput:
     """Simulate the closed loop along a reference and, optionally, its sensitivity (eq. 3).
 
@@ -388,6 +408,7 @@ def closed_loop_rollout(
         system,
         substeps_per_interval(max_step_s),
         bool(with_sensitivity),
+        bool(dense),
         ref,
         intervals_s,
         init,
@@ -408,6 +429,7 @@ def batched_closed_loop_rollout(
     *,
     max_step_s: float = DEFAULT_MAX_STEP_S,
     with_sensitivity: bool = True,
+    dense: bool = False,
 ) -> RolloutOutput:
     """closed_loop_rollout for B trajectories of equal length in one vmapped, jitted call.
 
@@ -429,6 +451,7 @@ def batched_closed_loop_rollout(
         system,
         substeps_per_interval(max_step_s),
         bool(with_sensitivity),
+        bool(dense),
         ref,
         intervals_s,
         init,
@@ -461,10 +484,10 @@ def pad_reference(
 
 @partial(jax.jit, static_argnames=_STATIC)
 def _parameter_batch_jit(
-    system, n_sub, with_sensitivity, ref, intervals_s, init, p_sched, gains, p_c
+    system, n_sub, with_sensitivity, dense, ref, intervals_s, init, p_sched, gains, p_c
 ):
     fn = lambda ps: _rollout_single(
-        system, n_sub, with_sensitivity, ref, intervals_s, init, ps, gains, p_c
+        system, n_sub, with_sensitivity, dense, ref, intervals_s, init, ps, gains, p_c
     )
     return jax.vmap(fn)(p_sched)
 
@@ -480,6 +503,7 @@ def parameter_batch_rollout(
     *,
     max_step_s: float = DEFAULT_MAX_STEP_S,
     with_sensitivity: bool = False,
+    dense: bool = False,
 ) -> RolloutOutput:
     """One reference flown with N true-parameter vectors in one vmapped call (Monte Carlo,
     particles). params (N, np) or per-interval schedules (N, T-1, np); every output has a
@@ -501,6 +525,7 @@ def parameter_batch_rollout(
         system,
         substeps_per_interval(max_step_s),
         bool(with_sensitivity),
+        bool(dense),
         ref,
         intervals_s,
         init,

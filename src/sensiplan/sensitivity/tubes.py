@@ -7,11 +7,18 @@ Pi_i dp. Two radii are offered:
   it does NOT cover the corners of the parameter box.
 - "box": r_i = sum_j |Pi_ij| delta_p_j, the exact maximum of |Pi_i dp| over the whole box.
 The same formulas with Theta give the input radii.
+
+Pose tubes: the first-order deviation of the robot's pose (`ClosedLoopSystem.pose`) from
+dq = Pi dp is dpos = J_p dq (world frame) and the body rotation vector
+dtheta = vee(R^T J_R dq), both by forward-mode autodiff of ``pose`` (no state layout assumed;
+for the quadrotor J_p picks the position rows and dtheta = 2 E(rho)^T drho from the quaternion
+rows). Their sensitivities (3, np) give ``r_pos`` [m] and ``r_rot`` [rad] by the same formulas.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -52,13 +59,61 @@ def tube_radii(
     return jnp.sum(jnp.abs(sens) * dp, axis=-1)
 
 
+def pose_sensitivities(
+    system: ClosedLoopSystem, q: jax.Array, sensitivity: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(S_pos (..., 3, np) world [m per parameter unit], S_rot (..., 3, np) body [rad per unit])
+    of states q (..., nq) with state sensitivities Pi (..., nq, np)."""
+    lead = q.shape[:-1]
+    flat_q = q.reshape(-1, q.shape[-1])
+    flat_pi = sensitivity.reshape((-1,) + sensitivity.shape[-2:])
+
+    def one(qk, pik):
+        def column(dq):
+            (pos, rot), (dpos, drot) = jax.jvp(system.pose, (qk,), (dq,))
+            skew = rot.T @ drot
+            dtheta = 0.5 * jnp.array(
+                [skew[2, 1] - skew[1, 2], skew[0, 2] - skew[2, 0], skew[1, 0] - skew[0, 1]]
+            )
+            return dpos, dtheta
+
+        dpos, dtheta = jax.vmap(column, in_axes=1, out_axes=1)(pik)
+        return dpos, dtheta
+
+    s_pos, s_rot = jax.vmap(one)(flat_q, flat_pi)
+    npar = sensitivity.shape[-1]
+    return s_pos.reshape(lead + (3, npar)), s_rot.reshape(lead + (3, npar))
+
+
+def pose_tube_radii(
+    system: ClosedLoopSystem,
+    q: jax.Array | np.ndarray,
+    sensitivity: jax.Array | np.ndarray,
+    delta_p: jax.Array | np.ndarray,
+    method: str = "ellipsoid",
+) -> tuple[jax.Array, jax.Array]:
+    """(r_pos (..., 3) world [m], r_rot (..., 3) body rotation vector [rad]) of states q
+    (..., nq) with sensitivities Pi (..., nq, np); pure JAX."""
+    s_pos, s_rot = pose_sensitivities(system, jnp.asarray(q), jnp.asarray(sensitivity))
+    return tube_radii(s_pos, delta_p, method), tube_radii(s_rot, delta_p, method)
+
+
+@partial(jax.jit, static_argnames=("system", "method"))
+def _pose_tubes_jit(system, q, sensitivity, delta_p, method):
+    positions, rotations = system.poses(q)
+    r_pos, r_rot = pose_tube_radii(system, q, sensitivity, delta_p, method)
+    return positions, rotations, r_pos, r_rot
+
+
 @dataclass(frozen=True)
 class Tubes:
     """Nominal closed-loop run and its uncertainty tubes at the T samples of a trajectory.
 
     t_s (T,) [s]; q (T, nq) nominal state; u (T, nu) nominal input; r_q (T, nq) state radii;
     r_u (T, nu) input radii; Pi (T, nq, np); Theta (T, nu, np); method "ellipsoid" | "box";
-    final: the RolloutState at the last sample (to continue from)."""
+    final: the RolloutState at the last sample (to continue from); positions (T, 3) [m] and
+    rotations (T, 3, 3) the nominal poses; r_pos (T, 3) [m] world position radii and r_rot
+    (T, 3) [rad] body rotation-vector radii of the pose (None where not computed)."""
 
     t_s: np.ndarray
     q: np.ndarray
@@ -69,6 +124,10 @@ class Tubes:
     Theta: np.ndarray
     method: str = "ellipsoid"
     final: RolloutState | None = None
+    positions: np.ndarray | None = None
+    rotations: np.ndarray | None = None
+    r_pos: np.ndarray | None = None
+    r_rot: np.ndarray | None = None
 
     def group_radii(self, system: ClosedLoopSystem, group: str) -> np.ndarray:
         """Radii (T, k) of a named state group, e.g. "position" -> r_x, r_y, r_z."""
@@ -115,6 +174,9 @@ def compute_tubes(
         max_step_s=max_step_s,
         with_sensitivity=True,
     )
+    positions, rotations, r_pos, r_rot = _pose_tubes_jit(
+        system, out.q, out.Pi, jnp.asarray(dp), method
+    )
     return Tubes(
         t_s=np.asarray(traj.t_s),
         q=np.asarray(out.q),
@@ -125,4 +187,8 @@ def compute_tubes(
         Theta=np.asarray(out.Theta),
         method=method,
         final=out.final,
+        positions=np.asarray(positions),
+        rotations=np.asarray(rotations),
+        r_pos=np.asarray(r_pos),
+        r_rot=np.asarray(r_rot),
     )
