@@ -45,7 +45,10 @@ speeds, (rad/s)^2), the position radii ``r_x,r_y,r_z`` (m), the input radii ``r_
 ((rad/s)^2), then the radii of the other states ``r_vx,r_vy,r_vz,r_qw,r_qx,r_qy,r_qz,
 r_wx,r_wy,r_wz`` (same units as the state). For another system the state and input names
 come from the system and the same pattern applies: ``t``, states, inputs, ``r_`` + the first
-three (position) states, ``r_`` + inputs, ``r_`` + the remaining states.
+three (position) states, ``r_`` + inputs, ``r_`` + the remaining states. Tubes with an
+orientation tube end with ``r_rot_x,r_rot_y,r_rot_z`` [rad]: the radii of the body-frame
+rotation vector of the pose deviation (`sensiplan.sensitivity.pose_tube_radii`); they are
+optional when reading.
 """
 
 from __future__ import annotations
@@ -105,7 +108,8 @@ class TubeTable:
     """Tubes as stored in a CSV file (no Pi / Theta).
 
     t_s (T,) [s]; q (T, nq) nominal state; u (T, nu) nominal input; r_q (T, nq) state radii
-    (same units as q); r_u (T, nu) input radii (same units as u); state_names, input_names.
+    (same units as q); r_u (T, nu) input radii (same units as u); state_names, input_names;
+    r_rot (T, 3) [rad] body rotation-vector radii or None.
     """
 
     t_s: np.ndarray
@@ -115,6 +119,7 @@ class TubeTable:
     r_u: np.ndarray
     state_names: tuple[str, ...] = QUADROTOR_STATE_COLUMNS
     input_names: tuple[str, ...] = QUADROTOR_INPUT_COLUMNS
+    r_rot: np.ndarray | None = None  # (T, 3) [rad] orientation radii, None when not in the file
 
 
 # ----------------------------------------------------------------------------------------------
@@ -379,6 +384,9 @@ def write_desired_trajectory(path: str | os.PathLike[str], traj: DesiredTrajecto
 # Tubes.
 
 
+ORIENTATION_RADIUS_COLUMNS = ("r_rot_x", "r_rot_y", "r_rot_z")
+
+
 def tubes_csv_columns(
     state_names: Sequence[str] = QUADROTOR_STATE_COLUMNS,
     input_names: Sequence[str] = QUADROTOR_INPUT_COLUMNS,
@@ -400,10 +408,12 @@ def write_tubes_csv(
     tubes: TubesLike,
     state_names: Sequence[str] = QUADROTOR_STATE_COLUMNS,
     input_names: Sequence[str] = QUADROTOR_INPUT_COLUMNS,
+    r_rot: np.ndarray | None = None,
 ) -> None:
     """Write tubes (t_s, q, u, r_q, r_u) as TUBES.csv, atomically (columns: module docstring).
 
-    The first three states are taken as the position (the quadrotor's x, y, z).
+    The first three states are taken as the position (the quadrotor's x, y, z). r_rot (T, 3)
+    [rad], when given, adds the orientation radii columns r_rot_x, r_rot_y, r_rot_z.
     """
     t = np.asarray(tubes.t_s, dtype=float)
     q = np.asarray(tubes.q, dtype=float)
@@ -426,6 +436,12 @@ def write_tubes_csv(
         header = header[: data.shape[1]]
     else:
         data = np.concatenate([t[:, None], q, u, r_q[:, :3], r_u, others], axis=1)
+    if r_rot is not None:
+        r_rot = np.asarray(r_rot, dtype=float)
+        if r_rot.shape != (n, 3):
+            raise ValueError(f"r_rot has shape {r_rot.shape}, expected {(n, 3)}")
+        data = np.concatenate([data, r_rot], axis=1)
+        header = [*header, *ORIENTATION_RADIUS_COLUMNS]
     _write_rows_atomic(Path(path), header, data)
 
 
@@ -444,7 +460,8 @@ def read_tubes_csv(
     table = _parse_numeric_csv(path)
     expected = tubes_csv_columns(state_names, input_names)
     further = [f"r_{n}" for n in state_names[3:]]  # optional: absent for position-only tubes
-    _check_columns(path, table, [c for c in expected if c not in further], further)
+    optional = further + list(ORIENTATION_RADIUS_COLUMNS)
+    _check_columns(path, table, [c for c in expected if c not in further], optional)
     if len(table.rows) < 1:
         raise TrajectoryFileError(f"{path}: no sample rows after the header")
     data = np.asarray(table.rows, dtype=float).reshape(len(table.rows), len(table.header))
@@ -469,4 +486,9 @@ def read_tubes_csv(
         r_u=stack([f"r_{n}" for n in input_names]),
         state_names=tuple(state_names),
         input_names=tuple(input_names),
+        r_rot=(
+            stack(ORIENTATION_RADIUS_COLUMNS)
+            if all(c in col for c in ORIENTATION_RADIUS_COLUMNS)
+            else None
+        ),
     )

@@ -161,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
         "scene": scene.name,
         "plans": args.plans,
         "mc_runs": args.mc_runs,
+        "mc_sampling": args.mc_sampling,
+        "tube_bound": args.tube_bound,
         "seed": args.seed,
         "time_limit": time_limit,
         "max_iterations": args.max_iterations,
@@ -229,7 +231,10 @@ def run(args: argparse.Namespace) -> int:
                 estimators=estimators,
                 parameter_overrides={"convergence_iterations": args.convergence_iterations},
             )
-            verdict = verdict_of(result, context, scene, args.mc_runs, seed)
+            verdict = verdict_of(
+                result, context, scene, args.mc_runs, seed, estimators.get("exact"),
+                sampling=args.mc_sampling,
+            )  # fmt: skip
             store.append(
                 PlanRecord(
                     planner=planner_name,

@@ -162,6 +162,20 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         help="Monte Carlo runs of the verdict (default 30)",
     )
     parser.add_argument(
+        "--mc-sampling",
+        choices=("box", "ellipsoid"),
+        default="box",
+        help="the verdict's parameter draws: uniform in the delta_p box (default) or inside "
+        "the delta_p ellipsoid",
+    )
+    parser.add_argument(
+        "--tube-bound",
+        choices=("ellipsoid", "box"),
+        default="ellipsoid",
+        help="tube radii: ellipsoid (paper eq. 4, default) or box (sum_j |Pi_ij| delta_p_j, "
+        "covers the whole delta_p box)",
+    )
+    parser.add_argument(
         "--yaw",
         choices=YAW_MODES,
         default=None,
@@ -228,7 +242,9 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
     """The estimator context (cached quadrotor, the scene's overrides) plus the GRU model path."""
     from sensiplan.planners import EstimatorContext
 
-    context = EstimatorContext.from_scene(scene, system=quadrotor_system(), seed=args.seed)
+    context = EstimatorContext.from_scene(
+        scene, system=quadrotor_system(), seed=args.seed, tube_method=args.tube_bound
+    )
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     if args.tubes == "gru" and args.model is not None:
         context.options["model_path"] = str(args.model)
@@ -318,8 +334,11 @@ def run(args: argparse.Namespace) -> int:
     tubes = None
     if result.solved:
         print(f"verifying with {args.mc_runs} Monte Carlo runs ...", file=sys.stderr)
-        verdict = verdict_of(result, context, scene, args.mc_runs, args.seed)
-        tubes = _write_solution(out_dir, scene, context, estimators, result, verdict, args)
+        exact = _exact_estimator(context, estimators)
+        verdict = verdict_of(
+            result, context, scene, args.mc_runs, args.seed, exact, sampling=args.mc_sampling
+        )
+        tubes = _write_solution(out_dir, scene, exact, result, verdict, args)
     else:
         remove_unchanged_outputs(out_dir, earlier_files, OUTPUT_FILES[1:])
     total = time.perf_counter() - started
@@ -335,11 +354,20 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result.solved else 1
 
 
+def _exact_estimator(context: Any, estimators: dict) -> Any:
+    """The planner's exact estimator, or a new one (the tubes written and checked)."""
+    exact = estimators.get("exact")
+    if exact is None:
+        from sensiplan.planners import make_estimator
+
+        exact = make_estimator("exact", context)
+    return exact
+
+
 def _write_solution(
     out_dir: Path,
     scene: Any,
-    context: Any,
-    estimators: dict,
+    exact: Any,
     result: Any,
     verdict: dict,
     args: argparse.Namespace,
@@ -351,16 +379,14 @@ def _write_solution(
     from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
 
     traj = result.trajectory
+    context = exact.context
     write_desired_trajectory(out_dir / "trajectory.csv", traj)
-    exact = estimators.get("exact")
-    if exact is None:
-        from sensiplan.planners import make_estimator
-
-        exact = make_estimator("exact", context)
     tubes = exact.tubes(traj)
-    write_tubes_csv(out_dir / "tubes.csv", tubes)
+    write_tubes_csv(out_dir / "tubes.csv", tubes, r_rot=tubes.r_rot)
     params = np.asarray(
-        sample_parameters(context.system, args.mc_runs, args.seed, "box", delta_p=context.delta_p),
+        sample_parameters(
+            context.system, args.mc_runs, args.seed, args.mc_sampling, delta_p=context.delta_p
+        ),
         float,
     )
     flown = verification_trajectory(traj)

@@ -1,5 +1,5 @@
 """`sensiplan simulate TRAJ.csv --runs N --seed S --sampling box|ellipsoid --out RUNS.npz
-[--scene NAME_OR_PATH --report VERDICT.json]`: Monte Carlo closed loops of a trajectory.
+[--output-step S] [--scene NAME_OR_PATH --report VERDICT.json]`: Monte Carlo closed loops.
 
 N true parameter vectors are drawn (seeded) uniformly in the delta_p box or inside the delta_p
 ellipsoid; each closed loop starts on the first desired state and is tracked by the Lee
@@ -7,10 +7,17 @@ controller, which only knows the nominal parameters p_c.
 
 RUNS.npz arrays:
   t (T,) [s]; p (N, 6) true parameters [m kg, x_cx m, x_cy m, J_x, J_y, J_z kg m^2];
-  position (N, T, 3) [m]; nominal_position (T, 3) [m] (the run at p_c);
-  states (N, T, 13), inputs (N, T, 4) [(rad/s)^2]; nominal_states (T, 13),
-  nominal_inputs (T, 4); state_names, input_names, param_names (string arrays);
-  metadata: a JSON string (command, options, seed, sampling, gains, delta_p, versions).
+  position (N, T, 3) [m] of the body origin; attitude (N, T, 4) the body-to-world unit
+  quaternion (w, x, y, z; w >= 0); nominal_position (T, 3) [m] (the run at p_c);
+  states (N, T, 13); nominal_states (T, 13); inputs (N, Ts, 4) [(rad/s)^2] and
+  nominal_inputs (Ts, 4) at the file's samples; state_names, input_names, param_names (string
+  arrays); metadata: a JSON string (command, options, seed, sampling, gains, delta_p,
+  output_step_s, versions).
+Without --output-step the states are at the file's samples (T = Ts, RK4 steps of at most
+0.01 s); with --output-step S (a divisor of the file's step) each interval is integrated in
+exactly step / S RK4 steps and the states are given at every one of them. The parameters drawn
+for a seed are the same whatever the output step and whether or not --report is asked, so a
+verdict can be re-checked run by run.
 
 With --scene, the Monte Carlo verdict of the scene (paper Sect. VI-B: success = no collision of
 the robot's real shape along the whole run; clearance; input saturations; the scene's parameter
@@ -65,6 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "ellipsoid (default box)")
     parser.add_argument("--out", type=Path, default=None, metavar="RUNS.npz",
                         help="write the runs (arrays listed in the description)")
+    parser.add_argument("--output-step", type=float, default=None, metavar="S",
+                        help="states every S seconds (S divides the file's sample step; "
+                             "default: at the file's samples)")
     parser.add_argument("--scene", default=None, metavar="NAME_OR_PATH",
                         help="judge the runs against a scene (built-in name or TOML file)")
     parser.add_argument("--report", type=Path, default=None, metavar="VERDICT.json",
@@ -80,27 +90,64 @@ def _scene_override(scene: Any, name: str) -> np.ndarray | None:
     return None if value is None else np.asarray(value, dtype=float)
 
 
+def output_substeps(traj: Any, output_step_s: float | None) -> int | None:
+    """RK4 steps per sample interval for --output-step (None: at the samples); CliError unless
+    the step is positive and divides the trajectory's sample step."""
+    if output_step_s is None:
+        return None
+    intervals = np.asarray(traj.intervals_s(), dtype=float)
+    step = float(np.max(intervals)) if len(intervals) else 0.0
+    if not (output_step_s > 0 and np.isfinite(output_step_s)):
+        raise CliError(f"--output-step: must be a positive number of seconds, got {output_step_s}")
+    ratio = step / output_step_s
+    if step <= 0 or abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise CliError(f"--output-step: {output_step_s} s does not divide the trajectory's "
+                       f"sample step {step:g} s")
+    if np.any(np.abs(intervals[:-1] - step) > 1e-9):
+        raise CliError("--output-step: the trajectory's samples are not evenly spaced")
+    return int(round(ratio))
+
+
 def simulate_runs(system: Any, traj: Any, runs: int, seed: int, sampling: str,
-                  gains: np.ndarray, delta_p: np.ndarray) -> dict[str, np.ndarray]:
+                  gains: np.ndarray, delta_p: np.ndarray,
+                  substeps: int | None = None) -> dict[str, np.ndarray]:
     """Draw the parameters and roll out every closed loop plus the nominal one.
 
-    Returns the RUNS.npz arrays (t, p, position, nominal_position, states, inputs,
-    nominal_states, nominal_inputs)."""
+    Returns the RUNS.npz arrays (t, p, position, attitude, nominal_position, states, inputs,
+    nominal_states, nominal_inputs); substeps: RK4 steps per interval with states at each
+    (None: states at the samples)."""
+    import jax
+    import jax.numpy as jnp
+
+    from sensiplan.dynamics.rotations import rotation_to_quaternion
+    from sensiplan.evaluation.robustness import poses_from_states
+    from sensiplan.evaluation.verdict import dense_times
     from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
 
     params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p),
                         dtype=float)
-    states, inputs = monte_carlo_rollouts(system, traj, params, gains=gains)
+    states, inputs = monte_carlo_rollouts(system, traj, params, gains=gains, substeps=substeps)
     nominal = np.asarray(system.nominal_params, dtype=float)[None, :]
-    nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, nominal, gains=gains)
+    nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, nominal, gains=gains,
+                                                          substeps=substeps)
     states = np.asarray(states)
     inputs = np.asarray(inputs)
     nominal_states = np.asarray(nominal_states)[0]
+    finite = np.all(np.isfinite(states), axis=-1, keepdims=True)
+    positions, rotations = poses_from_states(system, np.where(finite, states, 0.0))
+    attitude = np.asarray(jax.vmap(rotation_to_quaternion)(
+        jnp.asarray(rotations).reshape(-1, 3, 3))).reshape(states.shape[:2] + (4,))
+    positions = np.where(finite, np.asarray(positions), np.nan)
+    attitude = np.where(finite, attitude, np.nan)
+    nominal_positions, _ = poses_from_states(system, nominal_states)
+    t = (np.asarray(traj.t_s, dtype=float) if substeps is None
+         else traj.t_s[0] + dense_times(traj, substeps))
     return {
-        "t": np.asarray(traj.t_s, dtype=float),
+        "t": t,
         "p": params,
-        "position": states[:, :, 0:3],
-        "nominal_position": nominal_states[:, 0:3],
+        "position": positions,
+        "attitude": attitude,
+        "nominal_position": np.asarray(nominal_positions),
         "states": states,
         "inputs": inputs,
         "nominal_states": nominal_states,
@@ -133,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--out: {out} must end in .npz")
     report = prepare_output_path(args.report, "--report") if args.report is not None else None
     traj = load_trajectory(args.trajectory)
+    substeps = output_substeps(traj, args.output_step)
     from sensiplan.trajectory_io import derivation_note
 
     note = derivation_note(args.trajectory)  # jerk / snap not in the file: say where from
@@ -161,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
         "nominal_params": np.asarray(system.nominal_params),
         "param_names": list(system.param_names),
         "scene": getattr(scene, "name", None),
+        "output_step_s": args.output_step,
     }
     metadata = run_metadata("simulate", args, args.seed, parameters)
     print(f"simulating {args.runs} closed loops of {args.trajectory} "
@@ -169,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
 
     if out is not None:
         arrays = simulate_runs(system, traj, args.runs, args.seed, args.sampling, gains,
-                               delta_p)
+                               delta_p, substeps)
         deviation = np.linalg.norm(arrays["position"] - arrays["nominal_position"][None],
                                    axis=2)
         arrays.update(

@@ -5,6 +5,13 @@ the robot box grown by the position radii (r_x, r_y, r_z) is collision-free and 
 workspace, and every input satisfies ``u - r_u >= u_min`` and ``u + r_u <= u_max``.
 The core (`robust_sample_flags`, `robust_samples_ok`) is pure JAX so an estimator can call it
 inside its jitted edge evaluation; `robust_edge_check` is the numpy convenience wrapper.
+
+In continuous time (`continuous_pose_flags`, what the rollout estimators use): the nominal
+closed loop is checked at every RK4 substep, each substep's box grown by the position tube
+(world radii) and the orientation tube (`continuous.rotation_growth`, body frame), both the
+largest of the substep and its two neighbours, plus the motion margin to the neighbouring
+substeps (`continuous.motion_margins`). Sample k's pose flag covers the substeps of the interval
+ending at k, so an edge is robust only if its whole motion is.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
+from sensiplan.evaluation.continuous import motion_margins, neighbour_max, rotation_growth
 
 
 def poses_from_states(system: ClosedLoopSystem, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -78,6 +86,39 @@ def robust_samples_ok(
     if mask is not None:
         ok = ok | ~mask
     return jnp.all(ok)
+
+
+def continuous_pose_flags(
+    collision_fn: Callable,
+    positions: jax.Array,
+    rotations: jax.Array,
+    r_pos: jax.Array,
+    r_rot: jax.Array,
+    half_extents: jax.Array,
+    center: jax.Array,
+    n_sub: int,
+) -> jax.Array:
+    """Per-sample pose flags (..., T) from dense poses at every substep, pure JAX.
+
+    positions (..., K, 3) [m], rotations (..., K, 3, 3) with K = (T-1) n_sub + 1 (row k n_sub is
+    sample k); r_pos (..., K, 3) [m] world position radii and r_rot (..., K, 3) [rad] body
+    rotation-vector radii at the substeps (zeros for the robot's own shape); half_extents,
+    center (3,) the robot box; collision_fn ``(p (N,3), R (N,3,3), radii (N,3), body_growth
+    (N,3)) -> bool (N,)``. Sample 0 covers substep 0; sample k >= 1 the substeps after sample
+    k-1 up to k.
+    """
+    lead, k = positions.shape[:-2], positions.shape[-2]
+    translation, angle = motion_margins(positions, rotations)
+    radii = neighbour_max(r_pos) + translation
+    rot = neighbour_max(r_rot) + angle[..., None]
+    growth = rotation_growth(rot, half_extents, center)
+    flat = lambda x, shape: x.reshape((-1,) + shape)
+    ok = collision_fn(
+        flat(positions, (3,)), flat(rotations, (3, 3)), flat(radii, (3,)), flat(growth, (3,))
+    ).reshape(lead + (k,))
+    t = (k - 1) // n_sub + 1
+    inner = jnp.all(ok[..., 1:].reshape(lead + (t - 1, n_sub)), axis=-1)
+    return jnp.concatenate([ok[..., :1], inner], axis=-1)
 
 
 @dataclass(frozen=True)

@@ -385,7 +385,7 @@ def monte_carlo_verdict(
         min_clearance_m=float(finite_clearance.min()) if len(finite_clearance) else float("nan"),
         run_min_clearance_m=tuple(float(x) for x in run_clearance),
         check_method=CHECK_METHOD,
-        check_step_s=step,
+        check_step_s=round(step, 12),
         max_motion_margin_m=margin_max,
         saturated_runs=int(saturated.any(axis=1).sum()),
         saturated_samples=int(saturated.sum()),

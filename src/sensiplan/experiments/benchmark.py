@@ -140,10 +140,18 @@ def verification_trajectory(
 
 
 def verdict_of(
-    result: PlannerResult, context: EstimatorContext, scene: Any, runs: int, seed: int
+    result: PlannerResult,
+    context: EstimatorContext,
+    scene: Any,
+    runs: int,
+    seed: int,
+    tube_estimator: Any | None = None,
+    sampling: str = "box",
 ) -> dict[str, Any] | None:
     """``monte_carlo_verdict(...).to_dict()`` of a solved plan (flown as
-    ``verification_trajectory``), None otherwise."""
+    ``verification_trajectory``), None otherwise. With ``tube_estimator`` (an estimator with
+    ``tubes(trajectory)``, e.g. ``exact``) the verdict also reports ``tube_containment``;
+    sampling: the verdict's parameter draws ("box" or "ellipsoid")."""
     if not result.solved:
         return None
     from sensiplan.evaluation.verdict import monte_carlo_verdict
@@ -155,8 +163,10 @@ def verdict_of(
         traj,
         runs=runs,
         seed=seed,
+        sampling=sampling,
         gains=context.gains,
         delta_p=context.delta_p,
+        tubes=None if tube_estimator is None else tube_estimator.tubes(traj),
     )
     out = verdict.to_dict()
     out["verified_samples"] = traj.num_samples

@@ -11,9 +11,14 @@ Edge evaluation (batched, one jitted call per (batch, length) bucket):
 2. GRU(pi_d, h_0): the network reads the desired states of samples 1..T-1 (sample 0 is the
    parent's last, already read) starting from the parent's hidden state, and returns the radii
    and h_F. Chaining edges therefore equals one prediction over the joined trajectory.
-3. IsRobust: every sample's robot box grown by r_q + offset collision-free and inside the
-   workspace, and u -/+ (r_u + offset) within the input bounds, where u is the nominal input of
-   the simulation of step 1 (exact, and computed anyway; the GRU's u is not needed for the check).
+3. IsRobust, in continuous time (`evaluation.robustness.continuous_pose_flags`): at every RK4
+   substep of step 1 the robot box grown by r_q + offset (the radii of the sample ending the
+   substep's interval, the larger of the neighbours') and the motion margin to the neighbouring
+   substeps is collision-free and inside the workspace, and at every sample u -/+ (r_u + offset)
+   is within the input bounds, where u is the nominal input of the simulation of step 1 (exact,
+   and computed anyway; the GRU's u is not needed for the check). The network predicts no
+   orientation tube, so the attitude deviation is not in the growth (the `exact` estimator
+   has it).
 
 The safety offset (card "safety_offset", the 75th percentile of the absolute validation error)
 is applied unless the estimator is built with `offset=False`. A model whose card differs from
@@ -31,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sensiplan.evaluation.robustness import continuous_pose_flags
 from sensiplan.learning.gru import (
     R_Q,
     R_U,
@@ -46,6 +52,7 @@ from sensiplan.sensitivity.rollout import (
     batched_closed_loop_rollout,
     closed_loop_rollout,
     initial_rollout_state,
+    substeps_per_interval,
 )
 
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "default"
@@ -117,8 +124,6 @@ def _make_gru_estimator_class():
 
         def __init__(self, context, model: str | Path | None = None, offset: bool = True,
                      sample_time_s: float = 0.05) -> None:
-            from sensiplan.evaluation.robustness import robust_sample_flags
-
             self.context = context
             self.model_dir = resolve_model_dir(model)
             self.model, self.card = load_checked_model(
@@ -130,23 +135,34 @@ def _make_gru_estimator_class():
             system = context.system
             collision = context.checker.jax_collision_free
 
+            n_sub = substeps_per_interval(context.max_step_s)
+            half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
+            center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
+
             @eqx.filter_jit
             def batch(net, init, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
                 out = batched_closed_loop_rollout(
                     system, ref, intervals, init, None, gains, p_c,
-                    max_step_s=context.max_step_s, with_sensitivity=False,
+                    max_step_s=context.max_step_s, with_sensitivity=False, dense=True,
                 )
                 y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
                 y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
                 b, t = mask.shape
-                positions, rotations = system.poses(out.q.reshape(b * t, -1))
-                r_pos = (y[..., R_Q] + off_q).astype(jnp.float64).reshape(b * t, 3)
-                r_u = (y[..., R_U] + off_u).astype(jnp.float64).reshape(b * t, -1)
-                pose_ok, inputs_ok = robust_sample_flags(
-                    collision, None, positions, rotations, r_pos,
-                    out.u.reshape(b * t, -1), r_u, u_min, u_max,
+                r_pos = (y[..., R_Q] + off_q).astype(jnp.float64)  # (B, T, 3)
+                r_u = (y[..., R_U] + off_u).astype(jnp.float64)
+                # Continuous check of the nominal closed loop at every substep; each substep
+                # takes the radii of the sample ending its interval (and the neighbours' max).
+                # The GRU predicts no orientation tube: r_rot = 0.
+                sample_of = jnp.concatenate(
+                    [jnp.zeros(1, int), 1 + jnp.arange((t - 1) * n_sub) // n_sub]
                 )
-                pose_ok, inputs_ok = pose_ok.reshape(b, t), inputs_ok.reshape(b, t)
+                positions, rotations = system.poses(out.q_dense)
+                r_dense = r_pos[:, sample_of]
+                pose_ok = continuous_pose_flags(
+                    collision, positions, rotations, r_dense, jnp.zeros_like(r_dense),
+                    half_extents, center, n_sub,
+                )
+                inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
                 valid, first = _first_failure(pose_ok & inputs_ok, mask)
                 idx = jnp.maximum(first, 0)[:, None]
                 first_pose_ok = jnp.take_along_axis(pose_ok, idx, 1)[:, 0]

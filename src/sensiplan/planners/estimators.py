@@ -15,9 +15,12 @@ Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more,
   implied by the desired acceleration and yaw (Lee's feed-forward rotation), no tubes, inside the
   workspace (the authors' RRT). Stateless (``path_dependent = False``), NodeState is None.
 - ``exact``: the closed loop with sensitivity (paper eq. 3) from the parent's ``RolloutState``
-  (q, xi, Pi, Pi_xi); tubes r_q (x, y, z) and r_u (paper eq. 4, ellipsoid: sqrt(diag(Pi W Pi^T)),
-  W = diag(delta_p^2)); every sample's robot box grown by r_q collision-free and inside the
-  workspace, u - r_u >= u_min and u + r_u <= u_max. The child stores the final RolloutState.
+  (q, xi, Pi, Pi_xi); tubes (paper eq. 4, the context's ``tube_method``: ellipsoid
+  sqrt(diag(Pi W Pi^T)), W = diag(delta_p^2), or box). Checked in continuous time
+  (``evaluation.robustness.continuous_pose_flags``): at every RK4 substep the robot box grown by
+  the position tube r_pos, the orientation tube r_rot (through the posed-box bound) and the
+  motion margin to the neighbouring substeps is collision-free and inside the workspace; at every
+  sample u - r_u >= u_min and u + r_u <= u_max. The child stores the final RolloutState.
 - ``particles``: RandUP (paper ref. [8]) with 20 particles, the nominal parameters plus 19 drawn
   once per plan uniformly in the delta_p box (``reseed``); each particle's closed loop is carried
   in the node (a RolloutState stack with a leading particle axis, no sensitivity) and checked with
@@ -38,13 +41,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
+from sensiplan.evaluation.robustness import (
+    continuous_pose_flags,
+    poses_from_states,
+    robust_sample_flags,
+)
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.sensitivity.rollout import (
     DEFAULT_MAX_STEP_S,
     RolloutState,
     batched_closed_loop_rollout,
     initial_rollout_state,
+    substeps_per_interval,
 )
+from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
 from sensiplan.trajectory import DesiredTrajectory
 
 #: Padded edge lengths (samples). 1 s edges at 0.05 s have 21 samples.
@@ -76,7 +86,9 @@ class EstimatorContext:
     system: the closed-loop system; scene: obstacles, workspace and robot box; checker: its
     ``CollisionChecker`` (``jax_collision_free`` is used inside jitted calls); gains (nk,);
     delta_p (np,) parameter half-ranges; input_min/max (nu,); seed: draws made by estimators
-    (RandUP particles); max_step_s [s]: RK4 substep bound; options: estimator-specific extras.
+    (RandUP particles); max_step_s [s]: RK4 substep bound (every substep is checked);
+    tube_method: "ellipsoid" (eq. 4, the paper's) or "box" (sum_j |Pi_ij| delta_p_j, the whole
+    parameter box); options: estimator-specific extras.
     """
 
     system: ClosedLoopSystem
@@ -88,7 +100,14 @@ class EstimatorContext:
     input_max: np.ndarray
     seed: int = 0
     max_step_s: float = DEFAULT_MAX_STEP_S
+    tube_method: str = "ellipsoid"
     options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.tube_method not in TUBE_METHODS:
+            raise ValueError(
+                f"tube_method must be one of {TUBE_METHODS}, got {self.tube_method!r}"
+            )
 
     @classmethod
     def from_scene(
@@ -100,6 +119,7 @@ class EstimatorContext:
         delta_p: np.ndarray | None = None,
         seed: int = 0,
         max_step_s: float = DEFAULT_MAX_STEP_S,
+        tube_method: str = "ellipsoid",
     ) -> EstimatorContext:
         """``system`` with, unless given, the scene's gains, delta_p and input bounds where the
         scene overrides them, else the system's defaults."""
@@ -119,6 +139,7 @@ class EstimatorContext:
             input_max=pick(None, scene.input_max, system.input_max),
             seed=int(seed),
             max_step_s=float(max_step_s),
+            tube_method=str(tube_method),
         )
 
     def describe(self) -> dict[str, Any]:
@@ -130,7 +151,7 @@ class EstimatorContext:
             "input_min": self.input_min.tolist(),
             "input_max": self.input_max.tolist(),
             "max_step_s": self.max_step_s,
-            "tube_method": "ellipsoid",
+            "tube_method": self.tube_method,
         }
 
 
@@ -407,12 +428,6 @@ register_estimator("nominal", lambda context, **options: NominalEstimator(contex
 # ----------------------------------------------------------------------------------------------
 
 
-def ellipsoid_radii(sensitivity: jax.Array, delta_p: jax.Array) -> jax.Array:
-    """Tube radii sqrt(diag(S W S^T)), W = diag(delta_p^2), over the second-to-last axis of
-    S (..., n, np) -> (..., n) (paper eq. 4)."""
-    return jnp.sqrt(jnp.sum((sensitivity * delta_p) ** 2, axis=-1))
-
-
 class ExactEstimator(BatchedEstimator):
     """Closed loop + sensitivity from the parent's RolloutState; robust check with exact tubes."""
 
@@ -424,9 +439,12 @@ class ExactEstimator(BatchedEstimator):
     def __init__(self, context: EstimatorContext) -> None:
         self.context = context
         system = context.system
-        position = jnp.asarray(system.position_indices)
         collision = context.checker.jax_collision_free
-        from sensiplan.evaluation.robustness import robust_sample_flags
+
+        n_sub = substeps_per_interval(context.max_step_s)
+        method = context.tube_method
+        half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
+        center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
 
         def batch(init, ref, intervals, mask, gains, p_c, delta_p, u_min, u_max):
             out = batched_closed_loop_rollout(
@@ -439,29 +457,31 @@ class ExactEstimator(BatchedEstimator):
                 p_c,
                 max_step_s=context.max_step_s,
                 with_sensitivity=True,
+                dense=True,
             )
             b, t = mask.shape
-            positions, rotations = system.poses(out.q.reshape(b * t, -1))
-            r_pos = ellipsoid_radii(out.Pi[..., position, :], delta_p).reshape(b * t, 3)
-            r_u = ellipsoid_radii(out.Theta, delta_p).reshape(b * t, -1)
-            pose_ok, inputs_ok = robust_sample_flags(
-                collision,
-                None,
-                positions,
-                rotations,
-                r_pos,
-                out.u.reshape(b * t, -1),
-                r_u,
-                u_min,
-                u_max,
+            # Continuous-time check: every substep, grown by the pose tubes and the motion
+            # margin to its neighbours (evaluation.robustness.continuous_pose_flags).
+            positions, rotations = system.poses(out.q_dense)
+            r_pos, r_rot = pose_tube_radii(system, out.q_dense, out.Pi_dense, delta_p, method)
+            pose_ok = continuous_pose_flags(
+                collision, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
             )
-            pose_ok, inputs_ok = pose_ok.reshape(b, t), inputs_ok.reshape(b, t)
+            r_u = tube_radii(out.Theta, delta_p, method)
+            inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
             valid, first = _first_failure(pose_ok & inputs_ok, mask)
             first_pose_ok = jnp.take_along_axis(pose_ok, jnp.maximum(first, 0)[:, None], 1)[:, 0]
             reason = jnp.where(
                 valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION)
             )
-            samples = (out.q, out.u, ellipsoid_radii(out.Pi, delta_p), r_u.reshape(b, t, -1))
+            samples = (
+                out.q,
+                out.u,
+                tube_radii(out.Pi, delta_p, method),
+                r_u,
+                r_pos[:, ::n_sub],
+                r_rot[:, ::n_sub],
+            )
             return valid, first, reason, out.final, samples
 
         self._batch = jax.jit(batch)
@@ -484,18 +504,17 @@ class ExactEstimator(BatchedEstimator):
         return self._batch(parents, ref, intervals, mask, *self._constants)[:4]
 
     def tubes(self, trajectory: DesiredTrajectory) -> Any:
-        """Exact tubes (``sensitivity.tubes.Tubes``, ellipsoid) of a whole trajectory from rest on
+        """Exact tubes (``sensitivity.tubes.Tubes``, the context's tube method, with the pose
+        radii r_pos and r_rot) of a whole trajectory from rest on
         its first sample, computed chunk by chunk with this estimator's compiled call (no new
         compilation for a new trajectory length)."""
-        from sensiplan.sensitivity.tubes import Tubes
-
         ref = trajectory.reference_samples()
         dts = trajectory.intervals_s()
         chunk = self.chunk_samples
         step = chunk - 1
         state = initial_rollout_state(self.context.system, ref[0])
         state = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], state)
-        pieces: list[list[np.ndarray]] = [[], [], [], []]
+        pieces: list[list[np.ndarray]] = [[], [], [], [], [], []]
         n = len(ref)
         for k in range(max(1, math.ceil((n - 1) / step))):
             piece = ref[k * step : k * step + chunk]
@@ -511,7 +530,8 @@ class ExactEstimator(BatchedEstimator):
             for store, value in zip(pieces, samples, strict=True):
                 store.append(np.asarray(value)[0, keep])
             state = jax.tree_util.tree_map(np.asarray, final)
-        q, u, r_q, r_u = (np.concatenate(p) for p in pieces)
+        q, u, r_q, r_u, r_pos, r_rot = (np.concatenate(p) for p in pieces)
+        positions, rotations = (np.asarray(a) for a in poses_from_states(self.context.system, q))
         return Tubes(
             t_s=np.asarray(trajectory.t_s),
             q=q,
@@ -520,8 +540,12 @@ class ExactEstimator(BatchedEstimator):
             r_u=r_u,
             Pi=np.zeros((0,)),
             Theta=np.zeros((0,)),
-            method="ellipsoid",
+            method=self.context.tube_method,
             final=jax.tree_util.tree_map(lambda x: x[0], state),
+            positions=positions,
+            rotations=rotations,
+            r_pos=r_pos,
+            r_rot=r_rot,
         )
 
 
@@ -548,8 +572,6 @@ class ParticleEstimator(BatchedEstimator):
         self.num_particles = int(num_particles)
         system = context.system
         collision = context.checker.jax_collision_free
-        from sensiplan.evaluation.robustness import robust_sample_flags
-
         def batch(init, ref, intervals, mask, params, gains, p_c, u_min, u_max):
             b, t = mask.shape
             n = params.shape[0]
@@ -628,7 +650,6 @@ __all__ = [
     "RolloutState",
     "available_estimators",
     "bucket_size",
-    "ellipsoid_radii",
     "make_estimator",
     "register_estimator",
 ]

@@ -11,6 +11,7 @@ import numpy as np
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.sensitivity.rollout import (
     DEFAULT_MAX_STEP_S,
+    NOMINAL_SAMPLE_TIME_S,
     RolloutState,
     initial_rollout_state,
     parameter_batch_rollout,
@@ -68,13 +69,16 @@ def monte_carlo_rollouts(
     *,
     p_c: np.ndarray | None = None,
     max_step_s: float = DEFAULT_MAX_STEP_S,
+    substeps: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fly traj once per true-parameter vector, in one batched call.
 
     params (N, np), or (N, T-1, np) per-interval schedules (parameter-change events); the
     controller uses p_c (default system.nominal_params) and gains (default system's).
     init defaults to the robot on the first desired state. Returns (states (N, T, nq),
-    inputs (N, T, nu)) as numpy arrays."""
+    inputs (N, T, nu)) as numpy arrays. With ``substeps`` = n, each sample interval is
+    integrated in exactly n RK4 steps (max_step_s is then ignored) and the states are returned
+    at every step: (N, (T-1) n + 1, nq) (the inputs stay at the samples)."""
     ref = traj.reference_samples()
     p_nominal = system.nominal_params if p_c is None else np.asarray(p_c, dtype=float)
     if init is None:
@@ -82,6 +86,10 @@ def monte_carlo_rollouts(
     params = np.asarray(params, dtype=float)
     if not np.all(np.isfinite(params)):
         raise ValueError("monte_carlo_rollouts: params contain non-finite values")
+    if substeps is not None:
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"monte_carlo_rollouts: substeps must be >= 1, got {substeps!r}")
+        max_step_s = NOMINAL_SAMPLE_TIME_S / int(substeps)  # exactly `substeps` per interval
     out = parameter_batch_rollout(
         system,
         ref,
@@ -92,5 +100,7 @@ def monte_carlo_rollouts(
         p_c=p_nominal,
         max_step_s=max_step_s,
         with_sensitivity=False,
+        dense=substeps is not None,
     )
-    return np.asarray(out.q), np.asarray(out.u)
+    q = out.q_dense if substeps is not None else out.q
+    return np.asarray(q), np.asarray(out.u)
