@@ -321,6 +321,42 @@ def test_simulate_with_scene_writes_the_verdict_of_a_direct_call(
     assert not list(report.parent.glob(".*.tmp")), "no temp file left behind"
 
 
+def test_simulate_output_step_gives_the_same_runs_finer_with_attitude(
+    trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    coarse, fine = tmp_path / "coarse.npz", tmp_path / "fine.npz"
+    common = ["--runs", RUNS, "--seed", SEED]
+    assert _run(["simulate", trajectory_csv, *common, "--out", coarse], capsys)[0] == 0
+    code, _, stderr = _run(["simulate", trajectory_csv, *common, "--out", fine,
+                            "--output-step", "0.005", "--scene", "window"], capsys)
+    assert code == 0, stderr
+    traj = read_desired_trajectory(trajectory_csv)
+    with np.load(coarse) as a, np.load(fine) as b:
+        # Same draws whatever the output step and with or without a verdict.
+        assert np.array_equal(a["p"], b["p"])
+        n = traj.num_samples
+        assert b["t"].shape == ((n - 1) * 10 + 1,)
+        assert_close(b["t"][::10], traj.t_s, atol=1e-12, what="every 10th row is a sample")
+        assert b["states"].shape == (RUNS, (n - 1) * 10 + 1, 13)
+        assert b["inputs"].shape == (RUNS, n, 4)
+        # 5 ms RK4 steps against 10 ms: the same runs to integration accuracy.
+        assert_close(b["position"][:, ::10], a["position"], atol=1e-6, what="fine vs coarse")
+        # attitude: the unit quaternion (w, x, y, z) of the body pose, w >= 0.
+        for arrays in (a, b):
+            att = arrays["attitude"]
+            assert att.shape == arrays["position"].shape[:2] + (4,)
+            assert_close(np.linalg.norm(att, axis=-1), 1.0, atol=1e-12, what="unit")
+            assert np.all(att[..., 0] >= 0)
+            quat = arrays["states"][..., 6:10]
+            quat = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+            quat = np.where(quat[..., :1] < 0, -quat, quat)
+            assert_close(att, quat, atol=1e-12, what="attitude = the state's quaternion")
+    for step, expected in (("0.03", "does not divide"), ("-1", "positive")):
+        code, _, stderr = _run(["simulate", trajectory_csv, *common, "--out", fine,
+                                "--output-step", step], capsys)
+        assert code == 2 and expected in stderr and "Traceback" not in stderr, stderr
+
+
 def test_simulate_refuses_incomplete_or_bad_requests(
     trajectory_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
