@@ -162,10 +162,13 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert_close(written.r_u, np.asarray(library.r_u), rtol=1e-7, atol=1e-9, what="r_u")
     assert result["files"] == {
         name: hashlib.sha256((out / name).read_bytes()).hexdigest()
-        for name in ("trajectory.csv", "tubes.csv", "plan.png")
+        for name in ("trajectory.csv", "tubes.csv", "plan.png", "plan.html")
     }
     assert sorted(p.name for p in out.iterdir()) == [
-        "plan.png", "result.json", "trajectory.csv", "tubes.csv"], "no lock or probe is left"
+        "plan.html", "plan.png", "result.json", "trajectory.csv", "tubes.csv"
+    ], "no lock or probe is left"
+    page = (out / "plan.html").read_text(encoding="utf-8")
+    assert "MC runs, " in page and "position tube boxes" in page, "plan.html has runs and tube"
     captured = capsys.readouterr()
     assert "Monte Carlo verdict" in captured.out and "iteration" in captured.err
 

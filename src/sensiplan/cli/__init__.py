@@ -29,6 +29,7 @@ _COMMAND_MODULES = (
     "dataset",
     "train",
     "evaluate_model",
+    "view",
 )
 
 

@@ -15,7 +15,9 @@ DIR receives:
                  seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory;
-  plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision).
+  plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision);
+  plan.html      the same as an interactive 3-D page with time playback, offline
+                 (plots/html.py; `sensiplan view DIR` writes it again from the files).
 
 STEERING: `--steering kinospline` (default) plans with the snap-bounded Kinosplines of the paper
 (the scene's `[bounds] s_max`), `--steering ruckig` with jerk-limited ruckig profiles for
@@ -76,7 +78,7 @@ YAW_MODES = ("free", "fixed", "goal", "velocity")
 SAMPLING_MODES = ("guided", "uniform")
 DEFAULT_PLANNER = "r-sarrt"
 TUBE_METHODS = ("exact", "gru")
-OUTPUT_FILES = ("result.json", "trajectory.csv", "tubes.csv", "plan.png")
+OUTPUT_FILES = ("result.json", "trajectory.csv", "tubes.csv", "plan.png", "plan.html")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -372,7 +374,7 @@ def _write_solution(
     verdict: dict,
     args: argparse.Namespace,
 ) -> Any:
-    """trajectory.csv, tubes.csv and plan.png of a solved plan; returns the tubes."""
+    """trajectory.csv, tubes.csv, plan.png and plan.html of a solved plan; returns the tubes."""
     from sensiplan.experiments.benchmark import verification_trajectory
     from sensiplan.plots.plan import plot_plan
     from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
@@ -417,6 +419,14 @@ def _write_solution(
         ),
         runs_first_collision=first_index,
     )
+    from sensiplan.plots.html import PlanView, write_plan_html
+
+    write_plan_html(out_dir / "plan.html", PlanView(
+        scene, traj.t_s, traj.position, np.asarray(tubes.q), np.asarray(tubes.r_q)[:, 0:3],
+        np.asarray(states)[:, :, 0:3], success, first_index,
+        title=f"{args.planner} ({check}) on {scene.name}, seed {args.seed}: duration "
+        f"{result.cost_s:.2f} s, Monte Carlo success {100 * verdict['success_rate']:.0f} % of "
+        f"{verdict['runs']}"))  # fmt: skip
     return tubes
 
 
