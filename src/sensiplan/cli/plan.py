@@ -1,6 +1,6 @@
 """`sensiplan plan SCENE [--planner P] [--tubes exact|gru] [--seed S] [--time-limit T]
-[--max-iterations N] [--steering S] [--jerk-max J] [--mc-runs M] [--out DIR]`: plan a
-trajectory and verify it by Monte Carlo.
+[--max-iterations N] [--steering S] [--jerk-max J] [--mc-runs M] [--mc-sampling box|ellipsoid]
+[--tube-bound ellipsoid|box] [--out DIR]`: plan a trajectory and verify it by Monte Carlo.
 
 Planners (paper Sect. VI-B): rrt, rrt-star (nominal check of the desired states), sarrt (nominal
 RRT, solution path checked with tubes, non-robust nodes cut), randup-rrt (20 particles), r-sarrt
@@ -14,7 +14,8 @@ DIR receives:
                  duration_s, verdict (the Monte Carlo verdict: success_rate 0..1, runs, ...), the
                  seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
-  tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory;
+  tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
+                 the orientation radii r_rot_x,r_rot_y,r_rot_z);
   plan.png       scene, planned path, tube and the Monte Carlo runs (green: no collision);
   plan.html      the same as an interactive 3-D page with time playback, offline
                  (plots/html.py; `sensiplan view DIR` writes it again from the files).
@@ -34,6 +35,13 @@ turn), `free` draws yaw uniformly as the paper does (use it, with `--sampling un
 paper's Table II). `--sampling guided` (default) draws most states near a guide path searched
 in a voxel grid of the free space, with velocities along it (planners/README.md); `uniform` is
 the paper's sampler. The scene's `[planning]` table can set either; result.json records both.
+
+CHECKS: the robust planners check every edge in continuous time (every 10 ms RK4 substep, the
+robot box grown by the position and orientation tubes and the motion to the next substep,
+evaluation/README.md); `--tube-bound box` uses the bound over the whole delta_p box instead of
+the paper's ellipsoid. The verdict checks every 2.5 ms substep of every run (`check_method`,
+`check_step_s` in result.json), draws the parameters in the delta_p box (`--mc-sampling`) and
+reports `tube_containment`, the share of samples whose real robot box lies in the grown tube.
 
 Without a solution only result.json is written and the exit status is 1; the trajectory.csv,
 tubes.csv and plan.png that an earlier run wrote (listed with their SHA-256 under "files" in its
