@@ -30,6 +30,7 @@ _COMMAND_MODULES = (
     "train",
     "evaluate_model",
     "view",
+    "export",
 )
 
 

@@ -1,0 +1,260 @@
+"""`sensiplan export` (issue 10 item 2) and `sensiplan view`: each export read back by an
+independent reader (rosbags' bag reader and the MCAP magic; numpy polynomials for the
+Crazyflie pieces; the NED frame change inverted with rotation matrices for PX4)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import assert_close
+
+from sensiplan.cli import main
+from sensiplan.trajectory import DesiredTrajectory, hermite5, hermite7
+from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
+
+
+def smooth_trajectory(samples: int = 41, last_interval: float = 0.03) -> DesiredTrajectory:
+    """Analytic x, y, z, yaw with exact derivatives; 0.05 s step, a shorter last interval.
+    The yaw passes -pi/2, where PX4's yaw (pi/2 - yaw) wraps at +-pi."""
+    t = np.concatenate([0.05 * np.arange(samples - 1), [0.05 * (samples - 2) + last_interval]])
+    w = 2.0
+    pos = np.stack([-1 + 0.5 * t + 0.2 * np.sin(w * t), 0.3 * np.cos(1.5 * t), 1 + 0.1 * t**2], 1)
+    vel = np.stack([0.5 + 0.2 * w * np.cos(w * t), -0.45 * np.sin(1.5 * t), 0.2 * t], 1)
+    acc = np.stack([-0.2 * w**2 * np.sin(w * t), -0.675 * np.cos(1.5 * t), 0.2 + 0 * t], 1)
+    jerk = np.stack([-0.2 * w**3 * np.cos(w * t), 1.0125 * np.sin(1.5 * t), 0 * t], 1)
+    snap = np.stack([0.2 * w**4 * np.sin(w * t), 1.51875 * np.cos(1.5 * t), 0 * t], 1)
+    yaw = -1.6 + 0.5 * np.sin(2 * t)
+    return DesiredTrajectory(t, pos, vel, acc, jerk, yaw, np.cos(2 * t), -2 * np.sin(2 * t), snap)
+
+
+class _Tubes:
+    def __init__(self, traj: DesiredTrajectory) -> None:
+        n = traj.num_samples
+        self.t_s = traj.t_s
+        self.q = np.zeros((n, 13))
+        self.q[:, 0:3] = traj.position + 1e-3
+        self.q[:, 6] = 1.0
+        self.u = np.full((n, 4), 4e5)
+        self.r_q = np.full((n, 13), 1e-3)
+        self.r_u = np.full((n, 4), 10.0)
+
+
+@pytest.fixture
+def result_dir(tmp_path: Path) -> Path:
+    folder = tmp_path / "result"
+    folder.mkdir()
+    traj = smooth_trajectory()
+    write_desired_trajectory(folder / "trajectory.csv", traj)
+    write_tubes_csv(folder / "tubes.csv", _Tubes(traj))
+    (folder / "result.json").write_text(json.dumps({
+        "status": "exact_solution", "planner": "r-sarrt", "scene": "window", "seed": 3,
+        "duration_s": traj.duration_s, "verdict": {"success_rate": 1.0, "runs": 3},
+        "options": {"scene": "window"},
+    }))  # fmt: skip
+    return folder
+
+
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    with open(path, newline="") as handle:
+        rows = list(csv.reader(handle))
+    return rows[0], np.array([[float(v) for v in row] for row in rows[1:]])
+
+
+def test_crazyflie_pieces_are_the_tracked_interpolant(result_dir, tmp_path, capsys) -> None:
+    from numpy.polynomial import polynomial as P
+
+    out = tmp_path / "cf.csv"
+    assert main(["export", str(result_dir), "--format", "crazyflie", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "40 degree-7 pieces" in captured.out and "does not fit" in captured.out
+    assert "warning: 40 pieces exceed the 31" in captured.err
+    header, table = _read_csv(out)
+    axes = ("x", "y", "z", "yaw")
+    assert header == ["Duration", *(f"{a}^{k}" for a in axes for k in range(8))]
+    traj = smooth_trajectory()
+    h = np.diff(traj.t_s)
+    assert table.shape == (40, 33)
+    assert_close(table[:, 0], h, rtol=1e-15, what="piece durations = sample intervals")
+    for i, row in enumerate(table):
+        duration = row[0]
+        for a in range(4):
+            c = row[1 + 8 * a: 9 + 8 * a]
+            if a < 3:
+                ends = [traj.position[:, a], traj.velocity[:, a], traj.acceleration[:, a],
+                        traj.jerk[:, a]]
+            else:
+                ends = [traj.yaw, traj.yaw_rate, traj.yaw_acceleration]
+                assert c[6] == 0.0 and c[7] == 0.0, "yaw is the quintic"
+            for d, values in enumerate(ends):
+                derivative = P.polyder(c, d) if d else c
+                for s, k in ((0.0, i), (duration, i + 1)):
+                    tol = 1e-12 * 100.0**d  # rounding of the coefficients, amplified by h^-d
+                    assert abs(P.polyval(s, derivative) - values[k]) <= tol, (i, a, d, s)
+            # between the samples: the rollout's interpolant (hermite7 / hermite5)
+            s = 0.37 * duration
+            if a < 3:
+                expected = hermite7(*(e[i] for e in ends), *(e[i + 1] for e in ends), duration, s)
+            else:
+                expected = hermite5(*(e[i] for e in ends), *(e[i + 1] for e in ends), duration, s)
+            assert_close(P.polyval(s, c), expected[0], rtol=0, atol=1e-11, what=f"mid {i} {a}")
+    # a trajectory of at most 31 pieces fits, without a warning
+    short = tmp_path / "short.csv"
+    write_desired_trajectory(short, smooth_trajectory(samples=32))
+    assert main(["export", str(short), "--format", "crazyflie", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "31 degree-7 pieces" in captured.out and ": fits" in captured.out
+    assert captured.err == ""
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_px4_setpoints_invert_to_our_enu_flu_trajectory(result_dir, tmp_path) -> None:
+    out = tmp_path / "px4.csv"
+    assert main(["export", str(result_dir), "--format", "px4", "--out", str(out)]) == 0
+    header, table = _read_csv(out)
+    col = {name: table[:, i] for i, name in enumerate(header)}
+    traj = smooth_trajectory()
+    assert np.array_equal(col["timestamp"], np.round((traj.t_s - traj.t_s[0]) * 1e6))
+    # NED (north, east, down) back to ENU (east, north, up), component by component
+    for field, ours in (("position", traj.position), ("velocity", traj.velocity),
+                        ("acceleration", traj.acceleration), ("jerk", traj.jerk)):
+        north, east, down = (col[f"{field}[{i}]"] for i in range(3))
+        assert_close(np.stack([east, north, -down], axis=1), ours, rtol=1e-15, what=field)
+    assert np.all(col["position[2]"] < 0), "above the ground is negative down"
+    # the attitude: PX4's body FRD at yaw psi_ned about down, turned back into ENU / FLU
+    ned_from_enu = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    flu_from_frd = np.diag([1.0, -1.0, -1.0])
+    for k, psi_ned in enumerate(col["yaw"]):
+        assert -np.pi <= psi_ned < np.pi
+        r_ned_frd = _rz(psi_ned)  # a heading-only attitude in NED (rotation about down)
+        r_enu_flu = ned_from_enu.T @ r_ned_frd @ flu_from_frd
+        assert_close(r_enu_flu, _rz(traj.yaw[k]), atol=1e-12, what=f"attitude at sample {k}")
+    assert np.any(col["yaw"] > 3.0) and np.any(col["yaw"] < -3.0), "the yaw wraps at +-pi"
+    # yawspeed is the rate of PX4's yaw (central differences of the unwrapped yaw)
+    unwrapped = np.unwrap(col["yaw"])
+    rate = np.gradient(unwrapped[:-1], traj.t_s[:-1])[1:-1]
+    assert_close(rate, col["yawspeed"][1:-2], atol=5e-3, what="d(yaw)/dt = yawspeed")
+    assert_close(col["yawspeed"], -traj.yaw_rate, rtol=1e-15)
+
+
+def test_ros2_bag_reads_back_with_rosbags(result_dir, tmp_path) -> None:
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    out = tmp_path / "bags" / "plan_bag"
+    args = ["export", str(result_dir), "--format", "ros2-bag", "--out", str(out),
+            "--frame-id", "map", "--start-time", "1700000000.5"]  # fmt: skip
+    assert main(args) == 0
+    assert main(args) == 0, "an earlier bag folder is replaced"
+    assert sorted(p.name for p in out.iterdir()) == ["metadata.yaml", "plan_bag.mcap"]
+    assert (out / "plan_bag.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n", "MCAP storage"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["plan_bag"], "no temporary is left"
+    traj = smooth_trajectory()
+    start_ns = 1_700_000_000_500_000_000
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with Reader(out) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == {
+            "/sensiplan/path": "nav_msgs/msg/Path",
+            "/sensiplan/trajectory": "trajectory_msgs/msg/MultiDOFJointTrajectory",
+        }
+        messages = {}
+        for connection, timestamp, raw in reader.messages():
+            assert timestamp == start_ns
+            messages[connection.topic] = store.deserialize_cdr(raw, connection.msgtype)
+    path, trajectory = messages["/sensiplan/path"], messages["/sensiplan/trajectory"]
+    assert path.header.frame_id == "map" and len(path.poses) == traj.num_samples
+    elapsed_ns = np.round((traj.t_s - traj.t_s[0]) * 1e9).astype(np.int64)
+    for k, pose in enumerate(path.poses):
+        stamp = pose.header.stamp.sec * 10**9 + pose.header.stamp.nanosec
+        assert stamp == start_ns + elapsed_ns[k]
+        p, q = pose.pose.position, pose.pose.orientation
+        assert_close([p.x, p.y, p.z], traj.position[k], rtol=1e-15)
+        assert_close(np.arctan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y**2 + q.z**2)),
+                     np.arctan2(np.sin(traj.yaw[k]), np.cos(traj.yaw[k])), atol=1e-12)
+    assert trajectory.joint_names == ["base_link"] and len(trajectory.points) == traj.num_samples
+    for k, point in enumerate(trajectory.points):
+        (transform,), (twist,), (accel,) = point.transforms, point.velocities, point.accelerations
+        t = transform.translation
+        assert_close([t.x, t.y, t.z], traj.position[k], rtol=1e-15)
+        assert_close([twist.linear.x, twist.linear.y, twist.linear.z], traj.velocity[k])
+        assert_close([accel.linear.x, accel.linear.y, accel.linear.z], traj.acceleration[k])
+        assert_close([twist.angular.z, accel.angular.z],
+                     [traj.yaw_rate[k], traj.yaw_acceleration[k]], rtol=1e-15)  # fmt: skip
+        d = point.time_from_start
+        assert d.sec * 10**9 + d.nanosec == elapsed_ns[k]
+
+
+def test_export_refusals_are_one_line_with_exit_2(result_dir, tmp_path, capsys) -> None:
+    def refused(args: list[str], *words: str) -> None:
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+        for word in words:
+            assert word in err, err
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n0,1\n")
+    other = tmp_path / "not_a_bag"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    failed = tmp_path / "failed"
+    failed.mkdir()
+    (failed / "result.json").write_text(json.dumps({"status": "timeout"}))
+    cases = [
+        (["--format", "kml", "--out", str(tmp_path / "x")], "unknown format 'kml'"),
+        (["--format", "px4", "--out", str(tmp_path)], "is a folder"),
+        (["--format", "ros2-bag", "--out", str(other)], "not a ROS 2 bag"),
+        (["--format", "ros2-bag", "--out", str(bad)], "is a file"),
+        (["--format", "ros2-bag", "--out", str(tmp_path / "b"), "--start-time", "-1"],
+         "--start-time"),
+    ]
+    for extra, word in cases:
+        refused(["export", str(result_dir), *extra], word)
+    refused(["export", str(bad), "--format", "px4", "--out", str(tmp_path / "p.csv")],
+            str(bad))
+    refused(["export", str(failed), "--format", "px4", "--out", str(tmp_path / "p.csv")],
+            "trajectory.csv: not found", "status timeout")
+    assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -> None:
+    from sensiplan.plots.html import PLOT_DIV_ID
+
+    assert main(["view", str(result_dir)]) == 0
+    page = result_dir / "plan.html"
+    text = page.read_text(encoding="utf-8")
+    assert f'id="{PLOT_DIV_ID}"' in text and "r-sarrt on window, seed 3" in text
+    assert "41 samples, tube" in capsys.readouterr().out
+    # runs from `simulate --out` with the verdict of `simulate --report`
+    traj = smooth_trajectory()
+    runs = np.repeat(traj.position[None], 3, axis=0) + 0.01
+    np.savez(tmp_path / "runs.npz", t=traj.t_s, position=runs)
+    (tmp_path / "verdict.json").write_text(json.dumps(
+        {"first_collision_time_s": [None, 0.5, None]}))  # fmt: skip
+    out = tmp_path / "view" / "page.html"
+    assert main(["view", str(result_dir), "--runs", str(tmp_path / "runs.npz"), "--report",
+                 str(tmp_path / "verdict.json"), "--out", str(out)]) == 0  # fmt: skip
+    text = out.read_text(encoding="utf-8")
+    assert "MC runs, collision (1)" in text and "MC runs, no collision (2)" in text
+    assert "3 Monte Carlo runs" in capsys.readouterr().out
+    # refusals: one line, exit 2
+    (tmp_path / "short.json").write_text(json.dumps({"first_collision_time_s": [None]}))
+    for args, word in (
+        ([str(tmp_path / "nowhere")], "is not a folder"),
+        ([str(tmp_path)], "result.json: not found"),
+        ([str(result_dir), "--report", str(tmp_path / "verdict.json")], "--report needs --runs"),
+        ([str(result_dir), "--runs", str(tmp_path / "runs.npz"), "--report",
+          str(tmp_path / "short.json")], "one time (or null) per run"),
+        ([str(result_dir), "--runs", str(tmp_path / "verdict.json")], "not a readable .npz"),
+        ([str(result_dir), "--scene", "nosuchscene"], "nosuchscene"),
+    ):
+        assert main(["view", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and word in err and "Traceback" not in err, err
