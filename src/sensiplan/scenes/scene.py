@@ -215,6 +215,24 @@ class StateSpec(_Strict):
 
 class WaypointSpec(StateSpec):
     accuracy: StrictBool = False
+    # half length [m] of the straight constant-velocity pass of an accuracy waypoint (0: none)
+    pass_length: NonNegativeNumber = 0.3
+
+    @model_validator(mode="after")
+    def _straight_pass(self):
+        moving = any(v != 0 for v in self.velocity)
+        if self.accuracy and self.pass_length > 0 and moving:
+            if any(a != 0 for a in self.acceleration) or self.yaw_acceleration_deg_s2 != 0:
+                raise ValueError(
+                    "an accuracy waypoint with a straight pass (pass_length > 0) needs zero "
+                    "acceleration and yaw_acceleration_deg_s2 (or pass_length = 0)"
+                )
+            if self.yaw_rate_deg_s != 0:
+                raise ValueError(
+                    "an accuracy waypoint with a straight pass (pass_length > 0) needs "
+                    "yaw_rate_deg_s = 0 (or pass_length = 0)"
+                )
+        return self
 
 
 class BoundsSpec(_Strict):
@@ -357,8 +375,18 @@ class RobotShape:
 
 @dataclass(frozen=True)
 class Waypoint:
+    """A desired state on the way: flat 12-vector, accuracy flag (part of A-Optim's list_d) and
+    pass_length_m [m]: an accuracy waypoint that moves is flown as a straight constant-velocity
+    pass reaching this far before and after it (0: no pass)."""
+
     state: np.ndarray  # flat 12-vector
     accuracy: bool
+    pass_length_m: float = 0.3
+
+    @property
+    def has_pass(self) -> bool:
+        """An accuracy waypoint with a moving state and a positive pass length."""
+        return bool(self.accuracy and self.pass_length_m > 0 and np.any(self.state[4:7] != 0))
 
     @property
     def position(self) -> np.ndarray:
@@ -594,7 +622,7 @@ def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None
         start=_flat_state(spec.start.vector()),
         goal=_flat_state(spec.goal.vector()),
         bounds=_steering_bounds(spec.bounds),
-        waypoints=tuple(Waypoint(w.vector(), w.accuracy) for w in spec.waypoints),
+        waypoints=tuple(Waypoint(w.vector(), w.accuracy, w.pass_length) for w in spec.waypoints),
         rings=tuple(rings),
         delta_p=arr(ov.delta_p),
         gains=arr(ov.gains),
