@@ -143,3 +143,88 @@ def test_indices_follow_a_shortcut_that_ends_on_a_waypoint():
     assert moved.tolist() == [0, j - removed, spliced.num_samples - 1]
     assert_close(spliced.position[moved[1]], traj.position[j], atol=1e-12)
     assert_close(spliced.position[moved[2]], traj.position[-1], atol=1e-12)
+
+
+def test_tip_cost_is_the_tube_radius_of_the_perch_tip_in_the_task_plane():
+    from sensiplan.optimisation.catch import plane_basis, tip_sensitivity, tip_tube_radius
+    from sensiplan.sensitivity import compute_tubes
+
+    system = make_quadrotor_system()
+    scene = scene_from_dict(OPEN_SCENE, "open.toml")
+    steering = KinosplineSteering(scene.bounds)
+    traj, waypoints = _three_leg_trajectory(steering)
+    lever = np.array([0.35, 0.35, -0.09])
+    normals = np.array([[0.8, 0.3, 0.0], [0.0, 1.0, 0.0]])
+    optimiser = AOptim(
+        system,
+        CollisionChecker(scene),
+        steering,
+        AOptimParameters(accuracy_cost="tip"),
+        task_point_m=lever,
+        task_normals=normals,
+    )
+    gains = system.default_gains * 0.9
+    score = optimiser.score(traj, waypoints, gains)
+    tubes = compute_tubes(system, traj, gains=gains)
+    for k, (index, normal) in enumerate(zip(waypoints, normals, strict=True)):
+        sens = np.asarray(
+            tip_sensitivity(system, tubes.q[index][None], tubes.Pi[index][None], lever)
+        )
+        plane = plane_basis(normal) @ sens[0]
+        assert abs(plane_basis(normal) @ normal / np.linalg.norm(normal)).max() < 1e-12
+        singular = np.linalg.svd(plane * system.delta_p, compute_uv=False)[0]
+        assert_close(score.lambdas[k], singular, rtol=1e-8)
+        assert_close(score.lambdas[k], float(tip_tube_radius(plane, system.delta_p)), rtol=1e-8)
+    # one batched call scores several candidates exactly as one at a time
+    other = system.default_gains * 1.3
+    batch = optimiser.score_batch(
+        [traj, traj], [waypoints, waypoints], [gains, other], traj.num_samples
+    )
+    assert_close(batch[0].lambdas, score.lambdas, rtol=1e-9)
+    assert_close(batch[1].lambdas, optimiser.score(traj, waypoints, other).lambdas, rtol=1e-9)
+    assert batch[0].robust == score.robust
+
+
+def test_aoptim_returns_only_robust_results_and_never_shortcuts_a_frozen_pass():
+    """Input bounds at the initial trajectory's robust maximum: many candidate gains
+    break them. The returned trajectory and gains pass an independent robust check (tubes
+    recomputed, robust_edge_check), and the frozen section is untouched."""
+    from sensiplan.evaluation.robustness import poses_from_states, robust_edge_check
+    from sensiplan.optimisation.aoptim import AOptimNotRobust
+    from sensiplan.sensitivity import compute_tubes
+
+    system = make_quadrotor_system()
+    scene = scene_from_dict(OPEN_SCENE, "open.toml")
+    checker = CollisionChecker(scene)
+    steering = KinosplineSteering(scene.bounds)
+    traj, waypoints = _three_leg_trajectory(steering)
+    tubes0 = compute_tubes(system, traj)
+    input_max = np.full(4, (1 + 1e-9) * float(np.max(tubes0.u + tubes0.r_u)))
+    params = AOptimParameters(iterations=24, batch_size=8)
+    optimiser = AOptim(system, checker, steering, params, input_max=input_max)
+    draws = np.random.default_rng(0).uniform(0.5, 1.5, size=(8, 12)) * system.default_gains
+    scores = optimiser.score_batch([traj] * 8, [waypoints] * 8, list(draws), traj.num_samples)
+    assert not all(s.robust for s in scores), "the bound must reject some candidates"
+
+    frozen = (int(waypoints[0]), int(waypoints[0]) + 8)
+    result = optimiser.optimise(traj, waypoints, seed=2, frozen_ranges=[frozen])
+    tubes = compute_tubes(system, result.trajectory, gains=result.gains)
+    positions, rotations = poses_from_states(system, tubes.q)
+    check = robust_edge_check(
+        checker, np.asarray(positions), np.asarray(rotations), tubes.r_q[:, :3],
+        tubes.u, tubes.r_u, system.input_min, input_max,
+    )  # fmt: skip
+    assert check.valid, check.reason
+    start = int(result.waypoint_indices[0])
+    assert_close(
+        result.trajectory.reference_samples()[start : start + 9],
+        traj.reference_samples()[frozen[0] : frozen[1] + 1],
+        atol=1e-12,
+    )
+    # Nothing is robust under bounds below the hover input: A-Optim refuses to return anything.
+    hopeless = AOptim(system, checker, steering, AOptimParameters(iterations=4, batch_size=4),
+                      input_max=np.full(4, 0.5 * float(np.min(tubes0.u))))  # fmt: skip
+    import pytest
+
+    with pytest.raises(AOptimNotRobust, match="no robust candidate"):
+        hopeless.optimise(traj, waypoints, seed=0)

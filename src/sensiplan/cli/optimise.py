@@ -1,17 +1,29 @@
 """sensiplan optimise SCENE: RA-SAMP (paper Alg. 1): robust legs through the scene's waypoints,
 then A-Optim of the trajectory and the controller gains at its accuracy waypoints.
 
-Each leg start -> waypoint -> ... -> goal is planned by a robust planner (default r-sarrt with
-exact tubes); the joined trajectory is then optimised by the robust random shortcut of A-Optim
-(paper Sect. IV-C): cost w1 E[L] + w2 V[L] of the 8-norms L of the position, orientation and
-angular-velocity radii at the accuracy waypoints, gains drawn in [0.5, 1.5] x the initial ones,
-every candidate re-simulated with integrated sensitivity under its own gains and kept only if it
-stays robust. Before and after, a Monte Carlo verdict (collisions) and, in a scene with rings,
-the share of runs whose perch tip passes through each ring (paper Fig. 9).
+Each leg start -> waypoint -> ... -> goal is planned by a robust planner (default r-sarrt-star
+with exact tubes); an accuracy waypoint that moves is flown as a straight constant-velocity pass
+(the scene's pass_length before and after it, default 0.3 m). The joined trajectory is then
+optimised by the robust random shortcut of A-Optim (paper Sect. IV-C; the passes are never
+shortcut), scored in batches: --accuracy-cost tip (default in a scene with rings: the perch
+tip's tube radius in each ring's plane, position radii plus attitude radii times the lever),
+lambda (the paper's eq. 5 over the 8-norms of --accuracy-groups) or position; gains drawn in
+[0.5, 1.5] x the initial ones, every candidate re-simulated with integrated sensitivity under
+its own gains and kept only if it stays robust.
 
-Writes to --out: result.json (legs, A-Optim costs, gains, verdicts, ring catches, seed,
-versions, parameters), trajectory.csv (optimised), trajectory_initial.csv, tubes.csv (optimised,
-under the optimised gains) and aoptim.png.
+In a scene with rings, catch rates are the result (paper Fig. 9): --mc-runs runs with parameters
+drawn from --distribution (box: uniform in delta_p; gaussian: sd = delta_p / 3 clipped to the
+box; mass-only: only the mass, uniform in +-delta_m) for the paper's two arms: a time-optimal
+--baseline planner trajectory (rrt-star) without A-Optim, and RA-SAMP before and after A-Optim.
+A ring counts as caught when the perch tip crosses its plane in the ring's direction within the
+inner radius; a ring event (the ring's mass on the perch) fires only in runs that caught the
+ring. Rates come with 95 % Wilson intervals, and a catch-rate-versus-ring-radius curve.
+A Monte Carlo collision verdict of every trajectory is kept too.
+
+Writes to --out: result.json (legs, A-Optim costs and history, gains, catch rates, verdicts,
+seed, versions, parameters), trajectory.csv (optimised), trajectory_initial.csv,
+trajectory_baseline.csv, tubes.csv (optimised, under the optimised gains), aoptim.png and
+catch.png.
 """
 
 from __future__ import annotations
@@ -37,6 +49,10 @@ from sensiplan.cli.common import (
 from sensiplan.cli.outputs import prepare_output_dir
 
 ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
+BASELINE_PLANNERS = ("rrt-star", "rrt", "none")
+ACCURACY_COSTS = ("tip", "lambda", "position")
+DISTRIBUTIONS = ("box", "gaussian", "mass-only")
+DEFAULT_CURVE_RADII_M = "0.01,0.015,0.02,0.025,0.03,0.04,0.05"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,35 +67,73 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scene", metavar="SCENE", help="built-in scene (rings) or a TOML file")
     parser.add_argument(
         "--planner",
-        default="r-sarrt",
+        default="r-sarrt-star",
         choices=ROBUST_PLANNERS,
-        help="robust planner of each leg (default r-sarrt)",
+        help="robust planner of each RA-SAMP leg (default r-sarrt-star, the paper's)",
+    )
+    parser.add_argument(
+        "--baseline",
+        default="rrt-star",
+        choices=BASELINE_PLANNERS,
+        help="planner of the time-optimal arm without A-Optim (default rrt-star; none: skip)",
     )
     parser.add_argument(
         "--time-limit",
         type=float,
-        default=60.0,
+        default=30.0,
         metavar="S",
-        help="planning time limit per leg [s] (default 60)",
+        help="planning time limit per leg [s] (default 30; the RRT* planners use all of it)",
     )
     parser.add_argument(
         "--iterations",
         type=positive_int,
         default=200,
         metavar="N",
-        help="A-Optim shortcut attempts (default 200)",
+        help="A-Optim candidates (default 200)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=positive_int,
+        default=8,
+        metavar="B",
+        help="A-Optim candidates scored per vmapped rollout (default 8)",
+    )
+    parser.add_argument(
+        "--accuracy-cost",
+        default=None,
+        choices=ACCURACY_COSTS,
+        help="lambda_k of A-Optim: tip (perch-tip tube in the ring plane [m]; default in a "
+        "scene with rings), lambda (the paper's 8-norm of --accuracy-groups; default otherwise) "
+        "or position (8-norm of the position radii)",
     )
     parser.add_argument(
         "--accuracy-groups",
         default="position,orientation,angular_velocity",
         metavar="G,G",
-        help="state groups whose radii enter lambda_k (comma-separated: position, velocity, "
-        "orientation, angular_velocity; default the paper's position,orientation,"
-        "angular_velocity; the 8-norm is dominated by the largest, usually angular velocity "
-        "in rad/s, so 'position' targets the perch-tip accuracy that ring catching needs)",
+        help="state groups whose radii enter lambda_k with --accuracy-cost lambda "
+        "(comma-separated: position, velocity, orientation, angular_velocity; default the "
+        "paper's position,orientation,angular_velocity)",
     )
     parser.add_argument(
-        "--mc-runs", type=positive_int, default=30, metavar="M", help="Monte Carlo runs (30)"
+        "--mc-runs",
+        type=positive_int,
+        default=200,
+        metavar="M",
+        help="Monte Carlo runs per trajectory (default 200)",
+    )
+    parser.add_argument(
+        "--distribution",
+        default="gaussian",
+        choices=DISTRIBUTIONS,
+        help="true parameters of the catch runs: box (uniform in delta_p), gaussian (sd = "
+        "delta_p / 3, clipped to the box; default) or mass-only (mass uniform in +-delta_m); "
+        "A-Optim's accuracy tubes cover the same parameters",
+    )
+    parser.add_argument(
+        "--curve-radii",
+        default=DEFAULT_CURVE_RADII_M,
+        metavar="R,R",
+        help=f"ring inner radii [m] of the catch-rate curve (default {DEFAULT_CURVE_RADII_M})",
     )
     parser.add_argument(
         "--out", type=Path, default=None, metavar="DIR", help="output folder (out/optimise-SCENE)"
@@ -89,11 +143,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def _radii(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        values = []
+    if not values or not all(np.isfinite(v) and v > 0 for v in values):
+        raise CliError(
+            f"--curve-radii: expected positive numbers [m] separated by commas, got {text!r}"
+        )
+    return values
+
+
 def run(args: argparse.Namespace) -> int:
     from sensiplan.evaluation.verdict import monte_carlo_verdict
     from sensiplan.experiments.benchmark import plan_once, warm_up
     from sensiplan.optimisation import AOptim, AOptimParameters
-    from sensiplan.optimisation.rasamp import plan_through_waypoints, ring_catches
+    from sensiplan.optimisation.aoptim import AOptimNotRobust
+    from sensiplan.optimisation.catch import (
+        accuracy_plane_normals,
+        catch_monte_carlo,
+        distribution_delta_p,
+        sample_distribution,
+        wilson_interval,
+    )
+    from sensiplan.optimisation.rasamp import plan_through_waypoints
     from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator
     from sensiplan.sensitivity import compute_tubes
     from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
@@ -105,6 +179,13 @@ def run(args: argparse.Namespace) -> int:
             f"scene {scene.name!r} has no waypoint with accuracy = true: A-Optim needs at least "
             "one (add [[waypoints]] with accuracy = true to the scene file)"
         )
+    rings = bool(scene.rings) and scene.robot.perch_tip is not None
+    cost_kind = args.accuracy_cost or ("tip" if rings else "lambda")
+    if cost_kind == "tip" and scene.robot.perch_tip is None:
+        raise CliError(
+            f"--accuracy-cost: 'tip' needs robot.perch_tip in scene {scene.name!r}, got 'tip'"
+        )
+    radii = _radii(args.curve_radii)
     system = quadrotor_system()
     groups = tuple(g.strip() for g in str(args.accuracy_groups).split(",") if g.strip())
     unknown = [g for g in groups if g not in system.state_groups]
@@ -113,6 +194,12 @@ def run(args: argparse.Namespace) -> int:
             f"--accuracy-groups: unknown group(s) {unknown or groups!r}; choose from "
             f"{', '.join(sorted(system.state_groups))}"
         )
+    normals = None
+    if cost_kind == "tip":
+        try:
+            normals = accuracy_plane_normals(scene)
+        except ValueError as exc:
+            raise CliError(f"--accuracy-cost: {exc}, got 'tip'") from None
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"optimise-{scene.name}"
     out_dir = prepare_output_dir(out_dir, "--out")
 
@@ -123,33 +210,41 @@ def run(args: argparse.Namespace) -> int:
     estimators = {"nominal": make_estimator("nominal", context)}
     estimators["exact"] = make_estimator("exact", context)
     print(f"{args.planner} legs on {scene.name}: compiling the edge checks ...", file=sys.stderr)
-    compile_time = warm_up(estimators, all_batch_sizes=args.planner.endswith("-star"))
+    compile_time = warm_up(estimators, all_batch_sizes=True)
 
-    def solve_leg(leg_problem, k):
-        print(f"  planning leg {k + 1} of {len(scene.waypoints) + 1} ...", file=sys.stderr)
-        result, _ = plan_once(
-            args.planner,
-            scene,
-            leg_problem,
-            context,
-            tubes="exact",
-            seed=args.seed + k,
-            time_limit_s=time_limit,
-            max_iterations=None,
-            estimators=estimators,
-        )
-        return result
+    def legs_with(planner: str, seed_offset: int):
+        def solve_leg(leg_problem, k):
+            print(f"  {planner}: leg {k + 1} of {len(scene.waypoints) + 1} ...", file=sys.stderr)
+            result, _ = plan_once(
+                planner,
+                scene,
+                leg_problem,
+                context,
+                tubes="exact",
+                seed=args.seed + seed_offset + k,
+                time_limit_s=time_limit,
+                max_iterations=None,
+                estimators=estimators,
+            )
+            return result
 
-    plan = plan_through_waypoints(scene, problem, solve_leg)
+        return plan_through_waypoints(scene, problem, solve_leg)
+
+    plan = legs_with(args.planner, 0)
+    baseline = None if args.baseline == "none" else legs_with(args.baseline, 1000)
     meta = run_metadata(
         "optimise",
         args,
         args.seed,
         {
             "planner": args.planner,
+            "baseline": args.baseline,
             "time_limit_s": time_limit,
             "aoptim_iterations": args.iterations,
+            "aoptim_batch_size": args.batch_size,
+            "accuracy_cost": cost_kind,
             "accuracy_groups": str(args.accuracy_groups),
+            "distribution": args.distribution,
             "estimator_context": context.describe(),
             "scene": scene.name,
             "scene_source": getattr(scene, "source", ""),
@@ -164,56 +259,94 @@ def run(args: argparse.Namespace) -> int:
         return 1
 
     steering = problem.steering
-    params = AOptimParameters(iterations=args.iterations, accuracy_groups=groups)
+    params = AOptimParameters(
+        iterations=args.iterations,
+        accuracy_groups=groups,
+        accuracy_cost=cost_kind,
+        batch_size=args.batch_size,
+    )
+    delta_p = np.asarray(context.delta_p, dtype=float)
     optimiser = AOptim(
         system,
         context.checker,
         steering,
         params,
-        delta_p=context.delta_p,
+        delta_p=delta_p,
         input_min=context.input_min,
         input_max=context.input_max,
+        cost_delta_p=distribution_delta_p(args.distribution, delta_p),
+        task_point_m=scene.robot.perch_tip,
+        task_normals=normals,
     )
-    print(f"A-Optim: {args.iterations} robust shortcuts with gains ...", file=sys.stderr)
-    result = optimiser.optimise(
-        plan.trajectory,
-        plan.accuracy_indices,
-        gains=context.gains,
-        section_indices=plan.waypoint_indices,
-        seed=args.seed,
-    )
-
-    def evaluate(traj, gains):
-        verdict = monte_carlo_verdict(
-            system,
-            scene,
-            traj,
-            runs=args.mc_runs,
+    print(f"A-Optim: {args.iterations} robust candidates ({cost_kind} cost) ...", file=sys.stderr)
+    try:
+        result = optimiser.optimise(
+            plan.trajectory,
+            plan.accuracy_indices,
+            gains=context.gains,
+            section_indices=plan.section_indices,
             seed=args.seed,
-            gains=gains,
-            delta_p=context.delta_p,
-        ).to_dict()
-        rings = (
-            ring_catches(
-                system, scene, traj, args.mc_runs, args.seed, gains, context.delta_p
-            ).to_dict()
-            if scene.rings and scene.robot.perch_tip is not None
-            else None
+            frozen_ranges=plan.pass_ranges,
         )
-        return verdict, rings
+    except AOptimNotRobust as exc:
+        write_json_atomic(
+            out_dir / "result.json",
+            {"status": "not_robust", "reason": str(exc), "legs": plan.legs, **meta},
+        )
+        print(f"optimise on {scene.name}: {exc}; see {out_dir}/result.json")
+        return 1
 
-    print(f"verifying both with {args.mc_runs} Monte Carlo runs ...", file=sys.stderr)
-    verdict_before, rings_before = evaluate(plan.trajectory, context.gains)
-    verdict_after, rings_after = evaluate(result.trajectory, result.gains)
+    mc_params = sample_distribution(system, args.mc_runs, args.seed, args.distribution, delta_p)
+
+    def verdict_of(traj, gains):
+        return monte_carlo_verdict(
+            system, scene, traj, runs=args.mc_runs, seed=args.seed, gains=gains, delta_p=delta_p
+        ).to_dict()
+
+    def catch_of(traj, gains):
+        report = catch_monte_carlo(system, scene, traj, mc_params, gains, radii_m=radii)
+        curve = [
+            {
+                "radius_m": r,
+                "both": k / report.runs,
+                "both_ci95": list(wilson_interval(k, report.runs)),
+            }
+            for r, k in report.radius_curve
+        ]
+        return report.to_dict(), curve
+
+    print(
+        f"verifying with {args.mc_runs} Monte Carlo runs ({args.distribution}) ...", file=sys.stderr
+    )
+    arms = {
+        "ra-samp": {
+            "before": (plan.trajectory, context.gains),
+            "after": (result.trajectory, result.gains),
+        }
+    }
+    if baseline is not None and baseline.trajectory is not None:
+        arms = {
+            "rrt-star" if args.baseline == "rrt-star" else args.baseline: {
+                "before": (baseline.trajectory, context.gains)
+            },
+            **arms,
+        }
+    verdicts = {
+        arm: {ph: verdict_of(*tg) for ph, tg in phases.items()} for arm, phases in arms.items()
+    }
+    catch, curves = {}, {}
+    if rings:
+        for arm, phases in arms.items():
+            catch[arm], curves[arm] = {}, {}
+            for phase, (traj, gains) in phases.items():
+                catch[arm][phase], curves[arm][phase] = catch_of(traj, gains)
 
     write_desired_trajectory(out_dir / "trajectory_initial.csv", plan.trajectory)
     write_desired_trajectory(out_dir / "trajectory.csv", result.trajectory)
-    tubes_before = compute_tubes(
-        system, plan.trajectory, gains=context.gains, delta_p=context.delta_p
-    )
-    tubes_after = compute_tubes(
-        system, result.trajectory, gains=result.gains, delta_p=context.delta_p
-    )
+    if baseline is not None and baseline.trajectory is not None:
+        write_desired_trajectory(out_dir / "trajectory_baseline.csv", baseline.trajectory)
+    tubes_before = compute_tubes(system, plan.trajectory, gains=context.gains, delta_p=delta_p)
+    tubes_after = compute_tubes(system, result.trajectory, gains=result.gains, delta_p=delta_p)
     write_tubes_csv(out_dir / "tubes.csv", tubes_after)
 
     from sensiplan.plots.aoptim import plot_aoptim
@@ -225,18 +358,39 @@ def run(args: argparse.Namespace) -> int:
         tubes_after,
         result.waypoint_indices,
         result.history,
-        title=f"A-Optim on {scene.name} (seed {args.seed})",
+        title=f"A-Optim on {scene.name} (seed {args.seed}, {cost_kind} cost)",
     )
+    if rings:
+        from sensiplan.plots.catch import plot_catch_vs_radius
+
+        plot_catch_vs_radius(
+            out_dir / "catch.png",
+            curves,
+            inner_radius_m=float(scene.rings[0].inner_radius),
+            title=f"{scene.name}: both rings caught ({args.distribution}, {args.mc_runs} runs, "
+            f"seed {args.seed})",
+        )
     payload = {
         "status": "exact_solution",
         "scene": scene.name,
         "seed": args.seed,
         "steering": args.steering,
+        "distribution": args.distribution,
+        "runs": args.mc_runs,
+        "catch": catch if rings else None,
+        "catch_vs_radius": curves if rings else None,
+        "gains_initial": np.asarray(context.gains).tolist(),
+        "gains_final": np.asarray(result.gains).tolist(),
         "legs": plan.legs,
+        "pass_ranges": [list(r) for r in plan.pass_ranges],
+        "baseline_legs": baseline.legs if baseline is not None else None,
+        "baseline_status": baseline.status if baseline is not None else None,
         "leg_planning_time_s": plan.planning_time_s,
         "compile_time_s": compile_time,
         "aoptim": {
+            "accuracy_cost": cost_kind,
             "iterations": result.iterations,
+            "batch_size": args.batch_size,
             "accepted": result.accepted,
             "time_s": result.time_s,
             "cost_initial": _finite(result.initial.cost),
@@ -250,17 +404,14 @@ def run(args: argparse.Namespace) -> int:
             "duration_initial_s": plan.trajectory.duration_s,
             "duration_final_s": result.trajectory.duration_s,
         },
-        "verdict_initial": verdict_before,
-        "verdict": verdict_after,
-        "rings_initial": rings_before,
-        "rings": rings_after,
+        "verdicts": verdicts,
+        "verdict_initial": verdicts["ra-samp"]["before"],
+        "verdict": verdicts["ra-samp"]["after"],
         "total_time_s": time.perf_counter() - started,
         **meta,
     }
     write_json_atomic(out_dir / "result.json", payload)
-    print(
-        _summary(scene, result, verdict_before, verdict_after, rings_before, rings_after, out_dir)
-    )
+    print(_summary(scene, result, verdicts, catch if rings else None, out_dir))
     return 0
 
 
@@ -268,19 +419,22 @@ def _finite(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def _summary(scene, result, before, after, rings_before, rings_after, out_dir) -> str:
+def _summary(scene, result, verdicts, catch, out_dir) -> str:
     text = (
         f"optimise on {scene.name}: A-Optim kept {result.accepted} of {result.iterations} "
-        f"shortcuts; accuracy cost {result.initial.cost:.4g} -> {result.final.cost:.4g} "
+        f"candidates; accuracy cost {result.initial.cost:.4g} -> {result.final.cost:.4g} "
         f"(lambda at the waypoints {np.round(result.initial.lambdas, 4).tolist()} -> "
         f"{np.round(result.final.lambdas, 4).tolist()}); Monte Carlo without collision "
-        f"{100 * before['success_rate']:.0f} % -> {100 * after['success_rate']:.0f} %"
+        f"{100 * verdicts['ra-samp']['before']['success_rate']:.0f} % -> "
+        f"{100 * verdicts['ra-samp']['after']['success_rate']:.0f} %"
     )
-    if rings_after is not None:
-        text += (
-            f"; all rings caught {100 * rings_before['all_caught_rate']:.0f} % -> "
-            f"{100 * rings_after['all_caught_rate']:.0f} % of runs (per ring "
-            f"{[round(100 * r) for r in rings_before['catch_rate_per_ring']]} -> "
-            f"{[round(100 * r) for r in rings_after['catch_rate_per_ring']]} %)"
-        )
+    if catch:
+        parts = []
+        for arm, phases in catch.items():
+            for phase, rates in phases.items():
+                lo, hi = rates["both_ci95"]
+                parts.append(
+                    f"{arm} {phase} {100 * rates['both']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+                )
+        text += "; both rings caught: " + ", ".join(parts)
     return text + f". Files in {out_dir}."
