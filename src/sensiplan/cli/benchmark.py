@@ -163,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
         "mc_runs": args.mc_runs,
         "mc_sampling": args.mc_sampling,
         "tube_bound": args.tube_bound,
+        "randup_padding_m": args.randup_padding,
         "seed": args.seed,
         "time_limit": time_limit,
         "max_iterations": args.max_iterations,

@@ -65,6 +65,7 @@ from sensiplan.cli.common import (
     add_seed_argument,
     add_steering_argument,
     load_scene,
+    non_negative_float,
     positive_int,
     positive_seconds,
     quadrotor_system,
@@ -179,6 +180,14 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         "the delta_p ellipsoid",
     )
     parser.add_argument(
+        "--randup-padding",
+        type=non_negative_float,
+        default=0.0,
+        metavar="M",
+        help="randup-rrt: grow every particle's robot box by M metres on each axis (RandUP's "
+        "epsilon padding; default 0, as in the paper's Table II)",
+    )
+    parser.add_argument(
         "--tube-bound",
         choices=("ellipsoid", "box"),
         default="ellipsoid",
@@ -256,6 +265,7 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
         scene, system=quadrotor_system(), seed=args.seed, tube_method=args.tube_bound
     )
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
+    context.options["randup_padding_m"] = args.randup_padding
     if args.tubes == "gru" and args.model is not None:
         context.options["model_path"] = str(args.model)
     return context
@@ -269,7 +279,11 @@ def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
     estimators = {}
     for name in needed:
         try:
-            options = {"model": context.options.get("model_path")} if name == "gru" else {}
+            options = {}
+            if name == "gru":
+                options = {"model": context.options.get("model_path")}
+            elif name == "particles":
+                options = {"padding_m": context.options.get("randup_padding_m", 0.0)}
             estimators[name] = make_estimator(name, context, **options)
         except (ValueError, OSError, TypeError) as error:
             raise CliError(f"--tubes {name}: {error}") from error

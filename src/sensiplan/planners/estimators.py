@@ -23,8 +23,9 @@ Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more,
   sample u - r_u >= u_min and u + r_u <= u_max. The child stores the final RolloutState.
 - ``particles``: RandUP (paper ref. [8]) with 20 particles, the nominal parameters plus 19 drawn
   once per plan uniformly in the delta_p box (``reseed``); each particle's closed loop is carried
-  in the node (a RolloutState stack with a leading particle axis, no sensitivity) and checked with
-  the robot shape (no padding) and the input bounds.
+  in the node (a RolloutState stack with a leading particle axis, no sensitivity) and checked at
+  the samples with the robot shape grown by ``padding_m`` on every world axis (RandUP's epsilon
+  padding; 0 by default, as in the paper's Table II) and the input bounds.
 """
 
 from __future__ import annotations
@@ -565,14 +566,19 @@ class ParticleEstimator(BatchedEstimator):
     chunk_samples = ROLLOUT_CHUNK_SAMPLES
     batch_buckets = (1, 4)
 
-    def __init__(self, context: EstimatorContext, num_particles: int = 20) -> None:
+    def __init__(
+        self, context: EstimatorContext, num_particles: int = 20, padding_m: float = 0.0
+    ) -> None:
         if num_particles < 1:
             raise ValueError(f"num_particles must be >= 1, got {num_particles}")
+        if not (padding_m >= 0.0 and math.isfinite(padding_m)):
+            raise ValueError(f"padding_m must be a finite number >= 0 [m], got {padding_m!r}")
         self.context = context
         self.num_particles = int(num_particles)
+        self.padding_m = float(padding_m)
         system = context.system
         collision = context.checker.jax_collision_free
-        def batch(init, ref, intervals, mask, params, gains, p_c, u_min, u_max):
+        def batch(init, ref, intervals, mask, params, padding, gains, p_c, u_min, u_max):
             b, t = mask.shape
             n = params.shape[0]
             flat_init = jax.tree_util.tree_map(lambda x: x.reshape((b * n,) + x.shape[2:]), init)
@@ -595,7 +601,7 @@ class ParticleEstimator(BatchedEstimator):
                 None,
                 positions,
                 rotations,
-                jnp.zeros_like(positions),
+                jnp.full_like(positions, padding),
                 u,
                 jnp.zeros_like(u),
                 u_min,
@@ -634,7 +640,13 @@ class ParticleEstimator(BatchedEstimator):
 
     def _call(self, parents, ref, intervals, mask):
         return self._batch(
-            parents, ref, intervals, mask, jnp.asarray(self.parameters), *self._constants
+            parents,
+            ref,
+            intervals,
+            mask,
+            jnp.asarray(self.parameters),
+            jnp.asarray(self.padding_m, dtype=jnp.float64),
+            *self._constants,
         )
 
 
