@@ -3,8 +3,10 @@
 A 60 s trajectory (a slow figure-of-eight around 10 floor-to-ceiling cylinders, 1,201 samples,
 24,001 checked substeps per run) is judged with 30 runs, each setting in its own process (peak
 RSS from ``getrusage``; times after a compiling warm-up verdict): the verdict as shipped (runs
-in chunks of ``RUN_CHUNK``), and the baseline of one chunk holding all runs, as the verdict did
-before it was chunked. Target: peak under 1.5 GB. Prints one table with the ratio to the
+in chunks of ``RUN_CHUNK``), and the baseline of one chunk holding all runs (collision queries
+in chunks of ``CHECK_CHUNK`` poses in both; the verdict before issue 12 also checked all poses in
+one call, 7.3 GB for a 21 s plan with 5 cylinders, which this machine cannot afford at 60 s).
+Target: peak under 1.5 GB. Prints one table with the ratio to the
 baseline and to the target.
 
     .venv/bin/python benchmarks/verdict_memory.py [--runs 30] [--duration-s 60]
