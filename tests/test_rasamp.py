@@ -114,3 +114,10 @@ def test_a_straight_pass_refuses_an_accelerating_accuracy_waypoint():
     spec["waypoints"][0]["pass_length"] = -1.0
     with pytest.raises(SceneError, match=r"pass_length: expected a non-negative number, got -1"):
         scene_from_dict(spec, "w.toml")
+
+
+def test_optimise_refuses_bad_curve_radii_in_one_line(capsys, tmp_path):
+    code = main(["optimise", "rings", "--curve-radii", "0.02,-1", "--out", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--curve-radii" in err and "'0.02,-1'" in err

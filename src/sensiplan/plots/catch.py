@@ -25,7 +25,8 @@ def plot_catch_vs_radius(
 ) -> Path:
     """One line per arm and phase (curves[arm][phase] = [{radius_m, both, both_ci95}]): the
     both-ring catch rate [%] against the inner radius [cm], with its 95 % Wilson band; the
-    scene's radius and the paper's two rates are marked."""
+    scene's radius and the paper's two rates are marked. Arms other than ra-samp are dashed
+    (their line may lie on ra-samp's before-line when both planners found the same legs)."""
     path = Path(path)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for arm, phases in curves.items():
@@ -36,7 +37,10 @@ def plot_catch_vs_radius(
             rate = [100 * p["both"] for p in points]
             lo = [100 * p["both_ci95"][0] for p in points]
             hi = [100 * p["both_ci95"][1] for p in points]
-            (line,) = ax.plot(r, rate, marker="o", label=f"{arm}, {phase}")
+            style = (
+                {"ls": "--", "marker": "s", "mfc": "none"} if arm != "ra-samp" else {"marker": "o"}
+            )
+            (line,) = ax.plot(r, rate, label=f"{arm}, {phase}", **style)
             ax.fill_between(r, lo, hi, color=line.get_color(), alpha=0.15)
     if inner_radius_m is not None:
         ax.axvline(100 * inner_radius_m, color="grey", lw=0.8, ls=":")
