@@ -262,3 +262,26 @@ def test_verdict_memory_does_not_grow_with_the_runs(tmp_path):
     report = json.loads(out.stdout.strip().splitlines()[-1])
     assert report["runs"] == 96
     assert report["growth_kb"] < 120_000, report
+
+
+def test_verdict_keeps_the_runs_it_judged_events_included(system):
+    # The figure draws the verdict's own runs: with a +0.3 kg event at 1 s they sag, unlike a
+    # rerun without the event (the bug of re-simulating for the figure).
+    from test_verdict import quintic_line
+
+    from sensiplan.evaluation import parameter_schedule
+    from sensiplan.sensitivity import sample_parameters
+
+    data = _window_dict()
+    data["events"] = [{"when": 1.0, "delta_param": [0.3, 0, 0, 0, 0, 0]}]
+    scene = scene_from_dict(data, "event.toml")
+    hover = quintic_line([-2.0, -1.0, 1.5], [-2.0, -1.0, 1.5])
+    verdict = monte_carlo_verdict(system, scene, hover, runs=3, seed=4, keep_positions=True)
+    assert verdict.sample_positions.shape == (3, hover.num_samples, 3)
+    assert "sample_positions" not in verdict.to_dict()
+    params = sample_parameters(system, 3, 4, "box")
+    schedule = parameter_schedule(params, [np.array([0.3, 0, 0, 0, 0, 0])], [20], 61)
+    with_event, _ = monte_carlo_rollouts(system, hover, schedule, substeps=20)
+    without, _ = monte_carlo_rollouts(system, hover, params, substeps=20)
+    np.testing.assert_allclose(verdict.sample_positions, with_event[:, ::20, 0:3], atol=1e-12)
+    assert np.max(np.abs(verdict.sample_positions - without[:, ::20, 0:3])) > 0.05

@@ -320,7 +320,7 @@ class StatusLine:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sensiplan.experiments.benchmark import plan_once, verdict_of, warm_up
+    from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
 
     planner_name = check_planner(args.planner)
@@ -359,10 +359,10 @@ def run(args: argparse.Namespace) -> int:
     if result.solved:
         print(f"verifying with {args.mc_runs} Monte Carlo runs ...", file=sys.stderr)
         exact = _exact_estimator(context, estimators)
-        verdict = verdict_of(
+        verdict, run_positions = judge_plan(
             result, context, scene, args.mc_runs, args.seed, exact, sampling=args.mc_sampling
         )
-        tubes = _write_solution(out_dir, scene, exact, result, verdict, args)
+        tubes = _write_solution(out_dir, scene, exact, result, verdict, run_positions, args)
     else:
         remove_unchanged_outputs(out_dir, earlier_files, OUTPUT_FILES[1:])
     total = time.perf_counter() - started
@@ -394,27 +394,20 @@ def _write_solution(
     exact: Any,
     result: Any,
     verdict: dict,
+    run_positions: np.ndarray,
     args: argparse.Namespace,
 ) -> Any:
-    """trajectory.csv, tubes.csv, plan.png and plan.html of a solved plan; returns the tubes."""
+    """trajectory.csv, tubes.csv, plan.png and plan.html of a solved plan, drawing the verdict's
+    own runs (run_positions (runs, T', 3) [m], scene events included); returns the tubes."""
     from sensiplan.experiments.benchmark import verification_trajectory
     from sensiplan.plots.plan import plot_plan
-    from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
     from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
 
     traj = result.trajectory
-    context = exact.context
     write_desired_trajectory(out_dir / "trajectory.csv", traj)
     tubes = exact.tubes(traj)
     write_tubes_csv(out_dir / "tubes.csv", tubes, r_rot=tubes.r_rot)
-    params = np.asarray(
-        sample_parameters(
-            context.system, args.mc_runs, args.seed, args.mc_sampling, delta_p=context.delta_p
-        ),
-        float,
-    )
     flown = verification_trajectory(traj)
-    states, _ = monte_carlo_rollouts(context.system, flown, params, gains=context.gains)
     first_times = verdict["first_collision_time_s"]
     success = [t is None for t in first_times]
     elapsed = flown.t_s - flown.t_s[0]
@@ -432,7 +425,7 @@ def _write_solution(
         traj.position,
         tubes.q[:, 0:3],
         tubes.r_q[:, 0:3],
-        np.asarray(states)[:, :, 0:3],
+        run_positions,
         success,
         title=(
             f"{args.planner} ({check}) on {scene.name}, seed {args.seed}: duration "
@@ -445,7 +438,7 @@ def _write_solution(
 
     write_plan_html(out_dir / "plan.html", PlanView(
         scene, traj.t_s, traj.position, np.asarray(tubes.q), np.asarray(tubes.r_q)[:, 0:3],
-        np.asarray(states)[:, :, 0:3], success, first_index,
+        run_positions, success, first_index,
         title=f"{args.planner} ({check}) on {scene.name}, seed {args.seed}: duration "
         f"{result.cost_s:.2f} s, Monte Carlo success {100 * verdict['success_rate']:.0f} % of "
         f"{verdict['runs']}"))  # fmt: skip

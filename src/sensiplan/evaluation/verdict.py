@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 
 import jax
@@ -99,9 +99,16 @@ class Verdict:
     scene: str
     tube_containment: float | None = None
     tube_bound: str | None = None
+    #: (runs, T, 3) [m] body-origin positions of every run at the trajectory's samples (NaN where
+    #: a run diverged), kept with ``keep_positions=True`` (for figures); not in ``to_dict``.
+    sample_positions: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict:
-        out = dataclasses.asdict(self)
+        out = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name != "sample_positions"
+        }
         for key in ("first_collision_time_s", "run_min_clearance_m", "delta_p", "event_samples"):
             out[key] = list(getattr(self, key))
         return out
@@ -274,6 +281,7 @@ def monte_carlo_verdict(
     check_step_s: float = DEFAULT_CHECK_STEP_S,
     tubes: Tubes | None = None,
     run_chunk: int = RUN_CHUNK,
+    keep_positions: bool = False,
 ) -> Verdict:
     """Simulate ``runs`` closed loops of ``traj`` with seeded random parameters and judge them
     in continuous time (module docstring).
@@ -283,7 +291,8 @@ def monte_carlo_verdict(
     input limits: the scene's overrides, else the system's. ``sampling`` is passed to
     `sample_parameters` ("box": uniform in the delta_p box). check_step_s [s]: the largest RK4
     substep (every substep is checked). tubes: the nominal tubes of ``traj`` (with pose radii,
-    `sensitivity.compute_tubes`) for ``tube_containment``.
+    `sensitivity.compute_tubes`) for ``tube_containment``. keep_positions: also return every
+    run's positions at the samples (``Verdict.sample_positions``), the runs the verdict judged.
     """
     if runs < 1:
         raise ValueError(f"monte_carlo_verdict: runs must be at least 1, got {runs}")
@@ -333,6 +342,7 @@ def monte_carlo_verdict(
     margin_max = 0.0
     contained = 0
     contained_of = 0
+    kept = np.full((runs, t_len, 3), np.nan) if keep_positions else None
     for idx, rows in _padded_chunks(runs, min(run_chunk, runs)):
         count = len(rows)
         out = parameter_batch_rollout(
@@ -360,6 +370,9 @@ def monte_carlo_verdict(
             if not ok_runs[run]:
                 first[run] = float(times[int(np.argmin(good[row]))])
         run_clearance[rows] = _run_clearances(clearance_checker, positions, rotations, finite)
+        if kept is not None:
+            at = positions[:, ::n_sub]
+            kept[rows] = np.where(finite[:, ::n_sub, None], at, np.nan)
         u = np.asarray(out.u)[:count]
         saturated[rows] = np.any((u < u_min) | (u > u_max), axis=-1)
         if tubes is not None:
@@ -396,4 +409,5 @@ def monte_carlo_verdict(
         scene=scene.name,
         tube_containment=(contained / contained_of) if tubes is not None and contained_of else None,
         tube_bound=None if tubes is None else tubes.method,
+        sample_positions=kept,
     )

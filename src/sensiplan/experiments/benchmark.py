@@ -152,6 +152,21 @@ def verdict_of(
     ``verification_trajectory``), None otherwise. With ``tube_estimator`` (an estimator with
     ``tubes(trajectory)``, e.g. ``exact``) the verdict also reports ``tube_containment``;
     sampling: the verdict's parameter draws ("box" or "ellipsoid")."""
+    judged = judge_plan(result, context, scene, runs, seed, tube_estimator, sampling)
+    return None if judged is None else judged[0]
+
+
+def judge_plan(
+    result: PlannerResult,
+    context: EstimatorContext,
+    scene: Any,
+    runs: int,
+    seed: int,
+    tube_estimator: Any | None = None,
+    sampling: str = "box",
+) -> tuple[dict[str, Any], np.ndarray] | None:
+    """`verdict_of` plus the judged runs' positions at the flown samples (runs, T', 3) [m]
+    (NaN where a run diverged): the runs a figure should draw. None when not solved."""
     if not result.solved:
         return None
     from sensiplan.evaluation.verdict import monte_carlo_verdict
@@ -167,11 +182,12 @@ def verdict_of(
         gains=context.gains,
         delta_p=context.delta_p,
         tubes=None if tube_estimator is None else tube_estimator.tubes(traj),
+        keep_positions=True,
     )
     out = verdict.to_dict()
     out["verified_samples"] = traj.num_samples
     out["planned_samples"] = result.trajectory.num_samples
-    return out
+    return out, verdict.sample_positions
 
 
 class RecordStore:
