@@ -1,13 +1,24 @@
-"""Robust collision checks of a 20-sample edge in the window scene: jax (jitted) vs coal.
+"""Collision-checking benchmarks.
 
-Target (issue 3): one 20-sample robust edge check under 0.1 ms. Also times raw box-box queries in
-coal and python-fcl (the faster one is the library path of CollisionChecker's "coal" backend).
-Run: .venv/bin/python benchmarks/collision.py
+* ``edge``: robust checks of a 20-sample edge in the window scene, jax (jitted) vs coal / fcl
+  (target, issue 3: one 20-sample robust edge check under 0.1 ms), and raw box-box queries in
+  coal and python-fcl.
+* ``cylinders`` (issue 12): the nominal check of N poses in the slalom test scene (5 cylinders),
+  against the same scene with each cylinder replaced by a box of the same size, measured in the
+  same run (ratios to boxes), for the exact cylinder test and the previous 64-gon prism; then
+  the conservativeness of both against coal's signed distance on near-contact poses, split into
+  the slab case (box wholly between the cap planes) and near the caps.
+
+Run: .venv/bin/python benchmarks/collision.py [edge|cylinders|all]
 """
 
 from __future__ import annotations
 
+import sys
 import time
+import tomllib
+from pathlib import Path
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +27,16 @@ from scipy.spatial.transform import Rotation
 
 import sensiplan
 from sensiplan.evaluation.robustness import robust_edge_check, robust_samples_ok
-from sensiplan.scenes import CollisionChecker, load_scene
+from sensiplan.scenes import (
+    CollisionChecker,
+    collision,
+    load_scene,
+    make_obstacle_free_fn,
+    scene_from_dict,
+)
+from sensiplan.scenes.geometry import rotation_z_to_axis
+
+SLALOM = Path(__file__).resolve().parents[1] / "tests" / "scenes" / "slalom.toml"
 
 TARGET_S = 1e-4
 SAMPLES = 20
@@ -33,8 +53,8 @@ def _best_of(fn, repeats: int, inner: int) -> float:
     return best
 
 
-def main() -> None:
-    sensiplan.configure_jax()
+def edge_benchmark() -> None:
+    """The 20-sample robust edge check (jax, coal, fcl) and raw box-box queries."""
     scene = load_scene("window")
     rng = np.random.default_rng(0)
     x = np.linspace(-1.5, 1.5, SAMPLES)
@@ -142,6 +162,145 @@ def main() -> None:
     print(f"{'coal':<12} {t_coal * 1e6:>16.2f}")
     print(f"{'python-fcl':<12} {t_fcl * 1e6:>16.2f}")
     print(f"faster: {'coal' if t_coal < t_fcl else 'python-fcl'}")
+
+
+def _slalom_scenes():
+    """The slalom scene, and the same with each cylinder a box of half extents (r, r, L / 2)."""
+    data = tomllib.loads(SLALOM.read_text())
+    boxes = tomllib.loads(SLALOM.read_text())
+    for obstacle in boxes["obstacles"]:
+        if obstacle["kind"] == "cylinder":
+            r, length = obstacle.pop("radius"), obstacle.pop("length")
+            obstacle.update(kind="box", half_extents=[r, r, length / 2])
+    base = SLALOM.parent
+    return scene_from_dict(data, str(SLALOM), base), scene_from_dict(boxes, "boxes", base)
+
+
+def cylinder_speed(sizes=(20, 420, 4096)) -> None:
+    """Nominal obstacle check of N poses: cylinders (exact, prism) vs boxes, same run."""
+    cylinders, boxes = _slalom_scenes()
+    rng = np.random.default_rng(1)
+    fns = {
+        "boxes": jax.jit(make_obstacle_free_fn(boxes)),
+        "cylinders, exact": jax.jit(make_obstacle_free_fn(cylinders)),
+        "cylinders, 64-gon prism (before)": jax.jit(make_obstacle_free_fn(cylinders)),
+    }
+    print("\nnominal obstacle check, slalom scene: floor + 5 cylinders vs floor + 5 boxes")
+    print(
+        f"{'poses':>6} {'check':<34} {'time/check [ms]':>16} {'us/pose':>9} {'ratio to boxes':>15}"
+    )
+    for n in sizes:
+        positions = rng.uniform(cylinders.workspace_min, cylinders.workspace_max, (n, 3))
+        rotations = Rotation.from_euler("xyz", rng.normal(0, 0.1, (n, 3))).as_matrix()
+        args = (jnp.asarray(positions), jnp.asarray(rotations), jnp.zeros((n, 3)))
+        for name, fn in fns.items():
+            if "prism" in name:  # trace the same function with the previous cylinder test
+                with mock.patch.object(collision, "cylinders_hit", collision.cylinders_hit_prism):
+                    fn(*args).block_until_ready()
+            else:
+                fn(*args).block_until_ready()
+        times = {name: np.inf for name in fns}
+        inner = max(1, 2000 // n)
+        for _ in range(7):  # interleaved rounds: every check sees the same machine load
+            for name, fn in fns.items():
+                slow = "prism" in name and n > 500
+                times[name] = min(
+                    times[name],
+                    _best_of(
+                        lambda fn=fn, args=args: fn(*args).block_until_ready(),
+                        1,
+                        1 if slow else inner,
+                    ),
+                )
+        for name, seconds in times.items():
+            print(
+                f"{n:>6} {name:<34} {seconds * 1e3:>16.4f} {seconds / n * 1e6:>9.3f}"
+                f" {seconds / times['boxes']:>15.2f}"
+            )
+
+
+def _coal_distance(e, box_rot, box_center, rho, h, cyl_rot):
+    """coal signed distance (GJK tolerance 1e-10) and unit normal cylinder -> box."""
+    import coal
+
+    request = coal.DistanceRequest()
+    request.gjk_tolerance = 1e-10
+    result = coal.DistanceResult()
+    d = coal.distance(
+        coal.Box(*(2 * e)),
+        coal.Transform3s(box_rot, box_center),
+        coal.Cylinder(rho, 2 * h),
+        coal.Transform3s(cyl_rot, np.zeros(3)),
+        request,
+        result,
+    )
+    normal = result.getNearestPoint1() - result.getNearestPoint2()
+    return d, normal / max(np.linalg.norm(normal), 1e-300)
+
+
+def cylinder_conservativeness(n: int = 20_000, seed: int = 2) -> None:
+    """Near-contact poses: random box / cylinder pairs moved along coal's nearest-point normal to a
+    gap g = +-10^U(-9, -2) m (a translation along the closest direction changes the distance by the
+    step exactly; a step past contact puts a box point inside the cylinder). Reports, per method
+    and case, the pairs, the missed collisions (g < 0 reported free) and the largest gap reported
+    as a collision."""
+    rng = np.random.default_rng(seed)
+    e = np.broadcast_to([0.25, 0.25, 0.095], (n, 3)) * rng.uniform(0.2, 2.0, (n, 1))
+    box_rots = Rotation.random(n, random_state=seed).as_matrix()
+    rho, h = rng.uniform(0.05, 0.5, n), rng.uniform(0.1, 1.5, n)
+    cyl_rots = np.stack([rotation_z_to_axis(v) for v in rng.normal(size=(n, 3))])
+    centers = rng.normal(0.0, 0.5, (n, 3)) * [1.0, 1.0, 1.0]
+    gaps = rng.choice([-1.0, 1.0], n) * 10 ** rng.uniform(-9, -2, n)
+    keep = np.zeros(n, bool)
+    for k in range(n):
+        d, normal = _coal_distance(e[k], box_rots[k], centers[k], rho[k], h[k], cyl_rots[k])
+        if d > 1e-3:  # clearly separated: move to the chosen gap
+            centers[k] = centers[k] - (d - gaps[k]) * normal
+            keep[k] = True
+    axis = cyl_rots[:, :, 2]
+    reach = np.einsum("nj,nj->n", np.abs(np.einsum("ni,nij->nj", axis, box_rots)), e)
+    slab = np.abs(np.einsum("ni,ni->n", axis, centers)) + reach <= h
+
+    def hits(fn):
+        one = lambda c, b, half, r, rr, hh: fn(  # noqa: E731
+            c[None], b[None], half[None], jnp.zeros((1, 3)), r[None], rr[None], hh[None]
+        )[0, 0]
+        return np.asarray(jax.jit(jax.vmap(one))(centers, box_rots, e, cyl_rots, rho, h))
+
+    print(
+        f"\ncylinder conservativeness vs coal, {keep.sum()} near-contact pairs, gaps +-1e-9..1e-2 m"
+    )
+    print(
+        f"{'method':<18} {'case':<10} {'pairs':>6} {'missed':>7} {'false hits':>10}"
+        f" {'largest false-hit gap [m]':>26} {'/ radius':>9}"
+    )
+    for name, fn in [
+        ("exact", collision.cylinders_hit),
+        ("64-gon prism", collision.cylinders_hit_prism),
+    ]:
+        hit = hits(fn)
+        for case, mask in [("slab", keep & slab), ("near caps", keep & ~slab)]:
+            missed = np.sum(mask & (gaps < 0) & ~hit)
+            false = mask & (gaps > 0) & hit
+            largest = gaps[false].max() if false.any() else 0.0
+            ratio = (gaps[false] / rho[false]).max() if false.any() else 0.0
+            print(
+                f"{name:<18} {case:<10} {mask.sum():>6} {missed:>7} {false.sum():>10}"
+                f" {largest:>26.3e} {ratio:>9.2e}"
+            )
+    print(
+        f"prism bound radius * (1 / cos(pi / 64) - 1) = radius * {1 / np.cos(np.pi / 64) - 1:.3e}"
+    )
+
+
+def main() -> None:
+    sensiplan.configure_jax()
+    which = sys.argv[1] if len(sys.argv) > 1 else "all"
+    if which in ("edge", "all"):
+        edge_benchmark()
+    if which in ("cylinders", "all"):
+        cylinder_speed()
+        cylinder_conservativeness()
 
 
 if __name__ == "__main__":

@@ -10,14 +10,13 @@ from helpers import assert_close
 from scipy.spatial.transform import Rotation
 
 from sensiplan.evaluation.robustness import robust_edge_check, robust_samples_ok
-from sensiplan.scenes import (
-    CYLINDER_PRISM_SIDES,
-    CollisionChecker,
-    Cylinder,
-    grown_half_extents,
-    load_scene,
+from sensiplan.scenes import CollisionChecker, grown_half_extents, load_scene
+from sensiplan.scenes.collision import cylinders_hit
+from sensiplan.scenes.geometry import (
+    rotation_from_yaw_pitch_roll_deg,
+    rotation_z,
+    rotation_z_to_axis,
 )
-from sensiplan.scenes.geometry import rotation_from_yaw_pitch_roll_deg
 
 MM = 1e-3
 KINDS_TOML = """
@@ -213,32 +212,10 @@ def test_jax_and_coal_agree_on_10000_poses_in_the_window_scene(window_scene):
 
 
 def test_jax_and_coal_agree_on_10000_poses_with_every_obstacle_kind(kinds_scene):
-    import coal
-
-    positions, rotations, radii, jax_free, coal_free, checker = _compare_backends(
-        kinds_scene, 10_000, 12
-    )
+    *_, jax_free, coal_free, _ = _compare_backends(kinds_scene, 10_000, 12)
     assert 0.2 < jax_free.mean() < 0.8
-    disagree = np.flatnonzero(jax_free != coal_free)
-    # The only allowed disagreement: jax (circumscribed prism) reports a collision with a cylinder
-    # that coal (exact) clears by less than radius * (sec(pi / sides) - 1).
-    cylinders = [(i, o) for i, o in enumerate(kinds_scene.obstacles) if isinstance(o, Cylinder)]
-    for k in disagree:
-        assert coal_free[k] and not jax_free[k], f"pose {k}: jax says free, coal collides"
-        half = grown_half_extents(
-            kinds_scene.robot.half_extents, rotations[k][None], radii[k][None]
-        )[0]
-        robot = coal.Box(*(2 * half))
-        tf = coal.Transform3s(rotations[k], positions[k] + rotations[k] @ kinds_scene.robot.center)
-        gaps = []
-        for i, cyl in cylinders:
-            geometry, obstacle_tf = checker._coal_objects()[i]
-            gap = coal.distance(
-                robot, tf, geometry, obstacle_tf, coal.DistanceRequest(), coal.DistanceResult()
-            )
-            gaps.append(gap / (cyl.radius * (1 / np.cos(np.pi / CYLINDER_PRISM_SIDES) - 1)))
-        assert min(gaps) <= 1.0 + 1e-6, f"pose {k}: gap {min(gaps)} bands outside the prism band"
-    assert len(disagree) <= 10, f"{len(disagree)} poses in the cylinder band"
+    # Cylinders are exact in every backend now (no prism band): no disagreement at all.
+    assert np.array_equal(jax_free, coal_free), f"{(jax_free != coal_free).sum()} disagreements"
 
 
 def test_backends_agree_with_a_body_growth_on_random_poses(window_scene):
@@ -271,10 +248,11 @@ def test_only_the_body_growth_makes_a_hit(kinds_scene):
         ]  # 0.015 m * cos 30 deg = 0.013 m < 0.02 m
     checker = CollisionChecker(scene, "jax")
     args = [jnp.asarray(a) for a in (position, rotation[None], radii)]
-    assert bool(checker.jax_obstacle_free(*args)[0])
-    assert bool(checker.jax_obstacle_free(*args, None)[0])
-    assert not bool(checker.jax_obstacle_free(*args, body_growth=jnp.asarray(growth))[0])
-    assert not bool(checker.jax_collision_free(*args, jnp.asarray(growth))[0])
+    obstacle_free = jax.jit(checker.jax_obstacle_free)
+    assert bool(obstacle_free(*args)[0])
+    assert bool(obstacle_free(*args, None)[0])
+    assert not bool(obstacle_free(*args, body_growth=jnp.asarray(growth))[0])
+    assert not bool(jax.jit(checker.jax_collision_free)(*args, jnp.asarray(growth))[0])
     assert checker.colliding_obstacles(position[0], rotation, radii[0], growth[0]) == [0]
     assert checker.colliding_obstacles(position[0], rotation, radii[0]) == []
 
@@ -356,3 +334,99 @@ def test_jax_collision_function_inside_jit_and_robust_core(window_scene):
         result = robust_edge_check(c, positions, rotations, small, high, None, u_min, u_max)
         assert (result.valid, result.first_invalid, result.reason) == (False, 3, "input bounds")
         assert robust_edge_check(c, positions, rotations, small, u, None, u_min, u_max).valid
+
+
+# ----------------------------------------------------------------------------- exact cylinders
+def _coal_box_cylinder(e, box_rot, box_center, rho, h, cyl_rot, nearest=False):
+    """coal's distance (GJK tolerance 1e-10) between a box and a cylinder at the origin."""
+    import coal
+
+    request = coal.DistanceRequest()
+    request.gjk_tolerance = 1e-10
+    result = coal.DistanceResult()
+    d = coal.distance(
+        coal.Box(*(2 * e)),
+        coal.Transform3s(box_rot, box_center),
+        coal.Cylinder(rho, 2 * h),
+        coal.Transform3s(cyl_rot, np.zeros(3)),
+        request,
+        result,
+    )
+    if not nearest:
+        return d
+    n = result.getNearestPoint1() - result.getNearestPoint2()
+    return d, n / np.linalg.norm(n)
+
+
+def _cylinder_pairs(kind, n, rng):
+    """Random box / cylinder pairs: box half extents (n, 3), rotations, centres; cylinder radii,
+    half lengths, rotations (axis = third column) at the origin. ``kind`` picks the attitudes:
+    general, a vertical cylinder and a yawed box (the common degenerate case: two zero axis
+    components in the box frame), or both from the 24 rotations of the cube."""
+    e = rng.uniform(0.02, 0.5, (n, 3))
+    centers = rng.normal(0.0, 0.6, (n, 3))
+    rho, h = rng.uniform(0.05, 0.5, n), rng.uniform(0.05, 1.0, n)
+    if kind == "general":
+        box_rots = Rotation.random(n, random_state=rng.integers(1 << 31)).as_matrix()
+        cyl_rots = np.stack([rotation_z_to_axis(v) for v in rng.normal(size=(n, 3))])
+    elif kind == "vertical":
+        box_rots = rotation_z(rng.uniform(-np.pi, np.pi, n))
+        cyl_rots = np.broadcast_to(np.eye(3), (n, 3, 3))
+        centers[: n // 3] = np.round(centers[: n // 3], 1)  # shared planes, ties
+    else:
+        cube = Rotation.create_group("O").as_matrix()
+        box_rots, cyl_rots = cube[rng.integers(0, 24, n)], cube[rng.integers(0, 24, n)]
+        centers[: n // 3] = np.round(centers[: n // 3], 1)
+    return e, box_rots, centers, rho, h, cyl_rots
+
+
+def _jax_cylinder_hits(e, box_rots, centers, rho, h, cyl_rots):
+    one = lambda c, b, half, r, rr, hh: cylinders_hit(  # noqa: E731
+        c[None], b[None], half[None], jnp.zeros((1, 3)), r[None], rr[None], hh[None]
+    )[0, 0]
+    return np.asarray(jax.jit(jax.vmap(one))(centers, box_rots, e, cyl_rots, rho, h))
+
+
+@pytest.mark.parametrize("kind", ["general", "vertical", "cube"])
+def test_cylinders_are_exact_against_coal_on_random_and_near_contact_poses(kind):
+    """Random pairs, then every separated one moved along coal's nearest-point normal to a gap of
+    +-10^U(-7, -3) m (a translation along the closest direction changes the distance by exactly
+    the step; a step past contact puts a box point inside the cylinder): no penetration is ever
+    free, and no gap of 1e-7 m or more is a hit. With the three kinds, 12,000 + ~8,000 poses."""
+    rng = np.random.default_rng({"general": 31, "vertical": 32, "cube": 33}[kind])
+    e, box_rots, centers, rho, h, cyl_rots = _cylinder_pairs(kind, 4000, rng)
+    hit = _jax_cylinder_hits(e, box_rots, centers, rho, h, cyl_rots)
+    pairs = zip(e, box_rots, centers, rho, h, cyl_rots, strict=True)
+    d = np.array([_coal_box_cylinder(*pair) for pair in pairs])
+    assert 0.15 < hit.mean() < 0.6
+    assert not np.any(~hit & (d < -1e-7)), "a penetrating box is free"
+    assert not np.any(hit & (d > 1e-7)), "a separated box collides"
+    separated = np.flatnonzero(d > 1e-4)
+    gaps = rng.choice([-1.0, 1.0], len(separated)) * 10 ** rng.uniform(-7, -3, len(separated))
+    moved = centers.copy()
+    for gap, k in zip(gaps, separated, strict=True):
+        dist, normal = _coal_box_cylinder(
+            e[k], box_rots[k], centers[k], rho[k], h[k], cyl_rots[k], nearest=True
+        )
+        moved[k] = centers[k] - (dist - gap) * normal
+    near = _jax_cylinder_hits(e, box_rots, moved, rho, h, cyl_rots)[separated]
+    assert len(separated) > 2000
+    assert np.all(near[gaps < 0]), f"{np.sum(~near[gaps < 0])} penetrations reported free"
+    assert not np.any(near[gaps > 0]), f"{np.sum(near[gaps > 0])} gaps reported as hits"
+
+
+def test_cylinder_slack_is_the_only_conservativeness():
+    """A box face at gap g from the cylinder side, and from its cap: a hit iff g <= slack
+    (1e-9 m by default), and iff g <= 0 with no slack."""
+    e = np.array([[0.2, 0.3, 0.1]])
+    rot, zero = np.eye(3)[None], np.zeros((1, 3))
+    radius, half_length = np.array([0.25]), np.array([0.5])
+    hits = jax.jit(cylinders_hit, static_argnames="slack")
+    for gap, expected in [(2e-9, False), (0.5e-9, True), (0.0, True), (-1e-6, True)]:
+        side = np.array([[0.25 + 0.2 + gap, 0.0, 0.0]])  # the box's -x face faces the side
+        cap = np.array([[0.1, 0.0, 0.5 + 0.1 + gap]])  # the box's -z face faces the top cap
+        for center in (side, cap):
+            got = hits(center, rot, e, zero, rot, radius, half_length)
+            assert bool(got[0, 0]) == expected, (gap, center)
+            got = hits(center, rot, e, zero, rot, radius, half_length, slack=0.0)
+            assert bool(got[0, 0]) == (gap <= 0.0), (gap, center)

@@ -5,12 +5,17 @@ Two backends give the same answers (tests compare them on 10,000 random poses):
 * ``"jax"``: pure, vectorised JAX separating-axis tests, callable inside another jitted function
   (``CollisionChecker.jax_collision_free``). Box-box: the 15 SAT axes (exact up to a 1e-12 m
   slack). Box-sphere: closest point of the box (exact). Box-triangle (meshes): the 13 SAT axes
-  (exact). Box-cylinder: SAT against the circumscribed regular prism with
-  ``CYLINDER_PRISM_SIDES`` sides, conservative by at most ``radius * (1 / cos(pi / sides) - 1)``
-  (0.12 % of the radius): it may report a collision when the true gap is below that band, never
-  the reverse.
+  (exact). Box-cylinder (``cylinders_hit``): exact for the cylinder grown by
+  ``CYLINDER_SLACK_M`` = 1e-9 m radially and axially (so a collision may be reported at a true
+  gap of at most sqrt(2) * 1e-9 m, at the rim; never free when they touch): the axis segment
+  clipped by the box, the 3 silhouette box edges that face the axis (clipped to the slab between
+  the cap planes, radial distance minimised) and the cuts of the 3 box faces that face each cap
+  centre by the cap plane (see ``cylinders_hit``). It costs about as much as box-box (measured in
+  benchmarks/collision.py); the previous test, SAT against the circumscribed 64-gon prism
+  (``cylinders_hit_prism``, conservative by ``radius * (1 / cos(pi / 64) - 1)``), is kept for
+  that benchmark.
 * ``"coal"``: the coal library (``coal.Box`` / ``Sphere`` / ``Cylinder`` / ``BVHModelOBBRSS`` with
-  ``coal.collide``), exact for cylinders; ``clearance`` (signed distance) always uses coal.
+  ``coal.collide``); ``clearance`` (signed distance) always uses coal.
 * ``"fcl"``: the same queries through python-fcl (``fcl.collide``). Measured (benchmarks/
   collision.py, see scenes/README.md): raw box-box queries cost about the same in both (2-5 us,
   Python-binding bound; coal is ~2x slower only when a new CollisionResult is made per query),
@@ -20,7 +25,9 @@ Two backends give the same answers (tests compare them on 10,000 random poses):
 Robust growth by the tube radii r = (r_x, r_y, r_z) of one sample (world frame, m): the body box
 of half extents e is replaced by the body-aligned box of half extents ``e + |R|^T r``, which
 encloses the Minkowski sum of the rotated body box and the world axis-aligned box of the radii
-(exact when R is the identity or a signed permutation); see ``geometry.grown_half_extents``.
+(exact when R is the identity or a signed permutation); an optional ``body_growth`` g (N, 3) [m]
+of every check is then added in the body frame: ``e + |R|^T r + g``; see
+``geometry.grown_half_extents``.
 
 Workspace: a pose is inside when all 8 corners of the (grown) box are inside the workspace box,
 i.e. ``c +- |R| e_grown`` lies within [workspace_min, workspace_max] (touching counts as inside).
@@ -42,7 +49,8 @@ import numpy as np
 from sensiplan.scenes.geometry import grown_half_extents
 from sensiplan.scenes.scene import Box, Cylinder, Mesh, Scene, Sphere
 
-CYLINDER_PRISM_SIDES = 64
+CYLINDER_PRISM_SIDES = 64  # sides of the prism of cylinders_hit_prism (and planners/guide.py)
+CYLINDER_SLACK_M = 1e-9  # growth [m] of cylinders in the exact test (absorbs rounding)
 BACKENDS = ("jax", "coal", "fcl")
 LIBRARY_BACKEND = "fcl"
 
@@ -117,7 +125,116 @@ def _prism_directions(sides: int) -> tuple[np.ndarray, np.ndarray]:
     return vertices, normals
 
 
+def _interval(offset, slope, inv_slope, lo, hi):
+    """The parameter interval {u : lo <= offset + u * slope <= hi} as (start, end), given
+    inv_slope = 1 / slope where slope != 0; the whole line or nothing where slope == 0 (start > end
+    means empty)."""
+    flat = slope == 0
+    u1, u2 = (lo - offset) * inv_slope, (hi - offset) * inv_slope
+    inside = (offset >= lo) & (offset <= hi)
+    start = jnp.where(flat, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(u1, u2))
+    end = jnp.where(flat, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(u1, u2))
+    return start, end
+
+
+def _safe_inverse(x):
+    """1 / x, and 1 where x == 0 (callers mask those)."""
+    return 1.0 / jnp.where(x == 0, 1.0, x)
+
+
 def cylinders_hit(
+    centers,
+    rots,
+    halves,
+    cyl_centers,
+    cyl_rots,
+    cyl_radii,
+    cyl_half_lengths,
+    slack: float = CYLINDER_SLACK_M,
+):
+    """(N, C) bool: exact overlap of robot boxes with solid cylinders (touching = hit).
+
+    In the box frame (box [-e, e], cylinder centre t, unit axis a, radius rho, half length h),
+    with Q = box ∩ slab {|a.(x - t)| <= h}: the box meets the cylinder iff the projection of Q
+    along a comes within rho of the axis point, i.e. iff
+
+    1. the axis segment t + s a, |s| <= h, meets the box (slab clipping), or
+    2. an edge of Q is within rho of the axis line: outside a convex polygon the closest point is
+       on an edge that faces the point, and the edges of the projection of Q are images of box
+       edges clipped to the slab (2a) or of the cuts of box faces by the two cap planes (2b).
+
+    Exact for the cylinder grown by ``slack`` [m] radially and axially (default 1e-9 m, which
+    absorbs rounding), so never free when the true shapes touch. Written as elementwise
+    operations on (N, C) arrays, 6 divisions per pair. Shapes: centres (N, 3), rotations
+    (N, 3, 3), half extents (N, 3); cylinders (C, 3), (C, 3, 3) (axis = third column), radii (C,),
+    half lengths (C,) [m].
+    """
+    offset = cyl_centers[None] - centers[:, None]  # (N, C, 3) world
+    axis = cyl_rots[:, :, 2]  # (C, 3)
+    # Box-frame components t_i = sum_j R_ji offset_j, a_i likewise, each (N, C).
+    t = [sum(rots[:, j, i, None] * offset[..., j] for j in range(3)) for i in range(3)]
+    a = [sum(rots[:, j, i, None] * axis[None, :, j] for j in range(3)) for i in range(3)]
+    e = [halves[:, None, i] for i in range(3)]  # (N, 1)
+    h = (cyl_half_lengths + slack)[None, :]  # (1, C)
+    rho2 = ((cyl_radii + slack) ** 2)[None, :]
+    inv_a = [_safe_inverse(x) for x in a]
+    # c2_k = a_i^2 + a_j^2 = 1 - a_k^2 (i = k + 1, j = k + 2 mod 3): |P u_k|^2, P the projection
+    # perpendicular to a.
+    c2 = [a[(k + 1) % 3] ** 2 + a[(k + 2) % 3] ** 2 for k in range(3)]
+    inv_c2 = [_safe_inverse(x) for x in c2]
+
+    # 1. Axis segment t + s a vs the box: slab method over the box axes and |s| <= h.
+    lo, hi = -h, h
+    for i in range(3):
+        start, end = _interval(t[i], a[i], inv_a[i], -e[i], e[i])
+        lo, hi = jnp.maximum(lo, start), jnp.minimum(hi, end)
+    hit = lo <= hi
+
+    # 2a. Box edges. The projection of the box along a is a hexagon whose edges are the images of
+    # 6 silhouette box edges, 2 parallel to each u_k; only the one on the side facing the axis
+    # point can hold the closest point: outward normal sigma n_k, n_k = a x u_k, sigma =
+    # sign(n_k.t), and the edge has q_i = s_i e_i, q_j = s_j e_j with s_i = sigma sign(a_j),
+    # s_j = -sigma sign(a_i) (n_k.u_i = a_j, n_k.u_j = -a_i). Zero components of a count as +0:
+    # the limit of a slightly perturbed axis, whose silhouette is a closed loop. The edge
+    # q + lam u_k, |lam| <= e_k, is clipped to |a.(w + lam u_k)| <= h with w = q - t; its radial
+    # distance^2 |w + lam u_k|^2 - (a.w + lam a_k)^2 = c0 + 2 c1 lam + c2 lam^2 is minimised on
+    # the clipped interval.
+    sign_a = [jnp.where(x >= 0, 1.0, -1.0) for x in a]
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3
+        sigma = jnp.where(a[j] * t[i] - a[i] * t[j] >= 0, 1.0, -1.0)
+        wi, wj, wk = sigma * sign_a[j] * e[i] - t[i], -sigma * sign_a[i] * e[j] - t[j], -t[k]
+        aw = a[i] * wi + a[j] * wj + a[k] * wk
+        start, end = _interval(aw, a[k], inv_a[k], -h, h)
+        start, end = jnp.maximum(start, -e[k]), jnp.minimum(end, e[k])
+        c1 = wk - a[k] * aw
+        lam = jnp.where(c2[k] == 0, start, jnp.clip(-c1 * inv_c2[k], start, end))
+        r2 = wi**2 + wj**2 + wk**2 - aw**2 + 2.0 * c1 * lam + c2[k] * lam**2
+        hit |= (start <= end) & (r2 <= rho2)
+
+    # 2b. Cap cuts. The cap plane a.x = a.m through a cap centre m = t +- h a cuts the face
+    # x_k = f along a_i x_i + a_j x_j = a.m - a_k f. Of the two faces of axis k only the one with
+    # f = sign(m_k) e_k can face m. In the face, the foot of m on that line is
+    # F = (m_i, m_j) - g (a_i, a_j), g = a_k (f - m_k) / c2_k, at distance^2 (f - m_k)^2 / c2_k
+    # from m; the line F + nu (-a_j, a_i) is clipped to the face and the distance^2 to m is
+    # (f - m_k)^2 / c2_k + nu^2 c2_k at the clipped nu closest to 0 (compared times c2_k).
+    for cap in (-1.0, 1.0):
+        m = [t[i] + cap * h * a[i] for i in range(3)]
+        for k in range(3):
+            i, j = (k + 1) % 3, (k + 2) % 3
+            df = jnp.where(m[k] >= 0, e[k], -e[k]) - m[k]
+            g = a[k] * df * inv_c2[k]
+            fi, fj = m[i] - g * a[i], m[j] - g * a[j]
+            start_i, end_i = _interval(fi, -a[j], -inv_a[j], -e[i], e[i])
+            start_j, end_j = _interval(fj, a[i], inv_a[i], -e[j], e[j])
+            start, end = jnp.maximum(start_i, start_j), jnp.minimum(end_i, end_j)
+            nu = jnp.clip(0.0, start, end)
+            d2c2 = df**2 + nu**2 * c2[k] ** 2
+            hit |= (c2[k] > 0) & (start <= end) & (d2c2 <= rho2 * c2[k])
+    return hit
+
+
+def cylinders_hit_prism(
     centers,
     rots,
     halves,
@@ -127,7 +244,9 @@ def cylinders_hit(
     cyl_half_lengths,
     sides: int = CYLINDER_PRISM_SIDES,
 ):
-    """(N, C) bool: robot box vs the circumscribed ``sides``-prism of each cylinder (conservative).
+    """(N, C) bool: robot box vs the circumscribed ``sides``-prism of each cylinder (conservative by
+    ``radius * (1 / cos(pi / sides) - 1)``). The previous cylinder test, 135 SAT axes for 64 sides;
+    kept as the reference of benchmarks/collision.py (``cylinders_hit`` replaces it).
 
     Axes: box faces (3), cylinder axis (1), prism side normals (sides/2 distinct), box edges x
     cylinder axis (3), box edges x polygon edges (3 * sides/2): every SAT axis of box vs prism.
