@@ -430,3 +430,38 @@ def test_cylinder_slack_is_the_only_conservativeness():
             assert bool(got[0, 0]) == expected, (gap, center)
             got = hits(center, rot, e, zero, rot, radius, half_length, slack=0.0)
             assert bool(got[0, 0]) == (gap <= 0.0), (gap, center)
+
+
+# ----------------------------------------------------------------------------- bounded memory
+def test_chunked_check_equals_the_unchunked_call_with_one_compiled_shape(kinds_scene):
+    from sensiplan.scenes.collision import chunked_check
+
+    checker = CollisionChecker(kinds_scene, "jax")
+    traces = []
+
+    def counted(p, r, d, g=None):
+        traces.append(p.shape)
+        return checker.jax_collision_free(p, r, d, g)
+
+    centers = np.array(
+        [o.center if hasattr(o, "center") else o.vertices.mean(0) for o in kinds_scene.obstacles]
+    )
+    positions, rotations, radii = _random_poses(kinds_scene, 1000, 41, centers)
+    growth = np.random.default_rng(42).uniform(0.0, 0.05, (1000, 3))
+    whole = np.asarray(jax.jit(checker.jax_collision_free)(positions, rotations, radii))
+    whole_grown = np.asarray(
+        jax.jit(checker.jax_collision_free)(positions, rotations, radii, growth)
+    )
+    assert 0.2 < whole.mean() < 0.9 and np.any(whole != whole_grown)
+    for n in (1000, 256, 255, 1, 0):  # a partial last chunk, exact multiples, one, none
+        got = chunked_check(counted, positions[:n], rotations[:n], radii[:n], chunk=128)
+        assert got.dtype == bool and np.array_equal(got, whole[:n]), n
+        got = chunked_check(counted, positions[:n], rotations[:n], radii[:n], growth[:n], 128)
+        assert np.array_equal(got, whole_grown[:n]), n
+    assert traces == [(128, 3), (128, 3)], "one compiled shape per (fn, growth given)"
+    # radii None = zeros; the obstacle-only function of the checker.
+    nominal = chunked_check(checker.jax_obstacle_free, positions, rotations, chunk=300)
+    expected = jax.jit(checker.jax_obstacle_free)(positions, rotations, np.zeros((1000, 3)))
+    assert np.array_equal(nominal, np.asarray(expected)) and not nominal.all()
+    with pytest.raises(ValueError, match="chunk"):
+        chunked_check(counted, positions, rotations, chunk=0)

@@ -39,6 +39,7 @@ not reported by either backend (keep meshes as thin shells or fill them with pri
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -405,6 +406,54 @@ def make_inside_workspace_fn(scene: Scene) -> Callable:
         return inside_workspace(centers, rotations, halves, lo, hi)
 
     return inside
+
+
+# ----------------------------------------------------------------------------- bounded memory
+@functools.lru_cache(maxsize=64)
+def _jitted_check(fn: Callable, with_growth: bool) -> Callable:
+    """One jitted wrapper per (check function, body growth given): reused by every call."""
+    if with_growth:
+        return jax.jit(lambda p, r, d, g: fn(p, r, d, g))
+    return jax.jit(lambda p, r, d: fn(p, r, d))
+
+
+def chunked_check(
+    fn: Callable,
+    positions,
+    rotations,
+    radii=None,
+    body_growth=None,
+    chunk: int = 4096,
+) -> np.ndarray:
+    """Evaluate a pure JAX pose check in fixed-size chunks: bool (N,), the same as ``fn`` on all
+    N poses at once, with the check's work arrays bounded by one chunk.
+
+    ``fn(positions, rotations, radii[, body_growth]) -> bool (n,)`` is any check of this module
+    (``make_obstacle_free_fn``, ``make_inside_workspace_fn``, ``CollisionChecker.jax_*``);
+    positions (N, 3) [m], rotations (N, 3, 3), radii (N, 3) [m] or None (zeros), body_growth
+    (N, 3) [m] or None (then ``fn`` gets three arguments). ``fn`` is jitted for one shape,
+    ``chunk`` poses (cached per ``fn`` object: pass the same object to reuse the compilation); the
+    last chunk is padded with copies of the last pose and the padding is dropped. Call it from
+    Python (numpy or JAX arrays in, numpy out), not inside a jitted function.
+    """
+    if chunk < 1:
+        raise ValueError(f"chunk must be a positive number of poses, got {chunk}")
+    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+    n = len(positions)
+    rotations = np.asarray(rotations, dtype=float).reshape(n, 3, 3)
+    radii = np.zeros((n, 3)) if radii is None else np.asarray(radii, float).reshape(n, 3)
+    arrays = [positions, rotations, radii]
+    if body_growth is not None:
+        arrays.append(np.broadcast_to(np.asarray(body_growth, float), (n, 3)))
+    out = np.empty(n, dtype=bool)
+    if n == 0:
+        return out
+    check = _jitted_check(fn, body_growth is not None)
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        index = np.minimum(np.arange(start, start + chunk), n - 1)
+        out[start:stop] = np.asarray(check(*(x[index] for x in arrays)))[: stop - start]
+    return out
 
 
 # ----------------------------------------------------------------------------- coal backend
