@@ -14,6 +14,12 @@ With --ompl-log FILE the records are also written, after every plan, as an OMPL 
 (the format of ompl::tools::Benchmark, read by ompl_benchmark_statistics.py and Planner Arena;
 statuses and properties: ``sensiplan.experiments.ompl_log``). DIR (and FILE) are checked for
 writing before any work and locked while the run writes: a second run into them is refused.
+
+`--executor dask` runs the plans on a Dask cluster (`--scheduler ADDRESS`, else an embedded
+LocalCluster of --workers processes on 127.0.0.1, see cli/executor.py): each worker builds and
+compiles the estimators once, plans and verifies; this process writes the records in the local
+run's order. Plan records equal a local run's except the measured planning_time_s (and the
+timings in stats); with --time-limit binding, a plan's outcome depends on its speed anyway.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +39,7 @@ from sensiplan.cli.common import (
     prepare_output_path,
     run_metadata,
 )
+from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
 from sensiplan.cli.plan import (
     PLANNER_NAMES,
@@ -94,6 +102,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also write the records as an OMPL benchmark log (for ompl_benchmark_statistics.py "
         "and Planner Arena)",
     )
+    add_executor_arguments(parser)
+    parser.add_argument(
+        "--workers", type=positive_int, default=2, metavar="N",
+        help="--executor dask without --scheduler: worker processes of the LocalCluster "
+        "(default 2)",
+    )  # fmt: skip
     parser.set_defaults(func=run, time_limit=120.0)
 
 
@@ -134,21 +148,18 @@ def run(args: argparse.Namespace) -> int:
 
     from sensiplan import __version__
     from sensiplan.experiments.benchmark import (
-        PlanRecord,
         RecordStore,
-        plan_once,
         summarize,
         table_markdown,
-        verdict_of,
         warm_up,
         write_tables,
     )
     from sensiplan.experiments.ompl_log import write_ompl_log
-    from sensiplan.planners import PlanningProblem
     from sensiplan.planners.sampling import resolve_planning_modes
 
     planners = _parse_planners(args.planners)
     check_tubes(args)
+    check_executor_arguments(args)
     time_limit = positive_seconds("--time-limit", args.time_limit)
     jerk_max = parse_jerk_max(args.jerk_max)
     scene = load_scene(args.scene)
@@ -180,22 +191,17 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise CliError(str(error)) from error
 
-    context = build_context(scene, args)
-    # the resolved sampling is None for "uniform", which from_scene would read as "not given"
-    problem = PlanningProblem.from_scene(
-        scene, jerk_max=jerk_max, steering=args.steering, yaw=yaw,
-        sampling="uniform" if sampling is None else sampling,
-    )
-    estimators: dict[str, Any] = {}
-    for name in planners:
-        estimators.update(make_estimators(context, name, args.tubes))
+    dask = args.executor == "dask"
+    context, problem, estimators = _setup(scene, args, planners, jerk_max, yaw, sampling,
+                                          with_estimators=not dask)  # fmt: skip
     todo = [(p, i) for p in planners for i in range(args.plans) if not store.has(p, i)]
     print(
         f"benchmark on {scene.name}: {len(todo)} plans to run "
-        f"({len(planners) * args.plans - len(todo)} already in {out_dir}); compiling ...",
+        f"({len(planners) * args.plans - len(todo)} already in {out_dir}); "
+        + ("compiling on the Dask workers ..." if dask else "compiling ..."),
         file=sys.stderr,
     )
-    compile_time = warm_up(estimators, all_batch_sizes=True)
+    compile_time = None if dask else warm_up(estimators, all_batch_sizes=True)
     metadata = run_metadata(
         "benchmark",
         args,
@@ -204,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
             **config,
             "planners": planners,
             "compile_time_s": compile_time,
+            "executor": args.executor,
             "steering_bounds": problem.bounds.to_dict(),
             "estimator_context": context.describe(),
         },
@@ -216,45 +223,32 @@ def run(args: argparse.Namespace) -> int:
                            started=started)
 
     # The bar is closed (its line ended) however the loop ends, Ctrl-C included.
-    with tqdm(todo, desc="plans", unit="plan", file=sys.stderr, dynamic_ncols=True) as bar:
-        for planner_name, index in bar:
-            seed = args.seed + index
-            bar.set_postfix_str(f"{planner_name} #{index}")
-            result, _ = plan_once(
-                planner_name,
-                scene,
-                problem,
-                context,
-                tubes=args.tubes,
-                seed=seed,
-                time_limit_s=time_limit,
-                max_iterations=args.max_iterations,
-                estimators=estimators,
-                parameter_overrides={"convergence_iterations": args.convergence_iterations},
-            )
-            verdict = verdict_of(
-                result, context, scene, args.mc_runs, seed, estimators.get("exact"),
-                sampling=args.mc_sampling,
-            )  # fmt: skip
-            store.append(
-                PlanRecord(
-                    planner=planner_name,
-                    tubes=args.tubes,
-                    plan_index=index,
-                    seed=seed,
-                    status=result.status,
-                    reason=result.reason,
-                    planning_time_s=result.planning_time_s,
-                    iterations=result.iterations,
-                    tree_size=result.tree_size,
-                    duration_s=result.cost_s if result.solved else None,
-                    mc_runs=args.mc_runs if verdict else 0,
-                    mc_successes=verdict["successes"] if verdict else None,
-                    success_rate=verdict["success_rate"] if verdict else None,
-                    stats=result.stats,
-                )
-            )
-            write_outputs()
+    with tqdm(total=len(todo), desc="plans", unit="plan", file=sys.stderr,
+              dynamic_ncols=True) as bar:  # fmt: skip
+        if not dask:
+            for planner_name, index in todo:
+                bar.set_postfix_str(f"{planner_name} #{index}")
+                store.append(_plan_record(planner_name, index, scene, problem, context,
+                                          estimators, args, time_limit))  # fmt: skip
+                write_outputs()
+                bar.update(1)
+        else:
+            key = json.dumps(config, sort_keys=True) + f"|{','.join(planners)}"
+            setup = (scene, args, planners, jerk_max, yaw, sampling, time_limit)
+            with dask_executor(args.scheduler, args.workers) as executor:
+                futures = {
+                    executor.submit(_worker_plan, key, setup, planner_name, index): n
+                    for n, (planner_name, index) in enumerate(todo)
+                }
+                finished: dict[int, Any] = {}
+                next_record = 0
+                for future in as_completed(futures):
+                    finished[futures[future]] = future.result()
+                    while next_record in finished:  # the local run's order
+                        store.append(finished.pop(next_record))
+                        next_record += 1
+                        write_outputs()
+                        bar.update(1)
     write_outputs()
     print(table_markdown(summarize(store.records, planners)))
     print(
@@ -263,3 +257,81 @@ def run(args: argparse.Namespace) -> int:
         + (f"; OMPL log: {ompl_log}." if ompl_log is not None else ".")
     )
     return 0
+
+
+def _setup(scene, args, planners, jerk_max, yaw, sampling, with_estimators=True):
+    """(estimator context, planning problem, estimators of every planner) of a benchmark."""
+    from sensiplan.planners import PlanningProblem
+
+    context = build_context(scene, args)
+    # the resolved sampling is None for "uniform", which from_scene would read as "not given"
+    problem = PlanningProblem.from_scene(
+        scene, jerk_max=jerk_max, steering=args.steering, yaw=yaw,
+        sampling="uniform" if sampling is None else sampling,
+    )
+    estimators: dict[str, Any] = {}
+    if with_estimators:
+        for name in planners:
+            estimators.update(make_estimators(context, name, args.tubes))
+    return context, problem, estimators
+
+
+def _plan_record(planner_name, index, scene, problem, context, estimators, args, time_limit):
+    """Plan i of a planner (seed S + i), verified by Monte Carlo: its PlanRecord."""
+    from sensiplan.experiments.benchmark import PlanRecord, plan_once, verdict_of
+
+    seed = args.seed + index
+    result, _ = plan_once(
+        planner_name,
+        scene,
+        problem,
+        context,
+        tubes=args.tubes,
+        seed=seed,
+        time_limit_s=time_limit,
+        max_iterations=args.max_iterations,
+        estimators=estimators,
+        parameter_overrides={"convergence_iterations": args.convergence_iterations},
+    )
+    verdict = verdict_of(
+        result, context, scene, args.mc_runs, seed, estimators.get("exact"),
+        sampling=args.mc_sampling,
+    )  # fmt: skip
+    return PlanRecord(
+        planner=planner_name,
+        tubes=args.tubes,
+        plan_index=index,
+        seed=seed,
+        status=result.status,
+        reason=result.reason,
+        planning_time_s=result.planning_time_s,
+        iterations=result.iterations,
+        tree_size=result.tree_size,
+        duration_s=result.cost_s if result.solved else None,
+        mc_runs=args.mc_runs if verdict else 0,
+        mc_successes=verdict["successes"] if verdict else None,
+        success_rate=verdict["success_rate"] if verdict else None,
+        stats=result.stats,
+    )
+
+
+#: A Dask worker's benchmark state (context, problem, compiled estimators), built by its first
+#: plan of a benchmark and kept for the next ones.
+_WORKER_STATE: dict[str, tuple] = {}
+
+
+def _worker_plan(key: str, setup: tuple, planner_name: str, index: int) -> Any:
+    """One plan on a Dask worker: the benchmark's estimators built and compiled once per worker
+    (as the local run does before its first plan), then ``_plan_record``."""
+    from sensiplan.experiments.benchmark import warm_up
+
+    scene, args, planners, jerk_max, yaw, sampling, time_limit = setup
+    state = _WORKER_STATE.get(key)
+    if state is None:
+        _WORKER_STATE.clear()
+        state = _setup(scene, args, planners, jerk_max, yaw, sampling)
+        warm_up(state[2], all_batch_sizes=True)
+        _WORKER_STATE[key] = state
+    context, problem, estimators = state
+    return _plan_record(planner_name, index, scene, problem, context, estimators, args,
+                        time_limit)  # fmt: skip

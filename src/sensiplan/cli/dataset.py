@@ -6,6 +6,10 @@
 Re-running the same command after an interruption resumes: finished shards are kept, the rest
 are simulated, and the result equals an uninterrupted run. `--n` may be changed between runs in
 whole shards (trajectory i is the same in every run with the same seed and profile).
+
+`--executor dask` simulates the shards on a Dask cluster (`--scheduler ADDRESS`, else an
+embedded LocalCluster of --workers processes on 127.0.0.1); this process writes every file, and
+the shards are the same arrays as a local run's (see cli/executor.py).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from contextlib import nullcontext
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import (
@@ -24,6 +29,7 @@ from sensiplan.cli.common import (
     parse_gains,
     positive_int,
 )
+from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
 
 
@@ -47,6 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-step", type=float, default=0.01,
                    help="RK4 step of the rollout [s] (default 0.01)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_arguments(p)
     add_seed_argument(p)
     add_steering_argument(p)
     add_delta_p_argument(p)
@@ -71,11 +78,14 @@ def run(args: argparse.Namespace) -> int:
         gains=None if gains is None else tuple(float(v) for v in gains),
         steering=args.steering,
     )
+    check_executor_arguments(args)
     prepare_output_dir(args.out, "--out")
     t0 = time.perf_counter()
     try:
-        manifest = generate_dataset(args.out, config, workers=args.workers,
-                                    progress=not args.no_progress)
+        with (dask_executor(args.scheduler, args.workers) if args.executor == "dask"
+              else nullcontext()) as executor:
+            manifest = generate_dataset(args.out, config, workers=args.workers,
+                                        progress=not args.no_progress, executor=executor)
     except DatasetError as exc:
         raise CliError(str(exc)) from exc
     except OSError as exc:

@@ -43,6 +43,7 @@ import subprocess
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -347,6 +348,15 @@ def _worker_shard(config_dict: dict, k: int, start: int, stop: int, directory: s
     return k, start, stop, time.perf_counter() - t0
 
 
+def _worker_shard_arrays(config_dict: dict, k: int, start: int, stop: int) -> tuple:
+    """One shard simulated where the task runs (e.g. a Dask worker on another machine); the
+    arrays go back to the caller, which writes the file."""
+    config = DatasetConfig(**config_dict)
+    t0 = time.perf_counter()
+    arrays = simulate_shard(config, start, stop)
+    return k, start, stop, time.perf_counter() - t0, arrays
+
+
 def generate_dataset(
     directory,
     config: DatasetConfig,
@@ -355,13 +365,18 @@ def generate_dataset(
     max_shards: int | None = None,
     progress: bool = True,
     system=None,
+    executor=None,
 ) -> dict:
     """Generate (or resume) the dataset `config` in `directory`; returns the manifest.
 
     Existing shards listed in the manifest are kept; only missing ones are simulated. A manifest
     whose content settings differ (seed, profile, bounds, ...) is refused: DatasetError naming
     the field. `max_shards` stops after that many new shards (used to test resuming).
-    `workers` > 1 spreads shards over processes (spawned, one JAX each).
+    `workers` > 1 spreads shards over processes (spawned, one JAX each). `executor` (a
+    ``concurrent.futures.Executor``, e.g. a Dask client's, whose workers have called
+    ``sensiplan.configure_jax()``) runs the shards there instead, up to 2 `workers` at a time,
+    and this process writes the shard files; shards are seeded by their trajectory indices, so
+    every way gives the same arrays.
     """
     from tqdm import tqdm
 
@@ -427,7 +442,7 @@ def generate_dataset(
     bar = tqdm(total=n_todo, unit="traj", desc=f"dataset {directory.name}", disable=not progress,
                smoothing=0.1)
     try:
-        if workers <= 1 or len(todo) <= 1:
+        if executor is None and (workers <= 1 or len(todo) <= 1):
             for k, start, stop in todo:
                 t0 = time.perf_counter()
                 arrays = simulate_shard(config, start, stop, system=system)
@@ -439,17 +454,25 @@ def generate_dataset(
 
             ctx = mp.get_context("spawn")
             cfg = asdict(config)
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                     initializer=_worker_init) as pool:
+            with (nullcontext(executor) if executor is not None else
+                  ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                      initializer=_worker_init)) as pool:
                 pending = set()
                 queue = list(todo)
                 while queue or pending:
                     while queue and len(pending) < 2 * workers:
                         k, s, e = queue.pop(0)
-                        pending.add(pool.submit(_worker_shard, cfg, k, s, e, str(directory)))
+                        if executor is None:
+                            pending.add(pool.submit(_worker_shard, cfg, k, s, e, str(directory)))
+                        else:
+                            pending.add(pool.submit(_worker_shard_arrays, cfg, k, s, e))
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in finished:
-                        k, s, e, secs = fut.result()
+                        if executor is None:
+                            k, s, e, secs = fut.result()
+                        else:
+                            k, s, e, secs, arrays = fut.result()
+                            write_shard(directory / shard_name(k), arrays)
                         commit(k, s, e, secs)
                         bar.update(e - s)
     finally:

@@ -1,0 +1,97 @@
+"""`--executor local|dask` and `--scheduler ADDRESS` of `dataset` and `benchmark`.
+
+``local`` (the default) keeps each command's own way: a process pool for `dataset`, one
+process for `benchmark`. ``dask`` runs the same tasks on a Dask distributed cluster: the one at
+``--scheduler ADDRESS`` (e.g. tcp://10.0.0.5:8786, started with `dask scheduler` and `dask
+worker`), or with no address an embedded ``LocalCluster`` of ``--workers`` single-threaded
+worker processes on this machine's loopback interface (127.0.0.1, no dashboard). Every task is
+seeded by itself (a dataset shard by the trajectory indices, a plan by seed + index), so the
+results equal a local run's; the parent process writes every output, in the local run's order,
+so the output folder is resumable as before.
+
+Workers get sensiplan's JAX settings (float64, XLA flags, compilation cache) before any task
+runs: a worker plugin calls ``sensiplan.configure_jax()`` when it starts (for a LocalCluster the
+XLA flags are also in the worker processes' environment, so they hold before JAX loads).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Iterator
+from concurrent.futures import Executor
+from contextlib import contextmanager
+
+from sensiplan.cli import CliError
+
+EXECUTORS = ("local", "dask")
+
+
+def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
+                        help="local (this machine's processes, the default) or dask (a Dask "
+                        "distributed cluster: --scheduler, else a LocalCluster here)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="--executor dask: address of a running Dask scheduler (default: "
+                        "an embedded LocalCluster of --workers processes on 127.0.0.1)")
+
+
+def check_executor_arguments(args: argparse.Namespace) -> None:
+    if args.scheduler is not None and args.executor != "dask":
+        raise CliError("--scheduler is only used with --executor dask")
+
+
+def _jax_settings_plugin():
+    """A Dask worker plugin that applies sensiplan's JAX settings in each worker before its
+    first task (made here so that importing this module needs no dask)."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class SensiplanJaxSettings(WorkerPlugin):
+        name = "sensiplan-jax-settings"
+
+        def setup(self, worker) -> None:
+            import sensiplan
+
+            sensiplan.configure_jax()
+
+    return SensiplanJaxSettings()
+
+
+@contextmanager
+def dask_executor(scheduler: str | None, workers: int) -> Iterator[Executor]:
+    """A ``concurrent.futures.Executor`` running on Dask workers (module docstring); the
+    cluster (embedded or remote client) is closed on exit."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as error:
+        raise CliError(
+            f"--executor dask needs the dask distributed package ({error}); install it with "
+            "pip install 'dask[distributed]'"
+        ) from error
+    from sensiplan.jax_config import XLA_FLAGS_DEFAULT
+
+    cluster = None
+    try:
+        if scheduler is None:
+            env = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", XLA_FLAGS_DEFAULT)}
+            if "SENSIPLAN_JAX_CACHE" in os.environ:
+                env["SENSIPLAN_JAX_CACHE"] = os.environ["SENSIPLAN_JAX_CACHE"]
+            cluster = LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, env=env, silence_logs=40,
+            )  # fmt: skip
+            client = Client(cluster)
+        else:
+            client = Client(scheduler, timeout="20s")
+    except OSError as error:
+        if cluster is not None:
+            cluster.close()
+        where = scheduler or "a LocalCluster on 127.0.0.1"
+        raise CliError(f"--executor dask: cannot reach {where} ({error})") from error
+    try:
+        client.register_plugin(_jax_settings_plugin())
+        yield client.get_executor(pure=False)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

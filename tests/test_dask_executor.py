@@ -1,0 +1,77 @@
+"""`--executor dask` (issue 10 item 4): a small dataset and a 2-plan benchmark on a 2-worker
+LocalCluster on loopback give the local run's results (dataset shards byte for byte; plan
+records equal except the measured times)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensiplan.cli import main
+
+pytest.importorskip("distributed", reason="dask distributed is a dev dependency")
+
+
+def _without_times(value):
+    """A record without its measured durations (keys ending in time_s)."""
+    if isinstance(value, dict):
+        return {k: _without_times(v) for k, v in value.items() if not k.endswith("time_s")}
+    if isinstance(value, list):
+        return [_without_times(v) for v in value]
+    return value
+
+
+def test_dataset_on_a_local_dask_cluster_equals_the_local_run(tmp_path: Path, capsys) -> None:
+    common = ["dataset", "--n", "2", "--shard-size", "1", "--duration", "1.0", "--seed", "4",
+              "--no-progress"]  # fmt: skip
+    assert main([*common, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--workers", "2", "--executor", "dask",
+                 "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
+    capsys.readouterr()
+    names = sorted(p.name for p in (tmp_path / "local").glob("shard_*.npz"))
+    assert names == ["shard_00000.npz", "shard_00001.npz"]
+    assert names == sorted(p.name for p in (tmp_path / "dask").glob("shard_*.npz"))
+    for name in names:
+        local = (tmp_path / "local" / name).read_bytes()
+        assert local == (tmp_path / "dask" / name).read_bytes(), f"{name} byte for byte"
+        with np.load(tmp_path / "local" / name) as arrays:
+            assert arrays["inputs"].shape[0] == 1 and np.all(np.isfinite(arrays["labels"]))
+    manifests = [json.loads((tmp_path / d / "manifest.json").read_text())
+                 for d in ("local", "dask")]
+    for manifest in manifests:
+        for shard in manifest["shards"]:
+            shard.pop("seconds")
+        manifest.pop("generation_seconds")
+        manifest.pop("code_version")  # the working tree's state when each run started
+    assert manifests[0] == manifests[1]
+
+
+def test_benchmark_on_a_local_dask_cluster_equals_the_local_run(tmp_path: Path, capsys) -> None:
+    common = ["benchmark", "window", "--planners", "rrt", "--plans", "2", "--mc-runs", "2",
+              "--max-iterations", "40", "--seed", "5"]  # fmt: skip
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--executor", "dask", "--workers", "2",
+                 "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
+    capsys.readouterr()
+    records = [
+        [json.loads(line) for line in (tmp_path / d / "records.jsonl").read_text().splitlines()]
+        for d in ("local", "dask")
+    ]
+    assert [(r["planner"], r["plan_index"], r["seed"]) for r in records[1]] == [
+        ("rrt", 0, 5), ("rrt", 1, 6)], "written in the local run's order"
+    assert _without_times(records[0]) == _without_times(records[1])
+    assert all(r["status"] in ("exact_solution", "timeout") for r in records[0])
+    table = json.loads((tmp_path / "dask" / "table.json").read_text())
+    assert table["metadata"]["parameters"]["executor"] == "dask"
+    # resumable as before: the same command finds every plan done
+    assert main([*common, "--executor", "dask", "--out", str(tmp_path / "dask")]) == 0
+    assert "0 plans to run (2 already" in capsys.readouterr().err
+
+
+def test_scheduler_needs_the_dask_executor(tmp_path: Path, capsys) -> None:
+    assert main(["benchmark", "window", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(tmp_path / "b")]) == 2  # fmt: skip
+    assert "--scheduler is only used with --executor dask" in capsys.readouterr().err
