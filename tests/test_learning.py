@@ -22,6 +22,7 @@ from sensiplan.learning.gru import (
     load_model,
     save_model,
 )
+from sensiplan.scenes import load_scene
 from sensiplan.steering import SteeringBounds
 
 TINY = dict(duration_s=1.0, shard_size=2, max_step_s=0.025)
@@ -301,3 +302,75 @@ def test_cli_errors_name_the_file(tmp_path, capsys):
     assert "manifest.json" in err and "JSON" in err
     assert main(["dataset", "--n", "2", "--out", str(tmp_path / "d"), "--duration", "0"]) == 2
     assert "--duration" in capsys.readouterr().err
+
+
+def _edges_near_the_window(count: int, seed: int):
+    """Steered edges (<= 2 s) between random states around the window wall (x in [-1, 1])."""
+    from sensiplan.steering import FlatState, KinosplineSteering
+
+    scene = load_scene("window")
+    steering = KinosplineSteering(scene.bounds)
+    rng = np.random.default_rng(seed)
+    edges = []
+    while len(edges) < count:
+        a, b = (
+            FlatState.from_components(
+                [rng.uniform(-1.0, 1.0), rng.uniform(-0.6, 1.6), rng.uniform(0.5, 1.5)],
+                velocity=rng.uniform(-0.8, 0.8, 3),
+            )
+            for _ in range(2)
+        )
+        edge = steering.steer(a, b)
+        if edge is not None and 3 <= edge.num_samples <= 41:
+            edges.append((a, edge))
+    return scene, edges
+
+
+def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies():
+    # The gru estimator checks the desired poses and the closed loop's input on its reference
+    # instead of simulating: on random edges the simulated nominal loop stays within 1e-6 m of
+    # the reference poses (NOMINAL_DEVIATION_M = 1e-4 m covers it) and its inputs match.
+    from sensiplan.learning.estimator import NOMINAL_DEVIATION_M
+    from sensiplan.sensitivity import closed_loop_rollout, dense_reference, initial_rollout_state
+
+    system = make_quadrotor_system()
+    _, edges = _edges_near_the_window(12, seed=3)
+    worst_position = worst_input = 0.0
+    for _, edge in edges:
+        ref, dts = edge.reference_samples(), edge.intervals_s()
+        out = closed_loop_rollout(system, ref, dts, initial_rollout_state(system, ref[0]),
+                                  with_sensitivity=False, dense=True)  # fmt: skip
+        sim_p, _ = system.poses(out.q_dense)
+        des_p, _ = system.reference_poses(dense_reference(jnp.asarray(ref), jnp.asarray(dts), 5))
+        worst_position = max(worst_position, float(jnp.max(jnp.abs(sim_p - des_p))))
+        q_d, xi_d = jax.vmap(system.initial_state, (0, None))(
+            jnp.asarray(ref), jnp.asarray(system.nominal_params)
+        )
+        u_d = jax.vmap(system.controller_output, (0, 0, 0, None, None))(
+            xi_d, q_d, jnp.asarray(ref), jnp.asarray(system.nominal_params),
+            jnp.asarray(system.default_gains),
+        )  # fmt: skip
+        worst_input = max(worst_input, float(jnp.max(jnp.abs(u_d - out.u))))
+    assert worst_position < 1e-6 < NOMINAL_DEVIATION_M, worst_position
+    assert worst_input < 1.0, worst_input  # (rad/s)^2, of about 4,600 at hover
+
+
+def test_rollout_free_gru_agrees_with_exact_and_never_accepts_what_half_the_exact_tube_hits():
+    import dataclasses
+
+    from sensiplan.planners.estimators import EstimatorContext, make_estimator
+
+    scene, edges = _edges_near_the_window(40, seed=5)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
+    gru, exact = make_estimator("gru", context), make_estimator("exact", context)
+    half = make_estimator("exact", dataclasses.replace(context, delta_p=context.delta_p / 2))
+    agree = 0
+    for start, edge in edges:
+        g = gru.evaluate([gru.root(start)], [edge])[0]
+        e = exact.evaluate([exact.root(start)], [edge])[0]
+        agree += g.valid == e.valid
+        if g.valid:
+            assert half.evaluate([half.root(start)], [edge])[0].valid
+    rejected = sum(not exact.evaluate([exact.root(s)], [e])[0].valid for s, e in edges)
+    assert 5 <= rejected <= 35  # the set has both kinds
+    assert agree >= 0.85 * len(edges), agree

@@ -1,24 +1,28 @@
 """The `gru` tube estimator (paper Alg. 2 with learned tubes) and GRU tubes for one trajectory.
 
-Node state (`GruNodeState`): the nominal closed-loop state at the node (a `RolloutState`; its
-Pi / Pi_xi stay zero, no sensitivity is integrated), the GRU hidden state h (H,) float32 after the
-node's desired state, and the network's output y (11,) at the node (used for the edge's first
-sample, which is the parent's last one).
+Node state (`GruNodeState`): the GRU hidden state h (H,) float32 after the node's desired
+state and the network's output y (11,) at the node (used for the edge's first sample, which is
+the parent's last one). No rollout state: the estimator does not simulate.
 
-Edge evaluation (batched, one jitted call per (batch, length) bucket):
-1. SimulateExecution: the nominal closed loop (p = p_c, no sensitivity) from the parent's
-   RolloutState gives the states to check.
+Edge evaluation (batched, one jitted call per (batch, length) bucket), rollout-free:
+1. The nominal motion is the desired one: with the full Lee feed-forward the nominal closed loop
+   (p = p_c) tracks its reference within 1e-6 m (measured in tests/test_learning.py), so the
+   poses checked are the reference poses (`ClosedLoopSystem.reference_poses`) at every RK4
+   substep of the interpolated reference, and the nominal inputs those of the closed loop on its
+   reference (the flatness state `system.initial_state(ref)` through the controller's output).
+   ``NOMINAL_DEVIATION_M`` (0.1 mm) is added to the position radii to cover the difference.
+   (The paper's SimulateExecution is thus replaced by a closed form; the network is not asked to
+   predict a deviation six orders of magnitude below its own error.)
 2. GRU(pi_d, h_0): the network reads the desired states of samples 1..T-1 (sample 0 is the
    parent's last, already read) starting from the parent's hidden state, and returns the radii
    and h_F. Chaining edges therefore equals one prediction over the joined trajectory.
-3. IsRobust, in continuous time (`evaluation.robustness.continuous_pose_flags`): at every RK4
-   substep of step 1 the robot box grown by r_q + offset (the radii of the sample ending the
-   substep's interval, the larger of the neighbours') and the motion margin to the neighbouring
-   substeps is collision-free and inside the workspace, and at every sample u -/+ (r_u + offset)
-   is within the input bounds, where u is the nominal input of the simulation of step 1 (exact,
-   and computed anyway; the GRU's u is not needed for the check). The network predicts no
-   orientation tube, so the attitude deviation is not in the growth (the `exact` estimator
-   has it).
+3. IsRobust, in continuous time (`evaluation.robustness.continuous_pose_flags`): at every
+   substep the robot box grown by r_q + offset (the radii of the sample ending the substep's
+   interval, the larger of the neighbours') and the motion margin to the neighbouring substeps
+   is collision-free and inside the workspace, and at every sample u -/+ (r_u + offset) is within
+   the input bounds (u from step 1; the GRU's own u is not used for the check). The network
+   predicts no orientation tube, so the attitude deviation is not in the growth (the `exact`
+   estimator has it).
 
 The safety offset (card "safety_offset", the 75th percentile of the absolute validation error)
 is applied unless the estimator is built with `offset=False`. A model whose card differs from
@@ -48,9 +52,8 @@ from sensiplan.learning.gru import (
     load_model,
 )
 from sensiplan.sensitivity.rollout import (
-    RolloutState,
-    batched_closed_loop_rollout,
     closed_loop_rollout,
+    dense_reference,
     initial_rollout_state,
     substeps_per_interval,
 )
@@ -58,10 +61,16 @@ from sensiplan.sensitivity.rollout import (
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "default"
 
 
-class GruNodeState(NamedTuple):
-    """What a tree node stores for the gru estimator (a pytree)."""
+#: Added to the GRU's position radii [m]: covers the distance between the nominal closed loop
+#: and the desired motion the estimator checks instead of simulating it. With the full Lee
+#: feed-forward the loop tracks within 1e-6 m (tests/test_learning.py measures it on random
+#: edges); this is 100x that.
+NOMINAL_DEVIATION_M = 1e-4
 
-    rollout: RolloutState
+
+class GruNodeState(NamedTuple):
+    """What a tree node stores for the gru estimator (a pytree): no rollout state."""
+
     hidden: Any  # (H,) float32
     output: Any  # (11,) float32, physical units
 
@@ -117,7 +126,8 @@ def _make_gru_estimator_class():
     )
 
     class GruEstimator(BatchedEstimator):
-        """Nominal simulation + GRU tubes from the parent's hidden state (paper Alg. 2)."""
+        """GRU tubes from the parent's hidden state around the desired motion, no simulation
+        (paper Alg. 2 with learned tubes; module docstring)."""
 
         name = "gru"
         path_dependent = True
@@ -139,30 +149,36 @@ def _make_gru_estimator_class():
             half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
             center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
 
+            def nominal_input(ref, p_c, gains):
+                # The input of the closed loop on its reference (the flatness state).
+                q, xi = system.initial_state(ref, p_c)
+                return system.controller_output(xi, q, ref, p_c, gains)
+
             @eqx.filter_jit
-            def batch(net, init, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
-                out = batched_closed_loop_rollout(
-                    system, ref, intervals, init, None, gains, p_c,
-                    max_step_s=context.max_step_s, with_sensitivity=False, dense=True,
-                )
+            def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
                 y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
                 y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
                 b, t = mask.shape
-                r_pos = (y[..., R_Q] + off_q).astype(jnp.float64)  # (B, T, 3)
+                r_pos = (y[..., R_Q] + off_q).astype(jnp.float64) + NOMINAL_DEVIATION_M
                 r_u = (y[..., R_U] + off_u).astype(jnp.float64)
-                # Continuous check of the nominal closed loop at every substep; each substep
-                # takes the radii of the sample ending its interval (and the neighbours' max).
-                # The GRU predicts no orientation tube: r_rot = 0.
+                # Continuous check of the desired poses at every substep; each substep takes
+                # the radii of the sample ending its interval (and the neighbours' max). The
+                # GRU predicts no orientation tube: r_rot = 0.
+                positions, rotations = system.reference_poses(
+                    dense_reference(ref, intervals, n_sub)
+                )
                 sample_of = jnp.concatenate(
                     [jnp.zeros(1, int), 1 + jnp.arange((t - 1) * n_sub) // n_sub]
                 )
-                positions, rotations = system.poses(out.q_dense)
                 r_dense = r_pos[:, sample_of]
                 pose_ok = continuous_pose_flags(
                     collision, positions, rotations, r_dense, jnp.zeros_like(r_dense),
                     half_extents, center, n_sub,
                 )
-                inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
+                u = jax.vmap(jax.vmap(nominal_input, (0, None, None)), (0, None, None))(
+                    ref, p_c, gains
+                )
+                inputs_ok = jnp.all((u - r_u >= u_min) & (u + r_u <= u_max), axis=-1)
                 valid, first = _first_failure(pose_ok & inputs_ok, mask)
                 idx = jnp.maximum(first, 0)[:, None]
                 first_pose_ok = jnp.take_along_axis(pose_ok, idx, 1)[:, 0]
@@ -170,7 +186,7 @@ def _make_gru_estimator_class():
                                    jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION))
                 last = jnp.sum(mask, axis=1) - 1
                 y_last = jnp.take_along_axis(y, last[:, None, None], 1)[:, 0]
-                return valid, first, reason, GruNodeState(out.final, h_final, y_last)
+                return valid, first, reason, GruNodeState(h_final, y_last)
 
             self._batch = batch
             self._constants = tuple(
@@ -180,13 +196,11 @@ def _make_gru_estimator_class():
             )
 
         def root(self, start: Any) -> GruNodeState:
-            """The robot resting on the start state; h = GRU after reading the start state."""
+            """h = the GRU after reading the start state (the robot rests on it)."""
             ref0 = _ref_from_flat(flat_vector(start))
-            state = initial_rollout_state(self.context.system, ref0)
             x = jnp.asarray(features_from_reference(ref0[None]))
             y, h = self.model.predict(x, self.model.initial_hidden())
-            return GruNodeState(jax.tree_util.tree_map(np.asarray, state), np.asarray(h),
-                                np.asarray(y[0]))
+            return GruNodeState(np.asarray(h), np.asarray(y[0]))
 
         def evaluate(self, parents: Sequence[GruNodeState], edges) -> list:
             for edge in edges:
@@ -199,7 +213,7 @@ def _make_gru_estimator_class():
             return super().evaluate(parents, edges)
 
         def _call(self, parents, ref, intervals, mask):
-            return self._batch(self.model, parents.rollout, jnp.asarray(parents.hidden),
+            return self._batch(self.model, jnp.asarray(parents.hidden),
                                jnp.asarray(parents.output), jnp.asarray(ref),
                                jnp.asarray(intervals), jnp.asarray(mask), *self._constants)
 

@@ -113,6 +113,25 @@ def interpolate_reference(
     return jnp.concatenate([pos, vel, acc, jerk, jnp.stack([yaw, yaw_rate, yaw_acc]), snap])
 
 
+def dense_reference(ref: jax.Array, intervals_s: jax.Array, n_sub: int) -> jax.Array:
+    """The interpolated reference at every RK4 substep of a rollout, pure JAX.
+
+    ref (..., T, REF_DIM) samples, intervals_s (..., T-1) [s] (0 = padding: the sample is
+    repeated); returns (..., (T-1) n_sub + 1, REF_DIM), row k n_sub being sample k (the rows
+    `RolloutOutput.q_dense` has; as everywhere in `interpolate_reference`, the snap component
+    is the interpolant's)."""
+    frac = jnp.arange(n_sub) / n_sub
+    h_safe = jnp.where(intervals_s > 0, intervals_s, 1.0)
+    times = intervals_s[..., None] * frac  # (..., T-1, n_sub)
+    one = jax.vmap(interpolate_reference, in_axes=(None, None, None, 0))
+    inner = jnp.vectorize(one, signature="(r),(r),(),(n)->(n,r)")(
+        ref[..., :-1, :], ref[..., 1:, :], h_safe, times
+    )
+    lead = inner.shape[:-3]
+    flat = inner.reshape(lead + (-1, ref.shape[-1]))
+    return jnp.concatenate([flat, ref[..., -1:, :]], axis=-2)
+
+
 def initial_rollout_state(
     system: ClosedLoopSystem, ref0: np.ndarray | jax.Array, p_c: np.ndarray | None = None
 ) -> RolloutState:
