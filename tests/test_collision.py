@@ -13,9 +13,12 @@ from sensiplan.evaluation.robustness import robust_edge_check, robust_samples_ok
 from sensiplan.scenes import CollisionChecker, grown_half_extents, load_scene
 from sensiplan.scenes.collision import cylinders_hit
 from sensiplan.scenes.geometry import (
+    mesh_is_closed,
     rotation_from_yaw_pitch_roll_deg,
     rotation_z,
     rotation_z_to_axis,
+    solid_angles,
+    winding_numbers,
 )
 
 MM = 1e-3
@@ -465,3 +468,132 @@ def test_chunked_check_equals_the_unchunked_call_with_one_compiled_shape(kinds_s
     assert np.array_equal(nominal, np.asarray(expected)) and not nominal.all()
     with pytest.raises(ValueError, match="chunk"):
         chunked_check(counted, positions, rotations, chunk=0)
+
+
+# ----------------------------------------------------------------------------- closed meshes
+SOLIDS_TOML = """
+name = "solids"
+[workspace]
+min = [-4, -4, 0]
+max = [4, 4, 4]
+[start]
+position = [-3.5, -3.5, 1]
+[goal]
+position = [3.5, 3.5, 1]
+[[obstacles]]
+kind = "mesh"
+name = "closed cube"
+path = "cube.obj"
+position = [-2.0, 0.0, 2.0]
+yaw_pitch_roll_deg = [20, 10, 0]
+[[obstacles]]
+kind = "mesh"
+name = "closed icosphere"
+path = "sphere.obj"
+position = [0.5, 0.0, 2.0]
+[[obstacles]]
+kind = "mesh"
+name = "open cube"
+path = "open_cube.obj"
+position = [2.8, 0.0, 2.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def solids_scene(tmp_path_factory):
+    import trimesh
+
+    folder: Path = tmp_path_factory.mktemp("solids")
+    cube = trimesh.creation.box(extents=(1.6, 1.6, 1.6))
+    cube.export(folder / "cube.obj")
+    trimesh.creation.icosphere(subdivisions=2, radius=1.0).export(folder / "sphere.obj")
+    open_cube = trimesh.Trimesh(cube.vertices, cube.faces[1:], process=False)  # one face removed
+    open_cube.export(folder / "open_cube.obj")
+    (folder / "solids.toml").write_text(SOLIDS_TOML)
+    return load_scene(folder / "solids.toml")
+
+
+def test_mesh_closedness():
+    import trimesh
+
+    for mesh in (trimesh.creation.box(), trimesh.creation.icosphere(subdivisions=2)):
+        v, f = mesh.vertices, mesh.faces
+        assert mesh_is_closed(v, f)
+        assert mesh_is_closed(v[f].reshape(-1, 3), np.arange(3 * len(f)).reshape(-1, 3))  # unmerged
+        assert not mesh_is_closed(v, f[1:]), "a face removed: open"
+        flipped = f.copy()
+        flipped[0] = flipped[0, ::-1]
+        assert not mesh_is_closed(v, flipped), "one face against the others: not consistent"
+        assert not mesh_is_closed(v, np.concatenate([f, f[:1]])), "an edge in three faces"
+        assert mesh_is_closed(v, f[:, ::-1]), "inward orientation is still consistent"
+
+
+def test_winding_number_against_independent_values():
+    import trimesh
+
+    rng = np.random.default_rng(51)
+    # Solid angle of the octant triangle seen from the origin: 4 pi / 8 (the sphere's octant).
+    octant = np.eye(3)[None]
+    assert_close(solid_angles(np.zeros((1, 3)), octant), [[np.pi / 2]], rtol=1e-12)
+    # A cube face seen from the cube's centre: 4 pi / 6 per face (two triangles each).
+    cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    omega = solid_angles(np.zeros((1, 3)), cube.triangles)[0]
+    normals = np.round(cube.face_normals).astype(int)
+    for axis in range(3):
+        for sign in (-1, 1):
+            face = normals[:, axis] == sign
+            assert_close(omega[face].sum(), 4 * np.pi / 6, rtol=1e-12)  # outward: positive
+    # Inside / outside points decided independently (the cube's box, the icosphere's inscribed
+    # and circumscribed spheres): winding +1 inside (outward orientation), 0 outside.
+    points = rng.uniform(-1.0, 1.0, (2000, 3))
+    w = winding_numbers(points, cube.triangles)
+    inside, outside = np.all(np.abs(points) < 0.499, 1), np.any(np.abs(points) > 0.501, 1)
+    assert inside.sum() > 150 and outside.sum() > 1500
+    assert_close(w[inside], 1.0, atol=1e-9)
+    assert_close(w[outside], 0.0, atol=1e-9)
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.8)
+    radius = np.linalg.norm(points, axis=1)
+    w = winding_numbers(points, sphere.triangles)
+    assert_close(w[radius < 0.78], 1.0, atol=1e-9)  # below the inradius (0.786 m)
+    assert_close(w[radius > 0.8], 0.0, atol=1e-9)
+    # Reversed orientation flips the sign; the JAX form agrees with numpy.
+    assert_close(winding_numbers(points[:50], sphere.triangles[:, ::-1]), -w[:50], atol=1e-12)
+    jax_omega = solid_angles(jnp.asarray(points[:50]), jnp.asarray(sphere.triangles), xp=jnp)
+    assert_close(np.asarray(jax_omega).sum(-1) / (4 * np.pi), w[:50], atol=1e-12)
+
+
+def test_box_inside_a_closed_mesh_collides_inside_an_open_one_does_not(solids_scene):
+    scene = solids_scene
+    closed_cube, sphere, open_cube = scene.obstacles
+    from sensiplan.scenes import SceneArrays
+
+    assert SceneArrays.from_scene(scene).mesh_closed == (True, True, False)
+    rotation = rotation_from_yaw_pitch_roll_deg(np.array([35.0, 5.0, -8.0]))
+    centers = {
+        "closed cube": closed_cube.vertices.mean(0),
+        "closed icosphere": sphere.vertices.mean(0) + [0.1, -0.1, 0.05],
+        "open cube": open_cube.vertices.mean(0),
+        "outside": np.array([1.9, -2.5, 2.0]),
+    }
+    positions = np.stack([_origin_for_box_center(c, rotation, scene) for c in centers.values()])
+    rotations = np.broadcast_to(rotation, (len(centers), 3, 3))
+    for checker in _both(scene):
+        free = checker.collision_free(positions, rotations)
+        assert free.tolist() == [False, False, True, True], checker.backend
+        # No triangle is touched: the solid test alone decides (the robust growth keeps it).
+        assert checker.collision_free(positions, rotations, np.full((4, 3), 0.05)).tolist() == [
+            False,
+            False,
+            True,
+            True,
+        ]
+    checker = CollisionChecker(scene, "coal")
+    assert checker.colliding_obstacles(positions[0], rotation) == [0]
+    assert checker.colliding_obstacles(positions[1], rotation) == [1]
+    assert checker.colliding_obstacles(positions[2], rotation) == []
+    clearance = checker.clearance(positions, rotations)
+    assert clearance[0] < -0.2 and clearance[1] < -0.2 and clearance[2] > 0 and clearance[3] > 0
+    # The pure JAX function inside jit agrees.
+    fn = jax.jit(CollisionChecker(scene, "jax").jax_obstacle_free)
+    got = fn(jnp.asarray(positions), jnp.asarray(rotations), jnp.zeros((4, 3)))
+    assert np.asarray(got).tolist() == [False, False, True, True]

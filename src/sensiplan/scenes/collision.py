@@ -33,21 +33,32 @@ Workspace: a pose is inside when all 8 corners of the (grown) box are inside the
 i.e. ``c +- |R| e_grown`` lies within [workspace_min, workspace_max] (touching counts as inside).
 Touching an obstacle counts as a collision in both backends (only exact zero-gap contact; the
 tests keep a 1e-9 m band around contact out of the comparison).
-Meshes are triangle surfaces: a box entirely inside a closed mesh without touching a triangle is
-not reported by either backend (keep meshes as thin shells or fill them with primitives).
+Meshes: a mesh is a solid when it is closed (``geometry.mesh_is_closed``: after merging
+vertices at identical positions, every edge is shared by exactly two faces that traverse it in
+opposite directions; detected when the scene arrays are built), otherwise a triangle surface.
+Every backend reports a box that touches a triangle; for a closed mesh it also reports a box
+whose centre is inside (|generalised winding number| > 1/2: the sum of the triangles' signed
+solid angles / 4 pi, Van Oosterom-Strackee), which covers a box wholly inside without touching a
+triangle (a box that touches no triangle is wholly inside or wholly outside). A box inside an
+open mesh is not a collision.
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensiplan.scenes.geometry import grown_half_extents
+from sensiplan.scenes.geometry import (
+    grown_half_extents,
+    mesh_is_closed,
+    solid_angles,
+    winding_numbers,
+)
 from sensiplan.scenes.scene import Box, Cylinder, Mesh, Scene, Sphere
 
 CYLINDER_PRISM_SIDES = 64  # sides of the prism of cylinders_hit_prism (and planners/guide.py)
@@ -299,6 +310,18 @@ def triangles_hit(centers, rots, halves, triangles):
     return ~jnp.any(separated, -1)
 
 
+def inside_solids(points, closed_triangles, closed_mesh_index):
+    """(N,) bool: the points (N, 3) [m] are inside one of the closed meshes, whose triangles
+    (Mc, 3, 3) carry the mesh index (Mc,): |generalised winding number| > 1/2 (it is +-1 inside a
+    closed consistently oriented mesh, 0 outside). A robot box that touches no triangle is wholly
+    inside or wholly outside each solid, so its centre decides."""
+    count = int(np.max(closed_mesh_index)) + 1
+    per_mesh = jnp.asarray(np.eye(count)[closed_mesh_index])  # (Mc, K)
+    omega = solid_angles(points, jnp.asarray(closed_triangles), xp=jnp)  # (N, Mc)
+    winding = (omega @ per_mesh) / (4.0 * np.pi)
+    return jnp.any(jnp.abs(winding) > 0.5, -1)
+
+
 def inside_workspace(centers, rots, halves, workspace_min, workspace_max):
     """(N,) bool: all corners of the boxes inside [workspace_min, workspace_max]."""
     extent = jnp.einsum("nij,nj->ni", jnp.abs(rots), halves)
@@ -307,7 +330,14 @@ def inside_workspace(centers, rots, halves, workspace_min, workspace_max):
 
 @dataclass(frozen=True)
 class SceneArrays:
-    """The scene's obstacles as stacked arrays (numpy; closed over by the JAX functions)."""
+    """The scene's obstacles as stacked arrays (numpy; closed over by the JAX functions).
+
+    ``triangles`` holds every mesh triangle (surfaces); the meshes that bound a solid
+    (``geometry.mesh_is_closed``: every edge shared by exactly two faces in opposite directions)
+    are also in ``closed_triangles`` (Mc, 3, 3), with the index of their closed mesh in
+    ``closed_mesh_index`` (Mc,) (0 .. number of closed meshes - 1), for the point-in-solid test.
+    ``mesh_closed`` has one flag per mesh obstacle, in scene order.
+    """
 
     box_centers: np.ndarray
     box_rotations: np.ndarray
@@ -319,12 +349,17 @@ class SceneArrays:
     cylinder_radii: np.ndarray
     cylinder_half_lengths: np.ndarray
     triangles: np.ndarray
+    closed_triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    closed_mesh_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    mesh_closed: tuple[bool, ...] = ()
 
     @classmethod
     def from_scene(cls, scene: Scene) -> SceneArrays:
         of = lambda kind: [o for o in scene.obstacles if isinstance(o, kind)]
         boxes, spheres, cylinders, meshes = of(Box), of(Sphere), of(Cylinder), of(Mesh)
         stack = lambda items, shape: np.array(items, dtype=float).reshape((-1,) + shape)
+        closed = tuple(mesh_is_closed(m.vertices, m.faces) for m in meshes)
+        solids = [m for m, c in zip(meshes, closed, strict=True) if c]
         return cls(
             stack([b.center for b in boxes], (3,)),
             stack([b.rotation for b in boxes], (3, 3)),
@@ -336,6 +371,11 @@ class SceneArrays:
             stack([c.radius for c in cylinders], ()),
             stack([c.half_length for c in cylinders], ()),
             np.concatenate([m.triangles for m in meshes]) if meshes else np.zeros((0, 3, 3)),
+            np.concatenate([m.triangles for m in solids]) if solids else np.zeros((0, 3, 3)),
+            np.concatenate([np.full(len(m.faces), k) for k, m in enumerate(solids)])
+            if solids
+            else np.zeros(0, dtype=np.int64),
+            closed,
         )
 
 
@@ -387,6 +427,8 @@ def make_obstacle_free_fn(scene: Scene) -> Callable:
             )
         if len(arrays.triangles):
             hit |= jnp.any(triangles_hit(centers, rotations, halves, arrays.triangles), -1)
+        if len(arrays.closed_triangles):
+            hit |= inside_solids(centers, arrays.closed_triangles, arrays.closed_mesh_index)
         return ~hit
 
     return obstacle_free
@@ -496,6 +538,12 @@ class CollisionChecker:
         self.jax_inside_workspace = make_inside_workspace_fn(scene)
         self._jitted = jax.jit(self.jax_collision_free)
         self._coal = None
+        #: obstacle index -> triangles (M, 3, 3) of the meshes that bound a solid
+        self._solids = {
+            index: obstacle.triangles
+            for index, obstacle in enumerate(scene.obstacles)
+            if isinstance(obstacle, Mesh) and mesh_is_closed(obstacle.vertices, obstacle.faces)
+        }
 
     # -- pure JAX -------------------------------------------------------------------------
     def jax_collision_free(self, positions, rotations, radii, body_growth=None):
@@ -577,8 +625,9 @@ class CollisionChecker:
     def clearance(self, positions, rotations) -> np.ndarray:
         """Signed distance (N,) [m] of the nominal robot box to the scene, via coal: the smaller of
         the distance to the nearest obstacle (negative = penetration depth, for primitives; meshes
-        give 0 when touching) and the workspace margin (min over corners and faces of the distance
-        to the workspace boundary, negative outside)."""
+        give 0 when touching; a box wholly inside a closed mesh gives minus its distance to the
+        surface, a bound on the depth from below in magnitude) and the workspace margin (min over
+        corners and faces of the distance to the workspace boundary, negative outside)."""
         import coal
 
         positions, rotations, _, _ = self._prepare(positions, rotations, None)
@@ -591,9 +640,12 @@ class CollisionChecker:
             center = p + rot @ self.scene.robot.center
             tf = coal.Transform3s(rot, center)
             best = np.inf
-            for geometry, obstacle_tf in obstacles:
+            for index, (geometry, obstacle_tf) in enumerate(obstacles):
                 result = coal.DistanceResult()
-                best = min(best, coal.distance(robot, tf, geometry, obstacle_tf, request, result))
+                d = coal.distance(robot, tf, geometry, obstacle_tf, request, result)
+                if d > 0 and self._inside_solid(index, center):
+                    d = -d
+                best = min(best, d)
             extent = np.abs(rot) @ half
             margin = min(
                 np.min(center - extent - self.workspace_min),
@@ -601,6 +653,12 @@ class CollisionChecker:
             )
             out[k] = min(best, margin)
         return out
+
+    def _inside_solid(self, index: int, center: np.ndarray) -> bool:
+        """Obstacle ``index`` is a closed mesh and the point ``center`` (3,) [m] is inside it
+        (|generalised winding number| > 1/2, numpy)."""
+        triangles = self._solids.get(index)
+        return triangles is not None and abs(winding_numbers(center[None], triangles)[0]) > 0.5
 
     # -- coal internals -------------------------------------------------------------------
     def _coal_objects(self):
@@ -623,12 +681,15 @@ class CollisionChecker:
             self.scene.robot.half_extents, rotation[None], radii[None], body_growth
         )[0]
         robot = coal.Box(*(2.0 * half))
-        tf = coal.Transform3s(rotation, position + rotation @ self.scene.robot.center)
+        center = position + rotation @ self.scene.robot.center
+        tf = coal.Transform3s(rotation, center)
         request, result = self._coal_request
         hits = []
         for index, (geometry, obstacle_tf) in enumerate(objects):
             result.clear()  # reusing one result is about 2x faster than a new one per query
-            if coal.collide(robot, tf, geometry, obstacle_tf, request, result):
+            if coal.collide(
+                robot, tf, geometry, obstacle_tf, request, result
+            ) or self._inside_solid(index, center):
                 if first_only:
                     return True
                 hits.append(index)
@@ -668,13 +729,13 @@ class CollisionChecker:
         half = grown_half_extents(
             self.scene.robot.half_extents, rotation[None], radii[None], body_growth
         )[0]
-        robot = fcl.CollisionObject(
-            fcl.Box(*(2.0 * half)),
-            fcl.Transform(rotation, position + rotation @ self.scene.robot.center),
-        )
+        center = position + rotation @ self.scene.robot.center
+        robot = fcl.CollisionObject(fcl.Box(*(2.0 * half)), fcl.Transform(rotation, center))
         hits = []
         for index, obstacle in enumerate(objects):
-            if fcl.collide(robot, obstacle, request, fcl.CollisionResult()):
+            if fcl.collide(robot, obstacle, request, fcl.CollisionResult()) or self._inside_solid(
+                index, center
+            ):
                 if first_only:
                     return True
                 hits.append(index)

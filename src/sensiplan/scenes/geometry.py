@@ -105,3 +105,54 @@ def box_corners(center: np.ndarray, rotation: np.ndarray, half_extents: np.ndarr
     """The 8 corners (8, 3) of a box with world centre, rotation and half extents."""
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
     return center + (signs * half_extents) @ np.asarray(rotation).T
+
+
+def mesh_is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """True when a triangle mesh bounds a solid: after merging vertices at identical positions and
+    dropping faces that repeat a vertex, every directed edge (u, v) of a face occurs exactly once
+    and its reverse (v, u) exactly once, i.e. every edge is shared by exactly two faces that
+    traverse it in opposite directions (closed and consistently oriented). vertices (V, 3) [m],
+    faces (F, 3) int."""
+    vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return False
+    _, merged = np.unique(vertices, axis=0, return_inverse=True)
+    f = merged.reshape(-1)[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    if len(f) == 0:
+        return False
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    unique, counts = np.unique(directed, axis=0, return_counts=True)
+    if np.any(counts != 1):
+        return False
+    reverse = np.unique(directed[:, ::-1], axis=0)
+    return bool(np.array_equal(unique, reverse))
+
+
+def solid_angles(points, triangles, xp=np):
+    """Signed solid angles (N, M) [sr] of triangles (M, 3, 3) seen from points (N, 3) [m], by the
+    Van Oosterom-Strackee formula tan(omega / 2) = a.(b x c) / (|a||b||c| + (a.b)|c| + (a.c)|b|
+    + (b.c)|a|), a, b, c the vertices relative to the point (0 for a point on a vertex). Positive
+    for a triangle counter-clockwise seen from the point. ``xp`` is ``numpy`` or ``jax.numpy``."""
+    rel = triangles[None] - points[:, None, None]  # (N, M, 3, 3)
+    a, b, c = rel[..., 0, :], rel[..., 1, :], rel[..., 2, :]
+    la, lb, lc = (xp.sqrt(xp.sum(v * v, -1)) for v in (a, b, c))
+    numerator = xp.sum(a * xp.cross(b, c), -1)
+    denominator = (
+        la * lb * lc + xp.sum(a * b, -1) * lc + xp.sum(a * c, -1) * lb + xp.sum(b * c, -1) * la
+    )
+    return 2.0 * xp.arctan2(numerator, denominator)
+
+
+def winding_numbers(points: np.ndarray, triangles: np.ndarray, block: int = 1024) -> np.ndarray:
+    """Generalised winding numbers (N,) of a triangle mesh (M, 3, 3) at points (N, 3) [m] (numpy):
+    the sum of the signed solid angles / (4 pi); +-1 inside a closed consistently oriented mesh
+    (the sign is the orientation's), 0 outside. Evaluated ``block`` points at a time."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    triangles = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
+    out = np.zeros(len(points))
+    for start in range(0, len(points), block):
+        omega = solid_angles(points[start : start + block], triangles)
+        out[start : start + block] = omega.sum(-1) / (4.0 * np.pi)
+    return out
