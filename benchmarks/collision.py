@@ -39,6 +39,7 @@ from sensiplan.scenes.geometry import rotation_z_to_axis
 SLALOM = Path(__file__).resolve().parents[1] / "tests" / "scenes" / "slalom.toml"
 
 TARGET_S = 1e-4
+ROUNDS = 25  # interleaved timing rounds of the cylinder / box comparison (best of)
 SAMPLES = 20
 
 
@@ -177,7 +178,8 @@ def _slalom_scenes():
 
 
 def cylinder_speed(sizes=(20, 420, 4096)) -> None:
-    """Nominal obstacle check of N poses: cylinders (exact, prism) vs boxes, same run."""
+    """Nominal obstacle check of N poses: cylinders (exact, prism) vs boxes, same run, best of
+    ``ROUNDS`` interleaved rounds (3 for the prism above 100 poses)."""
     cylinders, boxes = _slalom_scenes()
     rng = np.random.default_rng(1)
     fns = {
@@ -201,9 +203,11 @@ def cylinder_speed(sizes=(20, 420, 4096)) -> None:
                 fn(*args).block_until_ready()
         times = {name: np.inf for name in fns}
         inner = max(1, 2000 // n)
-        for _ in range(7):  # interleaved rounds: every check sees the same machine load
+        for round_ in range(ROUNDS):  # interleaved: every check sees the same machine load
             for name, fn in fns.items():
-                slow = "prism" in name and n > 500
+                slow = "prism" in name and n > 100
+                if slow and round_ >= 3:  # seconds per call: 3 rounds of one call are enough
+                    continue
                 times[name] = min(
                     times[name],
                     _best_of(
@@ -217,6 +221,28 @@ def cylinder_speed(sizes=(20, 420, 4096)) -> None:
                 f"{n:>6} {name:<34} {seconds * 1e3:>16.4f} {seconds / n * 1e6:>9.3f}"
                 f" {seconds / times['boxes']:>15.2f}"
             )
+
+
+def cylinder_memory(n: int = 30 * 420, chunk: int = 4096) -> None:
+    """XLA's temporary-buffer size of one jitted nominal check of ``n`` poses (30 runs x 420
+    samples, the Monte Carlo verdict's call) in the slalom scene, and of one ``chunk``-pose call
+    (what ``chunked_check`` compiles)."""
+    cylinders, boxes = _slalom_scenes()
+    print("\nwork memory of one jitted nominal check (XLA temp buffers), slalom scene")
+    print(f"{'check':<34} {f'{n} poses [MB]':>16} {f'{chunk} poses [MB]':>16}")
+    rows = [
+        ("boxes", boxes, collision.cylinders_hit),
+        ("cylinders, exact", cylinders, collision.cylinders_hit),
+        ("cylinders, 64-gon prism (before)", cylinders, collision.cylinders_hit_prism),
+    ]
+    for name, scene, method in rows:
+        sizes = []
+        for m in (n, chunk):
+            args = (jnp.zeros((m, 3)), jnp.broadcast_to(jnp.eye(3), (m, 3, 3)), jnp.zeros((m, 3)))
+            with mock.patch.object(collision, "cylinders_hit", method):
+                lowered = jax.jit(make_obstacle_free_fn(scene)).lower(*args)
+            sizes.append(lowered.compile().memory_analysis().temp_size_in_bytes / 1e6)
+        print(f"{name:<34} {sizes[0]:>16.1f} {sizes[1]:>16.1f}")
 
 
 def _coal_distance(e, box_rot, box_center, rho, h, cyl_rot):
@@ -300,6 +326,7 @@ def main() -> None:
         edge_benchmark()
     if which in ("cylinders", "all"):
         cylinder_speed()
+        cylinder_memory()
         cylinder_conservativeness()
 
 

@@ -365,7 +365,8 @@ def _cylinder_pairs(kind, n, rng):
     """Random box / cylinder pairs: box half extents (n, 3), rotations, centres; cylinder radii,
     half lengths, rotations (axis = third column) at the origin. ``kind`` picks the attitudes:
     general, a vertical cylinder and a yawed box (the common degenerate case: two zero axis
-    components in the box frame), or both from the 24 rotations of the cube."""
+    components in the box frame), one zero component (a pitched and yawed box by a vertical
+    cylinder, a yawed box by a horizontal one), or both from the 24 rotations of the cube."""
     e = rng.uniform(0.02, 0.5, (n, 3))
     centers = rng.normal(0.0, 0.6, (n, 3))
     rho, h = rng.uniform(0.05, 0.5, n), rng.uniform(0.05, 1.0, n)
@@ -376,6 +377,15 @@ def _cylinder_pairs(kind, n, rng):
         box_rots = rotation_z(rng.uniform(-np.pi, np.pi, n))
         cyl_rots = np.broadcast_to(np.eye(3), (n, 3, 3))
         centers[: n // 3] = np.round(centers[: n // 3], 1)  # shared planes, ties
+    elif kind == "one zero":  # pitched + yawed box, vertical cylinder; or a horizontal one
+        yaw, pitch = rng.uniform(-np.pi, np.pi, n), rng.uniform(-0.5, 0.5, n)
+        box_rots = rotation_z(yaw) @ np.stack(
+            [Rotation.from_euler("y", p).as_matrix() for p in pitch]
+        )
+        cyl_rots = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        half = n // 2
+        box_rots[half:] = rotation_z(yaw[half:])
+        cyl_rots[half:] = [rotation_z_to_axis([np.cos(t), np.sin(t), 0.0]) for t in pitch[half:]]
     else:
         cube = Rotation.create_group("O").as_matrix()
         box_rots, cyl_rots = cube[rng.integers(0, 24, n)], cube[rng.integers(0, 24, n)]
@@ -390,13 +400,13 @@ def _jax_cylinder_hits(e, box_rots, centers, rho, h, cyl_rots):
     return np.asarray(jax.jit(jax.vmap(one))(centers, box_rots, e, cyl_rots, rho, h))
 
 
-@pytest.mark.parametrize("kind", ["general", "vertical", "cube"])
+@pytest.mark.parametrize("kind", ["general", "vertical", "one zero", "cube"])
 def test_cylinders_are_exact_against_coal_on_random_and_near_contact_poses(kind):
     """Random pairs, then every separated one moved along coal's nearest-point normal to a gap of
     +-10^U(-7, -3) m (a translation along the closest direction changes the distance by exactly
     the step; a step past contact puts a box point inside the cylinder): no penetration is ever
-    free, and no gap of 1e-7 m or more is a hit. With the three kinds, 12,000 + ~8,000 poses."""
-    rng = np.random.default_rng({"general": 31, "vertical": 32, "cube": 33}[kind])
+    free, and no gap of 1e-7 m or more is a hit. With the four kinds, 16,000 + 11,356 poses."""
+    rng = np.random.default_rng({"general": 31, "vertical": 32, "one zero": 34, "cube": 33}[kind])
     e, box_rots, centers, rho, h, cyl_rots = _cylinder_pairs(kind, 4000, rng)
     hit = _jax_cylinder_hits(e, box_rots, centers, rho, h, cyl_rots)
     pairs = zip(e, box_rots, centers, rho, h, cyl_rots, strict=True)
