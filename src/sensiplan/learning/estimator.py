@@ -51,6 +51,13 @@ from sensiplan.learning.gru import (
     features_from_reference,
     load_model,
 )
+from sensiplan.planners.core import flat_vector
+from sensiplan.planners.estimators import (
+    BatchedEstimator,
+    edge_outcome,
+    reference_from_flat,
+    register_estimator,
+)
 from sensiplan.sensitivity.rollout import (
     closed_loop_rollout,
     dense_reference,
@@ -113,115 +120,96 @@ def _offsets(card: dict, use_offset: bool) -> tuple[np.ndarray, np.ndarray]:
     return values[R_Q], values[R_U]
 
 
-def _make_gru_estimator_class():
-    from sensiplan.planners.core import flat_vector
-    from sensiplan.planners.estimators import (
-        REASON_COLLISION,
-        REASON_INPUTS,
-        REASON_OK,
-        BatchedEstimator,
-        _first_failure,
-        _ref_from_flat,
-        register_estimator,
-    )
+class GruEstimator(BatchedEstimator):
+    """GRU tubes from the parent's hidden state around the desired motion, no simulation
+    (paper Alg. 2 with learned tubes; module docstring)."""
 
-    class GruEstimator(BatchedEstimator):
-        """GRU tubes from the parent's hidden state around the desired motion, no simulation
-        (paper Alg. 2 with learned tubes; module docstring)."""
+    name = "gru"
+    path_dependent = True
 
-        name = "gru"
-        path_dependent = True
+    def __init__(self, context, model: str | Path | None = None, offset: bool = True,
+                 sample_time_s: float = 0.05) -> None:
+        self.context = context
+        self.model_dir = resolve_model_dir(model)
+        self.model, self.card = load_checked_model(
+            self.model_dir, delta_p=context.delta_p, gains=context.gains,
+            sample_time_s=sample_time_s, system_name=context.system.name,
+            steering=context.options.get("steering"))
+        self.sample_time_s = float(sample_time_s)
+        off_q, off_u = _offsets(self.card, offset)
+        system = context.system
+        collision = context.checker.jax_collision_free
 
-        def __init__(self, context, model: str | Path | None = None, offset: bool = True,
-                     sample_time_s: float = 0.05) -> None:
-            self.context = context
-            self.model_dir = resolve_model_dir(model)
-            self.model, self.card = load_checked_model(
-                self.model_dir, delta_p=context.delta_p, gains=context.gains,
-                sample_time_s=sample_time_s, system_name=context.system.name,
-                steering=context.options.get("steering"))
-            self.sample_time_s = float(sample_time_s)
-            off_q, off_u = _offsets(self.card, offset)
-            system = context.system
-            collision = context.checker.jax_collision_free
+        n_sub = substeps_per_interval(context.max_step_s)
+        half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
+        center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
 
-            n_sub = substeps_per_interval(context.max_step_s)
-            half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
-            center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
+        def nominal_input(ref, p_c, gains):
+            # The input of the closed loop on its reference (the flatness state).
+            q, xi = system.initial_state(ref, p_c)
+            return system.controller_output(xi, q, ref, p_c, gains)
 
-            def nominal_input(ref, p_c, gains):
-                # The input of the closed loop on its reference (the flatness state).
-                q, xi = system.initial_state(ref, p_c)
-                return system.controller_output(xi, q, ref, p_c, gains)
-
-            @eqx.filter_jit
-            def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
-                y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
-                y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
-                b, t = mask.shape
-                r_pos = (y[..., R_Q] + off_q).astype(jnp.float64) + NOMINAL_DEVIATION_M
-                r_u = (y[..., R_U] + off_u).astype(jnp.float64)
-                # Continuous check of the desired poses at every substep; each substep takes
-                # the radii of the sample ending its interval (and the neighbours' max). The
-                # GRU predicts no orientation tube: r_rot = 0.
-                positions, rotations = system.reference_poses(
-                    dense_reference(ref, intervals, n_sub)
-                )
-                sample_of = jnp.concatenate(
-                    [jnp.zeros(1, int), 1 + jnp.arange((t - 1) * n_sub) // n_sub]
-                )
-                r_dense = r_pos[:, sample_of]
-                pose_ok = continuous_pose_flags(
-                    collision, positions, rotations, r_dense, jnp.zeros_like(r_dense),
-                    half_extents, center, n_sub,
-                )
-                u = jax.vmap(jax.vmap(nominal_input, (0, None, None)), (0, None, None))(
-                    ref, p_c, gains
-                )
-                inputs_ok = jnp.all((u - r_u >= u_min) & (u + r_u <= u_max), axis=-1)
-                valid, first = _first_failure(pose_ok & inputs_ok, mask)
-                idx = jnp.maximum(first, 0)[:, None]
-                first_pose_ok = jnp.take_along_axis(pose_ok, idx, 1)[:, 0]
-                reason = jnp.where(valid, REASON_OK,
-                                   jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION))
-                last = jnp.sum(mask, axis=1) - 1
-                y_last = jnp.take_along_axis(y, last[:, None, None], 1)[:, 0]
-                return valid, first, reason, GruNodeState(h_final, y_last)
-
-            self._batch = batch
-            self._constants = tuple(
-                jnp.asarray(x, dtype=jnp.float64)
-                for x in (context.gains, system.nominal_params, context.input_min,
-                          context.input_max)
+        @eqx.filter_jit
+        def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
+            y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
+            y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
+            b, t = mask.shape
+            r_pos = (y[..., R_Q] + off_q).astype(jnp.float64) + NOMINAL_DEVIATION_M
+            r_u = (y[..., R_U] + off_u).astype(jnp.float64)
+            # Continuous check of the desired poses at every substep; each substep takes
+            # the radii of the sample ending its interval (and the neighbours' max). The
+            # GRU predicts no orientation tube: r_rot = 0.
+            positions, rotations = system.reference_poses(
+                dense_reference(ref, intervals, n_sub)
             )
+            sample_of = jnp.concatenate(
+                [jnp.zeros(1, int), 1 + jnp.arange((t - 1) * n_sub) // n_sub]
+            )
+            r_dense = r_pos[:, sample_of]
+            pose_ok = continuous_pose_flags(
+                collision, positions, rotations, r_dense, jnp.zeros_like(r_dense),
+                half_extents, center, n_sub,
+            )
+            u = jax.vmap(jax.vmap(nominal_input, (0, None, None)), (0, None, None))(
+                ref, p_c, gains
+            )
+            inputs_ok = jnp.all((u - r_u >= u_min) & (u + r_u <= u_max), axis=-1)
+            valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
+            last = jnp.sum(mask, axis=1) - 1
+            y_last = jnp.take_along_axis(y, last[:, None, None], 1)[:, 0]
+            return valid, first, reason, GruNodeState(h_final, y_last)
 
-        def root(self, start: Any) -> GruNodeState:
-            """h = the GRU after reading the start state (the robot rests on it)."""
-            ref0 = _ref_from_flat(flat_vector(start))
-            x = jnp.asarray(features_from_reference(ref0[None]))
-            y, h = self.model.predict(x, self.model.initial_hidden())
-            return GruNodeState(np.asarray(h), np.asarray(y[0]))
+        self._batch = batch
+        self._constants = tuple(
+            jnp.asarray(x, dtype=jnp.float64)
+            for x in (context.gains, system.nominal_params, context.input_min,
+                      context.input_max)
+        )
 
-        def evaluate(self, parents: Sequence[GruNodeState], edges) -> list:
-            for edge in edges:
-                if edge.num_samples >= 3:
-                    dt = float(edge.t_s[1] - edge.t_s[0])
-                    if abs(dt - self.sample_time_s) > 1e-6:
-                        raise ModelError(
-                            f"{self.model_dir / 'card.json'}: field 'sample_time_s' is "
-                            f"{self.sample_time_s} but an edge is sampled every {dt} s")
-            return super().evaluate(parents, edges)
+    def root(self, start: Any) -> GruNodeState:
+        """h = the GRU after reading the start state (the robot rests on it)."""
+        ref0 = reference_from_flat(flat_vector(start))
+        x = jnp.asarray(features_from_reference(ref0[None]))
+        y, h = self.model.predict(x, self.model.initial_hidden())
+        return GruNodeState(np.asarray(h), np.asarray(y[0]))
 
-        def _call(self, parents, ref, intervals, mask):
-            return self._batch(self.model, jnp.asarray(parents.hidden),
-                               jnp.asarray(parents.output), jnp.asarray(ref),
-                               jnp.asarray(intervals), jnp.asarray(mask), *self._constants)
+    def evaluate(self, parents: Sequence[GruNodeState], edges) -> list:
+        for edge in edges:
+            if edge.num_samples >= 3:
+                dt = float(edge.t_s[1] - edge.t_s[0])
+                if abs(dt - self.sample_time_s) > 1e-6:
+                    raise ModelError(
+                        f"{self.model_dir / 'card.json'}: field 'sample_time_s' is "
+                        f"{self.sample_time_s} but an edge is sampled every {dt} s")
+        return super().evaluate(parents, edges)
 
-    register_estimator("gru", lambda context, **options: GruEstimator(context, **options))
-    return GruEstimator
+    def _call(self, parents, ref, intervals, mask):
+        return self._batch(self.model, jnp.asarray(parents.hidden),
+                           jnp.asarray(parents.output), jnp.asarray(ref),
+                           jnp.asarray(intervals), jnp.asarray(mask), *self._constants)
 
 
-GruEstimator = _make_gru_estimator_class()
+register_estimator("gru", lambda context, **options: GruEstimator(context, **options))
 
 
 # ---------------------------------------------------------------------------- one trajectory

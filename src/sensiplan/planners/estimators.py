@@ -236,6 +236,18 @@ def _unstack(batched: Any, count: int) -> list[Any]:
     return [jax.tree_util.tree_map(lambda x, i=i: x[i], host) for i in range(count)]
 
 
+def edge_outcome(
+    pose_ok: jax.Array, inputs_ok: jax.Array, mask: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(valid (B,), first failing sample (B,) or -1, reason code (B,)) of per-sample flags
+    (B, T) over the masked samples, pure JAX: the last step every estimator shares. The reason
+    is REASON_COLLISION when the first failing sample's pose fails, else REASON_INPUTS."""
+    valid, first = _first_failure(pose_ok & inputs_ok, mask)
+    first_pose_ok = jnp.take_along_axis(pose_ok, jnp.maximum(first, 0)[:, None], 1)[:, 0]
+    reason = jnp.where(valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION))
+    return valid, first, reason
+
+
 def _first_failure(ok: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(valid, first failing sample or -1) of per-sample flags over the masked samples."""
     bad = mask & ~ok
@@ -367,7 +379,7 @@ def _rest_edge(n: int) -> DesiredTrajectory:
     )
 
 
-def _ref_from_flat(flat: np.ndarray) -> np.ndarray:
+def reference_from_flat(flat: np.ndarray) -> np.ndarray:
     """The reference vector (REF_DIM,) of a flat 12-vector (zero jerk and snap)."""
     from sensiplan.dynamics.system import (
         REF_ACCELERATION,
@@ -470,11 +482,7 @@ class ExactEstimator(BatchedEstimator):
             )
             r_u = tube_radii(out.Theta, delta_p, method)
             inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
-            valid, first = _first_failure(pose_ok & inputs_ok, mask)
-            first_pose_ok = jnp.take_along_axis(pose_ok, jnp.maximum(first, 0)[:, None], 1)[:, 0]
-            reason = jnp.where(
-                valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION)
-            )
+            valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
             samples = (
                 out.q,
                 out.u,
@@ -498,7 +506,7 @@ class ExactEstimator(BatchedEstimator):
         )
 
     def root(self, start: Any) -> NodeState:
-        state = initial_rollout_state(self.context.system, _ref_from_flat(flat_vector(start)))
+        state = initial_rollout_state(self.context.system, reference_from_flat(flat_vector(start)))
         return jax.tree_util.tree_map(np.asarray, state)
 
     def _call(self, parents, ref, intervals, mask):
@@ -609,11 +617,7 @@ class ParticleEstimator(BatchedEstimator):
             )
             pose_ok = jnp.all(pose_ok.reshape(b, n, t), axis=1)
             inputs_ok = jnp.all(inputs_ok.reshape(b, n, t), axis=1)
-            valid, first = _first_failure(pose_ok & inputs_ok, mask)
-            first_pose_ok = jnp.take_along_axis(pose_ok, jnp.maximum(first, 0)[:, None], 1)[:, 0]
-            reason = jnp.where(
-                valid, REASON_OK, jnp.where(first_pose_ok, REASON_INPUTS, REASON_COLLISION)
-            )
+            valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
             final = jax.tree_util.tree_map(lambda x: x.reshape((b, n) + x.shape[1:]), out.final)
             return valid, first, reason, final
 
@@ -633,7 +637,7 @@ class ParticleEstimator(BatchedEstimator):
         self.parameters = np.concatenate([p_c[None], p_c + draws * self.context.delta_p])
 
     def root(self, start: Any) -> NodeState:
-        state = initial_rollout_state(self.context.system, _ref_from_flat(flat_vector(start)))
+        state = initial_rollout_state(self.context.system, reference_from_flat(flat_vector(start)))
         return jax.tree_util.tree_map(
             lambda x: np.repeat(np.asarray(x)[None], self.num_particles, axis=0), state
         )
@@ -662,6 +666,8 @@ __all__ = [
     "RolloutState",
     "available_estimators",
     "bucket_size",
+    "edge_outcome",
     "make_estimator",
+    "reference_from_flat",
     "register_estimator",
 ]
