@@ -230,6 +230,13 @@ def test_backends_agree_with_a_body_growth_on_random_poses(window_scene):
     assert not np.any(jax_free & ~plain_free) and (plain_free & ~jax_free).sum() > 30
 
 
+def test_backends_agree_with_a_body_growth_with_every_obstacle_kind(kinds_scene):
+    growth = np.random.default_rng(23).uniform(0.0, 0.06, (3000, 3))
+    *_, jax_free, coal_free, _ = _compare_backends(kinds_scene, 3000, 24, growth)
+    assert 0.2 < jax_free.mean() < 0.8
+    assert np.array_equal(jax_free, coal_free), f"{(jax_free != coal_free).sum()} disagreements"
+
+
 def test_only_the_body_growth_makes_a_hit(kinds_scene):
     """A robot pitched 30 deg whose radii-grown box (0.01 m along world y and z) is 2 cm from the
     axis-aligned box's -x face: free; a body-frame growth of 0.03 m along body x is not;
