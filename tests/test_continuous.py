@@ -125,7 +125,7 @@ def test_growth_encloses_every_posed_box_within_the_tubes():
     grown = (
         half
         + np.einsum("nji,nj->ni", np.abs(nominal), r_pos)
-        + np.asarray(rotation_growth(jnp.asarray(r_rot), half, centre))
+        + rotation_growth(r_rot, half, centre)
     )
     box_centre = p_nominal + nominal @ centre
     # Independent point-in-box test: project each corner on the grown box's three axes.
@@ -133,6 +133,9 @@ def test_growth_encloses_every_posed_box_within_the_tubes():
         direction = nominal[:, :, axis]
         offset = np.einsum("nki,ni->nk", real_corners - box_centre[:, None, :], direction)
         assert np.all(np.abs(offset) <= grown[:, axis, None] + 1e-12)
+    # The JAX path gives the same growth.
+    assert np.allclose(np.asarray(rotation_growth(jnp.asarray(r_rot[:100]), half, centre)),
+                       rotation_growth(r_rot[:100], half, centre), rtol=1e-15)  # fmt: skip
     # Without the rotation term the rotated box escapes (the bound is needed).
     without = half + np.einsum("nji,nj->ni", np.abs(nominal), r_pos)
     local = np.einsum("nji,nkj->nki", nominal, real_corners - box_centre[:, None, :])

@@ -31,15 +31,18 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
-def rotation_growth(r_rot: jax.Array, half_extents: jax.Array, center: jax.Array) -> jax.Array:
+def rotation_growth(r_rot, half_extents, center):
     """Body-frame half-extent growth (..., 3) [m] enclosing every rotation within the radii
     r_rot (..., 3) [rad] (body rotation vector, about the body origin) of the box with
-    half_extents (3,) around center (3,) (see the module docstring for the bound)."""
-    rho = jnp.abs(jnp.asarray(center)) + jnp.asarray(half_extents)
-    r = jnp.abs(r_rot)
-    first = jnp.stack(
+    half_extents (3,) around center (3,) (see the module docstring for the bound). Works on
+    numpy arrays (in numpy, no JAX dispatch) and on JAX arrays (inside jit)."""
+    xp = jnp if isinstance(r_rot, jax.Array) else np
+    rho = abs(xp.asarray(center)) + xp.asarray(half_extents)
+    r = abs(r_rot)
+    first = xp.stack(
         [
             r[..., 1] * rho[2] + r[..., 2] * rho[1],
             r[..., 2] * rho[0] + r[..., 0] * rho[2],
@@ -47,7 +50,7 @@ def rotation_growth(r_rot: jax.Array, half_extents: jax.Array, center: jax.Array
         ],
         axis=-1,
     )
-    second = 0.5 * jnp.sum(r * r, axis=-1, keepdims=True) * jnp.sqrt(jnp.sum(rho * rho))
+    second = 0.5 * xp.sum(r * r, axis=-1, keepdims=True) * xp.sqrt(xp.sum(rho * rho))
     return first + second
 
 

@@ -260,7 +260,7 @@ def tube_containment(
     half = (
         e
         + np.einsum("tji,tj->ti", np.abs(r_nom), tubes.r_pos)
-        + np.asarray(rotation_growth(jnp.asarray(tubes.r_rot), e, c))
+        + rotation_growth(np.asarray(tubes.r_rot, float), e, c)
     )
     centre = p_nom + r_nom @ c
     local = np.einsum("tji,ntkj->ntki", r_nom, real - centre[None, :, None, :])
