@@ -38,7 +38,7 @@ import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.evaluation.continuous import motion_margins, rotation_growth
-from sensiplan.scenes.collision import CollisionChecker
+from sensiplan.scenes.collision import CollisionChecker, chunked_check
 from sensiplan.scenes.scene import Scene
 from sensiplan.sensitivity.montecarlo import sample_parameters
 from sensiplan.sensitivity.rollout import (
@@ -166,38 +166,17 @@ def _margined_poses(system: ClosedLoopSystem, q_dense, half_extents, center):
     return positions, rotations, finite, translation, growth
 
 
-class _Checks:
-    """The scene's jitted (obstacle_free, inside_workspace) of a fixed chunk of poses, kept per
-    scene so repeated verdicts do not recompile."""
+def _checker(scene: Scene) -> CollisionChecker:
+    """The scene's jax checker, kept per scene so that repeated verdicts reuse its compiled
+    chunked checks (`chunked_check` caches per function object)."""
+    kept = _CHECKERS.get(id(scene))
+    if kept is None or kept[0] is not scene:
+        kept = (scene, CollisionChecker(scene, "jax"))
+        _CHECKERS[id(scene)] = kept
+    return kept[1]
 
-    _cache: dict[int, tuple[Scene, _Checks]] = {}
 
-    def __init__(self, scene: Scene) -> None:
-        checker = CollisionChecker(scene, "jax")
-
-        def both(p, r, radii, growth):
-            return (
-                checker.jax_obstacle_free(p, r, radii, growth),
-                checker.jax_inside_workspace(p, r, radii, growth),
-            )
-
-        self._both = jax.jit(both)
-
-    @classmethod
-    def of(cls, scene: Scene) -> _Checks:
-        kept = cls._cache.get(id(scene))
-        if kept is None or kept[0] is not scene:
-            kept = (scene, cls(scene))
-            cls._cache[id(scene)] = kept
-        return kept[1]
-
-    def __call__(self, positions, rotations, radii, growth) -> tuple[np.ndarray, np.ndarray]:
-        m = len(positions)
-        free, inside = np.empty(m, bool), np.empty(m, bool)
-        for idx, real in _padded_chunks(m, CHECK_CHUNK):
-            f, i = self._both(positions[idx], rotations[idx], radii[idx], growth[idx])
-            free[real], inside[real] = np.asarray(f)[: len(real)], np.asarray(i)[: len(real)]
-        return free, inside
+_CHECKERS: dict[int, tuple[Scene, CollisionChecker]] = {}
 
 
 def dense_times(traj: DesiredTrajectory, n_sub: int) -> np.ndarray:
@@ -329,7 +308,7 @@ def monte_carlo_verdict(
     times = dense_times(traj, n_sub)
     half = jnp.asarray(scene.robot.half_extents, dtype=jnp.float64)
     centre = jnp.asarray(scene.robot.center, dtype=jnp.float64)
-    checks = _Checks.of(scene)
+    checker = _checker(scene)
     clearance_checker = CollisionChecker(scene, "coal")
 
     ok_runs = np.zeros(runs, bool)
@@ -354,12 +333,14 @@ def monte_carlo_verdict(
         )
         n, k = finite.shape
         margin_max = max(margin_max, float(np.max(translation[finite], initial=0.0)))
-        free, inside = checks(
+        poses = (
             positions.reshape(n * k, 3),
             rotations.reshape(n * k, 3, 3),
             translation.reshape(n * k, 3),
             growth.reshape(n * k, 3),
         )
+        free = chunked_check(checker.jax_obstacle_free, *poses, chunk=CHECK_CHUNK)
+        inside = chunked_check(checker.jax_inside_workspace, *poses, chunk=CHECK_CHUNK)
         free, inside = free.reshape(n, k) & finite, inside.reshape(n, k) & finite
         good = free & inside
         ok_runs[rows] = good.all(axis=1)

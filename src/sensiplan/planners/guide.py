@@ -11,7 +11,8 @@ yaw mode turns the robot between the start and goal yaw). The test is the separa
 two convex polytopes with the robot rotation fixed, so every axis and both support radii are
 computed once per obstacle and a voxel costs one projection of its centre: boxes (15 axes) and
 mesh triangles (13) exactly, spheres exactly (closest point), cylinders as the circumscribed
-``CYLINDER_PRISM_SIDES``-prism (conservative by 0.12 % of the radius, as the jax backend).
+``CYLINDER_PRISM_SIDES``-prism (conservative by 0.12 % of the radius; the jax backend's
+cylinder test is exact, so the guide is the more cautious of the two).
 
 With the margin m = h / 2 a point whose nearest voxel centre is free is itself free (it lies
 within h / 2 of that centre on every axis, and the box grown by h / 2 covers every such shift),

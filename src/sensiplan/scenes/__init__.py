@@ -6,6 +6,7 @@ from sensiplan.scenes.collision import (
     LIBRARY_BACKEND,
     CollisionChecker,
     SceneArrays,
+    chunked_check,
     make_inside_workspace_fn,
     make_obstacle_free_fn,
 )
@@ -32,6 +33,7 @@ __all__ = [
     "CYLINDER_PRISM_SIDES",
     "Box",
     "CollisionChecker",
+    "chunked_check",
     "LIBRARY_BACKEND",
     "Cylinder",
     "Mesh",
