@@ -1,8 +1,9 @@
 """Collision-checking benchmarks.
 
-* ``edge``: robust checks of a 20-sample edge in the window scene, jax (jitted) vs coal / fcl
+* ``edge``: robust checks of a 20-sample edge in the window scene, jax (jitted) vs coal
   (target, issue 3: one 20-sample robust edge check under 0.1 ms), and raw box-box queries in
-  coal and python-fcl.
+  coal. (python-fcl, measured here at about coal's speed, was dropped: coal alone has the signed
+  distance the verdict needs.)
 * ``cylinders`` (issue 12): the nominal check of N poses in the slalom test scene (5 cylinders),
   against the same scene with each cylinder replaced by a box of the same size, measured in the
   same run (ratios to boxes), for the exact cylinder test and the previous 64-gon prism; then
@@ -108,21 +109,14 @@ def edge_benchmark() -> None:
         lambda: robust_edge_check(cc, positions, rotations, r_pos, u, r_u, u_min, u_max), 3, 50
     )
     rows.append(("coal, 1 edge (python loop over samples)", t))
-    fc = CollisionChecker(scene, "fcl")
-    assert robust_edge_check(fc, positions, rotations, r_pos, u, r_u, u_min, u_max).valid
-    t = _best_of(
-        lambda: robust_edge_check(fc, positions, rotations, r_pos, u, r_u, u_min, u_max), 3, 50
-    )
-    rows.append(("python-fcl, 1 edge (python loop over samples)", t))
 
     print(f"robust check of a {SAMPLES}-sample edge, window scene ({len(scene.obstacles)} boxes)")
     print(f"{'path':<46} {'time/edge [ms]':>15} {'edges/s':>12} {'ratio to 0.1 ms':>16}")
     for name, seconds in rows:
         print(f"{name:<46} {seconds * 1e3:>15.4f} {1 / seconds:>12.0f} {seconds / TARGET_S:>16.2f}")
 
-    # Raw box-box queries: coal vs python-fcl (same boxes, same poses, 2,000 queries).
+    # Raw box-box queries in coal (same boxes, 2,000 random poses).
     import coal
-    import fcl
 
     n = 2000
     pa = rng.uniform(-1, 1, (n, 3))
@@ -131,38 +125,20 @@ def edge_benchmark() -> None:
     tf_b = coal.Transform3s(np.eye(3), np.zeros(3))
     req = coal.CollisionRequest()
     tfs = [coal.Transform3s(r, p) for r, p in zip(ra, pa, strict=True)]
+    result = coal.CollisionResult()
 
     def coal_queries():
-        return sum(
-            coal.collide(box_a_coal, tf, box_b_coal, tf_b, req, coal.CollisionResult())
-            for tf in tfs
-        )
+        hits = 0
+        for tf in tfs:
+            result.clear()  # one reused result, as the checker does
+            hits += coal.collide(box_a_coal, tf, box_b_coal, tf_b, req, result)
+        return hits
 
-    obj_b = fcl.CollisionObject(fcl.Box(0.2, 1.8, 2.5), fcl.Transform())
-    objs_a = [
-        fcl.CollisionObject(fcl.Box(0.5, 0.5, 0.19), fcl.Transform(r, p))
-        for r, p in zip(ra, pa, strict=True)
-    ]
-    fcl_req = fcl.CollisionRequest()
-
-    def fcl_queries():
-        return sum(fcl.collide(o, obj_b, fcl_req, fcl.CollisionResult()) for o in objs_a)
-
-    hits_coal = sum(
-        1
-        for tf in tfs
-        if coal.collide(box_a_coal, tf, box_b_coal, tf_b, req, coal.CollisionResult())
-    )
-    hits_fcl = sum(1 for o in objs_a if fcl.collide(o, obj_b, fcl_req, fcl.CollisionResult()))
-    t_coal, t_fcl = np.inf, np.inf
-    for _ in range(5):  # interleaved rounds: the two see the same machine load
-        t_coal = min(t_coal, _best_of(coal_queries, 1, 1) / n)
-        t_fcl = min(t_fcl, _best_of(fcl_queries, 1, 1) / n)
-    print(f"\nbox-box collide, {n} poses (hits coal {hits_coal}, python-fcl {hits_fcl})")
+    hits_coal = coal_queries()
+    t_coal = min(_best_of(coal_queries, 1, 1) / n for _ in range(5))
+    print(f"\nbox-box collide, {n} poses ({hits_coal} hits)")
     print(f"{'library':<12} {'time/query [us]':>16}")
     print(f"{'coal':<12} {t_coal * 1e6:>16.2f}")
-    print(f"{'python-fcl':<12} {t_fcl * 1e6:>16.2f}")
-    print(f"faster: {'coal' if t_coal < t_fcl else 'python-fcl'}")
 
 
 def _slalom_scenes():

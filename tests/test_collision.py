@@ -76,7 +76,7 @@ def window_scene():
 
 
 def _both(scene):
-    return [CollisionChecker(scene, b) for b in ("jax", "coal", "fcl")]
+    return [CollisionChecker(scene, b) for b in ("jax", "coal")]
 
 
 def _origin_for_box_center(center, rotation, scene):
@@ -133,7 +133,7 @@ def test_one_millimetre_inside_and_outside_every_obstacle_kind(kinds_scene):
     cases.append(("mesh face", yaw15, c - MM * nx, c + MM * nx))
     for name, rotation, outside, inside in cases:
         result = _classify_pair(scene, rotation, outside, inside)
-        assert result.tolist() == [[True, False]] * 3, f"{name}: (jax, coal, fcl) {result}"
+        assert result.tolist() == [[True, False]] * 2, f"{name}: (jax, coal) {result}"
 
 
 def test_one_millimetre_inside_and_outside_the_workspace(window_scene):
@@ -141,11 +141,11 @@ def test_one_millimetre_inside_and_outside_the_workspace(window_scene):
     e = scene.robot.half_extents
     c = np.array([-2.0, -1.0, scene.workspace_max[2] - e[2]])
     result = _classify_pair(scene, np.eye(3), c - [0, 0, MM], c + [0, 0, MM])
-    assert result.tolist() == [[True, False]] * 3
+    assert result.tolist() == [[True, False]] * 2
     tilt = rotation_from_yaw_pitch_roll_deg(np.array([0.0, 0.0, 30.0]))
     c = np.array([-2.0, scene.workspace_min[1] + np.abs(tilt[1]) @ e, 1.5])
     result = _classify_pair(scene, tilt, c + [0, MM, 0], c - [0, MM, 0])
-    assert result.tolist() == [[True, False]] * 3
+    assert result.tolist() == [[True, False]] * 2
 
 
 def test_growth_encloses_the_minkowski_sum_and_is_exact_at_identity():
@@ -203,8 +203,6 @@ def _compare_backends(scene, n, seed, body_growth=None):
     jax_free = CollisionChecker(scene, "jax").collision_free(*args)
     coal_checker = CollisionChecker(scene, "coal")
     coal_free = coal_checker.collision_free(*args)
-    fcl_free = CollisionChecker(scene, "fcl").collision_free(*args)
-    assert np.array_equal(fcl_free, coal_free), f"coal vs fcl: {(fcl_free != coal_free).sum()}"
     return positions, rotations, radii, jax_free, coal_free, coal_checker
 
 

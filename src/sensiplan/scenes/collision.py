@@ -16,11 +16,9 @@ Two backends give the same answers (tests compare them on 10,000 random poses):
   that benchmark.
 * ``"coal"``: the coal library (``coal.Box`` / ``Sphere`` / ``Cylinder`` / ``BVHModelOBBRSS`` with
   ``coal.collide``); ``clearance`` (signed distance) always uses coal.
-* ``"fcl"``: the same queries through python-fcl (``fcl.collide``). Measured (benchmarks/
-  collision.py, see scenes/README.md): raw box-box queries cost about the same in both (2-5 us,
-  Python-binding bound; coal is ~2x slower only when a new CollisionResult is made per query),
-  and a 20-sample robust edge takes 0.49 ms with fcl against 0.59 ms with coal, so fcl is
-  ``LIBRARY_BACKEND``. python-fcl 0.7 has no signed penetration depth: clearances use coal.
+  coal is ``LIBRARY_BACKEND``, the one collision library the project depends on: it has the
+  signed distance the verdict's clearances need (python-fcl 0.7 has no penetration depth, and
+  was measured at about the same speed per query, so it was dropped: issue 10).
 
 Robust growth by the tube radii r = (r_x, r_y, r_z) of one sample (world frame, m): the body box
 of half extents e is replaced by the body-aligned box of half extents ``e + |R|^T r``, which
@@ -63,8 +61,8 @@ from sensiplan.scenes.scene import Box, Cylinder, Mesh, Scene, Sphere
 
 CYLINDER_PRISM_SIDES = 64  # sides of the prism of cylinders_hit_prism (and planners/guide.py)
 CYLINDER_SLACK_M = 1e-9  # growth [m] of cylinders in the exact test (absorbs rounding)
-BACKENDS = ("jax", "coal", "fcl")
-LIBRARY_BACKEND = "fcl"
+BACKENDS = ("jax", "coal")
+LIBRARY_BACKEND = "coal"
 
 
 # ----------------------------------------------------------------------------- pure JAX tests
@@ -586,10 +584,9 @@ class CollisionChecker:
         if self.backend == "jax":
             return np.asarray(self._jitted(positions, rotations, radii, growth))
         inside = self.inside_workspace(positions, rotations, radii, growth)
-        colliding = self._fcl_colliding if self.backend == "fcl" else self._coal_colliding
         free = np.array(
             [
-                not colliding(p, r, d, first_only=True, body_growth=g)
+                not self._coal_colliding(p, r, d, first_only=True, body_growth=g)
                 for p, r, d, g in zip(positions, rotations, radii, growth, strict=True)
             ],
             dtype=bool,
@@ -695,48 +692,3 @@ class CollisionChecker:
                 hits.append(index)
         return hits if not first_only else False
 
-    # -- python-fcl internals -------------------------------------------------------------
-    def _fcl_objects(self):
-        import fcl
-
-        if getattr(self, "_fcl", None) is None:
-            objects = []
-            for obstacle in self.scene.obstacles:
-                if isinstance(obstacle, Box):
-                    geometry = fcl.Box(*(2.0 * obstacle.half_extents))
-                    tf = fcl.Transform(obstacle.rotation, obstacle.center)
-                elif isinstance(obstacle, Sphere):
-                    geometry, tf = fcl.Sphere(obstacle.radius), fcl.Transform(obstacle.center)
-                elif isinstance(obstacle, Cylinder):
-                    geometry = fcl.Cylinder(obstacle.radius, 2.0 * obstacle.half_length)
-                    tf = fcl.Transform(obstacle.rotation, obstacle.center)
-                else:
-                    geometry = fcl.BVHModel()
-                    geometry.beginModel(len(obstacle.vertices), len(obstacle.faces))
-                    geometry.addSubModel(
-                        np.asarray(obstacle.vertices, float), np.asarray(obstacle.faces, np.int64)
-                    )
-                    geometry.endModel()
-                    tf = fcl.Transform()
-                objects.append(fcl.CollisionObject(geometry, tf))
-            self._fcl = (objects, fcl.CollisionRequest())
-        return self._fcl
-
-    def _fcl_colliding(self, position, rotation, radii, first_only: bool, body_growth=None):
-        import fcl
-
-        objects, request = self._fcl_objects()
-        half = grown_half_extents(
-            self.scene.robot.half_extents, rotation[None], radii[None], body_growth
-        )[0]
-        center = position + rotation @ self.scene.robot.center
-        robot = fcl.CollisionObject(fcl.Box(*(2.0 * half)), fcl.Transform(rotation, center))
-        hits = []
-        for index, obstacle in enumerate(objects):
-            if fcl.collide(robot, obstacle, request, fcl.CollisionResult()) or self._inside_solid(
-                index, center
-            ):
-                if first_only:
-                    return True
-                hits.append(index)
-        return hits if not first_only else False
