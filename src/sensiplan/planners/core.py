@@ -12,26 +12,37 @@ Conventions (paper Sect. VI-B): extension range 1 s of spline time (a longer ste
 goal state attempted from every new node, stop at the first solution (RRT family) or at a time or
 iteration limit. Every random draw comes from generators seeded from ``Parameters.seed``.
 
-Nearest neighbour under the steering distance (the time-optimal spline duration): the vectorised
-``duration_lower_bound`` of the steering prefilters all nodes, then the exact duration is computed
-for the ``nearest_candidates`` nodes with the smallest lower bounds and the smallest exact duration
-wins. The lower bound is computed from the random state to the nodes with both states' velocities
-negated (time reversal: duration(a -> b) = duration(rev(b) -> rev(a)) under symmetric bounds, since
-reversing time negates velocity and jerk and keeps position and acceleration).
+Nearest neighbour under the steering distance (the time-optimal spline duration): nodes are ranked
+by the vectorised ``duration_lower_bound`` of the steering, in (bound, node index) order, then the
+exact duration is computed for the ``nearest_candidates`` first ones and the smallest exact
+duration wins (the first in that order among equal ones). The lower bound is computed from the
+random state to the nodes with both states' velocities negated (time reversal: duration(a -> b) =
+duration(rev(b) -> rev(a)) under symmetric bounds, since reversing time negates velocity and jerk
+and keeps position and acceleration). The ranking comes from a filter (``planners/neighbours.py``,
+``TreeParameters.neighbor_search = "filter"``) that returns exactly the nodes and order of a sweep
+over all nodes (``"sweep"``) while evaluating the bound only on nodes a cheaper, provably smaller
+bound cannot rule out.
 """
 
 from __future__ import annotations
 
 import abc
+import itertools
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any, ClassVar
 
 import numpy as np
 
+from sensiplan.planners.neighbours import (
+    LowerBounds,
+    NeighbourFilter,
+    TravelBound,
+    lower_bound_order,
+)
 from sensiplan.trajectory import DesiredTrajectory
 
 #: What an estimator stores in a node: any pytree (or None). The planner never looks inside.
@@ -279,13 +290,18 @@ class Node:
 
 
 class Tree:
-    """Nodes plus a growing (N, 12) array of their flat states for vectorised neighbour queries."""
+    """Nodes plus a growing (N, 12) array of their flat states for vectorised neighbour queries.
 
-    def __init__(self) -> None:
+    bound: the steering's ``TravelBound``, for a ``NeighbourFilter`` (``ordered_by_bound``);
+    None sweeps every node instead. Both give the same answers.
+    """
+
+    def __init__(self, bound: TravelBound | None = None) -> None:
         self.nodes: list[Node] = []
         self._flats = np.zeros((64, FLAT_DIM))
         self._alive = np.zeros(64, dtype=bool)
         self._searchable = np.zeros(64, dtype=bool)
+        self.neighbour_filter = NeighbourFilter(bound) if bound is not None else None
 
     def __len__(self) -> int:
         return len(self.nodes)
@@ -324,6 +340,34 @@ class Tree:
         """Indices of alive, non-goal nodes."""
         n = len(self.nodes)
         return np.flatnonzero(self._alive[:n] & self._searchable[:n])
+
+    def ordered_by_bound(
+        self,
+        query: np.ndarray,
+        lower_bounds: LowerBounds,
+        towards: bool,
+        limit: float = math.inf,
+    ) -> Iterator[tuple[int, float]]:
+        """(node, lower bound) of the alive, non-goal nodes whose lower bound is <= ``limit``,
+        in (bound, node index) order, lazily.
+
+        query (12,): the flat state the bounds are taken to (``towards``: duration(node ->
+        query)) or from (duration(query -> node)). lower_bounds: node indices -> their lower
+        bounds [s] in that direction. With the filter only nodes near the query are
+        evaluated; without it every node is (the sweep); same sequence.
+        """
+        n = len(self.nodes)
+        if self.neighbour_filter is None:
+            indices = self.searchable_indices()
+            bounds = lower_bounds(indices) if len(indices) else np.zeros(0)
+            inside = bounds <= limit
+            indices, bounds = indices[inside], bounds[inside]
+            for position in lower_bound_order(indices, bounds):
+                yield int(indices[position]), float(bounds[position])
+            return
+        self.neighbour_filter.sync(self._flats, n)
+        usable = self._alive[:n] & self._searchable[:n]
+        yield from self.neighbour_filter.ordered(query, usable, lower_bounds, towards, limit)
 
     def flats(self, indices: np.ndarray) -> np.ndarray:
         return self._flats[indices]
@@ -451,6 +495,10 @@ ProgressCallback = Callable[[int, int, float, float], None]
 # ----------------------------------------------------------------------------------------------
 
 
+#: ``TreeParameters.neighbor_search`` values.
+NEIGHBOR_SEARCHES = ("filter", "sweep")
+
+
 @dataclass(frozen=True)
 class TreeParameters:
     """Parameters shared by the tree planners.
@@ -461,6 +509,10 @@ class TreeParameters:
     max_goal_connection_s: goal connections longer than this spline time [s] are not attempted.
     prescreen: screen edges with the cheap nominal check (desired states, robot shape) before the
     estimator runs; it only ever rejects, so robustness is unaffected. seed: all random draws.
+    neighbor_search: "filter" ranks nodes by the steering lower bound evaluated only where a
+    cheaper travel bound cannot rule them out (``planners/neighbours.py``; steering methods with
+    another lower bound are swept), "sweep" evaluates it on every node; both return the same
+    neighbours, so the same tree.
     """
 
     range_s: float = 1.0
@@ -470,6 +522,7 @@ class TreeParameters:
     max_goal_connection_s: float = 12.0
     prescreen: bool = True
     seed: int = 0
+    neighbor_search: str = "filter"
 
     def __post_init__(self) -> None:
         if not self.range_s > 0:
@@ -478,6 +531,11 @@ class TreeParameters:
             raise ValueError(f"goal_bias must be in [0, 1], got {self.goal_bias}")
         if self.nearest_candidates < 1:
             raise ValueError(f"nearest_candidates must be >= 1, got {self.nearest_candidates}")
+        if self.neighbor_search not in NEIGHBOR_SEARCHES:
+            raise ValueError(
+                f"neighbor_search must be one of {', '.join(NEIGHBOR_SEARCHES)}, "
+                f"got {self.neighbor_search!r}"
+            )
 
 
 class TreePlanner:
@@ -520,7 +578,10 @@ class TreePlanner:
 
     def clear(self) -> None:
         """Forget the tree and restart every random generator from the seed."""
-        self.tree = Tree()
+        bound = None
+        if self.parameters.neighbor_search == "filter":
+            bound = TravelBound.for_steering(self.problem.steering)
+        self.tree = Tree(bound)
         seed = int(self.parameters.seed)
         seeds = np.random.SeedSequence(seed).generate_state(2)
         self.rng = np.random.default_rng(int(seeds[0]))
@@ -535,6 +596,7 @@ class TreePlanner:
             "steer_failures": 0,
             "yaw_rejections": 0,
             "goal_attempts": 0,
+            "lower_bound_evaluations": 0,
         }
         self.cost_history: list[tuple[float, float]] = []
         self._root_ready = False
@@ -596,6 +658,7 @@ class TreePlanner:
     def _lower_bounds_to(self, target: np.ndarray, indices: np.ndarray) -> np.ndarray:
         """Lower bounds of duration(node -> target) for the given nodes (time-reversal trick)."""
         steering = self.problem.steering
+        self.stats["lower_bound_evaluations"] += len(indices)
         return np.asarray(
             steering.duration_lower_bound(
                 time_reversed(target), time_reversed(self.tree.flats(indices))
@@ -605,6 +668,7 @@ class TreePlanner:
 
     def _lower_bounds_from(self, source: np.ndarray, indices: np.ndarray) -> np.ndarray:
         """Lower bounds of duration(source -> node) for the given nodes."""
+        self.stats["lower_bound_evaluations"] += len(indices)
         return np.asarray(
             self.problem.steering.duration_lower_bound(source, self.tree.flats(indices)),
             dtype=float,
@@ -613,17 +677,28 @@ class TreePlanner:
     def _duration(self, a: np.ndarray, b: np.ndarray) -> float:
         return float(self.problem.steering.duration(a, b))
 
+    def _by_lower_bound(
+        self, point: np.ndarray, towards: bool, limit: float = math.inf
+    ) -> Iterator[tuple[int, float]]:
+        """(node, lower bound) in (bound, index) order, bound <= limit, lazily: bounds of
+        duration(node -> point) if ``towards``, else of duration(point -> node)."""
+        if towards:
+            return self.tree.ordered_by_bound(
+                point, lambda indices: self._lower_bounds_to(point, indices), True, limit
+            )
+        return self.tree.ordered_by_bound(
+            point, lambda indices: self._lower_bounds_from(point, indices), False, limit
+        )
+
     def _nearest(self, target: np.ndarray) -> int:
-        """The alive node with the smallest steering duration to ``target`` (-1 if none)."""
-        indices = self.tree.searchable_indices()
-        if len(indices) == 0:
+        """The alive node with the smallest steering duration to ``target`` (-1 if none): exact
+        durations of the ``nearest_candidates`` first nodes in (lower bound, index) order, the
+        first smallest wins (steering durations lie on the 0.05 s grid, so ties are common and
+        must fall the same way with the sweep and the index)."""
+        k = self.parameters.nearest_candidates
+        candidates = [i for i, _ in itertools.islice(self._by_lower_bound(target, True), k)]
+        if not candidates:
             return -1
-        k = min(self.parameters.nearest_candidates, len(indices))
-        bounds = self._lower_bounds_to(target, indices)
-        if k < len(indices):
-            candidates = indices[np.argpartition(bounds, k - 1)[:k]]
-        else:
-            candidates = indices
         durations = [self._duration(self.tree.nodes[i].flat, target) for i in candidates]
         best = int(np.argmin(durations))
         if not math.isfinite(durations[best]):
@@ -823,6 +898,8 @@ class TreePlanner:
         stats["nodes_created"] = len(self.tree)
         if isinstance(getattr(self.sampler, "stats", None), dict):
             stats["sampler"] = dict(self.sampler.stats)
+        if self.tree.neighbour_filter is not None:
+            stats["neighbor_filter"] = dict(self.tree.neighbour_filter.stats)
         return PlannerResult(
             status=status,
             trajectory=trajectory,

@@ -99,29 +99,21 @@ class RRTStar(TreePlanner):
 
     def _near(self, x_new: np.ndarray, towards: bool) -> list[tuple[int, float]]:
         """(node, exact duration) for the near nodes: duration(node -> x_new) if ``towards``,
-        else duration(x_new -> node); at most ``_neighbor_count()``, within the radius."""
-        indices = self.tree.searchable_indices()
-        if len(indices) == 0:
-            return []
-        bounds = (
-            self._lower_bounds_to(x_new, indices)
-            if towards
-            else self._lower_bounds_from(x_new, indices)
-        )
+        else duration(x_new -> node); at most ``_neighbor_count()``, within the radius. Nodes
+        are tried in (lower bound, index) order among those whose bound is within the radius
+        (``TreePlanner._by_lower_bound``: the filter or the sweep, the same sequence)."""
         radius = self.parameters.neighbor_radius_s
-        inside = bounds <= radius
-        indices, bounds = indices[inside], bounds[inside]
-        order = np.argsort(bounds, kind="stable")
         k = self._neighbor_count()
         found: list[tuple[int, float]] = []
-        for position in order:
-            if len(found) >= k:
-                break
-            i = int(indices[position])
+        if k < 1:
+            return found
+        for i, _ in self._by_lower_bound(x_new, towards, radius):
             a, b = (self.tree.nodes[i].flat, x_new) if towards else (x_new, self.tree.nodes[i].flat)
             duration = self._duration(a, b)
             if duration <= radius:
                 found.append((i, duration))
+                if len(found) >= k:
+                    break  # before the next node is drawn: the filter would look further
         return found
 
     # -- one iteration ------------------------------------------------------------------------
