@@ -52,9 +52,13 @@ def test_lower_bound_is_at_least_the_travel_bound(method: str) -> None:
     travel = TravelBound.for_steering(steering)
     assert travel is not None
     sampler = StateSampler(np.full(3, -3.0), np.full(3, 3.0), bounds, seed=0)
+    # 30 m apart the double integrator cruises at v_max (the room never gets there)
+    far = StateSampler(np.full(3, -30.0), np.full(3, 30.0), bounds, seed=1)
     rng = np.random.default_rng(0)
-    sources = np.concatenate([sampler.sample_many(3000), _edge_states(bounds, rng, 1000)])
-    nodes = np.concatenate([sampler.sample_many(3000), _edge_states(bounds, rng, 1000)])
+    sources = np.concatenate(
+        [sampler.sample_many(3000), _edge_states(bounds, rng, 1000), far.sample_many(1000)])
+    nodes = np.concatenate(
+        [sampler.sample_many(3000), _edge_states(bounds, rng, 1000), far.sample_many(1000)])
     for towards in (False, True):
         pairs = zip(sources, nodes, strict=True)
         if towards:  # how _lower_bounds_to asks: duration(node -> source)

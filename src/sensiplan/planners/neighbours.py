@@ -3,19 +3,20 @@
 
 The planners rank tree nodes by ``SteeringMethod.duration_lower_bound`` (LB) before computing
 exact steering durations. Evaluating LB on every node costs 1.7 ms at 1,000 nodes and 19 ms at
-10,000 (it is about 40 numpy passes over (N, 4) arrays). ``NeighbourFilter`` returns the same
-nodes in the same order, evaluating LB only on the nodes that a much cheaper, provably smaller
-bound (the *travel bound*, about 20 passes over (N, 3) arrays, no branches) cannot rule out.
+10,000 (the issue's measurement; it is about 40 numpy passes over (N, 4) arrays).
+``NeighbourFilter`` returns the same nodes in the same order, evaluating LB only on the nodes
+that a cheaper, provably smaller bound (the *travel bound*, one compiled pass) cannot rule out.
 
 **Why not a k-d tree on positions / v_max.** LB >= max_i |p_b,i - p_a,i| / v_max,i holds (up
-to LB's factor 1 - 1e-9, below), but it prunes nothing where it matters: in the 6 x 6 x 3 m
-benchmark room the whole room is 1.2 s across at 5 m/s, while the 4th smallest LB of a
-sampled state against a 10,000-node RRT* tree is 0.55 s in the median and RRT*'s radius 2 s.
-The quadrotor never gets near v_max there (node speeds <= 1.5 m/s); it is acceleration-bound.
-Measured on such a tree (`benchmarks/nearest.py` grows one): a cKDTree over (p / v_max), and
-also over positions, velocities and accelerations with acceleration-aware radii, still had to
-evaluate LB on 30-50 % of the nodes to certify the 4 nearest, because a box in (p, v) cannot
-express the coupling of position and mean velocity below. The travel bound per node can.
+to LB's factor 1 - 1e-9, below), but it prunes almost nothing where it matters: in the 6 x 6 x
+3 m benchmark room the whole room is 1.2 s across at 5 m/s, while the 4th smallest LB of a
+sampled state against an RRT* tree is about 0.5 s and RRT*'s radius 2 s; the quadrotor never
+gets near v_max there (node speeds stay below 1.5 m/s), it is acceleration-bound.
+``benchmarks/nearest.py`` counts the nodes each pre-filter admits below the 4th smallest LB:
+the speed bound most of them (an index on it would return them all), the travel bound a few
+in ten thousand. The travel bound couples position and mean velocity (v_mean T below), so no
+fixed distance between embedded points - a k-d tree's metric - reproduces it; it is evaluated
+instead on every node in one compiled pass (numba), a few tens of ns per node.
 
 **The travel bound is below LB** (proof from ``steering.kinospline``; neither
 ``KinosplineSteering`` nor ``RuckigSteering`` overrides ``duration_lower_bound``). LB is
@@ -32,28 +33,32 @@ s_max),
   exceeds vb^2 >= 0, and vice versa). Any profile of duration T with |v| <= v_max, |dv/dt| <=
   a_max from (0, va) to (d, vb) has |d| <= v_max T, |vb - va| <= a_max T, and - its velocity
   lies under the tent min(va + a t, vb + a (T - t)) and above the mirrored one - the tent
-  inequality |d - (va + vb) T / 2| <= a_max T^2 / 4 - (vb - va)^2 / (4 a_max). So T_di >=
-  |d| / v_max, |dv| / a_max, and the root T of a_max T^2 / 4 + |v_mean| T = |d| + dv^2 /
-  (4 a_max).
+  inequality |d - (va + vb) T / 2| <= a_max T^2 / 4 - (vb - va)^2 / (4 a_max). So T_di is at
+  least T0 = max(|d| / v_max, |dv| / a_max) and at least the first T >= T0 that meets both
+  sides of the tent inequality (each side, a quadratic in T, fails only between its two roots,
+  so that T is found by at most two jumps to a larger root). Not the first such T above T_acc:
+  LB takes the two minima separately, and a double integrator's feasible durations can have a
+  gap (``test_the_travel_bound_is_not_combined_across_terms``).
 - T_acc = ``transition_duration(|a_b - a_a|)`` (snap-bounded) or |a_b - a_a| / j_max (ruckig);
   the travel bound uses the same function.
 
-The travel bound is the largest of these over x, y, z (yaw left out). It is symmetric in the
-two states and unchanged when both velocities are negated (time reversal), so one bound serves
-LB(node -> target) and LB(source -> node). ``tests/test_neighbours.py`` checks travel <= LB /
-(1 - 1e-9) on random pairs and bound states for both steering methods, and the brief's
-|dp| / v_max form (which fails without the 1e-9 factor: cruising at v_max, LB = (1 - 1e-9)
-d / v_max).
+The travel bound is the largest of max(that T, T_acc) over x, y, z (yaw left out). For
+LB(node -> target), which the planners compute with both states time-reversed, it is taken
+with both velocities negated (``towards``). ``tests/test_neighbours.py`` checks travel <= LB /
+(1 - 1e-9) (to rounding) on random pairs 3 m and 30 m apart (cruising at v_max) and on bound
+states, in both directions, for both steering methods, and the brief's |dp| / v_max form
+(which fails without the 1e-9 factor: cruising at v_max, LB = (1 - 1e-9) d / v_max).
 
 **The query** (``NeighbourFilter.ordered``): nodes in (LB, index) order - the order of
 ``lower_bound_order`` on a sweep of every node - lazily, with LB <= ``limit``. The travel bound
-is evaluated on every usable node and lowered by margins (``certified``: relative 1e-7 and
-1e-9 s, over LB's 1e-9 factor and rounding). With tau the m-th smallest of them, every node
-outside the pool {certified <= tau} has LB > tau, so the pool's nodes with LB <= tau come, in
-their order, before every other node. LB is evaluated on the pool and those are yielded; only
-when the consumer wants more (``_nearest`` takes 4, RRT*'s ``_near`` stops at k nodes within
-the radius) is m quadrupled. Dead and goal nodes are left out by the tree's masks; node states
-never change (RRT* rewiring keeps them, SARRT only kills subtrees).
+is evaluated on every usable node and lowered by margins (``certified``: relative 1e-6 and
+1e-9 s, over LB's 1e-9 factor and rounding, also of the roots near a double root). With tau
+the m-th smallest of them, every node outside the pool {certified <= tau} has LB > tau, so the
+pool's nodes with LB <= tau come, in their order, before every other node. LB is evaluated
+on the pool and those are yielded; only when the consumer wants more (``_nearest`` takes 4,
+RRT*'s ``_near`` stops at k nodes within the radius) is m quadrupled. Dead and goal nodes are
+left out by the tree's masks; node states never change (RRT* rewiring keeps them, SARRT only
+kills subtrees).
 """
 
 from __future__ import annotations
@@ -202,7 +207,8 @@ class NeighbourFilter:
         if len(indices) == 0:
             return
         query = self.bound.states(query_flat)[0]
-        floor = certified(self.bound.between(self._states[indices], query, towards))
+        # every node in one compiled pass (cheaper than gathering the usable rows first)
+        floor = certified(self.bound.between(self._states[: self._count], query, towards))[indices]
         evaluated = np.zeros(len(indices), dtype=bool)
         pool = np.zeros(0, dtype=np.int64)  # node indices whose LB is known, in order
         pool_bounds = np.zeros(0)
@@ -233,7 +239,7 @@ class NeighbourFilter:
 
 
 @njit(cache=True)
-def _later_root(quadratic, linear, constant):  # pragma: no cover
+def _later_root(quadratic, linear, constant):
     """The larger root of quadratic T^2 + linear T + constant (quadratic > 0), stable form."""
     root = math.sqrt(max(linear * linear - 4.0 * quadratic * constant, 0.0))
     if linear <= 0.0:
@@ -243,45 +249,47 @@ def _later_root(quadratic, linear, constant):  # pragma: no cover
 
 
 @njit(cache=True)
-def _violated(quadratic, linear, constant, t):  # pragma: no cover
-    """quadratic t^2 + linear t + constant < 0 by more than its rounding (1e-10 of its size)."""
-    value = quadratic * t * t + linear * t + constant
-    size = quadratic * t * t + abs(linear) * t + abs(constant)
-    return value < -1e-10 * size
-
-
-@njit(cache=True)
 def _travel_bounds(states, query, direction, v_max, a_max, j_max, s_max, snap_bounded):
     """``TravelBound.between`` compiled (module doc): per node and axis the smallest T >=
-    max(|d| / v_max, |dv| / a_max, acceleration change time) meeting both sides of the tent
-    inequality |d - v_mean T| <= a_max T^2 / 4 - dv^2 / (4 a_max); the largest over axes."""
+    max(|d| / v_max, |dv| / a_max) meeting both sides of the tent inequality |d - v_mean T|
+    <= a_max T^2 / 4 - dv^2 / (4 a_max), then at least the acceleration change time; the
+    largest over axes. (Reciprocals instead of divisions: ulp-sized, within the margins.)"""
+    inv_v = 1.0 / v_max
+    inv_a = 1.0 / a_max
+    inv_j = 1.0 / j_max
+    inv_s = 1.0 / s_max
     out = np.empty(states.shape[0])
-    for n in range(states.shape[0]):  # pragma: no cover
+    for n in range(states.shape[0]):
         best = 0.0
         for i in range(3):
             d = states[n, i] - query[i]
             change = states[n, 3 + i] - query[3 + i]
             mean = 0.5 * direction * (states[n, 3 + i] + query[3 + i])
-            a = a_max[i]
-            t = max(abs(d) / v_max[i], abs(change) / a)
-            # R(T) - (d - v_mean T) >= 0 and R(T) + (d - v_mean T) >= 0 with R = a T^2 / 4 -
-            # dv^2 / (4 a): quadratics in T, each negative only between its roots, so from t
-            # on the first T meeting both is reached by jumping past the larger roots. (Not
-            # from the acceleration time below: LB takes the double integrator's own minimum,
-            # and the feasible durations of a double integrator can have a gap.)
-            base = -change * change / (4.0 * a)
-            for _ in range(2):
-                if _violated(0.25 * a, mean, base - d, t):
-                    t = max(t, _later_root(0.25 * a, mean, base - d))
-                if _violated(0.25 * a, -mean, base + d, t):
-                    t = max(t, _later_root(0.25 * a, -mean, base + d))
+            quadratic = 0.25 * a_max[i]
+            t = max(abs(d) * inv_v[i], abs(change) * inv_a[i])
+            # |e| <= R with e = d - v_mean T, R = a T^2 / 4 - dv^2 / (4 a) (>= 0 from here on).
+            # e > R and -e > R are quadratics in T negative only between their roots, so the
+            # first T meeting both is reached by jumping past the larger roots. (Not from the
+            # acceleration time below: LB takes the double integrator's own minimum, and the
+            # feasible durations of a double integrator can have a gap.)
+            base = -0.25 * change * change * inv_a[i]
+            for _ in range(3):
+                e = d - mean * t
+                r = quadratic * t * t + base
+                slack = 1e-10 * (quadratic * t * t + abs(mean) * t + abs(base) + abs(d))
+                if e > r + slack:
+                    t = max(t, _later_root(quadratic, mean, base - d))
+                elif -e > r + slack:
+                    t = max(t, _later_root(quadratic, -mean, base + d))
+                else:
+                    break
             jump = abs(states[n, 6 + i] - query[6 + i])
             if not snap_bounded:
-                t = max(t, jump / j_max[i])
+                t = max(t, jump * inv_j[i])
             elif jump * s_max[i] >= j_max[i] * j_max[i]:
-                t = max(t, jump / j_max[i] + j_max[i] / s_max[i])
+                t = max(t, jump * inv_j[i] + j_max[i] * inv_s[i])
             else:
-                t = max(t, 2.0 * math.sqrt(jump / s_max[i]))
+                t = max(t, 2.0 * math.sqrt(jump * inv_s[i]))
             best = max(best, t)
         out[n] = best
     return out
