@@ -121,3 +121,40 @@ def test_optimise_refuses_bad_curve_radii_in_one_line(capsys, tmp_path):
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "--curve-radii" in err and "'0.02,-1'" in err
+
+
+def test_optimise_writes_catch_rates_of_both_arms(monkeypatch, tmp_path):
+    """The CLI end to end with the leg planner replaced by direct steering (seconds instead of
+    minutes): result.json holds catch = {arm: {before|after: rates}} with Wilson intervals, the
+    radius curve, the distribution, the run count, the gains and the cost history."""
+    import json
+
+    import sensiplan.experiments.benchmark as benchmark
+
+    def plan_once(name, scene, leg_problem, context, **kwargs):
+        return _Leg(leg_problem.steering.steer(leg_problem.start, leg_problem.goal)), None
+
+    monkeypatch.setattr(benchmark, "plan_once", plan_once)
+    monkeypatch.setattr(benchmark, "warm_up", lambda estimators, all_batch_sizes=False: 0.0)
+    out = tmp_path / "o"
+    code = main(["optimise", "rings", "--iterations", "8", "--mc-runs", "6", "--seed", "3",
+                 "--curve-radii", "0.02,0.05", "--out", str(out)])  # fmt: skip
+    assert code == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["distribution"] == "gaussian" and result["runs"] == 6
+    assert set(result["catch"]) == {"rrt-star", "ra-samp"}
+    assert set(result["catch"]["rrt-star"]) == {"before"}
+    assert set(result["catch"]["ra-samp"]) == {"before", "after"}
+    for phases in result["catch"].values():
+        for rates in phases.values():
+            assert {"ring_0", "ring_1", "both", "both_ci95"} <= set(rates)
+            assert rates["both"] <= min(rates["ring_0"], rates["ring_1"])
+            lo, hi = rates["both_ci95"]
+            assert 0.0 <= lo <= rates["both"] <= hi <= 1.0
+    curve = result["catch_vs_radius"]["ra-samp"]["after"]
+    assert [c["radius_m"] for c in curve] == [0.02, 0.05]
+    assert curve[0]["both"] == result["catch"]["ra-samp"]["after"]["both"]
+    assert curve[1]["both"] >= curve[0]["both"]
+    assert len(result["gains_final"]) == 12 and result["aoptim"]["history"][0][0] == 0
+    assert result["aoptim"]["accuracy_cost"] == "tip"
+    assert (out / "catch.png").stat().st_size > 0 and (out / "trajectory_baseline.csv").exists()
