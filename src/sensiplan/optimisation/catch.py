@@ -344,8 +344,9 @@ def catch_monte_carlo(
     ``gains``, and find each run's ring crossings.
 
     The scene's events are applied per run: a time event from its time on; a ring event
-    (``when = "ring:i"``) from the instant that run's perch tip crosses ring i forwards within
-    its inner radius, and only in the runs that did (the others keep their parameters). Rings are
+    (``when = "ring:i"``) from the first 0.01 s sample after that run's perch tip crossed ring i
+    forwards within its inner radius, and only in the runs that did (the others keep their
+    parameters). Rings are
     processed in the order of their nominal crossings; each ring event costs one more batched
     simulation. radii_m: also count both-ring catches as if every ring had each of these inner
     radii (the events then fire by that radius; one set of simulations per radius).
