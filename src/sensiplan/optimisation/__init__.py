@@ -2,6 +2,7 @@
 
 from sensiplan.optimisation.aoptim import (
     AOptim,
+    AOptimNotRobust,
     AOptimParameters,
     AOptimResult,
     TrajectoryScore,
@@ -12,6 +13,7 @@ from sensiplan.optimisation.aoptim import (
 
 __all__ = [
     "AOptim",
+    "AOptimNotRobust",
     "AOptimParameters",
     "AOptimResult",
     "TrajectoryScore",
