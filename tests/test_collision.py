@@ -1,5 +1,7 @@
 """Collision checking: 1 mm inside/outside per obstacle kind, growth, jax vs coal agreement."""
 
+import tomllib
+from importlib import resources
 from pathlib import Path
 
 import jax
@@ -10,7 +12,7 @@ from helpers import assert_close
 from scipy.spatial.transform import Rotation
 
 from sensiplan.evaluation.robustness import robust_edge_check, robust_samples_ok
-from sensiplan.scenes import CollisionChecker, grown_half_extents, load_scene
+from sensiplan.scenes import CollisionChecker, grown_half_extents, load_scene, scene_from_dict
 from sensiplan.scenes.collision import cylinders_hit
 from sensiplan.scenes.geometry import (
     mesh_is_closed,
@@ -612,3 +614,42 @@ def test_box_inside_a_closed_mesh_collides_inside_an_open_one_does_not(solids_sc
     fn = jax.jit(CollisionChecker(scene, "jax").jax_obstacle_free)
     got = fn(jnp.asarray(positions), jnp.asarray(rotations), jnp.zeros((4, 3)))
     assert np.asarray(got).tolist() == [False, False, True, True]
+
+
+def test_scenes_of_the_same_sizes_share_compiled_checks(window_scene):
+    # The scene is an argument of the jitted checks (WorldArrays), not a constant: another scene
+    # with the same padded obstacle counts reuses the program (issue 13).
+    from sensiplan.planners import EstimatorContext, make_estimator
+    from sensiplan.scenes import WorldArrays, chunked_check, world_obstacle_free
+    from sensiplan.scenes.collision import _jitted_check
+
+    data = tomllib.loads((resources.files("sensiplan.scenes") / "builtin" / "window.toml")
+                        .read_text())  # fmt: skip
+    for obstacle in data["obstacles"]:
+        obstacle["center"] = [c + 0.3 for c in obstacle["center"]]
+    moved = scene_from_dict(data, "moved.toml")
+    worlds = [WorldArrays.from_scene(s) for s in (window_scene, moved)]
+    assert worlds[0].box_centers.shape == worlds[1].box_centers.shape == (8, 3)  # 5 boxes, padded
+    rng = np.random.default_rng(0)
+    positions = rng.uniform([-3, -1.75, 0], [3, 1.75, 2.5], (500, 3))
+    rotations = np.broadcast_to(np.eye(3), (500, 3, 3))
+    results = [chunked_check(world_obstacle_free, positions, rotations, world=w, chunk=256)
+               for w in worlds]  # fmt: skip
+    assert _jitted_check(world_obstacle_free, False, True)._cache_size() == 1
+    # Padding changes nothing: the same answers as coal on each scene.
+    for scene, free in zip((window_scene, moved), results, strict=True):
+        expected = CollisionChecker(scene, "coal").collision_free(positions, rotations)
+        inside = CollisionChecker(scene, "coal").inside_workspace(positions, rotations)
+        assert np.array_equal(free[inside], expected[inside])
+    assert not np.array_equal(results[0], results[1])
+    # The estimators' programs do not embed the scene either: identical lowered text.
+    from sensiplan.dynamics import make_quadrotor_system
+
+    system = make_quadrotor_system()
+    texts = []
+    for scene in (window_scene, moved):
+        nominal = make_estimator("nominal", EstimatorContext.from_scene(scene, system=system))
+        ref = np.zeros((4, 24, 18))
+        mask = np.ones((4, 24), bool)
+        texts.append(nominal._batch.lower(ref, mask, nominal._world).as_text())
+    assert texts[0] == texts[1]

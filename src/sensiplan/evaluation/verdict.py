@@ -38,7 +38,12 @@ import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.evaluation.continuous import motion_margins, rotation_growth
-from sensiplan.scenes.collision import CollisionChecker, chunked_check
+from sensiplan.scenes.collision import (
+    CollisionChecker,
+    chunked_check,
+    world_inside_workspace,
+    world_obstacle_free,
+)
 from sensiplan.scenes.scene import Scene
 from sensiplan.sensitivity.montecarlo import sample_parameters
 from sensiplan.sensitivity.rollout import (
@@ -339,8 +344,9 @@ def monte_carlo_verdict(
             translation.reshape(n * k, 3),
             growth.reshape(n * k, 3),
         )
-        free = chunked_check(checker.jax_obstacle_free, *poses, chunk=CHECK_CHUNK)
-        inside = chunked_check(checker.jax_inside_workspace, *poses, chunk=CHECK_CHUNK)
+        world = checker.world  # an argument: every scene of the same sizes shares the program
+        free = chunked_check(world_obstacle_free, *poses, chunk=CHECK_CHUNK, world=world)
+        inside = chunked_check(world_inside_workspace, *poses, chunk=CHECK_CHUNK, world=world)
         free, inside = free.reshape(n, k) & finite, inside.reshape(n, k) & finite
         good = free & inside
         ok_runs[rows] = good.all(axis=1)

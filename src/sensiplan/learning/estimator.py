@@ -31,6 +31,7 @@ the context in delta_p, gains or sample time is refused (ModelError naming the f
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -58,6 +59,7 @@ from sensiplan.planners.estimators import (
     reference_from_flat,
     register_estimator,
 )
+from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
     closed_loop_rollout,
     dense_reference,
@@ -138,11 +140,8 @@ class GruEstimator(BatchedEstimator):
         self.sample_time_s = float(sample_time_s)
         off_q, off_u = _offsets(self.card, offset)
         system = context.system
-        collision = context.checker.jax_collision_free
 
         n_sub = substeps_per_interval(context.max_step_s)
-        half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
-        center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
 
         def nominal_input(ref, p_c, gains):
             # The input of the closed loop on its reference (the flatness state).
@@ -150,7 +149,9 @@ class GruEstimator(BatchedEstimator):
             return system.controller_output(xi, q, ref, p_c, gains)
 
         @eqx.filter_jit
-        def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max):
+        def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max, world):
+            collision = functools.partial(world_collision_free, world)
+            half_extents, center = world.robot_half_extents, world.robot_center
             y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
             y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
             b, t = mask.shape
@@ -180,10 +181,11 @@ class GruEstimator(BatchedEstimator):
             return valid, first, reason, GruNodeState(h_final, y_last)
 
         self._batch = batch
-        self._constants = tuple(
-            jnp.asarray(x, dtype=jnp.float64)
-            for x in (context.gains, system.nominal_params, context.input_min,
-                      context.input_max)
+        self._constants = (
+            *(jnp.asarray(x, dtype=jnp.float64)
+              for x in (context.gains, system.nominal_params, context.input_min,
+                        context.input_max)),
+            context.checker.world,  # the scene as an argument
         )
 
     def root(self, start: Any) -> GruNodeState:

@@ -31,6 +31,7 @@ Estimators (``make_estimator(name, context)``; ``register_estimator`` adds more,
 from __future__ import annotations
 
 import abc
+import functools
 import importlib
 import math
 from collections.abc import Callable, Sequence
@@ -48,6 +49,7 @@ from sensiplan.evaluation.robustness import (
     robust_sample_flags,
 )
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
+from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
     DEFAULT_MAX_STEP_S,
     RolloutState,
@@ -414,12 +416,13 @@ class NominalEstimator(BatchedEstimator):
 
     def __init__(self, context: EstimatorContext) -> None:
         self.context = context
-        collision = context.checker.jax_collision_free
         system = context.system
+        self._world = context.checker.world
 
-        def batch(ref, mask):
+        def batch(ref, mask, world):
             positions, rotations = system.reference_poses(ref.reshape(-1, ref.shape[-1]))
-            ok = collision(positions, rotations, jnp.zeros_like(positions)).reshape(mask.shape)
+            zero = jnp.zeros_like(positions)
+            ok = world_collision_free(world, positions, rotations, zero).reshape(mask.shape)
             valid, first = _first_failure(ok, mask)
             return valid, first, jnp.where(valid, REASON_OK, REASON_COLLISION)
 
@@ -429,7 +432,7 @@ class NominalEstimator(BatchedEstimator):
         return None
 
     def _call(self, parents, ref, intervals, mask):
-        valid, first, reason = self._batch(ref, mask)
+        valid, first, reason = self._batch(ref, mask, self._world)
         return valid, first, reason, None
 
 
@@ -452,14 +455,12 @@ class ExactEstimator(BatchedEstimator):
     def __init__(self, context: EstimatorContext) -> None:
         self.context = context
         system = context.system
-        collision = context.checker.jax_collision_free
-
         n_sub = substeps_per_interval(context.max_step_s)
         method = context.tube_method
-        half_extents = jnp.asarray(context.scene.robot.half_extents, dtype=jnp.float64)
-        center = jnp.asarray(context.scene.robot.center, dtype=jnp.float64)
 
-        def batch(init, ref, intervals, mask, gains, p_c, delta_p, u_min, u_max):
+        def batch(init, ref, intervals, mask, gains, p_c, delta_p, u_min, u_max, world):
+            collision = functools.partial(world_collision_free, world)
+            half_extents, center = world.robot_half_extents, world.robot_center
             out = batched_closed_loop_rollout(
                 system,
                 ref,
@@ -494,15 +495,18 @@ class ExactEstimator(BatchedEstimator):
             return valid, first, reason, out.final, samples
 
         self._batch = jax.jit(batch)
-        self._constants = tuple(
-            jnp.asarray(x, dtype=jnp.float64)
-            for x in (
-                context.gains,
-                system.nominal_params,
-                context.delta_p,
-                context.input_min,
-                context.input_max,
-            )
+        self._constants = (
+            *(
+                jnp.asarray(x, dtype=jnp.float64)
+                for x in (
+                    context.gains,
+                    system.nominal_params,
+                    context.delta_p,
+                    context.input_min,
+                    context.input_max,
+                )
+            ),
+            context.checker.world,  # the scene as an argument: no constants baked in
         )
 
     def root(self, start: Any) -> NodeState:
@@ -585,8 +589,8 @@ class ParticleEstimator(BatchedEstimator):
         self.num_particles = int(num_particles)
         self.padding_m = float(padding_m)
         system = context.system
-        collision = context.checker.jax_collision_free
-        def batch(init, ref, intervals, mask, params, padding, gains, p_c, u_min, u_max):
+        def batch(init, ref, intervals, mask, params, padding, gains, p_c, u_min, u_max, world):
+            collision = functools.partial(world_collision_free, world)
             b, t = mask.shape
             n = params.shape[0]
             flat_init = jax.tree_util.tree_map(lambda x: x.reshape((b * n,) + x.shape[2:]), init)
@@ -622,9 +626,17 @@ class ParticleEstimator(BatchedEstimator):
             return valid, first, reason, final
 
         self._batch = jax.jit(batch)
-        self._constants = tuple(
-            jnp.asarray(x, dtype=jnp.float64)
-            for x in (context.gains, system.nominal_params, context.input_min, context.input_max)
+        self._constants = (
+            *(
+                jnp.asarray(x, dtype=jnp.float64)
+                for x in (
+                    context.gains,
+                    system.nominal_params,
+                    context.input_min,
+                    context.input_max,
+                )
+            ),
+            context.checker.world,
         )
         self.reseed(context.seed)
 

@@ -6,9 +6,13 @@ from sensiplan.scenes.collision import (
     LIBRARY_BACKEND,
     CollisionChecker,
     SceneArrays,
+    WorldArrays,
     chunked_check,
     make_inside_workspace_fn,
     make_obstacle_free_fn,
+    world_collision_free,
+    world_inside_workspace,
+    world_obstacle_free,
 )
 from sensiplan.scenes.geometry import desired_attitude, grown_half_extents, rotation_z
 from sensiplan.scenes.scene import (
@@ -33,7 +37,11 @@ __all__ = [
     "CYLINDER_PRISM_SIDES",
     "Box",
     "CollisionChecker",
+    "WorldArrays",
     "chunked_check",
+    "world_collision_free",
+    "world_inside_workspace",
+    "world_obstacle_free",
     "LIBRARY_BACKEND",
     "Cylinder",
     "Mesh",

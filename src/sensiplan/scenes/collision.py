@@ -46,6 +46,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -377,81 +378,175 @@ class SceneArrays:
         )
 
 
+#: Obstacle counts per kind are padded to the next of these (then to multiples of the largest),
+#: so that scenes of similar sizes share compiled programs (a kind that is absent stays absent).
+OBSTACLE_BUCKETS: tuple[int, ...] = (4, 8, 16, 32, 64, 128)
+_FAR_M = 1.0e6  # padded obstacles sit this far away (and are masked out anyway)
+
+
+def _bucket(n: int) -> int:
+    if n == 0:
+        return 0
+    for b in OBSTACLE_BUCKETS:
+        if n <= b:
+            return b
+    largest = OBSTACLE_BUCKETS[-1]
+    return -(-n // largest) * largest
+
+
+class WorldArrays(NamedTuple):
+    """The scene as padded JAX arrays (a pytree): what jitted checks take as an ARGUMENT, so a new
+    scene with the same padded sizes (``OBSTACLE_BUCKETS``) or new obstacle values reuses the
+    compiled program instead of compiling one with the scene baked in.
+
+    Per kind: the stacked geometry (as `SceneArrays`) padded with far-away copies and a ``*_valid``
+    mask; closed meshes as their triangles with a one-hot (Mc, K) map to their mesh; the workspace
+    box [m] and the robot box (half extents, centre offset in the body frame) [m].
+    """
+
+    box_centers: jax.Array
+    box_rotations: jax.Array
+    box_half_extents: jax.Array
+    box_valid: jax.Array
+    sphere_centers: jax.Array
+    sphere_radii: jax.Array
+    sphere_valid: jax.Array
+    cylinder_centers: jax.Array
+    cylinder_rotations: jax.Array
+    cylinder_radii: jax.Array
+    cylinder_half_lengths: jax.Array
+    cylinder_valid: jax.Array
+    triangles: jax.Array
+    triangle_valid: jax.Array
+    closed_triangles: jax.Array
+    closed_mesh_onehot: jax.Array
+    workspace_min: jax.Array
+    workspace_max: jax.Array
+    robot_half_extents: jax.Array
+    robot_center: jax.Array
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> WorldArrays:
+        arrays = SceneArrays.from_scene(scene)
+
+        def pad(values: np.ndarray, fill: np.ndarray) -> tuple[jax.Array, jax.Array]:
+            n = len(values)
+            extra = _bucket(n) - n
+            filled = np.concatenate([values, np.broadcast_to(fill, (extra,) + values.shape[1:])])
+            valid = np.concatenate([np.ones(n, bool), np.zeros(extra, bool)])
+            return jnp.asarray(filled, dtype=jnp.float64), jnp.asarray(valid)
+
+        far3, eye = np.full(3, _FAR_M), np.eye(3)
+        box_c, box_valid = pad(arrays.box_centers, far3)
+        box_r, _ = pad(arrays.box_rotations, eye)
+        box_h, _ = pad(arrays.box_half_extents, np.full(3, 1.0))
+        sph_c, sph_valid = pad(arrays.sphere_centers, far3)
+        sph_r, _ = pad(arrays.sphere_radii, np.array(1.0))
+        cyl_c, cyl_valid = pad(arrays.cylinder_centers, far3)
+        cyl_r, _ = pad(arrays.cylinder_rotations, eye)
+        cyl_rad, _ = pad(arrays.cylinder_radii, np.array(1.0))
+        cyl_h, _ = pad(arrays.cylinder_half_lengths, np.array(1.0))
+        far_triangle = _FAR_M + np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        tri, tri_valid = pad(arrays.triangles, far_triangle)
+        closed, closed_valid = pad(arrays.closed_triangles, far_triangle)
+        count = int(arrays.closed_mesh_index.max()) + 1 if len(arrays.closed_mesh_index) else 0
+        onehot = np.zeros((len(closed), count))
+        onehot[np.arange(len(arrays.closed_mesh_index)), arrays.closed_mesh_index] = 1.0
+        f64 = lambda x: jnp.asarray(np.asarray(x, dtype=float))
+        return cls(
+            box_c, box_r, box_h, box_valid,
+            sph_c, sph_r, sph_valid,
+            cyl_c, cyl_r, cyl_rad, cyl_h, cyl_valid,
+            tri, tri_valid, closed, f64(onehot),
+            f64(scene.workspace_min), f64(scene.workspace_max),
+            f64(scene.robot.half_extents), f64(scene.robot.center),
+        )  # fmt: skip
+
+
+def world_obstacle_free(world: WorldArrays, positions, rotations, radii, body_growth=None):
+    """Pure JAX: bool (N,), the grown robot box touches no obstacle of ``world`` (the workspace
+    is not checked). Arguments and units as ``make_obstacle_free_fn``'s function."""
+    centers, halves = _robot_world_boxes(
+        positions, rotations, radii, world.robot_half_extents, world.robot_center, body_growth
+    )
+    hit = jnp.zeros(positions.shape[0], dtype=bool)
+    if world.box_centers.shape[0]:
+        hit |= jnp.any(
+            boxes_hit(
+                centers, rotations, halves,
+                world.box_centers, world.box_rotations, world.box_half_extents,
+            ) & world.box_valid,
+            -1,
+        )  # fmt: skip
+    if world.sphere_centers.shape[0]:
+        hit |= jnp.any(
+            spheres_hit(centers, rotations, halves, world.sphere_centers, world.sphere_radii)
+            & world.sphere_valid,
+            -1,
+        )
+    if world.cylinder_centers.shape[0]:
+        hit |= jnp.any(
+            cylinders_hit(
+                centers, rotations, halves,
+                world.cylinder_centers, world.cylinder_rotations,
+                world.cylinder_radii, world.cylinder_half_lengths,
+            ) & world.cylinder_valid,
+            -1,
+        )  # fmt: skip
+    if world.triangles.shape[0]:
+        hit |= jnp.any(
+            triangles_hit(centers, rotations, halves, world.triangles) & world.triangle_valid, -1
+        )
+    if world.closed_triangles.shape[0]:
+        # Padded triangles have a zero row in the one-hot map: they add no winding.
+        omega = solid_angles(centers, world.closed_triangles, xp=jnp)  # (N, Mc)
+        winding = (omega @ world.closed_mesh_onehot) / (4.0 * np.pi)
+        hit |= jnp.any(jnp.abs(winding) > 0.5, -1)
+    return ~hit
+
+
+def world_inside_workspace(world: WorldArrays, positions, rotations, radii, body_growth=None):
+    """Pure JAX: bool (N,), every corner of the grown box inside the workspace of ``world``."""
+    centers, halves = _robot_world_boxes(
+        positions, rotations, radii, world.robot_half_extents, world.robot_center, body_growth
+    )
+    return inside_workspace(centers, rotations, halves, world.workspace_min, world.workspace_max)
+
+
+def world_collision_free(world: WorldArrays, positions, rotations, radii, body_growth=None):
+    """Pure JAX: `world_obstacle_free` and `world_inside_workspace` together."""
+    return world_obstacle_free(world, positions, rotations, radii, body_growth) & (
+        world_inside_workspace(world, positions, rotations, radii, body_growth)
+    )
+
+
 def make_obstacle_free_fn(scene: Scene) -> Callable:
     """Pure JAX ``(positions, rotations, radii, body_growth=None) -> bool (N,)``: the grown robot
     box touches no obstacle (the workspace is not checked here).
 
     positions (N, 3) [m] of the body origin, rotations (N, 3, 3) body->world, radii (N, 3) [m]
     world-frame tube radii, body_growth (N, 3) [m] extra body-frame half extents added after the
-    radii growth (None = 0; see ``geometry.grown_half_extents``)."""
-    arrays = SceneArrays.from_scene(scene)
-    half_extents = jnp.asarray(scene.robot.half_extents)
-    center_offset = jnp.asarray(scene.robot.center)
-
-    def obstacle_free(positions, rotations, radii, body_growth=None):
-        centers, halves = _robot_world_boxes(
-            positions, rotations, radii, half_extents, center_offset, body_growth
-        )
-        hit = jnp.zeros(positions.shape[0], dtype=bool)
-        if len(arrays.box_centers):
-            hit |= jnp.any(
-                boxes_hit(
-                    centers,
-                    rotations,
-                    halves,
-                    arrays.box_centers,
-                    arrays.box_rotations,
-                    arrays.box_half_extents,
-                ),
-                -1,
-            )
-        if len(arrays.sphere_centers):
-            hit |= jnp.any(
-                spheres_hit(centers, rotations, halves, arrays.sphere_centers, arrays.sphere_radii),
-                -1,
-            )
-        if len(arrays.cylinder_centers):
-            hit |= jnp.any(
-                cylinders_hit(
-                    centers,
-                    rotations,
-                    halves,
-                    arrays.cylinder_centers,
-                    arrays.cylinder_rotations,
-                    arrays.cylinder_radii,
-                    arrays.cylinder_half_lengths,
-                ),
-                -1,
-            )
-        if len(arrays.triangles):
-            hit |= jnp.any(triangles_hit(centers, rotations, halves, arrays.triangles), -1)
-        if len(arrays.closed_triangles):
-            hit |= inside_solids(centers, arrays.closed_triangles, arrays.closed_mesh_index)
-        return ~hit
-
-    return obstacle_free
+    radii growth (None = 0; see ``geometry.grown_half_extents``). The scene is closed over (its
+    arrays become constants of a jitted caller); pass `WorldArrays` to `world_obstacle_free`
+    instead where the scene should be an argument."""
+    return functools.partial(world_obstacle_free, WorldArrays.from_scene(scene))
 
 
 def make_inside_workspace_fn(scene: Scene) -> Callable:
     """Pure JAX ``(positions, rotations, radii, body_growth=None) -> bool (N,)``: every corner of
     the grown box (arguments and units as ``make_obstacle_free_fn``) inside the workspace."""
-    half_extents = jnp.asarray(scene.robot.half_extents)
-    center_offset = jnp.asarray(scene.robot.center)
-    lo, hi = jnp.asarray(scene.workspace_min), jnp.asarray(scene.workspace_max)
-
-    def inside(positions, rotations, radii, body_growth=None):
-        centers, halves = _robot_world_boxes(
-            positions, rotations, radii, half_extents, center_offset, body_growth
-        )
-        return inside_workspace(centers, rotations, halves, lo, hi)
-
-    return inside
+    return functools.partial(world_inside_workspace, WorldArrays.from_scene(scene))
 
 
 # ----------------------------------------------------------------------------- bounded memory
 @functools.lru_cache(maxsize=64)
-def _jitted_check(fn: Callable, with_growth: bool) -> Callable:
-    """One jitted wrapper per (check function, body growth given): reused by every call."""
+def _jitted_check(fn: Callable, with_growth: bool, with_world: bool) -> Callable:
+    """One jitted wrapper per (check function, body growth given, world given): reused by every
+    call (with a world, by every scene of the same padded sizes)."""
+    if with_world:
+        if with_growth:
+            return jax.jit(lambda w, p, r, d, g: fn(w, p, r, d, g))
+        return jax.jit(lambda w, p, r, d: fn(w, p, r, d))
     if with_growth:
         return jax.jit(lambda p, r, d, g: fn(p, r, d, g))
     return jax.jit(lambda p, r, d: fn(p, r, d))
@@ -464,17 +559,21 @@ def chunked_check(
     radii=None,
     body_growth=None,
     chunk: int = 4096,
+    world: WorldArrays | None = None,
 ) -> np.ndarray:
     """Evaluate a pure JAX pose check in fixed-size chunks: bool (N,), the same as ``fn`` on all
     N poses at once, with the check's work arrays bounded by one chunk.
 
     ``fn(positions, rotations, radii[, body_growth]) -> bool (n,)`` is any check of this module
-    (``make_obstacle_free_fn``, ``make_inside_workspace_fn``, ``CollisionChecker.jax_*``);
-    positions (N, 3) [m], rotations (N, 3, 3), radii (N, 3) [m] or None (zeros), body_growth
-    (N, 3) [m] or None (then ``fn`` gets three arguments). ``fn`` is jitted for one shape,
-    ``chunk`` poses (cached per ``fn`` object: pass the same object to reuse the compilation); the
-    last chunk is padded with copies of the last pose and the padding is dropped. Call it from
-    Python (numpy or JAX arrays in, numpy out), not inside a jitted function.
+    (``make_obstacle_free_fn``, ``make_inside_workspace_fn``, ``CollisionChecker.jax_*``), or,
+    with ``world`` (a `WorldArrays`), ``fn(world, positions, ...)`` (``world_obstacle_free``,
+    ``world_inside_workspace``, ``world_collision_free``): the world is then an argument of the
+    compiled program, which every scene of the same padded sizes reuses. positions (N, 3) [m],
+    rotations (N, 3, 3), radii (N, 3) [m] or None (zeros), body_growth (N, 3) [m] or None (then
+    ``fn`` gets no growth argument). ``fn`` is jitted for one shape, ``chunk`` poses (cached per
+    ``fn`` object: pass the same object to reuse the compilation); the last chunk is padded with
+    copies of the last pose and the padding is dropped. Call it from Python (numpy or JAX arrays
+    in, numpy out), not inside a jitted function.
     """
     if chunk < 1:
         raise ValueError(f"chunk must be a positive number of poses, got {chunk}")
@@ -488,11 +587,12 @@ def chunked_check(
     out = np.empty(n, dtype=bool)
     if n == 0:
         return out
-    check = _jitted_check(fn, body_growth is not None)
+    check = _jitted_check(fn, body_growth is not None, world is not None)
+    lead = () if world is None else (world,)
     for start in range(0, n, chunk):
         stop = min(n, start + chunk)
         index = np.minimum(np.arange(start, start + chunk), n - 1)
-        out[start:stop] = np.asarray(check(*(x[index] for x in arrays)))[: stop - start]
+        out[start:stop] = np.asarray(check(*lead, *(x[index] for x in arrays)))[: stop - start]
     return out
 
 
@@ -521,6 +621,10 @@ def _coal_geometry(obstacle):
 class CollisionChecker:
     """Checks robot poses against a scene (see module docstring for the exact semantics).
 
+    ``world`` is the scene as `WorldArrays` (padded, a pytree): jitted callers pass it as an
+    argument to ``world_collision_free`` and friends so that the scene is not baked into their
+    programs; ``jax_obstacle_free`` etc. are those functions with this world bound.
+
     positions (N, 3) [m] of the body origin, rotations (N, 3, 3) body->world, radii (N, 3) [m]
     world-frame tube radii (None = nominal robot shape).
     """
@@ -532,8 +636,9 @@ class CollisionChecker:
         self.backend = backend
         self.workspace_min = np.asarray(scene.workspace_min, dtype=float)
         self.workspace_max = np.asarray(scene.workspace_max, dtype=float)
-        self.jax_obstacle_free = make_obstacle_free_fn(scene)
-        self.jax_inside_workspace = make_inside_workspace_fn(scene)
+        self.world = WorldArrays.from_scene(scene)
+        self.jax_obstacle_free = functools.partial(world_obstacle_free, self.world)
+        self.jax_inside_workspace = functools.partial(world_inside_workspace, self.world)
         self._jitted = jax.jit(self.jax_collision_free)
         self._coal = None
         #: obstacle index -> triangles (M, 3, 3) of the meshes that bound a solid
