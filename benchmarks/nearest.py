@@ -8,7 +8,9 @@ Nominal RRT* in the empty 6 x 6 x 3 m room of ``iterations.py`` (default problem
 sampling, yaw "goal"), goal connection and goal bias off and the convergence rule out of reach,
 so the tree only grows. The tree is grown with the filter; at each size the planner is copied
 (tree, random generators) and each copy runs ``--window`` more iterations, one with the filter
-and one with the sweep; the two copies must end with the same tree (checked). Prints ms per
+and one with the sweep, in turns of ``--chunk`` iterations so that both see the same load on a
+shared machine (wall and process CPU time); the two copies must end with the same tree
+(checked). Prints ms per
 iteration, the ratio sweep / filter and the 10,000 / 1,000 ratio of each, the lower-bound
 evaluations per iteration, and at each size, for states drawn by the planner's sampler, how
 many nodes each pre-filter admits below the 4th smallest lower bound: max |dp| / v_max (the
@@ -73,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="+", type=int, default=[1000, 10000])
     parser.add_argument("--window", type=int, default=300, help="iterations timed per size")
+    parser.add_argument("--chunk", type=int, default=50,
+                        help="iterations per turn: filter and sweep copies run in turns")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="out/bench/nearest")
     args = parser.parse_args(argv)
@@ -108,23 +112,31 @@ def main(argv: list[str] | None = None) -> int:
         while len(planner.tree) < size:
             planner.solve(time_limit_s=1e9, max_iterations=planner.iterations + 100)
         row = {"nodes": len(planner.tree), "iterations_before": planner.iterations}
-        copies = {}
+        copies, wall, cpu, bounds_before = {}, {}, {}, {}
         for search in ("filter", "sweep"):
-            run = copy.deepcopy(planner, memo=dict(shared))
+            copies[search] = copy.deepcopy(planner, memo=dict(shared))
             if search == "sweep":
-                run.tree.neighbour_filter = None
-            before = dict(run.stats)
-            started = time.perf_counter()
-            run.solve(time_limit_s=1e9, max_iterations=run.iterations + args.window)
-            elapsed = time.perf_counter() - started
-            row[f"{search}_ms_per_iteration"] = 1e3 * elapsed / args.window
+                copies[search].tree.neighbour_filter = None
+            wall[search] = cpu[search] = 0.0
+            bounds_before[search] = copies[search].stats["lower_bound_evaluations"]
+        # alternate chunks so that both see the same load on a shared machine
+        for start in range(0, args.window, args.chunk):
+            chunk = min(args.chunk, args.window - start)
+            for search, run in copies.items():
+                started, started_cpu = time.perf_counter(), time.process_time()
+                run.solve(time_limit_s=1e9, max_iterations=run.iterations + chunk)
+                wall[search] += time.perf_counter() - started
+                cpu[search] += time.process_time() - started_cpu
+        for search, run in copies.items():
+            row[f"{search}_ms_per_iteration"] = 1e3 * wall[search] / args.window
+            row[f"{search}_cpu_ms_per_iteration"] = 1e3 * cpu[search] / args.window
             row[f"{search}_bounds_per_iteration"] = (
-                run.stats["lower_bound_evaluations"] - before["lower_bound_evaluations"]
-            ) / args.window
-            copies[search] = run
+                run.stats["lower_bound_evaluations"] - bounds_before[search]) / args.window
         row["nodes_after"] = len(copies["filter"].tree)
         row["same_tree"] = same_tree(copies["filter"].tree, copies["sweep"].tree)
         row["sweep_over_filter"] = row["sweep_ms_per_iteration"] / row["filter_ms_per_iteration"]
+        row["sweep_over_filter_cpu"] = (
+            row["sweep_cpu_ms_per_iteration"] / row["filter_cpu_ms_per_iteration"])
         row["admitted"] = admitted(planner, draws=50, seed=args.seed + 1)
         rows.append(row)
         print(f"{row['nodes']:6d} nodes: filter {row['filter_ms_per_iteration']:6.2f} ms/it "
@@ -136,13 +148,15 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()
     print(f"\ngrowing and timing took {time.perf_counter() - grow_started:.0f} s; load average "
           f"{load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
-    print("\n| nodes | filter ms/it | sweep ms/it | sweep / filter | bounds/it filter | bounds/it "
-          "sweep | 4th LB [s] | admitted: speed bound | admitted: travel bound | same tree |")
+    print("\n| nodes | filter ms/it (CPU) | sweep ms/it (CPU) | sweep / filter | bounds/it filter "
+          "| bounds/it sweep | 4th LB [s] | admitted: speed bound | admitted: travel bound "
+          "| same tree |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         a = r["admitted"]
-        print(f"| {r['nodes']:,} | {r['filter_ms_per_iteration']:.2f} | "
-              f"{r['sweep_ms_per_iteration']:.2f} | {r['sweep_over_filter']:.2f}x | "
+        print(f"| {r['nodes']:,} | {r['filter_ms_per_iteration']:.2f} "
+              f"({r['filter_cpu_ms_per_iteration']:.2f}) | {r['sweep_ms_per_iteration']:.2f} "
+              f"({r['sweep_cpu_ms_per_iteration']:.2f}) | {r['sweep_over_filter']:.2f}x | "
               f"{r['filter_bounds_per_iteration']:.0f} | {r['sweep_bounds_per_iteration']:.0f} | "
               f"{a['fourth_lower_bound_s']:.2f} | {100 * a['speed_bound']:.1f} % | "
               f"{100 * a['travel_bound']:.2f} % | {r['same_tree']} |")
@@ -150,8 +164,10 @@ def main(argv: list[str] | None = None) -> int:
         first, last = rows[0], rows[-1]
         for search in ("filter", "sweep"):
             ratio = last[f"{search}_ms_per_iteration"] / first[f"{search}_ms_per_iteration"]
+            ratio_cpu = (last[f"{search}_cpu_ms_per_iteration"]
+                         / first[f"{search}_cpu_ms_per_iteration"])
             print(f"{search}: time per iteration at {last['nodes']:,} nodes = {ratio:.2f}x that "
-                  f"at {first['nodes']:,} (target for the planner: <= 2x)")
+                  f"at {first['nodes']:,} (CPU time {ratio_cpu:.2f}x; target: <= 2x)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"settings": vars(args), "versions": versions(), "load_average": load,
