@@ -77,7 +77,8 @@ def test_lower_bound_is_at_least_the_travel_bound(method: str) -> None:
         speed = np.max(np.abs(nodes[:, 0:3] - sources[:, 0:3]) / bounds.v_max[:3], axis=1)
         assert np.all(lower >= (1 - 1e-9) * speed * (1 - 1e-12))
         random_pairs = slice(0, 3000)
-        assert np.median(bound[random_pairs] / lower[random_pairs]) > 0.9
+        # within 0.1 % of LB in the median (v_max is not reached 3 m apart)
+        assert np.median(bound[random_pairs] / lower[random_pairs]) > 0.999
     # the brief's bound without the factor fails: cruising at v_max, LB = (1 - 1e-9) d / v_max
     cruise = np.zeros((2, 12))
     cruise[:, 4] = bounds.v_max[0]

@@ -8,15 +8,15 @@ exact steering durations. Evaluating LB on every node costs 1.7 ms at 1,000 node
 that a cheaper, provably smaller bound (the *travel bound*, one compiled pass) cannot rule out.
 
 **Why not a k-d tree on positions / v_max.** LB >= max_i |p_b,i - p_a,i| / v_max,i holds (up
-to LB's factor 1 - 1e-9, below), but it prunes almost nothing where it matters: in the 6 x 6 x
+to LB's factor 1 - 1e-9, below), but it prunes little where it matters: in the 6 x 6 x
 3 m benchmark room the whole room is 1.2 s across at 5 m/s, while the 4th smallest LB of a
 sampled state against an RRT* tree is about 0.5 s and RRT*'s radius 2 s; the quadrotor never
-gets near v_max there (node speeds stay below 1.5 m/s), it is acceleration-bound.
+gets near v_max there, it is acceleration-bound.
 ``benchmarks/nearest.py`` counts the nodes each pre-filter admits below the 4th smallest LB:
-the speed bound most of them (an index on it would return them all), the travel bound a few
+the speed bound most of them (an index on it would return those), the travel bound a few
 in ten thousand. The travel bound couples position and mean velocity (v_mean T below), so no
 fixed distance between embedded points - a k-d tree's metric - reproduces it; it is evaluated
-instead on every node in one compiled pass (numba), a few tens of ns per node.
+instead on every node in one compiled pass (numba).
 
 **The travel bound is below LB** (proof from ``steering.kinospline``; neither
 ``KinosplineSteering`` nor ``RuckigSteering`` overrides ``duration_lower_bound``). LB is
@@ -228,7 +228,7 @@ class NeighbourFilter:
                 order = lower_bound_order(pool, pool_bounds)
                 pool, pool_bounds = pool[order], pool_bounds[order]
             while yielded < len(pool) and (complete or pool_bounds[yielded] <= tau):
-                if pool_bounds[yielded] > limit:
+                if not pool_bounds[yielded] <= limit:  # NaN too, sorted last, as the sweep
                     return
                 yield int(pool[yielded]), float(pool_bounds[yielded])
                 yielded += 1
