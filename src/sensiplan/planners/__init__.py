@@ -35,6 +35,15 @@ from sensiplan.planners.estimators import (
 from sensiplan.planners.rrt import RRT, RSARRT, RandUPRRT, RRTParameters
 from sensiplan.planners.rrt_star import RRTStar, RRTStarParameters, RSARRTStar
 from sensiplan.planners.sarrt import SARRT, SARRTParameters
+from sensiplan.planners.termination import (
+    AnyOf,
+    CostConvergence,
+    IterationLimit,
+    PlannerProgress,
+    SolutionFound,
+    TerminationCondition,
+    TimeLimit,
+)
 
 #: Planner name -> class, in the order of paper Table II.
 PLANNERS: dict[str, type[TreePlanner]] = {
@@ -100,6 +109,13 @@ def build_planner(
 
 
 __all__ = [
+    "AnyOf",
+    "CostConvergence",
+    "IterationLimit",
+    "PlannerProgress",
+    "SolutionFound",
+    "TerminationCondition",
+    "TimeLimit",
     "PLANNERS",
     "RRT",
     "RSARRT",

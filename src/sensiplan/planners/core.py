@@ -43,6 +43,14 @@ from sensiplan.planners.neighbours import (
     TravelBound,
     lower_bound_order,
 )
+from sensiplan.planners.termination import (
+    AnyOf,
+    IterationLimit,
+    PlannerProgress,
+    SolutionFound,
+    TerminationCondition,
+    TimeLimit,
+)
 from sensiplan.trajectory import DesiredTrajectory
 
 #: What an estimator stores in a node: any pytree (or None). The planner never looks inside.
@@ -588,6 +596,7 @@ class TreePlanner:
         self.sampler = self.problem.make_sampler(int(seeds[1]))
         self.goal_index = -1
         self.iterations = 0
+        self._best_by_iteration: list[float] = []  # best cost [s] after every iteration
         self.stats: dict[str, Any] = {
             "edge_evaluations": 0,
             "estimator_calls": 0,
@@ -795,8 +804,9 @@ class TreePlanner:
     def _iterate(self) -> None:
         raise NotImplementedError
 
-    def _finished(self) -> bool:
-        """Stop condition beyond the limits: RRT planners stop at the first solution."""
+    def _solution_ready(self) -> bool:
+        """Whether the tree holds a solution the planner accepts (the goal is in it; SARRT also
+        checks it robustly here)."""
         return self.goal_index >= 0
 
     def _best_cost(self) -> float:
@@ -807,11 +817,21 @@ class TreePlanner:
         time_limit_s: float = 120.0,
         max_iterations: int | None = None,
         progress: ProgressCallback | None = None,
+        stop: TerminationCondition | None = None,
     ) -> PlannerResult:
-        """Grow the tree until the planner's stop condition, ``time_limit_s`` [s] of wall time
-        or ``max_iterations`` iterations. Calling it again continues the same tree."""
+        """Grow the tree until a termination condition holds: the planner's own rule
+        (``default_stop``), ``stop`` (any composition of `planners.termination` conditions),
+        ``time_limit_s`` [s] of wall time or ``max_iterations`` iterations, checked in that
+        order before every iteration. Calling it again continues the same tree."""
         if not time_limit_s > 0:
             raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
+        rules: list[TerminationCondition] = [self.default_stop()]
+        if stop is not None:
+            rules.append(stop)
+        rules.append(TimeLimit(float(time_limit_s)))
+        if max_iterations is not None:
+            rules.append(IterationLimit(int(max_iterations)))
+        stop_rule = AnyOf(tuple(rules))
         started = time.perf_counter()
         self._solve_started = started
         self._time_limit_s = float(time_limit_s)
@@ -820,28 +840,25 @@ class TreePlanner:
             if invalid is not None:
                 return self._result(*invalid, time.perf_counter() - started)
         self._ensure_root()
-        reason = ""
-        status = PlannerStatus.TIMEOUT
         last_report = -1.0
         if self.parameters.connect_goal and self.goal_index < 0 and len(self.tree) == 1:
             self._try_connect_goal([0])
             self._after_iteration()
         while True:
             elapsed = time.perf_counter() - started
-            if self._finished():
-                status, reason = PlannerStatus.EXACT_SOLUTION, self._finish_reason()
-                break
-            if elapsed >= time_limit_s:
-                status = self._status_at_limit()
-                reason = f"time limit of {time_limit_s:g} s reached"
-                break
-            if max_iterations is not None and self.iterations >= max_iterations:
-                status = self._status_at_limit()
-                reason = f"iteration limit of {max_iterations} reached"
+            state = PlannerProgress(
+                self.iterations, elapsed, self._solution_ready(), self._best_by_iteration
+            )
+            condition, reason = stop_rule.first(state)
+            if condition is not None:
+                status = (
+                    self._status_at_limit() if condition.is_limit else PlannerStatus.EXACT_SOLUTION
+                )
                 break
             self._iterate()
             self.iterations += 1
             self._after_iteration()
+            self._best_by_iteration.append(self._best_cost())
             if progress is not None and elapsed - last_report >= 0.2:
                 last_report = elapsed
                 progress(self.iterations, self.tree.num_alive, elapsed, self._best_cost())
@@ -849,6 +866,10 @@ class TreePlanner:
         if progress is not None:
             progress(self.iterations, self.tree.num_alive, planning_time, self._best_cost())
         return self._result(status, reason, planning_time)
+
+    def default_stop(self) -> TerminationCondition:
+        """The planner's own termination rule (RRT family: the first solution)."""
+        return SolutionFound()
 
     def _status_at_limit(self) -> PlannerStatus:
         """At a time or iteration limit: an exact solution if the goal is in the tree (RRT*
@@ -880,9 +901,6 @@ class TreePlanner:
         cost = self._best_cost()
         if math.isfinite(cost) and (not self.cost_history or cost < self.cost_history[-1][1]):
             self.cost_history.append((time.perf_counter() - self._solve_started, cost))
-
-    def _finish_reason(self) -> str:
-        return "first solution found"
 
     def _result(self, status: str, reason: str, planning_time: float) -> PlannerResult:
         path: list[int] = []

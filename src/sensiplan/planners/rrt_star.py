@@ -36,6 +36,7 @@ from sensiplan.planners.core import (
     TreePlanner,
     same_flat_state,
 )
+from sensiplan.planners.termination import CostConvergence, TerminationCondition
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,6 @@ class RRTStar(TreePlanner):
 
     def clear(self) -> None:
         super().clear()
-        self._best_by_iteration: list[float] = []
         self.rewired_nodes: set[int] = set()
         self.stats.update(
             {
@@ -275,26 +275,11 @@ class RRTStar(TreePlanner):
 
     # -- stop rule -----------------------------------------------------------------------------
 
-    def _after_iteration(self) -> None:
-        super()._after_iteration()
-        self._best_by_iteration.append(self._best_cost())
-
-    def _finished(self) -> bool:
-        window = self.parameters.convergence_iterations
-        history = self._best_by_iteration
-        if self.goal_index < 0 or len(history) <= window:
-            return False
-        then, now = history[-1 - window], history[-1]
-        if not math.isfinite(then):
-            return False
-        return then - now <= self.parameters.convergence_tolerance * now
-
-    def _finish_reason(self) -> str:
+    def default_stop(self) -> TerminationCondition:
+        """Cost convergence: less than ``convergence_tolerance`` relative improvement over the
+        last ``convergence_iterations`` iterations, once a solution exists."""
         p = self.parameters
-        return (
-            f"cost converged: less than {100 * p.convergence_tolerance:g} % improvement over "
-            f"{p.convergence_iterations} iterations"
-        )
+        return CostConvergence(p.convergence_iterations, p.convergence_tolerance)
 
 
 class RSARRTStar(RRTStar):

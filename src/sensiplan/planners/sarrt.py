@@ -48,9 +48,9 @@ class SARRT(RRT):
 
     def _after_iteration(self) -> None:
         """Nothing: a solution joins ``cost_history`` only once it has passed the robust path
-        check (``_finished``); a nominal solution that is cut never appears there."""
+        check (``_solution_ready``); a nominal solution that is cut never appears there."""
 
-    def _finished(self) -> bool:
+    def _solution_ready(self) -> bool:
         if self.goal_index < 0:
             return False
         started = time.perf_counter()
@@ -87,5 +87,3 @@ class SARRT(RRT):
             self._robust_states[index] = verdict.child
         return True
 
-    def _finish_reason(self) -> str:
-        return f"first solution that passed the robust path check ({self.stats['cuts']} cuts)"
