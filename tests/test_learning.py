@@ -331,25 +331,29 @@ def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies():
     # instead of simulating: on random edges the simulated nominal loop stays within 1e-6 m of
     # the reference poses (NOMINAL_DEVIATION_M = 1e-4 m covers it) and its inputs match.
     from sensiplan.learning.estimator import NOMINAL_DEVIATION_M
-    from sensiplan.sensitivity import closed_loop_rollout, dense_reference, initial_rollout_state
+    from sensiplan.sensitivity import (
+        closed_loop_rollout,
+        dense_reference,
+        initial_rollout_state,
+        pad_reference,
+    )
 
     system = make_quadrotor_system()
     _, edges = _edges_near_the_window(12, seed=3)
     worst_position = worst_input = 0.0
+    p_c, gains = jnp.asarray(system.nominal_params), jnp.asarray(system.default_gains)
     for _, edge in edges:
-        ref, dts = edge.reference_samples(), edge.intervals_s()
+        # Padded to one length (zero intervals repeat the last sample): one compilation.
+        ref, dts = pad_reference(edge.reference_samples(), edge.intervals_s(), 41)
         out = closed_loop_rollout(system, ref, dts, initial_rollout_state(system, ref[0]),
                                   with_sensitivity=False, dense=True)  # fmt: skip
         sim_p, _ = system.poses(out.q_dense)
         des_p, _ = system.reference_poses(dense_reference(jnp.asarray(ref), jnp.asarray(dts), 5))
         worst_position = max(worst_position, float(jnp.max(jnp.abs(sim_p - des_p))))
-        q_d, xi_d = jax.vmap(system.initial_state, (0, None))(
-            jnp.asarray(ref), jnp.asarray(system.nominal_params)
-        )
+        q_d, xi_d = jax.vmap(system.initial_state, (0, None))(jnp.asarray(ref), p_c)
         u_d = jax.vmap(system.controller_output, (0, 0, 0, None, None))(
-            xi_d, q_d, jnp.asarray(ref), jnp.asarray(system.nominal_params),
-            jnp.asarray(system.default_gains),
-        )  # fmt: skip
+            xi_d, q_d, jnp.asarray(ref), p_c, gains
+        )
         worst_input = max(worst_input, float(jnp.max(jnp.abs(u_d - out.u))))
     assert worst_position < 1e-6 < NOMINAL_DEVIATION_M, worst_position
     assert worst_input < 1.0, worst_input  # (rad/s)^2, of about 4,600 at hover
