@@ -4,8 +4,8 @@
 
 Robust RRT (R-SARRT) and RRT* (R-SARRT*) are run with the `gru` and `exact` tube estimators, and
 the standard RRT / RRT* with the `nominal` check, in an empty 6 x 6 x 3 m room. Goal connection
-and goal bias are switched off so every run grows its tree for the whole time budget (the paper
-counts iterations of the main loop). The estimators are compiled by a short warm-up run first
+and goal bias are switched off and states are drawn uniformly (the paper's sampler) so every run
+grows its tree for the whole time budget (the paper counts iterations of the main loop). The estimators are compiled by a short warm-up run first
 (not counted). Prints iterations reached and iterations per second, the per-iteration speed-up
 of gru over exact, and for RRT* the time each needs to reach given iteration counts; writes
 iterations.json (curves, settings, seed, versions) and iterations.png.
@@ -54,7 +54,9 @@ def run_one(family: str, estimator: str, scene, context, cache: dict, seconds: f
 
         cache["gru"] = make_estimator("gru", context, model=model)
     params = planner_parameters(name, seed=seed, connect_goal=False, goal_bias=0.0)
-    problem = PlanningProblem.from_scene(scene)
+    # The paper's uniform sampler: the guided one draws the goal itself, which ends an RRT run
+    # at once in an empty room (it stops at its first solution).
+    problem = PlanningProblem.from_scene(scene, sampling="uniform")
     # warm-up (compiles the estimator's length/batch buckets), not counted
     warm = build_planner(name, problem, context, tubes=tubes, parameters=params,
                          estimators=cache)
