@@ -75,3 +75,50 @@ def test_scheduler_needs_the_dask_executor(tmp_path: Path, capsys) -> None:
     assert main(["benchmark", "window", "--scheduler", "tcp://127.0.0.1:1",
                  "--out", str(tmp_path / "b")]) == 2  # fmt: skip
     assert "--scheduler is only used with --executor dask" in capsys.readouterr().err
+
+
+def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
+    monkeypatch, tmp_path: Path, capsys
+) -> None:
+    """The Monte Carlo sweeps of `optimise` (verdicts, catch rates, the radius curve) as Dask
+    tasks on a 2-worker LocalCluster: result.json's catch fields and verdicts equal the local
+    run's exactly. The leg planner is replaced by direct steering in this process (as in
+    tests/test_rasamp.py), so only the sweeps run on the workers."""
+    import sensiplan.experiments.benchmark as benchmark
+
+    class Leg:
+        planning_time_s = 0.01
+        status = "exact_solution"
+        solved = True
+
+        def __init__(self, trajectory) -> None:
+            self.trajectory = trajectory
+
+        def to_dict(self) -> dict:
+            return {"status": self.status, "duration_s": self.trajectory.duration_s}
+
+    def plan_once(name, scene, leg_problem, context, **kwargs):
+        return Leg(leg_problem.steering.steer(leg_problem.start, leg_problem.goal)), None
+
+    monkeypatch.setattr(benchmark, "plan_once", plan_once)
+    monkeypatch.setattr(benchmark, "warm_up", lambda estimators, all_batch_sizes=False: 0.0)
+    common = ["optimise", "rings", "--iterations", "4", "--mc-runs", "4", "--seed", "3",
+              "--curve-radii", "0.02,0.05"]  # fmt: skip
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--executor", "dask", "--workers", "2",
+                 "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
+    capsys.readouterr()
+    local, dask = (json.loads((tmp_path / d / "result.json").read_text())
+                   for d in ("local", "dask"))  # fmt: skip
+    assert dask["options"]["executor"] == "dask" and local["options"]["executor"] == "local"
+    for field in ("catch", "catch_vs_radius", "verdicts", "verdict", "verdict_initial"):
+        assert local[field] == dask[field], field
+    assert set(local["catch"]) == {"rrt-star", "ra-samp"}
+    assert [c["radius_m"] for c in dask["catch_vs_radius"]["ra-samp"]["after"]] == [0.02, 0.05]
+    assert local["gains_final"] == dask["gains_final"]
+
+
+def test_optimise_scheduler_needs_the_dask_executor(tmp_path: Path, capsys) -> None:
+    assert main(["optimise", "rings", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(tmp_path / "o")]) == 2  # fmt: skip
+    assert "--scheduler is only used with --executor dask" in capsys.readouterr().err

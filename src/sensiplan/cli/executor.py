@@ -1,13 +1,14 @@
-"""`--executor local|dask` and `--scheduler ADDRESS` of `dataset` and `benchmark`.
+"""`--executor local|dask` and `--scheduler ADDRESS` of `dataset`, `benchmark` and `optimise`.
 
 ``local`` (the default) keeps each command's own way: a process pool for `dataset`, one
-process for `benchmark`. ``dask`` runs the same tasks on a Dask distributed cluster: the one at
-``--scheduler ADDRESS`` (e.g. tcp://10.0.0.5:8786, started with `dask scheduler` and `dask
-worker`), or with no address an embedded ``LocalCluster`` of ``--workers`` single-threaded
-worker processes on this machine's loopback interface (127.0.0.1, no dashboard). Every task is
-seeded by itself (a dataset shard by the trajectory indices, a plan by seed + index), so the
-results equal a local run's; the parent process writes every output, in the local run's order,
-so the output folder is resumable as before.
+process for `benchmark` and `optimise`. ``dask`` runs the same tasks on a Dask distributed
+cluster: the one at ``--scheduler ADDRESS`` (e.g. tcp://10.0.0.5:8786, started with `dask
+scheduler` and `dask worker`), or with no address an embedded ``LocalCluster`` of ``--workers``
+single-threaded worker processes on this machine's loopback interface (127.0.0.1, no
+dashboard). Every task is seeded by itself (a dataset shard by the trajectory indices, a plan
+by seed + index, an `optimise` Monte Carlo sweep by --seed), so the results equal a local
+run's; the parent process writes every output, in the local run's order, so the output folder
+is resumable as before.
 
 Workers get sensiplan's JAX settings (float64, XLA flags, compilation cache) before any task
 runs: a worker plugin calls ``sensiplan.configure_jax()`` when it starts (for a LocalCluster the

@@ -20,6 +20,13 @@ inner radius; a ring event (the ring's mass on the perch) fires only in runs tha
 ring. Rates come with 95 % Wilson intervals, and a catch-rate-versus-ring-radius curve.
 A Monte Carlo collision verdict of every trajectory is kept too.
 
+--executor dask runs these Monte Carlo sweeps on a Dask cluster (--scheduler ADDRESS, else an
+embedded LocalCluster of --workers processes on 127.0.0.1, see cli/executor.py), one task per
+verdict, per catch rate of an arm and phase and per radius of the curve. The catch parameters
+are drawn once in this process from --seed and sent with every task; a verdict draws its own
+from --seed, as the local run does. So the results equal the local run's. Leg planning and
+A-Optim stay in this process.
+
 Writes to --out: result.json (legs, A-Optim costs and history, gains, catch rates, verdicts,
 seed, versions, parameters), trajectory.csv (optimised), trajectory_initial.csv,
 trajectory_baseline.csv, tubes.csv (optimised, under the optimised gains), aoptim.png and
@@ -46,6 +53,7 @@ from sensiplan.cli.common import (
     run_metadata,
     write_json_atomic,
 )
+from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
 
 ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
@@ -140,6 +148,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_seed_argument(parser)
     add_steering_argument(parser)
+    add_executor_arguments(parser)
+    parser.add_argument(
+        "--workers", type=positive_int, default=2, metavar="N",
+        help="--executor dask without --scheduler: worker processes of the LocalCluster "
+        "(default 2)",
+    )  # fmt: skip
     parser.set_defaults(func=run)
 
 
@@ -165,13 +179,13 @@ def run(args: argparse.Namespace) -> int:
         catch_monte_carlo,
         distribution_delta_p,
         sample_distribution,
-        wilson_interval,
     )
     from sensiplan.optimisation.rasamp import plan_through_waypoints
     from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator
     from sensiplan.sensitivity import compute_tubes
     from sensiplan.trajectory_io import write_desired_trajectory, write_tubes_csv
 
+    check_executor_arguments(args)
     time_limit = positive_seconds("--time-limit", args.time_limit)
     scene = load_scene(args.scene)
     if not any(w.accuracy for w in scene.waypoints):
@@ -305,15 +319,7 @@ def run(args: argparse.Namespace) -> int:
 
     def catch_of(traj, gains):
         report = catch_monte_carlo(system, scene, traj, mc_params, gains, radii_m=radii)
-        curve = [
-            {
-                "radius_m": r,
-                "both": k / report.runs,
-                "both_ci95": list(wilson_interval(k, report.runs)),
-            }
-            for r, k in report.radius_curve
-        ]
-        return report.to_dict(), curve
+        return report.to_dict(), _curve_rows(report.radius_curve, report.runs)
 
     print(
         f"verifying with {args.mc_runs} Monte Carlo runs ({args.distribution}) ...", file=sys.stderr
@@ -331,15 +337,18 @@ def run(args: argparse.Namespace) -> int:
             },
             **arms,
         }
-    verdicts = {
-        arm: {ph: verdict_of(*tg) for ph, tg in phases.items()} for arm, phases in arms.items()
-    }
     catch, curves = {}, {}
-    if rings:
-        for arm, phases in arms.items():
-            catch[arm], curves[arm] = {}, {}
-            for phase, (traj, gains) in phases.items():
-                catch[arm][phase], curves[arm][phase] = catch_of(traj, gains)
+    if args.executor == "dask":
+        verdicts = _dask_sweeps(args, scene, arms, rings, radii, mc_params, delta_p, catch, curves)
+    else:
+        verdicts = {
+            arm: {ph: verdict_of(*tg) for ph, tg in phases.items()} for arm, phases in arms.items()
+        }
+        if rings:
+            for arm, phases in arms.items():
+                catch[arm], curves[arm] = {}, {}
+                for phase, (traj, gains) in phases.items():
+                    catch[arm][phase], curves[arm][phase] = catch_of(traj, gains)
 
     write_desired_trajectory(out_dir / "trajectory_initial.csv", plan.trajectory)
     write_desired_trajectory(out_dir / "trajectory.csv", result.trajectory)
@@ -413,6 +422,73 @@ def run(args: argparse.Namespace) -> int:
     write_json_atomic(out_dir / "result.json", payload)
     print(_summary(scene, result, verdicts, catch if rings else None, out_dir))
     return 0
+
+
+def _curve_rows(pairs, runs: int) -> list[dict]:
+    """The catch_vs_radius rows of [(radius [m], both-caught count)] of ``runs`` runs."""
+    from sensiplan.optimisation.catch import wilson_interval
+
+    return [
+        {"radius_m": r, "both": k / runs, "both_ci95": list(wilson_interval(k, runs))}
+        for r, k in pairs
+    ]
+
+
+def _dask_sweeps(args, scene, arms, rings, radii, mc_params, delta_p, catch, curves) -> dict:
+    """--executor dask: the verdicts (returned) and, with rings, the catch rates and curves
+    (filled into ``catch`` and ``curves``) of every arm and phase, one Dask task per verdict,
+    catch rate and curve radius, assembled in the local run's order."""
+    print(f"  on Dask ({args.scheduler or f'{args.workers} local workers'}) ...", file=sys.stderr)
+    with dask_executor(args.scheduler, args.workers) as executor:
+        verdict_jobs = {
+            (arm, phase): executor.submit(
+                _verdict_task, scene, traj, gains, args.mc_runs, args.seed, delta_p
+            )
+            for arm, phases in arms.items()
+            for phase, (traj, gains) in phases.items()
+        }
+        catch_jobs, curve_jobs = {}, {}
+        if rings:
+            for arm, phases in arms.items():
+                for phase, (traj, gains) in phases.items():
+                    catch_jobs[arm, phase] = executor.submit(
+                        _catch_task, scene, traj, gains, mc_params
+                    )
+                    curve_jobs[arm, phase] = [
+                        executor.submit(_curve_task, scene, traj, gains, mc_params, r)
+                        for r in radii
+                    ]
+        verdicts: dict = {}
+        for (arm, phase), job in verdict_jobs.items():
+            verdicts.setdefault(arm, {})[phase] = job.result()
+        for (arm, phase), job in catch_jobs.items():
+            catch.setdefault(arm, {})[phase] = job.result()
+            pairs = [point.result() for point in curve_jobs[arm, phase]]
+            curves.setdefault(arm, {})[phase] = _curve_rows(pairs, len(mc_params))
+    return verdicts
+
+
+def _verdict_task(scene, traj, gains, runs, seed, delta_p) -> dict:
+    """A Dask task: the Monte Carlo collision verdict of one trajectory (seeded by ``seed``)."""
+    from sensiplan.evaluation.verdict import monte_carlo_verdict
+
+    return monte_carlo_verdict(
+        quadrotor_system(), scene, traj, runs=runs, seed=seed, gains=gains, delta_p=delta_p
+    ).to_dict()
+
+
+def _catch_task(scene, traj, gains, mc_params) -> dict:
+    """A Dask task: the catch rates of one trajectory at the scene's ring radii."""
+    from sensiplan.optimisation.catch import catch_monte_carlo
+
+    return catch_monte_carlo(quadrotor_system(), scene, traj, mc_params, gains).to_dict()
+
+
+def _curve_task(scene, traj, gains, mc_params, radius_m) -> tuple[float, int]:
+    """A Dask task: one radius of one trajectory's catch-rate curve."""
+    from sensiplan.optimisation.catch import catch_curve_count
+
+    return catch_curve_count(quadrotor_system(), scene, traj, mc_params, gains, radius_m)
 
 
 def _finite(value: float) -> float | None:

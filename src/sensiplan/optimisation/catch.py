@@ -9,7 +9,9 @@
   distribution (``box``, ``gaussian``, ``mass-only``), the perch tip's crossings of each ring
   plane found by linear interpolation between 0.01 s samples, and the scene's ring events fired
   only in the runs that caught that ring (a catch: a crossing in the ring's direction within the
-  inner radius). ``wilson_interval`` gives the 95 % intervals of the rates.
+  inner radius). ``catch_curve_count`` is one radius of its catch-versus-radius curve on its
+  own (a task of `optimise --executor dask`). ``wilson_interval`` gives the 95 % intervals of
+  the rates.
 """
 
 from __future__ import annotations
@@ -329,29 +331,10 @@ def nominal_ring_times(
     return np.array(times), np.array(misses)
 
 
-def catch_monte_carlo(
-    system: ClosedLoopSystem,
-    scene: Any,
-    traj: DesiredTrajectory,
-    params: np.ndarray,
-    gains: np.ndarray | None = None,
-    *,
-    radii_m: list[float] | None = None,
-    sample_s: float = CATCH_SAMPLE_S,
-    window_s: float = CATCH_WINDOW_S,
-) -> CatchReport:
-    """Fly ``traj`` with the true parameters params (N, np) and the controller at p_c with
-    ``gains``, and find each run's ring crossings.
-
-    The scene's events are applied per run: a time event from its time on; a ring event
-    (``when = "ring:i"``) from the first 0.01 s sample after that run's perch tip crossed ring i
-    forwards within its inner radius, and only in the runs that did (the others keep their
-    parameters). Rings are
-    processed in the order of their nominal crossings; each ring event costs one more batched
-    simulation. radii_m: also count both-ring catches as if every ring had each of these inner
-    radii (the events then fire by that radius; one set of simulations per radius).
-    The runs are simulated on the reference resampled to ``sample_s`` (one RK4 step per sample,
-    the same reference as the rollout's interpolant)."""
+def _catch_runs(system, scene, traj, params, gains, sample_s, window_s):
+    """The simulations of ``catch_monte_carlo``: (run, the scene's inner radii (R,), the nominal
+    misses (R,)), where run(radii (R,)) gives (misses (R, N), times (R, N)) with the ring events
+    fired by those radii."""
     if not scene.rings:
         raise ValueError(f"scene {scene.name!r} has no rings to catch")
     if scene.robot.perch_tip is None:
@@ -399,12 +382,58 @@ def catch_monte_carlo(
                     schedule[n, start:] += np.asarray(event.delta_param, float)
         return misses, times
 
+    return run, inner, nominal_miss
+
+
+def catch_monte_carlo(
+    system: ClosedLoopSystem,
+    scene: Any,
+    traj: DesiredTrajectory,
+    params: np.ndarray,
+    gains: np.ndarray | None = None,
+    *,
+    radii_m: list[float] | None = None,
+    sample_s: float = CATCH_SAMPLE_S,
+    window_s: float = CATCH_WINDOW_S,
+) -> CatchReport:
+    """Fly ``traj`` with the true parameters params (N, np) and the controller at p_c with
+    ``gains``, and find each run's ring crossings.
+
+    The scene's events are applied per run: a time event from its time on; a ring event
+    (``when = "ring:i"``) from the first 0.01 s sample after that run's perch tip crossed ring i
+    forwards within its inner radius, and only in the runs that did (the others keep their
+    parameters). Rings are
+    processed in the order of their nominal crossings; each ring event costs one more batched
+    simulation. radii_m: also count both-ring catches as if every ring had each of these inner
+    radii (the events then fire by that radius; one set of simulations per radius).
+    The runs are simulated on the reference resampled to ``sample_s`` (one RK4 step per sample,
+    the same reference as the rollout's interpolant)."""
+    run, inner, nominal_miss = _catch_runs(system, scene, traj, params, gains, sample_s, window_s)
     misses, times = run(inner)
     curve = []
     for radius in radii_m or []:
         curve_miss, _ = run(np.full(len(scene.rings), float(radius)))
         curve.append((float(radius), int((curve_miss <= radius).all(axis=0).sum())))
     return CatchReport(misses, times, inner, curve, nominal_miss)
+
+
+def catch_curve_count(
+    system: ClosedLoopSystem,
+    scene: Any,
+    traj: DesiredTrajectory,
+    params: np.ndarray,
+    gains: np.ndarray | None,
+    radius_m: float,
+    *,
+    sample_s: float = CATCH_SAMPLE_S,
+    window_s: float = CATCH_WINDOW_S,
+) -> tuple[float, int]:
+    """One point of ``catch_monte_carlo``'s radius curve on its own (one task of a distributed
+    sweep): (radius [m], the runs that caught every ring as if each had inner radius
+    ``radius_m``, its events fired by that radius), the same pair as in ``radius_curve``."""
+    run, _, _ = _catch_runs(system, scene, traj, params, gains, sample_s, window_s)
+    curve_miss, _ = run(np.full(len(scene.rings), float(radius_m)))
+    return (float(radius_m), int((curve_miss <= radius_m).all(axis=0).sum()))
 
 
 def accuracy_plane_normals(scene: Any) -> np.ndarray:
