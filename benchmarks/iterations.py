@@ -5,9 +5,10 @@
 Robust RRT (R-SARRT) and RRT* (R-SARRT*) are run with the `gru` and `exact` tube estimators, and
 the standard RRT / RRT* with the `nominal` check, in an empty 6 x 6 x 3 m room. Goal connection
 and goal bias are switched off and states are drawn uniformly (the paper's sampler) so every run
-grows its tree for the whole time budget (the paper counts iterations of the main loop). The estimators are compiled by a short warm-up run first
-(not counted). Prints iterations reached and iterations per second, the per-iteration speed-up
-of gru over exact, and for RRT* the time each needs to reach given iteration counts; writes
+grows its tree for the whole time budget (the paper counts iterations of the main loop). The
+estimators are compiled by a short warm-up run first (not counted). Prints iterations reached
+and iterations per second, the per-iteration speed-up of gru over exact, and for RRT* the time
+each needs to reach given iteration counts; writes
 iterations.json (curves, settings, seed, versions) and iterations.png.
 """
 
