@@ -78,3 +78,18 @@ def test_planners_stop_on_a_given_condition():
     planner.clear()
     short = planner.solve(time_limit_s=60.0, stop=TimeLimit(0.3))
     assert short.reason == "time limit of 0.3 s reached" and short.planning_time_s < 5.0
+
+
+def test_compile_clock_counts_jax_compilation_only():
+    import jax
+    import jax.numpy as jnp
+
+    from sensiplan.jax_config import compile_seconds
+
+    twice_plus = jax.jit(lambda x: 2.0 * x + jnp.sin(x))
+    before = compile_seconds()
+    twice_plus(jnp.arange(7.0)).block_until_ready()  # traces and compiles: the clock moves
+    compiled = compile_seconds()
+    assert compiled > before
+    twice_plus(jnp.arange(7.0) + 1.0).block_until_ready()  # same shape, cached: it does not
+    assert compile_seconds() == compiled

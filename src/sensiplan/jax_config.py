@@ -109,3 +109,30 @@ def run_xla_on_one_core() -> None:
             os.sched_setaffinity(0, allowed)
     except OSError:  # affinity not permitted here: run as is
         pass
+
+
+#: JAX's monitoring events whose durations are compilation work (tracing, lowering, XLA).
+_COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_clock = {"seconds": 0.0, "listening": False}
+
+
+def _on_event_duration(event: str, duration_s: float, **_: object) -> None:
+    if event in _COMPILE_EVENTS:
+        _compile_clock["seconds"] += duration_s
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent tracing, lowering and compiling JAX programs since the
+    first call (a listener on JAX's monitoring events, registered on that call): the planners
+    subtract what accrued inside ``solve`` from their planning time."""
+    if not _compile_clock["listening"]:
+        import jax
+
+        jax.monitoring.register_event_duration_secs_listener(_on_event_duration)
+        _compile_clock["listening"] = True
+    return float(_compile_clock["seconds"])
+

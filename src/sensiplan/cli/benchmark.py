@@ -201,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
         + ("compiling on the Dask workers ..." if dask else "compiling ..."),
         file=sys.stderr,
     )
-    compile_time = None if dask else warm_up(estimators, all_batch_sizes=True)
+    compile_time = None if dask else warm_up(estimators, all_batch_sizes=True, problem=problem)
     metadata = run_metadata(
         "benchmark",
         args,

@@ -10,7 +10,8 @@ is r-sarrt with exact tubes, the fastest robust setup.
 DIR receives:
   result.json    status (exact_solution | timeout | invalid_start | invalid_goal, OMPL's
                  words, see planners/README.md) and why, planning_time_s (JIT compilation
-                 excluded; compile_time_s and total_time_s beside it), iterations, tree_size,
+                 excluded: compile_time_s before it, stats.jit_compile_time_s what compiled
+                 inside planning; total_time_s beside it), iterations, tree_size,
                  duration_s, verdict (the Monte Carlo verdict: success_rate 0..1, runs, ...), the
                  seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
@@ -339,7 +340,9 @@ def run(args: argparse.Namespace) -> int:
     status = StatusLine(f"{planner_name} on {scene.name}")
     status.show(f"{planner_name} on {scene.name}: compiling the edge checks ...")
     estimators = make_estimators(context, planner_name, args.tubes)
-    compile_time = warm_up(estimators, all_batch_sizes=planner_name.endswith("-star"))
+    compile_time = warm_up(
+        estimators, all_batch_sizes=planner_name.endswith("-star"), problem=problem
+    )
     result, planner = plan_once(
         planner_name,
         scene,
@@ -497,8 +500,13 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
     return (
         head + f"planned a {result.cost_s:.2f} s trajectory through {len(result.path) - 1} edges "
         f"in {result.planning_time_s:.2f} s ({result.iterations} iterations, tree of "
-        f"{result.tree_size} nodes; {compile_time:.1f} s of JIT compilation before, "
-        f"{total:.1f} s in all including verification). Monte Carlo verdict: "
+        f"{result.tree_size} nodes; {compile_time:.1f} s of JIT compilation before"
+        + (
+            f" and {inside:.1f} s during planning, not counted"
+            if (inside := result.stats.get("jit_compile_time_s", 0.0)) >= 0.05
+            else ""
+        )
+        + f", {total:.1f} s in all including verification). Monte Carlo verdict: "
         f"{verdict['successes']}/{verdict['runs']} runs without collision "
         f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
         f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "

@@ -42,6 +42,8 @@ from sensiplan.planners import (
     planner_parameters,
     planner_status,
 )
+from sensiplan.planners.core import flat_vector
+from sensiplan.planners.neighbours import TravelBound
 from sensiplan.trajectory import DesiredTrajectory
 
 TABLE_COLUMNS = (
@@ -78,14 +80,30 @@ class PlanRecord:
     stats: dict[str, Any]
 
 
-def warm_up(estimators: dict[str, Any], all_batch_sizes: bool = False) -> float:
+def warm_up(
+    estimators: dict[str, Any],
+    all_batch_sizes: bool = False,
+    problem: PlanningProblem | None = None,
+) -> float:
     """Compile the estimators' jitted calls (batch size 1, or every batch bucket for the
-    planners that batch neighbour connections); returns the seconds it took."""
+    planners that batch neighbour connections) and, with ``problem``, the steering's and the
+    neighbour filter's numba kernels (one steering call start -> goal and one travel bound), so
+    that planning times hold no compilation; returns the seconds it took."""
     started = time.perf_counter()
     for estimator in estimators.values():
         warm = getattr(estimator, "warmup", None)
         if warm is not None:
             warm(None if all_batch_sizes else (1,))
+    if problem is not None:
+        start, goal = flat_vector(problem.start), flat_vector(problem.goal)
+        steering = problem.steering
+        steering.duration(start, goal)
+        steering.duration_lower_bound(start, goal[None])
+        steering.steer(start, goal)
+        bound = TravelBound.for_steering(steering)
+        if bound is not None:
+            for towards in (False, True):
+                bound.between(bound.states(goal[None]), bound.states(start[None])[0], towards)
     return time.perf_counter() - started
 
 

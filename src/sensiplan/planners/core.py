@@ -37,6 +37,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from sensiplan.jax_config import compile_seconds
 from sensiplan.planners.neighbours import (
     LowerBounds,
     NeighbourFilter,
@@ -459,7 +460,8 @@ class PlannerResult:
     status: a ``PlannerStatus`` (exact_solution, timeout, invalid_start, invalid_goal).
     trajectory: the desired trajectory from start to goal (None unless solved).
     path: node indices root -> goal; edges: the desired trajectory of each path edge.
-    planning_time_s: wall time of ``solve`` [s]; cost_s: trajectory duration [s] (inf if unsolved).
+    planning_time_s: wall time of ``solve`` [s] less the JIT compilation inside it (in
+    ``stats["jit_compile_time_s"]``); cost_s: trajectory duration [s] (inf if unsolved).
     stats: counters (edge evaluations, estimator time, rewires, cuts, ...).
     """
 
@@ -832,6 +834,7 @@ class TreePlanner:
         if max_iterations is not None:
             rules.append(IterationLimit(int(max_iterations)))
         stop_rule = AnyOf(tuple(rules))
+        compiled_before = compile_seconds()
         started = time.perf_counter()
         self._solve_started = started
         self._time_limit_s = float(time_limit_s)
@@ -862,7 +865,10 @@ class TreePlanner:
             if progress is not None and elapsed - last_report >= 0.2:
                 last_report = elapsed
                 progress(self.iterations, self.tree.num_alive, elapsed, self._best_cost())
-        planning_time = time.perf_counter() - started
+        # JIT compilation inside the loop (a shape no warm-up compiled) is reported, not counted.
+        compiled = compile_seconds() - compiled_before
+        self.stats["jit_compile_time_s"] = self.stats.get("jit_compile_time_s", 0.0) + compiled
+        planning_time = time.perf_counter() - started - compiled
         if progress is not None:
             progress(self.iterations, self.tree.num_alive, planning_time, self._best_cost())
         return self._result(status, reason, planning_time)
