@@ -87,9 +87,10 @@ def test_compile_clock_counts_jax_compilation_only():
     from sensiplan.jax_config import compile_seconds
 
     twice_plus = jax.jit(lambda x: 2.0 * x + jnp.sin(x))
+    first, second = jnp.arange(7.0), jnp.ones(7)  # made before the clock is read
     before = compile_seconds()
-    twice_plus(jnp.arange(7.0)).block_until_ready()  # traces and compiles: the clock moves
+    twice_plus(first).block_until_ready()  # traces and compiles: the clock moves
     compiled = compile_seconds()
     assert compiled > before
-    twice_plus(jnp.arange(7.0) + 1.0).block_until_ready()  # same shape, cached: it does not
+    twice_plus(second).block_until_ready()  # same shape, cached: it does not
     assert compile_seconds() == compiled
