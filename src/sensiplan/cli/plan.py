@@ -142,7 +142,7 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         type=float,
         default=60.0,
         metavar="S",
-        help="planning time limit per plan [s] (default 60)",
+        help="planning time limit per plan [s] (default 60 for plan, 120 for benchmark)",
     )
     parser.add_argument(
         "--max-iterations",
