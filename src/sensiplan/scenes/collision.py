@@ -309,18 +309,6 @@ def triangles_hit(centers, rots, halves, triangles):
     return ~jnp.any(separated, -1)
 
 
-def inside_solids(points, closed_triangles, closed_mesh_index):
-    """(N,) bool: the points (N, 3) [m] are inside one of the closed meshes, whose triangles
-    (Mc, 3, 3) carry the mesh index (Mc,): |generalised winding number| > 1/2 (it is +-1 inside a
-    closed consistently oriented mesh, 0 outside). A robot box that touches no triangle is wholly
-    inside or wholly outside each solid, so its centre decides."""
-    count = int(np.max(closed_mesh_index)) + 1
-    per_mesh = jnp.asarray(np.eye(count)[closed_mesh_index])  # (Mc, K)
-    omega = solid_angles(points, jnp.asarray(closed_triangles), xp=jnp)  # (N, Mc)
-    winding = (omega @ per_mesh) / (4.0 * np.pi)
-    return jnp.any(jnp.abs(winding) > 0.5, -1)
-
-
 def inside_workspace(centers, rots, halves, workspace_min, workspace_max):
     """(N,) bool: all corners of the boxes inside [workspace_min, workspace_max]."""
     extent = jnp.einsum("nij,nj->ni", jnp.abs(rots), halves)
