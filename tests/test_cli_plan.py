@@ -207,6 +207,10 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
         assert OMPL_STATUS[run["status"]] == "Exact solution" and run["solved"] is True
         assert run["best cost"] == record["duration_s"]
         assert run["monte carlo success rate"] == record["success_rate"]
+        # the record keeps the whole verdict (continuous-time check, per-run clearances)
+        assert record["verdict"]["success_rate"] == record["success_rate"]
+        assert record["verdict"]["check_method"] == "substeps+motion-margin"
+        assert len(record["verdict"]["run_min_clearance_m"]) == 2
     table = json.loads((out / "table.json").read_text())
     row = table["rows"][0]
     assert row["planner"] == "rrt" and row["plans"] == 2

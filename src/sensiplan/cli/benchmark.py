@@ -312,6 +312,7 @@ def _plan_record(planner_name, index, scene, problem, context, estimators, args,
         mc_successes=verdict["successes"] if verdict else None,
         success_rate=verdict["success_rate"] if verdict else None,
         stats=result.stats,
+        verdict=verdict,
     )
 
 

@@ -62,7 +62,9 @@ TABLE_COLUMNS = (
 @dataclass
 class PlanRecord:
     """One benchmark plan (times in s; success_rate 0..1 or None when not solved; status a
-    ``PlannerStatus`` word)."""
+    ``PlannerStatus`` word; verdict: the whole Monte Carlo verdict (``Verdict.to_dict()``:
+    clearances, check method and step, tube_containment, ...) or None; records written before
+    it existed read as None)."""
 
     planner: str
     tubes: str
@@ -78,6 +80,7 @@ class PlanRecord:
     mc_successes: int | None
     success_rate: float | None
     stats: dict[str, Any]
+    verdict: dict[str, Any] | None = None
 
 
 def warm_up(
