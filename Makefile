@@ -10,13 +10,16 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-.PHONY: install demo test lint bench
+.PHONY: install demo test test-all lint bench
 install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/sensiplan plan window --out out/window
 
 test: $(STAMP)
+	$(PY) -m pytest -n 2 -m "not slow" tests
+
+test-all: $(STAMP)
 	$(PY) -m pytest -n 2 tests
 
 lint: $(STAMP)

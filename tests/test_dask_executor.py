@@ -1,10 +1,15 @@
 """`--executor dask` (issue 10 item 4): a small dataset and a 2-plan benchmark on a 2-worker
 LocalCluster on loopback give the local run's results (dataset shards byte for byte; plan
-records equal except the measured times)."""
+records equal except the measured times).
+
+The dataset test runs the embedded LocalCluster (`--workers 2`, no address); the benchmark
+and optimise tests reach one module-wide 2-worker LocalCluster through `--scheduler`, so its
+workers start (and import JAX) once for both."""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +18,23 @@ import pytest
 from sensiplan.cli import main
 
 pytest.importorskip("distributed", reason="dask distributed is a dev dependency")
+
+
+@pytest.fixture(scope="module")
+def scheduler() -> str:
+    """The address of a 2-worker LocalCluster on loopback, with the environment the embedded
+    cluster gives its workers (XLA flags, compilation cache)."""
+    from distributed import LocalCluster
+
+    from sensiplan.jax_config import XLA_FLAGS_DEFAULT
+
+    env = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", XLA_FLAGS_DEFAULT)}
+    if "SENSIPLAN_JAX_CACHE" in os.environ:
+        env["SENSIPLAN_JAX_CACHE"] = os.path.abspath(os.environ["SENSIPLAN_JAX_CACHE"])
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, env=env, silence_logs=40)  # fmt: skip
+    yield cluster.scheduler_address
+    cluster.close()
 
 
 def _without_times(value):
@@ -49,11 +71,13 @@ def test_dataset_on_a_local_dask_cluster_equals_the_local_run(tmp_path: Path, ca
     assert manifests[0] == manifests[1]
 
 
-def test_benchmark_on_a_local_dask_cluster_equals_the_local_run(tmp_path: Path, capsys) -> None:
+def test_benchmark_on_a_local_dask_cluster_equals_the_local_run(
+    scheduler: str, tmp_path: Path, capsys
+) -> None:
     common = ["benchmark", "window", "--planners", "rrt", "--plans", "2", "--mc-runs", "2",
               "--max-iterations", "40", "--seed", "5"]  # fmt: skip
     assert main([*common, "--out", str(tmp_path / "local")]) == 0
-    assert main([*common, "--executor", "dask", "--workers", "2",
+    assert main([*common, "--executor", "dask", "--scheduler", scheduler,
                  "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
     capsys.readouterr()
     records = [
@@ -67,7 +91,8 @@ def test_benchmark_on_a_local_dask_cluster_equals_the_local_run(tmp_path: Path, 
     table = json.loads((tmp_path / "dask" / "table.json").read_text())
     assert table["metadata"]["parameters"]["executor"] == "dask"
     # resumable as before: the same command finds every plan done
-    assert main([*common, "--executor", "dask", "--out", str(tmp_path / "dask")]) == 0
+    assert main([*common, "--executor", "dask", "--scheduler", scheduler,
+                 "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
     assert "0 plans to run (2 already" in capsys.readouterr().err
 
 
@@ -78,7 +103,7 @@ def test_scheduler_needs_the_dask_executor(tmp_path: Path, capsys) -> None:
 
 
 def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
-    monkeypatch, tmp_path: Path, capsys
+    scheduler: str, monkeypatch, tmp_path: Path, capsys
 ) -> None:
     """The Monte Carlo sweeps of `optimise` (verdicts, catch rates, the radius curve) as Dask
     tasks on a 2-worker LocalCluster: result.json's catch fields and verdicts equal the local
@@ -105,7 +130,7 @@ def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
     common = ["optimise", "rings", "--iterations", "4", "--mc-runs", "4", "--seed", "3",
               "--curve-radii", "0.02,0.05"]  # fmt: skip
     assert main([*common, "--out", str(tmp_path / "local")]) == 0
-    assert main([*common, "--executor", "dask", "--workers", "2",
+    assert main([*common, "--executor", "dask", "--scheduler", scheduler,
                  "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
     capsys.readouterr()
     local, dask = (json.loads((tmp_path / d / "result.json").read_text())

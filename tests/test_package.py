@@ -45,7 +45,10 @@ sensiplan.configure_jax(cache_dir={str(cache)!r})
 assert jax.config.jax_enable_x64
 assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false"
 assert jax.config.jax_compilation_cache_dir == {str(cache)!r}
-tubes = compute_tubes(make_quadrotor_system(), traj)
+# a float64 rollout now runs (the double integrator: compiling the quadrotor's rollout into
+# an empty cache would take this test 30 s; the refusal above is the same generic check)
+from sensiplan.dynamics import make_double_integrator_system
+tubes = compute_tubes(make_double_integrator_system(), traj)
 assert tubes.r_q.dtype == np.float64 and tubes.r_q[:, :3].max() > 0
 print("ok")
 """

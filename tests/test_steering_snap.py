@@ -42,12 +42,16 @@ def test_bounds_carry_snap_and_validate_it():
     assert BOUNDS.to_dict()["s_max"] == [30.0, 30.0, 30.0, 16.0]
 
 
-def test_ten_thousand_pairs_bounded_densely_exact_ends_and_synchronised():
+@pytest.mark.parametrize(
+    "pairs", [2_000, pytest.param(10_000, marks=pytest.mark.slow)], ids=["2k", "10k"]
+)
+def test_pairs_bounded_densely_exact_ends_and_synchronised(pairs: int):
+    """2,000 pairs in `make test`; the 10,000 of the steering issue with `make test-all`."""
     steering = KinosplineSteering(BOUNDS)
-    states = StateSampler(WORKSPACE_MIN, WORKSPACE_MAX, BOUNDS, seed=2026).sample_many(10_001)
+    states = StateSampler(WORKSPACE_MIN, WORKSPACE_MAX, BOUNDS, seed=2026).sample_many(pairs + 1)
     limits = (BOUNDS.v_max, BOUNDS.a_max, BOUNDS.j_max, BOUNDS.s_max)
     worst_end = 0.0
-    for i in range(10_000):
+    for i in range(pairs):
         start, goal = states[i], states[i + 1]
         spline = steering.solve(start, goal)
         assert spline is not None, (i, steering.explain(start, goal))
@@ -76,7 +80,7 @@ def test_ten_thousand_pairs_bounded_densely_exact_ends_and_synchronised():
         assert np.all(np.abs(jerk[0]) < 1e-12)
         assert np.all(np.abs(jerk[-1]) <= BOUNDS.s_max * 1e-3 * (1 + 1e-6) + 1e-9)
     assert worst_end <= 1e-9, worst_end
-    print(f"\nworst end-state error over 10,000 pairs: {worst_end:.2e}")
+    print(f"\nworst end-state error over {pairs:,} pairs: {worst_end:.2e}")
 
 
 def test_sampled_trajectory_carries_snap_and_a_continuous_jerk():
