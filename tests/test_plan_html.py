@@ -279,8 +279,10 @@ def test_plan_html_draws_in_headless_chromium(chromium, all_kinds_scene, tmp_pat
 
     view = _view(all_kinds_scene)
     page = write_plan_html(tmp_path / "plan.html", view)
-    dom = run_chromium(page, "--dump-dom")
-    assert dom.returncode == 0, dom.stderr[-2000:]
+    shot = tmp_path / "shot.png"
+    # one launch gives both the DOM after the scripts ran and the pixels
+    dom = run_chromium(page, "--dump-dom", f"--screenshot={shot}")
+    assert dom.returncode == 0 and shot.exists(), dom.stderr[-2000:]
     div = re.search(rf'<div[^>]*id="{PLOT_DIV_ID}"[^>]*>', dom.stdout)
     assert div, "the plot div is in the page"
     traces = re.search(r'data-sensiplan-traces="(\d+)"', div.group(0))
@@ -291,9 +293,6 @@ def test_plan_html_draws_in_headless_chromium(chromium, all_kinds_scene, tmp_pat
     webgl = re.search(r'data-sensiplan-webgl="(\w+)"', div.group(0))
     assert webgl and webgl.group(1).isdigit() and int(webgl.group(1)) > 0, "a WebGL canvas drew"
     # the pixels: the 3-D scene is drawn (obstacle grey, run green and red on white)
-    shot = tmp_path / "shot.png"
-    result = run_chromium(page, f"--screenshot={shot}")
-    assert result.returncode == 0 and shot.exists(), result.stderr[-2000:]
     import matplotlib.image
 
     pixels = (matplotlib.image.imread(shot)[:, :, :3] * 255).round().astype(int)
