@@ -228,6 +228,134 @@ def test_card_mismatch_refused(tmp_path):
         load_model(tmp_path)
 
 
+def test_yaw_frame_features_equal_an_explicit_rotation():
+    from sensiplan.learning.gru import FEATURE_SETS, feature_dim, features_from_reference
+
+    rng = np.random.default_rng(7)
+    ref = rng.normal(size=(3, 5, 18))
+    ref[..., 12] = rng.uniform(-4.0, 4.0, size=(3, 5))  # yaw [rad], beyond +-pi too
+    got = features_from_reference(ref, "yaw_frame")
+    assert got.shape == (3, 5, 14) and got.dtype == np.float32
+    assert feature_dim("yaw_frame") == 14 == len(FEATURE_SETS["yaw_frame"][0])
+    for i, k in np.ndindex(3, 5):
+        yaw = ref[i, k, 12]
+        rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0],
+                        [0.0, 0.0, 1.0]])  # body-from-yaw-frame rotation R_z(yaw)
+        v, a, j, snap = ref[i, k, 3:6], ref[i, k, 6:9], ref[i, k, 9:12], ref[i, k, 15:18]
+        want = np.concatenate([rot.T @ v, rot.T @ a, rot.T @ j, rot.T @ snap,
+                               [ref[i, k, 13], ref[i, k, 14]]])
+        assert_close(got[i, k], want, rtol=1e-6, atol=1e-6, what=f"yaw-frame features {i},{k}")
+        # heading along +x: a velocity along the heading is all "forward"
+        fwd = features_from_reference(np.concatenate(
+            [np.zeros(3), 2.0 * rot[:, 0], np.zeros(6), [yaw], np.zeros(5)]), "yaw_frame")
+        assert_close(fwd[0:3], [2.0, 0.0, 0.0], atol=1e-6, what="forward velocity")
+    va = features_from_reference(ref, "yaw_frame_va")
+    np.testing.assert_array_equal(va, np.concatenate([got[..., 0:6], got[..., 12:13]], -1))
+    world = features_from_reference(ref)  # default: the original world-frame set
+    np.testing.assert_array_equal(world, ref[..., [3, 4, 5, 13, 6, 7, 8]].astype(np.float32))
+    # the jnp version (used inside the jitted estimator) gives the same numbers
+    for name in FEATURE_SETS:
+        assert_close(np.asarray(features_from_reference(jnp.asarray(ref), name, xp=jnp)),
+                     features_from_reference(ref, name), rtol=1e-6, atol=1e-6, what=name)
+    with pytest.raises(ModelError, match="feature set"):
+        features_from_reference(ref, "body")
+
+
+def test_card_records_feature_set_and_old_cards_load_as_world(tmp_path):
+    from sensiplan.learning.gru import card_feature_set
+
+    card = {"delta_p": [0.1] * 6, "gains": [1.0] * 12, "sample_time_s": 0.05}
+    yaw_model = GruModel(8, key=jax.random.PRNGKey(2), input_dim=14)
+    save_model(tmp_path / "yaw", yaw_model, card, feature_set="yaw_frame")
+    loaded, loaded_card = load_model(tmp_path / "yaw")
+    assert loaded_card["features"]["set"] == "yaw_frame" and loaded.input_dim == 14
+    assert [i["name"] for i in loaded_card["inputs"]][:3] == ["v_fwd", "v_left", "v_up"]
+    assert loaded_card["architecture"]["input_dim"] == 14
+    with pytest.raises(ModelError, match="14 inputs but the model reads 7"):
+        save_model(tmp_path / "bad", GruModel(8, key=jax.random.PRNGKey(2)), card,
+                   feature_set="yaw_frame")
+    # an old-format card (no "features" field, 7 inputs) still loads, as world features
+    world = GruModel(8, key=jax.random.PRNGKey(3))
+    save_model(tmp_path / "old", world, card)
+    old_card = json.loads((tmp_path / "old" / "card.json").read_text())
+    assert old_card.pop("features")["set"] == "world"
+    (tmp_path / "old" / "card.json").write_text(json.dumps(old_card))
+    old, card_back = load_model(tmp_path / "old")
+    assert "features" not in card_back and card_feature_set(card_back) == "world"
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(4, 7)), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(old.predict(x)[0]), np.asarray(world.predict(x)[0]))
+    # a card whose feature set does not fit its input size is refused
+    old_card["features"] = {"set": "yaw_frame"}
+    (tmp_path / "old" / "card.json").write_text(json.dumps(old_card))
+    with pytest.raises(ModelError, match="input_dim"):
+        load_model(tmp_path / "old")
+
+
+def test_format_one_dataset_gets_references_without_simulation(uninterrupted, tmp_path):
+    import shutil
+
+    from sensiplan.learning.gru import features_from_reference
+
+    config, full_dir, _ = uninterrupted
+    shutil.copytree(full_dir, tmp_path / "d")
+    d = tmp_path / "d"
+    full = {k: ds.read_shard(full_dir / ds.shard_name(k)) for k in range(3)}
+    # make it a format-1 dataset: no reference in the shards
+    for k, arrays in full.items():
+        ds.write_shard(d / ds.shard_name(k), {n: v for n, v in arrays.items() if n != "reference"})
+    manifest = json.loads((d / "manifest.json").read_text())
+    manifest["format_version"] = 1
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ds.DatasetError, match="no desired reference"):
+        ds.load_dataset(d, feature_set="yaw_frame")
+    world_old = ds.load_dataset(d)  # the stored world-frame inputs
+    # re-running generation adds the references (steering only) and simulates nothing
+    import sensiplan.learning.dataset as dataset_module
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("simulated")
+
+    original = dataset_module.simulate_shard
+    dataset_module.simulate_shard = no_simulation
+    try:
+        upgraded = ds.generate_dataset(d, config, progress=False)
+    finally:
+        dataset_module.simulate_shard = original
+    assert upgraded["format_version"] == ds.FORMAT_VERSION and upgraded["complete"]
+    for k, arrays in full.items():
+        back = ds.read_shard(d / ds.shard_name(k))
+        assert sorted(back) == sorted(arrays)
+        np.testing.assert_array_equal(back["labels"], arrays["labels"])
+        assert_close(back["reference"], arrays["reference"], rtol=0, atol=1e-12,
+                     what=f"re-steered reference, shard {k}")
+        np.testing.assert_array_equal(features_from_reference(back["reference"]), back["inputs"])
+    yaw = ds.load_dataset(d, feature_set="yaw_frame")
+    assert yaw.inputs.shape[-1] == 14 and yaw.feature_set == "yaw_frame"
+    np.testing.assert_array_equal(ds.load_dataset(d).inputs, world_old.inputs)
+    np.testing.assert_array_equal(yaw.labels, world_old.labels)
+
+
+def test_coverage_offset_meets_its_share_on_the_fitting_samples():
+    from sensiplan.learning.evaluate import coverage, coverage_offset, offset_for_rule
+
+    rng = np.random.default_rng(3)
+    labels = np.abs(rng.normal(1.0, 0.2, size=(30, 50, 11)))
+    pred = labels + rng.normal(0.0, 0.05, size=labels.shape) * (1 + np.arange(11) / 5)
+    mask = rng.uniform(size=(30, 50)) < 0.9
+    for share in (0.2, 0.05, 0.01):
+        offset, info = coverage_offset(pred, labels, mask, share)
+        cov = coverage(pred, labels, mask, offset)
+        assert cov["position_any_axis_smaller"] <= share
+        assert cov["input_radius_any_smaller"] <= share
+        # the smallest such level: a slightly lower one leaves too many samples under
+        assert info["under_share"]["r_u"] > share - 2.0 / mask.sum()
+        assert np.all(offset >= 0)
+    _, record = offset_for_rule(pred, labels, mask, "percentile", percentile=75.0)
+    assert record["rule"] == "percentile" and len(record["values"]) == 11
+    with pytest.raises(ValueError, match="offset rule"):
+        offset_for_rule(pred, labels, mask, "max")
+
+
 # ------------------------------------------------------------------ the gru estimator
 EMPTY_SCENE = textwrap.dedent("""
     name = "empty"
@@ -287,6 +415,24 @@ def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
     save_model(tmp_path / "bad", model, bad)
     with pytest.raises(ModelError, match="delta_p"):
         GruEstimator(context, model=tmp_path / "bad")
+    # a yaw-frame card: the estimator builds the 14 yaw-frame features (root and edges)
+    yaw_model = GruModel(16, key=jax.random.PRNGKey(4), input_dim=14,
+                         normalizer=Normalizer.from_stats(np.zeros(14), np.ones(14),
+                                                          np.full(11, 1e-3), np.full(11, 1e-3)))
+    save_model(tmp_path / "yaw", yaw_model, card, feature_set="yaw_frame")
+    yaw_est = GruEstimator(context, model=tmp_path / "yaw")
+    assert yaw_est.feature_set == "yaw_frame"
+    turned = FlatState.from_position([-2.0, -2.0, 1.5], yaw=1.0)
+    goal = FlatState.from_components([-1.4, -1.7, 1.6], velocity=[0.6, 0.4, 0.0], yaw=1.3)
+    edge = steering.steer(turned, goal)
+    [r] = yaw_est.evaluate([yaw_est.root(turned)], [edge])
+    feats = features_from_reference(edge.reference_samples(), "yaw_frame")
+    _, h_yaw = yaw_model.predict(jnp.asarray(feats))
+    assert_close(r.child.hidden, h_yaw, rtol=1e-5, atol=1e-6, what="hidden, yaw-frame card")
+    _, h_world = yaw_model.predict(jnp.asarray(np.concatenate(
+        [features_from_reference(edge.reference_samples()), np.zeros((edge.num_samples, 7),
+                                                                     np.float32)], -1)))
+    assert np.abs(np.asarray(h_world) - np.asarray(r.child.hidden)).max() > 1e-3
 
 
 def test_cli_errors_name_the_file(tmp_path, capsys):

@@ -5,8 +5,12 @@
 DATA is the training dataset: the model card's split (seed, 20 %) picks the same validation
 trajectories as during training. TEST (optional) is a test set (`sensiplan dataset --test-set`).
 Prints the MAE of the norms of r_q [m], u and r_u [(rad/s)^2] (Table I) on validation and test,
-and the share of samples where the predicted tube is smaller than the exact one, without and
-with the card's safety offset. Writes EVAL.json (all numbers, command, seed, versions) and
+the per-output MAE, and the share of samples where the predicted tube is smaller than the exact
+one, without and with the card's safety offset (or one refitted on the validation split with
+--offset-rule). With TEST it also scores the test samples faster than the training split's 99th
+percentile of speed ("test_unseen_speed": speeds the training data hardly contain). The inputs
+are the feature set the card declares (a card without it: the world-frame features).
+Writes EVAL.json (all numbers, command, seed, versions) and
 a Fig. 3-style plot along one test trajectory (--plot, default MODEL_eval_fig3.png next to
 --out).
 """
@@ -40,6 +44,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", default=None, help="Fig. 3 PNG (default: beside --out)")
     p.add_argument("--update-card", action="store_true",
                    help="also store the results in MODEL/card.json (errors.validation/test)")
+    p.add_argument("--offset-rule", choices=("coverage", "percentile"), default=None,
+                   help="refit the safety offset on the validation split with this rule "
+                        "(default: use the card's offset)")
+    p.add_argument("--offset-max-under", type=float, default=0.025,
+                   help="coverage rule: largest share of validation samples under-estimated "
+                        "per group (default 0.025)")
+    p.add_argument("--offset-percentile", type=float, default=75.0,
+                   help="percentile rule: percentile of |validation error| (default 75)")
     p.add_argument("--trajectory", type=int, default=0,
                    help="row of the test set (or validation set) drawn in the plot (default 0)")
     add_seed_argument(p)
@@ -60,8 +72,12 @@ def _cov(name: str, c: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from sensiplan.learning.dataset import DatasetError, load_dataset
-    from sensiplan.learning.evaluate import evaluate_split, predict_sequences
-    from sensiplan.learning.gru import ModelError, check_card, load_model
+    from sensiplan.learning.evaluate import (
+        evaluate_predictions,
+        offset_for_rule,
+        predict_sequences,
+    )
+    from sensiplan.learning.gru import ModelError, card_feature_set, check_card, load_model
     from sensiplan.learning.train import split_indices
     from sensiplan.plots.learning import plot_prediction_norms
 
@@ -70,8 +86,11 @@ def run(args: argparse.Namespace) -> int:
         Path(args.plot) if args.plot else out.with_name(out.stem + "_fig3.png"), "--plot")
     if args.update_card:
         prepare_output_dir(args.model, "MODEL (--update-card)")
+    if not 0.0 < args.offset_max_under < 1.0:
+        raise CliError(f"--offset-max-under: {args.offset_max_under!r} must be within (0, 1)")
     try:
         model, card = load_model(args.model)
+        feature_set = card_feature_set(card)
     except ModelError as exc:
         raise CliError(str(exc)) from exc
     settings = card.get("training", {}).get("settings", {})
@@ -79,11 +98,12 @@ def run(args: argparse.Namespace) -> int:
     fraction = float(settings.get("validation_fraction", 0.2))
     splits = {}
     try:
-        data = load_dataset(args.data, require_complete=True)
-        _, val_rows = split_indices(data.size, fraction, split_seed)
+        data = load_dataset(args.data, require_complete=True, feature_set=feature_set)
+        train_rows, val_rows = split_indices(data.size, fraction, split_seed)
         splits["validation"] = data.subset(val_rows)
         if args.test:
-            splits["test"] = load_dataset(args.test, require_complete=True)
+            splits["test"] = load_dataset(args.test, require_complete=True,
+                                          feature_set=feature_set)
     except DatasetError as exc:
         raise CliError(str(exc)) from exc
     for split in splits.values():
@@ -93,11 +113,33 @@ def run(args: argparse.Namespace) -> int:
                        source=f"{args.model}/card.json vs {split.directory}/manifest.json")
         except ModelError as exc:
             raise CliError(str(exc)) from exc
-    offset = np.asarray(card["safety_offset"]["values"], float)
-    results = {name: evaluate_split(model, s.inputs, s.labels, s.mask, offset)
+    preds = {name: predict_sequences(model, s.inputs, s.mask) for name, s in splits.items()}
+    if args.offset_rule is not None:
+        val = splits["validation"]
+        offset, offset_record = offset_for_rule(
+            preds["validation"], val.labels, val.mask, args.offset_rule,
+            args.offset_percentile, args.offset_max_under)
+    else:
+        offset = np.asarray(card["safety_offset"]["values"], float)
+        offset_record = card["safety_offset"]
+    results = {name: evaluate_predictions(preds[name], s.labels, s.mask, offset)
                for name, s in splits.items()}
+    if "test" in splits:
+        train = data.subset(train_rows)
+        speed_limit = float(np.percentile(
+            np.linalg.norm(train.inputs[train.mask][:, 0:3], axis=1), 99))
+        test = splits["test"]
+        fast = test.mask & (np.linalg.norm(test.inputs[..., 0:3], axis=-1) > speed_limit)
+        results["test_unseen_speed"] = dict(
+            evaluate_predictions(preds["test"], test.labels, fast, offset),
+            speed_above_m_s=speed_limit, share_of_test_samples=float(fast.sum() / test.mask.sum()))
     print(f"model {args.model}: H={card['architecture']['hidden_size']}, "
-          f"{card['architecture']['parameters']} parameters")
+          f"{card['architecture']['parameters']} parameters, features {feature_set}, offset "
+          f"rule {offset_record.get('rule', 'percentile')}")
+    if "test_unseen_speed" in results:
+        r = results["test_unseen_speed"]
+        print(f"test_unseen_speed: test samples faster than {r['speed_above_m_s']:.2f} m/s (99th "
+              f"percentile of training speeds), {100 * r['share_of_test_samples']:.1f} % of test")
     print("Table I: MAE of the norms   r_q [m]   u [(rad/s)^2]   r_u [(rad/s)^2]")
     for name, r in results.items():
         print(_row(name, r["table_one"]))
@@ -110,6 +152,11 @@ def run(args: argparse.Namespace) -> int:
     for name, r in results.items():
         print(_cov(f"{name} without offset", r["coverage_without_offset"]))
         print(_cov(f"{name} with offset", r["coverage_with_offset"]))
+    print("per-output MAE: r_x r_y r_z [m] | u1..u4 | r_u1..r_u4 [(rad/s)^2]")
+    for name, r in results.items():
+        v = list(r["per_output_mae"].values())
+        print(f"{name:<18} " + " ".join(f"{x:.2e}" for x in v[0:3]) + " | "
+              + " ".join(f"{x:.1f}" for x in v[3:7]) + " | " + " ".join(f"{x:.1f}" for x in v[7:]))
     split = splits.get("test", splits["validation"])
     row = args.trajectory
     if not 0 <= row < split.size:
@@ -123,7 +170,8 @@ def run(args: argparse.Namespace) -> int:
                                 f"{Path(split.directory).name}")
     report = {"run": run_metadata("evaluate-model", args, args.seed,
                                   {"model": str(args.model), "data": args.data, "test": args.test}),
-              "model_card_architecture": card["architecture"], "safety_offset": offset,
+              "model_card_architecture": card["architecture"], "features": feature_set,
+              "safety_offset": offset, "safety_offset_record": offset_record,
               "results": results, "plot": str(plot_path),
               "paper_table_one": {"validation": {"r_q": 2.6e-4, "u": 17.3, "r_u": 64.5},
                                   "test": {"r_q": 1.1e-3, "u": 71.0, "r_u": 279.8}}}
@@ -134,8 +182,14 @@ def run(args: argparse.Namespace) -> int:
     if args.update_card:
         from sensiplan.learning.gru import save_model
 
-        card.setdefault("errors", {}).update(
-            {name: dict(r, directory=str(splits[name].directory)) for name, r in results.items()})
+        card["errors"] = {name: dict(r, directory=str(splits.get(name, splits.get("test"))
+                                                       .directory))
+                          for name, r in results.items()}
+        card["safety_offset"] = offset_record
+        if "test" in splits:
+            card["test_dataset"] = {
+                "directory": str(args.test), "trajectories": splits["test"].size,
+                "manifest": {k: v for k, v in splits["test"].manifest.items() if k != "shards"}}
         card["errors"]["evaluated_by"] = report["run"]
         save_model(args.model, model, card)
     print(f"wrote {out} and {plot_path}")

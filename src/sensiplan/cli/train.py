@@ -3,9 +3,15 @@
     sensiplan train data/train --out models/h64 --hidden 64 --epochs 100 --seed 0
     sensiplan train data/train --out models/h64 --test-data data/test   # also scores the test set
 
-Writes MODEL/weights.eqx, MODEL/card.json (inputs/outputs, normalisation, delta_p, gains,
-sample time, dataset manifest, training settings and curve, validation errors, safety offset,
-command/options/seed/versions), MODEL/training_curve.png. Re-running the same command after an
+The inputs are the --features set (default yaw_frame; `world` is the original world-frame set)
+computed from the desired reference stored in the dataset's shards. The safety offset is fitted
+on the validation split (--offset-rule; default coverage: at most --offset-max-under of the
+validation samples with some r_q, resp. r_u, output under-estimated).
+
+Writes MODEL/weights.eqx, MODEL/card.json (feature set, inputs/outputs, normalisation, delta_p,
+gains, sample time, system, dataset manifest (steering, commit), training settings and curve,
+validation (and test) errors, safety offset rule and values, command/options/seed/versions,
+wall time), MODEL/training_curve.png. Re-running the same command after an
 interruption resumes from MODEL/checkpoint/ (removed at the end unless --keep-checkpoint).
 """
 
@@ -37,6 +43,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="early stopping: epochs without validation improvement (default 10)")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop after the epoch that reaches this much training time [min]")
+    p.add_argument("--features", choices=("world", "yaw_frame", "yaw_frame_va"),
+                   default="yaw_frame",
+                   help="input feature set (recorded in the card; default yaw_frame: v, a, jerk, "
+                        "snap in the yaw frame, yaw rate and acceleration; world: the original "
+                        "[vx, vy, vz, yaw_rate, ax, ay, az]; yaw_frame_va: yaw-frame v, a and "
+                        "yaw rate)")
+    p.add_argument("--offset-rule", choices=("coverage", "percentile"), default="coverage",
+                   help="safety offset fitted on the validation set: coverage (default: at most "
+                        "--offset-max-under of the samples under-estimated per group) or "
+                        "percentile (--offset-percentile of |error| per output)")
+    p.add_argument("--offset-max-under", type=float, default=0.025,
+                   help="coverage rule: largest share of validation samples with some r_q (or "
+                        "r_u) output under-estimated (default 0.025)")
+    p.add_argument("--offset-percentile", type=float, default=75.0,
+                   help="percentile rule: the percentile of |validation error| (default 75)")
     p.add_argument("--test-data", default=None, metavar="TEST",
                    help="a test dataset to score and record in the card (Table I test columns)")
     p.add_argument("--keep-checkpoint", action="store_true", help="keep MODEL/checkpoint/")
@@ -58,10 +79,15 @@ def run(args: argparse.Namespace) -> int:
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes)
                                              and args.max_minutes > 0):
         raise CliError(f"--max-minutes: {args.max_minutes!r} must be a positive number")
+    if not 0.0 < args.offset_max_under < 1.0:
+        raise CliError(f"--offset-max-under: {args.offset_max_under!r} must be within (0, 1)")
+    if not 0.0 < args.offset_percentile < 100.0:
+        raise CliError(f"--offset-percentile: {args.offset_percentile!r} must be within (0, 100)")
     prepare_output_dir(args.out, "--out")
     try:
-        data = load_dataset(args.data, require_complete=True)
-        test = load_dataset(args.test_data, require_complete=True) if args.test_data else None
+        data = load_dataset(args.data, require_complete=True, feature_set=args.features)
+        test = (load_dataset(args.test_data, require_complete=True, feature_set=args.features)
+                if args.test_data else None)
     except DatasetError as exc:
         raise CliError(str(exc)) from exc
     if test is not None:
@@ -74,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
         hidden_size=args.hidden, head_widths=tuple(args.head) if args.head else None,
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=float(args.lr),
         patience=args.patience, seed=args.seed, max_minutes=args.max_minutes,
+        features=args.features, offset_rule=args.offset_rule,
+        offset_max_under=float(args.offset_max_under),
+        offset_percentile=float(args.offset_percentile),
     )
     t0 = time.perf_counter()
     meta = run_metadata("train", args, args.seed, {"settings": settings.__dict__})
@@ -88,12 +117,18 @@ def run(args: argparse.Namespace) -> int:
         offset = np.asarray(card["safety_offset"]["values"])
         card["errors"]["test"] = evaluate_split(model, test.inputs, test.labels, test.mask, offset)
         card["errors"]["test"]["directory"] = str(args.test_data)
+        card["test_dataset"] = {"directory": str(args.test_data), "trajectories": test.size,
+                                "manifest": {k: v for k, v in test.manifest.items()
+                                             if k != "shards"}}
         save_model(args.out, model, card)
     if not args.keep_checkpoint:
         remove_checkpoint(args.out)
     tr = card["training"]
     val = card["errors"]["validation"]["table_one"]
-    print(f"{args.out}: H={args.hidden}, {tr['epochs_run']} epochs ({tr['stopped']}), best epoch "
+    card["wall_seconds"] = round(time.perf_counter() - t0, 1)
+    save_model(args.out, model, card)
+    print(f"{args.out}: H={args.hidden}, features {args.features}, {tr['epochs_run']} epochs "
+          f"({tr['stopped']}), best epoch "
           f"{tr['best_epoch']}, training {tr['train_seconds']:.0f} s, this run "
           f"{time.perf_counter() - t0:.0f} s")
     print(f"validation MAE of norms: r_q {val['r_q']['mae_of_norms']:.3e} m, u "

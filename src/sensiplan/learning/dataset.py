@@ -24,7 +24,11 @@ Two profiles:
 
 Shard arrays (B trajectories, padded to P samples; `length` gives the real count):
     index (B,) int64, length (B,) int32, t_s (B, P) float64 [s],
-    inputs (B, P, 7) float32 [vx, vy, vz, yaw_rate, ax, ay, az],
+    inputs (B, P, 7) float32 [vx, vy, vz, yaw_rate, ax, ay, az] (the "world" feature set),
+    reference (B, P, REF_DIM) float64 the packed desired states (dynamics/system.py layout:
+    position, velocity, acceleration, jerk, yaw, yaw rate, yaw acceleration, snap), from which
+    `load_dataset` computes any feature set (format 2; `add_references` adds it to a format-1
+    dataset without simulating),
     labels (B, P, 11) float32 [r_x, r_y, r_z (m), u1..u4, r_u1..r_u4 ((rad/s)^2)],
     position (B, P, 3) float32 nominal simulated position [m],
     num_segments (B,) int32, boundary (B, S) int32 sample index where each segment ends (-1 pad),
@@ -53,10 +57,13 @@ from sensiplan.atomic import atomic_open
 from sensiplan.learning.gru import features_from_reference
 
 MANIFEST_FILE = "manifest.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: shards hold the desired reference
 PROFILES = {"train": 0, "test": 1}
 SAMPLE_TIME_S = 0.05
 PAD_MULTIPLE = 32
+#: Columns of the shards' "reference" array (dynamics/system.py layout, REF_DIM = 18).
+REFERENCE_NAMES = ["x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "jx", "jy", "jz", "yaw",
+                   "yaw_rate", "yaw_acc", "sx", "sy", "sz"]
 
 
 class DatasetError(ValueError):
@@ -282,6 +289,7 @@ def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None) ->
         "length": lengths,
         "t_s": t_s,
         "inputs": features_from_reference(refs),
+        "reference": refs,
         "labels": labels,
         "position": q[..., :3].astype(np.float32),
         "num_segments": np.array([len(b) for _, b, _ in items], np.int32),
@@ -357,6 +365,61 @@ def _worker_shard_arrays(config_dict: dict, k: int, start: int, stop: int) -> tu
     return k, start, stop, time.perf_counter() - t0, arrays
 
 
+def shard_references(config: DatasetConfig, index: np.ndarray, length: np.ndarray,
+                     pad: int) -> np.ndarray:
+    """The desired references (B, pad, REF_DIM) of trajectories `index` of `config`, padded
+    like a shard (the last real sample repeated); steering only, no simulation."""
+    from sensiplan.dynamics.system import REF_DIM
+
+    refs = np.zeros((len(index), pad, REF_DIM))
+    for b, i in enumerate(index):
+        traj, _, _ = random_desired_trajectory(config, int(i))
+        ref = traj.reference_samples()
+        if traj.num_samples != int(length[b]) or traj.num_samples > pad:
+            raise DatasetError(f"trajectory {int(i)}: the steering now gives {traj.num_samples} "
+                               f"samples, the shard holds {int(length[b])}")
+        refs[b, :traj.num_samples] = ref
+        refs[b, traj.num_samples:] = ref[-1]
+    return refs
+
+
+def add_references(directory, config: DatasetConfig, progress: bool = True) -> int:
+    """Add the desired reference to the shards of a format-1 dataset (written before shards
+    held it), so that any feature set can be computed without re-simulating. Each trajectory is
+    re-steered from (seed, index, profile); the shard is only rewritten (atomically) when the
+    "world" features of the re-steered reference equal its stored inputs bit for bit, else
+    DatasetError (the steering changed since the data were made: regenerate). The labels are not
+    touched (compare a regenerated shard to check them). Returns the number of shards updated."""
+    from tqdm import tqdm
+
+    directory = Path(directory)
+    manifest = read_manifest(directory)
+    todo = []
+    for entry in manifest.get("shards", []):
+        path = directory / entry["file"]
+        with np.load(path, allow_pickle=False) as z:
+            if "reference" not in z.files:
+                todo.append(path)
+    for path in tqdm(todo, desc=f"references {directory.name}", unit="shard",
+                     disable=not progress):
+        arrays = read_shard(path)
+        refs = shard_references(config, arrays["index"], arrays["length"],
+                                arrays["inputs"].shape[1])
+        if not np.array_equal(features_from_reference(refs), arrays["inputs"]):
+            raise DatasetError(f"{path}: the re-steered references do not reproduce the stored "
+                               "inputs; the steering changed since this dataset was made, "
+                               "regenerate it")
+        arrays["reference"] = refs
+        write_shard(path, arrays)
+    if todo or manifest.get("format_version", 1) < FORMAT_VERSION:
+        manifest["format_version"] = FORMAT_VERSION
+        manifest["reference"] = REFERENCE_NAMES
+        manifest.setdefault("references_added", []).append(
+            {"shards": len(todo), "code_version": code_version()})
+        atomic_write_json(directory / MANIFEST_FILE, manifest)
+    return len(todo)
+
+
 def generate_dataset(
     directory,
     config: DatasetConfig,
@@ -376,7 +439,8 @@ def generate_dataset(
     ``concurrent.futures.Executor``, e.g. a Dask client's, whose workers have called
     ``sensiplan.configure_jax()``) runs the shards there instead, up to 2 `workers` at a time,
     and this process writes the shard files; shards are seeded by their trajectory indices, so
-    every way gives the same arrays.
+    every way gives the same arrays. Kept shards of a format-1 dataset (no desired reference)
+    get it added first (`add_references`, no simulation).
     """
     from tqdm import tqdm
 
@@ -404,6 +468,11 @@ def generate_dataset(
         ranges = set(config.shard_ranges())
         done = {int(s["shard"]): s for s in manifest.get("shards", [])
                 if (s["start"], s["stop"]) in ranges and (directory / s["file"]).is_file()}
+        if manifest.get("format_version", 1) < FORMAT_VERSION:
+            manifest["shards"] = [done[j] for j in sorted(done)]
+            atomic_write_json(manifest_path, manifest)
+            add_references(directory, config, progress=progress)
+            manifest = read_manifest(directory)
     else:
         manifest = {}
         done = {}
@@ -414,10 +483,16 @@ def generate_dataset(
         **sys_rec,
         "sample_time_s": config.sample_time_s,
         "inputs": ["vx", "vy", "vz", "yaw_rate", "ax", "ay", "az"],
+        "reference": REFERENCE_NAMES,
         "labels": ["r_x", "r_y", "r_z", "u1", "u2", "u3", "u4", "r_u1", "r_u2", "r_u3", "r_u4"],
         "radii": "ellipsoid: sqrt(diag(Pi W Pi^T)), W = diag(delta_p^2)",
-        "code_version": code_version(),
     })
+    # The first generation's code version stays; a resume with other code is recorded beside it.
+    version = code_version()
+    if "code_version" not in manifest:
+        manifest["code_version"] = version
+    elif manifest["code_version"] != version:
+        manifest.setdefault("resumed_code_versions", []).append(version)
     manifest["config"] = json.loads(json.dumps(manifest["config"]))
     manifest.setdefault("generation_seconds", 0.0)
     ranges = config.shard_ranges()
@@ -485,8 +560,9 @@ def generate_dataset(
 class LoadedDataset:
     """All shards of a dataset, padded to one length P.
 
-    inputs (N, P, 7) float32; labels (N, P, 11) float32; mask (N, P) bool (real samples);
-    length (N,); index (N,); t_s (N, P); boundary (N, S) (-1 pad); manifest dict."""
+    inputs (N, P, F) float32 (the features of `feature_set`); labels (N, P, 11) float32;
+    mask (N, P) bool (real samples); length (N,); index (N,); t_s (N, P); boundary (N, S)
+    (-1 pad); manifest dict."""
 
     inputs: np.ndarray
     labels: np.ndarray
@@ -497,6 +573,7 @@ class LoadedDataset:
     boundary: np.ndarray
     manifest: dict
     directory: str
+    feature_set: str = "world"
 
     @property
     def size(self) -> int:
@@ -506,7 +583,8 @@ class LoadedDataset:
         rows = np.asarray(rows)
         return LoadedDataset(self.inputs[rows], self.labels[rows], self.mask[rows],
                              self.length[rows], self.index[rows], self.t_s[rows],
-                             self.boundary[rows], self.manifest, self.directory)
+                             self.boundary[rows], self.manifest, self.directory,
+                             self.feature_set)
 
 
 def _pad_to(a: np.ndarray, length: int, axis: int = 1, edge: bool = True) -> np.ndarray:
@@ -520,8 +598,14 @@ def _pad_to(a: np.ndarray, length: int, axis: int = 1, edge: bool = True) -> np.
     return np.pad(a, widths, mode="constant", constant_values=-1)
 
 
-def load_dataset(directory, require_complete: bool = False) -> LoadedDataset:
-    """Read every shard listed in the manifest of `directory`."""
+def load_dataset(directory, require_complete: bool = False,
+                 feature_set: str = "world") -> LoadedDataset:
+    """Read every shard listed in the manifest of `directory`; the inputs are the features of
+    `feature_set` (gru.FEATURE_SETS), computed from the shards' desired reference. "world" of a
+    format-1 shard (no reference) is its stored inputs; other feature sets need the reference
+    (DatasetError: re-run the dataset command, which adds it)."""
+    from sensiplan.learning.gru import FEATURE_SETS
+
     directory = Path(directory)
     manifest = read_manifest(directory)
     shards = manifest.get("shards", [])
@@ -530,7 +614,18 @@ def load_dataset(directory, require_complete: bool = False) -> LoadedDataset:
     if require_complete and not manifest.get("complete"):
         raise DatasetError(f"{directory / MANIFEST_FILE}: field 'complete' is false; resume the "
                            "generation with the same command first")
+    if feature_set not in FEATURE_SETS:
+        raise DatasetError(f"feature set must be one of {sorted(FEATURE_SETS)}, "
+                           f"got {feature_set!r}")
     parts = [read_shard(directory / s["file"]) for s in shards]
+    for s, p in zip(shards, parts, strict=True):
+        if "reference" in p:
+            p["inputs"] = features_from_reference(p.pop("reference"), feature_set)
+        elif feature_set != "world":
+            raise DatasetError(
+                f"{directory / s['file']}: no desired reference in this shard (format 1), so "
+                f"feature set {feature_set!r} cannot be computed; re-run the `sensiplan dataset` "
+                "command that made it (it adds the references without simulating)")
     pad = max(p["inputs"].shape[1] for p in parts)
     segs = max(p["boundary"].shape[1] for p in parts)
     cat = lambda key, length, axis=1, edge=True: np.concatenate(
@@ -541,4 +636,5 @@ def load_dataset(directory, require_complete: bool = False) -> LoadedDataset:
         inputs=cat("inputs", pad), labels=cat("labels", pad), mask=mask, length=length,
         index=np.concatenate([p["index"] for p in parts]), t_s=cat("t_s", pad),
         boundary=cat("boundary", segs, edge=False), manifest=manifest, directory=str(directory),
+        feature_set=feature_set,
     )

@@ -13,9 +13,11 @@ Edge evaluation (batched, one jitted call per (batch, length) bucket), rollout-f
    ``NOMINAL_DEVIATION_M`` (0.1 mm) is added to the position radii to cover the difference.
    (The paper's SimulateExecution is thus replaced by a closed form; the network is not asked to
    predict a deviation six orders of magnitude below its own error.)
-2. GRU(pi_d, h_0): the network reads the desired states of samples 1..T-1 (sample 0 is the
-   parent's last, already read) starting from the parent's hidden state, and returns the radii
-   and h_F. Chaining edges therefore equals one prediction over the joined trajectory.
+2. GRU(pi_d, h_0): the network reads the features its card declares (`card_feature_set`:
+   "world" or "yaw_frame", gru.features_from_reference) of the desired states of samples
+   1..T-1 (sample 0 is the parent's last, already read) starting from the parent's hidden
+   state, and returns the radii and h_F. Chaining edges therefore equals one prediction over
+   the joined trajectory.
 3. IsRobust, in continuous time (`evaluation.robustness.continuous_pose_flags`): at every
    substep the robot box grown by r_q + offset (the radii of the sample ending the substep's
    interval, the larger of the neighbours') and the motion margin to the neighbouring substeps
@@ -24,9 +26,10 @@ Edge evaluation (batched, one jitted call per (batch, length) bucket), rollout-f
    predicts no orientation tube, so the attitude deviation is not in the growth (the `exact`
    estimator has it).
 
-The safety offset (card "safety_offset", the 75th percentile of the absolute validation error)
-is applied unless the estimator is built with `offset=False`. A model whose card differs from
-the context in delta_p, gains or sample time is refused (ModelError naming the field).
+The safety offset (card "safety_offset": per output, chosen on the validation set; its "rule"
+says how, e.g. a one-sided quantile of the under-prediction) is applied unless the estimator is
+built with `offset=False`. A model whose card differs from the context in delta_p, gains, sample
+time, system or steering is refused (ModelError naming the field).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from sensiplan.learning.gru import (
     GruModel,
     ModelError,
     U,
+    card_feature_set,
     check_card,
     features_from_reference,
     load_model,
@@ -102,16 +106,6 @@ def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=Non
     return model, card
 
 
-def _features_jax(ref: jax.Array) -> jax.Array:
-    """jnp version of gru.features_from_reference: (..., REF_DIM) -> (..., 7) float32
-    [vx, vy, vz, yaw_rate, ax, ay, az] (jerk and snap are not network inputs)."""
-    from sensiplan.dynamics.system import REF_ACCELERATION, REF_VELOCITY, REF_YAW_RATE
-
-    return jnp.concatenate(
-        [ref[..., REF_VELOCITY], ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
-         ref[..., REF_ACCELERATION]], axis=-1).astype(jnp.float32)
-
-
 def _offsets(card: dict, use_offset: bool) -> tuple[np.ndarray, np.ndarray]:
     values = np.asarray(card.get("safety_offset", {}).get("values", np.zeros(11)), float)
     if values.shape != (11,):
@@ -138,6 +132,7 @@ class GruEstimator(BatchedEstimator):
             sample_time_s=sample_time_s, system_name=context.system.name,
             steering=context.options.get("steering"))
         self.sample_time_s = float(sample_time_s)
+        self.feature_set = feature_set = card_feature_set(self.card)
         off_q, off_u = _offsets(self.card, offset)
         system = context.system
 
@@ -152,7 +147,8 @@ class GruEstimator(BatchedEstimator):
         def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max, world):
             collision = functools.partial(world_collision_free, world)
             half_extents, center = world.robot_half_extents, world.robot_center
-            y, h_final = net.predict(_features_jax(ref[:, 1:]), hidden, mask[:, 1:])
+            x = features_from_reference(ref[:, 1:], feature_set, xp=jnp)
+            y, h_final = net.predict(x, hidden, mask[:, 1:])
             y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
             b, t = mask.shape
             r_pos = (y[..., R_Q] + off_q).astype(jnp.float64) + NOMINAL_DEVIATION_M
@@ -191,7 +187,7 @@ class GruEstimator(BatchedEstimator):
     def root(self, start: Any) -> GruNodeState:
         """h = the GRU after reading the start state (the robot rests on it)."""
         ref0 = reference_from_flat(flat_vector(start))
-        x = jnp.asarray(features_from_reference(ref0[None]))
+        x = jnp.asarray(features_from_reference(ref0[None], self.feature_set))
         y, h = self.model.predict(x, self.model.initial_hidden())
         return GruNodeState(np.asarray(h), np.asarray(y[0]))
 
@@ -245,7 +241,7 @@ def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,
     out = closed_loop_rollout(system, jnp.asarray(ref), jnp.asarray(traj.intervals_s()), init,
                               gains=jnp.asarray(gains), max_step_s=max_step_s,
                               with_sensitivity=False)
-    y, _ = model.predict(jnp.asarray(features_from_reference(ref)))
+    y, _ = model.predict(jnp.asarray(features_from_reference(ref, card_feature_set(card))))
     y = np.asarray(y, dtype=np.float64)
     off_q, off_u = _offsets(card, offset)
     q = np.asarray(out.q)

@@ -1,7 +1,12 @@
 """The tube network of paper Sect. III-B / V-B: one GRU layer and a small MLP head (equinox).
 
-Per time step the network reads the desired state's
-    x = [vx, vy, vz, yaw_rate, ax, ay, az]            (INPUT_NAMES; m/s, rad/s, m/s^2)
+Per time step the network reads features of the desired state, one of two feature sets
+(`FEATURE_SETS`; the model card's "features" field says which, a card without it means "world"):
+    "world":     [vx, vy, vz, yaw_rate, ax, ay, az]   (INPUT_NAMES; m/s, rad/s, m/s^2)
+    "yaw_frame": velocity, acceleration, jerk and snap rotated into the yaw frame of the desired
+                 state (x along the heading, z up: R_z(yaw)^T v, ...), yaw rate and yaw
+                 acceleration (14 numbers; the roll/pitch torque each rotor must produce depends
+                 on the body-frame acceleration and its derivatives, not on the world frame)
 and writes
     y = [r_x, r_y, r_z, u1..u4, r_u1..r_u4]           (OUTPUT_NAMES; m, (rad/s)^2)
 Inputs and outputs are z-scored with statistics stored in the model (`Normalizer`), so
@@ -34,6 +39,21 @@ OUTPUT_NAMES: tuple[str, ...] = (
 )
 OUTPUT_UNITS: tuple[str, ...] = ("m",) * 3 + ("(rad/s)^2",) * 8
 INPUT_DIM = len(INPUT_NAMES)
+YAW_FRAME_NAMES: tuple[str, ...] = (
+    "v_fwd", "v_left", "v_up", "a_fwd", "a_left", "a_up", "j_fwd", "j_left", "j_up",
+    "s_fwd", "s_left", "s_up", "yaw_rate", "yaw_acc",
+)
+YAW_FRAME_UNITS: tuple[str, ...] = (
+    ("m/s",) * 3 + ("m/s^2",) * 3 + ("m/s^3",) * 3 + ("m/s^4",) * 3 + ("rad/s", "rad/s^2"))
+#: name -> (input names, units). "world" is the original set (cards without a "features" field);
+#: "yaw_frame_va" is "yaw_frame" without jerk, snap and yaw acceleration (the ablation).
+FEATURE_SETS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "world": (INPUT_NAMES, INPUT_UNITS),
+    "yaw_frame": (YAW_FRAME_NAMES, YAW_FRAME_UNITS),
+    "yaw_frame_va": (YAW_FRAME_NAMES[:6] + ("yaw_rate",),
+                     YAW_FRAME_UNITS[:6] + ("rad/s",)),
+}
+LEGACY_FEATURE_SET = "world"
 OUTPUT_DIM = len(OUTPUT_NAMES)
 # Column groups of the output vector.
 R_Q = slice(0, 3)
@@ -56,15 +76,15 @@ class Normalizer(eqx.Module):
     output_std: jax.Array
 
     @staticmethod
-    def identity() -> Normalizer:
+    def identity(input_dim: int = INPUT_DIM) -> Normalizer:
         return Normalizer(
-            jnp.zeros(INPUT_DIM, DTYPE), jnp.ones(INPUT_DIM, DTYPE),
+            jnp.zeros(input_dim, DTYPE), jnp.ones(input_dim, DTYPE),
             jnp.zeros(OUTPUT_DIM, DTYPE), jnp.ones(OUTPUT_DIM, DTYPE),
         )
 
     @staticmethod
     def from_stats(input_mean, input_std, output_mean, output_std) -> Normalizer:
-        """Build from arrays of length 7 / 11; a zero std (constant column) becomes 1."""
+        """Build from arrays of length input_dim / 11; a zero std (constant column) becomes 1."""
         def std(v):
             v = np.asarray(v, dtype=np.float64)
             return jnp.asarray(np.where(v > 1e-12, v, 1.0), DTYPE)
@@ -80,13 +100,15 @@ class Normalizer(eqx.Module):
 
 
 class GruModel(eqx.Module):
-    """One GRU layer of `hidden_size` units and an MLP head (tanh) to the 11 outputs."""
+    """One GRU layer of `hidden_size` units reading `input_dim` features per step and an MLP
+    head (tanh) to the 11 outputs."""
 
     cell: eqx.nn.GRUCell
     head: tuple[eqx.nn.Linear, ...]
     normalizer: Normalizer
     hidden_size: int = eqx.field(static=True)
     head_widths: tuple[int, ...] = eqx.field(static=True)
+    input_dim: int = eqx.field(static=True)
 
     def __init__(
         self,
@@ -95,21 +117,24 @@ class GruModel(eqx.Module):
         *,
         key: jax.Array,
         normalizer: Normalizer | None = None,
+        input_dim: int = INPUT_DIM,
     ) -> None:
         if int(hidden_size) < 1:
             raise ValueError(f"hidden_size must be >= 1, got {hidden_size}")
         self.hidden_size = int(hidden_size)
+        self.input_dim = int(input_dim)
         widths = tuple(int(w) for w in (head_widths if head_widths is not None
                                         else default_head_widths(self.hidden_size)))
         self.head_widths = widths
         keys = jax.random.split(key, len(widths) + 2)
-        self.cell = eqx.nn.GRUCell(INPUT_DIM, self.hidden_size, dtype=DTYPE, key=keys[0])
+        self.cell = eqx.nn.GRUCell(self.input_dim, self.hidden_size, dtype=DTYPE, key=keys[0])
         sizes = (self.hidden_size, *widths, OUTPUT_DIM)
         self.head = tuple(
             eqx.nn.Linear(a, b, dtype=DTYPE, key=k)
             for a, b, k in zip(sizes[:-1], sizes[1:], keys[1:], strict=False)
         )
-        self.normalizer = normalizer if normalizer is not None else Normalizer.identity()
+        self.normalizer = (normalizer if normalizer is not None
+                           else Normalizer.identity(self.input_dim))
 
     # ------------------------------------------------------------------ core (z-space)
     def initial_hidden(self, batch: int | None = None) -> jax.Array:
@@ -127,7 +152,7 @@ class GruModel(eqx.Module):
     def forward_z(
         self, x_z: jax.Array, h0: jax.Array, mask: jax.Array | None = None
     ) -> tuple[jax.Array, jax.Array]:
-        """Normalised inputs (B, T, 7), hidden (B, H), optional mask (B, T) of real steps ->
+        """Normalised inputs (B, T, input_dim), hidden (B, H), optional mask (B, T) of real steps ->
         (normalised outputs (B, T, 11), final hidden (B, H)). Masked steps keep the hidden state,
         so h_F of a padded sequence is the hidden state after its last real step."""
         cell = self.cell
@@ -158,8 +183,9 @@ class GruModel(eqx.Module):
     def predict(
         self, x: jax.Array, h0: jax.Array | None = None, mask: jax.Array | None = None
     ) -> tuple[jax.Array, jax.Array]:
-        """Physical inputs (T, 7) or (B, T, 7) [m/s, rad/s, m/s^2] and hidden (H,)/(B, H) ->
-        (outputs (T, 11)/(B, T, 11) [m, (rad/s)^2], final hidden). Radii are clipped at 0."""
+        """Physical inputs (T, input_dim) or (B, T, input_dim) (the card's feature set) and
+        hidden (H,)/(B, H) -> (outputs (T, 11)/(B, T, 11) [m, (rad/s)^2], final hidden).
+        Radii are clipped at 0."""
         single = x.ndim == 2
         x = jnp.asarray(x, DTYPE)
         if single:
@@ -183,25 +209,81 @@ class GruModel(eqx.Module):
 def predict_jit(
     model: GruModel, x: jax.Array, h0: jax.Array, mask: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """Jitted batched `GruModel.predict`: x (B, T, 7), h0 (B, H), mask (B, T)."""
+    """Jitted batched `GruModel.predict`: x (B, T, input_dim), h0 (B, H), mask (B, T)."""
     return model.predict(x, h0, mask)
 
 
-def features_from_reference(ref: np.ndarray) -> np.ndarray:
-    """Network inputs from packed reference samples (..., REF_DIM) -> (..., 7) float32
-    [vx, vy, vz, yaw_rate, ax, ay, az] (layout of dynamics/system.py; jerk and snap are not
-    inputs, so models trained on the 15-vector reference keep their meaning)."""
-    from sensiplan.dynamics.system import REF_ACCELERATION, REF_VELOCITY, REF_YAW_RATE
+def _check_feature_set(feature_set: str) -> None:
+    if feature_set not in FEATURE_SETS:
+        raise ModelError(f"feature set must be one of {sorted(FEATURE_SETS)}, got {feature_set!r}")
 
-    ref = np.asarray(ref)
-    return np.concatenate(
-        [
-            ref[..., REF_VELOCITY],
-            ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
-            ref[..., REF_ACCELERATION],
-        ],
-        axis=-1,
-    ).astype(np.float32)
+
+def feature_names(feature_set: str = LEGACY_FEATURE_SET) -> tuple[str, ...]:
+    _check_feature_set(feature_set)
+    return FEATURE_SETS[feature_set][0]
+
+
+def feature_dim(feature_set: str = LEGACY_FEATURE_SET) -> int:
+    return len(feature_names(feature_set))
+
+
+def features_from_reference(ref, feature_set: str = LEGACY_FEATURE_SET, xp=np):
+    """Network inputs from packed reference samples (..., REF_DIM) (layout of
+    dynamics/system.py) -> (..., feature_dim(feature_set)) float32.
+
+    "world": [vx, vy, vz, yaw_rate, ax, ay, az] (jerk and snap are not inputs).
+    "yaw_frame": [R^T v, R^T a, R^T j, R^T s, yaw_rate, yaw_acc] with R = R_z(yaw) the rotation
+    about z by the desired yaw, so the first axis points along the heading.
+    "yaw_frame_va": [R^T v, R^T a, yaw_rate].
+    `xp` is numpy (default) or jax.numpy (inside jitted code); both give the same numbers."""
+    from sensiplan.dynamics.system import (
+        REF_ACCELERATION,
+        REF_JERK,
+        REF_SNAP,
+        REF_VELOCITY,
+        REF_YAW,
+        REF_YAW_ACC,
+        REF_YAW_RATE,
+    )
+
+    _check_feature_set(feature_set)
+    ref = xp.asarray(ref)
+    if feature_set == "world":
+        parts = [ref[..., REF_VELOCITY], ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
+                 ref[..., REF_ACCELERATION]]
+    else:
+        yaw = ref[..., REF_YAW:REF_YAW + 1]
+        c, s = xp.cos(yaw), xp.sin(yaw)
+
+        def to_yaw_frame(w):  # R_z(yaw)^T w
+            return xp.concatenate([c * w[..., 0:1] + s * w[..., 1:2],
+                                   -s * w[..., 0:1] + c * w[..., 1:2], w[..., 2:3]], axis=-1)
+
+        if feature_set == "yaw_frame_va":
+            parts = [to_yaw_frame(ref[..., REF_VELOCITY]), to_yaw_frame(ref[..., REF_ACCELERATION]),
+                     ref[..., REF_YAW_RATE:REF_YAW_RATE + 1]]
+        else:
+            parts = [to_yaw_frame(ref[..., sl])
+                     for sl in (REF_VELOCITY, REF_ACCELERATION, REF_JERK, REF_SNAP)]
+            parts += [ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
+                      ref[..., REF_YAW_ACC:REF_YAW_ACC + 1]]
+    return xp.concatenate(parts, axis=-1).astype(xp.float32)
+
+
+def card_feature_set(card: dict) -> str:
+    """The feature set a model card declares; a card without the field (made before feature
+    sets existed) was trained on the "world" features. ModelError for an unknown name or a
+    feature set whose size differs from the architecture's input_dim."""
+    features = card.get("features")
+    name = LEGACY_FEATURE_SET if features is None else features.get("set")
+    if name not in FEATURE_SETS:
+        raise ModelError(f"model card: field 'features.set' is {name!r}; known feature sets: "
+                         f"{sorted(FEATURE_SETS)}")
+    dim = card.get("architecture", {}).get("input_dim")  # absent before the first save
+    if dim is not None and int(dim) != feature_dim(name):
+        raise ModelError(f"model card: field 'architecture.input_dim' is {dim} but feature set "
+                         f"{name!r} has {feature_dim(name)} inputs")
+    return name
 
 
 def count_parameters(model: GruModel) -> int:
@@ -219,26 +301,48 @@ class ModelError(ValueError):
     """A model directory that cannot be used (missing file, bad card, mismatching card)."""
 
 
-def save_model(directory, model: GruModel, card: dict) -> None:
+def save_model(directory, model: GruModel, card: dict,
+               feature_set: str | None = None) -> None:
     """Write `weights.eqx` (equinox leaf serialisation) and `card.json` atomically into
-    `directory`. The card must already hold everything but the architecture, which is added."""
+    `directory`. The card must already hold everything but the architecture, the inputs and
+    outputs, which are added. `feature_set` (None: the one the card declares, or "world" for a
+    card without it) is recorded as card["features"]; it must match the model's input size."""
     import json
     from pathlib import Path
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     card = dict(card)
+    if feature_set is None:
+        feature_set = card_feature_set(card) if "features" in card else LEGACY_FEATURE_SET
+    names = feature_names(feature_set)
+    if len(names) != model.input_dim:
+        raise ModelError(f"feature set {feature_set!r} has {len(names)} inputs but the model "
+                         f"reads {model.input_dim}")
+    card["features"] = {
+        "set": feature_set,
+        "names": list(names),
+        "description": {
+            "world": "world-frame desired velocity, yaw rate and acceleration",
+            "yaw_frame": "desired velocity, acceleration, jerk and snap rotated into the yaw "
+                         "frame (R_z(yaw)^T w: forward, left, up), yaw rate and yaw acceleration",
+            "yaw_frame_va": "desired velocity and acceleration rotated into the yaw frame "
+                            "(R_z(yaw)^T w: forward, left, up) and yaw rate",
+        }[feature_set],
+        "computed_by": "sensiplan.learning.gru.features_from_reference",
+    }
     card["architecture"] = {
         "type": "gru",
         "hidden_size": model.hidden_size,
         "head_widths": list(model.head_widths),
         "head_activation": "tanh",
-        "input_dim": INPUT_DIM,
+        "input_dim": model.input_dim,
         "output_dim": OUTPUT_DIM,
         "dtype": "float32",
         "parameters": count_parameters(model),
     }
-    card["inputs"] = [{"name": n, "unit": u} for n, u in zip(INPUT_NAMES, INPUT_UNITS, strict=True)]
+    card["inputs"] = [{"name": n, "unit": u}
+                      for n, u in zip(names, FEATURE_SETS[feature_set][1], strict=True)]
     card["outputs"] = [{"name": n, "unit": u}
                        for n, u in zip(OUTPUT_NAMES, OUTPUT_UNITS, strict=True)]
     card["normalization"] = model.normalizer.to_dict()
@@ -267,7 +371,8 @@ def read_card(directory) -> dict:
 
 
 def load_model(directory) -> tuple[GruModel, dict]:
-    """Load (model, card) from a directory written by `save_model`."""
+    """Load (model, card) from a directory written by `save_model`; the input size follows the
+    card's feature set (`card_feature_set`: "world" for a card without the field)."""
     from pathlib import Path
 
     directory = Path(directory)
@@ -278,7 +383,9 @@ def load_model(directory) -> tuple[GruModel, dict]:
         widths = tuple(int(w) for w in arch["head_widths"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"{directory / CARD_FILE}: field 'architecture' invalid ({exc})") from exc
-    skeleton = GruModel(hidden, widths, key=jax.random.PRNGKey(0))
+    feature_set = card_feature_set(card)
+    skeleton = GruModel(hidden, widths, key=jax.random.PRNGKey(0),
+                        input_dim=feature_dim(feature_set))
     path = directory / WEIGHTS_FILE
     if not path.is_file():
         raise ModelError(f"{path}: weights file not found")

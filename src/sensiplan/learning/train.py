@@ -26,8 +26,8 @@ import numpy as np
 import optax
 
 from sensiplan.learning.dataset import LoadedDataset, atomic_write_bytes, atomic_write_json
-from sensiplan.learning.evaluate import evaluate_split, predict_sequences, safety_offset
-from sensiplan.learning.gru import GruModel, Normalizer, save_model
+from sensiplan.learning.evaluate import evaluate_split, offset_for_rule, predict_sequences
+from sensiplan.learning.gru import GruModel, Normalizer, feature_dim, read_card, save_model
 
 CHECKPOINT_DIR = "checkpoint"
 
@@ -37,7 +37,10 @@ class TrainSettings:
     """hidden_size: GRU units; head_widths: MLP widths (None = default for hidden_size);
     epochs: maximum epochs; batch_size: sequences per step; learning_rate: Adam step;
     patience: epochs without validation improvement before stopping; validation_fraction;
-    grad_clip: global-norm clip (0 = none); seed; offset_percentile: safety-offset percentile;
+    grad_clip: global-norm clip (0 = none); seed; features: the input feature set
+    (gru.FEATURE_SETS; the data must be loaded with it); offset_rule: "percentile" (per output,
+    offset_percentile of |validation error|) or "coverage" (at most offset_max_under of the
+    validation samples under-estimated per group, evaluate.coverage_offset);
     max_minutes: stop after the epoch during which this much training time was reached
     (summed over resumed runs; None = no limit)."""
 
@@ -52,6 +55,9 @@ class TrainSettings:
     seed: int = 0
     offset_percentile: float = 75.0
     max_minutes: float | None = None
+    features: str = "world"
+    offset_rule: str = "percentile"
+    offset_max_under: float = 0.025
 
 
 def split_indices(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +145,12 @@ def train_model(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt = out_dir / CHECKPOINT_DIR
+    if data.feature_set != settings.features:
+        raise ValueError(f"{data.directory}: loaded with feature set {data.feature_set!r} but the "
+                         f"settings ask for {settings.features!r}")
+    if data.inputs.shape[-1] != feature_dim(settings.features):
+        raise ValueError(f"{data.directory}: inputs have {data.inputs.shape[-1]} columns, feature "
+                         f"set {settings.features!r} has {feature_dim(settings.features)}")
     if data.size < 2:
         raise ValueError(
             f"{data.directory}: need at least 2 trajectories to split, got {data.size}")
@@ -151,7 +163,8 @@ def train_model(
     xva = z(va.inputs, norm.input_mean, norm.input_std)
     yva = z(va.labels, norm.output_mean, norm.output_std)
     model = GruModel(settings.hidden_size, settings.head_widths,
-                     key=jax.random.PRNGKey(settings.seed), normalizer=norm)
+                     key=jax.random.PRNGKey(settings.seed), normalizer=norm,
+                     input_dim=feature_dim(settings.features))
     parts = [optax.adam(settings.learning_rate)]
     if settings.grad_clip > 0:
         parts.insert(0, optax.clip_by_global_norm(settings.grad_clip))
@@ -216,7 +229,8 @@ def train_model(
 
     # errors, safety offset, coverage
     pred_val = predict_sequences(model, va.inputs, va.mask)
-    offset = safety_offset(pred_val, va.labels, va.mask, settings.offset_percentile)
+    offset, offset_record = offset_for_rule(pred_val, va.labels, va.mask, settings.offset_rule,
+                                            settings.offset_percentile, settings.offset_max_under)
     val_eval = evaluate_split(model, va.inputs, va.labels, va.mask, offset)
     manifest = data.manifest
     card = {
@@ -236,14 +250,15 @@ def train_model(
                      "initial_val_loss": state["initial_val_loss"],
                      "stopped": state["stopped"], "train_seconds": round(state["train_seconds"], 1),
                      "history": state["history"]},
-        "safety_offset": {"percentile": settings.offset_percentile,
-                          "values": [float(v) for v in offset]},
+        "safety_offset": offset_record,
         "errors": {"validation": val_eval},
         "code_version": manifest.get("code_version"),
+        "features": {"set": settings.features},  # completed by save_model
     }
     if extra_card:
         card.update(extra_card)
-    save_model(out_dir, model, card)
+    save_model(out_dir, model, card, feature_set=settings.features)
+    card = read_card(out_dir)  # as written: with the architecture, inputs and feature record
     try:
         from sensiplan.plots.learning import plot_training_curve
 
