@@ -607,6 +607,8 @@ class TreePlanner:
             "steer_failures": 0,
             "yaw_rejections": 0,
             "goal_attempts": 0,
+            "guide_connections": 0,
+            "guide_connections_valid": 0,
             "lower_bound_evaluations": 0,
         }
         self.cost_history: list[tuple[float, float]] = []
@@ -664,6 +666,9 @@ class TreePlanner:
         inform = getattr(self.sampler, "inform", None)
         if inform is not None:  # informed sampling (planners/sampling.py) needs the best cost
             inform(self._best_cost())
+        observe = getattr(self.sampler, "observe", None)
+        if observe is not None:  # frontier draws (planners/sampling.py) read the tree's nodes
+            observe(self.tree)
         return flat_vector(self.sampler.sample())
 
     def _lower_bounds_to(self, target: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -801,6 +806,42 @@ class TreePlanner:
                 if same_flat_state(end, self._goal) and self.goal_index < 0:
                     self._set_goal(node.index)
                 added.append(node.index)
+        return added
+
+    def _connect_along_guide(self, index: int) -> list[int]:
+        """Connection attempts from a new node along the sampler's guide (guided sampling,
+        ``SamplingOptions.guide_connections``; planners/sampling.py): up to that many times,
+        steer from the newest node towards ``sampler.connection_target`` (a guide waypoint
+        ahead of it), cut at the range, evaluate it like an extension and, if valid, add the
+        node and attempt the goal connection from it; stop at the first refused edge, at no
+        target or at the goal. Returns the nodes added (the goal node excluded)."""
+        target_of = getattr(self.sampler, "connection_target", None)
+        options = getattr(self.sampler, "options", None)
+        count = getattr(options, "guide_connections", 0) if options is not None else 0
+        added: list[int] = []
+        if target_of is None or count <= 0:
+            return added
+        for _ in range(count):
+            if self.goal_index >= 0:
+                break
+            target = target_of(self.tree.nodes[index].flat)
+            if target is None:
+                break
+            trajectory = self._steer(self.tree.nodes[index].flat, target)
+            if trajectory is None:
+                break
+            edge, end, _ = truncate_edge(
+                trajectory, self.parameters.range_s, self.problem.steering.cut_points(trajectory)
+            )
+            self.stats["guide_connections"] += 1
+            verdict = self._evaluate([index], [edge])[0]
+            if not verdict.valid:
+                break
+            self.stats["guide_connections_valid"] += 1
+            index = self.tree.add(end, index, edge, verdict.child).index
+            added.append(index)
+            if self.parameters.connect_goal and self._try_connect_goal([index]):
+                break
         return added
 
     def _iterate(self) -> None:

@@ -439,9 +439,16 @@ class GuidePath:
 
     def progress(self, positions: np.ndarray) -> np.ndarray:
         """Fraction of the length (N,) in [0, 1] at the guide point nearest to each position."""
+        return self.locate(positions)[0] / max(self.length_m, 1e-12)
+
+    def locate(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(arc length [m], distance [m], clearance [m]) of the guide point nearest to each
+        position (N, 3)."""
         positions = np.asarray(positions, float).reshape(-1, 3)
         distance = np.linalg.norm(positions[:, None, :] - self.points[None], axis=2)
-        return self.arc_length_m[np.argmin(distance, axis=1)] / max(self.length_m, 1e-12)
+        nearest = np.argmin(distance, axis=1)
+        return (self.arc_length_m[nearest], distance[np.arange(len(positions)), nearest],
+                self.clearance_m[nearest])
 
 
 def _resample(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:

@@ -50,6 +50,9 @@ class RRT(TreePlanner):
         added = self._extend_many(targets)
         if added and self.goal_index < 0 and self.parameters.connect_goal:
             self._try_connect_goal(added)
+        for index in added:  # guided sampling's connection attempts along the guide
+            if self.goal_index < 0:
+                self._connect_along_guide(index)
 
 
 class RandUPRRT(RRT):

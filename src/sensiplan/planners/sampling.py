@@ -45,6 +45,32 @@ bound), the RRT*-style informed set in time; after 256 refused draws an unconstr
 used. ``speeds="clearance"`` (uniform up to sqrt(2 a_max d)), ``centre=False`` and
 ``narrow_window_m=0`` switch single parts off for ``benchmarks/hard_scenes.py``.
 
+Three more parts make the tree march along the guide instead of filling the whole guide's
+neighbourhood (planning time on hard scenes; ``frontier_fraction=0``, ``guide_connections=0``
+and ``narrow_speed=None`` give the guided sampling before them):
+
+* **Frontier draws** (``frontier_fraction``, 0.6 of the guided draws): the planner shows the
+  sampler its tree before each draw (``observe``); the frontier s_f is the largest arc length of
+  an alive node within the guide's clearance of its nearest guide point (so in the free space
+  around the guide, not behind the wall next to it). A frontier draw is a guided draw at
+  s_f + a U(-b, 1), a the look-ahead (the profile speed at s_f, at least 0.5 m/s, times
+  ``frontier_horizon_s`` = 1 s), b = 0.25 plus one more look-ahead for every 10 frontier draws
+  since the frontier last advanced (so a stuck frontier widens the draws back along the guide).
+* **Guide connections** (``guide_connections``, 4): after an iteration's extension adds a node
+  near the frontier, the RRT family attempts connections from it towards the guide waypoint one
+  look-ahead further (``connection_target``: on the guide, velocity along it at 0.75 of the
+  profile speed), each cut at the range and checked by the planner's estimator like an
+  extension, each valid one followed by the goal connection; the chain stops at the first
+  refused edge, after ``guide_connections`` edges or at the goal. These are connection
+  attempts like the goal connection: the iteration's sample, nearest neighbour, extension and
+  checks are the paper's.
+* **Narrow speed** (``narrow_speed``, 0.5 m/s): the speed profile is capped at this speed where
+  the clearance within ``narrow_window_m`` is 0.1 m or less (the full cap from 0.3 m, linear
+  between): one constant speed through and around a narrow opening. A time-optimal edge between
+  two guide states of different speeds accelerates, and in the slot an accelerating robot's
+  tubes fill the 5 cm margins; at constant speed a chain of guide connections passes
+  (docs/results.md).
+
 Why these defaults: ``goal`` is what a user who writes a start and a goal yaw expects (the robot
 turns once, the short way, and never spins: under ``free`` issue 11 saw a slalom plan turn a
 full -360 deg, 12.6 s at the 0.5 rad/s yaw limit, and docs/results.md a full turn through the
@@ -94,17 +120,38 @@ PROFILE_MIN_FRACTION = 0.5
 #: are tight on the guide before a narrow opening too); velocity noise 10 % of the speed times
 #: clip(d / PROFILE_CLEARANCE_M, 0.05, 1).
 POSITION_SIGMA_FRACTION = 0.25
+#: Narrow speeds (``SamplingOptions.narrow_speed``): the profile's cap is the narrow speed where
+#: the clearance within ``narrow_window_m`` is at most NARROW_TIGHT_M, the full cap from
+#: NARROW_OPEN_M on, linear between [m].
+NARROW_TIGHT_M = 0.1
+NARROW_OPEN_M = 0.3
+#: Frontier draws (``SamplingOptions.frontier_fraction``): a node counts towards the frontier
+#: when within max(guide clearance, FRONTIER_MIN_TUBE_M) of its nearest guide point; the
+#: look-ahead uses at least FRONTIER_MIN_SPEED [m/s]; draws reach FRONTIER_BACK look-aheads
+#: behind the frontier, one more for every FRONTIER_STALL_DRAWS frontier draws without progress.
+FRONTIER_MIN_TUBE_M = 0.05
+FRONTIER_MIN_SPEED = 0.5
+FRONTIER_BACK = 0.25
+FRONTIER_STALL_DRAWS = 10.0
+#: Guide connections (``SamplingOptions.guide_connections``): the waypoint's speed as a fraction
+#: of the guide's profile speed there.
+CONNECT_SPEED_FRACTION = 0.75
 
 
 def guide_speed_profile(
     guide: Any, bounds: Any, cap_fraction: float, start_speed: float = 0.0,
-    goal_speed: float = 0.0,
+    goal_speed: float = 0.0, narrow_clearance: np.ndarray | None = None,
+    narrow_speed: float | None = None,
 ) -> np.ndarray:
     """Speeds (K,) [m/s] along the guide's points: at most cap_fraction v_max, at most
     sqrt(a_lat / curvature) with a_lat = PROFILE_ACCELERATION_FRACTION a_max scaled by
     clip(clearance / PROFILE_CLEARANCE_M, 0.1, 1) (slow where a turn is tight and narrow), and
     reachable from the start speed and down to the goal speed with PROFILE_ACCELERATION_FRACTION
-    a_max along the path (forward and backward passes)."""
+    a_max along the path (forward and backward passes). With ``narrow_clearance`` (K,) [m] (the
+    smallest clearance near each point) and ``narrow_speed`` [m/s], the cap falls linearly from
+    cap_fraction v_max at NARROW_OPEN_M to narrow_speed at NARROW_TIGHT_M and below: one
+    constant speed through and around a narrow opening, so states drawn there ask for no
+    acceleration where the robust check leaves the least room."""
     s = np.asarray(guide.arc_length_m, float)
     a = PROFILE_ACCELERATION_FRACTION * float(np.min(bounds.a_max[:3]))
     cap = cap_fraction * float(np.min(bounds.v_max[:3]))
@@ -113,6 +160,11 @@ def guide_speed_profile(
     curvature = np.linalg.norm(np.gradient(guide.tangents, s, axis=0), axis=1)
     lateral = a * np.clip(np.asarray(guide.clearance_m) / PROFILE_CLEARANCE_M, 0.1, 1.0)
     speed = np.minimum(cap, np.sqrt(lateral / np.maximum(curvature, 1e-9)))
+    if narrow_clearance is not None and narrow_speed is not None:
+        low = min(float(narrow_speed), cap)
+        fraction = np.clip((np.asarray(narrow_clearance, float) - NARROW_TIGHT_M)
+                           / (NARROW_OPEN_M - NARROW_TIGHT_M), 0.0, 1.0)
+        speed = np.minimum(speed, low + (cap - low) * fraction)
     speed[0] = min(speed[0], start_speed)
     speed[-1] = min(speed[-1], goal_speed)
     step = np.diff(s)
@@ -180,8 +232,13 @@ class SamplingOptions:
     solution exists; resolution_m: the guide grid; speed_cap_fraction: cap of guided speeds as a
     fraction of v_max; speeds: "profile" or "clearance" (GUIDE_SPEEDS); centre: the guide is
     moved to the middle of narrow openings (guide.py); narrow_window_m: the position spread
-    uses the smallest clearance within this arc length (0: the local clearance). The last
-    three exist to measure each part's effect (benchmarks/hard_scenes.py)."""
+    uses the smallest clearance within this arc length (0: the local clearance); speeds,
+    centre and narrow_window_m exist to measure each part's effect (benchmarks/hard_scenes.py).
+    frontier_fraction: share of the guided draws placed just ahead of the tree's frontier along
+    the guide, frontier_horizon_s: the look-ahead in seconds of the profile speed;
+    guide_connections: chained connection attempts along the guide from a new node (RRT
+    family); narrow_speed [m/s]: the profile's cap in narrow parts (None: no cap). 0, 0 and
+    None give the guided sampling without them (module docstring)."""
 
     guide: bool = True
     guide_fraction: float = 0.7
@@ -192,14 +249,31 @@ class SamplingOptions:
     speeds: str = "profile"
     centre: bool = True
     narrow_window_m: float = 0.5
+    frontier_fraction: float = 0.6
+    frontier_horizon_s: float = 1.0
+    guide_connections: int = 4
+    narrow_speed: float | None = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction"):
+        for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction",
+                     "frontier_fraction"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"SamplingOptions.{name} must be in [0, 1], got {value}")
         if self.guide_fraction + self.goal_fraction > 1.0:
             raise ValueError("SamplingOptions: guide_fraction + goal_fraction must be <= 1")
+        if self.narrow_speed is not None and not self.narrow_speed > 0:
+            raise ValueError(
+                f"SamplingOptions.narrow_speed must be > 0 m/s or None, got {self.narrow_speed}"
+            )
+        if self.guide_connections < 0:
+            raise ValueError(
+                f"SamplingOptions.guide_connections must be >= 0, got {self.guide_connections}"
+            )
+        if not self.frontier_horizon_s > 0:
+            raise ValueError(
+                f"SamplingOptions.frontier_horizon_s must be > 0, got {self.frontier_horizon_s}"
+            )
         if not self.resolution_m > 0:
             raise ValueError(f"SamplingOptions.resolution_m must be > 0, got {self.resolution_m}")
         if self.speeds not in GUIDE_SPEEDS:
@@ -303,9 +377,16 @@ class ModeSampler:
             "draws_guided": 0,
             "draws_goal": 0,
             "draws_uniform": 0,
+            "draws_frontier": 0,
+            "connection_targets": 0,
             "informed_refused": 0,
             "informed_fallbacks": 0,
+            "frontier_m": 0.0,
         }
+        self._seen = 0  # tree nodes observed (observe)
+        self._node_progress = np.zeros(0)  # their arc length along the guide, -inf off it
+        self._frontier = 0.0
+        self._stall = 0
         self._profile = None
         self._window_clearance = None
         if self.guide is not None:
@@ -318,6 +399,7 @@ class ModeSampler:
             self._profile = guide_speed_profile(
                 self.guide, self.bounds, self.options.speed_cap_fraction,
                 float(np.linalg.norm(self.start[4:7])), float(np.linalg.norm(self.goal[4:7])),
+                self._window_clearance, self.options.narrow_speed,
             )
         segment = self.goal[:3] - self.start[:3]
         self._segment = segment
@@ -327,6 +409,28 @@ class ModeSampler:
     def inform(self, best_cost_s: float) -> None:
         """The duration of the best solution so far [s] (inf: none)."""
         self.best_cost_s = float(best_cost_s)
+
+    def observe(self, tree: Any) -> None:
+        """The tree before a draw (the planner calls it): the frontier is the largest arc length
+        along the guide of an alive node that lies within the guide's clearance of its nearest
+        guide point (so in the free space around the guide, not behind a wall next to it)."""
+        if self.guide is None or self.options is None or self.options.frontier_fraction <= 0:
+            return
+        n = len(tree.nodes)
+        if n > self._seen:
+            flats = tree.flats(np.arange(self._seen, n))
+            arc, distance, clearance = self.guide.locate(flats[:, 0:3])
+            near = distance <= np.maximum(clearance, FRONTIER_MIN_TUBE_M)
+            self._node_progress = np.concatenate(
+                [self._node_progress, np.where(near, arc, -np.inf)]
+            )
+            self._seen = n
+        usable = tree.searchable_indices()
+        front = float(np.max(self._node_progress[usable], initial=0.0))
+        if front > self._frontier + 1e-9:
+            self._stall = 0
+        self._frontier = front
+        self.stats["frontier_m"] = front
 
     # -- draws -------------------------------------------------------------------------------
     def sample(self) -> FlatState:
@@ -363,6 +467,9 @@ class ModeSampler:
             and u < options.goal_fraction + options.guide_fraction
         ):
             self.stats["draws_guided"] += 1
+            if options.frontier_fraction > 0 and self._rng.random() < options.frontier_fraction:
+                self.stats["draws_frontier"] += 1
+                return self._guided(self._frontier_arc())
             return self._guided()
         self.stats["draws_uniform"] += 1
         state = np.array(self._uniform.sample_many(1)[0])
@@ -371,9 +478,65 @@ class ModeSampler:
             self._set_yaw(state, progress, rate)
         return state
 
-    def _guided(self) -> np.ndarray:
+    def _look_ahead_m(self, s: float) -> float:
+        speed = FRONTIER_MIN_SPEED
+        if self._profile is not None:
+            speed = max(speed, float(np.interp(s, self.guide.arc_length_m, self._profile)))
+        return speed * self.options.frontier_horizon_s
+
+    def connection_target(self, flat: np.ndarray) -> np.ndarray | None:
+        """The guide waypoint a new node at ``flat`` (12,) tries to connect to (the planners'
+        guide connections, ``SamplingOptions.guide_connections``): the guide state one
+        look-ahead beyond the node's nearest guide point, on the guide, with velocity along it at
+        CONNECT_SPEED_FRACTION of the profile speed; None when the node is off the guide, behind
+        the frontier by more than a look-ahead, or within a look-ahead of the goal (the goal
+        connection covers that)."""
+        options = self.options
+        if self.guide is None or options is None or options.guide_connections <= 0:
+            return None
+        arc, distance, clearance = (float(a[0]) for a in self.guide.locate(flat[None, 0:3]))
+        if distance > max(clearance, FRONTIER_MIN_TUBE_M):
+            return None
+        ahead = self._look_ahead_m(arc)
+        if arc < self._frontier - ahead or arc + ahead >= self.guide.length_m:
+            return None
+        self.stats["connection_targets"] += 1
+        return self._waypoint(arc + ahead, flat)
+
+    def _waypoint(self, s: float, flat: np.ndarray) -> np.ndarray:
+        """The guide state at arc length s: on the guide, velocity along it at
+        CONNECT_SPEED_FRACTION of the profile speed, acceleration 0, the yaw mode's yaw (for
+        ``free``: the yaw of ``flat``, rate 0)."""
+        point, tangent, _ = (a[0] for a in self.guide.at(np.array([s])))
+        speed = CONNECT_SPEED_FRACTION * (
+            float(np.interp(s, self.guide.arc_length_m, self._profile))
+            if self._profile is not None else FRONTIER_MIN_SPEED
+        )
+        state = np.zeros(12)
+        state[0:3] = point
+        state[4:7] = speed * tangent
+        if self.mode == "free":
+            state[3] = flat[3]
+        else:
+            length = max(self.guide.length_m, 1e-9)
+            self._set_yaw(state, s / length, speed / length)
+        return state
+
+    def _frontier_arc(self) -> float:
+        """An arc length just ahead of the frontier: s_f + a U(-b, 1) with a the guide's
+        profile speed at s_f (at least FRONTIER_MIN_SPEED) times frontier_horizon_s, b =
+        FRONTIER_BACK + (draws since the frontier last advanced) / FRONTIER_STALL_DRAWS."""
+        guide = self.guide
+        front = self._frontier
+        ahead = self._look_ahead_m(front)
+        back = FRONTIER_BACK + self._stall / FRONTIER_STALL_DRAWS
+        self._stall += 1
+        return float(np.clip(front + ahead * self._rng.uniform(-back, 1.0), 0.0, guide.length_m))
+
+    def _guided(self, s: float | None = None) -> np.ndarray:
         guide, bounds = self.guide, self.bounds
-        s = self._rng.uniform(0.0, guide.length_m)
+        if s is None:
+            s = self._rng.uniform(0.0, guide.length_m)
         point, tangent, clearance = (a[0] for a in guide.at(np.array([s])))
         narrow = float(np.interp(s, guide.arc_length_m, self._window_clearance))
         sigma = float(np.clip(POSITION_SIGMA_FRACTION * narrow, 0.003, 0.3))
