@@ -216,6 +216,27 @@ def test_batched_evaluation_equals_single_edges() -> None:
             assert_close(verdict.child.q, single.child.q, rtol=1e-10, atol=1e-13)
 
 
+def test_lazy_choose_parent_grows_the_same_tree_as_evaluating_every_candidate() -> None:
+    """Candidates in cost order, the cheapest alone then 8 at a time (the default), choose the
+    same parents as one batch of all of them: same nodes, parents and costs, fewer edges."""
+    trees = {}
+    for batches in ((1, 8), (16,)):
+        planner, result = plan("r-sarrt-star", "gap", seed=2, iterations=40,
+                               parent_batches=batches)  # fmt: skip
+        nodes = planner.tree.nodes
+        trees[batches] = (
+            [n.parent for n in nodes], np.array([n.flat for n in nodes]),
+            [n.cost_s for n in nodes], planner.stats, result,
+        )  # fmt: skip
+    lazy, full = trees[(1, 8)], trees[(16,)]
+    assert lazy[0] == full[0] and lazy[2] == full[2]
+    np.testing.assert_array_equal(lazy[1], full[1])
+    assert lazy[4].cost_s == full[4].cost_s
+    assert lazy[3]["choose_parent_candidates"] == full[3]["choose_parent_candidates"]
+    assert full[3]["choose_parent_evaluated"] == full[3]["choose_parent_candidates"]
+    assert lazy[3]["choose_parent_evaluated"] < full[3]["choose_parent_evaluated"]
+
+
 def test_truncation_and_nearest_lower_bound() -> None:
     _, problem, _, _ = setup("open")
     steering = problem.steering

@@ -8,6 +8,7 @@ import pytest
 from sensiplan.planners.termination import (
     AnyOf,
     CostConvergence,
+    CostStall,
     IterationLimit,
     PlannerProgress,
     SolutionFound,
@@ -45,6 +46,42 @@ def test_cost_convergence_compares_the_cost_a_window_ago():
     assert rule.reason(progress(4, goal_found=True, costs=[10.2, 10.1, 10.05, 10.0])) is None
     why = rule.reason(progress(4, goal_found=True, costs=[10.1, 10.05, 10.02, 10.0]))
     assert why == "cost converged: less than 1 % improvement over 3 iterations"
+
+
+def test_cost_stall_waits_factor_times_the_iteration_of_the_last_improvement():
+    rule = CostStall(iterations=3, factor=2.0)
+    inf = math.inf
+    assert rule.reason(progress(4, goal_found=False, costs=[inf] * 4)) is None
+    # Improved at iteration 3: the window is max(3, 2 x 3) = 6 iterations.
+    assert rule.reason(progress(8, goal_found=True, costs=[inf, inf, 5] + [5] * 5)) is None
+    why = rule.reason(progress(9, goal_found=True, costs=[inf, inf, 5] + [5] * 6))
+    assert why == "cost stalled: no improvement over 6 iterations since iteration 3 " \
+        "(window max(3, 2 x 3))"
+    # A solution at the root counts as an improvement at iteration 1: the minimum applies.
+    assert rule.reason(progress(3, goal_found=True, costs=[5, 5, 5])) is None
+    assert rule.reason(progress(4, goal_found=True, costs=[5, 5, 5, 5])) is not None
+    # Any improvement, however small, restarts the count.
+    assert rule.reason(progress(9, goal_found=True, costs=[5] * 6 + [4.99, 4.99, 4.99])) is None
+    for bad in (lambda: CostStall(0), lambda: CostStall(5, -1.0), lambda: CostStall(5, math.inf)):
+        with pytest.raises(ValueError):
+            bad()
+
+
+def test_robust_star_planner_stops_on_a_stall_by_default():
+    from test_planners import plan
+
+    planner, result = plan("r-sarrt-star", "gap", seed=1, iterations=400,
+                           convergence_iterations=10_000, stall_iterations=20)  # fmt: skip
+    assert result.reason.startswith("cost stalled: no improvement over "), result.reason
+    history = planner._best_by_iteration
+    assert history[-1] == result.cost_s and result.iterations < 400
+    improved = 1 + next(i for i, c in enumerate(history) if c == history[-1])
+    assert result.iterations == improved + max(20, math.ceil(3.0 * improved))
+    # RRT* keeps the paper's rule alone
+    from sensiplan.planners import planner_parameters
+
+    assert planner_parameters("rrt-star").stall_iterations is None
+    assert planner_parameters("r-sarrt-star").stall_iterations == 100
 
 
 def test_any_of_stops_at_the_first_condition_in_order():

@@ -33,11 +33,12 @@ from sensiplan.planners.estimators import (
     register_estimator,
 )
 from sensiplan.planners.rrt import RRT, RSARRT, RandUPRRT, RRTParameters
-from sensiplan.planners.rrt_star import RRTStar, RRTStarParameters, RSARRTStar
+from sensiplan.planners.rrt_star import RRTStar, RRTStarParameters, RSARRTStar, RSARRTStarParameters
 from sensiplan.planners.sarrt import SARRT, SARRTParameters
 from sensiplan.planners.termination import (
     AnyOf,
     CostConvergence,
+    CostStall,
     IterationLimit,
     PlannerProgress,
     SolutionFound,
@@ -111,6 +112,7 @@ def build_planner(
 __all__ = [
     "AnyOf",
     "CostConvergence",
+    "CostStall",
     "IterationLimit",
     "PlannerProgress",
     "SolutionFound",
@@ -133,6 +135,7 @@ __all__ = [
     "RRTParameters",
     "RRTStar",
     "RRTStarParameters",
+    "RSARRTStarParameters",
     "RSARRTStar",
     "RandUPRRT",
     "SARRTParameters",

@@ -5,9 +5,10 @@ Per iteration (paper Sect. IV-B/VI-B, OMPL's RRT* structure over steering durati
 2. near neighbours of x_new: nodes whose steering duration to x_new is at most
    ``neighbor_radius_s``, the ``k`` closest of them with k = min(max_neighbors,
    ceil(k_factor * log(n))) (lower-bound prefilter, exact duration on the survivors);
-3. choose parent: the candidate edges (nearest's edge + one steered edge per near node) are all
-   evaluated in ONE batched estimator call (``batch_neighbors``; otherwise lazily one by one in
-   cost order) and the valid one of lowest cost-to-come wins;
+3. choose parent: the candidate edges (nearest's edge + one steered edge per near node), sorted
+   by cost-to-come, are evaluated lazily in that order, the cheapest alone, then in batched
+   calls of 8 (``parent_batches``), until one is valid: the valid one of lowest cost-to-come
+   wins, as if all had been evaluated;
 4. rewire: each near node that x_new reaches more cheaply gets x_new as parent. For a
    path-dependent estimator (exact tubes, GRU, particles) the rewired node's state changes, so its
    whole subtree is re-simulated level by level (one batched call per level) from the new state and
@@ -16,7 +17,9 @@ Per iteration (paper Sect. IV-B/VI-B, OMPL's RRT* structure over steering durati
 
 Stop rule ("converged"): after the first solution, stop when the best duration improved by less
 than ``convergence_tolerance`` (relative, 1 %) over the last ``convergence_iterations``
-iterations; otherwise at the time or iteration limit.
+iterations; R-SARRT* also stops when the best duration has not improved for
+max(``stall_iterations``, ``stall_factor`` x i) iterations, i the iteration of its last
+improvement (``CostStall``); otherwise at the time or iteration limit.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from sensiplan.planners.core import (
     TreePlanner,
     same_flat_state,
 )
-from sensiplan.planners.termination import CostConvergence, TerminationCondition
+from sensiplan.planners.termination import CostConvergence, CostStall, TerminationCondition
 
 
 @dataclass(frozen=True)
@@ -45,23 +48,37 @@ class RRTStarParameters(TreeParameters):
 
     neighbor_radius_s: steering-duration radius of the near neighbourhood [s].
     max_neighbors, k_factor: at most min(max_neighbors, ceil(k_factor * log(n))) near nodes.
-    batch_neighbors: evaluate all choose-parent candidates (and all rewires) in one batched call.
+    batch_neighbors: evaluate the choose-parent candidates in groups (``parent_batches``) and all
+        rewires in one batched call; False: one edge per call.
+    parent_batches: group sizes of the lazy choose-parent evaluation, in cost order (the last
+        size repeats): (1, 8) tries the cheapest candidate alone, then 8 at a time; (16,)
+        evaluates up to 16 at once (the earlier "all in one call").
     convergence_iterations, convergence_tolerance: the stop rule (relative improvement).
+    stall_iterations, stall_factor: also stop when the best cost has not improved for
+        max(stall_iterations, stall_factor x i) iterations, i the iteration of its last
+        improvement (``termination.CostStall``); None: no such rule (RRT*'s default).
     """
 
     neighbor_radius_s: float = 2.0
     max_neighbors: int = 8
     k_factor: float = 2.0
     batch_neighbors: bool = True
+    parent_batches: tuple[int, ...] = (1, 8)
     convergence_iterations: int = 3000
     convergence_tolerance: float = 0.01
+    stall_iterations: int | None = None
+    stall_factor: float = 3.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.stall_iterations is not None:
+            CostStall(self.stall_iterations, self.stall_factor)  # raises on bad values
         if not self.neighbor_radius_s > 0:
             raise ValueError(f"neighbor_radius_s must be > 0 s, got {self.neighbor_radius_s}")
         if self.max_neighbors < 1:
             raise ValueError(f"max_neighbors must be >= 1, got {self.max_neighbors}")
+        if not self.parent_batches or any(int(b) < 1 for b in self.parent_batches):
+            raise ValueError(f"parent_batches must be sizes >= 1, got {self.parent_batches}")
         if self.convergence_iterations < 1:
             raise ValueError("convergence_iterations must be >= 1")
         if not 0.0 <= self.convergence_tolerance < 1.0:
@@ -83,6 +100,7 @@ class RRTStar(TreePlanner):
                 "rewires_rejected": 0,
                 "rewire_resimulated_edges": 0,
                 "choose_parent_candidates": 0,
+                "choose_parent_evaluated": 0,
                 "first_solution_iteration": None,
                 "first_solution_time_s": None,
                 "first_solution_cost_s": None,
@@ -149,17 +167,22 @@ class RRTStar(TreePlanner):
     def _choose_parent(
         self, candidates: list[tuple[float, int, DesiredTrajectory]]
     ) -> tuple[float, int, DesiredTrajectory, NodeState] | None:
-        """The lowest-cost valid candidate edge (batched or lazy evaluation)."""
-        if self.parameters.batch_neighbors:
-            verdicts = self._evaluate([c[1] for c in candidates], [c[2] for c in candidates])
-            for (cost, parent, edge), verdict in zip(candidates, verdicts, strict=True):
+        """The lowest-cost valid candidate edge. ``candidates`` are sorted by cost, so they are
+        evaluated in that order in groups of ``parent_batches`` (the last size repeats) until
+        a group holds a valid one: the same choice as evaluating all of them, with fewer edges
+        simulated when a cheap candidate is valid. Without ``batch_neighbors``, one by one."""
+        sizes = self.parameters.parent_batches if self.parameters.batch_neighbors else (1,)
+        start, group = 0, 0
+        while start < len(candidates):
+            size = sizes[min(group, len(sizes) - 1)]
+            chunk = candidates[start : start + size]
+            verdicts = self._evaluate([c[1] for c in chunk], [c[2] for c in chunk])
+            self.stats["choose_parent_evaluated"] += len(chunk)
+            for (cost, parent, edge), verdict in zip(chunk, verdicts, strict=True):
                 if verdict.valid:
                     return cost, parent, edge, verdict.child
-            return None
-        for cost, parent, edge in candidates:
-            verdict = self._evaluate([parent], [edge])[0]
-            if verdict.valid:
-                return cost, parent, edge, verdict.child
+            start += size
+            group += 1
         return None
 
     # -- rewiring -----------------------------------------------------------------------------
@@ -277,12 +300,26 @@ class RRTStar(TreePlanner):
 
     def default_stop(self) -> TerminationCondition:
         """Cost convergence: less than ``convergence_tolerance`` relative improvement over the
-        last ``convergence_iterations`` iterations, once a solution exists."""
+        last ``convergence_iterations`` iterations, once a solution exists; with
+        ``stall_iterations``, or a cost stall (``CostStall``), whichever comes first."""
         p = self.parameters
-        return CostConvergence(p.convergence_iterations, p.convergence_tolerance)
+        rule = CostConvergence(p.convergence_iterations, p.convergence_tolerance)
+        if p.stall_iterations is None:
+            return rule
+        return rule | CostStall(p.stall_iterations, p.stall_factor)
+
+
+@dataclass(frozen=True)
+class RSARRTStarParameters(RRTStarParameters):
+    """R-SARRT*'s parameters: RRT*'s, with the cost-stall stop rule on by default (see
+    ``RRTStarParameters``; planners/README.md gives the measurements behind the numbers)."""
+
+    stall_iterations: int | None = 100
+    stall_factor: float = 3.0
 
 
 class RSARRTStar(RRTStar):
     """R-SARRT*: RRT* with robust edges (exact or GRU tubes); rewired subtrees re-simulated."""
 
     name: ClassVar[str] = "r-sarrt-star"
+    Parameters: ClassVar[type] = RSARRTStarParameters

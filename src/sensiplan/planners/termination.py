@@ -6,13 +6,14 @@ does): ``TimeLimit(60) | IterationLimit(5000) | CostConvergence(3000, 0.01)``. A
 (``is_limit``) ends the run with ``exact_solution`` if the goal is in the tree and ``timeout``
 otherwise (OMPL's words); the others (a solution was found, the cost converged) end it with
 ``exact_solution``. ``TreePlanner.solve(stop=...)`` adds a condition to the planner's own rule
-(RRT and the SARRT family: the first solution; RRT*: cost convergence) and to its time and
-iteration limits.
+(RRT and the SARRT family: the first solution; RRT*: cost convergence; R-SARRT*: cost
+convergence or a cost stall) and to its time and iteration limits.
 """
 
 from __future__ import annotations
 
 import abc
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -121,6 +122,42 @@ class CostConvergence(TerminationCondition):
 
 @final
 @dataclass(frozen=True)
+class CostStall(TerminationCondition):
+    """Stop once a solution exists and the best cost has not improved for
+    max(``iterations``, ``factor`` x i) iterations, i being the iteration at whose end it last
+    improved (the first solution counts as an improvement): the search has spent ``factor``
+    times as many iterations without progress as it took to reach its best cost, and at least
+    ``iterations``. Counted in iterations, not seconds, so that a seed gives the same plan
+    under any load (the robust RRT* family's rule; planners/README.md)."""
+
+    iterations: int = 100
+    factor: float = 3.0
+
+    def __post_init__(self) -> None:
+        if int(self.iterations) != self.iterations or self.iterations < 1:
+            raise ValueError(f"CostStall: iterations must be >= 1, got {self.iterations!r}")
+        if not (self.factor >= 0 and math.isfinite(self.factor)):
+            raise ValueError(f"CostStall: factor must be a finite number >= 0, got {self.factor}")
+
+    def reason(self, progress: PlannerProgress) -> str | None:
+        history = progress.best_cost_by_iteration
+        if not progress.goal_found or not history or not math.isfinite(history[-1]):
+            return None
+        # The best cost never rises: the first index holding it is a bisection away.
+        first = bisect.bisect_left(history, -history[-1], key=lambda cost: -cost)
+        improved_at = first + 1  # history[k] is the best cost after iteration k + 1
+        stalled = len(history) - improved_at
+        window = max(self.iterations, math.ceil(self.factor * improved_at))
+        if stalled < window:
+            return None
+        return (
+            f"cost stalled: no improvement over {stalled} iterations since iteration "
+            f"{improved_at} (window max({self.iterations}, {self.factor:g} x {improved_at}))"
+        )
+
+
+@final
+@dataclass(frozen=True)
 class AnyOf(TerminationCondition):
     """Stop when any of ``conditions`` does (the first one, in order, gives the reason)."""
 
@@ -150,6 +187,7 @@ class AnyOf(TerminationCondition):
 __all__ = [
     "AnyOf",
     "CostConvergence",
+    "CostStall",
     "IterationLimit",
     "PlannerProgress",
     "SolutionFound",
