@@ -1,11 +1,16 @@
 """Hard scenes (issue 11): planners x scenes x seeds, with and without the new sampling.
 
 Scenes: ``window`` (the reference) and the hard test scenes of ``tests/scenes/`` (two openings in
-series, slalom, slot, clutter). Sampling configurations (``CONFIGS``):
+series, slalom, slot, clutter; three openings and a zig-zag corridor, written after the sampling
+was tuned on the first four). Sampling configurations (``CONFIGS``):
 
 - ``new``: the defaults of ``sensiplan plan`` (yaw ``goal``, guided sampling);
 - ``uniform``: yaw ``goal`` with the paper's uniform draws (the new sampling switched off);
 - ``paper``: yaw ``free`` and uniform draws, the paper's sampler;
+- ``guided-v1``: the guided sampling before frontier draws, guide connections and the narrow
+  speed (``frontier_fraction=0, guide_connections=0, narrow_speed=None``), i.e. the ``new`` of
+  commit fb13f9d; ``--time-ablations`` (R-SARRT) switches one of the three off at a time:
+  ``no-frontier``, ``no-connections``, ``no-narrow-speed``;
 - ablations of the guided sampling (``--ablations``, R-SARRT only): ``no-goal-draws``
   (goal_fraction 0), ``clearance-speeds`` (speeds uniform up to sqrt(2 a_max clearance) instead of
   the profile along the guide), ``no-centring`` (the guide not moved to the middle of narrow
@@ -26,7 +31,8 @@ plan warms the rest, so planning times exclude compilation.
 best duration at the end and when the first solution was found.
 
     .venv/bin/python benchmarks/hard_scenes.py [--seeds 10] [--baseline-seeds 3] \\
-        [--time-limit 60] [--mc-runs 30] [--ablations] [--informed] [--out out/bench-hard]
+        [--time-limit 60] [--mc-runs 30] [--configs new,guided-v1] [--ablations] \\
+        [--time-ablations] [--informed] [--out out/bench-hard]
 
 Records go to OUT/records.jsonl as they are made (a second run with the same OUT skips the plans
 already there), the tables to OUT/table.md and stdout.
@@ -48,7 +54,9 @@ import numpy as np
 import sensiplan
 
 ROOT = Path(__file__).resolve().parents[1]
-HARD_SCENES = ("two_openings", "slalom", "slot", "clutter")
+HARD_SCENES = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag")
+#: Hard scenes written after the sampling was tuned (on the first four), to check generality.
+UNTUNED_SCENES = ("three_openings", "zigzag")
 #: name -> (yaw mode, sampling: "guided", "uniform" or SamplingOptions overrides)
 CONFIGS = {
     "new": ("goal", "guided"),
@@ -61,10 +69,17 @@ CONFIGS = {
     "free-yaw-guided": ("free", "guided"),
     "informed": ("goal", "guided"),
     "not-informed": ("goal", {"informed": False}),
+    "guided-v1": ("goal", {"frontier_fraction": 0.0, "guide_connections": 0,
+                           "narrow_speed": None}),
+    "no-frontier": ("goal", {"frontier_fraction": 0.0}),
+    "no-connections": ("goal", {"guide_connections": 0}),
+    "no-narrow-speed": ("goal", {"narrow_speed": None}),
 }
 INFORMED = ("informed", "not-informed")
 ABLATIONS = ("no-goal-draws", "clearance-speeds", "no-centring", "local-spread",
              "free-yaw-guided")
+#: Ablations of the planning-time parts (``--time-ablations``, R-SARRT only).
+TIME_ABLATIONS = ("no-frontier", "no-connections", "no-narrow-speed")
 #: Targets of issue 11 (r-sarrt, default settings).
 TARGET_SOLVED_PCT = 90.0
 TARGET_MC_PCT = 100.0
@@ -164,6 +179,10 @@ def run_plan(setup: SceneSetup, config: str, planner: str, seed: int, args) -> d
         "guide_found": sampler.get("guide_found"),
         "prescreen_rejections": result.stats.get("prescreen_rejections"),
         "estimator_time_s": result.stats.get("estimator_time_s"),
+        "edge_evaluations": result.stats.get("edge_evaluations"),
+        "guide_connections": result.stats.get("guide_connections"),
+        "guide_connections_valid": result.stats.get("guide_connections_valid"),
+        "load_average": os.getloadavg()[0],
         "first_solution_time_s": result.stats.get("first_solution_time_s"),
         "first_solution_cost_s": result.stats.get("first_solution_cost_s"),
     }
@@ -229,8 +248,9 @@ def main_table(rows: list[dict]) -> str:
 def targets(rows: list[dict]) -> str:
     window = {(r["planner"], r["config"]): r["median_time_s"] for r in rows
               if r["scene"] == "window"}
-    lines = ["| scene | r-sarrt solved % (>= 90) | MC % (100) | x window new (<= 3) | "
-             "x window paper (<= 3) | rrt solved % |", "|---|---|---|---|---|---|"]
+    lines = ["| scene | r-sarrt solved % (>= 90) | MC % (100) | median time [s] | "
+             "x window new (<= 3) | x window paper (<= 3) | rrt solved % | rrt MC % | "
+             "rrt x window new |", "|---|---|---|---|---|---|---|---|---|"]
     for scene in HARD_SCENES:
         rs = next((r for r in rows if r["scene"] == scene and r["planner"] == "r-sarrt"
                    and r["config"] == "new"), None)
@@ -239,11 +259,16 @@ def targets(rows: list[dict]) -> str:
         if rs is None:
             continue
         same, paper = window.get(("r-sarrt", "new")), window.get(("r-sarrt", "paper"))
+        rrt_window = window.get(("rrt", "new"))
+        name = scene + (" (untuned)" if scene in UNTUNED_SCENES else "")
         lines.append(
-            f"| {scene} | {_fmt(rs['solved_pct'], 0)} | {_fmt(rs['mc_pct'], 1)} | "
+            f"| {name} | {_fmt(rs['solved_pct'], 0)} | {_fmt(rs['mc_pct'], 1)} | "
+            f"{_fmt(rs['median_time_s'])} | "
             f"{_fmt(rs['median_time_s'] / same if same else None, 1)} | "
             f"{_fmt(rs['median_time_s'] / paper if paper else None, 1)} | "
-            f"{_fmt(rrt['solved_pct'], 0) if rrt else '-'} |"
+            f"{_fmt(rrt['solved_pct'], 0) if rrt else '-'} | "
+            f"{_fmt(rrt['mc_pct'], 1) if rrt else '-'} | "
+            f"{_fmt(rrt['median_time_s'] / rrt_window if rrt and rrt_window else None, 1)} |"
         )
     return "\n".join(lines)
 
@@ -282,6 +307,9 @@ def main() -> int:
     parser.add_argument("--scenes", default=",".join(("window", *HARD_SCENES)))
     parser.add_argument("--configs", default="new,uniform,paper")
     parser.add_argument("--ablations", action="store_true", help="R-SARRT ablation configs")
+    parser.add_argument("--time-ablations", action="store_true",
+                        help="R-SARRT without each planning-time part (frontier draws, guide "
+                             "connections, narrow speed)")
     parser.add_argument("--informed", action="store_true", help="RRT* informed on / off")
     parser.add_argument("--informed-time", type=float, default=20.0)
     parser.add_argument("--out", type=Path, default=Path("out/bench-hard"))
@@ -301,11 +329,21 @@ def main() -> int:
     if args.ablations:
         jobs += [(s, config, "r-sarrt", seed) for config in ABLATIONS for s in HARD_SCENES
                  for seed in range(args.baseline_seeds)]
+    if args.time_ablations:
+        jobs += [(s, config, "r-sarrt", seed) for config in TIME_ABLATIONS
+                 for s in scenes if s != "window" for seed in range(args.baseline_seeds)]
     informed_jobs = []
     if args.informed:
         informed_jobs = [(s, config, "rrt-star", seed) for s in ("window", "two_openings")
                          for config in ("informed", "not-informed") for seed in range(5)]
-    todo = [j for j in jobs + informed_jobs if j not in done]
+    # scene by scene, and within a scene seed by seed with every configuration in turn, so that
+    # the configurations compared share the machine's load (a shared, noisy machine)
+    scene_rank = {name: i for i, name in enumerate(scenes)}
+    config_rank = {name: i for i, name in enumerate(CONFIGS)}
+    todo = sorted(
+        (j for j in dict.fromkeys(jobs + informed_jobs) if j not in done),
+        key=lambda j: (scene_rank.get(j[0], len(scenes)), j[3], j[2], config_rank[j[1]]),
+    )
     print(f"{len(todo)} plans to run ({len(done)} in {path}); load average "
           f"{os.getloadavg()[0]:.2f}", file=sys.stderr)
     setups: dict[str, SceneSetup] = {}

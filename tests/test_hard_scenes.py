@@ -1,6 +1,7 @@
 """Issue 11: hard test scenes (solvable, checked by an independent grid search), the guide path
 (avoids obstacles, checked with coal), the yaw modes (drawn states, the corridor, no plan winds
-the yaw) and a two-opening scene solved by R-SARRT with a real tree search."""
+the yaw), a two-opening scene solved by R-SARRT with a real tree search, and the planning-time
+parts of guided sampling (frontier draws, guide connections, narrow speed) and their switch."""
 
 from __future__ import annotations
 
@@ -18,8 +19,10 @@ from sensiplan.planners import (
     make_estimator,
     planner_parameters,
 )
+from sensiplan.planners.core import Tree
 from sensiplan.planners.guide import guide_path, robot_blocked
 from sensiplan.planners.sampling import (
+    NARROW_TIGHT_M,
     ModeSampler,
     SamplingOptions,
     YawCorridor,
@@ -31,7 +34,7 @@ from sensiplan.steering import states_steerable
 from sensiplan.trajectory import DesiredTrajectory
 
 SCENES = Path(__file__).parent / "scenes"
-HARD = ("two_openings", "slalom", "slot", "clutter")
+HARD = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag")
 
 
 def _scene(name: str):
@@ -299,3 +302,104 @@ def test_r_sarrt_solves_two_openings_with_a_tree_search() -> None:
     # the plan passes both openings: x crosses both walls
     x = result.trajectory.position[:, 0]
     assert x.min() < -1.2 and x.max() > 1.2
+
+
+def test_r_sarrt_solves_two_openings_within_a_small_budget() -> None:
+    """The planning-time target's test: with the defaults R-SARRT passes both openings within 40
+    iterations on every seed tried (the guided sampling without the frontier draws, guide
+    connections and narrow speed needed 150-260 iterations, docs/results.md); the chain of guide
+    connections makes a tree that follows the guide, not one edge."""
+    scene = _scene("two_openings")
+    problem = PlanningProblem.from_scene(scene)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    for seed in range(3):
+        planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                                parameters=planner_parameters("r-sarrt", seed=seed))
+        result = planner.solve(time_limit_s=600.0, max_iterations=40)
+        assert result.solved, (seed, result.reason)
+        assert result.stats["guide_connections_valid"] >= 5
+        assert len(result.path) >= 8
+        yaw = result.trajectory.yaw
+        assert np.all(yaw == 0.0), "yaw goal 0 -> 0: the yaw never turns"
+        exact = estimators["exact"]
+        verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
+        assert verdict.valid, verdict.reason
+        x = result.trajectory.position[:, 0]
+        assert x.min() < -1.2 and x.max() > 1.2
+
+
+def _fake_tree(states: np.ndarray) -> Tree:
+    tree = Tree()
+    for i, state in enumerate(states):
+        tree.add(state, i - 1, None if i == 0 else _state_edge(), None)
+    return tree
+
+
+def _state_edge() -> DesiredTrajectory:
+    t = np.array([0.0, 0.05])
+    zeros = np.zeros((2, 3))
+    return DesiredTrajectory(t_s=t, position=zeros, velocity=zeros, acceleration=zeros,
+                             jerk=zeros, yaw=np.zeros(2), yaw_rate=np.zeros(2),
+                             yaw_acceleration=np.zeros(2))
+
+
+def test_frontier_draws_and_guide_connections() -> None:
+    scene = _scene("two_openings")
+    problem = PlanningProblem.from_scene(scene)
+    sampler = ModeSampler(problem, seed=5)
+    guide = sampler.guide
+    # a node on the guide at 2 m; one in front of the first wall, 0.45 m beside the opening
+    # (nearer to the guide than the guide's clearance there would allow: off the guide's tube)
+    on_guide = np.zeros(12)
+    on_guide[:3] = guide.at(np.array([2.0]))[0][0]
+    behind_wall = np.zeros(12)
+    behind_wall[:3] = [-1.4, -0.5, 0.83]
+    tree = _fake_tree(np.stack([problem.start.vector, on_guide, behind_wall]))
+    sampler.observe(tree)
+    assert math.isclose(sampler.stats["frontier_m"], 2.0, abs_tol=0.03)
+    ahead = sampler._look_ahead_m(sampler._frontier)
+    arcs = [sampler._frontier_arc() for _ in range(5)]  # back to 0.25 + 4 / 10 look-aheads
+    assert all(2.0 - 0.65 * ahead - 0.03 <= a <= 2.0 + ahead + 0.03 for a in arcs)
+    # connection target: on the guide, one look-ahead further, velocity along the tangent
+    target = sampler.connection_target(on_guide)
+    arc, distance, _ = (a[0] for a in guide.locate(target[None, :3]))
+    assert distance < 0.005  # on the guide (between two of its points 5 cm apart)
+    assert math.isclose(arc, 2.0 + sampler._look_ahead_m(2.0), abs_tol=0.06)
+    tangent = guide.at(np.array([arc]))[1][0]
+    assert float(target[4:7] @ tangent) > 0.99 * np.linalg.norm(target[4:7]) > 0
+    assert states_steerable(target[None], problem.bounds, as_goal=True).all()
+    assert sampler.connection_target(behind_wall) is None, "off the guide: no connection"
+    # the profile keeps one narrow speed where the clearance nearby is tight
+    tight = sampler._window_clearance <= NARROW_TIGHT_M
+    assert tight.any() and np.all(sampler._profile[tight] <= 0.5 + 1e-9)
+
+
+def test_planning_time_parts_can_be_switched_off() -> None:
+    """frontier_fraction=0, guide_connections=0, narrow_speed=None: the guided sampling before
+    them (no frontier draws, no connection attempts, no narrow cap), and draws independent of
+    the tree; --sampling uniform still gives the paper's StateSampler."""
+    from sensiplan.steering import StateSampler
+
+    scene = _scene("two_openings")
+    off = SamplingOptions(frontier_fraction=0.0, guide_connections=0, narrow_speed=None)
+    problem = PlanningProblem.from_scene(scene, sampling=off)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context)}
+    planner = build_planner("rrt", problem, context, estimators=estimators,
+                            parameters=planner_parameters("rrt", seed=0))
+    result = planner.solve(time_limit_s=600.0, max_iterations=30)
+    assert result.stats["guide_connections"] == 0
+    assert result.stats["sampler"]["draws_frontier"] == 0
+    assert result.stats["sampler"]["connection_targets"] == 0
+    # draws do not depend on the tree when the frontier is off
+    a, b = ModeSampler(problem, seed=2), ModeSampler(problem, seed=2)
+    b.observe(_fake_tree(np.stack([problem.start.vector] * 3)))
+    assert np.array_equal(np.stack([a.sample().vector for _ in range(50)]),
+                          np.stack([b.sample().vector for _ in range(50)]))
+    on = ModeSampler(PlanningProblem.from_scene(scene), seed=2)
+    assert np.max(a._profile) >= np.max(on._profile)
+    assert np.any(a._profile > on._profile + 0.05), "no narrow cap when switched off"
+    paper = PlanningProblem.from_scene(scene, yaw="free", sampling="uniform")
+    assert isinstance(paper.make_sampler(0), StateSampler)
