@@ -2,9 +2,12 @@
 
 Prints one table: compile time, one nominal rollout and one with sensitivity for a 1 s edge
 (21 samples, 20 intervals) and a 5 s trajectory (101 samples), the per-trajectory time when 32
-are batched, and a 30-run Monte Carlo of the 5 s trajectory, each with its ratio to the issue's
-target where there is one (< 1 meets it). Times are medians of repeats, with
-block_until_ready. The persistent compilation cache is switched off so compile times are real.
+are batched, the per-edge time of the planners' exact edge check in a batch of 8 (one tangent
+group, the default since issue 14, against groups of 3, alternately in the same run; and the
+whole ``ExactEstimator.evaluate``), and a 30-run Monte Carlo of the 5 s trajectory, each
+with its ratio to the issue's target where there is one (< 1 meets it). Times are medians of
+repeats, with block_until_ready. The persistent compilation cache is switched off so compile
+times are real.
 
     .venv/bin/python benchmarks/tubes.py [--repeats N] [--max-step-s S]
 """
@@ -77,6 +80,65 @@ def timed(fn, repeats: int) -> tuple[float, float]:
 LAST_CPU_S = 0.0
 
 
+def estimator_edge_rows(system, edge: DesiredTrajectory, repeats: int) -> list[tuple]:
+    """Per-edge time of the exact estimator's rollout (sensitivity and dense substep output, as
+    the planners' edge check runs it) for a 1 s edge alone and in a batch of 8: the batch with
+    all parameters' tangents in one group (the default since issue 14) against groups of 3 (the
+    formulation before), measured alternately in this run; and the whole jitted edge check
+    (rollout + tubes + continuous collision check) of ``ExactEstimator`` on the scene window."""
+    from sensiplan.planners import EstimatorContext, make_estimator
+    from sensiplan.scenes import load_scene
+    from sensiplan.sensitivity import rollout as rollout_module
+
+    ref, dt = edge.reference_samples(), edge.intervals_s()
+    init = initial_rollout_state(system, ref[0])
+    b = 8
+    ref_b, dt_b = np.repeat(ref[None], b, 0), np.repeat(dt[None], b, 0)
+    init_b = stack_rollout_states([init] * b)
+    n_sub = rollout_module.substeps_per_interval(rollout_module.DEFAULT_MAX_STEP_S)
+    inputs = rollout_module._normalise_inputs(system, ref_b, dt_b, None, None, None, (b,))
+    ref_n, dt_n, p_n, gains_n, p_c = inputs
+
+    def grouped(size: int):
+        """The batched rollout of the planners' edge check with tangent groups of ``size``."""
+
+        @jax.jit
+        def run(ref, dt, init, p, gains):
+            one = lambda r, d, z0, ps, k: rollout_module._rollout_single(
+                system, n_sub, True, True, r, d, z0, ps, k, p_c, size
+            )
+            return jax.vmap(one)(ref, dt, init, p, gains)
+
+        return partial(run, ref_n, dt_n, init_b, p_n, gains_n)
+
+    one_group = grouped(rollout_module.BATCHED_TANGENT_GROUP)
+    three = grouped(3)
+    jax.block_until_ready((one_group(), three()))
+    diff = np.max(np.abs(np.asarray(one_group().Pi) - np.asarray(three().Pi)))
+    print(f"batch of 8, one tangent group vs groups of 3: max |dPi| {diff:.2e} "
+          f"(max |Pi| {np.max(np.abs(np.asarray(three().Pi))):.2e})")
+    results: dict[str, list[tuple[float, float]]] = {"one": [], "three": []}
+    for _ in range(5):  # alternate, so both see the same load
+        for name, fn in (("one", one_group), ("three", three)):
+            results[name].append((*timed(fn, max(3, repeats // 4))[1:], LAST_CPU_S))
+    rows = []
+    for name, label in (("three", "groups of 3 (before issue 14)"),
+                        ("one", "one group of 6 (default)")):  # fmt: skip
+        wall = statistics.median(r[0] for r in results[name])
+        cpu = statistics.median(r[1] for r in results[name])
+        rows.append((f"1 s edge, dense sensitivity, per edge, batch of 8, {label}", wall / b,
+                     5e-4, cpu / b))
+    scene = load_scene("window")
+    exact = make_estimator("exact", EstimatorContext.from_scene(scene, system=system))
+    root = exact.root(np.concatenate([ref[0, 0:3], [0.0], ref[0, 3:6], [0.0], ref[0, 6:9],
+                                      [0.0]]))  # fmt: skip
+    for n in (1, 8):
+        _, wall = timed(lambda n=n: exact.evaluate([root] * n, [edge] * n), repeats)
+        rows.append((f"ExactEstimator.evaluate, 1 s edge, per edge, batch of {n}", wall / n,
+                     5e-4 if n == 8 else None, LAST_CPU_S / n))
+    return rows
+
+
 def main() -> None:
     sensiplan.configure_jax(cache_dir="off")  # compile times are measured: no cache
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -134,6 +196,7 @@ def main() -> None:
             per_traj = f"{label}, {kind}, per trajectory, batch of {b}"
             rows.append((f"compile: {label}, {kind}, batch of {b}", first_b - median_b, None, None))
             rows.append((per_traj, median_b / b, target_b, LAST_CPU_S / b))
+    rows.extend(estimator_edge_rows(system, edge, args.repeats))
     params = sample_parameters(system, 30, seed=0, sampling="box")
     mc = partial(monte_carlo_rollouts, system, long, params, max_step_s=args.max_step_s)
     first, median = timed(mc, max(3, args.repeats // 4))

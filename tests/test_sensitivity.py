@@ -116,6 +116,8 @@ def test_chained_equals_one_shot_and_padding_is_identity():
 
 
 def test_batched_equals_individual_rollouts():
+    # A batch carries all parameters' tangents in one vmapped group, one trajectory in groups of
+    # three (rollout.TANGENT_GROUP): the same derivatives, equal to rounding (dense output too).
     ref = EDGE.reference_samples()
     dt = EDGE.intervals_s()
     ref_b = np.stack([ref, ref + np.r_[np.full(3, 0.1), np.zeros(REF_DIM - 3)]])
@@ -124,11 +126,13 @@ def test_batched_equals_individual_rollouts():
     p_b = np.stack([QUAD.nominal_params, QUAD.nominal_params + 0.5 * QUAD.delta_p])
     gains_b = np.stack([QUAD.default_gains, 1.2 * QUAD.default_gains])
     out = batched_closed_loop_rollout(
-        QUAD, ref_b, np.stack([dt, dt]), stack_rollout_states([init0, init1]), p=p_b, gains=gains_b
-    )
+        QUAD, ref_b, np.stack([dt, dt]), stack_rollout_states([init0, init1]), p=p_b,
+        gains=gains_b, dense=True,
+    )  # fmt: skip
     for i, init in enumerate((init0, init1)):
-        single = closed_loop_rollout(QUAD, ref_b[i], dt, init, p=p_b[i], gains=gains_b[i])
-        for name in ("q", "u", "Pi", "Theta"):
+        single = closed_loop_rollout(QUAD, ref_b[i], dt, init, p=p_b[i], gains=gains_b[i],
+                                     dense=True)  # fmt: skip
+        for name in ("q", "u", "Pi", "Theta", "Pi_dense"):
             assert_close(
                 getattr(out, name)[i], getattr(single, name), rtol=1e-10, atol=1e-10, what=name
             )

@@ -45,8 +45,11 @@ from sensiplan.trajectory import hermite5, hermite7
 
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
-# Parameters per vmapped tangent group inside the time loop (see _rollout_single).
+# Parameters per vmapped tangent group inside the time loop (see _rollout_single): 3 for one
+# trajectory (every buffer of the loop body stays <= 512 bytes), all of them in one group when
+# several trajectories are batched (the buffers are larger anyway; one group is fewer kernels).
 TANGENT_GROUP = 3
+BATCHED_TANGENT_GROUP = 64
 
 
 class RolloutState(NamedTuple):
@@ -190,6 +193,7 @@ def _rollout_single(
     p_schedule: jax.Array,
     gains: jax.Array,
     p_c: jax.Array,
+    tangent_group: int = TANGENT_GROUP,
 ) -> RolloutOutput:
     npar = system.param_dim
     eye_p = jnp.eye(npar)
@@ -203,8 +207,10 @@ def _rollout_single(
     # vmapped tangent axis is the leading one and no transposes are needed per stage, and split
     # into groups of TANGENT_GROUP parameters, each its own vmap: for the quadrotor every buffer
     # of the stage is then <= 512 bytes ((3, 13) f64 = 312), which lets XLA's CPU runtime run
-    # the loop body sequentially (measured 13-20 % faster than one (6, 13) group).
-    groups = [slice(i, min(i + TANGENT_GROUP, npar)) for i in range(0, npar, TANGENT_GROUP)]
+    # the loop body sequentially (measured 13-20 % faster than one (6, 13) group). In a batch
+    # of 8 the buffers exceed 512 bytes in any case, and one group of all parameters takes 12 %
+    # less CPU time (and 15 % less compile time) than groups of 3 (benchmarks/tubes.py).
+    groups = [slice(i, min(i + tangent_group, npar)) for i in range(0, npar, tangent_group)]
     if with_sensitivity:
 
         def rhs(zz, r, p):
@@ -319,8 +325,9 @@ _rollout_jit = jax.jit(_rollout_single, static_argnames=_STATIC)
 def _batched_rollout_jit(
     system, n_sub, with_sensitivity, dense, ref, intervals_s, init, p_sched, gains, p_c
 ):
+    group = TANGENT_GROUP if ref.shape[0] == 1 else BATCHED_TANGENT_GROUP
     fn = lambda r, dt, z0, ps, k: _rollout_single(
-        system, n_sub, with_sensitivity, dense, r, dt, z0, ps, k, p_c
+        system, n_sub, with_sensitivity, dense, r, dt, z0, ps, k, p_c, group
     )
     return jax.vmap(fn)(ref, intervals_s, init, p_sched, gains)
 
