@@ -164,7 +164,8 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         default=None,
         metavar="N",
         help="rrt-star, r-sarrt-star: stop when the best duration improved by less than 1 %% "
-        "over the last N iterations (default 3000)",
+        "over the last N iterations (default 3000); r-sarrt-star also stops when it has not "
+        "improved for max(100, 3 i) iterations, i the iteration of its last improvement",
     )
     parser.add_argument(
         "--mc-runs",
