@@ -30,6 +30,7 @@ from sensiplan.sensitivity.rollout import (
     RolloutState,
     closed_loop_rollout,
     initial_rollout_state,
+    pad_reference,
 )
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -163,10 +164,14 @@ def compute_tubes(
             f"compute_tubes: delta_p must be {system.param_dim} finite values >= 0 "
             f"({', '.join(system.param_names)}), got {delta_p!r}"
         )
+    # Padded to a bucket length (zero-length intervals are exact identities), so trajectories
+    # of other lengths reuse one compiled rollout; the outputs are cut back to the T samples.
+    t_len = ref.shape[0]
+    ref_padded, intervals_padded = pad_reference(ref, traj.intervals_s(), tubes_bucket(t_len))
     out = closed_loop_rollout(
         system,
-        ref,
-        traj.intervals_s(),
+        ref_padded,
+        intervals_padded,
         init,
         p=p_nominal,
         gains=gains,
@@ -177,18 +182,33 @@ def compute_tubes(
     positions, rotations, r_pos, r_rot = _pose_tubes_jit(
         system, out.q, out.Pi, jnp.asarray(dp), method
     )
+    cut = lambda a: np.asarray(a)[:t_len]
     return Tubes(
         t_s=np.asarray(traj.t_s),
-        q=np.asarray(out.q),
-        u=np.asarray(out.u),
-        r_q=np.asarray(tube_radii(out.Pi, dp, method)),
-        r_u=np.asarray(tube_radii(out.Theta, dp, method)),
-        Pi=np.asarray(out.Pi),
-        Theta=np.asarray(out.Theta),
+        q=cut(out.q),
+        u=cut(out.u),
+        r_q=cut(tube_radii(out.Pi, dp, method)),
+        r_u=cut(tube_radii(out.Theta, dp, method)),
+        Pi=cut(out.Pi),
+        Theta=cut(out.Theta),
         method=method,
         final=out.final,
-        positions=np.asarray(positions),
-        rotations=np.asarray(rotations),
-        r_pos=np.asarray(r_pos),
-        r_rot=np.asarray(r_rot),
+        positions=cut(positions),
+        rotations=cut(rotations),
+        r_pos=cut(r_pos),
+        r_rot=cut(r_rot),
     )
+
+
+#: compute_tubes pads a trajectory of T samples to the first of these lengths >= T, beyond the
+#: last to a multiple of it: at most 2x the samples, and a handful of compiled rollouts.
+TUBES_BUCKETS = (32, 64, 128, 256, 512)
+
+
+def tubes_bucket(num_samples: int) -> int:
+    """The padded length compute_tubes simulates a trajectory of ``num_samples`` samples at."""
+    for size in TUBES_BUCKETS:
+        if num_samples <= size:
+            return size
+    last = TUBES_BUCKETS[-1]
+    return -(-num_samples // last) * last
