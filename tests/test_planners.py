@@ -50,7 +50,9 @@ def _wall_with_gap(gap_z: tuple[float, float]) -> list[dict]:
 
 SCENES = {
     "open": _scene_dict([], [-0.9, -0.3, 1.0], [0.9, 0.3, 1.1]),
-    "gap": _scene_dict(_wall_with_gap((0.6, 1.5)), [-1.0, 0.5, 1.0], [1.0, -0.5, 1.1]),
+    # start and goal behind the wall (y = 0.8): the direct edge hits it, so a tree through the
+    # gap is needed (the solve test asserts iterations > 0)
+    "gap": _scene_dict(_wall_with_gap((0.6, 1.5)), [-1.0, 0.8, 1.0], [1.0, 0.8, 1.1]),
 }
 _CACHE: dict[str, tuple] = {}
 
@@ -102,6 +104,8 @@ def test_planner_solves_and_trajectory_is_feasible(name: str, scene_name: str) -
     _, problem, context, estimators = setup(scene_name)
     planner, result = plan(name, scene_name, iterations=40 if name.endswith("star") else 600)
     assert result.status == "exact_solution", result.reason
+    if scene_name == "gap":
+        assert result.iterations > 0, "the gap scene is solved by a search, not at once"
     assert result.cost_s == pytest.approx(result.trajectory.duration_s, abs=1e-9)
     check_trajectory(result.trajectory, problem, result.edges)
     # every planner's desired states avoid the wall with the real robot shape
