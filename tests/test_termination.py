@@ -108,10 +108,11 @@ def test_planners_stop_on_a_given_condition():
                            convergence_iterations=10_000)  # fmt: skip
     assert result.iterations == 60 and result.reason == "iteration limit of 60 reached"
     planner.clear()
-    result = planner.solve(time_limit_s=60.0, stop=IterationLimit(25) | CostConvergence(5, 0.5))
-    # Measured: the 50 % rule holds after 6 iterations, before the 25-iteration limit.
+    result = planner.solve(time_limit_s=60.0, stop=IterationLimit(40) | CostConvergence(5, 0.5))
+    # Measured (the gap scene of fc27980): the first solution at iteration 20, the 50 % rule
+    # holds after 26 iterations, before the 40-iteration limit.
     assert result.reason == "cost converged: less than 50 % improvement over 5 iterations"
-    assert result.status == "exact_solution" and result.iterations < 25
+    assert result.status == "exact_solution" and result.iterations < 40
     planner.clear()
     short = planner.solve(time_limit_s=60.0, stop=TimeLimit(0.3))
     assert short.reason == "time limit of 0.3 s reached" and short.planning_time_s < 5.0
