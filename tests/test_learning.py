@@ -253,6 +253,8 @@ def test_yaw_frame_features_equal_an_explicit_rotation():
     np.testing.assert_array_equal(va, np.concatenate([got[..., 0:6], got[..., 12:13]], -1))
     world = features_from_reference(ref)  # default: the original world-frame set
     np.testing.assert_array_equal(world, ref[..., [3, 4, 5, 13, 6, 7, 8]].astype(np.float32))
+    np.testing.assert_array_equal(features_from_reference(ref, "world_js"), ref[
+        ..., [3, 4, 5, 13, 6, 7, 8, 9, 10, 11, 15, 16, 17, 14]].astype(np.float32))
     # the jnp version (used inside the jitted estimator) gives the same numbers
     for name in FEATURE_SETS:
         assert_close(np.asarray(features_from_reference(jnp.asarray(ref), name, xp=jnp)),

@@ -43,12 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="early stopping: epochs without validation improvement (default 10)")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop after the epoch that reaches this much training time [min]")
-    p.add_argument("--features", choices=("world", "yaw_frame", "yaw_frame_va"),
+    p.add_argument("--features", choices=("world", "yaw_frame", "yaw_frame_va", "world_js"),
                    default="yaw_frame",
                    help="input feature set (recorded in the card; default yaw_frame: v, a, jerk, "
                         "snap in the yaw frame, yaw rate and acceleration; world: the original "
                         "[vx, vy, vz, yaw_rate, ax, ay, az]; yaw_frame_va: yaw-frame v, a and "
-                        "yaw rate)")
+                        "yaw rate; world_js: world plus world-frame jerk, snap, yaw acceleration)")
     p.add_argument("--offset-rule", choices=("coverage", "percentile"), default="coverage",
                    help="safety offset fitted on the validation set: coverage (default: at most "
                         "--offset-max-under of the samples under-estimated per group) or "

@@ -46,12 +46,15 @@ YAW_FRAME_NAMES: tuple[str, ...] = (
 YAW_FRAME_UNITS: tuple[str, ...] = (
     ("m/s",) * 3 + ("m/s^2",) * 3 + ("m/s^3",) * 3 + ("m/s^4",) * 3 + ("rad/s", "rad/s^2"))
 #: name -> (input names, units). "world" is the original set (cards without a "features" field);
-#: "yaw_frame_va" is "yaw_frame" without jerk, snap and yaw acceleration (the ablation).
+#: "yaw_frame_va" is "yaw_frame" without jerk, snap and yaw acceleration, and "world_js" is
+#: "world" with the world-frame jerk, snap and yaw acceleration (the two ablations).
 FEATURE_SETS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "world": (INPUT_NAMES, INPUT_UNITS),
     "yaw_frame": (YAW_FRAME_NAMES, YAW_FRAME_UNITS),
     "yaw_frame_va": (YAW_FRAME_NAMES[:6] + ("yaw_rate",),
                      YAW_FRAME_UNITS[:6] + ("rad/s",)),
+    "world_js": (INPUT_NAMES + ("jx", "jy", "jz", "sx", "sy", "sz", "yaw_acc"),
+                 INPUT_UNITS + ("m/s^3",) * 3 + ("m/s^4",) * 3 + ("rad/s^2",)),
 }
 LEGACY_FEATURE_SET = "world"
 OUTPUT_DIM = len(OUTPUT_NAMES)
@@ -235,6 +238,7 @@ def features_from_reference(ref, feature_set: str = LEGACY_FEATURE_SET, xp=np):
     "yaw_frame": [R^T v, R^T a, R^T j, R^T s, yaw_rate, yaw_acc] with R = R_z(yaw) the rotation
     about z by the desired yaw, so the first axis points along the heading.
     "yaw_frame_va": [R^T v, R^T a, yaw_rate].
+    "world_js": "world" followed by [jx, jy, jz, sx, sy, sz, yaw_acc] (world frame).
     `xp` is numpy (default) or jax.numpy (inside jitted code); both give the same numbers."""
     from sensiplan.dynamics.system import (
         REF_ACCELERATION,
@@ -248,9 +252,11 @@ def features_from_reference(ref, feature_set: str = LEGACY_FEATURE_SET, xp=np):
 
     _check_feature_set(feature_set)
     ref = xp.asarray(ref)
-    if feature_set == "world":
+    if feature_set in ("world", "world_js"):
         parts = [ref[..., REF_VELOCITY], ref[..., REF_YAW_RATE:REF_YAW_RATE + 1],
                  ref[..., REF_ACCELERATION]]
+        if feature_set == "world_js":
+            parts += [ref[..., REF_JERK], ref[..., REF_SNAP], ref[..., REF_YAW_ACC:REF_YAW_ACC + 1]]
     else:
         yaw = ref[..., REF_YAW:REF_YAW + 1]
         c, s = xp.cos(yaw), xp.sin(yaw)
@@ -328,6 +334,8 @@ def save_model(directory, model: GruModel, card: dict,
                          "frame (R_z(yaw)^T w: forward, left, up), yaw rate and yaw acceleration",
             "yaw_frame_va": "desired velocity and acceleration rotated into the yaw frame "
                             "(R_z(yaw)^T w: forward, left, up) and yaw rate",
+            "world_js": "world-frame desired velocity, yaw rate, acceleration, jerk, snap and "
+                        "yaw acceleration",
         }[feature_set],
         "computed_by": "sensiplan.learning.gru.features_from_reference",
     }
