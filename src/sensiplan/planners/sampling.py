@@ -56,7 +56,7 @@ and ``narrow_speed=None`` give the guided sampling before them):
   s_f + a U(-b, 1), a the look-ahead (the profile speed at s_f, at least 0.5 m/s, times
   ``frontier_horizon_s`` = 1 s), b = 0.25 plus one more look-ahead for every 10 frontier draws
   since the frontier last advanced (so a stuck frontier widens the draws back along the guide).
-* **Guide connections** (``guide_connections``, 4): after an iteration's extension adds a node
+* **Guide connections** (``guide_connections``, 8): after an iteration's extension adds a node
   near the frontier, the RRT family attempts connections from it towards the guide waypoint one
   look-ahead further (``connection_target``: on the guide, velocity along it at 0.75 of the
   profile speed), each cut at the range and checked by the planner's estimator like an
@@ -251,7 +251,7 @@ class SamplingOptions:
     narrow_window_m: float = 0.5
     frontier_fraction: float = 0.6
     frontier_horizon_s: float = 1.0
-    guide_connections: int = 4
+    guide_connections: int = 8
     narrow_speed: float | None = 0.5
 
     def __post_init__(self) -> None:
