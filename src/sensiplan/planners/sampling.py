@@ -56,6 +56,8 @@ and ``narrow_speed=None`` give the guided sampling before them):
   s_f + a U(-b, 1), a the look-ahead (the profile speed at s_f, at least 0.5 m/s, times
   ``frontier_horizon_s`` = 1 s), b = 0.25 plus one more look-ahead for every 10 frontier draws
   since the frontier last advanced (so a stuck frontier widens the draws back along the guide).
+  Only until a solution exists (``inform``): the RRT* family then draws along the whole guide
+  again, as before, to improve the plan everywhere.
 * **Guide connections** (``guide_connections``, 8): after an iteration's extension adds a node
   near the frontier, the RRT family attempts connections from it towards the guide waypoint one
   look-ahead further (``connection_target``: on the guide, velocity along it at 0.75 of the
@@ -467,7 +469,11 @@ class ModeSampler:
             and u < options.goal_fraction + options.guide_fraction
         ):
             self.stats["draws_guided"] += 1
-            if options.frontier_fraction > 0 and self._rng.random() < options.frontier_fraction:
+            if (
+                options.frontier_fraction > 0
+                and self._rng.random() < options.frontier_fraction
+                and not math.isfinite(self.best_cost_s)  # RRT* after a solution: everywhere
+            ):
                 self.stats["draws_frontier"] += 1
                 return self._guided(self._frontier_arc())
             return self._guided()
