@@ -231,12 +231,14 @@ def test_planner_nearest_and_near_sets_equal_the_sweep() -> None:
 def test_planner_with_the_index_grows_the_same_tree(name: str) -> None:
     """Same seed, window scene, iteration limit: the filter planner's tree equals the
     sweep's node for node (flat state, parent, cost), with the same solution, found after
-    iteration 0 (the tree, not the root's direct connection, reached the goal)."""
+    iteration 0 (the tree, not the root's direct connection, reached the goal). RRT draws
+    with the paper's uniform sampler: the guided one reaches the window's goal within one or
+    two iterations, before the tree is big enough to compare searches."""
     from sensiplan.dynamics import make_quadrotor_system
     from sensiplan.planners import EstimatorContext
 
     scene = load_scene("window")
-    problem = PlanningProblem.from_scene(scene)
+    problem = PlanningProblem.from_scene(scene, sampling="uniform" if name == "rrt" else "guided")
     context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
     cache: dict = {}
     runs = []
