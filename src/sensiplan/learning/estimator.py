@@ -122,6 +122,9 @@ class GruEstimator(BatchedEstimator):
 
     name = "gru"
     path_dependent = True
+    # its check is the desired poses' box grown by r_q + offset + NOMINAL_DEVIATION_M > 0 at
+    # every substep (samples included): it rejects whatever the nominal check rejects
+    contains_nominal_check = True
 
     def __init__(self, context, model: str | Path | None = None, offset: bool = True,
                  sample_time_s: float = 0.05) -> None:
@@ -143,8 +146,14 @@ class GruEstimator(BatchedEstimator):
             q, xi = system.initial_state(ref, p_c)
             return system.controller_output(xi, q, ref, p_c, gains)
 
-        @eqx.filter_jit
-        def batch(net, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max, world):
+        # The network's arrays are a jit argument and its structure is closed over: a plain
+        # jax.jit dispatches in a few microseconds, eqx.filter_jit re-partitions the model on
+        # every call.
+        weights, structure = eqx.partition(self.model, eqx.is_array)
+
+        @jax.jit
+        def batch(weights, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max, world):
+            net = eqx.combine(weights, structure)
             collision = functools.partial(world_collision_free, world)
             half_extents, center = world.robot_half_extents, world.robot_center
             x = features_from_reference(ref[:, 1:], feature_set, xp=jnp)
@@ -177,6 +186,7 @@ class GruEstimator(BatchedEstimator):
             return valid, first, reason, GruNodeState(h_final, y_last)
 
         self._batch = batch
+        self._weights = weights
         self._constants = (
             *(jnp.asarray(x, dtype=jnp.float64)
               for x in (context.gains, system.nominal_params, context.input_min,
@@ -202,9 +212,10 @@ class GruEstimator(BatchedEstimator):
         return super().evaluate(parents, edges)
 
     def _call(self, parents, ref, intervals, mask):
-        return self._batch(self.model, jnp.asarray(parents.hidden),
-                           jnp.asarray(parents.output), jnp.asarray(ref),
-                           jnp.asarray(intervals), jnp.asarray(mask), *self._constants)
+        # host arrays go to the jitted call as they are: a jnp.asarray each would be an eager
+        # device_put dispatch (5 of them cost about 0.25 ms per call, a fifth of an edge)
+        return self._batch(self._weights, np.asarray(parents.hidden), np.asarray(parents.output),
+                           ref, intervals, mask, *self._constants)
 
 
 register_estimator("gru", lambda context, **options: GruEstimator(context, **options))
