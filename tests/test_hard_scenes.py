@@ -294,7 +294,8 @@ def test_r_sarrt_solves_two_openings_with_a_tree_search() -> None:
     # the iteration limit binds (deterministic); the time limit only guards a stuck run
     result = planner.solve(time_limit_s=600.0, max_iterations=600)
     assert result.solved, result.reason
-    assert result.iterations > 10 and len(result.path) >= 4, "a tree search, not one edge"
+    # a tree search, not one edge (the iterations are few: guide connections chain the edges)
+    assert result.iterations >= 2 and len(result.path) >= 8 and result.tree_size >= 8
     assert np.all(result.trajectory.yaw == 0.0)
     exact = estimators["exact"]
     verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
