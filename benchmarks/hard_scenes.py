@@ -93,6 +93,9 @@ def _benchmark_helpers():
 
 
 def load(name: str):
+    if name.endswith(".toml"):
+        from sensiplan.scenes import load_scene
+        return load_scene(name)
     from sensiplan.scenes import load_scene
 
     return load_scene(name if name == "window" else ROOT / "tests" / "scenes" / f"{name}.toml")
@@ -304,7 +307,8 @@ def main() -> int:
     parser.add_argument("--time-limit", type=float, default=60.0)
     parser.add_argument("--mc-runs", type=int, default=30)
     parser.add_argument("--planners", default="rrt,r-sarrt")
-    parser.add_argument("--scenes", default=",".join(("window", *HARD_SCENES)))
+    parser.add_argument("--scenes", default=",".join(("window", *HARD_SCENES)),
+                        help="names of tests/scenes/ files, window, or paths to scene .toml files")
     parser.add_argument("--configs", default="new,uniform,paper")
     parser.add_argument("--ablations", action="store_true", help="R-SARRT ablation configs")
     parser.add_argument("--time-ablations", action="store_true",
