@@ -1,8 +1,9 @@
 """Hard scenes (issue 11): planners x scenes x seeds, with and without the new sampling.
 
 Scenes: ``window`` (the reference) and the hard test scenes of ``tests/scenes/`` (two openings in
-series, slalom, slot, clutter; three openings and a zig-zag corridor, written after the sampling
-was tuned on the first four). Sampling configurations (``CONFIGS``):
+series, slalom, slot, clutter; three openings, a zig-zag corridor and the slalom flown backwards
+between other heights, written after the sampling was tuned on the first four). Sampling
+configurations (``CONFIGS``):
 
 - ``new``: the defaults of ``sensiplan plan`` (yaw ``goal``, guided sampling);
 - ``uniform``: yaw ``goal`` with the paper's uniform draws (the new sampling switched off);
@@ -54,9 +55,10 @@ import numpy as np
 import sensiplan
 
 ROOT = Path(__file__).resolve().parents[1]
-HARD_SCENES = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag")
+HARD_SCENES = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag",
+               "slalom_reverse")
 #: Hard scenes written after the sampling was tuned (on the first four), to check generality.
-UNTUNED_SCENES = ("three_openings", "zigzag")
+UNTUNED_SCENES = ("three_openings", "zigzag", "slalom_reverse")
 #: name -> (yaw mode, sampling: "guided", "uniform" or SamplingOptions overrides)
 CONFIGS = {
     "new": ("goal", "guided"),

@@ -34,7 +34,7 @@ from sensiplan.steering import states_steerable
 from sensiplan.trajectory import DesiredTrajectory
 
 SCENES = Path(__file__).parent / "scenes"
-HARD = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag")
+HARD = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag", "slalom_reverse")
 
 
 def _scene(name: str):
