@@ -528,39 +528,21 @@ def test_rollout_free_gru_agrees_with_exact_and_never_accepts_what_half_the_exac
     assert agree >= 0.85 * len(edges), agree
 
 
-def test_gru_rejects_every_edge_the_nominal_check_rejects_so_the_prescreen_is_skipped():
-    # contains_nominal_check: on edges around the window wall (both kinds) the gru check
-    # rejects at least what the nominal check rejects, so R-SARRT with gru tubes skips the
-    # prescreen for its edges and grows the same tree as with it, with no prescreen calls.
-    from sensiplan.learning.estimator import GruEstimator
-    from sensiplan.planners import PlanningProblem, build_planner, planner_parameters
+def test_gru_rejects_every_edge_the_nominal_check_rejects():
+    # The gru check grows the desired poses' box by r_q + offset + NOMINAL_DEVIATION_M > 0 at
+    # every substep, samples included: on edges around the window wall (both kinds) it rejects
+    # whatever the nominal check rejects (the prescreen changes the cost of gru edges, never
+    # their outcome).
     from sensiplan.planners.estimators import EstimatorContext, make_estimator
 
     scene, edges = _edges_near_the_window(40, seed=7)
     context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
     gru, nominal = make_estimator("gru", context), make_estimator("nominal", context)
-    assert GruEstimator.contains_nominal_check and not type(nominal).contains_nominal_check
-    nominal_rejects = 0
+    nominal_rejects = gru_rejects = 0
     for start, edge in edges:
+        accepted = gru.evaluate([gru.root(start)], [edge])[0].valid
+        gru_rejects += not accepted
         if not nominal.evaluate([None], [edge])[0].valid:
             nominal_rejects += 1
-            assert not gru.evaluate([gru.root(start)], [edge])[0].valid
-    assert nominal_rejects >= 3, nominal_rejects
-
-    class PrescreenedGru(GruEstimator):
-        contains_nominal_check = False
-
-    problem = PlanningProblem.from_scene(scene, sampling="uniform")
-    trees = []
-    for estimator in (gru, PrescreenedGru(context)):
-        parameters = planner_parameters("r-sarrt", seed=4)
-        planner = build_planner("r-sarrt", problem, context, tubes="gru", parameters=parameters,
-                                estimators={"gru": estimator, "nominal": nominal})  # fmt: skip
-        result = planner.solve(time_limit_s=60.0, max_iterations=300)
-        trees.append((planner, result))
-    (skipped, first), (screened, second) = trees
-    assert first.iterations == second.iterations and first.iterations > 0
-    assert first.path == second.path and first.cost_s == second.cost_s
-    assert [(n.parent, n.flat.tolist()) for n in skipped.tree.nodes] == [
-        (n.parent, n.flat.tolist()) for n in screened.tree.nodes]
-    assert skipped.stats["prescreen_rejections"] == 0 < screened.stats["prescreen_rejections"]
+            assert not accepted
+    assert nominal_rejects >= 3 and gru_rejects > nominal_rejects, (nominal_rejects, gru_rejects)

@@ -122,9 +122,6 @@ class GruEstimator(BatchedEstimator):
 
     name = "gru"
     path_dependent = True
-    # its check is the desired poses' box grown by r_q + offset + NOMINAL_DEVIATION_M > 0 at
-    # every substep (samples included): it rejects whatever the nominal check rejects
-    contains_nominal_check = True
 
     def __init__(self, context, model: str | Path | None = None, offset: bool = True,
                  sample_time_s: float = 0.05) -> None:

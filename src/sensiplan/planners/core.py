@@ -96,16 +96,11 @@ class TubeEstimator(abc.ABC):
 
     ``name``: the registry name; ``path_dependent`` is False when a node's state does not
     depend on how the node was reached (the nominal check): then a rewire needs no
-    re-simulation of the subtree. ``contains_nominal_check`` is True when every edge the
-    estimator accepts also passes the nominal check (it grows the robot box around the
-    desired poses themselves, at the samples and between them, like the GRU estimator): the
-    planner then skips the prescreen for its edges, which could only reject what the
-    estimator rejects too (the prescreen still checks the start and the goal).
+    re-simulation of the subtree.
     """
 
     name: ClassVar[str]
     path_dependent: ClassVar[bool]
-    contains_nominal_check: ClassVar[bool] = False
 
     @abc.abstractmethod
     def root(self, start: Any) -> NodeState:
@@ -640,7 +635,7 @@ class TreePlanner:
         )
         results: list[EdgeResult | None] = [None] * len(edges)
         todo = list(range(len(edges)))
-        if self.prescreen_estimator is not None and not self.estimator.contains_nominal_check:
+        if self.prescreen_estimator is not None:
             screened = self.prescreen_estimator.evaluate([None] * len(edges), list(edges))
             todo = []
             for i, verdict in enumerate(screened):
