@@ -2,9 +2,9 @@
 LocalCluster on loopback give the local run's results (dataset shards byte for byte; plan
 records equal except the measured times).
 
-The dataset test runs the embedded LocalCluster (`--workers 2`, no address); the benchmark
-and optimise tests reach one module-wide 2-worker LocalCluster through `--scheduler`, so its
-workers start (and import JAX) once for both."""
+The dataset, benchmark and optimise tests reach one module-wide 2-worker LocalCluster through
+`--scheduler`, so its workers start (and import JAX) once for all three; the embedded
+LocalCluster (no address) is checked on its own with one worker."""
 
 from __future__ import annotations
 
@@ -18,6 +18,9 @@ import pytest
 from sensiplan.cli import main
 
 pytest.importorskip("distributed", reason="dask distributed is a dev dependency")
+# one pytest-xdist worker runs this module (`--dist loadgroup` in the Makefile), so the
+# module-wide cluster starts once
+pytestmark = pytest.mark.xdist_group("dask-cluster")
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +49,28 @@ def _without_times(value):
     return value
 
 
-def test_dataset_on_a_local_dask_cluster_equals_the_local_run(tmp_path: Path, capsys) -> None:
+def test_the_embedded_local_cluster_applies_sensiplans_jax_settings_in_its_workers() -> None:
+    from sensiplan.cli.executor import dask_executor
+
+    def settings():  # runs in the worker process (pickled by value)
+        import os
+
+        import jax
+
+        return bool(jax.config.jax_enable_x64), os.environ.get("XLA_FLAGS")
+
+    with dask_executor(None, 1) as executor:
+        x64, flags = executor.submit(settings).result(timeout=120)
+    assert x64 and flags, (x64, flags)
+
+
+def test_dataset_on_a_local_dask_cluster_equals_the_local_run(
+    scheduler: str, tmp_path: Path, capsys
+) -> None:
     common = ["dataset", "--n", "2", "--shard-size", "1", "--duration", "1.0", "--seed", "4",
               "--no-progress"]  # fmt: skip
     assert main([*common, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
-    assert main([*common, "--workers", "2", "--executor", "dask",
+    assert main([*common, "--executor", "dask", "--scheduler", scheduler,
                  "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
     capsys.readouterr()
     names = sorted(p.name for p in (tmp_path / "local").glob("shard_*.npz"))
