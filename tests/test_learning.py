@@ -546,3 +546,23 @@ def test_gru_rejects_every_edge_the_nominal_check_rejects():
             nominal_rejects += 1
             assert not accepted
     assert nominal_rejects >= 3 and gru_rejects > nominal_rejects, (nominal_rejects, gru_rejects)
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate-model"])
+@pytest.mark.parametrize(
+    ("option", "value", "bounds"),
+    [("--offset-percentile", "0", "(0, 100)"), ("--offset-max-under", "1.5", "(0, 1)")],
+)
+def test_offset_options_out_of_range_are_refused_in_one_line(
+    command, option, value, bounds, tmp_path, capsys
+):
+    from sensiplan.cli import main
+
+    model = tmp_path / "model"
+    argv = (["train", str(tmp_path / "data"), "--out", str(model)] if command == "train" else
+            ["evaluate-model", str(model), str(tmp_path / "a"), str(tmp_path / "b")])
+    assert main([*argv, option, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    expected = f"sensiplan {command}: error: {option}: {float(value)!r} must be within {bounds}"
+    assert err == [expected]
+    assert not model.exists()

@@ -102,12 +102,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also write the records as an OMPL benchmark log (for ompl_benchmark_statistics.py "
         "and Planner Arena)",
     )
-    add_executor_arguments(parser)
-    parser.add_argument(
-        "--workers", type=positive_int, default=2, metavar="N",
-        help="--executor dask without --scheduler: worker processes of the LocalCluster "
-        "(default 2)",
-    )  # fmt: skip
+    add_executor_arguments(parser, workers=True)
     parser.set_defaults(func=run, time_limit=120.0)
 
 

@@ -81,6 +81,29 @@ def add_steering_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_offset_arguments(parser: argparse.ArgumentParser, rule_default: str | None,
+                         rule_help: str) -> None:
+    """--offset-rule (coverage | percentile), --offset-max-under and --offset-percentile: how
+    the GRU's safety offset is fitted on the validation split (`train`, `evaluate-model`)."""
+    parser.add_argument("--offset-rule", choices=("coverage", "percentile"),
+                        default=rule_default, help=rule_help)
+    parser.add_argument("--offset-max-under", type=float, default=0.025,
+                        help="coverage rule: largest share of validation samples with some r_q "
+                        "(or r_u) output under-estimated (default 0.025)")
+    parser.add_argument("--offset-percentile", type=float, default=75.0,
+                        help="percentile rule: the percentile of |validation error| per output "
+                        "(default 75)")
+
+
+def check_offset_arguments(args: argparse.Namespace) -> None:
+    """One CliError line for an --offset-max-under outside (0, 1) or an --offset-percentile
+    outside (0, 100)."""
+    if not 0.0 < args.offset_max_under < 1.0:
+        raise CliError(f"--offset-max-under: {args.offset_max_under!r} must be within (0, 1)")
+    if not 0.0 < args.offset_percentile < 100.0:
+        raise CliError(f"--offset-percentile: {args.offset_percentile!r} must be within (0, 100)")
+
+
 def add_gains_argument(parser: argparse.ArgumentParser) -> None:
     """Add ``--gains`` (12 numbers, parsed later by :func:`parse_gains`)."""
     parser.add_argument("--gains", nargs="+", metavar="G", default=None, help=GAINS_HELP)

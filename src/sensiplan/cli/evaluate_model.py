@@ -24,7 +24,9 @@ import numpy as np
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import (
+    add_offset_arguments,
     add_seed_argument,
+    check_offset_arguments,
     prepare_output_path,
     run_metadata,
     write_json_atomic,
@@ -44,14 +46,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", default=None, help="Fig. 3 PNG (default: beside --out)")
     p.add_argument("--update-card", action="store_true",
                    help="also store the results in MODEL/card.json (errors.validation/test)")
-    p.add_argument("--offset-rule", choices=("coverage", "percentile"), default=None,
-                   help="refit the safety offset on the validation split with this rule "
-                        "(default: use the card's offset)")
-    p.add_argument("--offset-max-under", type=float, default=0.025,
-                   help="coverage rule: largest share of validation samples under-estimated "
-                        "per group (default 0.025)")
-    p.add_argument("--offset-percentile", type=float, default=75.0,
-                   help="percentile rule: percentile of |validation error| (default 75)")
+    add_offset_arguments(
+        p, None,
+        "refit the safety offset on the validation split with this rule (default: use the "
+        "card's offset)",
+    )  # fmt: skip
     p.add_argument("--trajectory", type=int, default=0,
                    help="row of the test set (or validation set) drawn in the plot (default 0)")
     add_seed_argument(p)
@@ -86,8 +85,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.plot) if args.plot else out.with_name(out.stem + "_fig3.png"), "--plot")
     if args.update_card:
         prepare_output_dir(args.model, "MODEL (--update-card)")
-    if not 0.0 < args.offset_max_under < 1.0:
-        raise CliError(f"--offset-max-under: {args.offset_max_under!r} must be within (0, 1)")
+    check_offset_arguments(args)
     try:
         model, card = load_model(args.model)
         feature_set = card_feature_set(card)

@@ -24,17 +24,24 @@ from concurrent.futures import Executor
 from contextlib import contextmanager
 
 from sensiplan.cli import CliError
+from sensiplan.cli.common import positive_int
 
 EXECUTORS = ("local", "dask")
 
 
-def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
+def add_executor_arguments(parser: argparse.ArgumentParser, workers: bool = False) -> None:
+    """--executor and --scheduler; with ``workers`` also --workers (the embedded
+    LocalCluster's processes, default 2), for commands with no --workers of their own."""
     parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help="local (this machine's processes, the default) or dask (a Dask "
                         "distributed cluster: --scheduler, else a LocalCluster here)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="--executor dask: address of a running Dask scheduler (default: "
                         "an embedded LocalCluster of --workers processes on 127.0.0.1)")
+    if workers:
+        parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
+                            help="--executor dask without --scheduler: worker processes of the "
+                            "LocalCluster (default 2)")
 
 
 def check_executor_arguments(args: argparse.Namespace) -> None:

@@ -148,12 +148,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_seed_argument(parser)
     add_steering_argument(parser)
-    add_executor_arguments(parser)
-    parser.add_argument(
-        "--workers", type=positive_int, default=2, metavar="N",
-        help="--executor dask without --scheduler: worker processes of the LocalCluster "
-        "(default 2)",
-    )  # fmt: skip
+    add_executor_arguments(parser, workers=True)
     parser.set_defaults(func=run)
 
 

@@ -21,7 +21,13 @@ import argparse
 import time
 
 from sensiplan.cli import CliError
-from sensiplan.cli.common import add_seed_argument, positive_int, run_metadata
+from sensiplan.cli.common import (
+    add_offset_arguments,
+    add_seed_argument,
+    check_offset_arguments,
+    positive_int,
+    run_metadata,
+)
 from sensiplan.cli.outputs import prepare_output_dir
 
 
@@ -49,15 +55,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "snap in the yaw frame, yaw rate and acceleration; world: the original "
                         "[vx, vy, vz, yaw_rate, ax, ay, az]; yaw_frame_va: yaw-frame v, a and "
                         "yaw rate; world_js: world plus world-frame jerk, snap, yaw acceleration)")
-    p.add_argument("--offset-rule", choices=("coverage", "percentile"), default="coverage",
-                   help="safety offset fitted on the validation set: coverage (default: at most "
-                        "--offset-max-under of the samples under-estimated per group) or "
-                        "percentile (--offset-percentile of |error| per output)")
-    p.add_argument("--offset-max-under", type=float, default=0.025,
-                   help="coverage rule: largest share of validation samples with some r_q (or "
-                        "r_u) output under-estimated (default 0.025)")
-    p.add_argument("--offset-percentile", type=float, default=75.0,
-                   help="percentile rule: the percentile of |validation error| (default 75)")
+    add_offset_arguments(
+        p, "coverage",
+        "safety offset fitted on the validation set: coverage (default: at most "
+        "--offset-max-under of the samples under-estimated per group) or percentile "
+        "(--offset-percentile of |error| per output)",
+    )  # fmt: skip
     p.add_argument("--test-data", default=None, metavar="TEST",
                    help="a test dataset to score and record in the card (Table I test columns)")
     p.add_argument("--keep-checkpoint", action="store_true", help="keep MODEL/checkpoint/")
@@ -79,10 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes)
                                              and args.max_minutes > 0):
         raise CliError(f"--max-minutes: {args.max_minutes!r} must be a positive number")
-    if not 0.0 < args.offset_max_under < 1.0:
-        raise CliError(f"--offset-max-under: {args.offset_max_under!r} must be within (0, 1)")
-    if not 0.0 < args.offset_percentile < 100.0:
-        raise CliError(f"--offset-percentile: {args.offset_percentile!r} must be within (0, 100)")
+    check_offset_arguments(args)
     prepare_output_dir(args.out, "--out")
     try:
         data = load_dataset(args.data, require_complete=True, feature_set=args.features)
