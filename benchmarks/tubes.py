@@ -2,9 +2,9 @@
 
 Prints one table: compile time, one nominal rollout and one with sensitivity for a 1 s edge
 (21 samples, 20 intervals) and a 5 s trajectory (101 samples), the per-trajectory time when 32
-are batched, the per-edge time of the planners' exact edge check in a batch of 8 (one tangent
-group, the default since issue 14, against groups of 3, alternately in the same run; and the
-whole ``ExactEstimator.evaluate``), and a 30-run Monte Carlo of the 5 s trajectory, each
+are batched, the per-edge time of the planners' exact edge check in a batch of 8 (RK4
+substeps of 0.01 s against the planners' PLANNING_MAX_STEP_S, alternately in the same run;
+and the whole ``ExactEstimator.evaluate``), and a 30-run Monte Carlo of the 5 s trajectory, each
 with its ratio to the issue's target where there is one (< 1 meets it). Times are medians of
 repeats, with block_until_ready. The persistent compilation cache is switched off so compile
 times are real.
@@ -82,11 +82,13 @@ LAST_CPU_S = 0.0
 
 def estimator_edge_rows(system, edge: DesiredTrajectory, repeats: int) -> list[tuple]:
     """Per-edge time of the exact estimator's rollout (sensitivity and dense substep output, as
-    the planners' edge check runs it) for a 1 s edge alone and in a batch of 8: the batch with
-    all parameters' tangents in one group (the default since issue 14) against groups of 3 (the
-    formulation before), measured alternately in this run; and the whole jitted edge check
-    (rollout + tubes + continuous collision check) of ``ExactEstimator`` on the scene window."""
+    the planners' edge check runs it, all tangents in one group) for a 1 s edge in a batch of
+    8: with 0.01 s RK4 substeps (the step of ``sensiplan tubes``, the planners' step before)
+    against the planners' ``PLANNING_MAX_STEP_S``, measured alternately in this run; and the
+    whole jitted edge check (rollout + tubes + continuous collision check) of
+    ``ExactEstimator`` on the scene window (at the planners' step), alone and in a batch of 8."""
     from sensiplan.planners import EstimatorContext, make_estimator
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
     from sensiplan.scenes import load_scene
     from sensiplan.sensitivity import rollout as rollout_module
 
@@ -95,38 +97,39 @@ def estimator_edge_rows(system, edge: DesiredTrajectory, repeats: int) -> list[t
     b = 8
     ref_b, dt_b = np.repeat(ref[None], b, 0), np.repeat(dt[None], b, 0)
     init_b = stack_rollout_states([init] * b)
-    n_sub = rollout_module.substeps_per_interval(rollout_module.DEFAULT_MAX_STEP_S)
     inputs = rollout_module._normalise_inputs(system, ref_b, dt_b, None, None, None, (b,))
     ref_n, dt_n, p_n, gains_n, p_c = inputs
 
-    def grouped(size: int):
-        """The batched rollout of the planners' edge check with tangent groups of ``size``."""
+    def stepped(max_step_s: float):
+        """The batched rollout of the planners' edge check with RK4 substeps <= max_step_s."""
+        n_sub = rollout_module.substeps_per_interval(max_step_s)
 
         @jax.jit
         def run(ref, dt, init, p, gains):
             one = lambda r, d, z0, ps, k: rollout_module._rollout_single(
-                system, n_sub, True, True, r, d, z0, ps, k, p_c, size
-            )
+                system, n_sub, True, True, r, d, z0, ps, k, p_c,
+                rollout_module.BATCHED_TANGENT_GROUP,
+            )  # fmt: skip
             return jax.vmap(one)(ref, dt, init, p, gains)
 
         return partial(run, ref_n, dt_n, init_b, p_n, gains_n)
 
-    one_group = grouped(rollout_module.BATCHED_TANGENT_GROUP)
-    three = grouped(3)
-    jax.block_until_ready((one_group(), three()))
-    diff = np.max(np.abs(np.asarray(one_group().Pi) - np.asarray(three().Pi)))
-    print(f"batch of 8, one tangent group vs groups of 3: max |dPi| {diff:.2e} "
-          f"(max |Pi| {np.max(np.abs(np.asarray(three().Pi))):.2e})")
-    results: dict[str, list[tuple[float, float]]] = {"one": [], "three": []}
+    variants = {"0.01": stepped(0.01), "planning": stepped(PLANNING_MAX_STEP_S)}
+    jax.block_until_ready([fn() for fn in variants.values()])
+    fine, coarse = (np.asarray(fn().Pi) for fn in variants.values())
+    print(f"batch of 8, step {PLANNING_MAX_STEP_S} s vs 0.01 s: max |dPi| "
+          f"{np.max(np.abs(coarse - fine)):.2e} (max |Pi| {np.max(np.abs(fine)):.2e})")
+    results: dict[str, list[tuple[float, float]]] = {name: [] for name in variants}
     for _ in range(5):  # alternate, so both see the same load
-        for name, fn in (("one", one_group), ("three", three)):
+        for name, fn in variants.items():
             results[name].append((*timed(fn, max(3, repeats // 4))[1:], LAST_CPU_S))
     rows = []
-    for name, label in (("three", "groups of 3 (before issue 14)"),
-                        ("one", "one group of 6 (default)")):  # fmt: skip
+    labels = {"0.01": "RK4 step 0.01 s (before)",
+              "planning": f"RK4 step {PLANNING_MAX_STEP_S} s (planners' default)"}
+    for name, label in labels.items():
         wall = statistics.median(r[0] for r in results[name])
         cpu = statistics.median(r[1] for r in results[name])
-        rows.append((f"1 s edge, dense sensitivity, per edge, batch of 8, {label}", wall / b,
+        rows.append((f"1 s edge, dense sens., per edge, batch of 8, {label}", wall / b,
                      5e-4, cpu / b))
     scene = load_scene("window")
     exact = make_estimator("exact", EstimatorContext.from_scene(scene, system=system))

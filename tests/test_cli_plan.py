@@ -154,8 +154,10 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     from sensiplan.sensitivity import compute_tubes
 
     written = read_tubes_csv(out / "tubes.csv")
+    # tubes.csv holds the tubes the planner checked, at its RK4 step (recorded in result.json)
     library = compute_tubes(make_quadrotor_system(),
-                            read_desired_trajectory(out / "trajectory.csv"))  # fmt: skip
+                            read_desired_trajectory(out / "trajectory.csv"),
+                            max_step_s=result["parameters"]["estimator_context"]["max_step_s"])
     assert_close(written.q, np.asarray(library.q), rtol=1e-9, atol=1e-10, what="tubes.csv q")
     assert_close(written.u, np.asarray(library.u), rtol=1e-9, atol=1e-7, what="tubes.csv u")
     assert_close(written.r_q, np.asarray(library.r_q), rtol=1e-7, atol=1e-12, what="r_q")

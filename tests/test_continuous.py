@@ -85,14 +85,18 @@ def test_wall_between_samples_is_caught_by_verdict_and_robust_check(system):
     assert all(0.25 <= t <= 0.3 for t in verdict.first_collision_time_s)
     assert verdict.check_step_s <= 0.0025 + 1e-12
 
-    context = EstimatorContext.from_scene(scene, system=system)
-    exact = make_estimator("exact", context)
     start = np.zeros(12)
     start[0:3] = traj.position[0]
     start[4:7] = traj.velocity[0]
-    result = exact.evaluate([exact.root(start)], [traj])[0]
-    assert not result.valid and result.reason == "collision"
-    assert result.first_invalid_sample == 6  # the interval from x = -1.0 to -0.8
+    # With 0.01 s substeps the wall is found in the interval from x = -1.0 to -0.8 (sample 6);
+    # the planners' coarser default step grows the motion margins (0.1 m between substeps at
+    # 4 m/s), which may flag it one sample earlier, never later.
+    for max_step_s, first in ((0.01, (6,)), (None, (5, 6))):
+        step = {} if max_step_s is None else {"max_step_s": max_step_s}
+        exact = make_estimator("exact", EstimatorContext.from_scene(scene, system=system, **step))
+        result = exact.evaluate([exact.root(start)], [traj])[0]
+        assert not result.valid and result.reason == "collision"
+        assert result.first_invalid_sample in first, (max_step_s, result.first_invalid_sample)
 
     # The same edge beside the wall (y = 1.2, the wall ends at y = 1.0) is valid.
     beside = DesiredTrajectory(

@@ -75,7 +75,9 @@ def plan(name: str, scene_name: str, seed: int = 0, iterations: int = 400, **ove
     planner = build_planner(name, problem, context, parameters=parameters, estimators=estimators)
     if "particles" in estimators:
         estimators["particles"].reseed(seed)
-    return planner, planner.solve(time_limit_s=60.0, max_iterations=iterations)
+    # The iteration count is the budget; the time limit only guards against a hang (the first
+    # plan of a cold compilation cache compiles its estimators inside the clock).
+    return planner, planner.solve(time_limit_s=300.0, max_iterations=iterations)
 
 
 def check_trajectory(traj, problem, edges) -> None:

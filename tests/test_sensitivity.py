@@ -167,6 +167,18 @@ def test_halving_the_step_changes_radii_by_under_1_percent():
     assert tubes.r_q[-1, 0:3].min() > 1e-3  # tubes are not trivially zero
 
 
+def test_the_planners_coarser_step_changes_radii_by_under_half_a_percent():
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+
+    assert PLANNING_MAX_STEP_S > 0.01  # coarser than the default of sensiplan tubes
+    fine = compute_tubes(QUAD, MANOEUVRE, max_step_s=0.005)
+    coarse = compute_tubes(QUAD, MANOEUVRE, max_step_s=PLANNING_MAX_STEP_S)
+    for coarse_r, fine_r in ((coarse.r_q, fine.r_q), (coarse.r_u, fine.r_u)):
+        change = np.max(np.abs(coarse_r - fine_r), axis=0) / np.max(fine_r, axis=0)
+        assert change.max() < 0.005
+    assert np.max(np.abs(coarse.q[:, 0:3] - fine.q[:, 0:3])) < 1e-6  # m
+
+
 def test_tube_radii_ellipsoid_and_box_match_brute_force():
     rng = np.random.default_rng(3)
     pi = rng.standard_normal((4, 5, 3))

@@ -51,7 +51,6 @@ from sensiplan.evaluation.robustness import (
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
-    DEFAULT_MAX_STEP_S,
     RolloutState,
     batched_closed_loop_rollout,
     initial_rollout_state,
@@ -68,6 +67,13 @@ BATCH_BUCKETS: tuple[int, ...] = (1, 4, 16)
 ROLLOUT_BATCH_BUCKETS: tuple[int, ...] = (1, 8)
 #: Samples per rollout chunk: 20 intervals of 0.05 s, i.e. one 1 s extension.
 ROLLOUT_CHUNK_SAMPLES = 21
+
+#: RK4 substep bound of the planners' edge checks [s]: 2 substeps per 0.05 s sample. Against a
+#: 1 ms reference rollout it changes tube radii by under 0.5 % of their largest value (tested in
+#: tests/test_sensitivity.py; 0.01 s changes them by under 0.01 %) and costs 2.5x fewer RK4
+#: stages than the 0.01 s of ``sensiplan tubes``; the continuous check covers the motion between
+#: substeps at any spacing, so a coarser step only grows its margins.
+PLANNING_MAX_STEP_S = 0.025
 
 REASON_OK, REASON_COLLISION, REASON_INPUTS = 0, 1, 2
 _REASONS = {REASON_OK: "", REASON_COLLISION: "collision", REASON_INPUTS: "input bounds"}
@@ -89,7 +95,8 @@ class EstimatorContext:
     system: the closed-loop system; scene: obstacles, workspace and robot box; checker: its
     ``CollisionChecker`` (``jax_collision_free`` is used inside jitted calls); gains (nk,);
     delta_p (np,) parameter half-ranges; input_min/max (nu,); seed: draws made by estimators
-    (RandUP particles); max_step_s [s]: RK4 substep bound (every substep is checked);
+    (RandUP particles); max_step_s [s]: RK4 substep bound (every substep is checked; default
+    PLANNING_MAX_STEP_S);
     tube_method: "ellipsoid" (eq. 4, the paper's) or "box" (sum_j |Pi_ij| delta_p_j, the whole
     parameter box); options: estimator-specific extras.
     """
@@ -102,7 +109,7 @@ class EstimatorContext:
     input_min: np.ndarray
     input_max: np.ndarray
     seed: int = 0
-    max_step_s: float = DEFAULT_MAX_STEP_S
+    max_step_s: float = PLANNING_MAX_STEP_S
     tube_method: str = "ellipsoid"
     options: dict[str, Any] = field(default_factory=dict)
 
@@ -121,7 +128,7 @@ class EstimatorContext:
         gains: np.ndarray | None = None,
         delta_p: np.ndarray | None = None,
         seed: int = 0,
-        max_step_s: float = DEFAULT_MAX_STEP_S,
+        max_step_s: float = PLANNING_MAX_STEP_S,
         tube_method: str = "ellipsoid",
     ) -> EstimatorContext:
         """``system`` with, unless given, the scene's gains, delta_p and input bounds where the
