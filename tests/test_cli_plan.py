@@ -79,6 +79,31 @@ def test_plan_refuses_bad_jerk_bound(tmp_path, capsys) -> None:
     assert "--jerk-max" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("value", ["0", "-0.01", "0.06", "nan"])
+@pytest.mark.parametrize("command", ["plan", "benchmark"])
+def test_bad_edge_check_step_is_refused_in_one_line(command, value, tmp_path, capsys) -> None:
+    out = tmp_path / "o"
+    assert main([command, "window", "--max-step", value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--max-step" in err and "Traceback" not in err, err
+    assert not out.exists(), "refused before any output is made"
+
+
+def test_edge_check_step_defaults_to_the_planners_step_and_reaches_the_context() -> None:
+    import argparse
+
+    from sensiplan.cli.plan import build_context, edge_check_step
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+    from sensiplan.scenes import load_scene
+
+    args = argparse.Namespace(max_step_s=None, seed=0, tube_bound="ellipsoid", steering="snap",
+                              randup_padding=0.0, tubes="exact", model=None)  # fmt: skip
+    assert edge_check_step(args) == PLANNING_MAX_STEP_S
+    args.max_step_s = 0.01
+    context = build_context(load_scene("window"), args)
+    assert context.max_step_s == 0.01 and context.describe()["max_step_s"] == 0.01
+
+
 def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "blocked.toml", BLOCKED_SCENE)
     out = tmp_path / "out"
@@ -130,6 +155,7 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
+    assert result["parameters"]["estimator_context"]["max_step_s"] == 0.025  # the default
     assert result["parameters"]["steering_bounds"]["j_max"][:3] == [15.0, 15.0, 15.0]
     # issue 11 defaults: yaw from start to goal, guided sampling (recorded in result.json)
     assert (result["parameters"]["yaw"], result["parameters"]["sampling"]) == ("goal", "guided")

@@ -47,6 +47,7 @@ from sensiplan.cli.plan import (
     build_context,
     check_planner,
     check_tubes,
+    edge_check_step,
     make_estimators,
     parse_jerk_max,
 )
@@ -65,6 +66,7 @@ _CONFIG_KEYS = (
     "convergence_iterations",
     "yaw",
     "sampling",
+    "max_step_s",
 )
 
 
@@ -156,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     check_tubes(args)
     check_executor_arguments(args)
     time_limit = positive_seconds("--time-limit", args.time_limit)
+    max_step_s = edge_check_step(args)
     jerk_max = parse_jerk_max(args.jerk_max)
     scene = load_scene(args.scene)
     yaw, sampling = resolve_planning_modes(scene, args.yaw, args.sampling)
@@ -169,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
         "mc_runs": args.mc_runs,
         "mc_sampling": args.mc_sampling,
         "tube_bound": args.tube_bound,
+        "max_step_s": max_step_s,
         "randup_padding_m": args.randup_padding,
         "seed": args.seed,
         "time_limit": time_limit,

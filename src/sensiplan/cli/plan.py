@@ -37,12 +37,13 @@ paper's Table II). `--sampling guided` (default) draws most states near a guide 
 in a voxel grid of the free space, with velocities along it (planners/README.md); `uniform` is
 the paper's sampler. The scene's `[planning]` table can set either; result.json records both.
 
-CHECKS: the robust planners check every edge in continuous time (every 10 ms RK4 substep, the
-robot box grown by the position and orientation tubes and the motion to the next substep,
-evaluation/README.md); `--tube-bound box` uses the bound over the whole delta_p box instead of
-the paper's ellipsoid. The verdict checks every 2.5 ms substep of every run (`check_method`,
-`check_step_s` in result.json), draws the parameters in the delta_p box (`--mc-sampling`) and
-reports `tube_containment`, the share of samples whose real robot box lies in the grown tube.
+CHECKS: the robust planners check every edge in continuous time (every RK4 substep, 25 ms by
+default, `--max-step`; the robot box grown by the position and orientation tubes and the motion
+to the next substep, evaluation/README.md); `--tube-bound box` uses the bound over the whole
+delta_p box instead of the paper's ellipsoid. The verdict checks every 2.5 ms substep of every
+run (`check_method`, `check_step_s` in result.json), draws the parameters in the delta_p box
+(`--mc-sampling`) and reports `tube_containment`, the share of samples whose real robot box lies
+in the grown tube.
 
 Without a solution only result.json is written and the exit status is 1; the trajectory.csv,
 tubes.csv and plan.png that an earlier run wrote (listed with their SHA-256 under "files" in its
@@ -190,6 +191,15 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         "epsilon padding; default 0, as in the paper's Table II)",
     )
     parser.add_argument(
+        "--max-step",
+        dest="max_step_s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="largest RK4 substep of the robust edge checks [s]; every substep is checked "
+        "(default 0.025, two per 0.05 s sample; 0.01 is the step of `sensiplan tubes`)",
+    )
+    parser.add_argument(
         "--tube-bound",
         choices=("ellipsoid", "box"),
         default="ellipsoid",
@@ -259,12 +269,25 @@ def check_tubes(args: argparse.Namespace) -> None:
             ) from error
 
 
+def edge_check_step(args: argparse.Namespace) -> float:
+    """``--max-step`` [s], checked (at most one RK4 step per 0.05 s sample); the planners'
+    PLANNING_MAX_STEP_S when not given."""
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+    from sensiplan.sensitivity.rollout import NOMINAL_SAMPLE_TIME_S
+
+    if args.max_step_s is None:
+        return PLANNING_MAX_STEP_S
+    return positive_seconds("--max-step", args.max_step_s, NOMINAL_SAMPLE_TIME_S)
+
+
 def build_context(scene: Any, args: argparse.Namespace) -> Any:
-    """The estimator context (cached quadrotor, the scene's overrides) plus the GRU model path."""
+    """The estimator context (cached quadrotor, the scene's overrides, ``--max-step``) plus the
+    GRU model path."""
     from sensiplan.planners import EstimatorContext
 
     context = EstimatorContext.from_scene(
-        scene, system=quadrotor_system(), seed=args.seed, tube_method=args.tube_bound
+        scene, system=quadrotor_system(), seed=args.seed, tube_method=args.tube_bound,
+        max_step_s=edge_check_step(args),
     )
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     context.options["randup_padding_m"] = args.randup_padding
@@ -328,6 +351,7 @@ def run(args: argparse.Namespace) -> int:
     planner_name = check_planner(args.planner)
     check_tubes(args)
     time_limit = positive_seconds("--time-limit", args.time_limit)
+    edge_check_step(args)  # refused before any output is made
     scene = load_scene(args.scene)
     out_dir = Path(args.out) if args.out is not None else Path("out") / f"plan-{scene.name}"
     out_dir = prepare_output_dir(out_dir, "--out")
