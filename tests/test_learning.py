@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import textwrap
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,12 +27,16 @@ from sensiplan.scenes import load_scene
 from sensiplan.steering import SteeringBounds
 
 TINY = dict(duration_s=1.0, shard_size=2, max_step_s=0.025)
+#: GruModel.predict compiled as one program per shape (called eagerly, every operation of the
+#: scan compiles on its own: 1-2.5 s per new shape against 0.1 s)
+predict = eqx.filter_jit(GruModel.predict)
 
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    """A 5-trajectory dataset (3 shards) generated in one go."""
-    config = ds.DatasetConfig.for_profile(5, 11, "train", **TINY)
+    """A 5-trajectory dataset (3 shards) generated in one go. Seed 5: lengths 21, 21 | 21, 27 |
+    30, all padded to 32 samples, so the rollout compiles for batches of 2 and 1 only."""
+    config = ds.DatasetConfig.for_profile(5, 5, "train", **TINY)
     directory = tmp_path_factory.mktemp("full")
     manifest = ds.generate_dataset(directory, config, progress=False)
     return config, directory, manifest
@@ -58,7 +63,7 @@ def test_shard_round_trip(tmp_path):
 def test_generated_dataset_contents(uninterrupted):
     config, directory, manifest = uninterrupted
     assert manifest["complete"] and manifest["num_trajectories"] == 5
-    assert manifest["config"]["seed"] == 11 and len(manifest["delta_p"]) == 6
+    assert manifest["config"]["seed"] == 5 and len(manifest["delta_p"]) == 6
     assert len(manifest["gains"]) == 12 and manifest["sample_time_s"] == 0.05
     data = ds.load_dataset(directory, require_complete=True)
     assert data.inputs.shape[0] == 5 and data.inputs.shape[2] == 7
@@ -156,8 +161,8 @@ def test_training_reduces_loss_and_model_round_trips(tmp_path):
     loaded, card2 = load_model(tmp_path / "m")
     assert card2["architecture"]["hidden_size"] == 16
     x = jnp.asarray(data.inputs[:3])
-    y1, h1 = model.predict(x)
-    y2, h2 = loaded.predict(x)
+    y1, h1 = predict(model, x)
+    y2, h2 = predict(loaded, x)
     np.testing.assert_array_equal(np.asarray(y1), np.asarray(y2))
     np.testing.assert_array_equal(np.asarray(h1), np.asarray(h2))
     # the normalisation statistics travel with the weights
@@ -186,18 +191,18 @@ def test_chained_prediction_equals_joined():
     model = GruModel(32, key=jax.random.PRNGKey(5), normalizer=Normalizer.from_stats(
         np.zeros(7), np.ones(7), np.full(11, 0.01), np.full(11, 0.5)))
     x = jnp.asarray(np.random.default_rng(4).normal(size=(2, 41, 7)), jnp.float32)
-    joined, h_joined = model.predict(x)
+    joined, h_joined = predict(model, x)
     # root reads sample 0; edge 1 samples 1..20; edge 2 samples 21..40 from edge 1's h_F
-    y0, h0 = model.predict(x[:, :1])
-    y1, h1 = model.predict(x[:, 1:21], h0)
-    y2, h2 = model.predict(x[:, 21:], h1)
+    y0, h0 = predict(model, x[:, :1])
+    y1, h1 = predict(model, x[:, 1:21], h0)
+    y2, h2 = predict(model, x[:, 21:], h1)
     chained = jnp.concatenate([y0, y1, y2], axis=1)
     assert_close(chained, joined, rtol=1e-5, atol=1e-6, what="chained outputs")
     assert_close(h2, h_joined, rtol=1e-5, atol=1e-6, what="final hidden")
     # padded steps (mask False) leave the hidden state unchanged
     padded = jnp.concatenate([x[:, 1:21], jnp.repeat(x[:, 20:21], 7, axis=1)], axis=1)
     mask = jnp.arange(27)[None].repeat(2, 0) < 20
-    _, h_pad = model.predict(padded, h0, mask)
+    _, h_pad = predict(model, padded, h0, mask)
     assert_close(h_pad, h1, rtol=1e-6, atol=1e-7, what="hidden after padding")
 
 
@@ -285,7 +290,7 @@ def test_card_records_feature_set_and_old_cards_load_as_world(tmp_path):
     old, card_back = load_model(tmp_path / "old")
     assert "features" not in card_back and card_feature_set(card_back) == "world"
     x = jnp.asarray(np.random.default_rng(0).normal(size=(4, 7)), jnp.float32)
-    np.testing.assert_array_equal(np.asarray(old.predict(x)[0]), np.asarray(world.predict(x)[0]))
+    np.testing.assert_array_equal(np.asarray(predict(old, x)[0]), np.asarray(predict(world, x)[0]))
     # a card whose feature set does not fit its input size is refused
     old_card["features"] = {"set": "yaw_frame"}
     (tmp_path / "old" / "card.json").write_text(json.dumps(old_card))
@@ -411,7 +416,7 @@ def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
     [r2] = est.evaluate([r1.child], [e2])
     assert r2.valid, r2.reason
     joined = DesiredTrajectory.concatenate([e1, e2])
-    _, h = model.predict(jnp.asarray(features_from_reference(joined.reference_samples())))
+    _, h = predict(model, jnp.asarray(features_from_reference(joined.reference_samples())))
     assert_close(r2.child.hidden, h, rtol=1e-5, atol=1e-6, what="hidden after two edges")
     bad = dict(card, delta_p=[0.1, 0.03, 0.03, 0.0015, 0.0015, 0.0007])
     save_model(tmp_path / "bad", model, bad)
@@ -429,9 +434,9 @@ def test_gru_estimator_chains_hidden_state_and_refuses_wrong_card(tmp_path):
     edge = steering.steer(turned, goal)
     [r] = yaw_est.evaluate([yaw_est.root(turned)], [edge])
     feats = features_from_reference(edge.reference_samples(), "yaw_frame")
-    _, h_yaw = yaw_model.predict(jnp.asarray(feats))
+    _, h_yaw = predict(yaw_model, jnp.asarray(feats))
     assert_close(r.child.hidden, h_yaw, rtol=1e-5, atol=1e-6, what="hidden, yaw-frame card")
-    _, h_world = yaw_model.predict(jnp.asarray(np.concatenate(
+    _, h_world = predict(yaw_model, jnp.asarray(np.concatenate(
         [features_from_reference(edge.reference_samples()), np.zeros((edge.num_samples, 7),
                                                                      np.float32)], -1)))
     assert np.abs(np.asarray(h_world) - np.asarray(r.child.hidden)).max() > 1e-3
@@ -450,6 +455,17 @@ def test_cli_errors_name_the_file(tmp_path, capsys):
     assert "manifest.json" in err and "JSON" in err
     assert main(["dataset", "--n", "2", "--out", str(tmp_path / "d"), "--duration", "0"]) == 2
     assert "--duration" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def window_estimators():
+    """The window scene's context and its gru, exact and nominal estimators, shared by the tests
+    below (each new estimator traces its jitted check again, seconds each)."""
+    from sensiplan.planners.estimators import EstimatorContext, make_estimator
+
+    context = EstimatorContext.from_scene(load_scene("window"), system=make_quadrotor_system())
+    return {"context": context, **{name: make_estimator(name, context)
+                                   for name in ("gru", "exact", "nominal")}}
 
 
 def _edges_near_the_window(count: int, seed: int):
@@ -474,7 +490,7 @@ def _edges_near_the_window(count: int, seed: int):
     return scene, edges
 
 
-def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies():
+def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies(window_estimators):
     # The gru estimator checks the desired poses and the closed loop's input on its reference
     # instead of simulating: on random edges the simulated nominal loop stays within 1e-6 m of
     # the reference poses (NOMINAL_DEVIATION_M = 1e-4 m covers it) and its inputs match.
@@ -486,58 +502,61 @@ def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies():
         pad_reference,
     )
 
-    system = make_quadrotor_system()
+    system = window_estimators["context"].system
     _, edges = _edges_near_the_window(12, seed=3)
     worst_position = worst_input = 0.0
     p_c, gains = jnp.asarray(system.nominal_params), jnp.asarray(system.default_gains)
+
+    @jax.jit  # one program (called eagerly, each operation compiles on its own: 9 s)
+    def deviations(ref, dts, q_dense, u):
+        sim_p, _ = system.poses(q_dense)
+        des_p, _ = system.reference_poses(dense_reference(ref, dts, 5))
+        q_d, xi_d = jax.vmap(system.initial_state, (0, None))(ref, p_c)
+        u_d = jax.vmap(system.controller_output, (0, 0, 0, None, None))(xi_d, q_d, ref, p_c, gains)
+        return jnp.max(jnp.abs(sim_p - des_p)), jnp.max(jnp.abs(u_d - u))
+
     for _, edge in edges:
         # Padded to one length (zero intervals repeat the last sample): one compilation.
         ref, dts = pad_reference(edge.reference_samples(), edge.intervals_s(), 41)
         out = closed_loop_rollout(system, ref, dts, initial_rollout_state(system, ref[0]),
                                   with_sensitivity=False, dense=True)  # fmt: skip
-        sim_p, _ = system.poses(out.q_dense)
-        des_p, _ = system.reference_poses(dense_reference(jnp.asarray(ref), jnp.asarray(dts), 5))
-        worst_position = max(worst_position, float(jnp.max(jnp.abs(sim_p - des_p))))
-        q_d, xi_d = jax.vmap(system.initial_state, (0, None))(jnp.asarray(ref), p_c)
-        u_d = jax.vmap(system.controller_output, (0, 0, 0, None, None))(
-            xi_d, q_d, jnp.asarray(ref), p_c, gains
-        )
-        worst_input = max(worst_input, float(jnp.max(jnp.abs(u_d - out.u))))
+        position, inputs = deviations(jnp.asarray(ref), jnp.asarray(dts), out.q_dense, out.u)
+        worst_position = max(worst_position, float(position))
+        worst_input = max(worst_input, float(inputs))
     assert worst_position < 1e-6 < NOMINAL_DEVIATION_M, worst_position
     assert worst_input < 1.0, worst_input  # (rad/s)^2, of about 4,600 at hover
 
 
-def test_rollout_free_gru_agrees_with_exact_and_never_accepts_what_half_the_exact_tube_hits():
+def test_rollout_free_gru_agrees_with_exact_and_never_accepts_what_half_the_exact_tube_hits(
+    window_estimators,
+):
     import dataclasses
 
-    from sensiplan.planners.estimators import EstimatorContext, make_estimator
+    from sensiplan.planners.estimators import make_estimator
 
-    scene, edges = _edges_near_the_window(40, seed=5)
-    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
-    gru, exact = make_estimator("gru", context), make_estimator("exact", context)
+    _, edges = _edges_near_the_window(40, seed=5)
+    context = window_estimators["context"]
+    gru, exact = window_estimators["gru"], window_estimators["exact"]
     half = make_estimator("exact", dataclasses.replace(context, delta_p=context.delta_p / 2))
-    agree = 0
+    agree = rejected = 0
     for start, edge in edges:
         g = gru.evaluate([gru.root(start)], [edge])[0]
         e = exact.evaluate([exact.root(start)], [edge])[0]
         agree += g.valid == e.valid
+        rejected += not e.valid
         if g.valid:
             assert half.evaluate([half.root(start)], [edge])[0].valid
-    rejected = sum(not exact.evaluate([exact.root(s)], [e])[0].valid for s, e in edges)
     assert 5 <= rejected <= 35  # the set has both kinds
     assert agree >= 0.85 * len(edges), agree
 
 
-def test_gru_rejects_every_edge_the_nominal_check_rejects():
+def test_gru_rejects_every_edge_the_nominal_check_rejects(window_estimators):
     # The gru check grows the desired poses' box by r_q + offset + NOMINAL_DEVIATION_M > 0 at
     # every substep, samples included: on edges around the window wall (both kinds) it rejects
     # whatever the nominal check rejects (the prescreen changes the cost of gru edges, never
     # their outcome).
-    from sensiplan.planners.estimators import EstimatorContext, make_estimator
-
-    scene, edges = _edges_near_the_window(40, seed=7)
-    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
-    gru, nominal = make_estimator("gru", context), make_estimator("nominal", context)
+    _, edges = _edges_near_the_window(40, seed=7)
+    gru, nominal = window_estimators["gru"], window_estimators["nominal"]
     nominal_rejects = gru_rejects = 0
     for start, edge in edges:
         accepted = gru.evaluate([gru.root(start)], [edge])[0].valid
