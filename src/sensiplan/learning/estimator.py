@@ -55,9 +55,11 @@ from sensiplan.learning.gru import (
     check_card,
     features_from_reference,
     load_model,
+    predict_jit,
 )
 from sensiplan.planners.core import flat_vector
 from sensiplan.planners.estimators import (
+    ROLLOUT_CHUNK_SAMPLES,
     BatchedEstimator,
     edge_outcome,
     reference_from_flat,
@@ -122,6 +124,10 @@ class GruEstimator(BatchedEstimator):
 
     name = "gru"
     path_dependent = True
+    # Edges are cut into 1 s chunks carried by the hidden state (as the rollouts carry theirs):
+    # one compilation per batch bucket serves every edge length, so the warm-up covers every
+    # shape a plan can need.
+    chunk_samples = ROLLOUT_CHUNK_SAMPLES
 
     def __init__(self, context, model: str | Path | None = None, offset: bool = True,
                  sample_time_s: float = 0.05) -> None:
@@ -194,9 +200,11 @@ class GruEstimator(BatchedEstimator):
     def root(self, start: Any) -> GruNodeState:
         """h = the GRU after reading the start state (the robot rests on it)."""
         ref0 = reference_from_flat(flat_vector(start))
-        x = jnp.asarray(features_from_reference(ref0[None], self.feature_set))
-        y, h = self.model.predict(x, self.model.initial_hidden())
-        return GruNodeState(np.asarray(h), np.asarray(y[0]))
+        x = features_from_reference(ref0[None, None], self.feature_set)  # (1, 1, input_dim)
+        # one jitted call (an eager predict compiles each of its operations on first use)
+        y, h = predict_jit(self.model, x, np.zeros((1, self.model.hidden_size), np.float32),
+                           np.ones((1, 1), bool))  # fmt: skip
+        return GruNodeState(np.asarray(h[0]), np.asarray(y[0, 0]))
 
     def evaluate(self, parents: Sequence[GruNodeState], edges) -> list:
         for edge in edges:

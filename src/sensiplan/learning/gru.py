@@ -392,8 +392,11 @@ def load_model(directory) -> tuple[GruModel, dict]:
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"{directory / CARD_FILE}: field 'architecture' invalid ({exc})") from exc
     feature_set = card_feature_set(card)
-    skeleton = GruModel(hidden, widths, key=jax.random.PRNGKey(0),
-                        input_dim=feature_dim(feature_set))
+    # Shapes only (no eager random initialisation, which would compile a dozen small programs):
+    # the weights come from the file.
+    skeleton = eqx.filter_eval_shape(
+        lambda: GruModel(hidden, widths, key=jax.random.PRNGKey(0),
+                         input_dim=feature_dim(feature_set)))  # fmt: skip
     path = directory / WEIGHTS_FILE
     if not path.is_file():
         raise ModelError(f"{path}: weights file not found")
