@@ -67,8 +67,11 @@ def test_the_embedded_local_cluster_applies_sensiplans_jax_settings_in_its_worke
 def test_dataset_on_a_local_dask_cluster_equals_the_local_run(
     scheduler: str, tmp_path: Path, capsys
 ) -> None:
-    common = ["dataset", "--n", "2", "--shard-size", "1", "--duration", "1.0", "--seed", "4",
-              "--no-progress"]  # fmt: skip
+    # Seed 5: both trajectories pad to 32 samples, so the local run traces one rollout (seed 4
+    # padded one to 64: two); the 0.025 s step is the one tests/test_learning.py's dataset uses,
+    # whose batch-of-1 program is then in the compilation cache.
+    common = ["dataset", "--n", "2", "--shard-size", "1", "--duration", "1.0", "--seed", "5",
+              "--max-step", "0.025", "--no-progress"]  # fmt: skip
     assert main([*common, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
     assert main([*common, "--executor", "dask", "--scheduler", scheduler,
                  "--out", str(tmp_path / "dask")]) == 0  # fmt: skip
@@ -128,8 +131,13 @@ def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
     """The Monte Carlo sweeps of `optimise` (verdicts, catch rates, the radius curve) as Dask
     tasks on a 2-worker LocalCluster: result.json's catch fields and verdicts equal the local
     run's exactly. The leg planner is replaced by direct steering in this process (as in
-    tests/test_rasamp.py), so only the sweeps run on the workers."""
+    tests/test_rasamp.py) and A-Optim by a stub that keeps the trajectory and scales the gains
+    by 1.2 (tests/test_aoptim.py checks A-Optim itself; 4 real candidates here were all rejected,
+    so "after" equalled "before"), so only the sweeps run on the workers, and the "after" phase
+    differs from "before": results sent to the wrong phase would show."""
     import sensiplan.experiments.benchmark as benchmark
+    from sensiplan.optimisation import AOptim
+    from sensiplan.optimisation.aoptim import AOptimResult, TrajectoryScore
 
     class Leg:
         planning_time_s = 0.01
@@ -145,8 +153,15 @@ def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
     def plan_once(name, scene, leg_problem, context, **kwargs):
         return Leg(leg_problem.steering.steer(leg_problem.start, leg_problem.goal)), None
 
+    def optimise(self, trajectory, waypoints, gains=None, **kwargs):
+        k = len(waypoints)
+        score = TrajectoryScore(True, 0.01, np.full(k, 0.01), np.zeros((k, 2)))
+        return AOptimResult(trajectory, 1.2 * np.asarray(gains), np.asarray(waypoints), score,
+                            score, [(0, 0.01)], self.parameters.iterations, 1)  # fmt: skip
+
     monkeypatch.setattr(benchmark, "plan_once", plan_once)
     monkeypatch.setattr(benchmark, "warm_up", lambda estimators, all_batch_sizes=False: 0.0)
+    monkeypatch.setattr(AOptim, "optimise", optimise)
     common = ["optimise", "rings", "--iterations", "4", "--mc-runs", "4", "--seed", "3",
               "--curve-radii", "0.02,0.05"]  # fmt: skip
     assert main([*common, "--out", str(tmp_path / "local")]) == 0
@@ -161,6 +176,8 @@ def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
     assert set(local["catch"]) == {"rrt-star", "ra-samp"}
     assert [c["radius_m"] for c in dask["catch_vs_radius"]["ra-samp"]["after"]] == [0.02, 0.05]
     assert local["gains_final"] == dask["gains_final"]
+    for field in ("catch", "verdicts"):
+        assert dask[field]["ra-samp"]["after"] != dask[field]["ra-samp"]["before"], field
 
 
 def test_optimise_scheduler_needs_the_dask_executor(tmp_path: Path, capsys) -> None:
