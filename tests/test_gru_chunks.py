@@ -5,12 +5,12 @@ compiles a new program after the warm-up."""
 from __future__ import annotations
 
 import dataclasses
-import textwrap
 import tomllib
 
 import jax
 import numpy as np
 from helpers import assert_close
+from test_learning import EMPTY_SCENE  # the learning tests' empty 6 x 6 x 3 m room
 
 from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.learning.estimator import GruEstimator
@@ -25,25 +25,9 @@ from sensiplan.planners.estimators import EstimatorContext
 from sensiplan.scenes import scene_from_dict
 from sensiplan.steering import FlatState, KinosplineSteering
 
-ROOM = textwrap.dedent("""
-    name = "room"
-    [workspace]
-    min = [-3.0, -3.0, 0.0]
-    max = [3.0, 3.0, 3.0]
-    [robot]
-    half_extents = [0.25, 0.25, 0.095]
-    center = [0.0, 0.0, -0.055]
-    [start]
-    position = [-2.0, -2.0, 1.5]
-    yaw_deg = 0.0
-    [goal]
-    position = [2.0, 2.0, 1.5]
-    yaw_deg = 0.0
-""")
-
 
 def test_long_edges_are_chunked_like_one_prediction_and_compile_nothing_new(tmp_path):
-    scene = scene_from_dict(tomllib.loads(ROOM), "<room>")
+    scene = scene_from_dict(tomllib.loads(EMPTY_SCENE), "<empty>")
     context = EstimatorContext.from_scene(scene, system=make_quadrotor_system())
     # open input bounds: the test is about the hidden state, not the verdict
     context = dataclasses.replace(context, input_min=np.full(4, -1e9), input_max=np.full(4, 1e9))
