@@ -176,7 +176,7 @@ def test_missing_jerk_and_snap_are_taken_from_the_interpolant_and_said_once(
     assert_close(derived.jerk, full.jerk, rtol=1e-8, atol=1e-8, what="derived jerk")
     assert_close(derived.snap, full.snap, rtol=1e-6, atol=1e-6, what="derived snap")
     for command in (["tubes", bare, "--out", tmp_path / "t.csv"],
-                    ["simulate", bare, "--runs", "2", "--out", tmp_path / "r.npz"]):
+                    ["simulate", bare, "--runs", RUNS, "--out", tmp_path / "r.npz"]):
         code, stdout, stderr = _run(command, capsys)
         assert code == 0, stderr
         notes = [line for line in stdout.splitlines() if "reference interpolant" in line]
@@ -204,8 +204,9 @@ def test_malformed_trajectory_is_refused_with_row_and_column(
 def test_diverging_closed_loop_is_refused_without_writing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # Desired free fall: no thrust direction, the controller's attitude is undefined.
-    n = 21
+    # Desired free fall: no thrust direction, the controller's attitude is undefined. 2 s (41
+    # samples), the length of the move the other tests use: the same compiled rollout.
+    n = 41
     acceleration = np.zeros((n, 3))
     acceleration[:, 2] = -9.81
     fall = DesiredTrajectory(
