@@ -222,7 +222,8 @@ def test_aoptim_returns_only_robust_results_and_never_shortcuts_a_frozen_pass():
         atol=1e-12,
     )
     # Nothing is robust under bounds below the hover input: A-Optim refuses to return anything.
-    hopeless = AOptim(system, checker, steering, AOptimParameters(iterations=4, batch_size=4),
+    # (Batches of 8 like the optimisation above: the compiled rollout is reused.)
+    hopeless = AOptim(system, checker, steering, AOptimParameters(iterations=4, batch_size=8),
                       input_max=np.full(4, 0.5 * float(np.min(tubes0.u))))  # fmt: skip
     import pytest
 
