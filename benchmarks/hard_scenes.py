@@ -11,7 +11,12 @@ configurations (``CONFIGS``):
 - ``guided-v1``: the guided sampling before frontier draws, guide connections and the narrow
   speed (``frontier_fraction=0, guide_connections=0, narrow_speed=None``), i.e. the ``new`` of
   commit fb13f9d; ``--time-ablations`` (R-SARRT) switches one of the three off at a time:
-  ``no-frontier``, ``no-connections``, ``no-narrow-speed``;
+  ``no-frontier``, ``no-connections``, ``no-narrow-speed``, and of the zig-zag changes
+  ``no-fit`` (guide-connection waypoints not fitted to the extension range), ``no-goal-screen``
+  (goal connections from guide-connection nodes not screened on the guide's grid) and
+  ``chain-8`` (at most 8 chained guide connections, not 32);
+- ``guided-v2``: the three zig-zag changes switched off together (``guide_connections=8,
+  fit_connections=False, screen_goal_connections=False``), i.e. the ``new`` of commit ae89bfb;
 - ablations of the guided sampling (``--ablations``, R-SARRT only): ``no-goal-draws``
   (goal_fraction 0), ``clearance-speeds`` (speeds uniform up to sqrt(2 a_max clearance) instead of
   the profile along the guide), ``no-centring`` (the guide not moved to the middle of narrow
@@ -76,12 +81,18 @@ CONFIGS = {
     "no-frontier": ("goal", {"frontier_fraction": 0.0}),
     "no-connections": ("goal", {"guide_connections": 0}),
     "no-narrow-speed": ("goal", {"narrow_speed": None}),
+    "guided-v2": ("goal", {"guide_connections": 8, "fit_connections": False,
+                           "screen_goal_connections": False}),
+    "no-fit": ("goal", {"fit_connections": False}),
+    "no-goal-screen": ("goal", {"screen_goal_connections": False}),
+    "chain-8": ("goal", {"guide_connections": 8}),
 }
 INFORMED = ("informed", "not-informed")
 ABLATIONS = ("no-goal-draws", "clearance-speeds", "no-centring", "local-spread",
              "free-yaw-guided")
 #: Ablations of the planning-time parts (``--time-ablations``, R-SARRT only).
-TIME_ABLATIONS = ("no-frontier", "no-connections", "no-narrow-speed")
+TIME_ABLATIONS = ("no-frontier", "no-connections", "no-narrow-speed", "no-fit", "no-goal-screen",
+                  "chain-8")
 #: Targets of issue 11 (r-sarrt, default settings).
 TARGET_SOLVED_PCT = 90.0
 TARGET_MC_PCT = 100.0

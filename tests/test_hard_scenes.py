@@ -1,10 +1,12 @@
 """Issue 11: hard test scenes (solvable, checked by an independent grid search), the guide path
 (avoids obstacles, checked with coal), the yaw modes (drawn states, the corridor, no plan winds
 the yaw), a two-opening scene solved by R-SARRT with a real tree search, and the planning-time
-parts of guided sampling (frontier draws, guide connections, narrow speed) and their switch."""
+parts of guided sampling (frontier draws, guide connections, narrow speed, fitted guide
+connections, screened goal connections, long chains) and their switch."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -20,8 +22,9 @@ from sensiplan.planners import (
     planner_parameters,
 )
 from sensiplan.planners.core import Tree
-from sensiplan.planners.guide import guide_path, robot_blocked
+from sensiplan.planners.guide import GUIDE_SPACING_M, guide_path, robot_blocked
 from sensiplan.planners.sampling import (
+    CONNECT_SPEED_FRACTION,
     NARROW_TIGHT_M,
     ModeSampler,
     SamplingOptions,
@@ -404,3 +407,80 @@ def test_planning_time_parts_can_be_switched_off() -> None:
     assert np.any(a._profile > on._profile + 0.05), "no narrow cap when switched off"
     paper = PlanningProblem.from_scene(scene, yaw="free", sampling="uniform")
     assert isinstance(paper.make_sampler(0), StateSampler)
+
+
+def _rollout_chunks(edges) -> int:
+    """Chunks of the exact estimator's rollout that a plan's edges take (21 samples each, one
+    per started second of every edge; estimators.ROLLOUT_CHUNK_SAMPLES)."""
+    return sum(max(1, math.ceil((edge.num_samples - 1) / 20)) for edge in edges)
+
+
+def test_fitted_guide_connection_reaches_its_waypoint_within_the_range() -> None:
+    """A fitted guide connection (the default) ends on its guide waypoint within the 1 s range
+    (one 21-sample rollout chunk); unfitted (fit_connections=False) the waypoint is one
+    look-ahead ahead, whose steered edge here is longer than the range (cut, or two chunks)."""
+    scene = _scene("zigzag")
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.sampling.fit_connections and problem.sampling.guide_connections == 32
+    sampler = ModeSampler(problem, seed=5)
+    unfitted = ModeSampler(  # the same guide (replace keeps the problem's cache)
+        dataclasses.replace(problem, sampling=SamplingOptions(fit_connections=False)), seed=5
+    )
+    steering = problem.steering
+    guide = sampler.guide
+    flat = sampler._waypoints(np.array([3.5]), problem.start.vector)[0]  # a guide state
+    arcs = []
+    for _ in range(8):  # a chain of fitted waypoints along the guide
+        target = sampler.connection_target(flat, 1.0)
+        assert steering.duration(flat, target) <= 1.0 + 1e-9
+        trajectory = steering.steer(flat, target)
+        assert trajectory.num_samples <= 21, "one rollout chunk"
+        arc, distance, _ = (a[0] for a in guide.locate(target[None, :3]))
+        assert distance <= GUIDE_SPACING_M / 2 + 1e-9  # on the guide, between two points
+        arcs.append(arc)
+        far = unfitted.connection_target(flat)
+        assert np.allclose(far, unfitted.connection_target(flat, 1.0))  # the range is ignored
+        far_arc = guide.locate(far[None, :3])[0][0]
+        assert math.isclose(far_arc, guide.locate(flat[None, :3])[0][0]
+                            + unfitted._look_ahead_m(guide.locate(flat[None, :3])[0][0]),
+                            abs_tol=0.06)
+        tangent = guide.at(np.array([arc]))[1][0]
+        assert float(target[4:7] @ tangent) > 0.95 * np.linalg.norm(target[4:7]) > 0
+        top = np.max(sampler._profile[np.abs(guide.arc_length_m - arc) <= 0.05])
+        assert np.linalg.norm(target[4:7]) <= CONNECT_SPEED_FRACTION * top + 1e-9
+        flat = target
+    assert np.all(np.diff(arcs) > 0.2), "the chain advances along the guide"
+    assert sampler.stats["connections_fitted"] == 8
+
+
+def test_rrt_zigzag_chain_counts() -> None:
+    """The zig-zag corridor with the defaults against the same three parts switched off
+    (``guided-v2``: at most 8 chained guide connections, unfitted waypoints, unscreened goal
+    connections): counts, not times (nominal RRT, so no rollout is compiled). Seeds 0-2 here:
+    the defaults solve in <= 3 iterations with <= 5 goal connections attempted (25-27 screened
+    out on the guide's grid) and plans whose edges take at most ceil(duration) + 6 rollout
+    chunks; guided-v2 needs 8-15 iterations, 27-41 goal connection attempts and 41-43 % more
+    chunks than seconds (cut edges end before the range, uncut ones run past it)."""
+    scene = _scene("zigzag")
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context)}
+    off = SamplingOptions(guide_connections=8, fit_connections=False,
+                          screen_goal_connections=False)
+    problems = {"new": PlanningProblem.from_scene(scene)}
+    problems["v2"] = dataclasses.replace(problems["new"], sampling=off)  # one guide search
+    for seed in range(3):
+        results = {}
+        for label, problem in problems.items():
+            planner = build_planner("rrt", problem, context, estimators=estimators,
+                                    parameters=planner_parameters("rrt", seed=seed))
+            result = planner.solve(time_limit_s=600.0, max_iterations=200)
+            assert result.solved, (label, seed, result.reason)
+            results[label] = result
+        new, v2 = results["new"], results["v2"]
+        assert new.iterations <= 3 < 8 <= v2.iterations, (seed, new.iterations, v2.iterations)
+        assert new.stats["goal_attempts"] <= 5 and new.stats["goal_screened"] >= 20
+        assert v2.stats["goal_attempts"] >= 27 and v2.stats["goal_screened"] == 0
+        assert new.stats["sampler"]["connections_fitted"] >= 15
+        assert v2.stats["sampler"]["connections_fitted"] == 0
+        assert _rollout_chunks(new.edges) <= math.ceil(new.cost_s) + 6
+        assert _rollout_chunks(v2.edges) > math.ceil(v2.cost_s) + 6

@@ -607,6 +607,7 @@ class TreePlanner:
             "steer_failures": 0,
             "yaw_rejections": 0,
             "goal_attempts": 0,
+            "goal_screened": 0,
             "guide_connections": 0,
             "guide_connections_valid": 0,
             "lower_bound_evaluations": 0,
@@ -743,16 +744,25 @@ class TreePlanner:
             return None
         return edge
 
-    def _try_connect_goal(self, indices: Sequence[int]) -> bool:
+    def _try_connect_goal(self, indices: Sequence[int], screened: bool = False) -> bool:
         """Attempt the exact goal connection from each node (one batched evaluation).
 
         The shortest valid connection becomes the goal node; True when one was found.
+        screened: the nodes come from guide connections (``_connect_along_guide``), and a
+        goal edge that the sampler's ``goal_edge_free`` refuses (a sample of it in a blocked
+        voxel of the guide's free-space grid) is not attempted (``stats["goal_screened"]``);
+        the paper's goal connection from extension nodes is never screened.
         """
         for index in indices:
             if same_flat_state(self.tree.nodes[index].flat, self._goal):
                 self._set_goal(index)
                 return True
         candidates = [(i, e) for i in indices if (e := self._goal_edge(i)) is not None]
+        screen = getattr(self.sampler, "goal_edge_free", None) if screened else None
+        if screen is not None and candidates:
+            kept = [(i, e) for i, e in candidates if screen(e)]
+            self.stats["goal_screened"] += len(candidates) - len(kept)
+            candidates = kept
         if not candidates:
             return False
         self.stats["goal_attempts"] += len(candidates)
@@ -824,7 +834,7 @@ class TreePlanner:
         for _ in range(count):
             if self.goal_index >= 0:
                 break
-            target = target_of(self.tree.nodes[index].flat)
+            target = target_of(self.tree.nodes[index].flat, self.parameters.range_s)
             if target is None:
                 break
             trajectory = self._steer(self.tree.nodes[index].flat, target)
@@ -840,7 +850,7 @@ class TreePlanner:
             self.stats["guide_connections_valid"] += 1
             index = self.tree.add(end, index, edge, verdict.child).index
             added.append(index)
-            if self.parameters.connect_goal and self._try_connect_goal([index]):
+            if self.parameters.connect_goal and self._try_connect_goal([index], screened=True):
                 break
         return added
 

@@ -58,14 +58,29 @@ and ``narrow_speed=None`` give the guided sampling before them):
   since the frontier last advanced (so a stuck frontier widens the draws back along the guide).
   Only until a solution exists (``inform``): the RRT* family then draws along the whole guide
   again, as before, to improve the plan everywhere.
-* **Guide connections** (``guide_connections``, 8): after an iteration's extension adds a node
-  near the frontier, the RRT family attempts connections from it towards the guide waypoint one
-  look-ahead further (``connection_target``: on the guide, velocity along it at 0.75 of the
-  profile speed), each cut at the range and checked by the planner's estimator like an
-  extension, each valid one followed by the goal connection; the chain stops at the first
-  refused edge, after ``guide_connections`` edges or at the goal. These are connection
-  attempts like the goal connection: the iteration's sample, nearest neighbour, extension and
-  checks are the paper's.
+* **Guide connections** (``guide_connections``, 32): after an iteration's extension adds a node
+  near the frontier, the RRT family attempts connections from it towards a guide waypoint ahead
+  (``connection_target``: on the guide, velocity along it at ``connect_speed_fraction`` = 0.75
+  of the profile speed), each checked by the planner's estimator like an extension, each valid
+  one followed by the goal connection; the chain stops at the first refused edge, after
+  ``guide_connections`` edges or at the goal. These are connection attempts like the goal
+  connection: the iteration's sample, nearest neighbour, extension and checks are the paper's.
+  Three parts keep the chain cheap where the guide is long (the zig-zag corridor's is 15.4 m):
+
+  - **fitted waypoints** (``fit_connections``): the waypoint is placed near 0.75 look-aheads
+    ahead (the distance flown in 1 s at its speed; ``_fitted_waypoint`` searches 0.25-1) so
+    that its steered edge lasts at most the extension range: the edge ends on it uncut and
+    takes one 21-sample rollout chunk of the exact estimator. Unfitted (the earlier rule)
+    the waypoint is one look-ahead ahead, the steered edge is mostly longer than the range
+    and is cut at the last jerk-free sample within it, which can lie well before it, or, with
+    none, kept whole (two chunks from 1.05 s on);
+  - **screened goal connections** (``screen_goal_connections``): from a guide-connection node
+    the goal connection is attempted only if every sample of its steered edge lies in a free
+    voxel of the guide's grid (``goal_edge_free``; the paper's goal connection from extension
+    nodes is never screened): in a corridor nearly every one of these attempts fails the
+    nominal prescreen, which costs a steering and a nominal check each;
+  - **long chains** (32 edges, 8 before): a chain that reaches the frontier goes on along the
+    guide instead of waiting for the next iteration's extension to restart it.
 * **Narrow speed** (``narrow_speed``, 0.5 m/s): the speed profile is capped at this speed where
   the clearance within ``narrow_window_m`` is 0.1 m or less (the full cap from 0.3 m, linear
   between): one constant speed through and around a narrow opening. A time-optimal edge between
@@ -136,8 +151,17 @@ FRONTIER_MIN_SPEED = 0.5
 FRONTIER_BACK = 0.25
 FRONTIER_STALL_DRAWS = 10.0
 #: Guide connections (``SamplingOptions.guide_connections``): the waypoint's speed as a fraction
-#: of the guide's profile speed there.
+#: of the guide's profile speed there (default of ``SamplingOptions.connect_speed_fraction``).
 CONNECT_SPEED_FRACTION = 0.75
+#: Fitted guide connections (``SamplingOptions.fit_connections``): the waypoints tried lie
+#: n + k CONNECT_FIT_STEP look-aheads ahead, k CONNECT_FIT_STEP <= CONNECT_FIT_SPAN, n the
+#: look-aheads flown within the range at the waypoint's speed (0.75 for a 1 s range); the
+#: steered duration is not monotone in the distance (a waypoint too near asks the robot to
+#: brake, one too far to speed up), so the search starts at n (``_fitted_waypoint``).
+CONNECT_FIT_STEP = 0.05
+CONNECT_FIT_SPAN = 0.25
+#: ... and down to CONNECT_FIT_BELOW look-aheads below n (a turn shortens what fits).
+CONNECT_FIT_BELOW = 0.5
 
 
 def guide_speed_profile(
@@ -240,7 +264,14 @@ class SamplingOptions:
     the guide, frontier_horizon_s: the look-ahead in seconds of the profile speed;
     guide_connections: chained connection attempts along the guide from a new node (RRT
     family); narrow_speed [m/s]: the profile's cap in narrow parts (None: no cap). 0, 0 and
-    None give the guided sampling without them (module docstring)."""
+    None give the guided sampling without them (module docstring). fit_connections: a guide
+    connection's waypoint is placed so that its steered edge fits the extension range
+    (False: the waypoint one look-ahead ahead, the edge cut at the range);
+    connect_speed_fraction: the waypoints' speed as a fraction of the profile speed;
+    screen_goal_connections: goal connections from guide-connection nodes only where the
+    guide's grid is free along the goal edge. guide_connections=8, fit_connections=False and
+    screen_goal_connections=False give the guided sampling before those three
+    (benchmarks/hard_scenes.py ``guided-v2``)."""
 
     guide: bool = True
     guide_fraction: float = 0.7
@@ -253,8 +284,11 @@ class SamplingOptions:
     narrow_window_m: float = 0.5
     frontier_fraction: float = 0.6
     frontier_horizon_s: float = 1.0
-    guide_connections: int = 8
+    guide_connections: int = 32
     narrow_speed: float | None = 0.5
+    fit_connections: bool = True
+    connect_speed_fraction: float = CONNECT_SPEED_FRACTION
+    screen_goal_connections: bool = True
 
     def __post_init__(self) -> None:
         for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction",
@@ -381,6 +415,9 @@ class ModeSampler:
             "draws_uniform": 0,
             "draws_frontier": 0,
             "connection_targets": 0,
+            "connections_fitted": 0,
+            "connections_pulled_back": 0,
+            "goal_edges_screened_out": 0,
             "informed_refused": 0,
             "informed_fallbacks": 0,
             "frontier_m": 0.0,
@@ -490,13 +527,23 @@ class ModeSampler:
             speed = max(speed, float(np.interp(s, self.guide.arc_length_m, self._profile)))
         return speed * self.options.frontier_horizon_s
 
-    def connection_target(self, flat: np.ndarray) -> np.ndarray | None:
+    def connection_target(
+        self, flat: np.ndarray, range_s: float | None = None
+    ) -> np.ndarray | None:
         """The guide waypoint a new node at ``flat`` (12,) tries to connect to (the planners'
         guide connections, ``SamplingOptions.guide_connections``): the guide state one
         look-ahead beyond the node's nearest guide point, on the guide, with velocity along it at
         CONNECT_SPEED_FRACTION of the profile speed; None when the node is off the guide, behind
         the frontier by more than a look-ahead, or within a look-ahead of the goal (the goal
-        connection covers that)."""
+        connection covers that).
+
+        range_s [s]: the planner's extension range. With ``fit_connections`` the waypoint is
+        placed, between 0.25 and 1 look-aheads ahead for the defaults (``_fitted_waypoint``),
+        so that the steered edge from ``flat`` lasts at most ``range_s``: the edge then reaches
+        its waypoint uncut and fills one rollout chunk of the exact estimator (a 1 s edge is one
+        21-sample chunk, a 1.05 s one two), instead of being cut at a jerk-free sample, which
+        can lie well before the range, or, with none, kept whole beyond it. If none fits, the
+        waypoint one look-ahead ahead (the edge is then cut at the range, as without the fit)."""
         options = self.options
         if self.guide is None or options is None or options.guide_connections <= 0:
             return None
@@ -507,25 +554,96 @@ class ModeSampler:
         if arc < self._frontier - ahead or arc + ahead >= self.guide.length_m:
             return None
         self.stats["connection_targets"] += 1
-        return self._waypoint(arc + ahead, flat)
+        if range_s is None or not options.fit_connections:
+            return self._waypoints(np.array([arc + ahead]), flat)[0]
+        return self._fitted_waypoint(flat, arc, ahead, float(range_s))
 
-    def _waypoint(self, s: float, flat: np.ndarray) -> np.ndarray:
-        """The guide state at arc length s: on the guide, velocity along it at
-        CONNECT_SPEED_FRACTION of the profile speed, acceleration 0, the yaw mode's yaw (for
-        ``free``: the yaw of ``flat``, rate 0)."""
-        point, tangent, _ = (a[0] for a in self.guide.at(np.array([s])))
-        speed = CONNECT_SPEED_FRACTION * (
-            float(np.interp(s, self.guide.arc_length_m, self._profile))
-            if self._profile is not None else FRONTIER_MIN_SPEED
+    def _fitted_waypoint(
+        self, flat: np.ndarray, arc: float, ahead: float, range_s: float
+    ) -> np.ndarray:
+        """The fitted guide waypoint (``connection_target``): candidates at n + k
+        CONNECT_FIT_STEP look-aheads ahead, -CONNECT_FIT_BELOW <= k CONNECT_FIT_STEP <=
+        CONNECT_FIT_SPAN, n the look-aheads flown within ``range_s`` at the waypoint speed.
+        The first candidate that fits in the order k = 0, 1, -1, 2, -2, ... (then further
+        below), then the farthest of the unbroken run of fitting ones beyond it (the fitting
+        candidates form about one interval of k: a waypoint too near asks the robot to brake,
+        one too far to speed up); else the unfitted waypoint (one look-ahead ahead)."""
+        options = self.options
+        natural = options.connect_speed_fraction * range_s / options.frontier_horizon_s
+        steps = int(round(CONNECT_FIT_SPAN / CONNECT_FIT_STEP))
+        below = int(round(CONNECT_FIT_BELOW / CONNECT_FIT_STEP))
+        base = self._waypoint_base(
+            arc + (natural + np.arange(-below, steps + 1) * CONNECT_FIT_STEP) * ahead
         )
+        duration = self.problem.steering.duration
+        limit = range_s + 1e-9
+        states: dict[int, np.ndarray] = {}
+
+        def fits(k: int) -> bool:
+            states[k] = self._waypoint_state(base, k + below, flat)
+            return duration(flat, states[k]) <= limit
+
+        order = [0] + [sign * k for k in range(1, steps + 1) for sign in (1, -1)]
+        order += list(range(-steps - 1, -below - 1, -1))
+        first = next((k for k in order if fits(k)), None)
+        if first is None:
+            return self._waypoints(np.array([arc + ahead]), flat)[0]
+        best = first
+        while best < steps and fits(best + 1):
+            best += 1
+        self.stats["connections_fitted"] += 1
+        self.stats["connections_pulled_back"] += int(best < 0)
+        return states[best]
+
+    def goal_edge_free(self, edge: Any) -> bool:
+        """Whether a goal connection from a guide-connection node is worth attempting
+        (``SamplingOptions.screen_goal_connections``; the planners' ``_try_connect_goal`` with
+        ``screened``): False when a sample of the steered goal edge (a ``DesiredTrajectory``)
+        lies in a voxel of the guide's free-space grid where the robot box, grown by the
+        grid's margin, touches an obstacle, except samples within one voxel of the edge's ends
+        (the node and the goal, free at rest but maybe not with the margin). A cheap geometric
+        screen, not a proof: an edge grazing an obstacle by less than the margin plus half a
+        voxel is screened out too (the chain then goes on along the guide)."""
+        options = self.options
+        if self.guide is None or options is None or not options.screen_goal_connections:
+            return True
+        positions = np.asarray(edge.position, float)
+        grid = self.guide.grid
+        near_end = (np.linalg.norm(positions - positions[0], axis=1) <= grid.resolution_m) | (
+            np.linalg.norm(positions - positions[-1], axis=1) <= grid.resolution_m
+        )
+        free = bool(np.all(grid.is_free(positions) | near_end))
+        self.stats["goal_edges_screened_out"] += int(not free)
+        return free
+
+    def _waypoints(self, s: np.ndarray, flat: np.ndarray) -> np.ndarray:
+        """The guide states (K, 12) at arc lengths s (K,): on the guide, velocity along it at
+        ``connect_speed_fraction`` of the profile speed, acceleration 0, the yaw mode's yaw (for
+        ``free``: the yaw of ``flat``, rate 0)."""
+        base = self._waypoint_base(s)
+        return np.stack([self._waypoint_state(base, k, flat) for k in range(len(s))])
+
+    def _waypoint_base(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(arc lengths, points, tangents, speeds) of guide waypoints at arc lengths s (K,)."""
+        s = np.asarray(s, float)
+        points, tangents, _ = self.guide.at(s)
+        speeds = self.options.connect_speed_fraction * (
+            np.interp(s, self.guide.arc_length_m, self._profile)
+            if self._profile is not None else np.full(len(s), FRONTIER_MIN_SPEED)
+        )
+        return s, points, tangents, speeds
+
+    def _waypoint_state(self, base: tuple[np.ndarray, ...], k: int, flat: np.ndarray) -> np.ndarray:
+        """The flat state (12,) of waypoint k of ``_waypoint_base``."""
+        s, points, tangents, speeds = base
         state = np.zeros(12)
-        state[0:3] = point
-        state[4:7] = speed * tangent
+        state[0:3] = points[k]
+        state[4:7] = speeds[k] * tangents[k]
         if self.mode == "free":
             state[3] = flat[3]
         else:
             length = max(self.guide.length_m, 1e-9)
-            self._set_yaw(state, s / length, speed / length)
+            self._set_yaw(state, float(s[k]) / length, float(speeds[k]) / length)
         return state
 
     def _frontier_arc(self) -> float:
