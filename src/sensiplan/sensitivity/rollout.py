@@ -329,7 +329,12 @@ def _batched_rollout_jit(
     fn = lambda r, dt, z0, ps, k: _rollout_single(
         system, n_sub, with_sensitivity, dense, r, dt, z0, ps, k, p_c, group
     )
-    return jax.vmap(fn)(ref, intervals_s, init, p_sched, gains)
+    args = (ref, intervals_s, init, p_sched, gains)
+    if ref.shape[0] == 1:
+        # One trajectory: no vmap (batching the scan re-traces its body, doubling trace time)
+        out = fn(*jax.tree_util.tree_map(lambda x: x[0], args))
+        return jax.tree_util.tree_map(lambda x: x[None], out)
+    return jax.vmap(fn)(*args)
 
 
 def _check_init(
