@@ -120,7 +120,7 @@ def test_resampling_keeps_the_reference_of_the_rollout():
 
 def test_tip_sensitivity_is_the_small_angle_lever_formula():
     traj, _ = _line_trajectory()
-    tubes = compute_tubes(SYSTEM, traj.slice(0, 30))
+    tubes = compute_tubes(SYSTEM, traj)  # the whole pass, as the next test: one compilation
     k = 25
     q, pi = tubes.q[k], tubes.Pi[k]
     w, x, y, z = q[6:10]
