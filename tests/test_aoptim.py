@@ -1,6 +1,7 @@
 """A-Optim: eq. 5 cost, shortcut splicing, and an optimisation that keeps its promises."""
 
 import numpy as np
+import pytest
 from helpers import assert_close
 
 from sensiplan.dynamics.quadrotor import make_quadrotor_system
@@ -14,6 +15,10 @@ from sensiplan.optimisation import (
 from sensiplan.scenes import CollisionChecker, scene_from_dict
 from sensiplan.steering import FlatState, KinosplineSteering, SteeringBounds
 from sensiplan.trajectory import DesiredTrajectory
+
+# All tests of this module run in one pytest-xdist worker (`make test` uses --dist loadgroup), so
+# its module fixtures are built and its jitted functions traced once, not once per worker.
+pytestmark = pytest.mark.xdist_group("aoptim")
 
 OPEN_SCENE = {
     "name": "open",

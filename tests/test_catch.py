@@ -25,6 +25,10 @@ from sensiplan.scenes import load_scene, scene_from_dict
 from sensiplan.sensitivity import compute_tubes
 from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts
 
+# All tests of this module run in one pytest-xdist worker (`make test` uses --dist loadgroup), so
+# its module fixtures are built and its jitted functions traced once, not once per worker.
+pytestmark = pytest.mark.xdist_group("catch")
+
 SYSTEM = make_quadrotor_system()
 LEVER = np.array([0.3, 0.0, -0.05])
 

@@ -23,6 +23,10 @@ from sensiplan.trajectory_io import (
     write_desired_trajectory,
 )
 
+# All tests of this module run in one pytest-xdist worker (`make test` uses --dist loadgroup), so
+# its module fixtures are built and its jitted functions traced once, not once per worker.
+pytestmark = pytest.mark.xdist_group("cli_tubes_simulate")
+
 RUNS = 4
 SEED = 7
 

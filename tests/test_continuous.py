@@ -29,6 +29,10 @@ from sensiplan.sensitivity import (
 )
 from sensiplan.trajectory import DesiredTrajectory
 
+# All tests of this module run in one pytest-xdist worker (`make test` uses --dist loadgroup), so
+# its module fixtures are built and its jitted functions traced once, not once per worker.
+pytestmark = pytest.mark.xdist_group("continuous")
+
 SPEED_M_S = 4.0
 
 

@@ -26,6 +26,10 @@ from sensiplan.learning.gru import (
 from sensiplan.scenes import load_scene
 from sensiplan.steering import SteeringBounds
 
+# All tests of this module run in one pytest-xdist worker (`make test` uses --dist loadgroup), so
+# its module fixtures are built and its jitted functions traced once, not once per worker.
+pytestmark = pytest.mark.xdist_group("learning")
+
 TINY = dict(duration_s=1.0, shard_size=2, max_step_s=0.025)
 #: GruModel.predict compiled as one program per shape (called eagerly, every operation of the
 #: scan compiles on its own: 1-2.5 s per new shape against 0.1 s)
