@@ -367,3 +367,22 @@ def test_status_words_are_ompls_and_legacy_words_map() -> None:
     assert planner_status("timeout") is PlannerStatus.TIMEOUT
     with pytest.raises(ValueError):
         planner_status("great success")
+
+
+def test_estimators_of_other_scenes_share_their_traced_edge_checks() -> None:
+    """The scene is an argument of the jitted checks, so a second scene with obstacles of the
+    same padded sizes reuses the first one's traced programs (no new trace or compile)."""
+    system = make_quadrotor_system()
+    narrow = scene_from_dict(_scene_dict(_wall_with_gap((0.9, 1.2)), [-1.0, 0.8, 1.0],
+                                         [1.0, 0.8, 1.1]), "<narrow>")  # fmt: skip
+    wide = setup("gap")[0]
+    contexts = [EstimatorContext.from_scene(s, system=system, seed=0) for s in (wide, narrow)]
+    problem = setup("gap")[1]
+    edge = truncate_edge(problem.steering.steer(problem.start, problem.goal), 1.0)[0]
+    for name in ("nominal", "exact", "particles"):
+        first, second = (make_estimator(name, c) for c in contexts)
+        assert first._batch is second._batch, name
+        first.evaluate([first.root(problem.start)], [edge])
+        programs = first._batch._cache_size()
+        second.evaluate([second.root(problem.start)], [edge])
+        assert second._batch._cache_size() == programs, name

@@ -415,6 +415,21 @@ def reference_from_flat(flat: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
+@functools.cache
+def _nominal_edge_check(system: ClosedLoopSystem) -> Callable:
+    """The jitted nominal edge check of ``system`` (one per system: estimators of other scenes
+    share its traces, the scene being an argument)."""
+
+    def batch(ref, mask, world):
+        positions, rotations = system.reference_poses(ref.reshape(-1, ref.shape[-1]))
+        zero = jnp.zeros_like(positions)
+        ok = world_collision_free(world, positions, rotations, zero).reshape(mask.shape)
+        valid, first = _first_failure(ok, mask)
+        return valid, first, jnp.where(valid, REASON_OK, REASON_COLLISION)
+
+    return jax.jit(batch)
+
+
 class NominalEstimator(BatchedEstimator):
     """Desired states checked with the robot shape, no tubes, no dynamics (stateless)."""
 
@@ -423,17 +438,8 @@ class NominalEstimator(BatchedEstimator):
 
     def __init__(self, context: EstimatorContext) -> None:
         self.context = context
-        system = context.system
         self._world = context.checker.world
-
-        def batch(ref, mask, world):
-            positions, rotations = system.reference_poses(ref.reshape(-1, ref.shape[-1]))
-            zero = jnp.zeros_like(positions)
-            ok = world_collision_free(world, positions, rotations, zero).reshape(mask.shape)
-            valid, first = _first_failure(ok, mask)
-            return valid, first, jnp.where(valid, REASON_OK, REASON_COLLISION)
-
-        self._batch = jax.jit(batch)
+        self._batch = _nominal_edge_check(context.system)
 
     def root(self, start: Any) -> NodeState:
         return None
@@ -451,6 +457,52 @@ register_estimator("nominal", lambda context, **options: NominalEstimator(contex
 # ----------------------------------------------------------------------------------------------
 
 
+@functools.cache
+def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) -> Callable:
+    """The jitted exact edge check (rollout with sensitivity, tubes, continuous robust check),
+    one per (system, RK4 step, tube method): estimators of other scenes, gains or bounds share
+    its traces (those are arguments)."""
+    n_sub = substeps_per_interval(max_step_s)
+
+    def batch(init, ref, intervals, mask, gains, p_c, delta_p, u_min, u_max, world):
+        collision = functools.partial(world_collision_free, world)
+        half_extents, center = world.robot_half_extents, world.robot_center
+        out = batched_closed_loop_rollout(
+            system,
+            ref,
+            intervals,
+            init,
+            None,
+            gains,
+            p_c,
+            max_step_s=max_step_s,
+            with_sensitivity=True,
+            dense=True,
+        )
+        b, t = mask.shape
+        # Continuous-time check: every substep, grown by the pose tubes and the motion
+        # margin to its neighbours (evaluation.robustness.continuous_pose_flags).
+        positions, rotations = system.poses(out.q_dense)
+        r_pos, r_rot = pose_tube_radii(system, out.q_dense, out.Pi_dense, delta_p, method)
+        pose_ok = continuous_pose_flags(
+            collision, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
+        )
+        r_u = tube_radii(out.Theta, delta_p, method)
+        inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
+        valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
+        samples = (
+            out.q,
+            out.u,
+            tube_radii(out.Pi, delta_p, method),
+            r_u,
+            r_pos[:, ::n_sub],
+            r_rot[:, ::n_sub],
+        )
+        return valid, first, reason, out.final, samples
+
+    return jax.jit(batch)
+
+
 class ExactEstimator(BatchedEstimator):
     """Closed loop + sensitivity from the parent's RolloutState; robust check with exact tubes."""
 
@@ -462,46 +514,7 @@ class ExactEstimator(BatchedEstimator):
     def __init__(self, context: EstimatorContext) -> None:
         self.context = context
         system = context.system
-        n_sub = substeps_per_interval(context.max_step_s)
-        method = context.tube_method
-
-        def batch(init, ref, intervals, mask, gains, p_c, delta_p, u_min, u_max, world):
-            collision = functools.partial(world_collision_free, world)
-            half_extents, center = world.robot_half_extents, world.robot_center
-            out = batched_closed_loop_rollout(
-                system,
-                ref,
-                intervals,
-                init,
-                None,
-                gains,
-                p_c,
-                max_step_s=context.max_step_s,
-                with_sensitivity=True,
-                dense=True,
-            )
-            b, t = mask.shape
-            # Continuous-time check: every substep, grown by the pose tubes and the motion
-            # margin to its neighbours (evaluation.robustness.continuous_pose_flags).
-            positions, rotations = system.poses(out.q_dense)
-            r_pos, r_rot = pose_tube_radii(system, out.q_dense, out.Pi_dense, delta_p, method)
-            pose_ok = continuous_pose_flags(
-                collision, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
-            )
-            r_u = tube_radii(out.Theta, delta_p, method)
-            inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
-            valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
-            samples = (
-                out.q,
-                out.u,
-                tube_radii(out.Pi, delta_p, method),
-                r_u,
-                r_pos[:, ::n_sub],
-                r_rot[:, ::n_sub],
-            )
-            return valid, first, reason, out.final, samples
-
-        self._batch = jax.jit(batch)
+        self._batch = _exact_edge_check(system, context.max_step_s, context.tube_method)
         self._constants = (
             *(
                 jnp.asarray(x, dtype=jnp.float64)
@@ -577,6 +590,50 @@ register_estimator("exact", lambda context, **options: ExactEstimator(context, *
 # ----------------------------------------------------------------------------------------------
 
 
+@functools.cache
+def _particle_edge_check(system: ClosedLoopSystem, max_step_s: float) -> Callable:
+    """The jitted RandUP edge check (particle rollouts, sample check), one per (system, RK4
+    step): estimators of other scenes or particle draws share its traces."""
+
+    def batch(init, ref, intervals, mask, params, padding, gains, p_c, u_min, u_max, world):
+        collision = functools.partial(world_collision_free, world)
+        b, t = mask.shape
+        n = params.shape[0]
+        flat_init = jax.tree_util.tree_map(lambda x: x.reshape((b * n,) + x.shape[2:]), init)
+        rep = lambda x: jnp.repeat(x, n, axis=0)
+        out = batched_closed_loop_rollout(
+            system,
+            rep(ref),
+            rep(intervals),
+            flat_init,
+            jnp.tile(params, (b, 1)),
+            gains,
+            p_c,
+            max_step_s=max_step_s,
+            with_sensitivity=False,
+        )
+        positions, rotations = system.poses(out.q.reshape(b * n * t, -1))
+        u = out.u.reshape(b * n * t, -1)
+        pose_ok, inputs_ok = robust_sample_flags(
+            collision,
+            None,
+            positions,
+            rotations,
+            jnp.full_like(positions, padding),
+            u,
+            jnp.zeros_like(u),
+            u_min,
+            u_max,
+        )
+        pose_ok = jnp.all(pose_ok.reshape(b, n, t), axis=1)
+        inputs_ok = jnp.all(inputs_ok.reshape(b, n, t), axis=1)
+        valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
+        final = jax.tree_util.tree_map(lambda x: x.reshape((b, n) + x.shape[1:]), out.final)
+        return valid, first, reason, final
+
+    return jax.jit(batch)
+
+
 class ParticleEstimator(BatchedEstimator):
     """RandUP: nominal + (num_particles - 1) uniform parameter draws in the delta_p box."""
 
@@ -596,43 +653,7 @@ class ParticleEstimator(BatchedEstimator):
         self.num_particles = int(num_particles)
         self.padding_m = float(padding_m)
         system = context.system
-        def batch(init, ref, intervals, mask, params, padding, gains, p_c, u_min, u_max, world):
-            collision = functools.partial(world_collision_free, world)
-            b, t = mask.shape
-            n = params.shape[0]
-            flat_init = jax.tree_util.tree_map(lambda x: x.reshape((b * n,) + x.shape[2:]), init)
-            rep = lambda x: jnp.repeat(x, n, axis=0)
-            out = batched_closed_loop_rollout(
-                system,
-                rep(ref),
-                rep(intervals),
-                flat_init,
-                jnp.tile(params, (b, 1)),
-                gains,
-                p_c,
-                max_step_s=context.max_step_s,
-                with_sensitivity=False,
-            )
-            positions, rotations = system.poses(out.q.reshape(b * n * t, -1))
-            u = out.u.reshape(b * n * t, -1)
-            pose_ok, inputs_ok = robust_sample_flags(
-                collision,
-                None,
-                positions,
-                rotations,
-                jnp.full_like(positions, padding),
-                u,
-                jnp.zeros_like(u),
-                u_min,
-                u_max,
-            )
-            pose_ok = jnp.all(pose_ok.reshape(b, n, t), axis=1)
-            inputs_ok = jnp.all(inputs_ok.reshape(b, n, t), axis=1)
-            valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
-            final = jax.tree_util.tree_map(lambda x: x.reshape((b, n) + x.shape[1:]), out.final)
-            return valid, first, reason, final
-
-        self._batch = jax.jit(batch)
+        self._batch = _particle_edge_check(system, context.max_step_s)
         self._constants = (
             *(
                 jnp.asarray(x, dtype=jnp.float64)
