@@ -155,7 +155,9 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
-    assert result["parameters"]["estimator_context"]["max_step_s"] == 0.025  # the default
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+
+    assert result["parameters"]["estimator_context"]["max_step_s"] == PLANNING_MAX_STEP_S
     assert result["parameters"]["steering_bounds"]["j_max"][:3] == [15.0, 15.0, 15.0]
     # issue 11 defaults: yaw from start to goal, guided sampling (recorded in result.json)
     assert (result["parameters"]["yaw"], result["parameters"]["sampling"]) == ("goal", "guided")
