@@ -64,6 +64,50 @@ def test_the_embedded_local_cluster_applies_sensiplans_jax_settings_in_its_worke
     assert x64 and flags, (x64, flags)
 
 
+def test_workers_load_the_programs_this_process_compiled(scheduler: str) -> None:
+    """A program compiled here is a persistent-cache hit in a worker of the module cluster,
+    whose cache folder is spelled differently (an absolute path; tests/conftest.py's is
+    tests/../.jax_cache): JAX hashes the folder's name into every cache key, so before
+    configure_jax() took the folder's real path every worker compiled again."""
+    import jax
+    import jax.numpy as jnp
+
+    from sensiplan.cli.executor import dask_executor
+
+    salt = float(np.random.default_rng().uniform())  # a new program on every run (in the HLO)
+
+    def program(x):  # a fresh jit in the worker (pickled by value): the same module here
+        return jnp.cumsum(jnp.sin(x) * jnp.arange(x.shape[0]) + salt) @ x
+
+    def hits_in_a_worker():
+        import jax
+        import numpy as np
+
+        hits = []
+
+        def listen(event: str, **_) -> None:
+            if event == "/jax/compilation_cache/cache_hits":
+                hits.append(event)
+
+        jax.monitoring.register_event_listener(listen)
+        try:
+            jax.jit(program)(np.linspace(0.0, 1.0, 7)).block_until_ready()
+        finally:
+            jax.monitoring.unregister_event_listener(listen)
+        return len(hits), jax.config.jax_compilation_cache_dir
+
+    threshold = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # write it however fast
+    try:
+        jax.jit(program)(jnp.linspace(0.0, 1.0, 7)).block_until_ready()
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", threshold)
+    with dask_executor(scheduler, 2) as executor:  # its plugin configures the workers' JAX
+        hits, folder = executor.submit(hits_in_a_worker).result(timeout=120)
+    assert hits == 1, ("the worker compiled the program again instead of loading it", folder)
+    assert folder == jax.config.jax_compilation_cache_dir, (folder, "the same folder")
+
+
 def test_dataset_on_a_local_dask_cluster_equals_the_local_run(
     scheduler: str, tmp_path: Path, capsys
 ) -> None:

@@ -21,7 +21,7 @@ def _python(code: str) -> subprocess.CompletedProcess:
 def test_import_has_no_side_effects_and_configure_jax_applies_the_settings(tmp_path):
     # The suite's compilation cache (tests/conftest.py), named explicitly: the rollout below is
     # then compiled once, not on every run into a fresh folder.
-    cache = os.path.abspath(os.environ.get("SENSIPLAN_JAX_CACHE") or tmp_path / "cache")
+    cache = os.path.realpath(os.environ.get("SENSIPLAN_JAX_CACHE") or tmp_path / "cache")
     code = f"""
 import importlib, os
 for name in {SUBPACKAGES!r}:

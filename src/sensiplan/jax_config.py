@@ -26,7 +26,11 @@ def configure_jax(cache_dir: str | None = None, one_core: bool = False) -> None:
     """float64, XLA's flags (when the user set none) and the persistent compilation cache.
 
     cache_dir: the compilation cache folder (default: $SENSIPLAN_JAX_CACHE, else
-    ~/.cache/sensiplan/jax; "off" for none; a folder that cannot be made is skipped).
+    ~/.cache/sensiplan/jax; "off" for none; a folder that cannot be made is skipped). It is
+    set as its real absolute path: JAX puts the folder's name into every program's cache key
+    (as XLA's autotune-cache option), so two spellings of one folder (``tests/../.jax_cache``
+    and ``.jax_cache``) would never share a compiled program between processes, such as Dask
+    workers and the process that started them.
     one_core: also run XLA's CPU thread pool on one pinned core (``run_xla_on_one_core``), as
     the single-process commands do. Call it before the first JAX computation: XLA reads its
     flags when the backend starts. Calling it again is harmless.
@@ -40,7 +44,7 @@ def configure_jax(cache_dir: str | None = None, one_core: bool = False) -> None:
         cache_dir = os.environ.get("SENSIPLAN_JAX_CACHE", DEFAULT_CACHE_DIR)
     if cache_dir and cache_dir.lower() != "off":
         try:
-            cache_dir = os.path.expanduser(cache_dir)
+            cache_dir = os.path.realpath(os.path.expanduser(cache_dir))
             os.makedirs(cache_dir, exist_ok=True)
             jax.config.update("jax_compilation_cache_dir", cache_dir)
             jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)

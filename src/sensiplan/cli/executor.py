@@ -12,7 +12,9 @@ is resumable as before.
 
 Workers get sensiplan's JAX settings (float64, XLA flags, compilation cache) before any task
 runs: a worker plugin calls ``sensiplan.configure_jax()`` when it starts (for a LocalCluster the
-XLA flags are also in the worker processes' environment, so they hold before JAX loads).
+XLA flags and this process's compilation cache folder are also in the worker processes'
+environment, so they hold before JAX loads and the workers load the programs this process
+compiled: JAX's cache key includes the XLA flags and the cache folder's name).
 """
 
 from __future__ import annotations
@@ -65,6 +67,22 @@ def _jax_settings_plugin():
     return SensiplanJaxSettings()
 
 
+def _compilation_cache_dir() -> str | None:
+    """The compilation cache folder this process uses (its real path, "off" for none), for
+    the embedded cluster's workers: they then compute the same cache keys and load the
+    programs this process compiled. None when this process has not configured JAX (the workers
+    then read $SENSIPLAN_JAX_CACHE like any process)."""
+    import sys
+
+    jax = sys.modules.get("jax")
+    if jax is not None and jax.config.jax_enable_x64:  # configure_jax() has run here
+        return jax.config.jax_compilation_cache_dir or "off"
+    if "SENSIPLAN_JAX_CACHE" in os.environ:
+        cache = os.environ["SENSIPLAN_JAX_CACHE"]
+        return cache if cache.lower() == "off" else os.path.realpath(os.path.expanduser(cache))
+    return None
+
+
 @contextmanager
 def dask_executor(scheduler: str | None, workers: int) -> Iterator[Executor]:
     """A ``concurrent.futures.Executor`` running on Dask workers (module docstring); the
@@ -82,8 +100,9 @@ def dask_executor(scheduler: str | None, workers: int) -> Iterator[Executor]:
     try:
         if scheduler is None:
             env = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", XLA_FLAGS_DEFAULT)}
-            if "SENSIPLAN_JAX_CACHE" in os.environ:
-                env["SENSIPLAN_JAX_CACHE"] = os.environ["SENSIPLAN_JAX_CACHE"]
+            cache = _compilation_cache_dir()
+            if cache is not None:
+                env["SENSIPLAN_JAX_CACHE"] = cache
             cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                 dashboard_address=None, env=env, silence_logs=40,
