@@ -39,11 +39,16 @@ predict = eqx.filter_jit(GruModel.predict)
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     """A 5-trajectory dataset (3 shards) generated in one go. Seed 5: lengths 21, 21 | 21, 27 |
-    30, all padded to 32 samples, so the rollout compiles for batches of 2 and 1 only."""
+    30, all padded to 32 samples; the last shard's one trajectory is rolled out in a batch of 2
+    (``rollout_bucket``), so the three shards run one program. Also returns how many rollout
+    programs the generation added to the jit cache."""
+    from sensiplan.sensitivity.rollout import _batched_rollout_jit
+
     config = ds.DatasetConfig.for_profile(5, 5, "train", **TINY)
     directory = tmp_path_factory.mktemp("full")
+    programs = _batched_rollout_jit._cache_size()
     manifest = ds.generate_dataset(directory, config, progress=False)
-    return config, directory, manifest
+    return config, directory, manifest, _batched_rollout_jit._cache_size() - programs
 
 
 def test_shard_round_trip(tmp_path):
@@ -65,7 +70,8 @@ def test_shard_round_trip(tmp_path):
 
 
 def test_generated_dataset_contents(uninterrupted):
-    config, directory, manifest = uninterrupted
+    config, directory, manifest, programs = uninterrupted
+    assert programs <= 1, f"{programs} rollout programs for one dataset's shards (2, 2, 1)"
     assert manifest["complete"] and manifest["num_trajectories"] == 5
     assert manifest["config"]["seed"] == 5 and len(manifest["delta_p"]) == 6
     assert len(manifest["gains"]) == 12 and manifest["sample_time_s"] == 0.05
@@ -90,7 +96,7 @@ def test_generated_dataset_contents(uninterrupted):
 
 
 def test_interrupted_generation_resumes_identically(uninterrupted, tmp_path):
-    config, full_dir, _ = uninterrupted
+    config, full_dir, _, _ = uninterrupted
     partial = ds.generate_dataset(tmp_path, config, max_shards=1, progress=False)
     assert not partial["complete"] and partial["num_trajectories"] == 2
     # a kill in the middle of writing the next shard leaves a stray temp file and no entry
@@ -107,6 +113,27 @@ def test_interrupted_generation_resumes_identically(uninterrupted, tmp_path):
     other = ds.DatasetConfig.for_profile(5, 12, "train", **TINY)
     with pytest.raises(ds.DatasetError, match="config.seed"):
         ds.generate_dataset(tmp_path, other, progress=False)
+
+
+def test_a_shard_rolled_out_in_its_bucket_equals_its_exact_shape(uninterrupted):
+    """The last shard (trajectory 4 alone) is rolled out in the dataset's batch-of-2 bucket; the
+    one-trajectory program (buckets=False) gives the same arrays: integers and the reference
+    exactly, the rollout's outputs to rounding (the vmapped batch and the one-trajectory program
+    order a few operations differently: 2e-15 m in position here)."""
+    config, directory, _, _ = uninterrupted
+    assert ds.rollout_bucket(config, 1, 32) == (2, 32)
+    stored = ds.read_shard(directory / ds.shard_name(2))
+    exact = ds.simulate_shard(config, 4, 5, buckets=False)
+    assert sorted(exact) == sorted(stored)
+    for key, value in exact.items():
+        assert value.shape == stored[key].shape and value.dtype == stored[key].dtype, key
+        if key in ("index", "length", "num_segments", "boundary", "t_s", "reference", "inputs",
+                   "waypoints"):
+            np.testing.assert_array_equal(stored[key], value, err_msg=key)
+        else:  # float32 labels: one unit in the last place of float32; float64: 1e-11
+            rtol = 1e-6 if value.dtype == np.float32 else 1e-11
+            assert_close(stored[key], value, rtol=rtol, atol=rtol * float(np.abs(value).max()),
+                         what=key)
 
 
 def test_test_profile_differs():
@@ -307,7 +334,7 @@ def test_format_one_dataset_gets_references_without_simulation(uninterrupted, tm
 
     from sensiplan.learning.gru import features_from_reference
 
-    config, full_dir, _ = uninterrupted
+    config, full_dir, _, _ = uninterrupted
     shutil.copytree(full_dir, tmp_path / "d")
     d = tmp_path / "d"
     full = {k: ds.read_shard(full_dir / ds.shard_name(k)) for k in range(3)}

@@ -233,8 +233,26 @@ def ellipsoid_radii(sens: np.ndarray, delta_p: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...ij,j,...ij->...i", sens, w, sens))
 
 
-def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None) -> dict:
-    """Generate and simulate trajectories start..stop-1; returns the shard's arrays."""
+def rollout_bucket(config: DatasetConfig, batch: int, pad: int) -> tuple[int, int]:
+    """The (trajectories, samples) shape a shard of `batch` trajectories padded to `pad`
+    samples is rolled out at: at least min(shard_size, n) trajectories and the padded nominal
+    length of duration_s, so that every shard of a dataset (its last, smaller one too) runs one
+    compiled program. A shard whose longest trajectory needs more samples takes the next
+    multiple of PAD_MULTIPLE, as before."""
+    nominal = _padded_length(int(round(config.duration_s / config.sample_time_s)) + 1)
+    return max(batch, min(config.shard_size, config.n)), max(pad, nominal)
+
+
+def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None,
+                   buckets: bool = True) -> dict:
+    """Generate and simulate trajectories start..stop-1; returns the shard's arrays.
+
+    With `buckets` the rollout runs at the dataset's fixed shape (``rollout_bucket``): extra
+    rows repeat the last trajectory, extra samples the last sample with zero-length intervals,
+    and both are cut off again, so the arrays keep their shape. Against the exact shape
+    (buckets=False) the sample padding changes nothing and the batch padding changes the
+    results by rounding only (a vmapped batch against the one-trajectory program;
+    tests/test_learning.py)."""
     import jax
     import jax.numpy as jnp
 
@@ -248,8 +266,9 @@ def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None) ->
     pad = _padded_length(int(lengths.max()))
     batch = len(items)
     max_segments = max(len(b) for _, b, _ in items)
-    refs = np.zeros((batch, pad, REF_DIM))
-    t_s = np.zeros((batch, pad))
+    run_batch, run_pad = rollout_bucket(config, batch, pad) if buckets else (batch, pad)
+    refs = np.zeros((run_batch, run_pad, REF_DIM))
+    t_s = np.zeros((run_batch, run_pad))
     for b, (traj, _, _) in enumerate(items):
         ref = traj.reference_samples()
         n = traj.num_samples
@@ -257,20 +276,24 @@ def simulate_shard(config: DatasetConfig, start: int, stop: int, system=None) ->
         refs[b, n:] = ref[-1]
         t_s[b, :n] = traj.t_s
         t_s[b, n:] = traj.t_s[-1]
+    refs[batch:] = refs[batch - 1]
+    t_s[batch:] = t_s[batch - 1]
     intervals = np.diff(t_s, axis=1)
     inits = [initial_rollout_state(system, jnp.asarray(refs[b, 0])) for b in range(batch)]
+    inits += inits[-1:] * (run_batch - batch)
     init = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *inits)
     out = batched_closed_loop_rollout(
         system, jnp.asarray(refs), jnp.asarray(intervals), init,
         gains=jnp.asarray(system.default_gains), max_step_s=config.max_step_s,
     )
+    refs, t_s = refs[:batch, :pad], t_s[:batch, :pad]
     delta_p = np.asarray(system.delta_p, float)
-    pi = np.asarray(out.Pi)
-    theta = np.asarray(out.Theta)
+    pi = np.asarray(out.Pi)[:batch, :pad]
+    theta = np.asarray(out.Theta)[:batch, :pad]
     r_q = ellipsoid_radii(pi, delta_p)
     r_u = ellipsoid_radii(theta, delta_p)
-    u = np.asarray(out.u)
-    q = np.asarray(out.q)
+    u = np.asarray(out.u)[:batch, :pad]
+    q = np.asarray(out.q)[:batch, :pad]
     labels = np.concatenate([r_q[..., :3], u, r_u], axis=-1).astype(np.float32)
     if not np.all(np.isfinite(labels)):
         bad = sorted({int(start + b) for b in np.nonzero(~np.isfinite(labels))[0]})
