@@ -218,6 +218,47 @@ def test_training_resumes_from_checkpoint(tmp_path):
     assert_close(losses(card_res), losses(card_full), rtol=1e-6, what="resumed history")
 
 
+def test_predict_outside_a_trace_runs_one_compiled_program_with_the_jitted_results():
+    """GruModel.predict called eagerly (as `tubes --tubes gru` does) compiles one program for a
+    new shape, not one per operation, and gives predict_jit's results (what the planners and
+    the evaluation use) bit for bit; against the operation-by-operation way the hidden state
+    is equal and the outputs differ by float32 rounding (the fused de-normalisation: at most
+    two float32 epsilons of the largest output)."""
+    from sensiplan.learning.gru import predict_jit
+
+    rng = np.random.default_rng(7)
+    model = GruModel(5, key=jax.random.PRNGKey(2), normalizer=Normalizer.from_stats(
+        rng.normal(size=7), rng.uniform(0.5, 2, 7), rng.normal(size=11), rng.uniform(0.5, 2, 11)))
+    x = rng.normal(size=(2, 9, 7)).astype(np.float32)  # a shape no other test predicts
+    compiles = []
+
+    def listen(event: str, duration: float, **_) -> None:
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        y, h = model.predict(x)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert len(compiles) == 1, f"{len(compiles)} programs compiled for one eager prediction"
+    y_jit, h_jit = predict_jit(model, jnp.asarray(x), model.initial_hidden(2),
+                               jnp.ones((2, 9), bool))
+    np.testing.assert_array_equal(np.asarray(y), np.asarray(y_jit))
+    np.testing.assert_array_equal(np.asarray(h), np.asarray(h_jit))
+    y_ops, h_ops = model._predict(jnp.asarray(x))  # the body, operation by operation
+    np.testing.assert_array_equal(np.asarray(h), np.asarray(h_ops))
+    scale = float(np.abs(np.asarray(y_ops)).max())
+    assert_close(y, y_ops, rtol=0, atol=2 * float(np.finfo(np.float32).eps) * scale,
+                 what="outputs against the operation-by-operation prediction")
+    y1, h1 = model.predict(x[1])  # one sequence (its own program): the batch axis comes off
+    assert y1.shape == (9, 11) and h1.shape == (5,)
+    assert_close(y1, np.asarray(y)[1], rtol=0, atol=2 * float(np.finfo(np.float32).eps) * scale,
+                 what="one sequence against its row of the batch")
+    assert_close(h1, np.asarray(h)[1], rtol=0, atol=2 * float(np.finfo(np.float32).eps),
+                 what="hidden state of one sequence")
+
+
 def test_chained_prediction_equals_joined():
     model = GruModel(32, key=jax.random.PRNGKey(5), normalizer=Normalizer.from_stats(
         np.zeros(7), np.ones(7), np.full(11, 0.01), np.full(11, 0.5)))

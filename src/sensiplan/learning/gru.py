@@ -188,7 +188,22 @@ class GruModel(eqx.Module):
     ) -> tuple[jax.Array, jax.Array]:
         """Physical inputs (T, input_dim) or (B, T, input_dim) (the card's feature set) and
         hidden (H,)/(B, H) -> (outputs (T, 11)/(B, T, 11) [m, (rad/s)^2], final hidden).
-        Radii are clipped at 0."""
+        Radii are clipped at 0.
+
+        Called outside a trace it runs as one compiled program per shape (``predict_jit``'s
+        way; run eagerly, every operation of the scan would compile on its own: 1-2.5 s per
+        new shape against 0.1 s) with the same results; inside jit, grad or vmap it is traced
+        into the caller's program."""
+        x, h0, mask = (a if a is None or isinstance(a, (np.ndarray, jax.Array)) else jnp.asarray(a)
+                       for a in (x, h0, mask))  # arrays go to the program as they are
+        if any(isinstance(leaf, jax.core.Tracer)
+               for leaf in jax.tree_util.tree_leaves((self, x, h0, mask))):
+            return self._predict(x, h0, mask)
+        return _predict_compiled(self, x, h0, mask)
+
+    def _predict(
+        self, x: jax.Array, h0: jax.Array | None = None, mask: jax.Array | None = None
+    ) -> tuple[jax.Array, jax.Array]:
         single = x.ndim == 2
         x = jnp.asarray(x, DTYPE)
         if single:
@@ -206,6 +221,10 @@ class GruModel(eqx.Module):
         if single:
             return y[0], h_final[0]
         return y, h_final
+
+
+#: GruModel.predict as one compiled program per (model structure, shapes); None is static.
+_predict_compiled = eqx.filter_jit(GruModel._predict)
 
 
 @eqx.filter_jit
