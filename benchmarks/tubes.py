@@ -107,9 +107,8 @@ def estimator_edge_rows(system, edge: DesiredTrajectory, repeats: int) -> list[t
         @jax.jit
         def run(ref, dt, init, p, gains):
             one = lambda r, d, z0, ps, k: rollout_module._rollout_single(
-                system, n_sub, True, True, r, d, z0, ps, k, p_c,
-                rollout_module.BATCHED_TANGENT_GROUP,
-            )  # fmt: skip
+                system, n_sub, True, True, r, d, z0, ps, k, p_c
+            )
             return jax.vmap(one)(ref, dt, init, p, gains)
 
         return partial(run, ref_n, dt_n, init_b, p_n, gains_n)

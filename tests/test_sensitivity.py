@@ -116,8 +116,8 @@ def test_chained_equals_one_shot_and_padding_is_identity():
 
 
 def test_batched_equals_individual_rollouts():
-    # A batch carries all parameters' tangents in one vmapped group, one trajectory in groups of
-    # three (rollout.TANGENT_GROUP): the same derivatives, equal to rounding (dense output too).
+    # A batch is vmapped over trajectories, a single rollout is not: the same derivatives, equal
+    # to rounding (dense output too).
     ref = EDGE.reference_samples()
     dt = EDGE.intervals_s()
     ref_b = np.stack([ref, ref + np.r_[np.full(3, 0.1), np.zeros(REF_DIM - 3)]])

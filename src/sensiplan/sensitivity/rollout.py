@@ -45,11 +45,6 @@ from sensiplan.trajectory import hermite5, hermite7
 
 DEFAULT_MAX_STEP_S = 0.01
 NOMINAL_SAMPLE_TIME_S = 0.05
-# Parameters per vmapped tangent group inside the time loop (see _rollout_single): 3 for one
-# trajectory (every buffer of the loop body stays <= 512 bytes), all of them in one group when
-# several trajectories are batched (the buffers are larger anyway; one group is fewer kernels).
-TANGENT_GROUP = 3
-BATCHED_TANGENT_GROUP = 64
 
 
 class RolloutState(NamedTuple):
@@ -193,7 +188,6 @@ def _rollout_single(
     p_schedule: jax.Array,
     gains: jax.Array,
     p_c: jax.Array,
-    tangent_group: int = TANGENT_GROUP,
 ) -> RolloutOutput:
     npar = system.param_dim
     eye_p = jnp.eye(npar)
@@ -204,30 +198,21 @@ def _rollout_single(
         return system.dynamics(q, u, p), system.controller_dynamics(xi, q, r, p_c, gains)
 
     # Inside the loop the sensitivities are carried transposed, (np, nq) and (np, nxi), so the
-    # vmapped tangent axis is the leading one and no transposes are needed per stage, and split
-    # into groups of TANGENT_GROUP parameters, each its own vmap: for the quadrotor every buffer
-    # of the stage is then <= 512 bytes ((3, 13) f64 = 312), which lets XLA's CPU runtime run
-    # the loop body sequentially (measured 13-20 % faster than one (6, 13) group). In a batch
-    # of 8 the buffers exceed 512 bytes in any case, and one group of all parameters takes 12 %
-    # less CPU time (and 15 % less compile time) than groups of 3 (benchmarks/tubes.py).
-    groups = [slice(i, min(i + tangent_group, npar)) for i in range(0, npar, tangent_group)]
+    # vmapped tangent axis is the leading one and no transposes are needed per stage. All
+    # parameters ride in one vmap: groups of 3 (each buffer <= 512 bytes, which lets XLA's CPU
+    # runtime run a loop body sequentially) were 13-20 % faster with the yaw-only feed-forward,
+    # but with the Lee feed-forward's larger stage they run 2 % faster at most and take 25-50 %
+    # longer to compile (one copy of the tangent code per group; benchmarks/tubes.py).
     if with_sensitivity:
 
         def rhs(zz, r, p):
             q, xi, pi_t, pi_xi_t = zz
             fn = lambda a, b, c: closed_loop(a, b, c, r)
             (dq, dxi), lin = jax.linearize(fn, q, xi, p)
-            outs = [
-                jax.vmap(lin)(a, b, eye_p[g]) for a, b, g in zip(pi_t, pi_xi_t, groups, strict=True)
-            ]
-            return dq, dxi, tuple(o[0] for o in outs), tuple(o[1] for o in outs)
+            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
+            return dq, dxi, d_pi_t, d_pi_xi_t
 
-        z0 = (
-            init.q,
-            init.xi,
-            tuple(init.Pi.T[g] for g in groups),
-            tuple(init.Pi_xi.T[g] for g in groups),
-        )
+        z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
     else:
 
         def rhs(zz, r, p):
@@ -276,19 +261,12 @@ def _rollout_single(
     if dense:
         q_dense = stack(z0[0], z_sub[0])
         if with_sensitivity:
-            pi_dense = jnp.swapaxes(
-                jnp.concatenate([stack(a, b) for a, b in zip(z0[2], z_sub[2], strict=True)], 1),
-                1,
-                2,
-            )
+            pi_dense = jnp.swapaxes(stack(z0[2], z_sub[2]), 1, 2)
     q, xi = states[0], states[1]
     t_len = ref.shape[0]
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
     h_out = lambda q_, xi_, r: system.controller_output(xi_, q_, r, p_c, gains)
     if with_sensitivity:
-        join = lambda parts, axis: jnp.concatenate(parts, axis=axis)
-        states = (states[0], states[1], join(states[2], 1), join(states[3], 1))
-        z_final = (z_final[0], z_final[1], join(z_final[2], 0), join(z_final[3], 0))
         pi = jnp.swapaxes(states[2], 1, 2)
         pi_xi = jnp.swapaxes(states[3], 1, 2)
 
@@ -325,9 +303,8 @@ _rollout_jit = jax.jit(_rollout_single, static_argnames=_STATIC)
 def _batched_rollout_jit(
     system, n_sub, with_sensitivity, dense, ref, intervals_s, init, p_sched, gains, p_c
 ):
-    group = TANGENT_GROUP if ref.shape[0] == 1 else BATCHED_TANGENT_GROUP
     fn = lambda r, dt, z0, ps, k: _rollout_single(
-        system, n_sub, with_sensitivity, dense, r, dt, z0, ps, k, p_c, group
+        system, n_sub, with_sensitivity, dense, r, dt, z0, ps, k, p_c
     )
     args = (ref, intervals_s, init, p_sched, gains)
     if ref.shape[0] == 1:
