@@ -17,11 +17,21 @@ configurations (``CONFIGS``):
   ``chain-8`` (at most 8 chained guide connections, not 32);
 - ``guided-v2``: the three zig-zag changes switched off together (``guide_connections=8,
   fit_connections=False, screen_goal_connections=False``), i.e. the ``new`` of commit ae89bfb;
+- ``guided-v3``: the two overhead cuts of the zig-zag follow-up switched off
+  (``screen_goal_segments=False, prescreen_ahead=1``), i.e. the ``new`` of commit 7d05b2d;
+  ``--time-ablations`` adds them one at a time: ``no-goal-segments`` (the goal edge of every
+  guide-connection node steered before it is screened, not only where the straight segment to
+  the goal is free) and ``prescreen-1`` (guide connections prescreened one at a time, not four
+  in one call; the same tree);
 - ablations of the guided sampling (``--ablations``, R-SARRT only): ``no-goal-draws``
   (goal_fraction 0), ``clearance-speeds`` (speeds uniform up to sqrt(2 a_max clearance) instead of
   the profile along the guide), ``no-centring`` (the guide not moved to the middle of narrow
   openings), ``local-spread`` (position spread from the local clearance, no 0.5 m window) and
   ``free-yaw-guided`` (yaw ``free`` with guided sampling).
+
+Besides the wall-clock planning time, each record has the plan's process CPU time (``cpu_s``)
+and the exact estimator's rollout calls (``rollout_calls``: one per 21-sample chunk and batch,
+counted, independent of the load), with medians in the main table.
 
 Each plan: the planner with seed s, a wall-clock limit (``--time-limit``, the issue's 60 s), then
 when solved ``--mc-runs`` Monte Carlo runs (the verdict of ``sensiplan benchmark``). Columns:
@@ -86,13 +96,16 @@ CONFIGS = {
     "no-fit": ("goal", {"fit_connections": False}),
     "no-goal-screen": ("goal", {"screen_goal_connections": False}),
     "chain-8": ("goal", {"guide_connections": 8}),
+    "guided-v3": ("goal", {"screen_goal_segments": False, "prescreen_ahead": 1}),
+    "no-goal-segments": ("goal", {"screen_goal_segments": False}),
+    "prescreen-1": ("goal", {"prescreen_ahead": 1}),
 }
 INFORMED = ("informed", "not-informed")
 ABLATIONS = ("no-goal-draws", "clearance-speeds", "no-centring", "local-spread",
              "free-yaw-guided")
 #: Ablations of the planning-time parts (``--time-ablations``, R-SARRT only).
 TIME_ABLATIONS = ("no-frontier", "no-connections", "no-narrow-speed", "no-fit", "no-goal-screen",
-                  "chain-8")
+                  "chain-8", "no-goal-segments", "prescreen-1")
 #: Targets of issue 11 (r-sarrt, default settings).
 TARGET_SOLVED_PCT = 90.0
 TARGET_MC_PCT = 100.0
@@ -143,6 +156,18 @@ class SceneSetup:
         self.estimators["nominal"].warmup(lengths=(21, 61, 151, 391))  # every length bucket
         self.compile_s = time.perf_counter() - started
         self.problems: dict[str, object] = {}
+        #: exact-estimator rollout calls by padded batch size (load-independent work counters)
+        self.rollout_calls: dict[int, int] = {}
+        exact = self.estimators.get("exact")
+        if exact is not None:
+            call = exact._call
+
+            def counted(parents, ref, intervals, mask):
+                batch = int(ref.shape[0])
+                self.rollout_calls[batch] = self.rollout_calls.get(batch, 0) + 1
+                return call(parents, ref, intervals, mask)
+
+            exact._call = counted  # instance attribute: the estimator's chunk loop calls it
 
     def problem(self, config: str):
         from sensiplan.planners import PlanningProblem
@@ -159,7 +184,9 @@ def run_plan(setup: SceneSetup, config: str, planner: str, seed: int, args) -> d
     helpers = _benchmark_helpers()
     problem = setup.problem(config)
     informed = config in INFORMED
+    calls_before = dict(setup.rollout_calls)
     guide_started = time.perf_counter()
+    cpu_started = time.process_time()
     result, _ = helpers.plan_once(
         planner, setup.scene, problem, setup.context, tubes="exact", seed=seed,
         time_limit_s=args.informed_time if informed else args.time_limit, max_iterations=None,
@@ -167,7 +194,9 @@ def run_plan(setup: SceneSetup, config: str, planner: str, seed: int, args) -> d
         # RRT* runs to the time limit, so the final durations compare equal budgets
         parameter_overrides={"convergence_iterations": 10**9} if informed else None,
     )
+    cpu = time.process_time() - cpu_started
     wall = time.perf_counter() - guide_started
+    calls = {b: n - calls_before.get(b, 0) for b, n in setup.rollout_calls.items()}
     verdict = helpers.verdict_of(result, setup.context, setup.scene, args.mc_runs, seed)
     sampler = result.stats.get("sampler", {})
     from sensiplan.planners.sampling import problem_guide
@@ -183,6 +212,9 @@ def run_plan(setup: SceneSetup, config: str, planner: str, seed: int, args) -> d
         "solved": bool(result.solved),
         "planning_time_s": result.planning_time_s,
         "wall_s": wall,
+        "cpu_s": cpu,  # process CPU time of the plan, the guide search included when first
+        "rollout_calls": sum(calls.values()),  # exact rollout chunk calls (any batch size)
+        "rollout_calls_by_batch": {str(b): n for b, n in sorted(calls.items()) if n},
         "iterations": result.iterations,
         "nodes": result.tree_size,
         "duration_s": result.cost_s if result.solved else None,
@@ -221,10 +253,20 @@ def summarize(records: list[dict], keys: tuple[str, ...] = ("scene", "planner", 
             "median_time_s": statistics.median(r["planning_time_s"] for r in group),
             "median_iterations": statistics.median(r["iterations"] for r in group),
             "median_nodes": statistics.median(r["nodes"] for r in group),
+            "median_cpu_s": _median_of(group, "cpu_s"),
+            "median_rollout_calls": _median_of(group, "rollout_calls"),
+            "median_duration_s": _median_of(solved, "duration_s"),
+            "load_average": _median_of(group, "load_average"),
             "guide_s": max(guide) if guide else None,
             "yaw_max_change_rad": max((r["yaw_total_change_rad"] for r in solved), default=None),
         })
     return rows
+
+
+def _median_of(group: list[dict], key: str):
+    """Median of a record field over the records that have it (older records may not)."""
+    values = [r[key] for r in group if r.get(key) is not None]
+    return statistics.median(values) if values else None
 
 
 def _fmt(value, digits: int = 2) -> str:
@@ -238,11 +280,14 @@ def _fmt(value, digits: int = 2) -> str:
 def main_table(rows: list[dict]) -> str:
     window = {(r["planner"], r["config"]): r["median_time_s"] for r in rows
               if r["scene"] == "window"}
+    window_cpu = {(r["planner"], r["config"]): r["median_cpu_s"] for r in rows
+                  if r["scene"] == "window"}
     lines = [
         "| scene | planner | sampling | plans | solved % | MC success % | median time [s] | "
-        "x window (same) | x window (paper) | median iterations | median nodes | guide [s] | "
-        "max yaw change [rad] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "x window (same) | x window (paper) | median CPU [s] | CPU x window (same) | "
+        "median rollout calls | median flight [s] | median iterations | median nodes | "
+        "guide [s] | max yaw change [rad] | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     order = {name: i for i, name in enumerate(CONFIGS)}
     scene_order = {name: i for i, name in enumerate(("window", *HARD_SCENES))}
@@ -250,13 +295,18 @@ def main_table(rows: list[dict]) -> str:
                                          order[r["config"]])):
         same = window.get((r["planner"], r["config"]))
         paper = window.get((r["planner"], "paper"))
+        cpu_same = window_cpu.get((r["planner"], r["config"]))
+        cpu = r["median_cpu_s"]
         lines.append(
             f"| {r['scene']} | {r['planner']} | {r['config']} | {r['plans']} | "
             f"{_fmt(r['solved_pct'], 0)} | {_fmt(r['mc_pct'], 1)} | {_fmt(r['median_time_s'])} | "
             f"{_fmt(r['median_time_s'] / same if same else None, 1)} | "
             f"{_fmt(r['median_time_s'] / paper if paper else None, 1)} | "
+            f"{_fmt(cpu, 3)} | {_fmt(cpu / cpu_same if cpu is not None and cpu_same else None, 1)}"
+            f" | {_fmt(r['median_rollout_calls'], 1)} | {_fmt(r['median_duration_s'], 1)} | "
             f"{_fmt(r['median_iterations'], 0)} | {_fmt(r['median_nodes'], 0)} | "
-            f"{_fmt(r['guide_s'])} | {_fmt(r['yaw_max_change_rad'])} |"
+            f"{_fmt(r['guide_s'])} | {_fmt(r['yaw_max_change_rad'])} | "
+            f"{_fmt(r['load_average'], 1)} |"
         )
     return "\n".join(lines)
 

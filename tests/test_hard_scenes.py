@@ -484,3 +484,105 @@ def test_rrt_zigzag_chain_counts() -> None:
         assert v2.stats["sampler"]["connections_fitted"] == 0
         assert _rollout_chunks(new.edges) <= math.ceil(new.cost_s) + 6
         assert _rollout_chunks(v2.edges) > math.ceil(v2.cost_s) + 6
+
+
+def test_goal_segment_screen() -> None:
+    """screen_goal_segments (the default): the goal edge of a guide-connection node is steered
+    only where the straight segment to the goal lies in free voxels of the guide's grid. In the
+    zig-zag corridor the partitions block it from the start and from the middle of the guide,
+    not from the guide's last 0.5 m; switched off (or with the goal screen off) nothing is
+    refused."""
+    scene = _scene("zigzag")
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.sampling.screen_goal_segments
+    sampler = ModeSampler(problem, seed=0)
+    guide = sampler.guide
+    on = [sampler._waypoints(np.array([s]), problem.start.vector)[0]
+          for s in (0.0, guide.length_m / 2, guide.length_m - 0.5)]
+    assert [sampler.goal_segment_free(flat) for flat in on] == [False, False, True]
+    assert sampler.stats["goal_segments_screened_out"] == 2
+    for off in (SamplingOptions(screen_goal_segments=False),
+                SamplingOptions(screen_goal_connections=False)):
+        other = ModeSampler(dataclasses.replace(problem, sampling=off), seed=0)
+        assert all(other.goal_segment_free(flat) for flat in on)
+        assert other.stats["goal_segments_screened_out"] == 0
+
+
+def test_prescreen_ahead_keeps_the_tree() -> None:
+    """prescreen_ahead = 4 (the default) steers and prescreens the next guide connections in
+    one nominal call: R-SARRT on two_openings grows node for node the tree of prescreen_ahead
+    = 1 (seeds 0-1), with fewer nominal prescreen calls."""
+    scene = _scene("two_openings")
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    nominal_calls = [0]
+    evaluate = estimators["nominal"].evaluate
+
+    def counted(parents, edges):
+        nominal_calls[0] += 1
+        return evaluate(parents, edges)
+
+    estimators["nominal"].evaluate = counted
+    ahead = PlanningProblem.from_scene(scene)
+    assert ahead.sampling.prescreen_ahead == 4
+    one = dataclasses.replace(ahead, sampling=SamplingOptions(prescreen_ahead=1))
+    for seed in range(2):
+        runs = {}
+        for label, problem in (("ahead", ahead), ("one", one)):
+            nominal_calls[0] = 0
+            planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                                    parameters=planner_parameters("r-sarrt", seed=seed))
+            result = planner.solve(time_limit_s=600.0, max_iterations=40)
+            assert result.solved, (label, seed, result.reason)
+            runs[label] = (planner, result, nominal_calls[0])
+        (p4, r4, calls4), (p1, r1, calls1) = runs["ahead"], runs["one"]
+        assert len(p4.tree.nodes) == len(p1.tree.nodes)
+        for a, b in zip(p4.tree.nodes, p1.tree.nodes, strict=True):
+            assert a.parent == b.parent and np.array_equal(a.flat, b.flat)
+        assert r4.path == r1.path and r4.cost_s == r1.cost_s
+        for key in ("guide_connections", "guide_connections_valid", "prescreen_rejections",
+                    "edge_evaluations", "goal_attempts"):
+            assert r4.stats[key] == r1.stats[key], key
+        assert r4.stats["guide_prescreen_batches"] >= 2
+        assert "guide_prescreen_batches" not in r1.stats
+        assert calls4 + 5 <= calls1, (seed, calls4, calls1)
+
+
+def test_guide_chain_prescreens_each_edge_as_alone() -> None:
+    """``_guide_chain`` (prescreen_ahead): the edges steered ahead (each from the end of the
+    previous one, cut at the range) get, in one batched call, the prescreen verdict each would
+    get alone; here the third target lies behind the first zig-zag partition (the edge
+    collides at sample 17) and the fourth edge starts in it (sample 0)."""
+    scene = _scene("zigzag")
+    problem = PlanningProblem.from_scene(scene)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    nominal = make_estimator("nominal", context)
+    planner = build_planner("r-sarrt", problem, context, estimators={"nominal": nominal},
+                            parameters=planner_parameters("r-sarrt", seed=0))
+
+    def state(position):
+        flat = np.zeros(12)
+        flat[:3] = position
+        return flat
+
+    points = [[-2.6, 0.3, 1.2], [-2.4, 0.6, 1.2], [-1.8, 0.6, 1.2], [-1.5, 0.6, 1.2]]
+    targets = iter(state(p) for p in points)
+    start = state([-2.9, 0.0, 1.2])
+    chain, ended = planner._guide_chain(start, 4, lambda flat, range_s: next(targets))
+    assert len(chain) == 4 and not ended
+    flat = start
+    for edge, end, verdict in chain:
+        alone = nominal.evaluate([None], [edge])[0]
+        assert (verdict.valid, verdict.first_invalid_sample) == (
+            alone.valid, alone.first_invalid_sample)
+        assert np.array_equal(edge.position[0], flat[:3]) and edge.duration_s <= 1.35 + 1e-9
+        flat = end
+    assert [v.valid for _, _, v in chain] == [True, True, False, False]
+    assert [v.first_invalid_sample for _, _, v in chain][2:] == [17, 0]
+    # no target: the chain ends (and a single edge is left to _evaluate's own prescreen)
+    chain, ended = planner._guide_chain(start, 4, lambda flat, range_s: None)
+    assert chain == [] and ended
+    one = iter([state(points[0]), None])
+    chain, ended = planner._guide_chain(start, 4, lambda flat, range_s: next(one))
+    assert len(chain) == 1 and chain[0][2] is None and ended

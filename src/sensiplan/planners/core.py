@@ -627,8 +627,10 @@ class TreePlanner:
         parents: Sequence[int],
         edges: Sequence[DesiredTrajectory],
         states: Sequence[NodeState] | None = None,
+        prescreened: Sequence[EdgeResult] | None = None,
     ) -> list[EdgeResult]:
-        """Evaluate edges from tree nodes (or from given parent states), with the prescreen."""
+        """Evaluate edges from tree nodes (or from given parent states), with the prescreen
+        (``prescreened``: its verdicts on these edges, computed beforehand)."""
         if not edges:
             return []
         parent_states = (
@@ -637,7 +639,10 @@ class TreePlanner:
         results: list[EdgeResult | None] = [None] * len(edges)
         todo = list(range(len(edges)))
         if self.prescreen_estimator is not None:
-            screened = self.prescreen_estimator.evaluate([None] * len(edges), list(edges))
+            screened = (
+                self.prescreen_estimator.evaluate([None] * len(edges), list(edges))
+                if prescreened is None else list(prescreened)
+            )
             todo = []
             for i, verdict in enumerate(screened):
                 if verdict.valid:
@@ -749,14 +754,20 @@ class TreePlanner:
 
         The shortest valid connection becomes the goal node; True when one was found.
         screened: the nodes come from guide connections (``_connect_along_guide``), and a
-        goal edge that the sampler's ``goal_edge_free`` refuses (a sample of it in a blocked
-        voxel of the guide's free-space grid) is not attempted (``stats["goal_screened"]``);
+        goal edge that the sampler's ``goal_segment_free`` (the straight segment, before
+        steering) or ``goal_edge_free`` refuses (a sample of it in a blocked voxel of the
+        guide's free-space grid) is not attempted (``stats["goal_screened"]``);
         the paper's goal connection from extension nodes is never screened.
         """
         for index in indices:
             if same_flat_state(self.tree.nodes[index].flat, self._goal):
                 self._set_goal(index)
                 return True
+        segment_free = getattr(self.sampler, "goal_segment_free", None) if screened else None
+        if segment_free is not None:  # before steering: the straight segment to the goal
+            kept_indices = [i for i in indices if segment_free(self.tree.nodes[i].flat)]
+            self.stats["goal_screened"] += len(indices) - len(kept_indices)
+            indices = kept_indices
         candidates = [(i, e) for i in indices if (e := self._goal_edge(i)) is not None]
         screen = getattr(self.sampler, "goal_edge_free", None) if screened else None
         if screen is not None and candidates:
@@ -824,27 +835,39 @@ class TreePlanner:
         steer from the newest node towards ``sampler.connection_target`` (a guide waypoint
         ahead of it), cut at the range, evaluate it like an extension and, if valid, add the
         node and attempt the goal connection from it; stop at the first refused edge, at no
-        target or at the goal. Returns the nodes added (the goal node excluded)."""
+        target or at the goal. Returns the nodes added (the goal node excluded).
+
+        The desired edges of a chain do not depend on the estimator's verdicts, so with a
+        prescreen and ``SamplingOptions.prescreen_ahead`` = k > 1 the next k edges are steered
+        ahead and prescreened in one batched call (``_guide_chain``), then evaluated one by
+        one as before: the same edges, checks and tree, fewer prescreen calls (the edges
+        steered beyond where the chain stops are dropped)."""
         target_of = getattr(self.sampler, "connection_target", None)
         options = getattr(self.sampler, "options", None)
         count = getattr(options, "guide_connections", 0) if options is not None else 0
         added: list[int] = []
         if target_of is None or count <= 0:
             return added
-        for _ in range(count):
+        ahead = int(getattr(options, "prescreen_ahead", 1))
+        ahead = ahead if self.prescreen_estimator is not None and ahead > 1 else 1
+        queue: list[tuple[DesiredTrajectory, np.ndarray, EdgeResult | None]] = []
+        ended = False  # the chain's edges ahead stopped at no target or a steering failure
+        for attempt in range(count):
             if self.goal_index >= 0:
                 break
-            target = target_of(self.tree.nodes[index].flat, self.parameters.range_s)
-            if target is None:
-                break
-            trajectory = self._steer(self.tree.nodes[index].flat, target)
-            if trajectory is None:
-                break
-            edge, end, _ = truncate_edge(
-                trajectory, self.parameters.range_s, self.problem.steering.cut_points(trajectory)
-            )
+            if not queue:
+                if ended:
+                    break
+                queue, ended = self._guide_chain(
+                    self.tree.nodes[index].flat, min(ahead, count - attempt), target_of
+                )
+                if not queue:
+                    break
+            edge, end, screen = queue.pop(0)
             self.stats["guide_connections"] += 1
-            verdict = self._evaluate([index], [edge])[0]
+            verdict = self._evaluate(
+                [index], [edge], prescreened=None if screen is None else [screen]
+            )[0]
             if not verdict.valid:
                 break
             self.stats["guide_connections_valid"] += 1
@@ -853,6 +876,31 @@ class TreePlanner:
             if self.parameters.connect_goal and self._try_connect_goal([index], screened=True):
                 break
         return added
+
+    def _guide_chain(
+        self, flat: np.ndarray, count: int, target_of: Callable[..., Any]
+    ) -> tuple[list[tuple[DesiredTrajectory, np.ndarray, EdgeResult | None]], bool]:
+        """The next ``count`` edges of a guide-connection chain from ``flat`` (each steered
+        towards ``target_of(end of the previous one)``, cut at the range) with their prescreen
+        verdicts (one batched call; None for a single edge, which ``_evaluate`` prescreens),
+        and whether the chain ended before ``count`` edges (no target, steering refused)."""
+        chain: list[tuple[DesiredTrajectory, np.ndarray]] = []
+        ended = False
+        for _ in range(count):
+            target = target_of(flat, self.parameters.range_s)
+            trajectory = None if target is None else self._steer(flat, target)
+            if trajectory is None:
+                ended = True
+                break
+            edge, flat, _ = truncate_edge(
+                trajectory, self.parameters.range_s, self.problem.steering.cut_points(trajectory)
+            )
+            chain.append((edge, flat))
+        if len(chain) <= 1 or self.prescreen_estimator is None:
+            return [(edge, end, None) for edge, end in chain], ended
+        verdicts = self.prescreen_estimator.evaluate([None] * len(chain), [e for e, _ in chain])
+        self.stats["guide_prescreen_batches"] = self.stats.get("guide_prescreen_batches", 0) + 1
+        return [(edge, end, v) for (edge, end), v in zip(chain, verdicts, strict=True)], ended
 
     def _iterate(self) -> None:
         raise NotImplementedError

@@ -271,7 +271,12 @@ class SamplingOptions:
     screen_goal_connections: goal connections from guide-connection nodes only where the
     guide's grid is free along the goal edge. guide_connections=8, fit_connections=False and
     screen_goal_connections=False give the guided sampling before those three
-    (benchmarks/hard_scenes.py ``guided-v2``)."""
+    (benchmarks/hard_scenes.py ``guided-v2``). screen_goal_segments: with
+    screen_goal_connections, the goal edge from a guide-connection node is steered only if the
+    straight segment from the node to the goal lies in free voxels (``goal_segment_free``);
+    False: every such goal edge is steered and screened. prescreen_ahead: guide connections
+    are steered and prescreened this many at a time (``TreePlanner._connect_along_guide``:
+    the same edges and verdicts, fewer prescreen calls; 1: one at a time)."""
 
     guide: bool = True
     guide_fraction: float = 0.7
@@ -289,6 +294,8 @@ class SamplingOptions:
     fit_connections: bool = True
     connect_speed_fraction: float = CONNECT_SPEED_FRACTION
     screen_goal_connections: bool = True
+    screen_goal_segments: bool = True
+    prescreen_ahead: int = 4
 
     def __post_init__(self) -> None:
         for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction",
@@ -301,6 +308,10 @@ class SamplingOptions:
         if self.narrow_speed is not None and not self.narrow_speed > 0:
             raise ValueError(
                 f"SamplingOptions.narrow_speed must be > 0 m/s or None, got {self.narrow_speed}"
+            )
+        if self.prescreen_ahead < 1:
+            raise ValueError(
+                f"SamplingOptions.prescreen_ahead must be >= 1, got {self.prescreen_ahead}"
             )
         if self.guide_connections < 0:
             raise ValueError(
@@ -418,6 +429,7 @@ class ModeSampler:
             "connections_fitted": 0,
             "connections_pulled_back": 0,
             "goal_edges_screened_out": 0,
+            "goal_segments_screened_out": 0,
             "informed_refused": 0,
             "informed_fallbacks": 0,
             "frontier_m": 0.0,
@@ -614,6 +626,31 @@ class ModeSampler:
         )
         free = bool(np.all(grid.is_free(positions) | near_end))
         self.stats["goal_edges_screened_out"] += int(not free)
+        return free
+
+    def goal_segment_free(self, flat: np.ndarray) -> bool:
+        """Whether the goal edge from a guide-connection node at ``flat`` (12,) is worth
+        steering (``SamplingOptions.screen_goal_segments``, before ``goal_edge_free``; the
+        planners' ``_try_connect_goal`` with ``screened``): False when a point of the straight
+        segment from the node's position to the goal's, every half voxel, lies in a blocked
+        voxel of the guide's grid, except points within one voxel of its ends. Cheaper than
+        steering the edge (one vectorised grid lookup); like ``goal_edge_free`` a screen, not
+        a proof: a goal edge that curves around an obstacle on the segment is not attempted
+        from this node (the chain goes on along the guide)."""
+        options = self.options
+        if (self.guide is None or options is None or not options.screen_goal_connections
+                or not options.screen_goal_segments):
+            return True
+        grid = self.guide.grid
+        start, goal = np.asarray(flat[0:3], float), self.goal[0:3]
+        length = float(np.linalg.norm(goal - start))
+        count = max(2, int(math.ceil(length / (0.5 * grid.resolution_m))) + 1)
+        fraction = np.linspace(0.0, 1.0, count)[:, None]
+        points = start + fraction * (goal - start)
+        along = fraction[:, 0] * length
+        near_end = (along <= grid.resolution_m) | (along >= length - grid.resolution_m)
+        free = bool(np.all(grid.is_free(points) | near_end))
+        self.stats["goal_segments_screened_out"] += int(not free)
         return free
 
     def _waypoints(self, s: np.ndarray, flat: np.ndarray) -> np.ndarray:
