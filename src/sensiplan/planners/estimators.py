@@ -51,6 +51,7 @@ from sensiplan.evaluation.robustness import (
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
+    FAST_COMPILE_OPTIONS,
     RolloutState,
     batched_closed_loop_rollout,
     initial_rollout_state,
@@ -457,6 +458,26 @@ register_estimator("nominal", lambda context, **options: NominalEstimator(contex
 # ----------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class _JitByBatchSize:
+    """A batch function jitted twice: with FAST_COMPILE_OPTIONS for a batch of one (it compiles
+    in half the time and runs as fast: 3.97 against 4.10 ms for a 1 s exact edge) and with
+    XLA's defaults for larger batches (2.22 against 2.42 ms per edge in a batch of 8; see
+    sensitivity.rollout.FAST_COMPILE_OPTIONS). The batch size is the leading axis of the
+    first argument's leaves."""
+
+    one: Callable
+    many: Callable
+
+    def __call__(self, first: Any, *rest: Any) -> Any:
+        size = jax.tree_util.tree_leaves(first)[0].shape[0]
+        return (self.one if size == 1 else self.many)(first, *rest)
+
+    def _cache_size(self) -> int:
+        """Programs compiled so far, both jits together (for tests of recompilation)."""
+        return self.one._cache_size() + self.many._cache_size()
+
+
 @functools.cache
 def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) -> Callable:
     """The jitted exact edge check (rollout with sensitivity, tubes, continuous robust check),
@@ -500,7 +521,9 @@ def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) 
         )
         return valid, first, reason, out.final, samples
 
-    return jax.jit(batch)
+    return _JitByBatchSize(
+        one=jax.jit(batch, compiler_options=FAST_COMPILE_OPTIONS), many=jax.jit(batch)
+    )
 
 
 class ExactEstimator(BatchedEstimator):
