@@ -47,7 +47,10 @@ def configure_jax(cache_dir: str | None = None, one_core: bool = False) -> None:
             cache_dir = os.path.realpath(os.path.expanduser(cache_dir))
             os.makedirs(cache_dir, exist_ok=True)
             jax.config.update("jax_compilation_cache_dir", cache_dir)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+            # every program, however fast it compiles: the many small ones (gathers, slices,
+            # pads around the rollouts) otherwise compile again in every process (test_dynamics
+            # warm: 62 of 173 programs compiled at a 0.2 s threshold, 0 at 0)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         except OSError:  # read-only home: run without the cache
             pass
     if one_core:
