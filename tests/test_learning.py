@@ -31,8 +31,8 @@ from sensiplan.steering import SteeringBounds
 pytestmark = pytest.mark.xdist_group("learning")
 
 TINY = dict(duration_s=1.0, shard_size=2, max_step_s=0.025)
-#: GruModel.predict compiled as one program per shape (called eagerly, every operation of the
-#: scan compiles on its own: 1-2.5 s per new shape against 0.1 s)
+#: GruModel.predict compiled as one program per shape (GruModel.predict called eagerly now
+#: compiles itself the same way; test_predict_outside_a_trace_... checks that)
 predict = eqx.filter_jit(GruModel.predict)
 
 
