@@ -81,6 +81,12 @@ and ``narrow_speed=None`` give the guided sampling before them):
     nominal prescreen, which costs a steering and a nominal check each;
   - **long chains** (32 edges, 8 before): a chain that reaches the frontier goes on along the
     guide instead of waiting for the next iteration's extension to restart it.
+  - **goal segments** (``screen_goal_segments``): before steering that goal edge, the
+    straight segment from the node to the goal must lie in free voxels (``goal_segment_free``:
+    one grid lookup instead of a steering solve for the many nodes behind a wall);
+  - **prescreen ahead** (``prescreen_ahead`` = 4): the chain's desired edges do not depend
+    on the verdicts, so the planner steers and prescreens the next 4 in one nominal call and
+    checks them one by one (the same tree, fewer calls; ``TreePlanner._guide_chain``).
 * **Narrow speed** (``narrow_speed``, 0.5 m/s): the speed profile is capped at this speed where
   the clearance within ``narrow_window_m`` is 0.1 m or less (the full cap from 0.3 m, linear
   between): one constant speed through and around a narrow opening. A time-optimal edge between
