@@ -45,7 +45,9 @@ else:
 import sensiplan
 sensiplan.configure_jax(cache_dir={str(cache)!r})
 assert jax.config.jax_enable_x64
-assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false"
+assert os.environ["XLA_FLAGS"] == (
+    "--xla_cpu_multi_thread_eigen=false --xla_cpu_use_fusion_emitters=false"
+)
 assert jax.config.jax_compilation_cache_dir == {str(cache)!r}
 # a float64 rollout now runs (the double integrator: compiling the quadrotor's rollout into
 # an empty cache would take this test 30 s; the refusal above is the same generic check)

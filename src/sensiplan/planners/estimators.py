@@ -51,7 +51,7 @@ from sensiplan.evaluation.robustness import (
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
-    FAST_COMPILE_OPTIONS,
+    BATCHED_SENSITIVITY_OPTIONS,
     RolloutState,
     batched_closed_loop_rollout,
     initial_rollout_state,
@@ -460,11 +460,12 @@ register_estimator("nominal", lambda context, **options: NominalEstimator(contex
 
 @dataclass(frozen=True)
 class _JitByBatchSize:
-    """A batch function jitted twice: with FAST_COMPILE_OPTIONS for a batch of one (it compiles
-    in half the time and runs as fast: 3.97 against 4.10 ms for a 1 s exact edge) and with
-    XLA's defaults for larger batches (2.22 against 2.42 ms per edge in a batch of 8; see
-    sensitivity.rollout.FAST_COMPILE_OPTIONS). The batch size is the leading axis of the
-    first argument's leaves."""
+    """A batch function jitted twice: with XLA's options of the process for a batch of one
+    (configure_jax's LLVM IR emitter: it compiles in half the time and runs as fast, 3.97
+    against 4.10 ms for a 1 s exact edge) and with BATCHED_SENSITIVITY_OPTIONS for larger
+    batches (the MLIR fusion emitters: 2.22 against 2.42 ms per edge in a batch of 8; see
+    sensitivity.rollout). The batch size is the leading axis of the first argument's
+    leaves."""
 
     one: Callable
     many: Callable
@@ -522,7 +523,7 @@ def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) 
         return valid, first, reason, out.final, samples
 
     return _JitByBatchSize(
-        one=jax.jit(batch, compiler_options=FAST_COMPILE_OPTIONS), many=jax.jit(batch)
+        one=jax.jit(batch), many=jax.jit(batch, compiler_options=BATCHED_SENSITIVITY_OPTIONS)
     )
 
 
