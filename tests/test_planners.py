@@ -384,5 +384,7 @@ def test_estimators_of_other_scenes_share_their_traced_edge_checks() -> None:
         assert first._batch is second._batch, name
         first.evaluate([first.root(problem.start)], [edge])
         programs = first._batch._cache_size()
+        if name == "exact":  # a batch of one goes to the program with the process's options
+            assert (first._batch.one._cache_size(), first._batch.many._cache_size()) == (1, 0)
         second.evaluate([second.root(problem.start)], [edge])
         assert second._batch._cache_size() == programs, name

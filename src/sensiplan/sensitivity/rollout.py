@@ -202,7 +202,7 @@ def _rollout_single(
     # parameters ride in one vmap: groups of 3 (each buffer <= 512 bytes, which lets XLA's CPU
     # runtime run a loop body sequentially) were 13-20 % faster with the yaw-only feed-forward,
     # but with the Lee feed-forward's larger stage they run 2 % faster at most and take 25-50 %
-    # longer to compile (one copy of the tangent code per group; benchmarks/tubes.py).
+    # longer to compile (one copy of the tangent code per group; sensitivity/README.md).
     if with_sensitivity:
 
         def rhs(zz, r, p):
