@@ -4,7 +4,11 @@ Node state (`GruNodeState`): the GRU hidden state h (H,) float32 after the node'
 state and the network's output y (11,) at the node (used for the edge's first sample, which is
 the parent's last one). No rollout state: the estimator does not simulate.
 
-Edge evaluation (batched, one jitted call per (batch, length) bucket), rollout-free:
+Edge evaluation, rollout-free: edges are cut into 1 s chunks of 21 samples carried by the
+hidden state (like the rollout estimators' edges), and one jitted call checks up to
+``CHUNK_BUCKETS[-1]`` chunks of every edge of a batch (one program per (batch bucket, chunk
+bucket), one packed array in and one out; `GruEstimator.evaluate`), with the verdicts of one
+call per chunk (`evaluate_chunk_by_chunk`, tested). Per chunk:
 1. The nominal motion is the desired one: with the full Lee feed-forward the nominal closed loop
    (p = p_c) tracks its reference within 1e-6 m (measured in tests/test_learning.py), so the
    poses checked are the reference poses (`ClosedLoopSystem.reference_poses`) at every RK4
@@ -35,6 +39,7 @@ time, system or steering is refused (ModelError naming the field).
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -44,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sensiplan.dynamics.system import REF_DIM
 from sensiplan.evaluation.robustness import continuous_pose_flags
 from sensiplan.learning.gru import (
     R_Q,
@@ -57,10 +63,13 @@ from sensiplan.learning.gru import (
     load_model,
     predict_jit,
 )
-from sensiplan.planners.core import flat_vector
+from sensiplan.planners.core import EdgeResult, flat_vector
 from sensiplan.planners.estimators import (
+    _REASONS,
     ROLLOUT_CHUNK_SAMPLES,
     BatchedEstimator,
+    _rest_edge,
+    bucket_size,
     edge_outcome,
     reference_from_flat,
     register_estimator,
@@ -81,6 +90,12 @@ DEFAULT_MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "default
 #: feed-forward the loop tracks within 1e-6 m (tests/test_learning.py measures it on random
 #: edges); this is 100x that.
 NOMINAL_DEVIATION_M = 1e-4
+
+#: Chunks of 21 samples (1 s) one gru call checks per edge: with snap steering half of the
+#: extensions in the empty room of benchmarks/iterations.py are cut after 1 s (22-57
+#: samples), and one call of 3 chunks costs less than two of one (the network and the check
+#: are a few hundred kernels whatever the length). Longer edges take further calls.
+CHUNK_BUCKETS: tuple[int, ...] = (1, 2, 3)
 
 
 class GruNodeState(NamedTuple):
@@ -125,8 +140,8 @@ class GruEstimator(BatchedEstimator):
     name = "gru"
     path_dependent = True
     # Edges are cut into 1 s chunks carried by the hidden state (as the rollouts carry theirs):
-    # one compilation per batch bucket serves every edge length, so the warm-up covers every
-    # shape a plan can need.
+    # one compilation per (batch bucket, chunk bucket) serves every edge length, so the warm-up
+    # covers every shape a plan can need.
     chunk_samples = ROLLOUT_CHUNK_SAMPLES
 
     def __init__(self, context, model: str | Path | None = None, offset: bool = True,
@@ -154,15 +169,18 @@ class GruEstimator(BatchedEstimator):
         # every call.
         weights, structure = eqx.partition(self.model, eqx.is_array)
 
-        @jax.jit
-        def batch(weights, hidden, out0, ref, intervals, mask, gains, p_c, u_min, u_max, world):
-            net = eqx.combine(weights, structure)
-            collision = functools.partial(world_collision_free, world)
-            half_extents, center = world.robot_half_extents, world.robot_center
+        def outputs(net, hidden, out0, ref, mask):
+            # The network over samples 1..T-1 of (B, T) chunks from the parent's state:
+            # outputs (B, T, 11) (sample 0: the parent's last) and the hidden state after.
             x = features_from_reference(ref[:, 1:], feature_set, xp=jnp)
             y, h_final = net.predict(x, hidden, mask[:, 1:])
-            y = jnp.concatenate([out0[:, None, :], y], axis=1)  # (B, T, 11)
-            b, t = mask.shape
+            return jnp.concatenate([out0[:, None, :], y], axis=1), h_final
+
+        def verdicts(y, ref, intervals, mask, gains, p_c, u_min, u_max, world):
+            # IsRobust of (N, T) chunks with their GRU outputs: (valid, first, reason) (N,).
+            collision = functools.partial(world_collision_free, world)
+            half_extents, center = world.robot_half_extents, world.robot_center
+            t = mask.shape[1]
             r_pos = (y[..., R_Q] + off_q).astype(jnp.float64) + NOMINAL_DEVIATION_M
             r_u = (y[..., R_U] + off_u).astype(jnp.float64)
             # Continuous check of the desired poses at every substep; each substep takes
@@ -183,12 +201,69 @@ class GruEstimator(BatchedEstimator):
                 ref, p_c, gains
             )
             inputs_ok = jnp.all((u - r_u >= u_min) & (u + r_u <= u_max), axis=-1)
-            valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
-            last = jnp.sum(mask, axis=1) - 1
-            y_last = jnp.take_along_axis(y, last[:, None, None], 1)[:, 0]
-            return valid, first, reason, GruNodeState(h_final, y_last)
+            return edge_outcome(pose_ok, inputs_ok, mask)
 
-        self._batch = batch
+        def last_output(y, mask):
+            last = jnp.maximum(jnp.sum(mask, axis=1) - 1, 0)
+            return jnp.take_along_axis(y, last[:, None, None], 1)[:, 0]
+
+        @jax.jit
+        def chunk_batch(weights, hidden, out0, ref, intervals, mask, *constants):
+            # One chunk per row and call: the reference path (evaluate_chunk_by_chunk).
+            y, h_final = outputs(eqx.combine(weights, structure), hidden, out0, ref, mask)
+            valid, first, reason = verdicts(y, ref, intervals, mask, *constants)
+            return valid, first, reason, GruNodeState(h_final, last_output(y, mask))
+
+        chunk, step, ref_dim = self.chunk_samples, self.chunk_samples - 1, REF_DIM
+        hidden_size = self.model.hidden_size
+
+        @jax.jit
+        def packed_batch(weights, rows, *constants):
+            # C chunks of each of B edges in one call (C from the row length, layout of
+            # _pack_rows), one array in and one out: a host round trip costs about as much as
+            # the network. The network runs chunk after chunk on the per-chunk call's shapes,
+            # carrying its state, and each chunk is checked as a call of its own checks it
+            # (its first sample is the previous chunk's last; neighbour max and motion margins
+            # stop at the chunk's ends), all B * C chunks in one batch: the verdicts, first
+            # failing samples and children of chunk_batch called chunk by chunk.
+            net = eqx.combine(weights, structure)
+            b = rows.shape[0]
+            n_chunks = (rows.shape[1] - hidden_size - 11) // (ref_dim + 1) // step
+            length = n_chunks * step + 1
+            at = length * ref_dim
+            ref = rows[:, :at].reshape(b, length, ref_dim)
+            intervals = rows[:, at : at + length - 1]
+            at += length - 1
+            hidden = rows[:, at : at + hidden_size].astype(jnp.float32)
+            out0 = rows[:, at + hidden_size : at + hidden_size + 11].astype(jnp.float32)
+            n_real = rows[:, at + hidden_size + 11].astype(jnp.int32)
+            mask = jnp.arange(length)[None, :] < n_real[:, None]
+            index = step * jnp.arange(n_chunks)[:, None] + jnp.arange(chunk)[None, :]
+            ref_c, mask_c, dt_c = ref[:, index], mask[:, index], intervals[:, index[:, :-1]]
+            h, y0, ys = hidden, out0, []
+            for c in range(n_chunks):  # a chunk past the edge's end is masked: h is kept
+                y, h = outputs(net, h, y0, ref_c[:, c], mask_c[:, c])
+                ys.append(y)
+                y0 = last_output(y, mask_c[:, c])
+            flat = lambda a: a.reshape((b * n_chunks,) + a.shape[2:])
+            valid, first, reason = (
+                a.reshape(b, n_chunks)
+                for a in verdicts(flat(jnp.stack(ys, 1)), flat(ref_c), flat(dt_c),
+                                  flat(mask_c), *constants)
+            )
+            failed = jnp.any(~valid, axis=1)
+            worst = jnp.argmax(~valid, axis=1)  # the first failing chunk
+            pick = lambda a: jnp.take_along_axis(a, worst[:, None], 1)[:, 0]
+            # the child: h after the last chunk (= after the last real one), y at the edge's
+            # last real sample (= the last real chunk's last output, carried in y0)
+            columns = [~failed, jnp.where(failed, worst * step + pick(first), -1),
+                       jnp.where(failed, pick(reason), 0)]
+            return jnp.concatenate(
+                [jnp.stack(columns, 1).astype(jnp.float64), h.astype(jnp.float64),
+                 y0.astype(jnp.float64)], axis=1)
+
+        self._chunk_batch = chunk_batch
+        self._batch = packed_batch
         self._weights = weights
         self._constants = (
             *(jnp.asarray(x, dtype=jnp.float64)
@@ -207,6 +282,82 @@ class GruEstimator(BatchedEstimator):
         return GruNodeState(np.asarray(h[0]), np.asarray(y[0, 0]))
 
     def evaluate(self, parents: Sequence[GruNodeState], edges) -> list:
+        """Verdicts of `edges` from `parents` (EdgeResult each): every edge's first
+        CHUNK_BUCKETS[-1] chunks in one call, grouped by chunk bucket and batch bucket, longer
+        edges in further rounds from the carried state. The same verdicts, first failing
+        samples and children as `evaluate_chunk_by_chunk` (tests/test_gru_path.py)."""
+        self._check_sample_time(edges)
+        if len(parents) != len(edges):
+            raise ValueError(f"{len(parents)} parent states for {len(edges)} edges")
+        step = self.chunk_samples - 1
+        refs = [e.reference_samples() for e in edges]
+        dts = [e.intervals_s() for e in edges]
+        n_chunks = [max(1, math.ceil((len(r) - 1) / step)) for r in refs]
+        done = [0] * len(edges)  # chunks checked so far
+        states = list(parents)
+        results: list[EdgeResult | None] = [None] * len(edges)
+        largest, most = self.batch_buckets[-1], CHUNK_BUCKETS[-1]
+        hidden_size = self.model.hidden_size
+        while True:
+            groups: dict[int, list[int]] = {}
+            for i, result in enumerate(results):
+                if result is None:
+                    todo = min(n_chunks[i] - done[i], most)
+                    groups.setdefault(bucket_size(todo, CHUNK_BUCKETS), []).append(i)
+            if not groups:
+                return results  # type: ignore[return-value]
+            for chunks, members in sorted(groups.items()):
+                for start in range(0, len(members), largest):
+                    group = members[start : start + largest]
+                    rows = self._pack_rows(
+                        [(refs[i], dts[i], done[i] * step, states[i]) for i in group], chunks,
+                        bucket_size(len(group), self.batch_buckets))
+                    out = np.asarray(self._batch(self._weights, rows, *self._constants))
+                    for row, i in zip(out, group, strict=False):
+                        if row[0] < 0.5:
+                            results[i] = EdgeResult(False, None, _REASONS[int(row[2])],
+                                                    done[i] * step + int(row[1]))
+                            continue
+                        states[i] = GruNodeState(row[3 : 3 + hidden_size].astype(np.float32),
+                                                 row[3 + hidden_size :].astype(np.float32))
+                        done[i] = min(done[i] + chunks, n_chunks[i])
+                        if done[i] == n_chunks[i]:
+                            results[i] = EdgeResult(True, states[i], "", -1)
+
+    def _pack_rows(self, items, chunks: int, batch: int) -> np.ndarray:
+        """(batch, L REF_DIM + L - 1 + H + 11 + 1) float64 rows, L = chunks * 20 + 1: from
+        sample `offset` of each (ref, intervals, offset, parent state), the reference
+        samples (the last one repeated past the edge's end), the intervals (0 there), the
+        parent's hidden state and output (float32, exact in float64) and the number of real
+        samples. Rows past the items repeat the first."""
+        step = self.chunk_samples - 1
+        length = chunks * step + 1
+        hidden_size = self.model.hidden_size
+        at_dt = length * REF_DIM
+        at_h = at_dt + length - 1
+        rows = np.zeros((batch, at_h + hidden_size + 12))
+        for row, (ref, dts, offset, state) in zip(rows, items, strict=False):
+            piece = ref[offset : offset + length]
+            n = len(piece)
+            block = row[:at_dt].reshape(length, REF_DIM)
+            block[:n] = piece
+            block[n:] = piece[-1]
+            piece_dt = dts[offset : offset + length - 1]
+            row[at_dt : at_dt + len(piece_dt)] = piece_dt
+            row[at_h : at_h + hidden_size] = state.hidden
+            row[at_h + hidden_size : at_h + hidden_size + 11] = state.output
+            row[-1] = n
+        rows[len(items) :] = rows[0]
+        return rows
+
+    def evaluate_chunk_by_chunk(self, parents: Sequence[GruNodeState], edges) -> list:
+        """The reference evaluation: one jitted call per 21-sample chunk and batch
+        (BatchedEstimator's chunked path), five arrays in and out; `evaluate` gives its
+        results in fewer calls."""
+        self._check_sample_time(edges)
+        return super().evaluate(parents, edges)
+
+    def _check_sample_time(self, edges) -> None:
         for edge in edges:
             if edge.num_samples >= 3:
                 dt = float(edge.t_s[1] - edge.t_s[0])
@@ -214,13 +365,23 @@ class GruEstimator(BatchedEstimator):
                     raise ModelError(
                         f"{self.model_dir / 'card.json'}: field 'sample_time_s' is "
                         f"{self.sample_time_s} but an edge is sampled every {dt} s")
-        return super().evaluate(parents, edges)
+
+    def warmup(self, batches: Sequence[int] | None = None, lengths: Sequence[int] = ()) -> None:
+        """Compile the call of every chunk bucket for the given batch sizes (default: every
+        batch bucket); they serve every edge length (`lengths` is accepted for the shared
+        signature and not needed)."""
+        root = self.root(np.r_[0.0, 0.0, 1.0, np.zeros(9)])
+        for b in batches if batches is not None else self.batch_buckets:
+            for chunks in CHUNK_BUCKETS:
+                edge = _rest_edge(chunks * (self.chunk_samples - 1) + 1)
+                self.evaluate([root] * b, [edge] * b)
 
     def _call(self, parents, ref, intervals, mask):
         # host arrays go to the jitted call as they are: a jnp.asarray each would be an eager
         # device_put dispatch (5 of them cost about 0.25 ms per call, a fifth of an edge)
-        return self._batch(self._weights, np.asarray(parents.hidden), np.asarray(parents.output),
-                           ref, intervals, mask, *self._constants)
+        return self._chunk_batch(self._weights, np.asarray(parents.hidden),
+                                 np.asarray(parents.output), ref, intervals, mask,
+                                 *self._constants)
 
 
 register_estimator("gru", lambda context, **options: GruEstimator(context, **options))
