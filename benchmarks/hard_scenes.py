@@ -23,6 +23,9 @@ configurations (``CONFIGS``):
   guide-connection node steered before it is screened, not only where the straight segment to
   the goal is free) and ``prescreen-1`` (guide connections prescreened one at a time, not four
   in one call; the same tree);
+- ``guide-arcs``: the guide bent onto wider arcs inside the free space (``guide_arcs=True``,
+  ``planners/guide.py``); ``guided-v4``: the guide as before it, ``guide_arcs=False``, whatever
+  the default (the ``new`` of commit 8f986c0);
 - ablations of the guided sampling (``--ablations``, R-SARRT only): ``no-goal-draws``
   (goal_fraction 0), ``clearance-speeds`` (speeds uniform up to sqrt(2 a_max clearance) instead of
   the profile along the guide), ``no-centring`` (the guide not moved to the middle of narrow
@@ -99,6 +102,8 @@ CONFIGS = {
     "guided-v3": ("goal", {"screen_goal_segments": False, "prescreen_ahead": 1}),
     "no-goal-segments": ("goal", {"screen_goal_segments": False}),
     "prescreen-1": ("goal", {"prescreen_ahead": 1}),
+    "guide-arcs": ("goal", {"guide_arcs": True}),
+    "guided-v4": ("goal", {"guide_arcs": False}),
 }
 INFORMED = ("informed", "not-informed")
 ABLATIONS = ("no-goal-draws", "clearance-speeds", "no-centring", "local-spread",
@@ -177,6 +182,10 @@ class SceneSetup:
             self.problems[config] = PlanningProblem.from_scene(
                 self.scene, yaw=yaw, sampling=sampling
             )
+            from sensiplan.planners.sampling import problem_guide
+
+            # the guide search once here, so no configuration's first plan pays it in cpu_s
+            problem_guide(self.problems[config])
         return self.problems[config]
 
 
@@ -212,7 +221,7 @@ def run_plan(setup: SceneSetup, config: str, planner: str, seed: int, args) -> d
         "solved": bool(result.solved),
         "planning_time_s": result.planning_time_s,
         "wall_s": wall,
-        "cpu_s": cpu,  # process CPU time of the plan, the guide search included when first
+        "cpu_s": cpu,  # process CPU time of the plan (the guide was searched in problem())
         "rollout_calls": sum(calls.values()),  # exact rollout chunk calls (any batch size)
         "rollout_calls_by_batch": {str(b): n for b, n in sorted(calls.items()) if n},
         "iterations": result.iterations,

@@ -26,6 +26,15 @@ every h / 4, still has a free nearest voxel), resampled every ``spacing_m`` with
 (central differences over +-0.15 m) and the clearance at each point; where the clearance is
 below 0.3 m each point is moved across the tangent to the middle of the free interval on both
 perpendicular axes (a voxel path is otherwise up to h / 2 off the middle of a narrow opening).
+
+Wider arcs (``guide_path(widen_arcs=True)``, ``SamplingOptions.guide_arcs``; off by default):
+the centred path is then bent onto wider arcs where the free space has room (``_widen_arcs``: a
+smoothing spline of the points over ARC_LENGTH_SCALE_M, each point held where its clearance,
+trilinear in the grid, would fall below min(its clearance before, ARC_CLEARANCE_FLOOR_M)), so
+that a 90 deg turn behind a wall end is spread over the room beside it instead of being taken
+on the voxel path's tight corner; narrow openings, whose points are already at their largest
+clearance, stay centred. The guide's speed profile follows its curvature, so the waypoints
+and the chained guide connections fly such turns faster.
 """
 
 from __future__ import annotations
@@ -530,6 +539,131 @@ def _centre(
     return centred if bool(np.all(~blocked(dense) | near_end)) else None
 
 
+def _clearance_field(grid: FreeSpaceGrid, positions: np.ndarray) -> np.ndarray:
+    """The grid clearance (N,) [m] at positions (N, 3), trilinear between voxel centres (0 in
+    blocked voxels, so a point between a free and a blocked centre gets a small value): the
+    smooth version of ``FreeSpaceGrid.clearance_at`` that ``_widen_arcs`` keeps above a floor."""
+    h = grid.resolution_m
+    u = (np.asarray(positions, float).reshape(-1, 3) - grid.origin) / h - 0.5
+    shape = np.array(grid.shape)
+    low = np.clip(np.floor(u).astype(np.int64), 0, np.maximum(shape - 2, 0))
+    t = np.clip(u - low, 0.0, 1.0)
+    high = np.minimum(low + 1, shape - 1)
+    c = grid.clearance_m
+    out = np.zeros(len(u))
+    for corner in range(8):
+        bits = [(corner >> d) & 1 for d in range(3)]
+        index = [high[:, d] if bits[d] else low[:, d] for d in range(3)]
+        weight = np.prod([t[:, d] if bits[d] else 1.0 - t[:, d] for d in range(3)], axis=0)
+        out += weight * c[index[0], index[1], index[2]]
+    return out
+
+
+#: Arc widening (``guide_path(widen_arcs=True)``): the smoothing length [m] of the penalised
+#: second differences, the clearance floor [m] (a point keeps min(its clearance before,
+#: this)), the reweighting rounds and the factor by which a point's anchor weight grows when
+#: it falls below its floor.
+ARC_LENGTH_SCALE_M = 0.5
+ARC_CLEARANCE_FLOOR_M = 0.12
+ARC_ROUNDS = 40
+ARC_WEIGHT_GROWTH = 4.0
+#: ... and points whose clearance was at most the floor already (narrow openings, centred by
+#: ``_centre``) are held within this distance [m] of where they were: the chamfer clearance is
+#: flat over a voxel or two across an opening's middle, so the floor alone would let them
+#: drift up to h off the middle.
+ARC_NARROW_SHIFT_M = 0.01
+
+
+@njit(cache=True)
+def _solve_pentadiagonal(d0, d1, d2, rhs):
+    """x with A x = rhs (K, M) for the symmetric positive definite pentadiagonal A of diagonal
+    d0 (K,), first and second off-diagonals d1 (K-1,), d2 (K-2,): banded Cholesky, O(K)."""
+    k = len(d0)
+    l0 = np.zeros(k)
+    l1 = np.zeros(k)  # l1[i] = L[i, i-1]
+    l2 = np.zeros(k)  # l2[i] = L[i, i-2]
+    for i in range(k):
+        if i >= 2:
+            l2[i] = d2[i - 2] / l0[i - 2]
+        if i >= 1:
+            l1[i] = (d1[i - 1] - l2[i] * l1[i - 1]) / l0[i - 1]
+        l0[i] = math.sqrt(d0[i] - l1[i] ** 2 - l2[i] ** 2)
+    x = rhs.copy()
+    for i in range(k):  # L y = rhs
+        for m in range(x.shape[1]):
+            value = x[i, m]
+            if i >= 1:
+                value -= l1[i] * x[i - 1, m]
+            if i >= 2:
+                value -= l2[i] * x[i - 2, m]
+            x[i, m] = value / l0[i]
+    for i in range(k - 1, -1, -1):  # L^T x = y
+        for m in range(x.shape[1]):
+            value = x[i, m]
+            if i + 1 < k:
+                value -= l1[i + 1] * x[i + 1, m]
+            if i + 2 < k:
+                value -= l2[i + 2] * x[i + 2, m]
+            x[i, m] = value / l0[i]
+    return x
+
+
+def _widen_arcs(
+    points: np.ndarray, grid: FreeSpaceGrid, spacing_m: float,
+    length_scale_m: float | None = None, floor_m: float | None = None,
+    rounds: int | None = None,
+) -> np.ndarray | None:
+    """The guide's points (K, 3), every ``spacing_m``, bent onto wider arcs inside the free space:
+    the points p minimising sum_i w_i |p_i - a_i|^2 + lam sum_i |p_(i-1) - 2 p_i + p_(i+1)|^2
+    (a smoothing spline; a the points given, lam = (length_scale_m / spacing_m)^4 so that
+    bends shorter than about the length scale are spread out over it, the ends held), then every
+    point whose clearance (``_clearance_field``) fell below min(its clearance before, floor_m),
+    or that had at most floor_m and moved by more than ARC_NARROW_SHIFT_M, gets a larger weight
+    (ARC_WEIGHT_GROWTH) and the system is solved again, up to ``rounds`` times. Where there is
+    room a turn thus takes a wider arc through the free space (the turn's curvature falls and
+    the guide's speed profile rises); where there is none (narrow openings, already centred)
+    the points stay. None when nothing moved by a millimetre or the
+    result, checked every h / 4, leaves the free voxels or stays below a floor."""
+    length_scale_m = ARC_LENGTH_SCALE_M if length_scale_m is None else length_scale_m
+    floor_m = ARC_CLEARANCE_FLOOR_M if floor_m is None else floor_m
+    rounds = ARC_ROUNDS if rounds is None else rounds
+    k = len(points)
+    if k < 5:
+        return None
+    before = _clearance_field(grid, points)
+    floor = np.minimum(before, floor_m) - 1e-9
+    narrow = before <= floor_m + 1e-9
+    lam = (length_scale_m / spacing_m) ** 4
+    # the bands of lam D^T D, D the (K-2, K) second-difference matrix (rows 1, -2, 1)
+    diagonal = np.full(k, 6.0)
+    diagonal[[0, -1]], diagonal[[1, -2]] = 1.0, 5.0
+    first = np.full(k - 1, -4.0)
+    first[[0, -1]] = -2.0
+    second = np.ones(k - 2)
+    weight = np.ones(k)
+    weight[[0, -1]] = 1e9  # the guide starts at the start and ends at the goal
+    points = np.ascontiguousarray(points, dtype=float)
+    bent = points
+    for _ in range(rounds):
+        bent = _solve_pentadiagonal(
+            lam * diagonal + weight, lam * first, lam * second, weight[:, None] * points
+        )
+        low = _clearance_field(grid, bent) < floor
+        low |= narrow & (np.linalg.norm(bent - points, axis=1) > ARC_NARROW_SHIFT_M)
+        if not np.any(low):
+            break
+        weight[low] *= ARC_WEIGHT_GROWTH
+    else:
+        return None
+    if float(np.max(np.linalg.norm(bent - points, axis=1))) < 1e-3:
+        return None
+    dense, _ = _resample(bent, grid.resolution_m / 4.0)
+    near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
+        np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m
+    )
+    return bent if bool(np.all(grid.is_free(dense) | near_end)) else None
+
+
 def _tangents(points: np.ndarray, arc: np.ndarray, half_window: float) -> np.ndarray:
     ahead = np.stack(
         [np.interp(np.minimum(arc + half_window, arc[-1]), arc, points[:, d]) for d in range(3)], 1
@@ -555,11 +689,14 @@ def guide_path(
     spacing_m: float = GUIDE_SPACING_M,
     fallback: bool = True,
     centre: bool = True,
+    widen_arcs: bool = False,
 ) -> GuidePath | None:
     """The guide path from the start to the goal position (3,) [m] for the robot box at the
     given yaws (module docstring), or None when the free-space grid connects them at neither
     ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M. ``centre``: move the
-    points of narrow parts to the middle of the free interval (module docstring)."""
+    points of narrow parts to the middle of the free interval (module docstring).
+    ``widen_arcs``: then bend the path onto wider arcs where the free space has room
+    (``_widen_arcs``; the path as before where the result would not be free)."""
     started = time.perf_counter()
     start = np.asarray(start, float)[:3]
     goal = np.asarray(goal, float)[:3]
@@ -590,6 +727,10 @@ def guide_path(
         centred = _centre(scene, resampled, tangents, grid) if centre else None
         if centred is not None:
             resampled, arc = _resample(centred, spacing_m)
+            tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
+        widened = _widen_arcs(resampled, grid, spacing_m) if widen_arcs else None
+        if widened is not None:
+            resampled, arc = _resample(widened, spacing_m)
             tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
         return GuidePath(
             points=resampled,

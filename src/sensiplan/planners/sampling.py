@@ -87,6 +87,9 @@ and ``narrow_speed=None`` give the guided sampling before them):
   - **prescreen ahead** (``prescreen_ahead`` = 4): the chain's desired edges do not depend
     on the verdicts, so the planner steers and prescreens the next 4 in one nominal call and
     checks them one by one (the same tree, fewer calls; ``TreePlanner._guide_chain``).
+* **Guide arcs** (``guide_arcs``, off by default): the guide path is bent onto wider arcs inside
+  the free space (``planners/guide.py``), lowering its curvature in turns behind wall ends, so
+  its speed profile, the guided draws and the guide connections turn faster there.
 * **Narrow speed** (``narrow_speed``, 0.5 m/s): the speed profile is capped at this speed where
   the clearance within ``narrow_window_m`` is 0.1 m or less (the full cap from 0.3 m, linear
   between): one constant speed through and around a narrow opening. A time-optimal edge between
@@ -282,7 +285,9 @@ class SamplingOptions:
     straight segment from the node to the goal lies in free voxels (``goal_segment_free``);
     False: every such goal edge is steered and screened. prescreen_ahead: guide connections
     are steered and prescreened this many at a time (``TreePlanner._connect_along_guide``:
-    the same edges and verdicts, fewer prescreen calls; 1: one at a time)."""
+    the same edges and verdicts, fewer prescreen calls; 1: one at a time). guide_arcs: the
+    guide is bent onto wider arcs where the free space has room (``guide.py``, ``_widen_arcs``;
+    False: the centred voxel path as before)."""
 
     guide: bool = True
     guide_fraction: float = 0.7
@@ -302,6 +307,7 @@ class SamplingOptions:
     screen_goal_connections: bool = True
     screen_goal_segments: bool = True
     prescreen_ahead: int = 4
+    guide_arcs: bool = False
 
     def __post_init__(self) -> None:
         for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction",
@@ -387,13 +393,14 @@ def problem_guide(problem: Any) -> Any:
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
     key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
-           tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre)
+           tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre,
+           problem.sampling.guide_arcs)
     if key not in problem.cache:
         from sensiplan.planners.guide import guide_path
 
         problem.cache[key] = guide_path(
             problem.scene, start[:3], goal[:3], yaws, problem.sampling.resolution_m,
-            centre=problem.sampling.centre,
+            centre=problem.sampling.centre, widen_arcs=problem.sampling.guide_arcs,
         )
     return problem.cache[key]
 
