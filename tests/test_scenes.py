@@ -310,6 +310,18 @@ def test_malformed_field_gives_clear_message(path, value, message, tmp_path):
     assert str(info.value).startswith(message), str(info.value)
 
 
+def test_several_problems_are_reported_on_one_line(tmp_path):
+    # A cylinder written with a misnamed field: its missing length and the unknown name, both.
+    bad = {"kind": "cylinder", "center": [0, 0, 1], "radius": 0.1, "half_height": 1.0}
+    data = _set(_window_dict(), ("obstacles", 0), bad)
+    with pytest.raises(SceneError) as info:
+        scene_from_dict(data, "window.toml", tmp_path)
+    assert str(info.value) == (
+        "window.toml: obstacles[0].length: missing required field; "
+        "obstacles[0].half_height: unknown field, got 1.0"
+    )
+
+
 def test_planning_table_sets_yaw_and_sampling(tmp_path):
     from sensiplan.planners.sampling import SAMPLING_MODES
     from sensiplan.planners.sampling import YAW_MODES as PLANNER_YAW_MODES

@@ -498,7 +498,9 @@ def _validation_message(filename: str, error: ValidationError) -> str:
             lines.append(f"{filename}: {loc or '(top level)'}: {msg}")
         else:
             lines.append(f"{filename}: {loc}: {msg}, got {_format_value(value)}")
-    return "\n".join(lines)
+    # One line (the CLI prints bad input as one line): the file once, then every problem.
+    prefix = f"{filename}: "
+    return prefix + "; ".join(line.removeprefix(prefix) for line in lines)
 
 
 def _resolve(name_or_path: str | Path) -> tuple[str, str, Path]:
