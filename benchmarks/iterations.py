@@ -6,10 +6,18 @@ Robust RRT (R-SARRT) and RRT* (R-SARRT*) are run with the `gru` and `exact` tube
 the standard RRT / RRT* with the `nominal` check, in an empty 6 x 6 x 3 m room. Goal connection
 and goal bias are switched off and states are drawn uniformly (the paper's sampler) so every run
 grows its tree for the whole time budget (the paper counts iterations of the main loop). The
-estimators are compiled by a short warm-up run first (not counted). Prints iterations reached
-and iterations per second, the per-iteration speed-up of gru over exact, and for RRT* the time
-each needs to reach given iteration counts; writes
-iterations.json (curves, settings, seed, versions) and iterations.png.
+estimators are compiled by a short warm-up run first (not counted).
+
+The planners of a family grow their trees in alternating turns of `--turn-seconds` of planning
+time until each has had `--seconds` (on a shared machine the load moves by the minute, and runs
+one after the other measured it at different times: RRT alone gave 333-456 it/s in three runs),
+`--repeats` times with fresh trees. Prints, per repeat, iterations and iterations per second
+of planning time (wall, as `solve` reports it, JIT compilation excluded) and per second of
+process CPU time, each against the nominal planner of the same repeat, the gru/exact ratio (the
+paper's Fig. 4 measure), the load average, and for repeat 0 the time each needs to reach given
+iteration counts; writes iterations.json (curves and per-turn numbers of every run, settings,
+seed, versions, commit) and iterations.png (the last repeat). XLA runs on one pinned pool
+thread as the sensiplan commands do (`--xla-pool default`: XLA's own pool).
 """
 
 from __future__ import annotations
@@ -44,36 +52,74 @@ FAMILIES = {"rrt": {"nominal": "rrt", "gru": "r-sarrt", "exact": "r-sarrt"},
             "rrt-star": {"nominal": "rrt-star", "gru": "r-sarrt-star", "exact": "r-sarrt-star"}}
 
 
-def run_one(family: str, estimator: str, scene, context, cache: dict, seconds: float, seed: int,
-            model: str | None) -> dict:
-    from sensiplan.planners import PlanningProblem, build_planner, planner_parameters
+def build_runs(family: str, estimators: list[str], scene, context, cache: dict, seed: int,
+               model: str | None, warm_s: float) -> dict:
+    """One planner per estimator of `family`, each warmed up on a throw-away planner first
+    (compiles the estimators' length/batch buckets; not counted)."""
+    from sensiplan.planners import (
+        PlanningProblem,
+        build_planner,
+        make_estimator,
+        planner_parameters,
+    )
 
-    name = FAMILIES[family][estimator]
-    tubes = "exact" if estimator == "nominal" else estimator
-    if estimator == "gru" and "gru" not in cache:
-        from sensiplan.planners import make_estimator
+    runs = {}
+    for estimator in estimators:
+        name = FAMILIES[family][estimator]
+        tubes = "exact" if estimator == "nominal" else estimator
+        if estimator == "gru" and "gru" not in cache:
+            cache["gru"] = make_estimator("gru", context, model=model)
+        params = planner_parameters(name, seed=seed, connect_goal=False, goal_bias=0.0)
+        # The paper's uniform sampler: the guided one draws the goal itself, which ends an RRT
+        # run at once in an empty room (it stops at its first solution).
+        problem = PlanningProblem.from_scene(scene, sampling="uniform")
+        warm = build_planner(name, problem, context, tubes=tubes, parameters=params,
+                             estimators=cache)
+        for est in cache.values():
+            if hasattr(est, "warmup"):
+                est.warmup(lengths=(21, 60), batches=(1, 4, 16))
+        warm.solve(time_limit_s=warm_s)
+        planner = build_planner(name, problem, context, tubes=tubes, parameters=params,
+                                estimators=cache)
+        runs[estimator] = {"planner": planner, "name": name, "time_s": 0.0, "cpu_s": 0.0,
+                           "curve": [], "turns": [], "result": None}
+    return runs
 
-        cache["gru"] = make_estimator("gru", context, model=model)
-    params = planner_parameters(name, seed=seed, connect_goal=False, goal_bias=0.0)
-    # The paper's uniform sampler: the guided one draws the goal itself, which ends an RRT run
-    # at once in an empty room (it stops at its first solution).
-    problem = PlanningProblem.from_scene(scene, sampling="uniform")
-    # warm-up (compiles the estimator's length/batch buckets), not counted
-    warm = build_planner(name, problem, context, tubes=tubes, parameters=params,
-                         estimators=cache)
-    for est in cache.values():
-        if hasattr(est, "warmup"):
-            est.warmup(lengths=(21, 60), batches=(1, 4, 16))
-    warm.solve(time_limit_s=min(5.0, seconds))
-    planner = build_planner(name, problem, context, tubes=tubes, parameters=params,
-                            estimators=cache)
-    curve: list[tuple[float, int]] = []
-    result = planner.solve(time_limit_s=seconds,
-                           progress=lambda it, size, t, cost: curve.append((t, it)))
-    return {"planner": name, "estimator": estimator, "iterations": result.iterations,
-            "time_s": result.planning_time_s, "tree_size": result.tree_size,
-            "curve": curve, "stats": {k: v for k, v in result.stats.items()
-                                      if isinstance(v, int | float)}}
+
+def alternate(runs: dict, seconds: float, turn_s: float) -> None:
+    """Grow every planner's tree for `seconds` of planning time in alternating turns of
+    `turn_s` (`solve` continues the same tree), so that the machine's load, which moves by
+    the minute on a shared VM, falls on every planner alike. Per turn: iterations, planning
+    time (wall, JIT compilation excluded, as `solve` reports it) and process CPU time."""
+    while any(r["time_s"] < seconds - 1e-9 for r in runs.values()):
+        for run in runs.values():
+            left = seconds - run["time_s"]
+            if left <= 1e-9:
+                continue
+            planner = run["planner"]
+            before, offset = planner.iterations, run["time_s"]
+            curve = run["curve"]
+            cpu = time.process_time()
+            result = planner.solve(
+                time_limit_s=min(turn_s, left),
+                progress=lambda it, size, t, cost, o=offset, c=curve: c.append((o + t, it)))
+            cpu = time.process_time() - cpu
+            run["time_s"] += result.planning_time_s
+            run["cpu_s"] += cpu
+            run["turns"].append({"iterations": result.iterations - before,
+                                 "time_s": result.planning_time_s, "cpu_s": cpu,
+                                 "tree_size": result.tree_size})
+            run["result"] = result
+
+
+def summarise(run: dict) -> dict:
+    result = run["result"]
+    return {"planner": run["name"], "iterations": result.iterations, "time_s": run["time_s"],
+            "cpu_s": run["cpu_s"], "tree_size": result.tree_size,
+            "iterations_per_s": result.iterations / run["time_s"],
+            "iterations_per_cpu_s": result.iterations / run["cpu_s"],
+            "curve": run["curve"], "turns": run["turns"],
+            "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float)}}
 
 
 def edge_timing(scene, context, cache: dict, model: str | None, seed: int,
@@ -113,6 +159,22 @@ def edge_timing(scene, context, cache: dict, model: str | None, seed: int,
     return out
 
 
+def _git_commit() -> dict | None:
+    """HEAD and the files under src/ and benchmarks/ that differ from it (shared tree)."""
+    import subprocess
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent.parent).stdout
+
+    try:
+        changed = git("status", "--porcelain", "--", "src", "benchmarks").splitlines()
+        return {"commit": git("rev-parse", "HEAD").strip(),
+                "uncommitted": [line[3:] for line in changed]}
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def time_to_reach(curve: list, n: int) -> float | None:
     for t, it in curve:
         if it >= n:
@@ -130,10 +192,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", default=None, help="GRU model directory (default: shipped)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="out/bench/iterations")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs of every planner with a fresh tree, each giving its ratios")
+    parser.add_argument("--turn-seconds", type=float, default=1.0,
+                        help="the planners of a family take turns of this much planning time")
+    parser.add_argument("--xla-pool", choices=("pinned", "default"), default="pinned",
+                        help="pinned: one XLA thread on the idlest core, as the sensiplan "
+                        "commands run (sensiplan.jax_config.run_xla_on_one_core); default: "
+                        "XLA's own pool")
     args = parser.parse_args(argv)
+    if args.repeats < 1 or not args.turn_seconds > 0:
+        parser.error("--repeats must be >= 1 and --turn-seconds > 0")
     import sensiplan
 
-    sensiplan.configure_jax()
+    sensiplan.configure_jax(one_core=args.xla_pool == "pinned")
     from sensiplan.cli.common import versions
     from sensiplan.dynamics import make_quadrotor_system
     from sensiplan.planners import EstimatorContext
@@ -153,42 +225,80 @@ def main(argv: list[str] | None = None) -> int:
         print(f"per-edge speed-up of gru over exact ({b[:-3]}): "
               f"{edges['exact'][b] / edges['gru'][b]:.2f}x")
     runs = []
-    for family in args.families:
-        for est in args.estimators:
-            t0 = time.perf_counter()
-            r = run_one(family, est, scene, context, cache, args.seconds, args.seed, args.model)
-            r["family"] = family
-            runs.append(r)
-            print(f"{family:>8} {est:>8} ({r['planner']}): {r['iterations']:6d} iterations in "
-                  f"{r['time_s']:.1f} s = {r['iterations'] / r['time_s']:8.2f} it/s, tree "
-                  f"{r['tree_size']} (wall incl. warm-up {time.perf_counter() - t0:.0f} s)",
+    for repeat in range(args.repeats):
+        for family in args.families:
+            load_before = os.getloadavg()
+            built = build_runs(family, args.estimators, scene, context, cache, args.seed,
+                               args.model, min(5.0, args.seconds))
+            alternate(built, args.seconds, args.turn_seconds)
+            load_after = os.getloadavg()
+            base = built.get("nominal")
+            for est, run in built.items():
+                r = summarise(run)
+                r.update(family=family, estimator=est, repeat=repeat,
+                         load_before=load_before, load_after=load_after)
+                if base is not None:
+                    b = summarise(base)
+                    r["wall_ratio_to_nominal"] = r["iterations_per_s"] / b["iterations_per_s"]
+                    r["cpu_ratio_to_nominal"] = (r["iterations_per_cpu_s"]
+                                                 / b["iterations_per_cpu_s"])
+                runs.append(r)
+                ratio = ("" if base is None else
+                         f", x nominal {r['wall_ratio_to_nominal']:.3f} wall "
+                         f"{r['cpu_ratio_to_nominal']:.3f} CPU")
+                print(f"[{repeat}] {family:>8} {est:>8} ({r['planner']}): {r['iterations']:6d} "
+                      f"iterations in {r['time_s']:.1f} s = {r['iterations_per_s']:8.2f} it/s "
+                      f"wall, {r['iterations_per_cpu_s']:8.2f} it/s CPU ({r['cpu_s']:.1f} s), "
+                      f"tree {r['tree_size']}{ratio}", flush=True)
+            print(f"    load average {load_before[0]:.2f} -> {load_after[0]:.2f} (1 min)",
                   flush=True)
     summary = {}
     for family in args.families:
-        by = {r["estimator"]: r for r in runs if r["family"] == family}
-        if "gru" in by and "exact" in by:
-            g, e = by["gru"], by["exact"]
-            speedup = (g["iterations"] / g["time_s"]) / max(e["iterations"] / e["time_s"], 1e-12)
+        fam = [r for r in runs if r["family"] == family]
+        by_rep = [{r["estimator"]: r for r in fam if r["repeat"] == k}
+                  for k in range(args.repeats)]
+        entry: dict = {}
+        for est in args.estimators:
+            if est == "nominal" or "nominal" not in args.estimators:
+                continue
+            wall = [b[est]["wall_ratio_to_nominal"] for b in by_rep]
+            cpu = [b[est]["cpu_ratio_to_nominal"] for b in by_rep]
+            entry[f"{est}_over_nominal"] = {"wall": wall, "cpu": cpu,
+                                            "wall_median": float(np.median(wall)),
+                                            "cpu_median": float(np.median(cpu))}
+            print(f"{family}: {est} / nominal iterations per second, per repeat: wall "
+                  f"{', '.join(f'{x:.3f}' for x in wall)} (median {np.median(wall):.3f}); "
+                  f"CPU {', '.join(f'{x:.3f}' for x in cpu)} (median {np.median(cpu):.3f})")
+        if "gru" in args.estimators and "exact" in args.estimators:
+            wall = [b["gru"]["iterations_per_s"] / b["exact"]["iterations_per_s"]
+                    for b in by_rep]
+            cpu = [b["gru"]["iterations_per_cpu_s"] / b["exact"]["iterations_per_cpu_s"]
+                   for b in by_rep]
+            g, e = by_rep[0]["gru"], by_rep[0]["exact"]
             reach = {}
             for n in sorted({max(1, e["iterations"] // 4), max(1, e["iterations"] // 2),
                              e["iterations"]}):
                 tg, te = time_to_reach(g["curve"], n), time_to_reach(e["curve"], n)
                 reach[n] = {"gru_s": tg, "exact_s": te,
                             "speedup": (te / tg) if tg and te else None}
-            summary[family] = {"iterations_per_s_speedup_gru_over_exact": speedup,
-                               "time_to_reach": reach}
-            word = "faster" if speedup >= 1 else "SLOWER"
-            print(f"{family}: gru runs {speedup:.2f}x the iterations per second of exact "
-                  f"(gru {word} than exact on this CPU)")
+            entry.update(iterations_per_s_speedup_gru_over_exact=float(np.median(wall)),
+                         gru_over_exact={"wall": wall, "cpu": cpu}, time_to_reach=reach)
+            word = "faster" if min(wall) >= 1 else "SLOWER in some repeat"
+            print(f"{family}: gru / exact (the paper's Fig. 4 ratio), per repeat: wall "
+                  f"{', '.join(f'{x:.2f}' for x in wall)}, CPU "
+                  f"{', '.join(f'{x:.2f}' for x in cpu)} (gru {word} than exact on this CPU)")
             for n, v in reach.items():
                 if v["speedup"]:
                     print(f"   {n:6d} iterations: gru {v['gru_s']:.1f} s, exact "
-                          f"{v['exact_s']:.1f} s -> {v['speedup']:.2f}x")
+                          f"{v['exact_s']:.1f} s -> {v['speedup']:.2f}x (repeat 0)")
+        summary[family] = entry
+    runs_last = [r for r in runs if r["repeat"] == args.repeats - 1]
     curves = {fam: {r["estimator"]: ([0.0] + [t for t, _ in r["curve"]],
                                      [0] + [it for _, it in r["curve"]])
-                    for r in runs if r["family"] == fam} for fam in args.families}
+                    for r in runs_last if r["family"] == fam} for fam in args.families}
     plot_iterations(curves, out / "iterations.png", title="(obstacle-free)")
     report = {"settings": vars(args), "seed": args.seed, "versions": versions(),
+              "git_commit": _git_commit(),
               "sensiplan": sensiplan.__version__, "cpu_count": os.cpu_count(),
               "edge_timing_ms": edges, "runs": runs, "summary": summary}
     tmp = out / ".iterations.json.tmp"
