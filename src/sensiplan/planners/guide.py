@@ -10,9 +10,12 @@ the workspace; with several yaws a voxel is free only when it is free at every o
 yaw mode turns the robot between the start and goal yaw). The test is the separating-axis test of
 two convex polytopes with the robot rotation fixed, so every axis and both support radii are
 computed once per obstacle and a voxel costs one projection of its centre: boxes (15 axes) and
-mesh triangles (13) exactly, spheres exactly (closest point), cylinders as the circumscribed
-``CYLINDER_PRISM_SIDES``-prism (conservative by 0.12 % of the radius; the jax backend's
-cylinder test is exact, so the guide is the more cautious of the two).
+mesh triangles (13) exactly, spheres exactly (closest point), upright cylinders (axis along z,
+the columns and pillars of most scenes) exactly too: the robot box at Rz(yaw) is a rectangle
+times a z interval, so it touches the cylinder when the disk touches the rectangle (closest
+point in the body frame) and the z intervals overlap. Other cylinders are tested as the
+circumscribed ``CYLINDER_PRISM_SIDES``-prism (conservative by 0.12 % of the radius; the jax
+backend's cylinder test is exact, so the guide is the more cautious of the two there).
 
 With the margin m = h / 2 a point whose nearest voxel centre is free is itself free (it lies
 within h / 2 of that centre on every axis, and the box grown by h / 2 covers every such shift),
@@ -164,6 +167,23 @@ def _cylinder_polytope(cylinder: Cylinder, sides: int = CYLINDER_PRISM_SIDES):
     return vertices, normals, edges
 
 
+def _is_upright(cylinder: Cylinder) -> bool:
+    """The cylinder's axis is the world z axis (either sign)."""
+    return abs(float(cylinder.rotation[2, 2])) >= 1.0 - 1e-12
+
+
+def _upright_cylinder_blocked(
+    centres: np.ndarray, rotation: np.ndarray, half: np.ndarray, cylinder: Cylinder
+) -> np.ndarray:
+    """bool (N,): the box (centres (N, 3), rotation Rz(yaw), half extents) touches the upright
+    cylinder, exactly (module docstring); one closest-point test per centre instead of the
+    prism's separating axes (about 4 + 2 x CYLINDER_PRISM_SIDES of them)."""
+    local = (cylinder.center - centres) @ rotation  # cylinder centre in the body frame
+    closest = np.clip(local[:, :2], -half[:2], half[:2])
+    disk = np.sum((local[:, :2] - closest) ** 2, axis=1) <= cylinder.radius**2
+    return disk & (np.abs(local[:, 2]) <= half[2] + cylinder.half_length)
+
+
 def _triangle_polytope(triangle: np.ndarray):
     edges = triangle[[1, 2, 0]] - triangle
     normal = np.cross(edges[0], edges[1])[None]
@@ -198,15 +218,20 @@ def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -
     reach = extent  # box centre within reach of an obstacle's bounding box
     for obstacle in scene.obstacles:
         pieces: list[tuple] = []
+        upright = isinstance(obstacle, Cylinder) and _is_upright(obstacle)
         if isinstance(obstacle, Box):
             pieces.append(_box_polytope(obstacle))
-        elif isinstance(obstacle, Cylinder):
+        elif isinstance(obstacle, Cylinder) and not upright:
             pieces.append(_cylinder_polytope(obstacle))
         elif isinstance(obstacle, Mesh):
             pieces.extend(_triangle_polytope(t) for t in obstacle.triangles)
-        if isinstance(obstacle, Sphere):
-            low = obstacle.center - obstacle.radius - reach - offset
-            high = obstacle.center + obstacle.radius + reach - offset
+        if isinstance(obstacle, Sphere) or upright:
+            size = (
+                obstacle.radius if isinstance(obstacle, Sphere)
+                else np.array([obstacle.radius, obstacle.radius, obstacle.half_length])
+            )
+            low = obstacle.center - size - reach - offset
+            high = obstacle.center + size + reach - offset
             boxes = [(low, high, None)]
         else:
             boxes = [
@@ -223,7 +248,9 @@ def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -
                 axis=-1,
             ).reshape(-1, 3)
             centres = origin + (index + 0.5) * h + offset
-            if polytope is None:
+            if upright:
+                hit = _upright_cylinder_blocked(centres, rotation, half, obstacle)
+            elif polytope is None:
                 local = (obstacle.center - centres) @ rotation  # sphere centre in the body frame
                 closest = np.clip(local, -half, half)
                 hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
@@ -256,6 +283,12 @@ def robot_blocked(
             local = (obstacle.center - centres[near]) @ rotation
             closest = np.clip(local, -half, half)
             hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
+            blocked[np.flatnonzero(near)[hit]] = True
+            continue
+        if isinstance(obstacle, Cylinder) and _is_upright(obstacle):
+            size = np.array([obstacle.radius, obstacle.radius, obstacle.half_length])
+            near = np.all(np.abs(centres - obstacle.center) <= size + extent, axis=1)
+            hit = _upright_cylinder_blocked(centres[near], rotation, half, obstacle)
             blocked[np.flatnonzero(near)[hit]] = True
             continue
         if isinstance(obstacle, Box):

@@ -1,0 +1,69 @@
+"""The guide's free-space test of upright cylinders (planners/guide.py): exact, so it agrees with
+the jax checker's exact cylinder test on every pose, and the grid built with it equals the
+grid built pose by pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sensiplan.planners.guide import free_space_grid, robot_blocked
+from sensiplan.scenes import CollisionChecker
+from sensiplan.scenes.geometry import rotation_z
+from sensiplan.scenes.scene import scene_from_dict
+
+
+def _scene(tmp_path, axis):
+    data = {
+        "name": "columns",
+        "workspace": {"min": [-2.0, -2.0, 0.0], "max": [2.0, 2.0, 2.5]},
+        "start": {"position": [-1.5, -1.5, 1.0]},
+        "goal": {"position": [1.5, 1.5, 1.0]},
+        "obstacles": [
+            {"kind": "cylinder", "center": [0.2, -0.1, 1.0], "radius": 0.3, "length": 1.2,
+             "axis": axis},
+            {"kind": "cylinder", "center": [-0.9, 0.8, 1.25], "radius": 0.15, "length": 2.5,
+             "axis": axis},
+        ],
+    }
+    return scene_from_dict(data, "columns.toml", tmp_path)
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 30.0, 90.0, -135.0])
+def test_upright_cylinders_agree_with_the_exact_checker(tmp_path, yaw_deg) -> None:
+    scene = _scene(tmp_path, [0.0, 0.0, -1.0])  # upright either way up
+    rng = np.random.default_rng(int(yaw_deg) % 97)
+    # Half of the poses within 2 cm of contact with the big cylinder, half anywhere near both.
+    near = rng.uniform([-0.6, -0.9, 0.2], [1.0, 0.7, 1.8], size=(3000, 3))
+    anywhere = rng.uniform([-1.4, -1.4, 0.3], [1.4, 1.4, 2.2], size=(3000, 3))
+    positions = np.concatenate([near, anywhere])
+    yaw = np.deg2rad(yaw_deg)
+    rotations = np.repeat(rotation_z(yaw)[None], len(positions), axis=0)
+    checker = CollisionChecker(scene, "jax")
+    free = checker.collision_free(positions, rotations)
+    blocked = robot_blocked(scene, positions, yaw)
+    assert np.array_equal(blocked, ~free)
+    assert 0.2 < blocked.mean() < 0.8, "both outcomes are tested"
+
+
+def test_grid_of_upright_cylinders_equals_the_pointwise_test(tmp_path) -> None:
+    scene = _scene(tmp_path, [0.0, 0.0, 1.0])
+    grid = free_space_grid(scene, resolution_m=0.08, yaws=(0.4,), margin_m=0.0)
+    h = grid.resolution_m
+    index = np.stack(np.meshgrid(*[np.arange(n) for n in grid.shape], indexing="ij"), -1)
+    centres = grid.origin + (index.reshape(-1, 3) + 0.5) * h
+    expected = ~robot_blocked(scene, centres, 0.4)
+    assert np.array_equal(grid.free.reshape(-1), expected)
+    assert 0.1 < expected.mean() < 0.95
+
+
+def test_a_tilted_cylinder_stays_conservative(tmp_path) -> None:
+    # Not upright: the circumscribed prism, never free where the exact checker hits.
+    scene = _scene(tmp_path, [0.3, 0.0, 1.0])
+    rng = np.random.default_rng(5)
+    positions = rng.uniform([-1.4, -1.4, 0.3], [1.4, 1.4, 2.2], size=(4000, 3))
+    rotations = np.repeat(rotation_z(0.7)[None], len(positions), axis=0)
+    free = CollisionChecker(scene, "jax").collision_free(positions, rotations)
+    blocked = robot_blocked(scene, positions, 0.7)
+    assert not np.any(~free & ~blocked)
+    assert np.mean(blocked != ~free) < 0.01
