@@ -10,10 +10,11 @@ is r-sarrt with exact tubes, the fastest robust setup.
 DIR receives:
   result.json    status (exact_solution | timeout | invalid_start | invalid_goal, OMPL's
                  words, see planners/README.md) and why, planning_time_s (JIT compilation
-                 excluded: compile_time_s before it, stats.jit_compile_time_s what compiled
-                 inside planning; total_time_s beside it), iterations, tree_size,
-                 duration_s, verdict (the Monte Carlo verdict: success_rate 0..1, runs, ...), the
-                 seed, versions and every parameter;
+                 and the guide search excluded: compile_time_s before it,
+                 stats.jit_compile_time_s what compiled inside planning,
+                 stats.sampler.guide_time_s the guide; total_time_s beside it), iterations,
+                 tree_size, duration_s, verdict (the Monte Carlo verdict: success_rate 0..1,
+                 runs, ...), the seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
                  the orientation radii r_rot_x,r_rot_y,r_rot_z);
@@ -525,13 +526,19 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
     return (
         head + f"planned a {result.cost_s:.2f} s trajectory through {len(result.path) - 1} edges "
         f"in {result.planning_time_s:.2f} s ({result.iterations} iterations, tree of "
-        f"{result.tree_size} nodes; {compile_time:.1f} s of JIT compilation before"
+        f"{result.tree_size} nodes; not counted: "
         + (
-            f" and {inside:.1f} s during planning, not counted"
+            f"a {guide_s:.1f} s guide path search, "
+            if (guide_s := result.stats.get("sampler", {}).get("guide_time_s") or 0.0) >= 0.05
+            else ""
+        )
+        + f"{compile_time:.1f} s of JIT compilation before"
+        + (
+            f" and {inside:.1f} s during planning"
             if (inside := result.stats.get("jit_compile_time_s", 0.0)) >= 0.05
             else ""
         )
-        + f", {total:.1f} s in all including verification). Monte Carlo verdict: "
+        + f"; {total:.1f} s in all including verification). Monte Carlo verdict: "
         f"{verdict['successes']}/{verdict['runs']} runs without collision "
         f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
         f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "
