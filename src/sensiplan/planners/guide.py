@@ -119,16 +119,16 @@ class FreeSpaceGrid:
         return self.clearance_m[index[:, 0], index[:, 1], index[:, 2]]
 
 
-def _sat_blocked(
-    centres: np.ndarray,
+def _sat_intervals(
     rotation: np.ndarray,
     half: np.ndarray,
     vertices: np.ndarray,
     normals: np.ndarray,
     edges: np.ndarray,
-) -> np.ndarray:
-    """bool (N,): the box (centres (N, 3), fixed rotation, half extents) touches the convex
-    polytope with these vertices, face normals and edge directions (separating-axis test)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Separating-axis test of a box (fixed rotation, half extents) against the convex polytope
+    with these vertices, face normals and edge directions, as (axes (K, 3), low (K,), high (K,)):
+    the box centred at c touches the polytope iff low <= axes @ c <= high on every axis."""
     body = rotation.T  # rows = body axes in world coordinates
     crosses = np.cross(body[:, None, :], edges[None, :, :]).reshape(-1, 3)
     axes = np.concatenate([body, normals, crosses])
@@ -136,9 +136,45 @@ def _sat_blocked(
     axes = axes[norms > 1e-9] / norms[norms > 1e-9, None]
     robot_radius = np.abs(axes @ body.T) @ half  # (K,)
     projected = vertices @ axes.T  # (V, K)
-    low, high = projected.min(axis=0), projected.max(axis=0)
+    return axes, projected.min(axis=0) - robot_radius, projected.max(axis=0) + robot_radius
+
+
+#: Projections within this of an interval's end count as touching [m], so that the grid and the
+#: pointwise test, which round differently, agree on the many exact contacts of boxes whose faces
+#: lie on voxel centres (conservative by 1 pm).
+SAT_TOLERANCE_M = 1e-12
+
+
+def _sat_blocked(centres: np.ndarray, axes: np.ndarray, low: np.ndarray, high: np.ndarray):
+    """bool (N,): the box centred at centres (N, 3) touches the polytope (``_sat_intervals``)."""
     centre = centres @ axes.T  # (N, K)
-    return np.all((centre + robot_radius >= low) & (centre - robot_radius <= high), axis=1)
+    tol = SAT_TOLERANCE_M
+    return np.all((centre >= low - tol) & (centre <= high + tol), axis=1)
+
+
+@njit(cache=True)
+def _mark_sat_grid(blocked, first, last, base, h, axes, low, high):
+    """Mark the voxels (i, j, k) in [first, last] whose box, centred at base + (i, j, k) h,
+    touches the polytope (``_sat_intervals``): the same test as ``_sat_blocked``, one voxel at a
+    time with an early exit at the first separating axis and no (N, K) temporaries."""
+    n_axes = axes.shape[0]
+    tol = SAT_TOLERANCE_M
+    for i in range(first[0], last[0] + 1):
+        x = base[0] + i * h
+        for j in range(first[1], last[1] + 1):
+            y = base[1] + j * h
+            for k in range(first[2], last[2] + 1):
+                if blocked[i, j, k]:
+                    continue
+                z = base[2] + k * h
+                touches = True
+                for a in range(n_axes):
+                    c = x * axes[a, 0] + y * axes[a, 1] + z * axes[a, 2]
+                    if c < low[a] - tol or c > high[a] + tol:
+                        touches = False
+                        break
+                if touches:
+                    blocked[i, j, k] = True
 
 
 def _box_polytope(box: Box):
@@ -241,6 +277,12 @@ def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -
             first, last = _index_range(origin, h, shape, low, high)
             if np.any(last < first):
                 continue
+            if polytope is not None and not upright:
+                base = origin + 0.5 * h + offset
+                _mark_sat_grid(
+                    blocked, first, last, base, h, *_sat_intervals(rotation, half, *polytope)
+                )
+                continue
             index = np.stack(
                 np.meshgrid(
                     *[np.arange(first[d], last[d] + 1) for d in range(3)], indexing="ij"
@@ -250,12 +292,10 @@ def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -
             centres = origin + (index + 0.5) * h + offset
             if upright:
                 hit = _upright_cylinder_blocked(centres, rotation, half, obstacle)
-            elif polytope is None:
+            else:
                 local = (obstacle.center - centres) @ rotation  # sphere centre in the body frame
                 closest = np.clip(local, -half, half)
                 hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
-            else:
-                hit = _sat_blocked(centres, rotation, half, *polytope)
             hit_index = index[hit]
             blocked[hit_index[:, 0], hit_index[:, 1], hit_index[:, 2]] = True
     return blocked
@@ -277,7 +317,7 @@ def robot_blocked(
     blocked = np.any(
         (centres - extent < scene.workspace_min) | (centres + extent > scene.workspace_max), axis=1
     )
-    for obstacle in scene.obstacles:
+    for index, obstacle in enumerate(scene.obstacles):
         if isinstance(obstacle, Sphere):
             near = np.all(np.abs(centres - obstacle.center) <= obstacle.radius + extent, axis=1)
             local = (obstacle.center - centres[near]) @ rotation
@@ -291,19 +331,45 @@ def robot_blocked(
             hit = _upright_cylinder_blocked(centres[near], rotation, half, obstacle)
             blocked[np.flatnonzero(near)[hit]] = True
             continue
-        if isinstance(obstacle, Box):
-            pieces = [_box_polytope(obstacle)]
-        elif isinstance(obstacle, Cylinder):
-            pieces = [_cylinder_polytope(obstacle)]
-        else:
-            pieces = [_triangle_polytope(t) for t in obstacle.triangles]
-        for polytope in pieces:
-            low, high = polytope[0].min(0) - extent, polytope[0].max(0) + extent
+        for low, high, axes, sat_low, sat_high in _polytope_tests(
+            scene, index, obstacle, float(yaw), float(margin_m), rotation, half, extent
+        ):
             near = np.all((centres >= low) & (centres <= high), axis=1)
             if np.any(near):
-                hit = _sat_blocked(centres[near], rotation, half, *polytope)
+                hit = _sat_blocked(centres[near], axes, sat_low, sat_high)
                 blocked[np.flatnonzero(near)[hit]] = True
     return blocked
+
+
+#: (id(scene), obstacle index, yaw, margin) -> (scene, tests): the separating-axis data of an
+#: obstacle's polytopes for one robot attitude, kept because the guide's centring calls
+#: ``robot_blocked`` hundreds of times with a few points each.
+_POLYTOPE_TESTS: dict[tuple, tuple[Scene, list[tuple]]] = {}
+
+
+def _polytope_tests(scene, index, obstacle, yaw, margin, rotation, half, extent) -> list[tuple]:
+    """[(bounding-box low (3,), high (3,) of the box centres that may touch, axes, low, high)]
+    for each polytope of a box, tilted cylinder or mesh obstacle (``_sat_intervals``)."""
+    key = (id(scene), index, yaw, margin)
+    kept = _POLYTOPE_TESTS.get(key)
+    if kept is not None and kept[0] is scene:
+        return kept[1]
+    if isinstance(obstacle, Box):
+        pieces = [_box_polytope(obstacle)]
+    elif isinstance(obstacle, Cylinder):
+        pieces = [_cylinder_polytope(obstacle)]
+    else:
+        pieces = [_triangle_polytope(t) for t in obstacle.triangles]
+    tests = [
+        # The bounding box only culls: widened so that it never drops a touching pose.
+        (p[0].min(0) - extent - 1e-9, p[0].max(0) + extent + 1e-9,
+         *_sat_intervals(rotation, half, *p))
+        for p in pieces
+    ]
+    if len(_POLYTOPE_TESTS) > 4096:
+        _POLYTOPE_TESTS.clear()
+    _POLYTOPE_TESTS[key] = (scene, tests)
+    return tests
 
 
 @njit(cache=True)

@@ -1,16 +1,20 @@
-"""The guide's free-space test of upright cylinders (planners/guide.py): exact, so it agrees with
-the jax checker's exact cylinder test on every pose, and the grid built with it equals the
-grid built pose by pose."""
+"""The guide's free-space tests (planners/guide.py): upright cylinders exactly, so they agree with
+the jax checker's exact cylinder test on every pose; the voxel grid (numba, voxel by voxel)
+equals the pointwise test (numpy) on every voxel, exact contacts of boxes included."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sensiplan.planners.guide import free_space_grid, robot_blocked
-from sensiplan.scenes import CollisionChecker
+from sensiplan.scenes import CollisionChecker, load_scene
 from sensiplan.scenes.geometry import rotation_z
 from sensiplan.scenes.scene import scene_from_dict
+
+SCENES = Path(__file__).parent / "scenes"
 
 
 def _scene(tmp_path, axis):
@@ -67,3 +71,19 @@ def test_a_tilted_cylinder_stays_conservative(tmp_path) -> None:
     blocked = robot_blocked(scene, positions, 0.7)
     assert not np.any(~free & ~blocked)
     assert np.mean(blocked != ~free) < 0.01
+
+
+@pytest.mark.parametrize("name", ["clutter", "two_openings"])
+def test_grid_equals_the_pointwise_test_on_box_scenes(name) -> None:
+    # Box faces at 2-decimal coordinates put many voxel centres exactly on a contact, where the
+    # two implementations round differently: both must call those poses blocked.
+    scene = load_scene(SCENES / f"{name}.toml")
+    yaws = (0.0, 0.7)
+    grid = free_space_grid(scene, resolution_m=0.08, yaws=yaws, margin_m=0.04)
+    index = np.stack(np.meshgrid(*[np.arange(n) for n in grid.shape], indexing="ij"), -1)
+    centres = grid.origin + (index.reshape(-1, 3) + 0.5) * grid.resolution_m
+    blocked = robot_blocked(scene, centres, yaws[0], 0.04) | robot_blocked(
+        scene, centres, yaws[1], 0.04
+    )
+    assert np.array_equal(grid.free.reshape(-1), ~blocked)
+    assert 0.2 < blocked.mean() < 0.9
