@@ -458,9 +458,10 @@ def test_rrt_zigzag_chain_counts() -> None:
     (``guided-v2``: at most 8 chained guide connections, unfitted waypoints, unscreened goal
     connections): counts, not times (nominal RRT, so no rollout is compiled). Seeds 0-2 here:
     the defaults solve in <= 3 iterations with <= 5 goal connections attempted (25-27 screened
-    out on the guide's grid) and plans whose edges take at most ceil(duration) + 6 rollout
-    chunks; guided-v2 needs 8-15 iterations, 27-41 goal connection attempts and 41-43 % more
-    chunks than seconds (cut edges end before the range, uncut ones run past it)."""
+    out on the guide's grid) and plans whose edges take at most ceil(duration) + 8 rollout
+    chunks (1-7 more measured; the guide moved by up to 1.25 mm at a few centring ties took seed
+    2 from +6 to +7); guided-v2 needs 8-15 iterations, 27-41 goal connection attempts and
+    42-52 % more chunks than seconds (cut edges end before the range, uncut ones run past it)."""
     scene = _scene("zigzag")
     context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
     estimators = {"nominal": make_estimator("nominal", context)}
@@ -482,8 +483,8 @@ def test_rrt_zigzag_chain_counts() -> None:
         assert v2.stats["goal_attempts"] >= 27 and v2.stats["goal_screened"] == 0
         assert new.stats["sampler"]["connections_fitted"] >= 15
         assert v2.stats["sampler"]["connections_fitted"] == 0
-        assert _rollout_chunks(new.edges) <= math.ceil(new.cost_s) + 6
-        assert _rollout_chunks(v2.edges) > math.ceil(v2.cost_s) + 6
+        assert _rollout_chunks(new.edges) <= math.ceil(new.cost_s) + 8
+        assert _rollout_chunks(v2.edges) > math.ceil(v2.cost_s) + 8
 
 
 def test_goal_segment_screen() -> None:
