@@ -129,7 +129,10 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     assert (out / "tubes.csv").read_text() == "fresh" and (out / "plan.png").exists()
     assert result["files"] == {}
     assert sorted(p.name for p in out.iterdir()) == ["plan.png", "result.json", "tubes.csv"]
-    assert "no trajectory" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "no trajectory" in printed
+    assert result["stats"]["sampler"]["guide_found"] is False
+    assert "guide search found no free path for the robot box" in printed  # the wall's hint
 
 
 def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:

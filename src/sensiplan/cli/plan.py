@@ -518,10 +518,18 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
 def _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir) -> str:
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
+        sampler = result.stats.get("sampler", {})
+        # The guide's grid is conservative (grown by half a voxel), so no guide is a hint only.
+        hint = (
+            " The guide search found no free path for the robot box from start to goal (voxel "
+            "grid, the yaws of the yaw mode): an opening on the way may be too small for it."
+            if sampler.get("sampling") == "guided" and sampler.get("guide_found") is False
+            else ""
+        )
         return (
             head + f"no trajectory ({result.status}: {result.reason}) after "
             f"{result.iterations} iterations and {result.planning_time_s:.1f} s of planning, "
-            f"tree of {result.tree_size} nodes. Wrote {out_dir / 'result.json'}."
+            f"tree of {result.tree_size} nodes.{hint} Wrote {out_dir / 'result.json'}."
         )
     return (
         head + f"planned a {result.cost_s:.2f} s trajectory through {len(result.path) - 1} edges "
