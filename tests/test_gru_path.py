@@ -1,10 +1,9 @@
 """The gru estimator's one-call path (`GruEstimator.evaluate`: every edge's first three 1 s
-chunks packed into one array, one jitted call, one array back; `evaluate_prescreened`: the
-nominal prescreen and the gru check of an extension in that one call) decides exactly as the
+chunks packed into one array, one jitted call, one array back) decides exactly as the
 chunk-by-chunk reference (`evaluate_chunk_by_chunk`: one call per chunk, BatchedEstimator's
-path) after the nominal estimator's prescreen: same verdicts, first failing samples, reasons
-and children on a fixed seeded set of edges around the window, the same R-SARRT tree node for
-node, and no program compiled after the warm-up for any edge length."""
+path): same verdicts, first failing samples, reasons and children on a fixed seeded set of
+edges around the window, the same R-SARRT tree node for node, and no program compiled after
+the warm-up for any edge length."""
 
 from __future__ import annotations
 
@@ -103,39 +102,6 @@ def test_batched_one_call_path_decides_as_chunk_by_chunk(window_gru):
             np.testing.assert_allclose(a.child.output, b.child.output, rtol=1e-6, atol=1e-9)
 
 
-def test_prescreen_and_gru_check_in_one_call_decide_as_the_two_calls(window_gru):
-    # evaluate_prescreened (one call: the nominal estimator's check, then the gru check only
-    # where it passes) gives the nominal estimator's verdicts and, where they pass, the
-    # reference's; it declines (None) what it cannot do in one call.
-    from sensiplan.planners.estimators import EstimatorContext, make_estimator
-
-    gru = window_gru
-    nominal = make_estimator("nominal", gru.context)
-    screened = passed = 0
-    for start, edge in _edges(60, seed=14):
-        parent = gru.root(start)
-        both = gru.evaluate_prescreened(nominal, [parent], [edge])
-        if edge.num_samples > 61:
-            assert both is None
-            continue
-        [screen], [verdict] = both
-        [ref_screen] = nominal.evaluate([None], [edge])
-        assert (screen.valid, screen.reason, screen.first_invalid_sample) == (
-            ref_screen.valid, ref_screen.reason, ref_screen.first_invalid_sample)  # fmt: skip
-        if not screen.valid:
-            assert verdict is None
-            screened += 1
-            continue
-        passed += 1
-        assert _same(verdict, gru.evaluate_chunk_by_chunk([parent], [edge])[0])
-    assert screened >= 5 and passed >= 5, (screened, passed)
-    start, edge = _edges(1, seed=15)[0]
-    assert gru.evaluate_prescreened(nominal, [gru.root(start)] * 2, [edge] * 2) is None
-    other = EstimatorContext.from_scene(load_scene("rings"), system=gru.context.system)
-    assert gru.evaluate_prescreened(make_estimator("nominal", other), [gru.root(start)],
-                                    [edge]) is None  # fmt: skip
-
-
 class _ChunkByChunk:
     """The gru estimator with its reference evaluation, for a planner."""
 
@@ -159,7 +125,7 @@ def test_r_sarrt_grows_the_same_tree_node_for_node(window_gru):
                                 parameters=params, estimators=cache)
         planner.solve(time_limit_s=600.0, max_iterations=250)
         trees.append(planner)
-    new, ref = trees  # new: prescreen and gru check in one call; ref: two calls, per chunk
+    new, ref = trees
     assert new.stats["edge_evaluations"] == ref.stats["edge_evaluations"] >= 10
     assert new.stats["prescreen_rejections"] == ref.stats["prescreen_rejections"] >= 10
     assert len(new.tree) == len(ref.tree) >= 5

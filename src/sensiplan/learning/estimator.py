@@ -48,6 +48,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from sensiplan.dynamics.system import REF_DIM
 from sensiplan.evaluation.robustness import continuous_pose_flags
@@ -66,11 +67,8 @@ from sensiplan.learning.gru import (
 from sensiplan.planners.core import EdgeResult, flat_vector
 from sensiplan.planners.estimators import (
     _REASONS,
-    REASON_COLLISION,
     ROLLOUT_CHUNK_SAMPLES,
     BatchedEstimator,
-    NominalEstimator,
-    _nominal_edge_check,
     _rest_edge,
     bucket_size,
     edge_outcome,
@@ -220,44 +218,39 @@ class GruEstimator(BatchedEstimator):
         chunk, step, ref_dim = self.chunk_samples, self.chunk_samples - 1, REF_DIM
         hidden_size = self.model.hidden_size
 
-        nominal_check = _nominal_edge_check(system)
+        constants = (
+            *(jnp.asarray(x, dtype=jnp.float64)
+              for x in (context.gains, system.nominal_params, context.input_min,
+                        context.input_max)),
+            context.checker.world,  # the scene as an argument
+        )
+        # The network's arrays and the constants (38 arrays) as one float64 vector, unpacked
+        # inside the program (float32, bool: exact): the dispatch of a jitted call costs about
+        # 1-2 us per array (measured: 0.15 against 0.18 ms for a whole one-chunk call).
+        params, unravel = ravel_pytree((weights, constants))
 
         @jax.jit
-        def packed_batch(weights, rows, *constants):
+        def packed_batch(params, rows):
             # C chunks of each of B edges in one call (C from the row length, layout of
             # _pack_rows), one array in and one out: a host round trip costs about as much as
-            # the network. First the nominal check of the row's samples (the nominal
-            # estimator's own program, traced in). With the row's screen flag set (a batch of
-            # one, `evaluate_prescreened`) the gru check runs only if that passes (lax.cond:
-            # one branch runs), so a prescreened edge costs one call, not two. The network
-            # runs chunk after chunk on the per-chunk call's shapes, carrying its state, and
-            # each chunk is checked as a call of its own checks it (its first sample is the
-            # previous chunk's last; neighbour max and motion margins stop at the chunk's
-            # ends), all B * C chunks in one batch: the verdicts, first failing samples and
-            # children of chunk_batch called chunk by chunk.
+            # the network. The network runs chunk after chunk on the per-chunk call's shapes,
+            # carrying its state, and each chunk is checked as a call of its own checks it
+            # (its first sample is the previous chunk's last; neighbour max and motion margins
+            # stop at the chunk's ends), all B * C chunks in one batch: the verdicts, first
+            # failing samples and children of chunk_batch called chunk by chunk.
+            weights, constants = unravel(params)
+            net = eqx.combine(weights, structure)
             b = rows.shape[0]
-            n_chunks = (rows.shape[1] - hidden_size - 12) // (ref_dim + 1) // step
+            n_chunks = (rows.shape[1] - hidden_size - 11) // (ref_dim + 1) // step
             length = n_chunks * step + 1
             at = length * ref_dim
             ref = rows[:, :at].reshape(b, length, ref_dim)
-            n_real = rows[:, at + length - 1 + hidden_size + 11].astype(jnp.int32)
-            mask = jnp.arange(length)[None, :] < n_real[:, None]
-            screen_ok, screen_first, _ = nominal_check(ref, mask, constants[-1])
-            run = jnp.all(screen_ok) | (rows[0, -1] < 0.5)
-            gru = jax.lax.cond(run, lambda: gru_check(weights, rows, ref, mask, n_chunks,
-                                                      constants),
-                               lambda: jnp.zeros((b, 3 + hidden_size + 11)))
-            return jnp.concatenate(
-                [jnp.stack([screen_ok, screen_first], 1).astype(jnp.float64), gru], axis=1)
-
-        def gru_check(weights, rows, ref, mask, n_chunks, constants):
-            net = eqx.combine(weights, structure)
-            b, length = mask.shape
-            at = length * ref_dim
             intervals = rows[:, at : at + length - 1]
             at += length - 1
             hidden = rows[:, at : at + hidden_size].astype(jnp.float32)
             out0 = rows[:, at + hidden_size : at + hidden_size + 11].astype(jnp.float32)
+            n_real = rows[:, at + hidden_size + 11].astype(jnp.int32)
+            mask = jnp.arange(length)[None, :] < n_real[:, None]
             index = step * jnp.arange(n_chunks)[:, None] + jnp.arange(chunk)[None, :]
             ref_c, mask_c, dt_c = ref[:, index], mask[:, index], intervals[:, index[:, :-1]]
             h, y0, ys = hidden, out0, []
@@ -284,13 +277,9 @@ class GruEstimator(BatchedEstimator):
 
         self._chunk_batch = chunk_batch
         self._batch = packed_batch
+        self._params = params
         self._weights = weights
-        self._constants = (
-            *(jnp.asarray(x, dtype=jnp.float64)
-              for x in (context.gains, system.nominal_params, context.input_min,
-                        context.input_max)),
-            context.checker.world,  # the scene as an argument
-        )
+        self._constants = constants
 
     def root(self, start: Any) -> GruNodeState:
         """h = the GRU after reading the start state (the robot rests on it)."""
@@ -331,9 +320,9 @@ class GruEstimator(BatchedEstimator):
                     rows = self._pack_rows(
                         [(refs[i], dts[i], done[i] * step, states[i]) for i in group], chunks,
                         bucket_size(len(group), self.batch_buckets))
-                    out = np.asarray(self._batch(self._weights, rows, *self._constants))
+                    out = np.asarray(self._batch(self._params, rows))
                     for row, i in zip(out, group, strict=False):
-                        verdict = self._verdict(row[2:], done[i] * step)
+                        verdict = self._verdict(row, done[i] * step)
                         if not verdict.valid:
                             results[i] = verdict
                             continue
@@ -343,51 +332,25 @@ class GruEstimator(BatchedEstimator):
                             results[i] = verdict
 
     def _verdict(self, row: np.ndarray, offset: int) -> EdgeResult:
-        # [valid, first, reason, h (H), y (11)] of packed_batch's gru columns
+        # a row of packed_batch's output: [valid, first, reason, h (H), y (11)]
         if row[0] < 0.5:
             return EdgeResult(False, None, _REASONS[int(row[2])], offset + int(row[1]))
         hidden_size = self.model.hidden_size
         return EdgeResult(True, GruNodeState(row[3 : 3 + hidden_size].astype(np.float32),
                                              row[3 + hidden_size :].astype(np.float32)), "", -1)
 
-    def evaluate_prescreened(self, prescreen, parents: Sequence[GruNodeState], edges):
-        """(prescreen verdicts, verdicts of this estimator, None where the prescreen
-        rejects) in one call, where `prescreen` is a nominal estimator of this context's system
-        and scene and `edges` is one edge of at most CHUNK_BUCKETS[-1] chunks (an R-SARRT
-        extension), else None (prescreen and evaluate as usual). The prescreen verdict is the
-        nominal estimator's program on the same samples and the gru check is `evaluate`'s;
-        the gru check contains the nominal one, so this is only a cheaper call, never another
-        outcome (tests/test_gru_path.py)."""
-        if not (len(edges) == 1 == len(parents) and isinstance(prescreen, NominalEstimator)
-                and prescreen.context.system is self.context.system
-                and prescreen.context.checker.world is self.context.checker.world):
-            return None
-        step = self.chunk_samples - 1
-        [edge] = edges
-        chunks = max(1, math.ceil((edge.num_samples - 1) / step))
-        if chunks > CHUNK_BUCKETS[-1]:
-            return None
-        self._check_sample_time(edges)
-        rows = self._pack_rows([(edge.reference_samples(), edge.intervals_s(), 0, parents[0])],
-                               bucket_size(chunks, CHUNK_BUCKETS), 1, screen=True)
-        row = np.asarray(self._batch(self._weights, rows, *self._constants))[0]
-        if row[0] < 0.5:
-            return [EdgeResult(False, None, _REASONS[REASON_COLLISION], int(row[1]))], [None]
-        return [EdgeResult(True, None, "", -1)], [self._verdict(row[2:], 0)]
-
-    def _pack_rows(self, items, chunks: int, batch: int, screen: bool = False) -> np.ndarray:
-        """(batch, L REF_DIM + L - 1 + H + 11 + 2) float64 rows, L = chunks * 20 + 1: from
+    def _pack_rows(self, items, chunks: int, batch: int) -> np.ndarray:
+        """(batch, L REF_DIM + L - 1 + H + 11 + 1) float64 rows, L = chunks * 20 + 1: from
         sample `offset` of each (ref, intervals, offset, parent state), the reference
         samples (the last one repeated past the edge's end), the intervals (0 there), the
-        parent's hidden state and output (float32, exact in float64), the number of real
-        samples and the screen flag (the gru check runs only where the nominal check of the
-        batch passes). Rows past the items repeat the first."""
+        parent's hidden state and output (float32, exact in float64) and the number of real
+        samples. Rows past the items repeat the first."""
         step = self.chunk_samples - 1
         length = chunks * step + 1
         hidden_size = self.model.hidden_size
         at_dt = length * REF_DIM
         at_h = at_dt + length - 1
-        rows = np.zeros((batch, at_h + hidden_size + 13))
+        rows = np.zeros((batch, at_h + hidden_size + 12))
         for row, (ref, dts, offset, state) in zip(rows, items, strict=False):
             piece = ref[offset : offset + length]
             n = len(piece)
@@ -398,8 +361,7 @@ class GruEstimator(BatchedEstimator):
             row[at_dt : at_dt + len(piece_dt)] = piece_dt
             row[at_h : at_h + hidden_size] = state.hidden
             row[at_h + hidden_size : at_h + hidden_size + 11] = state.output
-            row[-2] = n
-            row[-1] = float(screen)
+            row[-1] = n
         rows[len(items) :] = rows[0]
         return rows
 

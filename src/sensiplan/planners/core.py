@@ -638,14 +638,11 @@ class TreePlanner:
         )
         results: list[EdgeResult | None] = [None] * len(edges)
         todo = list(range(len(edges)))
-        checked = None  # the estimator's verdicts where it ran with the prescreen in one call
         if self.prescreen_estimator is not None:
-            if prescreened is None:
-                started = time.perf_counter()
-                screened, checked = self._prescreen(parent_states, edges)
-                check_time_s = time.perf_counter() - started
-            else:
-                screened = list(prescreened)
+            screened = (
+                self.prescreen_estimator.evaluate([None] * len(edges), list(edges))
+                if prescreened is None else list(prescreened)
+            )
             todo = []
             for i, verdict in enumerate(screened):
                 if verdict.valid:
@@ -657,30 +654,15 @@ class TreePlanner:
                     self.stats["prescreen_rejections"] += 1
         if todo:
             started = time.perf_counter()
-            verdicts = (
-                self.estimator.evaluate([parent_states[i] for i in todo], [edges[i] for i in todo])
-                if checked is None else [checked[i] for i in todo]
+            verdicts = self.estimator.evaluate(
+                [parent_states[i] for i in todo], [edges[i] for i in todo]
             )
-            self.stats["estimator_time_s"] += (
-                time.perf_counter() - started if checked is None else check_time_s
-            )
+            self.stats["estimator_time_s"] += time.perf_counter() - started
             self.stats["estimator_calls"] += 1
             self.stats["edge_evaluations"] += len(todo)
             for i, verdict in zip(todo, verdicts, strict=True):
                 results[i] = verdict
         return results  # type: ignore[return-value]
-
-    def _prescreen(
-        self, parent_states: Sequence[NodeState], edges: Sequence[DesiredTrajectory]
-    ) -> tuple[list[EdgeResult], list[EdgeResult | None] | None]:
-        """The prescreen's verdicts, and the estimator's own (None where the prescreen
-        rejects) where it checks both in one call (``evaluate_prescreened``: the gru estimator
-        for one extension, saving a call per edge that passes), else None."""
-        fused = getattr(self.estimator, "evaluate_prescreened", None)
-        both = None if fused is None else fused(self.prescreen_estimator, parent_states, edges)
-        if both is not None:
-            return both
-        return self.prescreen_estimator.evaluate([None] * len(edges), list(edges)), None
 
     # -- sampling and neighbours ---------------------------------------------------------------
 
