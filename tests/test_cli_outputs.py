@@ -13,7 +13,6 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -56,52 +55,73 @@ def _as_nobody() -> list[str]:
     return prefix
 
 
-@pytest.fixture
-def readonly_dir():
-    """A folder owned by root, mode 0755, under a folder everybody can enter (and beside it a
-    folder everybody can write, for numba's cache of the steering code)."""
-    base = Path(tempfile.mkdtemp(prefix="sensiplan-ro-", dir="/tmp"))
-    base.chmod(0o755)
-    folder = base / "results"
-    folder.mkdir()
-    folder.chmod(0o755)
-    cache = base / "numba-cache"
-    cache.mkdir()
-    cache.chmod(0o777)
-    yield folder
-    shutil.rmtree(base)
+REFUSALS = [
+    (["plan", "window", "--out", "{dir}/plan"], "--out"),
+    (["plan", "window", "--out", "{dir}"], "--out"),
+    (["benchmark", "window", "--plans", "1", "--out", "{dir}/bench"], "--out"),
+    (["tubes", str(TRAJECTORY), "--out", "{dir}/tubes.csv"], "--out"),
+    (["simulate", str(TRAJECTORY), "--out", "{dir}/runs.npz"], "--out"),
+    (["dataset", "--n", "2", "--out", "{dir}/data"], "--out"),
+]
+
+# Runs, as the user nobody, every command of REFUSALS in one process (one JAX import instead of
+# six): main(argv) with its stdout and stderr captured, its time, and what is in the folder after.
+_REFUSAL_RUNNER = textwrap.dedent("""
+    import contextlib, io, json, os, sys, time
+    from sensiplan.cli import main
+    folder, commands = sys.argv[1], json.loads(sys.argv[2])
+    report = []
+    for argv in commands:
+        out, err = io.StringIO(), io.StringIO()
+        started = time.perf_counter()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(argv)
+        report.append({"code": code, "out": out.getvalue(), "err": err.getvalue(),
+                       "seconds": time.perf_counter() - started, "left": os.listdir(folder)})
+    print(json.dumps(report))
+""")
 
 
-@pytest.mark.parametrize(
-    "argv, option",
-    [
-        (["plan", "window", "--out", "{dir}/plan"], "--out"),
-        (["plan", "window", "--out", "{dir}"], "--out"),
-        (["benchmark", "window", "--plans", "1", "--out", "{dir}/bench"], "--out"),
-        (["tubes", str(TRAJECTORY), "--out", "{dir}/tubes.csv"], "--out"),
-        (["simulate", str(TRAJECTORY), "--out", "{dir}/runs.npz"], "--out"),
-        (["dataset", "--n", "2", "--out", "{dir}/data"], "--out"),
-    ],
-)
-def test_unwritable_out_is_refused_before_any_work(argv, option, readonly_dir) -> None:
+@pytest.fixture(scope="module")
+def refusals() -> tuple[Path, list[dict]]:
+    """The REFUSALS run as nobody against a folder owned by root, mode 0755, under a folder
+    everybody can enter (and beside it a folder everybody can write, for numba's cache of the
+    steering code): (the folder, one report per command)."""
     prefix = _as_nobody()
-    argv = [a.replace("{dir}", str(readonly_dir)) for a in argv]
-    started = time.perf_counter()
-    run = subprocess.run(
-        [*prefix, sys.executable, "-c",
-         "import sys; from sensiplan.cli import main; sys.exit(main(sys.argv[1:]))", *argv],
-        capture_output=True, text=True, timeout=120,
-        env={**os.environ, "SENSIPLAN_JAX_CACHE": "off",
-             "NUMBA_CACHE_DIR": str(readonly_dir.parent / "numba-cache")},
-    )
-    elapsed = time.perf_counter() - started
-    assert run.returncode == 2, (run.stdout, run.stderr)
-    line = _one_line(run.stderr)
+    base = Path(tempfile.mkdtemp(prefix="sensiplan-ro-", dir="/tmp"))
+    try:
+        base.chmod(0o755)
+        folder = base / "results"
+        folder.mkdir()
+        folder.chmod(0o755)
+        cache = base / "numba-cache"
+        cache.mkdir()
+        cache.chmod(0o777)
+        commands = [[a.replace("{dir}", str(folder)) for a in argv] for argv, _ in REFUSALS]
+        run = subprocess.run(
+            [*prefix, sys.executable, "-c", _REFUSAL_RUNNER, str(folder), json.dumps(commands)],
+            capture_output=True, text=True, timeout=300,
+            env={**os.environ, "SENSIPLAN_JAX_CACHE": "off", "NUMBA_CACHE_DIR": str(cache)},
+        )
+        assert run.returncode == 0, run.stderr[-2000:]
+        yield folder, json.loads(run.stdout.splitlines()[-1])
+    finally:
+        shutil.rmtree(base)
+
+
+@pytest.mark.xdist_group("refusals")  # one worker, so one run of the module's fixture
+@pytest.mark.parametrize("case", range(len(REFUSALS)),
+                         ids=[f"{argv[0]}-{i}" for i, (argv, _) in enumerate(REFUSALS)])
+def test_unwritable_out_is_refused_before_any_work(case, refusals) -> None:
+    folder, reports = refusals
+    (argv, option), report = REFUSALS[case], reports[case]
+    assert report["code"] == 2, report
+    line = _one_line(report["err"])
     assert line.startswith(f"sensiplan {argv[0]}: error: {option}: ")
-    assert str(readonly_dir) in line and "permission denied" in line
-    assert run.stdout == ""
-    assert list(readonly_dir.iterdir()) == [], "nothing is left behind"
-    assert elapsed < 60, f"the refusal took {elapsed:.1f} s"
+    assert str(folder) in line and "permission denied" in line
+    assert report["out"] == ""
+    assert report["left"] == [], "nothing is left behind"
+    assert report["seconds"] < 60, f"the refusal took {report['seconds']:.1f} s"
 
 
 def test_out_naming_a_file_or_crossing_a_file_is_refused(tmp_path, capsys) -> None:
