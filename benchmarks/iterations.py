@@ -203,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.repeats < 1 or not args.turn_seconds > 0:
         parser.error("--repeats must be >= 1 and --turn-seconds > 0")
+    code = _git_commit()  # the tree as the modules are imported (others may commit meanwhile)
     import sensiplan
 
     sensiplan.configure_jax(one_core=args.xla_pool == "pinned")
@@ -298,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                     for r in runs_last if r["family"] == fam} for fam in args.families}
     plot_iterations(curves, out / "iterations.png", title="(obstacle-free)")
     report = {"settings": vars(args), "seed": args.seed, "versions": versions(),
-              "git_commit": _git_commit(),
+              "git_commit": code, "sensiplan_file": sensiplan.__file__,
               "sensiplan": sensiplan.__version__, "cpu_count": os.cpu_count(),
               "edge_timing_ms": edges, "runs": runs, "summary": summary}
     tmp = out / ".iterations.json.tmp"
