@@ -1,0 +1,54 @@
+"""R-SARRT with the defaults on three scenes written as a user would write them and not tuned
+for the planner: a vertical shaft (a 0.8 m hole in a ceiling slab), a wall turned 40 deg about z
+with a window and a slot wall behind it (rotated boxes, a -150 deg goal-mode yaw turn), and three
+walls with doors alternating sides and heights around a pillar. Each plan needs a tree (not the
+direct goal connection), passes the exact robust check from the start state as one trajectory,
+and never turns the yaw beyond the wrapped start-to-goal difference."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensiplan.dynamics import make_quadrotor_system
+from sensiplan.planners import (
+    EstimatorContext,
+    PlanningProblem,
+    build_planner,
+    make_estimator,
+    planner_parameters,
+)
+from sensiplan.scenes import load_scene
+
+SCENES = Path(__file__).parent / "scenes"
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@pytest.mark.parametrize("name", ["shaft", "slanted", "doors"])
+def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
+    scene = load_scene(SCENES / f"{name}.toml")
+    problem = PlanningProblem.from_scene(scene)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    start_yaw, goal_yaw = problem.start.vector[3], problem.goal.vector[3]
+    turn = _wrap(goal_yaw - start_yaw)
+    for seed in range(2):
+        planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                                parameters=planner_parameters("r-sarrt", seed=seed))
+        result = planner.solve(time_limit_s=600.0, max_iterations=30)
+        assert result.solved, (name, seed, result.reason)
+        assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+        exact = estimators["exact"]
+        verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
+        assert verdict.valid, (name, seed, verdict.reason)
+        # The yaw moves monotonically from the start yaw by at most the wrapped difference.
+        progress = (result.trajectory.yaw - start_yaw) * (1.0 if turn >= 0 else -1.0)
+        assert np.all(np.diff(progress) >= -1e-9) and progress[-1] == pytest.approx(abs(turn))
+        assert np.all(progress <= abs(turn) + 1e-9)
