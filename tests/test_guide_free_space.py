@@ -87,3 +87,33 @@ def test_grid_equals_the_pointwise_test_on_box_scenes(name) -> None:
     )
     assert np.array_equal(grid.free.reshape(-1), ~blocked)
     assert 0.2 < blocked.mean() < 0.9
+
+
+def test_a_big_hall_is_searched_on_the_coarser_grid_first(tmp_path) -> None:
+    # 12 x 10 x 3.6 m: 6.75 million voxels of 0.04 m, so the first grid has MAX_FIRST_VOXELS of
+    # a coarser resolution (more cautious); its path is free for the robot box itself.
+    from sensiplan.planners.guide import MAX_FIRST_VOXELS, guide_path
+
+    data = {
+        "name": "hall",
+        "workspace": {"min": [-6.0, -5.0, 0.0], "max": [6.0, 5.0, 3.6]},
+        "start": {"position": [-5.0, -4.0, 1.2]},
+        "goal": {"position": [5.0, 4.0, 1.5]},
+        "obstacles": [  # a wall across the hall with a 1.2 m door at y in [2.0, 3.2]
+            {"kind": "box", "center": [0.0, -1.5, 1.8], "half_extents": [0.1, 3.5, 1.8]},
+            {"kind": "box", "center": [0.0, 4.1, 1.8], "half_extents": [0.1, 0.9, 1.8]},
+        ],
+    }
+    scene = scene_from_dict(data, "hall.toml", tmp_path)
+    guide = guide_path(scene, scene.start.position, scene.goal.position)
+    assert guide is not None
+    volume = float(np.prod(scene.workspace_max - scene.workspace_min))
+    assert guide.grid.resolution_m == pytest.approx((volume / MAX_FIRST_VOXELS) ** (1 / 3))
+    assert np.prod(guide.grid.shape) <= MAX_FIRST_VOXELS < volume / 0.04**3
+    dense = np.concatenate([
+        a + np.linspace(0.0, 1.0, 10, endpoint=False)[:, None] * (b - a)
+        for a, b in zip(guide.points[:-1], guide.points[1:], strict=True)
+    ])
+    assert not robot_blocked(scene, dense, 0.0).any()
+    door = np.abs(dense[:, 0]) < 0.1
+    assert door.any() and np.all((dense[door, 1] > 2.0) & (dense[door, 1] < 3.2))

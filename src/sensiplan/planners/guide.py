@@ -58,6 +58,11 @@ GUIDE_RESOLUTION_M = 0.04
 #: Finer grid tried when the default one has no path (skipped above this many voxels).
 FALLBACK_RESOLUTION_M = 0.02
 MAX_FALLBACK_VOXELS = 20_000_000
+#: A workspace of more voxels than this at the requested resolution is searched first on the
+#: coarser grid of this many voxels (more cautious: its margin is half its larger voxel, so its
+#: path is free at the finer resolution too), and at the requested one only if that finds none.
+#: The A* search is most of the guide's time in a big hall (5.8 of 6.3 s for 15 million voxels).
+MAX_FIRST_VOXELS = 4_000_000
 #: Path spacing after resampling [m] and the half window of the tangent differences [m].
 GUIDE_SPACING_M = 0.05
 TANGENT_HALF_WINDOW_M = 0.15
@@ -792,7 +797,8 @@ def guide_path(
 ) -> GuidePath | None:
     """The guide path from the start to the goal position (3,) [m] for the robot box at the
     given yaws (module docstring), or None when the free-space grid connects them at neither
-    ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M. ``centre``: move the
+    ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M (a workspace of
+    more than MAX_FIRST_VOXELS voxels is searched on a coarser grid of that many first). ``centre``: move the
     points of narrow parts to the middle of the free interval (module docstring).
     ``widen_arcs``: then bend the path onto wider arcs where the free space has room
     (``_widen_arcs``; the path as before where the result would not be free)."""
@@ -801,6 +807,8 @@ def guide_path(
     goal = np.asarray(goal, float)[:3]
     resolutions = [float(resolution_m)]
     volume = float(np.prod(scene.workspace_max - scene.workspace_min))
+    if volume / resolution_m**3 > MAX_FIRST_VOXELS:
+        resolutions.insert(0, (volume / MAX_FIRST_VOXELS) ** (1.0 / 3.0))
     if fallback and FALLBACK_RESOLUTION_M < resolution_m:
         if volume / FALLBACK_RESOLUTION_M**3 <= MAX_FALLBACK_VOXELS:
             resolutions.append(FALLBACK_RESOLUTION_M)
