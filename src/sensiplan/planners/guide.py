@@ -35,8 +35,8 @@ the centred path is then bent onto wider arcs where the free space has room (``_
 smoothing spline of the points over ARC_LENGTH_SCALE_M, each point held where its clearance,
 trilinear in the grid, would fall below min(its clearance before, ARC_CLEARANCE_FLOOR_M)), so
 that a 90 deg turn behind a wall end is spread over the room beside it instead of being taken
-on the voxel path's tight corner; narrow openings, whose points are already at their largest
-clearance, stay centred. The guide's speed profile follows its curvature, so the waypoints
+on the voxel path's tight corner; in narrow openings, whose points are already at their largest
+clearance, they stay centred to within about a voxel. The guide's speed profile follows its curvature, so the waypoints
 and the chained guide connections fly such turns faster.
 """
 
@@ -671,11 +671,6 @@ ARC_LENGTH_SCALE_M = 0.5
 ARC_CLEARANCE_FLOOR_M = 0.12
 ARC_ROUNDS = 40
 ARC_WEIGHT_GROWTH = 4.0
-#: ... and points whose clearance was at most the floor already (narrow openings, centred by
-#: ``_centre``) are held within this distance [m] of where they were: the chamfer clearance is
-#: flat over a voxel or two across an opening's middle, so the floor alone would let them
-#: drift up to h off the middle.
-ARC_NARROW_SHIFT_M = 0.01
 
 
 @njit(cache=True)
@@ -721,22 +716,22 @@ def _widen_arcs(
     the points p minimising sum_i w_i |p_i - a_i|^2 + lam sum_i |p_(i-1) - 2 p_i + p_(i+1)|^2
     (a smoothing spline; a the points given, lam = (length_scale_m / spacing_m)^4 so that
     bends shorter than about the length scale are spread out over it, the ends held), then every
-    point whose clearance (``_clearance_field``) fell below min(its clearance before, floor_m),
-    or that had at most floor_m and moved by more than ARC_NARROW_SHIFT_M, gets a larger weight
-    (ARC_WEIGHT_GROWTH) and the system is solved again, up to ``rounds`` times. Where there is
-    room a turn thus takes a wider arc through the free space (the turn's curvature falls and
-    the guide's speed profile rises); where there is none (narrow openings, already centred)
-    the points stay. None when nothing moved by a millimetre or the
-    result, checked every h / 4, leaves the free voxels or stays below a floor."""
+    point whose clearance (``_clearance_field``) fell below min(its clearance before, floor_m)
+    gets a larger weight (ARC_WEIGHT_GROWTH) and the system is solved again, up to ``rounds``
+    times. Where there is room a turn thus takes a wider arc through the free space (the turn's
+    curvature falls and the guide's speed profile rises); in a narrow opening, already centred,
+    a point can only move where the chamfer clearance is flat (up to about a voxel across the
+    middle; holding such points within 1 cm cost two_openings 24 against 20 rollout calls per
+    plan, and the planners' robust checks, not the guide, keep the plans safe). None when
+    nothing moved by a millimetre or the result, checked every h / 4, leaves the free voxels or
+    stays below a floor."""
     length_scale_m = ARC_LENGTH_SCALE_M if length_scale_m is None else length_scale_m
     floor_m = ARC_CLEARANCE_FLOOR_M if floor_m is None else floor_m
     rounds = ARC_ROUNDS if rounds is None else rounds
     k = len(points)
     if k < 5:
         return None
-    before = _clearance_field(grid, points)
-    floor = np.minimum(before, floor_m) - 1e-9
-    narrow = before <= floor_m + 1e-9
+    floor = np.minimum(_clearance_field(grid, points), floor_m) - 1e-9
     lam = (length_scale_m / spacing_m) ** 4
     # the bands of lam D^T D, D the (K-2, K) second-difference matrix (rows 1, -2, 1)
     diagonal = np.full(k, 6.0)
@@ -753,7 +748,6 @@ def _widen_arcs(
             lam * diagonal + weight, lam * first, lam * second, weight[:, None] * points
         )
         low = _clearance_field(grid, bent) < floor
-        low |= narrow & (np.linalg.norm(bent - points, axis=1) > ARC_NARROW_SHIFT_M)
         if not np.any(low):
             break
         weight[low] *= ARC_WEIGHT_GROWTH
@@ -798,8 +792,9 @@ def guide_path(
     """The guide path from the start to the goal position (3,) [m] for the robot box at the
     given yaws (module docstring), or None when the free-space grid connects them at neither
     ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M (a workspace of
-    more than MAX_FIRST_VOXELS voxels is searched on a coarser grid of that many first). ``centre``: move the
-    points of narrow parts to the middle of the free interval (module docstring).
+    more than MAX_FIRST_VOXELS voxels is searched on a coarser grid of that many first).
+    ``centre``: move the points of narrow parts to the middle of the free interval (module
+    docstring).
     ``widen_arcs``: then bend the path onto wider arcs where the free space has room
     (``_widen_arcs``; the path as before where the result would not be free)."""
     started = time.perf_counter()
