@@ -36,8 +36,8 @@ smoothing spline of the points over ARC_LENGTH_SCALE_M, each point held where it
 trilinear in the grid, would fall below min(its clearance before, ARC_CLEARANCE_FLOOR_M)), so
 that a 90 deg turn behind a wall end is spread over the room beside it instead of being taken
 on the voxel path's tight corner; in narrow openings, whose points are already at their largest
-clearance, they stay centred to within about a voxel. The guide's speed profile follows its curvature, so the waypoints
-and the chained guide connections fly such turns faster.
+clearance, they stay centred to within about a voxel. The guide's speed profile follows its
+curvature, so the waypoints and the chained guide connections fly such turns faster.
 """
 
 from __future__ import annotations
