@@ -135,6 +135,26 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     assert "guide search found no free path for the robot box" in printed  # the wall's hint
 
 
+def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:
+    # The goal's box top 1 cm under the ceiling: nominally valid, but the mass uncertainty
+    # moves the hovering robot by more than that, so its tube leaves the workspace.
+    ceiling = OPEN_SCENE.replace("position = [0.9, 0.3, 1.1]", "position = [0.9, 0.3, 2.15]")
+    scene = _write(tmp_path, "ceiling.toml", ceiling)
+    out = tmp_path / "out"
+    code = main(["plan", str(scene), "--max-iterations", "3", "--out", str(out)])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "warning: the goal held at rest for 2 s fails the exact robust check" in err
+    result = json.loads((out / "result.json").read_text())
+    assert len(result["warnings"]) == 1 and "goal held at rest" in result["warnings"][0]
+    # Lowered by 10 cm the goal passes and no warning is given.
+    lower = OPEN_SCENE.replace("position = [0.9, 0.3, 1.1]", "position = [0.9, 0.3, 2.05]")
+    scene = _write(tmp_path, "lower.toml", lower)
+    main(["plan", str(scene), "--max-iterations", "3", "--mc-runs", "2", "--out", str(out)])
+    assert "warning" not in capsys.readouterr().err
+    assert json.loads((out / "result.json").read_text())["warnings"] == []
+
+
 def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "open.toml", OPEN_SCENE)
     out = tmp_path / "out"

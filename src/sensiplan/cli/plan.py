@@ -14,7 +14,9 @@ DIR receives:
                  stats.jit_compile_time_s what compiled inside planning,
                  stats.sampler.guide_time_s the guide; total_time_s beside it), iterations,
                  tree_size, duration_s, verdict (the Monte Carlo verdict: success_rate 0..1,
-                 runs, ...), the seed, versions and every parameter;
+                 runs, ...), warnings (for r-sarrt and r-sarrt-star with exact tubes: a
+                 goal whose robot, held at rest there for 2 s, fails the exact robust check,
+                 also printed before planning), the seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
                  the orientation radii r_rot_x,r_rot_y,r_rot_z);
@@ -369,6 +371,17 @@ def run(args: argparse.Namespace) -> int:
     compile_time = warm_up(
         estimators, all_batch_sizes=planner_name.endswith("-star"), problem=problem
     )
+    warnings = []
+    if planner_name in ROBUST_PLANNERS and "exact" in estimators:
+        goal_problem = goal_hover_failure(estimators["exact"], problem.goal)
+        if goal_problem is not None:
+            warnings.append(
+                f"the goal held at rest for {GOAL_HOVER_S:g} s fails the exact robust check "
+                f"({goal_problem}): the robot's tube does not fit there, so {planner_name} will "
+                "probably not reach it (move the goal away from what it touches)"
+            )
+            status.done()
+            print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     result, planner = plan_once(
         planner_name,
         scene,
@@ -396,6 +409,7 @@ def run(args: argparse.Namespace) -> int:
         remove_unchanged_outputs(out_dir, earlier_files, OUTPUT_FILES[1:])
     total = time.perf_counter() - started
     payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
+    payload["warnings"] = warnings
     if tubes is not None:
         payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
         # max over samples of |x - x_d| of the nominal closed loop (the tubes' nominal states)
@@ -405,6 +419,33 @@ def run(args: argparse.Namespace) -> int:
     write_json_atomic(out_dir / "result.json", payload)
     print(_summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir))
     return 0 if result.solved else 1
+
+
+#: Planners whose every edge passes a robust check (the goal pre-check applies to them).
+ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
+#: How long the goal pre-check hovers at the goal [s]: the tube at rest grows to most of its
+#: steady state (the position offset of a mass error) within it.
+GOAL_HOVER_S = 2.0
+
+
+def goal_hover_failure(exact: Any, goal: Any) -> str | None:
+    """Why the robot hovering at the goal state (at rest, from zero sensitivity) for
+    GOAL_HOVER_S fails the exact robust check, or None when it passes. A robust plan ends at the
+    goal at rest, where its tube is about this one, so a failure here means the goal is too
+    close to an obstacle or the workspace boundary for the tubes."""
+    from sensiplan.planners.core import flat_vector
+    from sensiplan.trajectory import DesiredTrajectory
+
+    flat = flat_vector(goal)
+    t = np.arange(0.0, GOAL_HOVER_S + 1e-9, 0.05)
+    zeros = np.zeros((len(t), 3))
+    hover = DesiredTrajectory(
+        t_s=t, position=np.tile(flat[0:3], (len(t), 1)), velocity=zeros, acceleration=zeros,
+        jerk=zeros, yaw=np.full(len(t), flat[3]), yaw_rate=np.zeros(len(t)),
+        yaw_acceleration=np.zeros(len(t)),
+    )
+    verdict = exact.evaluate([exact.root(goal)], [hover])[0]
+    return None if verdict.valid else verdict.reason
 
 
 def _exact_estimator(context: Any, estimators: dict) -> Any:
