@@ -83,12 +83,12 @@ def test_straight_guide_is_left_alone() -> None:
     assert _widen_arcs(points, grid, GUIDE_SPACING_M) is None  # nothing moved by a millimetre
 
 
-def test_guide_arcs_off_is_the_previous_guide() -> None:
+def test_guide_arcs_off_is_the_centred_voxel_guide() -> None:
     scene = _scene("zigzag")
     off = PlanningProblem.from_scene(scene, sampling=SamplingOptions(guide_arcs=False))
     on = PlanningProblem.from_scene(scene, sampling=SamplingOptions(guide_arcs=True))
     previous = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
-    assert SamplingOptions().guide_arcs is False  # the default keeps the previous guide
+    assert SamplingOptions().guide_arcs is True  # the default bends it (guided-v4: off)
     assert np.array_equal(problem_guide(off).points, previous.points)
     assert np.array_equal(problem_guide(off).tangents, previous.tangents)
     assert not np.array_equal(problem_guide(on).points.shape, previous.points.shape) or not (

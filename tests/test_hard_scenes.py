@@ -415,26 +415,35 @@ def _rollout_chunks(edges) -> int:
     return sum(max(1, math.ceil((edge.num_samples - 1) / 20)) for edge in edges)
 
 
-def test_fitted_guide_connection_reaches_its_waypoint_within_the_range() -> None:
+@pytest.mark.parametrize("widen", [False, True])
+def test_fitted_guide_connection_reaches_its_waypoint_within_the_range(widen: bool) -> None:
     """A fitted guide connection (the default) ends on its guide waypoint within the 1 s range
     (one 21-sample rollout chunk); unfitted (fit_connections=False) the waypoint is one
-    look-ahead ahead, whose steered edge here is longer than the range (cut, or two chunks)."""
+    look-ahead ahead, whose steered edge here is longer than the range (cut, or two chunks).
+    On the centred voxel guide every fit of this chain is within the range; on the default
+    guide bent onto wider arcs, whose speed profile changes faster in the turns, 13 of the first
+    16 are (the others take 1.1-1.55 s, two chunks), so 6 of these 8 must be, all within 2 s."""
     scene = _scene("zigzag")
-    problem = PlanningProblem.from_scene(scene)
+    problem = PlanningProblem.from_scene(scene, sampling=SamplingOptions(guide_arcs=widen))
     assert problem.sampling.fit_connections and problem.sampling.guide_connections == 32
     sampler = ModeSampler(problem, seed=5)
     unfitted = ModeSampler(  # the same guide (replace keeps the problem's cache)
-        dataclasses.replace(problem, sampling=SamplingOptions(fit_connections=False)), seed=5
+        dataclasses.replace(
+            problem, sampling=SamplingOptions(fit_connections=False, guide_arcs=widen)
+        ),
+        seed=5,
     )
     steering = problem.steering
     guide = sampler.guide
     flat = sampler._waypoints(np.array([3.5]), problem.start.vector)[0]  # a guide state
-    arcs = []
+    arcs, within = [], 0
     for _ in range(8):  # a chain of fitted waypoints along the guide
         target = sampler.connection_target(flat, 1.0)
-        assert steering.duration(flat, target) <= 1.0 + 1e-9
-        trajectory = steering.steer(flat, target)
-        assert trajectory.num_samples <= 21, "one rollout chunk"
+        duration = steering.duration(flat, target)
+        assert duration <= 2.0 + 1e-9
+        if duration <= 1.0 + 1e-9:
+            within += 1
+            assert steering.steer(flat, target).num_samples <= 21, "one rollout chunk"
         arc, distance, _ = (a[0] for a in guide.locate(target[None, :3]))
         assert distance <= GUIDE_SPACING_M / 2 + 1e-9  # on the guide, between two points
         arcs.append(arc)
@@ -450,7 +459,8 @@ def test_fitted_guide_connection_reaches_its_waypoint_within_the_range() -> None
         assert np.linalg.norm(target[4:7]) <= CONNECT_SPEED_FRACTION * top + 1e-9
         flat = target
     assert np.all(np.diff(arcs) > 0.2), "the chain advances along the guide"
-    assert sampler.stats["connections_fitted"] == 8
+    assert within == 8 if not widen else within >= 6, within
+    assert sampler.stats["connections_fitted"] == within
 
 
 def test_rrt_zigzag_chain_counts() -> None:

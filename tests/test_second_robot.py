@@ -43,7 +43,8 @@ def test_point_mass_plans_with_r_sarrt_and_its_plan_passes_monte_carlo():
                             parameters=planner_parameters("r-sarrt", seed=1))  # fmt: skip
     result = planner.solve(time_limit_s=60.0, max_iterations=3000)
     assert result.solved, result.reason
-    assert result.iterations > 1, "the wall blocks the direct connection: a tree was needed"
+    # The wall blocks the direct connection (iteration 0): a tree of several edges was needed.
+    assert result.iterations >= 1 and len(result.path) >= 3, (result.iterations, result.path)
     traj = result.trajectory
     # the path passes the wall beside it: y >= 0.5 m + the robot's half width at x = 0
     crossing = int(np.argmin(np.abs(traj.position[:, 0])))

@@ -30,7 +30,7 @@ every h / 4, still has a free nearest voxel), resampled every ``spacing_m`` with
 below 0.3 m each point is moved across the tangent to the middle of the free interval on both
 perpendicular axes (a voxel path is otherwise up to h / 2 off the middle of a narrow opening).
 
-Wider arcs (``guide_path(widen_arcs=True)``, ``SamplingOptions.guide_arcs``; off by default):
+Wider arcs (``guide_path(widen_arcs=True)``, ``SamplingOptions.guide_arcs``, on by default):
 the centred path is then bent onto wider arcs where the free space has room (``_widen_arcs``: a
 smoothing spline of the points over ARC_LENGTH_SCALE_M, each point held where its clearance,
 trilinear in the grid, would fall below min(its clearance before, ARC_CLEARANCE_FLOOR_M)), so

@@ -87,7 +87,7 @@ and ``narrow_speed=None`` give the guided sampling before them):
   - **prescreen ahead** (``prescreen_ahead`` = 4): the chain's desired edges do not depend
     on the verdicts, so the planner steers and prescreens the next 4 in one nominal call and
     checks them one by one (the same tree, fewer calls; ``TreePlanner._guide_chain``).
-* **Guide arcs** (``guide_arcs``, off by default): the guide path is bent onto wider arcs inside
+* **Guide arcs** (``guide_arcs``, on by default): the guide path is bent onto wider arcs inside
   the free space (``planners/guide.py``), lowering its curvature in turns behind wall ends, so
   its speed profile, the guided draws and the guide connections turn faster there.
 * **Narrow speed** (``narrow_speed``, 0.5 m/s): the speed profile is capped at this speed where
@@ -307,7 +307,7 @@ class SamplingOptions:
     screen_goal_connections: bool = True
     screen_goal_segments: bool = True
     prescreen_ahead: int = 4
-    guide_arcs: bool = False
+    guide_arcs: bool = True
 
     def __post_init__(self) -> None:
         for name in ("guide_fraction", "goal_fraction", "speed_cap_fraction",
