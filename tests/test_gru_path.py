@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import random_window_edges
 
 from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.scenes import load_scene
@@ -31,26 +32,7 @@ def _edges(count: int, seed: int):
     """(start state, steered edge) pairs between random states on both sides of the window
     wall, 3 to 121 samples (1 to 6 chunks of 21; every third one cut at 1 s as an extension is),
     of both verdicts."""
-    from sensiplan.planners.core import truncate_edge
-    from sensiplan.steering import FlatState, KinosplineSteering
-
-    steering = KinosplineSteering(load_scene("window").bounds)
-    rng = np.random.default_rng(seed)
-    edges = []
-    while len(edges) < count:
-        a, b = (
-            FlatState.from_components(
-                [rng.uniform(-2.0, 1.5), rng.uniform(-1.0, 1.6), rng.uniform(0.5, 1.6)],
-                velocity=rng.uniform(-0.8, 0.8, 3),
-            )
-            for _ in range(2)
-        )
-        edge = steering.steer(a, b)
-        if edge is not None and len(edges) % 3 == 0:  # cut at 1 s as an extension is
-            edge = truncate_edge(edge, 1.0, steering.cut_points(edge))[0]
-        if edge is not None and 3 <= edge.num_samples <= 121:
-            edges.append((a, edge))
-    return edges
+    return random_window_edges(count, seed, [-2.0, -1.0, 0.5], [1.5, 1.6, 1.6], 121, cut_every=3)
 
 
 def _same(a, b) -> bool:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_guide_free_on_coal
 
 from sensiplan.planners import PlanningProblem
 from sensiplan.planners.guide import (
@@ -21,8 +22,7 @@ from sensiplan.planners.guide import (
     guide_path,
 )
 from sensiplan.planners.sampling import SamplingOptions, problem_guide
-from sensiplan.scenes import CollisionChecker, load_scene
-from sensiplan.scenes.geometry import rotation_z
+from sensiplan.scenes import load_scene
 
 SCENES = Path(__file__).parent / "scenes"
 
@@ -40,19 +40,7 @@ def _max_curvature(guide) -> float:
 def test_widened_guide_stays_free(name: str) -> None:
     scene = _scene(name)
     guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,), widen_arcs=True)
-    assert guide is not None
-    assert np.allclose(guide.points[0], scene.start.position)
-    assert np.allclose(guide.points[-1], scene.goal.position)
-    # independent check: coal on the path every 1 cm, the robot box at the guide's yaw
-    steps = np.linalg.norm(np.diff(guide.points, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(steps)])
-    s = np.linspace(0.0, arc[-1], int(arc[-1] / 0.01) + 2)
-    dense = np.stack([np.interp(s, arc, guide.points[:, d]) for d in range(3)], 1)
-    checker = CollisionChecker(scene, backend="coal")
-    free = checker.collision_free(dense, np.repeat(rotation_z(0.0)[None], len(dense), 0))
-    assert free.all(), f"{name}: widened guide collides at {dense[~free][:3]}"
-    assert np.allclose(np.linalg.norm(guide.tangents, axis=1), 1.0)
-    assert np.all(guide.clearance_m > 0)
+    assert_guide_free_on_coal(scene, guide, name)  # independent check: coal every 1 cm
 
 
 def test_widening_keeps_each_points_clearance_floor_and_turns_wider() -> None:

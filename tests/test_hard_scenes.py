@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_guide_free_on_coal
 
 from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.planners import (
@@ -31,8 +32,7 @@ from sensiplan.planners.sampling import (
     YawCorridor,
     yaw_corridor,
 )
-from sensiplan.scenes import Box, CollisionChecker, Cylinder, Sphere, load_scene, scene_from_dict
-from sensiplan.scenes.geometry import rotation_z
+from sensiplan.scenes import Box, Cylinder, Sphere, load_scene, scene_from_dict
 from sensiplan.steering import states_steerable
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -136,19 +136,7 @@ def test_hard_scenes_have_the_issue_geometry() -> None:
 def test_guide_path_avoids_obstacles(name: str) -> None:
     scene = load_scene("window") if name == "window" else _scene(name)
     guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
-    assert guide is not None
-    assert np.allclose(guide.points[0], scene.start.position)
-    assert np.allclose(guide.points[-1], scene.goal.position)
-    # independent check: coal (exact cylinders) on the path every 1 cm
-    steps = np.linalg.norm(np.diff(guide.points, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(steps)])
-    s = np.linspace(0.0, arc[-1], int(arc[-1] / 0.01) + 2)
-    dense = np.stack([np.interp(s, arc, guide.points[:, d]) for d in range(3)], 1)
-    checker = CollisionChecker(scene, backend="coal")
-    free = checker.collision_free(dense, np.repeat(rotation_z(0.0)[None], len(dense), 0))
-    assert free.all(), f"{name}: guide collides at {dense[~free][:3]}"
-    assert np.allclose(np.linalg.norm(guide.tangents, axis=1), 1.0)
-    assert np.all(guide.clearance_m > 0)
+    assert_guide_free_on_coal(scene, guide, name)  # independent check: coal every 1 cm
 
 
 def test_guide_is_centred_in_the_openings() -> None:

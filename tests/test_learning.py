@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import assert_close
+from helpers import assert_close, random_window_edges
 
 from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.learning import dataset as ds
@@ -542,24 +542,8 @@ def window_estimators():
 
 def _edges_near_the_window(count: int, seed: int):
     """Steered edges (<= 2 s) between random states around the window wall (x in [-1, 1])."""
-    from sensiplan.steering import FlatState, KinosplineSteering
-
-    scene = load_scene("window")
-    steering = KinosplineSteering(scene.bounds)
-    rng = np.random.default_rng(seed)
-    edges = []
-    while len(edges) < count:
-        a, b = (
-            FlatState.from_components(
-                [rng.uniform(-1.0, 1.0), rng.uniform(-0.6, 1.6), rng.uniform(0.5, 1.5)],
-                velocity=rng.uniform(-0.8, 0.8, 3),
-            )
-            for _ in range(2)
-        )
-        edge = steering.steer(a, b)
-        if edge is not None and 3 <= edge.num_samples <= 41:
-            edges.append((a, edge))
-    return scene, edges
+    edges = random_window_edges(count, seed, [-1.0, -0.6, 0.5], [1.0, 1.6, 1.5], 41)
+    return load_scene("window"), edges
 
 
 def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies(window_estimators):
