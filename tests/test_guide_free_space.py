@@ -4,10 +4,12 @@ equals the pointwise test (numpy) on every voxel, exact contacts of boxes includ
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_guide_free_on_coal
 
 from sensiplan.planners.guide import free_space_grid, robot_blocked
 from sensiplan.scenes import CollisionChecker, load_scene
@@ -37,17 +39,32 @@ def _scene(tmp_path, axis):
 def test_upright_cylinders_agree_with_the_exact_checker(tmp_path, yaw_deg) -> None:
     scene = _scene(tmp_path, [0.0, 0.0, -1.0])  # upright either way up
     rng = np.random.default_rng(int(yaw_deg) % 97)
-    # Half of the poses within 2 cm of contact with the big cylinder, half anywhere near both.
-    near = rng.uniform([-0.6, -0.9, 0.2], [1.0, 0.7, 1.8], size=(3000, 3))
+    yaw = np.deg2rad(yaw_deg)
+    checker = CollisionChecker(scene, "jax")
+
+    def free(positions):
+        rotations = np.repeat(rotation_z(yaw)[None], len(positions), axis=0)
+        return checker.collision_free(positions, rotations)
+
+    # Poses 0.1 mm either side of contact with the big cylinder (found by bisection on the
+    # exact checker along rays from its axis; the circumscribed prism is 0.36 mm wider), and
+    # poses anywhere near both cylinders.
+    angle = rng.uniform(0.0, 2.0 * np.pi, 1500)
+    rays = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1)
+    base = np.array([0.2, -0.1, 0.0]) + np.outer(rng.uniform(0.5, 1.5, 1500), [0.0, 0.0, 1.0])
+    inside, outside = np.zeros(1500), np.full(1500, 1.0)
+    for _ in range(40):
+        middle = 0.5 * (inside + outside)
+        hit = ~free(base + middle[:, None] * rays)
+        inside, outside = np.where(hit, middle, inside), np.where(hit, outside, middle)
+    contact = 0.5 * (inside + outside)[:, None]
+    near = np.concatenate([base + (contact - 1e-4) * rays, base + (contact + 1e-4) * rays])
     anywhere = rng.uniform([-1.4, -1.4, 0.3], [1.4, 1.4, 2.2], size=(3000, 3))
     positions = np.concatenate([near, anywhere])
-    yaw = np.deg2rad(yaw_deg)
-    rotations = np.repeat(rotation_z(yaw)[None], len(positions), axis=0)
-    checker = CollisionChecker(scene, "jax")
-    free = checker.collision_free(positions, rotations)
     blocked = robot_blocked(scene, positions, yaw)
-    assert np.array_equal(blocked, ~free)
-    assert 0.2 < blocked.mean() < 0.8, "both outcomes are tested"
+    assert np.array_equal(blocked, ~free(positions))
+    assert blocked[:1500].all() and not blocked[1500:3000].any(), "both sides of the contact"
+    assert 0.1 < blocked[3000:].mean() < 0.9
 
 
 def test_grid_of_upright_cylinders_equals_the_pointwise_test(tmp_path) -> None:
@@ -117,3 +134,40 @@ def test_a_big_hall_is_searched_on_the_coarser_grid_first(tmp_path) -> None:
     assert not robot_blocked(scene, dense, 0.0).any()
     door = np.abs(dense[:, 0]) < 0.1
     assert door.any() and np.all((dense[door, 1] > 2.0) & (dense[door, 1] < 3.2))
+
+
+@pytest.mark.parametrize("detour_factor", [1.5, math.inf])
+def test_a_coarse_detour_is_searched_again_at_the_requested_resolution(
+    tmp_path, monkeypatch, detour_factor
+) -> None:
+    # A 0.55 m slot on the start-goal line: free for the 0.50 m robot grown by the 0.02 m margin
+    # of 0.04 m voxels, closed by the larger margin of the coarse grid (MAX_FIRST_VOXELS made
+    # small here), which then finds the far door only: a detour of twice the start-goal distance.
+    from sensiplan.planners import guide as guide_module
+
+    monkeypatch.setattr(guide_module, "MAX_FIRST_VOXELS", 100_000)
+    monkeypatch.setattr(guide_module, "COARSE_DETOUR_FACTOR", detour_factor)
+    slot = (-0.955, -0.405)  # centred on a row of 0.04 m voxel centres (y = -0.68)
+    data = {
+        "name": "slot-and-door",
+        "workspace": {"min": [-2.0, -1.5, 0.0], "max": [2.0, 2.5, 2.5]},
+        "start": {"position": [-1.5, -0.68, 1.2]},
+        "goal": {"position": [1.5, -0.68, 1.2]},
+        "obstacles": [  # a wall at x = 0: the slot, then a 0.8 m door at y in [1.6, 2.4]
+            {"kind": "box", "center": [0.0, (slot[0] - 1.5) / 2, 1.25],
+             "half_extents": [0.05, (slot[0] + 1.5) / 2, 1.25]},
+            {"kind": "box", "center": [0.0, (slot[1] + 1.6) / 2, 1.25],
+             "half_extents": [0.05, (1.6 - slot[1]) / 2, 1.25]},
+            {"kind": "box", "center": [0.0, 2.45, 1.25], "half_extents": [0.05, 0.05, 1.25]},
+        ],
+    }
+    scene = scene_from_dict(data, "slot.toml", tmp_path)
+    guide = guide_module.guide_path(scene, scene.start.position, scene.goal.position)
+    assert_guide_free_on_coal(scene, guide, "slot-and-door")
+    crossing = guide.points[np.argmin(np.abs(guide.points[:, 0]))]
+    if math.isfinite(detour_factor):  # the requested 0.04 m grid finds the slot
+        assert guide.grid.resolution_m == 0.04 and abs(crossing[1] + 0.68) < 0.05
+        assert guide.length_m < 3.2
+    else:  # the coarse path is kept whatever its length: through the far door
+        assert guide.grid.resolution_m > 0.06 and crossing[1] > 1.6
+        assert guide.length_m > 6.0

@@ -60,9 +60,12 @@ FALLBACK_RESOLUTION_M = 0.02
 MAX_FALLBACK_VOXELS = 20_000_000
 #: A workspace of more voxels than this at the requested resolution is searched first on the
 #: coarser grid of this many voxels (more cautious: its margin is half its larger voxel, so its
-#: path is free at the finer resolution too), and at the requested one only if that finds none.
-#: The A* search is most of the guide's time in a big hall (5.8 of 6.3 s for 15 million voxels).
+#: path is free for the robot box too), and at the requested one if that finds none or a path
+#: longer than COARSE_DETOUR_FACTOR x the start-goal distance (the coarse grid's larger margin
+#: can close an opening that the finer one keeps, leaving a detour). The A* search is most of the
+#: guide's time in a big hall (5.8 of 6.3 s for 15 million voxels).
 MAX_FIRST_VOXELS = 4_000_000
+COARSE_DETOUR_FACTOR = 1.5
 #: Path spacing after resampling [m] and the half window of the tangent differences [m].
 GUIDE_SPACING_M = 0.05
 TANGENT_HALF_WINDOW_M = 0.15
@@ -792,7 +795,9 @@ def guide_path(
     """The guide path from the start to the goal position (3,) [m] for the robot box at the
     given yaws (module docstring), or None when the free-space grid connects them at neither
     ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M (a workspace of
-    more than MAX_FIRST_VOXELS voxels is searched on a coarser grid of that many first).
+    more than MAX_FIRST_VOXELS voxels is searched on a coarser grid of that many first, and at
+    ``resolution_m`` too when that path is longer than COARSE_DETOUR_FACTOR x the start-goal
+    distance).
     ``centre``: move the points of narrow parts to the middle of the free interval (module
     docstring).
     ``widen_arcs``: then bend the path onto wider arcs where the free space has room
@@ -807,6 +812,8 @@ def guide_path(
     if fallback and FALLBACK_RESOLUTION_M < resolution_m:
         if volume / FALLBACK_RESOLUTION_M**3 <= MAX_FALLBACK_VOXELS:
             resolutions.append(FALLBACK_RESOLUTION_M)
+    coarse = len(resolutions) > 1 and resolutions[0] > resolution_m
+    found = None  # (grid, voxel centres) of the path kept
     for h in resolutions:
         grid = free_space_grid(scene, yaws, h)
         first = _nearest_free_voxel(grid, start)
@@ -819,7 +826,14 @@ def guide_path(
             continue
         ny, nz = grid.shape[1], grid.shape[2]
         index = np.stack([flat // (ny * nz), (flat // nz) % ny, flat % nz], axis=1)
-        voxels = grid.centres(index)
+        found = (grid, grid.centres(index))
+        if coarse and h == resolutions[0]:
+            length = float(np.sum(np.linalg.norm(np.diff(found[1], axis=0), axis=1)))
+            if length > COARSE_DETOUR_FACTOR * float(np.linalg.norm(goal - start)):
+                continue  # perhaps a detour: the requested resolution decides (kept if none)
+        break
+    if found is not None:
+        grid, voxels = found
         points = np.concatenate([start[None], voxels, goal[None]])
         smooth = _smooth(points, grid)
         smoothed = smooth is not None
