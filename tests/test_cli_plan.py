@@ -155,6 +155,24 @@ def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> Non
     assert json.loads((out / "result.json").read_text())["warnings"] == []
 
 
+def test_the_goal_check_holds_only_a_goal_at_rest(tmp_path) -> None:
+    # A moving goal is not held: the check would start the robot at the goal's speed under a
+    # reference at rest and fail on the inputs, a false warning. An open room's goal at rest
+    # passes, and the same goal 1 cm under the ceiling fails.
+    from sensiplan.cli.plan import goal_hover_failure
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator
+    from sensiplan.scenes import load_scene
+
+    system = make_quadrotor_system()
+    for goal, expected in (("[0.9, 0.3, 1.1]\nvelocity = [2.0, 0.0, 0.0]", None),
+                           ("[0.9, 0.3, 1.1]", None), ("[0.9, 0.3, 2.15]", "collision")):
+        text = OPEN_SCENE.replace("[0.9, 0.3, 1.1]", goal)
+        scene = load_scene(_write(tmp_path, "goal.toml", text))
+        exact = make_estimator("exact", EstimatorContext.from_scene(scene, system=system))
+        assert goal_hover_failure(exact, PlanningProblem.from_scene(scene).goal) == expected
+
+
 def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "open.toml", OPEN_SCENE)
     out = tmp_path / "out"

@@ -377,8 +377,9 @@ def run(args: argparse.Namespace) -> int:
         if goal_problem is not None:
             warnings.append(
                 f"the goal held at rest for {GOAL_HOVER_S:g} s fails the exact robust check "
-                f"({goal_problem}): the robot's tube does not fit there, so {planner_name} will "
-                "probably not reach it (move the goal away from what it touches)"
+                f"({goal_problem}), so {planner_name} will probably not reach it"
+                + (" (its tube does not fit there: move the goal away from what it touches)"
+                   if goal_problem == "collision" else "")
             )
             status.done()
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
@@ -429,14 +430,17 @@ GOAL_HOVER_S = 2.0
 
 
 def goal_hover_failure(exact: Any, goal: Any) -> str | None:
-    """Why the robot hovering at the goal state (at rest, from zero sensitivity) for
-    GOAL_HOVER_S fails the exact robust check, or None when it passes. A robust plan ends at the
-    goal at rest, where its tube is about this one, so a failure here means the goal is too
-    close to an obstacle or the workspace boundary for the tubes."""
+    """Why the robot hovering at a goal at rest (from zero sensitivity) for GOAL_HOVER_S fails
+    the exact robust check, or None when it passes or the goal is not at rest (a goal with a
+    velocity or an acceleration is not held). A robust plan ends at such a goal at rest, where
+    its tube is about this one, so a failure here means the goal is too close to an obstacle or
+    the workspace boundary for the tubes."""
     from sensiplan.planners.core import flat_vector
     from sensiplan.trajectory import DesiredTrajectory
 
     flat = flat_vector(goal)
+    if np.any(flat[4:] != 0.0):
+        return None
     t = np.arange(0.0, GOAL_HOVER_S + 1e-9, 0.05)
     zeros = np.zeros((len(t), 3))
     hover = DesiredTrajectory(
@@ -564,7 +568,8 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         hint = (
             " The guide search found no free path for the robot box from start to goal (voxel "
             "grid, the yaws of the yaw mode): an opening on the way may be too small for it."
-            if sampler.get("sampling") == "guided" and sampler.get("guide_found") is False
+            if result.status == "timeout" and sampler.get("sampling") == "guided"
+            and sampler.get("guide_found") is False
             else ""
         )
         return (
