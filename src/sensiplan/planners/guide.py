@@ -51,7 +51,7 @@ import numpy as np
 
 from sensiplan.scenes.collision import CYLINDER_PRISM_SIDES
 from sensiplan.scenes.geometry import grown_half_extents, rotation_z
-from sensiplan.scenes.scene import Box, Cylinder, Mesh, Scene, Sphere
+from sensiplan.scenes.scene import Box, Cylinder, Scene, Sphere
 from sensiplan.steering.snap_profile import njit
 
 GUIDE_RESOLUTION_M = 0.04
@@ -260,52 +260,42 @@ def _blocked_at_yaw(scene: Scene, origin, h, shape, yaw: float, margin: float) -
         view[d] = slice(None)
         blocked |= outside[tuple(view)]
     reach = extent  # box centre within reach of an obstacle's bounding box
-    for obstacle in scene.obstacles:
-        pieces: list[tuple] = []
+    base = origin + 0.5 * h + offset  # the box centre of voxel (0, 0, 0)
+    for number, obstacle in enumerate(scene.obstacles):
         upright = isinstance(obstacle, Cylinder) and _is_upright(obstacle)
-        if isinstance(obstacle, Box):
-            pieces.append(_box_polytope(obstacle))
-        elif isinstance(obstacle, Cylinder) and not upright:
-            pieces.append(_cylinder_polytope(obstacle))
-        elif isinstance(obstacle, Mesh):
-            pieces.extend(_triangle_polytope(t) for t in obstacle.triangles)
-        if isinstance(obstacle, Sphere) or upright:
-            size = (
-                obstacle.radius if isinstance(obstacle, Sphere)
-                else np.array([obstacle.radius, obstacle.radius, obstacle.half_length])
-            )
-            low = obstacle.center - size - reach - offset
-            high = obstacle.center + size + reach - offset
-            boxes = [(low, high, None)]
+        if not (isinstance(obstacle, Sphere) or upright):
+            # Boxes, tilted cylinders, mesh triangles: the separating-axis kernel per polytope,
+            # on the voxels whose box centre lies in its bounding box (centres, hence - offset).
+            for low, high, axes, sat_low, sat_high in _polytope_tests(
+                scene, number, obstacle, float(yaw), float(margin), rotation, half, extent
+            ):
+                first, last = _index_range(origin, h, shape, low - offset, high - offset)
+                if not np.any(last < first):
+                    _mark_sat_grid(blocked, first, last, base, h, axes, sat_low, sat_high)
+            continue
+        size = (
+            obstacle.radius if isinstance(obstacle, Sphere)
+            else np.array([obstacle.radius, obstacle.radius, obstacle.half_length])
+        )
+        first, last = _index_range(
+            origin, h, shape, obstacle.center - size - reach - offset,
+            obstacle.center + size + reach - offset,
+        )
+        if np.any(last < first):
+            continue
+        index = np.stack(
+            np.meshgrid(*[np.arange(first[d], last[d] + 1) for d in range(3)], indexing="ij"),
+            axis=-1,
+        ).reshape(-1, 3)
+        centres = origin + (index + 0.5) * h + offset
+        if upright:
+            hit = _upright_cylinder_blocked(centres, rotation, half, obstacle)
         else:
-            boxes = [
-                (p[0].min(0) - reach - offset, p[0].max(0) + reach - offset, p) for p in pieces
-            ]
-        for low, high, polytope in boxes:
-            first, last = _index_range(origin, h, shape, low, high)
-            if np.any(last < first):
-                continue
-            if polytope is not None and not upright:
-                base = origin + 0.5 * h + offset
-                _mark_sat_grid(
-                    blocked, first, last, base, h, *_sat_intervals(rotation, half, *polytope)
-                )
-                continue
-            index = np.stack(
-                np.meshgrid(
-                    *[np.arange(first[d], last[d] + 1) for d in range(3)], indexing="ij"
-                ),
-                axis=-1,
-            ).reshape(-1, 3)
-            centres = origin + (index + 0.5) * h + offset
-            if upright:
-                hit = _upright_cylinder_blocked(centres, rotation, half, obstacle)
-            else:
-                local = (obstacle.center - centres) @ rotation  # sphere centre in the body frame
-                closest = np.clip(local, -half, half)
-                hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
-            hit_index = index[hit]
-            blocked[hit_index[:, 0], hit_index[:, 1], hit_index[:, 2]] = True
+            local = (obstacle.center - centres) @ rotation  # sphere centre in the body frame
+            closest = np.clip(local, -half, half)
+            hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
+        hit_index = index[hit]
+        blocked[hit_index[:, 0], hit_index[:, 1], hit_index[:, 2]] = True
     return blocked
 
 
