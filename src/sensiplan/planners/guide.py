@@ -15,7 +15,10 @@ the columns and pillars of most scenes) exactly too: the robot box at Rz(yaw) is
 times a z interval, so it touches the cylinder when the disk touches the rectangle (closest
 point in the body frame) and the z intervals overlap. Other cylinders are tested as the
 circumscribed ``CYLINDER_PRISM_SIDES``-prism (conservative by 0.12 % of the radius; the jax
-backend's cylinder test is exact, so the guide is the more cautious of the two there).
+backend's cylinder test is exact, so the guide is the more cautious of the two there). A mesh is
+tested by its triangles, so a box wholly inside a closed mesh (which the collision checkers
+count as a hit) is free on the grid; a path from outside cannot reach such voxels without
+crossing the surface.
 
 With the margin m = h / 2 a point whose nearest voxel centre is free is itself free (it lies
 within h / 2 of that centre on every axis, and the box grown by h / 2 covers every such shift),
