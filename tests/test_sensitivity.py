@@ -156,6 +156,45 @@ def test_parameter_schedule_equals_chained_runs_with_each_parameter():
     assert np.max(np.abs(np.asarray(states[0])[:, :3] - np.asarray(nominal.q)[:, :3])) > 1e-3
 
 
+def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_any_length():
+    """parameter_batch_rollout flies a trajectory in carried time chunks: 7-interval chunks
+    (80 intervals: 12 chunks, the last padded) equal one chunk over the whole trajectory in
+    every output (samples, substeps, inputs, final state), with a parameter schedule; and
+    trajectories of other lengths reuse the chunk's one compiled program."""
+    from sensiplan.sensitivity.rollout import _parameter_batch_jit
+
+    ref, dt = MANOEUVRE.reference_samples(), MANOEUVRE.intervals_s()
+    init = initial_rollout_state(QUAD, ref[0])
+    rng = np.random.default_rng(3)
+    params = QUAD.nominal_params + QUAD.delta_p * rng.uniform(-1, 1, (3, QUAD.param_dim))
+    schedule = np.repeat(params[:, None], len(dt), axis=1)
+    schedule[:, 33:, 0] += 0.05  # a change inside the fifth chunk
+    whole = parameter_batch_rollout(
+        QUAD, ref, dt, init, schedule, dense=True, max_step_s=0.025, chunk_intervals=len(dt)
+    )
+    chunked = parameter_batch_rollout(
+        QUAD, ref, dt, init, schedule, dense=True, max_step_s=0.025, chunk_intervals=7
+    )
+    for name in ("q", "xi", "u", "q_dense"):
+        a, b = np.asarray(getattr(whole, name)), np.asarray(getattr(chunked, name))
+        assert a.shape == b.shape, name
+        assert_close(b, a, rtol=1e-12, atol=1e-12, what=name)
+    assert_close(np.asarray(chunked.final.q), np.asarray(whole.q)[:, -1], rtol=0, atol=1e-12)
+    # lengths 31 and 52 samples: the 7-interval program (3 runs, 0.025 s) serves both
+    full = parameter_batch_rollout(QUAD, ref, dt, init, params, max_step_s=0.025,
+                                   chunk_intervals=7)  # fmt: skip
+    before = _parameter_batch_jit._cache_size()
+    for n in (31, 52):
+        out = parameter_batch_rollout(
+            QUAD, ref[:n], dt[: n - 1], init, params, max_step_s=0.025, chunk_intervals=7
+        )
+        assert out.q.shape == (3, n, QUAD.state_dim)
+        assert_close(np.asarray(out.q), np.asarray(full.q)[:, :n], rtol=0, atol=1e-12, what="q")
+    assert _parameter_batch_jit._cache_size() == before, "no new program for a new length"
+    with pytest.raises(ValueError, match="chunk_intervals"):
+        parameter_batch_rollout(QUAD, ref, dt, init, params, chunk_intervals=0)
+
+
 def test_halving_the_step_changes_radii_by_under_1_percent():
     tubes = compute_tubes(QUAD, MANOEUVRE)
     fine = compute_tubes(QUAD, MANOEUVRE, max_step_s=0.005)

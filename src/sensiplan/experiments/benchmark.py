@@ -146,8 +146,9 @@ def verification_trajectory(
     """The trajectory the Monte Carlo verdict flies: the plan, then, if it ends at rest (zero
     velocity, acceleration, jerk, yaw rate and yaw acceleration), a hover on its end state up to
     a multiple of ``multiple`` samples (0.05 s apart). The hover only adds checked samples (the
-    verdict can only get stricter) and gives every plan one of few lengths, so the Monte Carlo
-    rollout is compiled once per length bucket instead of once per plan."""
+    verdict can only get stricter) and gives every plan one of few lengths, so the verdict's
+    pose and motion-margin programs compile once per length bucket instead of once per plan
+    (its rollout runs in time chunks, one program for every length)."""
     n = trajectory.num_samples
     extra = (-n) % multiple
     end = trajectory.reference_samples()[-1]

@@ -500,14 +500,49 @@ def pad_reference(
     return ref_p, dt_p
 
 
+#: Intervals per time chunk of ``parameter_batch_rollout`` (2.5 s at 0.05 s). The chunks are
+#: carried state to state, so one compiled program serves a trajectory of any length (the
+#: verdict pads plans to 100 k samples: 99 intervals in two chunks, one interval of padding).
+PARAMETER_BATCH_CHUNK_INTERVALS = 50
+
+
 @partial(jax.jit, static_argnames=_STATIC)
 def _parameter_batch_jit(
     system, n_sub, with_sensitivity, dense, ref, intervals_s, init, p_sched, gains, p_c
 ):
-    fn = lambda ps: _rollout_single(
-        system, n_sub, with_sensitivity, dense, ref, intervals_s, init, ps, gains, p_c
+    # init carries a leading run axis (each run's state at the chunk's first sample)
+    fn = lambda z0, ps: _rollout_single(
+        system, n_sub, with_sensitivity, dense, ref, intervals_s, z0, ps, gains, p_c
     )
-    return jax.vmap(fn)(p_sched)
+    return jax.vmap(fn)(init, p_sched)
+
+
+def _join_chunks(
+    pieces: list[RolloutOutput], t_len: int, n_dense: int | None, xp=np
+) -> RolloutOutput:
+    """One RolloutOutput (leading run axis) from consecutive chunks' outputs: each chunk after
+    the first starts on the previous chunk's last sample, which is dropped; the joined arrays
+    are cut to t_len samples and n_dense substeps (the padding at the end). xp: numpy for host
+    arrays (no small device programs for the slices), jax.numpy under a trace."""
+
+    def join(values, length):
+        if values[0] is None:
+            return None
+        parts = [values[0]] + [v[:, 1:] for v in values[1:]]
+        return xp.concatenate(parts, axis=1)[:, :length]
+
+    field = lambda name: [getattr(p, name) for p in pieces]
+    return RolloutOutput(
+        q=join(field("q"), t_len),
+        xi=join(field("xi"), t_len),
+        u=join(field("u"), t_len),
+        Pi=join(field("Pi"), t_len),
+        Pi_xi=join(field("Pi_xi"), t_len),
+        Theta=join(field("Theta"), t_len),
+        final=pieces[-1].final,
+        q_dense=join(field("q_dense"), n_dense),
+        Pi_dense=join(field("Pi_dense"), n_dense),
+    )
 
 
 def parameter_batch_rollout(
@@ -522,13 +557,24 @@ def parameter_batch_rollout(
     max_step_s: float = DEFAULT_MAX_STEP_S,
     with_sensitivity: bool = False,
     dense: bool = False,
+    chunk_intervals: int = PARAMETER_BATCH_CHUNK_INTERVALS,
 ) -> RolloutOutput:
-    """One reference flown with N true-parameter vectors in one vmapped call (Monte Carlo,
-    particles). params (N, np) or per-interval schedules (N, T-1, np); every output has a
-    leading N axis."""
+    """One reference flown with N true-parameter vectors in one vmapped call per time chunk
+    (Monte Carlo, particles). params (N, np) or per-interval schedules (N, T-1, np); every
+    output has a leading N axis.
+
+    The trajectory is flown in chunks of ``chunk_intervals`` intervals, each starting from the
+    runs' states at the end of the one before (the last chunk padded with zero-length
+    intervals, which are exact identities), so every trajectory length runs the same compiled
+    program; the outputs equal one rollout over the whole trajectory (tests/test_sensitivity.py)."""
     ref, intervals_s, _, gains, p_c = _normalise_inputs(
         system, ref, intervals_s, None, gains, p_c, ()
     )
+    if int(chunk_intervals) != chunk_intervals or chunk_intervals < 1:
+        raise ValueError(
+            f"parameter batch: chunk_intervals must be a positive integer, got {chunk_intervals!r}"
+        )
+    chunk = int(chunk_intervals)
     params = _as_float_array(params)
     npar, t_len = system.param_dim, ref.shape[0]
     if params.ndim == 2 and params.shape[1] == npar:
@@ -539,15 +585,45 @@ def parameter_batch_rollout(
             f"got {params.shape}"
         )
     init = _check_init(system, init, ())
-    return _parameter_batch_jit(
-        system,
-        substeps_per_interval(max_step_s),
-        bool(with_sensitivity),
-        bool(dense),
-        ref,
-        intervals_s,
-        init,
-        params,
-        gains,
-        p_c,
-    )
+    n_runs = params.shape[0]
+    n_sub = substeps_per_interval(max_step_s)
+    n_chunks = max(1, -(-(t_len - 1) // chunk))
+    padded = n_chunks * chunk + 1
+    # Host inputs are padded, sliced and joined in numpy (each eager jax slice or concatenate
+    # of a new shape would compile a program of its own); under a trace in jax.numpy.
+    leaves = (ref, intervals_s, params, gains, p_c, *jax.tree_util.tree_leaves(init))
+    traced = any(isinstance(x, jax.core.Tracer) for x in leaves)
+    xp = jnp if traced else np
+    if not traced:
+        ref, intervals_s, params = (np.asarray(x) for x in (ref, intervals_s, params))
+        init = jax.tree_util.tree_map(np.asarray, init)
+    ref_p = xp.concatenate([ref, xp.repeat(ref[-1:], padded - t_len, axis=0)])
+    dt_p = xp.concatenate([intervals_s, xp.zeros(padded - t_len, dtype=intervals_s.dtype)])
+    if t_len > 1:
+        last = params[:, -1:]
+        params_p = xp.concatenate([params, xp.repeat(last, padded - t_len, axis=1)], axis=1)
+    else:  # no interval to repeat: the padding flies the controller's parameters (dt = 0)
+        params_p = xp.broadcast_to(p_c, (n_runs, padded - 1, npar))
+    state = jax.tree_util.tree_map(lambda x: xp.broadcast_to(x, (n_runs,) + x.shape), init)
+    pieces = []
+    for k in range(n_chunks):
+        rows = slice(k * chunk, k * chunk + chunk + 1)
+        steps = slice(k * chunk, k * chunk + chunk)
+        out = _parameter_batch_jit(
+            system,
+            n_sub,
+            bool(with_sensitivity),
+            bool(dense),
+            ref_p[rows],
+            dt_p[steps],
+            state,
+            params_p[:, steps],
+            gains,
+            p_c,
+        )
+        if not traced:
+            out = jax.device_get(out)
+        pieces.append(out)
+        state = out.final
+    n_dense = (t_len - 1) * n_sub + 1 if dense else None
+    return _join_chunks(pieces, t_len, n_dense, xp)
