@@ -160,7 +160,7 @@ def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_a
     """parameter_batch_rollout flies a trajectory in carried time chunks: 7-interval chunks
     (80 intervals: 12 chunks, the last padded) equal one chunk over the whole trajectory in
     every output (samples, substeps, inputs, final state), with a parameter schedule; and
-    trajectories of other lengths reuse the chunk's one compiled program."""
+    trajectories of other lengths, and other numbers of runs, reuse one compiled program."""
     from sensiplan.sensitivity.rollout import _parameter_batch_jit
 
     ref, dt = MANOEUVRE.reference_samples(), MANOEUVRE.intervals_s()
@@ -191,6 +191,21 @@ def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_a
         assert out.q.shape == (3, n, QUAD.state_dim)
         assert_close(np.asarray(out.q), np.asarray(full.q)[:, :n], rtol=0, atol=1e-12, what="q")
     assert _parameter_batch_jit._cache_size() == before, "no new program for a new length"
+    # 5 runs in groups of 2 (the last padded) equal the same runs in one group of 8; 1 and 7
+    # runs reuse the 8-run program of `full`
+    many = QUAD.nominal_params + QUAD.delta_p * rng.uniform(-1, 1, (5, QUAD.param_dim))
+    grouped = parameter_batch_rollout(QUAD, ref[:31], dt[:30], init, many, max_step_s=0.025,
+                                      chunk_intervals=7, run_group=2)  # fmt: skip
+    before = _parameter_batch_jit._cache_size()
+    one_group = parameter_batch_rollout(QUAD, ref[:31], dt[:30], init, many, max_step_s=0.025,
+                                        chunk_intervals=7)  # fmt: skip
+    assert grouped.q.shape == one_group.q.shape == (5, 31, QUAD.state_dim)
+    assert_close(np.asarray(grouped.q), np.asarray(one_group.q), rtol=1e-12, atol=1e-12)
+    for n_runs in (1, 7):
+        out = parameter_batch_rollout(QUAD, ref[:31], dt[:30], init, many[:1].repeat(n_runs, 0),
+                                      max_step_s=0.025, chunk_intervals=7)  # fmt: skip
+        assert out.u.shape == (n_runs, 31, QUAD.input_dim)
+    assert _parameter_batch_jit._cache_size() == before, "no new program for other run counts"
     with pytest.raises(ValueError, match="chunk_intervals"):
         parameter_batch_rollout(QUAD, ref, dt, init, params, chunk_intervals=0)
 

@@ -504,6 +504,9 @@ def pad_reference(
 #: carried state to state, so one compiled program serves a trajectory of any length (the
 #: verdict pads plans to 100 k samples: 99 intervals in two chunks, one interval of padding).
 PARAMETER_BATCH_CHUNK_INTERVALS = 50
+#: Runs per call of ``parameter_batch_rollout`` (the last group padded by repeating its last
+#: run): one program for any number of runs, and memory bounded by one group.
+PARAMETER_BATCH_RUNS = 8
 
 
 @partial(jax.jit, static_argnames=_STATIC)
@@ -558,6 +561,7 @@ def parameter_batch_rollout(
     with_sensitivity: bool = False,
     dense: bool = False,
     chunk_intervals: int = PARAMETER_BATCH_CHUNK_INTERVALS,
+    run_group: int = PARAMETER_BATCH_RUNS,
 ) -> RolloutOutput:
     """One reference flown with N true-parameter vectors in one vmapped call per time chunk
     (Monte Carlo, particles). params (N, np) or per-interval schedules (N, T-1, np); every
@@ -566,7 +570,9 @@ def parameter_batch_rollout(
     The trajectory is flown in chunks of ``chunk_intervals`` intervals, each starting from the
     runs' states at the end of the one before (the last chunk padded with zero-length
     intervals, which are exact identities), so every trajectory length runs the same compiled
-    program; the outputs equal one rollout over the whole trajectory (tests/test_sensitivity.py)."""
+    program; the outputs equal one rollout over the whole trajectory (tests/test_sensitivity.py).
+    The runs are flown in groups of ``run_group`` (the last padded), so any number of runs
+    runs the same program too."""
     ref, intervals_s, _, gains, p_c = _normalise_inputs(
         system, ref, intervals_s, None, gains, p_c, ()
     )
@@ -575,6 +581,11 @@ def parameter_batch_rollout(
             f"parameter batch: chunk_intervals must be a positive integer, got {chunk_intervals!r}"
         )
     chunk = int(chunk_intervals)
+    if int(run_group) != run_group or run_group < 1:
+        raise ValueError(
+            f"parameter batch: run_group must be a positive integer, got {run_group!r}"
+        )
+    group = int(run_group)
     params = _as_float_array(params)
     npar, t_len = system.param_dim, ref.shape[0]
     if params.ndim == 2 and params.shape[1] == npar:
@@ -604,26 +615,37 @@ def parameter_batch_rollout(
         params_p = xp.concatenate([params, xp.repeat(last, padded - t_len, axis=1)], axis=1)
     else:  # no interval to repeat: the padding flies the controller's parameters (dt = 0)
         params_p = xp.broadcast_to(p_c, (n_runs, padded - 1, npar))
-    state = jax.tree_util.tree_map(lambda x: xp.broadcast_to(x, (n_runs,) + x.shape), init)
-    pieces = []
-    for k in range(n_chunks):
-        rows = slice(k * chunk, k * chunk + chunk + 1)
-        steps = slice(k * chunk, k * chunk + chunk)
-        out = _parameter_batch_jit(
-            system,
-            n_sub,
-            bool(with_sensitivity),
-            bool(dense),
-            ref_p[rows],
-            dt_p[steps],
-            state,
-            params_p[:, steps],
-            gains,
-            p_c,
-        )
-        if not traced:
-            out = jax.device_get(out)
-        pieces.append(out)
-        state = out.final
+    n_groups = max(1, -(-n_runs // group))
+    extra_runs = n_groups * group - n_runs
+    params_p = xp.concatenate([params_p, xp.repeat(params_p[-1:], extra_runs, axis=0)])
     n_dense = (t_len - 1) * n_sub + 1 if dense else None
-    return _join_chunks(pieces, t_len, n_dense, xp)
+    groups = []
+    for g in range(n_groups):
+        runs = slice(g * group, (g + 1) * group)
+        state = jax.tree_util.tree_map(lambda x: xp.broadcast_to(x, (group,) + x.shape), init)
+        pieces = []
+        for k in range(n_chunks):
+            rows = slice(k * chunk, k * chunk + chunk + 1)
+            steps = slice(k * chunk, k * chunk + chunk)
+            out = _parameter_batch_jit(
+                system,
+                n_sub,
+                bool(with_sensitivity),
+                bool(dense),
+                ref_p[rows],
+                dt_p[steps],
+                state,
+                params_p[runs, steps],
+                gains,
+                p_c,
+            )
+            if not traced:
+                out = jax.device_get(out)
+            pieces.append(out)
+            state = out.final
+        groups.append(_join_chunks(pieces, t_len, n_dense, xp))
+    if len(groups) == 1:
+        joined = groups[0]
+    else:
+        joined = jax.tree_util.tree_map(lambda *a: xp.concatenate(a, axis=0), *groups)
+    return jax.tree_util.tree_map(lambda a: a[:n_runs], joined)
