@@ -191,8 +191,8 @@ def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_a
         assert out.q.shape == (3, n, QUAD.state_dim)
         assert_close(np.asarray(out.q), np.asarray(full.q)[:, :n], rtol=0, atol=1e-12, what="q")
     assert _parameter_batch_jit._cache_size() == before, "no new program for a new length"
-    # 5 runs in groups of 2 (the last padded) equal the same runs in one group of 8; 1 and 7
-    # runs reuse the 8-run program of `full`
+    # 5 runs in groups of 2 (the last padded) equal the same runs in one group of 8 (the
+    # smallest run bucket); 1 and 7 runs reuse the 8-run program of `full`
     many = QUAD.nominal_params + QUAD.delta_p * rng.uniform(-1, 1, (5, QUAD.param_dim))
     grouped = parameter_batch_rollout(QUAD, ref[:31], dt[:30], init, many, max_step_s=0.025,
                                       chunk_intervals=7, run_group=2)  # fmt: skip
@@ -208,6 +208,19 @@ def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_a
     assert _parameter_batch_jit._cache_size() == before, "no new program for other run counts"
     with pytest.raises(ValueError, match="chunk_intervals"):
         parameter_batch_rollout(QUAD, ref, dt, init, params, chunk_intervals=0)
+
+
+def test_run_groups_cover_the_runs_from_the_buckets_and_pad_only_the_last_group():
+    from sensiplan.sensitivity.rollout import PARAMETER_BATCH_RUN_BUCKETS, run_groups
+
+    assert run_groups(30) == [32] and run_groups(200) == [256]
+    assert run_groups(300) == [256, 32, 16] and run_groups(1) == [8]
+    for n in range(1, 1500):
+        sizes = run_groups(n)
+        assert set(sizes) <= set(PARAMETER_BATCH_RUN_BUCKETS), (n, sizes)
+        assert sum(sizes[:-1]) < n <= sum(sizes), (n, sizes)
+        padded = sum(sizes) - n
+        assert padded * 4 <= sizes[-1] or n < 8 or padded < 8, (n, sizes)
 
 
 def test_halving_the_step_changes_radii_by_under_1_percent():

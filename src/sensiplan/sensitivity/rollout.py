@@ -504,9 +504,27 @@ def pad_reference(
 #: carried state to state, so one compiled program serves a trajectory of any length (the
 #: verdict pads plans to 100 k samples: 99 intervals in two chunks, one interval of padding).
 PARAMETER_BATCH_CHUNK_INTERVALS = 50
-#: Runs per call of ``parameter_batch_rollout`` (the last group padded by repeating its last
-#: run): one program for any number of runs, and memory bounded by one group.
-PARAMETER_BATCH_RUNS = 8
+#: Group sizes of the runs of ``parameter_batch_rollout`` (``run_groups``): any number of
+#: runs needs at most these seven programs. Larger groups run faster per run (200 runs of an
+#: 80-sample trajectory: 290 ms of CPU in groups of 8, 200 ms in groups of 32, 145 ms in one).
+PARAMETER_BATCH_RUN_BUCKETS = (8, 16, 32, 64, 128, 256, 512)
+
+
+def run_groups(n_runs: int) -> list[int]:
+    """Group sizes (from PARAMETER_BATCH_RUN_BUCKETS, largest first) that fly ``n_runs`` runs:
+    the smallest bucket holding the rest when it pads at most a quarter of it, else the
+    largest bucket not above the rest (30 -> [32]; 200 -> [256]; 300 -> [256, 32, 16]). Only
+    the last group is padded."""
+    sizes, rest = [], int(n_runs)
+    while rest > 0:
+        fits = [b for b in PARAMETER_BATCH_RUN_BUCKETS if b >= rest]
+        if fits and (fits[0] - rest) * 4 <= fits[0] or rest < PARAMETER_BATCH_RUN_BUCKETS[0]:
+            sizes.append(fits[0])
+            break
+        size = max(b for b in PARAMETER_BATCH_RUN_BUCKETS if b <= rest)
+        sizes.append(size)
+        rest -= size
+    return sizes or [PARAMETER_BATCH_RUN_BUCKETS[0]]
 
 
 @partial(jax.jit, static_argnames=_STATIC)
@@ -561,7 +579,7 @@ def parameter_batch_rollout(
     with_sensitivity: bool = False,
     dense: bool = False,
     chunk_intervals: int = PARAMETER_BATCH_CHUNK_INTERVALS,
-    run_group: int = PARAMETER_BATCH_RUNS,
+    run_group: int | None = None,
 ) -> RolloutOutput:
     """One reference flown with N true-parameter vectors in one vmapped call per time chunk
     (Monte Carlo, particles). params (N, np) or per-interval schedules (N, T-1, np); every
@@ -571,8 +589,8 @@ def parameter_batch_rollout(
     runs' states at the end of the one before (the last chunk padded with zero-length
     intervals, which are exact identities), so every trajectory length runs the same compiled
     program; the outputs equal one rollout over the whole trajectory (tests/test_sensitivity.py).
-    The runs are flown in groups of ``run_group`` (the last padded), so any number of runs
-    runs the same program too."""
+    The runs are flown in groups of ``run_group`` runs (default: ``run_groups``; the last group
+    padded), so any number of runs needs few programs too."""
     ref, intervals_s, _, gains, p_c = _normalise_inputs(
         system, ref, intervals_s, None, gains, p_c, ()
     )
@@ -581,11 +599,10 @@ def parameter_batch_rollout(
             f"parameter batch: chunk_intervals must be a positive integer, got {chunk_intervals!r}"
         )
     chunk = int(chunk_intervals)
-    if int(run_group) != run_group or run_group < 1:
+    if run_group is not None and (int(run_group) != run_group or run_group < 1):
         raise ValueError(
             f"parameter batch: run_group must be a positive integer, got {run_group!r}"
         )
-    group = int(run_group)
     params = _as_float_array(params)
     npar, t_len = system.param_dim, ref.shape[0]
     if params.ndim == 2 and params.shape[1] == npar:
@@ -597,6 +614,10 @@ def parameter_batch_rollout(
         )
     init = _check_init(system, init, ())
     n_runs = params.shape[0]
+    if run_group is None:
+        sizes = run_groups(n_runs)
+    else:
+        sizes = [int(run_group)] * max(1, -(-n_runs // int(run_group)))
     n_sub = substeps_per_interval(max_step_s)
     n_chunks = max(1, -(-(t_len - 1) // chunk))
     padded = n_chunks * chunk + 1
@@ -615,14 +636,14 @@ def parameter_batch_rollout(
         params_p = xp.concatenate([params, xp.repeat(last, padded - t_len, axis=1)], axis=1)
     else:  # no interval to repeat: the padding flies the controller's parameters (dt = 0)
         params_p = xp.broadcast_to(p_c, (n_runs, padded - 1, npar))
-    n_groups = max(1, -(-n_runs // group))
-    extra_runs = n_groups * group - n_runs
+    extra_runs = sum(sizes) - n_runs
     params_p = xp.concatenate([params_p, xp.repeat(params_p[-1:], extra_runs, axis=0)])
     n_dense = (t_len - 1) * n_sub + 1 if dense else None
     groups = []
-    for g in range(n_groups):
-        runs = slice(g * group, (g + 1) * group)
-        state = jax.tree_util.tree_map(lambda x: xp.broadcast_to(x, (group,) + x.shape), init)
+    for g, group in enumerate(sizes):
+        first = sum(sizes[:g])
+        runs = slice(first, first + group)
+        state = jax.tree_util.tree_map(lambda x, n=group: xp.broadcast_to(x, (n,) + x.shape), init)
         pieces = []
         for k in range(n_chunks):
             rows = slice(k * chunk, k * chunk + chunk + 1)
