@@ -210,6 +210,33 @@ def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_a
         parameter_batch_rollout(QUAD, ref, dt, init, params, chunk_intervals=0)
 
 
+def test_long_sample_intervals_are_integrated_in_steps_no_longer_than_max_step():
+    """A trajectory sampled every 1 s (the manoeuvre's samples at 0, 1, ..., 4 s) flies as its
+    0.05 s resampling, the same reference (optimisation.catch.resample): tubes, and Monte Carlo
+    states at the samples and between them. Each 1 s interval used to get the 5 RK4 steps of a
+    0.05 s one (0.2 s steps: the attitude loop diverged, radii of 4,000 km on a hover)."""
+    from sensiplan.optimisation.catch import resample
+    from sensiplan.sensitivity import monte_carlo_rollouts
+    from sensiplan.trajectory import DesiredTrajectory
+
+    coarse = DesiredTrajectory.from_reference_samples(
+        MANOEUVRE.t_s[::20], MANOEUVRE.reference_samples()[::20]
+    )
+    fine = resample(coarse, 20)
+    assert coarse.num_samples == 5 and fine.num_samples == 81
+    a, b = compute_tubes(QUAD, coarse), compute_tubes(QUAD, fine)
+    assert_close(a.q, b.q[::20], rtol=0, atol=1e-9, what="q")
+    assert_close(a.r_q, b.r_q[::20], rtol=1e-7, atol=1e-10, what="r_q")
+    assert np.max(b.r_q[:, :3]) < 0.2, "sane radii"
+    params = QUAD.nominal_params + QUAD.delta_p * np.array([[1, -1, 1, -1, 1, -1.0]])
+    states, _ = monte_carlo_rollouts(QUAD, coarse, params)
+    fine_states, _ = monte_carlo_rollouts(QUAD, fine, params)
+    assert_close(states, fine_states[:, ::20], rtol=0, atol=1e-9, what="Monte Carlo states")
+    between, _ = monte_carlo_rollouts(QUAD, coarse, params, substeps=4)  # every 0.25 s
+    assert between.shape == (1, 17, QUAD.state_dim)
+    assert_close(between, fine_states[:, ::5], rtol=0, atol=1e-9, what="states every 0.25 s")
+
+
 def test_run_groups_cover_the_runs_from_the_buckets_and_pad_only_the_last_group():
     from sensiplan.sensitivity.rollout import PARAMETER_BATCH_RUN_BUCKETS, run_groups
 

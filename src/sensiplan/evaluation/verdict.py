@@ -309,7 +309,8 @@ def monte_carlo_verdict(
         schedule = np.repeat(params[:, None], t_len - 1, axis=1)
     ref = traj.reference_samples()
     init = initial_rollout_state(system, ref[0])
-    n_sub = substeps_per_interval(check_step_s)
+    # enough substeps that none is longer than check_step_s, however long the sample interval
+    n_sub = substeps_per_interval(check_step_s, float(np.max(traj.intervals_s(), initial=0.0)))
     times = dense_times(traj, n_sub)
     half = jnp.asarray(scene.robot.half_extents, dtype=jnp.float64)
     centre = jnp.asarray(scene.robot.center, dtype=jnp.float64)
@@ -331,7 +332,7 @@ def monte_carlo_verdict(
         count = len(rows)
         out = parameter_batch_rollout(
             system, ref, traj.intervals_s(), init, schedule[idx], gains=gains,
-            max_step_s=check_step_s, dense=True,
+            substeps=n_sub, dense=True,
         )  # fmt: skip
         positions, rotations, finite, translation, growth = (
             np.asarray(a)[:count] for a in _margined_poses(system, out.q_dense, half, centre)

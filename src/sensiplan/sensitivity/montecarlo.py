@@ -1,17 +1,18 @@
 """Monte Carlo simulation of the closed loop with sampled true parameters.
 
 The controller always uses p_c (the nominal parameters) and the given gains; only the robot's
-true parameters p vary. All runs of one trajectory go through one vmapped, jitted call.
+true parameters p vary. The runs go through `parameter_batch_rollout` (groups of runs, time chunks).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.sensitivity.rollout import (
     DEFAULT_MAX_STEP_S,
-    NOMINAL_SAMPLE_TIME_S,
     RolloutState,
     initial_rollout_state,
     parameter_batch_rollout,
@@ -76,9 +77,10 @@ def monte_carlo_rollouts(
     params (N, np), or (N, T-1, np) per-interval schedules (parameter-change events); the
     controller uses p_c (default system.nominal_params) and gains (default system's).
     init defaults to the robot on the first desired state. Returns (states (N, T, nq),
-    inputs (N, T, nu)) as numpy arrays. With ``substeps`` = n, each sample interval is
-    integrated in exactly n RK4 steps (max_step_s is then ignored) and the states are returned
-    at every step: (N, (T-1) n + 1, nq) (the inputs stay at the samples)."""
+    inputs (N, T, nu)) as numpy arrays. With ``substeps`` = n the states are returned n times
+    per sample interval, at equal steps: (N, (T-1) n + 1, nq) (the inputs stay at the samples);
+    the integration still takes RK4 steps of at most max_step_s [s]: each interval is
+    integrated in the smallest multiple of n steps that keeps them that short."""
     ref = traj.reference_samples()
     p_nominal = system.nominal_params if p_c is None else np.asarray(p_c, dtype=float)
     if init is None:
@@ -86,14 +88,19 @@ def monte_carlo_rollouts(
     params = np.asarray(params, dtype=float)
     if not np.all(np.isfinite(params)):
         raise ValueError("monte_carlo_rollouts: params contain non-finite values")
+    intervals = traj.intervals_s()
+    integration, every = None, 1
     if substeps is not None:
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"monte_carlo_rollouts: substeps must be >= 1, got {substeps!r}")
-        max_step_s = NOMINAL_SAMPLE_TIME_S / int(substeps)  # exactly `substeps` per interval
+        longest = float(np.max(intervals, initial=0.0))
+        needed = math.ceil(longest / max_step_s - 1e-9) if longest > 0 else 1
+        every = max(1, -(-needed // int(substeps)))  # RK4 steps per returned state
+        integration = every * int(substeps)
     out = parameter_batch_rollout(
         system,
         ref,
-        traj.intervals_s(),
+        intervals,
         init,
         params,
         gains=gains,
@@ -101,6 +108,7 @@ def monte_carlo_rollouts(
         max_step_s=max_step_s,
         with_sensitivity=False,
         dense=substeps is not None,
+        substeps=integration,
     )
-    q = out.q_dense if substeps is not None else out.q
+    q = np.asarray(out.q_dense)[:, ::every] if substeps is not None else out.q
     return np.asarray(q), np.asarray(out.u)

@@ -79,11 +79,30 @@ class RolloutOutput(NamedTuple):
     Pi_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq, np), dense and with sensitivity
 
 
-def substeps_per_interval(max_step_s: float) -> int:
-    """Number of RK4 substeps per sample interval: ceil(0.05 s / max_step_s)."""
+def substeps_per_interval(
+    max_step_s: float, longest_interval_s: float = NOMINAL_SAMPLE_TIME_S
+) -> int:
+    """Number of RK4 substeps per sample interval: ceil(max(longest_interval_s, 0.05 s) /
+    max_step_s), so that no substep of an interval up to longest_interval_s [s] is longer than
+    max_step_s (shorter intervals get as many, shorter, substeps)."""
     if not (max_step_s > 0 and math.isfinite(max_step_s)):
         raise ValueError(f"max_step_s must be a positive number of seconds, got {max_step_s!r}")
-    return max(1, math.ceil(NOMINAL_SAMPLE_TIME_S / max_step_s - 1e-9))
+    longest = max(float(longest_interval_s), NOMINAL_SAMPLE_TIME_S)
+    if not math.isfinite(longest):
+        raise ValueError(f"rollout: the longest interval must be finite, got {longest_interval_s}")
+    return max(1, math.ceil(longest / max_step_s - 1e-9))
+
+
+def _substeps_for(intervals_s, max_step_s: float, substeps: int | None) -> int:
+    """The rollout's substeps per interval: ``substeps`` when given, else enough for the
+    longest of ``intervals_s`` (a traced array counts as 0.05 s intervals: the planners')."""
+    if substeps is not None:
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"rollout: substeps must be a positive integer, got {substeps!r}")
+        return int(substeps)
+    if isinstance(intervals_s, jax.core.Tracer):
+        return substeps_per_interval(max_step_s)
+    return substeps_per_interval(max_step_s, float(np.max(np.asarray(intervals_s), initial=0.0)))
 
 
 def interpolate_reference(
@@ -408,6 +427,7 @@ def closed_loop_rollout(
     max_step_s: float = DEFAULT_MAX_STEP_S,
     with_sensitivity: bool = True,
     dense: bool = False,
+    substeps: int | None = None,
 ) -> RolloutOutput:
     """Simulate the closed loop along a reference and, optionally, its sensitivity (eq. 3).
 
@@ -416,6 +436,8 @@ def closed_loop_rollout(
     (T-1, np) (default p_c: the nominal run); gains (nk,) (default system.default_gains);
     p_c (np,) what the controller believes (default system.nominal_params).
     With a schedule, Pi is the sensitivity to a common shift of every interval's parameters.
+    Each interval is integrated in ``substeps`` equal RK4 steps (default: enough that none is
+    longer than max_step_s [s] in the longest interval, `substeps_per_interval`).
     Returns a RolloutOutput whose sample 0 is init.
     """
     ref, intervals_s, p_sched, gains, p_c = _normalise_inputs(
@@ -424,7 +446,7 @@ def closed_loop_rollout(
     init = _check_init(system, init, ())
     return _rollout_jit(
         system,
-        substeps_per_interval(max_step_s),
+        _substeps_for(intervals_s, max_step_s, substeps),
         bool(with_sensitivity),
         bool(dense),
         ref,
@@ -448,6 +470,7 @@ def batched_closed_loop_rollout(
     max_step_s: float = DEFAULT_MAX_STEP_S,
     with_sensitivity: bool = True,
     dense: bool = False,
+    substeps: int | None = None,
 ) -> RolloutOutput:
     """closed_loop_rollout for B trajectories of equal length in one vmapped, jitted call.
 
@@ -467,7 +490,7 @@ def batched_closed_loop_rollout(
     init = _check_init(system, init, batch)
     return _batched_rollout_jit(
         system,
-        substeps_per_interval(max_step_s),
+        _substeps_for(intervals_s, max_step_s, substeps),
         bool(with_sensitivity),
         bool(dense),
         ref,
@@ -580,10 +603,11 @@ def parameter_batch_rollout(
     dense: bool = False,
     chunk_intervals: int = PARAMETER_BATCH_CHUNK_INTERVALS,
     run_group: int | None = None,
+    substeps: int | None = None,
 ) -> RolloutOutput:
     """One reference flown with N true-parameter vectors in one vmapped call per time chunk
     (Monte Carlo, particles). params (N, np) or per-interval schedules (N, T-1, np); every
-    output has a leading N axis.
+    output has a leading N axis. max_step_s and substeps as in closed_loop_rollout.
 
     The trajectory is flown in chunks of ``chunk_intervals`` intervals, each starting from the
     runs' states at the end of the one before (the last chunk padded with zero-length
@@ -618,7 +642,7 @@ def parameter_batch_rollout(
         sizes = run_groups(n_runs)
     else:
         sizes = [int(run_group)] * max(1, -(-n_runs // int(run_group)))
-    n_sub = substeps_per_interval(max_step_s)
+    n_sub = _substeps_for(intervals_s, max_step_s, substeps)
     n_chunks = max(1, -(-(t_len - 1) // chunk))
     padded = n_chunks * chunk + 1
     # Host inputs are padded, sliced and joined in numpy (each eager jax slice or concatenate
