@@ -15,7 +15,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NoReturn
 
 from sensiplan.jax_config import configure_jax
 
@@ -67,8 +67,19 @@ def _end_progress_lines() -> None:
         _open_lines.pop()()
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ArgumentParser whose option errors are one line on stderr (no usage block), exit
+    status 2: ``sensiplan plan: error: argument --mc-runs: '-1' must be at least 1 (see
+    sensiplan plan --help)``. Sub-command parsers are of this class too (``add_subparsers``
+    uses the parent's class); --help is unchanged."""
+
+    def error(self, message: str) -> NoReturn:
+        text = " ".join(message.splitlines())
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="sensiplan",
         description="Robust quadrotor motion planning with closed-loop sensitivity tubes.",
         epilog=EXIT_STATUS_HELP[:1].upper() + EXIT_STATUS_HELP[1:] + ".",
@@ -100,7 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         configure_jax()  # float64, XLA flags, compilation cache: before any JAX computation
         parser = build_parser()
-        args = parser.parse_args(argv)
+        args, unknown = parser.parse_known_args(argv)
+        if unknown:  # named by the sub-command, so the hint points at its --help
+            _command_parser(parser, getattr(args, "command", None)).error(
+                f"unrecognized arguments: {' '.join(unknown)}"
+            )
         if not getattr(args, "func", None):
             parser.print_help()
             return EXIT_BAD_INPUT
@@ -146,6 +161,15 @@ def main(argv: list[str] | None = None) -> int:
         sys.unraisablehook = previous_hook
         if interrupted:
             _set_sigint(previous_sigint)
+
+
+def _command_parser(parser: argparse.ArgumentParser,
+                    command: str | None) -> argparse.ArgumentParser:
+    """The parser of sub-command ``command`` (``parser`` itself when there is none)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
+            return action.choices[command]
+    return parser
 
 
 def _set_sigint(handler: Any) -> Any:

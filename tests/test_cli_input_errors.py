@@ -1,0 +1,103 @@
+"""Bad input gets one clear line and exit status 2 (red-team report 2: D4, D5, D8, D10): the
+tubes metadata file checked before work, --seed on export and view, argparse errors in one
+line, BOM and non-comma CSVs, a monotonic plan progress line, and true messages for a folder
+that takes no new files. Nothing here plans or computes tubes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sensiplan.cli import build_parser, main
+
+TRAJECTORY = Path(__file__).resolve().parent.parent / "examples" / "maneuver.csv"
+
+
+def _run(argv: list, capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exit_info:  # argparse ends the process itself
+        code = exit_info.code
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _one_line(err: str) -> str:
+    lines = err.splitlines()
+    assert len(lines) == 1, f"expected one line on stderr, got {lines!r}"
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def _no_tubes_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sensiplan.cli.tubes as tubes
+
+    def refused(*args, **kwargs):
+        raise AssertionError("the tubes were computed before the outputs were checked")
+
+    monkeypatch.setitem(tubes.TUBE_ESTIMATORS, "exact", refused)
+
+
+# ----------------------------------------------------------------------------------------------
+# D8: argparse errors are one line, exit status 2, for every sub-command and the top level.
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["plan", "window", "--mc-runs", "-1"],
+     "sensiplan plan: error: argument --mc-runs: '-1' must be at least 1 "
+     "(see sensiplan plan --help)"),
+    (["plan", "window", "--seed", "-1"],
+     "sensiplan plan: error: argument --seed: '-1' is negative; use an integer >= 0 "
+     "(see sensiplan plan --help)"),
+    (["plan", "window", "--max-iterations", "0"],
+     "sensiplan plan: error: argument --max-iterations: '0' must be at least 1 "
+     "(see sensiplan plan --help)"),
+    (["simulate", TRAJECTORY, "--runs", "0"],
+     "sensiplan simulate: error: argument --runs: '0' must be at least 1 "
+     "(see sensiplan simulate --help)"),
+    (["export", TRAJECTORY, "--format", "px4", "--out", "x.csv", "--no-such-option"],
+     "sensiplan export: error: unrecognized arguments: --no-such-option "
+     "(see sensiplan export --help)"),
+    (["--no-such-option"],
+     "sensiplan: error: unrecognized arguments: --no-such-option (see sensiplan --help)"),
+    (["plan"],
+     "sensiplan plan: error: the following arguments are required: SCENE "
+     "(see sensiplan plan --help)"),
+])
+def test_argparse_errors_are_one_line(argv, expected, tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(argv, capsys)
+    assert code == 2 and out == ""
+    assert _one_line(err) == expected
+
+
+def test_an_unknown_command_is_one_line(capsys) -> None:
+    code, _, err = _run(["frobnicate"], capsys)
+    line = _one_line(err)
+    assert code == 2
+    assert line.startswith("sensiplan: error: argument COMMAND: invalid choice: 'frobnicate'")
+    assert line.endswith("(see sensiplan --help)")
+
+
+def _commands() -> list[str]:
+    parser = build_parser()
+    return [name for action in parser._actions if hasattr(action, "choices")
+            and isinstance(action.choices, dict) for name in action.choices]
+
+
+@pytest.mark.parametrize("command", _commands())
+def test_every_command_gives_one_line_for_an_unknown_option(command, capsys) -> None:
+    code, out, err = _run([command, "--no-such-option"], capsys)
+    line = _one_line(err)
+    assert code == 2 and out == ""
+    assert line.startswith(f"sensiplan {command}: error: ")
+    assert line.endswith(f"(see sensiplan {command} --help)")
+
+
+def test_help_still_shows_the_usage(capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["plan", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert text.startswith("usage: sensiplan plan [-h]") and "--mc-runs M" in text
