@@ -5,6 +5,10 @@ that takes no new files. Nothing here plans or computes tubes."""
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import json
+import os
 from pathlib import Path
 
 import pytest
@@ -37,6 +41,60 @@ def _no_tubes_work(monkeypatch: pytest.MonkeyPatch) -> None:
         raise AssertionError("the tubes were computed before the outputs were checked")
 
     monkeypatch.setitem(tubes.TUBE_ESTIMATORS, "exact", refused)
+
+
+# ----------------------------------------------------------------------------------------------
+# D4: the tubes metadata file is checked and locked before any work.
+
+
+def test_tubes_refuses_a_folder_in_place_of_its_metadata_file_before_work(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    _no_tubes_work(monkeypatch)
+    meta = tmp_path / "t.meta.json"
+    meta.mkdir()
+    code, out, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
+    line = _one_line(err)
+    assert code == 2 and out == ""
+    assert line == (f"sensiplan tubes: error: --out: the metadata file {meta} (written beside "
+                    f"{tmp_path / 't.csv'}) is a folder; remove it or choose another --out")
+    assert ".tmp" not in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.meta.json"], "no CSV, no lock left"
+
+
+def test_tubes_refuses_a_metadata_file_in_use_by_another_run(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    _no_tubes_work(monkeypatch)
+    lock = tmp_path / ".t.meta.json.lock"
+    # A flock is per open file, so one taken here blocks the command's own open of the lock.
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.write(fd, json.dumps({"pid": os.getpid(), "command": "sensiplan tubes",
+                                 "started": "now"}).encode())
+        code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
+    finally:
+        os.close(fd)
+    assert code == 2
+    assert f"the file {tmp_path / 't.meta.json'} is in use by another run" in _one_line(err)
+    assert not (tmp_path / "t.csv").exists() and not (tmp_path / ".t.csv.lock").exists()
+
+
+def test_a_failed_atomic_write_names_the_output_not_its_temp_file(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    import sensiplan.cli.tubes as tubes
+
+    temp = tmp_path / ".t.meta.json.4a8l8ka2.tmp"
+
+    def failing(args):
+        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(temp))
+
+    monkeypatch.setattr(tubes, "run", failing)
+    code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
+    assert code == 2
+    assert _one_line(err) == f"sensiplan tubes: error: {tmp_path / 't.meta.json'}: Is a directory"
 
 
 # ----------------------------------------------------------------------------------------------

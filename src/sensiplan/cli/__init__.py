@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import signal
 import sys
 from collections.abc import Callable
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except OSError as exc:  # e.g. a disk that fills up while the outputs are written
         _end_progress_lines()
-        where = f"{exc.filename}: " if exc.filename else ""
+        where = f"{_output_name(exc.filename)}: " if exc.filename else ""
         print(f"{command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
@@ -161,6 +162,17 @@ def main(argv: list[str] | None = None) -> int:
         sys.unraisablehook = previous_hook
         if interrupted:
             _set_sigint(previous_sigint)
+
+
+def _output_name(filename: Any) -> Any:
+    """The file a message should name: the output itself for the temp file that
+    ``sensiplan.atomic.atomic_open`` writes beside it (``.NAME.XXXXXXXX.tmp``), which the user
+    never asked for; any other name unchanged."""
+    name = os.path.basename(os.fspath(filename)) if isinstance(filename, str | os.PathLike) else ""
+    match = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]{8}\.tmp", name)
+    if match is None:
+        return filename
+    return os.path.join(os.path.dirname(os.fspath(filename)), match.group(1))
 
 
 def _command_parser(parser: argparse.ArgumentParser,

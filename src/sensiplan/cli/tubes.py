@@ -8,7 +8,8 @@ W = diag(delta_p^2), or ``box`` r_i = sum_j |Pi_ij| delta_p_j (first-order bound
 parameter box).
 
 Writes TUBES.csv (columns in ``sensiplan.trajectory_io``), TUBES.meta.json beside it (command,
-options, seed, gains, delta_p, versions, and the summary printed), and with --plot a figure.
+options, seed, gains, delta_p, versions, and the summary printed), and with --plot a figure; all
+of them are checked and locked before any work.
 
 The tube estimator is one function per ``--tubes`` choice in ``TUBE_ESTIMATORS``; ``exact``
 integrates eq. 3; ``gru`` predicts with a trained GRU (the shipped model unless ``--model``).
@@ -151,10 +152,27 @@ def _print_summary(path: Path, summary: dict[str, Any], estimator: str, method: 
               f"{1e3 * summary['nominal_tracking_error_max_m']:.3f} mm")
 
 
+def meta_path_of(out: Path) -> Path:
+    """The metadata file written beside the tubes CSV ``out``: TUBES.meta.json."""
+    return out.with_suffix(".meta.json")
+
+
+def prepare_meta_path(out: Path) -> Path:
+    """Check and lock the metadata file of ``out`` before any work, like ``--out`` itself: a
+    folder or other non-regular file in its place is refused in one line naming it."""
+    meta = meta_path_of(out)
+    if meta.is_dir() or (meta.exists() and not meta.is_file()):
+        kind = "a folder" if meta.is_dir() else "not a regular file"
+        raise CliError(f"--out: the metadata file {meta} (written beside {out}) is {kind}; "
+                       "remove it or choose another --out")
+    return prepare_output_path(meta, "--out")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run `sensiplan tubes`."""
     max_step_s = positive_seconds("--max-step", args.max_step_s, MAX_INTERNAL_STEP_S)
     out = prepare_output_path(args.out, "--out")
+    meta_path = prepare_meta_path(out)
     plot_path = prepare_output_path(args.plot, "--plot") if args.plot is not None else None
     if plot_path is not None and plot_path.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise CliError(f"--plot: {plot_path} must end in .png, .pdf or .svg")
@@ -211,8 +229,7 @@ def run(args: argparse.Namespace) -> int:
         "input_min": input_min,
         "input_max": input_max,
     })
-    meta_path = write_json_atomic(out.with_suffix(".meta.json"),
-                                  {**metadata, "summary": summary})
+    write_json_atomic(meta_path, {**metadata, "summary": summary})
     _print_summary(args.trajectory, summary, args.tubes, args.method, max_step_s)
     print(f"wrote {out} and {meta_path}")
     if plot_path is not None:
