@@ -98,6 +98,47 @@ def test_a_failed_atomic_write_names_the_output_not_its_temp_file(
 
 
 # ----------------------------------------------------------------------------------------------
+# D5: export and view take --seed; their output does not depend on it.
+
+
+def _help_of(command: str, capsys: pytest.CaptureFixture[str]) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.parametrize("command", ["export", "view"])
+def test_export_and_view_help_say_the_output_does_not_depend_on_the_seed(command, capsys) -> None:
+    text = _help_of(command, capsys)
+    assert "--seed SEED random seed, integer >= 0 (default 0);" in text
+    assert "does not depend on it" in text
+
+
+def test_export_takes_a_seed_and_writes_the_same_file(tmp_path, capsys) -> None:
+    for seed in ("0", "7"):
+        code, out, err = _run(["export", TRAJECTORY, "--format", "px4",
+                               "--out", tmp_path / f"s{seed}.csv", "--seed", seed], capsys)
+        assert code == 0 and err == "", err
+    assert (tmp_path / "s0.csv").read_bytes() == (tmp_path / "s7.csv").read_bytes()
+    code, _, err = _run(["export", TRAJECTORY, "--format", "px4", "--out", tmp_path / "n.csv",
+                         "--seed", "-1"], capsys)
+    assert code == 2 and "argument --seed: '-1' is negative" in _one_line(err)
+
+
+def test_view_takes_a_seed_and_writes_the_same_page(tmp_path, capsys) -> None:
+    result = tmp_path / "plan"
+    result.mkdir()
+    (result / "result.json").write_text(json.dumps(
+        {"status": "timeout", "scene": "window", "seed": 0, "planner": "r-sarrt"}))
+    for seed in ("0", "7"):
+        code, _, err = _run(["view", result, "--seed", seed, "--out", tmp_path / f"{seed}.html"],
+                            capsys)
+        assert code == 0 and err == "", err
+    assert (tmp_path / "0.html").read_bytes() == (tmp_path / "7.html").read_bytes()
+
+
+# ----------------------------------------------------------------------------------------------
 # D8: argparse errors are one line, exit status 2, for every sub-command and the top level.
 
 

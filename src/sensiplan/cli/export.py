@@ -1,5 +1,5 @@
 """`sensiplan export RESULT_DIR --format ros2-bag|px4|crazyflie --out PATH [--frame-id F]
-[--start-time S]`: the planned trajectory in a format a flight stack reads.
+[--start-time S] [--seed SEED]`: the planned trajectory in a format a flight stack reads.
 
 RESULT_DIR is a folder `sensiplan plan` (or `optimise`) wrote with its trajectory.csv, or a
 desired-trajectory CSV itself. Formats (src/sensiplan/export/):
@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from sensiplan.cli import CliError
+from sensiplan.cli.common import add_seed_argument
 from sensiplan.cli.outputs import _acquire, prepare_output_dir, prepare_output_file
 
 FORMATS = ("ros2-bag", "px4", "crazyflie")
@@ -60,6 +61,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--start-time", default=0.0, type=float, metavar="S",
                         help="ros2-bag: stamp of the first sample, s since the epoch "
                         "(default 0)")  # fmt: skip
+    add_seed_argument(parser, note="; export draws nothing, so the output does not depend on "
+                      "it, and none of the formats holds a run record to store it in")
     parser.set_defaults(func=run)
 
 

@@ -1,5 +1,6 @@
 """`sensiplan view RESULT_DIR [--scene S] [--runs RUNS.npz [--report VERDICT.json]]
-[--out FILE]`: write the interactive 3-D view (plan.html) of a `sensiplan plan` result.
+[--out FILE] [--seed SEED]`: write the interactive 3-D view (plan.html) of a
+`sensiplan plan` result.
 
 RESULT_DIR is a folder `sensiplan plan` wrote: result.json (always), trajectory.csv and tubes.csv
 (a solved plan). The page shows the scene (obstacles, rings, waypoints, start, goal), the planned
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from sensiplan.cli import CliError
-from sensiplan.cli.common import load_scene
+from sensiplan.cli.common import add_seed_argument, load_scene
 from sensiplan.cli.outputs import prepare_output_file
 
 
@@ -52,6 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "--report`): colours them by outcome")  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, metavar="FILE",
                         help="the page to write (default RESULT_DIR/plan.html)")
+    add_seed_argument(parser, note="; view draws nothing, so the page does not depend on it "
+                      "(it shows the seed of the plan, from result.json)")
     parser.set_defaults(func=run)
 
 
