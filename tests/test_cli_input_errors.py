@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import io
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
-from sensiplan.cli import build_parser, main
+from sensiplan.cli import CliError, build_parser, main
+from sensiplan.trajectory_io import TrajectoryFileError, read_desired_trajectory
 
 TRAJECTORY = Path(__file__).resolve().parent.parent / "examples" / "maneuver.csv"
 
@@ -200,3 +203,115 @@ def test_help_still_shows_the_usage(capsys) -> None:
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
     assert text.startswith("usage: sensiplan plan [-h]") and "--mc-runs M" in text
+
+
+# ----------------------------------------------------------------------------------------------
+# D10 (a, b): a byte-order mark is read; a ';' or tab separated file gets one clear line.
+
+
+def test_a_csv_with_a_byte_order_mark_is_read(tmp_path) -> None:
+    plain = read_desired_trajectory(TRAJECTORY)
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + TRAJECTORY.read_bytes())
+    read = read_desired_trajectory(bom)
+    assert read.t_s.tolist() == plain.t_s.tolist()
+    assert read.position.tolist() == plain.position.tolist()
+
+
+@pytest.mark.parametrize("separator, named", [(";", "';'"), ("\t", "tabs")])
+def test_a_csv_not_separated_by_commas_is_refused_in_one_short_line(
+    separator, named, tmp_path, capsys, monkeypatch
+) -> None:
+    path = tmp_path / "other.csv"
+    path.write_text(TRAJECTORY.read_text().replace(",", separator))
+    with pytest.raises(TrajectoryFileError) as error:
+        read_desired_trajectory(path)
+    message = str(error.value)
+    assert message == (
+        f"{path}: row 1 (header): lacks the required columns "
+        "t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az; the file must be comma-separated "
+        f"(this header is separated by {named})"
+    )
+    _no_tubes_work(monkeypatch)
+    code, _, err = _run(["tubes", path, "--out", tmp_path / "t.csv"], capsys)
+    assert code == 2 and _one_line(err) == f"sensiplan tubes: error: {message}"
+
+
+def test_a_tubes_csv_not_separated_by_commas_is_refused(tmp_path) -> None:
+    from sensiplan.trajectory_io import read_tubes_csv, tubes_csv_columns
+
+    path = tmp_path / "tubes.csv"
+    path.write_text(";".join(tubes_csv_columns()) + "\n" + ";".join(["0"] * 25) + "\n")
+    with pytest.raises(TrajectoryFileError, match="the file must be comma-separated"):
+        read_tubes_csv(path)
+
+
+# ----------------------------------------------------------------------------------------------
+# D10 (c): plan's progress line never goes back.
+
+
+def test_plan_progress_time_is_the_wall_time_of_the_search_and_never_goes_back() -> None:
+    from sensiplan.cli.plan import StatusLine
+
+    # What Planner.solve passes (started at t = 0): `elapsed` read at the top of an iteration,
+    # the call made after it. Iteration 1 spends 5 s in JIT compilation, and the last call
+    # passes the planning time less that compilation (3.1 s, after 5.6 s had been shown).
+    now = iter([5.5, 5.6, 8.0, 8.1])
+    calls = [(1, 2, 0.5), (2, 3, 5.5), (3, 5, 5.6), (3, 5, 8.1 - 5.0)]
+    stream = io.StringIO()
+    line = StatusLine("rrt on window", stream=stream, clock=lambda: next(now))
+    for iterations, nodes, elapsed in calls:
+        line(iterations, nodes, elapsed, float("inf"))
+    drawn = stream.getvalue().split("\r")[1:]
+    assert drawn[-1].startswith("rrt on window:    8.0 s  iteration 3  nodes 5  no solution yet")
+    # The wall time since the start, read when drawn; the first call cannot tell that its
+    # iteration took 5 s (its elapsed was read before), the second places the start.
+    assert [float(text.split(":")[1].split(" s")[0]) for text in drawn] == [0.5, 5.5, 7.9, 8.0]
+
+
+# ----------------------------------------------------------------------------------------------
+# D10 (d): a folder that takes no new files is not called missing.
+
+
+def test_a_folder_refusing_new_files_with_enoent_is_not_called_missing(
+    tmp_path, monkeypatch
+) -> None:
+    import sensiplan.cli.outputs as outputs
+
+    def enoent(*args, **kwargs):
+        raise FileNotFoundError(errno.ENOENT, "No such file or directory")
+
+    monkeypatch.setattr(outputs.tempfile, "mkstemp", enoent)
+    with pytest.raises(CliError) as error:
+        outputs.prepare_output_file(tmp_path / "t.csv", "--out")
+    message = str(error.value)
+    assert message.startswith(f"--out: cannot write into the folder {tmp_path} (the system "
+                              "reports 'no such file or directory' although the folder exists: "
+                              "its file system (")
+    assert message.endswith(") takes no new files)")
+
+
+def _proc_refuses_with_enoent() -> bool:
+    try:
+        fd, probe = tempfile.mkstemp(dir="/proc")
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return False
+
+
+@pytest.mark.skipif(not _proc_refuses_with_enoent(),
+                    reason="needs a /proc whose file system reports ENOENT (Linux, as root)")
+def test_an_out_under_proc_names_the_real_reason(capsys) -> None:
+    with pytest.raises(CliError) as error:
+        from sensiplan.cli.outputs import prepare_output_dir
+
+        prepare_output_dir("/proc/sensiplan-no-such-folder", "--out")
+    assert str(error.value) == (
+        "--out: cannot create the folder /proc/sensiplan-no-such-folder in /proc (the system "
+        "reports 'no such file or directory' although the folder exists: its file system "
+        "(proc) takes no new files)"
+    )

@@ -2,7 +2,9 @@
 
 Desired-trajectory CSV
 ----------------------
-One header row, then one row per sample. Required columns (any order)::
+Comma-separated UTF-8 text (a leading byte-order mark, as Excel writes, is skipped; a header
+separated by ';' or tabs is refused as not comma-separated). One header row, then one row per
+sample. Required columns (any order)::
 
     t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az
 
@@ -134,10 +136,13 @@ class _CsvTable:
     lines: list[int]  # file line number of each row
 
 
-def _parse_numeric_csv(path: Path) -> _CsvTable:
-    """Read a CSV of numbers; every error names the file, the line and the column."""
+def _parse_numeric_csv(path: Path, required: Sequence[str] = ()) -> _CsvTable:
+    """Read a CSV of numbers; every error names the file, the line and the column. A header
+    that lacks some of the ``required`` columns and holds a ';' or a tab is refused at once
+    (not cell by cell): the file is not comma-separated."""
     try:
-        handle = open(path, newline="", encoding="utf-8")
+        # utf-8-sig: a byte-order mark (as Excel writes one) is not part of the first name.
+        handle = open(path, newline="", encoding="utf-8-sig")
     except FileNotFoundError as exc:
         raise TrajectoryFileError(f"{path}: file not found") from exc
     except OSError as exc:
@@ -158,6 +163,7 @@ def _parse_numeric_csv(path: Path) -> _CsvTable:
                 if header is None:
                     header = [c.strip() for c in cells]
                     header_line = line
+                    _check_delimiter(path, header, header_line, required)
                     continue
                 if len(cells) != len(header):
                     raise TrajectoryFileError(
@@ -187,6 +193,18 @@ def _parse_numeric_csv(path: Path) -> _CsvTable:
     if header is None:
         raise TrajectoryFileError(f"{path}: empty file (no header row, no samples)")
     return _CsvTable(header=header, header_line=header_line, rows=rows, lines=lines)
+
+
+def _check_delimiter(path: Path, header: list[str], line: int, required: Sequence[str]) -> None:
+    missing = [name for name in required if name not in header]
+    text = ",".join(header)
+    separator = next((name for char, name in ((";", "';'"), ("\t", "tabs")) if char in text),
+                     None)
+    if missing and separator is not None:
+        raise TrajectoryFileError(
+            f"{path}: row {line} (header): lacks the required columns {','.join(missing)}; "
+            f"the file must be comma-separated (this header is separated by {separator})"
+        )
 
 
 def _check_columns(
@@ -275,7 +293,7 @@ def read_desired_trajectory_and_derived(
     Raises TrajectoryFileError with the file, row and column of the first problem found.
     """
     path = Path(path)
-    table = _parse_numeric_csv(path)
+    table = _parse_numeric_csv(path, REQUIRED_TRAJECTORY_COLUMNS)
     _check_columns(path, table, REQUIRED_TRAJECTORY_COLUMNS, OPTIONAL_TRAJECTORY_COLUMNS)
     has_jerk = _check_triplet(path, table, JERK_COLUMNS, "jerk")
     has_snap = _check_triplet(path, table, SNAP_COLUMNS, "snap")
@@ -457,11 +475,12 @@ def read_tubes_csv(
     raises TrajectoryFileError naming file, row and column otherwise.
     """
     path = Path(path)
-    table = _parse_numeric_csv(path)
     expected = tubes_csv_columns(state_names, input_names)
     further = [f"r_{n}" for n in state_names[3:]]  # optional: absent for position-only tubes
     optional = further + list(ORIENTATION_RADIUS_COLUMNS)
-    _check_columns(path, table, [c for c in expected if c not in further], optional)
+    required = [c for c in expected if c not in further]
+    table = _parse_numeric_csv(path, required)
+    _check_columns(path, table, required, optional)
     if len(table.rows) < 1:
         raise TrajectoryFileError(f"{path}: no sample rows after the header")
     data = np.asarray(table.rows, dtype=float).reshape(len(table.rows), len(table.header))

@@ -96,9 +96,12 @@ def _make_folder(folder: Path, option: str) -> None:
             raise CliError(
                 f"{option}: cannot create the folder {folder}: {blocker} is a file, not a folder"
             ) from error
+        ancestor = _existing_ancestor(folder)
+        if error.errno == errno.ENOENT and ancestor.is_dir():
+            raise CliError(f"{option}: cannot create the folder {folder} in {ancestor} "
+                           f"({_no_new_files(ancestor)})") from error
         raise CliError(
-            f"{option}: cannot create the folder {folder} ({_why(error)} in "
-            f"{_existing_ancestor(folder)})"
+            f"{option}: cannot create the folder {folder} ({_why(error)} in {ancestor})"
         ) from error
 
 
@@ -106,9 +109,8 @@ def _check_writable(folder: Path, option: str) -> None:
     try:
         fd, probe = tempfile.mkstemp(prefix=".sensiplan-write-test-", dir=folder)
     except OSError as error:
-        raise CliError(
-            f"{option}: cannot write into the folder {folder} ({_why(error)})"
-        ) from error
+        why = _no_new_files(folder) if error.errno == errno.ENOENT else _why(error)
+        raise CliError(f"{option}: cannot write into the folder {folder} ({why})") from error
     os.close(fd)
     os.unlink(probe)
 
@@ -125,6 +127,34 @@ def _existing_ancestor(folder: Path) -> Path:
         if candidate.exists():
             return candidate
     return Path(folder.anchor or ".")
+
+
+def _no_new_files(folder: Path) -> str:
+    """Why creating a file in the existing ``folder`` failed with ENOENT: a virtual file
+    system (/proc, /sys) reports "no such file or directory" for a name it does not provide,
+    which read alone says that the folder is missing."""
+    kind = _file_system_type(folder)
+    return ("the system reports 'no such file or directory' although the folder exists: its "
+            f"file system{f' ({kind})' if kind else ''} takes no new files")
+
+
+def _file_system_type(folder: Path) -> str | None:
+    """The type of the file system ``folder`` is on (from /proc/self/mounts), None if unknown."""
+    try:
+        mounts = Path("/proc/self/mounts").read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return None
+    target = os.path.realpath(folder)
+    best, kind = "", None
+    for line in mounts:
+        fields = line.split()
+        if len(fields) < 3:
+            continue
+        point = fields[1].replace("\\040", " ")
+        inside = target == point or target.startswith(point.rstrip("/") + "/")
+        if inside and len(point) >= len(best):
+            best, kind = point, fields[2]
+    return kind
 
 
 def _why(error: OSError) -> str:

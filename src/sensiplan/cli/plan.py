@@ -319,17 +319,28 @@ def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
 
 
 class StatusLine:
-    """A one-line progress display on stderr, redrawn in place."""
+    """A one-line progress display on stderr, redrawn in place.
 
-    def __init__(self, label: str, stream: Any = None) -> None:
+    As a planner's progress callback it shows the wall time since the search started, read
+    when the line is drawn, so it never goes back. The planner's ``elapsed`` is not shown as
+    such: in the loop it is read before the iteration it reports, and the last call passes
+    the planning time less the JIT compilation inside it. ``now - elapsed`` is never before
+    the start, so the earliest one seen places it."""
+
+    def __init__(self, label: str, stream: Any = None, clock: Any = time.perf_counter) -> None:
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.width = 0
+        self.clock = clock
+        self.search_started = math.inf
 
     def __call__(self, iterations: int, nodes: int, elapsed: float, best: float) -> None:
+        now = self.clock()
+        self.search_started = min(self.search_started, now - elapsed)
         best_text = f"best {best:.2f} s" if math.isfinite(best) else "no solution yet"
         self.show(
-            f"{self.label}: {elapsed:6.1f} s  iteration {iterations}  nodes {nodes}  {best_text}"
+            f"{self.label}: {now - self.search_started:6.1f} s  iteration {iterations}  "
+            f"nodes {nodes}  {best_text}"
         )
 
     def show(self, text: str) -> None:
