@@ -51,6 +51,8 @@ ROTOR_YAW_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
 
 NOMINAL_PARAMS = np.array([1.113, 0.0, 0.0, 0.015, 0.015, 0.007])
 DELTA_P = np.array([0.07 * 1.113, 0.03, 0.03, 0.1 * 0.015, 0.1 * 0.015, 0.1 * 0.007])
+# Exclusive physical lower bounds of p: mass and inertias > 0; the CoM offsets are unbounded.
+PARAM_LOWER_BOUNDS = np.array([0.0, -np.inf, -np.inf, 0.0, 0.0, 0.0])
 INPUT_MIN = np.zeros(4)
 INPUT_MAX = np.full(4, 20000.0)
 
@@ -251,4 +253,5 @@ def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
         state_groups=dict(STATE_GROUPS),
         gain_names=lee.GAIN_NAMES,
         reference_features=lee.REFERENCE_FEATURES.get(feedforward),
+        param_lower_bounds=PARAM_LOWER_BOUNDS.copy(),
     )

@@ -12,7 +12,7 @@ Systems with fewer flat outputs simply ignore the components they do not use.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import jax
@@ -50,6 +50,10 @@ class ClosedLoopSystem:
         and h; g and h must also accept the plain (REF_DIM,) ref and then compute those
         quantities themselves. None (e.g. the Lee controller's default feed-forward, which
         depends on the state): g and h get the plain ref and compute everything themselves.
+    param_lower_bounds (param_dim,) or None: exclusive physical lower bounds of the true
+        parameters (e.g. a mass must stay > 0); -inf for a parameter with no bound, None for
+        none at all. ``parameter_bound_violation`` checks an uncertainty box and parameter
+        changes against them, so a caller can refuse what the dynamics cannot represent.
 
     Hashing is by identity (eq=False) so a system can be a static argument of jax.jit;
     p, p_c and k_c are traced arrays, so changing gains never recompiles.
@@ -75,6 +79,7 @@ class ClosedLoopSystem:
     state_groups: dict[str, tuple[int, ...]] = field(default_factory=dict)
     gain_names: tuple[str, ...] = ()
     reference_features: Callable | None = None
+    param_lower_bounds: np.ndarray | None = None
 
     @property
     def state_dim(self) -> int:
@@ -93,6 +98,27 @@ class ClosedLoopSystem:
         """State indices of the body origin's world position (state_groups["position"]); the
         planners and verdicts need three (x, y, z)."""
         return tuple(self.state_groups["position"])
+
+    def parameter_bound_violation(
+        self, delta_p: np.ndarray, deltas: Sequence[np.ndarray] = ()
+    ) -> tuple[int, int, float] | None:
+        """The first place where the lowest true parameters reach a lower bound, or None.
+
+        The lowest parameters are the box corner nominal_params - delta_p (the Monte Carlo draws
+        reach it), then that corner plus deltas[0], plus deltas[0] + deltas[1], ... (parameter
+        changes applied cumulatively in order). Returns (step, index, value): step -1 for the
+        corner itself, k after deltas[0..k]; index of the parameter; the value it reaches."""
+        if self.param_lower_bounds is None:
+            return None
+        bounds = np.asarray(self.param_lower_bounds, dtype=float)
+        lowest = np.asarray(self.nominal_params, float) - np.asarray(delta_p, float)
+        for step, delta in enumerate([np.zeros_like(lowest), *deltas]):
+            lowest = lowest + np.asarray(delta, dtype=float)
+            bad = ~(lowest > bounds)  # NaN counts as a violation
+            if bad.any():
+                index = int(np.argmax(bad))
+                return step - 1, index, float(lowest[index])
+        return None
 
     def poses(self, q: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Positions (..., 3) and rotations (..., 3, 3) of states q (..., nq) (vmapped pose)."""
