@@ -9,6 +9,7 @@ ending ``_deg``) and radians in the loaded ``Scene``.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import tomllib
@@ -50,6 +51,15 @@ DEFAULT_V_MAX = (5.0, 5.0, 5.0, 0.5)
 DEFAULT_A_MAX = (1.5, 1.5, 1.5, 0.25)
 DEFAULT_J_MAX = (15.0, 15.0, 15.0, 8.0)
 DEFAULT_S_MAX = (30.0, 30.0, 30.0, 16.0)
+#: Largest |coordinate| and size [m] a scene may give (workspace, obstacles, robot, states,
+#: rings): 10 km fits any indoor or outdoor scene; far larger finite values (1e308) overflow
+#: the planners' arithmetic to inf / NaN.
+MAX_COORDINATE_M = 1e4
+#: Largest |angle| [deg] a scene may give (yaw_deg, yaw_pitch_roll_deg): ten turns.
+MAX_ANGLE_DEG = 3600.0
+#: Mesh formats read as text (decoded here as UTF-8, else Latin-1: trimesh would need the
+#: optional charset_normalizer package for anything not UTF-8).
+TEXT_MESH_TYPES = ("obj", "off")
 
 
 class SceneError(ValueError):
@@ -61,15 +71,29 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _vector(n: int, positive: bool = False, nonnegative: bool = False, nonzero: bool = False):
+def _limit_text(limit: float | None, unit: str) -> str:
+    return "" if limit is None else f" of magnitude at most {limit:g}{unit}"
+
+
+def _vector(
+    n: int,
+    positive: bool = False,
+    nonnegative: bool = False,
+    nonzero: bool = False,
+    limit: float | None = None,
+    unit: str = "",
+):
     kind = "positive " if positive else "non-negative " if nonnegative else ""
     what = f"expected {n} {kind}numbers" + (" (not all zero)" if nonzero else "")
+    too_large = f"expected {n} {kind}numbers" + _limit_text(limit, unit)
 
     def check(value: Any) -> list[float]:
         if not isinstance(value, list | tuple) or len(value) != n:
             raise ValueError(what)
         if not all(_is_number(x) for x in value):
             raise ValueError(what)
+        if limit is not None and not all(abs(x) <= limit for x in value):
+            raise ValueError(too_large)
         if positive and not all(x > 0 for x in value):
             raise ValueError(what)
         if nonnegative and not all(x >= 0 for x in value):
@@ -81,7 +105,9 @@ def _vector(n: int, positive: bool = False, nonnegative: bool = False, nonzero: 
     return BeforeValidator(check)
 
 
-def _scalar(positive: bool = False, nonnegative: bool = False):
+def _scalar(
+    positive: bool = False, nonnegative: bool = False, limit: float | None = None, unit: str = ""
+):
     what = (
         "expected a positive number"
         if positive
@@ -91,6 +117,8 @@ def _scalar(positive: bool = False, nonnegative: bool = False):
     def check(value: Any) -> float:
         if not _is_number(value):
             raise ValueError(what)
+        if limit is not None and not abs(value) <= limit:
+            raise ValueError(what + _limit_text(limit, unit))
         if positive and not value > 0:
             raise ValueError(what)
         if nonnegative and not value >= 0:
@@ -112,6 +140,26 @@ Quaternion = Annotated[list[float], _vector(4, nonzero=True)]
 Number = Annotated[float, _scalar()]
 PositiveNumber = Annotated[float, _scalar(positive=True)]
 NonNegativeNumber = Annotated[float, _scalar(nonnegative=True)]
+# Bounded coordinates, sizes and angles (MAX_COORDINATE_M, MAX_ANGLE_DEG)
+Point3 = Annotated[list[float], _vector(3, limit=MAX_COORDINATE_M, unit=" m")]
+Size3 = Annotated[list[float], _vector(3, positive=True, limit=MAX_COORDINATE_M, unit=" m")]
+Size = Annotated[float, _scalar(positive=True, limit=MAX_COORDINATE_M, unit=" m")]
+NonNegativeSize = Annotated[float, _scalar(nonnegative=True, limit=MAX_COORDINATE_M, unit=" m")]
+Angle = Annotated[float, _scalar(limit=MAX_ANGLE_DEG, unit=" deg")]
+Angle3 = Annotated[list[float], _vector(3, limit=MAX_ANGLE_DEG, unit=" deg")]
+
+
+def _scene_name(value: Any) -> str:
+    # The name becomes part of the default output folder out/<command>-<name>.
+    what = (
+        "expected a non-empty name without '/', '\\' or NUL, and not '.' or '..' "
+        "(it names the output folder out/<command>-<name>)"
+    )
+    if not isinstance(value, str):
+        raise ValueError("expected a string")
+    if not value.strip() or value in (".", "..") or any(c in value for c in "/\\\0"):
+        raise ValueError(what)
+    return value
 
 
 class _Strict(BaseModel):
@@ -119,7 +167,7 @@ class _Strict(BaseModel):
 
 
 class _Oriented(_Strict):
-    yaw_pitch_roll_deg: Vec3 | None = None
+    yaw_pitch_roll_deg: Angle3 | None = None
     quaternion: Quaternion | None = None
 
     @model_validator(mode="after")
@@ -139,31 +187,31 @@ class _Oriented(_Strict):
 class BoxSpec(_Oriented):
     kind: Literal["box"]
     name: str = ""
-    center: Vec3
-    half_extents: PositiveVec3
+    center: Point3
+    half_extents: Size3
 
 
 class SphereSpec(_Strict):
     kind: Literal["sphere"]
     name: str = ""
-    center: Vec3
-    radius: PositiveNumber
+    center: Point3
+    radius: Size
 
 
 class CylinderSpec(_Strict):
     kind: Literal["cylinder"]
     name: str = ""
-    center: Vec3
+    center: Point3
     axis: Direction3 = [0.0, 0.0, 1.0]
-    radius: PositiveNumber
-    length: PositiveNumber
+    radius: Size
+    length: Size
 
 
 class MeshSpec(_Oriented):
     kind: Literal["mesh"]
     name: str = ""
     path: str
-    position: Vec3 = [0.0, 0.0, 0.0]
+    position: Point3 = [0.0, 0.0, 0.0]
     scale: PositiveNumber = 1.0
 
 
@@ -173,8 +221,8 @@ ObstacleSpec = Annotated[
 
 
 class WorkspaceSpec(_Strict):
-    min: Vec3
-    max: Vec3
+    min: Point3
+    max: Point3
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -186,14 +234,14 @@ class WorkspaceSpec(_Strict):
 
 
 class RobotSpec(_Strict):
-    half_extents: PositiveVec3 = list(DEFAULT_ROBOT_HALF_EXTENTS)
-    center: Vec3 = list(DEFAULT_ROBOT_CENTER)
-    perch_tip: Vec3 | None = None
+    half_extents: Size3 = list(DEFAULT_ROBOT_HALF_EXTENTS)
+    center: Point3 = list(DEFAULT_ROBOT_CENTER)
+    perch_tip: Point3 | None = None
 
 
 class StateSpec(_Strict):
-    position: Vec3
-    yaw_deg: Number = 0.0
+    position: Point3
+    yaw_deg: Angle = 0.0
     velocity: Vec3 = [0.0, 0.0, 0.0]
     acceleration: Vec3 = [0.0, 0.0, 0.0]
     yaw_rate_deg_s: Number = 0.0
@@ -216,7 +264,7 @@ class StateSpec(_Strict):
 class WaypointSpec(StateSpec):
     accuracy: StrictBool = False
     # half length [m] of the straight constant-velocity pass of an accuracy waypoint (0: none)
-    pass_length: NonNegativeNumber = 0.3
+    pass_length: NonNegativeSize = 0.3
 
     @model_validator(mode="after")
     def _straight_pass(self):
@@ -243,10 +291,10 @@ class BoundsSpec(_Strict):
 
 
 class RingSpec(_Strict):
-    center: Vec3
-    yaw_deg: Number | None = None
+    center: Point3
+    yaw_deg: Angle | None = None
     axis: Direction3 | None = None
-    inner_radius: PositiveNumber
+    inner_radius: Size
 
     @model_validator(mode="after")
     def _one_direction(self):
@@ -295,7 +343,7 @@ class PlanningSpec(_Strict):
 
 
 class SceneSpec(_Strict):
-    name: str
+    name: Annotated[str, BeforeValidator(_scene_name)]
     workspace: WorkspaceSpec
     robot: RobotSpec = RobotSpec()
     start: StateSpec
@@ -518,6 +566,31 @@ def _resolve(name_or_path: str | Path) -> tuple[str, str, Path]:
     return path.name, path.read_text(), path.parent.resolve()
 
 
+def _mesh_file(path: Path) -> tuple[io.BytesIO, str]:
+    """(file object, trimesh file type) of a mesh file, with any text made UTF-8.
+
+    trimesh decodes non-UTF-8 text (and binary STL headers) with charset_normalizer, an optional
+    package; decoding here (UTF-8, else Latin-1, which never fails) keeps it out of the way."""
+    data = path.read_bytes()
+    file_type = path.suffix.lower().lstrip(".")
+    binary_stl = (
+        file_type == "stl"
+        and len(data) >= 84
+        and len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")
+    )
+    if binary_stl:
+        data = b" " * 80 + data[80:]  # the 80-byte header is free text, unused here
+    elif file_type in TEXT_MESH_TYPES or file_type == "stl":
+        if b"\0" in data:
+            raise ValueError(f"binary data in a text .{file_type} file")
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = data.decode("latin-1")
+        data = text.encode("utf-8")
+    return io.BytesIO(data), file_type
+
+
 def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
     import trimesh
 
@@ -525,7 +598,13 @@ def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
     if not path.is_file():
         raise SceneError(f"{filename}: {loc}.path: file not found, got {_format_value(spec.path)}")
     try:
-        mesh = trimesh.load(path, force="mesh")
+        file_obj, file_type = _mesh_file(path)
+        mesh = trimesh.load(file_obj, file_type=file_type, force="mesh")
+    except ImportError as exc:  # a format whose trimesh reader needs an optional package
+        raise SceneError(
+            f"{filename}: {loc}.path: cannot read .{path.suffix.lower().lstrip('.')} meshes "
+            f"here (trimesh needs {exc.name or exc}), got {_format_value(spec.path)}"
+        ) from exc
     except Exception as exc:  # trimesh raises many kinds; name the file either way
         raise SceneError(
             f"{filename}: {loc}.path: cannot read mesh ({exc}), got {_format_value(spec.path)}"
@@ -537,6 +616,12 @@ def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
         )
     vertices = np.asarray(mesh.vertices, dtype=float) * spec.scale
     vertices = vertices @ spec.rotation().T + np.array(spec.position)
+    if not np.all(np.abs(vertices) <= MAX_COORDINATE_M):
+        raise SceneError(
+            f"{filename}: {loc}.path: mesh vertices (after scale and position) must have "
+            f"coordinates of magnitude at most {MAX_COORDINATE_M:g} m, got "
+            f"{_format_value(spec.path)}"
+        )
     return Mesh(vertices=vertices, faces=faces, path=str(path), name=spec.name)
 
 
@@ -704,3 +789,36 @@ def load_scene(name_or_path: str | Path) -> Scene:
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{filename}: not valid TOML ({exc})") from None
     return scene_from_dict(data, filename, base_dir)
+
+
+def check_scene_parameters(
+    scene: Scene, system: Any, delta_p: np.ndarray, delta_p_field: str = "overrides.delta_p"
+) -> None:
+    """Refuse (SceneError) a scene whose true parameters leave the system's physical range.
+
+    ``delta_p`` is the uncertainty box in use, ``delta_p_field`` where it came from (a scene
+    field or an option, for the message). Checked with
+    ``system.parameter_bound_violation``: the box corner nominal - delta_p, then that corner
+    plus every event's delta_param, cumulatively in event order. Generic: the bounds are the
+    system's ``param_lower_bounds`` (nothing is checked without them)."""
+    deltas = [event.delta_param for event in scene.events]
+    found = system.parameter_bound_violation(delta_p, deltas)
+    if found is None:
+        return
+    step, index, value = found
+    name = system.param_names[index]
+    bound = float(np.asarray(system.param_lower_bounds)[index])
+    if step < 0:
+        where = delta_p_field
+        got = np.asarray(delta_p, dtype=float).tolist()
+        how = "box corner nominal - delta_p"
+    else:
+        where = f"events[{step}].delta_param"
+        got = np.asarray(scene.events[step].delta_param, dtype=float).tolist()
+        how = "box corner nominal - delta_p plus " + (
+            f"events[0..{step}]" if step else "events[0]"
+        )
+    raise SceneError(
+        f"{scene.source or '<scene>'}: {where}: the true {name} reaches {value:.6g} ({how}); "
+        f"it must stay above {bound:g}, got {_format_value(got)}"
+    )

@@ -1,0 +1,235 @@
+"""Scene validation limits (red-team 2): bounded coordinates and angles (D2), physical true
+parameters against a system's lower bounds (D3), safe scene names (D6) and mesh files read
+without charset_normalizer (D7)."""
+
+import argparse
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensiplan.cli import main
+from sensiplan.dynamics.quadrotor import make_quadrotor_system
+from sensiplan.scenes import BUILTIN_SCENES, SceneError, load_scene, scene_from_dict
+from sensiplan.scenes.scene import MAX_ANGLE_DEG, MAX_COORDINATE_M, check_scene_parameters
+
+CUBE_OBJ = (
+    "v -0.1 -0.1 -0.1\nv 0.1 -0.1 -0.1\nv 0.1 0.1 -0.1\nv -0.1 0.1 -0.1\n"
+    "v -0.1 -0.1 0.1\nv 0.1 -0.1 0.1\nv 0.1 0.1 0.1\nv -0.1 0.1 0.1\n"
+    "f 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\n"
+    "f 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n"
+)
+
+
+def _window() -> dict:
+    text = (resources.files("sensiplan.scenes") / "builtin" / "window.toml").read_text()
+    return tomllib.loads(text)
+
+
+def _refused(data: dict, tmp_path: Path) -> str:
+    with pytest.raises(SceneError) as info:
+        scene_from_dict(data, "w.toml", tmp_path)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+# ----------------------------------------------------------------------------- D2
+@pytest.mark.parametrize(
+    "section, key, value, field",
+    [
+        ("workspace", "max", [1e308, 1.75, 2.5], "workspace.max"),
+        ("workspace", "min", [-3.0, -2e4, 0.0], "workspace.min"),
+        ("start", "position", [-2.0, -1.0, 1e300], "start.position"),
+        ("goal", "yaw_deg", 1e300, "goal.yaw_deg"),
+        ("start", "yaw_deg", -3601.0, "start.yaw_deg"),
+        ("robot", "center", [0.0, 0.0, 1e20], "robot.center"),
+    ],
+)
+def test_absurd_coordinates_and_angles_are_refused(section, key, value, field, tmp_path):
+    data = _window()
+    data[section][key] = value
+    message = _refused(data, tmp_path)
+    assert message.startswith(f"w.toml: {field}: expected "), message
+    assert "magnitude at most" in message
+
+
+@pytest.mark.parametrize(
+    "key, value, field",
+    [
+        ("center", [1e308, 0.0, 0.0], "center"),
+        ("half_extents", [0.1, 1e12, 0.1], "half_extents"),
+        ("yaw_pitch_roll_deg", [0.0, 0.0, 1e9], "yaw_pitch_roll_deg"),
+    ],
+)
+def test_absurd_obstacle_sizes_and_centres_are_refused(key, value, field, tmp_path):
+    data = _window()
+    data["obstacles"][0][key] = value
+    message = _refused(data, tmp_path)
+    assert message.startswith(f"w.toml: obstacles[0].{field}: expected "), message
+
+
+def test_limits_leave_large_real_scenes_alone(tmp_path):
+    assert MAX_COORDINATE_M >= 1000.0 and MAX_ANGLE_DEG == 3600.0
+    data = _window()
+    data["workspace"] = {"min": [-500.0, -500.0, 0.0], "max": [500.0, 500.0, 100.0]}
+    data["start"]["yaw_deg"] = 3600.0
+    data["obstacles"] = [{"kind": "box", "center": [0.0, 0.0, 0.05],
+                          "half_extents": [500.0, 500.0, 0.05]}]  # fmt: skip
+    scene = scene_from_dict(data, "w.toml", tmp_path)
+    assert scene.workspace_max.tolist() == [500.0, 500.0, 100.0]
+
+
+def test_plan_refuses_a_huge_workspace_in_one_line(tmp_path, capsys):
+    text = (resources.files("sensiplan.scenes") / "builtin" / "window.toml").read_text()
+    text = text.replace("max = [3.0, 1.75, 2.5]", "max = [1e308, 1.75, 2.5]")
+    assert "1e308" in text
+    (tmp_path / "huge.toml").write_text(text)
+    code = main(["plan", str(tmp_path / "huge.toml"), "--out", str(tmp_path / "o"),
+                 "--max-iterations", "1", "--mc-runs", "2"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert "huge.toml: workspace.max: expected 3 numbers" in err and "\n" not in err, err
+
+
+# ----------------------------------------------------------------------------- D3
+def _event_scene(tmp_path, deltas, delta_p=None):
+    data = _window()
+    data["events"] = [{"when": 0.5 + i, "delta_param": d} for i, d in enumerate(deltas)]
+    if delta_p is not None:
+        data["overrides"] = {"delta_p": delta_p}
+    return scene_from_dict(data, "w.toml", tmp_path)
+
+
+def test_quadrotor_declares_mass_and_inertias_positive():
+    system = make_quadrotor_system()
+    bounds = system.param_lower_bounds
+    assert bounds is not None and bounds.shape == (system.param_dim,)
+    by_name = dict(zip(system.param_names, bounds, strict=True))
+    assert by_name["m"] == 0 and by_name["J_x"] == by_name["J_y"] == by_name["J_z"] == 0
+    assert by_name["x_cx"] == by_name["x_cy"] == -np.inf
+    assert system.parameter_bound_violation(system.delta_p) is None
+
+
+def test_an_event_that_makes_the_mass_negative_is_refused(tmp_path):
+    system = make_quadrotor_system()
+    scene = _event_scene(tmp_path, [[-10.0, 0, 0, 0, 0, 0]])
+    with pytest.raises(SceneError) as info:
+        check_scene_parameters(scene, system, system.delta_p)
+    message = str(info.value)
+    assert message.startswith("w.toml: events[0].delta_param: the true m reaches -8.96"), message
+    assert "must stay above 0" in message
+
+
+def test_events_are_checked_cumulatively_in_order(tmp_path):
+    system = make_quadrotor_system()
+    # each inertia change alone is fine (0.015 - 0.0015 - 0.008 > 0), the two together are not
+    scene = _event_scene(tmp_path, [[0, 0, 0, -0.008, 0, 0], [0, 0, 0, -0.008, 0, 0]])
+    with pytest.raises(SceneError, match=r"^w.toml: events\[1\].delta_param: the true J_x "):
+        check_scene_parameters(scene, system, system.delta_p)
+    # a later increase does not excuse an earlier drop; a drop undone first is fine
+    fine = _event_scene(tmp_path, [[0.5, 0, 0, 0, 0, 0], [-1.0, 0, 0, 0, 0, 0]])
+    check_scene_parameters(fine, system, system.delta_p)
+    # the centre-of-mass offsets have no bound
+    check_scene_parameters(_event_scene(tmp_path, [[0, -5.0, 5.0, 0, 0, 0]]), system,
+                           system.delta_p)  # fmt: skip
+
+
+def test_a_delta_p_box_below_zero_mass_is_refused(tmp_path):
+    system = make_quadrotor_system()
+    scene = _event_scene(tmp_path, [], delta_p=[1.2, 0.03, 0.03, 0.0015, 0.0015, 0.0007])
+    with pytest.raises(SceneError, match=r"^w.toml: overrides.delta_p: the true m reaches -0.087"):
+        check_scene_parameters(scene, system, scene.delta_p)
+    with pytest.raises(SceneError, match=r"^w.toml: --delta-p: the true J_z reaches "):
+        check_scene_parameters(scene, system, np.array([0, 0, 0, 0, 0, 0.01]), "--delta-p")
+
+
+def test_a_system_without_bounds_checks_nothing(tmp_path):
+    from sensiplan.dynamics.point_mass import make_point_mass_system
+
+    system = make_point_mass_system()
+    assert system.param_lower_bounds is None
+    assert system.parameter_bound_violation(np.full(system.param_dim, 1e9)) is None
+
+
+def _context_args(**kw):
+    base = dict(max_step_s=None, seed=0, tube_bound="ellipsoid", steering="snap",
+                randup_padding=0.0, tubes="exact", model=None)  # fmt: skip
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def test_plan_context_refuses_a_negative_mass_event(tmp_path):
+    from sensiplan.cli import CliError
+    from sensiplan.cli.plan import build_context
+
+    scene = _event_scene(tmp_path, [[-10.0, 0, 0, 0, 0, 0]])
+    with pytest.raises(CliError, match=r"^w.toml: events\[0\].delta_param: the true m "):
+        build_context(scene, _context_args())
+
+
+def test_plan_exits_2_on_a_negative_mass_event(tmp_path, capsys):
+    text = (resources.files("sensiplan.scenes") / "builtin" / "window.toml").read_text()
+    text += "\n[[events]]\nwhen = 0.5\ndelta_param = [-10, 0, 0, 0, 0, 0]\n"
+    (tmp_path / "neg.toml").write_text(text)
+    code = main(["plan", str(tmp_path / "neg.toml"), "--out", str(tmp_path / "o"),
+                 "--max-iterations", "1", "--mc-runs", "2"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert "neg.toml: events[0].delta_param: the true m reaches" in err and "\n" not in err
+
+
+# ----------------------------------------------------------------------------- D6
+@pytest.mark.parametrize(
+    "name", ["", "   ", "x/../../../escaped", "../etc", "a\\b", "a\0b", ".", ".."]
+)
+def test_unsafe_scene_names_are_refused(name, tmp_path):
+    data = _window()
+    data["name"] = name
+    message = _refused(data, tmp_path)
+    assert message.startswith("w.toml: name: expected a non-empty name without '/'"), message
+
+
+def test_builtin_and_test_scenes_still_load():
+    for name in BUILTIN_SCENES:
+        load_scene(name)
+    files = sorted((Path(__file__).parent / "scenes").glob("*.toml"))
+    assert files
+    for path in files:
+        load_scene(path)
+
+
+# ----------------------------------------------------------------------------- D7
+def _mesh_scene(tmp_path: Path, filename: str) -> dict:
+    data = _window()
+    data["obstacles"].append({"kind": "mesh", "path": filename, "position": [2.0, -1.0, 1.0]})
+    return data
+
+
+def test_a_latin1_obj_loads(tmp_path):
+    (tmp_path / "cube.obj").write_bytes("# caf\u00e9 mesh\n".encode("latin-1") + CUBE_OBJ.encode())
+    scene = scene_from_dict(_mesh_scene(tmp_path, "cube.obj"), "w.toml", tmp_path)
+    mesh = scene.obstacles[-1]
+    assert len(mesh.faces) == 12
+    np.testing.assert_allclose(mesh.vertices.min(0), [1.9, -1.1, 0.9], atol=1e-12)
+
+
+def test_a_binary_stl_with_a_non_utf8_header_loads(tmp_path):
+    import trimesh
+
+    trimesh.creation.box(extents=(0.2, 0.2, 0.2)).export(tmp_path / "cube.stl")
+    data = bytearray((tmp_path / "cube.stl").read_bytes())
+    data[0:80] = b"\xff\xfe solid made by a tool".ljust(80, b"\xe9")
+    (tmp_path / "cube.stl").write_bytes(bytes(data))
+    scene = scene_from_dict(_mesh_scene(tmp_path, "cube.stl"), "w.toml", tmp_path)
+    assert len(scene.obstacles[-1].faces) == 12
+
+
+def test_binary_garbage_names_the_file_not_a_module(tmp_path):
+    (tmp_path / "junk.obj").write_bytes(bytes(range(256)) * 4)
+    message = _refused(_mesh_scene(tmp_path, "junk.obj"), tmp_path)
+    assert message.startswith("w.toml: obstacles[5].path: cannot read mesh"), message
+    assert message.endswith('got "junk.obj"')
+    assert "module" not in message and "charset" not in message
