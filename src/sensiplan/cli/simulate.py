@@ -71,7 +71,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="draw p uniformly in the delta_p box or inside the delta_p "
                              "ellipsoid (default box)")
     parser.add_argument("--out", type=Path, default=None, metavar="RUNS.npz",
-                        help="write the runs (arrays listed in the description)")
+                        help="write the runs: arrays t, p, position, attitude, states, "
+                             "inputs, nominal_position, nominal_states, nominal_inputs, "
+                             "state_names, input_names, param_names, metadata (shapes and "
+                             "units: the docstring of src/sensiplan/cli/simulate.py)")
     parser.add_argument("--output-step", type=float, default=None, metavar="S",
                         help="states every S seconds (S divides the file's sample step; "
                              "default: at the file's samples)")
