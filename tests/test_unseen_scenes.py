@@ -1,7 +1,9 @@
 """R-SARRT with the defaults on three scenes written as a user would write them and not tuned
 for the planner: a vertical shaft (a 0.8 m hole in a ceiling slab), a wall turned 40 deg about z
-with a window and a slot wall behind it (rotated boxes, a -150 deg goal-mode yaw turn), and three
-walls with doors alternating sides and heights around a pillar. Each plan needs a tree (not the
+with a window and a slot wall behind it (rotated boxes, a -150 deg goal-mode yaw turn), three
+walls with doors alternating sides and heights around a pillar, and three walls with openings
+that leave 6-7 cm per side (a review's scene, which R-SARRT never solved while the guide lost its
+centring in the openings). Each plan needs a tree (not the
 direct goal connection), passes the exact robust check from the start state as one trajectory,
 and never turns the yaw beyond the wrapped start-to-goal difference."""
 
@@ -26,11 +28,15 @@ from sensiplan.scenes import load_scene
 SCENES = Path(__file__).parent / "scenes"
 
 
+#: Iteration budgets (30 unless named): three_holes took 16-49 iterations on seeds 0-2.
+BUDGET = {"three_holes": 150}
+
+
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@pytest.mark.parametrize("name", ["shaft", "slanted", "doors"])
+@pytest.mark.parametrize("name", ["shaft", "slanted", "doors", "three_holes"])
 def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
     scene = load_scene(SCENES / f"{name}.toml")
     problem = PlanningProblem.from_scene(scene)
@@ -42,7 +48,7 @@ def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
     for seed in range(2):
         planner = build_planner("r-sarrt", problem, context, estimators=estimators,
                                 parameters=planner_parameters("r-sarrt", seed=seed))
-        result = planner.solve(time_limit_s=600.0, max_iterations=30)
+        result = planner.solve(time_limit_s=600.0, max_iterations=BUDGET.get(name, 30))
         assert result.solved, (name, seed, result.reason)
         assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
         exact = estimators["exact"]

@@ -591,52 +591,75 @@ def _perpendicular_axes(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, np.cross(tangent, first)
 
 
+#: How often ``_centre`` drops the shifts beside a blocked stretch and checks again.
+CENTRE_REPAIR_ROUNDS = 4
+
+
 def _centre(
     scene: Scene, points: np.ndarray, tangents: np.ndarray, grid: FreeSpaceGrid,
     narrow_m: float = 0.3, reach_m: float = 0.4, step_m: float = 0.0025,
 ) -> np.ndarray | None:
     """Points where the grid clearance is below narrow_m moved, across the tangent, to the middle
     of the robot box's free interval on either perpendicular axis (``robot_blocked`` at every
-    grid yaw, every step_m up to reach_m), the shifts blended along the path; None when nothing
-    moved or the result, checked every 2 step_m with a step_m margin (so the points between
-    checks are covered too), is not free."""
+    grid yaw, every step_m up to reach_m; an interval open on one side ends at reach_m), the
+    shifts blended along the path. The result is checked every 2 step_m with a step_m margin
+    (so the points between checks are covered too); where it is not free, the shifts of the
+    points beside the blocked stretch are dropped and the rest kept (up to
+    CENTRE_REPAIR_ROUNDS times: an entrance point moved into a wall corner used to cost every
+    opening of the path its centring). None when nothing moved or no free result was found."""
     narrow = grid.clearance_at(points) < narrow_m
     narrow[[0, -1]] = False
     if not np.any(narrow):
         return None
 
-    def blocked(positions: np.ndarray) -> np.ndarray:
+    def blocked(positions: np.ndarray, margin: float) -> np.ndarray:
         out = np.zeros(len(positions), dtype=bool)
         for yaw in grid.yaws:
             out |= robot_blocked(scene, positions, yaw, margin)
         return out
 
-    margin = 0.0
     steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
     shift = np.zeros_like(points)
     for i in np.flatnonzero(narrow):
         point = points[i].copy()
-        if blocked(point[None])[0]:
+        if blocked(point[None], 0.0)[0]:
             continue
         for axis in _perpendicular_axes(tangents[i]):
             ends = []
             for sign in (1.0, -1.0):
-                hit = np.flatnonzero(blocked(point + sign * steps[:, None] * axis))
+                hit = np.flatnonzero(blocked(point + sign * steps[:, None] * axis, 0.0))
                 ends.append(steps[hit[0] - 1] if len(hit) and hit[0] > 0 else
-                            (0.0 if len(hit) else steps[-1]))
+                            (0.0 if len(hit) else steps[-1]))  # fmt: skip
             point = point + 0.5 * (ends[0] - ends[1]) * axis
         shift[i] = point - points[i]
     kernel = np.ones(5) / 5.0
-    smooth = np.stack([np.convolve(shift[:, d], kernel, mode="same") for d in range(3)], 1)
-    smooth[narrow] = shift[narrow]  # the full shift inside the passage, blended at its ends
-    smooth[[0, -1]] = 0.0  # the path still starts at the start and ends at the goal
-    centred = points + smooth
-    dense, _ = _resample(centred, 2.0 * step_m)
-    margin = step_m
-    near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
-        np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m
-    )
-    return centred if bool(np.all(~blocked(dense) | near_end)) else None
+    keep = np.ones(len(points), dtype=bool)
+    for _ in range(CENTRE_REPAIR_ROUNDS):
+        kept = np.where(keep[:, None], shift, 0.0)
+        if not np.any(kept):
+            return None
+        smooth = np.stack([np.convolve(kept[:, d], kernel, mode="same") for d in range(3)], 1)
+        inside = narrow & keep
+        smooth[inside] = kept[inside]  # the full shift inside the passage, blended at its ends
+        smooth[[0, -1]] = 0.0  # the path still starts at the start and ends at the goal
+        centred = points + smooth
+        dense, dense_arc = _resample(centred, 2.0 * step_m)
+        near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
+            np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m
+        )
+        bad = blocked(dense, step_m) & ~near_end
+        if not np.any(bad):
+            return centred
+        # drop the shifts within the blend's reach (2 points) of the blocked stretch
+        worst = np.searchsorted(_arc_lengths(centred), dense_arc[bad])
+        for j in np.unique(worst):
+            keep[max(0, j - 3) : j + 3] = False
+    return None
+
+
+def _arc_lengths(points: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (K,) [m] of a polyline (K, 3), 0 at the first point."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
 
 
 def _clearance_field(grid: FreeSpaceGrid, positions: np.ndarray) -> np.ndarray:
@@ -667,6 +690,30 @@ ARC_LENGTH_SCALE_M = 0.5
 ARC_CLEARANCE_FLOOR_M = 0.12
 ARC_ROUNDS = 40
 ARC_WEIGHT_GROWTH = 4.0
+#: A point whose clearance is below this [m] (inside an opening, already centred) is held where
+#: it is along every world axis on which the robot box is blocked within this distance on both
+#: sides: bending such points off the middle left 3 cm of 6 on one side in three 6-7 cm
+#: openings in series, where R-SARRT then timed out on every seed (it solved them in 0.2-0.4 s
+#: held). Along a wide axis (the width of a low, wide slot) the point still moves.
+ARC_PIN_CLEARANCE_M = 0.1
+
+
+def _narrow_axes(
+    scene: Scene, grid: FreeSpaceGrid, points: np.ndarray, candidates: np.ndarray,
+    half_width_m: float, step_m: float = 0.0025,
+) -> np.ndarray:
+    """bool (K, 3): for the candidate points, the world axes along which the robot box (at
+    every grid yaw) is blocked within half_width_m [m] on both sides (probed every step_m)."""
+    steps = np.arange(1, int(round(half_width_m / step_m)) + 1) * step_m
+    narrow = np.zeros((len(points), 3), dtype=bool)
+    for i in np.flatnonzero(candidates):
+        for d in range(3):
+            sides = 0
+            for sign in (1.0, -1.0):
+                probe = points[i] + sign * steps[:, None] * np.eye(3)[d]
+                sides += any(bool(np.any(robot_blocked(scene, probe, yaw))) for yaw in grid.yaws)
+            narrow[i, d] = sides == 2
+    return narrow
 
 
 @njit(cache=True)
@@ -704,7 +751,7 @@ def _solve_pentadiagonal(d0, d1, d2, rhs):
 
 
 def _widen_arcs(
-    points: np.ndarray, grid: FreeSpaceGrid, spacing_m: float,
+    scene: Scene, points: np.ndarray, grid: FreeSpaceGrid, spacing_m: float,
     length_scale_m: float | None = None, floor_m: float | None = None,
     rounds: int | None = None,
 ) -> np.ndarray | None:
@@ -715,10 +762,9 @@ def _widen_arcs(
     point whose clearance (``_clearance_field``) fell below min(its clearance before, floor_m)
     gets a larger weight (ARC_WEIGHT_GROWTH) and the system is solved again, up to ``rounds``
     times. Where there is room a turn thus takes a wider arc through the free space (the turn's
-    curvature falls and the guide's speed profile rises); in a narrow opening, already centred,
-    a point can only move where the chamfer clearance is flat (up to about a voxel across the
-    middle; holding such points within 1 cm cost two_openings 24 against 20 rollout calls per
-    plan, and the planners' robust checks, not the guide, keep the plans safe). None when
+    curvature falls and the guide's speed profile rises); the points of a narrow opening,
+    already centred, are held along its narrow axes (ARC_PIN_CLEARANCE_M): each world axis is
+    solved with its own weights. None when
     nothing moved by a millimetre or the result, checked every h / 4, leaves the free voxels or
     stays below a floor."""
     length_scale_m = ARC_LENGTH_SCALE_M if length_scale_m is None else length_scale_m
@@ -727,7 +773,8 @@ def _widen_arcs(
     k = len(points)
     if k < 5:
         return None
-    floor = np.minimum(_clearance_field(grid, points), floor_m) - 1e-9
+    clearance = _clearance_field(grid, points)
+    floor = np.minimum(clearance, floor_m) - 1e-9
     lam = (length_scale_m / spacing_m) ** 4
     # the bands of lam D^T D, D the (K-2, K) second-difference matrix (rows 1, -2, 1)
     diagonal = np.full(k, 6.0)
@@ -735,14 +782,24 @@ def _widen_arcs(
     first = np.full(k - 1, -4.0)
     first[[0, -1]] = -2.0
     second = np.ones(k - 2)
-    weight = np.ones(k)
-    weight[[0, -1]] = 1e9  # the guide starts at the start and ends at the goal
     points = np.ascontiguousarray(points, dtype=float)
+    weight = np.ones((k, 3))
+    weight[[0, -1]] = 1e9  # the guide starts at the start and ends at the goal
+    pinned = _narrow_axes(scene, grid, points, clearance < ARC_PIN_CLEARANCE_M,
+                          ARC_PIN_CLEARANCE_M)  # fmt: skip
+    weight[pinned] = 1e9  # and keeps to the middle of openings across their narrow axes
     bent = points
     for _ in range(rounds):
-        bent = _solve_pentadiagonal(
-            lam * diagonal + weight, lam * first, lam * second, weight[:, None] * points
-        )
+        bent = np.stack(
+            [
+                _solve_pentadiagonal(
+                    lam * diagonal + weight[:, d], lam * first, lam * second,
+                    (weight[:, d] * points[:, d])[:, None],
+                )[:, 0]
+                for d in range(3)
+            ],
+            axis=1,
+        )  # fmt: skip
         low = _clearance_field(grid, bent) < floor
         if not np.any(low):
             break
@@ -837,7 +894,7 @@ def guide_path(
         if centred is not None:
             resampled, arc = _resample(centred, spacing_m)
             tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
-        widened = _widen_arcs(resampled, grid, spacing_m) if widen_arcs else None
+        widened = _widen_arcs(scene, resampled, grid, spacing_m) if widen_arcs else None
         if widened is not None:
             resampled, arc = _resample(widened, spacing_m)
             tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
