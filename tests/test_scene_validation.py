@@ -233,3 +233,22 @@ def test_binary_garbage_names_the_file_not_a_module(tmp_path):
     assert message.startswith("w.toml: obstacles[5].path: cannot read mesh"), message
     assert message.endswith('got "junk.obj"')
     assert "module" not in message and "charset" not in message
+
+
+def test_simulate_refuses_a_negative_mass_event_and_delta_p_box(tmp_path, capsys):
+    """`simulate --scene` checks the events like plan does, and `--delta-p` without a scene
+    its box corner: exit 2 and one line each (before, the runs flew 136 m out of the room)."""
+    text = resources.files("sensiplan.scenes.builtin").joinpath("window.toml").read_text()
+    text += "\n[[events]]\nwhen = 0.5\ndelta_param = [-10, 0, 0, 0, 0, 0]\n"
+    (tmp_path / "neg.toml").write_text(text)
+    traj = Path(__file__).parent.parent / "examples" / "maneuver.csv"
+    capsys.readouterr()
+    assert main(["simulate", str(traj), "--scene", str(tmp_path / "neg.toml"), "--runs", "2",
+                 "--report", str(tmp_path / "v.json")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert "neg.toml: events[0].delta_param: the true m reaches" in err and "\n" not in err
+    assert main(["simulate", str(traj), "--delta-p", "2", "0", "0", "0", "0", "0", "--runs", "2",
+                 "--out", str(tmp_path / "r.npz")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert "--delta-p: the true m reaches -0.887" in err and "\n" not in err
+    assert not (tmp_path / "v.json").exists() and not (tmp_path / "r.npz").exists()

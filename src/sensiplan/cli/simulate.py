@@ -93,6 +93,26 @@ def _scene_override(scene: Any, name: str) -> np.ndarray | None:
     return None if value is None else np.asarray(value, dtype=float)
 
 
+def _check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -> None:
+    """Refuse (CliError) a delta_p box, or a scene's events on top of it, that takes a true
+    parameter to the system's physical lower bound (a negative mass flies nowhere)."""
+    from sensiplan.scenes.scene import SceneError, check_scene_parameters
+
+    if scene is not None:
+        try:
+            check_scene_parameters(scene, system, delta_p, field)
+        except SceneError as exc:
+            raise CliError(str(exc)) from None
+        return
+    found = system.parameter_bound_violation(delta_p)
+    if found is not None:
+        _, index, value = found
+        bound = float(np.asarray(system.param_lower_bounds)[index])
+        raise CliError(f"{field}: the true {system.param_names[index]} reaches {value:.6g} "
+                       f"(nominal - delta_p); it must stay above {bound:g}, "
+                       f"got {np.asarray(delta_p, float).tolist()}")
+
+
 def output_substeps(traj: Any, output_step_s: float | None) -> int | None:
     """RK4 steps per sample interval for --output-step (None: at the samples); CliError unless
     the step is positive and divides the trajectory's sample step."""
@@ -199,7 +219,10 @@ def run(args: argparse.Namespace) -> int:
     if delta_p is None:
         delta_p = _scene_override(scene, "delta_p")
     gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
+    delta_p_field = ("--delta-p" if args.delta_p is not None else
+                     "overrides.delta_p" if delta_p is not None else "delta_p")  # fmt: skip
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
+    _check_parameters(system, scene, delta_p, delta_p_field)
 
     parameters = {
         "trajectory": str(args.trajectory),
@@ -234,9 +257,12 @@ def run(args: argparse.Namespace) -> int:
         if not finite_runs.all():
             print(f"  warning: {int((~finite_runs).sum())} of {args.runs} runs diverged "
                   f"(non-finite states, kept as NaN/inf in {out})")
-        largest = float(deviation[finite_runs].max()) if finite_runs.any() else float("nan")
-        print(f"  largest distance from the nominal run: {1e3 * largest:.3f} mm "
-              f"(finite runs); wrote {out}")
+        if finite_runs.any():
+            largest = float(deviation[finite_runs].max())
+            print(f"  largest distance from the nominal run: {1e3 * largest:.3f} mm "
+                  f"(finite runs); wrote {out}")
+        else:
+            print(f"  every run diverged, no distance from the nominal run; wrote {out}")
 
     if scene is not None:
         from sensiplan.evaluation.verdict import monte_carlo_verdict
