@@ -252,3 +252,14 @@ def test_simulate_refuses_a_negative_mass_event_and_delta_p_box(tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert "--delta-p: the true m reaches -0.887" in err and "\n" not in err
     assert not (tmp_path / "v.json").exists() and not (tmp_path / "r.npz").exists()
+
+
+def test_optimise_refuses_a_negative_mass_event(tmp_path, capsys):
+    text = resources.files("sensiplan.scenes.builtin").joinpath("rings.toml").read_text()
+    text += "\n[[events]]\nwhen = 0.5\ndelta_param = [-10, 0, 0, 0, 0, 0]\n"
+    (tmp_path / "neg.toml").write_text(text)
+    capsys.readouterr()
+    assert main(["optimise", str(tmp_path / "neg.toml"), "--out", str(tmp_path / "o"),
+                 "--iterations", "1", "--mc-runs", "2"]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert "neg.toml: events[1].delta_param: the true m reaches" in err and "\n" not in err
