@@ -3,7 +3,10 @@ for the planner: a vertical shaft (a 0.8 m hole in a ceiling slab), a wall turne
 with a window and a slot wall behind it (rotated boxes, a -150 deg goal-mode yaw turn), three
 walls with doors alternating sides and heights around a pillar, and three walls with openings
 that leave 6-7 cm per side (a review's scene, which R-SARRT never solved while the guide lost its
-centring in the openings). Each plan needs a tree (not the
+centring in the openings), and two scenes where the goal-mode turn fits only in the open (a
+0.62 m door before a 180 deg turn; start and goal in 0.62 m pockets with a 90 deg turn): the
+guide at every yaw of the turn does not exist there and the turn is placed along the guide at
+the start yaw (sampling.turn_schedule). Each plan needs a tree (not the
 direct goal connection), passes the exact robust check from the start state as one trajectory,
 and never turns the yaw beyond the wrapped start-to-goal difference."""
 
@@ -28,15 +31,17 @@ from sensiplan.scenes import load_scene
 SCENES = Path(__file__).parent / "scenes"
 
 
-#: Iteration budgets (30 unless named): three_holes took 16-49 iterations on seeds 0-2.
-BUDGET = {"three_holes": 150}
+#: Iteration budgets (30 unless named): three_holes took 16-49 iterations on seeds 0-2, nooks
+#: 12-49.
+BUDGET = {"three_holes": 150, "nooks": 150}
 
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@pytest.mark.parametrize("name", ["shaft", "slanted", "doors", "three_holes"])
+@pytest.mark.parametrize("name", ["shaft", "slanted", "doors", "three_holes", "nooks",
+                                  "door_turn"])
 def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
     scene = load_scene(SCENES / f"{name}.toml")
     problem = PlanningProblem.from_scene(scene)
@@ -58,3 +63,43 @@ def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
         progress = (result.trajectory.yaw - start_yaw) * (1.0 if turn >= 0 else -1.0)
         assert np.all(np.diff(progress) >= -1e-9) and progress[-1] == pytest.approx(abs(turn))
         assert np.all(progress <= abs(turn) + 1e-9)
+
+
+@pytest.mark.parametrize("name", ["door_turn", "nooks"])
+def test_a_turn_that_fits_only_in_the_open_is_placed_there(name) -> None:
+    """The guide grid at every yaw of the turn connects nothing (the door / the pockets pass
+    only the start and goal yaws of the square robot), so the turn is placed on the guide
+    found at the start yaw: where the robot box is free at every yaw of the turn, with every
+    guide point before it free at the start yaw and every point after it at the goal yaw
+    (checked here with the pointwise test), and the sampler's yaw follows it."""
+    from sensiplan.planners.guide import robot_blocked
+    from sensiplan.planners.sampling import (
+        ModeSampler,
+        _cached_guide,
+        guide_yaws,
+        turn_schedule,
+    )
+
+    scene = load_scene(SCENES / f"{name}.toml")
+    problem = PlanningProblem.from_scene(scene)
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    assert len(yaws) > 1 and _cached_guide(problem, start, goal, yaws) is None
+    schedule = turn_schedule(problem)
+    assert schedule is not None
+    at, fraction = schedule
+    guide = _cached_guide(problem, start, goal, yaws[:1])
+    progress = guide.arc_length_m / guide.length_m
+    turning = (progress > at[1]) & (progress < at[2])
+    assert turning.sum() >= 3
+    for yaw in yaws:
+        assert not np.any(robot_blocked(scene, guide.points[turning], yaw)), yaw
+    assert not np.any(robot_blocked(scene, guide.points[progress <= at[1]], yaws[0]))
+    assert not np.any(robot_blocked(scene, guide.points[progress >= at[2]], yaws[-1]))
+    sampler = ModeSampler(problem, seed=0)
+    assert sampler.stats["turn_placed"] and sampler.guide is not None
+    state = np.zeros(12)
+    sampler._set_yaw(state, float(at[1]) * 0.5, 0.0)
+    assert state[3] == pytest.approx(start[3]), "no turn before the stretch"
+    sampler._set_yaw(state, 0.5 * float(at[2] + 1.0), 0.0)
+    assert state[3] == pytest.approx(start[3] + _wrap(goal[3] - start[3])), "turned after it"

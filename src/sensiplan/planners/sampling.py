@@ -387,11 +387,21 @@ def guide_yaws(mode: str, start_yaw: float, goal_yaw: float) -> tuple[float, ...
 
 def problem_guide(problem: Any) -> Any:
     """The guide path of a PlanningProblem (computed once per start, goal and yaws, kept in
-    ``problem.cache``); None when there is none or the problem has no scene."""
+    ``problem.cache``); None when there is none or the problem has no scene. In ``goal`` mode
+    with a turn the grid needs the robot box free at every yaw of the turn; where that grid
+    connects nothing (a door that only the start and goal yaws pass), the guide is searched at
+    the start yaw alone and the turn is placed along it (``turn_schedule``)."""
     if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
         return None
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    found = _cached_guide(problem, start, goal, yaws)
+    if found is None and len(yaws) > 1 and turn_schedule(problem) is not None:
+        found = _cached_guide(problem, start, goal, yaws[:1])
+    return found
+
+
+def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple) -> Any:
     key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
            tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre,
            problem.sampling.guide_arcs)
@@ -403,6 +413,63 @@ def problem_guide(problem: Any) -> Any:
             centre=problem.sampling.centre, widen_arcs=problem.sampling.guide_arcs,
         )
     return problem.cache[key]
+
+
+#: ``turn_schedule``: the margin [m] the robot box needs, at every yaw of the turn, where the
+#: schedule turns it (room for the tracking error while it turns).
+TURN_MARGIN_M = 0.03
+
+
+def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where a ``goal``-mode turn happens along a guide found at the start yaw alone: (progress
+    (M,), turn fraction (M,)), increasing, for np.interp; None when the guide at every yaw of
+    the turn exists (the turn then follows the progress) or no place fits.
+
+    The turn must happen on one stretch of guide points where the robot box is free at every
+    yaw of the turn with TURN_MARGIN_M (without it if no stretch has that room), with every
+    point before it free at the start yaw and every point after it free at the goal yaw; of
+    those stretches the longest is taken, and the turn fraction rises linearly in arc length
+    across it (0 before, 1 after)."""
+    key = ("turn", tuple(np.round(problem.start.vector, 9)),
+           tuple(np.round(problem.goal.vector, 9)), problem.yaw)  # fmt: skip
+    if key in problem.cache:
+        return problem.cache[key]
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    schedule = None
+    if len(yaws) > 1 and _cached_guide(problem, start, goal, yaws) is None:
+        guide = _cached_guide(problem, start, goal, yaws[:1])
+        if guide is not None:
+            schedule = _place_turn(problem.scene, guide, yaws)
+    problem.cache[key] = schedule
+    return schedule
+
+
+def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.ndarray] | None:
+    from sensiplan.planners.guide import robot_blocked
+
+    points, arc = guide.points, guide.arc_length_m
+    at_start = ~robot_blocked(scene, points, yaws[0])
+    at_goal = ~robot_blocked(scene, points, yaws[-1])
+    best = None
+    for margin in (TURN_MARGIN_M, 0.0):  # no room with the margin: the robust check decides
+        turnable = np.ones(len(points), dtype=bool)
+        for yaw in yaws:
+            turnable &= ~robot_blocked(scene, points, yaw, margin)
+        best_length = 0.0
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], turnable.astype(int), [0]])))
+        for first, stop in zip(edges[::2], edges[1::2], strict=True):
+            last = stop - 1
+            length = float(arc[last] - arc[first])
+            if length > best_length and np.all(at_start[:first]) and np.all(at_goal[last + 1 :]):
+                best, best_length = (first, last), length
+        if best is not None:
+            break
+    if best is None:
+        return None
+    total = max(guide.length_m, 1e-9)
+    progress = np.array([0.0, arc[best[0]], arc[best[1]], total]) / total
+    return progress, np.array([0.0, 0.0, 1.0, 1.0])
 
 
 # ----------------------------------------------------------------------------- the sampler
@@ -427,11 +494,13 @@ class ModeSampler:
         )
         started = time.perf_counter()
         self.guide = problem_guide(problem)
+        self._turn = turn_schedule(problem) if self.guide is not None else None
         self.best_cost_s = math.inf
         self.stats: dict[str, Any] = {
             "yaw": self.mode,
             "sampling": "uniform" if self.options is None else "guided",
             "guide_found": self.guide is not None,
+            "turn_placed": self._turn is not None,
             "guide_length_m": None if self.guide is None else self.guide.length_m,
             "guide_time_s": time.perf_counter() - started,
             "draws_guided": 0,
@@ -756,6 +825,12 @@ class ModeSampler:
         yaw_max_rate = 0.9 * float(self.bounds.v_max[3])
         start_yaw = self.start[3]
         progress = float(np.clip(progress, 0.0, 1.0))
+        if self._turn is not None:  # the turn placed along the guide (turn_schedule)
+            at, fraction = self._turn
+            piece = int(np.clip(np.searchsorted(at, progress, side="right") - 1, 0, len(at) - 2))
+            slope = (fraction[piece + 1] - fraction[piece]) / max(at[piece + 1] - at[piece], 1e-12)
+            progress = float(np.interp(progress, at, fraction))
+            progress_rate *= float(slope)
         yaw = start_yaw + self.turn * progress
         rate = self.turn * max(progress_rate, 0.0) if 0.0 < progress < 1.0 else 0.0
         if self.mode == "fixed":
