@@ -12,7 +12,8 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
 * ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
   of the drawn state (its arc-length fraction along the guide path, else its projection on the
   start-goal segment): yaw = yaw_s + p wrap(yaw_g - yaw_s), yaw rate = wrap(...) dp/dt (0 when
-  moving backwards), yaw acceleration 0.
+  moving backwards), yaw acceleration 0. When the turn fits only in the open (``turn_schedule``),
+  p is mapped to the turn placed along the guide: 0 before that stretch, 1 after it.
 * ``velocity``: facing the direction of travel where moving (|v_xy| >= ``VELOCITY_YAW_MIN_SPEED``):
   yaw = atan2(v_y, v_x), yaw rate the heading rate (v_x a_y - v_y a_x) / |v_xy|^2, both within the
   corridor and the bounds; slower states take the ``goal`` yaw.
