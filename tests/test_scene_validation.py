@@ -129,7 +129,13 @@ def test_events_are_checked_cumulatively_in_order(tmp_path):
     scene = _event_scene(tmp_path, [[0, 0, 0, -0.008, 0, 0], [0, 0, 0, -0.008, 0, 0]])
     with pytest.raises(SceneError, match=r"^w.toml: events\[1\].delta_param: the true J_x "):
         check_scene_parameters(scene, system, system.delta_p)
-    # a later increase does not excuse an earlier drop; a drop undone first is fine
+    # an increase never excuses a drop, whatever the list order (events fire by time, ring
+    # events when a ring is caught): +1 kg listed first, then -1.1 kg, reaches 1.035 - 1.1 kg
+    raised = _event_scene(tmp_path, [[1.0, 0, 0, 0, 0, 0], [-1.1, 0, 0, 0, 0, 0]])
+    with pytest.raises(SceneError, match=r"^w.toml: events\[1\].delta_param: the true m reaches "
+                                         r"-0.06"):  # fmt: skip
+        check_scene_parameters(raised, system, system.delta_p)
+    # a drop that leaves the mass positive is fine
     fine = _event_scene(tmp_path, [[0.5, 0, 0, 0, 0, 0], [-1.0, 0, 0, 0, 0, 0]])
     check_scene_parameters(fine, system, system.delta_p)
     # the centre-of-mass offsets have no bound
@@ -142,7 +148,7 @@ def test_a_delta_p_box_below_zero_mass_is_refused(tmp_path):
     scene = _event_scene(tmp_path, [], delta_p=[1.2, 0.03, 0.03, 0.0015, 0.0015, 0.0007])
     with pytest.raises(SceneError, match=r"^w.toml: overrides.delta_p: the true m reaches -0.087"):
         check_scene_parameters(scene, system, scene.delta_p)
-    with pytest.raises(SceneError, match=r"^w.toml: --delta-p: the true J_z reaches "):
+    with pytest.raises(SceneError, match=r"^--delta-p: the true J_z reaches "):
         check_scene_parameters(scene, system, np.array([0, 0, 0, 0, 0, 0.01]), "--delta-p")
 
 
@@ -263,3 +269,41 @@ def test_optimise_refuses_a_negative_mass_event(tmp_path, capsys):
                  "--iterations", "1", "--mc-runs", "2"]) == 2  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert "neg.toml: events[1].delta_param: the true m reaches" in err and "\n" not in err
+
+
+def test_huge_directions_quaternions_and_bounds_are_refused(tmp_path):
+    """A quaternion or an axis of 1e308 overflowed its norm (an identity rotation, a zero
+    axis, accepted), a speed bound of 1e308 made every steering duration inf (nothing ever
+    connected): components are limited to MAX_COMPONENT."""
+    from sensiplan.scenes.scene import MAX_COMPONENT
+
+    data = _window()
+    data["obstacles"][1]["quaternion"] = [1e308, 1e308, 0.0, 0.0]
+    assert "obstacles[1].quaternion" in _refused(data, tmp_path)
+    data = _window()
+    data["obstacles"].append({"kind": "cylinder", "center": [2.0, 1.0, 1.0], "radius": 0.1,
+                              "length": 0.5, "axis": [1e308, 1e308, 0.0]})  # fmt: skip
+    assert f"obstacles[{len(data['obstacles']) - 1}].axis" in _refused(data, tmp_path)
+    data = _window()
+    data.setdefault("bounds", {})["v_max"] = [1e308] * 4
+    assert "bounds.v_max" in _refused(data, tmp_path)
+    data = _window()
+    data["obstacles"][1]["quaternion"] = [MAX_COMPONENT, 0.0, 0.0, 0.0]
+    scene_from_dict(data, "w.toml", tmp_path)  # the limit itself is allowed
+
+
+def test_a_gltf_mesh_with_its_buffers_beside_it_loads(tmp_path):
+    """glTF, PLY, GLB are read by trimesh from the path (a glTF's .bin buffers lie beside it;
+    read from memory it failed with "'NoneType' object is not subscriptable")."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=[0.2, 0.2, 0.2])
+    for name, data in box.export(file_type="gltf").items():
+        (tmp_path / name).write_bytes(data if isinstance(data, bytes) else data.encode())
+    box.export(tmp_path / "box.ply")
+    base = {"name": "gltf", "workspace": {"min": [0, 0, 0], "max": [5, 5, 3]},
+            "start": {"position": [1, 1, 1]}, "goal": {"position": [4, 4, 1]}}  # fmt: skip
+    for name in ("model.gltf", "box.ply"):
+        obstacle = {"kind": "mesh", "path": name, "position": [2.5, 2.5, 1.0]}
+        scene = scene_from_dict(dict(base, obstacles=[obstacle]), "x.toml", tmp_path)
+        assert len(scene.obstacles[0].vertices) == 8, name

@@ -105,15 +105,17 @@ class ClosedLoopSystem:
         """The first place where the lowest true parameters reach a lower bound, or None.
 
         The lowest parameters are the box corner nominal_params - delta_p (the Monte Carlo draws
-        reach it), then that corner plus deltas[0], plus deltas[0] + deltas[1], ... (parameter
-        changes applied cumulatively in order). Returns (step, index, value): step -1 for the
-        corner itself, k after deltas[0..k]; index of the parameter; the value it reaches."""
+        reach it), then that corner plus the decreases (negative parts) of deltas[0], of
+        deltas[0] and deltas[1], ...: the parameter changes can fire in any order (events at
+        times in any list order, ring events when a ring is caught), so a later increase never
+        excuses a decrease. Returns (step, index, value): step -1 for the corner itself, k after
+        the decreases of deltas[0..k]; index of the parameter; the value it reaches."""
         if self.param_lower_bounds is None:
             return None
         bounds = np.asarray(self.param_lower_bounds, dtype=float)
         lowest = np.asarray(self.nominal_params, float) - np.asarray(delta_p, float)
         for step, delta in enumerate([np.zeros_like(lowest), *deltas]):
-            lowest = lowest + np.asarray(delta, dtype=float)
+            lowest = lowest + np.minimum(np.asarray(delta, dtype=float), 0.0)
             bad = ~(lowest > bounds)  # NaN counts as a violation
             if bad.any():
                 index = int(np.argmax(bad))

@@ -57,6 +57,10 @@ DEFAULT_S_MAX = (30.0, 30.0, 30.0, 16.0)
 MAX_COORDINATE_M = 1e4
 #: Largest |angle| [deg] a scene may give (yaw_deg, yaw_pitch_roll_deg): ten turns.
 MAX_ANGLE_DEG = 3600.0
+#: Largest component of a direction, a quaternion or a steering bound (m/s, m/s^2, ...): any
+#: real one is far below; 1e308 overflowed a quaternion's norm (an identity rotation) and a
+#: speed bound's steering durations (inf, no edge ever connected).
+MAX_COMPONENT = 1e6
 #: Mesh formats read as text (decoded here as UTF-8, else Latin-1: trimesh would need the
 #: optional charset_normalizer package for anything not UTF-8).
 TEXT_MESH_TYPES = ("obj", "off")
@@ -133,10 +137,10 @@ Vec4 = Annotated[list[float], _vector(4)]
 Vec6 = Annotated[list[float], _vector(6)]
 Vec12 = Annotated[list[float], _vector(12)]
 PositiveVec3 = Annotated[list[float], _vector(3, positive=True)]
-PositiveVec4 = Annotated[list[float], _vector(4, positive=True)]
+PositiveVec4 = Annotated[list[float], _vector(4, positive=True, limit=MAX_COMPONENT)]
 NonNegativeVec6 = Annotated[list[float], _vector(6, nonnegative=True)]
-Direction3 = Annotated[list[float], _vector(3, nonzero=True)]
-Quaternion = Annotated[list[float], _vector(4, nonzero=True)]
+Direction3 = Annotated[list[float], _vector(3, nonzero=True, limit=MAX_COMPONENT)]
+Quaternion = Annotated[list[float], _vector(4, nonzero=True, limit=MAX_COMPONENT)]
 Number = Annotated[float, _scalar()]
 PositiveNumber = Annotated[float, _scalar(positive=True)]
 NonNegativeNumber = Annotated[float, _scalar(nonnegative=True)]
@@ -598,8 +602,12 @@ def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
     if not path.is_file():
         raise SceneError(f"{filename}: {loc}.path: file not found, got {_format_value(spec.path)}")
     try:
-        file_obj, file_type = _mesh_file(path)
-        mesh = trimesh.load(file_obj, file_type=file_type, force="mesh")
+        file_type = path.suffix.lower().lstrip(".")
+        if file_type in TEXT_MESH_TYPES or file_type == "stl":
+            file_obj, file_type = _mesh_file(path)
+            mesh = trimesh.load(file_obj, file_type=file_type, force="mesh")
+        else:  # other formats from the path, so that files beside it (glTF buffers) resolve
+            mesh = trimesh.load(path, force="mesh")
     except ImportError as exc:  # a format whose trimesh reader needs an optional package
         raise SceneError(
             f"{filename}: {loc}.path: cannot read .{path.suffix.lower().lstrip('.')} meshes "
@@ -799,8 +807,8 @@ def check_scene_parameters(
     ``delta_p`` is the uncertainty box in use, ``delta_p_field`` where it came from (a scene
     field or an option, for the message). Checked with
     ``system.parameter_bound_violation``: the box corner nominal - delta_p, then that corner
-    plus every event's delta_param, cumulatively in event order. Generic: the bounds are the
-    system's ``param_lower_bounds`` (nothing is checked without them)."""
+    plus the decreases of every event's delta_param (events may fire in any order). Generic:
+    the bounds are the system's ``param_lower_bounds`` (nothing is checked without them)."""
     deltas = [event.delta_param for event in scene.events]
     found = system.parameter_bound_violation(delta_p, deltas)
     if found is None:
@@ -815,10 +823,11 @@ def check_scene_parameters(
     else:
         where = f"events[{step}].delta_param"
         got = np.asarray(scene.events[step].delta_param, dtype=float).tolist()
-        how = "box corner nominal - delta_p plus " + (
+        how = "box corner nominal - delta_p plus the decreases of " + (
             f"events[0..{step}]" if step else "events[0]"
         )
+    prefix = "" if where.startswith("--") else f"{scene.source or '<scene>'}: "
     raise SceneError(
-        f"{scene.source or '<scene>'}: {where}: the true {name} reaches {value:.6g} ({how}); "
+        f"{prefix}{where}: the true {name} reaches {value:.6g} ({how}); "
         f"it must stay above {bound:g}, got {_format_value(got)}"
     )
