@@ -205,6 +205,9 @@ def test_time_chunked_parameter_batch_equals_one_rollout_and_compiles_once_for_a
         out = parameter_batch_rollout(QUAD, ref[:31], dt[:30], init, many[:1].repeat(n_runs, 0),
                                       max_step_s=0.025, chunk_intervals=7)  # fmt: skip
         assert out.u.shape == (n_runs, 31, QUAD.input_dim)
+    empty = parameter_batch_rollout(QUAD, ref[:31], dt[:30], init, many[:0], max_step_s=0.025,
+                                    chunk_intervals=7)  # fmt: skip
+    assert empty.q.shape == (0, 31, QUAD.state_dim) and empty.final.q.shape == (0, QUAD.state_dim)
     assert _parameter_batch_jit._cache_size() == before, "no new program for other run counts"
     with pytest.raises(ValueError, match="chunk_intervals"):
         parameter_batch_rollout(QUAD, ref, dt, init, params, chunk_intervals=0)

@@ -584,7 +584,10 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         # The guide's grid is conservative (grown by half a voxel), so no guide is a hint only.
         hint = (
             " The guide search found no free path for the robot box from start to goal (voxel "
-            "grid, the yaws of the yaw mode): an opening on the way may be too small for it."
+            "grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, or at the "
+            "start yaw with a stretch on the way where it can turn): an opening on the way may "
+            "be too small for it, or the turn may not fit anywhere (--yaw fixed turns only at "
+            "the goal)."
             if result.status == "timeout" and sampler.get("sampling") == "guided"
             and sampler.get("guide_found") is False
             else ""

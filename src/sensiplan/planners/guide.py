@@ -693,7 +693,7 @@ ARC_WEIGHT_GROWTH = 4.0
 #: A point whose clearance is below this [m] (inside an opening, already centred) is held where
 #: it is along every world axis on which the robot box is blocked within this distance on both
 #: sides: bending such points off the middle left 3 cm of 6 on one side in three 6-7 cm
-#: openings in series, where R-SARRT then timed out on every seed (it solved them in 0.2-0.4 s
+#: openings in series, where R-SARRT then timed out on every seed (it solved them in 0.2-0.3 s
 #: held). Along a wide axis (the width of a low, wide slot) the point still moves.
 ARC_PIN_CLEARANCE_M = 0.1
 

@@ -432,7 +432,8 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     those stretches the longest is taken, and the turn fraction rises linearly in arc length
     across it (0 before, 1 after)."""
     key = ("turn", tuple(np.round(problem.start.vector, 9)),
-           tuple(np.round(problem.goal.vector, 9)), problem.yaw)  # fmt: skip
+           tuple(np.round(problem.goal.vector, 9)), problem.yaw, problem.sampling.resolution_m,
+           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)

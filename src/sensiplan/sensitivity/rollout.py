@@ -528,8 +528,8 @@ def pad_reference(
 #: verdict pads plans to 100 k samples: 99 intervals in two chunks, one interval of padding).
 PARAMETER_BATCH_CHUNK_INTERVALS = 50
 #: Group sizes of the runs of ``parameter_batch_rollout`` (``run_groups``): any number of
-#: runs needs at most these seven programs. Larger groups run faster per run (200 runs of an
-#: 80-sample trajectory: 290 ms of CPU in groups of 8, 200 ms in groups of 32, 145 ms in one).
+#: runs needs at most these seven programs. Larger groups run faster per run (docs/results.md,
+#: "Two reviews of the session of 2026-12-20 (late)").
 PARAMETER_BATCH_RUN_BUCKETS = (8, 16, 32, 64, 128, 256, 512)
 
 
@@ -660,7 +660,9 @@ def parameter_batch_rollout(
         params_p = xp.concatenate([params, xp.repeat(last, padded - t_len, axis=1)], axis=1)
     else:  # no interval to repeat: the padding flies the controller's parameters (dt = 0)
         params_p = xp.broadcast_to(p_c, (n_runs, padded - 1, npar))
-    extra_runs = sum(sizes) - n_runs
+    if n_runs == 0:  # no run: fly one group of the controller's parameters, return none of it
+        params_p = xp.broadcast_to(p_c, (1,) + tuple(params_p.shape[1:]))
+    extra_runs = sum(sizes) - max(n_runs, 1)
     params_p = xp.concatenate([params_p, xp.repeat(params_p[-1:], extra_runs, axis=0)])
     n_dense = (t_len - 1) * n_sub + 1 if dense else None
     groups = []
