@@ -401,3 +401,12 @@ def test_estimators_of_other_scenes_share_their_traced_edge_checks() -> None:
         programs = first._batch._cache_size()
         second.evaluate([second.root(problem.start)], [edge])
         assert second._batch._cache_size() == programs, name
+
+
+def test_a_problem_with_another_sample_time_is_refused() -> None:
+    """The estimators integrate and chunk edges of 0.05 s samples: a 0.1 s problem would have
+    been checked with RK4 steps twice as long as the --max-step it asked for (a review)."""
+    from sensiplan.scenes import load_scene
+
+    with pytest.raises(ValueError, match="sample_time_s must be 0.05 s"):
+        PlanningProblem.from_scene(load_scene("window"), sample_time_s=0.1)

@@ -58,6 +58,8 @@ from sensiplan.trajectory import DesiredTrajectory
 NodeState = Any
 
 FLAT_DIM = 12
+#: Sample spacing [s] of every planned trajectory (the estimators' edge checks are built for it).
+PLANNING_SAMPLE_TIME_S = 0.05
 #: Index ranges of the flat 12-vector [x, y, z, yaw, vx, vy, vz, yaw_rate, ax, ay, az, yaw_acc].
 FLAT_POSITION = slice(0, 3)
 FLAT_YAW = 3
@@ -217,7 +219,7 @@ class PlanningProblem:
     def from_scene(
         cls,
         scene: Any,
-        sample_time_s: float = 0.05,
+        sample_time_s: float = 0.05,  # PLANNING_SAMPLE_TIME_S
         jerk_max: float | None = None,
         steering: str = "kinospline",
         yaw: str | None = None,
@@ -232,10 +234,18 @@ class PlanningProblem:
         jerk_max [m/s^3]: if given, replaces the x, y, z jerk bound of the steering (and of the
         sampler) by min(scene bound, jerk_max); yaw keeps the scene's bound. steering: a name
         of ``sensiplan.steering.STEERING_METHODS`` ("kinospline", snap-bounded, the default;
-        "ruckig", jerk-limited).
+        "ruckig", jerk-limited). sample_time_s [s]: the trajectories' sample spacing; the
+        estimators check edges of 0.05 s samples (their RK4 substeps and 21-sample chunks are
+        set for it, the GRU was trained on it), so any other value is refused.
         """
         from sensiplan.planners.sampling import resolve_planning_modes
         from sensiplan.steering import SteeringBounds, make_steering
+
+        if abs(float(sample_time_s) - PLANNING_SAMPLE_TIME_S) > 1e-12:
+            raise ValueError(
+                f"PlanningProblem.from_scene: sample_time_s must be {PLANNING_SAMPLE_TIME_S} s "
+                f"(the estimators' edge checks are built for it), got {sample_time_s!r}"
+            )
 
         yaw, sampling = resolve_planning_modes(scene, yaw, sampling)
         bounds = scene.bounds
