@@ -348,3 +348,12 @@ def test_plan_figure_states_the_tube_magnification_and_its_rule(monkeypatch, tmp
             assert (f"Tube radii drawn x{factor} (largest true radius {1e3 * largest_m:.3g} mm): "
                     "the largest factor 1, 2 or 5 x 10^k that draws it at most 2 % of the "
                     "workspace's longest side.") in texts
+
+
+def test_a_nominal_plan_that_collides_in_monte_carlo_says_it_is_not_robust() -> None:
+    from sensiplan.cli.plan import _nominal_note
+
+    assert "not robust" in _nominal_note("rrt", {"successes": 9, "runs": 10})
+    assert "not robust" in _nominal_note("rrt-star", {"successes": 0, "runs": 30})
+    assert _nominal_note("rrt", {"successes": 30, "runs": 30}) == ""
+    assert _nominal_note("r-sarrt", {"successes": 29, "runs": 30}) == ""

@@ -616,5 +616,19 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         f"{verdict['successes']}/{verdict['runs']} runs without collision "
         f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
         f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "
-        f"input saturation. Files in {out_dir}: {', '.join(OUTPUT_FILES)}."
+        f"input saturation.{_nominal_note(planner_name, verdict)} Files in {out_dir}: "
+        f"{', '.join(OUTPUT_FILES)}."
     )
+
+
+#: Planners that check edges without tubes (the desired states or the nominal closed loop).
+NOMINAL_PLANNERS = ("rrt", "rrt-star")
+
+
+def _nominal_note(planner_name: str, verdict: dict) -> str:
+    """A nominal planner's plan that collides in some Monte Carlo runs says why: it is not
+    robust by design (review: rrt printed a plain "planned" at 1 of 30 runs collision-free)."""
+    if planner_name not in NOMINAL_PLANNERS or verdict["successes"] == verdict["runs"]:
+        return ""
+    return (f" {planner_name} checks no uncertainty tubes, so its plan is not robust: "
+            "r-sarrt plans with them.")
