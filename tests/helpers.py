@@ -54,3 +54,24 @@ def assert_guide_free_on_coal(scene, guide, name: str) -> None:
     assert free.all(), f"{name}: guide collides at {dense[~free][:3]}"
     assert np.allclose(np.linalg.norm(guide.tangents, axis=1), 1.0)
     assert np.all(guide.clearance_m > 0)
+
+
+def run_cli(argv: list, capsys) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of `sensiplan ARGV` run in this process (argparse's own
+    SystemExit counts as the exit code)."""
+    from sensiplan.cli import main
+
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exit_info:  # argparse ends the process itself
+        code = exit_info.code
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def one_line(err: str) -> str:
+    """The one line a refusal writes to stderr (asserted: one line, no traceback)."""
+    lines = err.splitlines()
+    assert len(lines) == 1, f"expected one line on stderr, got {lines!r}"
+    assert "Traceback" not in err
+    return lines[0]

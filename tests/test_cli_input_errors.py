@@ -14,27 +14,13 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from helpers import one_line, run_cli
 
 from sensiplan.cli import CliError, build_parser, main
 from sensiplan.trajectory_io import TrajectoryFileError, read_desired_trajectory
 
 TRAJECTORY = Path(__file__).resolve().parent.parent / "examples" / "maneuver.csv"
 
-
-def _run(argv: list, capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exit_info:  # argparse ends the process itself
-        code = exit_info.code
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def _one_line(err: str) -> str:
-    lines = err.splitlines()
-    assert len(lines) == 1, f"expected one line on stderr, got {lines!r}"
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def _no_tubes_work(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -56,8 +42,8 @@ def test_tubes_refuses_a_folder_in_place_of_its_metadata_file_before_work(
     _no_tubes_work(monkeypatch)
     meta = tmp_path / "t.meta.json"
     meta.mkdir()
-    code, out, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
-    line = _one_line(err)
+    code, out, err = run_cli(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
+    line = one_line(err)
     assert code == 2 and out == ""
     assert line == (f"sensiplan tubes: error: --out: the metadata file {meta} (written beside "
                     f"{tmp_path / 't.csv'}) is a folder; remove it or choose another --out")
@@ -76,11 +62,11 @@ def test_tubes_refuses_a_metadata_file_in_use_by_another_run(
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         os.write(fd, json.dumps({"pid": os.getpid(), "command": "sensiplan tubes",
                                  "started": "now"}).encode())
-        code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
+        code, _, err = run_cli(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
     finally:
         os.close(fd)
     assert code == 2
-    assert f"the file {tmp_path / 't.meta.json'} is in use by another run" in _one_line(err)
+    assert f"the file {tmp_path / 't.meta.json'} is in use by another run" in one_line(err)
     assert not (tmp_path / "t.csv").exists() and not (tmp_path / ".t.csv.lock").exists()
 
 
@@ -95,9 +81,9 @@ def test_a_failed_atomic_write_names_the_output_not_its_temp_file(
         raise IsADirectoryError(errno.EISDIR, "Is a directory", str(temp))
 
     monkeypatch.setattr(tubes, "run", failing)
-    code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
+    code, _, err = run_cli(["tubes", TRAJECTORY, "--out", tmp_path / "t.csv"], capsys)
     assert code == 2
-    assert _one_line(err) == f"sensiplan tubes: error: {tmp_path / 't.meta.json'}: Is a directory"
+    assert one_line(err) == f"sensiplan tubes: error: {tmp_path / 't.meta.json'}: Is a directory"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -120,13 +106,13 @@ def test_export_and_view_help_say_the_output_does_not_depend_on_the_seed(command
 
 def test_export_takes_a_seed_and_writes_the_same_file(tmp_path, capsys) -> None:
     for seed in ("0", "7"):
-        code, out, err = _run(["export", TRAJECTORY, "--format", "px4",
+        code, out, err = run_cli(["export", TRAJECTORY, "--format", "px4",
                                "--out", tmp_path / f"s{seed}.csv", "--seed", seed], capsys)
         assert code == 0 and err == "", err
     assert (tmp_path / "s0.csv").read_bytes() == (tmp_path / "s7.csv").read_bytes()
-    code, _, err = _run(["export", TRAJECTORY, "--format", "px4", "--out", tmp_path / "n.csv",
+    code, _, err = run_cli(["export", TRAJECTORY, "--format", "px4", "--out", tmp_path / "n.csv",
                          "--seed", "-1"], capsys)
-    assert code == 2 and "argument --seed: '-1' is negative" in _one_line(err)
+    assert code == 2 and "argument --seed: '-1' is negative" in one_line(err)
 
 
 def test_view_takes_a_seed_and_writes_the_same_page(tmp_path, capsys) -> None:
@@ -135,7 +121,7 @@ def test_view_takes_a_seed_and_writes_the_same_page(tmp_path, capsys) -> None:
     (result / "result.json").write_text(json.dumps(
         {"status": "timeout", "scene": "window", "seed": 0, "planner": "r-sarrt"}))
     for seed in ("0", "7"):
-        code, _, err = _run(["view", result, "--seed", seed, "--out", tmp_path / f"{seed}.html"],
+        code, _, err = run_cli(["view", result, "--seed", seed, "--out", tmp_path / f"{seed}.html"],
                             capsys)
         assert code == 0 and err == "", err
     assert (tmp_path / "0.html").read_bytes() == (tmp_path / "7.html").read_bytes()
@@ -169,14 +155,14 @@ def test_view_takes_a_seed_and_writes_the_same_page(tmp_path, capsys) -> None:
 ])
 def test_argparse_errors_are_one_line(argv, expected, tmp_path, capsys, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
-    code, out, err = _run(argv, capsys)
+    code, out, err = run_cli(argv, capsys)
     assert code == 2 and out == ""
-    assert _one_line(err) == expected
+    assert one_line(err) == expected
 
 
 def test_an_unknown_command_is_one_line(capsys) -> None:
-    code, _, err = _run(["frobnicate"], capsys)
-    line = _one_line(err)
+    code, _, err = run_cli(["frobnicate"], capsys)
+    line = one_line(err)
     assert code == 2
     assert line.startswith("sensiplan: error: argument COMMAND: invalid choice: 'frobnicate'")
     assert line.endswith("(see sensiplan --help)")
@@ -190,8 +176,8 @@ def _commands() -> list[str]:
 
 @pytest.mark.parametrize("command", _commands())
 def test_every_command_gives_one_line_for_an_unknown_option(command, capsys) -> None:
-    code, out, err = _run([command, "--no-such-option"], capsys)
-    line = _one_line(err)
+    code, out, err = run_cli([command, "--no-such-option"], capsys)
+    line = one_line(err)
     assert code == 2 and out == ""
     assert line.startswith(f"sensiplan {command}: error: ")
     assert line.endswith(f"(see sensiplan {command} --help)")
@@ -233,8 +219,8 @@ def test_a_csv_not_separated_by_commas_is_refused_in_one_short_line(
         f"(this header is separated by {named})"
     )
     _no_tubes_work(monkeypatch)
-    code, _, err = _run(["tubes", path, "--out", tmp_path / "t.csv"], capsys)
-    assert code == 2 and _one_line(err) == f"sensiplan tubes: error: {message}"
+    code, _, err = run_cli(["tubes", path, "--out", tmp_path / "t.csv"], capsys)
+    assert code == 2 and one_line(err) == f"sensiplan tubes: error: {message}"
 
 
 def test_a_tubes_csv_not_separated_by_commas_is_refused(tmp_path) -> None:

@@ -16,24 +16,13 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from helpers import one_line, run_cli
 
 from sensiplan.cli import main
 from sensiplan.cli.outputs import LOCK_NAME
 
 TRAJECTORY = Path(__file__).resolve().parent.parent / "examples" / "maneuver.csv"
 
-
-def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def _one_line(err: str) -> str:
-    lines = err.splitlines()
-    assert len(lines) == 1, f"expected one line on stderr, got {lines!r}"
-    assert "Traceback" not in err
-    return lines[0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -116,7 +105,7 @@ def test_unwritable_out_is_refused_before_any_work(case, refusals) -> None:
     folder, reports = refusals
     (argv, option), report = REFUSALS[case], reports[case]
     assert report["code"] == 2, report
-    line = _one_line(report["err"])
+    line = one_line(report["err"])
     assert line.startswith(f"sensiplan {argv[0]}: error: {option}: ")
     assert str(folder) in line and "permission denied" in line
     assert report["out"] == ""
@@ -127,21 +116,21 @@ def test_unwritable_out_is_refused_before_any_work(case, refusals) -> None:
 def test_out_naming_a_file_or_crossing_a_file_is_refused(tmp_path, capsys) -> None:
     existing = tmp_path / "result.txt"
     existing.write_text("keep me")
-    code, out, err = _run(["plan", "window", "--out", existing], capsys)
+    code, out, err = run_cli(["plan", "window", "--out", existing], capsys)
     assert code == 2 and out == ""
-    assert _one_line(err) == (
+    assert one_line(err) == (
         f"sensiplan plan: error: --out: {existing} is a file, not a folder; give a folder path"
     )
-    code, _, err = _run(["plan", "window", "--out", existing / "sub"], capsys)
+    code, _, err = run_cli(["plan", "window", "--out", existing / "sub"], capsys)
     assert code == 2
-    assert _one_line(err) == (
+    assert one_line(err) == (
         f"sensiplan plan: error: --out: cannot create the folder {existing / 'sub'}: "
         f"{existing} is a file, not a folder"
     )
-    code, _, err = _run(["tubes", TRAJECTORY, "--out", existing / "tubes.csv"], capsys)
-    assert code == 2 and f"{existing} is a file, not a folder" in _one_line(err)
-    code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path], capsys)
-    assert code == 2 and "is a folder; give a file name" in _one_line(err)
+    code, _, err = run_cli(["tubes", TRAJECTORY, "--out", existing / "tubes.csv"], capsys)
+    assert code == 2 and f"{existing} is a file, not a folder" in one_line(err)
+    code, _, err = run_cli(["tubes", TRAJECTORY, "--out", tmp_path], capsys)
+    assert code == 2 and "is a folder; give a file name" in one_line(err)
     assert existing.read_text() == "keep me"
 
 
@@ -183,9 +172,9 @@ def test_busy_out_folder_is_refused(tmp_path, capsys, lock_holder, mode) -> None
     out = tmp_path / "plan"
     out.mkdir()
     holder = lock_holder(out / LOCK_NAME, mode)
-    code, stdout, err = _run(["plan", "window", "--out", out], capsys)
+    code, stdout, err = run_cli(["plan", "window", "--out", out], capsys)
     assert code == 2 and stdout == ""
-    line = _one_line(err)
+    line = one_line(err)
     assert line.startswith(f"sensiplan plan: error: --out: the folder {out} is in use by "
                            f"another run (pid {holder.pid}, sensiplan plan, started now;")
     assert (out / LOCK_NAME).exists(), "the other run's lock is left alone"
@@ -194,10 +183,10 @@ def test_busy_out_folder_is_refused(tmp_path, capsys, lock_holder, mode) -> None
 
 def test_busy_out_file_is_refused(tmp_path, capsys, lock_holder) -> None:
     holder = lock_holder(tmp_path / ".tubes.csv.lock", "flock")
-    code, _, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
+    code, _, err = run_cli(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
     assert code == 2
     assert f"the file {tmp_path / 'tubes.csv'} is in use by another run (pid {holder.pid}" in (
-        _one_line(err))
+        one_line(err))
 
 
 def _dead_pid() -> int:
@@ -213,7 +202,7 @@ def test_stale_lock_is_taken_over_with_a_note_and_released_on_error(tmp_path, ca
                                 "host": os.uname().nodename}))
     broken = tmp_path / "broken.csv"
     broken.write_text("t,x\n0,1\n")
-    code, _, err = _run(["tubes", broken, "--out", tmp_path / "tubes.csv"], capsys)
+    code, _, err = run_cli(["tubes", broken, "--out", tmp_path / "tubes.csv"], capsys)
     assert code == 2
     note, error = err.splitlines()
     assert note == (f"sensiplan tubes: note: took over the stale lock {lock} of pid {pid} "
@@ -231,9 +220,9 @@ def test_lock_is_released_on_ctrl_c_with_one_line(tmp_path, capsys, monkeypatch)
 
     monkeypatch.setattr(common, "load_trajectory", interrupted)
     monkeypatch.setattr("sensiplan.cli.tubes.load_trajectory", interrupted)
-    code, out, err = _run(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
+    code, out, err = run_cli(["tubes", TRAJECTORY, "--out", tmp_path / "tubes.csv"], capsys)
     assert code == 130 and out == ""
-    assert _one_line(err) == "sensiplan tubes: interrupted"
+    assert one_line(err) == "sensiplan tubes: interrupted"
     assert list(tmp_path.iterdir()) == []
 
 
@@ -241,7 +230,7 @@ def test_a_second_run_after_the_first_ends_takes_the_folder(tmp_path, capsys) ->
     broken = tmp_path / "broken.csv"
     broken.write_text("t,x\n0,1\n")
     for _ in range(2):
-        code, _, err = _run(["tubes", broken, "--out", tmp_path / "o" / "t.csv"], capsys)
+        code, _, err = run_cli(["tubes", broken, "--out", tmp_path / "o" / "t.csv"], capsys)
         assert code == 2 and "note" not in err and "in use" not in err
     assert list((tmp_path / "o").iterdir()) == []
 
@@ -285,7 +274,7 @@ def test_ctrl_c_during_a_status_line_ends_the_line_first(tmp_path, capsys, monke
         raise KeyboardInterrupt
 
     monkeypatch.setattr(benchmark, "warm_up", interrupted)
-    code, out, err = _run(["plan", "window", "--out", tmp_path / "o"], capsys)
+    code, out, err = run_cli(["plan", "window", "--out", tmp_path / "o"], capsys)
     assert code == 130 and out == ""
     assert err.endswith(" ...\nsensiplan plan: interrupted\n"), repr(err)
     assert "Traceback" not in err
@@ -302,7 +291,7 @@ def test_ctrl_c_in_benchmark_gives_one_line_and_no_tqdm_traceback(
 
     monkeypatch.setattr(benchmark, "warm_up", lambda *a, **k: 0.0)
     monkeypatch.setattr(benchmark, "plan_once", interrupted)
-    code, out, err = _run(["benchmark", "window", "--planners", "rrt", "--plans", "1",
+    code, out, err = run_cli(["benchmark", "window", "--planners", "rrt", "--plans", "1",
                            "--out", tmp_path / "b"], capsys)
     assert code == 130 and out == ""
     assert err.endswith("\nsensiplan benchmark: interrupted\n") and "Traceback" not in err
@@ -348,4 +337,4 @@ def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path) -> None:
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # without the hook the sleep ends and the AssertionError exits with 1 and a traceback
     assert run.returncode == 130, (run.returncode, run.stderr[-2000:])
-    assert _one_line(run.stderr) == "sensiplan tubes: interrupted"
+    assert one_line(run.stderr) == "sensiplan tubes: interrupted"
