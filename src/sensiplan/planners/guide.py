@@ -38,8 +38,8 @@ the centred path is then bent onto wider arcs where the free space has room (``_
 smoothing spline of the points over ARC_LENGTH_SCALE_M, each point held where its clearance,
 trilinear in the grid, would fall below min(its clearance before, ARC_CLEARANCE_FLOOR_M)), so
 that a 90 deg turn behind a wall end is spread over the room beside it instead of being taken
-on the voxel path's tight corner; in narrow openings, whose points are already at their largest
-clearance, they stay centred to within about a voxel. The guide's speed profile follows its
+on the voxel path's tight corner; the centred points of a narrow opening are held along the
+axes where it is narrow (ARC_PIN_CLEARANCE_M). The guide's speed profile follows its
 curvature, so the waypoints and the chained guide connections fly such turns faster.
 """
 
@@ -650,7 +650,7 @@ def _centre(
         bad = blocked(dense, step_m) & ~near_end
         if not np.any(bad):
             return centred
-        # drop the shifts within the blend's reach (2 points) of the blocked stretch
+        # drop the shifts of the points around the blocked stretch (the blend reaches 2 points)
         worst = np.searchsorted(_arc_lengths(centred), dense_arc[bad])
         for j in np.unique(worst):
             keep[max(0, j - 3) : j + 3] = False
