@@ -232,7 +232,10 @@ def test_a_second_run_after_the_first_ends_takes_the_folder(tmp_path, capsys) ->
     for _ in range(2):
         code, _, err = run_cli(["tubes", broken, "--out", tmp_path / "o" / "t.csv"], capsys)
         assert code == 2 and "note" not in err and "in use" not in err
-    assert list((tmp_path / "o").iterdir()) == []
+        assert not (tmp_path / "o").exists(), "the folder it made is removed when left empty"
+    (tmp_path / "o").mkdir()
+    code, _, err = run_cli(["tubes", broken, "--out", tmp_path / "o" / "t.csv"], capsys)
+    assert code == 2 and (tmp_path / "o").is_dir(), "a folder the user made is kept"
 
 
 # ----------------------------------------------------------------------------------------------

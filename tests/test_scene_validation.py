@@ -185,6 +185,13 @@ def test_plan_exits_2_on_a_negative_mass_event(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2
     assert "neg.toml: events[0].delta_param: the true m reaches" in err and "\n" not in err
+    assert not (tmp_path / "o").exists(), "a refused run leaves no empty output folder"
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    code = main(["plan", str(tmp_path / "neg.toml"), "--out", str(kept / "a" / "b"),
+                 "--max-iterations", "1", "--mc-runs", "2"])  # fmt: skip
+    assert code == 2 and capsys.readouterr().err.count("\n") == 1
+    assert kept.is_dir() and list(kept.iterdir()) == [], "only the folders it made are removed"
 
 
 # ----------------------------------------------------------------------------- D6
@@ -258,6 +265,21 @@ def test_simulate_refuses_a_negative_mass_event_and_delta_p_box(tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert "--delta-p: the true m reaches -0.887" in err and "\n" not in err
     assert not (tmp_path / "v.json").exists() and not (tmp_path / "r.npz").exists()
+
+
+@pytest.mark.parametrize("command", ["tubes", "dataset"])
+def test_tubes_and_dataset_refuse_a_delta_p_box_below_zero_mass(command, tmp_path, capsys):
+    """Without a scene, `tubes` and `dataset` check the --delta-p box corner as `simulate` does:
+    exit 2, one line naming the option, and nothing written."""
+    traj = Path(__file__).parent.parent / "examples" / "maneuver.csv"
+    args = {"tubes": ["tubes", str(traj), "--out", str(tmp_path / "o" / "t.csv")],
+            "dataset": ["dataset", "--n", "2", "--out", str(tmp_path / "o")]}[command]
+    capsys.readouterr()
+    assert main([*args, "--delta-p", "2", "0", "0", "0", "0", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"sensiplan {command}: error: --delta-p: the true m reaches -0.887" in err, err
+    assert "\n" not in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_optimise_refuses_a_negative_mass_event(tmp_path, capsys):

@@ -352,3 +352,24 @@ def write_npz_atomic(path: str | os.PathLike[str], arrays: Mapping[str, Any],
     np.savez_compressed(buffer, **contents)
     _write_bytes_atomic(path, buffer.getvalue())
     return path
+
+
+def check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -> None:
+    """Refuse (CliError) a delta_p box, or a scene's events on top of it, that takes a true
+    parameter to the system's physical lower bound (a negative mass flies nowhere); field: the
+    option or scene field that set delta_p, named in the message."""
+    from sensiplan.scenes.scene import SceneError, check_scene_parameters
+
+    if scene is not None:
+        try:
+            check_scene_parameters(scene, system, delta_p, field)
+        except SceneError as exc:
+            raise CliError(str(exc)) from None
+        return
+    found = system.parameter_bound_violation(delta_p)
+    if found is not None:
+        _, index, value = found
+        bound = float(np.asarray(system.param_lower_bounds)[index])
+        raise CliError(f"{field}: the true {system.param_names[index]} reaches {value:.6g} "
+                       f"(nominal - delta_p); it must stay above {bound:g}, "
+                       f"got {np.asarray(delta_p, float).tolist()}")

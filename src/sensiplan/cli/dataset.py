@@ -25,9 +25,11 @@ from sensiplan.cli.common import (
     add_gains_argument,
     add_seed_argument,
     add_steering_argument,
+    check_parameters,
     parse_delta_p,
     parse_gains,
     positive_int,
+    quadrotor_system,
 )
 from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
@@ -69,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
     if not (0.0005 <= args.max_step <= 0.05):
         raise CliError(f"--max-step: {args.max_step!r} s must be within 0.0005..0.05 s")
     delta_p = parse_delta_p(args.delta_p)
+    if delta_p is not None:  # the box the runs draw from must keep the mass positive
+        check_parameters(quadrotor_system(), None, delta_p, "--delta-p")
     gains = parse_gains(args.gains)
     config = DatasetConfig.for_profile(
         args.n, args.seed, "test" if args.test_set else "train",

@@ -46,6 +46,7 @@ from sensiplan.cli import CliError
 from sensiplan.cli.common import (
     add_seed_argument,
     add_steering_argument,
+    check_parameters,
     load_scene,
     positive_int,
     positive_seconds,
@@ -214,13 +215,9 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     context = EstimatorContext.from_scene(scene, system=system, seed=args.seed)
-    from sensiplan.scenes.scene import SceneError, check_scene_parameters
-
-    try:  # the parameter box and events must keep the true parameters physical (mass > 0)
-        check_scene_parameters(scene, system, context.delta_p,
-                               "overrides.delta_p" if scene.delta_p is not None else "delta_p")
-    except SceneError as exc:
-        raise CliError(str(exc)) from None
+    # the parameter box and events must keep the true parameters physical (mass > 0)
+    check_parameters(scene=scene, system=system, delta_p=context.delta_p,
+                     field="overrides.delta_p" if scene.delta_p is not None else "delta_p")
     context.options["steering"] = args.steering
     problem = PlanningProblem.from_scene(scene, steering=args.steering)
     estimators = {"nominal": make_estimator("nominal", context)}

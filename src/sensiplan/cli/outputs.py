@@ -13,8 +13,10 @@ The lock is an ``fcntl.flock`` on that file, which records the owner's pid, comm
 start time. A second run refuses the output (``CliError``) while the flock is held or while the
 recorded pid is alive on this host. A lock file whose flock is free and whose pid no longer runs
 was left by a run that was killed: it is taken over with a note on stderr. ``release_locks()``
-removes the lock files this process holds; ``sensiplan.cli.main`` calls it when the command
-ends, however it ends (result, error, Ctrl-C).
+removes the lock files this process holds, then the folders this process created that are
+still empty (a run refused after its checks, such as a scene whose parameters are not physical,
+leaves no empty output folder behind); ``sensiplan.cli.main`` calls it when the command ends,
+however it ends (result, error, Ctrl-C).
 
 ``file_manifest`` / ``recorded_outputs`` / ``remove_unchanged_outputs`` let a command remove
 the files an earlier run of it wrote (listed with their SHA-256 in its result file) without
@@ -51,6 +53,8 @@ class _HeldLock:
 
 
 _HELD: list[_HeldLock] = []
+#: Folders this process created (parents before children), removed at the end if still empty.
+_CREATED: list[Path] = []
 
 
 # ----------------------------------------------------------------------------------------------
@@ -88,8 +92,10 @@ def prepare_output_file(path: str | os.PathLike[str], option: str,
 
 
 def _make_folder(folder: Path, option: str) -> None:
+    missing = [p for p in [*reversed(folder.parents), folder] if not p.exists()]
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        _CREATED.extend(p.absolute() for p in missing)
     except OSError as error:
         blocker = _file_in_the_way(folder)
         if blocker is not None:
@@ -206,7 +212,8 @@ def _acquire(lock_path: Path, option: str, what: str) -> None:
 
 
 def release_locks() -> None:
-    """Remove the lock files this process holds and drop their flocks."""
+    """Remove the lock files this process holds and drop their flocks, then the folders this
+    process created that are empty now (children first; a folder holding anything stays)."""
     while _HELD:
         held = _HELD.pop()
         try:
@@ -216,6 +223,12 @@ def release_locks() -> None:
             pass
         finally:
             os.close(held.fd)
+    while _CREATED:
+        folder = _CREATED.pop()
+        try:
+            folder.rmdir()  # only succeeds on an empty folder
+        except OSError:
+            pass
 
 
 def held_locks() -> list[Path]:

@@ -69,6 +69,7 @@ from sensiplan.cli import CliError, close_progress_line, open_progress_line
 from sensiplan.cli.common import (
     add_seed_argument,
     add_steering_argument,
+    check_parameters,
     load_scene,
     non_negative_float,
     positive_int,
@@ -287,17 +288,13 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
     """The estimator context (cached quadrotor, the scene's overrides, ``--max-step``) plus the
     GRU model path."""
     from sensiplan.planners import EstimatorContext
-    from sensiplan.scenes.scene import SceneError, check_scene_parameters
-
     context = EstimatorContext.from_scene(
         scene, system=quadrotor_system(), seed=args.seed, tube_method=args.tube_bound,
         max_step_s=edge_check_step(args),
     )
-    try:  # the parameter box and events must keep the true parameters physical (mass > 0)
-        check_scene_parameters(scene, context.system, context.delta_p,
-                               "overrides.delta_p" if scene.delta_p is not None else "delta_p")
-    except SceneError as exc:
-        raise CliError(str(exc)) from None
+    # the parameter box and events must keep the true parameters physical (mass > 0)
+    check_parameters(scene=scene, system=context.system, delta_p=context.delta_p,
+                     field="overrides.delta_p" if scene.delta_p is not None else "delta_p")
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     context.options["randup_padding_m"] = args.randup_padding
     if args.tubes == "gru" and args.model is not None:

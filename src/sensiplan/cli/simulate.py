@@ -40,6 +40,7 @@ from sensiplan.cli.common import (
     add_delta_p_argument,
     add_gains_argument,
     add_seed_argument,
+    check_parameters,
     file_sha256,
     load_scene,
     load_trajectory,
@@ -91,26 +92,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _scene_override(scene: Any, name: str) -> np.ndarray | None:
     value = getattr(scene, name, None) if scene is not None else None
     return None if value is None else np.asarray(value, dtype=float)
-
-
-def _check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -> None:
-    """Refuse (CliError) a delta_p box, or a scene's events on top of it, that takes a true
-    parameter to the system's physical lower bound (a negative mass flies nowhere)."""
-    from sensiplan.scenes.scene import SceneError, check_scene_parameters
-
-    if scene is not None:
-        try:
-            check_scene_parameters(scene, system, delta_p, field)
-        except SceneError as exc:
-            raise CliError(str(exc)) from None
-        return
-    found = system.parameter_bound_violation(delta_p)
-    if found is not None:
-        _, index, value = found
-        bound = float(np.asarray(system.param_lower_bounds)[index])
-        raise CliError(f"{field}: the true {system.param_names[index]} reaches {value:.6g} "
-                       f"(nominal - delta_p); it must stay above {bound:g}, "
-                       f"got {np.asarray(delta_p, float).tolist()}")
 
 
 def output_substeps(traj: Any, output_step_s: float | None) -> int | None:
@@ -222,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
     delta_p_field = ("--delta-p" if args.delta_p is not None else
                      "overrides.delta_p" if delta_p is not None else "delta_p")  # fmt: skip
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
-    _check_parameters(system, scene, delta_p, delta_p_field)
+    check_parameters(system, scene, delta_p, delta_p_field)
 
     parameters = {
         "trajectory": str(args.trajectory),

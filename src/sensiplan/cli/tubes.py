@@ -29,6 +29,7 @@ from sensiplan.cli.common import (
     add_delta_p_argument,
     add_gains_argument,
     add_seed_argument,
+    check_parameters,
     file_sha256,
     load_trajectory,
     parse_delta_p,
@@ -188,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
     gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
+    check_parameters(system, None, delta_p, "--delta-p" if args.delta_p is not None else "delta_p")
 
     estimator = TUBE_ESTIMATORS[args.tubes]
     extra = {"model": args.model, "offset": args.safety_offset} if args.tubes == "gru" else {}
