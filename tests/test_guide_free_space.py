@@ -171,3 +171,29 @@ def test_a_coarse_detour_is_searched_again_at_the_requested_resolution(
     else:  # the coarse path is kept whatever its length: through the far door
         assert guide.grid.resolution_m > 0.06 and crossing[1] > 1.6
         assert guide.length_m > 6.0
+
+
+def test_the_flood_fill_refuses_exactly_the_grids_where_a_star_finds_no_path() -> None:
+    """guide._connected (the breadth-first flood that skips hopeless searches) agrees with the A*
+    search on random grids: reachable exactly when A* returns a path, which then runs from the
+    start to the goal over free 26-neighbours."""
+    from sensiplan.planners.guide import _NEIGHBOURS, _connected, _search
+
+    rng = np.random.default_rng(5)
+    reachable = 0
+    for trial in range(60):
+        free = rng.random((9, 7, 5)) > rng.uniform(0.7, 0.9)
+        cells = np.flatnonzero(free.reshape(-1))
+        if len(cells) < 2:
+            continue
+        start, goal = (int(c) for c in rng.choice(cells, 2, replace=False))
+        path = _search(free, np.ones(free.shape), start, goal, _NEIGHBOURS)
+        connected = bool(_connected(free, start, goal, _NEIGHBOURS))
+        assert connected == (len(path) > 0), trial
+        if connected:
+            reachable += 1
+            index = np.stack(np.unravel_index(path, free.shape), axis=1)
+            assert path[0] == start and path[-1] == goal
+            assert np.all(free[tuple(index.T)])
+            assert np.all(np.abs(np.diff(index, axis=0)) <= 1)
+    assert 10 < reachable < 50, reachable  # both outcomes tested

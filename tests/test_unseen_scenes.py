@@ -6,7 +6,9 @@ that leave 6-7 cm per side (a review's scene, which R-SARRT never solved while t
 centring in the openings), and two scenes where the goal-mode turn fits only in the open (a
 0.62 m door before a 180 deg turn; start and goal in 0.62 m pockets with a 90 deg turn): the
 guide at every yaw of the turn does not exist there and the turn is placed along the guide at
-the start yaw (sampling.turn_schedule). Each plan needs a tree (not the
+the start yaw (sampling.turn_schedule); and one where it must come before a door that only the
+goal yaw passes (turn_door: the guide at the start yaw does not exist either, so the turn is
+placed along the guide at the goal yaw). Each plan needs a tree (not the
 direct goal connection), passes the exact robust check from the start state as one trajectory,
 and never turns the yaw beyond the wrapped start-to-goal difference."""
 
@@ -41,7 +43,7 @@ def _wrap(angle: float) -> float:
 
 
 @pytest.mark.parametrize("name", ["shaft", "slanted", "doors", "three_holes", "nooks",
-                                  "door_turn"])
+                                  "door_turn", "turn_door"])
 def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
     scene = load_scene(SCENES / f"{name}.toml")
     problem = PlanningProblem.from_scene(scene)
@@ -65,11 +67,12 @@ def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
         assert np.all(progress <= abs(turn) + 1e-9)
 
 
-@pytest.mark.parametrize("name", ["door_turn", "nooks"])
+@pytest.mark.parametrize("name", ["door_turn", "nooks", "turn_door"])
 def test_a_turn_that_fits_only_in_the_open_is_placed_there(name) -> None:
     """The guide grid at every yaw of the turn connects nothing (the door / the pockets pass
     only the start and goal yaws of the square robot), so the turn is placed on the guide
-    found at the start yaw: where the robot box is free at every yaw of the turn, with every
+    found at the start yaw (turn_door: at the goal yaw, since its door passes only that):
+    where the robot box is free at every yaw of the turn, with every
     guide point before it free at the start yaw and every point after it at the goal yaw
     (checked here with the pointwise test), and the sampler's yaw follows it."""
     from sensiplan.planners.guide import robot_blocked
@@ -88,7 +91,9 @@ def test_a_turn_that_fits_only_in_the_open_is_placed_there(name) -> None:
     schedule = turn_schedule(problem)
     assert schedule is not None
     at, fraction = schedule
-    guide = _cached_guide(problem, start, goal, yaws[:1])
+    at_start = _cached_guide(problem, start, goal, yaws[:1])
+    assert (at_start is None) == (name == "turn_door")
+    guide = at_start if at_start is not None else _cached_guide(problem, start, goal, yaws[-1:])
     progress = guide.arc_length_m / guide.length_m
     turning = (progress > at[1]) & (progress < at[2])
     assert turning.sum() >= 3

@@ -500,6 +500,39 @@ def _search(free, weight, start, goal, neighbours):
     return path
 
 
+@njit(cache=True)
+def _connected(free, start, goal, neighbours):
+    """Whether the flat voxel ``goal`` is reachable from ``start`` over free voxels of the
+    26-neighbourhood: a breadth-first flood with an array queue, about 15x cheaper than an A*
+    that fails (which pops every reachable voxel through its heap), so a grid that connects
+    nothing costs little to refuse."""
+    nx, ny, nz = free.shape
+    seen = np.zeros(nx * ny * nz, dtype=np.bool_)
+    queue = np.empty(nx * ny * nz, dtype=np.int64)
+    queue[0] = start
+    seen[start] = True
+    head, tail = 0, 1
+    while head < tail:
+        u = queue[head]
+        head += 1
+        if u == goal:
+            return True
+        ui, uj, uk = u // (ny * nz), (u // nz) % ny, u % nz
+        for m in range(len(neighbours)):
+            a = ui + neighbours[m, 0]
+            b = uj + neighbours[m, 1]
+            c = uk + neighbours[m, 2]
+            if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
+                continue
+            v = (a * ny + b) * nz + c
+            if seen[v] or not free[a, b, c]:
+                continue
+            seen[v] = True
+            queue[tail] = v
+            tail += 1
+    return False
+
+
 def _nearest_free_voxel(grid: FreeSpaceGrid, position: np.ndarray, reach: int = 4) -> int:
     """Flat index of the free voxel nearest to position within ``reach`` voxels, else -1."""
     centre = grid.nearest_index(position[None])[0]
@@ -869,6 +902,8 @@ def guide_path(
         first = _nearest_free_voxel(grid, start)
         last = _nearest_free_voxel(grid, goal)
         if first < 0 or last < 0:
+            continue
+        if not _connected(grid.free, first, last, _NEIGHBOURS):
             continue
         weight = 1.0 + clearance_weight * np.maximum(0.0, 1.0 - grid.clearance_m / clearance_ref_m)
         flat = _search(grid.free, weight, first, last, _NEIGHBOURS)

@@ -391,14 +391,16 @@ def problem_guide(problem: Any) -> Any:
     ``problem.cache``); None when there is none or the problem has no scene. In ``goal`` mode
     with a turn the grid needs the robot box free at every yaw of the turn; where that grid
     connects nothing (a door that only the start and goal yaws pass), the guide is searched at
-    the start yaw alone and the turn is placed along it (``turn_schedule``)."""
+    the start yaw alone, then at the goal yaw alone, and the turn is placed along the first of
+    them where it fits (``turn_schedule``)."""
     if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
         return None
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
     found = _cached_guide(problem, start, goal, yaws)
-    if found is None and len(yaws) > 1 and turn_schedule(problem) is not None:
-        found = _cached_guide(problem, start, goal, yaws[:1])
+    if found is None and len(yaws) > 1:
+        placed = _turn_guide(problem)
+        found = None if placed is None else placed[0]
     return found
 
 
@@ -422,7 +424,8 @@ TURN_MARGIN_M = 0.03
 
 
 def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """Where a ``goal``-mode turn happens along a guide found at the start yaw alone: (progress
+    """Where a ``goal``-mode turn happens along a guide found at the start yaw alone (or, where
+    that guide passes nowhere or leaves no place for the turn, at the goal yaw alone): (progress
     (M,), turn fraction (M,)), increasing, for np.interp; None when the guide at every yaw of
     the turn exists (the turn then follows the progress) or no place fits.
 
@@ -431,6 +434,17 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     point before it free at the start yaw and every point after it free at the goal yaw; of
     those stretches the longest is taken, and the turn fraction rises linearly in arc length
     across it (0 before, 1 after)."""
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    if len(yaws) < 2 or _cached_guide(problem, start, goal, yaws) is not None:
+        return None
+    placed = _turn_guide(problem)
+    return None if placed is None else placed[1]
+
+
+def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
+    """(guide, turn schedule) of ``turn_schedule``: the guide at the start yaw if the turn fits
+    along it, else the guide at the goal yaw if it fits there; None if neither (cached)."""
     key = ("turn", tuple(np.round(problem.start.vector, 9)),
            tuple(np.round(problem.goal.vector, 9)), problem.yaw, problem.sampling.resolution_m,
            problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
@@ -438,13 +452,15 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
-    schedule = None
-    if len(yaws) > 1 and _cached_guide(problem, start, goal, yaws) is None:
-        guide = _cached_guide(problem, start, goal, yaws[:1])
-        if guide is not None:
-            schedule = _place_turn(problem.scene, guide, yaws)
-    problem.cache[key] = schedule
-    return schedule
+    placed = None
+    for alone in (yaws[:1], yaws[-1:]):
+        guide = _cached_guide(problem, start, goal, alone)
+        schedule = None if guide is None else _place_turn(problem.scene, guide, yaws)
+        if schedule is not None:
+            placed = (guide, schedule)
+            break
+    problem.cache[key] = placed
+    return placed
 
 
 def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.ndarray] | None:
