@@ -6,6 +6,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import assert_close
 
@@ -357,3 +358,38 @@ def test_a_nominal_plan_that_collides_in_monte_carlo_says_it_is_not_robust() -> 
     assert "not robust" in _nominal_note("rrt-star", {"successes": 0, "runs": 30})
     assert _nominal_note("rrt", {"successes": 30, "runs": 30}) == ""
     assert _nominal_note("r-sarrt", {"successes": 29, "runs": 30}) == ""
+
+
+def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
+    tmp_path, capsys
+) -> None:
+    """tests/scenes/tight.toml: a 0.56 x 0.25 m opening leaves the 0.50 m wide, 0.19 m tall
+    robot box 3 cm per side. R-SARRT stops at its iteration limit before it, and the summary and
+    result.json say where: the room there (2.75-3 cm, the exact interval found in 2.5 mm steps)
+    and the exact hover tube there (compute_tubes of the same hover, projected on the narrow
+    axis), which is wider, so the scene has no robust trajectory through it."""
+    from sensiplan.cli.plan import _hover
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.sensitivity import compute_tubes
+
+    scene = Path(__file__).parent / "scenes" / "tight.toml"
+    out = tmp_path / "o"
+    code = main(["plan", str(scene), "--max-iterations", "40", "--out", str(out)])
+    assert code == 1
+    result = json.loads((out / "result.json").read_text())
+    stall = result["stall"]
+    assert 1.0 < stall["frontier_m"] < 2.5
+    assert stall["guide_length_m"] == pytest.approx(4.0, abs=0.1)
+    assert 0.0275 <= stall["room_per_side_m"] <= 0.03
+    assert abs(stall["position_m"][0] - 0.0) < 0.3  # the box's front at the wall (x 0.2-0.3)
+    assert stall["position_m"][1:] == pytest.approx([0.0, 1.175], abs=0.003)  # its middle
+    system = make_quadrotor_system()
+    hover = compute_tubes(system, _hover(np.array(stall["position_m"]), 0.0, 2.0),
+                          max_step_s=0.025)  # fmt: skip
+    across = np.max(hover.r_pos[:, 1:3], axis=0)  # the narrow axis is y or z here
+    assert stall["hover_tube_m"] == pytest.approx(float(np.max(across)), rel=0.02)
+    assert stall["hover_tube_m"] > stall["room_per_side_m"] and not stall["tube_fits"]
+    printed = capsys.readouterr().out.strip()
+    assert printed.endswith("no robust trajectory passes there: widen the opening or narrow "
+                            "delta_p.")  # fmt: skip
+    assert "2.8 cm of room on either side" in printed or "3.0 cm" in printed

@@ -425,6 +425,10 @@ def run(args: argparse.Namespace) -> int:
     total = time.perf_counter() - started
     payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
     payload["warnings"] = warnings
+    stall = None
+    if not result.solved and planner_name in ROBUST_PLANNERS and "exact" in estimators:
+        stall = stall_diagnosis(problem, result, estimators["exact"])
+    payload["stall"] = stall
     if tubes is not None:
         payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
         # max over samples of |x - x_d| of the nominal closed loop (the tubes' nominal states)
@@ -432,7 +436,8 @@ def run(args: argparse.Namespace) -> int:
         payload["nominal_tracking_error_max_m"] = float(np.max(error))
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
     write_json_atomic(out_dir / "result.json", payload)
-    print(_summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir))
+    summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir)
+    print(summary if stall is None else f"{summary} {stall['text']}")
     return 0 if result.solved else 1
 
 
@@ -443,6 +448,70 @@ ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
 GOAL_HOVER_S = 2.0
 
 
+#: ``stall_diagnosis``: how far past the tree's frontier along the guide it looks [m].
+STALL_LOOKAHEAD_M = 0.6
+
+
+def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
+    """A desired trajectory holding ``position`` (3,) [m] at ``yaw`` [rad] for ``seconds``."""
+    from sensiplan.trajectory import DesiredTrajectory
+
+    t = np.arange(0.0, seconds + 1e-9, 0.05)
+    zeros = np.zeros((len(t), 3))
+    return DesiredTrajectory(
+        t_s=t, position=np.tile(np.asarray(position, float), (len(t), 1)), velocity=zeros,
+        acceleration=zeros, jerk=zeros, yaw=np.full(len(t), float(yaw)),
+        yaw_rate=np.zeros(len(t)), yaw_acceleration=np.zeros(len(t)),
+    )
+
+
+def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
+    """Where a robust planner that timed out on a guided problem stalled, and whether its tube
+    fits there: the narrowest guide point (exact free interval of the robot box across the
+    path, ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
+    (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there,
+    projected on the narrow axis (sum_i |a_i| r_i). A tube wider than the room means no robust
+    trajectory passes that point at rest, and moving through adds tracking error to it. None
+    without a guide or when the frontier is at the goal."""
+    from sensiplan.planners.guide import free_interval_across
+    from sensiplan.planners.sampling import problem_guide
+
+    sampler = result.stats.get("sampler", {})
+    guide = problem_guide(problem)
+    if result.status != "timeout" or guide is None or "frontier_m" not in sampler:
+        return None
+    front = float(sampler["frontier_m"])
+    ahead = (guide.arc_length_m >= front) & (guide.arc_length_m <= front + STALL_LOOKAHEAD_M)
+    ahead[[0, -1]] = False  # the start and goal states are checked by themselves
+    if not np.any(ahead):
+        return None
+    best = None
+    for i in np.flatnonzero(ahead):
+        axes, ends = free_interval_across(problem.scene, guide.points[i], guide.tangents[i],
+                                          guide.grid.yaws)  # fmt: skip
+        half = 0.5 * ends.sum(axis=1)
+        k = int(np.argmin(half))
+        if best is None or half[k] < best[0]:
+            centre = guide.points[i] + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
+            best = (float(half[k]), centre, axes[k], float(guide.arc_length_m[i]))
+    room, centre, axis, at = best
+    yaw = float(np.asarray(problem.start.vector)[3])
+    tubes = exact.tubes(_hover(centre, yaw, GOAL_HOVER_S))
+    radius = float(np.max(np.abs(np.asarray(tubes.r_pos)) @ np.abs(axis)))
+    where = ", ".join(f"{v:.2f}" for v in centre)
+    text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "
+            f"{at - front:.2f} m further, at ({where}) m, the robot box has {100 * room:.1f} cm "
+            f"of room on either side across the path, and hovering there its position tube "
+            f"alone reaches {100 * radius:.1f} cm to either side (exact tubes with the scene's "
+            "delta_p)")
+    text += ("; no robust trajectory passes there: widen the opening or narrow delta_p."
+             if radius >= room else
+             f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it.")
+    return {"frontier_m": front, "guide_length_m": guide.length_m, "position_m": centre.tolist(),
+            "arc_length_m": at, "room_per_side_m": room, "hover_tube_m": radius,
+            "tube_fits": bool(radius < room), "text": text}
+
+
 def goal_hover_failure(exact: Any, goal: Any) -> str | None:
     """Why the robot hovering at a goal at rest (from zero sensitivity) for GOAL_HOVER_S fails
     the exact robust check, or None when it passes or the goal is not at rest (a goal with a
@@ -450,18 +519,11 @@ def goal_hover_failure(exact: Any, goal: Any) -> str | None:
     its tube is about this one, so a failure here means the goal is too close to an obstacle or
     the workspace boundary for the tubes."""
     from sensiplan.planners.core import flat_vector
-    from sensiplan.trajectory import DesiredTrajectory
 
     flat = flat_vector(goal)
     if np.any(flat[4:] != 0.0):
         return None
-    t = np.arange(0.0, GOAL_HOVER_S + 1e-9, 0.05)
-    zeros = np.zeros((len(t), 3))
-    hover = DesiredTrajectory(
-        t_s=t, position=np.tile(flat[0:3], (len(t), 1)), velocity=zeros, acceleration=zeros,
-        jerk=zeros, yaw=np.full(len(t), flat[3]), yaw_rate=np.zeros(len(t)),
-        yaw_acceleration=np.zeros(len(t)),
-    )
+    hover = _hover(flat[0:3], flat[3], GOAL_HOVER_S)
     verdict = exact.evaluate([exact.root(goal)], [hover])[0]
     return None if verdict.valid else verdict.reason
 

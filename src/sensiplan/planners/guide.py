@@ -624,6 +624,36 @@ def _perpendicular_axes(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, np.cross(tangent, first)
 
 
+def free_interval_across(
+    scene: Scene, point: np.ndarray, tangent: np.ndarray, yaws: tuple[float, ...],
+    reach_m: float = 0.4, step_m: float = 0.0025,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The robot box's free interval across a path at ``point`` (3,) [m] with unit ``tangent``:
+    (axes (2, 3), ends (2, 2) [m]), for each of the two perpendicular axes
+    (``_perpendicular_axes``) how far the body origin moves along +axis and -axis, every step_m,
+    before ``robot_blocked`` at some yaw of ``yaws`` [rad] (reach_m when nothing blocks it within
+    reach_m; 0 when the first step is blocked). The interval of the second axis is taken from
+    the first axis's middle, as the guide centring moves the point there."""
+    steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
+
+    def blocked(positions: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(positions), dtype=bool)
+        for yaw in yaws:
+            out |= robot_blocked(scene, positions, yaw, 0.0)
+        return out
+
+    point = np.asarray(point, float).copy()
+    axes = np.stack(_perpendicular_axes(np.asarray(tangent, float)))
+    ends = np.zeros((2, 2))
+    for k, axis in enumerate(axes):
+        for j, sign in enumerate((1.0, -1.0)):
+            hit = np.flatnonzero(blocked(point + sign * steps[:, None] * axis))
+            ends[k, j] = (steps[hit[0] - 1] if len(hit) and hit[0] > 0 else
+                          (0.0 if len(hit) else steps[-1]))  # fmt: skip
+        point = point + 0.5 * (ends[k, 0] - ends[k, 1]) * axis
+    return axes, ends
+
+
 #: How often ``_centre`` drops the shifts beside a blocked stretch and checks again.
 CENTRE_REPAIR_ROUNDS = 4
 
@@ -651,20 +681,13 @@ def _centre(
             out |= robot_blocked(scene, positions, yaw, margin)
         return out
 
-    steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
     shift = np.zeros_like(points)
     for i in np.flatnonzero(narrow):
-        point = points[i].copy()
-        if blocked(point[None], 0.0)[0]:
+        if blocked(points[i][None], 0.0)[0]:
             continue
-        for axis in _perpendicular_axes(tangents[i]):
-            ends = []
-            for sign in (1.0, -1.0):
-                hit = np.flatnonzero(blocked(point + sign * steps[:, None] * axis, 0.0))
-                ends.append(steps[hit[0] - 1] if len(hit) and hit[0] > 0 else
-                            (0.0 if len(hit) else steps[-1]))  # fmt: skip
-            point = point + 0.5 * (ends[0] - ends[1]) * axis
-        shift[i] = point - points[i]
+        axes, ends = free_interval_across(scene, points[i], tangents[i], grid.yaws, reach_m,
+                                          step_m)  # fmt: skip
+        shift[i] = 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(axis=0)
     kernel = np.ones(5) / 5.0
     keep = np.ones(len(points), dtype=bool)
     for _ in range(CENTRE_REPAIR_ROUNDS):
