@@ -393,3 +393,34 @@ def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
     assert printed.endswith("no robust trajectory passes there: widen the opening or narrow "
                             "delta_p.")  # fmt: skip
     assert "2.8 cm of room on either side" in printed or "3.0 cm" in printed
+
+
+def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_path) -> None:
+    """tests/scenes/event_window.toml adds 0.1 kg at 0.5 s. The planners' tubes cover the
+    scene's box widened by |delta_param| of every event (the true mass is within it whether or
+    not the event has fired), the verdict draws from the scene's box and applies the event at
+    its time: the plan passes every run. events_as_uncertainty=False keeps the box (optimise)."""
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.planners import EstimatorContext
+    from sensiplan.scenes import load_scene
+    from sensiplan.scenes.scene import event_margin
+
+    path = Path(__file__).parent / "scenes" / "event_window.toml"
+    scene = load_scene(path)
+    system = make_quadrotor_system()
+    assert event_margin(scene, 6).tolist() == [0.1, 0, 0, 0, 0, 0]
+    context = EstimatorContext.from_scene(scene, system=system)
+    assert_close(context.delta_p, system.delta_p + np.array([0.1, 0, 0, 0, 0, 0]), rtol=1e-15)
+    assert_close(context.scene_delta_p, system.delta_p, rtol=0)
+    plain = EstimatorContext.from_scene(scene, system=system, events_as_uncertainty=False)
+    assert_close(plain.delta_p, system.delta_p, rtol=0)
+    out = tmp_path / "o"
+    assert main(["plan", str(path), "--mc-runs", "12", "--out", str(out)]) == 0
+    result = json.loads((out / "result.json").read_text())
+    verdict = result["verdict"]
+    assert verdict["delta_p"] == pytest.approx(system.delta_p.tolist(), rel=1e-12)
+    assert verdict["event_samples"] == [10]  # 0.5 s at 0.05 s samples
+    assert verdict["successes"] == verdict["runs"] == 12
+    recorded = result["parameters"]["estimator_context"]
+    assert recorded["delta_p"][0] == pytest.approx(system.delta_p[0] + 0.1)
+    assert recorded["scene_delta_p"] == pytest.approx(system.delta_p.tolist(), rel=1e-12)

@@ -214,7 +214,9 @@ def run(args: argparse.Namespace) -> int:
     out_dir = prepare_output_dir(out_dir, "--out")
 
     started = time.perf_counter()
-    context = EstimatorContext.from_scene(scene, system=system, seed=args.seed)
+    # the paper's A-Optim and catch rates over the scene's box; the ring events are simulated
+    context = EstimatorContext.from_scene(scene, system=system, seed=args.seed,
+                                          events_as_uncertainty=False)  # fmt: skip
     # the parameter box and events must keep the true parameters physical (mass > 0)
     check_parameters(scene=scene, system=system, delta_p=context.delta_p,
                      field="overrides.delta_p" if scene.delta_p is not None else "delta_p")

@@ -293,7 +293,7 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
         max_step_s=edge_check_step(args),
     )
     # the parameter box and events must keep the true parameters physical (mass > 0)
-    check_parameters(scene=scene, system=context.system, delta_p=context.delta_p,
+    check_parameters(scene=scene, system=context.system, delta_p=context.scene_delta_p,
                      field="overrides.delta_p" if scene.delta_p is not None else "delta_p")
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     context.options["randup_padding_m"] = args.randup_padding
@@ -495,6 +495,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
             centre = guide.points[i] + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
             best = (float(half[k]), centre, axes[k], float(guide.arc_length_m[i]))
     room, centre, axis, at = best
+    events = bool(problem.scene.events)
     yaw = float(np.asarray(problem.start.vector)[3])
     tubes = exact.tubes(_hover(centre, yaw, GOAL_HOVER_S))
     radius = float(np.max(np.abs(np.asarray(tubes.r_pos)) @ np.abs(axis)))
@@ -502,9 +503,10 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "
             f"{at - front:.2f} m further, at ({where}) m, the robot box has {100 * room:.1f} cm "
             f"of room on either side across the path, and hovering there its position tube "
-            f"alone reaches {100 * radius:.1f} cm to either side (exact tubes with the scene's "
-            "delta_p)")
-    text += ("; no robust trajectory passes there: widen the opening or narrow delta_p."
+            f"alone reaches {100 * radius:.1f} cm to either side (exact tubes over the "
+            "planners' delta_p" + (", which adds the events' changes" if events else "") + ")")
+    text += ("; no robust trajectory passes there: widen the opening or narrow delta_p"
+             + (" or the events' changes." if events else ".")
              if radius >= room else
              f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it.")
     return {"frontier_m": front, "guide_length_m": guide.length_m, "position_m": centre.tolist(),

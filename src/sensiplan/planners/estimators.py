@@ -95,7 +95,10 @@ class EstimatorContext:
 
     system: the closed-loop system; scene: obstacles, workspace and robot box; checker: its
     ``CollisionChecker`` (``jax_collision_free`` is used inside jitted calls); gains (nk,);
-    delta_p (np,) parameter half-ranges; input_min/max (nu,); seed: draws made by estimators
+    delta_p (np,) the parameter half-ranges the tubes cover; scene_delta_p (np,) the half-ranges
+    the true parameters are drawn from before the scene's events fire (the Monte Carlo
+    verdict's; None: delta_p; ``from_scene`` widens delta_p beyond it by the events' margin);
+    input_min/max (nu,); seed: draws made by estimators
     (RandUP particles); max_step_s [s]: RK4 substep bound (every substep is checked; default
     PLANNING_MAX_STEP_S);
     tube_method: "ellipsoid" (eq. 4, the paper's) or "box" (sum_j |Pi_ij| delta_p_j, the whole
@@ -113,8 +116,11 @@ class EstimatorContext:
     max_step_s: float = PLANNING_MAX_STEP_S
     tube_method: str = "ellipsoid"
     options: dict[str, Any] = field(default_factory=dict)
+    scene_delta_p: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if self.scene_delta_p is None:
+            self.scene_delta_p = self.delta_p
         if self.tube_method not in TUBE_METHODS:
             raise ValueError(
                 f"tube_method must be one of {TUBE_METHODS}, got {self.tube_method!r}"
@@ -131,21 +137,30 @@ class EstimatorContext:
         seed: int = 0,
         max_step_s: float = PLANNING_MAX_STEP_S,
         tube_method: str = "ellipsoid",
+        events_as_uncertainty: bool = True,
     ) -> EstimatorContext:
         """``system`` with, unless given, the scene's gains, delta_p and input bounds where the
-        scene overrides them, else the system's defaults."""
+        scene overrides them, else the system's defaults. events_as_uncertainty: the tubes
+        cover delta_p plus the scene's event margin (``scenes.scene.event_margin``: the sum of
+        |delta_param| of its events), so a plan is robust to the events whenever they fire;
+        scene_delta_p keeps the box without them (the verdict draws from it, then applies each
+        event at its time)."""
         from sensiplan.scenes import CollisionChecker
+        from sensiplan.scenes.scene import event_margin
 
         def pick(given: Any, scene_value: Any, default: Any) -> np.ndarray:
             value = given if given is not None else scene_value
             return np.asarray(default if value is None else value, dtype=float)
 
+        box = pick(delta_p, scene.delta_p, system.delta_p)
+        margin = event_margin(scene, len(box)) if events_as_uncertainty else np.zeros(len(box))
         return cls(
             system=system,
             scene=scene,
             checker=CollisionChecker(scene, backend="jax"),
             gains=pick(gains, scene.gains, system.default_gains),
-            delta_p=pick(delta_p, scene.delta_p, system.delta_p),
+            delta_p=box + margin,
+            scene_delta_p=box,
             input_min=pick(None, scene.input_min, system.input_min),
             input_max=pick(None, scene.input_max, system.input_max),
             seed=int(seed),
@@ -159,6 +174,7 @@ class EstimatorContext:
             "system": self.system.name,
             "gains": self.gains.tolist(),
             "delta_p": self.delta_p.tolist(),
+            "scene_delta_p": np.asarray(self.scene_delta_p).tolist(),
             "input_min": self.input_min.tolist(),
             "input_max": self.input_max.tolist(),
             "max_step_s": self.max_step_s,

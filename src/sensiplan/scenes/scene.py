@@ -799,6 +799,17 @@ def load_scene(name_or_path: str | Path) -> Scene:
     return scene_from_dict(data, filename, base_dir)
 
 
+def event_margin(scene: Scene, param_dim: int) -> np.ndarray:
+    """(param_dim,) the sum of |delta_param| over the scene's events: the true parameters stay
+    within nominal +- (delta_p + this margin) whichever events have fired, so tubes over that
+    widened box cover every event without knowing when it fires (planners' edges carry no
+    time)."""
+    margin = np.zeros(int(param_dim))
+    for event in scene.events:
+        margin += np.abs(np.asarray(event.delta_param, dtype=float))
+    return margin
+
+
 def check_scene_parameters(
     scene: Scene, system: Any, delta_p: np.ndarray, delta_p_field: str = "overrides.delta_p"
 ) -> None:
