@@ -326,6 +326,39 @@ def test_simulate_with_scene_writes_the_verdict_of_a_direct_call(
     assert not list(report.parent.glob(".*.tmp")), "no temp file left behind"
 
 
+def test_simulate_with_an_event_scene_saves_the_runs_its_verdict_judged(
+    system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A review found the saved runs flown without the scene's events while the printed
+    verdict had them: now RUNS.npz holds the verdict's runs (its kept positions at the
+    samples, computed by monte_carlo_verdict itself, to RK4's error), and the event makes them
+    sag."""
+    from sensiplan.evaluation.verdict import monte_carlo_verdict
+    from sensiplan.scenes import load_scene
+
+    scene_path = Path(__file__).parent / "scenes" / "event_window.toml"
+    hover = tmp_path / "hover.csv"
+    t = np.arange(0.0, 3.0 + 1e-9, 0.05)
+    rows = np.zeros((len(t), 12))
+    rows[:, 0], rows[:, 1], rows[:, 3] = t, -1.5, 1.2
+    np.savetxt(hover, rows, delimiter=",", header="t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az",
+               comments="")  # fmt: skip
+    out = tmp_path / "runs.npz"
+    code, _, stderr = _run(["simulate", hover, "--scene", scene_path, "--runs", "4",
+                            "--seed", "2", "--out", out], capsys)  # fmt: skip
+    assert code == 0, stderr
+    scene = load_scene(scene_path)
+    verdict = monte_carlo_verdict(system, scene, read_desired_trajectory(hover), runs=4, seed=2,
+                                  keep_positions=True)  # fmt: skip
+    with np.load(out) as runs:
+        assert runs["event_samples"].tolist() == [10] == list(verdict.event_samples)
+        # equal up to RK4's error: 0.01 s steps here, the verdict's 0.0025 s
+        assert_close(runs["position"], verdict.sample_positions, rtol=0, atol=1e-6,
+                     what="saved runs = the verdict's")  # fmt: skip
+        sag = runs["nominal_position"][0, 2] - runs["nominal_position"][-1, 2]
+        assert 0.02 < sag < 0.05, sag  # +0.1 kg: 3.9 cm static sag under Kx = 25 N/m
+
+
 def test_simulate_output_step_gives_the_same_runs_finer_with_attitude(
     trajectory_csv: Path, system, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -317,7 +317,11 @@ def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
                 options = {"padding_m": context.options.get("randup_padding_m", 0.0)}
             estimators[name] = make_estimator(name, context, **options)
         except (ValueError, OSError, TypeError) as error:
-            raise CliError(f"--tubes {name}: {error}") from error
+            why = ""
+            if name == "gru" and context.scene.events and "'delta_p'" in str(error):
+                why = (" (the planners' delta_p adds the changes of the scene's events; "
+                       "plan with --tubes exact)")
+            raise CliError(f"--tubes {name}: {error}{why}") from error
     return estimators
 
 

@@ -10,8 +10,10 @@ RUNS.npz arrays:
   position (N, T, 3) [m] of the body origin; attitude (N, T, 4) the body-to-world unit
   quaternion (w, x, y, z; w >= 0); nominal_position (T, 3) [m] (the run at p_c);
   states (N, T, 13); nominal_states (T, 13); inputs (N, Ts, 4) [(rad/s)^2] and
-  nominal_inputs (Ts, 4) at the file's samples; state_names, input_names, param_names (string
-  arrays); metadata: a JSON string (command, options, seed, sampling, gains, delta_p,
+  nominal_inputs (Ts, 4) at the file's samples; event_samples (E,) the sample each scene
+  event applies from (with --scene: every run, the nominal one too, flies the scene's events,
+  as the verdict does; p holds the draws before them); state_names, input_names, param_names
+  (string arrays); metadata: a JSON string (command, options, seed, sampling, gains, delta_p,
   output_step_s, versions).
 Without --output-step the states are at the file's samples (T = Ts, RK4 steps of at most
 0.01 s); with --output-step S (a divisor of the file's step) each interval is integrated in
@@ -114,26 +116,44 @@ def output_substeps(traj: Any, output_step_s: float | None) -> int | None:
 
 def simulate_runs(system: Any, traj: Any, runs: int, seed: int, sampling: str,
                   gains: np.ndarray, delta_p: np.ndarray,
-                  substeps: int | None = None) -> dict[str, np.ndarray]:
+                  substeps: int | None = None, scene: Any = None) -> dict[str, np.ndarray]:
     """Draw the parameters and roll out every closed loop plus the nominal one.
 
     Returns the RUNS.npz arrays (t, p, position, attitude, nominal_position, states, inputs,
-    nominal_states, nominal_inputs); substeps: RK4 steps per interval with states at each
-    (None: states at the samples)."""
+    nominal_states, nominal_inputs, event_samples); substeps: RK4 steps per interval with
+    states at each (None: states at the samples). With a scene, its events change the true
+    parameters of every run, the nominal one too, from their samples on (``event_samples``),
+    as in the verdict (``evaluation.verdict.parameter_schedule``); p holds the draws before
+    the events."""
     import jax
     import jax.numpy as jnp
 
     from sensiplan.dynamics.rotations import rotation_to_quaternion
     from sensiplan.evaluation.robustness import poses_from_states
-    from sensiplan.evaluation.verdict import dense_times
+    from sensiplan.evaluation.verdict import (
+        dense_times,
+        event_start_samples,
+        parameter_schedule,
+    )
     from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts, sample_parameters
 
     params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p),
                         dtype=float)
-    states, inputs = monte_carlo_rollouts(system, traj, params, gains=gains, substeps=substeps)
     nominal = np.asarray(system.nominal_params, dtype=float)[None, :]
-    nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, nominal, gains=gains,
-                                                          substeps=substeps)
+    starts: list[int] = []
+
+    def scheduled(drawn: np.ndarray) -> np.ndarray:
+        if scene is None or not scene.events:
+            return drawn
+        deltas = [event.delta_param for event in scene.events]
+        return parameter_schedule(drawn, deltas, starts, traj.num_samples)
+
+    if scene is not None and scene.events:
+        starts = event_start_samples(system, scene, traj)
+    states, inputs = monte_carlo_rollouts(system, traj, scheduled(params), gains=gains,
+                                          substeps=substeps)  # fmt: skip
+    nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, scheduled(nominal),
+                                                          gains=gains, substeps=substeps)
     states = np.asarray(states)
     inputs = np.asarray(inputs)
     nominal_states = np.asarray(nominal_states)[0]
@@ -156,6 +176,7 @@ def simulate_runs(system: Any, traj: Any, runs: int, seed: int, sampling: str,
         "inputs": inputs,
         "nominal_states": nominal_states,
         "nominal_inputs": np.asarray(nominal_inputs)[0],
+        "event_samples": np.asarray(starts, dtype=int),
     }
 
 
@@ -225,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
 
     if out is not None:
         arrays = simulate_runs(system, traj, args.runs, args.seed, args.sampling, gains,
-                               delta_p, substeps)
+                               delta_p, substeps, scene=scene)
         deviation = np.linalg.norm(arrays["position"] - arrays["nominal_position"][None],
                                    axis=2)
         arrays.update(
