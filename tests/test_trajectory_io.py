@@ -393,3 +393,48 @@ def test_atomic_write_fsyncs_the_file_before_the_rename_and_the_folder_after(
         handle.write("{}")
     assert events == [("fsync", "file"), ("replace", "a.json"), ("fsync", "folder")]
     assert (tmp_path / "a.json").read_text() == "{}"
+
+
+def test_a_wrapped_yaw_is_read_unwrapped_with_a_note(tmp_path, capsys) -> None:
+    """A review's hover turning from 2.8 rad at 0.3 rad/s, written with its yaw wrapped to
+    [-pi, pi) (as atan2 gives it), gave 25 m tubes: the file's jump of nearly 2 pi in one sample
+    was chased by the feed-forward. Read, it equals the unwrapped file, with a note; `tubes` on
+    both gives the same radii (tens of mm)."""
+    from sensiplan.cli import main
+    from sensiplan.trajectory_io import derivation_note, read_desired_trajectory_and_derived
+
+    t = np.arange(0.0, 2.0 + 1e-9, 0.05)
+    cols = {name: np.zeros_like(t) for name in REQUIRED_TRAJECTORY_COLUMNS}
+    cols["z"] = np.ones_like(t)
+    cols["yaw_rate"] = np.full_like(t, 0.3)
+    paths = {}
+    for name, yaw in (("unwrapped", 2.8 + 0.3 * t),
+                      ("wrapped", (2.8 + 0.3 * t + np.pi) % (2 * np.pi) - np.pi)):
+        cols["yaw"] = yaw
+        paths[name] = tmp_path / f"{name}.csv"
+        _write_minimal_csv(paths[name], t, cols)
+    wrapped, derived = read_desired_trajectory_and_derived(paths["wrapped"])
+    unwrapped, plain = read_desired_trajectory_and_derived(paths["unwrapped"])
+    assert "yaw_unwrapped" in derived and "yaw_unwrapped" not in plain
+    assert_close(wrapped.yaw, unwrapped.yaw, rtol=0, atol=1e-12, what="yaw")
+    note = derivation_note(paths["wrapped"])
+    assert note.splitlines()[0] == (
+        f"note: {paths['wrapped']}: the yaw column jumps by more than pi between samples "
+        "(wrapped to [-pi, pi)?); it was unwrapped (numpy.unwrap) into a continuous yaw")
+    radii = {}
+    for name, path in paths.items():
+        capsys.readouterr()
+        assert main(["tubes", str(path), "--out", str(tmp_path / f"{name}-tubes.csv")]) == 0
+        printed = capsys.readouterr().out
+        assert ("unwrapped (numpy.unwrap)" in printed) == (name == "wrapped")
+        table = np.genfromtxt(tmp_path / f"{name}-tubes.csv", delimiter=",", names=True)
+        radii[name] = np.stack([table["r_x"], table["r_y"], table["r_z"]], axis=1)
+    assert_close(radii["wrapped"], radii["unwrapped"], rtol=1e-12, atol=0, what="radii")
+    assert 1e-3 < radii["wrapped"].max() < 0.2
+
+
+@pytest.mark.parametrize("t", [[0.0, 0.05, 0.05], [0.1, 0.05, 0.0], [0.0, float("nan"), 0.1]])
+def test_a_desired_trajectory_refuses_times_that_do_not_increase(t) -> None:
+    zeros3, zeros = np.zeros((3, 3)), np.zeros(3)
+    with pytest.raises(ValueError, match="t_s must be finite and strictly increasing"):
+        DesiredTrajectory(np.array(t), zeros3, zeros3, zeros3, zeros3, zeros, zeros, zeros)

@@ -153,7 +153,14 @@ class DesiredTrajectory:
                     f"DesiredTrajectory.{name} has shape {value.shape}, expected {shape}"
                 )
             object.__setattr__(self, name, value)
-        object.__setattr__(self, "t_s", np.asarray(self.t_s, dtype=float))
+        t_s = np.asarray(self.t_s, dtype=float)
+        if t_s.ndim != 1 or not np.all(np.isfinite(t_s)) or np.any(np.diff(t_s) <= 0.0):
+            bad = np.flatnonzero(np.diff(t_s) <= 0.0) if t_s.ndim == 1 else []
+            where = (f" (t_s[{bad[0] + 1}] = {float(t_s[bad[0] + 1])!r} after "
+                     f"{float(t_s[bad[0]])!r})" if len(bad) else "")
+            raise ValueError(f"DesiredTrajectory.t_s must be finite and strictly increasing"
+                             f"{where}")
+        object.__setattr__(self, "t_s", t_s)
 
     @property
     def num_samples(self) -> int:

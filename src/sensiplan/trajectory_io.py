@@ -24,8 +24,8 @@ are derived from the file:
   central differences at interior samples (exact for quadratics even across the shorter last
   interval) and one-sided first-order differences at the first and last sample.
 
-:func:`derivation_note` gives the one line `sensiplan tubes` and `sensiplan simulate` print
-when jerk or snap were derived.
+:func:`derivation_note` gives the line `sensiplan tubes` and `sensiplan simulate` print
+when jerk or snap were derived (and one more when the yaw was unwrapped).
 
 Rules a file must satisfy (each violation raises :class:`TrajectoryFileError` naming the file,
 the row and the column; rows are counted as file lines, the header being row 1):
@@ -33,6 +33,9 @@ the row and the column; rows are counted as file lines, the header being row 1):
 * no missing, unknown or duplicated column; every row has one cell per column;
 * every cell is a finite number (no text, NaN or inf);
 * at least 2 samples;
+* ``yaw`` is continuous: where it jumps by more than pi between two samples (a yaw wrapped to
+  [-pi, pi), as atan2 gives it) it is unwrapped (``numpy.unwrap``) and
+  :func:`derivation_note` says so;
 * ``t`` starts at 0 and grows by one constant step dt = t[1] - t[0] > 0, to a relative
   tolerance of 1e-9. The LAST interval alone may be shorter than dt (but not zero): a
   steering segment ends on its exact end state, which rarely falls on the sample grid.
@@ -288,7 +291,8 @@ def read_desired_trajectory_and_derived(
     path: str | os.PathLike[str],
 ) -> tuple[DesiredTrajectory, tuple[str, ...]]:
     """Read a desired-trajectory CSV (format in the module docstring) and name what was derived
-    rather than read: a subset of ("jerk", "snap", "yaw_acc"), in that order.
+    rather than read: a subset of ("jerk", "snap", "yaw_acc", "yaw_unwrapped"), in that order
+    ("yaw_unwrapped": the yaw column jumped by more than pi between samples and was unwrapped).
 
     Raises TrajectoryFileError with the file, row and column of the first problem found.
     """
@@ -321,13 +325,19 @@ def read_desired_trajectory_and_derived(
     else:
         yaw_acceleration = np.gradient(col["yaw_rate"], t)
         derived.append("yaw_acc")
+    yaw = col["yaw"]
+    if np.any(np.abs(np.diff(yaw)) > math.pi):
+        # wrapped to [-pi, pi) (an atan2): a jump of more than pi in one sample is no turn the
+        # robot can make, and the feed-forward would chase it (tubes of metres)
+        yaw = np.unwrap(yaw)
+        derived.append("yaw_unwrapped")
     traj = DesiredTrajectory(
         t_s=t,
         position=position,
         velocity=velocity,
         acceleration=acceleration,
         jerk=jerk,
-        yaw=col["yaw"],
+        yaw=yaw,
         yaw_rate=col["yaw_rate"],
         yaw_acceleration=yaw_acceleration,
         snap=snap,
@@ -347,9 +357,15 @@ def derivation_note(path: str | os.PathLike[str]) -> str | None:
     """One line saying that the file gives no jerk and/or snap and where the feed-forward takes
     them from (the reference interpolant; module docstring), or None when both are in the file.
     The file must be readable (read it with read_desired_trajectory first)."""
-    derived = [d for d in read_desired_trajectory_and_derived(path)[1] if d != "yaw_acc"]
+    found = read_desired_trajectory_and_derived(path)[1]
+    unwrapped = (
+        f"note: {path}: the yaw column jumps by more than pi between samples (wrapped to "
+        "[-pi, pi)?); it was unwrapped (numpy.unwrap) into a continuous yaw"
+        if "yaw_unwrapped" in found else None
+    )
+    derived = [d for d in found if d in ("jerk", "snap")]
     if not derived:
-        return None
+        return unwrapped
     columns = " or ".join(
         ",".join(JERK_COLUMNS if d == "jerk" else SNAP_COLUMNS) for d in derived
     )
@@ -359,11 +375,12 @@ def derivation_note(path: str | os.PathLike[str]) -> str | None:
         "snap": "snap: the same mean of the end snaps of the degree-7 Hermite through p, v, a, "
         "jerk",
     }
-    return (
+    note = (
         f"note: {path} has no {columns} columns; the feed-forward takes "
         f"{' and '.join(derived)} from the reference interpolant "
         f"({'; '.join(how[d] for d in derived)})"
     )
+    return note if unwrapped is None else f"{unwrapped}\n{note}"
 
 
 def _write_rows_atomic(path: Path, header: Sequence[str], data: np.ndarray) -> None:
