@@ -244,6 +244,15 @@ def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -
     text = out.read_text(encoding="utf-8")
     assert "MC runs, collision (1)" in text and "MC runs, no collision (2)" in text
     assert "3 Monte Carlo runs" in capsys.readouterr().out
+    # runs simulated from this plan's trajectory file pass; from another file they are refused
+    from sensiplan.cli.common import file_sha256
+
+    for name, sha in (("ours", file_sha256(result_dir / "trajectory.csv")), ("other", "ab" * 32)):
+        np.savez(tmp_path / f"{name}.npz", t=traj.t_s, position=runs, metadata=json.dumps(
+            {"parameters": {"trajectory_sha256": sha}}))  # fmt: skip
+    assert main(["view", str(result_dir), "--runs", str(tmp_path / "ours.npz"), "--out",
+                 str(out)]) == 0  # fmt: skip
+    capsys.readouterr()
     # refusals: one line, exit 2
     (tmp_path / "short.json").write_text(json.dumps({"first_collision_time_s": [None]}))
     for args, word in (
@@ -254,6 +263,8 @@ def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -
           str(tmp_path / "short.json")], "one time (or null) per run"),
         ([str(result_dir), "--runs", str(tmp_path / "verdict.json")], "not a readable .npz"),
         ([str(result_dir), "--scene", "nosuchscene"], "nosuchscene"),
+        ([str(result_dir), "--runs", str(tmp_path / "other.npz")],
+         "was simulated from another trajectory file (SHA-256 ababababab"),
     ):
         assert main(["view", *args]) == 2
         err = capsys.readouterr().err
