@@ -68,3 +68,31 @@ def test_a_user_xla_flag_is_kept():
         env={**os.environ, "XLA_FLAGS": "--xla_dump_to=/dev/null"},
     )  # fmt: skip
     assert run.stdout.strip() == "--xla_dump_to=/dev/null", run.stderr
+
+
+def test_the_top_level_names_are_the_subpackages_objects_imported_on_first_use() -> None:
+    """`import sensiplan` imports no JAX module (its re-exports load on first use), and every
+    name in sensiplan.__all__ is the object its module defines (listed in a subpackage's
+    __all__ where it comes from one)."""
+    code = """
+import importlib, sys
+import sensiplan
+assert "jax" not in sys.modules, "import sensiplan imported jax"
+assert sorted(dir(sensiplan)) == sorted(set(dir(sensiplan)))
+for name in sensiplan.__all__:
+    if name in ("__version__", "configure_jax"):
+        continue
+    module = importlib.import_module(sensiplan._EXPORTS[name])
+    assert getattr(sensiplan, name) is getattr(module, name), name
+    assert name in getattr(module, "__all__", [name]), name
+try:
+    sensiplan.no_such_name
+except AttributeError as error:
+    assert "no_such_name" in str(error)
+else:
+    raise AssertionError("an unknown name resolved")
+print("ok", len(sensiplan.__all__))
+"""
+    run = _python(code)
+    assert run.returncode == 0 and run.stdout.startswith("ok "), run.stderr[-2000:]
+    assert int(run.stdout.split()[1]) > 20
