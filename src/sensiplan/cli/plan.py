@@ -642,6 +642,11 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
     }
 
 
+def _count(n: int, noun: str) -> str:
+    """'1 edge', '3 edges'."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir) -> str:
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
@@ -659,13 +664,15 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         )
         return (
             head + f"no trajectory ({result.status}: {result.reason}) after "
-            f"{result.iterations} iterations and {result.planning_time_s:.1f} s of planning, "
-            f"tree of {result.tree_size} nodes.{hint} Wrote {out_dir / 'result.json'}."
+            f"{_count(result.iterations, 'iteration')} and {result.planning_time_s:.1f} s of "
+            f"planning, tree of {_count(result.tree_size, 'node')}.{hint} Wrote "
+            f"{out_dir / 'result.json'}."
         )
     return (
-        head + f"planned a {result.cost_s:.2f} s trajectory through {len(result.path) - 1} edges "
-        f"in {result.planning_time_s:.2f} s ({result.iterations} iterations, tree of "
-        f"{result.tree_size} nodes; not counted: "
+        head + f"planned a {result.cost_s:.2f} s trajectory through "
+        f"{_count(len(result.path) - 1, 'edge')} in {result.planning_time_s:.2f} s "
+        f"({_count(result.iterations, 'iteration')}, tree of "
+        f"{_count(result.tree_size, 'node')}; not counted: "
         + (
             f"a {guide_s:.1f} s guide path search, "
             if (guide_s := result.stats.get("sampler", {}).get("guide_time_s") or 0.0) >= 0.05

@@ -499,7 +499,8 @@ class PlannerResult:
             "planning_time_s": self.planning_time_s,
             "iterations": self.iterations,
             "tree_size": self.tree_size,
-            "duration_s": self.cost_s if math.isfinite(self.cost_s) else None,
+            # rounded to 1e-9 s: a sum of sample intervals carries float noise (15.799999...)
+            "duration_s": round(self.cost_s, 9) if math.isfinite(self.cost_s) else None,
             "path_nodes": len(self.path),
             "stats": self.stats,
             "cost_history": [[t, c] for t, c in self.cost_history],
