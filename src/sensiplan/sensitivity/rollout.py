@@ -225,15 +225,10 @@ def _rollout_single(
     if with_sensitivity:
 
         def rhs(zz, r, p):
-            # d/dt Pi = f_q Pi + f_xi Pi_xi + f_p, one tangent per parameter: a jvp vmapped over
-            # the tangents with unbatched primals, so the closed loop itself runs once (the same
-            # numbers as jax.linearize + vmap of its linear map, which traces ~1.6x longer)
             q, xi, pi_t, pi_xi_t = zz
             fn = lambda a, b, c: closed_loop(a, b, c, r)
-            tangent = lambda tq, txi, tp: jax.jvp(fn, (q, xi, p), (tq, txi, tp))
-            (dq, dxi), (d_pi_t, d_pi_xi_t) = jax.vmap(tangent, out_axes=(None, 0))(
-                pi_t, pi_xi_t, eye_p
-            )
+            (dq, dxi), lin = jax.linearize(fn, q, xi, p)
+            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
             return dq, dxi, d_pi_t, d_pi_xi_t
 
         z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
