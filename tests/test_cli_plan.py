@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -390,9 +391,10 @@ def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
     assert stall["hover_tube_m"] == pytest.approx(float(np.max(across)), rel=0.02)
     assert stall["hover_tube_m"] > stall["room_per_side_m"] and not stall["tube_fits"]
     printed = capsys.readouterr().out.strip()
-    assert printed.endswith("no robust trajectory passes there: widen the opening or narrow "
-                            "delta_p.")  # fmt: skip
-    assert "2.8 cm of room on either side" in printed or "3.0 cm" in printed
+    assert printed.endswith("a robust trajectory is unlikely to pass there: widen the opening "
+                            "or narrow delta_p.")  # fmt: skip
+    assert f"{100 * stall['room_per_side_m']:.1f} cm of room on either side" in printed
+    assert f"reaches {100 * stall['hover_tube_m']:.1f} cm to either side" in printed
 
 
 def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_path) -> None:
@@ -410,10 +412,10 @@ def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_pat
     system = make_quadrotor_system()
     assert event_margin(scene, 6).tolist() == [0.1, 0, 0, 0, 0, 0]
     context = EstimatorContext.from_scene(scene, system=system)
-    assert_close(context.delta_p, system.delta_p + np.array([0.1, 0, 0, 0, 0, 0]), rtol=1e-15)
-    assert_close(context.scene_delta_p, system.delta_p, rtol=0)
+    assert_close(context.delta_p, system.delta_p, rtol=0)  # the true box, the verdict's
+    assert_close(context.planning_delta_p, system.delta_p + [0.1, 0, 0, 0, 0, 0], rtol=1e-15)
     plain = EstimatorContext.from_scene(scene, system=system, events_as_uncertainty=False)
-    assert_close(plain.delta_p, system.delta_p, rtol=0)
+    assert_close(plain.planning_delta_p, system.delta_p, rtol=0)
     out = tmp_path / "o"
     assert main(["plan", str(path), "--mc-runs", "12", "--out", str(out)]) == 0
     result = json.loads((out / "result.json").read_text())
@@ -422,5 +424,61 @@ def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_pat
     assert verdict["event_samples"] == [10]  # 0.5 s at 0.05 s samples
     assert verdict["successes"] == verdict["runs"] == 12
     recorded = result["parameters"]["estimator_context"]
-    assert recorded["delta_p"][0] == pytest.approx(system.delta_p[0] + 0.1)
-    assert recorded["scene_delta_p"] == pytest.approx(system.delta_p.tolist(), rel=1e-12)
+    assert recorded["planning_delta_p"][0] == pytest.approx(system.delta_p[0] + 0.1)
+    assert recorded["delta_p"] == pytest.approx(system.delta_p.tolist(), rel=1e-12)
+    assert recorded["event_margin"] == [0.1, 0, 0, 0, 0, 0]
+
+
+def test_the_event_margin_covers_every_set_of_fired_events_and_no_more() -> None:
+    """max(sum of increases, sum of decreases) per parameter: a +0.2 kg pick-up and a -0.2 kg
+    drop give 0.2 kg (any subset sums to -0.2..+0.2), not 0.4; opposite signs on another
+    parameter likewise; a scene of another parameter count is refused in one line."""
+    from sensiplan.scenes.scene import event_margin
+
+    scene = SimpleNamespace(events=[SimpleNamespace(delta_param=[0.2, 0.01, 0, 0, 0, 0]),
+                                    SimpleNamespace(delta_param=[-0.2, 0.02, -0.5, 0, 0, 0])],
+                            source="s.toml", name="s")  # fmt: skip
+    margin = event_margin(scene, 6)
+    assert margin.tolist() == pytest.approx([0.2, 0.03, 0.5, 0, 0, 0])
+    for subset in ([], [0], [1], [0, 1]):  # brute force over the fired sets
+        total = sum((np.array(scene.events[i].delta_param) for i in subset), np.zeros(6))
+        assert np.all(np.abs(total) <= margin + 1e-15)
+    with pytest.raises(ValueError, match="events change 6 parameters, the system has 2"):
+        event_margin(scene, 2)
+
+
+def test_the_widened_tube_refuses_an_edge_that_the_event_makes_collide() -> None:
+    """The mechanism behind planning events as uncertainty, on event_window with the top of
+    its lower wall raised by 2 cm (to z = 0.97, 8 cm under the robot box of a straight pass at
+    z = 1.2 m): the exact check over the scene's box accepts the pass, the Monte Carlo verdict
+    with the +0.1 kg event at 0.5 s (a 3.9 cm sag on top of the mass error) sees runs collide
+    (3 of 20 when this test was written), and the exact check over the widened box refuses
+    it."""
+    import tomllib
+
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.evaluation import monte_carlo_verdict
+    from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator
+    from sensiplan.scenes.scene import scene_from_dict
+    from sensiplan.steering import FlatState
+
+    data = tomllib.loads((Path(__file__).parent / "scenes" / "event_window.toml").read_text())
+    for obstacle in data["obstacles"]:
+        if obstacle["name"] == "wall below":  # z 0.15..0.95 -> 0.15..0.97
+            obstacle["center"][2], obstacle["half_extents"][2] = 0.56, 0.41
+    scene = scene_from_dict(data)
+    system = make_quadrotor_system()
+    problem = PlanningProblem.from_scene(scene)
+    edge = problem.steering.steer(FlatState.from_position([-1.0, 0.0, 1.2]),
+                                  FlatState.from_position([1.0, 0.0, 1.2]))
+    verdicts = {}
+    for widened in (False, True):
+        context = EstimatorContext.from_scene(scene, system=system,
+                                              events_as_uncertainty=widened)  # fmt: skip
+        exact = make_estimator("exact", context)
+        start = FlatState.from_position([-1.0, 0.0, 1.2])
+        verdicts[widened] = exact.evaluate([exact.root(start)], [edge])[0]
+    assert verdicts[False].valid, verdicts[False].reason
+    assert not verdicts[True].valid and verdicts[True].reason == "collision"
+    runs = monte_carlo_verdict(system, scene, edge, runs=20, seed=0)
+    assert runs.successes < runs.runs, "the event makes some runs hit the window's bottom"

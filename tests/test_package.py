@@ -78,7 +78,7 @@ def test_the_top_level_names_are_the_subpackages_objects_imported_on_first_use()
 import importlib, sys
 import sensiplan
 assert "jax" not in sys.modules, "import sensiplan imported jax"
-assert sorted(dir(sensiplan)) == sorted(set(dir(sensiplan)))
+assert set(sensiplan._EXPORTS) <= set(dir(sensiplan)), "dir() lists the lazy names"
 for name in sensiplan.__all__:
     if name in ("__version__", "configure_jax"):
         continue

@@ -4,7 +4,8 @@ Importing the package has no side effects. Call ``sensiplan.configure_jax()`` on
 first computation (float64, XLA flags, compilation cache); the command line does it itself.
 
 The names a user plans with are re-exported here and imported on first use (PEP 562), so that
-``import sensiplan`` stays cheap and imports no JAX module before ``configure_jax()``::
+``import sensiplan`` stays cheap and imports no JAX module before ``configure_jax()``
+(``from sensiplan import *`` imports them all, JAX included)::
 
     import sensiplan
     sensiplan.configure_jax()

@@ -92,10 +92,19 @@ def prepare_output_file(path: str | os.PathLike[str], option: str,
 
 
 def _make_folder(folder: Path, option: str) -> None:
-    missing = [p for p in [*reversed(folder.parents), folder] if not p.exists()]
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        _CREATED.extend(p.absolute() for p in missing)
+        # level by level, so that only the folders this process made count as its own (one
+        # that another run creates meanwhile is not; a failure keeps the levels made so far)
+        for level in [*reversed(folder.parents), folder]:
+            if level.is_dir():
+                continue
+            try:
+                level.mkdir()
+            except FileExistsError:
+                if not level.is_dir():
+                    raise
+                continue
+            _CREATED.append(level.absolute())
     except OSError as error:
         blocker = _file_in_the_way(folder)
         if blocker is not None:

@@ -293,8 +293,17 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
         max_step_s=edge_check_step(args),
     )
     # the parameter box and events must keep the true parameters physical (mass > 0)
-    check_parameters(scene=scene, system=context.system, delta_p=context.scene_delta_p,
+    check_parameters(scene=scene, system=context.system, delta_p=context.delta_p,
                      field="overrides.delta_p" if scene.delta_p is not None else "delta_p")
+    found = context.system.parameter_bound_violation(context.planning_delta_p)
+    if found is not None:  # the planners' box (tubes, RandUP particles) must stay physical too
+        _, index, value = found
+        raise CliError(
+            f"{scene.source or scene.name}: events: the planners cover the scene's box widened "
+            f"by the events' changes (delta_p + {context.event_margin.tolist()}), whose corner "
+            f"takes the true {context.system.param_names[index]} to {value:.6g}; it must stay "
+            f"above {float(np.asarray(context.system.param_lower_bounds)[index]):g}"
+        )
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     context.options["randup_padding_m"] = args.randup_padding
     if args.tubes == "gru" and args.model is not None:
@@ -307,6 +316,12 @@ def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
     from sensiplan.planners import make_estimator, planner_estimators
 
     needed = sorted(set(planner_estimators(planner, tubes).values()))
+    if "gru" in needed and np.any(context.event_margin):
+        raise CliError(
+            "--tubes gru: the scene's events widen the planners' delta_p by "
+            f"{context.event_margin.tolist()}, a box the GRU was not trained for; plan with "
+            "--tubes exact"
+        )
     estimators = {}
     for name in needed:
         try:
@@ -317,11 +332,7 @@ def make_estimators(context: Any, planner: str, tubes: str) -> dict[str, Any]:
                 options = {"padding_m": context.options.get("randup_padding_m", 0.0)}
             estimators[name] = make_estimator(name, context, **options)
         except (ValueError, OSError, TypeError) as error:
-            why = ""
-            if name == "gru" and context.scene.events and "'delta_p'" in str(error):
-                why = (" (the planners' delta_p adds the changes of the scene's events; "
-                       "plan with --tubes exact)")
-            raise CliError(f"--tubes {name}: {error}{why}") from error
+            raise CliError(f"--tubes {name}: {error}") from error
     return estimators
 
 
@@ -470,47 +481,56 @@ def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
 
 
 def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
-    """Where a robust planner that timed out on a guided problem stalled, and whether its tube
+    """Where a robust planner that timed out on a guided problem stalled, and whether a tube
     fits there: the narrowest guide point (exact free interval of the robot box across the
-    path, ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
-    (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there,
-    projected on the narrow axis (sum_i |a_i| r_i). A tube wider than the room means no robust
-    trajectory passes that point at rest, and moving through adds tracking error to it. None
-    without a guide or when the frontier is at the goal."""
+    path at the guide grid's yaws, ``guide.free_interval_across``) within STALL_LOOKAHEAD_M
+    past the tree's frontier (``stats["sampler"]["frontier_m"]``), and the exact position tube
+    of a 2 s hover there from rest, at the grid yaw where it is smallest, projected on the
+    narrow axis (sum_i |a_i| r_i). The hover is a hint, not a bound: a trajectory flying
+    through has a tube of its own (larger with tracking error, smaller where it has not yet
+    built up). None without a guide, without frontier draws (the frontier is not tracked),
+    or when nothing within the look-ahead is narrower than the interval search's reach."""
     from sensiplan.planners.guide import free_interval_across
     from sensiplan.planners.sampling import problem_guide
 
     sampler = result.stats.get("sampler", {})
     guide = problem_guide(problem)
-    if result.status != "timeout" or guide is None or "frontier_m" not in sampler:
+    if (result.status != "timeout" or guide is None or "frontier_m" not in sampler
+            or problem.sampling is None or problem.sampling.frontier_fraction <= 0):
         return None
     front = float(sampler["frontier_m"])
     ahead = (guide.arc_length_m >= front) & (guide.arc_length_m <= front + STALL_LOOKAHEAD_M)
     ahead[[0, -1]] = False  # the start and goal states are checked by themselves
-    if not np.any(ahead):
-        return None
+    reach_m, step_m = 0.4, 0.0025
     best = None
     for i in np.flatnonzero(ahead):
         axes, ends = free_interval_across(problem.scene, guide.points[i], guide.tangents[i],
-                                          guide.grid.yaws)  # fmt: skip
+                                          guide.grid.yaws, reach_m, step_m)  # fmt: skip
         half = 0.5 * ends.sum(axis=1)
         k = int(np.argmin(half))
+        if np.any(ends[k] >= reach_m - 1e-12):
+            continue  # open on one side within the reach: no narrow interval to measure
         if best is None or half[k] < best[0]:
             centre = guide.points[i] + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
             best = (float(half[k]), centre, axes[k], float(guide.arc_length_m[i]))
+    if best is None:
+        return None
     room, centre, axis, at = best
-    events = bool(problem.scene.events)
-    yaw = float(np.asarray(problem.start.vector)[3])
-    tubes = exact.tubes(_hover(centre, yaw, GOAL_HOVER_S))
-    radius = float(np.max(np.abs(np.asarray(tubes.r_pos)) @ np.abs(axis)))
+    radius = min(
+        float(np.max(np.abs(np.asarray(exact.tubes(_hover(centre, yaw, GOAL_HOVER_S)).r_pos))
+                     @ np.abs(axis)))
+        for yaw in guide.grid.yaws
+    )
+    events = bool(np.any(exact.context.event_margin))
     where = ", ".join(f"{v:.2f}" for v in centre)
     text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "
             f"{at - front:.2f} m further, at ({where}) m, the robot box has {100 * room:.1f} cm "
-            f"of room on either side across the path, and hovering there its position tube "
-            f"alone reaches {100 * radius:.1f} cm to either side (exact tubes over the "
-            "planners' delta_p" + (", which adds the events' changes" if events else "") + ")")
-    text += ("; no robust trajectory passes there: widen the opening or narrow delta_p"
-             + (" or the events' changes." if events else ".")
+            f"of room on either side across the path, and held there at rest for "
+            f"{GOAL_HOVER_S:g} s its position tube reaches {100 * radius:.1f} cm to either side "
+            "(exact tubes over the planners' delta_p"
+            + (", widened by the scene's events, which is conservative" if events else "") + ")")
+    text += ("; a robust trajectory is unlikely to pass there: widen the opening or narrow "
+             "delta_p" + (" or the events' changes." if events else ".")
              if radius >= room else
              f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it.")
     return {"frontier_m": front, "guide_length_m": guide.length_m, "position_m": centre.tolist(),

@@ -202,7 +202,7 @@ def judge_plan(
         seed=seed,
         sampling=sampling,
         gains=context.gains,
-        delta_p=context.scene_delta_p,  # the true box: the verdict applies the events itself
+        delta_p=context.delta_p,  # the true box: the verdict applies the events itself
         tubes=None if tube_estimator is None else tube_estimator.tubes(traj),
         keep_positions=True,
     )

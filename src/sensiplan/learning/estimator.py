@@ -150,7 +150,7 @@ class GruEstimator(BatchedEstimator):
         self.context = context
         self.model_dir = resolve_model_dir(model)
         self.model, self.card = load_checked_model(
-            self.model_dir, delta_p=context.delta_p, gains=context.gains,
+            self.model_dir, delta_p=context.planning_delta_p, gains=context.gains,
             sample_time_s=sample_time_s, system_name=context.system.name,
             steering=context.options.get("steering"))
         self.sample_time_s = float(sample_time_s)

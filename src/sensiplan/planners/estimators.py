@@ -95,10 +95,10 @@ class EstimatorContext:
 
     system: the closed-loop system; scene: obstacles, workspace and robot box; checker: its
     ``CollisionChecker`` (``jax_collision_free`` is used inside jitted calls); gains (nk,);
-    delta_p (np,) the parameter half-ranges the tubes cover; scene_delta_p (np,) the half-ranges
-    the true parameters are drawn from before the scene's events fire (the Monte Carlo
-    verdict's; None: delta_p; ``from_scene`` widens delta_p beyond it by the events' margin);
-    input_min/max (nu,); seed: draws made by estimators
+    delta_p (np,) the half-ranges the true parameters are drawn from (the Monte Carlo verdict's,
+    before the scene's events fire); event_margin (np,) what the planners add to them for the
+    scene's events (``planning_delta_p``, the box the estimators' tubes and particles cover;
+    None: zeros); input_min/max (nu,); seed: draws made by estimators
     (RandUP particles); max_step_s [s]: RK4 substep bound (every substep is checked; default
     PLANNING_MAX_STEP_S);
     tube_method: "ellipsoid" (eq. 4, the paper's) or "box" (sum_j |Pi_ij| delta_p_j, the whole
@@ -116,11 +116,11 @@ class EstimatorContext:
     max_step_s: float = PLANNING_MAX_STEP_S
     tube_method: str = "ellipsoid"
     options: dict[str, Any] = field(default_factory=dict)
-    scene_delta_p: np.ndarray | None = None
+    event_margin: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        if self.scene_delta_p is None:
-            self.scene_delta_p = self.delta_p
+        if self.event_margin is None:
+            self.event_margin = np.zeros_like(np.asarray(self.delta_p, dtype=float))
         if self.tube_method not in TUBE_METHODS:
             raise ValueError(
                 f"tube_method must be one of {TUBE_METHODS}, got {self.tube_method!r}"
@@ -140,11 +140,9 @@ class EstimatorContext:
         events_as_uncertainty: bool = True,
     ) -> EstimatorContext:
         """``system`` with, unless given, the scene's gains, delta_p and input bounds where the
-        scene overrides them, else the system's defaults. events_as_uncertainty: the tubes
-        cover delta_p plus the scene's event margin (``scenes.scene.event_margin``: the sum of
-        |delta_param| of its events), so a plan is robust to the events whenever they fire;
-        scene_delta_p keeps the box without them (the verdict draws from it, then applies each
-        event at its time)."""
+        scene overrides them, else the system's defaults. events_as_uncertainty: event_margin
+        is the scene's (``scenes.scene.event_margin``), so the estimators' tubes cover the true
+        parameters whichever events have fired (else zeros: the events are not planned for)."""
         from sensiplan.scenes import CollisionChecker
         from sensiplan.scenes.scene import event_margin
 
@@ -159,8 +157,8 @@ class EstimatorContext:
             scene=scene,
             checker=CollisionChecker(scene, backend="jax"),
             gains=pick(gains, scene.gains, system.default_gains),
-            delta_p=box + margin,
-            scene_delta_p=box,
+            delta_p=box,
+            event_margin=margin,
             input_min=pick(None, scene.input_min, system.input_min),
             input_max=pick(None, scene.input_max, system.input_max),
             seed=int(seed),
@@ -168,13 +166,19 @@ class EstimatorContext:
             tube_method=str(tube_method),
         )
 
+    @property
+    def planning_delta_p(self) -> np.ndarray:
+        """(np,) the half-ranges the estimators cover: delta_p + event_margin."""
+        return np.asarray(self.delta_p, dtype=float) + np.asarray(self.event_margin, dtype=float)
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready record of the settings the estimators use."""
         return {
             "system": self.system.name,
             "gains": self.gains.tolist(),
-            "delta_p": self.delta_p.tolist(),
-            "scene_delta_p": np.asarray(self.scene_delta_p).tolist(),
+            "delta_p": np.asarray(self.delta_p).tolist(),
+            "event_margin": np.asarray(self.event_margin).tolist(),
+            "planning_delta_p": self.planning_delta_p.tolist(),
             "input_min": self.input_min.tolist(),
             "input_max": self.input_max.tolist(),
             "max_step_s": self.max_step_s,
@@ -561,7 +565,7 @@ class ExactEstimator(BatchedEstimator):
                 for x in (
                     context.gains,
                     system.nominal_params,
-                    context.delta_p,
+                    context.planning_delta_p,
                     context.input_min,
                     context.input_max,
                 )
@@ -714,7 +718,7 @@ class ParticleEstimator(BatchedEstimator):
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5A4D]))
         p_c = np.asarray(system.nominal_params, float)
         draws = rng.uniform(-1.0, 1.0, size=(self.num_particles - 1, len(p_c)))
-        self.parameters = np.concatenate([p_c[None], p_c + draws * self.context.delta_p])
+        self.parameters = np.concatenate([p_c[None], p_c + draws * self.context.planning_delta_p])
 
     def root(self, start: Any) -> NodeState:
         state = initial_rollout_state(self.context.system, reference_from_flat(flat_vector(start)))

@@ -800,14 +800,20 @@ def load_scene(name_or_path: str | Path) -> Scene:
 
 
 def event_margin(scene: Scene, param_dim: int) -> np.ndarray:
-    """(param_dim,) the sum of |delta_param| over the scene's events: the true parameters stay
-    within nominal +- (delta_p + this margin) whichever events have fired, so tubes over that
-    widened box cover every event without knowing when it fires (planners' edges carry no
-    time)."""
-    margin = np.zeros(int(param_dim))
-    for event in scene.events:
-        margin += np.abs(np.asarray(event.delta_param, dtype=float))
-    return margin
+    """(param_dim,) per parameter max(sum of the events' increases, sum of their decreases): the
+    changes of any set of fired events sum to within +- this margin, so the true parameters stay
+    within nominal +- (delta_p + margin) whichever events have fired, and tubes over that box
+    cover every event without knowing when it fires (a planner's edge carries no time). It is
+    conservative: the truth is one-sided (a payload only adds mass), the box is symmetric."""
+    deltas = [np.asarray(event.delta_param, dtype=float) for event in scene.events]
+    if any(d.shape != (int(param_dim),) for d in deltas):
+        wrong = next(len(d) for d in deltas if d.shape != (int(param_dim),))
+        raise ValueError(f"{scene.source or scene.name}: events change {wrong} parameters, "
+                         f"the system has {int(param_dim)}")
+    if not deltas:
+        return np.zeros(int(param_dim))
+    stacked = np.stack(deltas)
+    return np.maximum(np.maximum(stacked, 0.0).sum(axis=0), -np.minimum(stacked, 0.0).sum(axis=0))
 
 
 def check_scene_parameters(
