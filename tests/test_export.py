@@ -252,6 +252,9 @@ def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -
             {"parameters": {"trajectory_sha256": sha}}))  # fmt: skip
     assert main(["view", str(result_dir), "--runs", str(tmp_path / "ours.npz"), "--out",
                  str(out)]) == 0  # fmt: skip
+    (tmp_path / "other.json").write_text(json.dumps({
+        "first_collision_time_s": [None, None, None],
+        "metadata": {"parameters": {"trajectory_sha256": "cd" * 32}}}))  # fmt: skip
     capsys.readouterr()
     # refusals: one line, exit 2
     (tmp_path / "short.json").write_text(json.dumps({"first_collision_time_s": [None]}))
@@ -265,6 +268,8 @@ def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -
         ([str(result_dir), "--scene", "nosuchscene"], "nosuchscene"),
         ([str(result_dir), "--runs", str(tmp_path / "other.npz")],
          "was simulated from another trajectory file (SHA-256 ababababab"),
+        ([str(result_dir), "--runs", str(tmp_path / "ours.npz"), "--report",
+          str(tmp_path / "other.json")], "--report: "),
     ):
         assert main(["view", *args]) == 2
         err = capsys.readouterr().err

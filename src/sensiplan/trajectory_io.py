@@ -33,14 +33,13 @@ the row and the column; rows are counted as file lines, the header being row 1):
 * no missing, unknown or duplicated column; every row has one cell per column;
 * every cell is a finite number (no text, NaN or inf);
 * at least 2 samples;
-* ``yaw`` is continuous: where it jumps by more than pi between two samples (a yaw wrapped to
-  [-pi, pi), as atan2 gives it) it is unwrapped (``numpy.unwrap``) and
-  :func:`derivation_note` says so;
 * ``t`` starts at 0 and grows by one constant step dt = t[1] - t[0] > 0, to a relative
   tolerance of 1e-9. The LAST interval alone may be shorter than dt (but not zero): a
   steering segment ends on its exact end state, which rarely falls on the sample grid.
 
-Blank lines and lines whose first character is ``#`` (comments) are skipped.
+Blank lines and lines whose first character is ``#`` (comments) are skipped. A ``yaw`` column
+that jumps by more than pi between two samples (a yaw wrapped to [-pi, pi), as atan2 gives it)
+is not refused: it is unwrapped (``numpy.unwrap``) and :func:`derivation_note` says so.
 
 Tubes CSV
 ---------

@@ -14,8 +14,9 @@ Monte Carlo runs: `sensiplan plan` draws them in its own plan.html but does not 
 states, so `view` draws runs only from `--runs RUNS.npz` (written by `sensiplan simulate
 RESULT_DIR/trajectory.csv --out RUNS.npz`), coloured by outcome when `--report VERDICT.json`
 (from the same `simulate` call with `--scene S --report`) gives each run's first collision,
-else grey. Runs whose metadata names another trajectory file than RESULT_DIR/trajectory.csv
-(SHA-256) are refused. The page is written to `--out` (default RESULT_DIR/plan.html) atomically.
+else grey. Runs or a report whose metadata names another trajectory file than
+RESULT_DIR/trajectory.csv (SHA-256) are refused. The page is written to `--out` (default
+RESULT_DIR/plan.html) atomically.
 """
 
 from __future__ import annotations
@@ -101,14 +102,19 @@ def scene_of(result: dict, result_dir: Path, given: str | None) -> Any:
 
 
 def runs_trajectory_sha256(path: Path) -> str | None:
-    """The SHA-256 of the trajectory file a RUNS.npz was simulated from (its metadata's
-    parameters.trajectory_sha256), None when it does not record one."""
+    """The SHA-256 of the trajectory file a RUNS.npz (or a VERDICT.json of `simulate --report`)
+    was simulated from (its metadata's parameters.trajectory_sha256), None when it does not
+    record one."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["metadata"])) if "metadata" in data else {}
-    except (OSError, ValueError):
+        if path.suffix == ".json":
+            meta = json.loads(path.read_text(encoding="utf-8")).get("metadata", {})
+        else:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["metadata"])) if "metadata" in data else {}
+    except (OSError, ValueError, AttributeError):
         return None
-    found = meta.get("parameters", {}).get("trajectory_sha256") if isinstance(meta, dict) else None
+    parameters = meta.get("parameters", {}) if isinstance(meta, dict) else {}
+    found = parameters.get("trajectory_sha256") if isinstance(parameters, dict) else None
     return found if isinstance(found, str) else None
 
 
@@ -197,13 +203,15 @@ def build_view(result_dir: Path, scene: Any, result: dict, runs: Path | None,
     if runs is not None and trajectory.is_file():
         from sensiplan.cli.common import file_sha256
 
-        recorded, ours = runs_trajectory_sha256(runs), file_sha256(trajectory)
-        if recorded is not None and recorded != ours:
-            raise CliError(
-                f"--runs: {runs} was simulated from another trajectory file (SHA-256 "
-                f"{recorded[:12]}...) than {trajectory} ({ours[:12]}...); run `sensiplan "
-                f"simulate {trajectory} --out RUNS.npz` for the runs of this plan"
-            )
+        ours = file_sha256(trajectory)
+        for option, path in (("--runs", runs), ("--report", report)):
+            recorded = None if path is None else runs_trajectory_sha256(Path(path))
+            if recorded is not None and recorded != ours:
+                raise CliError(
+                    f"{option}: {path} was simulated from another trajectory file (SHA-256 "
+                    f"{recorded[:12]}...) than {trajectory} ({ours[:12]}...); run `sensiplan "
+                    f"simulate {trajectory} --out RUNS.npz` for the runs of this plan"
+                )
     if runs is not None:
         positions, success, first = read_runs(runs, report)
     elif report is not None:

@@ -505,7 +505,8 @@ def _connected(free, start, goal, neighbours):
     """Whether the flat voxel ``goal`` is reachable from ``start`` over free voxels of the
     26-neighbourhood: a breadth-first flood with an array queue, about 15x cheaper than an A*
     that fails (which pops every reachable voxel through its heap), so a grid that connects
-    nothing costs little to refuse."""
+    nothing costs little to refuse. The neighbour arithmetic is written out as in ``_search``:
+    a shared numba helper taking the offset row ran the flood 6x slower (1.00 against 0.15 s)."""
     nx, ny, nz = free.shape
     seen = np.zeros(nx * ny * nz, dtype=np.bool_)
     queue = np.empty(nx * ny * nz, dtype=np.int64)
@@ -624,6 +625,17 @@ def _perpendicular_axes(tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, np.cross(tangent, first)
 
 
+def _blocked_at_any_yaw(
+    scene: Scene, positions: np.ndarray, yaws: tuple[float, ...], margin: float
+) -> np.ndarray:
+    """(N,) whether the robot box at positions (N, 3), grown by margin [m], is blocked at some
+    yaw of ``yaws`` [rad] (``robot_blocked``)."""
+    out = np.zeros(len(positions), dtype=bool)
+    for yaw in yaws:
+        out |= robot_blocked(scene, positions, yaw, margin)
+    return out
+
+
 def free_interval_across(
     scene: Scene, point: np.ndarray, tangent: np.ndarray, yaws: tuple[float, ...],
     reach_m: float = 0.4, step_m: float = 0.0025,
@@ -635,13 +647,7 @@ def free_interval_across(
     reach_m; 0 when the first step is blocked). The interval of the second axis is taken from
     the first axis's middle, as the guide centring moves the point there."""
     steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
-
-    def blocked(positions: np.ndarray) -> np.ndarray:
-        out = np.zeros(len(positions), dtype=bool)
-        for yaw in yaws:
-            out |= robot_blocked(scene, positions, yaw, 0.0)
-        return out
-
+    blocked = lambda positions: _blocked_at_any_yaw(scene, positions, yaws, 0.0)  # noqa: E731
     point = np.asarray(point, float).copy()
     axes = np.stack(_perpendicular_axes(np.asarray(tangent, float)))
     ends = np.zeros((2, 2))
@@ -675,12 +681,8 @@ def _centre(
     if not np.any(narrow):
         return None
 
-    def blocked(positions: np.ndarray, margin: float) -> np.ndarray:
-        out = np.zeros(len(positions), dtype=bool)
-        for yaw in grid.yaws:
-            out |= robot_blocked(scene, positions, yaw, margin)
-        return out
-
+    blocked = lambda positions, margin: _blocked_at_any_yaw(  # noqa: E731
+        scene, positions, grid.yaws, margin)
     shift = np.zeros_like(points)
     for i in np.flatnonzero(narrow):
         if blocked(points[i][None], 0.0)[0]:
