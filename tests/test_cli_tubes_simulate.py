@@ -357,6 +357,16 @@ def test_simulate_with_an_event_scene_saves_the_runs_its_verdict_judged(
                      what="saved runs = the verdict's")  # fmt: skip
         sag = runs["nominal_position"][0, 2] - runs["nominal_position"][-1, 2]
         assert 0.02 < sag < 0.05, sag  # +0.1 kg: 3.9 cm static sag under Kx = 25 N/m
+        at_samples = runs["position"]
+    # with --output-step the same runs (events included) at every 0.01 s step
+    fine = tmp_path / "fine.npz"
+    code, _, stderr = _run(["simulate", hover, "--scene", scene_path, "--runs", "4",
+                            "--seed", "2", "--output-step", "0.01", "--out", fine], capsys)
+    assert code == 0, stderr
+    with np.load(fine) as runs:
+        assert runs["event_samples"].tolist() == [10]
+        assert_close(runs["position"][:, ::5], at_samples, rtol=0, atol=1e-6,
+                     what="the same runs between the samples")  # fmt: skip
 
 
 def test_simulate_output_step_gives_the_same_runs_finer_with_attitude(
