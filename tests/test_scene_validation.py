@@ -329,3 +329,20 @@ def test_a_gltf_mesh_with_its_buffers_beside_it_loads(tmp_path):
         obstacle = {"kind": "mesh", "path": name, "position": [2.5, 2.5, 1.0]}
         scene = scene_from_dict(dict(base, obstacles=[obstacle]), "x.toml", tmp_path)
         assert len(scene.obstacles[0].vertices) == 8, name
+
+
+def test_plan_refuses_events_whose_widened_box_leaves_the_physical_range(tmp_path, capsys):
+    """A +1.2 kg payload keeps the true mass positive (the scene check passes), but the planners
+    cover the box widened by it on both sides (tubes and RandUP particles at 1.113 - 1.278 kg <
+    0): refused with exit 2 and one line, before any planning."""
+    text = (resources.files("sensiplan.scenes") / "builtin" / "window.toml").read_text()
+    text += "\n[[events]]\nwhen = 0.5\ndelta_param = [1.2, 0, 0, 0, 0, 0]\n"
+    (tmp_path / "heavy.toml").write_text(text)
+    capsys.readouterr()
+    code = main(["plan", str(tmp_path / "heavy.toml"), "--planner", "randup-rrt",
+                 "--out", str(tmp_path / "o"), "--max-iterations", "1"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err, err
+    assert "heavy.toml: events: the planners cover the scene's box widened by the events' " \
+           "changes" in err and "the true m to -0.1" in err and "must stay above 0" in err
+    assert not (tmp_path / "o").exists()
