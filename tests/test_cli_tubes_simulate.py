@@ -447,3 +447,44 @@ def test_plot_tubes_marks_inputs_outside_bounds(tmp_path: Path) -> None:
     # 4 mm radii on a 2 m path: magnified to about 4 % of the extent, by a 1-2-5 factor.
     assert tube_magnification(q[:, :3], r_q[:, :3]) == 20.0
     assert tube_magnification(q[:, :3], np.zeros((n, 3))) == 1.0
+
+
+def test_tubes_warns_when_the_nominal_inputs_themselves_leave_the_bounds(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A climb at 40 m/s^2 needs 23,491 (rad/s)^2 per rotor against the 20,000 the rotors give:
+    the real closed loop saturates, so the tubes (a linearisation of the unsaturated one) do not
+    bound it, and `tubes` says so; a feasible manoeuvre gets no such line."""
+    t = np.arange(0.0, 0.5 + 1e-9, 0.05)
+    rows = np.zeros((len(t), 12))
+    rows[:, 0], rows[:, 3], rows[:, 7], rows[:, 11] = t, 1.0 + 20.0 * t**2, 40.0 * t, 40.0
+    climb = tmp_path / "climb.csv"
+    np.savetxt(climb, rows, delimiter=",", header="t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az",
+               comments="")  # fmt: skip
+    code, stdout, stderr = _run(["tubes", climb, "--out", tmp_path / "t.csv"], capsys)
+    assert code == 0, stderr
+    assert ("warning: the nominal inputs themselves leave the admissible range at 11 samples"
+            in stdout), stdout  # fmt: skip
+    meta = json.loads((tmp_path / "t.meta.json").read_text())
+    assert meta["summary"]["nominal_samples_outside_input_bounds"] == 11
+    maneuver = Path(__file__).parent.parent / "examples" / "maneuver.csv"
+    code, stdout, _ = _run(["tubes", maneuver, "--out", tmp_path / "m.csv"], capsys)
+    assert code == 0 and "nominal inputs themselves" not in stdout
+
+
+def test_the_verdict_summary_names_exits_divergence_and_margin_only_failures(capsys) -> None:
+    """The printed verdict counts every way a run fails, and says how many failed runs are
+    clear of the obstacles at the checked steps (a review read "collisions: 0 runs" for a
+    verdict of 8 workspace exits)."""
+    from sensiplan.cli.simulate import _print_verdict
+
+    _print_verdict("s", {"success_rate": 0.5, "successes": 2, "runs": 4, "collisions": 1,
+                         "workspace_exits": 1, "diverged": 0, "min_clearance_m": -0.01,
+                         "saturated_runs": 0, "saturated_samples": 0,
+                         "first_collision_time_s": [None, 0.4, 1.2, None],
+                         "run_min_clearance_m": [0.05, 0.002, -0.01, 0.04]})  # fmt: skip
+    out = capsys.readouterr().out
+    assert "success rate 50.0 % (2/4 runs without collision, inside the workspace and " in out
+    assert "collisions: 1 runs (1 failed runs are clear of every obstacle at the checked steps" \
+        in out
+    assert "workspace exits: 1 runs; diverged: 0 runs; minimum clearance -10.0 mm" in out

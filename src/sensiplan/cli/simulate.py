@@ -186,9 +186,21 @@ def _print_verdict(scene_name: str, verdict: dict[str, Any]) -> None:
     clearance_text = (f"{1e3 * clearance:.1f} mm" if isinstance(clearance, (int, float))
                       else str(clearance))
     print(f"verdict in scene {scene_name}: success rate {100 * rate:.1f} % "
-          f"({verdict.get('successes')}/{verdict.get('runs')} runs without collision)")
-    print(f"  collisions: {verdict.get('collisions')} runs; minimum clearance {clearance_text}; "
-          f"input saturation in {verdict.get('saturated_runs')} runs "
+          f"({verdict.get('successes')}/{verdict.get('runs')} runs without collision, inside "
+          "the workspace and finite)")
+    # a run can count as touching with a positive clearance: the check grows the box by the
+    # motion between two checked steps, the clearance is measured at the steps
+    firsts = verdict.get("first_collision_time_s") or []
+    clearances = verdict.get("run_min_clearance_m") or []
+    margin_only = sum(1 for f, c in zip(firsts, clearances, strict=False)
+                      if f is not None and isinstance(c, (int, float)) and c > 0.0)
+    print(f"  collisions: {verdict.get('collisions')} runs"
+          + (f" ({margin_only} failed runs are clear of every obstacle at the checked steps: "
+             "they touch only with the motion margin between steps, or leave the workspace)"
+             if margin_only else "")
+          + f"; workspace exits: {verdict.get('workspace_exits')} runs; diverged: "
+          f"{verdict.get('diverged')} runs; minimum clearance {clearance_text} (at the checked "
+          f"steps); input saturation in {verdict.get('saturated_runs')} runs "
           f"({verdict.get('saturated_samples')} samples)")
 
 

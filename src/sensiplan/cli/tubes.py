@@ -117,6 +117,7 @@ def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) ->
     low = u - r_u
     high = u + r_u
     violating = np.any(low < input_min, axis=1) | np.any(high > input_max, axis=1)
+    nominal_outside = np.any(u < input_min, axis=1) | np.any(u > input_max, axis=1)
     r_norm = np.linalg.norm(r_q[:, :3], axis=1)
     return {
         "num_samples": int(len(t)),
@@ -130,6 +131,7 @@ def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) ->
         "input_bounds": [float(np.min(input_min)), float(np.max(input_max))],
         "inputs_within_bounds": bool(not violating.any()),
         "samples_outside_input_bounds": int(violating.sum()),
+        "nominal_samples_outside_input_bounds": int(nominal_outside.sum()),
     }
 
 
@@ -148,6 +150,11 @@ def _print_summary(path: Path, summary: dict[str, Any], estimator: str, method: 
           f"at t = {summary['time_of_max_position_radius_s']:.2f} s")
     print(f"  inputs u in [{lo:.1f}, {hi:.1f}] (rad/s)^2, with the tube [{tlo:.1f}, {thi:.1f}]; "
           f"admissible [{blo:g}, {bhi:g}]: {status}")
+    if summary["nominal_samples_outside_input_bounds"]:
+        print(f"  warning: the nominal inputs themselves leave the admissible range at "
+              f"{summary['nominal_samples_outside_input_bounds']} samples: the real rotors "
+              "saturate there, so the real closed loop is not the one these tubes linearise "
+              "and the tubes do not bound it (slow the trajectory down)")
     if "nominal_tracking_error_max_m" in summary:
         print(f"  nominal tracking error: max |x - x_d| "
               f"{1e3 * summary['nominal_tracking_error_max_m']:.3f} mm")

@@ -11,9 +11,11 @@ collision-free stays clear along its whole motion, not only at the samples
 (``check_method = "substeps+motion-margin"``). A run succeeds when it never touches an
 obstacle, never leaves the workspace and stays finite. Reported: success rate, counts, first
 collision time per run, each run's minimum clearance (coal signed distance, on a stride of the
-substeps refined around each run's smallest values), input saturation counts, and, when the
-nominal tubes are given, ``tube_containment``: the share of Monte Carlo samples whose real
-robot box lies inside the nominal box grown by the tubes (position and orientation).
+substeps refined around each run's smallest values; measured at the checked substeps, so
+between two of them the true clearance can be smaller by up to the motion margin, which the
+collision check adds: a run can fail with a positive clearance), input saturation counts,
+and, when the nominal tubes are given, ``tube_containment``: the share of Monte Carlo samples
+whose real robot box lies inside the nominal box grown by the tubes (position and orientation).
 
 Scene events change the true parameters during the run (unknown to the controller): an event at a
 time t applies ``delta_param`` to every interval starting at or after the first sample with
