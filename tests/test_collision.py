@@ -653,3 +653,37 @@ def test_scenes_of_the_same_sizes_share_compiled_checks(window_scene):
         mask = np.ones((4, 24), bool)
         texts.append(nominal._batch.lower(ref, mask, nominal._world).as_text())
     assert texts[0] == texts[1]
+
+
+def test_a_large_mesh_is_checked_in_smaller_chunks_and_agrees_with_coal(tmp_path) -> None:
+    """A closed 5,120-triangle sphere (a review's 4,680-triangle ball took 15.6 GB in 4,096-pose
+    chunks): chunked_check with a world caps a chunk at POSE_TRIANGLE_PAIRS (pose, triangle)
+    pairs, and its verdicts (obstacles and workspace) on poses around and inside the ball equal
+    coal's."""
+    import trimesh
+
+    from sensiplan.scenes.collision import (
+        POSE_TRIANGLE_PAIRS,
+        chunked_check,
+        mesh_chunk,
+        world_collision_free,
+    )
+
+    trimesh.creation.icosphere(subdivisions=4, radius=1.0).export(tmp_path / "ball.obj")
+    (tmp_path / "ball.toml").write_text(
+        'name = "ball"\n[workspace]\nmin = [-3, -3, 0]\nmax = [3, 3, 3]\n'
+        "[start]\nposition = [-2.5, 0, 1.5]\n[goal]\nposition = [2.5, 0, 1.5]\n"
+        '[[obstacles]]\nkind = "mesh"\npath = "ball.obj"\nposition = [0, 0, 1.5]\n'
+    )
+    scene = load_scene(tmp_path / "ball.toml")
+    jax_checker, coal_checker = _both(scene)
+    world = jax_checker.world
+    pairs = int(world.triangles.shape[0]) + int(world.closed_triangles.shape[0])
+    chunk = mesh_chunk(4096, world)
+    assert chunk < 4096 and chunk * pairs <= POSE_TRIANGLE_PAIRS and chunk & (chunk - 1) == 0
+    rng = np.random.default_rng(4)
+    positions = np.array([0.0, 0.0, 1.5]) + rng.uniform(-1.6, 1.6, (600, 3))
+    rotations = np.stack([rotation_z(a) for a in rng.uniform(-np.pi, np.pi, 600)])
+    free = chunked_check(world_collision_free, positions, rotations, chunk=4096, world=world)
+    assert np.array_equal(free, coal_checker.collision_free(positions, rotations))
+    assert 50 < free.sum() < 550, "poses both free and in collision"

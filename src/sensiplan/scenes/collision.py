@@ -540,6 +540,22 @@ def _jitted_check(fn: Callable, with_growth: bool, with_world: bool) -> Callable
     return jax.jit(lambda p, r, d: fn(p, r, d))
 
 
+#: ``chunked_check`` with a world: the most (pose, mesh triangle) pairs one chunk tests. The
+#: triangle test holds (poses, triangles, 3, 3) arrays, so 4,096 poses against a 4,680-triangle
+#: mesh (padded to 4,736) took 15.6 GB and 388 s in a review's 10-run verdict.
+POSE_TRIANGLE_PAIRS = 2**20
+
+
+def mesh_chunk(chunk: int, world: WorldArrays) -> int:
+    """``chunk`` poses, or fewer (a power of two, at least 8) so that a chunk tests at most
+    POSE_TRIANGLE_PAIRS (pose, triangle) pairs of the world's meshes (padded counts)."""
+    triangles = int(world.triangles.shape[0]) + int(world.closed_triangles.shape[0])
+    if triangles == 0 or chunk * triangles <= POSE_TRIANGLE_PAIRS:
+        return chunk
+    fit = max(8, POSE_TRIANGLE_PAIRS // triangles)
+    return min(chunk, 1 << (fit.bit_length() - 1))
+
+
 def chunked_check(
     fn: Callable,
     positions,
@@ -558,13 +574,16 @@ def chunked_check(
     ``world_inside_workspace``, ``world_collision_free``): the world is then an argument of the
     compiled program, which every scene of the same padded sizes reuses. positions (N, 3) [m],
     rotations (N, 3, 3), radii (N, 3) [m] or None (zeros), body_growth (N, 3) [m] or None (then
-    ``fn`` gets no growth argument). ``fn`` is jitted for one shape, ``chunk`` poses (cached per
+    ``fn`` gets no growth argument). ``fn`` is jitted for one shape, ``chunk`` poses (with a
+    world of many mesh triangles fewer, ``mesh_chunk``; cached per
     ``fn`` object: pass the same object to reuse the compilation); the last chunk is padded with
     copies of the last pose and the padding is dropped. Call it from Python (numpy or JAX arrays
     in, numpy out), not inside a jitted function.
     """
     if chunk < 1:
         raise ValueError(f"chunk must be a positive number of poses, got {chunk}")
+    if world is not None:
+        chunk = mesh_chunk(chunk, world)
     positions = np.asarray(positions, dtype=float).reshape(-1, 3)
     n = len(positions)
     rotations = np.asarray(rotations, dtype=float).reshape(n, 3, 3)
