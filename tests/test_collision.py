@@ -658,8 +658,9 @@ def test_scenes_of_the_same_sizes_share_compiled_checks(window_scene):
 def test_a_large_mesh_is_checked_in_smaller_chunks_and_agrees_with_coal(tmp_path) -> None:
     """A closed 5,120-triangle sphere (a review's 4,680-triangle ball took 15.6 GB in 4,096-pose
     chunks): chunked_check with a world caps a chunk at POSE_TRIANGLE_PAIRS (pose, triangle)
-    pairs, and its verdicts (obstacles and workspace) on poses around and inside the ball equal
-    coal's."""
+    pairs, and only the triangles near a chunk's poses are tested (a broad phase); its verdicts
+    (obstacles and workspace) on poses around and inside the ball equal coal's, and with grown
+    boxes those of one call on the whole world."""
     import trimesh
 
     from sensiplan.scenes.collision import (
@@ -687,3 +688,17 @@ def test_a_large_mesh_is_checked_in_smaller_chunks_and_agrees_with_coal(tmp_path
     free = chunked_check(world_collision_free, positions, rotations, chunk=4096, world=world)
     assert np.array_equal(free, coal_checker.collision_free(positions, rotations))
     assert 50 < free.sum() < 550, "poses both free and in collision"
+    # grown boxes (tube radii, body growth): the chunks' broad phase keeps every triangle a
+    # grown box can touch, so the verdicts equal one call on the whole world
+    radii = rng.uniform(0.0, 0.15, (600, 3))
+    growth = rng.uniform(0.0, 0.05, (600, 3))
+    order = np.argsort(positions[:, 0])  # chunks of 64 then span x-slabs of ~0.35 m
+    positions, rotations = positions[order], rotations[order]
+    from sensiplan.scenes.collision import _near_triangles
+
+    near = _near_triangles(world, positions[:64], rotations[:64], radii[:64], growth[:64])
+    assert near.triangles.shape[0] < world.triangles.shape[0], "the broad phase drops some"
+    whole = np.asarray(world_collision_free(world, positions, rotations, radii, growth))
+    chunked = chunked_check(world_collision_free, positions, rotations, radii, growth, chunk=64,
+                            world=world)  # fmt: skip
+    assert np.array_equal(chunked, whole) and whole.sum() < free.sum()

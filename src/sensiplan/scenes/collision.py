@@ -556,6 +556,36 @@ def mesh_chunk(chunk: int, world: WorldArrays) -> int:
     return min(chunk, 1 << (fit.bit_length() - 1))
 
 
+def _near_triangles(world: WorldArrays, positions, rotations, radii, body_growth=None):
+    """``world`` with only the mesh surface triangles whose bounding box meets the chunk's (the
+    poses' body origins grown by the largest grown robot box's half diagonal), padded to a power
+    of two (at least 8) with far triangles: a broad phase for the (poses, triangles) test. The
+    closed meshes' inside test keeps every triangle (it needs the whole surface)."""
+    triangles = np.asarray(world.triangles)
+    if triangles.shape[0] <= 64:
+        return world
+    valid = np.asarray(world.triangle_valid)
+    # world radii r grow each body half extent by sum_j |R_ji| r_j <= |r|
+    grow = np.max(np.linalg.norm(radii, axis=1), initial=0.0) + (
+        0.0 if body_growth is None else np.max(np.abs(body_growth), initial=0.0))
+    reach = float(np.linalg.norm(np.abs(np.asarray(world.robot_center)) + np.asarray(
+        world.robot_half_extents) + grow)) + 1e-6
+    lo, hi = positions.min(axis=0) - reach, positions.max(axis=0) + reach
+    near = valid & np.all(triangles.max(axis=1) >= lo, axis=1) & np.all(
+        triangles.min(axis=1) <= hi, axis=1)
+    kept = triangles[near]
+    size = max(8, 1 << max(0, int(len(kept) - 1).bit_length()))
+    if size >= triangles.shape[0]:
+        return world
+    far = np.asarray(triangles[~valid][:1]) if np.any(~valid) else None
+    if far is None or len(far) == 0:
+        far = _FAR_M + np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])
+    padded = np.concatenate([kept, np.repeat(far, size - len(kept), axis=0)])
+    mask = np.concatenate([np.ones(len(kept), bool), np.zeros(size - len(kept), bool)])
+    return world._replace(triangles=jnp.asarray(padded, dtype=jnp.float64),
+                          triangle_valid=jnp.asarray(mask))
+
+
 def chunked_check(
     fn: Callable,
     positions,
@@ -595,11 +625,12 @@ def chunked_check(
     if n == 0:
         return out
     check = _jitted_check(fn, body_growth is not None, world is not None)
-    lead = () if world is None else (world,)
     for start in range(0, n, chunk):
         stop = min(n, start + chunk)
         index = np.minimum(np.arange(start, start + chunk), n - 1)
-        out[start:stop] = np.asarray(check(*lead, *(x[index] for x in arrays)))[: stop - start]
+        chunk_arrays = [x[index] for x in arrays]
+        lead = () if world is None else (_near_triangles(world, *chunk_arrays),)
+        out[start:stop] = np.asarray(check(*lead, *chunk_arrays))[: stop - start]
     return out
 
 
