@@ -140,16 +140,15 @@ def simulate_runs(system: Any, traj: Any, runs: int, seed: int, sampling: str,
     params = np.asarray(sample_parameters(system, runs, seed, sampling, delta_p=delta_p),
                         dtype=float)
     nominal = np.asarray(system.nominal_params, dtype=float)[None, :]
-    starts: list[int] = []
+    events = list(scene.events) if scene is not None else []
+    starts = event_start_samples(system, scene, traj) if events else []
 
     def scheduled(drawn: np.ndarray) -> np.ndarray:
-        if scene is None or not scene.events:
+        if not events:
             return drawn
-        deltas = [event.delta_param for event in scene.events]
+        deltas = [event.delta_param for event in events]
         return parameter_schedule(drawn, deltas, starts, traj.num_samples)
 
-    if scene is not None and scene.events:
-        starts = event_start_samples(system, scene, traj)
     states, inputs = monte_carlo_rollouts(system, traj, scheduled(params), gains=gains,
                                           substeps=substeps)  # fmt: skip
     nominal_states, nominal_inputs = monte_carlo_rollouts(system, traj, scheduled(nominal),

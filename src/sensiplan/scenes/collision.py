@@ -370,6 +370,7 @@ class SceneArrays:
 #: so that scenes of similar sizes share compiled programs (a kind that is absent stays absent).
 OBSTACLE_BUCKETS: tuple[int, ...] = (4, 8, 16, 32, 64, 128)
 _FAR_M = 1.0e6  # padded obstacles sit this far away (and are masked out anyway)
+_FAR_TRIANGLE = _FAR_M + np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def _bucket(n: int) -> int:
@@ -434,9 +435,8 @@ class WorldArrays(NamedTuple):
         cyl_r, _ = pad(arrays.cylinder_rotations, eye)
         cyl_rad, _ = pad(arrays.cylinder_radii, np.array(1.0))
         cyl_h, _ = pad(arrays.cylinder_half_lengths, np.array(1.0))
-        far_triangle = _FAR_M + np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-        tri, tri_valid = pad(arrays.triangles, far_triangle)
-        closed, closed_valid = pad(arrays.closed_triangles, far_triangle)
+        tri, tri_valid = pad(arrays.triangles, _FAR_TRIANGLE)
+        closed, closed_valid = pad(arrays.closed_triangles, _FAR_TRIANGLE)
         count = int(arrays.closed_mesh_index.max()) + 1 if len(arrays.closed_mesh_index) else 0
         onehot = np.zeros((len(closed), count))
         onehot[np.arange(len(arrays.closed_mesh_index)), arrays.closed_mesh_index] = 1.0
@@ -577,10 +577,7 @@ def _near_triangles(world: WorldArrays, positions, rotations, radii, body_growth
     size = max(8, 1 << max(0, int(len(kept) - 1).bit_length()))
     if size >= triangles.shape[0]:
         return world
-    far = np.asarray(triangles[~valid][:1]) if np.any(~valid) else None
-    if far is None or len(far) == 0:
-        far = _FAR_M + np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])
-    padded = np.concatenate([kept, np.repeat(far, size - len(kept), axis=0)])
+    padded = np.concatenate([kept, np.broadcast_to(_FAR_TRIANGLE, (size - len(kept), 3, 3))])
     mask = np.concatenate([np.ones(len(kept), bool), np.zeros(size - len(kept), bool)])
     return world._replace(triangles=jnp.asarray(padded, dtype=jnp.float64),
                           triangle_valid=jnp.asarray(mask))
