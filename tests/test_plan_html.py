@@ -208,10 +208,12 @@ def _view(scene, runs: int = 4, samples: int = 30, with_tubes: bool = True):
 
 
 def test_plan_figure_traces_frames_and_offline_page(all_kinds_scene, tmp_path: Path) -> None:
+    import plotly.graph_objects as go
+
     from sensiplan.plots.html import plan_figure, plan_html, write_plan_html
 
     view = _view(all_kinds_scene)
-    fig = plan_figure(view)
+    fig = go.Figure(plan_figure(view))  # plotly's classes validate every property
     names = [trace.name for trace in fig.data]
     # workspace, 4 obstacles, 1 ring, waypoints, start, goal, desired, nominal, tube, runs ok,
     # runs with collision, first collision, then robot box, desired marker, runs at t
@@ -233,7 +235,7 @@ def test_plan_figure_traces_frames_and_offline_page(all_kinds_scene, tmp_path: P
     path = write_plan_html(tmp_path / "plan.html", view)
     assert path.read_text(encoding="utf-8") == text
     # without tubes (a trajectory alone) the robot box follows the desired positions
-    fig = plan_figure(_view(all_kinds_scene, runs=0, with_tubes=False))
+    fig = go.Figure(plan_figure(_view(all_kinds_scene, runs=0, with_tubes=False)))
     assert len(fig.data) == 12 and len(fig.frames[0].data) == 2
 
 
@@ -288,7 +290,7 @@ def test_plan_html_draws_in_headless_chromium(chromium, all_kinds_scene, tmp_pat
     traces = re.search(r'data-sensiplan-traces="(\d+)"', div.group(0))
     frames = re.search(r'data-sensiplan-frames="(\d+)"', div.group(0))
     assert traces and frames, "plotly finished drawing (its post-plot script ran)"
-    assert int(traces.group(1)) == len(plan_figure(view).data)
+    assert int(traces.group(1)) == len(plan_figure(view)["data"])
     assert int(frames.group(1)) == len(view.t_s)
     webgl = re.search(r'data-sensiplan-webgl="(\w+)"', div.group(0))
     assert webgl and webgl.group(1).isdigit() and int(webgl.group(1)) > 0, "a WebGL canvas drew"

@@ -85,10 +85,21 @@ def _lines(segments: Sequence[np.ndarray]) -> tuple[list, list, list]:
     return xs, ys, zs
 
 
-def _mesh_trace(go: Any, vertices: np.ndarray, triangles: np.ndarray, **kwargs: Any) -> Any:
+def _scatter3d(**properties: Any) -> dict[str, Any]:
+    """A plotly scatter3d trace as a plain dict (plotly's validating classes cost about 2.5 s
+    for a plan's 600 playback traces; the tests validate the figure with them instead)."""
+    return dict(type="scatter3d", **properties)
+
+
+def _mesh3d(**properties: Any) -> dict[str, Any]:
+    """A plotly mesh3d trace as a plain dict (see ``_scatter3d``)."""
+    return dict(type="mesh3d", **properties)
+
+
+def _mesh_trace(vertices: np.ndarray, triangles: np.ndarray, **kwargs: Any) -> dict[str, Any]:
     vertices = np.round(np.asarray(vertices, float), DECIMALS)
     triangles = np.asarray(triangles)
-    return go.Mesh3d(
+    return _mesh3d(
         x=vertices[:, 0], y=vertices[:, 1], z=vertices[:, 2],
         i=triangles[:, 0], j=triangles[:, 1], k=triangles[:, 2],
         flatshading=True, showlegend=True, **kwargs,
@@ -110,27 +121,27 @@ def frame_indices(num_samples: int, max_frames: int = MAX_FRAMES) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, num_samples - 1, max_frames)).astype(int))
 
 
-def plan_figure(view: PlanView) -> Any:
-    """The plotly Figure of a plan view (traces, playback frames, slider; see module doc)."""
-    import plotly.graph_objects as go
-
+def plan_figure(view: PlanView) -> dict[str, Any]:
+    """The plotly figure of a plan view as a dict (``data``, ``layout``, ``frames``: traces,
+    playback frames, slider; see module doc). ``plotly.graph_objects.Figure(fig)`` validates
+    it."""
     from sensiplan.plots.plan import tube_magnification
 
     scene = view.scene
     prims = scene_primitives(scene)
     traces: list[Any] = []
     xs, ys, zs = _lines(list(prims.workspace_edges))
-    traces.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="workspace",
+    traces.append(_scatter3d(x=xs, y=ys, z=zs, mode="lines", name="workspace",
                                line=dict(color="rgb(190,190,190)", width=2), hoverinfo="skip"))
     for index, mesh in enumerate(prims.obstacles):
         traces.append(_mesh_trace(
-            go, mesh.vertices, mesh.triangles, name=f"{mesh.kind}: {mesh.name}",
+            mesh.vertices, mesh.triangles, name=f"{mesh.kind}: {mesh.name}",
             color=_OBSTACLE_COLOR, opacity=0.35, legendgroup="obstacles",
-            legendgrouptitle_text="obstacles" if index == 0 else None,
+            **({"legendgrouptitle": dict(text="obstacles")} if index == 0 else {}),
             hovertemplate=f"{mesh.kind} {mesh.name}<extra></extra>",
         ))  # fmt: skip
     for index, ring in enumerate(prims.rings):
-        traces.append(go.Scatter3d(
+        traces.append(_scatter3d(
             x=ring[:, 0], y=ring[:, 1], z=ring[:, 2], mode="lines", name=f"ring {index}",
             line=dict(color="rgb(255,127,14)", width=6), legendgroup="rings",
         ))  # fmt: skip
@@ -139,7 +150,7 @@ def plan_figure(view: PlanView) -> Any:
             f"waypoint {i}{' (accuracy)' if a else ''}"
             for i, a in enumerate(prims.waypoint_accuracy)
         ]
-        traces.append(go.Scatter3d(
+        traces.append(_scatter3d(
             x=prims.waypoints[:, 0], y=prims.waypoints[:, 1], z=prims.waypoints[:, 2],
             mode="markers", name="waypoints", text=labels, hoverinfo="text",
             marker=dict(size=5, symbol="diamond", color=[
@@ -148,7 +159,7 @@ def plan_figure(view: PlanView) -> Any:
         ))  # fmt: skip
     for label, point, color in (("start", prims.start, "rgb(0,0,0)"),
                                 ("goal", prims.goal, "rgb(255,187,0)")):
-        traces.append(go.Scatter3d(
+        traces.append(_scatter3d(
             x=[point[0]], y=[point[1]], z=[point[2]], mode="markers", name=label,
             marker=dict(size=6, color=color, symbol="circle" if label == "start" else "diamond"),
         ))  # fmt: skip
@@ -158,7 +169,7 @@ def plan_figure(view: PlanView) -> Any:
     t_s = None if view.t_s is None else np.asarray(view.t_s, float)
     if view.desired_position is not None and t_s is not None:
         desired = np.asarray(view.desired_position, float)
-        traces.append(go.Scatter3d(
+        traces.append(_scatter3d(
             x=np.round(desired[:, 0], DECIMALS), y=np.round(desired[:, 1], DECIMALS),
             z=np.round(desired[:, 2], DECIMALS), mode="lines", name="planned desired path",
             line=dict(color="black", width=5), customdata=np.round(t_s, 4),
@@ -166,7 +177,7 @@ def plan_figure(view: PlanView) -> Any:
         ))  # fmt: skip
     nominal = None if view.nominal_states is None else np.asarray(view.nominal_states, float)
     if nominal is not None:
-        traces.append(go.Scatter3d(
+        traces.append(_scatter3d(
             x=np.round(nominal[:, 0], DECIMALS), y=np.round(nominal[:, 1], DECIMALS),
             z=np.round(nominal[:, 2], DECIMALS), mode="lines", name="nominal closed loop",
             line=dict(color=_TUBE_COLOR, width=3),
@@ -179,7 +190,7 @@ def plan_figure(view: PlanView) -> Any:
             scale = "to scale" if factor == 1.0 else f"radii x{factor:g}"
             largest_mm = 1e3 * float(np.max(radii)) if radii.size else 0.0
             traces.append(_mesh_trace(
-                go, vertices, triangles, name=f"position tube boxes ({scale})",
+                vertices, triangles, name=f"position tube boxes ({scale})",
                 color=_TUBE_COLOR, opacity=0.18, hoverinfo="skip",
             ))  # fmt: skip
             note = (f"tube drawn {scale} (largest true radius {largest_mm:.3g} mm)")
@@ -201,7 +212,7 @@ def plan_figure(view: PlanView) -> Any:
             if not members:
                 continue
             xs, ys, zs = _lines([runs[i] for i in members])
-            traces.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name=f"{label} "
+            traces.append(_scatter3d(x=xs, y=ys, z=zs, mode="lines", name=f"{label} "
                                        f"({len(members)})", line=dict(color=color, width=2),
                                        opacity=0.6, hoverinfo="skip"))  # fmt: skip
         firsts = [
@@ -210,7 +221,7 @@ def plan_figure(view: PlanView) -> Any:
         ]  # fmt: skip
         if firsts:
             points = np.asarray(firsts)
-            traces.append(go.Scatter3d(
+            traces.append(_scatter3d(
                 x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="markers",
                 name="first collision", marker=dict(size=4, symbol="x", color=_COLLISION_COLOR),
             ))  # fmt: skip
@@ -233,19 +244,19 @@ def plan_figure(view: PlanView) -> Any:
 
         def robot_trace(k: int) -> Any:
             corners = np.round(robot_corners(k), DECIMALS)
-            return go.Mesh3d(x=corners[:, 0], y=corners[:, 1], z=corners[:, 2],
+            return _mesh3d(x=corners[:, 0], y=corners[:, 1], z=corners[:, 2],
                              i=BOX_TRIANGLES[:, 0], j=BOX_TRIANGLES[:, 1], k=BOX_TRIANGLES[:, 2],
                              color="rgb(23,190,207)", opacity=0.8, flatshading=True,
                              name="robot box (nominal pose)", showlegend=True)  # fmt: skip
 
         def marker_trace(k: int) -> Any:
-            return go.Scatter3d(x=[desired[k, 0]], y=[desired[k, 1]], z=[desired[k, 2]],
+            return _scatter3d(x=[desired[k, 0]], y=[desired[k, 1]], z=[desired[k, 2]],
                                 mode="markers", name="desired position at t",
                                 marker=dict(size=5, color="black"))  # fmt: skip
 
         def runs_trace(k: int) -> Any:
             at = np.round(runs[:, min(k, runs.shape[1] - 1)], DECIMALS)
-            return go.Scatter3d(x=at[:, 0], y=at[:, 1], z=at[:, 2], mode="markers",
+            return _scatter3d(x=at[:, 0], y=at[:, 1], z=at[:, 2], mode="markers",
                                 name="MC runs at t", marker=dict(size=3, color=run_colors))
 
         makers = [robot_trace, marker_trace] + ([runs_trace] if runs is not None and len(runs)
@@ -254,18 +265,17 @@ def plan_figure(view: PlanView) -> Any:
         traces += [make(int(indices[0])) for make in makers]
         animated = list(range(first, first + len(makers)))
         for k in indices:
-            frames.append(go.Frame(name=f"{t_s[k]:.2f}", traces=animated,
-                                   data=[make(int(k)) for make in makers]))  # fmt: skip
+            frames.append(dict(name=f"{t_s[k]:.2f}", traces=animated,
+                               data=[make(int(k)) for make in makers]))  # fmt: skip
 
-    fig = go.Figure(data=traces, frames=frames)
     lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
     span = hi - lo
-    fig.update_layout(
+    layout: dict[str, Any] = dict(
         title=dict(text=title or f"scene {scene.name}", x=0.01, font=dict(size=14)),
         scene=dict(
-            xaxis=dict(title="x [m]", range=[lo[0], hi[0]]),
-            yaxis=dict(title="y [m]", range=[lo[1], hi[1]]),
-            zaxis=dict(title="z [m]", range=[lo[2], hi[2]]),
+            xaxis=dict(title=dict(text="x [m]"), range=[lo[0], hi[0]]),
+            yaxis=dict(title=dict(text="y [m]"), range=[lo[1], hi[1]]),
+            zaxis=dict(title=dict(text="z [m]"), range=[lo[2], hi[2]]),
             aspectmode="manual",
             aspectratio=dict(x=1.0, y=span[1] / span[0], z=span[2] / span[0]),
             camera=dict(eye=dict(x=-0.9, y=-1.9, z=0.9)),  # from the -y side, x to the right
@@ -280,7 +290,7 @@ def plan_figure(view: PlanView) -> Any:
         play = dict(frame=dict(duration=step_ms, redraw=True), transition=dict(duration=0),
                     fromcurrent=True, mode="immediate")
         pause = dict(frame=dict(duration=0, redraw=False), mode="immediate")
-        fig.update_layout(
+        layout.update(
             updatemenus=[dict(
                 type="buttons", direction="left", x=0.0, y=0.0, xanchor="left", yanchor="top",
                 buttons=[dict(label="play", method="animate", args=[None, play]),
@@ -289,14 +299,14 @@ def plan_figure(view: PlanView) -> Any:
             sliders=[dict(
                 active=0, x=0.12, y=0.0, len=0.86, yanchor="top",
                 currentvalue=dict(prefix="t = ", suffix=" s"),
-                steps=[dict(label=frame.name, method="animate",
-                            args=[[frame.name], dict(mode="immediate",
+                steps=[dict(label=frame["name"], method="animate",
+                            args=[[frame["name"]], dict(mode="immediate",
                                                      frame=dict(duration=0, redraw=True),
                                                      transition=dict(duration=0))])
                        for frame in frames],
             )],
         )  # fmt: skip
-    return fig
+    return dict(data=traces, layout=layout, frames=frames)
 
 
 def plan_html(view: PlanView) -> str:
@@ -311,8 +321,15 @@ def plan_html(view: PlanView) -> str:
         "var gl = canvas && (canvas.getContext('webgl') || canvas.getContext('webgl2'));"
         "gd.setAttribute('data-sensiplan-webgl', gl ? String(gl.drawingBufferWidth) : 'none');"
     )
-    return fig.to_html(
-        include_plotlyjs=True, full_html=True, div_id=PLOT_DIV_ID, auto_play=False,
+    import plotly.io
+
+    # the template a validated Figure would have taken (plotly's default look)
+    fig["layout"].setdefault(
+        "template", plotly.io.templates[plotly.io.templates.default].to_plotly_json()
+    )
+    return plotly.io.to_html(
+        fig, validate=False, include_plotlyjs=True, full_html=True, div_id=PLOT_DIV_ID,
+        auto_play=False,
         post_script=marker, config=dict(displaylogo=False, responsive=True),
         default_width="100%", default_height="92vh",
     )  # fmt: skip
