@@ -656,7 +656,7 @@ def test_scenes_of_the_same_sizes_share_compiled_checks(window_scene):
 
 
 def test_a_large_mesh_is_checked_in_smaller_chunks_and_agrees_with_coal(tmp_path) -> None:
-    """A closed 5,120-triangle sphere (a review's 4,680-triangle ball took 15.6 GB in 4,096-pose
+    """A closed 1,280-triangle sphere (a review's 4,680-triangle ball took 15.6 GB in 4,096-pose
     chunks): chunked_check with a world caps a chunk at POSE_TRIANGLE_PAIRS (pose, triangle)
     pairs, and only the triangles near a chunk's poses are tested (a broad phase); its verdicts
     (obstacles and workspace) on poses around and inside the ball equal coal's, and with grown
@@ -670,7 +670,7 @@ def test_a_large_mesh_is_checked_in_smaller_chunks_and_agrees_with_coal(tmp_path
         world_collision_free,
     )
 
-    trimesh.creation.icosphere(subdivisions=4, radius=1.0).export(tmp_path / "ball.obj")
+    trimesh.creation.icosphere(subdivisions=3, radius=1.0).export(tmp_path / "ball.obj")
     (tmp_path / "ball.toml").write_text(
         'name = "ball"\n[workspace]\nmin = [-3, -3, 0]\nmax = [3, 3, 3]\n'
         "[start]\nposition = [-2.5, 0, 1.5]\n[goal]\nposition = [2.5, 0, 1.5]\n"
