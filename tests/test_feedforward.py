@@ -248,3 +248,21 @@ def test_feedforward_modes_have_their_own_names_and_features():
     assert systems["flatness"].reference_features is lee.lee_reference_features
     with pytest.raises(ValueError, match="feedforward"):
         make_quadrotor_system(feedforward="snap")
+
+
+def test_closed_form_attitude_derivatives_equal_the_nested_jvp():
+    # attitude_rate_and_acceleration differentiates the columns of R_d by hand; the nested jvp
+    # of rotation_from_thrust_and_yaw is the independent reference, on random thrust directions
+    # (tilted up to ~80 deg), jerks, snaps and yaws in and beyond [-pi, pi)
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        thrust = rng.normal(size=3) * [4.0, 4.0, 1.0] + [0.0, 0.0, 9.81 * rng.uniform(0.2, 2.0)]
+        dot, ddot = rng.normal(size=3) * 8.0, rng.normal(size=3) * 40.0
+        yaw, yaw_rate, yaw_acc = rng.uniform(-7.0, 7.0), rng.normal() * 2.0, rng.normal() * 5.0
+        args = (jnp.asarray(thrust), jnp.asarray(dot), jnp.asarray(ddot), yaw, yaw_rate, yaw_acc)
+        closed = lee.attitude_rate_and_acceleration(*args)
+        nested = lee.attitude_rate_and_acceleration_jvp(*args)
+        for name, a, b in zip(("R", "omega", "omegadot"), closed, nested, strict=True):
+            scale = 1.0 + float(np.max(np.abs(np.asarray(b))))
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12 * scale,
+                                       err_msg=name)  # fmt: skip

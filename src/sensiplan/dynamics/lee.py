@@ -22,8 +22,9 @@ Feed-forward (omega_d, omegadot_d), FEEDFORWARD_MODES:
   where the robot's acceleration and jerk are predicted from the state with the nominal model
   the controller knows: a_hat = (f/m) R e3 - g e3 and
   j_hat = (f_dot/m) R e3 + (f/m) R hat(omega) e3, f_dot = dA/dt . R e3 + A . R hat(omega) e3.
-  The derivatives of rotation_from_thrust_and_yaw along (dA/dt, yaw_rate_d) and then along
-  (d2A/dt2, yaw_acc_d) are exact (nested jax.jvp, no finite differences). This feed-forward
+  The first two time derivatives of rotation_from_thrust_and_yaw along (dA/dt, yaw_rate_d,
+  d2A/dt2, yaw_acc_d) are exact (closed form, attitude_rate_and_acceleration; the tests
+  compare it with nested jax.jvp and finite differences). This feed-forward
   depends on the state, so it is computed inside the controller (g, h) and the system has no
   reference_features; the sensitivities (autodiff of h) include its dependence on q.
 * "flatness": the same derivatives of the feed-forward attitude R_ff(a_d, yaw_d) (body z along
@@ -91,6 +92,21 @@ def _attitude_and_rate(
     return rot, _skew_vee(rot, rot_dot)
 
 
+def _unit_and_derivatives(
+    c: jax.Array, c_dot: jax.Array, c_ddot: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """n = c / |c| (3,) and its first two time derivatives, given c and its first two:
+    with s1 = n . c' (= d|c|/dt) and s2 = n' . c' + n . c'' (= d s1/dt),
+    n' = (c' - n s1) / |c| and n'' = (c'' - n' s1 - n s2) / |c| - n' s1 / |c|."""
+    inv = jax.lax.rsqrt(jnp.sum(c * c))
+    unit = c * inv
+    s1 = jnp.sum(unit * c_dot)
+    unit_dot = (c_dot - unit * s1) * inv
+    s2 = jnp.sum(unit_dot * c_dot) + jnp.sum(unit * c_ddot)
+    unit_ddot = (c_ddot - unit_dot * s1 - unit * s2) * inv - unit_dot * (s1 * inv)
+    return unit, unit_dot, unit_ddot
+
+
 def attitude_rate_and_acceleration(
     thrust_dir: jax.Array,
     thrust_dir_dot: jax.Array,
@@ -101,7 +117,53 @@ def attitude_rate_and_acceleration(
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(R, omega, omegadot) of R(t) = rotation_from_thrust_and_yaw(b(t), yaw(t)) given b and its
     first two time derivatives (3,) and yaw, yaw rate, yaw acceleration: omega = vee(R^T dR/dt)
-    [rad/s], omegadot its time derivative [rad/s^2], both exact (nested jax.jvp)."""
+    [rad/s], omegadot its time derivative [rad/s^2].
+
+    Closed form, differentiating the columns b3 = b / |b|, b2 = b3 x h / |b3 x h| (h = [cos yaw,
+    sin yaw, 0]) and b1 = b2 x b3 twice by hand: a third fewer operations than nested jax.jvp of
+    rotation_from_thrust_and_yaw, and this runs inside every RK4 stage of the "lee" feed-forward:
+    the planners' batched exact edge check traces in 1.3-2.1 instead of 2.2-2.7 s (CPU, load
+    7-9) and compiles to as many fused kernels (docs/results.md). The tests compare it with
+    the nested jvp (``attitude_rate_and_acceleration_jvp``) and with finite differences."""
+    b3, b3_dot, b3_ddot = _unit_and_derivatives(thrust_dir, thrust_dir_dot, thrust_dir_ddot)
+    cos_yaw, sin_yaw = jnp.cos(yaw), jnp.sin(yaw)
+    zero = jnp.zeros_like(cos_yaw)
+    heading = jnp.stack([cos_yaw, sin_yaw, zero])
+    heading_perp = jnp.stack([-sin_yaw, cos_yaw, zero])
+    heading_dot = yaw_rate * heading_perp
+    heading_ddot = yaw_acc * heading_perp - yaw_rate * yaw_rate * heading
+    side = jnp.cross(b3, heading)
+    side_dot = jnp.cross(b3_dot, heading) + jnp.cross(b3, heading_dot)
+    side_ddot = (
+        jnp.cross(b3_ddot, heading) + 2.0 * jnp.cross(b3_dot, heading_dot)
+        + jnp.cross(b3, heading_ddot)
+    )  # fmt: skip
+    b2, b2_dot, b2_ddot = _unit_and_derivatives(side, side_dot, side_ddot)
+    b1 = jnp.cross(b2, b3)
+    b1_dot = jnp.cross(b2_dot, b3) + jnp.cross(b2, b3_dot)
+    b1_ddot = jnp.cross(b2_ddot, b3) + 2.0 * jnp.cross(b2_dot, b3_dot) + jnp.cross(b2, b3_ddot)
+    rot = jnp.stack([b1, b2, b3], axis=1)
+    # vee(R^T dR/dt) = (b3 . b2', b1 . b3', b2 . b1') (as _skew_vee) and its derivative, each as
+    # one reduction over stacked rows (one kernel instead of three)
+    left, left_dot = jnp.stack([b3, b1, b2]), jnp.stack([b3_dot, b1_dot, b2_dot])
+    right_dot, right_ddot = (
+        jnp.stack([b2_dot, b3_dot, b1_dot]), jnp.stack([b2_ddot, b3_ddot, b1_ddot])
+    )
+    omega = jnp.sum(left * right_dot, axis=1)
+    omega_dot = jnp.sum(left_dot * right_dot + left * right_ddot, axis=1)
+    return rot, omega, omega_dot
+
+
+def attitude_rate_and_acceleration_jvp(
+    thrust_dir: jax.Array,
+    thrust_dir_dot: jax.Array,
+    thrust_dir_ddot: jax.Array,
+    yaw: jax.Array,
+    yaw_rate: jax.Array,
+    yaw_acc: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The same as attitude_rate_and_acceleration, by nested jax.jvp of
+    rotation_from_thrust_and_yaw (exact; the independent reference its tests compare with)."""
     (rot, omega), (_, omega_dot) = jax.jvp(
         _attitude_and_rate,
         (thrust_dir, yaw, thrust_dir_dot, yaw_rate),
