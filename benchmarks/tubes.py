@@ -104,8 +104,7 @@ def estimator_edge_rows(system, edge: DesiredTrajectory, repeats: int) -> list[t
         """The batched rollout of the planners' edge check with RK4 substeps <= max_step_s."""
         n_sub = rollout_module.substeps_per_interval(max_step_s)
 
-        # the XLA options of the planners' batched edge check (MLIR fusion emitters)
-        @partial(jax.jit, compiler_options=rollout_module.BATCHED_SENSITIVITY_OPTIONS)
+        @jax.jit
         def run(ref, dt, init, p, gains):
             one = lambda r, d, z0, ps, k: rollout_module._rollout_single(
                 system, n_sub, True, True, r, d, z0, ps, k, p_c

@@ -369,21 +369,6 @@ def test_status_words_are_ompls_and_legacy_words_map() -> None:
         planner_status("great success")
 
 
-def test_exact_check_picks_its_program_by_batch_size() -> None:
-    """A batch of one runs with the process's XLA options, larger batches with the batched
-    check's (estimators._JitByBatchSize dispatches on the first argument's leading axis)."""
-    from sensiplan.planners.estimators import _JitByBatchSize
-    from sensiplan.sensitivity import RolloutState
-
-    calls = []
-    check = _JitByBatchSize(
-        one=lambda *args: calls.append("one"), many=lambda *args: calls.append("many")
-    )
-    for size in (1, 2, 8, 1):
-        check(RolloutState(*(np.zeros((size, 3)),) * 4), "ref")
-    assert calls == ["one", "many", "many", "one"]
-
-
 def test_estimators_of_other_scenes_share_their_traced_edge_checks() -> None:
     """The scene is an argument of the jitted checks, so a second scene with obstacles of the
     same padded sizes reuses the first one's traced programs (no new trace or compile)."""

@@ -17,12 +17,11 @@ import os
 #: Eigen's intra-op thread pool only adds hand-off cost to them (measured on 2 cores: 1 s
 #: sensitivity edge 6.4 -> 2.4 ms, 30-run Monte Carlo 101 -> 25 ms); batched calls still use
 #: the cores through XLA's own parallelism. XLA:CPU's LLVM IR emitter instead of its MLIR
-#: fusion emitters compiles in 50-70 % of the CPU time and runs as fast or faster, except for
-#: batched rollouts with sensitivity; the planners' batched exact check asks for the MLIR
-#: emitters itself (sensiplan.sensitivity.rollout.BATCHED_SENSITIVITY_OPTIONS). Per-edge
-#: checks on the window scene, alternately in one process, load 5-9: nominal batch of 8
-#: 0.054 against 0.078 ms, gru 0.41 against 0.48 ms, particles 2.59 against 3.01 ms; nominal
-#: batch of one 0.40 against 0.37 ms.
+#: fusion emitters compiles in 40-70 % of the CPU time and runs as fast or faster (the
+#: planners' exact edge check in a batch of 8: compile 8 against 20 s of CPU, 1.51 against
+#: 1.72-1.95 ms per edge, load 1-4, 2026-12-21). Per-edge checks on the window scene,
+#: alternately in one process, load 5-9: nominal batch of 8 0.054 against 0.078 ms, gru 0.41
+#: against 0.48 ms, particles 2.59 against 3.01 ms; nominal batch of one 0.40 against 0.37 ms.
 XLA_FLAGS_DEFAULT = "--xla_cpu_multi_thread_eigen=false --xla_cpu_use_fusion_emitters=false"
 #: Where compiled programs are cached unless SENSIPLAN_JAX_CACHE says otherwise ("off": none).
 DEFAULT_CACHE_DIR = os.path.join("~", ".cache", "sensiplan", "jax")

@@ -51,7 +51,6 @@ from sensiplan.evaluation.robustness import (
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
-    BATCHED_SENSITIVITY_OPTIONS,
     RolloutState,
     batched_closed_loop_rollout,
     initial_rollout_state,
@@ -478,27 +477,6 @@ register_estimator("nominal", lambda context, **options: NominalEstimator(contex
 # ----------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _JitByBatchSize:
-    """A batch function jitted twice: with XLA's options of the process for a batch of one
-    (configure_jax's LLVM IR emitter: it compiles in half the time and runs as fast, 3.97
-    against 4.10 ms for a 1 s exact edge) and with BATCHED_SENSITIVITY_OPTIONS for larger
-    batches (the MLIR fusion emitters: 2.22 against 2.42 ms per edge in a batch of 8; see
-    sensitivity.rollout). The batch size is the leading axis of the first argument's
-    leaves."""
-
-    one: Callable
-    many: Callable
-
-    def __call__(self, first: Any, *rest: Any) -> Any:
-        size = jax.tree_util.tree_leaves(first)[0].shape[0]
-        return (self.one if size == 1 else self.many)(first, *rest)
-
-    def _cache_size(self) -> int:
-        """Programs compiled so far, both jits together (for tests of recompilation)."""
-        return self.one._cache_size() + self.many._cache_size()
-
-
 @functools.cache
 def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) -> Callable:
     """The jitted exact edge check (rollout with sensitivity, tubes, continuous robust check),
@@ -542,9 +520,11 @@ def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) 
         )
         return valid, first, reason, out.final, samples
 
-    return _JitByBatchSize(
-        one=jax.jit(batch), many=jax.jit(batch, compiler_options=BATCHED_SENSITIVITY_OPTIONS)
-    )
+    # One program per batch bucket, all with the process's XLA options (configure_jax: the LLVM
+    # IR emitter). XLA's MLIR fusion emitters, once used for batches > 1, compiled the batch of
+    # 8 in 20 s of CPU against 8 s and ran it slower (1.72-1.95 against 1.51 ms per edge;
+    # docs/results.md).
+    return jax.jit(batch)
 
 
 class ExactEstimator(BatchedEstimator):

@@ -314,16 +314,6 @@ def _rollout_single(
     )  # fmt: skip
 
 
-#: XLA:CPU emits fused kernels either with its MLIR fusion emitters (XLA's default) or with its
-#: LLVM IR emitter, which configure_jax() makes the default (sensiplan.jax_config): for the Lee
-#: closed loop it compiles in about half the CPU time and runs as fast or faster (with
-#: sensitivity one 5 s trajectory 33.1 against 35.0 ms, a 30-run Monte Carlo 61 against
-#: 65 ms, the planners' batch-of-one exact edge check 3.97 against 4.10 ms), except batches of
-#: rollouts with sensitivity (2.22 against 2.42 ms per 1 s edge in a batch of 8; alternately
-#: in one process, load average 6.7-7.5, 2026-12-20). The planners' batched exact edge check
-#: asks for the MLIR emitters with these options (XLA takes them on a top-level jit only).
-BATCHED_SENSITIVITY_OPTIONS = {"xla_cpu_use_fusion_emitters": True}
-
 _STATIC = ("system", "n_sub", "with_sensitivity", "dense")
 _rollout_jit = jax.jit(_rollout_single, static_argnames=_STATIC)
 
