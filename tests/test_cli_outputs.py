@@ -308,7 +308,34 @@ def test_exit_statuses_are_documented_in_the_help(capsys) -> None:
     text = " ".join(capsys.readouterr().out.split())
     assert ("Exit status: 0 solved (or done), 1 no solution, 2 bad input (options, input files, "
             "an output that cannot be written or is in use by another run), 130 interrupted "
-            "(Ctrl-C).") in text
+            "(Ctrl-C), 143 terminated (SIGTERM).") in text
+
+
+def test_sigterm_ends_a_run_like_ctrl_c_with_status_143(tmp_path) -> None:
+    """`timeout` and job schedulers send SIGTERM: the run ends with one line and status 143, its
+    lock is released and the output folder it created (still empty) is removed. In its own
+    process (the signal goes to the whole process)."""
+    out = tmp_path / "new" / "plan"
+    script = textwrap.dedent(f"""
+        import os, signal, sys, time
+        import sensiplan.experiments.benchmark as benchmark
+
+        def work(*args, **kwargs):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(10)
+            raise AssertionError("not terminated")
+
+        benchmark.warm_up = work
+        from sensiplan.cli import main
+        sys.exit(main(["plan", "window", "--out", {str(out)!r}]))
+    """)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "SENSIPLAN_JAX_CACHE": "off"},
+                         preexec_fn=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
+    assert run.returncode == 143, (run.returncode, run.stderr[-2000:])
+    assert run.stderr.endswith("sensiplan plan: terminated (SIGTERM)\n"), run.stderr[-500:]
+    assert "Traceback" not in run.stderr
+    assert not (tmp_path / "new").exists(), "the folders the run created are removed"
 
 
 def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path) -> None:

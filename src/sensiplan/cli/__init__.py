@@ -4,7 +4,9 @@
 Exit statuses (every command): 0 solved / done, 1 no solution (a planner or a leg found no
 trajectory), 2 bad input (options, input files, an output that cannot be written or is in use by
 another run, a write that fails; one line on stderr, no traceback), 130 interrupted (Ctrl-C; one
-line on stderr).
+line on stderr), 143 terminated (SIGTERM, e.g. from ``timeout`` or a job scheduler; one line on
+stderr). Interrupted or terminated, a run releases its output lock and removes the folders it
+created if they are still empty.
 """
 
 from __future__ import annotations
@@ -36,10 +38,21 @@ _COMMAND_MODULES = (
 
 
 EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_TERMINATED = 143  # 128 + SIGTERM, as a shell reports a process that SIGTERM ended
 EXIT_STATUS_HELP = (
     "exit status: 0 solved (or done), 1 no solution, 2 bad input (options, input files, an "
-    "output that cannot be written or is in use by another run), 130 interrupted (Ctrl-C)"
+    "output that cannot be written or is in use by another run), 130 interrupted (Ctrl-C), "
+    "143 terminated (SIGTERM)"
 )
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread by SIGTERM during a command, so that it ends as a Ctrl-C does
+    (its ``finally`` blocks run: the output lock is released) but with exit status 143."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> NoReturn:
+    raise Terminated()
 
 
 class CliError(Exception):
@@ -108,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     previous_hook = sys.unraisablehook
     sys.unraisablehook = _unraisable_hook(previous_hook)
     interrupted = False
+    exit_status = EXIT_INTERRUPTED
     previous_sigint: Any = None
+    previous_sigterm = _set_signal(signal.SIGTERM, _raise_terminated)
     try:
         configure_jax()  # float64, XLA flags, compilation cache: before any JAX computation
         parser = build_parser()
@@ -139,16 +154,20 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{_output_name(exc.filename)}: " if exc.filename else ""
         print(f"{command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         interrupted = True
-        # A second Ctrl-C must not turn the clean-up below into a traceback.
+        # A second Ctrl-C (or SIGTERM) must not turn the clean-up below into a traceback.
         previous_sigint = _set_sigint(signal.SIG_IGN)
+        _set_signal(signal.SIGTERM, signal.SIG_IGN)
+        terminated = isinstance(exc, Terminated)
+        exit_status = EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
         had_line = bool(_open_lines)
         _end_progress_lines()
         # On a terminal, write over the "^C" it echoed (unless a progress line was ended).
-        start = "\r" if not had_line and sys.stderr.isatty() else ""
-        print(f"{start}{command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        start = "\r" if not had_line and not terminated and sys.stderr.isatty() else ""
+        what = "terminated (SIGTERM)" if terminated else "interrupted"
+        print(f"{start}{command}: {what}", file=sys.stderr)
+        return exit_status
     finally:
         outputs.release_locks()
         _open_lines.clear()
@@ -158,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
             # message), which would replace exit status 130.
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(EXIT_INTERRUPTED)
+            os._exit(exit_status)
         sys.unraisablehook = previous_hook
+        _set_signal(signal.SIGTERM, previous_sigterm)
         if interrupted:
             _set_sigint(previous_sigint)
 
@@ -186,11 +206,16 @@ def _command_parser(parser: argparse.ArgumentParser,
 
 def _set_sigint(handler: Any) -> Any:
     """Set the SIGINT handler (main thread only; elsewhere a no-op); returns the previous."""
+    return _set_signal(signal.SIGINT, handler)
+
+
+def _set_signal(signum: int, handler: Any) -> Any:
+    """Set a signal's handler (main thread only; elsewhere a no-op); returns the previous."""
     import threading
 
-    previous = signal.getsignal(signal.SIGINT)
+    previous = signal.getsignal(signum)
     if threading.current_thread() is threading.main_thread() and handler is not None:
-        signal.signal(signal.SIGINT, handler)
+        signal.signal(signum, handler)
     return previous
 
 
