@@ -100,7 +100,8 @@ def test_edge_check_step_defaults_to_the_planners_step_and_reaches_the_context()
 
     args = argparse.Namespace(max_step_s=None, seed=0, tube_bound="ellipsoid", steering="snap",
                               randup_padding=0.0, tubes="exact", model=None)  # fmt: skip
-    assert edge_check_step(args) == PLANNING_MAX_STEP_S
+    assert edge_check_step(args) is None  # chosen by EstimatorContext.from_scene
+    assert build_context(load_scene("window"), args).max_step_s == PLANNING_MAX_STEP_S
     args.max_step_s = 0.01
     context = build_context(load_scene("window"), args)
     assert context.max_step_s == 0.01 and context.describe()["max_step_s"] == 0.01

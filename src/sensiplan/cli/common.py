@@ -373,3 +373,26 @@ def check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -
         raise CliError(f"{field}: the true {system.param_names[index]} reaches {value:.6g} "
                        f"(nominal - delta_p); it must stay above {bound:g}, "
                        f"got {np.asarray(delta_p, float).tolist()}")
+
+
+def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any:
+    """``from_scene(scene, **kwargs)`` (EstimatorContext.from_scene), its refusal of gains too
+    stiff to plan with as a CliError naming the scene field; with an explicit ``max_step_s``
+    that the closed loop's fastest mode makes unstable for RK4, a warning on stderr."""
+    from sensiplan.sensitivity.stiffness import stable_step_s
+
+    field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
+    try:
+        context = from_scene(scene, **kwargs)
+    except ValueError as exc:
+        if "too stiff" not in str(exc):
+            raise
+        raise CliError(f"{scene.source or scene.name}: {field}: {exc}") from None
+    # RK4 is unstable from h |lambda| ~ 2.8 on; 2.5 leaves a little room
+    unstable = stable_step_s(context.fastest_mode_per_s or 0.0, factor=2.5)
+    if kwargs.get("max_step_s") is not None and context.max_step_s > unstable:
+        print(f"sensiplan: warning: --max-step {context.max_step_s:g} s is beyond RK4's stable "
+              f"step for the closed loop's fastest mode ({context.fastest_mode_per_s:.4g} 1/s: "
+              f"h |lambda| = {context.max_step_s * context.fastest_mode_per_s:.2g}); leave "
+              f"--max-step out to have it chosen", file=sys.stderr)
+    return context

@@ -52,6 +52,7 @@ from sensiplan.cli.common import (
     positive_seconds,
     quadrotor_system,
     run_metadata,
+    stiffness_checked_context,
     write_json_atomic,
 )
 from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
@@ -215,8 +216,8 @@ def run(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     # the paper's A-Optim and catch rates over the scene's box; the ring events are simulated
-    context = EstimatorContext.from_scene(scene, system=system, seed=args.seed,
-                                          events_as_uncertainty=False)  # fmt: skip
+    context = stiffness_checked_context(EstimatorContext.from_scene, scene, system=system,
+                                        seed=args.seed, events_as_uncertainty=False)
     # the parameter box and events must keep the true parameters physical (mass > 0)
     check_parameters(scene=scene, system=system, delta_p=context.delta_p,
                      field="overrides.delta_p" if scene.delta_p is not None else "delta_p")

@@ -76,6 +76,7 @@ from sensiplan.cli.common import (
     positive_seconds,
     quadrotor_system,
     run_metadata,
+    stiffness_checked_context,
     write_json_atomic,
 )
 from sensiplan.cli.outputs import (
@@ -273,14 +274,14 @@ def check_tubes(args: argparse.Namespace) -> None:
             ) from error
 
 
-def edge_check_step(args: argparse.Namespace) -> float:
-    """``--max-step`` [s], checked (at most one RK4 step per 0.05 s sample); the planners'
-    PLANNING_MAX_STEP_S when not given."""
-    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+def edge_check_step(args: argparse.Namespace) -> float | None:
+    """``--max-step`` [s], checked (at most one RK4 step per 0.05 s sample); None when not
+    given (EstimatorContext.from_scene then takes PLANNING_MAX_STEP_S, or less for stiff
+    gains)."""
     from sensiplan.sensitivity.rollout import NOMINAL_SAMPLE_TIME_S
 
     if args.max_step_s is None:
-        return PLANNING_MAX_STEP_S
+        return None
     return positive_seconds("--max-step", args.max_step_s, NOMINAL_SAMPLE_TIME_S)
 
 
@@ -288,9 +289,9 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
     """The estimator context (cached quadrotor, the scene's overrides, ``--max-step``) plus the
     GRU model path."""
     from sensiplan.planners import EstimatorContext
-    context = EstimatorContext.from_scene(
-        scene, system=quadrotor_system(), seed=args.seed, tube_method=args.tube_bound,
-        max_step_s=edge_check_step(args),
+    context = stiffness_checked_context(
+        EstimatorContext.from_scene, scene, system=quadrotor_system(), seed=args.seed,
+        tube_method=args.tube_bound, max_step_s=edge_check_step(args),
     )
     # the parameter box and events must keep the true parameters physical (mass > 0)
     check_parameters(scene=scene, system=context.system, delta_p=context.delta_p,

@@ -56,6 +56,7 @@ from sensiplan.sensitivity.rollout import (
     initial_rollout_state,
     substeps_per_interval,
 )
+from sensiplan.sensitivity.stiffness import STEP_FACTOR, fastest_mode_rate, stable_step_s
 from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -74,6 +75,9 @@ ROLLOUT_CHUNK_SAMPLES = 21
 #: stages than the 0.01 s of ``sensiplan tubes``; the continuous check covers the motion between
 #: substeps at any spacing, so a coarser step only grows its margins.
 PLANNING_MAX_STEP_S = 0.025
+#: The smallest RK4 step the planners take for stiff gains [s] (``EstimatorContext.from_scene``
+#: refuses gains that would need a smaller one: 50 steps per 0.05 s sample).
+MIN_PLANNING_STEP_S = 0.001
 
 REASON_OK, REASON_COLLISION, REASON_INPUTS = 0, 1, 2
 _REASONS = {REASON_OK: "", REASON_COLLISION: "collision", REASON_INPUTS: "input bounds"}
@@ -116,6 +120,7 @@ class EstimatorContext:
     tube_method: str = "ellipsoid"
     options: dict[str, Any] = field(default_factory=dict)
     event_margin: np.ndarray | None = None
+    fastest_mode_per_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.event_margin is None:
@@ -134,14 +139,19 @@ class EstimatorContext:
         gains: np.ndarray | None = None,
         delta_p: np.ndarray | None = None,
         seed: int = 0,
-        max_step_s: float = PLANNING_MAX_STEP_S,
+        max_step_s: float | None = None,
         tube_method: str = "ellipsoid",
         events_as_uncertainty: bool = True,
     ) -> EstimatorContext:
         """``system`` with, unless given, the scene's gains, delta_p and input bounds where the
         scene overrides them, else the system's defaults. events_as_uncertainty: event_margin
         is the scene's (``scenes.scene.event_margin``), so the estimators' tubes cover the true
-        parameters whichever events have fired (else zeros: the events are not planned for)."""
+        parameters whichever events have fired (else zeros: the events are not planned for).
+
+        max_step_s [s]: the RK4 substep bound; None: PLANNING_MAX_STEP_S, or less where the
+        closed loop at rest at the start is stiffer (``sensitivity.stiffness``: h |lambda| <=
+        0.5 for its fastest mode). Raises ValueError for gains that would need a step below
+        MIN_PLANNING_STEP_S."""
         from sensiplan.scenes import CollisionChecker
         from sensiplan.scenes.scene import event_margin
 
@@ -151,11 +161,23 @@ class EstimatorContext:
 
         box = pick(delta_p, scene.delta_p, system.delta_p)
         margin = event_margin(scene, len(box)) if events_as_uncertainty else np.zeros(len(box))
+        gains = pick(gains, scene.gains, system.default_gains)
+        rate = fastest_mode_rate(system, scene.start.position, scene.start.yaw, gains)
+        if max_step_s is None:
+            max_step_s = min(PLANNING_MAX_STEP_S, stable_step_s(rate))
+            if not max_step_s >= MIN_PLANNING_STEP_S:
+                raise ValueError(
+                    f"the gains make the closed loop too stiff to plan with: its fastest mode "
+                    f"at rest at the start is {rate:.4g} 1/s, so the planners' RK4 checks would "
+                    f"need steps of {max_step_s:.2g} s (h |lambda| <= {STEP_FACTOR:g}); at most "
+                    f"{STEP_FACTOR / MIN_PLANNING_STEP_S:g} 1/s is planned (steps down to "
+                    f"{MIN_PLANNING_STEP_S:g} s), got gains {np.asarray(gains).tolist()}"
+                )
         return cls(
             system=system,
             scene=scene,
             checker=CollisionChecker(scene, backend="jax"),
-            gains=pick(gains, scene.gains, system.default_gains),
+            gains=gains,
             delta_p=box,
             event_margin=margin,
             input_min=pick(None, scene.input_min, system.input_min),
@@ -163,6 +185,7 @@ class EstimatorContext:
             seed=int(seed),
             max_step_s=float(max_step_s),
             tube_method=str(tube_method),
+            fastest_mode_per_s=rate,
         )
 
     @property
@@ -181,6 +204,7 @@ class EstimatorContext:
             "input_min": self.input_min.tolist(),
             "input_max": self.input_max.tolist(),
             "max_step_s": self.max_step_s,
+            "fastest_mode_per_s": self.fastest_mode_per_s,
             "tube_method": self.tube_method,
         }
 

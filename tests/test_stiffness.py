@@ -1,0 +1,112 @@
+"""The RK4 step follows the closed loop's fastest mode (sensitivity/stiffness.py): stiff gains
+get a smaller step instead of diverging tubes, and gains too stiff to plan with are refused."""
+
+import jax
+import numpy as np
+import pytest
+from helpers import one_line, run_cli
+
+from sensiplan.dynamics import make_quadrotor_system
+from sensiplan.dynamics.double_integrator import (
+    DOUBLE_INTEGRATOR_GAINS,
+    DOUBLE_INTEGRATOR_NOMINAL_PARAMS,
+    make_double_integrator_system,
+)
+from sensiplan.dynamics.system import REF_DIM
+from sensiplan.planners import EstimatorContext
+from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+from sensiplan.scenes import load_scene
+from sensiplan.sensitivity import closed_loop_rollout, initial_rollout_state
+from sensiplan.sensitivity.stiffness import STEP_FACTOR, fastest_mode_rate, stable_step_s
+from sensiplan.trajectory import DesiredTrajectory
+
+
+def _pid_matrix(gains: np.ndarray) -> np.ndarray:
+    """The double integrator's closed loop [x, v, xi] at the nominal parameters, by hand."""
+    kp, kd, ki = gains
+    m, c = DOUBLE_INTEGRATOR_NOMINAL_PARAMS
+    return np.array([[0.0, 1.0, 0.0], [-kp, -kd - c / m, ki], [-1.0, 0.0, 0.0]])
+
+
+def test_fastest_mode_of_the_pid_loop_is_its_matrix_eigenvalue() -> None:
+    system = make_double_integrator_system()
+    for gains in (DOUBLE_INTEGRATOR_GAINS, np.array([400.0, 300.0, 10.0])):
+        expected = np.max(np.abs(np.linalg.eigvals(_pid_matrix(gains))))
+        got = fastest_mode_rate(system, np.zeros(3), 0.0, gains)
+        assert got == pytest.approx(expected, rel=1e-10)
+
+
+def test_fastest_mode_of_the_quadrotor_matches_finite_differences() -> None:
+    system = make_quadrotor_system()
+    gains = np.array(system.default_gains, float)
+    ref = np.zeros(REF_DIM)
+    ref[0:3] = [0.5, -0.2, 1.0]
+    p_c = np.asarray(system.nominal_params)
+    q0, _ = system.initial_state(ref, p_c)
+
+    @jax.jit
+    def rhs(q):
+        return system.dynamics(q, system.controller_output(np.zeros(0), q, ref, p_c, gains), p_c)
+
+    q0 = np.asarray(q0)
+    h = 1e-6
+    jac = np.stack([(np.asarray(rhs(q0 + h * e)) - np.asarray(rhs(q0 - h * e))) / (2 * h)
+                    for e in np.eye(len(q0))], axis=1)  # fmt: skip
+    expected = np.max(np.abs(np.linalg.eigvals(jac)))
+    got = fastest_mode_rate(system, ref[0:3], 0.0, gains)
+    assert got == pytest.approx(expected, rel=1e-5)
+    # the default gains keep the planners' step (h |lambda| = 0.44 at 0.025 s)
+    assert stable_step_s(got) > PLANNING_MAX_STEP_S
+    context = EstimatorContext.from_scene(load_scene("window"), system=system)
+    assert context.max_step_s == PLANNING_MAX_STEP_S
+
+
+def test_a_stiff_loop_diverges_at_the_fixed_step_and_not_at_the_chosen_one() -> None:
+    # Kd = 300 1/s: fastest mode ~299 1/s, h |lambda| = 7.5 at 0.025 s (RK4 is stable to ~2.8)
+    system = make_double_integrator_system()
+    gains = np.array([400.0, 300.0, 10.0])
+    rate = fastest_mode_rate(system, np.zeros(3), 0.0, gains)
+    step = stable_step_s(rate)
+    assert step == pytest.approx(STEP_FACTOR / rate) and step < PLANNING_MAX_STEP_S / 10
+    t = np.arange(41) * 0.05
+    s = 0.5 * (1 - np.cos(np.pi * t / t[-1]))
+    traj = DesiredTrajectory(
+        t_s=t, position=np.stack([s, 0 * s, 0 * s], 1),
+        velocity=np.stack([0.5 * np.pi / t[-1] * np.sin(np.pi * t / t[-1]), 0 * s, 0 * s], 1),
+        acceleration=np.zeros((41, 3)), jerk=np.zeros((41, 3)), yaw=np.zeros(41),
+        yaw_rate=np.zeros(41), yaw_acceleration=np.zeros(41),
+    )  # fmt: skip
+    ref, dt = traj.reference_samples(), traj.intervals_s()
+    init = initial_rollout_state(system, ref[0])
+
+    def pi_max(max_step_s: float) -> float:
+        out = closed_loop_rollout(system, ref, dt, init, gains=gains, max_step_s=max_step_s,
+                                  with_sensitivity=True)  # fmt: skip
+        return float(np.max(np.abs(np.asarray(out.Pi))))
+
+    fixed, chosen, fine = pi_max(PLANNING_MAX_STEP_S), pi_max(step), pi_max(step / 4)
+    assert not fixed < 1e3, f"the fixed step blows up ({fixed})"
+    assert chosen == pytest.approx(fine, rel=1e-3), (chosen, fine)
+
+
+STIFF = """
+name = "stiff"
+[workspace]
+min = [-2, -2, 0]
+max = [2, 2, 2]
+[start]
+position = [-1, 0, 1]
+[goal]
+position = [1, 0, 1]
+[overrides]
+gains = [20, 20, 25, 9, 9, 12, 4.6, 4.6, 0.8, 200, 200, 8]
+"""
+
+
+def test_gains_too_stiff_to_plan_with_are_refused_in_one_line(tmp_path, capsys) -> None:
+    (tmp_path / "stiff.toml").write_text(STIFF)
+    code, out, err = run_cli(["plan", tmp_path / "stiff.toml", "--out", tmp_path / "o"], capsys)
+    line = one_line(err)
+    assert code == 2 and out == ""
+    assert "stiff.toml: overrides.gains: the gains make the closed loop too stiff" in line
+    assert "200.0" in line and not (tmp_path / "o").exists()
