@@ -91,7 +91,7 @@ def test_plan_refuses_a_huge_workspace_in_one_line(tmp_path, capsys):
                  "--max-iterations", "1", "--mc-runs", "2"])  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert code == 2
-    assert "huge.toml: workspace.max: expected 3 numbers" in err and "\n" not in err, err
+    assert "huge.toml: workspace.max: expected 3 finite numbers" in err and "\n" not in err, err
 
 
 # ----------------------------------------------------------------------------- D3

@@ -124,13 +124,16 @@ BROKEN = [
     (
         ("obstacles", 2, "half_extents"),
         [1, -2, 0],
-        "window.toml: obstacles[2].half_extents: expected 3 positive numbers, got [1, -2, 0]",
+        "window.toml: obstacles[2].half_extents: "
+        "expected 3 positive finite numbers, got [1, -2, 0]",
     ),
-    (("workspace", "min"), [0, 0], "window.toml: workspace.min: expected 3 numbers, got [0, 0]"),
+    (("workspace", "min"), [0, 0],
+        "window.toml: workspace.min: "
+        "expected 3 finite numbers, got [0, 0]"),
     (
         ("workspace", "max"),
         [3.0, 1.75, "high"],
-        'window.toml: workspace.max: expected 3 numbers, got [3.0, 1.75, "high"]',
+        'window.toml: workspace.max: expected 3 finite numbers, got [3.0, 1.75, "high"]',
     ),
     (("workspace", "max"), [-4.0, 1.75, 2.5], "window.toml: workspace: min must be below max"),
     (
@@ -147,30 +150,33 @@ BROKEN = [
     (
         ("obstacles", 1, "yaw_pitch_roll_deg"),
         [10, 0],
-        "window.toml: obstacles[1].yaw_pitch_roll_deg: expected 3 numbers, got [10, 0]",
+        "window.toml: obstacles[1].yaw_pitch_roll_deg: expected 3 finite numbers, got [10, 0]",
     ),
     (
         ("obstacles", 1, "quaternion"),
         [0, 0, 0, 0],
-        "window.toml: obstacles[1].quaternion: expected 4 numbers (not all zero), got [0, 0, 0, 0]",
+        "window.toml: obstacles[1].quaternion: "
+        "expected 4 finite numbers (not all zero), got [0, 0, 0, 0]",
     ),
     (("start", "position"), _DELETE, "window.toml: start.position: missing required field"),
     (("name",), _DELETE, "window.toml: name: missing required field"),
-    (("start", "yaw_deg"), "north", 'window.toml: start.yaw_deg: expected a number, got "north"'),
+    (("start", "yaw_deg"), "north",
+        'window.toml: start.yaw_deg: '
+        'expected a finite number, got "north"'),
     (
         ("bounds", "v_max"),
         [5, 5, 0, 0.5],
-        "window.toml: bounds.v_max: expected 4 positive numbers, got [5, 5, 0, 0.5]",
+        "window.toml: bounds.v_max: expected 4 positive finite numbers, got [5, 5, 0, 0.5]",
     ),
     (
         ("bounds", "s_max"),
         [30, 30, -1, 16],
-        "window.toml: bounds.s_max: expected 4 positive numbers, got [30, 30, -1, 16]",
+        "window.toml: bounds.s_max: expected 4 positive finite numbers, got [30, 30, -1, 16]",
     ),
     (
         ("bounds", "s_max"),
         [30, 30, 30],
-        "window.toml: bounds.s_max: expected 4 positive numbers, got [30, 30, 30]",
+        "window.toml: bounds.s_max: expected 4 positive finite numbers, got [30, 30, 30]",
     ),
     (
         ("start",),
@@ -215,7 +221,7 @@ BROKEN = [
     (
         ("overrides",),
         {"delta_p": [0.07, 0.03, -0.03, 0.1, 0.1, 0.1]},
-        "window.toml: overrides.delta_p: expected 6 non-negative numbers, got "
+        "window.toml: overrides.delta_p: expected 6 non-negative finite numbers, got "
         "[0.07, 0.03, -0.03, 0.1, 0.1, 0.1]",
     ),
     (
@@ -239,7 +245,7 @@ BROKEN = [
     (
         ("events",),
         [{"when": 2.0, "delta_param": [0.01] * 5}],
-        "window.toml: events[0].delta_param: expected 6 numbers, got "
+        "window.toml: events[0].delta_param: expected 6 finite numbers, got "
         "[0.01, 0.01, 0.01, 0.01, 0.01]",
     ),
     (
@@ -250,17 +256,17 @@ BROKEN = [
     (
         ("rings",),
         [{"center": [0, 0, 1], "yaw_deg": 0.0, "inner_radius": 0}],
-        "window.toml: rings[0].inner_radius: expected a positive number, got 0",
+        "window.toml: rings[0].inner_radius: expected a positive finite number, got 0",
     ),
     (
         ("obstacles", 0),
         {"kind": "sphere", "center": [0, 0, 1], "radius": -0.1},
-        "window.toml: obstacles[0].radius: expected a positive number, got -0.1",
+        "window.toml: obstacles[0].radius: expected a positive finite number, got -0.1",
     ),
     (
         ("obstacles", 0),
         {"kind": "cylinder", "center": [0, 0, 1], "axis": [0, 0, 0], "radius": 0.1, "length": 1.0},
-        "window.toml: obstacles[0].axis: expected 3 numbers (not all zero), got [0, 0, 0]",
+        "window.toml: obstacles[0].axis: expected 3 finite numbers (not all zero), got [0, 0, 0]",
     ),
     (
         ("obstacles", 0),

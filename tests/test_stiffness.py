@@ -110,3 +110,44 @@ def test_gains_too_stiff_to_plan_with_are_refused_in_one_line(tmp_path, capsys) 
     assert code == 2 and out == ""
     assert "stiff.toml: overrides.gains: the gains make the closed loop too stiff" in line
     assert "200.0" in line and not (tmp_path / "o").exists()
+
+
+def test_input_bounds_the_hover_does_not_fit_are_refused(tmp_path, capsys) -> None:
+    # the nominal hover needs 4626.5 (rad/s)^2 per rotor (m g / (4 k_f)); these bounds exclude it
+    system = make_quadrotor_system()
+    from sensiplan.sensitivity.stiffness import rest_inputs
+
+    hover = rest_inputs(system, np.array([0.0, 0.0, 1.0]), 0.3, system.default_gains)
+    mass = float(system.nominal_params[0])
+    from sensiplan.dynamics.quadrotor import GRAVITY_M_S2, allocation_matrix
+
+    thrust_per_unit = float(np.sum(np.asarray(allocation_matrix(np.zeros(2)))[0]))
+    assert hover == pytest.approx(np.full(4, mass * GRAVITY_M_S2 / thrust_per_unit), rel=1e-9)
+    for field, values in (("input_max", "[4000, 4000, 4000, 4000]"),
+                          ("input_min", "[6000, 6000, 6000, 6000]")):  # fmt: skip
+        text = STIFF.replace("gains = [20, 20, 25, 9, 9, 12, 4.6, 4.6, 0.8, 200, 200, 8]",
+                             f"{field} = {values}")  # fmt: skip
+        (tmp_path / "hover.toml").write_text(text)
+        code, out, err = run_cli(["plan", tmp_path / "hover.toml", "--out", tmp_path / "o"],
+                                 capsys)  # fmt: skip
+        line = one_line(err)
+        assert code == 2 and f"hover.toml: overrides.{field}: the robot at rest at the start " \
+            "needs u1 = 4626.5" in line, line
+        assert not (tmp_path / "o").exists()
+
+
+def test_bounds_so_small_that_motions_take_hours_are_refused() -> None:
+    import tomllib
+
+    from sensiplan.scenes.scene import SceneError, scene_from_dict
+
+    data = tomllib.loads(STIFF.replace("[overrides]\ngains = [20, 20, 25, 9, 9, 12, 4.6, 4.6, "
+                                       "0.8, 200, 200, 8]\n", ""))  # fmt: skip
+    scene_from_dict(data, "ok.toml")
+    for field, value, text in (
+        ("v_max", [1e-6, 1e-6, 1e-6, 1e-6], "bounds.v_max: crossing the workspace"),
+        ("a_max", [1e-4, 1.5, 1.5, 0.25], "bounds.a_max: reaching v_max at a_max takes 5e+04 s"),
+    ):
+        with pytest.raises(SceneError) as info:
+            scene_from_dict({**data, "bounds": {field: value}}, "slow.toml")
+        assert f"slow.toml: {text}" in str(info.value), str(info.value)

@@ -376,18 +376,26 @@ def check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -
 
 
 def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any:
-    """``from_scene(scene, **kwargs)`` (EstimatorContext.from_scene), its refusal of gains too
-    stiff to plan with as a CliError naming the scene field; with an explicit ``max_step_s``
+    """``from_scene(scene, **kwargs)`` (EstimatorContext.from_scene), its refusals (gains too
+    stiff to plan with, input bounds the robot at rest does not fit) as a CliError naming the
+    scene field; with an explicit ``max_step_s``
     that the closed loop's fastest mode makes unstable for RK4, a warning on stderr."""
     from sensiplan.sensitivity.stiffness import stable_step_s
 
-    field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
+    name = scene.source or scene.name
     try:
         context = from_scene(scene, **kwargs)
     except ValueError as exc:
-        if "too stiff" not in str(exc):
-            raise
-        raise CliError(f"{scene.source or scene.name}: {field}: {exc}") from None
+        text = str(exc)
+        if "too stiff" in text:
+            field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
+            raise CliError(f"{name}: {field}: {text}") from None
+        side = text.split(":", 1)[0]
+        if side in ("input_min", "input_max") and "at rest at the start" in text:
+            given = getattr(scene, side) is not None
+            field = f"overrides.{side}" if given else f"{side} (the default)"
+            raise CliError(f"{name}: {field}: {text.split(': ', 1)[1]}") from None
+        raise
     # RK4 is unstable from h |lambda| ~ 2.8 on; 2.5 leaves a little room
     unstable = stable_step_s(context.fastest_mode_per_s or 0.0, factor=2.5)
     if kwargs.get("max_step_s") is not None and context.max_step_s > unstable:

@@ -56,7 +56,12 @@ from sensiplan.sensitivity.rollout import (
     initial_rollout_state,
     substeps_per_interval,
 )
-from sensiplan.sensitivity.stiffness import STEP_FACTOR, fastest_mode_rate, stable_step_s
+from sensiplan.sensitivity.stiffness import (
+    STEP_FACTOR,
+    fastest_mode_rate,
+    rest_inputs,
+    stable_step_s,
+)
 from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -151,7 +156,8 @@ class EstimatorContext:
         max_step_s [s]: the RK4 substep bound; None: PLANNING_MAX_STEP_S, or less where the
         closed loop at rest at the start is stiffer (``sensitivity.stiffness``: h |lambda| <=
         0.5 for its fastest mode). Raises ValueError for gains that would need a step below
-        MIN_PLANNING_STEP_S."""
+        MIN_PLANNING_STEP_S, and for input bounds that the robot at rest at the start does not
+        fit (``sensitivity.stiffness.rest_inputs``: no trajectory can start)."""
         from sensiplan.scenes import CollisionChecker
         from sensiplan.scenes.scene import event_margin
 
@@ -162,6 +168,19 @@ class EstimatorContext:
         box = pick(delta_p, scene.delta_p, system.delta_p)
         margin = event_margin(scene, len(box)) if events_as_uncertainty else np.zeros(len(box))
         gains = pick(gains, scene.gains, system.default_gains)
+        input_min = pick(None, scene.input_min, system.input_min)
+        input_max = pick(None, scene.input_max, system.input_max)
+        at_rest = rest_inputs(system, scene.start.position, scene.start.yaw, gains)
+        outside = (at_rest < input_min) | (at_rest > input_max)
+        if outside.any():
+            k = int(np.argmax(outside))
+            side = "input_max" if at_rest[k] > input_max[k] else "input_min"
+            raise ValueError(
+                f"{side}: the robot at rest at the start needs {system.input_names[k]} = "
+                f"{at_rest[k]:.6g} (nominal model), outside the input bounds "
+                f"[{input_min[k]:.6g}, {input_max[k]:.6g}]: no trajectory can start "
+                f"(inputs at rest {np.round(at_rest, 6).tolist()})"
+            )
         rate = fastest_mode_rate(system, scene.start.position, scene.start.yaw, gains)
         if max_step_s is None:
             max_step_s = min(PLANNING_MAX_STEP_S, stable_step_s(rate))
@@ -180,8 +199,8 @@ class EstimatorContext:
             gains=gains,
             delta_p=box,
             event_margin=margin,
-            input_min=pick(None, scene.input_min, system.input_min),
-            input_max=pick(None, scene.input_max, system.input_max),
+            input_min=input_min,
+            input_max=input_max,
             seed=int(seed),
             max_step_s=float(max_step_s),
             tube_method=str(tube_method),

@@ -2,7 +2,7 @@
 
 A scene is a TOML file (format in ``scenes/README.md``) validated with pydantic v2. Every error is
 a ``SceneError`` whose message names the file, the field and the offending value, e.g.
-``window.toml: obstacles[2].half_extents: expected 3 positive numbers, got [1, -2, 0]``.
+``window.toml: obstacles[2].half_extents: expected 3 positive finite numbers, got [1, -2, 0]``.
 Lengths in m, velocities in m/s, accelerations in m/s^2, angles in degrees in the file (fields
 ending ``_deg``) and radians in the loaded ``Scene``.
 """
@@ -87,7 +87,7 @@ def _vector(
     limit: float | None = None,
     unit: str = "",
 ):
-    kind = "positive " if positive else "non-negative " if nonnegative else ""
+    kind = "positive finite " if positive else "non-negative finite " if nonnegative else "finite "
     what = f"expected {n} {kind}numbers" + (" (not all zero)" if nonzero else "")
     too_large = f"expected {n} {kind}numbers" + _limit_text(limit, unit)
 
@@ -113,9 +113,11 @@ def _scalar(
     positive: bool = False, nonnegative: bool = False, limit: float | None = None, unit: str = ""
 ):
     what = (
-        "expected a positive number"
+        "expected a positive finite number"
         if positive
-        else ("expected a non-negative number" if nonnegative else "expected a number")
+        else (
+            "expected a non-negative finite number" if nonnegative else "expected a finite number"
+        )
     )
 
     def check(value: Any) -> float:
@@ -729,8 +731,42 @@ def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None
         yaw_mode=spec.planning.yaw,
         sampling_mode=spec.planning.sampling,
     )
+    _check_bound_scales(scene, filename)
     _check_states(scene, filename, spec)
     return scene
+
+
+#: The longest a planned motion may take to cross the workspace at v_max, or to reach one
+#: bound from the next lower derivative's (v_max / a_max, a_max / j_max, j_max / s_max) [s]:
+#: a bound that slow makes every steering solve a day-long trajectory (v_max = 1e-6 m/s hung
+#: the planner's warm-up).
+MAX_BOUND_TIME_S = 3600.0
+
+
+def _check_bound_scales(scene: Scene, filename: str) -> None:
+    """Refuse steering bounds so small that trajectories would last longer than
+    MAX_BOUND_TIME_S (one line naming the field and the axis)."""
+    bounds = scene.bounds
+    dofs = ("x", "y", "z", "yaw")
+    span = np.append(np.asarray(scene.workspace_max) - np.asarray(scene.workspace_min), np.pi)
+    crossing = span / np.asarray(bounds.v_max, float)
+    checks = [("v_max", crossing, "crossing the workspace (yaw: half a turn) at v_max takes")]
+    for name, lower, upper in (("a_max", bounds.v_max, bounds.a_max),
+                               ("j_max", bounds.a_max, bounds.j_max),
+                               ("s_max", bounds.j_max, bounds.s_max)):  # fmt: skip
+        lower_name = {"a_max": "v_max", "j_max": "a_max", "s_max": "j_max"}[name]
+        checks.append((name, np.asarray(lower, float) / np.asarray(upper, float),
+                       f"reaching {lower_name} at {name} takes"))  # fmt: skip
+    for name, seconds, what in checks:
+        over = ~(seconds <= MAX_BOUND_TIME_S)
+        if over.any():
+            axis = int(np.argmax(over))
+            value = getattr(bounds, name)
+            raise SceneError(
+                f"{filename}: bounds.{name}: {what} {float(seconds[axis]):.3g} s on "
+                f"{dofs[axis]} (at most {MAX_BOUND_TIME_S:g} s), got "
+                f"{_format_value(np.asarray(value).tolist())}"
+            )
 
 
 def _check_states(scene: Scene, filename: str, spec: SceneSpec) -> None:

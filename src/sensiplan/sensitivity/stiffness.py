@@ -22,8 +22,9 @@ STEP_FACTOR = 0.5
 
 
 @partial(jax.jit, static_argnames=("system",))
-def _closed_loop_jacobian(system: ClosedLoopSystem, ref: jax.Array, p_c: jax.Array,
-                          gains: jax.Array) -> jax.Array:
+def _at_rest(system: ClosedLoopSystem, ref: jax.Array, p_c: jax.Array,
+             gains: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(Jacobian of the closed loop, inputs u) at the system's initial state on ref."""
     q0, xi0 = system.initial_state(ref, p_c)
     nq = system.state_dim
 
@@ -34,7 +35,32 @@ def _closed_loop_jacobian(system: ClosedLoopSystem, ref: jax.Array, p_c: jax.Arr
                                 system.controller_dynamics(xi, q, ref, p_c, gains)])
 
     z0 = jnp.concatenate([jnp.ravel(q0), jnp.ravel(xi0)])
-    return jax.jacfwd(closed_loop)(z0)
+    return jax.jacfwd(closed_loop)(z0), system.controller_output(xi0, q0, ref, p_c, gains)
+
+
+def _rest_program(system: ClosedLoopSystem, position: np.ndarray, yaw: float,
+                  gains: np.ndarray, p_c: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    ref = np.zeros(REF_DIM)
+    ref[REF_POSITION] = np.asarray(position, float)
+    ref[REF_YAW] = float(yaw)
+    p_c = system.nominal_params if p_c is None else p_c
+    jac, inputs = _at_rest(system, jnp.asarray(ref), jnp.asarray(p_c, dtype=jnp.float64),
+                           jnp.asarray(gains, dtype=jnp.float64))
+    return np.asarray(jac), np.asarray(inputs)
+
+
+def rest_inputs(
+    system: ClosedLoopSystem,
+    position: np.ndarray,
+    yaw: float,
+    gains: np.ndarray,
+    p_c: np.ndarray | None = None,
+) -> np.ndarray:
+    """The inputs u (nu,) the controller commands with the robot at rest on a reference at rest
+    at ``position`` (3,) [m] and ``yaw`` [rad] (nominal parameters unless p_c is given): for
+    the quadrotor the hover's squared rotor speeds. Outside the input bounds, no trajectory
+    can start there."""
+    return _rest_program(system, position, yaw, gains, p_c)[1]
 
 
 def fastest_mode_rate(
@@ -47,13 +73,7 @@ def fastest_mode_rate(
     """max |eigenvalue| [1/s] of the closed loop's Jacobian d(dq/dt, dxi/dt)/d(q, xi) with the
     robot at rest on a reference at rest at ``position`` (3,) [m] and ``yaw`` [rad] (nominal
     parameters unless p_c is given; gains (nk,))."""
-    ref = np.zeros(REF_DIM)
-    ref[REF_POSITION] = np.asarray(position, float)
-    ref[REF_YAW] = float(yaw)
-    p_c = system.nominal_params if p_c is None else p_c
-    jac = _closed_loop_jacobian(system, jnp.asarray(ref), jnp.asarray(p_c, dtype=jnp.float64),
-                                jnp.asarray(gains, dtype=jnp.float64))
-    jac = np.asarray(jac)
+    jac = _rest_program(system, position, yaw, gains, p_c)[0]
     if not np.all(np.isfinite(jac)):
         return float("inf")
     return float(np.max(np.abs(np.linalg.eigvals(jac)))) if jac.size else 0.0
