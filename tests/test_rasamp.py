@@ -158,3 +158,19 @@ def test_optimise_writes_catch_rates_of_both_arms(monkeypatch, tmp_path):
     assert len(result["gains_final"]) == 12 and result["aoptim"]["history"][0][0] == 0
     assert result["aoptim"]["accuracy_cost"] == "tip"
     assert (out / "catch.png").stat().st_size > 0 and (out / "trajectory_baseline.csv").exists()
+
+
+def test_rings_the_optimised_pass_misses_are_named_and_the_wording_counts_rings() -> None:
+    from types import SimpleNamespace
+
+    from sensiplan.cli.optimise import _missed_ring_warnings, _rings_caught
+
+    rings = [SimpleNamespace(inner_radius=0.1), SimpleNamespace(inner_radius=0.1),
+             SimpleNamespace(inner_radius=0.1)]  # fmt: skip
+    after = {"nominal_miss_m": [0.02, 0.3, None], "ring_0": 0.9, "ring_1": 0.0, "ring_2": 0.0}
+    found = _missed_ring_warnings(SimpleNamespace(rings=rings), {"ra-samp": {"after": after}})
+    assert len(found) == 2
+    assert found[0].startswith("rings[1]: the optimised trajectory's nominal tip passes 0.3 m")
+    assert found[1].startswith("rings[2]: the optimised trajectory's nominal tip never crosses")
+    assert [_rings_caught(n) for n in (1, 2, 3)] == [
+        "the ring caught", "both rings caught", "all 3 rings caught"]

@@ -346,3 +346,20 @@ def test_plan_refuses_events_whose_widened_box_leaves_the_physical_range(tmp_pat
     assert "heavy.toml: events: the planners cover the scene's box widened by the events' " \
            "changes" in err and "the true m to -0.1" in err and "must stay above 0" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_ring_whose_opening_leaves_the_workspace_is_refused() -> None:
+    import tomllib
+
+    from sensiplan.scenes.scene import SceneError, scene_from_dict
+
+    base = tomllib.loads(
+        'name = "r"\n[workspace]\nmin = [-3, -2, 0]\nmax = [3, 2, 2.5]\n[start]\nposition = '
+        "[-2, 0, 1]\n[goal]\nposition = [2, 0, 1]\n"
+    )
+    ring = {"center": [0.0, 0.0, 1.3], "yaw_deg": 0.0, "inner_radius": 0.2}
+    scene_from_dict({**base, "rings": [ring]}, "ok.toml")
+    for center in ([0.0, -5.0, 1.3], [0.0, 0.0, 2.4]):  # outside; its disc through the ceiling
+        with pytest.raises(SceneError) as info:
+            scene_from_dict({**base, "rings": [{**ring, "center": center}]}, "out.toml")
+        assert str(info.value).startswith("out.toml: rings[0].center: the ring's opening"), info

@@ -191,6 +191,13 @@ def run(args: argparse.Namespace) -> int:
             "one (add [[waypoints]] with accuracy = true to the scene file)"
         )
     rings = bool(scene.rings) and scene.robot.perch_tip is not None
+    warnings = []
+    if scene.rings and scene.robot.perch_tip is None:
+        warnings.append(
+            f"the scene has {len(scene.rings)} ring(s) but no robot.perch_tip (the point that "
+            "must pass through them): no catch rates are computed and the rings are ignored"
+        )
+        print(f"sensiplan optimise: warning: {warnings[-1]}", file=sys.stderr)
     cost_kind = args.accuracy_cost or ("tip" if rings else "lambda")
     if cost_kind == "tip" and scene.robot.perch_tip is None:
         raise CliError(
@@ -378,9 +385,13 @@ def run(args: argparse.Namespace) -> int:
             out_dir / "catch.png",
             curves,
             inner_radius_m=float(scene.rings[0].inner_radius),
-            title=f"{scene.name}: both rings caught ({args.distribution}, {args.mc_runs} runs, "
-            f"seed {args.seed})",
+            title=f"{scene.name}: {_rings_caught(len(scene.rings))} ({args.distribution}, "
+            f"{args.mc_runs} runs, seed {args.seed})",
+            paper_points=str(args.scene) == "rings",  # the paper's own scene, built in
         )
+        for text in _missed_ring_warnings(scene, catch):
+            warnings.append(text)
+            print(f"sensiplan optimise: warning: {text}", file=sys.stderr)
     payload = {
         "status": "exact_solution",
         "scene": scene.name,
@@ -419,6 +430,7 @@ def run(args: argparse.Namespace) -> int:
         "verdict_initial": verdicts["ra-samp"]["before"],
         "verdict": verdicts["ra-samp"]["after"],
         "total_time_s": time.perf_counter() - started,
+        "warnings": warnings,
         **meta,
     }
     write_json_atomic(out_dir / "result.json", payload)
@@ -497,6 +509,32 @@ def _finite(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
+def _rings_caught(count: int) -> str:
+    """'the ring caught', 'both rings caught' or 'all N rings caught'."""
+    return {1: "the ring caught", 2: "both rings caught"}.get(count, f"all {count} rings caught")
+
+
+def _missed_ring_warnings(scene: object, catch: dict) -> list[str]:
+    """One warning per ring that RA-SAMP's final trajectory does not pass: its nominal closed
+    loop's tip crosses the ring's plane forwards farther from the centre than the inner radius,
+    or never (the catch rate then says nothing about accuracy)."""
+    after = catch.get("ra-samp", {}).get("after")
+    if not after:
+        return []
+    out = []
+    for index, ring in enumerate(scene.rings):
+        miss = after["nominal_miss_m"][index]
+        rate = 100 * after[f"ring_{index}"]
+        if miss is None:
+            out.append(f"rings[{index}]: the optimised trajectory's nominal tip never crosses "
+                       f"the ring forwards (along its axis); caught in {rate:.0f} % of runs")
+        elif miss > ring.inner_radius:
+            out.append(f"rings[{index}]: the optimised trajectory's nominal tip passes "
+                       f"{miss:.3g} m from the centre, outside the inner radius "
+                       f"{ring.inner_radius:g} m; caught in {rate:.0f} % of runs")
+    return out
+
+
 def _summary(scene, result, verdicts, catch, out_dir) -> str:
     text = (
         f"optimise on {scene.name}: A-Optim kept {result.accepted} of {result.iterations} "
@@ -514,5 +552,5 @@ def _summary(scene, result, verdicts, catch, out_dir) -> str:
                 parts.append(
                     f"{arm} {phase} {100 * rates['both']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
                 )
-        text += "; both rings caught: " + ", ".join(parts)
+        text += f"; {_rings_caught(len(scene.rings))}: " + ", ".join(parts)
     return text + f". Files in {out_dir}."

@@ -1,4 +1,4 @@
-"""Ring-catching figure: share of runs catching both rings against the ring's inner radius."""
+"""Ring-catching figure: share of runs catching every ring against the ring's inner radius."""
 
 from __future__ import annotations
 
@@ -22,10 +22,12 @@ def plot_catch_vs_radius(
     curves: dict[str, dict[str, list[dict[str, Any]]]],
     inner_radius_m: float | None = None,
     title: str = "ring catching",
+    paper_points: bool = False,
 ) -> Path:
     """One line per arm and phase (curves[arm][phase] = [{radius_m, both, both_ci95}]): the
     both-ring catch rate [%] against the inner radius [cm], with its 95 % Wilson band; the
-    scene's radius and the paper's two rates are marked. Arms other than ra-samp are dashed
+    scene's radius is marked, and with paper_points (the paper's own rings scene) the paper's
+    two rates at it. Arms other than ra-samp are dashed
     (their line may lie on ra-samp's before-line when both planners found the same legs)."""
     path = Path(path)
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -44,10 +46,11 @@ def plot_catch_vs_radius(
             ax.fill_between(r, lo, hi, color=line.get_color(), alpha=0.15)
     if inner_radius_m is not None:
         ax.axvline(100 * inner_radius_m, color="grey", lw=0.8, ls=":")
-        for (label, rate), marker in zip(PAPER_POINTS, ("x", "*"), strict=True):
+        for (label, rate), marker in zip(PAPER_POINTS if paper_points else (), ("x", "*"),
+                                         strict=False):  # fmt: skip
             ax.plot([100 * inner_radius_m], [100 * rate], marker, ms=10, color="k", label=label)
     ax.set_xlabel("ring inner radius [cm]")
-    ax.set_ylabel("runs catching both rings [%]")
+    ax.set_ylabel("runs catching every ring [%]")
     ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")

@@ -733,7 +733,25 @@ def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None
     )
     _check_bound_scales(scene, filename)
     _check_states(scene, filename, spec)
+    _check_rings(scene, filename)
     return scene
+
+
+def _check_rings(scene: Scene, filename: str) -> None:
+    """Refuse a ring whose opening (centre +- inner radius across its axis) is not inside the
+    workspace: the robot could not pass it."""
+    lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
+    for index, ring in enumerate(scene.rings):
+        axis = np.asarray(ring.axis, float) / np.linalg.norm(ring.axis)
+        # half extent of the opening's disc along each world axis: r sqrt(1 - a_i^2)
+        reach = ring.inner_radius * np.sqrt(np.clip(1.0 - axis**2, 0.0, 1.0))
+        center = np.asarray(ring.center, float)
+        if np.any(center - reach < lo) or np.any(center + reach > hi):
+            raise SceneError(
+                f"{filename}: rings[{index}].center: the ring's opening (inner radius "
+                f"{ring.inner_radius:g} m) is not inside the workspace "
+                f"{lo.tolist()}..{hi.tolist()}, got {_format_value(center.tolist())}"
+            )
 
 
 #: The longest a planned motion may take to cross the workspace at v_max, or to reach one
