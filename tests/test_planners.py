@@ -395,3 +395,22 @@ def test_a_problem_with_another_sample_time_is_refused() -> None:
 
     with pytest.raises(ValueError, match="sample_time_s must be 0.05 s"):
         PlanningProblem.from_scene(load_scene("window"), sample_time_s=0.1)
+
+
+def test_compilation_inside_solve_does_not_use_up_the_time_limit(monkeypatch) -> None:
+    """The time limit counts planning time, the measure planning_time_s reports: wall time
+    less the JAX compilation inside solve (a review: optimise legs with --time-limit 3 ended
+    after 0 iterations, their limit spent compiling). Here every second inside solve counts
+    as compilation, so a 1 ms limit never fires and the iteration limit ends the run."""
+    import time
+
+    import sensiplan.planners.core as core
+
+    _, problem, context, estimators = setup("gap")
+    planner = build_planner("rrt", problem, context, parameters=planner_parameters(
+        "rrt", seed=0, goal_bias=0.0, connect_goal=False), estimators=estimators)  # fmt: skip
+    monkeypatch.setattr(core, "compile_seconds", time.perf_counter)
+    result = planner.solve(time_limit_s=1e-3, max_iterations=3)
+    assert "time limit" not in result.reason and planner.iterations == 3, result.reason
+    monkeypatch.undo()
+    assert "time limit" in planner.solve(time_limit_s=1e-9, max_iterations=10).reason

@@ -233,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
     estimators = {"nominal": make_estimator("nominal", context)}
     estimators["exact"] = make_estimator("exact", context)
     print(f"{args.planner} legs on {scene.name}: compiling the edge checks ...", file=sys.stderr)
-    compile_time = warm_up(estimators, all_batch_sizes=True)
+    compile_time = warm_up(estimators, all_batch_sizes=True, problem=problem)
 
     def legs_with(planner: str, seed_offset: int):
         def solve_leg(leg_problem, k):

@@ -933,8 +933,11 @@ class TreePlanner:
     ) -> PlannerResult:
         """Grow the tree until a termination condition holds: the planner's own rule
         (``default_stop``), ``stop`` (any composition of `planners.termination` conditions),
-        ``time_limit_s`` [s] of wall time or ``max_iterations`` iterations, checked in that
-        order before every iteration. Calling it again continues the same tree."""
+        ``time_limit_s`` [s] of planning time or ``max_iterations`` iterations, checked in that
+        order before every iteration. Planning time is wall time less the JAX compilation
+        inside ``solve`` (a shape no warm-up compiled; reported as
+        ``stats["jit_compile_time_s"]``), the same measure as the result's planning_time_s, so
+        a compilation never uses the limit up. Calling it again continues the same tree."""
         if not time_limit_s > 0:
             raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
         rules: list[TerminationCondition] = [self.default_stop()]
@@ -958,7 +961,7 @@ class TreePlanner:
             self._try_connect_goal([0])
             self._after_iteration()
         while True:
-            elapsed = time.perf_counter() - started
+            elapsed = time.perf_counter() - started - (compile_seconds() - compiled_before)
             state = PlannerProgress(
                 self.iterations, elapsed, self._solution_ready(), self._best_by_iteration
             )

@@ -22,7 +22,8 @@ from typing import ClassVar, final
 
 @dataclass(frozen=True)
 class PlannerProgress:
-    """What a condition sees: iterations done, wall time elapsed_s [s] since ``solve`` began,
+    """What a condition sees: iterations done, planning time elapsed_s [s] since ``solve`` began
+    (wall time less the JAX compilation inside it),
     whether the goal is in the tree, and the best solution cost [s] after every iteration
     (inf before the first solution)."""
 
@@ -50,7 +51,8 @@ class TerminationCondition(abc.ABC):
 @final
 @dataclass(frozen=True)
 class TimeLimit(TerminationCondition):
-    """Stop after ``seconds`` [s] of wall time."""
+    """Stop after ``seconds`` [s] of planning time (``PlannerProgress.elapsed_s``: wall time
+    less the JAX compilation inside ``solve``)."""
 
     seconds: float
     is_limit: ClassVar[bool] = True
