@@ -166,3 +166,31 @@ def test_verdict_rejects_bad_arguments(system, window):
         monte_carlo_verdict(system, window, traj, runs=0)
     with pytest.raises(ValueError, match="delta_p must be 6 non-negative numbers"):
         monte_carlo_verdict(system, window, traj, delta_p=-np.ones(6))
+
+
+def test_tube_containment_counts_boxes_inside_the_grown_nominal_box() -> None:
+    """tube_containment against a hand count: unrotated robot box, tube radii 1 cm in x only;
+    runs at the nominal pose (inside, also 1e-5 m off: the RK4-step difference between the
+    tubes and the runs with zero uncertainty), 0.9 cm off in x (inside), 1.1 cm off (outside)."""
+    from sensiplan.evaluation.verdict import CONTAINMENT_SLACK_M, tube_containment
+    from sensiplan.scenes import load_scene
+    from sensiplan.sensitivity import Tubes
+
+    scene = load_scene("window")
+    t = 4
+    nominal = np.tile([0.0, 0.0, 1.0], (t, 1))
+    tubes = Tubes(t_s=np.arange(t) * 0.05, q=np.zeros((t, 13)), u=np.zeros((t, 4)),
+                  r_q=np.zeros((t, 13)), r_u=np.zeros((t, 4)), Pi=np.zeros((t, 13, 6)),
+                  Theta=np.zeros((t, 4, 6)), positions=nominal,
+                  rotations=np.tile(np.eye(3), (t, 1, 1)), r_pos=np.tile([0.01, 0, 0], (t, 1)),
+                  r_rot=np.zeros((t, 3)))  # fmt: skip
+    offsets = np.array([0.0, 1e-5, 0.009, 0.011])
+    runs = nominal[None] + offsets[:, None, None] * np.array([1.0, 0.0, 0.0])
+    rotations = np.tile(np.eye(3), (4, t, 1, 1))
+    finite = np.ones((4, t), bool)
+    assert 1e-5 < CONTAINMENT_SLACK_M < 1e-3
+    assert tube_containment(scene, tubes, runs, rotations, finite) == 0.75
+    assert tube_containment(scene, tubes, runs[3:], rotations[3:], finite[3:]) == 0.0
+    # zero radii: only the runs on the nominal pose (within the slack) are inside
+    zero = Tubes(**{**tubes.__dict__, "r_pos": np.zeros((t, 3))})
+    assert tube_containment(scene, zero, runs, rotations, finite) == 0.5

@@ -65,6 +65,13 @@ CHECK_CHUNK = 4096
 #: Clearance (coal, one query per pose and obstacle): poses per run on the stride, then every
 #: substep within one stride of the run's three smallest strided values.
 CLEARANCE_POSES_PER_RUN = 400
+#: How far [m] a run's box corner may lie outside the tube and still count as inside
+#: (tube_containment): the planners' tubes (RK4 step 0.025 s) and the verdict's runs (2.5 ms)
+#: are integrated with different steps, so with zero uncertainty the runs, which are then the
+#: nominal loop, differ from the tubes' nominal poses by the integration difference (on a
+#: 5.15 s window plan: 4.1e-6 m in position, 2.6e-5 in the quaternion, about 1e-5 m at the
+#: corners). With a 1e-12 m slack such a plan read 1 % contained.
+CONTAINMENT_SLACK_M = 2e-5
 CHECK_METHOD = "substeps+motion-margin"
 
 
@@ -233,7 +240,7 @@ def tube_containment(
 ) -> float:
     """Share of (run, sample) pairs (finite ones) whose real robot box, posed at run_positions
     (n, T, 3) / run_rotations (n, T, 3, 3), lies inside the nominal box of ``tubes`` grown by its
-    position and orientation radii (all 8 corners, 1e-12 m slack)."""
+    position and orientation radii (all 8 corners, CONTAINMENT_SLACK_M slack)."""
     if tubes.r_pos is None or tubes.r_rot is None or tubes.positions is None:
         raise ValueError("tube_containment needs tubes with r_pos, r_rot and nominal poses")
     robot = scene.robot
@@ -250,7 +257,7 @@ def tube_containment(
     )
     centre = p_nom + r_nom @ c
     local = np.einsum("tji,ntkj->ntki", r_nom, real - centre[None, :, None, :])
-    inside = np.all(np.abs(local) <= half[None, :, None, :] + 1e-12, axis=(-1, -2))
+    inside = np.all(np.abs(local) <= half[None, :, None, :] + CONTAINMENT_SLACK_M, axis=(-1, -2))
     return float(inside[finite].mean()) if finite.any() else float("nan")
 
 
