@@ -641,6 +641,12 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
             "estimator_context": context.describe(),
             "scene": scene.name,
             "scene_source": getattr(scene, "source", ""),
+            "robot_box": {
+                "half_extents_m": np.asarray(scene.robot.half_extents, float).tolist(),
+                "center_m": np.asarray(scene.robot.center, float).tolist(),
+                "perch_tip_m": None if scene.robot.perch_tip is None
+                else np.asarray(scene.robot.perch_tip, float).tolist(),
+            },
         },
     )
     summary = result.to_dict()

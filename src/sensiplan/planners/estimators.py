@@ -216,6 +216,11 @@ class EstimatorContext:
         """JSON-ready record of the settings the estimators use."""
         return {
             "system": self.system.name,
+            # the nominal model the controller and the tubes use (scene files set its box
+            # delta_p, not these values)
+            "nominal_params": dict(zip(self.system.param_names,
+                                       np.asarray(self.system.nominal_params, float).tolist(),
+                                       strict=True)),
             "gains": self.gains.tolist(),
             "delta_p": np.asarray(self.delta_p).tolist(),
             "event_margin": np.asarray(self.event_margin).tolist(),
