@@ -112,7 +112,7 @@ def test_a_straight_pass_refuses_an_accelerating_accuracy_waypoint():
     spec["waypoints"][0]["pass_length"] = 0.0  # no pass: the acceleration is allowed
     assert scene_from_dict(spec, "w.toml").waypoints[0].pass_length_m == 0.0
     spec["waypoints"][0]["pass_length"] = -1.0
-    with pytest.raises(SceneError, match=r"pass_length: expected a non-negative number, got -1"):
+    with pytest.raises(SceneError, match=r"pass_length: expected a non-negative finite number, got -1"):
         scene_from_dict(spec, "w.toml")
 
 

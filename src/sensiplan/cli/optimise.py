@@ -57,6 +57,7 @@ from sensiplan.cli.common import (
 )
 from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
+from sensiplan.cli.plan import stall_diagnosis
 
 ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
 BASELINE_PLANNERS = ("rrt-star", "rrt", "none")
@@ -235,6 +236,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.planner} legs on {scene.name}: compiling the edge checks ...", file=sys.stderr)
     compile_time = warm_up(estimators, all_batch_sizes=True, problem=problem)
 
+    stalls: dict[int, dict] = {}  # leg index -> where a robust leg planner stalled
+
     def legs_with(planner: str, seed_offset: int):
         def solve_leg(leg_problem, k):
             print(f"  {planner}: leg {k + 1} of {len(scene.waypoints) + 1} ...", file=sys.stderr)
@@ -249,6 +252,10 @@ def run(args: argparse.Namespace) -> int:
                 max_iterations=None,
                 estimators=estimators,
             )
+            if not result.solved and planner in ROBUST_PLANNERS and seed_offset == 0:
+                stall = stall_diagnosis(leg_problem, result, estimators["exact"])
+                if stall is not None:
+                    stalls[k] = stall
             return result
 
         return plan_through_waypoints(scene, problem, solve_leg)
@@ -276,9 +283,12 @@ def run(args: argparse.Namespace) -> int:
     if plan.trajectory is None:
         write_json_atomic(
             out_dir / "result.json",
-            {"status": plan.status, "reason": "a leg was not solved", "legs": plan.legs, **meta},
-        )
-        print(f"optimise on {scene.name}: leg planning {plan.status}; see {out_dir}/result.json")
+            {"status": plan.status, "reason": "a leg was not solved", "legs": plan.legs,
+             "stall": {str(k): v for k, v in stalls.items()} or None, **meta},
+        )  # fmt: skip
+        where = "".join(f" Leg {k + 1}: {v['text']}" for k, v in sorted(stalls.items()))
+        print(f"optimise on {scene.name}: leg planning {plan.status}; see "
+              f"{out_dir}/result.json.{where}")  # fmt: skip
         return 1
 
     steering = problem.steering
