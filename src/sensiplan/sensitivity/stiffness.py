@@ -21,7 +21,10 @@ from sensiplan.dynamics.system import REF_DIM, REF_POSITION, REF_YAW, ClosedLoop
 STEP_FACTOR = 0.5
 
 
-@partial(jax.jit, static_argnames=("system",))
+# Run once per command: XLA's LLVM optimisation level 0 compiles it in 1.8 instead of 3.0 s of
+# CPU (the Lee feed-forward's state derivatives make it a large program).
+@partial(jax.jit, static_argnames=("system",),
+         compiler_options={"xla_backend_optimization_level": 0})
 def _at_rest(system: ClosedLoopSystem, ref: jax.Array, p_c: jax.Array,
              gains: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(Jacobian of the closed loop, inputs u) at the system's initial state on ref."""
