@@ -148,7 +148,8 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         type=float,
         default=60.0,
         metavar="S",
-        help="planning time limit per plan [s] (default 60 for plan, 120 for benchmark)",
+        help="planning time limit per plan [s] (default 60 for plan, 120 for benchmark; JAX "
+        "compilation inside planning does not count)",
     )
     parser.add_argument(
         "--max-iterations",
