@@ -112,7 +112,8 @@ def test_a_straight_pass_refuses_an_accelerating_accuracy_waypoint():
     spec["waypoints"][0]["pass_length"] = 0.0  # no pass: the acceleration is allowed
     assert scene_from_dict(spec, "w.toml").waypoints[0].pass_length_m == 0.0
     spec["waypoints"][0]["pass_length"] = -1.0
-    with pytest.raises(SceneError, match=r"pass_length: expected a non-negative finite number, got -1"):
+    with pytest.raises(SceneError,
+                       match=r"pass_length: expected a non-negative finite number, got -1"):
         scene_from_dict(spec, "w.toml")
 
 
@@ -170,7 +171,7 @@ def test_rings_the_optimised_pass_misses_are_named_and_the_wording_counts_rings(
     after = {"nominal_miss_m": [0.02, 0.3, None], "ring_0": 0.9, "ring_1": 0.0, "ring_2": 0.0}
     found = _missed_ring_warnings(SimpleNamespace(rings=rings), {"ra-samp": {"after": after}})
     assert len(found) == 2
-    assert found[0].startswith("rings[1]: the optimised trajectory's nominal tip passes 0.3 m")
-    assert found[1].startswith("rings[2]: the optimised trajectory's nominal tip never crosses")
+    assert found[0].startswith("rings[1]: the optimised trajectory's planned tip passes 0.3 m")
+    assert found[1].startswith("rings[2]: the optimised trajectory's planned tip never crosses")
     assert [_rings_caught(n) for n in (1, 2, 3)] == [
         "the ring caught", "both rings caught", "all 3 rings caught"]

@@ -67,7 +67,7 @@ def test_a_stiff_loop_diverges_at_the_fixed_step_and_not_at_the_chosen_one() -> 
     gains = np.array([400.0, 300.0, 10.0])
     rate = fastest_mode_rate(system, np.zeros(3), 0.0, gains)
     step = stable_step_s(rate)
-    assert step == pytest.approx(STEP_FACTOR / rate) and step < PLANNING_MAX_STEP_S / 10
+    assert step == pytest.approx(STEP_FACTOR / rate) and step < PLANNING_MAX_STEP_S / 5
     t = np.arange(41) * 0.05
     s = 0.5 * (1 - np.cos(np.pi * t / t[-1]))
     traj = DesiredTrajectory(
@@ -86,7 +86,7 @@ def test_a_stiff_loop_diverges_at_the_fixed_step_and_not_at_the_chosen_one() -> 
 
     fixed, chosen, fine = pi_max(PLANNING_MAX_STEP_S), pi_max(step), pi_max(step / 4)
     assert not fixed < 1e3, f"the fixed step blows up ({fixed})"
-    assert chosen == pytest.approx(fine, rel=1e-3), (chosen, fine)
+    assert chosen == pytest.approx(fine, rel=1e-2), (chosen, fine)
 
 
 STIFF = """
@@ -151,3 +151,17 @@ def test_bounds_so_small_that_motions_take_hours_are_refused() -> None:
         with pytest.raises(SceneError) as info:
             scene_from_dict({**data, "bounds": {field: value}}, "slow.toml")
         assert f"slow.toml: {text}" in str(info.value), str(info.value)
+
+
+def test_optimise_refuses_gains_its_fixed_steps_cannot_integrate(tmp_path, capsys) -> None:
+    # K_Omega_xy = 5: 332 1/s at rest; A-Optim's candidates (up to 1.5x) and the catch runs
+    # step 0.01 s (h |lambda| = 5 at 1.5x), where a rollout's sensitivity is NaN (a review)
+    text = STIFF.replace("200, 200, 8]", "5, 5, 0.08]") + (
+        "[[waypoints]]\nposition = [0, 0, 1]\naccuracy = true\n"
+    )
+    (tmp_path / "stiff.toml").write_text(text)
+    code, out, err = run_cli(["optimise", tmp_path / "stiff.toml", "--out", tmp_path / "o"],
+                             capsys)  # fmt: skip
+    line = one_line(err)
+    assert code == 2 and "stiff.toml: overrides.gains: optimise integrates A-Optim's" in line
+    assert not (tmp_path / "o").exists()

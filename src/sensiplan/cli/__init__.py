@@ -230,7 +230,10 @@ def _unraisable_hook(default: Callable[[Any], None]) -> Callable[[Any], None]:
 
     def hook(unraisable: Any) -> None:
         if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
-            timer = threading.Timer(0.05, signal.pthread_kill, (main_thread, signal.SIGINT))
+            # send again the signal that was swallowed (a SIGTERM stays a SIGTERM: status 143)
+            terminated = issubclass(unraisable.exc_type, Terminated)
+            signum = signal.SIGTERM if terminated else signal.SIGINT
+            timer = threading.Timer(0.05, signal.pthread_kill, (main_thread, signum))
             timer.daemon = True
             timer.start()
             return

@@ -226,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
     # the paper's A-Optim and catch rates over the scene's box; the ring events are simulated
     context = stiffness_checked_context(EstimatorContext.from_scene, scene, system=system,
                                         seed=args.seed, events_as_uncertainty=False)
+    _check_optimise_stiffness(scene, system, context)
     # the parameter box and events must keep the true parameters physical (mass > 0)
     check_parameters(scene=scene, system=system, delta_p=context.delta_p,
                      field="overrides.delta_p" if scene.delta_p is not None else "delta_p")
@@ -519,15 +520,41 @@ def _finite(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
+def _check_optimise_stiffness(scene: object, system: object, context: object) -> None:
+    """Refuse gains that A-Optim's candidates (gains drawn up to gain_scale_range's top times
+    the scene's) or the catch runs, both integrated with fixed 0.01 s RK4 steps, would make
+    unstable or inaccurate: the fastest mode at rest at the top gains must keep h |lambda| <=
+    STEP_FACTOR at those steps (the planners' own checks choose their step; stiffness.py)."""
+    from sensiplan.optimisation import AOptimParameters
+    from sensiplan.optimisation.catch import CATCH_SAMPLE_S
+    from sensiplan.sensitivity.stiffness import STEP_FACTOR, fastest_mode_rate
+
+    params = AOptimParameters()
+    top = float(params.gain_scale_range[1])
+    step = max(float(params.max_step_s), float(CATCH_SAMPLE_S))
+    rate = fastest_mode_rate(system, scene.start.position, scene.start.yaw,
+                             top * np.asarray(context.gains, float))  # fmt: skip
+    if rate * step > STEP_FACTOR:
+        field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
+        raise CliError(
+            f"{scene.source or scene.name}: {field}: optimise integrates A-Optim's candidates "
+            f"(gains up to {top:g}x) and the catch runs with {step:g} s RK4 steps; at {top:g}x "
+            f"these gains the closed loop's fastest mode at rest is {rate:.4g} 1/s (h |lambda| "
+            f"= {rate * step:.2g}, at most {STEP_FACTOR:g}), got "
+            f"{np.asarray(context.gains).tolist()}"
+        )
+
+
 def _rings_caught(count: int) -> str:
     """'the ring caught', 'both rings caught' or 'all N rings caught'."""
     return {1: "the ring caught", 2: "both rings caught"}.get(count, f"all {count} rings caught")
 
 
 def _missed_ring_warnings(scene: object, catch: dict) -> list[str]:
-    """One warning per ring that RA-SAMP's final trajectory does not pass: its nominal closed
-    loop's tip crosses the ring's plane forwards farther from the centre than the inner radius,
-    or never (the catch rate then says nothing about accuracy)."""
+    """One warning per ring that RA-SAMP's final trajectory does not pass: the perch tip at its
+    desired poses (``catch.nominal_ring_times``) crosses the ring's plane forwards farther from
+    the centre than the inner radius, or never (the catch rate then says nothing about
+    accuracy)."""
     after = catch.get("ra-samp", {}).get("after")
     if not after:
         return []
@@ -536,10 +563,10 @@ def _missed_ring_warnings(scene: object, catch: dict) -> list[str]:
         miss = after["nominal_miss_m"][index]
         rate = 100 * after[f"ring_{index}"]
         if miss is None:
-            out.append(f"rings[{index}]: the optimised trajectory's nominal tip never crosses "
+            out.append(f"rings[{index}]: the optimised trajectory's planned tip never crosses "
                        f"the ring forwards (along its axis); caught in {rate:.0f} % of runs")
         elif miss > ring.inner_radius:
-            out.append(f"rings[{index}]: the optimised trajectory's nominal tip passes "
+            out.append(f"rings[{index}]: the optimised trajectory's planned tip passes "
                        f"{miss:.3g} m from the centre, outside the inner radius "
                        f"{ring.inner_radius:g} m; caught in {rate:.0f} % of runs")
     return out

@@ -41,7 +41,7 @@ in a voxel grid of the free space, with velocities along it (planners/README.md)
 the paper's sampler. The scene's `[planning]` table can set either; result.json records both.
 
 CHECKS: the robust planners check every edge in continuous time (every RK4 substep, 25 ms by
-default, `--max-step`; the robot box grown by the position and orientation tubes and the motion
+default, less for gains stiffer than the defaults (sensitivity/stiffness.py), `--max-step`; the robot box grown by the position and orientation tubes and the motion
 to the next substep, evaluation/README.md); `--tube-bound box` uses the bound over the whole
 delta_p box instead of the paper's ellipsoid. The verdict checks every 2.5 ms substep of every
 run (`check_method`, `check_step_s` in result.json), draws the parameters in the delta_p box
@@ -203,7 +203,8 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         default=None,
         metavar="S",
         help="largest RK4 substep of the robust edge checks [s]; every substep is checked "
-        "(default 0.025, two per 0.05 s sample; 0.01 is the step of `sensiplan tubes`)",
+        "(default 0.025, two per 0.05 s sample, or 0.05/n s where stiff gains need it: h |lambda| "
+        "<= 1 for the closed loop's fastest mode; 0.01 is the step of `sensiplan tubes`)",
     )
     parser.add_argument(
         "--tube-bound",

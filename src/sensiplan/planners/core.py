@@ -954,7 +954,8 @@ class TreePlanner:
         if not self._root_ready:
             invalid = self._invalid_endpoint()
             if invalid is not None:
-                return self._result(*invalid, time.perf_counter() - started)
+                compiled = compile_seconds() - compiled_before
+                return self._result(*invalid, time.perf_counter() - started - compiled)
         self._ensure_root()
         last_report = -1.0
         if self.parameters.connect_goal and self.goal_index < 0 and len(self.tree) == 1:

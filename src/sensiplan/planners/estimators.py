@@ -51,6 +51,7 @@ from sensiplan.evaluation.robustness import (
 from sensiplan.planners.core import EdgeResult, NodeState, TubeEstimator, flat_vector
 from sensiplan.scenes.collision import world_collision_free
 from sensiplan.sensitivity.rollout import (
+    NOMINAL_SAMPLE_TIME_S,
     RolloutState,
     batched_closed_loop_rollout,
     initial_rollout_state,
@@ -155,9 +156,11 @@ class EstimatorContext:
 
         max_step_s [s]: the RK4 substep bound; None: PLANNING_MAX_STEP_S, or less where the
         closed loop at rest at the start is stiffer (``sensitivity.stiffness``: h |lambda| <=
-        0.5 for its fastest mode). Raises ValueError for gains that would need a step below
-        MIN_PLANNING_STEP_S, and for input bounds that the robot at rest at the start does not
-        fit (``sensitivity.stiffness.rest_inputs``: no trajectory can start)."""
+        1 for its fastest mode), rounded down to 0.05 s / n so that contexts of different gains
+        with the same substep count share one compiled edge check. Raises ValueError for
+        non-finite gains, gains that would need a step below MIN_PLANNING_STEP_S, and input
+        bounds that the robot at rest at the start does not fit
+        (``sensitivity.stiffness.rest_inputs``: no trajectory can start)."""
         from sensiplan.scenes import CollisionChecker
         from sensiplan.scenes.scene import event_margin
 
@@ -168,6 +171,8 @@ class EstimatorContext:
         box = pick(delta_p, scene.delta_p, system.delta_p)
         margin = event_margin(scene, len(box)) if events_as_uncertainty else np.zeros(len(box))
         gains = pick(gains, scene.gains, system.default_gains)
+        if not np.all(np.isfinite(gains)):
+            raise ValueError(f"gains: expected finite numbers, got {gains.tolist()}")
         input_min = pick(None, scene.input_min, system.input_min)
         input_max = pick(None, scene.input_max, system.input_max)
         at_rest = rest_inputs(system, scene.start.position, scene.start.yaw, gains)
@@ -184,7 +189,9 @@ class EstimatorContext:
         rate = fastest_mode_rate(system, scene.start.position, scene.start.yaw, gains)
         if max_step_s is None:
             max_step_s = min(PLANNING_MAX_STEP_S, stable_step_s(rate))
-            if not max_step_s >= MIN_PLANNING_STEP_S:
+            if max_step_s >= MIN_PLANNING_STEP_S:
+                max_step_s = NOMINAL_SAMPLE_TIME_S / substeps_per_interval(max_step_s)
+            else:
                 raise ValueError(
                     f"the gains make the closed loop too stiff to plan with: its fastest mode "
                     f"at rest at the start is {rate:.4g} 1/s, so the planners' RK4 checks would "

@@ -1,10 +1,11 @@
 """How fast the closed loop's fastest mode is, and the RK4 step it allows.
 
 The rollouts integrate with a fixed RK4 step. RK4 is stable for h |lambda| up to about 2.8 and
-accurate well below it; the planners' 0.025 s step gives h |lambda| = 0.44 for the fastest mode
-of the quadrotor with the default Lee gains (17.5 1/s at hover). Stiffer gains (a review raised
-K_Omega_xy from 0.5 to 2.0 N m s/rad: 131 1/s, h |lambda| = 3.3) made the fixed step diverge,
-giving 86 km tubes. ``stable_step_s`` keeps h |lambda| <= STEP_FACTOR.
+accurate well below it (at h lambda = -1 its one-step factor is 0.375 against exp(-1) = 0.368);
+the planners' 0.025 s step gives h |lambda| = 0.44 for the fastest mode of the quadrotor with the
+default Lee gains (17.5 1/s at hover). Stiffer gains (a review raised K_Omega_xy from 0.5 to
+2.0 N m s/rad: 131 1/s, h |lambda| = 3.3) made the fixed step diverge, giving 86 km tubes.
+``stable_step_s`` keeps h |lambda| <= STEP_FACTOR.
 """
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ import numpy as np
 
 from sensiplan.dynamics.system import REF_DIM, REF_POSITION, REF_YAW, ClosedLoopSystem
 
-#: h |lambda_max| the step keeps to (0.44 for the default gains at the planners' 0.025 s).
-STEP_FACTOR = 0.5
+#: h |lambda_max| the step keeps to (0.44 for the default gains at the planners' 0.025 s, 0.61
+#: with the "flatness" and "yaw" feed-forwards, whose fastest mode is 24.6 1/s).
+STEP_FACTOR = 1.0
 
 
 # Run once per command: XLA's LLVM optimisation level 0 compiles it in 1.8 instead of 3.0 s of
