@@ -41,8 +41,9 @@ in a voxel grid of the free space, with velocities along it (planners/README.md)
 the paper's sampler. The scene's `[planning]` table can set either; result.json records both.
 
 CHECKS: the robust planners check every edge in continuous time (every RK4 substep, 25 ms by
-default, less for gains stiffer than the defaults (sensitivity/stiffness.py), `--max-step`; the robot box grown by the position and orientation tubes and the motion
-to the next substep, evaluation/README.md); `--tube-bound box` uses the bound over the whole
+default, less for much stiffer gains (sensitivity/stiffness.py), `--max-step`; the robot box
+grown by the position and orientation tubes and the motion to the next substep,
+evaluation/README.md); `--tube-bound box` uses the bound over the whole
 delta_p box instead of the paper's ellipsoid. The verdict checks every 2.5 ms substep of every
 run (`check_method`, `check_step_s` in result.json), draws the parameters in the delta_p box
 (`--mc-sampling`) and reports `tube_containment`, the share of samples whose real robot box lies
