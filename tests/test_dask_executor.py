@@ -204,7 +204,7 @@ def test_optimise_monte_carlo_on_a_local_dask_cluster_equals_the_local_run(
                             score, [(0, 0.01)], self.parameters.iterations, 1)  # fmt: skip
 
     monkeypatch.setattr(benchmark, "plan_once", plan_once)
-    monkeypatch.setattr(benchmark, "warm_up", lambda estimators, all_batch_sizes=False: 0.0)
+    monkeypatch.setattr(benchmark, "warm_up", lambda estimators, **options: 0.0)
     monkeypatch.setattr(AOptim, "optimise", optimise)
     common = ["optimise", "rings", "--iterations", "4", "--mc-runs", "4", "--seed", "3",
               "--curve-radii", "0.02,0.05"]  # fmt: skip

@@ -136,7 +136,7 @@ def test_optimise_writes_catch_rates_of_both_arms(monkeypatch, tmp_path):
         return _Leg(leg_problem.steering.steer(leg_problem.start, leg_problem.goal)), None
 
     monkeypatch.setattr(benchmark, "plan_once", plan_once)
-    monkeypatch.setattr(benchmark, "warm_up", lambda estimators, all_batch_sizes=False: 0.0)
+    monkeypatch.setattr(benchmark, "warm_up", lambda estimators, **options: 0.0)
     out = tmp_path / "o"
     code = main(["optimise", "rings", "--iterations", "8", "--mc-runs", "6", "--seed", "3",
                  "--curve-radii", "0.02,0.05", "--out", str(out)])  # fmt: skip

@@ -108,3 +108,47 @@ def test_a_turn_that_fits_only_in_the_open_is_placed_there(name) -> None:
     assert state[3] == pytest.approx(start[3]), "no turn before the stretch"
     sampler._set_yaw(state, 0.5 * float(at[2] + 1.0), 0.0)
     assert state[3] == pytest.approx(start[3] + _wrap(goal[3] - start[3])), "turned after it"
+
+
+def test_free_yaw_finds_the_yaw_a_slot_needs_and_turns_back() -> None:
+    """`long_slot`: no guide exists at the start yaw (90 deg); free mode searches the guide at
+    other yaws, finds one (the box fits the slot only near yaw 0 or 180 deg), places the turns
+    where the box is free at every yaw of them, and r-sarrt's plan passes the slot at that
+    yaw, robustly, turning no more than a half turn away from the start yaw."""
+    from sensiplan.planners.guide import robot_blocked
+    from sensiplan.planners.sampling import (
+        ModeSampler,
+        _cached_guide,
+        _free_yaw_guide,
+        free_yaw_schedule,
+    )
+
+    scene = load_scene(SCENES / "long_slot.toml")
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.yaw == "free"
+    start = np.asarray(problem.start.vector)
+    assert _cached_guide(problem, start, np.asarray(problem.goal.vector), (start[3],)) is None
+    guide, (at, offset) = _free_yaw_guide(problem)
+    assert np.allclose(free_yaw_schedule(problem)[1], offset)
+    slot_yaw = start[3] + offset[np.argmax(np.abs(offset))]
+    assert abs(math.cos(slot_yaw)) > math.cos(math.radians(5.0)), "along the slot"
+    # every guide point is free at the yaw the schedule gives there
+    progress = guide.arc_length_m / guide.length_m
+    yaws = start[3] + np.interp(progress, at, offset)
+    for point, yaw in zip(guide.points, yaws, strict=True):
+        assert not robot_blocked(scene, point[None], float(yaw))[0]
+    assert offset[-1] == pytest.approx(0.0) and np.max(np.abs(offset)) <= math.pi + 1e-9
+    assert ModeSampler(problem, seed=0).stats["turn_placed"]
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                            parameters=planner_parameters("r-sarrt", seed=1))
+    result = planner.solve(time_limit_s=600.0, max_iterations=60)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    exact = estimators["exact"]
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    wall = np.argmin(np.abs(result.trajectory.position[:, 0]))
+    assert abs(math.cos(result.trajectory.yaw[wall])) > math.cos(math.radians(10.0))
+    assert np.max(np.abs(result.trajectory.yaw - start[3])) <= math.pi + 1e-6

@@ -6,7 +6,11 @@ extension, estimator checks, goal connection and stop rules are those of ``plann
 Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
 
 * ``free``: yaw uniform in [-pi, pi] with random yaw rate and acceleration (``StateSampler``,
-  the paper). Nothing limits how the yaw winds along a plan.
+  the paper). Nothing limits how the yaw winds along a plan. With guided sampling, where no
+  guide exists at the start yaw (a slot only another yaw passes), the guide is searched at the
+  goal yaw and at the start yaw +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
+  guide connections follow a yaw plan along it (``free_yaw_schedule``): a turn to that yaw
+  where the box is free at every yaw of it, and a turn to the goal yaw after the narrow part.
 * ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
   connection turns to the goal yaw.
 * ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
@@ -401,7 +405,120 @@ def problem_guide(problem: Any) -> Any:
     if found is None and len(yaws) > 1:
         placed = _turn_guide(problem)
         found = None if placed is None else placed[0]
+    if found is None and problem.yaw == "free":
+        placed = _free_yaw_guide(problem)
+        found = None if placed is None else placed[0]
     return found
+
+
+#: ``free`` mode without a guide at the start yaw: the guide is searched at the goal yaw, then
+#: at the start yaw plus k of these steps (k = +-1, +-2, ... up to half a turn) [rad].
+FREE_GUIDE_YAW_STEP = math.pi / 8
+
+
+def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """``free`` mode where no guide exists at the start yaw (a slot that only another yaw
+    passes): (progress (M,), yaw offset from the start yaw (M,) [rad]) for np.interp, the yaw
+    the guided draws and guide connections take along the guide found at another yaw (see
+    ``_free_yaw_guide``); None otherwise."""
+    if problem.yaw != "free" or problem.scene is None or problem.sampling is None:
+        return None
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    if _cached_guide(problem, start, goal, (float(start[3]),)) is not None:
+        return None
+    placed = _free_yaw_guide(problem)
+    return None if placed is None else placed[1]
+
+
+def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
+    """(guide at a yaw psi, yaw schedule) for ``free`` mode: the first psi of the goal yaw, then
+    the start yaw +- k FREE_GUIDE_YAW_STEP (half and quarter turns first), where a guide exists
+    and two turns fit along it: from the start yaw to psi on a stretch free at every yaw between
+    them (every point before it free at the start yaw), and from psi to the goal yaw on a later
+    stretch (every point after it free at the goal yaw), each the longest such stretch
+    (cached)."""
+    key = ("free-yaw", tuple(np.round(problem.start.vector, 9)),
+           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
+           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    if key in problem.cache:
+        return problem.cache[key]
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    start_yaw, goal_yaw = float(start[3]), float(goal[3])
+    # quarter turns first (openings are mostly drawn along the axes), then finer steps
+    steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
+    order = sorted(range(1, steps + 1), key=lambda k: (-math.gcd(k, steps), k))
+    offsets = [float(wrap_angle(goal_yaw - start_yaw))]
+    for k in order:
+        offsets += [k * FREE_GUIDE_YAW_STEP] + ([-k * FREE_GUIDE_YAW_STEP] if k < steps else [])
+    placed = None
+    for offset in offsets:
+        if abs(float(wrap_angle(offset))) < math.radians(1.0):
+            continue  # the start yaw itself was tried
+        yaw = start_yaw + offset
+        guide = _cached_guide(problem, start, goal, (yaw,))
+        schedule = None if guide is None else _place_two_turns(
+            problem.scene, guide, start_yaw, yaw, start_yaw + offset
+            + float(wrap_angle(goal_yaw - yaw)))  # fmt: skip
+        if schedule is not None:
+            placed = (guide, schedule)
+            break
+    problem.cache[key] = placed
+    return placed
+
+
+def _turn_yaws(first: float, last: float) -> np.ndarray:
+    """Yaws every <= 22.5 deg from ``first`` to ``last`` [rad], both included."""
+    count = int(math.ceil(abs(last - first) / (math.pi / 8))) + 1
+    return np.linspace(first, last, max(count, 2))
+
+
+def _place_two_turns(
+    scene: Any, guide: Any, start_yaw: float, yaw: float, goal_yaw: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The yaw schedule of ``_free_yaw_guide`` along ``guide`` (built at ``yaw``), or None;
+    goal_yaw here is unwrapped relative to ``yaw`` (the second turn is the short way)."""
+    from sensiplan.planners.guide import robot_blocked
+
+    points, arc = guide.points, guide.arc_length_m
+
+    def free_at_all(yaws: np.ndarray, margin: float) -> np.ndarray:
+        free = np.ones(len(points), dtype=bool)
+        for value in yaws:
+            free &= ~robot_blocked(scene, points, float(value), margin)
+        return free
+
+    def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+        return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+    at_start = ~robot_blocked(scene, points, start_yaw)
+    at_goal = ~robot_blocked(scene, points, goal_yaw)
+    first_turn = abs(yaw - start_yaw) >= math.radians(1.0)
+    second_turn = abs(goal_yaw - yaw) >= math.radians(1.0)
+    for margin in (TURN_MARGIN_M, 0.0):
+        one = [(0, 0)] if not first_turn else [
+            (a, b) for a, b in runs(free_at_all(_turn_yaws(start_yaw, yaw), margin))
+            if b > a and np.all(at_start[:a])]  # fmt: skip
+        two = [(len(points) - 1, len(points) - 1)] if not second_turn else [
+            (a, b) for a, b in runs(free_at_all(_turn_yaws(yaw, goal_yaw), margin))
+            if b > a and np.all(at_goal[b + 1:])]  # fmt: skip
+        pairs = [(u, v) for u in one for v in two if v[0] >= u[1]]
+        if pairs:
+            u, v = max(pairs, key=lambda p: (arc[p[0][1]] - arc[p[0][0]])
+                       + (arc[p[1][1]] - arc[p[1][0]]))  # fmt: skip
+            total = max(guide.length_m, 1e-9)
+            d1, d2 = yaw - start_yaw, goal_yaw - yaw
+            knots = [(0.0, 0.0), (arc[u[0]], 0.0), (arc[u[1]], d1), (arc[v[0]], d1),
+                     (arc[v[1]], d1 + d2), (total, d1 + d2)]  # fmt: skip
+            at, offset = [], []
+            for where, value in knots:  # strictly increasing progress for np.interp
+                if at and where / total <= at[-1]:
+                    offset[-1] = value
+                    continue
+                at.append(where / total)
+                offset.append(value)
+            return np.asarray(at), np.asarray(offset)
+    return None
 
 
 def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple) -> Any:
@@ -513,12 +630,14 @@ class ModeSampler:
         started = time.perf_counter()
         self.guide = problem_guide(problem)
         self._turn = turn_schedule(problem) if self.guide is not None else None
+        # free mode whose guide needs another yaw: the guided draws follow this yaw plan
+        self._yaw_plan = free_yaw_schedule(problem) if self.guide is not None else None
         self.best_cost_s = math.inf
         self.stats: dict[str, Any] = {
             "yaw": self.mode,
             "sampling": "uniform" if self.options is None else "guided",
             "guide_found": self.guide is not None,
-            "turn_placed": self._turn is not None,
+            "turn_placed": self._turn is not None or self._yaw_plan is not None,
             "guide_length_m": None if self.guide is None else self.guide.length_m,
             "guide_time_s": time.perf_counter() - started,
             "draws_guided": 0,
@@ -776,7 +895,7 @@ class ModeSampler:
         state = np.zeros(12)
         state[0:3] = points[k]
         state[4:7] = speeds[k] * tangents[k]
-        if self.mode == "free":
+        if self.mode == "free" and self._yaw_plan is None:
             state[3] = flat[3]
         else:
             length = max(self.guide.length_m, 1e-9)
@@ -816,7 +935,7 @@ class ModeSampler:
         state = np.zeros(12)
         state[0:3] = position
         state[4:7] = velocity
-        if self.mode == "free":
+        if self.mode == "free" and self._yaw_plan is None:
             yaw = self._uniform.sample_many(1)[0]  # the paper's yaw DOF draw
             state[3], state[7], state[11] = yaw[3], yaw[7], yaw[11]
         else:
@@ -843,6 +962,15 @@ class ModeSampler:
         yaw_max_rate = 0.9 * float(self.bounds.v_max[3])
         start_yaw = self.start[3]
         progress = float(np.clip(progress, 0.0, 1.0))
+        if self.mode == "free" and self._yaw_plan is not None:
+            at, offset = self._yaw_plan
+            piece = int(np.clip(np.searchsorted(at, progress, side="right") - 1, 0, len(at) - 2))
+            slope = (offset[piece + 1] - offset[piece]) / max(at[piece + 1] - at[piece], 1e-12)
+            rate = float(slope) * max(progress_rate, 0.0) if 0.0 < progress < 1.0 else 0.0
+            state[3] = start_yaw + float(np.interp(progress, at, offset))
+            state[7] = float(np.clip(rate, -yaw_max_rate, yaw_max_rate))
+            state[11] = 0.0
+            return
         if self._turn is not None:  # the turn placed along the guide (turn_schedule)
             at, fraction = self._turn
             piece = int(np.clip(np.searchsorted(at, progress, side="right") - 1, 0, len(at) - 2))
