@@ -412,7 +412,10 @@ def run(args: argparse.Namespace) -> int:
                 f"the goal held at rest for {GOAL_HOVER_S:g} s fails the exact robust check "
                 f"({goal_problem}), so {planner_name} will probably not reach it"
                 + (" (its tube does not fit there: move the goal away from what it touches)"
-                   if goal_problem == "collision" else "")
+                   if goal_problem == "collision" else
+                   " (the inputs' tube at rest already leaves the input bounds, wherever the "
+                   "robot hovers: narrow the uncertainty box delta_p or widen the input bounds)"
+                   if goal_problem == "input bounds" else "")
             )
             status.done()
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
