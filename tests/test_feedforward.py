@@ -250,6 +250,17 @@ def test_feedforward_modes_have_their_own_names_and_features():
         make_quadrotor_system(feedforward="snap")
 
 
+def _attitude_rate_and_acceleration_jvp(thrust_dir, thrust_dir_dot, thrust_dir_ddot, yaw,
+                                         yaw_rate, yaw_acc):
+    """The reference: R, omega, omegadot by nested jax.jvp of rotation_from_thrust_and_yaw."""
+    (rot, omega), (_, omega_dot) = jax.jvp(
+        lee._attitude_and_rate,
+        (thrust_dir, yaw, thrust_dir_dot, yaw_rate),
+        (thrust_dir_dot, yaw_rate, thrust_dir_ddot, yaw_acc),
+    )
+    return rot, omega, omega_dot
+
+
 def test_closed_form_attitude_derivatives_equal_the_nested_jvp():
     # attitude_rate_and_acceleration differentiates the columns of R_d by hand; the nested jvp
     # of rotation_from_thrust_and_yaw is the independent reference, on random thrust directions
@@ -261,7 +272,7 @@ def test_closed_form_attitude_derivatives_equal_the_nested_jvp():
         yaw, yaw_rate, yaw_acc = rng.uniform(-7.0, 7.0), rng.normal() * 2.0, rng.normal() * 5.0
         args = (jnp.asarray(thrust), jnp.asarray(dot), jnp.asarray(ddot), yaw, yaw_rate, yaw_acc)
         closed = lee.attitude_rate_and_acceleration(*args)
-        nested = lee.attitude_rate_and_acceleration_jvp(*args)
+        nested = _attitude_rate_and_acceleration_jvp(*args)
         for name, a, b in zip(("R", "omega", "omegadot"), closed, nested, strict=True):
             scale = 1.0 + float(np.max(np.abs(np.asarray(b))))
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12 * scale,

@@ -124,7 +124,7 @@ def attitude_rate_and_acceleration(
     rotation_from_thrust_and_yaw, and this runs inside every RK4 stage of the "lee" feed-forward:
     the planners' batched exact edge check traces in 1.3-2.1 instead of 2.2-2.7 s (CPU, load
     7-9) and compiles to as many fused kernels (docs/results.md). The tests compare it with
-    the nested jvp (``attitude_rate_and_acceleration_jvp``) and with finite differences."""
+    the nested jax.jvp of rotation_from_thrust_and_yaw and with finite differences."""
     b3, b3_dot, b3_ddot = _unit_and_derivatives(thrust_dir, thrust_dir_dot, thrust_dir_ddot)
     cos_yaw, sin_yaw = jnp.cos(yaw), jnp.sin(yaw)
     zero = jnp.zeros_like(cos_yaw)
@@ -151,24 +151,6 @@ def attitude_rate_and_acceleration(
     )
     omega = jnp.sum(left * right_dot, axis=1)
     omega_dot = jnp.sum(left_dot * right_dot + left * right_ddot, axis=1)
-    return rot, omega, omega_dot
-
-
-def attitude_rate_and_acceleration_jvp(
-    thrust_dir: jax.Array,
-    thrust_dir_dot: jax.Array,
-    thrust_dir_ddot: jax.Array,
-    yaw: jax.Array,
-    yaw_rate: jax.Array,
-    yaw_acc: jax.Array,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The same as attitude_rate_and_acceleration, by nested jax.jvp of
-    rotation_from_thrust_and_yaw (exact; the independent reference its tests compare with)."""
-    (rot, omega), (_, omega_dot) = jax.jvp(
-        _attitude_and_rate,
-        (thrust_dir, yaw, thrust_dir_dot, yaw_rate),
-        (thrust_dir_dot, yaw_rate, thrust_dir_ddot, yaw_acc),
-    )
     return rot, omega, omega_dot
 
 
