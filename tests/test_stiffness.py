@@ -134,6 +134,14 @@ def test_input_bounds_the_hover_does_not_fit_are_refused(tmp_path, capsys) -> No
         assert code == 2 and f"hover.toml: overrides.{field}: the robot at rest at the start " \
             "needs u1 = 4626.5" in line, line
         assert not (tmp_path / "o").exists()
+    # squared rotor speeds cannot be negative: a lower bound below 0 would let the checks
+    # accept inputs the robot cannot make
+    text = STIFF.replace("gains = [20, 20, 25, 9, 9, 12, 4.6, 4.6, 0.8, 200, 200, 8]",
+                         "input_min = [0, -1, 0, 0]")  # fmt: skip
+    (tmp_path / "neg.toml").write_text(text)
+    code, _, err = run_cli(["plan", tmp_path / "neg.toml", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "neg.toml: overrides.input_min: u2 = -1 is below the lowest input " \
+        "the robot can produce (0)" in one_line(err)
 
 
 def test_bounds_so_small_that_motions_take_hours_are_refused() -> None:

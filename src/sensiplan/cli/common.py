@@ -391,7 +391,9 @@ def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any
             field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
             raise CliError(f"{name}: {field}: {text}") from None
         side = text.split(":", 1)[0]
-        if side in ("input_min", "input_max") and "at rest at the start" in text:
+        if side in ("input_min", "input_max") and (
+            "at rest at the start" in text or "lowest input the robot can produce" in text
+        ):
             given = getattr(scene, side) is not None
             field = f"overrides.{side}" if given else f"{side} (the default)"
             raise CliError(f"{name}: {field}: {text.split(': ', 1)[1]}") from None

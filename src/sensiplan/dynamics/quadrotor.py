@@ -254,4 +254,5 @@ def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
         gain_names=lee.GAIN_NAMES,
         reference_features=lee.REFERENCE_FEATURES.get(feedforward),
         param_lower_bounds=PARAM_LOWER_BOUNDS.copy(),
+        input_lower_bounds=np.zeros(4),  # squared rotor speeds
     )

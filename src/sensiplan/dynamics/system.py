@@ -54,6 +54,10 @@ class ClosedLoopSystem:
         parameters (e.g. a mass must stay > 0); -inf for a parameter with no bound, None for
         none at all. ``parameter_bound_violation`` checks an uncertainty box and parameter
         changes against them, so a caller can refuse what the dynamics cannot represent.
+    input_lower_bounds (input_dim,) or None: the lowest inputs the actuators can produce (e.g.
+        the quadrotor's squared rotor speeds >= 0); input bounds below them are refused
+        (``EstimatorContext.from_scene``), since the robust check and the verdict would then
+        accept inputs the robot cannot make.
 
     Hashing is by identity (eq=False) so a system can be a static argument of jax.jit;
     p, p_c and k_c are traced arrays, so changing gains never recompiles.
@@ -80,6 +84,7 @@ class ClosedLoopSystem:
     gain_names: tuple[str, ...] = ()
     reference_features: Callable | None = None
     param_lower_bounds: np.ndarray | None = None
+    input_lower_bounds: np.ndarray | None = None
 
     @property
     def state_dim(self) -> int:

@@ -175,6 +175,16 @@ class EstimatorContext:
             raise ValueError(f"gains: expected finite numbers, got {gains.tolist()}")
         input_min = pick(None, scene.input_min, system.input_min)
         input_max = pick(None, scene.input_max, system.input_max)
+        if system.input_lower_bounds is not None:
+            lowest = np.asarray(system.input_lower_bounds, float)
+            below = input_min < lowest
+            if below.any():
+                k = int(np.argmax(below))
+                raise ValueError(
+                    f"input_min: {system.input_names[k]} = {input_min[k]:.6g} is below the "
+                    f"lowest input the robot can produce ({lowest[k]:g}), got "
+                    f"{input_min.tolist()}"
+                )
         at_rest = rest_inputs(system, scene.start.position, scene.start.yaw, gains)
         outside = (at_rest < input_min) | (at_rest > input_max)
         if outside.any():
