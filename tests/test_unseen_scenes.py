@@ -152,3 +152,24 @@ def test_free_yaw_finds_the_yaw_a_slot_needs_and_turns_back() -> None:
     wall = np.argmin(np.abs(result.trajectory.position[:, 0]))
     assert abs(math.cos(result.trajectory.yaw[wall])) > math.cos(math.radians(10.0))
     assert np.max(np.abs(result.trajectory.yaw - start[3])) <= math.pi + 1e-6
+
+
+def test_velocity_yaw_takes_the_guide_found_at_another_yaw() -> None:
+    """`long_slot` in `velocity` mode: the guide found at another yaw gives the positions, the
+    yaw follows the travel direction (along the slot there), and r-sarrt's plan passes."""
+    scene = load_scene(SCENES / "long_slot.toml")
+    problem = PlanningProblem.from_scene(scene, yaw="velocity")
+    assert problem.yaw == "velocity"
+    from sensiplan.planners.sampling import ModeSampler, problem_guide
+
+    assert problem_guide(problem) is not None
+    assert ModeSampler(problem, seed=0)._yaw_plan is None, "the yaw follows the velocity"
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                            parameters=planner_parameters("r-sarrt", seed=1))
+    result = planner.solve(time_limit_s=600.0, max_iterations=80)
+    assert result.solved, result.reason
+    wall = np.argmin(np.abs(result.trajectory.position[:, 0]))
+    assert abs(math.cos(result.trajectory.yaw[wall])) > math.cos(math.radians(10.0))

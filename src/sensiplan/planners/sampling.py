@@ -11,6 +11,7 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   goal yaw and at the start yaw +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
   guide connections follow a yaw plan along it (``free_yaw_schedule``): a turn to that yaw
   where the box is free at every yaw of it, and a turn to the goal yaw after the narrow part.
+  ``velocity`` mode takes the same guide for its positions.
 * ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
   connection turns to the goal yaw.
 * ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
@@ -405,7 +406,8 @@ def problem_guide(problem: Any) -> Any:
     if found is None and len(yaws) > 1:
         placed = _turn_guide(problem)
         found = None if placed is None else placed[0]
-    if found is None and problem.yaw == "free":
+    if found is None and problem.yaw in ("free", "velocity"):
+        # velocity mode takes only the guide's positions: its yaw follows the travel direction
         placed = _free_yaw_guide(problem)
         found = None if placed is None else placed[0]
     return found
