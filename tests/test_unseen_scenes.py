@@ -173,3 +173,20 @@ def test_velocity_yaw_takes_the_guide_found_at_another_yaw() -> None:
     assert result.solved, result.reason
     wall = np.argmin(np.abs(result.trajectory.position[:, 0]))
     assert abs(math.cos(result.trajectory.yaw[wall])) > math.cos(math.radians(10.0))
+
+
+def test_a_scene_closed_at_every_yaw_is_known_before_the_yaw_search(tmp_path) -> None:
+    """`long_slot` with the slot walled up: the square inside the box at every yaw finds no
+    path, so free mode does not search the guide at 16 yaws (a closed scene took 24 s)."""
+    from sensiplan.planners.sampling import _connected_at_some_yaw, _free_yaw_guide
+
+    text = (SCENES / "long_slot.toml").read_text().replace(
+        "center = [0.0, 0.0, 1.9]\nhalf_extents = [0.1, 0.1, 0.6]",
+        "center = [0.0, 0.0, 1.8]\nhalf_extents = [0.1, 0.1, 0.71]")  # fmt: skip
+    assert text != (SCENES / "long_slot.toml").read_text()
+    (tmp_path / "closed.toml").write_text(text)
+    for path, open_ in ((SCENES / "long_slot.toml", True), (tmp_path / "closed.toml", False)):
+        problem = PlanningProblem.from_scene(load_scene(path))
+        start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+        assert _connected_at_some_yaw(problem, start, goal) == open_
+    assert _free_yaw_guide(problem) is None

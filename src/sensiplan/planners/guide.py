@@ -887,6 +887,39 @@ def _tangents(points: np.ndarray, arc: np.ndarray, half_window: float) -> np.nda
     return np.where(norm > 1e-12, tangent / np.maximum(norm, 1e-12), fallback)
 
 
+def _resolutions(scene: Scene, resolution_m: float, fallback: bool) -> list[float]:
+    """The grid resolutions [m] guide_path tries in order: a coarser one first for a workspace
+    of more than MAX_FIRST_VOXELS voxels, ``resolution_m``, and with ``fallback`` the finer
+    FALLBACK_RESOLUTION_M where its grid stays within MAX_FALLBACK_VOXELS."""
+    resolutions = [float(resolution_m)]
+    volume = float(np.prod(scene.workspace_max - scene.workspace_min))
+    if volume / resolution_m**3 > MAX_FIRST_VOXELS:
+        resolutions.insert(0, (volume / MAX_FIRST_VOXELS) ** (1.0 / 3.0))
+    if fallback and FALLBACK_RESOLUTION_M < resolution_m:
+        if volume / FALLBACK_RESOLUTION_M**3 <= MAX_FALLBACK_VOXELS:
+            resolutions.append(FALLBACK_RESOLUTION_M)
+    return resolutions
+
+
+def guide_connects(
+    scene: Scene,
+    start: np.ndarray,
+    goal: np.ndarray,
+    yaws: tuple[float, ...] = (0.0,),
+    resolution_m: float = GUIDE_RESOLUTION_M,
+) -> bool:
+    """Whether ``guide_path`` would find a path: its free-space grids (the same resolutions)
+    connect the start and goal voxels (flood fill only, no search or smoothing)."""
+    start = np.asarray(start, float)[:3]
+    goal = np.asarray(goal, float)[:3]
+    for h in _resolutions(scene, resolution_m, True):
+        grid = free_space_grid(scene, yaws, h)
+        first, last = _nearest_free_voxel(grid, start), _nearest_free_voxel(grid, goal)
+        if first >= 0 and last >= 0 and _connected(grid.free, first, last, _NEIGHBOURS):
+            return True
+    return False
+
+
 def guide_path(
     scene: Scene,
     start: np.ndarray,
@@ -913,13 +946,7 @@ def guide_path(
     started = time.perf_counter()
     start = np.asarray(start, float)[:3]
     goal = np.asarray(goal, float)[:3]
-    resolutions = [float(resolution_m)]
-    volume = float(np.prod(scene.workspace_max - scene.workspace_min))
-    if volume / resolution_m**3 > MAX_FIRST_VOXELS:
-        resolutions.insert(0, (volume / MAX_FIRST_VOXELS) ** (1.0 / 3.0))
-    if fallback and FALLBACK_RESOLUTION_M < resolution_m:
-        if volume / FALLBACK_RESOLUTION_M**3 <= MAX_FALLBACK_VOXELS:
-            resolutions.append(FALLBACK_RESOLUTION_M)
+    resolutions = _resolutions(scene, resolution_m, fallback)
     coarse = len(resolutions) > 1 and resolutions[0] > resolution_m
     found = None  # (grid, voxel centres) of the path kept
     for h in resolutions:

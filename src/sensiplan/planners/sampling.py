@@ -445,6 +445,9 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    if not _connected_at_some_yaw(problem, start, goal):
+        problem.cache[key] = None
+        return None
     start_yaw, goal_yaw = float(start[3]), float(goal[3])
     # quarter turns first (openings are mostly drawn along the axes), then finer steps
     steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
@@ -466,6 +469,29 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
             break
     problem.cache[key] = placed
     return placed
+
+
+def _connected_at_some_yaw(problem: Any, start: np.ndarray, goal: np.ndarray) -> bool:
+    """A necessary condition for a guide at any yaw, searched once instead of at every yaw of
+    ``_free_yaw_guide`` (a closed scene took 24 s): a guide for the square of half side
+    (min(a, b) - |c_xy|) / sqrt(2) about the body origin (a, b the box's half extents in x, y,
+    c its centre offset), which lies inside the robot box at every yaw, so wherever the box is
+    free at some yaw the square is free too. True when that square would be empty."""
+    import dataclasses
+
+    from sensiplan.planners.guide import guide_connects
+
+    robot = problem.scene.robot
+    half = np.asarray(robot.half_extents, float)
+    center = np.asarray(robot.center, float)
+    radius = min(half[0], half[1]) - float(np.hypot(center[0], center[1]))
+    if radius <= 0.0:
+        return True
+    side = radius / math.sqrt(2.0)
+    square = dataclasses.replace(robot, half_extents=np.array([side, side, half[2]]),
+                                 center=np.array([0.0, 0.0, center[2]]))  # fmt: skip
+    scene = dataclasses.replace(problem.scene, robot=square)
+    return guide_connects(scene, start[:3], goal[:3], (0.0,), problem.sampling.resolution_m)
 
 
 def _turn_yaws(first: float, last: float) -> np.ndarray:
