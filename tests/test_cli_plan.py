@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import assert_close
+from helpers import assert_close, one_line, run_cli
 
 from sensiplan.cli import main
 
@@ -483,3 +483,12 @@ def test_the_widened_tube_refuses_an_edge_that_the_event_makes_collide() -> None
     assert not verdicts[True].valid and verdicts[True].reason == "collision"
     runs = monte_carlo_verdict(system, scene, edge, runs=20, seed=0)
     assert runs.successes < runs.runs, "the event makes some runs hit the window's bottom"
+
+
+def test_gru_tubes_with_box_bounds_are_refused(tmp_path, capsys) -> None:
+    # the GRU predicts ellipsoid radii only; with --tube-bound box plan used them and recorded
+    # "box" (a review: below the exact box radii on 97.9 % of samples)
+    code, out, err = run_cli(["plan", "window", "--tubes", "gru", "--tube-bound", "box",
+                              "--out", tmp_path / "o"], capsys)  # fmt: skip
+    assert code == 2 and out == ""
+    assert "--tube-bound: 'box' with --tubes gru" in one_line(err)

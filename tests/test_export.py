@@ -214,6 +214,9 @@ def test_export_refusals_are_one_line_with_exit_2(result_dir, tmp_path, capsys) 
         (["--format", "ros2-bag", "--out", str(bad)], "is a file"),
         (["--format", "ros2-bag", "--out", str(tmp_path / "b"), "--start-time", "-1"],
          "--start-time"),
+        # ROS 2 time counts seconds in an int32 (a traceback before)
+        (["--format", "ros2-bag", "--out", str(tmp_path / "b"), "--start-time", "3e9"],
+         "beyond ROS 2 time's 2147483647 s"),
     ]
     for extra, word in cases:
         refused(["export", str(result_dir), *extra], word)
@@ -222,6 +225,7 @@ def test_export_refusals_are_one_line_with_exit_2(result_dir, tmp_path, capsys) 
     refused(["export", str(failed), "--format", "px4", "--out", str(tmp_path / "p.csv")],
             "trajectory.csv: not found", "status timeout")
     assert (other / "notes.txt").read_text() == "mine"
+    assert not (tmp_path / "b").exists()
 
 
 def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -> None:

@@ -641,3 +641,20 @@ def test_offset_options_out_of_range_are_refused_in_one_line(
     expected = f"sensiplan {command}: error: {option}: {float(value)!r} must be within {bounds}"
     assert err == [expected]
     assert not model.exists()
+
+
+def test_the_card_refuses_steering_bounds_beyond_the_training_references() -> None:
+    # a review: with v 8 m/s, a 6 m/s^2 the shipped model under-estimated 96.7 % of the
+    # position radii (with its offset) on a planned trajectory, and plan said nothing
+    from sensiplan.learning.estimator import DEFAULT_MODEL_DIR
+    from sensiplan.learning.gru import ModelError, check_card
+
+    card = json.loads((DEFAULT_MODEL_DIR / "card.json").read_text())
+    default = SteeringBounds.default().to_dict()
+    check_card(card, bounds=default)
+    slower = {k: [0.5 * x for x in v] for k, v in default.items()}
+    check_card(card, bounds=slower)  # within the training motions
+    faster = {**default, "a_max": [6.0, 6.0, 6.0, 0.25]}
+    with pytest.raises(ModelError, match=r"bounds.a_max' is \[1.5, 1.5, 1.5, 0.25\] but the "
+                                         r"scene's steering bounds are \[6.0"):
+        check_card(card, bounds=faster)

@@ -40,6 +40,10 @@ from sensiplan.cli.outputs import _acquire, prepare_output_dir, prepare_output_f
 FORMATS = ("ros2-bag", "px4", "crazyflie")
 
 
+#: The largest seconds field of a ROS 2 builtin_interfaces/Time (int32).
+ROS_TIME_MAX_S = 2**31 - 1
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `export` sub-command."""
     parser = subparsers.add_parser(
@@ -122,6 +126,12 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     samples = f"{traj.num_samples} samples, {traj.duration_s:.2f} s"
     if fmt == "ros2-bag":
+        # builtin_interfaces/Time counts seconds in an int32: the last stamp must fit
+        last = args.start_time + traj.duration_s
+        if last > ROS_TIME_MAX_S:
+            raise CliError(f"--start-time: {args.start_time!r} puts the last stamp at {last:.6g} "
+                           f"s, beyond ROS 2 time's {ROS_TIME_MAX_S} s (int32 seconds, "
+                           "year 2038)")
         prepare_bag_folder(out)
         write_ros2_bag(out, traj, frame_id=args.frame_id,
                        start_time_ns=int(round(args.start_time * 1e9)))

@@ -262,6 +262,9 @@ def check_tubes(args: argparse.Namespace) -> None:
     """Refuse an unknown tube method and `--tubes gru` without a usable model."""
     if args.tubes not in TUBE_METHODS:
         raise CliError(f"--tubes: unknown tube method {args.tubes!r}; choose exact or gru")
+    if args.tubes == "gru" and getattr(args, "tube_bound", "ellipsoid") == "box":
+        raise CliError("--tube-bound: 'box' with --tubes gru: the GRU was trained on ellipsoid "
+                       "radii (eq. 4) only; use --tubes exact for box tubes, got 'box'")
     if args.tubes == "gru":
         try:
             from sensiplan.learning.estimator import resolve_model_dir
@@ -401,6 +404,10 @@ def run(args: argparse.Namespace) -> int:
     status = StatusLine(f"{planner_name} on {scene.name}")
     status.show(f"{planner_name} on {scene.name}: compiling the edge checks ...")
     estimators = make_estimators(context, planner_name, args.tubes)
+    if args.tubes == "gru" and "gru" not in estimators:
+        status.done()
+        print(f"sensiplan plan: warning: --tubes gru has no effect on {planner_name}, which "
+              "checks no GRU tubes (r-sarrt and r-sarrt-star do)", file=sys.stderr)
     compile_time = warm_up(
         estimators, all_batch_sizes=planner_name.endswith("-star"), problem=problem
     )

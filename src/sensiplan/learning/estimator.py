@@ -115,12 +115,13 @@ def resolve_model_dir(model: str | Path | None) -> Path:
 
 
 def load_checked_model(model_dir, *, delta_p=None, gains=None, sample_time_s=None,
-                       system_name=None, steering=None):
+                       system_name=None, steering=None, bounds=None):
     """load_model + check_card against the scene/system values (ModelError naming the field)."""
     path = resolve_model_dir(model_dir)
     model, card = load_model(path)
     check_card(card, delta_p=delta_p, gains=gains, sample_time_s=sample_time_s,
-               source=str(path / "card.json"), system_name=system_name, steering=steering)
+               source=str(path / "card.json"), system_name=system_name, steering=steering,
+               bounds=bounds)
     return model, card
 
 
@@ -152,7 +153,8 @@ class GruEstimator(BatchedEstimator):
         self.model, self.card = load_checked_model(
             self.model_dir, delta_p=context.planning_delta_p, gains=context.gains,
             sample_time_s=sample_time_s, system_name=context.system.name,
-            steering=context.options.get("steering"))
+            steering=context.options.get("steering"),
+            bounds=None if context.scene is None else context.scene.bounds.to_dict())
         self.sample_time_s = float(sample_time_s)
         self.feature_set = feature_set = card_feature_set(self.card)
         off_q, off_u = _offsets(self.card, offset)

@@ -437,11 +437,15 @@ def check_card(
     rtol: float = 1e-9,
     system_name: str | None = None,
     steering: str | None = None,
+    bounds: dict | None = None,
 ) -> None:
     """Refuse a model trained for another delta_p, gains, sample time, closed-loop system
     (``system_name``: e.g. the Lee controller's feed-forward mode changes the name) or steering
-    method (``steering``; a card whose dataset predates the field was made with "ruckig"):
-    ModelError naming the field and both values. Arguments left as None are not checked."""
+    method (``steering``; a card whose dataset predates the field was made with "ruckig"), or
+    steering bounds beyond those of its training references (``bounds``: {"v_max": (4,), ...};
+    a review's 8 m/s, 6 m/s^2 scene had 96.7 % of its position radii under-estimated with the
+    offset): ModelError naming the field and both values. Arguments left as None are not
+    checked."""
     if system_name is not None and card.get("system") != system_name:
         raise ModelError(
             f"{source}: field 'system' is {card.get('system')!r} but the planner uses "
@@ -456,6 +460,19 @@ def check_card(
                 f"planner uses {steering!r}; the GRU is only valid for the references it was "
                 "trained on"
             )
+    trained_bounds = card.get("dataset", {}).get("manifest", {}).get("config", {}).get("bounds")
+    if bounds is not None and trained_bounds is not None:
+        for name, value in bounds.items():
+            if name not in trained_bounds:
+                continue
+            limit = np.asarray(trained_bounds[name], dtype=float)
+            want = np.asarray(value, dtype=float)
+            if limit.shape == want.shape and np.any(want > limit * (1.0 + 1e-9)):
+                raise ModelError(
+                    f"{source}: field 'dataset.manifest.config.bounds.{name}' is "
+                    f"{limit.tolist()} but the scene's steering bounds are {want.tolist()}; the "
+                    "GRU is only valid for motions within the bounds it was trained on"
+                )
     checks = (("delta_p", delta_p), ("gains", gains), ("sample_time_s", sample_time_s))
     for field_name, expected in checks:
         if expected is None:
