@@ -57,12 +57,7 @@ from sensiplan.sensitivity.rollout import (
     initial_rollout_state,
     substeps_per_interval,
 )
-from sensiplan.sensitivity.stiffness import (
-    STEP_FACTOR,
-    fastest_mode_rate,
-    rest_inputs,
-    stable_step_s,
-)
+from sensiplan.sensitivity.stiffness import STEP_FACTOR, closed_loop_at_rest, stable_step_s
 from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -160,7 +155,7 @@ class EstimatorContext:
         with the same substep count share one compiled edge check. Raises ValueError for
         non-finite gains, gains that would need a step below MIN_PLANNING_STEP_S, and input
         bounds that the robot at rest at the start does not fit
-        (``sensitivity.stiffness.rest_inputs``: no trajectory can start)."""
+        (``sensitivity.stiffness.closed_loop_at_rest``: no trajectory can start)."""
         from sensiplan.scenes import CollisionChecker
         from sensiplan.scenes.scene import event_margin
 
@@ -185,7 +180,7 @@ class EstimatorContext:
                     f"lowest input the robot can produce ({lowest[k]:g}), got "
                     f"{input_min.tolist()}"
                 )
-        at_rest = rest_inputs(system, scene.start.position, scene.start.yaw, gains)
+        rate, at_rest = closed_loop_at_rest(system, scene.start.position, scene.start.yaw, gains)
         outside = (at_rest < input_min) | (at_rest > input_max)
         if outside.any():
             k = int(np.argmax(outside))
@@ -196,7 +191,6 @@ class EstimatorContext:
                 f"[{input_min[k]:.6g}, {input_max[k]:.6g}]: no trajectory can start "
                 f"(inputs at rest {np.round(at_rest, 6).tolist()})"
             )
-        rate = fastest_mode_rate(system, scene.start.position, scene.start.yaw, gains)
         if max_step_s is None:
             max_step_s = min(PLANNING_MAX_STEP_S, stable_step_s(rate))
             if max_step_s >= MIN_PLANNING_STEP_S:

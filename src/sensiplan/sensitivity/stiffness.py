@@ -68,6 +68,24 @@ def rest_inputs(
     return _rest_program(system, position, yaw, gains, p_c)[1]
 
 
+def closed_loop_at_rest(
+    system: ClosedLoopSystem,
+    position: np.ndarray,
+    yaw: float,
+    gains: np.ndarray,
+    p_c: np.ndarray | None = None,
+) -> tuple[float, np.ndarray]:
+    """(``fastest_mode_rate``, ``rest_inputs``) from one evaluation of the program."""
+    jac, inputs = _rest_program(system, position, yaw, gains, p_c)
+    return _rate(jac), inputs
+
+
+def _rate(jac: np.ndarray) -> float:
+    if not np.all(np.isfinite(jac)):
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(jac)))) if jac.size else 0.0
+
+
 def fastest_mode_rate(
     system: ClosedLoopSystem,
     position: np.ndarray,
@@ -78,10 +96,7 @@ def fastest_mode_rate(
     """max |eigenvalue| [1/s] of the closed loop's Jacobian d(dq/dt, dxi/dt)/d(q, xi) with the
     robot at rest on a reference at rest at ``position`` (3,) [m] and ``yaw`` [rad] (nominal
     parameters unless p_c is given; gains (nk,))."""
-    jac = _rest_program(system, position, yaw, gains, p_c)[0]
-    if not np.all(np.isfinite(jac)):
-        return float("inf")
-    return float(np.max(np.abs(np.linalg.eigvals(jac)))) if jac.size else 0.0
+    return _rate(_rest_program(system, position, yaw, gains, p_c)[0])
 
 
 def stable_step_s(rate_per_s: float, factor: float = STEP_FACTOR) -> float:
