@@ -110,6 +110,16 @@ def test_a_turn_that_fits_only_in_the_open_is_placed_there(name) -> None:
     assert state[3] == pytest.approx(start[3] + _wrap(goal[3] - start[3])), "turned after it"
 
 
+def _r_sarrt(scene, problem, seed: int, iterations: int):
+    """(r-sarrt's result on the problem within ``iterations``, its exact estimator)."""
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                            parameters=planner_parameters("r-sarrt", seed=seed))
+    return planner.solve(time_limit_s=600.0, max_iterations=iterations), estimators["exact"]
+
+
 def test_free_yaw_finds_the_yaw_a_slot_needs_and_turns_back() -> None:
     """`long_slot`: no guide exists at the start yaw (90 deg); free mode searches the guide at
     other yaws, finds one (the box fits the slot only near yaw 0 or 180 deg), places the turns
@@ -139,15 +149,9 @@ def test_free_yaw_finds_the_yaw_a_slot_needs_and_turns_back() -> None:
         assert not robot_blocked(scene, point[None], float(yaw))[0]
     assert offset[-1] == pytest.approx(0.0) and np.max(np.abs(offset)) <= math.pi + 1e-9
     assert ModeSampler(problem, seed=0).stats["turn_placed"]
-    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
-    estimators = {"nominal": make_estimator("nominal", context),
-                  "exact": make_estimator("exact", context)}
-    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
-                            parameters=planner_parameters("r-sarrt", seed=1))
-    result = planner.solve(time_limit_s=600.0, max_iterations=60)
+    result, exact = _r_sarrt(scene, problem, seed=1, iterations=60)
     assert result.solved, result.reason
     assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
-    exact = estimators["exact"]
     assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
     wall = np.argmin(np.abs(result.trajectory.position[:, 0]))
     assert abs(math.cos(result.trajectory.yaw[wall])) > math.cos(math.radians(10.0))
@@ -164,12 +168,7 @@ def test_velocity_yaw_takes_the_guide_found_at_another_yaw() -> None:
 
     assert problem_guide(problem) is not None
     assert ModeSampler(problem, seed=0)._yaw_plan is None, "the yaw follows the velocity"
-    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
-    estimators = {"nominal": make_estimator("nominal", context),
-                  "exact": make_estimator("exact", context)}
-    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
-                            parameters=planner_parameters("r-sarrt", seed=1))
-    result = planner.solve(time_limit_s=600.0, max_iterations=80)
+    result, _ = _r_sarrt(scene, problem, seed=1, iterations=80)
     assert result.solved, result.reason
     wall = np.argmin(np.abs(result.trajectory.position[:, 0]))
     assert abs(math.cos(result.trajectory.yaw[wall])) > math.cos(math.radians(10.0))
