@@ -401,7 +401,10 @@ def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any
     # RK4 is unstable from h |lambda| ~ 2.8 on; 2.5 leaves a little room
     unstable = stable_step_s(context.fastest_mode_per_s or 0.0, factor=2.5)
     if kwargs.get("max_step_s") is not None and context.max_step_s > unstable:
-        print(f"sensiplan: warning: --max-step {context.max_step_s:g} s is beyond RK4's stable "
+        from sensiplan.cli import outputs
+
+        print(f"{outputs.current_command}: warning: --max-step {context.max_step_s:g} s is "
+              "beyond RK4's stable "
               f"step for the closed loop's fastest mode ({context.fastest_mode_per_s:.4g} 1/s: "
               f"h |lambda| = {context.max_step_s * context.fastest_mode_per_s:.2g}); leave "
               f"--max-step out to have it chosen", file=sys.stderr)
