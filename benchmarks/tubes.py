@@ -4,8 +4,9 @@ Prints one table: compile time, one nominal rollout and one with sensitivity for
 (21 samples, 20 intervals) and a 5 s trajectory (101 samples), the per-trajectory time when 32
 are batched, the per-edge time of the planners' exact edge check in a batch of 8 (RK4
 substeps of 0.01 s against the planners' PLANNING_MAX_STEP_S, alternately in the same run;
-and the whole ``ExactEstimator.evaluate``), and a 30-run Monte Carlo of the 5 s trajectory, each
-with its ratio to the issue's target where there is one (< 1 meets it). Times are medians of
+and the whole ``ExactEstimator.evaluate``), the same batched edge with each Lee feed-forward mode
+(where its time goes: ``feedforward_rows``), and a 30-run Monte Carlo of the 5 s trajectory,
+each with its ratio to the issue's target where there is one (< 1 meets it). Times are medians of
 repeats, with block_until_ready. The persistent compilation cache is switched off so compile
 times are real.
 
@@ -141,6 +142,49 @@ def estimator_edge_rows(system, edge: DesiredTrajectory, repeats: int) -> list[t
     return rows
 
 
+def feedforward_rows(edge: DesiredTrajectory, repeats: int) -> list[tuple]:
+    """Where the exact edge's time goes: the batched 1 s edge of ``estimator_edge_rows`` (batch
+    of 8, dense sensitivity, the planners' step) with each Lee feed-forward mode
+    (``make_quadrotor_system(feedforward=...)``): "lee" (the default; the commanded attitude's
+    derivatives, state-dependent, inside every RK4 stage and its tangents), "flatness" (the
+    same derivatives of the feed-forward attitude, precomputed outside the time loop) and
+    "yaw" (yaw rate only). Timed alternately in this run, CPU time per edge; the ratio column
+    is against "lee"."""
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+    from sensiplan.sensitivity import rollout as rollout_module
+
+    b = 8
+    n_sub = rollout_module.substeps_per_interval(PLANNING_MAX_STEP_S)
+    ref, dt = edge.reference_samples(), edge.intervals_s()
+    calls = {}
+    for mode in ("lee", "flatness", "yaw"):
+        system = make_quadrotor_system(feedforward=mode)
+        init_b = stack_rollout_states([initial_rollout_state(system, ref[0])] * b)
+        ref_n, dt_n, p_n, gains_n, p_c = rollout_module._normalise_inputs(
+            system, np.repeat(ref[None], b, 0), np.repeat(dt[None], b, 0), None, None, None,
+            (b,),
+        )
+
+        def one(r, d, z0, ps, k, system=system, p_c=p_c):
+            return rollout_module._rollout_single(system, n_sub, True, True, r, d, z0, ps, k, p_c)
+
+        run = jax.jit(jax.vmap(one))
+        calls[mode] = partial(run, ref_n, dt_n, init_b, p_n, gains_n)
+        jax.block_until_ready(calls[mode]())
+    cpu: dict[str, list[float]] = {mode: [] for mode in calls}
+    for _ in range(5):  # alternate, so every mode sees the same load
+        for mode, fn in calls.items():
+            timed(fn, max(3, repeats // 4))
+            cpu[mode].append(LAST_CPU_S / b)
+    lee = statistics.median(cpu["lee"])
+    rows = []
+    for mode in calls:
+        per_edge = statistics.median(cpu[mode])
+        rows.append((f"1 s edge, batch of 8, per edge, feed-forward {mode!r} "
+                     f"({per_edge / lee:.2f}x 'lee')", per_edge, None, per_edge))
+    return rows
+
+
 def main() -> None:
     sensiplan.configure_jax(cache_dir="off")  # compile times are measured: no cache
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -199,6 +243,7 @@ def main() -> None:
             rows.append((f"compile: {label}, {kind}, batch of {b}", first_b - median_b, None, None))
             rows.append((per_traj, median_b / b, target_b, LAST_CPU_S / b))
     rows.extend(estimator_edge_rows(system, edge, args.repeats))
+    rows.extend(feedforward_rows(edge, args.repeats))
     params = sample_parameters(system, 30, seed=0, sampling="box")
     mc = partial(monte_carlo_rollouts, system, long, params, max_step_s=args.max_step_s)
     first, median = timed(mc, max(3, args.repeats // 4))
