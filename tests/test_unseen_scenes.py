@@ -158,6 +158,47 @@ def test_free_yaw_finds_the_yaw_a_slot_needs_and_turns_back() -> None:
     assert np.max(np.abs(result.trajectory.yaw - start[3])) <= math.pi + 1e-6
 
 
+def test_goal_yaw_passes_a_slot_at_a_yaw_inside_the_turn() -> None:
+    """`half_turn_slot` (default `goal` mode, start yaw 0, goal yaw 180 deg): neither the start
+    nor the goal yaw passes the slot, nor a grid free at every yaw of the turn; the guide is
+    found at -90 deg (a yaw inside the turn) with the turn in two parts, every guide point is
+    free at the yaw the schedule gives there, and r-sarrt's plan passes the slot near +-90 deg
+    with a yaw that runs from 0 to the goal yaw without turning back (180 deg in all)."""
+    from sensiplan.planners.guide import robot_blocked
+    from sensiplan.planners.sampling import (
+        _cached_guide,
+        _intermediate_yaw_guide,
+        guide_yaws,
+        problem_guide,
+        turn_schedule,
+    )
+
+    scene = load_scene(SCENES / "half_turn_slot.toml")
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.yaw == "goal"
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    for yaws in ((start[3],), (goal[3],), guide_yaws("goal", start[3], goal[3])):
+        assert _cached_guide(problem, start, goal, yaws) is None
+    guide, (at, offset) = _intermediate_yaw_guide(problem)
+    assert problem_guide(problem) is guide
+    turn = -math.pi  # wrap(180 deg - 0): the half turn is taken through -90 deg
+    at_turn, fraction = turn_schedule(problem)
+    assert np.allclose(at_turn, at) and np.allclose(fraction * turn, offset)
+    assert np.all(np.diff(fraction) >= 0) and fraction[0] == 0 and fraction[-1] == 1
+    progress = guide.arc_length_m / guide.length_m
+    for point, yaw in zip(guide.points, start[3] + np.interp(progress, at, offset), strict=True):
+        assert not robot_blocked(scene, point[None], float(yaw))[0]
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=40)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    yaw = result.trajectory.yaw
+    wall = np.argmin(np.abs(result.trajectory.position[:, 1]))
+    assert abs(math.sin(yaw[wall])) > math.cos(math.radians(5.0)), "across the slot"
+    assert np.all(np.diff(yaw) <= 1e-6), "the yaw never turns back"
+    assert np.sum(np.abs(np.diff(yaw))) == pytest.approx(math.pi, abs=1e-4)
+
+
 def test_velocity_yaw_takes_the_guide_found_at_another_yaw() -> None:
     """`long_slot` in `velocity` mode: the guide found at another yaw gives the positions, the
     yaw follows the travel direction (along the slot there), and r-sarrt's plan passes."""

@@ -694,10 +694,13 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         # The guide's grid is conservative (grown by half a voxel), so no guide is a hint only.
         hint = (
             " The guide search found no free path for the robot box from start to goal (voxel "
-            "grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, or at the "
-            "start yaw with a stretch on the way where it can turn): an opening on the way may "
-            "be too small for it, or the turn may not fit anywhere (--yaw fixed turns only at "
-            "the goal)."
+            "grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, at the "
+            "start or goal yaw with a stretch on the way where it can turn, or at a yaw inside "
+            "the turn with two such stretches): an opening on the way may be too small for it, "
+            "or the turn may not fit anywhere (--yaw fixed turns only at the goal)"
+            + (", or the opening may need a yaw outside the start-to-goal turn (--yaw free "
+               "searches the guide at other yaws too)" if sampler.get("yaw") != "free" else "")
+            + "."
             if result.status == "timeout" and sampler.get("sampling") == "guided"
             and sampler.get("guide_found") is False
             else ""

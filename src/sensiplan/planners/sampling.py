@@ -18,7 +18,10 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   of the drawn state (its arc-length fraction along the guide path, else its projection on the
   start-goal segment): yaw = yaw_s + p wrap(yaw_g - yaw_s), yaw rate = wrap(...) dp/dt (0 when
   moving backwards), yaw acceleration 0. When the turn fits only in the open (``turn_schedule``),
-  p is mapped to the turn placed along the guide: 0 before that stretch, 1 after it.
+  p is mapped to the turn placed along the guide: 0 before that stretch, 1 after it; where only
+  a yaw inside the turn passes (a slot at 90 deg on the way from 0 to 180 deg), the guide is
+  searched at such yaws and the turn made in two parts, up to that yaw before the narrow part
+  and on to the goal yaw after it (``_intermediate_yaw_guide``).
 * ``velocity``: facing the direction of travel where moving (|v_xy| >= ``VELOCITY_YAW_MIN_SPEED``):
   yaw = atan2(v_y, v_x), yaw rate the heading rate (v_x a_y - v_y a_x) / |v_xy|^2, both within the
   corridor and the bounds; slower states take the ``goal`` yaw.
@@ -397,7 +400,8 @@ def problem_guide(problem: Any) -> Any:
     with a turn the grid needs the robot box free at every yaw of the turn; where that grid
     connects nothing (a door that only the start and goal yaws pass), the guide is searched at
     the start yaw alone, then at the goal yaw alone, and the turn is placed along the first of
-    them where it fits (``turn_schedule``)."""
+    them where it fits, else at a yaw inside the turn with the turn in two parts
+    (``turn_schedule``)."""
     if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
         return None
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
@@ -435,11 +439,65 @@ def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
 def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
     """(guide at a yaw psi, yaw schedule) for ``free`` mode: the first psi of the goal yaw, then
     the start yaw +- k FREE_GUIDE_YAW_STEP (half and quarter turns first), where a guide exists
-    and two turns fit along it: from the start yaw to psi on a stretch free at every yaw between
-    them (every point before it free at the start yaw), and from psi to the goal yaw on a later
-    stretch (every point after it free at the goal yaw), each the longest such stretch
-    (cached)."""
-    key = ("free-yaw", tuple(np.round(problem.start.vector, 9)),
+    and two turns fit along it (``_two_turn_guide``; cached)."""
+    start_yaw, goal_yaw = float(problem.start.vector[3]), float(problem.goal.vector[3])
+    # quarter turns first (openings are mostly drawn along the axes), then finer steps
+    steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
+    order = sorted(range(1, steps + 1), key=lambda k: (-math.gcd(k, steps), k))
+    offsets = [float(wrap_angle(goal_yaw - start_yaw))]
+    for k in order:
+        offsets += [k * FREE_GUIDE_YAW_STEP] + ([-k * FREE_GUIDE_YAW_STEP] if k < steps else [])
+    return _two_turn_guide(problem, "free-yaw", offsets)
+
+
+def _goal_yaw_offsets(start_yaw: float, turn: float) -> list[float]:
+    """The yaws strictly inside a ``goal``-mode turn (offsets from the start yaw, in (0, turn)
+    or (turn, 0)) where ``_intermediate_yaw_guide`` looks for a guide: the world yaws that are
+    multiples of 90 deg, then of 45 deg, then every FREE_GUIDE_YAW_STEP of the turn from its
+    middle outwards (openings are mostly drawn along the axes)."""
+    inside = lambda offset: 0.0 < offset / turn < 1.0 and abs(offset) >= math.radians(1.0) and (
+        abs(turn - offset) >= math.radians(1.0))  # fmt: skip
+    offsets: list[float] = []
+    for step in (math.pi / 2, math.pi / 4):
+        low, high = sorted((start_yaw, start_yaw + turn))
+        k = math.ceil(low / step - 1e-9)
+        while k * step <= high + 1e-9:
+            offset = k * step - start_yaw
+            if inside(offset) and all(abs(offset - o) > 1e-9 for o in offsets):
+                offsets.append(offset)
+            k += 1
+    count = int(math.ceil(abs(turn) / FREE_GUIDE_YAW_STEP))
+    grid = [turn * j / count for j in range(1, count)]
+    for offset in sorted(grid, key=lambda o: abs(o - turn / 2)):
+        if inside(offset) and all(abs(offset - o) > math.radians(1.0) for o in offsets):
+            offsets.append(offset)
+    return offsets
+
+
+def _intermediate_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
+    """``goal`` mode where no guide passes at the start or the goal yaw with one turn (a slot
+    that only a yaw inside the turn passes, e.g. yaw 90 deg on the way from 0 to 180 deg):
+    (guide at a yaw psi inside the turn, yaw schedule) with a turn from the start yaw to psi
+    before the narrow part and from psi to the goal yaw after it (``_two_turn_guide``); the
+    schedule's yaw never leaves the turn nor turns against it, as the mode's corridor asks."""
+    start_yaw = float(problem.start.vector[3])
+    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+    if abs(turn) < math.radians(1.0):
+        return None
+    return _two_turn_guide(problem, "goal-yaw", _goal_yaw_offsets(start_yaw, turn))
+
+
+def _two_turn_guide(
+    problem: Any, tag: str, offsets: list[float]
+) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
+    """(guide at a yaw psi, yaw schedule) for the first psi = start yaw + offset where a guide
+    exists and two turns fit along it: from the start yaw to psi on a stretch free at every yaw
+    between them (every point before it free at the start yaw), and from psi to the goal yaw
+    (the short way) on a later stretch (every point after it free at the goal yaw), each the
+    longest such stretch, each turn made within TURN_SETTLE_FRACTION of it (the first at its
+    start, the second at its end); None if no offset has both. The schedule is (progress
+    (M,), yaw offset from the start yaw (M,) [rad]) for np.interp. Cached under ``tag``."""
+    key = (tag, tuple(np.round(problem.start.vector, 9)),
            tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
            problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
     if key in problem.cache:
@@ -449,12 +507,6 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
         problem.cache[key] = None
         return None
     start_yaw, goal_yaw = float(start[3]), float(goal[3])
-    # quarter turns first (openings are mostly drawn along the axes), then finer steps
-    steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
-    order = sorted(range(1, steps + 1), key=lambda k: (-math.gcd(k, steps), k))
-    offsets = [float(wrap_angle(goal_yaw - start_yaw))]
-    for k in order:
-        offsets += [k * FREE_GUIDE_YAW_STEP] + ([-k * FREE_GUIDE_YAW_STEP] if k < steps else [])
     placed = None
     for offset in offsets:
         if abs(float(wrap_angle(offset))) < math.radians(1.0):
@@ -500,6 +552,11 @@ def _turn_yaws(first: float, last: float) -> np.ndarray:
     return np.linspace(first, last, max(count, 2))
 
 
+#: ``_place_two_turns``: the share of a turn's stretch the turn takes (the first turn at its
+#: start, the second at its end); the rest is flown at the yaw of the narrow part.
+TURN_SETTLE_FRACTION = 2.0 / 3.0
+
+
 def _place_two_turns(
     scene: Any, guide: Any, start_yaw: float, yaw: float, goal_yaw: float
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -536,7 +593,11 @@ def _place_two_turns(
                        + (arc[p[1][1]] - arc[p[1][0]]))  # fmt: skip
             total = max(guide.length_m, 1e-9)
             d1, d2 = yaw - start_yaw, goal_yaw - yaw
-            knots = [(0.0, 0.0), (arc[u[0]], 0.0), (arc[u[1]], d1), (arc[v[0]], d1),
+            # each turn done within TURN_SETTLE_FRACTION of its stretch, the rest of the stretch
+            # held at psi: nodes reach the narrow part with their yaw settled on psi
+            settle = lambda a, b: arc[a] + TURN_SETTLE_FRACTION * (arc[b] - arc[a])
+            unsettle = lambda a, b: arc[b] - TURN_SETTLE_FRACTION * (arc[b] - arc[a])
+            knots = [(0.0, 0.0), (arc[u[0]], 0.0), (settle(*u), d1), (unsettle(*v), d1),
                      (arc[v[1]], d1 + d2), (total, d1 + d2)]  # fmt: skip
             at, offset = [], []
             for where, value in knots:  # strictly increasing progress for np.interp
@@ -570,15 +631,18 @@ TURN_MARGIN_M = 0.03
 
 def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     """Where a ``goal``-mode turn happens along a guide found at the start yaw alone (or, where
-    that guide passes nowhere or leaves no place for the turn, at the goal yaw alone): (progress
-    (M,), turn fraction (M,)), increasing, for np.interp; None when the guide at every yaw of
-    the turn exists (the turn then follows the progress) or no place fits.
+    that guide passes nowhere or leaves no place for the turn, at the goal yaw alone, or at a
+    yaw inside the turn, ``_intermediate_yaw_guide``): (progress (M,), turn fraction (M,)),
+    nondecreasing, for np.interp; None when the guide at every yaw of the turn exists (the turn
+    then follows the progress) or no place fits.
 
     The turn must happen on one stretch of guide points where the robot box is free at every
     yaw of the turn with TURN_MARGIN_M (without it if no stretch has that room), with every
     point before it free at the start yaw and every point after it free at the goal yaw; of
     those stretches the longest is taken, and the turn fraction rises linearly in arc length
-    across it (0 before, 1 after)."""
+    across it (0 before, 1 after). With the guide at a yaw inside the turn, the fraction rises
+    to that yaw's within the first two thirds of a stretch before the narrow part and to 1
+    within the last two thirds of one after it (``_place_two_turns``)."""
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
     if len(yaws) < 2 or _cached_guide(problem, start, goal, yaws) is not None:
@@ -589,7 +653,8 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
 
 def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
     """(guide, turn schedule) of ``turn_schedule``: the guide at the start yaw if the turn fits
-    along it, else the guide at the goal yaw if it fits there; None if neither (cached)."""
+    along it, else the guide at the goal yaw if it fits there, else a guide at a yaw inside the
+    turn with the turn in two parts (``_intermediate_yaw_guide``); None if none (cached)."""
     key = ("turn", tuple(np.round(problem.start.vector, 9)),
            tuple(np.round(problem.goal.vector, 9)), problem.yaw, problem.sampling.resolution_m,
            problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
@@ -604,6 +669,12 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
         if schedule is not None:
             placed = (guide, schedule)
             break
+    if placed is None:
+        two = _intermediate_yaw_guide(problem)
+        if two is not None:  # yaw offsets -> fractions of the turn (monotone, within [0, 1])
+            turn = float(wrap_angle(goal[3] - start[3]))
+            at, offset = two[1]
+            placed = (two[0], (at, np.clip(offset / turn, 0.0, 1.0)))
     problem.cache[key] = placed
     return placed
 
