@@ -12,6 +12,7 @@ import pytest
 from helpers import assert_close, one_line, run_cli
 
 from sensiplan.cli import main
+from sensiplan.scenes import load_scene, scene_digest
 
 OPEN_SCENE = """
 name = "open-test"
@@ -300,9 +301,21 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     again = (out / "records.jsonl").read_text().splitlines()
     assert len(again) == 2 and again[0] == records[0]
     assert "1 plans to run (1 already" in capsys.readouterr().err
-    # other settings in the same folder are refused
-    assert main([*args[:-2], "--seed", "7", "--out", str(out)]) == 2
-    assert "other settings" in capsys.readouterr().err
+    # other settings in the same folder are refused, each one that changes a plan or its
+    # verdict (a review resumed with another steering, Monte Carlo sampling, tube bound and
+    # padding, or an edited scene file of the same name, and got one mixed table)
+    config = json.loads((out / "config.json").read_text())
+    assert config["scene_sha256"] == scene_digest(load_scene(scene)) and config["model"] is None
+    for changed, key in ((["--seed", "7"], "seed"), (["--steering", "ruckig"], "steering"),
+                         (["--mc-sampling", "ellipsoid"], "mc_sampling"),
+                         (["--tube-bound", "box"], "tube_bound"),
+                         (["--randup-padding", "0.05"], "randup_padding_m")):
+        assert main([*args[:-2], *changed, "--out", str(out)]) == 2
+        assert f"other settings ({key})" in capsys.readouterr().err
+    scene.write_text(OPEN_SCENE.replace("[0.9, 0.3, 1.1]", "[0.9, 0.3, 1.2]"))  # the goal moved
+    assert scene_digest(load_scene(scene)) != config["scene_sha256"]
+    assert main(args) == 2
+    assert "other settings (scene_sha256)" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == [
         "config.json", "records.jsonl", "table.csv", "table.json", "table.md"]
 

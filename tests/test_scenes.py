@@ -411,3 +411,30 @@ def test_mesh_files_stl_and_unreadable(tmp_path: Path):
         scene_from_dict(data, "window.toml", tmp_path)
     assert str(info.value).startswith("window.toml: obstacles[5].path: ")
     assert str(info.value).endswith('got "empty.obj"')
+
+
+def test_scene_digest_follows_the_content_not_the_layout(tmp_path) -> None:
+    """`scene_digest` (recorded by plan, optimise and benchmark): the same for a file whose
+    comments, layout and name differ, different when one number changes (an obstacle, the
+    robot, an override), and the same in a fresh load of the built-in scene."""
+    from sensiplan.scenes import scene_digest
+
+    text = (
+        'name = "a"\n[workspace]\nmin = [-2.0, -2.0, 0.0]\nmax = [2.0, 2.0, 2.0]\n'
+        "[start]\nposition = [-1.0, 0.0, 1.0]\n[goal]\nposition = [1.0, 0.0, 1.0]\n"
+        '[[obstacles]]\nkind = "box"\ncenter = [0.0, 0.0, 1.0]\nhalf_extents = [0.1, 0.5, 1.0]\n'
+    )
+    base = tmp_path / "a.toml"
+    base.write_text(text)
+    digest = scene_digest(load_scene(base))
+    same = tmp_path / "b.toml"
+    same.write_text("# a comment\n" + text.replace('"a"', '"b"').replace("= [", "=   ["))
+    assert scene_digest(load_scene(same)) == digest
+    for old, new in (("[0.1, 0.5, 1.0]", "[0.1, 0.5, 0.9]"),
+                     ("[goal]", "[robot]\nhalf_extents = [0.2, 0.2, 0.05]\n[goal]"),
+                     ("[goal]", "[overrides]\ndelta_p = [0.1, 0.03, 0.03, 0.0015, 0.0015, "
+                                "0.0007]\n[goal]")):
+        changed = tmp_path / "c.toml"
+        changed.write_text(text.replace(old, new, 1))
+        assert scene_digest(load_scene(changed)) != digest, new
+    assert scene_digest(load_scene("window")) == scene_digest(load_scene("window"))

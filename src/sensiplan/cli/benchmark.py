@@ -33,6 +33,7 @@ from typing import Any
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import (
+    file_sha256,
     load_scene,
     positive_int,
     positive_seconds,
@@ -51,18 +52,27 @@ from sensiplan.cli.plan import (
     make_estimators,
     parse_jerk_max,
 )
+from sensiplan.scenes import scene_digest
 
 DEFAULT_PLANNERS = ",".join(PLANNER_NAMES)
 #: Settings that must match for a benchmark folder to be resumed.
+#: The settings a resumed benchmark must share with the records already in its folder (every
+#: one that changes a plan or its verdict): config.json holds them, a resume compares them.
 _CONFIG_KEYS = (
     "scene",
+    "scene_sha256",
     "plans",
     "mc_runs",
+    "mc_sampling",
+    "tube_bound",
+    "randup_padding_m",
     "seed",
     "time_limit",
     "max_iterations",
     "tubes",
+    "model",
     "jerk_max",
+    "steering",
     "convergence_iterations",
     "yaw",
     "sampling",
@@ -119,6 +129,17 @@ def _parse_planners(text: str) -> list[str]:
     return names
 
 
+def _model_identity(model: Path | None) -> dict[str, str] | None:
+    """The GRU model a --tubes gru benchmark uses: its folder (absolute) and the SHA-256 of its
+    weights, so that a resume with another model, or one retrained in place, is refused. None:
+    the shipped model (the package version, recorded in the metadata, identifies it)."""
+    if model is None:
+        return None
+    weights = Path(model) / "weights.eqx"
+    return {"folder": str(Path(model).resolve()),
+            "weights_sha256": file_sha256(weights) if weights.is_file() else "missing"}
+
+
 def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
     path = out_dir / "config.json"
     if path.exists():
@@ -168,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     started = datetime.datetime.now()
     config = {
         "scene": scene.name,
+        "scene_sha256": scene_digest(scene),
         "plans": args.plans,
         "mc_runs": args.mc_runs,
         "mc_sampling": args.mc_sampling,
@@ -178,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
         "time_limit": time_limit,
         "max_iterations": args.max_iterations,
         "tubes": args.tubes,
+        "model": _model_identity(args.model) if args.tubes == "gru" else None,
         "jerk_max": jerk_max,
         "steering": args.steering,
         "convergence_iterations": args.convergence_iterations,

@@ -54,7 +54,8 @@ DELTA_P_HELP = (
     "parameter half-ranges, 6 numbers: m [kg], x_cx [m], x_cy [m], J_x, J_y, J_z [kg m^2], "
     "comma or space separated, all >= 0 (default: 7%% of m, 3 cm, 3 cm, 10%% of each J)"
 )
-_VERSION_PACKAGES = ("numpy", "jax", "jaxlib", "equinox", "scipy", "matplotlib", "ruckig", "coal")
+_VERSION_PACKAGES = ("numpy", "jax", "jaxlib", "equinox", "scipy", "numba", "matplotlib",
+                     "ruckig", "coal")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -268,10 +269,12 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
 
 
 def versions() -> dict[str, str]:
-    """Versions of sensiplan, Python, the platform and the numerical packages in use."""
+    """Versions of sensiplan (with its git revision when run from a checkout), Python, the
+    platform and the numerical packages in use."""
     from sensiplan import __version__
+    from sensiplan.provenance import source_revision
 
-    found = {"sensiplan": __version__, "python": sys.version.split()[0],
+    found = {"sensiplan": __version__, **source_revision(), "python": sys.version.split()[0],
              "platform": platform.platform()}
     for name in _VERSION_PACKAGES:
         try:

@@ -58,6 +58,7 @@ from sensiplan.cli.common import (
 from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
 from sensiplan.cli.plan import stall_diagnosis
+from sensiplan.scenes import scene_digest
 
 ROBUST_PLANNERS = ("r-sarrt", "r-sarrt-star")
 BASELINE_PLANNERS = ("rrt-star", "rrt", "none")
@@ -279,6 +280,7 @@ def run(args: argparse.Namespace) -> int:
             "estimator_context": context.describe(),
             "scene": scene.name,
             "scene_source": getattr(scene, "source", ""),
+            "scene_sha256": scene_digest(scene),
         },
     )
     if plan.trajectory is None:

@@ -86,6 +86,7 @@ from sensiplan.cli.outputs import (
     recorded_outputs,
     remove_unchanged_outputs,
 )
+from sensiplan.scenes import scene_digest
 
 #: Default of --jerk-max: the scene's own jerk bound (see the STEERING paragraph).
 DEFAULT_JERK_MAX = "scene"
@@ -654,6 +655,7 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
             "estimator_context": context.describe(),
             "scene": scene.name,
             "scene_source": getattr(scene, "source", ""),
+            "scene_sha256": scene_digest(scene),
             "robot_box": {
                 "half_extents_m": np.asarray(scene.robot.half_extents, float).tolist(),
                 "center_m": np.asarray(scene.robot.center, float).tolist(),

@@ -43,7 +43,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-import subprocess
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -140,19 +139,9 @@ def _cached_system(delta_p: tuple | None, gains: tuple | None):
 def code_version() -> dict:
     """sensiplan version and, when run from a git checkout, the commit (with a dirty flag)."""
     import sensiplan
+    from sensiplan.provenance import source_revision
 
-    info = {"sensiplan": sensiplan.__version__}
-    root = Path(__file__).resolve().parents[3]
-    try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                                text=True, timeout=5, check=True).stdout.strip()
-        info["git_commit"] = commit
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--",
-                                "src/sensiplan"], capture_output=True, text=True, timeout=5,
-                               check=True).stdout.split("\n")
-        info["uncommitted_files"] = sorted(line[3:] for line in dirty if line.strip())
-    except (OSError, subprocess.SubprocessError):
-        info["git_commit"] = "unknown"
+    info = {"sensiplan": sensiplan.__version__, **source_revision()}
     import equinox
     import jax
 

@@ -28,6 +28,7 @@ from sensiplan.scenes.scene import (
     Sphere,
     Waypoint,
     load_scene,
+    scene_digest,
     scene_from_dict,
 )
 
@@ -59,5 +60,6 @@ __all__ = [
     "make_inside_workspace_fn",
     "make_obstacle_free_fn",
     "rotation_z",
+    "scene_digest",
     "scene_from_dict",
 ]

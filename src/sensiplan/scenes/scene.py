@@ -9,6 +9,8 @@ ending ``_deg``) and radians in the loaded ``Scene``.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -496,6 +498,35 @@ class Scene:
     def label(self, index: int) -> str:
         """``obstacles[i] (name)`` for messages."""
         return self.obstacle_labels[index] if self.obstacle_labels else f"obstacles[{index}]"
+
+
+def scene_digest(scene: Scene) -> str:
+    """SHA-256 (hex) of everything a loaded scene holds but its name, file path and the
+    obstacles' labels: geometry (meshes as loaded), robot, start, goal, bounds, waypoints,
+    rings, overrides, events and planning modes. Comments and layout of the file do not enter;
+    an edited number does. Outputs record it so that a resumed or repeated run can tell
+    whether the scene changed."""
+    digest = hashlib.sha256()
+
+    def feed(value: Any) -> None:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            digest.update(type(value).__name__.encode())
+            for item in dataclasses.fields(value):
+                if item.name not in ("name", "source", "obstacle_labels"):
+                    digest.update(item.name.encode())
+                    feed(getattr(value, item.name))
+        elif isinstance(value, np.ndarray):
+            array = np.ascontiguousarray(value, dtype=float)
+            digest.update(repr(array.shape).encode() + array.tobytes())
+        elif isinstance(value, tuple | list):
+            digest.update(f"[{len(value)}".encode())
+            for item in value:
+                feed(item)
+        else:
+            digest.update(repr(value).encode())
+
+    feed(scene)
+    return digest.hexdigest()
 
 
 # ----------------------------------------------------------------------------- loading
