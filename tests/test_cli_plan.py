@@ -248,6 +248,40 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert "Monte Carlo verdict" in captured.out and "iteration" in captured.err
 
 
+def test_a_plan_stopped_while_writing_leaves_no_result_beside_mixed_files(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    """A review stopped `plan` (Ctrl-C) after it rewrote trajectory.csv: the folder held the
+    new trajectory beside the old result.json, tubes and figures. Now the old result.json goes
+    before any new file is written, and `export` and `view` refuse a folder whose files are not
+    the ones its result.json records (SHA-256), naming the file."""
+    import sensiplan.cli.plan as plan_cli
+
+    scene = _write(tmp_path, "open.toml", OPEN_SCENE)
+    out = tmp_path / "out"
+    args = ["plan", str(scene), "--mc-runs", "2", "--seed", "2", "--out", str(out)]
+    assert main(args) == 0
+    first = (out / "trajectory.csv").read_bytes()
+    # another trajectory put in by hand (or left by a stopped run): refused by export and view
+    (out / "trajectory.csv").write_text(first.decode().replace("\n0.05,", "\n0.050,", 1))
+    capsys.readouterr()
+    assert main(["export", str(out), "--format", "px4", "--out", str(tmp_path / "sp.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "trajectory.csv: not the file" in err and "mixes two runs" in err, err
+    assert main(["view", str(out), "--out", str(tmp_path / "v.html")]) == 2
+    assert "trajectory.csv: not the file" in capsys.readouterr().err
+    (out / "trajectory.csv").write_bytes(first)
+    assert main(["export", str(out), "--format", "px4", "--out", str(tmp_path / "sp.csv")]) == 0
+
+    def stopped(out_dir, *rest):
+        (out_dir / "trajectory.csv").write_text("t,x\n")  # the first file written, then Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plan_cli, "_write_solution", stopped)
+    assert main([*args[:-4], "--seed", "3", "--out", str(out)]) == 130
+    assert not (out / "result.json").exists(), "no result.json beside files of two runs"
+
+
 def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "open.toml", OPEN_SCENE)
     out = tmp_path / "bench"

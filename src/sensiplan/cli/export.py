@@ -35,7 +35,12 @@ from typing import Any
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import add_seed_argument
-from sensiplan.cli.outputs import _acquire, prepare_output_dir, prepare_output_file
+from sensiplan.cli.outputs import (
+    _acquire,
+    check_recorded_outputs,
+    prepare_output_dir,
+    prepare_output_file,
+)
 
 FORMATS = ("ros2-bag", "px4", "crazyflie")
 
@@ -76,6 +81,7 @@ def load_result_trajectory(source: Path) -> Any:
 
     if source.is_dir():
         path = source / "trajectory.csv"
+        check_recorded_outputs(source, ("trajectory.csv",))
         if not path.is_file():
             status = ""
             try:

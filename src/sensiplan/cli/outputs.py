@@ -323,6 +323,33 @@ def recorded_outputs(result_path: str | os.PathLike[str]) -> dict[str, str]:
     return {str(k): str(v) for k, v in files.items() if isinstance(v, str)}
 
 
+def check_recorded_outputs(folder: str | os.PathLike[str], names: Iterable[str]) -> None:
+    """Refuse (CliError) a result folder whose files are not those its result.json recorded:
+    each of ``names`` present must have the SHA-256 the ``files`` manifest lists (a run stopped
+    while writing, or a file replaced by hand, would pair one run's trajectory with another
+    run's verdict). A folder without result.json, or a result.json without a manifest (older
+    versions), is not checked."""
+    from sensiplan.cli import CliError
+
+    folder = Path(folder)
+    if not (folder / "result.json").is_file():
+        return
+    recorded = recorded_outputs(folder / "result.json")
+    if not recorded:
+        return
+    for name in names:
+        path = folder / name
+        if not path.is_file():
+            continue
+        if name not in recorded or _sha256(path) != recorded[name]:
+            raise CliError(
+                f"{path}: not the file {folder / 'result.json'} records "
+                + ("(it lists none of that name)" if name not in recorded else "(SHA-256 differs)")
+                + ": the folder mixes two runs (one stopped while writing?) or the file was "
+                "replaced; plan again into this folder or into a new one"
+            )
+
+
 def remove_unchanged_outputs(folder: str | os.PathLike[str], recorded: Mapping[str, str],
                              names: Iterable[str]) -> list[str]:
     """Remove each of ``names`` that ``recorded`` lists and whose bytes still have the recorded

@@ -449,6 +449,9 @@ def run(args: argparse.Namespace) -> int:
         verdict, run_positions = judge_plan(
             result, context, scene, args.mc_runs, args.seed, exact, sampling=args.mc_sampling
         )
+        # the earlier result.json goes first, so that a run stopped while writing leaves no
+        # result.json beside files of two runs (it is written last, with their SHA-256)
+        (out_dir / "result.json").unlink(missing_ok=True)
         tubes = _write_solution(out_dir, scene, exact, result, verdict, run_positions, args)
     else:
         remove_unchanged_outputs(out_dir, earlier_files, OUTPUT_FILES[1:])

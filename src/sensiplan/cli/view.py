@@ -31,7 +31,7 @@ import numpy as np
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import add_seed_argument, load_scene
-from sensiplan.cli.outputs import prepare_output_file
+from sensiplan.cli.outputs import check_recorded_outputs, prepare_output_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -182,6 +182,7 @@ def build_view(result_dir: Path, scene: Any, result: dict, runs: Path | None,
     from sensiplan.plots.html import PlanView
     from sensiplan.trajectory_io import read_desired_trajectory, read_tubes_csv
 
+    check_recorded_outputs(result_dir, ("trajectory.csv", "tubes.csv"))
     t_s = desired = nominal = radii = None
     trajectory = result_dir / "trajectory.csv"
     if trajectory.is_file():
