@@ -211,6 +211,35 @@ def test_stale_lock_is_taken_over_with_a_note_and_released_on_error(tmp_path, ca
     assert not lock.exists(), "the lock is released when the command fails"
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs /proc")
+def test_a_lock_whose_pid_now_belongs_to_another_process_is_stale(tmp_path, capsys) -> None:
+    """After a kill -9 the recorded pid can be reused (a review: `sleep` got it, and the folder
+    was refused as "in use by another run ... wait for it to end"). The lock records the
+    process's start time; a live pid that started at another time is another process, so the
+    lock is taken over; with the recorded start time it is the owner, and the output refused."""
+    from sensiplan.cli.outputs import _process_start_ticks
+
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock = tmp_path / ".tubes.csv.lock"
+        broken = tmp_path / "broken.csv"
+        broken.write_text("t,x\n0,1\n")
+        record = {"pid": other.pid, "command": "sensiplan tubes", "started": "then",
+                  "host": os.uname().nodename}
+        own = _process_start_ticks(other.pid)
+        assert own is not None
+        lock.write_text(json.dumps({**record, "pid_start_ticks": own}))
+        code, _, err = run_cli(["tubes", broken, "--out", tmp_path / "tubes.csv"], capsys)
+        assert code == 2 and "is in use by another run" in err and "delete the lock file" in err
+        lock.write_text(json.dumps({**record, "pid_start_ticks": own - 100}))
+        code, _, err = run_cli(["tubes", broken, "--out", tmp_path / "tubes.csv"], capsys)
+        assert code == 2 and "took over the stale lock" in err, err
+        assert not lock.exists()
+    finally:
+        other.kill()
+        other.wait()
+
+
 def test_lock_is_released_on_ctrl_c_with_one_line(tmp_path, capsys, monkeypatch) -> None:
     import sensiplan.cli.common as common
 

@@ -10,8 +10,10 @@ a path that is a folder or another non-regular file (a device, a pipe).
 
 Both then lock the output: ``DIR/.sensiplan.lock`` for a folder, ``.NAME.lock`` beside a file.
 The lock is an ``fcntl.flock`` on that file, which records the owner's pid, command, host and
-start time. A second run refuses the output (``CliError``) while the flock is held or while the
-recorded pid is alive on this host. A lock file whose flock is free and whose pid no longer runs
+start time (and, where /proc exists, the process's start time since boot). A second run refuses
+the output (``CliError``) while the flock is held or while the recorded process is alive on this
+host (a live pid whose start time differs from the recorded one is another process that reused
+the pid). A lock file whose flock is free and whose pid no longer runs
 was left by a run that was killed: it is taken over with a note on stderr. ``release_locks()``
 removes the lock files this process holds, then the folders this process created that are
 still empty (a run refused after its checks, such as a scene whose parameters are not physical,
@@ -205,7 +207,9 @@ def _acquire(lock_path: Path, option: str, what: str) -> None:
         owner = _read_record(fd)
         pid = owner.get("pid") if owner else None
         if isinstance(pid, int) and pid != os.getpid():
-            if owner.get("host") == socket.gethostname() and _pid_alive(pid):
+            if owner.get("host") == socket.gethostname() and _pid_alive(
+                pid, owner.get("pid_start_ticks")
+            ):
                 os.close(fd)
                 raise CliError(_busy_message(option, what, lock_path, owner))
             print(
@@ -251,7 +255,8 @@ def _busy_message(option: str, what: str, lock_path: Path, owner: Mapping[str, A
     started = owner.get("started", "?") if owner else "?"
     return (
         f"{option}: {what} is in use by another run (pid {pid}, {command}, started {started}; "
-        f"lock {lock_path}); wait for it to end or choose another output"
+        f"lock {lock_path}); wait for it to end or choose another output (if no such run is "
+        "going on, that run was killed and its pid reused: delete the lock file)"
     )
 
 
@@ -262,16 +267,31 @@ def _same_file(fd: int, path: Path) -> bool:
         return False
 
 
-def _pid_alive(pid: int) -> bool:
+def _pid_alive(pid: int, start_ticks: Any = None) -> bool:
+    """Whether process ``pid`` runs; with ``start_ticks`` (the recorded owner's start time,
+    ``_process_start_ticks``) also whether it is that process: after a kill -9 the pid may
+    belong to another process by now (where /proc is unreadable, any live pid counts)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True  # another user's process
+        pass  # another user's process
     except OSError:
         return False
-    return True
+    now = _process_start_ticks(pid)
+    return not (isinstance(start_ticks, int) and now is not None and now != start_ticks)
+
+
+def _process_start_ticks(pid: int) -> int | None:
+    """Start time of process ``pid`` in clock ticks since boot (field 22 of /proc/PID/stat, read
+    after the command name, which may hold spaces and parentheses); None without /proc."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="utf-8", errors="replace") as handle:
+            text = handle.read()
+        return int(text[text.rindex(")") + 2 :].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _read_record(fd: int) -> dict[str, Any]:
@@ -287,6 +307,7 @@ def _read_record(fd: int) -> dict[str, Any]:
 def _write_record(fd: int) -> None:
     record = {
         "pid": os.getpid(),
+        "pid_start_ticks": _process_start_ticks(os.getpid()),
         "command": current_command,
         "host": socket.gethostname(),
         "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
