@@ -216,6 +216,13 @@ def test_training_resumes_from_checkpoint(tmp_path):
     _, card_res = train_model(data, tmp_path / "b", full, progress=False)
     losses = lambda c: [h["val_loss"] for h in c["training"]["history"]]
     assert_close(losses(card_res), losses(card_full), rtol=1e-6, what="resumed history")
+    assert card_res["dataset"]["sha256"] == card_full["dataset"]["sha256"]
+    # a checkpoint is not resumed on other data (a review swapped the dataset at the same
+    # path and training went on from the old checkpoint; the card named only the new data)
+    short = dataclasses.replace(full, epochs=2)
+    train_model(data, tmp_path / "c", short, progress=False)
+    with pytest.raises(ValueError, match="field 'dataset_sha256'.*another dataset"):
+        train_model(_synthetic(20, 12, seed=3), tmp_path / "c", short, progress=False)
 
 
 def test_predict_outside_a_trace_runs_one_compiled_program_with_the_jitted_results():

@@ -13,6 +13,7 @@ The model directory then holds `weights.eqx` + `card.json` (see gru.save_model),
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -111,6 +112,16 @@ def _dataset_loss(model, x_z, y_z, mask, batch_size) -> float:
     return total / max(count, 1.0)
 
 
+def _dataset_digest(data: LoadedDataset) -> str:
+    """SHA-256 (hex) of the training data as loaded (inputs, labels, mask): a resumed training
+    must continue on the data it started on."""
+    digest = hashlib.sha256()
+    for array in (data.inputs, data.labels, data.mask):
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype}{array.shape}".encode() + array.tobytes())
+    return digest.hexdigest()
+
+
 def _save_checkpoint(directory: Path, model, opt_state, best_model, state: dict) -> None:
     """Weights first (files named by epoch), the JSON state last, then the old files go: a
     state.json always points at complete weights of the same epoch, so a kill at any moment
@@ -171,8 +182,10 @@ def train_model(
     optimizer = optax.chain(*parts)
     opt_state = optimizer.init(eqx.filter(model, eqx.is_array))
     settings_dict = json.loads(json.dumps(asdict(settings)))
+    dataset_sha256 = _dataset_digest(data)
     state = {"epoch": 0, "history": [], "best_val": None, "best_epoch": None,
-             "settings": settings_dict, "train_seconds": 0.0, "stopped": None}
+             "settings": settings_dict, "dataset_sha256": dataset_sha256,
+             "train_seconds": 0.0, "stopped": None}
     best_model = model
     if (ckpt / "state.json").is_file():
         saved = json.loads((ckpt / "state.json").read_text())
@@ -182,6 +195,12 @@ def train_model(
             raise ValueError(
                 f"{ckpt / 'state.json'}: field 'settings.{key}' is {old.get(key)!r} but this run "
                 f"uses {settings_dict[key]!r}; use another --out or delete the checkpoint")
+        if saved.get("dataset_sha256", dataset_sha256) != dataset_sha256:
+            raise ValueError(
+                f"{ckpt / 'state.json'}: field 'dataset_sha256' is {saved['dataset_sha256'][:12]}"
+                f"... but the dataset {data.directory} holds other data ({dataset_sha256[:12]}"
+                "...): the checkpoint was trained on another dataset; use another --out or "
+                "delete the checkpoint")
         with open(ckpt / saved["train_state_file"], "rb") as f:
             model, opt_state = eqx.tree_deserialise_leaves(f, (model, opt_state))
         with open(ckpt / saved["best_file"], "rb") as f:
@@ -244,6 +263,7 @@ def train_model(
         "dataset": {"directory": str(data.directory), "trajectories": data.size,
                     "train_trajectories": int(len(train_rows)),
                     "validation_trajectories": int(len(val_rows)),
+                    "sha256": dataset_sha256,
                     "manifest": {k: v for k, v in manifest.items() if k != "shards"}},
         "training": {"settings": settings_dict, "epochs_run": state["epoch"],
                      "best_epoch": state["best_epoch"], "best_val_loss": state["best_val"],
