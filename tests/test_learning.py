@@ -4,7 +4,10 @@ card checks, and the gru estimator's hidden-state chaining."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import textwrap
+import time
 
 import equinox as eqx
 import jax
@@ -113,6 +116,66 @@ def test_interrupted_generation_resumes_identically(uninterrupted, tmp_path):
     other = ds.DatasetConfig.for_profile(5, 12, "train", **TINY)
     with pytest.raises(ds.DatasetError, match="config.seed"):
         ds.generate_dataset(tmp_path, other, progress=False)
+
+
+def test_shards_that_finish_while_the_run_stops_are_recorded(uninterrupted, tmp_path,
+                                                             monkeypatch):
+    """Ctrl-C or SIGTERM while shards are being simulated in parallel: the running shards
+    finish (the pool waits for them) and are recorded in the manifest, so a rerun does not
+    simulate them again (a review saw 4 finished shards left out of the manifest). The
+    executor here is a thread pool, the interrupt a KeyboardInterrupt from the first wait."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    config, full_dir, _, _ = uninterrupted
+    calls = []
+    real_wait = ds.wait
+
+    def interrupted_wait(futures, **kwargs):
+        calls.append(len(futures))
+        if len(calls) == 1:
+            real_wait(futures)  # let both submitted shards finish, then "Ctrl-C"
+            raise KeyboardInterrupt
+        return real_wait(futures, **kwargs)
+
+    monkeypatch.setattr(ds, "wait", interrupted_wait)
+    with ThreadPoolExecutor(max_workers=1) as pool, pytest.raises(KeyboardInterrupt):
+        ds.generate_dataset(tmp_path, config, workers=1, progress=False, executor=pool)
+    manifest = ds.read_manifest(tmp_path)
+    recorded = [s["shard"] for s in manifest["shards"]]
+    assert calls[0] >= 2 and recorded == list(range(calls[0])), (calls, recorded)
+    for k in recorded:
+        np.testing.assert_array_equal(ds.read_shard(tmp_path / ds.shard_name(k))["labels"],
+                                      ds.read_shard(full_dir / ds.shard_name(k))["labels"])
+
+
+def test_a_pool_worker_ends_when_its_parent_is_killed(tmp_path):
+    """`dataset --workers N` killed with SIGKILL left its workers (0.4 GB each) running for
+    good: each worker now ends itself once its parent is gone (``_exit_with_parent``)."""
+    script = tmp_path / "orphan.py"
+    script.write_text(
+        "import os, subprocess, sys\n"
+        "code = ('import os; import sensiplan.learning.dataset as ds; ds.PARENT_CHECK_S = 0.1; '\n"
+        "        'print(os.getpid(), flush=True); ds._exit_with_parent(os.getppid())')\n"
+        "child = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, "
+        "text=True)\n"
+        "print(child.stdout.readline().strip(), flush=True)\n"
+        "os._exit(0)  # the parent dies without waiting, as after a kill -9\n"
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=120, check=True)
+    pid = int(out.stdout.split()[0])
+
+    def running() -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as handle:
+                return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.monotonic() + 60
+    while running() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not running(), "the orphaned worker still runs"
 
 
 def test_a_shard_rolled_out_in_its_bucket_equals_its_exact_shape(uninterrupted):

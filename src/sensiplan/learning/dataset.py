@@ -43,6 +43,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -354,10 +355,28 @@ def read_manifest(directory: Path) -> dict:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
 
 
-def _worker_init() -> None:
+#: How often a pool worker checks that the process that started it still runs [s].
+PARENT_CHECK_S = 1.0
+
+
+def _worker_init(parent_pid: int | None = None) -> None:
     import sensiplan
 
     sensiplan.configure_jax()  # float64 + compilation cache in the worker
+    if parent_pid is not None:
+        import threading
+
+        threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this pool worker once its parent is gone (killed outright, e.g. SIGKILL from a
+    scheduler: nothing else would stop it, and each worker holds a JAX runtime, ~0.4 GB). A
+    re-parented worker sees another parent pid."""
+    while True:
+        time.sleep(PARENT_CHECK_S)
+        if os.getppid() != parent_pid:
+            os._exit(1)
 
 
 def _worker_shard(config_dict: dict, k: int, start: int, stop: int, directory: str) -> tuple:
@@ -543,25 +562,40 @@ def generate_dataset(
             cfg = asdict(config)
             with (nullcontext(executor) if executor is not None else
                   ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                      initializer=_worker_init)) as pool:
+                                      initializer=_worker_init,
+                                      initargs=(os.getpid(),))) as pool:
                 pending = set()
                 queue = list(todo)
-                while queue or pending:
-                    while queue and len(pending) < 2 * workers:
-                        k, s, e = queue.pop(0)
-                        if executor is None:
-                            pending.add(pool.submit(_worker_shard, cfg, k, s, e, str(directory)))
-                        else:
-                            pending.add(pool.submit(_worker_shard_arrays, cfg, k, s, e))
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        if executor is None:
-                            k, s, e, secs = fut.result()
-                        else:
-                            k, s, e, secs, arrays = fut.result()
-                            write_shard(directory / shard_name(k), arrays)
-                        commit(k, s, e, secs)
-                        bar.update(e - s)
+
+                def record(fut) -> None:
+                    if executor is None:
+                        k, s, e, secs = fut.result()
+                    else:
+                        k, s, e, secs, arrays = fut.result()
+                        write_shard(directory / shard_name(k), arrays)
+                    commit(k, s, e, secs)
+                    bar.update(e - s)
+
+                try:
+                    while queue or pending:
+                        while queue and len(pending) < 2 * workers:
+                            k, s, e = queue.pop(0)
+                            if executor is None:
+                                pending.add(pool.submit(_worker_shard, cfg, k, s, e,
+                                                        str(directory)))
+                            else:
+                                pending.add(pool.submit(_worker_shard_arrays, cfg, k, s, e))
+                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in finished:
+                            record(fut)
+                except KeyboardInterrupt:  # Ctrl-C or SIGTERM (sensiplan.cli's Terminated)
+                    # the shards already being simulated finish (the pool waits for them on
+                    # exit anyway): record them, so a rerun does not simulate them again
+                    running = [fut for fut in pending if not fut.cancel()]
+                    for fut in wait(running).done:
+                        if not fut.cancelled() and fut.exception() is None:
+                            record(fut)
+                    raise
     finally:
         bar.close()
     return manifest
