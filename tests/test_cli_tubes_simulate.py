@@ -17,6 +17,7 @@ from helpers import assert_close
 from sensiplan.cli import main
 from sensiplan.trajectory import DesiredTrajectory
 from sensiplan.trajectory_io import (
+    ORIENTATION_RADIUS_COLUMNS,
     read_desired_trajectory,
     read_tubes_csv,
     tubes_csv_columns,
@@ -89,7 +90,8 @@ def test_tubes_writes_documented_columns_equal_to_library(
     assert code == 0, stderr
     assert "max position radius" in stdout and "admissible" in stdout
     header = out.read_text().splitlines()[0].split(",")
-    assert header == tubes_csv_columns()
+    # exact tubes carry the orientation radii, as plan's tubes.csv (a review found them missing)
+    assert header == [*tubes_csv_columns(), *ORIENTATION_RADIUS_COLUMNS]
     assert header[:25] == (
         "t,x,y,z,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz,u1,u2,u3,u4,r_x,r_y,r_z,r_u1,r_u2,r_u3,r_u4"
     ).split(",")
@@ -100,6 +102,7 @@ def test_tubes_writes_documented_columns_equal_to_library(
     assert_close(table.u, direct.u, rtol=1e-12, what="nominal input")
     assert_close(table.r_q, direct.r_q, rtol=1e-12, atol=1e-18, what="state radii")
     assert_close(table.r_u, direct.r_u, rtol=1e-12, atol=1e-15, what="input radii")
+    assert_close(table.r_rot, direct.r_rot, rtol=1e-12, atol=1e-18, what="orientation radii")
     assert table.r_q[-1, :3].max() > 0.0, "a moving robot with uncertain mass has a tube"
     meta = json.loads(out.with_suffix(".meta.json").read_text())
     assert meta["seed"] == 3 and meta["parameters"]["method"] == "box"

@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
 
     from sensiplan.trajectory_io import write_tubes_csv
 
-    write_tubes_csv(out, tubes)
+    write_tubes_csv(out, tubes, r_rot=tubes.r_rot)  # r_rot: exact tubes only (None for gru)
     input_min = np.asarray(system.input_min, dtype=float)
     input_max = np.asarray(system.input_max, dtype=float)
     summary = summarize_tubes(tubes, input_min, input_max)

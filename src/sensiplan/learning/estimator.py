@@ -411,7 +411,8 @@ class GruTubes(NamedTuple):
     t_s (T,) [s]; q (T, 13) nominal simulated state; u (T, 4) GRU nominal inputs [(rad/s)^2];
     r_q (T, 13) [state units]: GRU radii for x, y, z, NaN for states the GRU does not predict;
     r_u (T, 4) GRU input radii; u_simulated (T, 4) the nominal simulation's inputs;
-    offset_applied: whether the card's safety offset was added to the radii."""
+    offset_applied: whether the card's safety offset was added to the radii; r_rot: None (the
+    GRU predicts no orientation radii; the field keeps the `Tubes` layout)."""
 
     t_s: np.ndarray
     q: np.ndarray
@@ -420,6 +421,7 @@ class GruTubes(NamedTuple):
     r_u: np.ndarray
     u_simulated: np.ndarray
     offset_applied: bool
+    r_rot: None = None
 
 
 def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,
