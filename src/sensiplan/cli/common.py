@@ -286,11 +286,13 @@ def versions() -> dict[str, str]:
 
 def run_metadata(command: str, argv_args: argparse.Namespace, seed: int | None,
                  parameters: Mapping[str, Any]) -> dict[str, Any]:
-    """The record every output carries: command, its options, seed, parameters, versions."""
+    """The record every output carries: command, its options (paths as given, relative to
+    ``working_directory``), seed, parameters, versions."""
     options = {k: v for k, v in vars(argv_args).items() if k != "func" and not callable(v)}
     return {
         "command": f"sensiplan {command}",
         "options": options,
+        "working_directory": os.getcwd(),
         "seed": seed,
         "parameters": dict(parameters),
         "versions": versions(),

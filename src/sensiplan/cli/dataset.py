@@ -6,8 +6,9 @@
 Re-running the same command after an interruption resumes: finished shards are kept, the rest
 are simulated, and the result equals an uninterrupted run. On Ctrl-C or SIGTERM with --workers
 > 1 the shards being simulated finish first (up to one shard's time) and are recorded; the
-workers of a run killed outright (SIGKILL) end themselves within a second. `--n` may be changed between runs in
-whole shards (trajectory i is the same in every run with the same seed and profile).
+workers of a run killed outright (SIGKILL) end themselves within a second. `--n` may be
+changed between runs in whole shards (trajectory i is the same in every run with the same seed
+and profile).
 
 `--executor dask` simulates the shards on a Dask cluster (`--scheduler ADDRESS`, else an
 embedded LocalCluster of --workers processes on 127.0.0.1); this process writes every file, and
