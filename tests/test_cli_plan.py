@@ -350,6 +350,11 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     assert scene_digest(load_scene(scene)) != config["scene_sha256"]
     assert main(args) == 2
     assert "other settings (scene_sha256)" in capsys.readouterr().err
+    # a config.json of an earlier version (no scene digest, no model): resumed, with a note
+    config.pop("scene_sha256"), config.pop("model")
+    (out / "config.json").write_text(json.dumps(config))
+    assert main(args) == 0
+    assert "records no scene_sha256, model (an earlier sensiplan" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == [
         "config.json", "records.jsonl", "table.csv", "table.json", "table.md"]
 

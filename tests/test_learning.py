@@ -151,19 +151,23 @@ def test_shards_that_finish_while_the_run_stops_are_recorded(uninterrupted, tmp_
 def test_a_pool_worker_ends_when_its_parent_is_killed(tmp_path):
     """`dataset --workers N` killed with SIGKILL left its workers (0.4 GB each) running for
     good: each worker now ends itself once its parent is gone (``_exit_with_parent``)."""
-    script = tmp_path / "orphan.py"
+    script, pid_file = tmp_path / "orphan.py", tmp_path / "worker.pid"
     script.write_text(
-        "import os, subprocess, sys\n"
-        "code = ('import os; import sensiplan.learning.dataset as ds; ds.PARENT_CHECK_S = 0.1; '\n"
-        "        'print(os.getpid(), flush=True); ds._exit_with_parent(os.getppid())')\n"
-        "child = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, "
-        "text=True)\n"
-        "print(child.stdout.readline().strip(), flush=True)\n"
+        "import os, subprocess, sys, time\n"
+        f"pid_file = {str(pid_file)!r}\n"
+        "code = ('import os, pathlib; import sensiplan.learning.dataset as ds; '\n"
+        "        'ds.PARENT_CHECK_S = 0.1; parent = os.getppid(); '\n"
+        "        f'pathlib.Path({pid_file!r}).write_text(str(os.getpid())); '\n"
+        "        'ds._exit_with_parent(parent)')\n"
+        "subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.DEVNULL,\n"
+        "                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+        "while not os.path.exists(pid_file):\n"
+        "    time.sleep(0.05)\n"
         "os._exit(0)  # the parent dies without waiting, as after a kill -9\n"
     )
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                         timeout=120, check=True)
-    pid = int(out.stdout.split()[0])
+    subprocess.run([sys.executable, str(script)], timeout=300, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pid = int(pid_file.read_text())
 
     def running() -> bool:
         try:

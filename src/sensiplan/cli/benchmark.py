@@ -78,6 +78,8 @@ _CONFIG_KEYS = (
     "sampling",
     "max_step_s",
 )
+#: Keys config.json holds since this version (an older folder's config.json lacks them).
+_LATER_CONFIG_KEYS = ("scene_sha256", "model")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -147,7 +149,14 @@ def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
             stored = json.loads(path.read_text())
         except json.JSONDecodeError as error:
             raise CliError(f"{path}: not a benchmark configuration ({error})") from error
-        different = [k for k in _CONFIG_KEYS if stored.get(k) != config.get(k)]
+        # config.json of a version before scene_sha256 and model: those cannot be compared
+        unrecorded = [k for k in _LATER_CONFIG_KEYS if k not in stored]
+        if unrecorded:
+            print(f"sensiplan benchmark: note: {path} records no {', '.join(unrecorded)} (an "
+                  "earlier sensiplan wrote it): the resumed plans are not checked against "
+                  "them", file=sys.stderr)
+        different = [k for k in _CONFIG_KEYS
+                     if k not in unrecorded and stored.get(k) != config.get(k)]
         if different:
             raise CliError(
                 f"--out: {out_dir} holds a benchmark with other settings "
