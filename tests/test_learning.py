@@ -148,6 +148,22 @@ def test_shards_that_finish_while_the_run_stops_are_recorded(uninterrupted, tmp_
                                       ds.read_shard(full_dir / ds.shard_name(k))["labels"])
 
 
+def test_pool_workers_leave_ctrl_c_and_sigterm_to_the_parent():
+    """Ctrl-C reaches the whole process group: a pool worker that took it would abort its shard
+    (a review's real pool returned KeyboardInterrupt for both running shards, so nothing was
+    recorded). The workers ignore SIGINT and SIGTERM; the parent stops the run."""
+    import signal
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        ds._worker_init(None)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
 def test_a_pool_worker_ends_when_its_parent_is_killed(tmp_path):
     """`dataset --workers N` killed with SIGKILL left its workers (0.4 GB each) running for
     good: each worker now ends itself once its parent is gone (``_exit_with_parent``)."""

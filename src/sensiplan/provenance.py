@@ -13,10 +13,20 @@ from typing import Any
 
 def source_revision() -> dict[str, Any]:
     """``{"git_commit": sha, "uncommitted_files": [...]}`` (the files under src/sensiplan that
-    differ from the commit) when sensiplan runs from a git checkout; ``{"git_commit":
-    "unknown"}`` otherwise (an installed wheel, no git)."""
-    root = Path(__file__).resolve().parents[2]
+    differ from the commit) when sensiplan runs from its own git checkout (this file at
+    src/sensiplan/ of the work tree); ``{"git_commit": "unknown"}`` otherwise (an installed
+    wheel, no git)."""
+    here = Path(__file__).resolve()
+    root = here.parents[2]
+    # a checkout has this file at src/sensiplan/ of the git work tree; an installed package
+    # (site-packages) inside some other git project must not record that project's commit
+    if here != root / "src" / "sensiplan" / here.name:
+        return {"git_commit": "unknown"}
     try:
+        top = subprocess.run(["git", "-C", str(root), "rev-parse", "--show-toplevel"],
+                             capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        if Path(top).resolve() != root:
+            return {"git_commit": "unknown"}
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                                 text=True, timeout=5, check=True).stdout.strip()
         dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--",

@@ -131,15 +131,17 @@ def _parse_planners(text: str) -> list[str]:
     return names
 
 
-def _model_identity(model: Path | None) -> dict[str, str] | None:
+def _model_identity(model: Path | None) -> dict[str, str]:
     """The GRU model a --tubes gru benchmark uses: its folder (absolute) and the SHA-256 of its
-    weights, so that a resume with another model, or one retrained in place, is refused. None:
-    the shipped model (the package version, recorded in the metadata, identifies it)."""
-    if model is None:
-        return None
-    weights = Path(model) / "weights.eqx"
-    return {"folder": str(Path(model).resolve()),
-            "weights_sha256": file_sha256(weights) if weights.is_file() else "missing"}
+    weights and card, so that a resume with another model, or one retrained in place, is
+    refused; the shipped model is identified the same way (folder "shipped")."""
+    from sensiplan.learning.estimator import DEFAULT_MODEL_DIR
+
+    folder = Path(DEFAULT_MODEL_DIR if model is None else model)
+    return {"folder": "shipped" if model is None else str(folder.resolve()),
+            **{f"{name.replace('.', '_')}_sha256": file_sha256(folder / name)
+               if (folder / name).is_file() else "missing"
+               for name in ("weights.eqx", "card.json")}}
 
 
 def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
@@ -162,6 +164,11 @@ def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
                 f"--out: {out_dir} holds a benchmark with other settings "
                 f"({', '.join(different)}); choose another folder to start a new one"
             )
+        if unrecorded:  # from now on the folder is checked against them
+            from sensiplan.experiments.benchmark import _write_text_atomic
+
+            stored.update({k: config[k] for k in unrecorded})
+            _write_text_atomic(path, json.dumps(stored, indent=2) + "\n")
     else:
         from sensiplan.experiments.benchmark import _write_text_atomic
 

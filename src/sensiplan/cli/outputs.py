@@ -200,7 +200,8 @@ def _acquire(lock_path: Path, option: str, what: str) -> None:
             os.close(fd)
             if error.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise CliError(f"{option}: cannot lock {lock_path} ({_why(error)})") from error
-            raise CliError(_busy_message(option, what, lock_path, owner)) from None
+            busy = _busy_message(option, what, lock_path, owner, flock_held=True)
+            raise CliError(busy) from None
         if not _same_file(fd, lock_path):  # removed by its owner between our open and flock
             os.close(fd)
             continue
@@ -249,14 +250,19 @@ def held_locks() -> list[Path]:
     return [held.path for held in _HELD]
 
 
-def _busy_message(option: str, what: str, lock_path: Path, owner: Mapping[str, Any]) -> str:
+def _busy_message(option: str, what: str, lock_path: Path, owner: Mapping[str, Any],
+                  flock_held: bool = False) -> str:
+    """The refusal of a busy output. Only where the flock is free (the recorded process is
+    alive but holds no lock: another host's view, or a pid reused by a process /proc could not
+    tell apart) can the lock be stale, and the message says when deleting it is safe."""
     pid = owner.get("pid", "?") if owner else "?"
     command = owner.get("command", "a sensiplan run") if owner else "a sensiplan run"
     started = owner.get("started", "?") if owner else "?"
     return (
         f"{option}: {what} is in use by another run (pid {pid}, {command}, started {started}; "
-        f"lock {lock_path}); wait for it to end or choose another output (if no such run is "
-        "going on, that run was killed and its pid reused: delete the lock file)"
+        f"lock {lock_path}); wait for it to end or choose another output"
+        + ("" if flock_held else " (if no such run is going on, that run was killed and its pid "
+           "reused: delete the lock file)")
     )
 
 
@@ -267,7 +273,7 @@ def _same_file(fd: int, path: Path) -> bool:
         return False
 
 
-def _pid_alive(pid: int, start_ticks: Any = None) -> bool:
+def _pid_alive(pid: int, start_ticks: int | None = None) -> bool:
     """Whether process ``pid`` runs; with ``start_ticks`` (the recorded owner's start time,
     ``_process_start_ticks``) also whether it is that process: after a kill -9 the pid may
     belong to another process by now (where /proc is unreadable, any live pid counts)."""
@@ -348,16 +354,20 @@ def check_recorded_outputs(folder: str | os.PathLike[str], names: Iterable[str])
     """Refuse (CliError) a result folder whose files are not those its result.json recorded:
     each of ``names`` present must have the SHA-256 the ``files`` manifest lists (a run stopped
     while writing, or a file replaced by hand, would pair one run's trajectory with another
-    run's verdict). A folder without result.json, or a result.json without a manifest (older
-    versions), is not checked."""
+    run's verdict; a result.json of a plan without a solution lists none). A folder without
+    result.json, or a result.json without a manifest (older versions), is not checked."""
     from sensiplan.cli import CliError
 
     folder = Path(folder)
-    if not (folder / "result.json").is_file():
+    try:
+        files = json.loads((folder / "result.json").read_text(encoding="utf-8")).get("files")
+    except (OSError, ValueError, AttributeError):
         return
+    if not isinstance(files, dict):
+        return  # no manifest: an older version's result.json
+    # an empty manifest (a plan without a solution) lists no file: any trajectory.csv present
+    # belongs to another run
     recorded = recorded_outputs(folder / "result.json")
-    if not recorded:
-        return
     for name in names:
         path = folder / name
         if not path.is_file():

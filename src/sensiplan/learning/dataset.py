@@ -44,6 +44,7 @@ import functools
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -360,8 +361,14 @@ PARENT_CHECK_S = 1.0
 
 
 def _worker_init(parent_pid: int | None = None) -> None:
+    import signal
+
     import sensiplan
 
+    # Ctrl-C reaches the whole process group and a scheduler's SIGTERM may too: the parent
+    # alone stops the run (it lets the running shards finish and records them)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     sensiplan.configure_jax()  # float64 + compilation cache in the worker
     if parent_pid is not None:
         import threading
@@ -372,7 +379,8 @@ def _worker_init(parent_pid: int | None = None) -> None:
 def _exit_with_parent(parent_pid: int) -> None:
     """End this pool worker once its parent is gone (killed outright, e.g. SIGKILL from a
     scheduler: nothing else would stop it, and each worker holds a JAX runtime, ~0.4 GB). A
-    re-parented worker sees another parent pid."""
+    re-parented worker sees another parent pid. This relies on the ``spawn`` context, where a
+    worker's parent is the pool's owner (under ``forkserver`` it would be the server)."""
     while True:
         time.sleep(PARENT_CHECK_S)
         if os.getppid() != parent_pid:
@@ -576,6 +584,7 @@ def generate_dataset(
                     commit(k, s, e, secs)
                     bar.update(e - s)
 
+                unrecorded: set = set()  # finished, not yet in the manifest
                 try:
                     while queue or pending:
                         while queue and len(pending) < 2 * workers:
@@ -586,13 +595,19 @@ def generate_dataset(
                             else:
                                 pending.add(pool.submit(_worker_shard_arrays, cfg, k, s, e))
                         finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        unrecorded |= finished
                         for fut in finished:
                             record(fut)
+                            unrecorded.discard(fut)
                 except KeyboardInterrupt:  # Ctrl-C or SIGTERM (sensiplan.cli's Terminated)
                     # the shards already being simulated finish (the pool waits for them on
                     # exit anyway): record them, so a rerun does not simulate them again
                     running = [fut for fut in pending if not fut.cancel()]
-                    for fut in wait(running).done:
+                    if running:
+                        print(f"dataset: finishing the {len(running)} shard(s) being simulated "
+                              "(to stop at once, kill the process)", file=sys.stderr)
+                    finished_now = wait(running).done if running else set()
+                    for fut in [*unrecorded, *finished_now]:
                         if not fut.cancelled() and fut.exception() is None:
                             record(fut)
                     raise

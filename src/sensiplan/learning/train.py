@@ -113,12 +113,28 @@ def _dataset_loss(model, x_z, y_z, mask, batch_size) -> float:
 
 
 def _dataset_digest(data: LoadedDataset) -> str:
-    """SHA-256 (hex) of the training data as loaded (inputs, labels, mask): a resumed training
-    must continue on the data it started on."""
+    """SHA-256 (hex) of the training data: of its shard files as stored (streamed, in the
+    manifest's order) and of the loaded trajectories' indices when the dataset is a folder with
+    them, else of the loaded arrays (labels, mask, trajectory indices). The files, not the
+    features computed from them at loading, so that another CPU's last-bit differences in
+    sin/cos do not refuse a legitimate resume. A resumed training must continue on the data it
+    started on."""
     digest = hashlib.sha256()
-    for array in (data.inputs, data.labels, data.mask):
+    shards = [Path(data.directory) / s["file"] for s in data.manifest.get("shards", [])
+              if isinstance(s, dict) and "file" in s] if data.directory else []
+    if shards and all(path.is_file() for path in shards):
+        for path in shards:
+            digest.update(path.name.encode())
+            with open(path, "rb") as handle:
+                for block in iter(lambda handle=handle: handle.read(1 << 20), b""):
+                    digest.update(block)
+        index = np.ascontiguousarray(data.index)  # which of them were loaded (a subset?)
+        digest.update(memoryview(index).cast("B"))
+        return digest.hexdigest()
+    for array in (data.labels, data.mask, data.index):
         array = np.ascontiguousarray(array)
-        digest.update(f"{array.dtype}{array.shape}".encode() + array.tobytes())
+        digest.update(f"{array.dtype}{array.shape}".encode())
+        digest.update(memoryview(array).cast("B"))  # no copy of the array
     return digest.hexdigest()
 
 
@@ -195,7 +211,11 @@ def train_model(
             raise ValueError(
                 f"{ckpt / 'state.json'}: field 'settings.{key}' is {old.get(key)!r} but this run "
                 f"uses {settings_dict[key]!r}; use another --out or delete the checkpoint")
-        if saved.get("dataset_sha256", dataset_sha256) != dataset_sha256:
+        if "dataset_sha256" not in saved:  # a checkpoint written before the digest existed
+            log(f"note: {ckpt / 'state.json'} records no dataset digest (an earlier sensiplan "
+                "wrote it): the resumed training is not checked against its data")
+            saved["dataset_sha256"] = dataset_sha256
+        if saved["dataset_sha256"] != dataset_sha256:
             raise ValueError(
                 f"{ckpt / 'state.json'}: field 'dataset_sha256' is {saved['dataset_sha256'][:12]}"
                 f"... but the dataset {data.directory} holds other data ({dataset_sha256[:12]}"

@@ -501,18 +501,18 @@ class Scene:
 
 
 def scene_digest(scene: Scene) -> str:
-    """SHA-256 (hex) of everything a loaded scene holds but its name, file path and the
-    obstacles' labels: geometry (meshes as loaded), robot, start, goal, bounds, waypoints,
-    rings, overrides, events and planning modes. Comments and layout of the file do not enter;
-    an edited number does. Outputs record it so that a resumed or repeated run can tell
-    whether the scene changed."""
+    """SHA-256 (hex) of everything a loaded scene holds but names, its file path and the mesh
+    files' paths: geometry (meshes as loaded), robot, start, goal, bounds, waypoints, rings,
+    overrides, events and planning modes (the same scene in another folder has the same
+    digest). Comments and layout of the file do not enter; an edited number does. Outputs
+    record it so that a resumed or repeated run can tell whether the scene changed."""
     digest = hashlib.sha256()
 
     def feed(value: Any) -> None:
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             digest.update(type(value).__name__.encode())
             for item in dataclasses.fields(value):
-                if item.name not in ("name", "source", "obstacle_labels"):
+                if item.name not in ("name", "source", "obstacle_labels", "path"):
                     digest.update(item.name.encode())
                     feed(getattr(value, item.name))
         elif isinstance(value, np.ndarray):
