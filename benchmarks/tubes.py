@@ -148,8 +148,8 @@ def feedforward_rows(edge: DesiredTrajectory, repeats: int) -> list[tuple]:
     (``make_quadrotor_system(feedforward=...)``): "lee" (the default; the commanded attitude's
     derivatives, state-dependent, inside every RK4 stage and its tangents), "flatness" (the
     same derivatives of the feed-forward attitude, precomputed outside the time loop) and
-    "yaw" (yaw rate only). Timed alternately in this run, CPU time per edge; the ratio column
-    is against "lee"."""
+    "yaw" (yaw rate only). Timed alternately in this run: wall and CPU time per edge, and in the
+    label the CPU time's ratio to "lee"."""
     from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
     from sensiplan.sensitivity import rollout as rollout_module
 
@@ -171,17 +171,18 @@ def feedforward_rows(edge: DesiredTrajectory, repeats: int) -> list[tuple]:
         run = jax.jit(jax.vmap(one))
         calls[mode] = partial(run, ref_n, dt_n, init_b, p_n, gains_n)
         jax.block_until_ready(calls[mode]())
+    wall: dict[str, list[float]] = {mode: [] for mode in calls}
     cpu: dict[str, list[float]] = {mode: [] for mode in calls}
     for _ in range(5):  # alternate, so every mode sees the same load
         for mode, fn in calls.items():
-            timed(fn, max(3, repeats // 4))
+            wall[mode].append(timed(fn, max(3, repeats // 4))[1] / b)
             cpu[mode].append(LAST_CPU_S / b)
     lee = statistics.median(cpu["lee"])
     rows = []
     for mode in calls:
         per_edge = statistics.median(cpu[mode])
-        rows.append((f"1 s edge, batch of 8, per edge, feed-forward {mode!r} "
-                     f"({per_edge / lee:.2f}x 'lee')", per_edge, None, per_edge))
+        rows.append((f"batched 1 s edge, per edge, FF {mode!r} ({per_edge / lee:.2f}x CPU)",
+                     statistics.median(wall[mode]), None, per_edge))
     return rows
 
 

@@ -55,7 +55,6 @@ from sensiplan.cli.plan import (
 from sensiplan.scenes import scene_digest
 
 DEFAULT_PLANNERS = ",".join(PLANNER_NAMES)
-#: Settings that must match for a benchmark folder to be resumed.
 #: The settings a resumed benchmark must share with the records already in its folder (every
 #: one that changes a plan or its verdict): config.json holds them, a resume compares them.
 _CONFIG_KEYS = (

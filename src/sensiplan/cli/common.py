@@ -284,6 +284,14 @@ def versions() -> dict[str, str]:
     return found
 
 
+def _working_directory() -> str | None:
+    """The current folder, None when it was removed during the run."""
+    try:
+        return os.getcwd()
+    except FileNotFoundError:
+        return None
+
+
 def run_metadata(command: str, argv_args: argparse.Namespace, seed: int | None,
                  parameters: Mapping[str, Any]) -> dict[str, Any]:
     """The record every output carries: command, its options (paths as given, relative to
@@ -292,7 +300,7 @@ def run_metadata(command: str, argv_args: argparse.Namespace, seed: int | None,
     return {
         "command": f"sensiplan {command}",
         "options": options,
-        "working_directory": os.getcwd(),
+        "working_directory": _working_directory(),
         "seed": seed,
         "parameters": dict(parameters),
         "versions": versions(),

@@ -704,7 +704,8 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
             "the turn with two such stretches): an opening on the way may be too small for it, "
             "or the turn may not fit anywhere (--yaw fixed turns only at the goal)"
             + (", or the opening may need a yaw outside the start-to-goal turn (--yaw free "
-               "searches the guide at other yaws too)" if sampler.get("yaw") != "free" else "")
+               "searches the guide at other yaws too)"
+               if sampler.get("yaw") in ("goal", "fixed") else "")
             + "."
             if result.status == "timeout" and sampler.get("sampling") == "guided"
             and sampler.get("guide_found") is False

@@ -421,7 +421,7 @@ class GruTubes(NamedTuple):
     r_u: np.ndarray
     u_simulated: np.ndarray
     offset_applied: bool
-    r_rot: None = None
+    r_rot: np.ndarray | None = None
 
 
 def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,

@@ -453,10 +453,13 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
 def _goal_yaw_offsets(start_yaw: float, turn: float) -> list[float]:
     """The yaws strictly inside a ``goal``-mode turn (offsets from the start yaw, in (0, turn)
     or (turn, 0)) where ``_intermediate_yaw_guide`` looks for a guide: the world yaws that are
-    multiples of 90 deg, then of 45 deg, then every FREE_GUIDE_YAW_STEP of the turn from its
-    middle outwards (openings are mostly drawn along the axes)."""
-    inside = lambda offset: 0.0 < offset / turn < 1.0 and abs(offset) >= math.radians(1.0) and (
-        abs(turn - offset) >= math.radians(1.0))  # fmt: skip
+    multiples of 90 deg, then of 45 deg, then the turn cut into ceil(|turn| / 22.5 deg) equal
+    steps, from its middle outwards (openings are mostly drawn along the axes)."""
+
+    def inside(offset: float) -> bool:  # strictly inside, 1 deg from either end
+        return 0.0 < offset / turn < 1.0 and abs(offset) >= math.radians(1.0) and (
+            abs(turn - offset) >= math.radians(1.0))
+
     offsets: list[float] = []
     for step in (math.pi / 2, math.pi / 4):
         low, high = sorted((start_yaw, start_yaw + turn))
@@ -482,9 +485,8 @@ def _intermediate_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.nda
     schedule's yaw never leaves the turn nor turns against it, as the mode's corridor asks."""
     start_yaw = float(problem.start.vector[3])
     turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
-    if abs(turn) < math.radians(1.0):
-        return None
-    return _two_turn_guide(problem, "goal-yaw", _goal_yaw_offsets(start_yaw, turn))
+    offsets = _goal_yaw_offsets(start_yaw, turn) if abs(turn) >= math.radians(1.0) else []
+    return _two_turn_guide(problem, "goal-yaw", offsets) if offsets else None
 
 
 def _two_turn_guide(
@@ -560,7 +562,8 @@ TURN_SETTLE_FRACTION = 2.0 / 3.0
 def _place_two_turns(
     scene: Any, guide: Any, start_yaw: float, yaw: float, goal_yaw: float
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """The yaw schedule of ``_free_yaw_guide`` along ``guide`` (built at ``yaw``), or None;
+    """The yaw schedule of ``_two_turn_guide`` (``free`` mode's ``_free_yaw_guide`` and
+    ``goal`` mode's ``_intermediate_yaw_guide``) along ``guide`` (built at ``yaw``), or None;
     goal_yaw here is unwrapped relative to ``yaw`` (the second turn is the short way)."""
     from sensiplan.planners.guide import robot_blocked
 
@@ -674,7 +677,9 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
         if two is not None:  # yaw offsets -> fractions of the turn (monotone, within [0, 1])
             turn = float(wrap_angle(goal[3] - start[3]))
             at, offset = two[1]
-            placed = (two[0], (at, np.clip(offset / turn, 0.0, 1.0)))
+            fraction = np.clip(offset / turn, 0.0, 1.0)
+            fraction[0], fraction[-1] = 0.0, 1.0  # exact ends (the division may miss by an ulp)
+            placed = (two[0], (at, fraction))
     problem.cache[key] = placed
     return placed
 
