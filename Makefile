@@ -25,5 +25,8 @@ test-all: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
+# every benchmark that needs no input (the ring_* scripts analyse `sensiplan optimise` results)
+BENCHMARKS := collision html_size nearest planners steering tubes verdict_memory iterations hard_scenes
+
 bench: $(STAMP)
-	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+	for b in $(BENCHMARKS); do $(PY) benchmarks/$$b.py || exit 1; done
