@@ -144,6 +144,18 @@ def test_view_takes_a_seed_and_writes_the_same_page(tmp_path, capsys) -> None:
     (["simulate", TRAJECTORY, "--runs", "0"],
      "sensiplan simulate: error: argument --runs: '0' must be at least 1 "
      "(see sensiplan simulate --help)"),
+    # a review's --mc-runs 1e12 and --max-step 1e-9 ended in tracebacks (44 TiB asked for, an
+    # out-of-memory error in the edge check's compilation)
+    (["plan", "window", "--mc-runs", "1000000000000"],
+     "sensiplan plan: error: argument --mc-runs: '1000000000000' is more than the 100,000 runs "
+     "a command takes (see sensiplan plan --help)"),
+    (["simulate", TRAJECTORY, "--runs", "100001"],
+     "sensiplan simulate: error: argument --runs: '100001' is more than the 100,000 runs a "
+     "command takes (see sensiplan simulate --help)"),
+    (["plan", "window", "--max-step", "1e-9", "--out", "p"],
+     "sensiplan plan: error: --max-step: 1e-09 s is smaller than the minimum 0.001 s"),
+    (["tubes", TRAJECTORY, "--max-step", "1e-9", "--out", "t.csv"],
+     "sensiplan tubes: error: --max-step: 1e-09 s is smaller than the minimum 0.0001 s"),
     (["export", TRAJECTORY, "--format", "px4", "--out", "x.csv", "--no-such-option"],
      "sensiplan export: error: unrecognized arguments: --no-such-option "
      "(see sensiplan export --help)"),

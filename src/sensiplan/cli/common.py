@@ -149,6 +149,20 @@ def positive_int(text: str) -> int:
     return value
 
 
+#: The most Monte Carlo runs a command takes (--mc-runs, --runs): the runs' parameters, outcomes
+#: and (for the figures) positions are kept in memory; 1e12 runs asked for 44 TiB at once.
+MAX_MONTE_CARLO_RUNS = 100_000
+
+
+def monte_carlo_runs(text: str) -> int:
+    """argparse type: a number of Monte Carlo runs, 1..MAX_MONTE_CARLO_RUNS."""
+    value = positive_int(text)
+    if value > MAX_MONTE_CARLO_RUNS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is more than the {MAX_MONTE_CARLO_RUNS:,} runs a command takes")
+    return value
+
+
 def parse_number_list(
     tokens: str | Sequence[str], count: int, option: str, what: str,
     check: Callable[[float], bool] | None = None, check_text: str = "",
@@ -197,12 +211,16 @@ def parse_delta_p(tokens: Sequence[str] | None, count: int = 6) -> np.ndarray | 
     )
 
 
-def positive_seconds(option: str, value: float, maximum: float | None = None) -> float:
-    """Check a time option: finite, > 0 and at most ``maximum`` [s]."""
+def positive_seconds(
+    option: str, value: float, maximum: float | None = None, minimum: float | None = None
+) -> float:
+    """Check a time option: finite, > 0, at most ``maximum`` and at least ``minimum`` [s]."""
     if not math.isfinite(value) or value <= 0.0:
         raise CliError(f"{option}: {value!r} must be a positive number of seconds")
     if maximum is not None and value > maximum:
         raise CliError(f"{option}: {value!r} s is larger than the maximum {maximum!r} s")
+    if minimum is not None and value < minimum:
+        raise CliError(f"{option}: {value!r} s is smaller than the minimum {minimum!r} s")
     return float(value)
 
 

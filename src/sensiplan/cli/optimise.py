@@ -48,6 +48,7 @@ from sensiplan.cli.common import (
     add_steering_argument,
     check_parameters,
     load_scene,
+    monte_carlo_runs,
     positive_int,
     positive_seconds,
     quadrotor_system,
@@ -128,7 +129,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--mc-runs",
-        type=positive_int,
+        type=monte_carlo_runs,
         default=200,
         metavar="M",
         help="Monte Carlo runs per trajectory (default 200)",

@@ -72,6 +72,7 @@ from sensiplan.cli.common import (
     add_steering_argument,
     check_parameters,
     load_scene,
+    monte_carlo_runs,
     non_negative_float,
     positive_int,
     positive_seconds,
@@ -178,10 +179,10 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
     )
     parser.add_argument(
         "--mc-runs",
-        type=positive_int,
+        type=monte_carlo_runs,
         default=30,
         metavar="M",
-        help="Monte Carlo runs of the verdict (default 30)",
+        help="Monte Carlo runs of the verdict (default 30, at most 100,000)",
     )
     parser.add_argument(
         "--mc-sampling",
@@ -206,7 +207,8 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         metavar="S",
         help="largest RK4 substep of the robust edge checks [s]; every substep is checked "
         "(default 0.025, two per 0.05 s sample, or 0.05/n s where stiff gains need it: h |lambda| "
-        "<= 1 for the closed loop's fastest mode; 0.01 is the step of `sensiplan tubes`)",
+        "<= 1 for the closed loop's fastest mode; 0.01 is the step of `sensiplan tubes`; "
+        "0.001 to 0.05)",
     )
     parser.add_argument(
         "--tube-bound",
@@ -285,11 +287,13 @@ def edge_check_step(args: argparse.Namespace) -> float | None:
     """``--max-step`` [s], checked (at most one RK4 step per 0.05 s sample); None when not
     given (EstimatorContext.from_scene then takes PLANNING_MAX_STEP_S, or less for stiff
     gains)."""
+    from sensiplan.planners.estimators import MIN_PLANNING_STEP_S
     from sensiplan.sensitivity.rollout import NOMINAL_SAMPLE_TIME_S
 
     if args.max_step_s is None:
         return None
-    return positive_seconds("--max-step", args.max_step_s, NOMINAL_SAMPLE_TIME_S)
+    return positive_seconds("--max-step", args.max_step_s, NOMINAL_SAMPLE_TIME_S,
+                            MIN_PLANNING_STEP_S)
 
 
 def build_context(scene: Any, args: argparse.Namespace) -> Any:

@@ -46,9 +46,9 @@ from sensiplan.cli.common import (
     file_sha256,
     load_scene,
     load_trajectory,
+    monte_carlo_runs,
     parse_delta_p,
     parse_gains,
-    positive_int,
     prepare_output_path,
     quadrotor_system,
     run_metadata,
@@ -68,7 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("trajectory", type=Path, metavar="TRAJ.csv",
                         help="desired trajectory CSV (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az)")
-    parser.add_argument("--runs", type=positive_int, default=30, metavar="N",
+    parser.add_argument("--runs", type=monte_carlo_runs, default=30, metavar="N",
                         help="number of Monte Carlo runs (default 30)")
     parser.add_argument("--sampling", choices=("box", "ellipsoid"), default="box",
                         help="draw p uniformly in the delta_p box or inside the delta_p "

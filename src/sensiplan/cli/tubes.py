@@ -42,6 +42,8 @@ from sensiplan.cli.common import (
 )
 
 MAX_INTERNAL_STEP_S = 0.05  # one RK4 step per 0.05 s sample at most
+#: 500 RK4 steps per 0.05 s sample at most: 1e-9 s asked for 5e7 per sample (no end in sight)
+MIN_INTERNAL_STEP_S = 1e-4
 
 
 def exact_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarray,
@@ -99,7 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(the planners do; off by default so columns compare with exact)")
     parser.add_argument("--max-step", dest="max_step_s", type=float, default=0.01,
                         metavar="S",
-                        help="largest internal RK4 step [s], at most 0.05 (default 0.01)")
+                        help="largest internal RK4 step [s], 0.0001 to 0.05 (default 0.01)")
     parser.add_argument("--plot", type=Path, default=None, metavar="TUBES.png",
                         help="also draw the tube figure (PNG, PDF or SVG)")
     add_gains_argument(parser)
@@ -178,7 +180,8 @@ def prepare_meta_path(out: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Run `sensiplan tubes`."""
-    max_step_s = positive_seconds("--max-step", args.max_step_s, MAX_INTERNAL_STEP_S)
+    max_step_s = positive_seconds("--max-step", args.max_step_s, MAX_INTERNAL_STEP_S,
+                                  MIN_INTERNAL_STEP_S)
     out = prepare_output_path(args.out, "--out")
     meta_path = prepare_meta_path(out)
     plot_path = prepare_output_path(args.plot, "--plot") if args.plot is not None else None
