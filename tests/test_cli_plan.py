@@ -282,6 +282,27 @@ def test_a_plan_stopped_while_writing_leaves_no_result_beside_mixed_files(
     assert not (out / "result.json").exists(), "no result.json beside files of two runs"
 
 
+def test_options_without_effect_on_the_chosen_planner_are_warned_about(tmp_path, capsys):
+    """A review passed --model with exact tubes and --randup-padding to r-sarrt: both were
+    ignored without a word. Each option that has no effect gets a warning line (and is listed
+    under ``warnings`` in result.json)."""
+    scene = _write(tmp_path, "open.toml", OPEN_SCENE)
+    for extra, expected in (
+        (["--planner", "rrt", "--tubes", "gru", "--randup-padding", "0.1"],
+         ["--tubes gru has no effect on rrt", "--randup-padding 0.1 has no effect on rrt"]),
+        (["--model", str(tmp_path / "no-model")],
+         [f"--model {tmp_path / 'no-model'} has no effect without --tubes gru"]),
+    ):
+        out = tmp_path / f"out{len(extra)}"
+        assert main(["plan", str(scene), "--mc-runs", "2", *extra, "--out", str(out)]) == 0
+        err = capsys.readouterr().err
+        for text in expected:
+            assert f"sensiplan plan: warning: {text}" in err, err
+        recorded = json.loads((out / "result.json").read_text())["warnings"]
+        assert [w for w in recorded if "no effect" in w] == [
+            next(w for w in recorded if w.startswith(t)) for t in expected]
+
+
 def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     scene = _write(tmp_path, "open.toml", OPEN_SCENE)
     out = tmp_path / "bench"

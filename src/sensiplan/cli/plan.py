@@ -409,14 +409,21 @@ def run(args: argparse.Namespace) -> int:
     status = StatusLine(f"{planner_name} on {scene.name}")
     status.show(f"{planner_name} on {scene.name}: compiling the edge checks ...")
     estimators = make_estimators(context, planner_name, args.tubes)
+    warnings = []
     if args.tubes == "gru" and "gru" not in estimators:
+        warnings.append(f"--tubes gru has no effect on {planner_name}, which checks no GRU "
+                        "tubes (r-sarrt and r-sarrt-star do)")
+    if args.model is not None and args.tubes != "gru":
+        warnings.append(f"--model {args.model} has no effect without --tubes gru")
+    if args.randup_padding > 0 and planner_name != "randup-rrt":
+        warnings.append(f"--randup-padding {args.randup_padding:g} has no effect on "
+                        f"{planner_name} (randup-rrt pads its particles)")
+    for text in warnings:
         status.done()
-        print(f"sensiplan plan: warning: --tubes gru has no effect on {planner_name}, which "
-              "checks no GRU tubes (r-sarrt and r-sarrt-star do)", file=sys.stderr)
+        print(f"sensiplan plan: warning: {text}", file=sys.stderr)
     compile_time = warm_up(
         estimators, all_batch_sizes=planner_name.endswith("-star"), problem=problem
     )
-    warnings = []
     if planner_name in ROBUST_PLANNERS and "exact" in estimators:
         goal_problem = goal_hover_failure(estimators["exact"], problem.goal)
         if goal_problem is not None:
