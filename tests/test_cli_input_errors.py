@@ -313,3 +313,96 @@ def test_an_out_under_proc_names_the_real_reason(capsys) -> None:
         "reports 'no such file or directory' although the folder exists: its file system "
         "(proc) takes no new files)"
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# A fuzzing review (session of 2026-12-21): outputs over inputs, links, empty paths, huge values.
+
+
+def _copy_trajectory(tmp_path: Path) -> Path:
+    copy = tmp_path / "traj.csv"
+    copy.write_bytes(TRAJECTORY.read_bytes())
+    return copy
+
+
+def test_an_output_that_is_an_input_or_another_output_is_refused_before_work(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    """`tubes --out TRAJ` and `export --out TRAJ` destroyed their input; `tubes --out X --plot
+    X` lost the CSV; `simulate --report SCENE` overwrote the scene. Each is refused in one line
+    naming the option, and the input is left as it was."""
+    _no_tubes_work(monkeypatch)
+    traj = _copy_trajectory(tmp_path)
+    before = traj.read_bytes()
+    scene = tmp_path / "scene.toml"
+    scene.write_text((Path(__file__).parent / "scenes" / "slot.toml").read_text())
+    cases = [
+        (["tubes", traj, "--out", traj], "--out: ", "is also this command's trajectory"),
+        (["tubes", traj, "--out", tmp_path / "t.png", "--plot", tmp_path / "t.png"],
+         "--plot: ", "is also the --out file"),
+        (["export", traj, "--format", "px4", "--out", traj], "--out: ",
+         "is also this command's trajectory"),
+        (["simulate", traj, "--scene", scene, "--report", scene], "--report: ",
+         "is also this command's scene-file"),
+    ]
+    for argv, option, text in cases:
+        code, _, err = run_cli(argv, capsys)
+        assert code == 2 and option in err and text in err and "\n" not in err.strip(), err
+    assert traj.read_bytes() == before and "[[obstacles]]" in scene.read_text()
+
+
+def test_a_link_or_an_empty_path_is_no_output(tmp_path, capsys, monkeypatch) -> None:
+    """`export --out /dev/stdout` (a link) replaced the machine's /dev/stdout link by a file;
+    `plan --out ""` wrote into the current folder. Both are refused."""
+    _no_tubes_work(monkeypatch)
+    target = tmp_path / "target.csv"
+    target.write_text("keep\n")
+    link = tmp_path / "link.csv"
+    link.symlink_to(target)
+    code, _, err = run_cli(["tubes", TRAJECTORY, "--out", link], capsys)
+    assert code == 2 and "is a symbolic link" in err, err
+    assert link.is_symlink() and target.read_text() == "keep\n"
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(["plan", "window", "--out", ""], capsys)
+    assert code == 2 and "argument --out: the path is empty" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.csv", "target.csv"]
+
+
+def test_huge_numbers_in_a_trajectory_and_tiny_output_steps_are_refused(tmp_path) -> None:
+    """A 1e308 cell passed the reader (export wrote inf coefficients and a 1e308 m setpoint);
+    `simulate --output-step 1e-7` ran out of memory (45 GB) in a traceback."""
+    lines = TRAJECTORY.read_text().splitlines()
+    cells = lines[3].split(",")
+    cells[1] = "1e308"
+    bad = tmp_path / "huge.csv"
+    bad.write_text("\n".join([*lines[:3], ",".join(cells), *lines[4:]]) + "\n")
+    with pytest.raises(TrajectoryFileError, match=r"huge.csv: row 4, column 'x': value "
+                       r"'1e308' is beyond \+-1e\+09"):
+        read_desired_trajectory(bad)
+    code = main(["simulate", str(TRAJECTORY), "--runs", "2", "--output-step", "1e-7",
+                 "--out", str(tmp_path / "r.npz")])
+    assert code == 2 and not (tmp_path / "r.npz").exists()
+
+
+def test_export_refuses_a_plan_folder_without_result_json(tmp_path, capsys) -> None:
+    """A plan stopped while writing removes result.json first (`plan`): its new trajectory.csv
+    alone is not exported as a plan's; the CSV itself still can be."""
+    folder = tmp_path / "plan"
+    folder.mkdir()
+    (folder / "trajectory.csv").write_bytes(TRAJECTORY.read_bytes())
+    code, _, err = run_cli(["export", folder, "--format", "px4", "--out", tmp_path / "s.csv"],
+                           capsys)
+    assert code == 2 and "no result.json beside its trajectory.csv" in err, err
+    code, _, err = run_cli(["export", folder / "trajectory.csv", "--format", "px4",
+                            "--out", tmp_path / "s.csv"], capsys)
+    assert code == 0, err
+
+
+def test_a_scene_file_with_a_byte_order_mark_loads(tmp_path) -> None:
+    from sensiplan.scenes import load_scene, scene_digest
+
+    text = (Path(__file__).parent / "scenes" / "slot.toml").read_text()
+    plain, marked = tmp_path / "plain.toml", tmp_path / "marked.toml"
+    plain.write_text(text)
+    marked.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert scene_digest(load_scene(marked)) == scene_digest(load_scene(plain))

@@ -31,7 +31,8 @@ Rules a file must satisfy (each violation raises :class:`TrajectoryFileError` na
 the row and the column; rows are counted as file lines, the header being row 1):
 
 * no missing, unknown or duplicated column; every row has one cell per column;
-* every cell is a finite number (no text, NaN or inf);
+* every cell is a finite number (no text, NaN or inf) of magnitude at most
+  ``MAX_CELL_MAGNITUDE`` (1e9: a 1e308 cell passed and became inf or a 1e308 m setpoint);
 * at least 2 samples;
 * ``t`` starts at 0 and grows by one constant step dt = t[1] - t[0] > 0, to a relative
   tolerance of 1e-9. The LAST interval alone may be shorter than dt (but not zero): a
@@ -91,6 +92,8 @@ QUADROTOR_INPUT_COLUMNS: tuple[str, ...] = ("u1", "u2", "u3", "u4")
 
 # Relative tolerance on the constant time step.
 TIME_STEP_RTOL = 1e-9
+#: The largest magnitude a CSV cell may have (any column; see the module docstring).
+MAX_CELL_MAGNITUDE = 1e9
 
 
 class TrajectoryFileError(ValueError):
@@ -184,6 +187,12 @@ def _parse_numeric_csv(path: Path, required: Sequence[str] = ()) -> _CsvTable:
                     if not math.isfinite(value):
                         raise TrajectoryFileError(
                             f"{path}: row {line}, column '{name}': value {text!r} is not finite"
+                        )
+                    if abs(value) > MAX_CELL_MAGNITUDE:
+                        raise TrajectoryFileError(
+                            f"{path}: row {line}, column '{name}': value {text!r} is beyond "
+                            f"+-{MAX_CELL_MAGNITUDE:g} (no quantity of a trajectory or its "
+                            "tubes is that large)"
                         )
                     values.append(value)
                 rows.append(values)

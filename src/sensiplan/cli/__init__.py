@@ -18,6 +18,7 @@ import re
 import signal
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NoReturn
 
 from sensiplan.jax_config import configure_jax
@@ -110,7 +111,19 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # that command is not part of this build
             raise
         module.register(subparsers)
+    for sub in subparsers.choices.values():
+        for action in sub._actions:
+            if action.type is Path:
+                action.type = _non_empty_path
     return parser
+
+
+def _non_empty_path(text: str) -> Path:
+    """argparse type of every path option: ``Path(text)``, refusing an empty text, which
+    ``Path`` would read as the current folder (`plan --out ""` wrote its files there)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty")
+    return Path(text)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -40,6 +40,7 @@ from sensiplan.cli.outputs import (
     check_recorded_outputs,
     prepare_output_dir,
     prepare_output_file,
+    register_inputs,
 )
 
 FORMATS = ("ros2-bag", "px4", "crazyflie")
@@ -81,6 +82,11 @@ def load_result_trajectory(source: Path) -> Any:
 
     if source.is_dir():
         path = source / "trajectory.csv"
+        if path.is_file() and not (source / "result.json").is_file():
+            raise CliError(
+                f"{source}: no result.json beside its trajectory.csv: not a finished plan folder "
+                "(a plan stopped while writing?); plan again, or give the CSV file itself to "
+                "export it unverified")
         check_recorded_outputs(source, ("trajectory.csv",))
         if not path.is_file():
             status = ""
@@ -94,6 +100,7 @@ def load_result_trajectory(source: Path) -> Any:
         path = source
     else:
         raise CliError(f"RESULT_DIR: {source} is neither a folder nor a file")
+    register_inputs(trajectory=path)  # no --out may overwrite it
     try:
         return read_desired_trajectory(path)
     except UnicodeDecodeError as error:

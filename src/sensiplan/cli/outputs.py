@@ -57,6 +57,19 @@ class _HeldLock:
 _HELD: list[_HeldLock] = []
 #: Folders this process created (parents before children), removed at the end if still empty.
 _CREATED: list[Path] = []
+#: The files this command reads ({resolved path: what}) and the output files it prepared
+#: ({resolved path: option}): an output may be neither (a review's `export --out` on its input
+#: CSV destroyed it; `tubes --out X --plot X` lost the CSV).
+_INPUTS: dict[Path, str] = {}
+_OUTPUTS: dict[Path, str] = {}
+
+
+def register_inputs(**inputs: str | os.PathLike[str] | None) -> None:
+    """Note the files the command reads (``what=path``; None skipped), so that no output
+    option names one of them (``prepare_output_file`` refuses it)."""
+    for what, path in inputs.items():
+        if path is not None:
+            _INPUTS[Path(path).resolve()] = what.replace("_", "-")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -66,6 +79,8 @@ _CREATED: list[Path] = []
 def prepare_output_dir(path: str | os.PathLike[str], option: str = "--out",
                        lock: bool = True) -> Path:
     """Create the output folder ``path`` if needed, check that it can be written and lock it."""
+    if not os.fspath(path).strip():  # Path("") is the current folder
+        raise CliError(f"{option}: the path is empty; give a folder path")
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise CliError(f"{option}: {path} is a file, not a folder; give a folder path")
@@ -80,11 +95,24 @@ def prepare_output_file(path: str | os.PathLike[str], option: str,
                         lock: bool = True) -> Path:
     """Create the folder of the output file ``path`` if needed, check that it can be written
     (a file there is replaced, a folder or other non-regular file is refused) and lock it."""
+    if not os.fspath(path).strip():  # Path("") is the current folder
+        raise CliError(f"{option}: the path is empty; give a file name")
     path = Path(path)
     if path.is_dir():
         raise CliError(f"{option}: {path} is a folder; give a file name")
+    if path.is_symlink():  # an atomic replace would put a file in place of the link itself
+        raise CliError(f"{option}: {path} is a symbolic link (to {os.readlink(path)}); give "
+                       "the file itself")
     if path.exists() and not path.is_file():
         raise CliError(f"{option}: {path} exists and is not a regular file")
+    resolved = path.resolve()
+    if resolved in _INPUTS:
+        raise CliError(f"{option}: {path} is also this command's {_INPUTS[resolved]}, which "
+                       "writing it would destroy; give another file")
+    if _OUTPUTS.get(resolved, option) != option:
+        raise CliError(f"{option}: {path} is also the {_OUTPUTS[resolved]} file; give "
+                       "another file")
+    _OUTPUTS[resolved] = option
     folder = path.parent
     _make_folder(folder, option)
     _check_writable(folder, option)
@@ -237,6 +265,8 @@ def release_locks() -> None:
             pass
         finally:
             os.close(held.fd)
+    _INPUTS.clear()
+    _OUTPUTS.clear()
     while _CREATED:
         folder = _CREATED.pop()
         try:

@@ -55,6 +55,7 @@ from sensiplan.cli.common import (
     write_json_atomic,
     write_npz_atomic,
 )
+from sensiplan.cli.outputs import register_inputs
 
 MAX_RUNS = 100_000
 
@@ -96,6 +97,10 @@ def _scene_override(scene: Any, name: str) -> np.ndarray | None:
     return None if value is None else np.asarray(value, dtype=float)
 
 
+#: The finest --output-step [s]: 1e-7 s asked for 45 GB of states for a few runs.
+MIN_OUTPUT_STEP_S = 1e-4
+
+
 def output_substeps(traj: Any, output_step_s: float | None) -> int | None:
     """RK4 steps per sample interval for --output-step (None: at the samples); CliError unless
     the step is positive and divides the trajectory's sample step."""
@@ -105,6 +110,9 @@ def output_substeps(traj: Any, output_step_s: float | None) -> int | None:
     step = float(np.max(intervals)) if len(intervals) else 0.0
     if not (output_step_s > 0 and np.isfinite(output_step_s)):
         raise CliError(f"--output-step: must be a positive number of seconds, got {output_step_s}")
+    if output_step_s < MIN_OUTPUT_STEP_S:  # every run's states at every step are kept
+        raise CliError(f"--output-step: {output_step_s} s is smaller than the minimum "
+                       f"{MIN_OUTPUT_STEP_S} s")
     ratio = step / output_step_s
     if step <= 0 or abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
         raise CliError(f"--output-step: {output_step_s} s does not divide the trajectory's "
@@ -211,6 +219,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("nothing to do: give --out RUNS.npz and/or --scene NAME_OR_PATH")
     if args.runs > MAX_RUNS:
         raise CliError(f"--runs: {args.runs} is more than the maximum {MAX_RUNS}")
+    register_inputs(trajectory=args.trajectory,
+                    scene_file=args.scene if args.scene and Path(args.scene).is_file() else None)
     out = prepare_output_path(args.out, "--out") if args.out is not None else None
     if out is not None and out.suffix.lower() != ".npz":
         raise CliError(f"--out: {out} must end in .npz")

@@ -40,6 +40,7 @@ from sensiplan.cli.common import (
     run_metadata,
     write_json_atomic,
 )
+from sensiplan.cli.outputs import register_inputs
 
 MAX_INTERNAL_STEP_S = 0.05  # one RK4 step per 0.05 s sample at most
 #: 500 RK4 steps per 0.05 s sample at most: 1e-9 s asked for 5e7 per sample (no end in sight)
@@ -182,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
     """Run `sensiplan tubes`."""
     max_step_s = positive_seconds("--max-step", args.max_step_s, MAX_INTERNAL_STEP_S,
                                   MIN_INTERNAL_STEP_S)
+    register_inputs(trajectory=args.trajectory)
     out = prepare_output_path(args.out, "--out")
     meta_path = prepare_meta_path(out)
     plot_path = prepare_output_path(args.plot, "--plot") if args.plot is not None else None

@@ -31,7 +31,7 @@ import numpy as np
 
 from sensiplan.cli import CliError
 from sensiplan.cli.common import add_seed_argument, load_scene
-from sensiplan.cli.outputs import check_recorded_outputs, prepare_output_file
+from sensiplan.cli.outputs import check_recorded_outputs, prepare_output_file, register_inputs
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -231,6 +231,9 @@ def run(args: argparse.Namespace) -> int:
         if path is not None and not Path(path).is_file():
             raise CliError(f"{option}: {path} is not a file")
     scene = scene_of(result, result_dir, args.scene)
+    register_inputs(result_json=result_dir / "result.json",
+                    trajectory=result_dir / "trajectory.csv", tubes_csv=result_dir / "tubes.csv",
+                    runs=args.runs, report=args.report)
     view = build_view(result_dir, scene, result, args.runs, args.report)
     out = prepare_output_file(args.out if args.out is not None else result_dir / "plan.html",
                               "--out")  # fmt: skip

@@ -594,13 +594,13 @@ def _resolve(name_or_path: str | Path) -> tuple[str, str, Path]:
     if text_name in BUILTIN_SCENES:
         resource = resources.files("sensiplan.scenes") / "builtin" / f"{text_name}.toml"
         with resources.as_file(resource) as path:
-            return path.name, path.read_text(), path.parent
+            return path.name, path.read_text(encoding="utf-8-sig"), path.parent
     path = Path(name_or_path)
     if not path.exists():
         raise SceneError(
             f"{text_name}: no such scene file (built-in scenes: {', '.join(BUILTIN_SCENES)})"
         )
-    return path.name, path.read_text(), path.parent.resolve()
+    return path.name, path.read_text(encoding="utf-8-sig"), path.parent.resolve()
 
 
 def _mesh_file(path: Path) -> tuple[io.BytesIO, str]:
