@@ -406,3 +406,21 @@ def test_a_scene_file_with_a_byte_order_mark_loads(tmp_path) -> None:
     plain.write_text(text)
     marked.write_bytes(b"\xef\xbb\xbf" + text.encode())
     assert scene_digest(load_scene(marked)) == scene_digest(load_scene(plain))
+
+
+def test_a_folder_of_another_command_is_refused_as_output(tmp_path, capsys) -> None:
+    """A review benchmarked into a plan folder and planned into another command's folder: each
+    output folder that holds another command's results (a benchmark's records, a dataset's
+    manifest, a model's card, another command's result.json) is refused before any work."""
+    folders = {"bench": ("records.jsonl", "{}\n"), "data": ("manifest.json", "{}"),
+               "model": ("card.json", "{}"),
+               "opt": ("result.json", json.dumps({"command": "sensiplan optimise"}))}
+    for name, (marker, text) in folders.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / marker).write_text(text)
+        code, _, err = run_cli(["plan", "window", "--out", tmp_path / name], capsys)
+        assert code == 2 and f"{tmp_path / name} holds" in err and marker in err, err
+    (tmp_path / "planned").mkdir()
+    (tmp_path / "planned" / "result.json").write_text(json.dumps({"command": "sensiplan plan"}))
+    code, _, err = run_cli(["benchmark", "window", "--out", tmp_path / "planned"], capsys)
+    assert code == 2 and "holds the result of `sensiplan plan`" in err, err

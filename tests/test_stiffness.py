@@ -142,6 +142,13 @@ def test_input_bounds_the_hover_does_not_fit_are_refused(tmp_path, capsys) -> No
     code, _, err = run_cli(["plan", tmp_path / "neg.toml", "--out", tmp_path / "o"], capsys)
     assert code == 2 and "neg.toml: overrides.input_min: u2 = -1 is below the lowest input " \
         "the robot can produce (0)" in one_line(err)
+    # an input_min above the default input_max (20000) was refused only through the hover
+    text = STIFF.replace("gains = [20, 20, 25, 9, 9, 12, 4.6, 4.6, 0.8, 200, 200, 8]",
+                         "input_min = [30000, 0, 0, 0]")  # fmt: skip
+    (tmp_path / "crossed.toml").write_text(text)
+    code, _, err = run_cli(["plan", tmp_path / "crossed.toml", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "crossed.toml: overrides.input_min: input_min must be below " \
+        "input_max on every input, but u1 has [30000, 20000]" in one_line(err), err
 
 
 def test_bounds_so_small_that_motions_take_hours_are_refused() -> None:

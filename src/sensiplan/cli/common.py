@@ -424,6 +424,7 @@ def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any
         side = text.split(":", 1)[0]
         if side in ("input_min", "input_max") and (
             "at rest at the start" in text or "lowest input the robot can produce" in text
+            or "must be below input_max" in text
         ):
             given = getattr(scene, side) is not None
             field = f"overrides.{side}" if given else f"{side} (the default)"

@@ -84,11 +84,42 @@ def prepare_output_dir(path: str | os.PathLike[str], option: str = "--out",
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise CliError(f"{option}: {path} is a file, not a folder; give a folder path")
+    if lock:
+        _refuse_another_commands_folder(path, option)
     _make_folder(path, option)
     _check_writable(path, option)
     if lock:
         _acquire(path / LOCK_NAME, option, f"the folder {path}")
     return path
+
+
+#: The file that marks a folder as another command's output, and the commands that may write
+#: into such a folder (a review benchmarked into a plan folder and planned into other folders).
+_FOLDER_MARKERS = {
+    "records.jsonl": ("a benchmark", ("sensiplan benchmark",)),
+    "manifest.json": ("a dataset", ("sensiplan dataset",)),
+    "card.json": ("a GRU model", ("sensiplan train", "sensiplan evaluate-model")),
+}
+
+
+def _refuse_another_commands_folder(folder: Path, option: str) -> None:
+    """Refuse (CliError) an output folder that holds another command's outputs: a benchmark's
+    records, a dataset's manifest, a model's card, or a result.json that another command wrote
+    (its ``command`` field)."""
+    if not folder.is_dir():
+        return
+    for marker, (what, owners) in _FOLDER_MARKERS.items():
+        if (folder / marker).is_file() and current_command not in owners:
+            raise CliError(f"{option}: {folder} holds {what} ({marker}); give another folder")
+    try:
+        recorded = json.loads((folder / "result.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    command = recorded.get("command") if isinstance(recorded, dict) else None
+    if isinstance(command, str) and command.startswith("sensiplan ") and (
+            command != current_command):
+        raise CliError(f"{option}: {folder} holds the result of `{command}` (result.json); give "
+                       "another folder")
 
 
 def prepare_output_file(path: str | os.PathLike[str], option: str,

@@ -180,6 +180,15 @@ class EstimatorContext:
                     f"lowest input the robot can produce ({lowest[k]:g}), got "
                     f"{input_min.tolist()}"
                 )
+        crossed = input_min >= input_max
+        if crossed.any():
+            k = int(np.argmax(crossed))
+            side = "input_min" if scene.input_min is not None else "input_max"
+            raise ValueError(
+                f"{side}: input_min must be below input_max on every input, but "
+                f"{system.input_names[k]} has [{input_min[k]:.6g}, {input_max[k]:.6g}] "
+                f"(input_min {input_min.tolist()}, input_max {input_max.tolist()})"
+            )
         rate, at_rest = closed_loop_at_rest(system, scene.start.position, scene.start.yaw, gains)
         outside = (at_rest < input_min) | (at_rest > input_max)
         if outside.any():
