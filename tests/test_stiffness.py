@@ -1,6 +1,8 @@
 """The RK4 step follows the closed loop's fastest mode (sensitivity/stiffness.py): stiff gains
 get a smaller step instead of diverging tubes, and gains too stiff to plan with are refused."""
 
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -180,3 +182,28 @@ def test_optimise_refuses_gains_its_fixed_steps_cannot_integrate(tmp_path, capsy
     line = one_line(err)
     assert code == 2 and "stiff.toml: overrides.gains: optimise integrates A-Optim's" in line
     assert not (tmp_path / "o").exists()
+
+
+def test_tubes_and_simulate_name_gains_too_stiff_for_their_rk4_step(tmp_path, capsys) -> None:
+    """`tubes --gains` with K_x = 1e12 diverged and the message asked whether the trajectory was
+    feasible (a fuzzing review): the gains are now refused by name, with the step they would
+    need, before any output."""
+    trajectory = Path(__file__).resolve().parent.parent / "examples" / "maneuver.csv"
+    stiff = ["--gains", "20", "20", "25", "9", "9", "12", "4.6", "4.6", "0.8", "200", "200", "8"]
+    code, _, err = run_cli(["tubes", trajectory, *stiff, "--out", tmp_path / "t.csv"], capsys)
+    line = one_line(err)
+    assert code == 2 and line.startswith("sensiplan tubes: error: --gains: the gains give the "
+                                         "closed loop a mode of"), line
+    rate = float(line.split("a mode of ")[1].split(" ")[0])
+    system = make_quadrotor_system()
+    gains = np.array([float(g) for g in stiff[1:]])
+    from sensiplan.trajectory_io import read_desired_trajectory
+
+    traj = read_desired_trajectory(trajectory)
+    assert rate == pytest.approx(fastest_mode_rate(system, traj.position[0], float(traj.yaw[0]),
+                                                   gains), rel=1e-3)
+    assert f"give --max-step {2.5 / rate:.3g} s or less" in line
+    code, _, err = run_cli(["simulate", trajectory, *stiff, "--runs", "2",
+                            "--out", tmp_path / "r.npz"], capsys)
+    assert code == 2 and "--gains: the gains give the closed loop a mode of" in one_line(err)
+    assert not (tmp_path / "t.csv").exists() and not (tmp_path / "r.npz").exists()

@@ -406,6 +406,30 @@ def check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -
                        f"got {np.asarray(delta_p, float).tolist()}")
 
 
+def check_rk4_step(system: Any, gains: np.ndarray, traj: Any, step_s: float, field: str,
+                   step_hint: str, min_step_s: float) -> None:
+    """Refuse (CliError naming ``field``, the option or scene field of the gains) gains whose
+    closed loop at rest on the trajectory's first sample has a mode too fast for RK4 steps of
+    ``step_s`` [s] (h |lambda| > 2.5, RK4's stability limit being about 2.8): the rollout would
+    diverge, and the message would blame the trajectory. step_hint: how to take a smaller
+    step, for the message; min_step_s: the smallest step the command takes [s]."""
+    from sensiplan.sensitivity.stiffness import fastest_mode_rate, stable_step_s
+
+    position = np.asarray(traj.position[0], dtype=float)
+    rate = fastest_mode_rate(system, position, float(traj.yaw[0]), gains)
+    if not math.isfinite(rate):
+        raise CliError(f"{field}: the closed loop at rest on the first sample is not finite "
+                       "with these gains")
+    stable = stable_step_s(rate, factor=2.5)
+    if step_s > stable:
+        raise CliError(
+            f"{field}: the gains give the closed loop a mode of {rate:.4g} 1/s at rest, too fast "
+            f"for RK4 steps of {step_s:g} s (h |lambda| = {step_s * rate:.3g} > 2.5): "
+            + (f"{step_hint} {stable:.3g} s or less, or use softer gains" if stable >= min_step_s
+               else f"it would need steps under {stable:.3g} s, below the smallest one "
+               f"({min_step_s:g} s): use softer gains"))
+
+
 def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any:
     """``from_scene(scene, **kwargs)`` (EstimatorContext.from_scene), its refusals (gains too
     stiff to plan with, input bounds the robot at rest does not fit) as a CliError naming the

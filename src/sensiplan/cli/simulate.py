@@ -43,6 +43,7 @@ from sensiplan.cli.common import (
     add_gains_argument,
     add_seed_argument,
     check_parameters,
+    check_rk4_step,
     file_sha256,
     load_scene,
     load_trajectory,
@@ -237,11 +238,19 @@ def run(args: argparse.Namespace) -> int:
     system = quadrotor_system()
     gains = parse_gains(args.gains, len(system.default_gains))
     delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
+    gains_field = "--gains" if gains is not None else "gains (the defaults)"
     if gains is None:
         gains = _scene_override(scene, "gains")
+        gains_field = "overrides.gains" if gains is not None else gains_field
     if delta_p is None:
         delta_p = _scene_override(scene, "delta_p")
     gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
+    from sensiplan.sensitivity.rollout import DEFAULT_MAX_STEP_S  # monte_carlo_rollouts' step
+
+    step_s = (DEFAULT_MAX_STEP_S if substeps is None
+              else float(np.max(traj.intervals_s())) / substeps)
+    check_rk4_step(system, gains, traj, step_s, gains_field, "give --output-step",
+                   MIN_OUTPUT_STEP_S)
     delta_p_field = ("--delta-p" if args.delta_p is not None else
                      "overrides.delta_p" if delta_p is not None else "delta_p")  # fmt: skip
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)

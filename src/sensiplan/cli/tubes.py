@@ -30,6 +30,7 @@ from sensiplan.cli.common import (
     add_gains_argument,
     add_seed_argument,
     check_parameters,
+    check_rk4_step,
     file_sha256,
     load_trajectory,
     parse_delta_p,
@@ -199,7 +200,10 @@ def run(args: argparse.Namespace) -> int:
     system = quadrotor_system()
     gains = parse_gains(args.gains, len(system.default_gains))
     delta_p = parse_delta_p(args.delta_p, len(system.delta_p))
+    gains_field = "--gains" if gains is not None else "gains (the defaults)"
     gains = np.asarray(system.default_gains if gains is None else gains, dtype=float)
+    check_rk4_step(system, gains, traj, max_step_s, gains_field, "give --max-step",
+                   MIN_INTERNAL_STEP_S)
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
     check_parameters(system, None, delta_p, "--delta-p" if args.delta_p is not None else "delta_p")
 
