@@ -58,8 +58,6 @@ from sensiplan.cli.common import (
 )
 from sensiplan.cli.outputs import register_inputs
 
-MAX_RUNS = 100_000
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `simulate` sub-command."""
@@ -218,8 +216,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--report needs --scene (the verdict is judged against a scene)")
     if args.out is None and args.scene is None:
         raise CliError("nothing to do: give --out RUNS.npz and/or --scene NAME_OR_PATH")
-    if args.runs > MAX_RUNS:
-        raise CliError(f"--runs: {args.runs} is more than the maximum {MAX_RUNS}")
     register_inputs(trajectory=args.trajectory,
                     scene_file=args.scene if args.scene and Path(args.scene).is_file() else None)
     out = prepare_output_path(args.out, "--out") if args.out is not None else None
