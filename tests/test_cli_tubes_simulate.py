@@ -154,6 +154,11 @@ def test_tubes_gain_and_delta_p_overrides_reach_the_computation(
         ("--delta-p", ["0.07,0.03,0.03,0.0015,0.0015"], "--delta-p: expected 6 numbers"),
         ("--delta-p", ["0.07,0.03,0.03,0.0015,0.0015,nan"], "value 6 ('nan') is not finite"),
         ("--delta-p=-0.07,0.03,0.03,0.0015,0.0015,0.0007", [], "value 1 ('-0.07') must be >= 0"),
+        # without "=": argparse took the comma list for an unknown option ("expected at least
+        # one argument"); the CLI attaches it to the option before parsing
+        ("--delta-p", ["-0.07,0.03,0.03,0.0015,0.0015,0.0007"], "value 1 ('-0.07') must be >="),
+        ("--delta-p", ["-1e-3", "0.03", "0.03", "0.0015", "0.0015", "0.0007"],
+         "value 1 ('-1e-3') must be >= 0"),
     ],
 )
 def test_bad_gains_and_delta_p_are_refused_cleanly(

@@ -363,3 +363,65 @@ def test_a_ring_whose_opening_leaves_the_workspace_is_refused() -> None:
         with pytest.raises(SceneError) as info:
             scene_from_dict({**base, "rings": [{**ring, "center": center}]}, "out.toml")
         assert str(info.value).startswith("out.toml: rings[0].center: the ring's opening"), info
+
+
+# ------------------------------------------------- fuzz round of 2026-12-21: causes named
+def test_mesh_faults_name_their_cause_in_one_line_without_library_warnings(tmp_path, recwarn):
+    import struct
+
+    (tmp_path / "nan.obj").write_text("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    message = _refused(_mesh_scene(tmp_path, "nan.obj"), tmp_path)
+    assert "mesh vertex 0 (0-based) is not finite" in message, message
+    (tmp_path / "meshes").mkdir()
+    message = _refused(_mesh_scene(tmp_path, "meshes"), tmp_path)
+    assert "is a folder, not a mesh file" in message, message
+    (tmp_path / "cut.stl").write_bytes(b"\0" * 80 + struct.pack("<I", 5) + b"\0" * 20)
+    message = _refused(_mesh_scene(tmp_path, "cut.stl"), tmp_path)
+    assert "truncated or padded binary STL: its header says 5 triangles (334 bytes), the " \
+           "file has 104 bytes" in message, message
+    # a huge vertex made numpy warn inside trimesh before the one-line refusal
+    (tmp_path / "huge.obj").write_text("v 1e300 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    message = _refused(_mesh_scene(tmp_path, "huge.obj"), tmp_path)
+    assert "magnitude at most" in message, message
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)], list(recwarn)
+
+
+def test_an_event_beyond_a_day_is_refused(tmp_path):
+    data = _window()
+    data["events"] = [{"when": 1e300, "delta_param": [0.01, 0, 0, 0, 0, 0]}]
+    message = _refused(data, tmp_path)
+    assert message.startswith("w.toml: events[0].when: expected a time in s (a number from 0 "
+                              "to 86400)"), message
+    data["events"][0]["when"] = 86400.0
+    assert scene_from_dict(data, "w.toml", tmp_path).events[0].when == 86400.0
+
+
+def test_a_ring_whose_centre_is_inside_an_obstacle_is_refused(tmp_path):
+    base = tomllib.loads(
+        'name = "r"\n[workspace]\nmin = [-3, -2, 0]\nmax = [3, 2, 2.5]\n[start]\nposition = '
+        "[-2, 0, 1]\n[goal]\nposition = [2, 0, 1]\n"
+    )
+    wall = {"kind": "box", "center": [0.0, 1.0, 1.3], "half_extents": [0.1, 0.5, 1.2],
+            "name": "wall"}  # fmt: skip
+    ring = {"center": [0.0, 1.0, 1.3], "yaw_deg": 0.0, "inner_radius": 0.2}
+    message = _refused({**base, "obstacles": [wall], "rings": [ring]}, tmp_path)
+    assert message == ("w.toml: rings[0].center: the ring's centre lies inside obstacles[0] "
+                       "(wall), so it cannot be passed, got [0.0, 1.0, 1.3]"), message
+    beside = {**ring, "center": [0.0, 0.3, 1.3]}  # 0.2 m from the wall's face: accepted
+    scene_from_dict({**base, "obstacles": [wall], "rings": [beside]}, "w.toml", tmp_path)
+
+
+def test_save_figure_atomic_is_silent_about_glyphs_the_font_lacks(tmp_path, recwarn):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sensiplan.atomic import save_figure_atomic
+
+    fig, ax = plt.subplots()
+    ax.set_title("fen\u00eatre-\u7a93")
+    save_figure_atomic(fig, tmp_path / "f.png")
+    plt.close(fig)
+    assert (tmp_path / "f.png").stat().st_size > 0
+    assert not [w for w in recwarn if "Glyph" in str(w.message)], [str(w.message) for w in recwarn]

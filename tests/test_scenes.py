@@ -239,7 +239,7 @@ BROKEN = [
     (
         ("events",),
         [{"when": -1.0, "delta_param": [0.01] * 6}],
-        "window.toml: events[0].when: expected a time in s (non-negative number) or "
+        "window.toml: events[0].when: expected a time in s (a number from 0 to 86400) or "
         '"ring:<index>", got -1.0',
     ),
     (

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -55,6 +56,9 @@ def fsync_folder(folder: str | os.PathLike[str]) -> None:
 def save_figure_atomic(fig: Any, path: str | os.PathLike[str], **savefig_kwargs: Any) -> Path:
     """``fig.savefig`` into ``path`` atomically (format from the suffix)."""
     path = Path(path)
-    with atomic_open(path) as handle:
+    with atomic_open(path) as handle, warnings.catch_warnings():
+        # a character the font lacks (a scene name in CJK or an emoji) is left out of the
+        # figure; matplotlib's warning about it would be the only noise on stderr
+        warnings.filterwarnings("ignore", message="Glyph .* missing from", category=UserWarning)
         fig.savefig(handle, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
     return path

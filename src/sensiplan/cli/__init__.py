@@ -126,6 +126,47 @@ def _non_empty_path(text: str) -> Path:
     return Path(text)
 
 
+#: A token that starts with "-" and a digit (or ".digit"): a negative number or a comma list
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.eE+\-,]*$")
+#: the negative numbers argparse itself reads as values (its _negative_number_matcher)
+_ARGPARSE_NEGATIVE = re.compile(r"^-\d+$|^-\d*\.\d+$")
+
+
+#: a number or a comma list of numbers, of either sign
+_NUMBERS = re.compile(r"^[-+]?\.?\d[\d.eE+\-,]*$")
+#: the options that take a list of numbers (comma or space separated: cli.common)
+_NUMBER_LIST_OPTIONS = ("--gains", "--delta-p")
+
+
+def _attach_negative_values(argv: list[str]) -> list[str]:
+    """``--option=VALUE`` for ``--option VALUE`` where VALUE is a negative number argparse
+    would take for an option (``--delta-p -0.07,0.03,...`` or ``--time-limit -1e-3``: argparse
+    only knows plain negative numbers such as -0.07); the numbers after a list option
+    (``--delta-p -1e-3 0.03 ...``) are joined into one comma list. No sensiplan option looks
+    like a number."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token.startswith("--") and token != "--" and "=" not in token:
+            end = i + 1
+            if token in _NUMBER_LIST_OPTIONS:
+                while end < len(argv) and _NUMBERS.match(argv[end]):
+                    end += 1
+            else:
+                end = min(i + 2, len(argv))
+            values = argv[i + 1 : end]
+            if values and any(
+                _NEGATIVE_VALUE.match(v) and not _ARGPARSE_NEGATIVE.match(v) for v in values
+            ):
+                out.append(f"{token}={','.join(values)}")
+                i = end
+                continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns its exit status (see the module docstring)."""
     from sensiplan.cli import outputs
@@ -140,7 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         configure_jax()  # float64, XLA flags, compilation cache: before any JAX computation
         parser = build_parser()
-        args, unknown = parser.parse_known_args(argv)
+        args, unknown = parser.parse_known_args(
+            _attach_negative_values(sys.argv[1:] if argv is None else list(argv))
+        )
         if unknown:  # named by the sub-command, so the hint points at its --help
             _command_parser(parser, getattr(args, "command", None)).error(
                 f"unrecognized arguments: {' '.join(unknown)}"

@@ -15,6 +15,7 @@ import io
 import json
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -318,10 +319,17 @@ class OverridesSpec(_Strict):
     input_max: Vec4 | None = None
 
 
+#: The latest time an event may fire [s]: one day, far beyond any planned flight (an event at
+#: 1e300 s was accepted and still widened the planners' parameter box).
+MAX_EVENT_TIME_S = 86400.0
+
+
 def _when(value: Any) -> str | float:
-    what = 'expected a time in s (non-negative number) or "ring:<index>"'
+    what = (
+        f'expected a time in s (a number from 0 to {MAX_EVENT_TIME_S:g}) or "ring:<index>"'
+    )
     if _is_number(value):
-        if value < 0:
+        if not 0 <= value <= MAX_EVENT_TIME_S:
             raise ValueError(what)
         return float(value)
     if isinstance(value, str) and value.startswith("ring:") and value[5:].isdigit():
@@ -610,11 +618,14 @@ def _mesh_file(path: Path) -> tuple[io.BytesIO, str]:
     package; decoding here (UTF-8, else Latin-1, which never fails) keeps it out of the way."""
     data = path.read_bytes()
     file_type = path.suffix.lower().lstrip(".")
-    binary_stl = (
-        file_type == "stl"
-        and len(data) >= 84
-        and len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")
-    )
+    declared = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    binary_stl = file_type == "stl" and len(data) == 84 + 50 * declared
+    if file_type == "stl" and not binary_stl and b"\0" in data[:84] and len(data) >= 84:
+        # binary (its header holds NUL bytes) but not 84 + 50 n bytes long: cut short or padded
+        raise ValueError(
+            f"truncated or padded binary STL: its header says {declared} triangles "
+            f"({84 + 50 * declared} bytes), the file has {len(data)} bytes"
+        )
     if binary_stl:
         data = b" " * 80 + data[80:]  # the 80-byte header is free text, unused here
     elif file_type in TEXT_MESH_TYPES or file_type == "stl":
@@ -628,19 +639,32 @@ def _mesh_file(path: Path) -> tuple[io.BytesIO, str]:
     return io.BytesIO(data), file_type
 
 
-def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
+def _read_mesh(path: Path, process: bool) -> Any:
+    """trimesh's mesh of a file (text formats decoded by ``_mesh_file``), with the warnings that
+    numpy raises inside trimesh on odd values silenced: the caller's checks name the fault in
+    one line."""
     import trimesh
 
-    path = (base_dir / spec.path).resolve()
-    if not path.is_file():
-        raise SceneError(f"{filename}: {loc}.path: file not found, got {_format_value(spec.path)}")
-    try:
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
         file_type = path.suffix.lower().lstrip(".")
         if file_type in TEXT_MESH_TYPES or file_type == "stl":
             file_obj, file_type = _mesh_file(path)
-            mesh = trimesh.load(file_obj, file_type=file_type, force="mesh")
-        else:  # other formats from the path, so that files beside it (glTF buffers) resolve
-            mesh = trimesh.load(path, force="mesh")
+            return trimesh.load(file_obj, file_type=file_type, force="mesh", process=process)
+        # other formats from the path, so that files beside it (glTF buffers) resolve
+        return trimesh.load(path, force="mesh", process=process)
+
+
+def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
+    path = (base_dir / spec.path).resolve()
+    if path.is_dir():
+        raise SceneError(
+            f"{filename}: {loc}.path: is a folder, not a mesh file, got {_format_value(spec.path)}"
+        )
+    if not path.is_file():
+        raise SceneError(f"{filename}: {loc}.path: file not found, got {_format_value(spec.path)}")
+    try:
+        mesh = _read_mesh(path, process=True)
     except ImportError as exc:  # a format whose trimesh reader needs an optional package
         raise SceneError(
             f"{filename}: {loc}.path: cannot read .{path.suffix.lower().lstrip('.')} meshes "
@@ -652,6 +676,16 @@ def _load_mesh(filename: str, loc: str, spec: MeshSpec, base_dir: Path) -> Mesh:
         ) from exc
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
     if faces.ndim != 2 or len(faces) == 0:
+        # trimesh's processing drops faces on non-finite vertices: name that cause if it is one
+        raw = _read_mesh(path, process=False)
+        raw_vertices = np.asarray(getattr(raw, "vertices", np.zeros((0, 3))), dtype=float)
+        bad = np.flatnonzero(~np.all(np.isfinite(raw_vertices), axis=-1))
+        if len(bad) and len(getattr(raw, "faces", ())):
+            raise SceneError(
+                f"{filename}: {loc}.path: mesh vertex {int(bad[0])} (0-based) is not finite "
+                f"({_format_value(raw_vertices[bad[0]].tolist())}), got "
+                f"{_format_value(spec.path)}"
+            )
         raise SceneError(
             f"{filename}: {loc}.path: mesh has no triangles, got {_format_value(spec.path)}"
         )
@@ -770,9 +804,23 @@ def scene_from_dict(data: dict, filename: str = "<scene>", base_dir: Path | None
 
 def _check_rings(scene: Scene, filename: str) -> None:
     """Refuse a ring whose opening (centre +- inner radius across its axis) is not inside the
-    workspace: the robot could not pass it."""
+    workspace, or whose centre lies inside an obstacle: the robot could not pass it."""
+    from sensiplan.scenes.collision import CollisionChecker
+
     lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
+    # the ring centre as a 1 mm cube: an obstacle it touches blocks the opening's middle
+    point = dataclasses.replace(
+        scene, robot=RobotShape(np.full(3, 1e-3), np.zeros(3), None), rings=()
+    )
+    checker = CollisionChecker(point, backend="coal") if scene.rings else None
     for index, ring in enumerate(scene.rings):
+        hit = checker.colliding_obstacles(np.asarray(ring.center, float), np.eye(3))
+        if hit:
+            raise SceneError(
+                f"{filename}: rings[{index}].center: the ring's centre lies inside "
+                f"{', '.join(scene.label(i) for i in hit)}, so it cannot be passed, got "
+                f"{_format_value(np.asarray(ring.center).tolist())}"
+            )
         axis = np.asarray(ring.axis, float) / np.linalg.norm(ring.axis)
         # half extent of the opening's disc along each world axis: r sqrt(1 - a_i^2)
         reach = ring.inner_radius * np.sqrt(np.clip(1.0 - axis**2, 0.0, 1.0))
