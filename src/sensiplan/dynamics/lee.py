@@ -119,38 +119,45 @@ def attitude_rate_and_acceleration(
     first two time derivatives (3,) and yaw, yaw rate, yaw acceleration: omega = vee(R^T dR/dt)
     [rad/s], omegadot its time derivative [rad/s^2].
 
-    Closed form, differentiating the columns b3 = b / |b|, b2 = b3 x h / |b3 x h| (h = [cos yaw,
-    sin yaw, 0]) and b1 = b2 x b3 twice by hand: a third fewer operations than nested jax.jvp of
-    rotation_from_thrust_and_yaw, and this runs inside every RK4 stage of the "lee" feed-forward:
-    the planners' batched exact edge check traces in 1.3-2.1 instead of 2.2-2.7 s (CPU, load
-    7-9) and compiles to as many fused kernels (docs/results.md). The tests compare it with
-    the nested jax.jvp of rotation_from_thrust_and_yaw and with finite differences."""
+    Closed form. With b3 = b / |b| (and b3', b3'' by hand), h = [cos yaw, sin yaw, 0],
+    h_perp = [-sin yaw, cos yaw, 0], c = h . b3, s = |b3 x h| = sqrt(1 - c^2),
+    b2 = b3 x h / s and b1 = b2 x b3 (the columns of R):
+        omega_x = -b2 . b3',  omega_y = b1 . b3',
+        omega_z = c omega_x / s + yaw' b3_z / s^2     (from d/dt (b2 . h) = 0),
+    and, since b1' = omega_z b2 - omega_y b3 and b2' = omega_x b3 - omega_z b1,
+        omega_x' = omega_y omega_z - b2 . b3'',  omega_y' = b1 . b3'' - omega_x omega_z,
+        omega_z' = d/dt of omega_z with c' = yaw' h_perp . b3 + h . b3', s' = -c c' / s.
+    This runs inside every RK4 stage of the "lee" feed-forward and its sensitivity tangents:
+    half the operations of differentiating the three columns twice (the previous closed form;
+    docs/results.md). The tests compare it with the nested jax.jvp of
+    rotation_from_thrust_and_yaw and with finite differences."""
     b3, b3_dot, b3_ddot = _unit_and_derivatives(thrust_dir, thrust_dir_dot, thrust_dir_ddot)
     cos_yaw, sin_yaw = jnp.cos(yaw), jnp.sin(yaw)
     zero = jnp.zeros_like(cos_yaw)
     heading = jnp.stack([cos_yaw, sin_yaw, zero])
-    heading_perp = jnp.stack([-sin_yaw, cos_yaw, zero])
-    heading_dot = yaw_rate * heading_perp
-    heading_ddot = yaw_acc * heading_perp - yaw_rate * yaw_rate * heading
     side = jnp.cross(b3, heading)
-    side_dot = jnp.cross(b3_dot, heading) + jnp.cross(b3, heading_dot)
-    side_ddot = (
-        jnp.cross(b3_ddot, heading) + 2.0 * jnp.cross(b3_dot, heading_dot)
-        + jnp.cross(b3, heading_ddot)
-    )  # fmt: skip
-    b2, b2_dot, b2_ddot = _unit_and_derivatives(side, side_dot, side_ddot)
+    inv_s = jax.lax.rsqrt(jnp.sum(side * side))
+    b2 = side * inv_s
     b1 = jnp.cross(b2, b3)
-    b1_dot = jnp.cross(b2_dot, b3) + jnp.cross(b2, b3_dot)
-    b1_ddot = jnp.cross(b2_ddot, b3) + 2.0 * jnp.cross(b2_dot, b3_dot) + jnp.cross(b2, b3_ddot)
     rot = jnp.stack([b1, b2, b3], axis=1)
-    # vee(R^T dR/dt) = (b3 . b2', b1 . b3', b2 . b1') (as _skew_vee) and its derivative, each as
-    # one reduction over stacked rows (one kernel instead of three)
-    left, left_dot = jnp.stack([b3, b1, b2]), jnp.stack([b3_dot, b1_dot, b2_dot])
-    right_dot, right_ddot = (
-        jnp.stack([b2_dot, b3_dot, b1_dot]), jnp.stack([b2_ddot, b3_ddot, b1_ddot])
+    c = jnp.sum(heading * b3)
+    # the heading's rate along b3: h' . b3 = yaw' h_perp . b3
+    c_dot = yaw_rate * (cos_yaw * b3[1] - sin_yaw * b3[0]) + jnp.sum(heading * b3_dot)
+    s_dot_over_s = -c * c_dot * inv_s * inv_s
+    omega_x = -jnp.sum(b2 * b3_dot)
+    omega_y = jnp.sum(b1 * b3_dot)
+    z_term = yaw_rate * b3[2] * inv_s * inv_s
+    omega_z = c * omega_x * inv_s + z_term
+    omega_x_dot = omega_y * omega_z - jnp.sum(b2 * b3_ddot)
+    omega_y_dot = jnp.sum(b1 * b3_ddot) - omega_x * omega_z
+    omega_z_dot = (
+        (c_dot * omega_x + c * omega_x_dot) * inv_s
+        - c * omega_x * inv_s * s_dot_over_s
+        + (yaw_acc * b3[2] + yaw_rate * b3_dot[2]) * inv_s * inv_s
+        - 2.0 * z_term * s_dot_over_s
     )
-    omega = jnp.sum(left * right_dot, axis=1)
-    omega_dot = jnp.sum(left_dot * right_dot + left * right_ddot, axis=1)
+    omega = jnp.stack([omega_x, omega_y, omega_z])
+    omega_dot = jnp.stack([omega_x_dot, omega_y_dot, omega_z_dot])
     return rot, omega, omega_dot
 
 
