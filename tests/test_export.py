@@ -68,10 +68,13 @@ def test_crazyflie_pieces_are_the_tracked_interpolant(result_dir, tmp_path, caps
     from numpy.polynomial import polynomial as P
 
     out = tmp_path / "cf.csv"
-    assert main(["export", str(result_dir), "--format", "crazyflie", "--out", str(out)]) == 0
+    # one piece per sample interval (more pieces allowed than the firmware's 31)
+    assert main(["export", str(result_dir), "--format", "crazyflie", "--out", str(out),
+                 "--max-pieces", "1000"]) == 0  # fmt: skip
     captured = capsys.readouterr()
     assert "40 degree-7 pieces" in captured.out and "does not fit" in captured.out
-    assert "warning: 40 pieces exceed the 31" in captured.err
+    assert "the tracked trajectory exactly" in captured.out
+    assert "warning: 40 pieces (--max-pieces 1000) exceed the 31" in captured.err
     header, table = _read_csv(out)
     axes = ("x", "y", "z", "yaw")
     assert header == ["Duration", *(f"{a}^{k}" for a in axes for k in range(8))]
@@ -150,14 +153,14 @@ def test_ros2_bag_reads_back_with_rosbags(result_dir, tmp_path) -> None:
 
     out = tmp_path / "bags" / "plan_bag"
     args = ["export", str(result_dir), "--format", "ros2-bag", "--out", str(out),
-            "--frame-id", "map", "--start-time", "1700000000.5"]  # fmt: skip
+            "--frame-id", "map", "--start-time", "1700000000.123456789"]  # fmt: skip
     assert main(args) == 0
     assert main(args) == 0, "an earlier bag folder is replaced"
     assert sorted(p.name for p in out.iterdir()) == ["metadata.yaml", "plan_bag.mcap"]
     assert (out / "plan_bag.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n", "MCAP storage"
     assert sorted(p.name for p in out.parent.iterdir()) == ["plan_bag"], "no temporary is left"
     traj = smooth_trajectory()
-    start_ns = 1_700_000_000_500_000_000
+    start_ns = 1_700_000_000_123_456_789  # to the nanosecond (a float lost 21 ns)
     store = get_typestore(Stores.ROS2_HUMBLE)
     with Reader(out) as reader:
         assert {c.topic: c.msgtype for c in reader.connections} == {
@@ -207,11 +210,26 @@ def test_export_refusals_are_one_line_with_exit_2(result_dir, tmp_path, capsys) 
     failed = tmp_path / "failed"
     failed.mkdir()
     (failed / "result.json").write_text(json.dumps({"status": "timeout"}))
+    # a recording of `ros2 bag record`: replacing it would delete it
+    recording = tmp_path / "rosbag2_2026_12_21"
+    recording.mkdir()
+    (recording / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: 8\n  topics_with_message_count:\n"
+        "    - topic_metadata:\n        name: /camera/image\n        type: "
+        "sensor_msgs/msg/Image\n")
+    (recording / "rosbag2_2026_12_21_0.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)
     cases = [
         (["--format", "kml", "--out", str(tmp_path / "x")], "unknown format 'kml'"),
         (["--format", "px4", "--out", str(tmp_path)], "is a folder"),
         (["--format", "ros2-bag", "--out", str(other)], "not a ROS 2 bag"),
         (["--format", "ros2-bag", "--out", str(bad)], "is a file"),
+        (["--format", "ros2-bag", "--out", str(recording)], "sensiplan export did not write"),
+        (["--format", "ros2-bag", "--out", str(tmp_path / "b"), "--frame-id", "/world"],
+         "starts with '/'"),
+        # the plan folder's own record is an input (it was overwritten with exit 0)
+        (["--format", "px4", "--out", str(result_dir / "result.json")], "result.json"),
+        (["--format", "crazyflie", "--max-pieces", "0", "--out", str(tmp_path / "c.csv")],
+         "--max-pieces"),
         (["--format", "ros2-bag", "--out", str(tmp_path / "b"), "--start-time", "-1"],
          "--start-time"),
         # ROS 2 time counts seconds in an int32 (a traceback before)
@@ -225,6 +243,16 @@ def test_export_refusals_are_one_line_with_exit_2(result_dir, tmp_path, capsys) 
     refused(["export", str(failed), "--format", "px4", "--out", str(tmp_path / "p.csv")],
             "trajectory.csv: not found", "status timeout")
     assert (other / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in recording.iterdir()) == [
+        "metadata.yaml", "rosbag2_2026_12_21_0.mcap"]
+    assert json.loads((result_dir / "result.json").read_text())["status"] == "exact_solution"
+    # a damaged record vouches for nothing: refused, not skipped
+    (result_dir / "result.json").write_text('{"status": "exact_sol')
+    refused(["export", str(result_dir), "--format", "px4", "--out", str(tmp_path / "p.csv")],
+            "result.json: not a readable JSON file")
+    (result_dir / "result.json").write_text("[]")
+    refused(["export", str(result_dir), "--format", "px4", "--out", str(tmp_path / "p.csv")],
+            "not a result record")
     assert not (tmp_path / "b").exists()
 
 
@@ -278,3 +306,83 @@ def test_view_writes_the_page_of_a_result_folder(result_dir, tmp_path, capsys) -
         assert main(["view", *args]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and word in err and "Traceback" not in err, err
+
+
+def _fast_trajectory(seconds: float = 4.0, last_interval: float = 0.05) -> DesiredTrajectory:
+    """A livelier analytic trajectory (0.05 s samples): pieces over several samples stray
+    measurably from the tracked Hermite interpolant."""
+    t = np.arange(0.0, seconds + 1e-9, 0.05)
+    t[-1] = t[-2] + last_interval
+    w = np.array([7.0, 5.3, 4.1])
+    amp = np.array([0.6, 0.4, 0.2])
+    derivs = [amp * np.sin(w * t[:, None] + d * np.pi / 2) * w**d for d in range(5)]
+    derivs[0] = derivs[0] + [0.0, 0.0, 1.0]
+    yaw = 0.8 * np.sin(1.1 * t)
+    return DesiredTrajectory(t, derivs[0], derivs[1], derivs[2], derivs[3], yaw,
+                             0.88 * np.cos(1.1 * t), -0.968 * np.sin(1.1 * t), derivs[4])
+
+
+def test_crazyflie_pieces_fit_the_firmware_and_their_deviation_is_measured(tmp_path, capsys):
+    from numpy.polynomial import polynomial as P
+
+    from sensiplan.export.crazyflie import fit_crazyflie_pieces
+
+    traj = _fast_trajectory()  # 81 samples, 80 intervals: 3 intervals a piece fit 31
+    source = tmp_path / "fast.csv"
+    write_desired_trajectory(source, traj)
+    out = tmp_path / "cf.csv"
+    assert main(["export", str(source), "--format", "crazyflie", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    _, table = _read_csv(out)
+    assert len(table) <= 31 and "3 sample intervals each" in captured.out, captured.out
+    assert ": fits" in captured.out and captured.err == ""
+    fit = fit_crazyflie_pieces(traj)
+    assert_close(table[:, 0], fit.durations, rtol=1e-15, what="durations written")
+    # independent: the pieces at their ends carry the samples' p, v, a, j (so they join with
+    # equal derivatives), and between them their distance to the tracked interpolant
+    # (hermite7 per sample interval) is the deviation reported
+    ends = np.concatenate([[0.0], np.cumsum(table[:, 0])]) + traj.t_s[0]
+    index = [int(np.argmin(np.abs(traj.t_s - e))) for e in ends]
+    assert_close(traj.t_s[index], ends, atol=1e-12, what="pieces end at samples")
+    worst = 0.0
+    for i, row in enumerate(table):
+        for a in range(3):
+            c = row[1 + 8 * a: 9 + 8 * a]
+            values = (traj.position, traj.velocity, traj.acceleration, traj.jerk)
+            for d, v in enumerate(values):
+                derivative = P.polyder(c, d) if d else c
+                for s, k in ((0.0, index[i]), (row[0], index[i + 1])):
+                    assert abs(P.polyval(s, derivative) - v[k, a]) <= 1e-9 * 10.0**d, (i, a, d)
+        for k in range(index[i], index[i + 1]):
+            h = traj.t_s[k + 1] - traj.t_s[k]
+            for s in np.linspace(0.0, h, 7):
+                ours = [P.polyval(traj.t_s[k] - ends[i] + s, row[1 + 8 * a: 9 + 8 * a])
+                        for a in range(3)]
+                tracked = [hermite7(traj.position[k, a], traj.velocity[k, a],
+                                    traj.acceleration[k, a], traj.jerk[k, a],
+                                    traj.position[k + 1, a], traj.velocity[k + 1, a],
+                                    traj.acceleration[k + 1, a], traj.jerk[k + 1, a], h, s)[0]
+                           for a in range(3)]  # fmt: skip
+                worst = max(worst, float(np.linalg.norm(np.subtract(ours, tracked))))
+    # 7 points an interval here against the fit's 20: the same maximum within a few per cent
+    assert worst > 1e-8 and abs(worst - fit.max_position_deviation_m) <= 0.05 * worst, (
+        worst, fit.max_position_deviation_m)
+    # a stricter --max-deviation than the pieces achieve is warned about
+    assert main(["export", str(source), "--format", "crazyflie", "--out", str(out),
+                 "--max-deviation", f"{worst / 2:.3g}"]) == 0  # fmt: skip
+    assert "beyond --max-deviation" in capsys.readouterr().err
+
+
+def test_a_tiny_last_interval_is_merged_not_overflowed(tmp_path, capsys):
+    traj = _fast_trajectory(seconds=1.0, last_interval=1e-8)
+    source = tmp_path / "tiny.csv"
+    write_desired_trajectory(source, traj)
+    out = tmp_path / "cf.csv"
+    assert main(["export", str(source), "--format", "crazyflie", "--out", str(out)]) == 0
+    capsys.readouterr()
+    _, table = _read_csv(out)
+    assert table[-1, 0] > 0.05 and np.all(np.abs(table[:, 1:]) < np.finfo(np.float32).max)
+    # PX4 counts whole microseconds: two samples 10 ns apart are refused, naming them
+    code = main(["export", str(source), "--format", "px4", "--out", str(tmp_path / "p.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and "samples 19 and 20 are 1e-08 s apart" in err, err

@@ -41,6 +41,8 @@ _EXPORTS: dict[str, str] = {
         "PlanningProblem", "EstimatorContext", "TubeEstimator", "PlannerResult",
         "PlannerStatus", "build_planner", "make_estimator", "planner_parameters", "PLANNERS")},
     **{name: "sensiplan.evaluation" for name in ("Verdict", "monte_carlo_verdict")},
+    **{name: "sensiplan.export" for name in (
+        "write_px4_csv", "write_crazyflie_csv", "fit_crazyflie_pieces", "write_ros2_bag")},
     "DesiredTrajectory": "sensiplan.trajectory",
     "read_desired_trajectory": "sensiplan.trajectory_io",
     "write_desired_trajectory": "sensiplan.trajectory_io",

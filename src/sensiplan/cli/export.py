@@ -14,10 +14,13 @@ desired-trajectory CSV itself. Formats (src/sensiplan/export/):
              frame (timestamp [us from the start], position, velocity, acceleration, jerk,
              yaw from north about down, yawspeed).
   crazyflie  PATH is a uav_trajectories polynomial CSV (Duration, x^0..x^7, y^0..., z^0...,
-             yaw^0...) for the Crazyflie high-level commander: one degree-7 piece per sample
-             interval, equal to the trajectory the controller tracks. The firmware holds at
-             most 31 pieces (4 KiB of trajectory memory); a longer trajectory is written with
-             a warning.
+             yaw^0...) for the Crazyflie high-level commander. The firmware holds at most 31
+             pieces (4 KiB of trajectory memory): each degree-7 piece spans the fewest sample
+             intervals that keep the count within --max-pieces (default 31), through the
+             position, velocity, acceleration and jerk of the samples at its ends; one piece
+             per interval (when that fits) is the trajectory the controller tracks exactly.
+             The summary says how far the pieces stray from it (and warns beyond
+             --max-deviation, default 0.005 m).
 
 Every output is checked before work starts, locked while it is written, and written
 atomically.
@@ -27,8 +30,10 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import decimal
 import json
 import math
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,6 +45,7 @@ from sensiplan.cli.outputs import (
     check_recorded_outputs,
     prepare_output_dir,
     prepare_output_file,
+    recorded_outputs,
     register_inputs,
 )
 
@@ -68,9 +74,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the bag folder (ros2-bag) or CSV file (px4, crazyflie) to write")
     parser.add_argument("--frame-id", default="world", metavar="F",
                         help="ros2-bag: frame_id of the messages (default world)")
-    parser.add_argument("--start-time", default=0.0, type=float, metavar="S",
+    parser.add_argument("--start-time", default="0", metavar="S",
                         help="ros2-bag: stamp of the first sample, s since the epoch "
-                        "(default 0)")  # fmt: skip
+                        "(default 0; read as a decimal, to the nanosecond)")  # fmt: skip
+    parser.add_argument("--max-pieces", type=int, default=None, metavar="N",
+                        help="crazyflie: most pieces to write (default 31, what the firmware "
+                        "holds)")
+    parser.add_argument("--max-deviation", type=float, default=0.005, metavar="M",
+                        help="crazyflie: warn when the pieces stray further than M [m] from "
+                        "the tracked trajectory (default 0.005)")
     add_seed_argument(parser, note="; export draws nothing, so the output does not depend on "
                       "it, and none of the formats holds a run record to store it in")
     parser.set_defaults(func=run)
@@ -88,6 +100,10 @@ def load_result_trajectory(source: Path) -> Any:
                 "(a plan stopped while writing?); plan again, or give the CSV file itself to "
                 "export it unverified")
         check_recorded_outputs(source, ("trajectory.csv",))
+        # no --out may overwrite the plan's own record or files
+        register_inputs(result=source / "result.json", **{
+            f"recorded {name}": source / name for name in recorded_outputs(source / "result.json")
+        })
         if not path.is_file():
             status = ""
             try:
@@ -109,18 +125,52 @@ def load_result_trajectory(source: Path) -> Any:
         raise CliError(str(error)) from error
 
 
+def _is_our_bag(path: Path) -> bool:
+    """A bag folder this command wrote: metadata.yaml naming both sensiplan topics and, besides
+    it, only MCAP files (a recording of ``ros2 bag record`` is not replaced)."""
+    from sensiplan.export.ros2_bag import PATH_TOPIC, TRAJECTORY_TOPIC
+
+    try:
+        metadata = (path / "metadata.yaml").read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
+    others = [p.name for p in path.iterdir() if p.name != "metadata.yaml"]
+    topics = re.findall(r"^\s*name:\s*(\S+)\s*$", metadata, flags=re.MULTILINE)
+    return (
+        sorted(topics) == sorted([PATH_TOPIC, TRAJECTORY_TOPIC])
+        and all(name.endswith(".mcap") for name in others)
+    )
+
+
 def prepare_bag_folder(path: Path) -> Path:
     """Check that the bag folder ``path`` can be written (its parent created and writable; an
-    existing path must be an earlier bag folder) and lock it (``.NAME.lock`` beside it)."""
+    existing path must be an empty folder or a bag this command wrote) and lock it
+    (``.NAME.lock`` beside it)."""
     if path.exists():
         if not path.is_dir():
             raise CliError(f"--out: {path} is a file; a ROS 2 bag is a folder, give a folder path")
         if any(path.iterdir()) and not (path / "metadata.yaml").is_file():
             raise CliError(f"--out: {path} is a folder that is not a ROS 2 bag (no "
                            "metadata.yaml); give a new path or an earlier bag folder")
+        if any(path.iterdir()) and not _is_our_bag(path):
+            raise CliError(f"--out: {path} is a ROS 2 bag that sensiplan export did not write "
+                           "(other topics or other files in it), which replacing would delete; "
+                           "give a new path")
     prepare_output_dir(path.parent, "--out", lock=False)
     _acquire(path.parent / f".{path.name}.lock", "--out", f"the bag folder {path}")
     return path
+
+
+def _start_time_ns(text: str) -> int:
+    """--start-time [s since the epoch] as whole nanoseconds, read as a decimal (a float of
+    1.7e9 s keeps only about 0.2 us)."""
+    try:
+        value = decimal.Decimal(text.strip())
+    except decimal.InvalidOperation:
+        raise CliError(f"--start-time: {text!r} is not a number of s") from None
+    if not value.is_finite() or value < 0:
+        raise CliError(f"--start-time: {text!r} must be a non-negative number of s")
+    return int((value * 10**9).to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -131,45 +181,72 @@ def run(args: argparse.Namespace) -> int:
     fmt = args.export_format
     if fmt not in FORMATS:
         raise CliError(f"--format: unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
-    if not math.isfinite(args.start_time) or args.start_time < 0:
-        raise CliError(f"--start-time: {args.start_time!r} must be a non-negative number of s")
+    start_time_ns = _start_time_ns(args.start_time)
+    start_time_s = start_time_ns / 1e9
     if not args.frame_id.strip():
         raise CliError("--frame-id: must not be empty")
+    if args.frame_id.startswith("/"):
+        # tf2 refuses frame ids with a leading slash (ROS 2 dropped them from ROS 1)
+        raise CliError(f"--frame-id: {args.frame_id!r} starts with '/', which ROS 2's tf2 "
+                       f"refuses; give {args.frame_id.lstrip('/')!r}")
+    max_pieces = CRAZYFLIE_MAX_PIECES if args.max_pieces is None else args.max_pieces
+    if max_pieces < 1:
+        raise CliError(f"--max-pieces: {args.max_pieces!r} must be at least 1")
+    if not math.isfinite(args.max_deviation) or args.max_deviation <= 0:
+        raise CliError(f"--max-deviation: {args.max_deviation!r} must be a positive number of m")
     traj = load_result_trajectory(Path(args.result_dir))
     out = Path(args.out)
     samples = f"{traj.num_samples} samples, {traj.duration_s:.2f} s"
     if fmt == "ros2-bag":
         # builtin_interfaces/Time counts seconds in an int32: the last stamp must fit
-        last = args.start_time + traj.duration_s
+        last = start_time_s + traj.duration_s
         if last > ROS_TIME_MAX_S:
             raise CliError(f"--start-time: {args.start_time!r} puts the last stamp at {last:.6g} "
                            f"s, beyond ROS 2 time's {ROS_TIME_MAX_S} s (int32 seconds, "
                            "year 2038)")
         prepare_bag_folder(out)
-        write_ros2_bag(out, traj, frame_id=args.frame_id,
-                       start_time_ns=int(round(args.start_time * 1e9)))
-        stamp = datetime.datetime.fromtimestamp(args.start_time, datetime.UTC).isoformat()
+        write_ros2_bag(out, traj, frame_id=args.frame_id, start_time_ns=start_time_ns)
+        stamp = datetime.datetime.fromtimestamp(start_time_s, datetime.UTC).isoformat()
         print(f"wrote the ROS 2 bag {out} (MCAP; /sensiplan/path nav_msgs/msg/Path and "
               f"/sensiplan/trajectory trajectory_msgs/msg/MultiDOFJointTrajectory, {samples}, "
               f"frame {args.frame_id}, from {stamp})")  # fmt: skip
     elif fmt == "px4":
         prepare_output_file(out, "--out")
-        write_px4_csv(out, traj)
+        try:
+            write_px4_csv(out, traj)
+        except ValueError as error:
+            raise CliError(f"{args.result_dir}: {error}") from error
         print(f"wrote {out} (PX4 TrajectorySetpoint fields in NED, {samples})")
     else:
         prepare_output_file(out, "--out")
-        pieces = write_crazyflie_csv(out, traj)
-        fits = pieces <= CRAZYFLIE_MAX_PIECES
-        print(f"wrote {out} (Crazyflie uav_trajectories CSV, {pieces} degree-7 pieces of "
-              f"{samples}; the firmware holds {CRAZYFLIE_MAX_PIECES}: "
+        try:
+            fit = write_crazyflie_csv(out, traj, max_pieces)
+        except ValueError as error:
+            raise CliError(f"{args.result_dir}: {error}") from error
+        fits = fit.pieces <= CRAZYFLIE_MAX_PIECES
+        span = ("one sample interval each: the tracked trajectory exactly"
+                if fit.samples_per_piece == 1 else
+                f"{fit.samples_per_piece} sample intervals each, at most "
+                f"{fit.max_position_deviation_m * 1e3:.3g} mm and "
+                f"{math.degrees(fit.max_yaw_deviation_rad):.3g} deg from the tracked "
+                "trajectory")
+        print(f"wrote {out} (Crazyflie uav_trajectories CSV, {fit.pieces} degree-7 pieces of "
+              f"{samples}, {span}; the firmware holds {CRAZYFLIE_MAX_PIECES}: "
               f"{'fits' if fits else 'does not fit'})")  # fmt: skip
         if not fits:
             print(
-                f"sensiplan export: warning: {pieces} pieces exceed the {CRAZYFLIE_MAX_PIECES} "
-                "that the Crazyflie firmware's 4096-byte trajectory memory holds (132 bytes a "
-                "piece) and refuses it whole: split the file into parts of at most "
-                f"{CRAZYFLIE_MAX_PIECES} rows or build the firmware with a larger "
-                "TRAJECTORY_MEMORY_SIZE",
+                f"sensiplan export: warning: {fit.pieces} pieces (--max-pieces "
+                f"{max_pieces}) exceed the {CRAZYFLIE_MAX_PIECES} that the Crazyflie "
+                "firmware's 4096-byte trajectory memory holds (132 bytes a piece), and it "
+                "refuses the trajectory whole",
+                file=sys.stderr,
+            )
+        if fit.max_position_deviation_m > args.max_deviation:
+            print(
+                f"sensiplan export: warning: the {fit.pieces} pieces stray up to "
+                f"{fit.max_position_deviation_m:.3g} m from the planned trajectory (beyond "
+                f"--max-deviation {args.max_deviation:g} m), outside what its tubes and "
+                "verdict cover: split the plan into shorter uploads",
                 file=sys.stderr,
             )
     return 0

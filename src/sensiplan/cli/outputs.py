@@ -415,15 +415,25 @@ def check_recorded_outputs(folder: str | os.PathLike[str], names: Iterable[str])
     """Refuse (CliError) a result folder whose files are not those its result.json recorded:
     each of ``names`` present must have the SHA-256 the ``files`` manifest lists (a run stopped
     while writing, or a file replaced by hand, would pair one run's trajectory with another
-    run's verdict; a result.json of a plan without a solution lists none). A folder without
-    result.json, or a result.json without a manifest (older versions), is not checked."""
+    run's verdict; a result.json of a plan without a solution lists none). A result.json that
+    cannot be read as a JSON object is refused (a damaged record vouches for nothing); a folder
+    without result.json, or a result.json without a manifest (older versions), is not
+    checked."""
     from sensiplan.cli import CliError
 
     folder = Path(folder)
-    try:
-        files = json.loads((folder / "result.json").read_text(encoding="utf-8")).get("files")
-    except (OSError, ValueError, AttributeError):
+    record = folder / "result.json"
+    if not record.exists():
         return
+    try:
+        result = json.loads(record.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:
+        raise CliError(f"{record}: not a readable JSON file ({error}); plan again into this "
+                       "folder or into a new one") from None
+    if not isinstance(result, dict):
+        raise CliError(f"{record}: not a result record (a JSON {type(result).__name__}, not an "
+                       "object); plan again into this folder or into a new one")
+    files = result.get("files")
     if not isinstance(files, dict):
         return  # no manifest: an older version's result.json
     # an empty manifest (a plan without a solution) lists no file: any trajectory.csv present

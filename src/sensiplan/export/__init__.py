@@ -2,7 +2,7 @@
 
 - ``px4``: PX4 ``TrajectorySetpoint`` fields in NED (``export.px4``);
 - ``crazyflie``: the uav_trajectories polynomial CSV of the Crazyflie high-level commander,
-  one exact degree-7 piece per sample interval (``export.crazyflie``);
+  degree-7 pieces that fit the firmware's 31 (``export.crazyflie``);
 - ``ros2_bag``: a ROS 2 bag folder (metadata.yaml + MCAP) with ``nav_msgs/msg/Path`` and
   ``trajectory_msgs/msg/MultiDOFJointTrajectory``, written without ROS by ``rosbags``
   (``export.ros2_bag``).
@@ -10,3 +10,22 @@
 Our world frame is ENU (x east, y north, z up) with the body frame FLU (x forward, y left,
 z up); yaw is the heading of the body x axis from world x, counter-clockwise about z.
 """
+
+from sensiplan.export.crazyflie import (
+    CRAZYFLIE_MAX_PIECES,
+    CrazyflieFit,
+    fit_crazyflie_pieces,
+    write_crazyflie_csv,
+)
+from sensiplan.export.px4 import trajectory_setpoints, write_px4_csv
+from sensiplan.export.ros2_bag import write_ros2_bag
+
+__all__ = [
+    "CRAZYFLIE_MAX_PIECES",
+    "CrazyflieFit",
+    "fit_crazyflie_pieces",
+    "trajectory_setpoints",
+    "write_crazyflie_csv",
+    "write_px4_csv",
+    "write_ros2_bag",
+]

@@ -3,10 +3,13 @@
 The desired trajectory the controller tracks is, between two samples, the degree-7 Hermite
 polynomial through position, velocity, acceleration and jerk at both ends in x, y, z, and the
 quintic through yaw, yaw rate and yaw acceleration in yaw (``trajectory.hermite7`` /
-``hermite5``, the rollout's ``interpolate_reference``). Each sample interval is therefore one
-piece of the Crazyflie's ``poly4d`` format exactly: 8 coefficients per axis (yaw's top two are
-0), found here by solving the 8 (6 for yaw) end conditions in normalised time tau = s / h and
-scaling the coefficient of s^k by h^-k.
+``hermite5``, the rollout's ``interpolate_reference``). A piece of the Crazyflie's ``poly4d``
+format is the same Hermite polynomial between two samples k samples apart: 8 coefficients per
+axis (yaw's top two are 0), found here by solving the 8 (6 for yaw) end conditions in
+normalised time tau = s / h and scaling the coefficient of s^k by h^-k. With k = 1 the pieces
+are the tracked trajectory exactly; ``fit_crazyflie_pieces`` takes the smallest k whose pieces
+fit the firmware (below) and measures how far they stray from it (the pieces meet at samples,
+with equal position, velocity, acceleration and jerk).
 
 CSV (as uav_trajectories' ``generate_trajectory`` writes it and Crazyswarm's / cflib's
 uploaders read it): header ``Duration,x^0,...,x^7,y^0,...,y^7,z^0,...,z^7,yaw^0,...,yaw^7``,
@@ -19,7 +22,9 @@ Firmware limit: the high-level commander keeps uploaded trajectories in
 (crazyflie-firmware, src/modules/src/crtp_commander_high_level.c: "4k allows us to store 31
 poly4d pieces"); a piece is 4 x 8 float32 coefficients plus a float32 duration = 132 bytes,
 so at most ``CRAZYFLIE_MAX_PIECES`` = 4096 // 132 = 31 pieces (1.55 s of our 0.05 s samples).
-``crazyflie_pieces`` reports the count; the CLI warns when a trajectory needs more.
+A last piece shorter than half the others (a short last sample interval) is merged into the
+one before it: divided by h^7, the rounding of a 1e-8 s piece overflowed float32, the
+firmware's number type.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,36 +64,131 @@ _INVERSE_7 = np.linalg.inv(_hermite_matrix(4))
 _INVERSE_5 = np.linalg.inv(_hermite_matrix(3))
 
 
-def crazyflie_pieces(traj: DesiredTrajectory) -> tuple[np.ndarray, np.ndarray]:
-    """(durations (P,) [s], coefficients (P, 4, 8)): piece i spans sample i to i + 1; axis
-    order x, y, z, yaw; coefficient k multiplies s^k, s in [0, duration]."""
-    h = np.diff(np.asarray(traj.t_s, float))
-    if np.any(h <= 0):
+#: Largest magnitude of a float32 (the firmware's poly4d coefficients).
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def piece_boundaries(t_s: np.ndarray, samples_per_piece: int = 1) -> np.ndarray:
+    """Sample indices where pieces start and end: every ``samples_per_piece``-th sample and the
+    last; a last piece shorter than half the one before it is merged into that one."""
+    n = len(t_s)
+    if n < 2:
+        raise ValueError("a trajectory needs at least 2 samples")
+    if samples_per_piece < 1:
+        raise ValueError(f"samples_per_piece must be at least 1, got {samples_per_piece}")
+    bounds = list(range(0, n - 1, samples_per_piece)) + [n - 1]
+    if len(bounds) > 2:
+        last = t_s[bounds[-1]] - t_s[bounds[-2]]
+        before = t_s[bounds[-2]] - t_s[bounds[-3]]
+        if last < 0.5 * before:
+            del bounds[-2]
+    return np.asarray(bounds)
+
+
+def crazyflie_pieces(
+    traj: DesiredTrajectory, samples_per_piece: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """(durations (P,) [s], coefficients (P, 4, 8)): the pieces between the samples of
+    ``piece_boundaries``; axis order x, y, z, yaw; coefficient k multiplies s^k, s in
+    [0, duration]."""
+    t = np.asarray(traj.t_s, float)
+    if np.any(np.diff(t) <= 0):
         raise ValueError("sample times must increase strictly")
+    at = piece_boundaries(t, samples_per_piece)
+    first, last = at[:-1], at[1:]
+    h = t[last] - t[first]
     scale = h[:, None] ** np.arange(8)[None, :]  # h^k
     coefficients = np.zeros((len(h), 4, 8))
     for axis in range(3):
         p, v = traj.position[:, axis], traj.velocity[:, axis]
         a, j = traj.acceleration[:, axis], traj.jerk[:, axis]
         ends = np.stack(
-            [p[:-1], h * v[:-1], h**2 * a[:-1], h**3 * j[:-1],
-             p[1:], h * v[1:], h**2 * a[1:], h**3 * j[1:]], axis=1,
+            [p[first], h * v[first], h**2 * a[first], h**3 * j[first],
+             p[last], h * v[last], h**2 * a[last], h**3 * j[last]], axis=1,
         )  # fmt: skip  (derivatives in tau = s / h)
         coefficients[:, axis, :] = (ends @ _INVERSE_7.T) / scale
     yaw, rate, acc = traj.yaw, traj.yaw_rate, traj.yaw_acceleration
     ends = np.stack(
-        [yaw[:-1], h * rate[:-1], h**2 * acc[:-1], yaw[1:], h * rate[1:], h**2 * acc[1:]], axis=1
-    )
+        [yaw[first], h * rate[first], h**2 * acc[first],
+         yaw[last], h * rate[last], h**2 * acc[last]], axis=1,
+    )  # fmt: skip
     coefficients[:, 3, :6] = (ends @ _INVERSE_5.T) / scale[:, :6]
     return h, coefficients
 
 
-def write_crazyflie_csv(path: str | os.PathLike[str], traj: DesiredTrajectory) -> int:
-    """Write the pieces as a uav_trajectories CSV, atomically; returns the number of pieces."""
-    durations, coefficients = crazyflie_pieces(traj)
+def evaluate_pieces(
+    durations: np.ndarray, coefficients: np.ndarray, t_s: np.ndarray
+) -> np.ndarray:
+    """(N, 4) x, y, z [m], yaw [rad] of the pieces at times t_s [s] from the start (clipped to
+    the pieces' span)."""
+    ends = np.cumsum(durations)
+    index = np.clip(np.searchsorted(ends, t_s, side="right"), 0, len(durations) - 1)
+    local = np.clip(t_s - (ends[index] - durations[index]), 0.0, durations[index])
+    powers = local[:, None] ** np.arange(8)[None, :]
+    return np.einsum("nak,nk->na", coefficients[index], powers)
+
+
+@dataclass(frozen=True)
+class CrazyflieFit:
+    """Pieces for the firmware and how far they stray from the tracked trajectory (the k = 1
+    pieces), on 20 points per sample interval: position [m] (Euclidean) and yaw [rad]."""
+
+    durations: np.ndarray
+    coefficients: np.ndarray
+    samples_per_piece: int
+    max_position_deviation_m: float
+    max_yaw_deviation_rad: float
+
+    @property
+    def pieces(self) -> int:
+        return len(self.durations)
+
+
+def fit_crazyflie_pieces(
+    traj: DesiredTrajectory, max_pieces: int = CRAZYFLIE_MAX_PIECES
+) -> CrazyflieFit:
+    """The pieces of the smallest samples-per-piece k whose count is at most ``max_pieces`` (k
+    = 1, the exact pieces, when they fit; the last sample interval is never split). Raises
+    ValueError when a coefficient does not fit a float32."""
+    if max_pieces < 1:
+        raise ValueError(f"max_pieces must be at least 1, got {max_pieces}")
+    t = np.asarray(traj.t_s, float)
+    intervals = len(t) - 1
+    k = 1
+    while len(piece_boundaries(t, k)) - 1 > max_pieces and k < intervals:
+        k += 1
+    durations, coefficients = crazyflie_pieces(traj, k)
+    worst = float(np.max(np.abs(coefficients)))
+    if not worst <= FLOAT32_MAX:
+        raise ValueError(
+            f"a polynomial coefficient ({worst:.3g}) does not fit the firmware's float32 "
+            f"(at most {FLOAT32_MAX:.3g}): a sample interval is too short for its pieces"
+        )
+    if k == 1:
+        return CrazyflieFit(durations, coefficients, 1, 0.0, 0.0)
+    exact_durations, exact = crazyflie_pieces(traj, 1)
+    dense = (t[:-1, None] + np.diff(t)[:, None] * np.linspace(0.0, 1.0, 20)[None, :]).ravel()
+    fitted = evaluate_pieces(durations, coefficients, dense - t[0])
+    reference = evaluate_pieces(exact_durations, exact, dense - t[0])
+    return CrazyflieFit(
+        durations,
+        coefficients,
+        k,
+        float(np.max(np.linalg.norm(fitted[:, :3] - reference[:, :3], axis=1))),
+        float(np.max(np.abs(fitted[:, 3] - reference[:, 3]))),
+    )
+
+
+def write_crazyflie_csv(
+    path: str | os.PathLike[str], traj: DesiredTrajectory, max_pieces: int = CRAZYFLIE_MAX_PIECES
+) -> CrazyflieFit:
+    """Write ``fit_crazyflie_pieces(traj, max_pieces)`` as a uav_trajectories CSV, atomically;
+    returns the fit."""
+    fit = fit_crazyflie_pieces(traj, max_pieces)
+    durations, coefficients = fit.durations, fit.coefficients
     with atomic_open(Path(path), "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(COLUMNS)
         for duration, piece in zip(durations, coefficients, strict=True):
             writer.writerow([repr(float(duration)), *(repr(float(c)) for c in piece.ravel())])
-    return len(durations)
+    return fit

@@ -51,8 +51,16 @@ def trajectory_setpoints(traj: DesiredTrajectory) -> dict[str, np.ndarray]:
     """The TrajectorySetpoint fields at every sample: timestamp (T,) int us from the start,
     position, velocity, acceleration, jerk (T, 3) in NED, yaw, yawspeed (T,)."""
     t = np.asarray(traj.t_s, float) - float(traj.t_s[0])
+    timestamp = np.round(t * 1e6).astype(np.int64)
+    same = np.flatnonzero(np.diff(timestamp) <= 0)
+    if len(same):
+        k = int(same[0])
+        raise ValueError(
+            f"samples {k} and {k + 1} are {t[k + 1] - t[k]:.3g} s apart: PX4 timestamps count "
+            "whole microseconds, so both would have the same one"
+        )
     return {
-        "timestamp": np.round(t * 1e6).astype(np.int64),
+        "timestamp": timestamp,
         "position": traj.position @ ENU_TO_NED.T,
         "velocity": traj.velocity @ ENU_TO_NED.T,
         "acceleration": traj.acceleration @ ENU_TO_NED.T,
