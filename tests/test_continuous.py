@@ -206,6 +206,26 @@ def test_motion_margins_cover_the_motion_between_checks():
     assert translation.max() < 0.04  # half a 0.025 s chord at up to 3 m/s, plus curvature
 
 
+def test_a_rotation_the_checks_do_not_resolve_gets_a_margin_covering_every_attitude():
+    # A spin at 0.9 pi per check (the estimate from chords and second differences assumes the
+    # checks resolve the motion): between two checks the body passes attitudes the estimate of
+    # a resolved motion misses; the margin is pi there (every attitude), and only there.
+    from sensiplan.evaluation.continuous import MAX_RESOLVED_ROTATION_RAD
+
+    fine = np.linspace(0.0, 1.0, 1001)
+    rate = 0.9 * np.pi * 10  # rad per unit time: 0.9 pi between checks 0.1 apart
+    turn = np.where(fine < 0.5, 0.0, (fine - 0.5) * rate)
+    rot = Rotation.from_rotvec(np.stack([turn, 0.3 * turn, 0 * turn], -1))
+    coarse = np.arange(0, 1001, 100)
+    pos = np.zeros((len(coarse), 3))
+    _, angle = (np.asarray(a) for a in motion_margins(pos, rot[coarse].as_matrix()))
+    steps = (rot[coarse[:-1]].inv() * rot[coarse[1:]]).magnitude()
+    fast = np.concatenate([[False], steps > MAX_RESOLVED_ROTATION_RAD]) | np.concatenate(
+        [steps > MAX_RESOLVED_ROTATION_RAD, [False]])
+    assert fast.any() and (~fast).any()
+    assert np.all(angle[fast] == np.pi) and np.all(angle[~fast] < MAX_RESOLVED_ROTATION_RAD)
+
+
 def test_verdict_agrees_with_an_independent_dense_recheck(system):
     # Grazing the window frame: about half of the runs touch it.
     window = load_scene("window")

@@ -646,6 +646,7 @@ def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies(window_estimat
         dense_reference,
         initial_rollout_state,
         pad_reference,
+        sample_references,
     )
 
     system = window_estimators["context"].system
@@ -658,7 +659,10 @@ def test_rollout_free_gru_checks_the_motion_the_closed_loop_flies(window_estimat
         sim_p, _ = system.poses(q_dense)
         des_p, _ = system.reference_poses(dense_reference(ref, dts, 5))
         q_d, xi_d = jax.vmap(system.initial_state, (0, None))(ref, p_c)
-        u_d = jax.vmap(system.controller_output, (0, 0, 0, None, None))(xi_d, q_d, ref, p_c, gains)
+        # the reference the closed loop flies at each sample (the interpolant's snap)
+        flown, _ = sample_references(ref, dts)
+        u_d = jax.vmap(system.controller_output, (0, 0, 0, None, None))(
+            xi_d, q_d, flown, p_c, gains)
         return jnp.max(jnp.abs(sim_p - des_p)), jnp.max(jnp.abs(u_d - u))
 
     for _, edge in edges:

@@ -1,6 +1,7 @@
 """Closed-loop sensitivity (eq. 3) against finite differences, chaining, padding, batching,
 parameter schedules and tube radii (eq. 4) (issue 2)."""
 
+import dataclasses
 import itertools
 
 import jax.numpy as jnp
@@ -101,8 +102,10 @@ def test_chained_equals_one_shot_and_padding_is_identity():
     n = len(ref)
     for name in ("q", "u", "Pi", "Theta"):
         whole = np.asarray(getattr(one, name))
+        # the sample where they meet: the state of both, the output of b (the interval after
+        # it, as in the one-shot rollout; a's last output is for the interval before it)
         chained = np.concatenate(
-            [np.asarray(getattr(a, name))[:41], np.asarray(getattr(b, name))[1 : n - 40]]
+            [np.asarray(getattr(a, name))[:40], np.asarray(getattr(b, name))[0 : n - 40]]
         )
         scale = np.max(np.abs(whole))
         assert_close(chained, whole, rtol=0, atol=1e-12 * scale, what=f"chained {name}")
@@ -330,3 +333,93 @@ def test_hover_sensitivity_settles_to_the_static_closed_form():
     assert_close(pi[1, 2], (m * g) ** 2 / (kr[0] * kx[1]), rtol=1e-3, what="dy/dx_cy")
     # inertia errors leave no static offset
     assert np.max(np.abs(pi[0:3, 3:6])) < 1e-9
+
+
+def test_sample_outputs_are_those_of_the_flown_interpolant_on_both_sides():
+    """The closed loop is integrated against the interpolant, whose snap (used by the Lee
+    feed-forward) jumps at samples: u and Theta at a sample are the controller's output for the
+    interval that starts there (the last sample: the one that ends there), u_before and
+    Theta_before for the interval that ends there. Recomputed here directly from the states
+    and interpolate_reference; a steered edge (bang-bang snap) makes the two sides differ."""
+    from sensiplan.scenes import load_scene
+    from sensiplan.sensitivity.rollout import interpolate_reference
+    from sensiplan.steering import KinosplineSteering
+
+    steering = KinosplineSteering(load_scene("window").bounds)
+    edge = steering.steer(np.zeros(12) + np.r_[0, 0, 1, 0, np.zeros(8)],
+                          np.r_[1.2, 0.4, 1.3, 0.3, 0.8, 0.2, 0.0, 0.0, np.zeros(4)])
+    ref, dt = edge.reference_samples(), edge.intervals_s()
+    out = closed_loop_rollout(QUAD, ref, dt, initial_rollout_state(QUAD, ref[0]), dense=True)
+    p_c, gains = QUAD.nominal_params, QUAD.default_gains
+    u_of = lambda q, r: np.asarray(QUAD.controller_output(jnp.zeros(0), q, r, p_c, gains))
+    n = len(ref)
+    jumps = []
+    for k in range(n):
+        after = interpolate_reference(ref[k], ref[k + 1], dt[k], 0.0) if k < n - 1 else None
+        before = interpolate_reference(ref[k - 1], ref[k], dt[k - 1], dt[k - 1]) if k else None
+        q = np.asarray(out.q[k])
+        expected = u_of(q, after if after is not None else before)
+        assert_close(out.u[k], expected, rtol=1e-12, what=f"u at sample {k}")
+        expected_before = u_of(q, before) if before is not None else expected
+        assert_close(out.u_before[k], expected_before, rtol=1e-12, what=f"u_before {k}")
+        jumps.append(np.max(np.abs(expected_before - expected)))
+    assert max(jumps) > 1.0, "a steered edge: the input jumps at some sample"
+    # Theta_before against central differences of u_before in each parameter
+    steps = 1e-3 * QUAD.delta_p
+    params = np.repeat(QUAD.nominal_params[None], 12, axis=0)
+    for j in range(6):
+        params[2 * j, j] += steps[j]
+        params[2 * j + 1, j] -= steps[j]
+    init = initial_rollout_state(QUAD, ref[0])
+    runs = [closed_loop_rollout(QUAD, ref, dt, init, p=p, dense=True) for p in params]
+    for j in range(6):
+        fd = (np.asarray(runs[2 * j].u_before) - np.asarray(runs[2 * j + 1].u_before)) / (
+            2 * steps[j])
+        ad = np.asarray(out.Theta_before)[:, :, j]
+        assert np.max(np.abs(fd - ad)) <= 1e-5 * np.max(np.abs(ad)), j
+
+
+def test_the_exact_check_refuses_an_input_bound_crossed_just_before_a_sample():
+    """An input limit between the two sides of a sample: the exact edge check refuses the edge
+    for its input bounds (it checked only the output for the interval after a sample before)."""
+    from sensiplan.planners import EstimatorContext, make_estimator
+    from sensiplan.scenes import load_scene
+    from sensiplan.sensitivity import tube_radii as radii
+    from sensiplan.steering import KinosplineSteering
+
+    scene = load_scene("window")
+    steering = KinosplineSteering(scene.bounds)
+    start = np.r_[-2.0, -1.0, 1.5, 0.0, np.zeros(8)]
+    edge = steering.steer(start, np.r_[-1.0, -0.6, 1.6, 0.3, 0.9, 0.3, 0.0, 0.0, np.zeros(4)])
+    context = EstimatorContext.from_scene(scene, system=QUAD, seed=0)
+    exact = make_estimator("exact", context)
+    root = exact.root(start)
+    (ok,) = exact.evaluate([root], [edge])
+    assert ok.valid
+    tubes = exact.tubes(edge)
+    # the largest right-side top of u + r_u, and the left sides from the rollout itself
+    ref, dt = edge.reference_samples(), edge.intervals_s()
+    from sensiplan.planners.estimators import PLANNING_MAX_STEP_S
+
+    out = closed_loop_rollout(QUAD, ref, dt, initial_rollout_state(QUAD, ref[0]), dense=True,
+                              max_step_s=PLANNING_MAX_STEP_S)  # fmt: skip
+    delta = context.planning_delta_p
+    u_after, r_after = np.asarray(out.u), np.asarray(radii(out.Theta, delta))
+    u_before, r_before = np.asarray(out.u_before), np.asarray(radii(out.Theta_before, delta))
+    assert_close(tubes.u + tubes.r_u, u_after + r_after, rtol=1e-9, what="tubes: right sides")
+    # a rotor whose tube reaches further on the side before some sample than on any side after
+    top_after, top_before = (u_after + r_after).max(0), (u_before + r_before).max(0)
+    low_after, low_before = (u_after - r_after).min(0), (u_before - r_before).min(0)
+    u_min, u_max = np.array(context.input_min, float), np.array(context.input_max, float)
+    if np.max(top_before - top_after) > np.max(low_after - low_before):
+        i = int(np.argmax(top_before - top_after))
+        u_max[i] = 0.5 * (top_before[i] + top_after[i])
+        gap = top_before[i] - top_after[i]
+    else:
+        i = int(np.argmax(low_after - low_before))
+        u_min[i] = 0.5 * (low_before[i] + low_after[i])
+        gap = low_after[i] - low_before[i]
+    assert gap > 1.0, gap
+    tight = dataclasses.replace(context, input_min=u_min, input_max=u_max)
+    (refused,) = make_estimator("exact", tight).evaluate([root], [edge])
+    assert not refused.valid and refused.reason == "input bounds", refused

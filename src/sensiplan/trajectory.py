@@ -152,6 +152,10 @@ class DesiredTrajectory:
                 raise ValueError(
                     f"DesiredTrajectory.{name} has shape {value.shape}, expected {shape}"
                 )
+            if not np.all(np.isfinite(value)):
+                row = int(np.flatnonzero(~np.all(np.isfinite(value.reshape(n, -1)), axis=1))[0])
+                raise ValueError(f"DesiredTrajectory.{name} must be finite, got "
+                                 f"{value[row].tolist()} at sample {row}")
             object.__setattr__(self, name, value)
         t_s = np.asarray(self.t_s, dtype=float)
         if t_s.ndim != 1 or not np.all(np.isfinite(t_s)) or np.any(np.diff(t_s) <= 0.0):

@@ -435,16 +435,23 @@ def stiffness_checked_context(from_scene: Any, scene: Any, **kwargs: Any) -> Any
     stiff to plan with, input bounds the robot at rest does not fit) as a CliError naming the
     scene field; with an explicit ``max_step_s``
     that the closed loop's fastest mode makes unstable for RK4, a warning on stderr."""
+    from sensiplan.scenes.scene import SceneError
     from sensiplan.sensitivity.stiffness import stable_step_s
 
     name = scene.source or scene.name
     try:
         context = from_scene(scene, **kwargs)
+    except SceneError as exc:  # names the scene file and field already
+        raise CliError(str(exc)) from None
     except ValueError as exc:
         text = str(exc)
+        field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
         if "too stiff" in text:
-            field = "overrides.gains" if scene.gains is not None else "gains (the defaults)"
             raise CliError(f"{name}: {field}: {text}") from None
+        if text.startswith("gains: "):  # e.g. gains whose loop at rest is unstable
+            raise CliError(f"{name}: {field}: {text.split(': ', 1)[1]}") from None
+        if text.startswith(f"{name}: events:"):
+            raise CliError(text) from None
         side = text.split(":", 1)[0]
         if side in ("input_min", "input_max") and (
             "at rest at the start" in text or "lowest input the robot can produce" in text

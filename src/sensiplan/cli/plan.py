@@ -388,6 +388,20 @@ class StatusLine:
             self.width = 0
 
 
+def unflown_targets(scene: Any) -> str | None:
+    """The warning for a scene whose waypoints or rings `plan` does not fly through (it plans
+    from start to goal; they are inputs of `optimise`, RA-SAMP), or None."""
+    if not (scene.waypoints or scene.rings):
+        return None
+    what = " and ".join(
+        f"{len(items)} {name}{'s' if len(items) > 1 else ''}"
+        for name, items in (("waypoint", scene.waypoints), ("ring", scene.rings)) if items
+    )
+    verb = "is" if what.startswith("1 ") and " and " not in what else "are"
+    return (f"the scene's {what} {verb} not flown through: `sensiplan plan` flies from start "
+            "to goal; `sensiplan optimise` (RA-SAMP) passes them")
+
+
 def run(args: argparse.Namespace) -> int:
     from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
@@ -418,6 +432,9 @@ def run(args: argparse.Namespace) -> int:
     if args.randup_padding > 0 and planner_name != "randup-rrt":
         warnings.append(f"--randup-padding {args.randup_padding:g} has no effect on "
                         f"{planner_name} (randup-rrt pads its particles)")
+    unflown = unflown_targets(scene)
+    if unflown is not None:
+        warnings.append(unflown)
     for text in warnings:
         status.done()
         print(f"sensiplan plan: warning: {text}", file=sys.stderr)

@@ -86,6 +86,34 @@ class ClosedLoopSystem:
     param_lower_bounds: np.ndarray | None = None
     input_lower_bounds: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        # a size that disagrees with the names would be broadcast or indexed silently by JAX
+        # (one gain where the controller reads two: both read the first)
+        sizes = {
+            "nominal_params": (self.nominal_params, len(self.param_names), "param_names"),
+            "delta_p": (self.delta_p, len(self.param_names), "param_names"),
+            "input_min": (self.input_min, len(self.input_names), "input_names"),
+            "input_max": (self.input_max, len(self.input_names), "input_names"),
+            "param_lower_bounds": (self.param_lower_bounds, len(self.param_names),
+                                   "param_names"),
+            "input_lower_bounds": (self.input_lower_bounds, len(self.input_names),
+                                   "input_names"),
+        }
+        if self.gain_names:
+            sizes["default_gains"] = (self.default_gains, len(self.gain_names), "gain_names")
+        for field_name, (value, length, names) in sizes.items():
+            if value is None:
+                continue
+            shape = np.shape(value)
+            if shape != (length,):
+                raise ValueError(f"ClosedLoopSystem {self.name!r}: {field_name} has shape "
+                                 f"{shape}, but {names} names {length}")
+        for group, indices in self.state_groups.items():
+            bad = [i for i in indices if not 0 <= int(i) < len(self.state_names)]
+            if bad:
+                raise ValueError(f"ClosedLoopSystem {self.name!r}: state_groups[{group!r}] has "
+                                 f"indices {bad} outside the {len(self.state_names)} states")
+
     @property
     def state_dim(self) -> int:
         return len(self.state_names)

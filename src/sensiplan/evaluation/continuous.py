@@ -24,7 +24,11 @@ The remainders use the discrete second differences of the checked positions and 
 matrices (the largest of the three around k), doubled (exact for
 motion of constant acceleration; the neglected term is third order in h: at h = 2.5 ms and a
 jerk of 100 m/s^3 it is below 1e-6 m). Translation margins are world-frame radii (so motion along
-x does not grow the box in y), rotation margins enter through `rotation_growth`.
+x does not grow the box in y), rotation margins enter through `rotation_growth`. The rotation
+estimate needs the checks to resolve the turning: where two neighbouring checks are more than
+``MAX_RESOLVED_ROTATION_RAD`` (pi/4) apart, a body rate above 31 rad/s at the planners' 25 ms
+substeps, the rotation margin is pi, which covers every attitude (a red-team review found
+random motions turning about pi per substep escaping the estimate by 228 mm).
 """
 
 from __future__ import annotations
@@ -32,6 +36,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+#: Largest rotation between two neighbouring checks [rad] that the motion margin estimates;
+#: beyond it the margin covers every attitude (module docstring).
+MAX_RESOLVED_ROTATION_RAD = float(np.pi / 4)
 
 
 def rotation_growth(r_rot, half_extents, center):
@@ -90,7 +98,8 @@ def motion_margins(positions: jax.Array, rotations: jax.Array) -> tuple[jax.Arra
     second_a = jnp.maximum(second_a, jnp.concatenate([zero_a, second_a[..., :-1]], axis=-1))
     translation = 0.5 * jnp.maximum(before_c, after_c) + 2.0 * second / 8.0
     rotation = 0.5 * jnp.maximum(before_a, after_a) + 2.0 * second_a / 8.0
-    return translation, rotation
+    unresolved = jnp.maximum(before_a, after_a) > MAX_RESOLVED_ROTATION_RAD
+    return translation, jnp.where(unresolved, jnp.pi, rotation)
 
 
 def neighbour_max(values: jax.Array, axis: int = -2) -> jax.Array:

@@ -80,6 +80,7 @@ from sensiplan.sensitivity.rollout import (
     closed_loop_rollout,
     dense_reference,
     initial_rollout_state,
+    sample_references,
     substeps_per_interval,
 )
 
@@ -200,10 +201,16 @@ class GruEstimator(BatchedEstimator):
                 collision, positions, rotations, r_dense, jnp.zeros_like(r_dense),
                 half_extents, center, n_sub,
             )
-            u = jax.vmap(jax.vmap(nominal_input, (0, None, None)), (0, None, None))(
-                ref, p_c, gains
+            # the input on both sides of each sample, with the interpolant's reference the
+            # closed loop flies there (sensitivity.sample_references: the snap jumps)
+            flown, before = jax.vmap(sample_references)(ref, intervals)
+            inputs = jax.vmap(jax.vmap(nominal_input, (0, None, None)), (0, None, None))
+            u, u_before = inputs(flown, p_c, gains), inputs(before, p_c, gains)
+            inputs_ok = jnp.all(
+                (u - r_u >= u_min) & (u + r_u <= u_max)
+                & (u_before - r_u >= u_min) & (u_before + r_u <= u_max),
+                axis=-1,
             )
-            inputs_ok = jnp.all((u - r_u >= u_min) & (u + r_u <= u_max), axis=-1)
             return edge_outcome(pose_ok, inputs_ok, mask)
 
         def last_output(y, mask):

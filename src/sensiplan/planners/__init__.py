@@ -1,8 +1,8 @@
 """Tree planners (RRT, RRT*, SARRT, RandUP-RRT, R-SARRT, R-SARRT*) and tube estimators.
 
-``build_planner(name, scene, ...)`` wires a planner to its estimator(s) the way the paper's
-Sect. VI-B compares them; the classes can also be built by hand from a ``PlanningProblem`` and
-any ``TubeEstimator``.
+``build_planner(name, problem, context, ...)`` wires a planner to its estimator(s) the way
+the paper's Sect. VI-B compares them; the classes can also be built by hand from a
+``PlanningProblem`` and any ``TubeEstimator``.
 """
 
 from __future__ import annotations
@@ -54,7 +54,17 @@ PLANNERS: dict[str, type[TreePlanner]] = {
 
 
 def planner_parameters(name: str, **values: Any) -> TreeParameters:
-    """The planner's Parameters dataclass with the given fields set (unknown ones ignored)."""
+    """The planner's Parameters dataclass with the given fields set. Values that are None, and
+    fields that only other planners have (a benchmark passes one set to all), are left out; a
+    name no planner has (a typo) raises ValueError."""
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
+    anywhere = {f.name for planner in PLANNERS.values() for f in fields(planner.Parameters)}
+    unknown = sorted(set(values) - anywhere)
+    if unknown:
+        raise ValueError(f"planner_parameters: no planner has the parameter(s) "
+                         f"{', '.join(unknown)}; {name}'s are "
+                         f"{', '.join(f.name for f in fields(PLANNERS[name].Parameters))}")
     cls = PLANNERS[name].Parameters
     known = {f.name for f in fields(cls)}
     return cls(**{k: v for k, v in values.items() if k in known and v is not None})

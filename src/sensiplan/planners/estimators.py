@@ -57,7 +57,12 @@ from sensiplan.sensitivity.rollout import (
     initial_rollout_state,
     substeps_per_interval,
 )
-from sensiplan.sensitivity.stiffness import STEP_FACTOR, closed_loop_at_rest, stable_step_s
+from sensiplan.sensitivity.stiffness import (
+    STEP_FACTOR,
+    closed_loop_at_rest,
+    growth_rate_at_rest,
+    stable_step_s,
+)
 from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
 from sensiplan.trajectory import DesiredTrajectory
 
@@ -130,6 +135,33 @@ class EstimatorContext:
             raise ValueError(
                 f"tube_method must be one of {TUBE_METHODS}, got {self.tube_method!r}"
             )
+        system = self.system
+        for name, length, non_negative in (
+            ("gains", len(np.asarray(system.default_gains)), False),
+            ("delta_p", system.param_dim, True),
+            ("event_margin", system.param_dim, True),
+            ("input_min", system.input_dim, False),
+            ("input_max", system.input_dim, False),
+        ):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != (length,):
+                raise ValueError(f"EstimatorContext: {name} must have shape ({length},) for "
+                                 f"{system.name!r}, got {value.shape}")
+            if not np.all(np.isfinite(value)) or (non_negative and np.any(value < 0)):
+                what = "finite non-negative" if non_negative else "finite"
+                raise ValueError(f"EstimatorContext: {name} must be {what} numbers, got "
+                                 f"{value.tolist()}")
+        if not (math.isfinite(self.max_step_s) and self.max_step_s > 0):
+            raise ValueError(f"EstimatorContext: max_step_s must be a positive number of s, "
+                             f"got {self.max_step_s!r}")
+        found = system.parameter_bound_violation(self.planning_delta_p)
+        if found is not None:
+            _, index, value = found
+            raise ValueError(
+                f"EstimatorContext: the box delta_p + event_margin takes the true "
+                f"{system.param_names[index]} to {value:.6g}, at or below its lower bound "
+                f"{float(np.asarray(system.param_lower_bounds)[index]):g}"
+            )
 
     @classmethod
     def from_scene(
@@ -157,14 +189,31 @@ class EstimatorContext:
         bounds that the robot at rest at the start does not fit
         (``sensitivity.stiffness.closed_loop_at_rest``: no trajectory can start)."""
         from sensiplan.scenes import CollisionChecker
-        from sensiplan.scenes.scene import event_margin
+        from sensiplan.scenes.scene import check_scene_parameters, event_margin
 
         def pick(given: Any, scene_value: Any, default: Any) -> np.ndarray:
             value = given if given is not None else scene_value
             return np.asarray(default if value is None else value, dtype=float)
 
         box = pick(delta_p, scene.delta_p, system.delta_p)
+        if box.shape == (system.param_dim,):
+            # the box and the scene's events keep the true parameters physical (SceneError,
+            # naming the scene field); then the planners' box widened for the events
+            check_scene_parameters(scene, system, box, "overrides.delta_p"
+                                   if delta_p is None and scene.delta_p is not None
+                                   else "delta_p")
         margin = event_margin(scene, len(box)) if events_as_uncertainty else np.zeros(len(box))
+        found = None
+        if box.shape == margin.shape:
+            found = system.parameter_bound_violation(box + margin)
+        if found is not None:
+            _, index, value = found
+            raise ValueError(
+                f"{scene.source or scene.name}: events: the planners cover the scene's box "
+                f"widened by the events' changes (delta_p + {margin.tolist()}), whose corner "
+                f"takes the true {system.param_names[index]} to {value:.6g}; it must stay "
+                f"above {float(np.asarray(system.param_lower_bounds)[index]):g}"
+            )
         gains = pick(gains, scene.gains, system.default_gains)
         if not np.all(np.isfinite(gains)):
             raise ValueError(f"gains: expected finite numbers, got {gains.tolist()}")
@@ -190,6 +239,13 @@ class EstimatorContext:
                 f"(input_min {input_min.tolist()}, input_max {input_max.tolist()})"
             )
         rate, at_rest = closed_loop_at_rest(system, scene.start.position, scene.start.yaw, gains)
+        growth = growth_rate_at_rest(system, scene.start.position, scene.start.yaw, gains)
+        if growth > 1e-6 * max(rate, 1.0):
+            raise ValueError(
+                f"gains: the closed loop at rest at the start is unstable: a mode grows at "
+                f"{growth:.4g} 1/s (largest real part of the linearised loop's eigenvalues), "
+                f"got gains {gains.tolist()}"
+            )
         outside = (at_rest < input_min) | (at_rest > input_max)
         if outside.any():
             k = int(np.argmax(outside))
@@ -576,7 +632,13 @@ def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) 
             collision, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
         )
         r_u = tube_radii(out.Theta, delta_p, method)
-        inputs_ok = jnp.all((out.u - r_u >= u_min) & (out.u + r_u <= u_max), axis=-1)
+        # both sides of every sample: the input jumps there with the interpolant's snap
+        r_u_before = tube_radii(out.Theta_before, delta_p, method)
+        inputs_ok = jnp.all(
+            (out.u - r_u >= u_min) & (out.u + r_u <= u_max)
+            & (out.u_before - r_u_before >= u_min) & (out.u_before + r_u_before <= u_max),
+            axis=-1,
+        )
         valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
         samples = (
             out.q,
@@ -641,7 +703,8 @@ class ExactEstimator(BatchedEstimator):
         state = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], state)
         pieces: list[list[np.ndarray]] = [[], [], [], [], [], []]
         n = len(ref)
-        for k in range(max(1, math.ceil((n - 1) / step))):
+        n_chunks = max(1, math.ceil((n - 1) / step))
+        for k in range(n_chunks):
             piece = ref[k * step : k * step + chunk]
             padded = np.concatenate([piece, np.repeat(piece[-1:], chunk - len(piece), 0)])
             piece_dt = dts[k * step : k * step + step]
@@ -651,7 +714,9 @@ class ExactEstimator(BatchedEstimator):
             *_, final, samples = self._batch(
                 state, padded[None], padded_dt[None], mask, *self._constants
             )
-            keep = slice(0 if k == 0 else 1, len(piece))
+            # a chunk's last sample is the next chunk's first (the same state): its input is
+            # the next chunk's, for the interval after it (sensitivity.rollout._join_chunks)
+            keep = slice(0, len(piece) if k == n_chunks - 1 else len(piece) - 1)
             for store, value in zip(pieces, samples, strict=True):
                 store.append(np.asarray(value)[0, keep])
             state = jax.tree_util.tree_map(np.asarray, final)

@@ -423,7 +423,9 @@ class WorldArrays(NamedTuple):
             extra = _bucket(n) - n
             filled = np.concatenate([values, np.broadcast_to(fill, (extra,) + values.shape[1:])])
             valid = np.concatenate([np.ones(n, bool), np.zeros(extra, bool)])
-            return jnp.asarray(filled, dtype=jnp.float64), jnp.asarray(valid)
+            # float64 numpy in: float64 with configure_jax's x64, float32 (without a warning on
+            # every scene load) without it
+            return jnp.asarray(np.asarray(filled, dtype=float)), jnp.asarray(valid)
 
         far3, eye = np.full(3, _FAR_M), np.eye(3)
         box_c, box_valid = pad(arrays.box_centers, far3)
@@ -579,7 +581,7 @@ def _near_triangles(world: WorldArrays, positions, rotations, radii, body_growth
         return world
     padded = np.concatenate([kept, np.broadcast_to(_FAR_TRIANGLE, (size - len(kept), 3, 3))])
     mask = np.concatenate([np.ones(len(kept), bool), np.zeros(size - len(kept), bool)])
-    return world._replace(triangles=jnp.asarray(padded, dtype=jnp.float64),
+    return world._replace(triangles=jnp.asarray(np.asarray(padded, dtype=float)),
                           triangle_valid=jnp.asarray(mask))
 
 
@@ -705,6 +707,15 @@ class CollisionChecker:
         )
         if len(radii) != len(positions):
             raise ValueError(f"{len(positions)} positions but {len(radii)} radii")
+        if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(rotations))):
+            raise ValueError("positions and rotations must be finite")
+        if not np.all(radii >= 0):  # NaN fails too; a negative radius would shrink the robot
+            bad = float(radii[~(radii >= 0)][0])
+            raise ValueError(f"radii must be finite and >= 0, got {bad!r}")
+        gram = np.einsum("nji,njk->nik", rotations, rotations) - np.eye(3)
+        if np.max(np.abs(gram), initial=0.0) > 1e-6:
+            raise ValueError("rotations must be orthonormal (R^T R = I to 1e-6), got one off by "
+                             f"{float(np.max(np.abs(gram))):.3g}")
         growth = (
             np.zeros_like(positions)
             if body_growth is None

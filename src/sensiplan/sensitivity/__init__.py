@@ -17,6 +17,7 @@ from sensiplan.sensitivity.rollout import (
     interpolate_reference,
     pad_reference,
     parameter_batch_rollout,
+    sample_references,
     stack_rollout_states,
     substeps_per_interval,
 )
@@ -46,6 +47,7 @@ __all__ = [
     "batched_closed_loop_rollout",
     "closed_loop_rollout",
     "dense_reference",
+    "sample_references",
     "initial_rollout_state",
     "interpolate_reference",
     "pad_reference",

@@ -41,6 +41,9 @@ def sample_parameters(
         )
     if int(n) != n or n < 0:
         raise ValueError(f"sample_parameters: n must be a non-negative integer, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        # None would draw from the OS's entropy: not reproducible
+        raise ValueError(f"sample_parameters: seed must be an integer, got {seed!r}")
     npar = system.param_dim
     dp = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
     if dp.shape != (npar,) or not np.all(np.isfinite(dp)) or np.any(dp < 0):
@@ -49,6 +52,14 @@ def sample_parameters(
             f"({', '.join(system.param_names)}), got {delta_p!r}"
         )
     center = np.asarray(system.nominal_params if p_c is None else p_c, dtype=float)
+    found = system.parameter_bound_violation(np.asarray(system.nominal_params) - center + dp)
+    if found is not None:
+        _, index, value = found
+        raise ValueError(
+            f"sample_parameters: the box reaches {system.param_names[index]} = {value:.6g}, "
+            f"at or below its physical lower bound "
+            f"{float(np.asarray(system.param_lower_bounds)[index]):g}"
+        )
     rng = np.random.default_rng(seed)
     n = int(n)
     if sampling == "box":

@@ -63,6 +63,14 @@ class RolloutOutput(NamedTuple):
     """Rollout samples; index 0 is the initial state. With with_sensitivity=False, Pi, Pi_xi and
     Theta are zeros (the carried Pi is not propagated).
 
+    u and Theta at a sample are the controller's output for the reference the closed loop was
+    integrated against from that sample on: the interpolant of the interval that starts there
+    (the last real sample: of the interval that ends there). The interpolant's snap, which the
+    feed-forward uses, jumps at samples (only jerk is continuous), and so does u: with
+    ``dense=True`` and sensitivity, u_before and Theta_before (T, nu[, np]) are the output for
+    the interval that ends at each sample (row 0, and a sample without a real interval before
+    it: u and Theta), so that a check of both covers both sides of every sample.
+
     With ``dense=True`` the rollout also returns the state (and, with sensitivity, Pi) at every
     RK4 substep: q_dense ((T-1) n_sub + 1, nq), Pi_dense ((T-1) n_sub + 1, nq, np), row
     k n_sub being sample k (row 0 the initial state); None otherwise. They cost no extra
@@ -77,6 +85,8 @@ class RolloutOutput(NamedTuple):
     final: RolloutState  # state at the last sample
     q_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq), with dense=True
     Pi_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq, np), dense and with sensitivity
+    u_before: jax.Array | None = None  # (T, nu), dense and with sensitivity
+    Theta_before: jax.Array | None = None  # (T, nu, np), dense and with sensitivity
 
 
 def substeps_per_interval(
@@ -130,6 +140,34 @@ def interpolate_reference(
     return jnp.concatenate([pos, vel, acc, jerk, jnp.stack([yaw, yaw_rate, yaw_acc]), snap])
 
 
+def sample_references(ref: jax.Array, intervals_s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(flown (T, REF_DIM), before (T, REF_DIM)) at the samples of ref (T, REF_DIM) with
+    intervals_s (T-1,) [s] (0 = padding), pure JAX: the interpolant's reference at each sample
+    as the closed loop is integrated against it (the start of the interval that begins there;
+    the last real sample: the end of the one that ends there; no real interval: the sample),
+    and the end of the interval that ends there (else the flown one). They differ in the snap
+    only, which the interpolant does not keep continuous (``RolloutOutput``)."""
+    t_len = ref.shape[0]
+    if t_len == 1:
+        return ref, ref
+    h_safe = jnp.where(intervals_s > 0, intervals_s, 1.0)
+    after = jax.vmap(interpolate_reference)(ref[:-1], ref[1:], h_safe, jnp.zeros_like(h_safe))
+    ends = jax.vmap(interpolate_reference)(ref[:-1], ref[1:], h_safe, h_safe)
+    real = intervals_s > 0
+    after_ok = jnp.concatenate([real, jnp.zeros(1, bool)])
+    before_ok = jnp.concatenate([jnp.zeros(1, bool), real])
+    after = jnp.concatenate([after, ends[-1:]], axis=0)
+    before = jnp.concatenate([after[:1], ends], axis=0)
+    pick = lambda ok, a, b: jnp.where(ok[:, None], a, b)
+    flown = pick(after_ok, after, pick(before_ok, before, ref))
+    before = pick(before_ok, before, flown)
+    # padding (a zero interval repeating the sample before) is that sample, bit for bit
+    repeat = (intervals_s == 0) & jnp.all(ref[1:] == ref[:-1], axis=1)
+    idx = jnp.arange(t_len)
+    src = jax.lax.cummax(jnp.where(jnp.concatenate([jnp.zeros(1, bool), repeat]), 0, idx))
+    return flown[src], before[src]
+
+
 def dense_reference(ref: jax.Array, intervals_s: jax.Array, n_sub: int) -> jax.Array:
     """The interpolated reference at every RK4 substep of a rollout, pure JAX.
 
@@ -180,20 +218,17 @@ def _initial_rollout_state_jit(system: ClosedLoopSystem, ref0: jax.Array, p_c: j
 
 
 def _stage_references(system, n_sub, ref, intervals_s, p_c, gains):
-    """Controller references at every RK4 stage time, (T-1, 2 n_sub + 1, nr), and at the
-    samples, (T, nr): interpolated, then extended by system.reference_features, all vectorised
-    outside the time loop."""
+    """Controller references at every RK4 stage time, (T-1, 2 n_sub + 1, nr): interpolated,
+    then extended by system.reference_features, all vectorised outside the time loop."""
     h_safe = jnp.where(intervals_s > 0, intervals_s, 1.0)
     frac = jnp.arange(2 * n_sub + 1) / (2.0 * n_sub)
     stage_t = intervals_s[:, None] * frac[None, :]
     interp = jax.vmap(interpolate_reference, in_axes=(None, None, None, 0))
     stage_refs = jax.vmap(interp)(ref[:-1], ref[1:], h_safe, stage_t)
-    sample_refs = ref
     if system.reference_features is not None:
         feats = lambda r: jnp.concatenate([r, system.reference_features(r, p_c, gains)])
         stage_refs = jax.vmap(jax.vmap(feats))(stage_refs)
-        sample_refs = jax.vmap(feats)(ref)
-    return stage_refs, sample_refs
+    return stage_refs
 
 
 def _rollout_single(
@@ -210,7 +245,7 @@ def _rollout_single(
 ) -> RolloutOutput:
     npar = system.param_dim
     eye_p = jnp.eye(npar)
-    stage_refs, sample_refs = _stage_references(system, n_sub, ref, intervals_s, p_c, gains)
+    stage_refs = _stage_references(system, n_sub, ref, intervals_s, p_c, gains)
 
     def closed_loop(q, xi, p, r):
         u = system.controller_output(xi, q, r, p_c, gains)
@@ -285,6 +320,13 @@ def _rollout_single(
     t_len = ref.shape[0]
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
     h_out = lambda q_, xi_, r: system.controller_output(xi_, q_, r, p_c, gains)
+    # The reference at each sample as the integration saw it (sample_references), with the
+    # system's reference features.
+    flown_refs, before_refs = sample_references(ref, intervals_s)
+    if system.reference_features is not None:
+        feats = lambda r: jnp.concatenate([r, system.reference_features(r, p_c, gains)])
+        flown_refs, before_refs = jax.vmap(feats)(flown_refs), jax.vmap(feats)(before_refs)
+    u_before = theta_before = None
     if with_sensitivity:
         pi = jnp.swapaxes(states[2], 1, 2)
         pi_xi = jnp.swapaxes(states[3], 1, 2)
@@ -293,10 +335,12 @@ def _rollout_single(
             u_, lin = jax.linearize(lambda a, b: h_out(a, b, r), q_, xi_)
             return u_, jax.vmap(lin)(pi_t, pi_xi_t).T
 
-        u, theta = jax.vmap(output)(q, xi, states[2], states[3], sample_refs)
+        u, theta = jax.vmap(output)(q, xi, states[2], states[3], flown_refs)
+        if dense:
+            u_before, theta_before = jax.vmap(output)(q, xi, states[2], states[3], before_refs)
         final = RolloutState(z_final[0], z_final[1], z_final[2].T, z_final[3].T)
     else:
-        u = jax.vmap(h_out)(q, xi, sample_refs)
+        u = jax.vmap(h_out)(q, xi, flown_refs)
         pi = jnp.zeros((t_len, nq, npar))
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
@@ -308,9 +352,11 @@ def _rollout_single(
     idx = jnp.arange(t_len)
     src = jax.lax.cummax(jnp.where(jnp.concatenate([jnp.zeros(1, bool), repeat]), 0, idx))
     u, theta = u[src], theta[src]
+    if u_before is not None:
+        u_before, theta_before = u_before[src], theta_before[src]
     return RolloutOutput(
         q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final,
-        q_dense=q_dense, Pi_dense=pi_dense,
+        q_dense=q_dense, Pi_dense=pi_dense, u_before=u_before, Theta_before=theta_before,
     )  # fmt: skip
 
 
@@ -555,14 +601,20 @@ def _join_chunks(
     pieces: list[RolloutOutput], t_len: int, n_dense: int | None, xp=np
 ) -> RolloutOutput:
     """One RolloutOutput (leading run axis) from consecutive chunks' outputs: each chunk after
-    the first starts on the previous chunk's last sample, which is dropped; the joined arrays
+    the first starts on the previous chunk's last sample (the same state; its u and Theta are
+    the next chunk's, its u_before the previous chunk's), kept once; the joined arrays
     are cut to t_len samples and n_dense substeps (the padding at the end). xp: numpy for host
     arrays (no small device programs for the slices), jax.numpy under a trace."""
 
-    def join(values, length):
+    def join(values, length, boundary_from_next=True):
+        # A boundary sample is in both chunks with the same state; its output u (Theta) is the
+        # next chunk's (the interval after it), its u_before the previous chunk's.
         if values[0] is None:
             return None
-        parts = [values[0]] + [v[:, 1:] for v in values[1:]]
+        if boundary_from_next:
+            parts = [v[:, :-1] for v in values[:-1]] + [values[-1]]
+        else:
+            parts = [values[0]] + [v[:, 1:] for v in values[1:]]
         return xp.concatenate(parts, axis=1)[:, :length]
 
     field = lambda name: [getattr(p, name) for p in pieces]
@@ -576,6 +628,8 @@ def _join_chunks(
         final=pieces[-1].final,
         q_dense=join(field("q_dense"), n_dense),
         Pi_dense=join(field("Pi_dense"), n_dense),
+        u_before=join(field("u_before"), t_len, boundary_from_next=False),
+        Theta_before=join(field("Theta_before"), t_len, boundary_from_next=False),
     )
 
 

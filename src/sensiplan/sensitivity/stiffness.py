@@ -99,6 +99,22 @@ def fastest_mode_rate(
     return _rate(_rest_program(system, position, yaw, gains, p_c)[0])
 
 
+def growth_rate_at_rest(
+    system: ClosedLoopSystem,
+    position: np.ndarray,
+    yaw: float,
+    gains: np.ndarray,
+    p_c: np.ndarray | None = None,
+) -> float:
+    """The largest real part [1/s] of the eigenvalues of the same Jacobian as
+    ``fastest_mode_rate``: > 0 when the gains make the loop at rest unstable (a small error
+    grows like exp(rate t)); inf when the Jacobian is not finite."""
+    jac = _rest_program(system, position, yaw, gains, p_c)[0]
+    if not np.all(np.isfinite(jac)):
+        return float("inf")
+    return float(np.max(np.linalg.eigvals(jac).real)) if jac.size else 0.0
+
+
 def stable_step_s(rate_per_s: float, factor: float = STEP_FACTOR) -> float:
     """The largest RK4 step [s] with h |lambda| <= factor for a fastest mode of rate_per_s
     [1/s] (inf for a loop without dynamics)."""
