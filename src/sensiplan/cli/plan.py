@@ -34,11 +34,13 @@ the steering and the bounds used.
 YAW: `--yaw goal` (default) turns the robot from the start yaw to the goal yaw with its progress
 and never the other way, so no plan winds the yaw beyond the wrapped start-to-goal difference
 and the robot box keeps the attitude the scene's openings were drawn for; `fixed` keeps the
-start yaw until the final connection, `velocity` faces the direction of travel (never a full
-turn), `free` draws yaw uniformly as the paper does (use it, with `--sampling uniform`, for the
-paper's Table II). `--sampling guided` (default) draws most states near a guide path searched
-in a voxel grid of the free space, with velocities along it (planners/README.md); `uniform` is
-the paper's sampler. The scene's `[planning]` table can set either; result.json records both.
+start yaw until the final connection, `velocity` draws states facing their direction of travel
+(between them the yaw is steered on its own and can lag the heading: by up to 92 deg at
+0.3 m/s and more in a review's window plan; never a full turn), `free` draws yaw uniformly
+as the paper does (use it, with `--sampling uniform`, for the paper's Table II).
+`--sampling guided` (default) draws most states near a guide path searched in a voxel grid
+of the free space, with velocities along it (planners/README.md); `uniform` is the paper's
+sampler. The scene's `[planning]` table can set either; result.json records both.
 
 CHECKS: the robust planners check every edge in continuous time (every RK4 substep, 25 ms by
 default, less for much stiffer gains (sensitivity/stiffness.py), `--max-step`; the robot box
@@ -222,7 +224,8 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         choices=YAW_MODES,
         default=None,
         help="yaw of the drawn states: free (uniform, the paper), fixed (the start yaw), goal "
-        "(start to goal yaw with the progress), velocity (facing the direction of travel) "
+        "(start to goal yaw with the progress), velocity (drawn states face their direction "
+        "of travel; between them the yaw may lag it) "
         "(default: the scene's [planning] yaw, else goal; see YAW below)",
     )
     parser.add_argument(

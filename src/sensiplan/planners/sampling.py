@@ -22,9 +22,10 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   a yaw inside the turn passes (a slot at 90 deg on the way from 0 to 180 deg), the guide is
   searched at such yaws and the turn made in two parts, up to that yaw before the narrow part
   and on to the goal yaw after it (``_intermediate_yaw_guide``).
-* ``velocity``: facing the direction of travel where moving (|v_xy| >= ``VELOCITY_YAW_MIN_SPEED``):
-  yaw = atan2(v_y, v_x), yaw rate the heading rate (v_x a_y - v_y a_x) / |v_xy|^2, both within the
-  corridor and the bounds; slower states take the ``goal`` yaw.
+* ``velocity``: drawn states face the direction of travel where moving (|v_xy| >=
+  ``VELOCITY_YAW_MIN_SPEED``; between them the yaw is steered on its own): yaw = atan2(v_y,
+  v_x), yaw rate the heading rate (v_x a_y - v_y a_x) / |v_xy|^2, both within the corridor and
+  the bounds; slower states take the ``goal`` yaw.
 
 In every mode but ``free`` the planners' steering is held to a **yaw corridor**
 (``YawCorridor.admits``, called by ``TreePlanner._steer``; a refused edge counts as a

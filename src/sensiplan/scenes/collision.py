@@ -46,7 +46,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -383,6 +383,11 @@ def _bucket(n: int) -> int:
     return -(-n // largest) * largest
 
 
+def _world_float() -> Any:
+    """The float type of the world's arrays: float64 when JAX has x64 (configure_jax)."""
+    return jnp.float64 if jax.config.read("jax_enable_x64") else jnp.float32
+
+
 class WorldArrays(NamedTuple):
     """The scene as padded JAX arrays (a pytree): what jitted checks take as an ARGUMENT, so a new
     scene with the same padded sizes (``OBSTACLE_BUCKETS``) or new obstacle values reuses the
@@ -423,9 +428,9 @@ class WorldArrays(NamedTuple):
             extra = _bucket(n) - n
             filled = np.concatenate([values, np.broadcast_to(fill, (extra,) + values.shape[1:])])
             valid = np.concatenate([np.ones(n, bool), np.zeros(extra, bool)])
-            # float64 numpy in: float64 with configure_jax's x64, float32 (without a warning on
-            # every scene load) without it
-            return jnp.asarray(np.asarray(filled, dtype=float)), jnp.asarray(valid)
+            # float64 with configure_jax's x64, else float32 (asked for explicitly: float64
+            # would warn on every scene load)
+            return jnp.asarray(filled, dtype=_world_float()), jnp.asarray(valid)
 
         far3, eye = np.full(3, _FAR_M), np.eye(3)
         box_c, box_valid = pad(arrays.box_centers, far3)
@@ -581,7 +586,7 @@ def _near_triangles(world: WorldArrays, positions, rotations, radii, body_growth
         return world
     padded = np.concatenate([kept, np.broadcast_to(_FAR_TRIANGLE, (size - len(kept), 3, 3))])
     mask = np.concatenate([np.ones(len(kept), bool), np.zeros(size - len(kept), bool)])
-    return world._replace(triangles=jnp.asarray(np.asarray(padded, dtype=float)),
+    return world._replace(triangles=jnp.asarray(padded, dtype=_world_float()),
                           triangle_valid=jnp.asarray(mask))
 
 
