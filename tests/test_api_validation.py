@@ -103,3 +103,13 @@ def test_plan_warns_that_it_does_not_fly_through_waypoints_and_rings():
     counts = f"{len(rings.waypoints)} waypoints and {len(rings.rings)} ring"
     assert text.startswith(f"the scene's {counts}"), text
     assert "`sensiplan optimise` (RA-SAMP) passes them" in text
+
+
+def test_a_negative_number_after_a_flag_is_not_attached_to_it():
+    from sensiplan.cli import _attach_negative_values, _value_options, build_parser
+
+    options = _value_options(build_parser())
+    assert "--delta-p" in options and "--test-set" not in options
+    argv = ["dataset", "--test-set", "-1e3", "--delta-p", "-1e-3", "0.03"]
+    assert _attach_negative_values(argv, options) == [
+        "dataset", "--test-set", "-1e3", "--delta-p=-1e-3,0.03"]

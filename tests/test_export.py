@@ -73,7 +73,7 @@ def test_crazyflie_pieces_are_the_tracked_interpolant(result_dir, tmp_path, caps
                  "--max-pieces", "1000"]) == 0  # fmt: skip
     captured = capsys.readouterr()
     assert "40 degree-7 pieces" in captured.out and "does not fit" in captured.out
-    assert "the tracked trajectory exactly" in captured.out
+    assert "one sample interval each, the tracked trajectory: at most" in captured.out
     assert "warning: 40 pieces (--max-pieces 1000) exceed the 31" in captured.err
     header, table = _read_csv(out)
     axes = ("x", "y", "z", "yaw")
@@ -313,7 +313,7 @@ def _fast_trajectory(seconds: float = 4.0, last_interval: float = 0.05) -> Desir
     measurably from the tracked Hermite interpolant."""
     t = np.arange(0.0, seconds + 1e-9, 0.05)
     t[-1] = t[-2] + last_interval
-    w = np.array([7.0, 5.3, 4.1])
+    w = np.array([11.0, 9.0, 7.0])
     amp = np.array([0.6, 0.4, 0.2])
     derivs = [amp * np.sin(w * t[:, None] + d * np.pi / 2) * w**d for d in range(5)]
     derivs[0] = derivs[0] + [0.0, 0.0, 1.0]
@@ -334,7 +334,7 @@ def test_crazyflie_pieces_fit_the_firmware_and_their_deviation_is_measured(tmp_p
     assert main(["export", str(source), "--format", "crazyflie", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     _, table = _read_csv(out)
-    assert len(table) <= 31 and "3 sample intervals each" in captured.out, captured.out
+    assert len(table) <= 31 and "3 sample intervals each: at most" in captured.out, captured.out
     assert ": fits" in captured.out and captured.err == ""
     fit = fit_crazyflie_pieces(traj)
     assert_close(table[:, 0], fit.durations, rtol=1e-15, what="durations written")
@@ -364,8 +364,9 @@ def test_crazyflie_pieces_fit_the_firmware_and_their_deviation_is_measured(tmp_p
                                     traj.acceleration[k + 1, a], traj.jerk[k + 1, a], h, s)[0]
                            for a in range(3)]  # fmt: skip
                 worst = max(worst, float(np.linalg.norm(np.subtract(ours, tracked))))
-    # 7 points an interval here against the fit's 20: the same maximum within a few per cent
-    assert worst > 1e-8 and abs(worst - fit.max_position_deviation_m) <= 0.05 * worst, (
+    # 7 points an interval here (float64) against the fit's 20 (in the firmware's float32,
+    # whose rounding, ~1e-7 m, comes on top): the same maximum within a few per cent
+    assert worst > 1e-6 and abs(worst - fit.max_position_deviation_m) <= 0.05 * worst + 3e-7, (
         worst, fit.max_position_deviation_m)
     # a stricter --max-deviation than the pieces achieve is warned about
     assert main(["export", str(source), "--format", "crazyflie", "--out", str(out),
@@ -374,15 +375,31 @@ def test_crazyflie_pieces_fit_the_firmware_and_their_deviation_is_measured(tmp_p
 
 
 def test_a_tiny_last_interval_is_merged_not_overflowed(tmp_path, capsys):
+    from sensiplan.export.crazyflie import fit_crazyflie_pieces
+
     traj = _fast_trajectory(seconds=1.0, last_interval=1e-8)
     source = tmp_path / "tiny.csv"
     write_desired_trajectory(source, traj)
     out = tmp_path / "cf.csv"
     assert main(["export", str(source), "--format", "crazyflie", "--out", str(out)]) == 0
-    capsys.readouterr()
+    summary = capsys.readouterr().out
     _, table = _read_csv(out)
     assert table[-1, 0] > 0.05 and np.all(np.abs(table[:, 1:]) < np.finfo(np.float32).max)
+    # not the tracked trajectory any more where merged: said, and its deviation measured
+    fit = fit_crazyflie_pieces(traj)
+    assert not fit.exact and fit.samples_per_piece == 1 and fit.max_position_deviation_m > 0
+    assert "one sample interval each but the last, which spans two" in summary, summary
     # PX4 counts whole microseconds: two samples 10 ns apart are refused, naming them
     code = main(["export", str(source), "--format", "px4", "--out", str(tmp_path / "p.csv")])
     err = capsys.readouterr().err
     assert code == 2 and "samples 19 and 20 are 1e-08 s apart" in err, err
+
+
+def test_a_start_time_beyond_ros_time_is_refused_before_it_is_converted(result_dir, tmp_path,
+                                                                        capsys):
+    # a float conversion of 1e400 raised OverflowError; 1e999999999 built a huge integer
+    for text in ("1e400", "1e999999999"):
+        code = main(["export", str(result_dir), "--format", "ros2-bag", "--out",
+                     str(tmp_path / "b"), "--start-time", text])  # fmt: skip
+        err = capsys.readouterr().err
+        assert code == 2 and "beyond ROS 2 time's 2147483647 s" in err and err.count("\n") == 1

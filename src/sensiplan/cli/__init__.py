@@ -138,17 +138,31 @@ _NUMBERS = re.compile(r"^[-+]?\.?\d[\d.eE+\-,]*$")
 _NUMBER_LIST_OPTIONS = ("--gains", "--delta-p")
 
 
-def _attach_negative_values(argv: list[str]) -> list[str]:
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """The option strings of ``parser`` and its sub-commands that take a value (not flags)."""
+    found: set[str] = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= _value_options(sub)
+        elif action.option_strings and action.nargs != 0:
+            found.update(action.option_strings)
+    return found
+
+
+def _attach_negative_values(argv: list[str], value_options: set[str] | None = None) -> list[str]:
     """``--option=VALUE`` for ``--option VALUE`` where VALUE is a negative number argparse
     would take for an option (``--delta-p -0.07,0.03,...`` or ``--time-limit -1e-3``: argparse
     only knows plain negative numbers such as -0.07); the numbers after a list option
     (``--delta-p -1e-3 0.03 ...``) are joined into one comma list. No sensiplan option looks
-    like a number."""
+    like a number. value_options: the options that take a value (None: every option); a flag
+    is left alone, so argparse names the stray number."""
     out: list[str] = []
     i = 0
     while i < len(argv):
         token = argv[i]
-        if token.startswith("--") and token != "--" and "=" not in token:
+        takes_value = value_options is None or token in value_options
+        if token.startswith("--") and token != "--" and "=" not in token and takes_value:
             end = i + 1
             if token in _NUMBER_LIST_OPTIONS:
                 while end < len(argv) and _NUMBERS.match(argv[end]):
@@ -182,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         configure_jax()  # float64, XLA flags, compilation cache: before any JAX computation
         parser = build_parser()
         args, unknown = parser.parse_known_args(
-            _attach_negative_values(sys.argv[1:] if argv is None else list(argv))
+            _attach_negative_values(sys.argv[1:] if argv is None else list(argv),
+                                    _value_options(parser))
         )
         if unknown:  # named by the sub-command, so the hint points at its --help
             _command_parser(parser, getattr(args, "command", None)).error(

@@ -170,6 +170,9 @@ def _start_time_ns(text: str) -> int:
         raise CliError(f"--start-time: {text!r} is not a number of s") from None
     if not value.is_finite() or value < 0:
         raise CliError(f"--start-time: {text!r} must be a non-negative number of s")
+    if value > ROS_TIME_MAX_S:  # before the conversion: 1e999999999 would take forever
+        raise CliError(f"--start-time: {text!r} is beyond ROS 2 time's {ROS_TIME_MAX_S} s "
+                       "(int32 seconds, year 2038)")
     return int((value * 10**9).to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
 
 
@@ -224,12 +227,15 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as error:
             raise CliError(f"{args.result_dir}: {error}") from error
         fits = fit.pieces <= CRAZYFLIE_MAX_PIECES
-        span = ("one sample interval each: the tracked trajectory exactly"
-                if fit.samples_per_piece == 1 else
-                f"{fit.samples_per_piece} sample intervals each, at most "
-                f"{fit.max_position_deviation_m * 1e3:.3g} mm and "
-                f"{math.degrees(fit.max_yaw_deviation_rad):.3g} deg from the tracked "
-                "trajectory")
+        off = (f"at most {fit.max_position_deviation_m * 1e3:.3g} mm and "
+               f"{math.degrees(fit.max_yaw_deviation_rad):.3g} deg from the tracked trajectory "
+               "in the firmware's float32")
+        if fit.exact:
+            span = f"one sample interval each, the tracked trajectory: {off}"
+        elif fit.samples_per_piece == 1:
+            span = f"one sample interval each but the last, which spans two: {off}"
+        else:
+            span = f"{fit.samples_per_piece} sample intervals each: {off}"
         print(f"wrote {out} (Crazyflie uav_trajectories CSV, {fit.pieces} degree-7 pieces of "
               f"{samples}, {span}; the firmware holds {CRAZYFLIE_MAX_PIECES}: "
               f"{'fits' if fits else 'does not fit'})")  # fmt: skip

@@ -28,7 +28,9 @@ x does not grow the box in y), rotation margins enter through `rotation_growth`.
 estimate needs the checks to resolve the turning: where two neighbouring checks are more than
 ``MAX_RESOLVED_ROTATION_RAD`` (pi/4) apart, a body rate above 31 rad/s at the planners' 25 ms
 substeps, the rotation margin is pi, which covers every attitude (a red-team review found
-random motions turning about pi per substep escaping the estimate by 228 mm).
+random motions turning about pi per substep escaping the estimate by 228 mm). The angle
+between two checks is read in [0, pi], so a turn of more than pi between them (above 125 rad/s
+at 25 ms) can read as a small one: the guard assumes less.
 """
 
 from __future__ import annotations

@@ -86,7 +86,8 @@ class Verdict:
     per run [m] (coal signed distance of the real box, negative when penetrating; see
     CLEARANCE_POSES_PER_RUN); check_method and check_step_s [s] (the largest substep);
     max_motion_margin_m: the largest translation margin added between substeps;
-    saturated_samples = samples (over all runs) with some u < u_min or u > u_max, saturated_runs
+    saturated_samples = samples (over all runs) with some u < u_min or u > u_max on either side
+    of the sample (the interpolant's snap jumps there), saturated_runs
     = runs with any; event_samples = the sample index each scene event starts at;
     tube_containment: share of (run, sample) pairs whose real box lies in the nominal box grown
     by the tubes (None without tubes), tube_bound the tubes' radius method.
@@ -371,7 +372,10 @@ def monte_carlo_verdict(
             at = positions[:, ::n_sub]
             kept[rows] = np.where(finite[:, ::n_sub, None], at, np.nan)
         u = np.asarray(out.u)[:count]
-        saturated[rows] = np.any((u < u_min) | (u > u_max), axis=-1)
+        u_before = np.asarray(out.u_before)[:count]  # the other side of each sample
+        saturated[rows] = np.any(
+            (u < u_min) | (u > u_max) | (u_before < u_min) | (u_before > u_max), axis=-1
+        )
         if tubes is not None:
             at_samples = slice(0, None, n_sub)
             sample_finite = finite[:, at_samples]

@@ -34,6 +34,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -95,7 +96,12 @@ def crazyflie_pieces(
     if np.any(np.diff(t) <= 0):
         raise ValueError("sample times must increase strictly")
     at = piece_boundaries(t, samples_per_piece)
-    first, last = at[:-1], at[1:]
+    return t[at[1:]] - t[at[:-1]], _pieces_between(traj, at[:-1], at[1:])
+
+
+def _pieces_between(traj: DesiredTrajectory, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Coefficients (P, 4, 8) of the Hermite pieces from sample first[i] to sample last[i]."""
+    t = np.asarray(traj.t_s, float)
     h = t[last] - t[first]
     scale = h[:, None] ** np.arange(8)[None, :]  # h^k
     coefficients = np.zeros((len(h), 4, 8))
@@ -113,31 +119,39 @@ def crazyflie_pieces(
          yaw[last], h * rate[last], h**2 * acc[last]], axis=1,
     )  # fmt: skip
     coefficients[:, 3, :6] = (ends @ _INVERSE_5.T) / scale[:, :6]
-    return h, coefficients
+    return coefficients
 
 
 def evaluate_pieces(
-    durations: np.ndarray, coefficients: np.ndarray, t_s: np.ndarray
+    durations: np.ndarray, coefficients: np.ndarray, t_s: np.ndarray, dtype: Any = np.float64
 ) -> np.ndarray:
     """(N, 4) x, y, z [m], yaw [rad] of the pieces at times t_s [s] from the start (clipped to
-    the pieces' span)."""
+    the pieces' span), by Horner's rule in ``dtype`` (np.float32: as the firmware's polyval
+    evaluates its float32 coefficients)."""
     ends = np.cumsum(durations)
     index = np.clip(np.searchsorted(ends, t_s, side="right"), 0, len(durations) - 1)
-    local = np.clip(t_s - (ends[index] - durations[index]), 0.0, durations[index])
-    powers = local[:, None] ** np.arange(8)[None, :]
-    return np.einsum("nak,nk->na", coefficients[index], powers)
+    local = np.clip(t_s - (ends[index] - durations[index]), 0.0, durations[index]).astype(dtype)
+    c = coefficients[index].astype(dtype)
+    value = c[:, :, 7]
+    for k in range(6, -1, -1):
+        value = value * local[:, None] + c[:, :, k]
+    return value.astype(np.float64)
 
 
 @dataclass(frozen=True)
 class CrazyflieFit:
-    """Pieces for the firmware and how far they stray from the tracked trajectory (the k = 1
-    pieces), on 20 points per sample interval: position [m] (Euclidean) and yaw [rad]."""
+    """Pieces for the firmware and how far they stray from the tracked trajectory (the Hermite
+    interpolant of every sample interval, in float64), evaluated as the firmware does (float32
+    coefficients and arithmetic) on 20 points per sample interval: position [m] (Euclidean)
+    and yaw [rad]. ``exact``: one piece per sample interval (the tracked interpolant, up to
+    float32 rounding)."""
 
     durations: np.ndarray
     coefficients: np.ndarray
     samples_per_piece: int
     max_position_deviation_m: float
     max_yaw_deviation_rad: float
+    exact: bool
 
     @property
     def pieces(self) -> int:
@@ -164,18 +178,19 @@ def fit_crazyflie_pieces(
             f"a polynomial coefficient ({worst:.3g}) does not fit the firmware's float32 "
             f"(at most {FLOAT32_MAX:.3g}): a sample interval is too short for its pieces"
         )
-    if k == 1:
-        return CrazyflieFit(durations, coefficients, 1, 0.0, 0.0)
-    exact_durations, exact = crazyflie_pieces(traj, 1)
-    dense = (t[:-1, None] + np.diff(t)[:, None] * np.linspace(0.0, 1.0, 20)[None, :]).ravel()
-    fitted = evaluate_pieces(durations, coefficients, dense - t[0])
-    reference = evaluate_pieces(exact_durations, exact, dense - t[0])
+    # the reference: one float64 Hermite piece per interval, whatever piece_boundaries merges
+    h = np.diff(t)
+    reference_pieces = _pieces_between(traj, np.arange(intervals), np.arange(1, intervals + 1))
+    dense = (t[:-1, None] + h[:, None] * np.linspace(0.0, 1.0, 20)[None, :]).ravel()
+    fitted = evaluate_pieces(durations, coefficients, dense - t[0], np.float32)
+    reference = evaluate_pieces(h, reference_pieces, dense - t[0])
     return CrazyflieFit(
         durations,
         coefficients,
         k,
         float(np.max(np.linalg.norm(fitted[:, :3] - reference[:, :3], axis=1))),
         float(np.max(np.abs(fitted[:, 3] - reference[:, 3]))),
+        exact=len(durations) == intervals,
     )
 
 

@@ -714,8 +714,9 @@ class CollisionChecker:
             raise ValueError(f"{len(positions)} positions but {len(radii)} radii")
         if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(rotations))):
             raise ValueError("positions and rotations must be finite")
-        if not np.all(radii >= 0):  # NaN fails too; a negative radius would shrink the robot
-            bad = float(radii[~(radii >= 0)][0])
+        ok = np.isfinite(radii) & (radii >= 0)  # a negative radius would shrink the robot
+        if not np.all(ok):
+            bad = float(radii[~ok][0])
             raise ValueError(f"radii must be finite and >= 0, got {bad!r}")
         gram = np.einsum("nji,njk->nik", rotations, rotations) - np.eye(3)
         if np.max(np.abs(gram), initial=0.0) > 1e-6:

@@ -67,9 +67,10 @@ class RolloutOutput(NamedTuple):
     integrated against from that sample on: the interpolant of the interval that starts there
     (the last real sample: of the interval that ends there). The interpolant's snap, which the
     feed-forward uses, jumps at samples (only jerk is continuous), and so does u: with
-    ``dense=True`` and sensitivity, u_before and Theta_before (T, nu[, np]) are the output for
-    the interval that ends at each sample (row 0, and a sample without a real interval before
-    it: u and Theta), so that a check of both covers both sides of every sample.
+    ``dense=True``, u_before (T, nu) (and with sensitivity Theta_before (T, nu, np)) is the
+    output for the interval that ends at each sample (row 0, and a sample without a real
+    interval before it: u and Theta), so that a check of both covers both sides of every
+    sample.
 
     With ``dense=True`` the rollout also returns the state (and, with sensitivity, Pi) at every
     RK4 substep: q_dense ((T-1) n_sub + 1, nq), Pi_dense ((T-1) n_sub + 1, nq, np), row
@@ -85,7 +86,7 @@ class RolloutOutput(NamedTuple):
     final: RolloutState  # state at the last sample
     q_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq), with dense=True
     Pi_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq, np), dense and with sensitivity
-    u_before: jax.Array | None = None  # (T, nu), dense and with sensitivity
+    u_before: jax.Array | None = None  # (T, nu), dense
     Theta_before: jax.Array | None = None  # (T, nu, np), dense and with sensitivity
 
 
@@ -283,7 +284,8 @@ def _rollout_single(
     # loop body sequentially (without its concurrent scheduler's per-thunk overhead) only when
     # every buffer in it is <= 512 bytes, and (3, nr) f64 crosses that once nr > 21.
     sub_refs = tuple(
-        stage_refs[:, 2 * jnp.arange(n_sub) + j].reshape(n_int * n_sub, -1) for j in range(3)
+        stage_refs[:, 2 * jnp.arange(n_sub) + j].reshape(n_int * n_sub, stage_refs.shape[-1])
+        for j in range(3)
     )
 
     # RK4 (stages c = 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6) with the four stages in a
@@ -341,6 +343,8 @@ def _rollout_single(
         final = RolloutState(z_final[0], z_final[1], z_final[2].T, z_final[3].T)
     else:
         u = jax.vmap(h_out)(q, xi, flown_refs)
+        if dense:
+            u_before = jax.vmap(h_out)(q, xi, before_refs)
         pi = jnp.zeros((t_len, nq, npar))
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
@@ -353,7 +357,9 @@ def _rollout_single(
     src = jax.lax.cummax(jnp.where(jnp.concatenate([jnp.zeros(1, bool), repeat]), 0, idx))
     u, theta = u[src], theta[src]
     if u_before is not None:
-        u_before, theta_before = u_before[src], theta_before[src]
+        u_before = u_before[src]
+    if theta_before is not None:
+        theta_before = theta_before[src]
     return RolloutOutput(
         q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final,
         q_dense=q_dense, Pi_dense=pi_dense, u_before=u_before, Theta_before=theta_before,
