@@ -18,7 +18,8 @@ desired-trajectory CSV itself. Formats (src/sensiplan/export/):
              pieces (4 KiB of trajectory memory): each degree-7 piece spans the fewest sample
              intervals that keep the count within --max-pieces (default 31), through the
              position, velocity, acceleration and jerk of the samples at its ends; one piece
-             per interval (when that fits) is the trajectory the controller tracks exactly.
+             per interval (when that fits) is the trajectory the controller tracks (up to
+             the firmware's float32 rounding, which the summary's deviation includes).
              The summary says how far the pieces stray from it (and warns beyond
              --max-deviation, default 0.005 m).
 

@@ -6,10 +6,11 @@ quintic through yaw, yaw rate and yaw acceleration in yaw (``trajectory.hermite7
 ``hermite5``, the rollout's ``interpolate_reference``). A piece of the Crazyflie's ``poly4d``
 format is the same Hermite polynomial between two samples k samples apart: 8 coefficients per
 axis (yaw's top two are 0), found here by solving the 8 (6 for yaw) end conditions in
-normalised time tau = s / h and scaling the coefficient of s^k by h^-k. With k = 1 the pieces
-are the tracked trajectory exactly; ``fit_crazyflie_pieces`` takes the smallest k whose pieces
-fit the firmware (below) and measures how far they stray from it (the pieces meet at samples,
-with equal position, velocity, acceleration and jerk).
+normalised time tau = s / h and scaling the coefficient of s^k by h^-k. With k = 1 (and no
+merged last piece, below) the pieces are the tracked trajectory; ``fit_crazyflie_pieces`` takes
+the smallest k whose pieces fit the firmware (below) and measures how far they stray from it in
+the firmware's float32 (the pieces meet at samples, with equal position, velocity,
+acceleration and jerk).
 
 CSV (as uav_trajectories' ``generate_trajectory`` writes it and Crazyswarm's / cflib's
 uploaders read it): header ``Duration,x^0,...,x^7,y^0,...,y^7,z^0,...,z^7,yaw^0,...,yaw^7``,
@@ -162,8 +163,9 @@ def fit_crazyflie_pieces(
     traj: DesiredTrajectory, max_pieces: int = CRAZYFLIE_MAX_PIECES
 ) -> CrazyflieFit:
     """The pieces of the smallest samples-per-piece k whose count is at most ``max_pieces`` (k
-    = 1, the exact pieces, when they fit; the last sample interval is never split). Raises
-    ValueError when a coefficient does not fit a float32."""
+    = 1, one piece per interval, when they fit; no sample interval is split), with their
+    deviation from the tracked trajectory. Raises ValueError when a coefficient does not fit a
+    float32."""
     if max_pieces < 1:
         raise ValueError(f"max_pieces must be at least 1, got {max_pieces}")
     t = np.asarray(traj.t_s, float)
