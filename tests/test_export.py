@@ -334,7 +334,8 @@ def test_crazyflie_pieces_fit_the_firmware_and_their_deviation_is_measured(tmp_p
     assert main(["export", str(source), "--format", "crazyflie", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     _, table = _read_csv(out)
-    assert len(table) <= 31 and "3 sample intervals each: at most" in captured.out, captured.out
+    assert len(table) <= 31 and "3 sample intervals each but the last, which spans 2: at most" \
+        in captured.out, captured.out
     assert ": fits" in captured.out and captured.err == ""
     fit = fit_crazyflie_pieces(traj)
     assert_close(table[:, 0], fit.durations, rtol=1e-15, what="durations written")
@@ -388,7 +389,16 @@ def test_a_tiny_last_interval_is_merged_not_overflowed(tmp_path, capsys):
     # not the tracked trajectory any more where merged: said, and its deviation measured
     fit = fit_crazyflie_pieces(traj)
     assert not fit.exact and fit.samples_per_piece == 1 and fit.max_position_deviation_m > 0
-    assert "one sample interval each but the last, which spans two" in summary, summary
+    assert "one sample interval each but the last, which spans 2" in summary, summary
+    # pieces of several intervals whose remainder is merged too: 80 intervals, at most 12
+    # pieces -> 7 a piece, the last 7 + 3
+    fast = tmp_path / "fast.csv"
+    write_desired_trajectory(fast, _fast_trajectory())
+    assert main(["export", str(fast), "--format", "crazyflie", "--out", str(out),
+                 "--max-pieces", "12"]) == 0  # fmt: skip
+    summary = capsys.readouterr().out
+    assert "11 degree-7 pieces" in summary, summary
+    assert "7 sample intervals each but the last, which spans 10" in summary, summary
     # PX4 counts whole microseconds: two samples 10 ns apart are refused, naming them
     code = main(["export", str(source), "--format", "px4", "--out", str(tmp_path / "p.csv")])
     err = capsys.readouterr().err

@@ -1,5 +1,6 @@
 """`sensiplan export RESULT_DIR --format ros2-bag|px4|crazyflie --out PATH [--frame-id F]
-[--start-time S] [--seed SEED]`: the planned trajectory in a format a flight stack reads.
+[--start-time S] [--max-pieces N] [--max-deviation M] [--seed SEED]`: the planned trajectory
+in a format a flight stack reads.
 
 RESULT_DIR is a folder `sensiplan plan` (or `optimise`) wrote with its trajectory.csv, or a
 desired-trajectory CSV itself. Formats (src/sensiplan/export/):
@@ -8,8 +9,10 @@ desired-trajectory CSV itself. Formats (src/sensiplan/export/):
              MCAP file) with /sensiplan/path (nav_msgs/msg/Path) and /sensiplan/trajectory
              (trajectory_msgs/msg/MultiDOFJointTrajectory), world frame ENU as in ROS (REP 103),
              frame_id --frame-id (default world), stamped from --start-time (s since the epoch,
-             default 0). Written without ROS (rosbags). An earlier bag folder at PATH is
-             replaced; any other existing folder is refused.
+             default 0). Written without ROS (rosbags). A bag folder at PATH whose
+             metadata.yaml names exactly this command's two topics and that holds only MCAP
+             files besides it (an earlier export) is replaced; any other non-empty folder is
+             refused.
   px4        PATH is a CSV of PX4 TrajectorySetpoint fields, one row per sample, in PX4's NED
              frame (timestamp [us from the start], position, velocity, acceleration, jerk,
              yaw from north about down, yawspeed).
@@ -20,8 +23,8 @@ desired-trajectory CSV itself. Formats (src/sensiplan/export/):
              position, velocity, acceleration and jerk of the samples at its ends; one piece
              per interval (when that fits) is the trajectory the controller tracks (up to
              the firmware's float32 rounding, which the summary's deviation includes).
-             The summary says how far the pieces stray from it (and warns beyond
-             --max-deviation, default 0.005 m).
+             The summary says how far the pieces stray from it in position and yaw (and
+             warns when the position strays beyond --max-deviation, default 0.005 m).
 
 Every output is checked before work starts, locked while it is written, and written
 atomically.
@@ -102,8 +105,9 @@ def load_result_trajectory(source: Path) -> Any:
                 "export it unverified")
         check_recorded_outputs(source, ("trajectory.csv",))
         # no --out may overwrite the plan's own record or files
-        register_inputs(result=source / "result.json", **{
-            f"recorded {name}": source / name for name in recorded_outputs(source / "result.json")
+        register_inputs(**{
+            f"input (the plan's {name})": source / name
+            for name in ("result.json", *recorded_outputs(source / "result.json"))
         })
         if not path.is_file():
             status = ""
@@ -231,12 +235,13 @@ def run(args: argparse.Namespace) -> int:
         off = (f"at most {fit.max_position_deviation_m * 1e3:.3g} mm and "
                f"{math.degrees(fit.max_yaw_deviation_rad):.3g} deg from the tracked trajectory "
                "in the firmware's float32")
+        k, last = fit.samples_per_piece, fit.last_piece_intervals
         if fit.exact:
             span = f"one sample interval each, the tracked trajectory: {off}"
-        elif fit.samples_per_piece == 1:
-            span = f"one sample interval each but the last, which spans two: {off}"
         else:
-            span = f"{fit.samples_per_piece} sample intervals each: {off}"
+            each = "one sample interval" if k == 1 else f"{k} sample intervals"
+            rest = "" if last == k or fit.pieces == 1 else f" but the last, which spans {last}"
+            span = f"{each} each{rest}: {off}"
         print(f"wrote {out} (Crazyflie uav_trajectories CSV, {fit.pieces} degree-7 pieces of "
               f"{samples}, {span}; the firmware holds {CRAZYFLIE_MAX_PIECES}: "
               f"{'fits' if fits else 'does not fit'})")  # fmt: skip

@@ -14,9 +14,11 @@ DIR receives:
                  stats.jit_compile_time_s what compiled inside planning,
                  stats.sampler.guide_time_s the guide; total_time_s beside it), iterations,
                  tree_size, duration_s, verdict (the Monte Carlo verdict: success_rate 0..1,
-                 runs, ...), warnings (for r-sarrt and r-sarrt-star with exact tubes: a
-                 goal whose robot, held at rest there for 2 s, fails the exact robust check,
-                 also printed before planning), the seed, versions and every parameter;
+                 runs, ...), warnings (also printed before planning: options without effect
+                 on the planner, a scene's waypoints and rings, which plan does not fly
+                 through, and, for r-sarrt and r-sarrt-star with exact tubes, a goal whose
+                 robot, held at rest there for 2 s, fails the exact robust check), the seed,
+                 versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
                  the orientation radii r_rot_x,r_rot_y,r_rot_z);

@@ -153,6 +153,9 @@ class CrazyflieFit:
     max_position_deviation_m: float
     max_yaw_deviation_rad: float
     exact: bool
+    #: sample intervals the last piece spans (samples_per_piece, or more where a short
+    #: remainder was merged into it, or fewer where the intervals ran out)
+    last_piece_intervals: int
 
     @property
     def pieces(self) -> int:
@@ -193,6 +196,7 @@ def fit_crazyflie_pieces(
         float(np.max(np.linalg.norm(fitted[:, :3] - reference[:, :3], axis=1))),
         float(np.max(np.abs(fitted[:, 3] - reference[:, 3]))),
         exact=len(durations) == intervals,
+        last_piece_intervals=int(np.diff(piece_boundaries(t, k))[-1]),
     )
 
 
