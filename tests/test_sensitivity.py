@@ -423,3 +423,40 @@ def test_the_exact_check_refuses_an_input_bound_crossed_just_before_a_sample():
     tight = dataclasses.replace(context, input_min=u_min, input_max=u_max)
     (refused,) = make_estimator("exact", tight).evaluate([root], [edge])
     assert not refused.valid and refused.reason == "input bounds", refused
+
+
+def test_the_exact_check_refuses_an_input_bound_crossed_between_samples():
+    """With a small uncertainty box the input tube is narrow while the input swings inside a
+    0.05 s interval (a review found accepted plans whose nominal loop left [u_min, u_max]
+    between samples by up to 94 (rad/s)^2): a limit between the samples' extremes (both sides,
+    with the tube) and the extreme of the nominal loop flown at 1 ms is refused now."""
+    from sensiplan.planners import EstimatorContext, make_estimator
+    from sensiplan.scenes import load_scene
+    from sensiplan.sensitivity import tube_radii as radii
+    from sensiplan.steering import KinosplineSteering
+
+    scene = load_scene("window")
+    steering = KinosplineSteering(scene.bounds)
+    start = np.r_[-2.0, -1.0, 1.5, 0.0, np.zeros(8)]
+    edge = steering.steer(start, np.r_[-1.0, -0.6, 1.6, 0.3, 0.9, 0.3, 0.0, 0.0, np.zeros(4)])
+    small = QUAD.delta_p / 40.0
+    context = EstimatorContext.from_scene(scene, system=QUAD, delta_p=small, seed=0)
+    root = make_estimator("exact", context).root(start)
+    ref, dt = edge.reference_samples(), edge.intervals_s()
+    init = initial_rollout_state(QUAD, ref[0])
+    out = closed_loop_rollout(QUAD, ref, dt, init, dense=True, max_step_s=0.025)
+    sides = [np.asarray(out.u) - np.asarray(radii(out.Theta, small)),
+             np.asarray(out.u_before) - np.asarray(radii(out.Theta_before, small))]
+    low_samples = np.minimum(*sides).min(0)  # per rotor
+    fine = closed_loop_rollout(QUAD, ref, dt, init, dense=True, max_step_s=0.001,
+                               with_sensitivity=False)  # fmt: skip
+    low_flown = np.asarray(fine.u_dense).min(0)
+    i = int(np.argmax(low_samples - low_flown))
+    assert low_samples[i] - low_flown[i] > 5.0, (low_samples, low_flown)
+    u_min = np.array(context.input_min, float)
+    u_min[i] = 0.5 * (low_samples[i] + low_flown[i])
+    (refused,) = make_estimator("exact", dataclasses.replace(context, input_min=u_min)).evaluate(
+        [root], [edge])
+    assert not refused.valid and refused.reason == "input bounds", refused
+    (ok,) = make_estimator("exact", context).evaluate([root], [edge])
+    assert ok.valid

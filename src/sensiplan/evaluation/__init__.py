@@ -9,6 +9,8 @@ from sensiplan.evaluation.continuous import (
 )
 from sensiplan.evaluation.robustness import (
     RobustCheck,
+    continuous_input_flags,
+    input_margins,
     poses_from_states,
     robust_edge_check,
     robust_sample_flags,
@@ -30,6 +32,8 @@ __all__ = [
     "DEFAULT_CHECK_STEP_S",
     "RobustCheck",
     "Verdict",
+    "continuous_input_flags",
+    "input_margins",
     "dense_times",
     "event_start_samples",
     "motion_margins",

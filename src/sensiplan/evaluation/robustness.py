@@ -121,6 +121,37 @@ def continuous_pose_flags(
     return jnp.concatenate([ok[..., :1], inner], axis=-1)
 
 
+def input_margins(u: jax.Array) -> jax.Array:
+    """Margins (..., K, nu) covering how far each input can move between checks at K
+    consecutive substeps (axis -2), as ``continuous.motion_margins`` does for positions: half the
+    difference to the nearer neighbour plus twice the discrete second difference / 8 (the
+    largest of the three around each check). A jump at a sample (the interpolant's snap) is in
+    the differences, which makes the margins there larger, not smaller."""
+    zero = jnp.zeros_like(u[..., :1, :])
+    step = jnp.abs(jnp.diff(u, axis=-2))
+    half = 0.5 * jnp.maximum(jnp.concatenate([zero, step], -2), jnp.concatenate([step, zero], -2))
+    second = jnp.abs(jnp.diff(u, n=2, axis=-2))
+    second = jnp.concatenate([zero, second, zero], axis=-2)
+    second = jnp.maximum(second, jnp.concatenate([second[..., 1:, :], zero], axis=-2))
+    second = jnp.maximum(second, jnp.concatenate([zero, second[..., :-1, :]], axis=-2))
+    return half + 2.0 * second / 8.0
+
+
+def continuous_input_flags(
+    u_dense: jax.Array, r_u_dense: jax.Array, u_min: jax.Array, u_max: jax.Array, n_sub: int
+) -> jax.Array:
+    """Per-sample input flags (..., T) from the inputs u_dense (..., K, nu) and their tubes at
+    every substep (K = (T-1) n_sub + 1), pure JAX: u +- (r_u + ``input_margins``) within
+    [u_min, u_max] at every substep; sample 0 covers substep 0, sample k >= 1 the substeps
+    after sample k-1 up to k (as ``continuous_pose_flags``)."""
+    reach = r_u_dense + input_margins(u_dense)
+    ok = jnp.all((u_dense - reach >= u_min) & (u_dense + reach <= u_max), axis=-1)
+    lead, k = ok.shape[:-1], ok.shape[-1]
+    t = (k - 1) // n_sub + 1
+    inner = jnp.all(ok[..., 1:].reshape(lead + (t - 1, n_sub)), axis=-1)
+    return jnp.concatenate([ok[..., :1], inner], axis=-1)
+
+
 @dataclass(frozen=True)
 class RobustCheck:
     """Outcome of `robust_edge_check`: ``valid``; ``first_invalid`` sample index (-1 when valid);

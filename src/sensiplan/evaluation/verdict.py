@@ -371,11 +371,15 @@ def monte_carlo_verdict(
         if kept is not None:
             at = positions[:, ::n_sub]
             kept[rows] = np.where(finite[:, ::n_sub, None], at, np.nan)
-        u = np.asarray(out.u)[:count]
-        u_before = np.asarray(out.u_before)[:count]  # the other side of each sample
-        saturated[rows] = np.any(
-            (u < u_min) | (u > u_max) | (u_before < u_min) | (u_before > u_max), axis=-1
-        )
+        # at every substep (the check step) and on the side before each sample (the input
+        # jumps there with the interpolant's snap); sample k counts the substeps after k - 1
+        u_dense = np.asarray(out.u_dense)[:count]
+        u_before = np.asarray(out.u_before)[:count]
+        out_dense = np.any((u_dense < u_min) | (u_dense > u_max), axis=-1)
+        per_sample = np.concatenate(
+            [out_dense[:, :1], out_dense[:, 1:].reshape(count, t_len - 1, n_sub).any(-1)], axis=1
+        ) if t_len > 1 else out_dense[:, :1]
+        saturated[rows] = per_sample | np.any((u_before < u_min) | (u_before > u_max), axis=-1)
         if tubes is not None:
             at_samples = slice(0, None, n_sub)
             sample_finite = finite[:, at_samples]

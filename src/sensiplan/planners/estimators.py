@@ -44,6 +44,7 @@ import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.evaluation.robustness import (
+    continuous_input_flags,
     continuous_pose_flags,
     poses_from_states,
     robust_sample_flags,
@@ -632,12 +633,14 @@ def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) 
             collision, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
         )
         r_u = tube_radii(out.Theta, delta_p, method)
-        # both sides of every sample: the input jumps there with the interpolant's snap
+        # Continuous-time inputs: every substep, grown by the tube and the input's motion to
+        # its neighbours (evaluation.robustness.continuous_input_flags), and the side before
+        # every sample (the input jumps there with the interpolant's snap).
         r_u_before = tube_radii(out.Theta_before, delta_p, method)
         inputs_ok = jnp.all(
-            (out.u - r_u >= u_min) & (out.u + r_u <= u_max)
-            & (out.u_before - r_u_before >= u_min) & (out.u_before + r_u_before <= u_max),
-            axis=-1,
+            (out.u_before - r_u_before >= u_min) & (out.u_before + r_u_before <= u_max), axis=-1
+        ) & continuous_input_flags(
+            out.u_dense, tube_radii(out.Theta_dense, delta_p, method), u_min, u_max, n_sub
         )
         valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
         samples = (

@@ -75,7 +75,9 @@ class RolloutOutput(NamedTuple):
     With ``dense=True`` the rollout also returns the state (and, with sensitivity, Pi) at every
     RK4 substep: q_dense ((T-1) n_sub + 1, nq), Pi_dense ((T-1) n_sub + 1, nq, np), row
     k n_sub being sample k (row 0 the initial state); None otherwise. They cost no extra
-    integration (the substep states are computed anyway)."""
+    integration (the substep states are computed anyway). u_dense (and with sensitivity
+    Theta_dense) is the output at every substep for the interpolant there (at a sample: u, the
+    interval after it)."""
 
     q: jax.Array  # (T, nq)
     xi: jax.Array  # (T, nxi)
@@ -88,6 +90,8 @@ class RolloutOutput(NamedTuple):
     Pi_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nq, np), dense and with sensitivity
     u_before: jax.Array | None = None  # (T, nu), dense
     Theta_before: jax.Array | None = None  # (T, nu, np), dense and with sensitivity
+    u_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nu), dense
+    Theta_dense: jax.Array | None = None  # ((T-1) n_sub + 1, nu, np), dense and sensitivity
 
 
 def substeps_per_interval(
@@ -313,11 +317,13 @@ def _rollout_single(
     zs = jax.tree_util.tree_map(lambda a: a[n_sub - 1 :: n_sub], z_sub)
     stack = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)
     states = jax.tree_util.tree_map(stack, z0, zs)
-    q_dense = pi_dense = None
+    q_dense = pi_dense = xi_dense = pi_t_dense = pi_xi_t_dense = None
     if dense:
         q_dense = stack(z0[0], z_sub[0])
+        xi_dense = stack(z0[1], z_sub[1])
         if with_sensitivity:
-            pi_dense = jnp.swapaxes(stack(z0[2], z_sub[2]), 1, 2)
+            pi_t_dense, pi_xi_t_dense = stack(z0[2], z_sub[2]), stack(z0[3], z_sub[3])
+            pi_dense = jnp.swapaxes(pi_t_dense, 1, 2)
     q, xi = states[0], states[1]
     t_len = ref.shape[0]
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
@@ -328,7 +334,16 @@ def _rollout_single(
     if system.reference_features is not None:
         feats = lambda r: jnp.concatenate([r, system.reference_features(r, p_c, gains)])
         flown_refs, before_refs = jax.vmap(feats)(flown_refs), jax.vmap(feats)(before_refs)
-    u_before = theta_before = None
+    u_before = theta_before = u_dense = theta_dense = None
+    if dense and t_len > 1:
+        # the reference at every substep: the sample's flown one, then the interpolant
+        interior = stage_refs[:, 2 * jnp.arange(1, n_sub)]  # (T-1, n_sub - 1, nr)
+        per_interval = jnp.concatenate([flown_refs[:-1, None], interior], axis=1)
+        dense_refs = jnp.concatenate(
+            [per_interval.reshape(-1, per_interval.shape[-1]), flown_refs[-1:]], axis=0
+        )
+    elif dense:
+        dense_refs = flown_refs
     if with_sensitivity:
         pi = jnp.swapaxes(states[2], 1, 2)
         pi_xi = jnp.swapaxes(states[3], 1, 2)
@@ -340,11 +355,15 @@ def _rollout_single(
         u, theta = jax.vmap(output)(q, xi, states[2], states[3], flown_refs)
         if dense:
             u_before, theta_before = jax.vmap(output)(q, xi, states[2], states[3], before_refs)
+            u_dense, theta_dense = jax.vmap(output)(
+                q_dense, xi_dense, pi_t_dense, pi_xi_t_dense, dense_refs
+            )
         final = RolloutState(z_final[0], z_final[1], z_final[2].T, z_final[3].T)
     else:
         u = jax.vmap(h_out)(q, xi, flown_refs)
         if dense:
             u_before = jax.vmap(h_out)(q, xi, before_refs)
+            u_dense = jax.vmap(h_out)(q_dense, xi_dense, dense_refs)
         pi = jnp.zeros((t_len, nq, npar))
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
@@ -360,9 +379,24 @@ def _rollout_single(
         u_before = u_before[src]
     if theta_before is not None:
         theta_before = theta_before[src]
+    if u_dense is not None and t_len > 1:
+        # substeps of padding (zero intervals after the end) repeat the last real substep, as
+        # the samples do: their interpolant is not a motion, and a margin between neighbouring
+        # substeps must not see it
+        sample_pad = jnp.concatenate([jnp.zeros(1, bool), repeat])
+        interval_pad = sample_pad[1:]
+        j = jnp.arange(n_sub)[None, :]
+        point_pad = jnp.where(j == 0, sample_pad[:-1, None], interval_pad[:, None])
+        point_pad = jnp.concatenate([point_pad.reshape(-1), sample_pad[-1:]])
+        dense_idx = jnp.arange(point_pad.shape[0])
+        dense_src = jax.lax.cummax(jnp.where(point_pad, 0, dense_idx))
+        u_dense = u_dense[dense_src]
+        if theta_dense is not None:
+            theta_dense = theta_dense[dense_src]
     return RolloutOutput(
         q=q, xi=xi, u=u, Pi=pi, Pi_xi=pi_xi, Theta=theta, final=final,
         q_dense=q_dense, Pi_dense=pi_dense, u_before=u_before, Theta_before=theta_before,
+        u_dense=u_dense, Theta_dense=theta_dense,
     )  # fmt: skip
 
 
@@ -636,6 +670,8 @@ def _join_chunks(
         Pi_dense=join(field("Pi_dense"), n_dense),
         u_before=join(field("u_before"), t_len, boundary_from_next=False),
         Theta_before=join(field("Theta_before"), t_len, boundary_from_next=False),
+        u_dense=join(field("u_dense"), n_dense),
+        Theta_dense=join(field("Theta_dense"), n_dense),
     )
 
 
