@@ -86,8 +86,9 @@ class Verdict:
     per run [m] (coal signed distance of the real box, negative when penetrating; see
     CLEARANCE_POSES_PER_RUN); check_method and check_step_s [s] (the largest substep);
     max_motion_margin_m: the largest translation margin added between substeps;
-    saturated_samples = samples (over all runs) with some u < u_min or u > u_max on either side
-    of the sample (the interpolant's snap jumps there), saturated_runs
+    saturated_samples = samples (over all runs) with some u < u_min or u > u_max at a substep of
+    the interval ending there or on the side before the sample (the interpolant's snap jumps
+    there), saturated_runs
     = runs with any; event_samples = the sample index each scene event starts at;
     tube_containment: share of (run, sample) pairs whose real box lies in the nominal box grown
     by the tubes (None without tubes), tube_bound the tubes' radius method.
