@@ -6,6 +6,8 @@ Estimators are built once per scene (module cache) so each jitted edge check is 
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from helpers import assert_close
@@ -13,6 +15,7 @@ from helpers import assert_close
 from sensiplan.dynamics import make_quadrotor_system
 from sensiplan.planners import (
     PLANNERS,
+    RRT,
     EstimatorContext,
     PlanningProblem,
     TubeEstimator,
@@ -414,3 +417,40 @@ def test_compilation_inside_solve_does_not_use_up_the_time_limit(monkeypatch) ->
     assert "time limit" not in result.reason and planner.iterations == 3, result.reason
     monkeypatch.undo()
     assert "time limit" in planner.solve(time_limit_s=1e-9, max_iterations=10).reason
+
+
+class _CompilingEstimator(TubeEstimator):
+    """Wraps an estimator; every evaluate call also 'compiles' for 0.05 s: it sleeps and adds
+    the time to a fake compile clock (``planners.core.compile_seconds``, patched)."""
+
+    name = "compiling"
+    path_dependent = False
+
+    def __init__(self, inner, clock: list[float]) -> None:
+        self.inner, self.clock = inner, clock
+
+    def root(self, start):
+        return self.inner.root(start)
+
+    def evaluate(self, parents, edges):
+        time.sleep(0.05)
+        self.clock[0] += 0.05
+        return self.inner.evaluate(parents, edges)
+
+
+def test_cost_history_is_on_the_planning_clock(monkeypatch) -> None:
+    # JAX compilation inside solve is left out of planning_time_s; the cost history's times
+    # left it in, so the first solution came "after" the whole plan (a review: 0.661 s against
+    # 0.357 s of planning)
+    from sensiplan.planners import core
+
+    clock = [0.0]
+    monkeypatch.setattr(core, "compile_seconds", lambda: clock[0])
+    _, problem, context, estimators = setup("open")
+    nominal = estimators.setdefault("nominal", make_estimator("nominal", context))
+    planner = RRT(problem, _CompilingEstimator(nominal, clock), planner_parameters("rrt", seed=1))
+    result = planner.solve(time_limit_s=30.0, max_iterations=50)
+    assert result.solved and clock[0] >= 0.05
+    assert result.cost_history and all(
+        0.0 <= t <= result.planning_time_s + 1e-9 for t, _ in result.cost_history
+    ), (result.cost_history, result.planning_time_s)

@@ -950,6 +950,7 @@ class TreePlanner:
         compiled_before = compile_seconds()
         started = time.perf_counter()
         self._solve_started = started
+        self._compiled_before = compiled_before
         self._time_limit_s = float(time_limit_s)
         if not self._root_ready:
             invalid = self._invalid_endpoint()
@@ -1020,7 +1021,9 @@ class TreePlanner:
     def _after_iteration(self) -> None:
         cost = self._best_cost()
         if math.isfinite(cost) and (not self.cost_history or cost < self.cost_history[-1][1]):
-            self.cost_history.append((time.perf_counter() - self._solve_started, cost))
+            # on the planning clock of planning_time_s: JAX compilation inside solve excluded
+            compiled = compile_seconds() - self._compiled_before
+            self.cost_history.append((time.perf_counter() - self._solve_started - compiled, cost))
 
     def _result(self, status: str, reason: str, planning_time: float) -> PlannerResult:
         path: list[int] = []
