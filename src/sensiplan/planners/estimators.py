@@ -61,7 +61,6 @@ from sensiplan.sensitivity.rollout import (
 from sensiplan.sensitivity.stiffness import (
     STEP_FACTOR,
     closed_loop_at_rest,
-    growth_rate_at_rest,
     stable_step_s,
 )
 from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
@@ -239,8 +238,9 @@ class EstimatorContext:
                 f"{system.input_names[k]} has [{input_min[k]:.6g}, {input_max[k]:.6g}] "
                 f"(input_min {input_min.tolist()}, input_max {input_max.tolist()})"
             )
-        rate, at_rest = closed_loop_at_rest(system, scene.start.position, scene.start.yaw, gains)
-        growth = growth_rate_at_rest(system, scene.start.position, scene.start.yaw, gains)
+        rate, growth, at_rest = closed_loop_at_rest(
+            system, scene.start.position, scene.start.yaw, gains
+        )
         if growth > 1e-6 * max(rate, 1.0):
             raise ValueError(
                 f"gains: the closed loop at rest at the start is unstable: a mode grows at "

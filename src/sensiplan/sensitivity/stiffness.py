@@ -74,16 +74,25 @@ def closed_loop_at_rest(
     yaw: float,
     gains: np.ndarray,
     p_c: np.ndarray | None = None,
-) -> tuple[float, np.ndarray]:
-    """(``fastest_mode_rate``, ``rest_inputs``) from one evaluation of the program."""
+) -> tuple[float, float, np.ndarray]:
+    """(``fastest_mode_rate``, growth rate, ``rest_inputs``) from one evaluation of the
+    program; the growth rate [1/s] is the largest real part of the same Jacobian's
+    eigenvalues: > 0 when the gains make the loop at rest unstable (a small error grows like
+    exp(rate t)); inf when the Jacobian is not finite."""
     jac, inputs = _rest_program(system, position, yaw, gains, p_c)
-    return _rate(jac), inputs
+    return _rate(jac), _growth(jac), inputs
 
 
 def _rate(jac: np.ndarray) -> float:
     if not np.all(np.isfinite(jac)):
         return float("inf")
     return float(np.max(np.abs(np.linalg.eigvals(jac)))) if jac.size else 0.0
+
+
+def _growth(jac: np.ndarray) -> float:
+    if not np.all(np.isfinite(jac)):
+        return float("inf")
+    return float(np.max(np.linalg.eigvals(jac).real)) if jac.size else 0.0
 
 
 def fastest_mode_rate(
@@ -97,22 +106,6 @@ def fastest_mode_rate(
     robot at rest on a reference at rest at ``position`` (3,) [m] and ``yaw`` [rad] (nominal
     parameters unless p_c is given; gains (nk,))."""
     return _rate(_rest_program(system, position, yaw, gains, p_c)[0])
-
-
-def growth_rate_at_rest(
-    system: ClosedLoopSystem,
-    position: np.ndarray,
-    yaw: float,
-    gains: np.ndarray,
-    p_c: np.ndarray | None = None,
-) -> float:
-    """The largest real part [1/s] of the eigenvalues of the same Jacobian as
-    ``fastest_mode_rate``: > 0 when the gains make the loop at rest unstable (a small error
-    grows like exp(rate t)); inf when the Jacobian is not finite."""
-    jac = _rest_program(system, position, yaw, gains, p_c)[0]
-    if not np.all(np.isfinite(jac)):
-        return float("inf")
-    return float(np.max(np.linalg.eigvals(jac).real)) if jac.size else 0.0
 
 
 def stable_step_s(rate_per_s: float, factor: float = STEP_FACTOR) -> float:
