@@ -6,6 +6,7 @@ Trajectories are 1 s long (21 samples) and Monte Carlo runs few, to stay fast.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -478,6 +479,42 @@ def test_tubes_warns_when_the_nominal_inputs_themselves_leave_the_bounds(
     maneuver = Path(__file__).parent.parent / "examples" / "maneuver.csv"
     code, stdout, _ = _run(["tubes", maneuver, "--out", tmp_path / "m.csv"], capsys)
     assert code == 0 and "nominal inputs themselves" not in stdout
+
+
+def test_tubes_summary_checks_the_inputs_at_every_substep(system) -> None:
+    """The interpolant's snap jumps at samples and so does u: on examples/maneuver.csv the
+    lowest u - r_u lies between samples, under the lowest at the samples. A lower input bound
+    between the two is crossed only there: the summary says so, at the sample that ends the
+    interval (a review saw `tubes` check one side of each sample only)."""
+    from sensiplan.cli.tubes import summarize_tubes
+    from sensiplan.sensitivity.tubes import compute_tubes, tube_radii
+
+    traj = read_desired_trajectory(Path(__file__).parent.parent / "examples" / "maneuver.csv")
+    tubes = compute_tubes(system, traj, dense_inputs=True)
+    n = tubes.substeps
+    assert n == 5 and tubes.u_dense.shape == ((len(traj.t_s) - 1) * n + 1, 4)
+    assert_close(tubes.u_dense[::n], tubes.u, rtol=1e-12, what="u at the samples")
+    assert_close(tubes.r_u_dense[::n], tubes.r_u, rtol=1e-12, what="r_u at the samples")
+    low_dense = (tubes.u_dense - tubes.r_u_dense).min(axis=1)
+    low_samples = (tubes.u - tubes.r_u).min()
+    assert low_dense.min() < low_samples - 1.0, (low_dense.min(), low_samples)
+    worst = int(np.argmin(low_dense))
+    assert worst % n != 0  # between samples
+    bound = 0.5 * (low_dense.min() + low_samples)
+    u_min, u_max = np.full(4, bound), np.full(4, 20_000.0)
+    summary = summarize_tubes(tubes, u_min, u_max)
+    assert summary["inputs_checked_at"] == "every RK4 substep"
+    assert not summary["inputs_within_bounds"]
+    crossed = np.flatnonzero(low_dense < bound)
+    assert summary["samples_outside_input_bounds"] == len(set(-(-crossed // n)))
+    assert summary["input_tube_range"][0] == pytest.approx(low_dense.min(), rel=1e-12)
+    at_samples = summarize_tubes(dataclasses.replace(tubes, u_dense=None, r_u_dense=None,
+                                                     substeps=None), u_min, u_max)
+    assert at_samples["inputs_checked_at"] == "the samples" and at_samples["inputs_within_bounds"]
+    # the dense radii are eq. 4 of the dense Theta, as at the samples
+    plain = compute_tubes(system, traj)
+    assert plain.u_dense is None
+    assert_close(plain.r_u, tube_radii(tubes.Theta, system.delta_p), rtol=1e-12, what="r_u")
 
 
 def test_the_verdict_summary_names_exits_divergence_and_margin_only_failures(capsys) -> None:

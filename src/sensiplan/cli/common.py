@@ -251,11 +251,12 @@ def load_trajectory(path: str | os.PathLike[str]) -> DesiredTrajectory:
 
 def load_scene(name_or_path: str) -> Any:
     """Load a built-in scene by name or a scene file; its errors become a CliError."""
+    from sensiplan.scenes import SceneError
     from sensiplan.scenes import load_scene as _load_scene
 
     try:
         return _load_scene(name_or_path)
-    except _scene_error_types() as exc:  # its message already names the file and field
+    except SceneError as exc:  # its message already names the file and field
         raise CliError(str(exc)) from exc
     except FileNotFoundError as exc:
         raise CliError(f"scene {name_or_path!r}: no such built-in scene or file ({exc})") from exc
@@ -263,14 +264,6 @@ def load_scene(name_or_path: str) -> Any:
         raise CliError(f"scene {name_or_path!r}: not a UTF-8 TOML text file") from exc
     except (ValueError, OSError) as exc:
         raise CliError(f"scene {name_or_path!r}: {exc}") from exc
-
-
-def _scene_error_types() -> tuple[type[BaseException], ...]:
-    try:
-        from sensiplan.scenes import SceneError
-    except ImportError:
-        return ()
-    return (SceneError,)
 
 
 # ----------------------------------------------------------------------------------------------

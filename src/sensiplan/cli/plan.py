@@ -274,12 +274,10 @@ def check_tubes(args: argparse.Namespace) -> None:
         raise CliError("--tube-bound: 'box' with --tubes gru: the GRU was trained on ellipsoid "
                        "radii (eq. 4) only; use --tubes exact for box tubes, got 'box'")
     if args.tubes == "gru":
-        try:
-            from sensiplan.learning.estimator import resolve_model_dir
+        from sensiplan.learning.estimator import resolve_model_dir
 
+        try:
             resolve_model_dir(args.model)
-        except ImportError as error:
-            raise CliError(f"--tubes gru is not available in this build ({error})") from error
         except ValueError as error:
             where = "the shipped default" if args.model is None else str(args.model)
             raise CliError(

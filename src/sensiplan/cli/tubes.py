@@ -54,7 +54,7 @@ def exact_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarra
     from sensiplan.sensitivity.tubes import compute_tubes
 
     return compute_tubes(system, traj, gains=gains, delta_p=delta_p, method=method,
-                         max_step_s=max_step_s)
+                         max_step_s=max_step_s, dense_inputs=True)
 
 
 def gru_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarray,
@@ -64,11 +64,9 @@ def gru_tubes(system: Any, traj: Any, *, gains: np.ndarray, delta_p: np.ndarray,
     simulated nominal closed loop (the states come from the simulation). ``model``: a folder
     from `sensiplan train` (default: the shipped model); ``offset``: add the card's safety
     offset. A model whose card differs in delta_p, gains or sample time is refused."""
-    try:
-        from sensiplan.learning.estimator import ModelError
-        from sensiplan.learning.estimator import gru_tubes as predict
-    except ImportError as error:  # pragma: no cover - the learning module ships with the package
-        raise CliError(f"--tubes gru is not available in this build ({error})") from error
+    from sensiplan.learning.estimator import ModelError
+    from sensiplan.learning.estimator import gru_tubes as predict
+
     try:
         return predict(system, traj, gains=gains, delta_p=delta_p, method=method,
                        max_step_s=max_step_s, model=model, offset=offset)
@@ -112,16 +110,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def _per_sample(flags: np.ndarray, substeps: int) -> np.ndarray:
+    """Per-sample flags (T,) from flags at every substep (K = (T-1) substeps + 1): sample 0
+    is substep 0, sample k >= 1 any substep after sample k-1 up to k (as the planners' checks)."""
+    inner = flags[1:].reshape(-1, substeps).any(axis=1)
+    return np.concatenate([flags[:1], inner])
+
+
 def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) -> dict[str, Any]:
-    """Numbers printed and recorded: largest radii, input range, bound violations."""
+    """Numbers printed and recorded: largest radii, input range, bound violations. The inputs
+    are checked at every RK4 substep where the tubes have them (exact tubes: the interpolant's
+    snap, and so u, jumps at samples), else at the samples (gru)."""
     t = np.asarray(tubes.t_s)
     r_q = np.asarray(tubes.r_q)
-    u = np.asarray(tubes.u)
-    r_u = np.asarray(tubes.r_u)
+    dense = tubes.u_dense is not None
+    u = np.asarray(tubes.u_dense if dense else tubes.u)
+    r_u = np.asarray(tubes.r_u_dense if dense else tubes.r_u)
     low = u - r_u
     high = u + r_u
     violating = np.any(low < input_min, axis=1) | np.any(high > input_max, axis=1)
     nominal_outside = np.any(u < input_min, axis=1) | np.any(u > input_max, axis=1)
+    if dense:
+        violating = _per_sample(violating, tubes.substeps)
+        nominal_outside = _per_sample(nominal_outside, tubes.substeps)
     r_norm = np.linalg.norm(r_q[:, :3], axis=1)
     return {
         "num_samples": int(len(t)),
@@ -130,6 +141,7 @@ def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) ->
         "max_position_radius_norm_m": float(r_norm.max()),
         "time_of_max_position_radius_s": float(t[int(np.argmax(r_norm))]),
         "max_input_radius": [float(v) for v in r_u.max(axis=0)],
+        "inputs_checked_at": "every RK4 substep" if dense else "the samples",
         "input_range": [float(u.min()), float(u.max())],
         "input_tube_range": [float(low.min()), float(high.max())],
         "input_bounds": [float(np.min(input_min)), float(np.max(input_max))],
@@ -145,15 +157,17 @@ def _print_summary(path: Path, summary: dict[str, Any], estimator: str, method: 
     lo, hi = summary["input_range"]
     tlo, thi = summary["input_tube_range"]
     blo, bhi = summary["input_bounds"]
+    where = ("" if summary["inputs_checked_at"] == "the samples" else
+             " (at the sample or in the interval before it)")
     status = ("inside the bounds" if summary["inputs_within_bounds"] else
-              f"OUTSIDE the bounds at {summary['samples_outside_input_bounds']} samples")
+              f"OUTSIDE the bounds at {summary['samples_outside_input_bounds']} samples{where}")
     print(f"tubes of {path}: {summary['num_samples']} samples over {summary['duration_s']:.3f} s "
           f"({estimator}, {method} bound, internal step <= {max_step_s:g} s)")
     print(f"  max position radius: r_x {1e3 * r['x']:.3f} mm, r_y {1e3 * r['y']:.3f} mm, "
           f"r_z {1e3 * r['z']:.3f} mm; |r| {1e3 * summary['max_position_radius_norm_m']:.3f} mm "
           f"at t = {summary['time_of_max_position_radius_s']:.2f} s")
-    print(f"  inputs u in [{lo:.1f}, {hi:.1f}] (rad/s)^2, with the tube [{tlo:.1f}, {thi:.1f}]; "
-          f"admissible [{blo:g}, {bhi:g}]: {status}")
+    print(f"  inputs u in [{lo:.1f}, {hi:.1f}] (rad/s)^2, with the tube [{tlo:.1f}, {thi:.1f}] "
+          f"(at {summary['inputs_checked_at']}); admissible [{blo:g}, {bhi:g}]: {status}")
     if summary["nominal_samples_outside_input_bounds"]:
         print(f"  warning: the nominal inputs themselves leave the admissible range at "
               f"{summary['nominal_samples_outside_input_bounds']} samples: the real rotors "

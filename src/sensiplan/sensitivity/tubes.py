@@ -114,7 +114,10 @@ class Tubes:
     r_u (T, nu) input radii; Pi (T, nq, np); Theta (T, nu, np); method "ellipsoid" | "box";
     final: the RolloutState at the last sample (to continue from); positions (T, 3) [m] and
     rotations (T, 3, 3) the nominal poses; r_pos (T, 3) [m] world position radii and r_rot
-    (T, 3) [rad] body rotation-vector radii of the pose (None where not computed)."""
+    (T, 3) [rad] body rotation-vector radii of the pose (None where not computed).
+    With ``compute_tubes(..., dense_inputs=True)``: u_dense (K, nu) and r_u_dense (K, nu), the
+    input and its radius at every RK4 substep, K = (T-1) substeps + 1, row k substeps being
+    sample k (at a sample: the interval after it, as u), and ``substeps`` per interval."""
 
     t_s: np.ndarray
     q: np.ndarray
@@ -129,6 +132,9 @@ class Tubes:
     rotations: np.ndarray | None = None
     r_pos: np.ndarray | None = None
     r_rot: np.ndarray | None = None
+    u_dense: np.ndarray | None = None
+    r_u_dense: np.ndarray | None = None
+    substeps: int | None = None
 
     def group_radii(self, system: ClosedLoopSystem, group: str) -> np.ndarray:
         """Radii (T, k) of a named state group, e.g. "position" -> r_x, r_y, r_z."""
@@ -150,10 +156,13 @@ def compute_tubes(
     *,
     p_c: np.ndarray | None = None,
     max_step_s: float = DEFAULT_MAX_STEP_S,
+    dense_inputs: bool = False,
 ) -> Tubes:
     """Simulate the nominal closed loop (p = p_c) along traj with its sensitivity, and return
     the tubes. init defaults to the robot on the first desired state with Pi = 0; delta_p
-    defaults to system.delta_p; gains to system.default_gains."""
+    defaults to system.delta_p; gains to system.default_gains. dense_inputs: also the input
+    and its radius at every RK4 substep (``Tubes.u_dense``, ``r_u_dense``): the interpolant's
+    snap jumps at samples, and so does u, so the samples alone do not bound the inputs."""
     ref = traj.reference_samples()
     p_nominal = system.nominal_params if p_c is None else np.asarray(p_c, dtype=float)
     if init is None:
@@ -178,11 +187,18 @@ def compute_tubes(
         p_c=p_nominal,
         max_step_s=max_step_s,
         with_sensitivity=True,
+        dense=dense_inputs,
     )
     positions, rotations, r_pos, r_rot = _pose_tubes_jit(
         system, out.q, out.Pi, jnp.asarray(dp), method
     )
     cut = lambda a: np.asarray(a)[:t_len]
+    u_dense = r_u_dense = substeps = None
+    if dense_inputs:
+        substeps = (out.u_dense.shape[0] - 1) // (ref_padded.shape[0] - 1)
+        k_len = (t_len - 1) * substeps + 1
+        u_dense = np.asarray(out.u_dense)[:k_len]
+        r_u_dense = np.asarray(tube_radii(out.Theta_dense, dp, method))[:k_len]
     return Tubes(
         t_s=np.asarray(traj.t_s),
         q=cut(out.q),
@@ -197,6 +213,9 @@ def compute_tubes(
         rotations=cut(rotations),
         r_pos=cut(r_pos),
         r_rot=cut(r_rot),
+        u_dense=u_dense,
+        r_u_dense=r_u_dense,
+        substeps=substeps,
     )
 
 
