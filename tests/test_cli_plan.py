@@ -151,6 +151,11 @@ def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> Non
     assert "warning: the goal held at rest for 2 s fails the exact robust check" in err
     result = json.loads((out / "result.json").read_text())
     assert len(result["warnings"]) == 1 and "goal held at rest" in result["warnings"][0]
+    # Planning with learned tubes, the exact check still tests the goal (it did not before).
+    code = main(["plan", str(scene), "--tubes", "gru", "--max-iterations", "3", "--out", str(out)])
+    assert code == 1
+    assert "warning: the goal held at rest for 2 s fails the exact robust check" in \
+        capsys.readouterr().err
     # Lowered by 10 cm the goal passes and no warning is given.
     lower = OPEN_SCENE.replace("position = [0.9, 0.3, 1.1]", "position = [0.9, 0.3, 2.05]")
     scene = _write(tmp_path, "lower.toml", lower)

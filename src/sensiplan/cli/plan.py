@@ -444,8 +444,11 @@ def run(args: argparse.Namespace) -> int:
     compile_time = warm_up(
         estimators, all_batch_sizes=planner_name.endswith("-star"), problem=problem
     )
-    if planner_name in ROBUST_PLANNERS and "exact" in estimators:
-        goal_problem = goal_hover_failure(estimators["exact"], problem.goal)
+    # the exact estimator also checks the goal and diagnoses a stall with --tubes gru (and
+    # writes the tubes of a plan): the learned tubes approximate it
+    exact = _exact_estimator(context, estimators) if planner_name in ROBUST_PLANNERS else None
+    if exact is not None:
+        goal_problem = goal_hover_failure(exact, problem.goal)
         if goal_problem is not None:
             warnings.append(
                 f"the goal held at rest for {GOAL_HOVER_S:g} s fails the exact robust check "
@@ -476,7 +479,7 @@ def run(args: argparse.Namespace) -> int:
     tubes = None
     if result.solved:
         print(f"verifying with {args.mc_runs} Monte Carlo runs ...", file=sys.stderr)
-        exact = _exact_estimator(context, estimators)
+        exact = exact if exact is not None else _exact_estimator(context, estimators)
         verdict, run_positions = judge_plan(
             result, context, scene, args.mc_runs, args.seed, exact, sampling=args.mc_sampling
         )
@@ -490,8 +493,8 @@ def run(args: argparse.Namespace) -> int:
     payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
     payload["warnings"] = warnings
     stall = None
-    if not result.solved and planner_name in ROBUST_PLANNERS and "exact" in estimators:
-        stall = stall_diagnosis(problem, result, estimators["exact"])
+    if not result.solved and exact is not None:
+        stall = stall_diagnosis(problem, result, exact)
     payload["stall"] = stall
     if tubes is not None:
         payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
