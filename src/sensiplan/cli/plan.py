@@ -16,7 +16,7 @@ DIR receives:
                  tree_size, duration_s, verdict (the Monte Carlo verdict: success_rate 0..1,
                  runs, ...), warnings (also printed before planning: options without effect
                  on the planner, a scene's waypoints and rings, which plan does not fly
-                 through, and, for r-sarrt and r-sarrt-star with exact tubes, a goal whose
+                 through, and, for r-sarrt and r-sarrt-star (exact or gru tubes), a goal whose
                  robot, held at rest there for 2 s, fails the exact robust check), the seed,
                  versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
