@@ -476,6 +476,64 @@ def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
     assert f"reaches {100 * stall['hover_tube_m']:.1f} cm to either side" in printed
 
 
+DIAGONAL_WALL = """
+name = "diagonal"
+[workspace]
+min = [-3.0, -3.0, 0.0]
+max = [3.0, 3.0, 2.5]
+[start]
+position = [-1.5, -1.5, 1.1]
+[goal]
+position = [1.5, 1.5, 1.1]
+[planning]
+yaw = "fixed"
+[[obstacles]]
+kind = "box"
+center = [-1.2728, 1.2728, 1.25]
+half_extents = [0.01, 1.4, 1.25]
+yaw_pitch_roll_deg = [45.0, 0.0, 0.0]
+[[obstacles]]
+kind = "box"
+center = [1.2728, -1.2728, 1.25]
+half_extents = [0.01, 1.4, 1.25]
+yaw_pitch_roll_deg = [45.0, 0.0, 0.0]
+[[obstacles]]
+kind = "box"
+center = [0.0, 0.0, 0.46]
+half_extents = [0.01, 0.4, 0.46]
+yaw_pitch_roll_deg = [45.0, 0.0, 0.0]
+[[obstacles]]
+kind = "box"
+center = [0.0, 0.0, 1.88]
+half_extents = [0.01, 0.4, 0.62]
+yaw_pitch_roll_deg = [45.0, 0.0, 0.0]
+"""
+
+
+def test_the_stall_room_is_measured_where_a_diagonal_wall_is_narrowest(tmp_path) -> None:
+    """A 2 cm wall at 45 degrees with a 0.80 m opening along it, the robot's yaw fixed at 0: its
+    0.5 m square spans 0.5 sqrt(2) m along the wall, which leaves (0.80 - 0.707) / 2 = 4.6 cm
+    per side inside the wall's 2 cm slab. The guide's points (5 cm apart) straddle the slab and
+    have 6.0 cm there (a review); measured every 5 mm, the diagnosis finds the 4.6 cm."""
+    from sensiplan.cli.plan import stall_diagnosis
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator
+    from sensiplan.planners.sampling import problem_guide
+
+    scene = load_scene(_write(tmp_path, "diagonal.toml", DIAGONAL_WALL))
+    problem = PlanningProblem.from_scene(scene)
+    guide = problem_guide(problem)
+    crossing = guide.arc_length_m[np.argmin(np.abs(guide.points[:, :2].sum(axis=1)))]
+    result = SimpleNamespace(status="timeout", stats={"sampler": {"frontier_m": crossing - 0.3}})
+    exact = make_estimator("exact", EstimatorContext.from_scene(scene,
+                                                                system=make_quadrotor_system()))
+    stall = stall_diagnosis(problem, result, exact)
+    room = (0.80 - 0.5 * np.sqrt(2.0)) / 2.0
+    assert room - 0.0025 <= stall["room_per_side_m"] <= room + 1e-9, stall["room_per_side_m"]
+    assert abs(stall["arc_length_m"] - crossing) < 0.03
+    assert stall["tube_fits"] == (stall["hover_tube_m"] < stall["room_per_side_m"])
+
+
 def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_path) -> None:
     """tests/scenes/event_window.toml adds 0.1 kg at 0.5 s. The planners' tubes cover the
     scene's box widened by |delta_param| of every event (the true mass is within it whether or

@@ -517,6 +517,8 @@ GOAL_HOVER_S = 2.0
 
 #: ``stall_diagnosis``: how far past the tree's frontier along the guide it looks [m].
 STALL_LOOKAHEAD_M = 0.6
+#: ``stall_diagnosis``: the spacing of the points it measures along the guide [m].
+STALL_STEP_M = 0.005
 
 
 def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
@@ -534,9 +536,9 @@ def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
 
 def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     """Where a robust planner that timed out on a guided problem stalled, and whether a tube
-    fits there: the narrowest guide point (exact free interval of the robot box across the
-    path at the guide grid's yaws, ``guide.free_interval_across``) within STALL_LOOKAHEAD_M
-    past the tree's frontier (``stats["sampler"]["frontier_m"]``), and the exact position tube
+    fits there: the narrowest point along the guide, measured every STALL_STEP_M (exact free
+    interval of the robot box across the path at the guide grid's yaws,
+    ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier (``stats["sampler"]["frontier_m"]``), and the exact position tube
     of a 2 s hover there from rest, at the grid yaw where it is smallest, projected on the
     narrow axis (sum_i |a_i| r_i). The hover is a hint, not a bound: a trajectory flying
     through has a tube of its own (larger with tracking error, smaller where it has not yet
@@ -551,20 +553,26 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
             or problem.sampling is None or problem.sampling.frontier_fraction <= 0):
         return None
     front = float(sampler["frontier_m"])
-    ahead = (guide.arc_length_m >= front) & (guide.arc_length_m <= front + STALL_LOOKAHEAD_M)
-    ahead[[0, -1]] = False  # the start and goal states are checked by themselves
+    # Every STALL_STEP_M along the guide between its points (5 cm apart): a wall crossed at 45
+    # degrees is narrowest in its plane, which the guide's points straddle (a review measured
+    # 6.0 cm of room at the points around a 4.6 cm crossing).
+    arc = guide.arc_length_m
+    first, last = max(front, arc[0] + 1e-9), min(front + STALL_LOOKAHEAD_M, arc[-1] - 1e-9)
+    at_arc = np.arange(first, last, STALL_STEP_M) if last > first else np.zeros(0)
+    points = np.stack([np.interp(at_arc, arc, guide.points[:, i]) for i in range(3)], axis=1)
+    tangents = np.stack([np.interp(at_arc, arc, guide.tangents[:, i]) for i in range(3)], axis=1)
     reach_m, step_m = 0.4, 0.0025
     best = None
-    for i in np.flatnonzero(ahead):
-        axes, ends = free_interval_across(problem.scene, guide.points[i], guide.tangents[i],
+    for point, tangent, at in zip(points, tangents, at_arc, strict=True):
+        axes, ends = free_interval_across(problem.scene, point, tangent / np.linalg.norm(tangent),
                                           guide.grid.yaws, reach_m, step_m)  # fmt: skip
         half = 0.5 * ends.sum(axis=1)
         k = int(np.argmin(half))
         if np.any(ends[k] >= reach_m - 1e-12):
             continue  # open on one side within the reach: no narrow interval to measure
         if best is None or half[k] < best[0]:
-            centre = guide.points[i] + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
-            best = (float(half[k]), centre, axes[k], float(guide.arc_length_m[i]))
+            centre = point + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
+            best = (float(half[k]), centre, axes[k], float(at))
     if best is None:
         return None
     room, centre, axis, at = best
