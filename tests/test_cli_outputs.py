@@ -397,3 +397,20 @@ def test_ctrl_c_swallowed_by_a_finaliser_still_stops_the_run(tmp_path) -> None:
     # without the hook the sleep ends and the AssertionError exits with 1 and a traceback
     assert run.returncode == 130, (run.returncode, run.stderr[-2000:])
     assert one_line(run.stderr) == "sensiplan tubes: interrupted"
+
+
+def test_results_become_json_one_way_with_null_for_non_finite_numbers() -> None:
+    """One conversion for result.json, npz metadata and the benchmark's records (there were
+    two: one wrote NaN as null, the other as the string 'nan')."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from sensiplan.atomic import to_jsonable
+    from sensiplan.cli import common
+    from sensiplan.experiments import benchmark
+
+    value = {"a": float("nan"), "b": np.float32(np.inf), "c": jnp.array([1.0, jnp.nan]),
+             "d": Path("x") / "y", "e": (np.int64(3), np.bool_(True)), 4: None}
+    assert to_jsonable(value) == {"a": None, "b": None, "c": [1.0, None], "d": "x/y",
+                                  "e": [3, True], "4": None}
+    assert common.to_jsonable is to_jsonable and benchmark.to_jsonable is to_jsonable

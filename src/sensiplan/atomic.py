@@ -1,14 +1,19 @@
-"""Atomic file writes: results appear whole or not at all (long jobs can be killed any time)."""
+"""Atomic file writes: results appear whole or not at all (long jobs can be killed any time);
+``to_jsonable``, the one conversion of results to JSON values."""
 
 from __future__ import annotations
 
+import math
 import os
+import sys
 import tempfile
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
+
+import numpy as np
 
 # The process umask, read once (os.umask can only be read by setting it).
 _UMASK = os.umask(0)
@@ -62,3 +67,26 @@ def save_figure_atomic(fig: Any, path: str | os.PathLike[str], **savefig_kwargs:
         warnings.filterwarnings("ignore", message="Glyph .* missing from", category=UserWarning)
         fig.savefig(handle, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
     return path
+
+
+def to_jsonable(value: Any) -> Any:
+    """Numpy and JAX values, paths and tuples as JSON values; a non-finite float as null (JSON
+    has no NaN or infinity: null reads as "none", as in a failed plan's unset fields)."""
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    jax = sys.modules.get("jax")  # a JAX array only exists once jax is imported
+    if isinstance(value, np.ndarray) or (jax is not None and isinstance(value, jax.Array)):
+        return to_jsonable(np.asarray(value).tolist())
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from sensiplan.atomic import atomic_open
+from sensiplan.atomic import atomic_open, to_jsonable
 from sensiplan.cli import CliError
 from sensiplan.trajectory import DesiredTrajectory
 from sensiplan.trajectory_io import TrajectoryFileError, read_desired_trajectory
@@ -317,28 +317,6 @@ def run_metadata(command: str, argv_args: argparse.Namespace, seed: int | None,
         "versions": versions(),
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
-
-
-def to_jsonable(value: Any) -> Any:
-    """Convert numpy values, paths and tuples to JSON types; non-finite floats to strings."""
-    if isinstance(value, Mapping):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else repr(value)
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    if value is None or isinstance(value, str):
-        return value
-    return str(value)
 
 
 def prepare_output_path(path: str | os.PathLike[str], option: str) -> Path:

@@ -538,8 +538,9 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     """Where a robust planner that timed out on a guided problem stalled, and whether a tube
     fits there: the narrowest point along the guide, measured every STALL_STEP_M (exact free
     interval of the robot box across the path at the guide grid's yaws,
-    ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier (``stats["sampler"]["frontier_m"]``), and the exact position tube
-    of a 2 s hover there from rest, at the grid yaw where it is smallest, projected on the
+    ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
+    (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there from
+    rest, at the grid yaw where it is smallest, projected on the
     narrow axis (sum_i |a_i| r_i). The hover is a hint, not a bound: a trajectory flying
     through has a tube of its own (larger with tracking error, smaller where it has not yet
     built up). None without a guide, without frontier draws (the frontier is not tracked),

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 import statistics
 import time
@@ -32,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from sensiplan.atomic import atomic_open
+from sensiplan.atomic import atomic_open, to_jsonable
 from sensiplan.planners import (
     EstimatorContext,
     PlannerResult,
@@ -94,9 +93,7 @@ def warm_up(
     that planning times hold no compilation; returns the seconds it took."""
     started = time.perf_counter()
     for estimator in estimators.values():
-        warm = getattr(estimator, "warmup", None)
-        if warm is not None:
-            warm(None if all_batch_sizes else (1,))
+        estimator.warmup(None if all_batch_sizes else (1,))
     if problem is not None:
         start, goal = flat_vector(problem.start), flat_vector(problem.goal)
         steering = problem.steering
@@ -237,24 +234,8 @@ class RecordStore:
 
     def append(self, record: PlanRecord) -> None:
         self.records.append(record)
-        text = "".join(json.dumps(_jsonable(asdict(r))) + "\n" for r in self.records)
+        text = "".join(json.dumps(to_jsonable(asdict(r))) + "\n" for r in self.records)
         _write_text_atomic(self.path, text)
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if hasattr(value, "item"):
-        return _jsonable(value.item())
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    if value is None or isinstance(value, str | int | float | bool):
-        return value
-    return str(value)
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -326,4 +307,4 @@ def write_tables(out_dir: Path, rows: Sequence[dict[str, Any]], metadata: dict[s
     _write_text_atomic(out_dir / "table.md", table_markdown(rows))
     _write_text_atomic(out_dir / "table.csv", table_csv(rows))
     payload = {"rows": list(rows), "metadata": metadata}
-    _write_text_atomic(out_dir / "table.json", json.dumps(_jsonable(payload), indent=2) + "\n")
+    _write_text_atomic(out_dir / "table.json", json.dumps(to_jsonable(payload), indent=2) + "\n")

@@ -114,6 +114,10 @@ class TubeEstimator(abc.ABC):
     ) -> list[EdgeResult]:
         """Check each edge flown from the matching parent state (batched where possible)."""
 
+    def warmup(self, batches: Sequence[int] | None = None) -> None:  # noqa: B027 (a no-op)
+        """Compile what ``evaluate`` runs for these batch sizes (None: every bucket) before a
+        planner's clock starts; an estimator with nothing to compile keeps this no-op."""
+
 
 # ----------------------------------------------------------------------------------------------
 # Flat states (adapter around steering.FlatState so the core only handles 12-vectors)
