@@ -414,3 +414,13 @@ def test_results_become_json_one_way_with_null_for_non_finite_numbers() -> None:
     assert to_jsonable(value) == {"a": None, "b": None, "c": [1.0, None], "d": "x/y",
                                   "e": [3, True], "4": None}
     assert common.to_jsonable is to_jsonable and benchmark.to_jsonable is to_jsonable
+
+
+@pytest.mark.parametrize("argv", [["tubes", "examples/maneuver.csv", "--out"],
+                                  ["simulate", "examples/maneuver.csv", "--out"],
+                                  ["tubes", "examples/maneuver.csv", "--out", "t.csv", "--plot"]])
+def test_an_output_file_ending_in_a_slash_is_refused(argv, tmp_path, capsys) -> None:
+    # Path() drops the slash: `--out results/` was written as a file named results
+    code, _, err = run_cli([*argv, f"{tmp_path}/results/"], capsys)
+    assert code == 2 and "ends in a slash, which names a folder" in one_line(err)
+    assert not (tmp_path / "results").exists()

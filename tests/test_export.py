@@ -399,6 +399,13 @@ def test_a_tiny_last_interval_is_merged_not_overflowed(tmp_path, capsys):
     summary = capsys.readouterr().out
     assert "11 degree-7 pieces" in summary, summary
     assert "7 sample intervals each but the last, which spans 10" in summary, summary
+    # one piece: the remainder merged into it, it spans all 80 (a review read "53 each")
+    assert main(["export", str(fast), "--format", "crazyflie", "--out", str(out),
+                 "--max-pieces", "1"]) == 0  # fmt: skip
+    summary = capsys.readouterr().out
+    _, table = _read_csv(out)
+    assert len(table) == 1 and table[0, 0] == pytest.approx(_fast_trajectory().duration_s)
+    assert "one degree-7 piece of" in summary and "spanning all 80 sample intervals" in summary
     # PX4 counts whole microseconds: two samples 10 ns apart are refused, naming them
     code = main(["export", str(source), "--format", "px4", "--out", str(tmp_path / "p.csv")])
     err = capsys.readouterr().err
@@ -413,3 +420,38 @@ def test_a_start_time_beyond_ros_time_is_refused_before_it_is_converted(result_d
                      str(tmp_path / "b"), "--start-time", text])  # fmt: skip
         err = capsys.readouterr().err
         assert code == 2 and "beyond ROS 2 time's 2147483647 s" in err and err.count("\n") == 1
+
+
+def test_an_export_never_replaces_another_commands_results(result_dir, tmp_path, capsys):
+    """A review replaced another plan's result.json and trajectory.csv, and a bag's
+    metadata.yaml, with exports (rc 0): files another command's results record are refused,
+    a new file beside them is written; a path ending in a slash names a folder."""
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    for name in ("trajectory.csv", "tubes.csv"):
+        (victim / name).write_text(name)
+    record = json.dumps({"command": "sensiplan plan", "status": "exact_solution",
+                         "files": {"trajectory.csv": "0" * 64, "tubes.csv": "0" * 64}})
+    (victim / "result.json").write_text(record)
+    for name, fmt in (("result.json", "px4"), ("trajectory.csv", "crazyflie"),
+                      ("tubes.csv", "px4")):
+        code = main(["export", str(result_dir), "--format", fmt, "--out", str(victim / name)])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1, err
+        assert f"is part of the result of `sensiplan plan` in {victim}" in err, err
+    assert (victim / "result.json").read_text() == record
+    assert (victim / "trajectory.csv").read_text() == "trajectory.csv"
+    assert main(["export", str(result_dir), "--format", "px4",
+                 "--out", str(victim / "px4.csv")]) == 0  # fmt: skip
+    bag = tmp_path / "bag"
+    assert main(["export", str(result_dir), "--format", "ros2-bag", "--out", str(bag)]) == 0
+    metadata = (bag / "metadata.yaml").read_text()
+    capsys.readouterr()
+    code = main(["export", str(result_dir), "--format", "px4", "--out", str(bag / "metadata.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"is part of the ROS 2 bag {bag}" in err, err
+    assert (bag / "metadata.yaml").read_text() == metadata
+    code = main(["export", str(result_dir), "--format", "px4", "--out", f"{tmp_path}/new/"])
+    err = capsys.readouterr().err
+    assert code == 2 and "ends in a slash, which names a folder" in err, err
+    assert not (tmp_path / "new").exists()

@@ -35,6 +35,7 @@ from sensiplan.cli import CliError
 from sensiplan.cli.common import (
     file_sha256,
     load_scene,
+    output_file_path,
     positive_int,
     positive_seconds,
     prepare_output_path,
@@ -109,7 +110,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--ompl-log",
-        type=Path,
+        type=output_file_path,
         default=None,
         metavar="FILE",
         help="also write the records as an OMPL benchmark log (for ompl_benchmark_statistics.py "

@@ -319,6 +319,15 @@ def run_metadata(command: str, argv_args: argparse.Namespace, seed: int | None,
     }
 
 
+def output_file_path(text: str) -> Path:
+    """argparse type of an output file option: a path ending in a slash names a folder, which
+    ``Path`` would silently drop (a review's ``--out results/`` became a file ``results``)."""
+    if text.endswith(("/", os.sep)):
+        raise argparse.ArgumentTypeError(f"{text!r} ends in a slash, which names a folder; "
+                                         "give a file name")
+    return Path(text)
+
+
 def prepare_output_path(path: str | os.PathLike[str], option: str) -> Path:
     """Make the parent folder of an output file, check that it can be written and lock the
     file (``sensiplan.cli.outputs.prepare_output_file``); refuse a path that is a folder."""

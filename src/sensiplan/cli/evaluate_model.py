@@ -27,6 +27,7 @@ from sensiplan.cli.common import (
     add_offset_arguments,
     add_seed_argument,
     check_offset_arguments,
+    output_file_path,
     prepare_output_path,
     run_metadata,
     write_json_atomic,
@@ -42,8 +43,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("model", metavar="MODEL", help="model directory (weights.eqx + card.json)")
     p.add_argument("data", metavar="DATA", help="the training dataset (validation split)")
     p.add_argument("test", metavar="TEST", nargs="?", default=None, help="a test dataset")
-    p.add_argument("--out", default="out/evaluate_model/eval.json", help="JSON report")
-    p.add_argument("--plot", default=None, help="Fig. 3 PNG (default: beside --out)")
+    p.add_argument("--out", default="out/evaluate_model/eval.json", type=output_file_path,
+                   help="JSON report")
+    p.add_argument("--plot", default=None, type=output_file_path,
+                   help="Fig. 3 PNG (default: beside --out)")
     p.add_argument("--update-card", action="store_true",
                    help="also store the results in MODEL/card.json (errors.validation/test)")
     add_offset_arguments(

@@ -74,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="a plan result folder (with trajectory.csv) or a trajectory CSV")
     parser.add_argument("--format", required=True, dest="export_format", metavar="F",
                         help=f"one of {', '.join(FORMATS)}")
-    parser.add_argument("--out", required=True, type=Path, metavar="PATH",
+    parser.add_argument("--out", required=True, metavar="PATH",
                         help="the bag folder (ros2-bag) or CSV file (px4, crazyflie) to write")
     parser.add_argument("--frame-id", default="world", metavar="F",
                         help="ros2-bag: frame_id of the messages (default world)")
@@ -219,14 +219,14 @@ def run(args: argparse.Namespace) -> int:
               f"/sensiplan/trajectory trajectory_msgs/msg/MultiDOFJointTrajectory, {samples}, "
               f"frame {args.frame_id}, from {stamp})")  # fmt: skip
     elif fmt == "px4":
-        prepare_output_file(out, "--out")
+        prepare_output_file(args.out, "--out")  # the raw text: a final slash names a folder
         try:
             write_px4_csv(out, traj)
         except ValueError as error:
             raise CliError(f"{args.result_dir}: {error}") from error
         print(f"wrote {out} (PX4 TrajectorySetpoint fields in NED, {samples})")
     else:
-        prepare_output_file(out, "--out")
+        prepare_output_file(args.out, "--out")  # the raw text: a final slash names a folder
         try:
             fit = write_crazyflie_csv(out, traj, max_pieces)
         except ValueError as error:
@@ -238,11 +238,14 @@ def run(args: argparse.Namespace) -> int:
         k, last = fit.samples_per_piece, fit.last_piece_intervals
         if fit.exact:
             span = f"one sample interval each, the tracked trajectory: {off}"
+        elif fit.pieces == 1:  # the short remainder merged into it: it spans them all
+            span = f"spanning all {last} sample intervals: {off}"
         else:
             each = "one sample interval" if k == 1 else f"{k} sample intervals"
-            rest = "" if last == k or fit.pieces == 1 else f" but the last, which spans {last}"
+            rest = "" if last == k else f" but the last, which spans {last}"
             span = f"{each} each{rest}: {off}"
-        print(f"wrote {out} (Crazyflie uav_trajectories CSV, {fit.pieces} degree-7 pieces of "
+        pieces = "one degree-7 piece" if fit.pieces == 1 else f"{fit.pieces} degree-7 pieces"
+        print(f"wrote {out} (Crazyflie uav_trajectories CSV, {pieces} of "
               f"{samples}, {span}; the firmware holds {CRAZYFLIE_MAX_PIECES}: "
               f"{'fits' if fits else 'does not fit'})")  # fmt: skip
         if not fits:

@@ -122,12 +122,48 @@ def _refuse_another_commands_folder(folder: Path, option: str) -> None:
                        "another folder")
 
 
+def _refuse_another_commands_file(path: Path, option: str) -> None:
+    """Refuse (CliError) replacing an existing file that is part of another command's results:
+    any file of a benchmark's, dataset's or model's folder or of a ROS 2 bag folder, and a
+    result.json written by another command or a file its ``files`` records (a review replaced
+    another plan's result.json and trajectory.csv with exports). New files may go anywhere."""
+    if not path.is_file():
+        return
+    folder = path.parent
+    for marker, (what, owners) in _FOLDER_MARKERS.items():
+        if (folder / marker).is_file() and current_command not in owners:
+            raise CliError(f"{option}: {path} belongs to {what} ({folder / marker}); give "
+                           "another file")
+    try:
+        bag = "rosbag2_bagfile_information" in (folder / "metadata.yaml").read_text("utf-8")
+    except (OSError, UnicodeDecodeError):
+        bag = False
+    if bag:
+        raise CliError(f"{option}: {path} is part of the ROS 2 bag {folder} (metadata.yaml); "
+                       "give another file")
+    try:
+        recorded = json.loads((folder / "result.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    if not isinstance(recorded, dict):
+        return
+    command, files = recorded.get("command"), recorded.get("files")
+    if (isinstance(command, str) and command.startswith("sensiplan ") and command != current_command
+            and (path.name == "result.json" or (isinstance(files, dict) and path.name in files))):
+        raise CliError(f"{option}: {path} is part of the result of `{command}` in {folder} "
+                       "(its result.json records it); give another file")
+
+
 def prepare_output_file(path: str | os.PathLike[str], option: str,
                         lock: bool = True) -> Path:
     """Create the folder of the output file ``path`` if needed, check that it can be written
-    (a file there is replaced, a folder or other non-regular file is refused) and lock it."""
+    (a file there is replaced, unless it is part of another command's results; a folder or
+    other non-regular file is refused) and lock it."""
     if not os.fspath(path).strip():  # Path("") is the current folder
         raise CliError(f"{option}: the path is empty; give a file name")
+    if os.fspath(path).endswith(("/", os.sep)):  # Path() drops the slash that means a folder
+        raise CliError(f"{option}: {os.fspath(path)} ends in a slash, which names a folder; "
+                       "give a file name")
     path = Path(path)
     if path.is_dir():
         raise CliError(f"{option}: {path} is a folder; give a file name")
@@ -140,6 +176,7 @@ def prepare_output_file(path: str | os.PathLike[str], option: str,
     if resolved in _INPUTS:
         raise CliError(f"{option}: {path} is also this command's {_INPUTS[resolved]}, which "
                        "writing it would destroy; give another file")
+    _refuse_another_commands_file(path, option)
     if _OUTPUTS.get(resolved, option) != option:
         raise CliError(f"{option}: {path} is also the {_OUTPUTS[resolved]} file; give "
                        "another file")

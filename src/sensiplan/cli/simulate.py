@@ -48,6 +48,7 @@ from sensiplan.cli.common import (
     load_scene,
     load_trajectory,
     monte_carlo_runs,
+    output_file_path,
     parse_delta_p,
     parse_gains,
     prepare_output_path,
@@ -73,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sampling", choices=("box", "ellipsoid"), default="box",
                         help="draw p uniformly in the delta_p box or inside the delta_p "
                              "ellipsoid (default box)")
-    parser.add_argument("--out", type=Path, default=None, metavar="RUNS.npz",
+    parser.add_argument("--out", type=output_file_path, default=None, metavar="RUNS.npz",
                         help="write the runs: arrays t, p, position, attitude, states, "
                              "inputs, nominal_position, nominal_states, nominal_inputs, "
                              "state_names, input_names, param_names, metadata (shapes and "
@@ -83,7 +84,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "default: at the file's samples)")
     parser.add_argument("--scene", default=None, metavar="NAME_OR_PATH",
                         help="judge the runs against a scene (built-in name or TOML file)")
-    parser.add_argument("--report", type=Path, default=None, metavar="VERDICT.json",
+    parser.add_argument("--report", type=output_file_path, default=None, metavar="VERDICT.json",
                         help="with --scene: write the verdict as JSON")
     add_gains_argument(parser)
     add_delta_p_argument(parser)

@@ -33,6 +33,7 @@ from sensiplan.cli.common import (
     check_rk4_step,
     file_sha256,
     load_trajectory,
+    output_file_path,
     parse_delta_p,
     parse_gains,
     positive_seconds,
@@ -87,7 +88,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("trajectory", type=Path, metavar="TRAJ.csv",
                         help="desired trajectory CSV (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az)")
-    parser.add_argument("--out", type=Path, required=True, metavar="TUBES.csv",
+    parser.add_argument("--out", type=output_file_path, required=True, metavar="TUBES.csv",
                         help="output tubes CSV")
     parser.add_argument("--method", choices=("ellipsoid", "box"), default="ellipsoid",
                         help="radius formula: ellipsoid sqrt(diag(Pi W Pi^T)) (paper eq. 4) or "
@@ -102,7 +103,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--max-step", dest="max_step_s", type=float, default=0.01,
                         metavar="S",
                         help="largest internal RK4 step [s], 0.0001 to 0.05 (default 0.01)")
-    parser.add_argument("--plot", type=Path, default=None, metavar="TUBES.png",
+    parser.add_argument("--plot", type=output_file_path, default=None, metavar="TUBES.png",
                         help="also draw the tube figure (PNG, PDF or SVG)")
     add_gains_argument(parser)
     add_delta_p_argument(parser)

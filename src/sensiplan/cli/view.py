@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from sensiplan.cli import CliError
-from sensiplan.cli.common import add_seed_argument, load_scene
+from sensiplan.cli.common import add_seed_argument, load_scene, output_file_path
 from sensiplan.cli.outputs import check_recorded_outputs, prepare_output_file, register_inputs
 
 
@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--report", type=Path, default=None, metavar="VERDICT.json",
                         help="the verdict of those runs (from `sensiplan simulate --scene S "
                         "--report`): colours them by outcome")  # fmt: skip
-    parser.add_argument("--out", type=Path, default=None, metavar="FILE",
+    parser.add_argument("--out", type=output_file_path, default=None, metavar="FILE",
                         help="the page to write (default RESULT_DIR/plan.html)")
     add_seed_argument(parser, note="; view draws nothing, so the page does not depend on it "
                       "(it shows the seed of the plan, from result.json)")

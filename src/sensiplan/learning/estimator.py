@@ -418,8 +418,9 @@ class GruTubes(NamedTuple):
     t_s (T,) [s]; q (T, 13) nominal simulated state; u (T, 4) GRU nominal inputs [(rad/s)^2];
     r_q (T, 13) [state units]: GRU radii for x, y, z, NaN for states the GRU does not predict;
     r_u (T, 4) GRU input radii; u_simulated (T, 4) the nominal simulation's inputs;
-    offset_applied: whether the card's safety offset was added to the radii; r_rot: None (the
-    GRU predicts no orientation radii; the field keeps the `Tubes` layout)."""
+    offset_applied: whether the card's safety offset was added to the radii; r_rot, u_dense,
+    r_u_dense, substeps: None (the GRU predicts no orientation radii and only at the samples;
+    the fields keep the `Tubes` layout)."""
 
     t_s: np.ndarray
     q: np.ndarray
@@ -429,6 +430,9 @@ class GruTubes(NamedTuple):
     u_simulated: np.ndarray
     offset_applied: bool
     r_rot: np.ndarray | None = None
+    u_dense: np.ndarray | None = None
+    r_u_dense: np.ndarray | None = None
+    substeps: int | None = None
 
 
 def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,
