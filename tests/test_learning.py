@@ -752,3 +752,44 @@ def test_the_card_refuses_steering_bounds_beyond_the_training_references() -> No
     with pytest.raises(ModelError, match=r"bounds.a_max' is \[1.5, 1.5, 1.5, 0.25\] but the "
                                          r"scene's steering bounds are \[6.0"):
         check_card(card, bounds=faster)
+
+
+def test_evaluate_model_scores_only_the_training_data_and_records_what_it_scored(
+    uninterrupted, tmp_path, capsys
+):
+    """A review scored a model on another dataset as its "validation" split (exit 0, no word)
+    and found no digest of the data or weights in EVAL.json; --update-card then failed on a
+    path in the card (a traceback). The card's dataset digest now decides, and the report
+    records the digests."""
+    import hashlib
+    import shutil
+
+    from sensiplan.cli import main
+    from sensiplan.learning.train import dataset_digest
+
+    _, directory, _, _ = uninterrupted
+    model = tmp_path / "model"
+    assert main(["train", str(directory), "--hidden", "4", "--epochs", "2", "--batch-size", "2",
+                 "--no-progress", "--seed", "1", "--out", str(model)]) == 0  # fmt: skip
+    capsys.readouterr()
+    other = tmp_path / "other"
+    shutil.copytree(directory, other)
+    shard = sorted(other.glob("shard_*.npz"))[0]
+    arrays = ds.read_shard(shard)
+    arrays["labels"] = arrays["labels"] * np.float32(1.5)
+    ds.write_shard(shard, arrays)
+    code = main(["evaluate-model", str(model), str(other), "--out", str(tmp_path / "e.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "holds other data" in err, err
+    assert not (tmp_path / "e.json").exists()
+    # the training data as DATA, the other as TEST; the card updated (it failed before)
+    code = main(["evaluate-model", str(model), str(directory), str(other), "--update-card",
+                 "--out", str(tmp_path / "e.json")])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    run = json.loads((tmp_path / "e.json").read_text())["run"]["parameters"]
+    assert run["data_sha256"] == dataset_digest(ds.load_dataset(directory))
+    assert run["test_sha256"] == dataset_digest(ds.load_dataset(other)) != run["data_sha256"]
+    weights = (model / "weights.eqx").read_bytes()
+    assert run["weights_sha256"] == hashlib.sha256(weights).hexdigest()
+    card = json.loads((model / "card.json").read_text())
+    assert card["errors"]["evaluated_by"]["parameters"]["data_sha256"] == run["data_sha256"]

@@ -18,6 +18,7 @@ a Fig. 3-style plot along one test trajectory (--plot, default MODEL_eval_fig3.p
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from sensiplan.cli.common import (
     add_offset_arguments,
     add_seed_argument,
     check_offset_arguments,
+    file_sha256,
     output_file_path,
     prepare_output_path,
     run_metadata,
@@ -79,8 +81,14 @@ def run(args: argparse.Namespace) -> int:
         offset_for_rule,
         predict_sequences,
     )
-    from sensiplan.learning.gru import ModelError, card_feature_set, check_card, load_model
-    from sensiplan.learning.train import split_indices
+    from sensiplan.learning.gru import (
+        WEIGHTS_FILE,
+        ModelError,
+        card_feature_set,
+        check_card,
+        load_model,
+    )
+    from sensiplan.learning.train import dataset_digest, split_indices
     from sensiplan.plots.learning import plot_prediction_norms
 
     out = prepare_output_path(args.out, "--out")
@@ -107,6 +115,20 @@ def run(args: argparse.Namespace) -> int:
                                           feature_set=feature_set)
     except DatasetError as exc:
         raise CliError(str(exc)) from exc
+    digests = {"data_sha256": dataset_digest(data)}
+    if "test" in splits:
+        digests["test_sha256"] = dataset_digest(splits["test"])
+    trained_on = card.get("dataset", {}).get("sha256")
+    if trained_on is None:
+        print(f"sensiplan evaluate-model: note: {args.model}/card.json records no dataset "
+              "digest (an earlier sensiplan trained it): DATA cannot be checked to be its "
+              "training dataset", file=sys.stderr)
+    elif trained_on != digests["data_sha256"]:
+        raise CliError(
+            f"DATA: {args.data} holds other data ({digests['data_sha256'][:12]}...) than "
+            f"{args.model} was trained on (its card's dataset.sha256 {trained_on[:12]}...): the "
+            "card's split would not pick its validation trajectories; give the training "
+            "dataset as DATA (other data go in TEST)")
     for split in splits.values():
         try:
             check_card(card, delta_p=split.manifest["delta_p"], gains=split.manifest["gains"],
@@ -170,7 +192,9 @@ def run(args: argparse.Namespace) -> int:
                           title=f"{Path(args.model).name}: trajectory {int(split.index[row])} of "
                                 f"{Path(split.directory).name}")
     report = {"run": run_metadata("evaluate-model", args, args.seed,
-                                  {"model": str(args.model), "data": args.data, "test": args.test}),
+                                  {"model": str(args.model), "data": args.data, "test": args.test,
+                                   "weights_sha256": file_sha256(Path(args.model) / WEIGHTS_FILE),
+                                   **digests}),
               "model_card_architecture": card["architecture"], "features": feature_set,
               "safety_offset": offset, "safety_offset_record": offset_record,
               "results": results, "plot": str(plot_path),

@@ -241,10 +241,10 @@ def run(args: argparse.Namespace) -> int:
 
     from sensiplan.trajectory_io import write_tubes_csv
 
-    write_tubes_csv(out, tubes, r_rot=tubes.r_rot)  # r_rot: exact tubes only (None for gru)
     input_min = np.asarray(system.input_min, dtype=float)
     input_max = np.asarray(system.input_max, dtype=float)
-    summary = summarize_tubes(tubes, input_min, input_max)
+    summary = summarize_tubes(tubes, input_min, input_max)  # before any file is written
+    write_tubes_csv(out, tubes, r_rot=tubes.r_rot)  # r_rot: exact tubes only (None for gru)
     # max over samples of |x - x_d| of the nominal closed loop
     summary["nominal_tracking_error_max_m"] = float(np.max(np.linalg.norm(
         np.asarray(tubes.q)[:, :3] - traj.position, axis=1)))

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sensiplan.atomic import atomic_open
+from sensiplan.atomic import atomic_open, to_jsonable
 
 INPUT_NAMES: tuple[str, ...] = ("vx", "vy", "vz", "yaw_rate", "ax", "ay", "az")
 INPUT_UNITS: tuple[str, ...] = ("m/s", "m/s", "m/s", "rad/s", "m/s^2", "m/s^2", "m/s^2")
@@ -376,7 +376,8 @@ def save_model(directory, model: GruModel, card: dict,
     with atomic_open(directory / WEIGHTS_FILE) as f:
         eqx.tree_serialise_leaves(f, model)
     with atomic_open(directory / CARD_FILE, "w") as f:
-        f.write(json.dumps(card, indent=2, sort_keys=False) + "\n")
+        # paths and numpy values (a card updated with a run's options) as JSON values
+        f.write(json.dumps(to_jsonable(card), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
 def read_card(directory) -> dict:

@@ -112,7 +112,7 @@ def _dataset_loss(model, x_z, y_z, mask, batch_size) -> float:
     return total / max(count, 1.0)
 
 
-def _dataset_digest(data: LoadedDataset) -> str:
+def dataset_digest(data: LoadedDataset) -> str:
     """SHA-256 (hex) of the training data: of its shard files as stored (streamed, in the
     manifest's order) and of the loaded trajectories' indices when the dataset is a folder with
     them, else of the loaded arrays (labels, mask, trajectory indices). The files, not the
@@ -198,7 +198,7 @@ def train_model(
     optimizer = optax.chain(*parts)
     opt_state = optimizer.init(eqx.filter(model, eqx.is_array))
     settings_dict = json.loads(json.dumps(asdict(settings)))
-    dataset_sha256 = _dataset_digest(data)
+    dataset_sha256 = dataset_digest(data)
     state = {"epoch": 0, "history": [], "best_val": None, "best_epoch": None,
              "settings": settings_dict, "dataset_sha256": dataset_sha256,
              "train_seconds": 0.0, "stopped": None}
