@@ -332,6 +332,10 @@ def test_simulate_with_scene_writes_the_verdict_of_a_direct_call(
         assert written[key] == direct[key], key
     assert written["min_clearance_m"] == pytest.approx(direct["min_clearance_m"], rel=1e-12)
     assert written["metadata"]["seed"] == SEED and "jax" in written["metadata"]["versions"]
+    # the scene's content, as plan and benchmark record it (a review found only its name)
+    from sensiplan.scenes import load_scene, scene_digest
+
+    assert written["metadata"]["parameters"]["scene_sha256"] == scene_digest(load_scene("window"))
     assert not list(report.parent.glob(".*.tmp")), "no temp file left behind"
 
 

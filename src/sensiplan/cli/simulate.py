@@ -93,7 +93,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _scene_override(scene: Any, name: str) -> np.ndarray | None:
-    value = getattr(scene, name, None) if scene is not None else None
+    value = None if scene is None else getattr(scene, name)
     return None if value is None else np.asarray(value, dtype=float)
 
 
@@ -253,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
     delta_p = np.asarray(system.delta_p if delta_p is None else delta_p, dtype=float)
     check_parameters(system, scene, delta_p, delta_p_field)
 
+    from sensiplan.scenes import scene_digest
+
     parameters = {
         "trajectory": str(args.trajectory),
         "trajectory_sha256": file_sha256(args.trajectory),
@@ -263,7 +265,8 @@ def run(args: argparse.Namespace) -> int:
         "delta_p": delta_p,
         "nominal_params": np.asarray(system.nominal_params),
         "param_names": list(system.param_names),
-        "scene": getattr(scene, "name", None),
+        "scene": None if scene is None else scene.name,
+        "scene_sha256": None if scene is None else scene_digest(scene),
         "output_step_s": args.output_step,
     }
     metadata = run_metadata("simulate", args, args.seed, parameters)
@@ -299,10 +302,10 @@ def run(args: argparse.Namespace) -> int:
         verdict = monte_carlo_verdict(system, scene, traj, runs=args.runs, seed=args.seed,
                                       sampling=args.sampling, gains=gains, delta_p=delta_p)
         verdict_dict = dict(verdict.to_dict())
-        _print_verdict(str(getattr(scene, "name", args.scene)), verdict_dict)
+        _print_verdict(scene.name, verdict_dict)
         if report is not None:
             write_json_atomic(report, {**verdict_dict, "trajectory": str(args.trajectory),
-                                       "scene": getattr(scene, "name", args.scene),
+                                       "scene": scene.name,
                                        "metadata": metadata})
             print(f"wrote {report}")
     return 0
