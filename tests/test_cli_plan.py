@@ -361,6 +361,17 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     again = (out / "records.jsonl").read_text().splitlines()
     assert len(again) == 2 and again[0] == records[0]
     assert "1 plans to run (1 already" in capsys.readouterr().err
+    # the step is recorded as resolved: --max-step 0.025 is the default's (a review was
+    # refused), also against a config.json of an earlier version that wrote the unset option
+    # as null; another step is refused
+    config = json.loads((out / "config.json").read_text())
+    assert config["max_step_s"] == 0.025
+    assert main([*args[:-2], "--max-step", "0.025", "--out", str(out)]) == 0
+    (out / "config.json").write_text(json.dumps(dict(config, max_step_s=None)))
+    assert main([*args[:-2], "--max-step", "0.025", "--out", str(out)]) == 0
+    assert main([*args[:-2], "--max-step", "0.02", "--out", str(out)]) == 2
+    assert "other settings (max_step_s)" in capsys.readouterr().err
+    (out / "config.json").write_text(json.dumps(config))
     # other settings in the same folder are refused, each one that changes a plan or its
     # verdict (a review resumed with another steering, Monte Carlo sampling, tube bound and
     # padding, or an edited scene file of the same name, and got one mixed table)

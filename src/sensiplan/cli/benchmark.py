@@ -144,7 +144,10 @@ def _model_identity(model: Path | None) -> dict[str, str]:
                for name in ("weights.eqx", "card.json")}}
 
 
-def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
+def _check_config(out_dir: Path, config: dict[str, Any],
+                  unset: dict[str, Any] | None = None) -> None:
+    """Refuse resuming ``out_dir`` with other settings than its config.json (or write it);
+    ``unset``: what a null in an earlier config.json stands for, by key."""
     path = out_dir / "config.json"
     if path.exists():
         try:
@@ -157,8 +160,10 @@ def _check_config(out_dir: Path, config: dict[str, Any]) -> None:
             print(f"sensiplan benchmark: note: {path} records no {', '.join(unrecorded)} (an "
                   "earlier sensiplan wrote it): the resumed plans are not checked against "
                   "them", file=sys.stderr)
+        unset = unset or {}
+        recorded = lambda k: unset[k] if stored.get(k) is None and k in unset else stored.get(k)
         different = [k for k in _CONFIG_KEYS
-                     if k not in unrecorded and stored.get(k) != config.get(k)]
+                     if k not in unrecorded and recorded(k) != config.get(k)]
         if different:
             raise CliError(
                 f"--out: {out_dir} holds a benchmark with other settings "
@@ -203,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir = prepare_output_dir(out_dir, "--out")
     ompl_log = prepare_output_path(args.ompl_log, "--ompl-log") if args.ompl_log else None
     started = datetime.datetime.now()
+    context = build_context(scene, args)
     config = {
         "scene": scene.name,
         "scene_sha256": scene_digest(scene),
@@ -210,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
         "mc_runs": args.mc_runs,
         "mc_sampling": args.mc_sampling,
         "tube_bound": args.tube_bound,
-        "max_step_s": max_step_s,
+        "max_step_s": context.max_step_s,  # resolved: --max-step 0.025 is the default's step
         "randup_padding_m": args.randup_padding,
         "seed": args.seed,
         "time_limit": time_limit,
@@ -223,7 +229,12 @@ def run(args: argparse.Namespace) -> int:
         "yaw": yaw,
         "sampling": "uniform" if sampling is None else "guided",
     }
-    _check_config(out_dir, config)
+    # config.json of an earlier sensiplan records an unset --max-step as null: the default's
+    # step for this scene (its gains are in scene_sha256)
+    default_step = (context.max_step_s if max_step_s is None else
+                    build_context(scene, argparse.Namespace(**{**vars(args), "max_step_s": None}))
+                    .max_step_s)
+    _check_config(out_dir, config, unset={"max_step_s": default_step})
     try:
         store = RecordStore(out_dir / "records.jsonl")
     except ValueError as error:
@@ -231,7 +242,7 @@ def run(args: argparse.Namespace) -> int:
 
     dask = args.executor == "dask"
     context, problem, estimators = _setup(scene, args, planners, jerk_max, yaw, sampling,
-                                          with_estimators=not dask)  # fmt: skip
+                                          with_estimators=not dask, context=context)
     todo = [(p, i) for p in planners for i in range(args.plans) if not store.has(p, i)]
     print(
         f"benchmark on {scene.name}: {len(todo)} plans to run "
@@ -289,19 +300,24 @@ def run(args: argparse.Namespace) -> int:
                         bar.update(1)
     write_outputs()
     print(table_markdown(summarize(store.records, planners)))
+    tabled = sum(record.planner in planners for record in store.records)
+    others = len(store.records) - tabled
     print(
-        f"Table II of {len(store.records)} plans on {scene.name} written to "
-        f"{out_dir}/table.md, table.csv, table.json (records: records.jsonl)"
+        f"Table II of {tabled} plans on {scene.name} written to "
+        f"{out_dir}/table.md, table.csv, table.json (records: records.jsonl"
+        + (f", with {others} plans of planners not asked for this time)" if others else ")")
         + (f"; OMPL log: {ompl_log}." if ompl_log is not None else ".")
     )
     return 0
 
 
-def _setup(scene, args, planners, jerk_max, yaw, sampling, with_estimators=True):
-    """(estimator context, planning problem, estimators of every planner) of a benchmark."""
+def _setup(scene, args, planners, jerk_max, yaw, sampling, with_estimators=True, context=None):
+    """(estimator context, planning problem, estimators of every planner) of a benchmark; the
+    context is built from the scene and options unless given."""
     from sensiplan.planners import PlanningProblem
 
-    context = build_context(scene, args)
+    if context is None:
+        context = build_context(scene, args)
     # the resolved sampling is None for "uniform", which from_scene would read as "not given"
     problem = PlanningProblem.from_scene(
         scene, jerk_max=jerk_max, steering=args.steering, yaw=yaw,
