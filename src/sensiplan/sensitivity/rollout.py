@@ -352,18 +352,32 @@ def _rollout_single(
             u_, lin = jax.linearize(lambda a, b: h_out(a, b, r), q_, xi_)
             return u_, jax.vmap(lin)(pi_t, pi_xi_t).T
 
-        u, theta = jax.vmap(output)(q, xi, states[2], states[3], flown_refs)
         if dense:
-            u_before, theta_before = jax.vmap(output)(q, xi, states[2], states[3], before_refs)
-            u_dense, theta_dense = jax.vmap(output)(
-                q_dense, xi_dense, pi_t_dense, pi_xi_t_dense, dense_refs
+            # One vmapped output over every substep and the samples' "before" side: one copy of
+            # the linearised controller in the program instead of three (compile time). A
+            # sample's u is its substep's (the same state and flown reference).
+            u_all, theta_all = jax.vmap(output)(
+                *(jnp.concatenate(pair) for pair in ((q_dense, q), (xi_dense, xi),
+                                                     (pi_t_dense, states[2]),
+                                                     (pi_xi_t_dense, states[3]),
+                                                     (dense_refs, before_refs)))
             )
+            k = q_dense.shape[0]
+            u_dense, theta_dense = u_all[:k], theta_all[:k]
+            u_before, theta_before = u_all[k:], theta_all[k:]
+            u, theta = u_dense[::n_sub], theta_dense[::n_sub]
+        else:
+            u, theta = jax.vmap(output)(q, xi, states[2], states[3], flown_refs)
         final = RolloutState(z_final[0], z_final[1], z_final[2].T, z_final[3].T)
     else:
-        u = jax.vmap(h_out)(q, xi, flown_refs)
         if dense:
-            u_before = jax.vmap(h_out)(q, xi, before_refs)
-            u_dense = jax.vmap(h_out)(q_dense, xi_dense, dense_refs)
+            k = q_dense.shape[0]
+            u_all = jax.vmap(h_out)(jnp.concatenate([q_dense, q]), jnp.concatenate([xi_dense, xi]),
+                                    jnp.concatenate([dense_refs, before_refs]))
+            u_dense, u_before = u_all[:k], u_all[k:]
+            u = u_dense[::n_sub]
+        else:
+            u = jax.vmap(h_out)(q, xi, flown_refs)
         pi = jnp.zeros((t_len, nq, npar))
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
