@@ -139,7 +139,7 @@ def plot_plan(
     ax_xz = fig.add_subplot(grid[0, 2])
     lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
     for obstacle in scene.obstacles:
-        kind = getattr(obstacle, "kind", "")
+        kind = obstacle.kind
         if kind == "box":
             corners = _box_corners(obstacle.center, obstacle.rotation, obstacle.half_extents)
             faces = [[corners[i] for i in face] for face in _BOX_FACES]

@@ -164,8 +164,8 @@ def cylinder_mesh(
 
 def obstacle_mesh(obstacle: Any, name: str = "") -> TriangleMesh:
     """The triangle surface of a scene obstacle (``kind`` box, sphere, cylinder or mesh)."""
-    kind = getattr(obstacle, "kind", "")
-    name = name or getattr(obstacle, "name", "") or kind
+    kind = obstacle.kind
+    name = name or obstacle.name or kind
     if kind == "box":
         vertices, triangles = box_mesh(obstacle.center, obstacle.rotation, obstacle.half_extents)
     elif kind == "sphere":
@@ -210,10 +210,10 @@ def workspace_edges(workspace_min: Sequence[float], workspace_max: Sequence[floa
 
 def scene_primitives(scene: Any) -> ScenePrimitives:
     """Everything of ``scene`` a 3-D view draws (see ScenePrimitives)."""
-    labels = getattr(scene, "obstacle_labels", ()) or ()
+    labels = scene.obstacle_labels
     obstacles = tuple(
-        obstacle_mesh(obstacle, getattr(obstacle, "name", "") or (labels[i] if i < len(labels)
-                                                                  else f"obstacles[{i}]"))
+        obstacle_mesh(obstacle, obstacle.name or (labels[i] if i < len(labels)
+                                                  else f"obstacles[{i}]"))
         for i, obstacle in enumerate(scene.obstacles)
     )
     waypoints = np.asarray([w.position for w in scene.waypoints], float).reshape(-1, 3)
