@@ -280,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
             "distribution": args.distribution,
             "estimator_context": context.describe(),
             "scene": scene.name,
-            "scene_source": getattr(scene, "source", ""),
+            "scene_source": scene.source,
             "scene_sha256": scene_digest(scene),
         },
     )

@@ -700,7 +700,7 @@ def _result_payload(args, scene, context, planner, result, verdict, compile_time
             "scene_bounds": scene.bounds.to_dict(),
             "estimator_context": context.describe(),
             "scene": scene.name,
-            "scene_source": getattr(scene, "source", ""),
+            "scene_source": scene.source,
             "scene_sha256": scene_digest(scene),
             "robot_box": {
                 "half_extents_m": np.asarray(scene.robot.half_extents, float).tolist(),

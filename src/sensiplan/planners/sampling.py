@@ -372,10 +372,10 @@ def resolve_planning_modes(
     """(yaw mode, SamplingOptions or None) from explicit values, else the scene's ``[planning]``
     table (``scene.yaw_mode``, ``scene.sampling_mode``), else the defaults."""
     if yaw is None:
-        yaw = getattr(scene, "yaw_mode", None) or DEFAULT_YAW_MODE
+        yaw = scene.yaw_mode or DEFAULT_YAW_MODE
     check_yaw_mode(yaw)
     if sampling is None:
-        sampling = getattr(scene, "sampling_mode", None) or DEFAULT_SAMPLING
+        sampling = scene.sampling_mode or DEFAULT_SAMPLING
     if isinstance(sampling, str):
         sampling = sampling_options(sampling)
     elif not isinstance(sampling, SamplingOptions):
