@@ -14,7 +14,6 @@ from sensiplan.optimisation.catch import (
     plane_basis,
     resample,
     sample_distribution,
-    straight_pass,
     tip_sensitivity,
     tip_tube_radius,
     wilson_interval,
@@ -24,6 +23,7 @@ from sensiplan.planners import PlanningProblem
 from sensiplan.scenes import load_scene, scene_from_dict
 from sensiplan.sensitivity import compute_tubes
 from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts
+from sensiplan.trajectory import straight_pass
 
 # All tests of this module run in one pytest-xdist worker (`make test` uses --dist loadgroup), so
 # its module fixtures are built and its jitted functions traced once, not once per worker.

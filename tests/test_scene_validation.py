@@ -425,3 +425,23 @@ def test_save_figure_atomic_is_silent_about_glyphs_the_font_lacks(tmp_path, recw
     plt.close(fig)
     assert (tmp_path / "f.png").stat().st_size > 0
     assert not [w for w in recwarn if "Glyph" in str(w.message)], [str(w.message) for w in recwarn]
+
+
+def test_a_straight_pass_that_leaves_the_room_or_meets_an_obstacle_is_refused(tmp_path):
+    """A review's 5 m pass through a ring waypoint ran out of the workspace and `optimise`
+    said only "leg planning invalid_goal": the pass is flown as it is, so it is checked when
+    the scene loads, every 1 cm along its line, naming the waypoint's pass_length."""
+    data = _window()
+    data["waypoints"] = [{"position": [-1.5, -1.0, 1.5], "velocity": [0.5, 0.0, 0.0],
+                          "accuracy": True, "pass_length": 0.3}]
+    assert scene_from_dict(data, "w.toml", tmp_path).waypoints[0].has_pass  # fits
+    data["waypoints"][0]["pass_length"] = 1.5  # back to x = -3.0, out of the room
+    message = _refused(data, tmp_path)
+    assert "waypoints[0].pass_length: the straight pass of 1.5 m" in message, message
+    assert "out of the workspace" in message and "got 1.5" in message
+    data["waypoints"][0].update(position=[-1.0, -1.0, 1.5], pass_length=0.8)  # to x = -0.2:
+    # the box's front at x = 0.05, in the dividing wall (x from -0.05)
+    message = _refused(data, tmp_path)
+    assert "waypoints[0].pass_length" in message and " meets " in message, message
+    data["waypoints"][0].update(pass_length=0.0)  # no pass: the waypoint alone is checked
+    assert not scene_from_dict(data, "w.toml", tmp_path).waypoints[0].has_pass

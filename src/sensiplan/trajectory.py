@@ -7,6 +7,7 @@ last interval of a steering segment may be shorter (the exact end state is kept)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -257,3 +258,41 @@ class DesiredTrajectory:
             times.append(part.t_s[1:] - part.t_s[0] + offset)
             refs.append(part.reference_samples()[1:])
         return DesiredTrajectory.from_reference_samples(np.concatenate(times), np.concatenate(refs))
+
+
+def straight_pass(
+    state: np.ndarray, half_length_m: float, sample_s: float = SAMPLE_TIME_S
+) -> tuple[DesiredTrajectory, int]:
+    """The constant-velocity pass through the flat state ``state`` (12,) (its position at the
+    pass's middle sample): velocity state[4:7] [m/s], zero acceleration, jerk and snap, constant
+    yaw. Each side lasts a whole number of ``sample_s`` samples, at least ``half_length_m`` [m]
+    long. Returns (pass, index of the middle sample)."""
+    state = np.asarray(state, dtype=float)
+    velocity = state[4:7]
+    speed = float(np.linalg.norm(velocity))
+    if speed <= 0 or half_length_m <= 0:
+        raise ValueError(
+            f"straight_pass needs a moving state and a positive length, got speed {speed} m/s "
+            f"and half length {half_length_m} m"
+        )
+    if np.any(state[8:12] != 0) or state[7] != 0:
+        raise ValueError(
+            "straight_pass needs zero acceleration, yaw rate and yaw acceleration, got "
+            f"{state[7:12].tolist()}"
+        )
+    n = max(1, math.ceil(half_length_m / speed / sample_s - 1e-9))
+    rel = np.arange(-n, n + 1) * sample_s
+    count = rel.size
+    zeros = np.zeros((count, 3))
+    traj = DesiredTrajectory(
+        t_s=rel - rel[0],
+        position=state[0:3] + rel[:, None] * velocity,
+        velocity=np.repeat(velocity[None], count, axis=0),
+        acceleration=zeros,
+        jerk=zeros,
+        yaw=np.full(count, state[3]),
+        yaw_rate=np.zeros(count),
+        yaw_acceleration=np.zeros(count),
+        snap=zeros,
+    )
+    return traj, n

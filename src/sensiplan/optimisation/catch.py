@@ -1,7 +1,5 @@
 """Ring catching (paper Sect. VI-C, Fig. 9): straight passes, the perch-tip tube and catch rates.
 
-- ``straight_pass``: the constant-velocity pass through an accuracy waypoint (zero
-  acceleration, jerk and snap, constant yaw), so the perch tip crosses the ring on a line.
 - ``tip_sensitivity`` / ``tip_tube_radius``: the task point's sensitivity (the position rows of
   Pi plus the attitude rows times the lever, via the Jacobian of the system's ``pose``) and the
   radius of its tube in the plane of a ring.
@@ -28,7 +26,12 @@ import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.sensitivity.montecarlo import monte_carlo_rollouts
-from sensiplan.trajectory import SAMPLE_TIME_S, DesiredTrajectory, hermite5, hermite7
+from sensiplan.trajectory import (
+    SAMPLE_TIME_S,
+    DesiredTrajectory,
+    hermite5,
+    hermite7,
+)
 
 DISTRIBUTIONS = ("box", "gaussian", "mass-only")
 #: Sample time of the Monte Carlo runs of ``catch_monte_carlo`` [s] (one RK4 step per sample).
@@ -36,45 +39,6 @@ CATCH_SAMPLE_S = 0.01
 #: Crossings of a ring plane count within this time of the nominal crossing [s].
 CATCH_WINDOW_S = 1.0
 WILSON_Z95 = 1.959963984540054
-
-
-# ----------------------------------------------------------------------------- straight passes
-def straight_pass(
-    state: np.ndarray, half_length_m: float, sample_s: float = SAMPLE_TIME_S
-) -> tuple[DesiredTrajectory, int]:
-    """The constant-velocity pass through the flat state ``state`` (12,) (its position at the
-    pass's middle sample): velocity state[4:7] [m/s], zero acceleration, jerk and snap, constant
-    yaw. Each side lasts a whole number of ``sample_s`` samples, at least ``half_length_m`` [m]
-    long. Returns (pass, index of the middle sample)."""
-    state = np.asarray(state, dtype=float)
-    velocity = state[4:7]
-    speed = float(np.linalg.norm(velocity))
-    if speed <= 0 or half_length_m <= 0:
-        raise ValueError(
-            f"straight_pass needs a moving state and a positive length, got speed {speed} m/s "
-            f"and half length {half_length_m} m"
-        )
-    if np.any(state[8:12] != 0) or state[7] != 0:
-        raise ValueError(
-            "straight_pass needs zero acceleration, yaw rate and yaw acceleration, got "
-            f"{state[7:12].tolist()}"
-        )
-    n = max(1, math.ceil(half_length_m / speed / sample_s - 1e-9))
-    rel = np.arange(-n, n + 1) * sample_s
-    count = rel.size
-    zeros = np.zeros((count, 3))
-    traj = DesiredTrajectory(
-        t_s=rel - rel[0],
-        position=state[0:3] + rel[:, None] * velocity,
-        velocity=np.repeat(velocity[None], count, axis=0),
-        acceleration=zeros,
-        jerk=zeros,
-        yaw=np.full(count, state[3]),
-        yaw_rate=np.zeros(count),
-        yaw_acceleration=np.zeros(count),
-        snap=zeros,
-    )
-    return traj, n
 
 
 def resample(traj: DesiredTrajectory, factor: int) -> DesiredTrajectory:

@@ -2,9 +2,10 @@
 
 ``plan_through_waypoints`` runs one planner (R-SAMP) per leg of list_d = (start, waypoints...,
 goal) and concatenates the legs. An accuracy waypoint that moves (``Waypoint.has_pass``) is
-flown as a straight constant-velocity pass (``catch.straight_pass``, ``pass_length_m`` before
-and after it): the legs end at the pass's entry and start from its exit, so the perch tip goes
-through a ring on a line. Catch rates of the ring scenario are ``catch.catch_monte_carlo``.
+flown as a straight constant-velocity pass (``sensiplan.trajectory.straight_pass``,
+``pass_length_m`` before and after it): the legs end at the pass's entry and start from its
+exit, so the perch tip goes through a ring on a line. Catch rates of the ring scenario are
+``catch.catch_monte_carlo``.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from sensiplan.optimisation.catch import straight_pass
-from sensiplan.trajectory import DesiredTrajectory
+from sensiplan.trajectory import DesiredTrajectory, straight_pass
 
 
 @dataclass

@@ -40,6 +40,7 @@ from sensiplan.scenes.geometry import (
 )
 from sensiplan.steering.bounds import SteeringBounds, stop_velocity_change
 from sensiplan.steering.state import FlatState
+from sensiplan.trajectory import straight_pass
 
 BUILTIN_SCENES = ("window", "rings")
 #: ``[planning]`` values (the same as sensiplan.planners.sampling.YAW_MODES / SAMPLING_MODES).
@@ -920,6 +921,37 @@ def _check_states(scene: Scene, filename: str, spec: SceneSpec) -> None:
                 f"{', '.join(scene.label(i) for i in hit)}, got "
                 f"{_format_value(list(state.position))}"
             )
+    for i, waypoint in enumerate(scene.waypoints):
+        if waypoint.has_pass:
+            _check_straight_pass(checker, scene, filename, i, waypoint)
+
+
+def _check_straight_pass(checker: Any, scene: Scene, filename: str, index: int,
+                         waypoint: Waypoint) -> None:
+    """Refuse an accuracy waypoint whose straight pass (``straight_pass``, flown as it is, with
+    no planning) leaves the workspace or meets an obstacle: checked every 1 cm along the line
+    (a review's 5 m pass ended in "leg planning invalid_goal")."""
+    flown, _ = straight_pass(waypoint.state, waypoint.pass_length_m)
+    ends = flown.position[[0, -1]]
+    count = max(2, math.ceil(float(np.linalg.norm(ends[1] - ends[0])) / 0.01) + 1)
+    points = ends[0] + np.linspace(0.0, 1.0, count)[:, None] * (ends[1] - ends[0])
+    rotations = np.repeat(rotation_z(waypoint.state[3])[None], count, axis=0)
+    field = f"{filename}: waypoints[{index}].pass_length"
+    what = (f"the straight pass of {waypoint.pass_length_m:g} m before and after the waypoint "
+            f"(from {_format_value(ends[0].round(3).tolist())} to "
+            f"{_format_value(ends[1].round(3).tolist())} m)")
+    outside = ~checker.inside_workspace(points, rotations)
+    if outside.any():
+        at = points[int(np.argmax(outside))]
+        raise SceneError(f"{field}: {what} takes the robot box out of the workspace at "
+                         f"{_format_value(at.round(3).tolist())}; shorten it, got "
+                         f"{waypoint.pass_length_m:g}")
+    for point, rotation in zip(points, rotations, strict=True):
+        hit = checker.colliding_obstacles(point, rotation)
+        if hit:
+            raise SceneError(f"{field}: {what} meets {', '.join(scene.label(i) for i in hit)} "
+                             f"at {_format_value(point.round(3).tolist())}; shorten it, got "
+                             f"{waypoint.pass_length_m:g}")
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
