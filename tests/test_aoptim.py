@@ -194,7 +194,7 @@ def test_aoptim_returns_only_robust_results_and_never_shortcuts_a_frozen_pass():
     """Input bounds at the initial trajectory's robust maximum: many candidate gains
     break them. The returned trajectory and gains pass an independent robust check (tubes
     recomputed, robust_edge_check), and the frozen section is untouched."""
-    from sensiplan.evaluation.robustness import poses_from_states, robust_edge_check
+    from sensiplan.evaluation.robustness import input_margins, poses_from_states, robust_edge_check
     from sensiplan.optimisation.aoptim import AOptimNotRobust
     from sensiplan.sensitivity import compute_tubes
 
@@ -203,8 +203,18 @@ def test_aoptim_returns_only_robust_results_and_never_shortcuts_a_frozen_pass():
     checker = CollisionChecker(scene)
     steering = KinosplineSteering(scene.bounds)
     traj, waypoints = _three_leg_trajectory(steering)
-    tubes0 = compute_tubes(system, traj)
-    input_max = np.full(4, (1 + 1e-9) * float(np.max(tubes0.u + tubes0.r_u)))
+    # the bound the continuous check reaches on the initial trajectory (every substep, with
+    # the input's motion margin); A-Optim checked the samples only before (a review)
+    tubes0 = compute_tubes(system, traj, dense_inputs=True)
+    reach = tubes0.r_u_dense + np.asarray(input_margins(tubes0.u_dense))
+    input_max = np.full(4, (1 + 1e-9) * float(np.max(tubes0.u_dense + reach)))
+    top_dense = np.max(tubes0.u_dense + tubes0.r_u_dense)
+    assert top_dense > np.max(tubes0.u + tubes0.r_u)
+    # a bound crossed only between the samples makes the trajectory not robust
+    between = AOptim(system, checker, steering, AOptimParameters(batch_size=8),
+                     input_max=np.full(4, 0.5 * (top_dense + np.max(tubes0.u + tubes0.r_u))))
+    assert not between.score_batch([traj], [waypoints], [system.default_gains],
+                                   traj.num_samples)[0].robust
     params = AOptimParameters(iterations=24, batch_size=8)
     optimiser = AOptim(system, checker, steering, params, input_max=input_max)
     draws = np.random.default_rng(0).uniform(0.5, 1.5, size=(8, 12)) * system.default_gains
@@ -213,13 +223,16 @@ def test_aoptim_returns_only_robust_results_and_never_shortcuts_a_frozen_pass():
 
     frozen = (int(waypoints[0]), int(waypoints[0]) + 8)
     result = optimiser.optimise(traj, waypoints, seed=2, frozen_ranges=[frozen])
-    tubes = compute_tubes(system, result.trajectory, gains=result.gains)
+    tubes = compute_tubes(system, result.trajectory, gains=result.gains, dense_inputs=True)
     positions, rotations = poses_from_states(system, tubes.q)
     check = robust_edge_check(
         checker, np.asarray(positions), np.asarray(rotations), tubes.r_q[:, :3],
         tubes.u, tubes.r_u, system.input_min, input_max,
     )  # fmt: skip
     assert check.valid, check.reason
+    # and between the samples: every substep's input tube inside the bounds
+    assert np.all(tubes.u_dense + tubes.r_u_dense <= input_max)
+    assert np.all(tubes.u_dense - tubes.r_u_dense >= system.input_min)
     start = int(result.waypoint_indices[0])
     assert_close(
         result.trajectory.reference_samples()[start : start + 9],

@@ -26,6 +26,8 @@ import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.evaluation.continuous import motion_margins, neighbour_max, rotation_growth
+from sensiplan.sensitivity.rollout import RolloutOutput
+from sensiplan.sensitivity.tubes import pose_tube_radii, tube_radii
 
 
 def poses_from_states(system: ClosedLoopSystem, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -150,6 +152,40 @@ def continuous_input_flags(
     t = (k - 1) // n_sub + 1
     inner = jnp.all(ok[..., 1:].reshape(lead + (t - 1, n_sub)), axis=-1)
     return jnp.concatenate([ok[..., :1], inner], axis=-1)
+
+
+def continuous_robust_flags(
+    system: ClosedLoopSystem,
+    out: RolloutOutput,
+    delta_p: jax.Array,
+    method: str,
+    collision_fn: Callable,
+    half_extents: jax.Array,
+    center: jax.Array,
+    u_min: jax.Array,
+    u_max: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(pose_ok, inputs_ok) (..., T) of a dense rollout with sensitivity (``closed_loop_rollout``
+    or its batched form, ``dense=True``), and the pose radii r_pos, r_rot (..., K, 3) at its
+    substeps they were checked with; pure JAX: the robust check in continuous time that the
+    exact estimator and A-Optim share. Poses: every RK4 substep grown by the pose tubes and the
+    motion margin (`continuous_pose_flags`); inputs: every substep grown by the tube and the
+    input's motion (`continuous_input_flags`), and the side before every sample (the input
+    jumps there with the interpolant's snap)."""
+    t, k = out.q.shape[-2], out.q_dense.shape[-2]
+    n_sub = (k - 1) // max(t - 1, 1)
+    positions, rotations = system.poses(out.q_dense)
+    r_pos, r_rot = pose_tube_radii(system, out.q_dense, out.Pi_dense, delta_p, method)
+    pose_ok = continuous_pose_flags(
+        collision_fn, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
+    )
+    r_u_before = tube_radii(out.Theta_before, delta_p, method)
+    inputs_ok = jnp.all(
+        (out.u_before - r_u_before >= u_min) & (out.u_before + r_u_before <= u_max), axis=-1
+    ) & continuous_input_flags(
+        out.u_dense, tube_radii(out.Theta_dense, delta_p, method), u_min, u_max, n_sub
+    )
+    return pose_ok, inputs_ok, r_pos, r_rot
 
 
 @dataclass(frozen=True)

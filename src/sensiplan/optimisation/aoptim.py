@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
-from sensiplan.evaluation.robustness import poses_from_states, robust_samples_ok
+from sensiplan.evaluation.robustness import continuous_robust_flags
 from sensiplan.optimisation.catch import plane_basis, tip_sensitivity, tip_tube_radius
 from sensiplan.sensitivity.rollout import (
     RolloutState,
@@ -235,24 +235,19 @@ class AOptim:
         self._score_batch_jit = jax.jit(jax.vmap(self._score_arrays))
 
     # ---- scoring --------------------------------------------------------------------------
-    def _score_arrays(self, q, u, Pi, Theta, mask, waypoint_indices):
-        """Pure JAX: (robust, lambdas (K,), radii (K, n)) of one padded rollout."""
+    def _score_arrays(self, out, mask, waypoint_indices):
+        """Pure JAX: (robust, lambdas (K,), radii (K, n)) of one padded dense rollout. Robust:
+        the planners' continuous-time check (every RK4 substep, pose and input tubes with the
+        motion margins, ``continuous_robust_flags``) at every real sample (mask)."""
         method = self.parameters.tube_method
-        r_q = tube_radii(Pi, self.delta_p, method=method)
-        r_u = tube_radii(Theta, self.delta_p, method=method)
-        positions, rotations = poses_from_states(self.system, q)
-        robust = robust_samples_ok(
-            self.checker.jax_collision_free,
-            None,
-            positions,
-            rotations,
-            r_q[:, self._position],
-            u,
-            r_u,
-            jnp.asarray(self.input_min),
-            jnp.asarray(self.input_max),
-            mask,
-        )
+        world = self.checker.world
+        pose_ok, inputs_ok, _, _ = continuous_robust_flags(
+            self.system, out, jnp.asarray(self.delta_p), method,
+            self.checker.jax_collision_free, world.robot_half_extents, world.robot_center,
+            jnp.asarray(self.input_min), jnp.asarray(self.input_max),
+        )  # fmt: skip
+        robust = jnp.all(pose_ok & inputs_ok | ~mask)
+        q, Pi = out.q, out.Pi
         if self._task_basis is not None:
             sens = tip_sensitivity(
                 self.system, q[waypoint_indices], Pi[waypoint_indices], self._task_point
@@ -306,14 +301,10 @@ class AOptim:
             stack_rollout_states(inits),
             gains=np.stack([np.asarray(g, dtype=float) for g in gains]),
             max_step_s=self.parameters.max_step_s,
+            dense=True,
         )
         robust, lambdas, radii = self._score_batch_jit(
-            out.q,
-            out.u,
-            out.Pi,
-            out.Theta,
-            np.stack(masks),
-            np.stack([np.asarray(w) for w in waypoint_indices]),
+            out, np.stack(masks), np.stack([np.asarray(w) for w in waypoint_indices])
         )
         robust, lambdas, radii = np.asarray(robust), np.asarray(lambdas), np.asarray(radii)
         return [self._as_score(robust[b], lambdas[b], radii[b]) for b in range(count)]
@@ -339,11 +330,10 @@ class AOptim:
             init,
             gains=np.asarray(gains, dtype=float),
             max_step_s=self.parameters.max_step_s,
+            dense=True,
         )
         mask = np.arange(length) < traj.num_samples
-        robust, lambdas, radii = self._score_jit(
-            out.q, out.u, out.Pi, out.Theta, mask, np.asarray(waypoint_indices)
-        )
+        robust, lambdas, radii = self._score_jit(out, mask, np.asarray(waypoint_indices))
         return self._as_score(robust, lambdas, radii)
 
     # ---- search ---------------------------------------------------------------------------

@@ -44,8 +44,7 @@ import numpy as np
 
 from sensiplan.dynamics.system import ClosedLoopSystem
 from sensiplan.evaluation.robustness import (
-    continuous_input_flags,
-    continuous_pose_flags,
+    continuous_robust_flags,
     poses_from_states,
     robust_sample_flags,
 )
@@ -63,7 +62,7 @@ from sensiplan.sensitivity.stiffness import (
     closed_loop_at_rest,
     stable_step_s,
 )
-from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, pose_tube_radii, tube_radii
+from sensiplan.sensitivity.tubes import TUBE_METHODS, Tubes, tube_radii
 from sensiplan.trajectory import DesiredTrajectory
 
 #: Padded edge lengths (samples). 1 s edges at 0.05 s have 21 samples.
@@ -624,30 +623,17 @@ def _exact_edge_check(system: ClosedLoopSystem, max_step_s: float, method: str) 
             with_sensitivity=True,
             dense=True,
         )
-        b, t = mask.shape
-        # Continuous-time check: every substep, grown by the pose tubes and the motion
-        # margin to its neighbours (evaluation.robustness.continuous_pose_flags).
-        positions, rotations = system.poses(out.q_dense)
-        r_pos, r_rot = pose_tube_radii(system, out.q_dense, out.Pi_dense, delta_p, method)
-        pose_ok = continuous_pose_flags(
-            collision, positions, rotations, r_pos, r_rot, half_extents, center, n_sub
-        )
-        r_u = tube_radii(out.Theta, delta_p, method)
-        # Continuous-time inputs: every substep, grown by the tube and the input's motion to
-        # its neighbours (evaluation.robustness.continuous_input_flags), and the side before
-        # every sample (the input jumps there with the interpolant's snap).
-        r_u_before = tube_radii(out.Theta_before, delta_p, method)
-        inputs_ok = jnp.all(
-            (out.u_before - r_u_before >= u_min) & (out.u_before + r_u_before <= u_max), axis=-1
-        ) & continuous_input_flags(
-            out.u_dense, tube_radii(out.Theta_dense, delta_p, method), u_min, u_max, n_sub
+        # Continuous-time check of poses and inputs at every substep
+        # (evaluation.robustness.continuous_robust_flags, shared with A-Optim).
+        pose_ok, inputs_ok, r_pos, r_rot = continuous_robust_flags(
+            system, out, delta_p, method, collision, half_extents, center, u_min, u_max
         )
         valid, first, reason = edge_outcome(pose_ok, inputs_ok, mask)
         samples = (
             out.q,
             out.u,
             tube_radii(out.Pi, delta_p, method),
-            r_u,
+            tube_radii(out.Theta, delta_p, method),
             r_pos[:, ::n_sub],
             r_rot[:, ::n_sub],
         )
