@@ -454,3 +454,29 @@ def test_cost_history_is_on_the_planning_clock(monkeypatch) -> None:
     assert result.cost_history and all(
         0.0 <= t <= result.planning_time_s + 1e-9 for t, _ in result.cost_history
     ), (result.cost_history, result.planning_time_s)
+
+
+def test_rrt_star_first_solution_and_continued_solves_stay_on_the_planning_clock(
+    monkeypatch,
+) -> None:
+    # A review: first_solution_time_s counted the compilation inside solve (5.9 s against 1.4 s
+    # of planning), and a second solve call restarted the clock, so cost_history went back.
+    from sensiplan.planners import core
+
+    clock = [0.0]
+    monkeypatch.setattr(core, "compile_seconds", lambda: clock[0])
+    _, problem, context, estimators = setup("open")
+    nominal = estimators.setdefault("nominal", make_estimator("nominal", context))
+    planner = PLANNERS["rrt-star"](problem, _CompilingEstimator(nominal, clock),
+                                   planner_parameters("rrt-star", seed=1))
+    first = planner.solve(time_limit_s=30.0, max_iterations=6)
+    assert first.solved and clock[0] >= 0.05
+    # the same clock (read moments apart: within one 0.05 s "compilation")
+    assert first.stats["first_solution_time_s"] == pytest.approx(first.cost_history[0][0], abs=0.02)
+    assert first.stats["first_solution_time_s"] <= first.planning_time_s + 1e-9
+    second = planner.solve(time_limit_s=30.0, max_iterations=12)
+    assert second.iterations == 12  # the iteration limit counts the tree's iterations
+    times = [t for t, _ in second.cost_history]
+    assert times == sorted(times) and times[:len(first.cost_history)] == [
+        t for t, _ in first.cost_history]
+    assert times[-1] <= first.planning_time_s + second.planning_time_s + 1e-9

@@ -629,6 +629,7 @@ class TreePlanner:
         }
         self.cost_history: list[tuple[float, float]] = []
         self._root_ready = False
+        self._planned_before_s = 0.0  # planning time of the earlier solve calls on this tree
 
     def _ensure_root(self) -> None:
         if not self._root_ready:
@@ -941,7 +942,10 @@ class TreePlanner:
         order before every iteration. Planning time is wall time less the JAX compilation
         inside ``solve`` (a shape no warm-up compiled; reported as
         ``stats["jit_compile_time_s"]``), the same measure as the result's planning_time_s, so
-        a compilation never uses the limit up. Calling it again continues the same tree."""
+        a compilation never uses the limit up. Calling it again continues the same tree:
+        ``time_limit_s`` is this call's planning time, ``max_iterations`` the tree's iterations
+        over all calls (``iterations`` of the result), and ``cost_history`` keeps its times on
+        the tree's planning clock (``planning_clock_s``)."""
         if not time_limit_s > 0:
             raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
         rules: list[TerminationCondition] = [self.default_stop()]
@@ -988,9 +992,17 @@ class TreePlanner:
         compiled = compile_seconds() - compiled_before
         self.stats["jit_compile_time_s"] = self.stats.get("jit_compile_time_s", 0.0) + compiled
         planning_time = time.perf_counter() - started - compiled
+        self._planned_before_s += planning_time
         if progress is not None:
             progress(self.iterations, self.tree.num_alive, planning_time, self._best_cost())
         return self._result(status, reason, planning_time)
+
+    def planning_clock_s(self) -> float:
+        """Planning time of this tree so far [s]: the earlier ``solve`` calls' and this one's,
+        JAX compilation inside them excluded (the clock of ``cost_history`` and of the first
+        solution's time, which so never go back when ``solve`` is called again)."""
+        compiled = compile_seconds() - self._compiled_before
+        return self._planned_before_s + time.perf_counter() - self._solve_started - compiled
 
     def default_stop(self) -> TerminationCondition:
         """The planner's own termination rule (RRT family: the first solution)."""
@@ -1025,9 +1037,7 @@ class TreePlanner:
     def _after_iteration(self) -> None:
         cost = self._best_cost()
         if math.isfinite(cost) and (not self.cost_history or cost < self.cost_history[-1][1]):
-            # on the planning clock of planning_time_s: JAX compilation inside solve excluded
-            compiled = compile_seconds() - self._compiled_before
-            self.cost_history.append((time.perf_counter() - self._solve_started - compiled, cost))
+            self.cost_history.append((self.planning_clock_s(), cost))
 
     def _result(self, status: str, reason: str, planning_time: float) -> PlannerResult:
         path: list[int] = []

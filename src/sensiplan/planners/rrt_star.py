@@ -25,7 +25,6 @@ improvement (``CostStall``); otherwise at the time or iteration limit.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -274,7 +273,8 @@ class RRTStar(TreePlanner):
             return
         if self.stats["first_solution_iteration"] is None:
             self.stats["first_solution_iteration"] = self.iterations
-            self.stats["first_solution_time_s"] = time.perf_counter() - self._solve_started
+            # the planning clock of cost_history: JAX compilation inside solve excluded
+            self.stats["first_solution_time_s"] = self.planning_clock_s()
             self.stats["first_solution_cost_s"] = self._best_cost()
 
     def _connect_goal_star(self, index: int) -> None:
