@@ -639,3 +639,18 @@ def test_gru_tubes_with_box_bounds_are_refused(tmp_path, capsys) -> None:
                               "--out", tmp_path / "o"], capsys)  # fmt: skip
     assert code == 2 and out == ""
     assert "--tube-bound: 'box' with --tubes gru" in one_line(err)
+
+
+def test_plan_with_ruckig_steering_says_why_robust_planners_find_nothing(tmp_path, capsys):
+    """A review: with --steering ruckig every exact edge fails the input check (its jerk steps
+    make the interpolant's snap, which the Lee feed-forward flies, put the rotor commands out
+    of their bounds) and r-sarrt timed out at a 1-node tree without a word. The direct edge's
+    exact check now says so before planning."""
+    out = tmp_path / "o"
+    code, _, err = run_cli(["plan", "window", "--steering", "ruckig", "--max-iterations", "3",
+                            "--out", out], capsys)  # fmt: skip
+    assert code == 1
+    assert "warning: --steering ruckig: the jerk-limited edge from start to goal leaves the " \
+        "input bounds" in err, err
+    result = json.loads((out / "result.json").read_text())
+    assert result["tree_size"] == 1 and any("--steering ruckig" in w for w in result["warnings"])

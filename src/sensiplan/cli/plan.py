@@ -461,6 +461,17 @@ def run(args: argparse.Namespace) -> int:
             )
             status.done()
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+    if exact is not None and args.steering == "ruckig":
+        at_s = direct_edge_input_failure(exact, problem)
+        if at_s is not None:
+            warnings.append(
+                f"--steering ruckig: the jerk-limited edge from start to goal leaves the input "
+                f"bounds at {at_s:.2f} s on the exact robust check: ruckig steps the jerk, and "
+                "the Lee feed-forward flies the snap of the interpolant across each step, so "
+                f"{planner_name} probably refuses every such edge (use the default kinospline "
+                "steering, or a much smaller --jerk-max)")
+            status.done()
+            print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     result, planner = plan_once(
         planner_name,
         scene,
@@ -613,6 +624,20 @@ def goal_hover_failure(exact: Any, goal: Any) -> str | None:
     hover = _hover(flat[0:3], flat[3], GOAL_HOVER_S)
     verdict = exact.evaluate([exact.root(goal)], [hover])[0]
     return None if verdict.valid else verdict.reason
+
+
+def direct_edge_input_failure(exact: Any, problem: Any) -> float | None:
+    """The time [s] at which the steering's direct edge from the start to the goal first fails
+    the exact robust check on the inputs, or None (it passes, fails on a collision, or cannot
+    be steered). A review found --steering ruckig planning nothing, silently: its jerk steps
+    put the nominal rotor commands out of their bounds on every edge."""
+    edge = problem.steering.steer(problem.start, problem.goal)
+    if edge is None:
+        return None
+    verdict = exact.evaluate([exact.root(problem.start)], [edge])[0]
+    if verdict.valid or verdict.reason != "input bounds":
+        return None
+    return float(edge.t_s[max(verdict.first_invalid_sample, 0)])
 
 
 def _exact_estimator(context: Any, estimators: dict) -> Any:
