@@ -445,3 +445,18 @@ def test_a_straight_pass_that_leaves_the_room_or_meets_an_obstacle_is_refused(tm
     assert "waypoints[0].pass_length" in message and " meets " in message, message
     data["waypoints"][0].update(pass_length=0.0)  # no pass: the waypoint alone is checked
     assert not scene_from_dict(data, "w.toml", tmp_path).waypoints[0].has_pass
+
+
+def test_a_ring_waypoint_that_flies_against_the_ring_is_refused(tmp_path):
+    """A review's accuracy waypoint put the perch tip on a ring's centre flying against its
+    axis: 0 catches (a catch crosses along the axis) and only a warning about another
+    crossing. Refused at load, naming the waypoint's velocity; along the axis it loads."""
+    text = (resources.files("sensiplan.scenes") / "builtin" / "rings.toml").read_text()
+    data = tomllib.loads(text)
+    assert len(scene_from_dict(data, "r.toml", tmp_path).rings) == 2
+    data["waypoints"][1]["velocity"] = [0.0, -0.5, 0.0]  # ring 1's axis is +y (yaw 90 deg)
+    message = _refused(data, tmp_path)
+    assert "waypoints[1].velocity" in message and "rings[1]'s centre" in message, message
+    assert "flies against its axis" in message and "velocity . axis = -0.5 m/s" in message
+    data["waypoints"][1]["velocity"] = [0.5, 0.0, 0.0]  # along the ring's plane
+    assert "flies across its axis" in _refused(data, tmp_path)

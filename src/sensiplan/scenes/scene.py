@@ -924,6 +924,29 @@ def _check_states(scene: Scene, filename: str, spec: SceneSpec) -> None:
     for i, waypoint in enumerate(scene.waypoints):
         if waypoint.has_pass:
             _check_straight_pass(checker, scene, filename, i, waypoint)
+            _check_pass_direction(scene, filename, i, waypoint)
+
+
+def _check_pass_direction(scene: Scene, filename: str, index: int, waypoint: Waypoint) -> None:
+    """Refuse an accuracy waypoint that puts the perch tip (level, at the waypoint's yaw) on a
+    ring's centre, within its inner radius, but flies against the ring's axis or along its
+    plane: a catch is a crossing along the axis, so such a pass never catches (a review got
+    0 catches and a warning about another crossing)."""
+    if scene.robot.perch_tip is None:
+        return
+    position, velocity = waypoint.state[0:3], waypoint.state[4:7]
+    tip = position + rotation_z(waypoint.state[3]) @ scene.robot.perch_tip
+    for j, ring in enumerate(scene.rings):
+        if np.linalg.norm(tip - ring.center) > ring.inner_radius:
+            continue
+        along = float(velocity @ ring.axis)
+        if along <= 1e-9 * max(float(np.linalg.norm(velocity)), 1.0):
+            raise SceneError(
+                f"{filename}: waypoints[{index}].velocity: the waypoint puts the perch tip on "
+                f"rings[{j}]'s centre but flies {'against' if along < 0 else 'across'} its axis "
+                f"{_format_value(ring.axis.round(6).tolist())} (velocity . axis = {along:.3g} "
+                "m/s): a catch is a crossing along the axis; turn the velocity or the ring, got "
+                f"{_format_value(velocity.tolist())}")
 
 
 def _check_straight_pass(checker: Any, scene: Scene, filename: str, index: int,
