@@ -480,3 +480,16 @@ def test_rrt_star_first_solution_and_continued_solves_stay_on_the_planning_clock
     assert times == sorted(times) and times[:len(first.cost_history)] == [
         t for t, _ in first.cost_history]
     assert times[-1] <= first.planning_time_s + second.planning_time_s + 1e-9
+
+
+def test_rrt_star_counts_the_first_solution_iteration_from_one() -> None:
+    # A review: the first solution found in the 5th iteration read 4 while the stop rules
+    # count from 1, and a start connected to the goal before any iteration read 0 too.
+    from sensiplan.planners import SolutionFound
+
+    _, problem, context, estimators = setup("gap")
+    nominal = estimators.setdefault("nominal", make_estimator("nominal", context))
+    planner = PLANNERS["rrt-star"](problem, nominal, planner_parameters("rrt-star", seed=0))
+    result = planner.solve(time_limit_s=30.0, max_iterations=300, stop=SolutionFound())
+    assert result.solved and result.iterations >= 1
+    assert result.stats["first_solution_iteration"] == result.iterations  # the last one run

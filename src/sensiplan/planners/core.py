@@ -630,6 +630,7 @@ class TreePlanner:
         self.cost_history: list[tuple[float, float]] = []
         self._root_ready = False
         self._planned_before_s = 0.0  # planning time of the earlier solve calls on this tree
+        self._in_iteration = False  # False: the start's connection to the goal before them
 
     def _ensure_root(self) -> None:
         if not self._root_ready:
@@ -981,7 +982,9 @@ class TreePlanner:
                     self._status_at_limit() if condition.is_limit else PlannerStatus.EXACT_SOLUTION
                 )
                 break
+            self._in_iteration = True
             self._iterate()
+            self._in_iteration = False
             self.iterations += 1
             self._after_iteration()
             self._best_by_iteration.append(self._best_cost())

@@ -272,7 +272,10 @@ class RRTStar(TreePlanner):
         else:
             return
         if self.stats["first_solution_iteration"] is None:
-            self.stats["first_solution_iteration"] = self.iterations
+            # counted from 1, as the stop rules' reasons; 0: the start connected to the goal
+            # before the first iteration
+            found_at = self.iterations + 1 if self._in_iteration else 0
+            self.stats["first_solution_iteration"] = found_at
             # the planning clock of cost_history: JAX compilation inside solve excluded
             self.stats["first_solution_time_s"] = self.planning_clock_s()
             self.stats["first_solution_cost_s"] = self._best_cost()
