@@ -277,6 +277,11 @@ def test_a_plan_stopped_while_writing_leaves_no_result_beside_mixed_files(
     assert "trajectory.csv: not the file" in capsys.readouterr().err
     (out / "trajectory.csv").write_bytes(first)
     assert main(["export", str(out), "--format", "px4", "--out", str(tmp_path / "sp.csv")]) == 0
+    # view remakes the folder's own plan.html (a review: refused as another command's file)
+    assert main(["view", str(out)]) == 0 and (out / "plan.html").stat().st_size > 0
+    capsys.readouterr()
+    assert main(["tubes", str(out / "trajectory.csv"), "--out", str(out / "plan.html")]) == 2
+    assert "is part of the result of `sensiplan plan`" in capsys.readouterr().err  # not view
 
     def stopped(out_dir, *rest):
         (out_dir / "trajectory.csv").write_text("t,x\n")  # the first file written, then Ctrl-C

@@ -469,11 +469,13 @@ def test_rrt_star_first_solution_and_continued_solves_stay_on_the_planning_clock
     nominal = estimators.setdefault("nominal", make_estimator("nominal", context))
     planner = PLANNERS["rrt-star"](problem, _CompilingEstimator(nominal, clock),
                                    planner_parameters("rrt-star", seed=1))
+    assert planner.planning_clock_s() == 0.0
     first = planner.solve(time_limit_s=30.0, max_iterations=6)
     assert first.solved and clock[0] >= 0.05
     # the same clock (read moments apart: within one 0.05 s "compilation")
     assert first.stats["first_solution_time_s"] == pytest.approx(first.cost_history[0][0], abs=0.02)
     assert first.stats["first_solution_time_s"] <= first.planning_time_s + 1e-9
+    assert planner.planning_clock_s() == pytest.approx(first.planning_time_s)  # idle: stopped
     second = planner.solve(time_limit_s=30.0, max_iterations=12)
     assert second.iterations == 12  # the iteration limit counts the tree's iterations
     times = [t for t, _ in second.cost_history]

@@ -16,8 +16,8 @@ Options and their units
 Numbers are separated by commas and/or spaces: ``--gains 20,20,25,9,9,12,4.6,4.6,0.8,0.5,0.5,0.08``
 or ``--gains 20 20 25 ...``.
 
-JSON files hold only standard JSON: arrays become lists, and a non-finite number is written as
-the string ``"inf"``, ``"-inf"`` or ``"nan"``.
+JSON files hold only standard JSON (``sensiplan.atomic.to_jsonable``): arrays become lists, and
+a non-finite number is written as null (as a field that is not set).
 """
 
 from __future__ import annotations

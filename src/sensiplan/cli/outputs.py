@@ -122,6 +122,11 @@ def _refuse_another_commands_folder(folder: Path, option: str) -> None:
                        "another folder")
 
 
+#: Files of another command's result folder that a command remakes from the folder's own
+#: files (``sensiplan view DIR`` writes DIR/plan.html again, as `plan` documents).
+_REWRITTEN_BY = {"sensiplan view": ("plan.html",)}
+
+
 def _refuse_another_commands_file(path: Path, option: str) -> None:
     """Refuse (CliError) replacing an existing file that is part of another command's results:
     any file of a benchmark's, dataset's or model's folder or of a ROS 2 bag folder, and a
@@ -148,6 +153,8 @@ def _refuse_another_commands_file(path: Path, option: str) -> None:
     if not isinstance(recorded, dict):
         return
     command, files = recorded.get("command"), recorded.get("files")
+    if path.name in _REWRITTEN_BY.get(current_command, ()):
+        return  # this command remakes that file of such a folder (view: plan.html)
     if (isinstance(command, str) and command.startswith("sensiplan ") and command != current_command
             and (path.name == "result.json" or (isinstance(files, dict) and path.name in files))):
         raise CliError(f"{option}: {path} is part of the result of `{command}` in {folder} "

@@ -171,9 +171,11 @@ def continuous_robust_flags(
     exact estimator and A-Optim share. Poses: every RK4 substep grown by the pose tubes and the
     motion margin (`continuous_pose_flags`); inputs: every substep grown by the tube and the
     input's motion (`continuous_input_flags`), and the side before every sample (the input
-    jumps there with the interpolant's snap)."""
+    jumps there with the interpolant's snap). T >= 2 samples (ValueError otherwise)."""
     t, k = out.q.shape[-2], out.q_dense.shape[-2]
-    n_sub = (k - 1) // max(t - 1, 1)
+    if t < 2:  # the motion margins need neighbours; the estimators pad edges to >= 2 samples
+        raise ValueError(f"continuous_robust_flags: a rollout of >= 2 samples, got {t}")
+    n_sub = (k - 1) // (t - 1)
     positions, rotations = system.poses(out.q_dense)
     r_pos, r_rot = pose_tube_radii(system, out.q_dense, out.Pi_dense, delta_p, method)
     pose_ok = continuous_pose_flags(

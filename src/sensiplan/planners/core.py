@@ -630,6 +630,7 @@ class TreePlanner:
         self.cost_history: list[tuple[float, float]] = []
         self._root_ready = False
         self._planned_before_s = 0.0  # planning time of the earlier solve calls on this tree
+        self._solving = False
         self._in_iteration = False  # False: the start's connection to the goal before them
 
     def _ensure_root(self) -> None:
@@ -960,11 +961,13 @@ class TreePlanner:
         started = time.perf_counter()
         self._solve_started = started
         self._compiled_before = compiled_before
+        self._solving = True
         self._time_limit_s = float(time_limit_s)
         if not self._root_ready:
             invalid = self._invalid_endpoint()
             if invalid is not None:
                 compiled = compile_seconds() - compiled_before
+                self._solving = False
                 return self._result(*invalid, time.perf_counter() - started - compiled)
         self._ensure_root()
         last_report = -1.0
@@ -996,6 +999,7 @@ class TreePlanner:
         self.stats["jit_compile_time_s"] = self.stats.get("jit_compile_time_s", 0.0) + compiled
         planning_time = time.perf_counter() - started - compiled
         self._planned_before_s += planning_time
+        self._solving = False
         if progress is not None:
             progress(self.iterations, self.tree.num_alive, planning_time, self._best_cost())
         return self._result(status, reason, planning_time)
@@ -1004,6 +1008,8 @@ class TreePlanner:
         """Planning time of this tree so far [s]: the earlier ``solve`` calls' and this one's,
         JAX compilation inside them excluded (the clock of ``cost_history`` and of the first
         solution's time, which so never go back when ``solve`` is called again)."""
+        if not self._solving:
+            return self._planned_before_s
         compiled = compile_seconds() - self._compiled_before
         return self._planned_before_s + time.perf_counter() - self._solve_started - compiled
 
