@@ -461,7 +461,7 @@ def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
 ) -> None:
     """tests/scenes/tight.toml: a 0.56 x 0.25 m opening leaves the 0.50 m wide, 0.19 m tall
     robot box 3 cm per side. R-SARRT stops at its iteration limit before it, and the summary and
-    result.json say where: the room there (2.75-3 cm, the exact interval found in 2.5 mm steps)
+    result.json say where: the room there (3 cm, each end of the interval found to 0.1 mm)
     and the exact hover tube there (compute_tubes of the same hover, projected on the narrow
     axis), which is wider, so the scene has no robust trajectory through it."""
     from sensiplan.cli.plan import _hover
@@ -476,7 +476,8 @@ def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
     stall = result["stall"]
     assert 1.0 < stall["frontier_m"] < 2.5
     assert stall["guide_length_m"] == pytest.approx(4.0, abs=0.1)
-    assert 0.0275 <= stall["room_per_side_m"] <= 0.03
+    # 3 cm per side, each end bisected to 0.1 mm (the 2.5 mm steps alone read 2.75)
+    assert stall["room_per_side_m"] == pytest.approx(0.03, abs=2e-4)
     assert abs(stall["position_m"][0] - 0.0) < 0.3  # the box's front at the wall (x 0.2-0.3)
     assert stall["position_m"][1:] == pytest.approx([0.0, 1.175], abs=0.003)  # its middle
     system = make_quadrotor_system()
@@ -545,7 +546,7 @@ def test_the_stall_room_is_measured_where_a_diagonal_wall_is_narrowest(tmp_path)
                                                                 system=make_quadrotor_system()))
     stall = stall_diagnosis(problem, result, exact)
     room = (0.80 - 0.5 * np.sqrt(2.0)) / 2.0
-    assert room - 0.0025 <= stall["room_per_side_m"] <= room + 1e-9, stall["room_per_side_m"]
+    assert stall["room_per_side_m"] == pytest.approx(room, abs=2e-4), stall["room_per_side_m"]
     assert abs(stall["arc_length_m"] - crossing) < 0.03
     assert stall["tube_fits"] == (stall["hover_tube_m"] < stall["room_per_side_m"])
 

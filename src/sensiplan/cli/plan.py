@@ -530,6 +530,9 @@ GOAL_HOVER_S = 2.0
 STALL_LOOKAHEAD_M = 0.6
 #: ``stall_diagnosis``: the spacing of the points it measures along the guide [m].
 STALL_STEP_M = 0.005
+#: ``stall_diagnosis``: how finely it finds each end of the room [m] (the 2.5 mm search steps
+#: alone read it up to a step short: a review's 3.25 cm read 3.0, below a 3.04 cm tube).
+STALL_RESOLUTION_M = 1e-4
 
 
 def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
@@ -577,7 +580,8 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     best = None
     for point, tangent, at in zip(points, tangents, at_arc, strict=True):
         axes, ends = free_interval_across(problem.scene, point, tangent / np.linalg.norm(tangent),
-                                          guide.grid.yaws, reach_m, step_m)  # fmt: skip
+                                          guide.grid.yaws, reach_m, step_m,
+                                          resolution_m=STALL_RESOLUTION_M)  # fmt: skip
         half = 0.5 * ends.sum(axis=1)
         k = int(np.argmin(half))
         if np.any(ends[k] >= reach_m - 1e-12):

@@ -638,14 +638,16 @@ def _blocked_at_any_yaw(
 
 def free_interval_across(
     scene: Scene, point: np.ndarray, tangent: np.ndarray, yaws: tuple[float, ...],
-    reach_m: float = 0.4, step_m: float = 0.0025,
+    reach_m: float = 0.4, step_m: float = 0.0025, resolution_m: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The robot box's free interval across a path at ``point`` (3,) [m] with unit ``tangent``:
     (axes (2, 3), ends (2, 2) [m]), for each of the two perpendicular axes
     (``_perpendicular_axes``) how far the body origin moves along +axis and -axis, every step_m,
     before ``robot_blocked`` at some yaw of ``yaws`` [rad] (reach_m when nothing blocks it within
     reach_m; 0 when the first step is blocked). The interval of the second axis is taken from
-    the first axis's middle, as the guide centring moves the point there."""
+    the first axis's middle, as the guide centring moves the point there. resolution_m: each
+    blocked end is then bisected between its last free step and the first blocked one down to
+    this [m] (the steps alone read up to step_m short)."""
     steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
     blocked = lambda positions: _blocked_at_any_yaw(scene, positions, yaws, 0.0)  # noqa: E731
     point = np.asarray(point, float).copy()
@@ -656,6 +658,15 @@ def free_interval_across(
             hit = np.flatnonzero(blocked(point + sign * steps[:, None] * axis))
             ends[k, j] = (steps[hit[0] - 1] if len(hit) and hit[0] > 0 else
                           (0.0 if len(hit) else steps[-1]))  # fmt: skip
+            if resolution_m is not None and len(hit):
+                free, stop = ends[k, j], steps[hit[0]]
+                while stop - free > resolution_m:
+                    middle = 0.5 * (free + stop)
+                    if blocked((point + sign * middle * axis)[None])[0]:
+                        stop = middle
+                    else:
+                        free = middle
+                ends[k, j] = free
         point = point + 0.5 * (ends[k, 0] - ends[k, 1]) * axis
     return axes, ends
 
