@@ -507,13 +507,24 @@ def test_tubes_summary_checks_the_inputs_at_every_substep(system) -> None:
     bound = 0.5 * (low_dense.min() + low_samples)
     u_min, u_max = np.full(4, bound), np.full(4, 20_000.0)
     summary = summarize_tubes(tubes, u_min, u_max)
-    assert summary["inputs_checked_at"] == "every RK4 substep"
+    assert summary["inputs_checked_at"] == "every RK4 substep and both sides of every sample"
     assert not summary["inputs_within_bounds"]
     crossed = np.flatnonzero(low_dense < bound)
     assert summary["samples_outside_input_bounds"] == len(set(-(-crossed // n)))
     assert summary["input_tube_range"][0] == pytest.approx(low_dense.min(), rel=1e-12)
     at_samples = summarize_tubes(dataclasses.replace(tubes, u_dense=None, r_u_dense=None,
-                                                     substeps=None), u_min, u_max)
+                                                     substeps=None, u_before=None,
+                                                     r_u_before=None), u_min, u_max)
+    # the side before each sample: the interval ending there, where u jumps with the snap
+    assert tubes.u_before.shape == tubes.u.shape
+    assert_close(tubes.u_before[0], tubes.u[0], rtol=1e-12, what="row 0 has no side before")
+    rotors = (np.zeros(4), np.full(4, 20_000.0))
+    assert summarize_tubes(tubes, *rotors)["inputs_within_bounds"]
+    lowered = tubes.u_before.copy()
+    lowered[5, 2] = -1.0  # only the side before sample 5 below the bound
+    before = summarize_tubes(dataclasses.replace(tubes, u_before=lowered), *rotors)
+    assert not before["inputs_within_bounds"] and before["samples_outside_input_bounds"] == 1
+    assert before["nominal_samples_outside_input_bounds"] == 1
     assert at_samples["inputs_checked_at"] == "the samples" and at_samples["inputs_within_bounds"]
     # the dense radii are eq. 4 of the dense Theta, as at the samples
     plain = compute_tubes(system, traj)

@@ -17,8 +17,9 @@ DIR receives:
                  runs, ...), warnings (also printed before planning: options without effect
                  on the planner, a scene's waypoints and rings, which plan does not fly
                  through, and, for r-sarrt and r-sarrt-star (exact or gru tubes), a goal whose
-                 robot, held at rest there for 2 s, fails the exact robust check), the seed,
-                 versions and every parameter;
+                 robot, held at rest there for 2 s, fails the exact robust check, and with
+                 --steering ruckig a direct start-to-goal edge that fails it on the inputs),
+                 the seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
                  the orientation radii r_rot_x,r_rot_y,r_rot_z);
@@ -28,7 +29,10 @@ DIR receives:
 
 STEERING: `--steering kinospline` (default) plans with the snap-bounded Kinosplines of the paper
 (the scene's `[bounds] s_max`), `--steering ruckig` with jerk-limited ruckig profiles for
-comparison (the controller keeps its full Lee feed-forward, see dynamics/README.md).
+comparison (the controller keeps its full Lee feed-forward, see dynamics/README.md): their jerk
+steps make the interpolant's snap, which that feed-forward flies, put the rotor commands out of
+their bounds, so r-sarrt and r-sarrt-star refuse nearly every such edge on the input check (in
+practice ruckig is for the nominal planners; plan warns when the direct edge already fails).
 `--jerk-max J` caps the x, y, z jerk bound of the steering at min(scene bound, J) [m/s^3]; the
 default `scene` keeps the scene's bound (15 m/s^3 on `window`, the authors'). result.json records
 the steering and the bounds used.

@@ -120,8 +120,9 @@ def _per_sample(flags: np.ndarray, substeps: int) -> np.ndarray:
 
 def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) -> dict[str, Any]:
     """Numbers printed and recorded: largest radii, input range, bound violations. The inputs
-    are checked at every RK4 substep where the tubes have them (exact tubes: the interpolant's
-    snap, and so u, jumps at samples), else at the samples (gru)."""
+    are checked at every RK4 substep and on the side before every sample where the tubes have
+    them (exact tubes: the interpolant's snap, and so u, jumps at samples), else at the samples
+    (gru). No motion margin between substeps is added (the planners' check adds one)."""
     t = np.asarray(tubes.t_s)
     r_q = np.asarray(tubes.r_q)
     dense = tubes.u_dense is not None
@@ -134,6 +135,12 @@ def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) ->
     if dense:
         violating = _per_sample(violating, tubes.substeps)
         nominal_outside = _per_sample(nominal_outside, tubes.substeps)
+        # and the side before each sample (the interval that ends there), where u jumps
+        u_b, r_b = np.asarray(tubes.u_before), np.asarray(tubes.r_u_before)
+        violating |= np.any(u_b - r_b < input_min, axis=1) | np.any(u_b + r_b > input_max, axis=1)
+        nominal_outside |= np.any(u_b < input_min, axis=1) | np.any(u_b > input_max, axis=1)
+        low, high = np.concatenate([low, u_b - r_b]), np.concatenate([high, u_b + r_b])
+        u, r_u = np.concatenate([u, u_b]), np.concatenate([r_u, r_b])
     r_norm = np.linalg.norm(r_q[:, :3], axis=1)
     return {
         "num_samples": int(len(t)),
@@ -142,7 +149,8 @@ def summarize_tubes(tubes: Any, input_min: np.ndarray, input_max: np.ndarray) ->
         "max_position_radius_norm_m": float(r_norm.max()),
         "time_of_max_position_radius_s": float(t[int(np.argmax(r_norm))]),
         "max_input_radius": [float(v) for v in r_u.max(axis=0)],
-        "inputs_checked_at": "every RK4 substep" if dense else "the samples",
+        "inputs_checked_at": ("every RK4 substep and both sides of every sample" if dense
+                              else "the samples"),
         "input_range": [float(u.min()), float(u.max())],
         "input_tube_range": [float(low.min()), float(high.max())],
         "input_bounds": [float(np.min(input_min)), float(np.max(input_max))],
@@ -159,7 +167,7 @@ def _print_summary(path: Path, summary: dict[str, Any], estimator: str, method: 
     tlo, thi = summary["input_tube_range"]
     blo, bhi = summary["input_bounds"]
     where = ("" if summary["inputs_checked_at"] == "the samples" else
-             " (at the sample or in the interval before it)")
+             " (at the sample, on its side before, or in the interval before it)")
     status = ("inside the bounds" if summary["inputs_within_bounds"] else
               f"OUTSIDE the bounds at {summary['samples_outside_input_bounds']} samples{where}")
     print(f"tubes of {path}: {summary['num_samples']} samples over {summary['duration_s']:.3f} s "

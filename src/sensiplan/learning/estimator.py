@@ -419,8 +419,8 @@ class GruTubes(NamedTuple):
     r_q (T, 13) [state units]: GRU radii for x, y, z, NaN for states the GRU does not predict;
     r_u (T, 4) GRU input radii; u_simulated (T, 4) the nominal simulation's inputs;
     offset_applied: whether the card's safety offset was added to the radii; r_rot, u_dense,
-    r_u_dense, substeps: None (the GRU predicts no orientation radii and only at the samples;
-    the fields keep the `Tubes` layout)."""
+    r_u_dense, substeps, u_before, r_u_before: None (the GRU predicts no orientation radii,
+    and only at the samples; the fields keep the `Tubes` layout)."""
 
     t_s: np.ndarray
     q: np.ndarray
@@ -433,6 +433,8 @@ class GruTubes(NamedTuple):
     u_dense: np.ndarray | None = None
     r_u_dense: np.ndarray | None = None
     substeps: int | None = None
+    u_before: np.ndarray | None = None
+    r_u_before: np.ndarray | None = None
 
 
 def predict_tubes(model: GruModel, card: dict, system, traj, *, gains=None,

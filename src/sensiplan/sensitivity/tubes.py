@@ -117,7 +117,9 @@ class Tubes:
     (T, 3) [rad] body rotation-vector radii of the pose (None where not computed).
     With ``compute_tubes(..., dense_inputs=True)``: u_dense (K, nu) and r_u_dense (K, nu), the
     input and its radius at every RK4 substep, K = (T-1) substeps + 1, row k substeps being
-    sample k (at a sample: the interval after it, as u), and ``substeps`` per interval."""
+    sample k (at a sample: the interval after it, as u), ``substeps`` per interval, and
+    u_before (T, nu), r_u_before (T, nu) at each sample for the interval that ends there (the
+    input jumps at a sample with the interpolant's snap; row 0: as u)."""
 
     t_s: np.ndarray
     q: np.ndarray
@@ -135,6 +137,8 @@ class Tubes:
     u_dense: np.ndarray | None = None
     r_u_dense: np.ndarray | None = None
     substeps: int | None = None
+    u_before: np.ndarray | None = None
+    r_u_before: np.ndarray | None = None
 
     def group_radii(self, system: ClosedLoopSystem, group: str) -> np.ndarray:
         """Radii (T, k) of a named state group, e.g. "position" -> r_x, r_y, r_z."""
@@ -193,12 +197,14 @@ def compute_tubes(
         system, out.q, out.Pi, jnp.asarray(dp), method
     )
     cut = lambda a: np.asarray(a)[:t_len]
-    u_dense = r_u_dense = substeps = None
+    u_dense = r_u_dense = substeps = u_before = r_u_before = None
     if dense_inputs:
         substeps = (out.u_dense.shape[0] - 1) // (ref_padded.shape[0] - 1)
         k_len = (t_len - 1) * substeps + 1
         u_dense = np.asarray(out.u_dense)[:k_len]
         r_u_dense = np.asarray(tube_radii(out.Theta_dense, dp, method))[:k_len]
+        u_before = cut(out.u_before)
+        r_u_before = cut(tube_radii(out.Theta_before, dp, method))
     return Tubes(
         t_s=np.asarray(traj.t_s),
         q=cut(out.q),
@@ -216,6 +222,8 @@ def compute_tubes(
         u_dense=u_dense,
         r_u_dense=r_u_dense,
         substeps=substeps,
+        u_before=u_before,
+        r_u_before=r_u_before,
     )
 
 
