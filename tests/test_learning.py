@@ -772,6 +772,13 @@ def test_evaluate_model_scores_only_the_training_data_and_records_what_it_scored
     assert main(["train", str(directory), "--hidden", "4", "--epochs", "2", "--batch-size", "2",
                  "--no-progress", "--seed", "1", "--out", str(model)]) == 0  # fmt: skip
     capsys.readouterr()
+    # the model's own files are inputs: no output may replace them
+    weights = (model / "weights.eqx").read_bytes()
+    for option, name in (("--out", "weights.eqx"), ("--plot", "card.json")):
+        code = main(["evaluate-model", str(model), str(directory), option, str(model / name)])
+        err = capsys.readouterr().err
+        assert code == 2 and "is also this command's model-" in err, err
+    assert (model / "weights.eqx").read_bytes() == weights
     other = tmp_path / "other"
     shutil.copytree(directory, other)
     shard = sorted(other.glob("shard_*.npz"))[0]

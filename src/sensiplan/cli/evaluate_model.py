@@ -9,8 +9,11 @@ the per-output MAE, and the share of samples where the predicted tube is smaller
 one, without and with the card's safety offset (or one refitted on the validation split with
 --offset-rule). With TEST it also scores the test samples faster than the training split's 99th
 percentile of speed ("test_unseen_speed": speeds the training data hardly contain). The inputs
-are the feature set the card declares (a card without it: the world-frame features).
-Writes EVAL.json (all numbers, command, seed, versions) and
+are the feature set the card declares (a card without it: the world-frame features). DATA must
+hold the data the model was trained on: a card that records its dataset's digest
+(`dataset.sha256`) refuses other data (exit 2; a card without one gets a note).
+Writes EVAL.json (all numbers, command, seed, versions, the digests of DATA, TEST and the
+weights) and
 a Fig. 3-style plot along one test trajectory (--plot, default MODEL_eval_fig3.png next to
 --out).
 """
@@ -34,7 +37,7 @@ from sensiplan.cli.common import (
     run_metadata,
     write_json_atomic,
 )
-from sensiplan.cli.outputs import prepare_output_dir
+from sensiplan.cli.outputs import prepare_output_dir, register_inputs
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -82,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         predict_sequences,
     )
     from sensiplan.learning.gru import (
+        CARD_FILE,
         WEIGHTS_FILE,
         ModelError,
         card_feature_set,
@@ -91,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
     from sensiplan.learning.train import dataset_digest, split_indices
     from sensiplan.plots.learning import plot_prediction_norms
 
+    # the model's own files are inputs (--update-card rewrites them through save_model only)
+    register_inputs(model_weights=Path(args.model) / WEIGHTS_FILE,
+                    model_card=Path(args.model) / CARD_FILE)
     out = prepare_output_path(args.out, "--out")
     plot_path = prepare_output_path(
         Path(args.plot) if args.plot else out.with_name(out.stem + "_fig3.png"), "--plot")
