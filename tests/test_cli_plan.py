@@ -137,6 +137,8 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     assert "no trajectory" in printed
     assert result["stats"]["sampler"]["guide_found"] is False
     assert "guide search found no free path for the robot box" in printed  # the wall's hint
+    # and said before planning, not only after the limit (a review waited 60 s for it)
+    assert any("the guide search found no free path" in w for w in result["warnings"])
 
 
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:

@@ -18,7 +18,8 @@ DIR receives:
                  on the planner, a scene's waypoints and rings, which plan does not fly
                  through, and, for r-sarrt and r-sarrt-star (exact or gru tubes), a goal whose
                  robot, held at rest there for 2 s, fails the exact robust check, and with
-                 --steering ruckig a direct start-to-goal edge that fails it on the inputs),
+                 --steering ruckig a direct start-to-goal edge that fails it on the inputs;
+                 a guided problem whose guide search finds no free path),
                  the seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
@@ -412,6 +413,7 @@ def unflown_targets(scene: Any) -> str | None:
 def run(args: argparse.Namespace) -> int:
     from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
+    from sensiplan.planners.sampling import problem_guide
 
     planner_name = check_planner(args.planner)
     check_tubes(args)
@@ -465,6 +467,18 @@ def run(args: argparse.Namespace) -> int:
             )
             status.done()
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+    # The guide search (once per problem, cached) before the clock: a scene without a guide
+    # path is said now, not only after the time limit (a review waited 60 s to read it).
+    guide_started = time.perf_counter()
+    guided = problem.sampling is not None and problem.sampling.guide
+    no_guide = guided and problem_guide(problem) is None
+    guide_s = time.perf_counter() - guide_started
+    if no_guide:
+        warnings.append("the guide search found no free path for the robot box from start to "
+                        "goal (an opening on the way may be too small for it); the planner "
+                        "searches without a guide until its limit")
+        status.done()
+        print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     if exact is not None and args.steering == "ruckig":
         at_s = direct_edge_input_failure(exact, problem)
         if at_s is not None:
@@ -490,6 +504,8 @@ def run(args: argparse.Namespace) -> int:
         parameter_overrides={"convergence_iterations": args.convergence_iterations},
     )
     status.done()
+    if guided and "sampler" in result.stats:  # the search ran above, its cache hit inside
+        result.stats["sampler"]["guide_time_s"] += guide_s
     verdict = None
     tubes = None
     if result.solved:
