@@ -368,6 +368,14 @@ def test_benchmark_writes_tables_and_resumes(tmp_path, capsys) -> None:
     again = (out / "records.jsonl").read_text().splitlines()
     assert len(again) == 2 and again[0] == records[0]
     assert "1 plans to run (1 already" in capsys.readouterr().err
+    # each record keeps the code that planned it; a resume over other code's plans says so
+    kept = [json.loads(line) for line in again]
+    assert all(r["code_version"]["sensiplan"] for r in kept)
+    kept[0]["code_version"]["git_commit"] = "0123456789abcdef"
+    (out / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
+    assert main(args) == 0
+    assert "records.jsonl holds plans made by other code (git 0123456789ab" in \
+        capsys.readouterr().err
     # the step is recorded as resolved: --max-step 0.025 is the default's (a review was
     # refused), also against a config.json of an earlier version that wrote the unset option
     # as null; another step is refused

@@ -40,6 +40,7 @@ from sensiplan.cli.common import (
     positive_seconds,
     prepare_output_path,
     run_metadata,
+    versions,
 )
 from sensiplan.cli.executor import add_executor_arguments, check_executor_arguments, dask_executor
 from sensiplan.cli.outputs import prepare_output_dir
@@ -244,6 +245,16 @@ def run(args: argparse.Namespace) -> int:
     context, problem, estimators = _setup(scene, args, planners, jerk_max, yaw, sampling,
                                           with_estimators=not dask, context=context)
     todo = [(p, i) for p in planners for i in range(args.plans) if not store.has(p, i)]
+    code = {k: v for k, v in versions().items() if k in ("sensiplan", "git_commit")}
+    earlier = sorted({str(r.code_version.get("git_commit")) if r.code_version else "unrecorded"
+                      for r in store.records
+                      if r.code_version is None or any(r.code_version.get(k) != v
+                                                       for k, v in code.items())})
+    if earlier:  # a resumed benchmark mixes plans of other code: said, per record in the file
+        print(f"sensiplan benchmark: note: {out_dir}/records.jsonl holds plans made by other "
+              f"code (git {', '.join(e[:12] for e in earlier)}; this run: "
+              f"{str(code.get('git_commit'))[:12]}); each record keeps its code_version",
+              file=sys.stderr)
     print(
         f"benchmark on {scene.name}: {len(todo)} plans to run "
         f"({len(planners) * args.plans - len(todo)} already in {out_dir}); "
@@ -367,6 +378,8 @@ def _plan_record(planner_name, index, scene, problem, context, estimators, args,
         success_rate=verdict["success_rate"] if verdict else None,
         stats=result.stats,
         verdict=verdict,
+        code_version={k: v for k, v in versions().items()
+                      if k in ("sensiplan", "git_commit", "uncommitted_files")},
     )
 
 

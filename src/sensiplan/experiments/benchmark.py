@@ -62,8 +62,9 @@ TABLE_COLUMNS = (
 class PlanRecord:
     """One benchmark plan (times in s; success_rate 0..1 or None when not solved; status a
     ``PlannerStatus`` word; verdict: the whole Monte Carlo verdict (``Verdict.to_dict()``:
-    clearances, check method and step, tube_containment, ...) or None; records written before
-    it existed read as None)."""
+    clearances, check method and step, tube_containment, ...) or None; code_version: the
+    sensiplan version and git revision that planned it (``provenance``); records written
+    before either existed read them as None)."""
 
     planner: str
     tubes: str
@@ -80,6 +81,7 @@ class PlanRecord:
     success_rate: float | None
     stats: dict[str, Any]
     verdict: dict[str, Any] | None = None
+    code_version: dict[str, Any] | None = None
 
 
 def warm_up(
