@@ -25,6 +25,7 @@ timings in stats); with --time-limit binding, a plan's outcome depends on its sp
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from concurrent.futures import as_completed
@@ -245,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
     context, problem, estimators = _setup(scene, args, planners, jerk_max, yaw, sampling,
                                           with_estimators=not dask, context=context)
     todo = [(p, i) for p in planners for i in range(args.plans) if not store.has(p, i)]
-    code = {k: v for k, v in versions().items() if k in ("sensiplan", "git_commit")}
+    code = {k: v for k, v in _code_version().items() if k in ("sensiplan", "git_commit")}
     earlier = sorted({str(r.code_version.get("git_commit")) if r.code_version else "unrecorded"
                       for r in store.records
                       if r.code_version is None or any(r.code_version.get(k) != v
@@ -341,6 +342,14 @@ def _setup(scene, args, planners, jerk_max, yaw, sampling, with_estimators=True,
     return context, problem, estimators
 
 
+@functools.cache
+def _code_version() -> dict[str, Any]:
+    """The sensiplan version and git revision of this process's code (read once: the modules
+    are loaded once, and each lookup runs git)."""
+    return {k: v for k, v in versions().items()
+            if k in ("sensiplan", "git_commit", "uncommitted_files")}
+
+
 def _plan_record(planner_name, index, scene, problem, context, estimators, args, time_limit):
     """Plan i of a planner (seed S + i), verified by Monte Carlo: its PlanRecord."""
     from sensiplan.experiments.benchmark import PlanRecord, plan_once, verdict_of
@@ -378,8 +387,7 @@ def _plan_record(planner_name, index, scene, problem, context, estimators, args,
         success_rate=verdict["success_rate"] if verdict else None,
         stats=result.stats,
         verdict=verdict,
-        code_version={k: v for k, v in versions().items()
-                      if k in ("sensiplan", "git_commit", "uncommitted_files")},
+        code_version=_code_version(),
     )
 
 
