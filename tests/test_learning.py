@@ -800,3 +800,20 @@ def test_evaluate_model_scores_only_the_training_data_and_records_what_it_scored
     assert run["weights_sha256"] == hashlib.sha256(weights).hexdigest()
     card = json.loads((model / "card.json").read_text())
     assert card["errors"]["evaluated_by"]["parameters"]["data_sha256"] == run["data_sha256"]
+    # A card without a digest (an earlier sensiplan's, like the shipped model's): data of
+    # another size or generation config are refused; the install review scored the shipped
+    # model on 20 trajectories and --update-card replaced its card's errors (exit 0).
+    del card["dataset"]["sha256"]
+    (model / "card.json").write_text(json.dumps(card))
+    manifest = json.loads((other / "manifest.json").read_text())
+    manifest["config"]["seed"] = manifest["config"]["seed"] + 1
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    before = (model / "card.json").read_bytes()
+    code = main(["evaluate-model", str(model), str(other), "--update-card",
+                 "--out", str(tmp_path / "e2.json")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert "config.seed is" in err and "is not the dataset" in err, err
+    assert (model / "card.json").read_bytes() == before
+    code = main(["evaluate-model", str(model), str(directory), "--out", str(tmp_path / "e3.json")])
+    assert code == 0 and "generation settings and size only" in capsys.readouterr().err

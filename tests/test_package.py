@@ -96,3 +96,14 @@ print("ok", len(sensiplan.__all__))
     run = _python(code)
     assert run.returncode == 0 and run.stdout.startswith("ok "), run.stderr[-2000:]
     assert int(run.stdout.split()[1]) > 20
+
+
+def test_python_dash_m_runs_the_command_line_and_no_home_gets_no_cache(tmp_path):
+    # an install review: `python -m sensiplan` did not work, and as root a HOME that does not
+    # exist had its whole path created for the cache
+    env = {k: v for k, v in os.environ.items() if k != "SENSIPLAN_JAX_CACHE"}
+    env["HOME"] = str(tmp_path / "no" / "such" / "home")
+    run = subprocess.run([sys.executable, "-m", "sensiplan", "--help"], capture_output=True,
+                         text=True, timeout=120, env=env, cwd=tmp_path)  # fmt: skip
+    assert run.returncode == 0 and "usage: sensiplan" in run.stdout, run.stderr[-2000:]
+    assert not (tmp_path / "no").exists()

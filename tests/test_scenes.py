@@ -438,3 +438,17 @@ def test_scene_digest_follows_the_content_not_the_layout(tmp_path) -> None:
         changed.write_text(text.replace(old, new, 1))
         assert scene_digest(load_scene(changed)) != digest, new
     assert scene_digest(load_scene("window")) == scene_digest(load_scene("window"))
+
+
+def test_a_local_file_named_like_a_builtin_scene_is_not_silently_shadowed(tmp_path, monkeypatch):
+    # an install review: `load_scene("window")` in a folder holding a modified scene named
+    # `window` loaded the built-in one, without a word
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "window").write_text("name = 'mine'\n")
+    with pytest.raises(SceneError, match=r"window: names both the built-in scene and a file "
+                                         r"in this folder; write \./window for the file"):
+        load_scene("window")
+    with pytest.raises(SceneError, match="window"):  # ./window is the file (not a valid scene)
+        load_scene("./window")
+    (tmp_path / "window").unlink()
+    assert load_scene("window").name == "window"

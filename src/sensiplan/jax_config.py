@@ -47,6 +47,8 @@ def configure_jax(cache_dir: str | None = None, one_core: bool = False) -> None:
     jax.config.update("jax_enable_x64", True)
     if cache_dir is None:
         cache_dir = os.environ.get("SENSIPLAN_JAX_CACHE", DEFAULT_CACHE_DIR)
+        if cache_dir == DEFAULT_CACHE_DIR and not os.path.isdir(os.path.expanduser("~")):
+            cache_dir = "off"  # no home folder: do not create one (as root, from "/")
     if cache_dir and cache_dir.lower() != "off":
         try:
             cache_dir = os.path.realpath(os.path.expanduser(cache_dir))

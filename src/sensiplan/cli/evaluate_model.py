@@ -11,7 +11,9 @@ one, without and with the card's safety offset (or one refitted on the validatio
 percentile of speed ("test_unseen_speed": speeds the training data hardly contain). The inputs
 are the feature set the card declares (a card without it: the world-frame features). DATA must
 hold the data the model was trained on: a card that records its dataset's digest
-(`dataset.sha256`) refuses other data (exit 2; a card without one gets a note).
+(`dataset.sha256`) refuses other data (exit 2); a card without one (an earlier sensiplan's,
+such as the shipped model's) refuses data of another size or generation config and notes that
+only those were checked.
 Writes EVAL.json (all numbers, command, seed, versions, the digests of DATA, TEST and the
 weights) and
 a Fig. 3-style plot along one test trajectory (--plot, default MODEL_eval_fig3.png next to
@@ -77,6 +79,24 @@ def _cov(name: str, c: dict) -> str:
             f"{100 * c['input_radius_any_smaller']:>7.1f}")
 
 
+def _recorded_dataset_difference(card: dict, data) -> str | None:
+    """How DATA differs from the training dataset a card without a digest records (its size
+    and generation config), None when it does not or the card records neither."""
+    recorded = card.get("dataset", {})
+    size = recorded.get("trajectories")
+    if size is not None and int(size) != data.size:
+        return f"{data.size} trajectories, the card's dataset.trajectories is {size}"
+    config = recorded.get("manifest", {}).get("config")
+    if config is None:
+        return None
+    ours = data.manifest.get("config", {})
+    for key in sorted(config):
+        if ours.get(key) != config[key]:
+            return (f"its manifest's config.{key} is {ours.get(key)!r}, the card's "
+                    f"dataset.manifest.config.{key} is {config[key]!r}")
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     from sensiplan.learning.dataset import DatasetError, load_dataset
     from sensiplan.learning.evaluate import (
@@ -127,9 +147,17 @@ def run(args: argparse.Namespace) -> int:
         digests["test_sha256"] = dataset_digest(splits["test"])
     trained_on = card.get("dataset", {}).get("sha256")
     if trained_on is None:
+        # an earlier sensiplan's card: its record of the dataset's generation still tells
+        # other data apart (a review scored the shipped model on 20 trajectories as
+        # "validation" and --update-card replaced its card's errors, exit 0)
+        differs = _recorded_dataset_difference(card, data)
+        if differs:
+            raise CliError(
+                f"DATA: {args.data} is not the dataset {args.model} was trained on: {differs}; "
+                "give the training dataset as DATA (other data go in TEST)")
         print(f"sensiplan evaluate-model: note: {args.model}/card.json records no dataset "
-              "digest (an earlier sensiplan trained it): DATA cannot be checked to be its "
-              "training dataset", file=sys.stderr)
+              "digest (an earlier sensiplan trained it): DATA was checked against its "
+              "generation settings and size only", file=sys.stderr)
     elif trained_on != digests["data_sha256"]:
         raise CliError(
             f"DATA: {args.data} holds other data ({digests['data_sha256'][:12]}...) than "

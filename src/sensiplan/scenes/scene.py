@@ -601,6 +601,11 @@ def _resolve(name_or_path: str | Path) -> tuple[str, str, Path]:
     """(file label, TOML text, directory for relative paths)."""
     text_name = str(name_or_path)
     if text_name in BUILTIN_SCENES:
+        if Path(text_name).is_file():  # the user may mean either: say which one, never guess
+            raise SceneError(
+                f"{text_name}: names both the built-in scene and a file in this folder; "
+                f"write ./{text_name} for the file (or run elsewhere for the built-in)"
+            )
         resource = resources.files("sensiplan.scenes") / "builtin" / f"{text_name}.toml"
         with resources.as_file(resource) as path:
             return path.name, path.read_text(encoding="utf-8-sig"), path.parent
