@@ -37,7 +37,8 @@ from sensiplan.steering import states_steerable
 from sensiplan.trajectory import DesiredTrajectory
 
 SCENES = Path(__file__).parent / "scenes"
-HARD = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag", "slalom_reverse")
+HARD = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag", "slalom_reverse",
+        "two_tight_openings", "three_tight_openings")
 
 
 def _scene(name: str):
@@ -145,6 +146,54 @@ def test_guide_is_centred_in_the_openings() -> None:
     for x, middle in ((-1.0, (-0.94, 0.83)), (1.0, (0.93, 1.555))):
         point = guide.points[np.argmin(np.abs(guide.points[:, 0] - x))]
         assert np.allclose(point[1:], middle, atol=0.006), point
+
+
+def _opening_middle(scene, wall: str) -> tuple[np.ndarray, float, float]:
+    """(body-origin (y, z) of the middle of the opening, wall x, wall half thickness) of the
+    wall named ``wall`` ("w1", "w2") of a tight-openings scene, from its four boxes "-y", "+y",
+    "below", "above" (independent of the guide)."""
+    box = {o.name.split(" ", 1)[1]: o for o in scene.obstacles if o.name.startswith(wall + " ")}
+    top = lambda b, d: b.center[d] + b.half_extents[d]  # noqa: E731
+    bottom = lambda b, d: b.center[d] - b.half_extents[d]  # noqa: E731
+    middle = 0.5 * np.array([top(box["-y"], 1) + bottom(box["+y"], 1),
+                             top(box["below"], 2) + bottom(box["above"], 2)])
+    return middle - scene.robot.center[1:], box["-y"].center[0], box["-y"].half_extents[0]
+
+
+def test_the_guide_enters_tight_openings_along_their_axis() -> None:
+    """A review's scene: the second opening (6 cm per side) is reached by a diagonal climb. The
+    guide was centred in the wall only; where the robot box's front had entered the opening
+    the guide was still 1.2-3.3 cm off its middle (the centring's intervals, measured across
+    the skewed tangent there, had been dropped), and R-SARRT timed out at 60 s on 2 of 3
+    seeds. It now runs along the opening's axis over the robot's reach on both sides."""
+    scene = _scene("two_tight_openings")
+    guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
+    reach = float(np.linalg.norm(np.abs(scene.robot.center) + scene.robot.half_extents))
+    for wall in ("w1", "w2"):
+        middle, wall_x, half_thickness = _opening_middle(scene, wall)
+        near = np.abs(guide.points[:, 0] - wall_x) <= half_thickness + reach
+        assert near.sum() >= 10
+        off = np.abs(guide.points[near][:, 1:] - middle)
+        assert off.max() < 0.002, (wall, middle, off.max())
+
+
+def test_r_sarrt_solves_tight_openings_in_series_within_a_small_budget() -> None:
+    scene = _scene("two_tight_openings")
+    problem = PlanningProblem.from_scene(scene)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    for seed in range(2):
+        planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                                parameters=planner_parameters("r-sarrt", seed=seed))
+        result = planner.solve(time_limit_s=600.0, max_iterations=40)
+        assert result.solved, (seed, result.reason)
+        assert result.iterations >= 1 and len(result.path) >= 8  # a chain, not one edge
+        exact = estimators["exact"]
+        verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
+        assert verdict.valid, verdict.reason
+        x = result.trajectory.position[:, 0]
+        assert x.min() < -1.2 and x.max() > 1.2
 
 
 def test_no_guide_through_a_closed_wall() -> None:

@@ -726,6 +726,82 @@ def _centre(
     return None
 
 
+#: Passage alignment (``_align_passages``): a passage's middle half must lie within this of a
+#: straight line [m] to be aligned, and the aligned line runs this much [m] beyond the robot
+#: box's reach (its circumscribed radius about the body origin) at both ends.
+ALIGN_STRAIGHT_M = 0.005
+ALIGN_MARGIN_M = 0.05
+
+
+def _align_passages(
+    scene: Scene, points: np.ndarray, tangents: np.ndarray, grid: FreeSpaceGrid,
+    narrow_m: float = 0.15, reach_m: float = 0.4, step_m: float = 0.0025,
+    probe_step_m: float = 0.01,
+) -> np.ndarray | None:
+    """The path with every straight passage entered and left along its own axis, or None
+    when no passage was aligned.
+
+    A passage is a run of points where the robot box is held on both sides across the path on
+    both perpendicular axes (``free_interval_across`` every probe_step_m: all four ends within
+    reach_m; only where the grid clearance is below narrow_m). Its axis
+    is the line through the middle half of the run (those points inside the opening; near its
+    ends the box is only partly in it and the axes across a skewed tangent read skewed
+    intervals). Where the middle half is straight (ALIGN_STRAIGHT_M), the points from the run's
+    start less the robot's reach (plus ALIGN_MARGIN_M) to its end plus as much are replaced by
+    that line, joined straight to the path before and after it over as much again: the robot
+    is aligned before any part of it enters (an approach that arrived diagonally had left the
+    entrance 2-3 cm off the middle of a 6 cm opening, where the centring's skewed intervals
+    had been dropped). A replacement that is not free (checked every 2 step_m with a step_m
+    margin) is not made."""
+    narrow = grid.clearance_at(points) < narrow_m
+    narrow[[0, -1]] = False
+    if not np.any(narrow):
+        return None
+    held = np.zeros(len(points), dtype=bool)
+    for i in np.flatnonzero(narrow):
+        _, ends = free_interval_across(scene, points[i], tangents[i], grid.yaws, reach_m,
+                                       probe_step_m)
+        held[i] = bool(np.all(ends > 0.0) and np.all(ends < reach_m - 1e-9))
+    robot = np.abs(np.asarray(scene.robot.center, float)) + np.asarray(
+        scene.robot.half_extents, float)
+    extend = float(np.linalg.norm(robot)) + ALIGN_MARGIN_M
+    arc = _arc_lengths(points)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], held.astype(int), [0]])))
+    pieces, kept_from, changed = [], 0, False
+    for first, stop in zip(edges[0::2], edges[1::2], strict=True):
+        run = np.arange(first, stop)
+        middle = run[len(run) // 4 : len(run) - len(run) // 4]
+        if len(middle) < 2:
+            continue
+        centre = points[middle].mean(axis=0)
+        axis = points[middle[-1]] - points[middle[0]]
+        if np.linalg.norm(axis) < 1e-9:
+            continue
+        axis = axis / np.linalg.norm(axis)
+        offsets = points[middle] - centre
+        off_line = offsets - (offsets @ axis)[:, None] * axis
+        if np.max(np.linalg.norm(off_line, axis=1)) > ALIGN_STRAIGHT_M:
+            continue  # a curved passage (a bent corridor) keeps its centred points
+        s_lo, s_hi = arc[run[0]] - extend, arc[run[-1]] + extend
+        before = np.flatnonzero(arc < s_lo - extend)
+        after = np.flatnonzero(arc > s_hi + extend)
+        if len(before) == 0 or len(after) == 0 or before[-1] + 1 < kept_from:
+            continue  # too near the start, the goal or the passage before
+        t_lo = (points[run[0]] - centre) @ axis - extend
+        t_hi = (points[run[-1]] - centre) @ axis + extend
+        count = max(int(math.ceil((t_hi - t_lo) / GUIDE_SPACING_M)), 1)
+        line = centre + np.linspace(t_lo, t_hi, count + 1)[:, None] * axis
+        stretch = np.concatenate([points[before[-1]][None], line, points[after[0]][None]])
+        dense, _ = _resample(stretch, 2.0 * step_m)
+        if np.any(_blocked_at_any_yaw(scene, dense, grid.yaws, step_m)):
+            continue
+        pieces += [points[kept_from : before[-1] + 1], line]
+        kept_from, changed = after[0], True
+    if not changed:
+        return None
+    return np.concatenate(pieces + [points[kept_from:]])
+
+
 def _arc_lengths(points: np.ndarray) -> np.ndarray:
     """Cumulative arc length (K,) [m] of a polyline (K, 3), 0 at the first point."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
@@ -991,6 +1067,10 @@ def guide_path(
         centred = _centre(scene, resampled, tangents, grid) if centre else None
         if centred is not None:
             resampled, arc = _resample(centred, spacing_m)
+            tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
+        aligned = _align_passages(scene, resampled, tangents, grid) if centre else None
+        if aligned is not None:
+            resampled, arc = _resample(aligned, spacing_m)
             tangents = _tangents(resampled, arc, TANGENT_HALF_WINDOW_M)
         widened = _widen_arcs(scene, resampled, grid, spacing_m) if widen_arcs else None
         if widened is not None:

@@ -1010,13 +1010,18 @@ class ModeSampler:
     def _frontier_arc(self) -> float:
         """An arc length just ahead of the frontier: s_f + a U(-b, 1) with a the guide's
         profile speed at s_f (at least FRONTIER_MIN_SPEED) times frontier_horizon_s, b =
-        FRONTIER_BACK + (draws since the frontier last advanced) / FRONTIER_STALL_DRAWS."""
+        FRONTIER_BACK + (draws since the frontier last advanced) / FRONTIER_STALL_DRAWS, drawn
+        uniformly over the part of that window on the guide. (Clipping a draw to the guide's ends
+        instead piled the draws of a long stall onto the start: 41 % of a 1,678-node tree sat
+        at rest within 10 cm of it on a scene with three openings in series.)"""
         guide = self.guide
         front = self._frontier
         ahead = self._look_ahead_m(front)
         back = FRONTIER_BACK + self._stall / FRONTIER_STALL_DRAWS
         self._stall += 1
-        return float(np.clip(front + ahead * self._rng.uniform(-back, 1.0), 0.0, guide.length_m))
+        low = max(front - back * ahead, 0.0)
+        high = min(front + ahead, guide.length_m)
+        return float(self._rng.uniform(low, max(high, low)))
 
     def _guided(self, s: float | None = None) -> np.ndarray:
         guide, bounds = self.guide, self.bounds
