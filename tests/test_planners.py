@@ -495,3 +495,47 @@ def test_rrt_star_counts_the_first_solution_iteration_from_one() -> None:
     result = planner.solve(time_limit_s=30.0, max_iterations=300, stop=SolutionFound())
     assert result.solved and result.iterations >= 1
     assert result.stats["first_solution_iteration"] == result.iterations  # the last one run
+
+
+def test_a_user_sampler_is_a_tree_sampler_and_a_plain_one_is_wrapped() -> None:
+    """Samplers declare their hooks (TreeSampler, no attribute probing): a user's TreeSampler
+    gets the best cost and the tree before every draw; an object with sample() alone (the
+    paper's StateSampler) is wrapped in PlainSampler, whose hooks change nothing."""
+    import dataclasses
+
+    from sensiplan.planners.core import PlainSampler, TreeSampler
+    from sensiplan.steering import StateSampler
+
+    _, problem, context, estimators = setup("gap")
+    calls = {"inform": 0, "observe": 0}
+
+    class Counting(TreeSampler):
+        def __init__(self, seed: int) -> None:
+            self.states = StateSampler(problem.workspace_min, problem.workspace_max,
+                                       problem.bounds, seed=seed)
+
+        def sample(self):
+            return self.states.sample()
+
+        def inform(self, best_cost_s: float) -> None:
+            calls["inform"] += 1
+
+        def observe(self, tree) -> None:
+            calls["observe"] += 1
+            assert len(tree) >= 1
+
+    with pytest.raises(TypeError):
+        TreeSampler()  # sample is abstract
+    counted = dataclasses.replace(problem, yaw="free", sampling=None, sampler_factory=Counting)
+    planner = build_planner("rrt", counted, context, estimators=estimators,
+                            parameters=planner_parameters("rrt", seed=0, goal_bias=0.0))
+    result = planner.solve(time_limit_s=60.0, max_iterations=20)
+    assert isinstance(planner.sampler, Counting)
+    assert calls["inform"] == calls["observe"] == result.iterations > 0
+    plain = dataclasses.replace(problem, yaw="free", sampling=None, sampler_factory=None)
+    planner = build_planner("rrt", plain, context, estimators=estimators,
+                            parameters=planner_parameters("rrt", seed=0))
+    assert isinstance(planner.sampler, PlainSampler)
+    assert isinstance(planner.sampler.states, StateSampler)
+    assert planner.sampler.guide_connections() == (0, 1)
+    assert planner.sampler.statistics() is None

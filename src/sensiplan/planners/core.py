@@ -52,6 +52,7 @@ from sensiplan.planners.termination import (
     TerminationCondition,
     TimeLimit,
 )
+from sensiplan.steering import FlatState
 from sensiplan.trajectory import DesiredTrajectory
 
 #: What an estimator stores in a node: any pytree (or None). The planner never looks inside.
@@ -126,7 +127,7 @@ class TubeEstimator(abc.ABC):
 
 def flat_vector(state: Any) -> np.ndarray:
     """The 12-vector of a FlatState (or of anything array-like of length 12)."""
-    vector = getattr(state, "vector", state)
+    vector = state.vector if isinstance(state, FlatState) else state
     array = np.asarray(vector, dtype=float).reshape(-1)
     if array.shape != (FLAT_DIM,):
         raise ValueError(f"a flat state has 12 components, got shape {array.shape}")
@@ -135,8 +136,6 @@ def flat_vector(state: Any) -> np.ndarray:
 
 def make_flat_state(vector: np.ndarray) -> Any:
     """A steering FlatState built from a 12-vector."""
-    from sensiplan.steering import FlatState
-
     return FlatState(np.asarray(vector, dtype=float))
 
 
@@ -289,6 +288,55 @@ class PlanningProblem:
         from sensiplan.planners.sampling import yaw_corridor
 
         return yaw_corridor(self.yaw, self.start, self.goal)
+
+
+class TreeSampler(abc.ABC):
+    """Where a tree planner draws its random states. Only ``sample`` is required; the other
+    methods are the hooks of guided sampling (``planners.sampling.ModeSampler``), and their
+    defaults leave a planner exactly as the paper states it. A sampler that is not a
+    TreeSampler (the paper's ``steering.StateSampler``, a ``sampler_factory``'s) is wrapped in
+    ``PlainSampler``."""
+
+    @abc.abstractmethod
+    def sample(self) -> Any:
+        """One random state: a FlatState or a 12-vector."""
+
+    def inform(self, best_cost_s: float) -> None:  # noqa: B027 (a hook: nothing by default)
+        """The best solution's duration [s] (inf without one), before each draw."""
+
+    def observe(self, tree: Tree) -> None:  # noqa: B027 (a hook: nothing by default)
+        """The tree, before each draw (frontier draws)."""
+
+    def guide_connections(self) -> tuple[int, int]:
+        """(edges per chain of guide connections, edges prescreened ahead); (0, 1): none."""
+        return 0, 1
+
+    def connection_target(self, flat: np.ndarray, range_s: float | None = None
+                          ) -> np.ndarray | None:
+        """The guide waypoint a node at ``flat`` (12,) connects to, None for none."""
+        return None
+
+    def goal_segment_free(self, flat: np.ndarray) -> bool:
+        """Whether a screened goal connection from ``flat`` is worth steering."""
+        return True
+
+    def goal_edge_free(self, edge: DesiredTrajectory) -> bool:
+        """Whether a screened, steered goal edge is worth checking."""
+        return True
+
+    def statistics(self) -> dict[str, Any] | None:
+        """Counters for the planner's stats["sampler"], None for none."""
+        return None
+
+
+@dataclass(frozen=True)
+class PlainSampler(TreeSampler):
+    """Any object with ``sample()`` as a TreeSampler without guided-sampling hooks."""
+
+    states: Any
+
+    def sample(self) -> Any:
+        return self.states.sample()
 
 
 @dataclass
@@ -595,8 +643,7 @@ class TreePlanner:
         )
         self._start = flat_vector(problem.start)
         self._goal = flat_vector(problem.goal)
-        corridor = getattr(problem, "yaw_corridor", None)
-        self._yaw_corridor = corridor() if corridor is not None else None
+        self._yaw_corridor = problem.yaw_corridor()
         self.clear()
 
     # -- state ---------------------------------------------------------------------------------
@@ -610,7 +657,9 @@ class TreePlanner:
         seed = int(self.parameters.seed)
         seeds = np.random.SeedSequence(seed).generate_state(2)
         self.rng = np.random.default_rng(int(seeds[0]))
-        self.sampler = self.problem.make_sampler(int(seeds[1]))
+        sampler = self.problem.make_sampler(int(seeds[1]))
+        self.sampler: TreeSampler = (
+            sampler if isinstance(sampler, TreeSampler) else PlainSampler(sampler))
         self.goal_index = -1
         self.iterations = 0
         self._best_by_iteration: list[float] = []  # best cost [s] after every iteration
@@ -687,12 +736,8 @@ class TreePlanner:
     def _sample(self) -> np.ndarray:
         if self.rng.random() < self.parameters.goal_bias:
             return self._goal.copy()
-        inform = getattr(self.sampler, "inform", None)
-        if inform is not None:  # informed sampling (planners/sampling.py) needs the best cost
-            inform(self._best_cost())
-        observe = getattr(self.sampler, "observe", None)
-        if observe is not None:  # frontier draws (planners/sampling.py) read the tree's nodes
-            observe(self.tree)
+        self.sampler.inform(self._best_cost())  # informed sampling needs the best cost
+        self.sampler.observe(self.tree)  # frontier draws read the tree's nodes
         return flat_vector(self.sampler.sample())
 
     def _lower_bounds_to(self, target: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -781,15 +826,14 @@ class TreePlanner:
             if same_flat_state(self.tree.nodes[index].flat, self._goal):
                 self._set_goal(index)
                 return True
-        segment_free = getattr(self.sampler, "goal_segment_free", None) if screened else None
-        if segment_free is not None:  # before steering: the straight segment to the goal
-            kept_indices = [i for i in indices if segment_free(self.tree.nodes[i].flat)]
+        if screened:  # before steering: the straight segment to the goal
+            kept_indices = [i for i in indices
+                            if self.sampler.goal_segment_free(self.tree.nodes[i].flat)]
             self.stats["goal_screened"] += len(indices) - len(kept_indices)
             indices = kept_indices
         candidates = [(i, e) for i in indices if (e := self._goal_edge(i)) is not None]
-        screen = getattr(self.sampler, "goal_edge_free", None) if screened else None
-        if screen is not None and candidates:
-            kept = [(i, e) for i, e in candidates if screen(e)]
+        if screened and candidates:
+            kept = [(i, e) for i, e in candidates if self.sampler.goal_edge_free(e)]
             self.stats["goal_screened"] += len(candidates) - len(kept)
             candidates = kept
         if not candidates:
@@ -860,13 +904,11 @@ class TreePlanner:
         ahead and prescreened in one batched call (``_guide_chain``), then evaluated one by
         one as before: the same edges, checks and tree, fewer prescreen calls (the edges
         steered beyond where the chain stops are dropped)."""
-        target_of = getattr(self.sampler, "connection_target", None)
-        options = getattr(self.sampler, "options", None)
-        count = getattr(options, "guide_connections", 0) if options is not None else 0
+        target_of = self.sampler.connection_target
+        count, ahead = self.sampler.guide_connections()
         added: list[int] = []
-        if target_of is None or count <= 0:
+        if count <= 0:
             return added
-        ahead = int(getattr(options, "prescreen_ahead", 1))
         ahead = ahead if self.prescreen_estimator is not None and ahead > 1 else 1
         queue: list[tuple[DesiredTrajectory, np.ndarray, EdgeResult | None]] = []
         ended = False  # the chain's edges ahead stopped at no target or a steering failure
@@ -1060,8 +1102,9 @@ class TreePlanner:
             )
         stats = dict(self.stats)
         stats["nodes_created"] = len(self.tree)
-        if isinstance(getattr(self.sampler, "stats", None), dict):
-            stats["sampler"] = dict(self.sampler.stats)
+        sampler_stats = self.sampler.statistics()
+        if sampler_stats is not None:
+            stats["sampler"] = dict(sampler_stats)
         if self.tree.neighbour_filter is not None:
             stats["neighbor_filter"] = dict(self.tree.neighbour_filter.stats)
         return PlannerResult(

@@ -32,6 +32,9 @@ every h / 4, still has a free nearest voxel), resampled every ``spacing_m`` with
 (central differences over +-0.15 m) and the clearance at each point; where the clearance is
 below 0.3 m each point is moved across the tangent to the middle of the free interval on both
 perpendicular axes (a voxel path is otherwise up to h / 2 off the middle of a narrow opening).
+Each straight passage is then entered and left along its own axis over the robot's reach
+(``_align_passages``): a robot box whose front is in an opening must already fly along its
+axis, at its middle.
 
 Wider arcs (``guide_path(widen_arcs=True)``, ``SamplingOptions.guide_arcs``, on by default):
 the centred path is then bent onto wider arcs where the free space has room (``_widen_arcs``: a

@@ -65,7 +65,8 @@ and ``narrow_speed=None`` give the guided sampling before them):
   around the guide, not behind the wall next to it). A frontier draw is a guided draw at
   s_f + a U(-b, 1), a the look-ahead (the profile speed at s_f, at least 0.5 m/s, times
   ``frontier_horizon_s`` = 1 s), b = 0.25 plus one more look-ahead for every 10 frontier draws
-  since the frontier last advanced (so a stuck frontier widens the draws back along the guide).
+  since the frontier last advanced (so a stuck frontier widens the draws back along the guide),
+  uniform over the part of that window on the guide.
   Only until a solution exists (``inform``): the RRT* family then draws along the whole guide
   again, as before, to improve the plan everywhere.
 * **Guide connections** (``guide_connections``, 32): after an iteration's extension adds a node
@@ -125,6 +126,7 @@ from typing import Any
 
 import numpy as np
 
+from sensiplan.planners.core import TreeSampler
 from sensiplan.steering.kinospline import wrap_angle
 from sensiplan.steering.sampler import StateSampler
 from sensiplan.steering.state import FlatState
@@ -258,8 +260,9 @@ def yaw_corridor(mode: str, start: Any, goal: Any) -> YawCorridor | None:
     check_yaw_mode(mode)
     if mode == "free":
         return None
-    start_yaw = float(np.asarray(getattr(start, "vector", start))[3])
-    turn = float(wrap_angle(float(np.asarray(getattr(goal, "vector", goal))[3]) - start_yaw))
+    vector = lambda state: state.vector if isinstance(state, FlatState) else state  # noqa: E731
+    start_yaw = float(np.asarray(vector(start))[3])
+    turn = float(wrap_angle(float(np.asarray(vector(goal))[3]) - start_yaw))
     if mode == "velocity":
         centre = start_yaw + turn / 2.0
         half = math.pi - VELOCITY_CORRIDOR_MARGIN
@@ -713,7 +716,7 @@ def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.nda
 
 
 # ----------------------------------------------------------------------------- the sampler
-class ModeSampler:
+class ModeSampler(TreeSampler):
     """Random flat states for a PlanningProblem: its yaw mode and, when ``problem.sampling`` is
     set, guided draws, goal draws and informed sampling (module docstring). ``sample()`` ->
     FlatState, ``inform(best_cost_s)`` (the planner calls it before each draw), ``stats``."""
@@ -781,6 +784,15 @@ class ModeSampler:
         self._segment_length = float(np.linalg.norm(segment))
 
     # -- planner hook ------------------------------------------------------------------------
+    def guide_connections(self) -> tuple[int, int]:
+        """(SamplingOptions.guide_connections, .prescreen_ahead); (0, 1) without options."""
+        if self.options is None:
+            return 0, 1
+        return int(self.options.guide_connections), int(self.options.prescreen_ahead)
+
+    def statistics(self) -> dict[str, Any]:
+        return self.stats
+
     def inform(self, best_cost_s: float) -> None:
         """The duration of the best solution so far [s] (inf: none)."""
         self.best_cost_s = float(best_cost_s)
