@@ -204,6 +204,9 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     assert code == 0
     result = json.loads((out / "result.json").read_text())
     assert result["status"] == "exact_solution"
+    captured = capsys.readouterr()
+    if result["iterations"] == 0:  # a review read "0 iterations" as "no planning happened"
+        assert "before any iteration" in captured.out
     assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
@@ -251,7 +254,6 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     ], "no lock or probe is left"
     page = (out / "plan.html").read_text(encoding="utf-8")
     assert "MC runs, " in page and "position tube boxes" in page, "plan.html has runs and tube"
-    captured = capsys.readouterr()
     assert "Monte Carlo verdict" in captured.out and "iteration" in captured.err
 
 

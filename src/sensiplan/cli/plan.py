@@ -784,6 +784,16 @@ def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
+def _iterations_text(result: Any) -> str:
+    """'3 iterations'; a plan found before the first iteration says how (a review read "0
+    iterations" as "no planning happened")."""
+    if result.iterations > 0:
+        return _count(result.iterations, "iteration")
+    how = ("the start's goal and guide connections"
+           if result.stats.get("guide_connections", 0) else "the start's goal connection")
+    return f"solved by {how} before any iteration"
+
+
 def _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir) -> str:
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
@@ -812,7 +822,7 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
     return (
         head + f"planned a {result.cost_s:.2f} s trajectory through "
         f"{_count(len(result.path) - 1, 'edge')} in {result.planning_time_s:.2f} s "
-        f"({_count(result.iterations, 'iteration')}, tree of "
+        f"({_iterations_text(result)}, tree of "
         f"{_count(result.tree_size, 'node')}; not counted: "
         + (
             f"a {guide_s:.1f} s guide path search, "
