@@ -672,3 +672,20 @@ def test_plan_with_ruckig_steering_says_why_robust_planners_find_nothing(tmp_pat
         "input bounds" in err, err
     result = json.loads((out / "result.json").read_text())
     assert result["tree_size"] == 1 and any("--steering ruckig" in w for w in result["warnings"])
+
+
+def test_a_robust_plan_failing_box_drawn_runs_says_why() -> None:
+    """A review's r-sarrt plan through a 4.6 cm opening kept 19 of 20 box-drawn runs clear
+    (-0.07 mm); the summary now says that the ellipsoid tubes cover the ellipsoid inscribed in
+    the box and names the two remedies (box tubes planned that scene with 100/100 runs)."""
+    from sensiplan.cli.plan import _tube_note
+
+    verdict = {"successes": 19, "runs": 20, "tube_bound": "ellipsoid", "sampling": "box",
+               "tube_containment": 0.91725}
+    note = _tube_note("r-sarrt", verdict)
+    assert "inscribed in the delta_p box" in note and "(91.7 % of the poses" in note
+    assert "--tube-bound box" in note and "--mc-sampling ellipsoid" in note
+    assert _tube_note("rrt", verdict) == ""  # the nominal planners have their own note
+    assert _tube_note("r-sarrt", {**verdict, "successes": 20}) == ""
+    assert _tube_note("r-sarrt", {**verdict, "tube_bound": "box"}) == ""
+    assert _tube_note("r-sarrt", {**verdict, "sampling": "ellipsoid"}) == ""

@@ -839,13 +839,34 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         f"{verdict['successes']}/{verdict['runs']} runs without collision "
         f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
         f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "
-        f"input saturation.{_nominal_note(planner_name, verdict)} Files in {out_dir}: "
+        f"input saturation.{_nominal_note(planner_name, verdict)}"
+        f"{_tube_note(planner_name, verdict)} Files in {out_dir}: "
         f"{', '.join(OUTPUT_FILES)}."
     )
 
 
 #: Planners that check edges without tubes (the desired states or the nominal closed loop).
 NOMINAL_PLANNERS = ("rrt", "rrt-star")
+
+
+#: Planners whose edges are checked with sensitivity tubes (exact or gru).
+TUBE_PLANNERS = ("r-sarrt", "r-sarrt-star", "sarrt")
+
+
+def _tube_note(planner_name: str, verdict: dict) -> str:
+    """A tube planner's plan that collides in some runs of a box-drawn verdict says why (a
+    review's plan through a 4.6 cm opening: 19/20 runs, -0.07 mm): the ellipsoid tubes (paper
+    eq. 4) bound the parameters in the ellipsoid inscribed in the delta_p box, the verdict draws
+    from the whole box; box tubes planned the same scene with 100/100 runs."""
+    if (planner_name not in TUBE_PLANNERS or verdict["successes"] == verdict["runs"]
+            or verdict.get("tube_bound") != "ellipsoid" or verdict.get("sampling") != "box"):
+        return ""
+    contained = verdict.get("tube_containment")
+    share = "" if contained is None else f" ({100 * contained:.1f} % of the poses inside the tube)"
+    return (" The ellipsoid tubes (paper eq. 4) bound the deviations of parameters inside the "
+            "ellipsoid inscribed in the delta_p box, and the verdict draws from the whole box"
+            f"{share}: --tube-bound box plans with tubes over the box (larger, so tight "
+            "openings may not fit); --mc-sampling ellipsoid verifies against the ellipsoid.")
 
 
 def _nominal_note(planner_name: str, verdict: dict) -> str:
