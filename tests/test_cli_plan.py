@@ -505,6 +505,36 @@ def test_a_robust_plan_that_stalls_says_where_and_that_its_tube_does_not_fit(
     assert f"reaches {100 * stall['hover_tube_m']:.1f} cm to either side" in printed
 
 
+def test_the_stall_diagnosis_reports_the_axis_with_the_least_room_to_spare(tmp_path) -> None:
+    """A review: with 4.0 cm of room across y and about as much across z, the diagnosis took
+    the axis with less room (z, whose hover tube is 3.1 cm) and said "1.0 cm to spare"; the
+    3.9 cm tube across y leaves 0.1 cm. Here z has 3.9 cm and y 4.0 cm: y must be reported."""
+    from sensiplan.cli.plan import _hover
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.sensitivity import compute_tubes
+
+    text = (Path(__file__).parent / "scenes" / "tight.toml").read_text()
+    for old, new in (("[0.2500, -0.8900, 1.3250]", "[0.2500, -0.8950, 1.3250]"),
+                     ("[0.2500, 0.8900, 1.3250]", "[0.2500, 0.8950, 1.3250]"),
+                     ("[0.0500, 0.6100, 1.1750]", "[0.0500, 0.6050, 1.1750]"),
+                     ("[0.0500, 0.2800, 0.4225]", "[0.0500, 0.2900, 0.4225]"),
+                     ("[0.2500, 0.0000, 1.8725]", "[0.2500, 0.0000, 1.8815]"),
+                     ("[0.0500, 0.2800, 0.6275]", "[0.0500, 0.2900, 0.6185]")):
+        assert old in text
+        text = text.replace(old, new)
+    scene = tmp_path / "tie.toml"
+    scene.write_text(text)
+    out = tmp_path / "o"
+    assert main(["plan", str(scene), "--max-iterations", "40", "--out", str(out)]) == 1
+    stall = json.loads((out / "result.json").read_text())["stall"]
+    assert stall["room_per_side_m"] == pytest.approx(0.040, abs=2e-4)  # y, not z's 3.9 cm
+    hover = compute_tubes(make_quadrotor_system(),
+                          _hover(np.array(stall["position_m"]), 0.0, 2.0), max_step_s=0.025)
+    assert stall["hover_tube_m"] == pytest.approx(float(np.max(hover.r_pos[:, 1])), rel=0.02)
+    assert np.max(hover.r_pos[:, 2]) < stall["hover_tube_m"] - 0.005  # z's tube is smaller
+    assert "0.1 cm to spare" in stall["text"] or not stall["tube_fits"]
+
+
 DIAGONAL_WALL = """
 name = "diagonal"
 [workspace]

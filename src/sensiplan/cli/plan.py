@@ -574,8 +574,9 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     interval of the robot box across the path at the guide grid's yaws,
     ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
     (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there from
-    rest, at the grid yaw where it is smallest, projected on the
-    narrow axis (sum_i |a_i| r_i). The hover is a hint, not a bound: a trajectory flying
+    rest, at the grid yaw where it is smallest, projected on each axis across the path (sum_i
+    |a_i| r_i): the point and axis with the least room to spare are reported. The hover is a
+    hint, not a bound: a trajectory flying
     through has a tube of its own (larger with tracking error, smaller where it has not yet
     built up). None without a guide, without frontier draws (the frontier is not tracked),
     or when nothing within the look-ahead is narrower than the interval search's reach."""
@@ -597,26 +598,33 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     points = np.stack([np.interp(at_arc, arc, guide.points[:, i]) for i in range(3)], axis=1)
     tangents = np.stack([np.interp(at_arc, arc, guide.tangents[:, i]) for i in range(3)], axis=1)
     reach_m, step_m = 0.4, 0.0025
-    best = None
+    candidates = []  # (room per side [m], axis, centre, arc length) of each closed interval
     for point, tangent, at in zip(points, tangents, at_arc, strict=True):
         axes, ends = free_interval_across(problem.scene, point, tangent / np.linalg.norm(tangent),
                                           guide.grid.yaws, reach_m, step_m,
                                           resolution_m=STALL_RESOLUTION_M)  # fmt: skip
-        half = 0.5 * ends.sum(axis=1)
-        k = int(np.argmin(half))
-        if np.any(ends[k] >= reach_m - 1e-12):
-            continue  # open on one side within the reach: no narrow interval to measure
-        if best is None or half[k] < best[0]:
-            centre = point + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
-            best = (float(half[k]), centre, axes[k], float(at))
-    if best is None:
+        centre = point + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
+        for k in range(2):
+            if np.all(ends[k] < reach_m - 1e-12):  # open on a side: no narrow interval there
+                candidates.append((float(0.5 * ends[k].sum()), axes[k], centre, float(at)))
+    if not candidates:
         return None
-    room, centre, axis, at = best
-    radius = min(
-        float(np.max(np.abs(np.asarray(exact.tubes(_hover(centre, yaw, GOAL_HOVER_S)).r_pos))
-                     @ np.abs(axis)))
-        for yaw in guide.grid.yaws
-    )
+
+    def hover_tubes(centre: np.ndarray) -> list[np.ndarray]:
+        return [np.abs(np.asarray(exact.tubes(_hover(centre, yaw, GOAL_HOVER_S)).r_pos))
+                for yaw in guide.grid.yaws]
+
+    def reach_along(tubes: list[np.ndarray], axis: np.ndarray) -> float:
+        # projected on the axis (sum_i |a_i| r_i), at the grid yaw where it is smallest
+        return min(float(np.max(r @ np.abs(axis))) for r in tubes)
+
+    # The spare room decides, on both axes across the path: the narrower axis can hold the
+    # smaller tube (a review: z with 4.0 cm of room and a 3.0 cm tube was reported, y with 4.0
+    # cm and a 3.9 cm tube was the limit). The hover tube is taken at the narrowest point for
+    # every candidate, then recomputed where the spare is least.
+    tubes = hover_tubes(min(candidates, key=lambda c: c[0])[2])
+    room, axis, centre, at = min(candidates, key=lambda c: c[0] - reach_along(tubes, c[1]))
+    radius = reach_along(hover_tubes(centre), axis)
     events = bool(np.any(exact.context.event_margin))
     where = ", ".join(f"{v:.2f}" for v in centre)
     text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "
