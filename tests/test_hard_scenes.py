@@ -38,7 +38,7 @@ from sensiplan.trajectory import DesiredTrajectory
 
 SCENES = Path(__file__).parent / "scenes"
 HARD = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag", "slalom_reverse",
-        "two_tight_openings", "three_tight_openings")
+        "two_tight_openings", "three_tight_openings", "close_openings")
 
 
 def _scene(name: str):
@@ -166,19 +166,23 @@ def test_the_guide_enters_tight_openings_along_their_axis() -> None:
     the guide was still 1.2-3.3 cm off its middle (the centring's intervals, measured across
     the skewed tangent there, had been dropped), and R-SARRT timed out at 60 s on 2 of 3
     seeds. It now runs along the opening's axis over the robot's reach on both sides."""
-    scene = _scene("two_tight_openings")
-    guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
-    reach = float(np.linalg.norm(np.abs(scene.robot.center) + scene.robot.half_extents))
-    for wall in ("w1", "w2"):
-        middle, wall_x, half_thickness = _opening_middle(scene, wall)
-        near = np.abs(guide.points[:, 0] - wall_x) <= half_thickness + reach
-        assert near.sum() >= 10
-        off = np.abs(guide.points[near][:, 1:] - middle)
-        assert off.max() < 0.002, (wall, middle, off.max())
+    # and with the walls 0.8 m apart face to face (a second review: the guide left the first
+    # opening's axis with the box still 12 cm inside the wall, and no seed planned in 150 s)
+    for name in ("two_tight_openings", "close_openings"):
+        scene = _scene(name)
+        guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
+        reach = float(scene.robot.half_extents[0] + abs(scene.robot.center[0]))  # along x
+        for wall in ("w1", "w2"):
+            middle, wall_x, half_thickness = _opening_middle(scene, wall)
+            near = np.abs(guide.points[:, 0] - wall_x) <= half_thickness + reach
+            assert near.sum() >= 8
+            off = np.abs(guide.points[near][:, 1:] - middle)
+            assert off.max() < 0.002, (name, wall, middle, off.max())
 
 
-def test_r_sarrt_solves_tight_openings_in_series_within_a_small_budget() -> None:
-    scene = _scene("two_tight_openings")
+@pytest.mark.parametrize("name", ["two_tight_openings", "close_openings"])
+def test_r_sarrt_solves_tight_openings_in_series_within_a_small_budget(name: str) -> None:
+    scene = _scene(name)
     problem = PlanningProblem.from_scene(scene)
     context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
     estimators = {"nominal": make_estimator("nominal", context),

@@ -731,7 +731,7 @@ def _centre(
 
 #: Passage alignment (``_align_passages``): a passage's middle half must lie within this of a
 #: straight line [m] to be aligned, and the aligned line runs this much [m] beyond the robot
-#: box's reach (its circumscribed radius about the body origin) at both ends.
+#: box's reach along the passage's axis at both ends.
 ALIGN_STRAIGHT_M = 0.005
 ALIGN_MARGIN_M = 0.05
 
@@ -746,16 +746,17 @@ def _align_passages(
 
     A passage is a run of points where the robot box is held on both sides across the path on
     both perpendicular axes (``free_interval_across`` every probe_step_m: all four ends within
-    reach_m; only where the grid clearance is below narrow_m). Its axis
-    is the line through the middle half of the run (those points inside the opening; near its
-    ends the box is only partly in it and the axes across a skewed tangent read skewed
-    intervals). Where the middle half is straight (ALIGN_STRAIGHT_M), the points from the run's
-    start less the robot's reach (plus ALIGN_MARGIN_M) to its end plus as much are replaced by
-    that line, joined straight to the path before and after it over as much again: the robot
-    is aligned before any part of it enters (an approach that arrived diagonally had left the
-    entrance 2-3 cm off the middle of a 6 cm opening, where the centring's skewed intervals
-    had been dropped). A replacement that is not free (checked every 2 step_m with a step_m
-    margin) is not made."""
+    reach_m; only where the grid clearance is below narrow_m). Its axis is the line through
+    the middle half of the run (those points inside the opening; near its ends the box is only
+    partly in it and the axes across a skewed tangent read skewed intervals). Where the middle
+    half is straight (ALIGN_STRAIGHT_M), the points from the run's start less the robot box's
+    reach along the axis (at the grid's yaws, plus ALIGN_MARGIN_M) to its end plus as much are
+    replaced by that line, joined straight to the path before and after it over as much again,
+    or to the next passage's line where they are closer: the robot is aligned before any part
+    of it enters (a diagonal approach had left the entrance of a 6 cm opening 1.2-3.3 cm off
+    its middle, where the centring's skewed intervals had been dropped). The result is checked
+    every 2 step_m with a step_m margin; a passage whose line makes it blocked is left as it
+    was, the others are kept."""
     narrow = grid.clearance_at(points) < narrow_m
     narrow[[0, -1]] = False
     if not np.any(narrow):
@@ -765,12 +766,11 @@ def _align_passages(
         _, ends = free_interval_across(scene, points[i], tangents[i], grid.yaws, reach_m,
                                        probe_step_m)
         held[i] = bool(np.all(ends > 0.0) and np.all(ends < reach_m - 1e-9))
-    robot = np.abs(np.asarray(scene.robot.center, float)) + np.asarray(
-        scene.robot.half_extents, float)
-    extend = float(np.linalg.norm(robot)) + ALIGN_MARGIN_M
+    half = np.asarray(scene.robot.half_extents, float)
+    offset = np.asarray(scene.robot.center, float)
     arc = _arc_lengths(points)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], held.astype(int), [0]])))
-    pieces, kept_from, changed = [], 0, False
+    lines = []  # (arc before which the path is kept, arc after which it is kept, line points)
     for first, stop in zip(edges[0::2], edges[1::2], strict=True):
         run = np.arange(first, stop)
         middle = run[len(run) // 4 : len(run) - len(run) // 4]
@@ -785,24 +785,35 @@ def _align_passages(
         off_line = offsets - (offsets @ axis)[:, None] * axis
         if np.max(np.linalg.norm(off_line, axis=1)) > ALIGN_STRAIGHT_M:
             continue  # a curved passage (a bent corridor) keeps its centred points
-        s_lo, s_hi = arc[run[0]] - extend, arc[run[-1]] + extend
-        before = np.flatnonzero(arc < s_lo - extend)
-        after = np.flatnonzero(arc > s_hi + extend)
-        if len(before) == 0 or len(after) == 0 or before[-1] + 1 < kept_from:
-            continue  # too near the start, the goal or the passage before
+        # how far the robot box reaches along the axis from its body origin, at every grid yaw
+        extend = ALIGN_MARGIN_M + max(
+            float(np.abs(axis @ rotation_z(yaw)) @ half + abs(axis @ rotation_z(yaw) @ offset))
+            for yaw in grid.yaws)
         t_lo = (points[run[0]] - centre) @ axis - extend
         t_hi = (points[run[-1]] - centre) @ axis + extend
         count = max(int(math.ceil((t_hi - t_lo) / GUIDE_SPACING_M)), 1)
         line = centre + np.linspace(t_lo, t_hi, count + 1)[:, None] * axis
-        stretch = np.concatenate([points[before[-1]][None], line, points[after[0]][None]])
-        dense, _ = _resample(stretch, 2.0 * step_m)
-        if np.any(_blocked_at_any_yaw(scene, dense, grid.yaws, step_m)):
-            continue
-        pieces += [points[kept_from : before[-1] + 1], line]
-        kept_from, changed = after[0], True
-    if not changed:
-        return None
-    return np.concatenate(pieces + [points[kept_from:]])
+        lines.append((arc[run[0]] - 2.0 * extend, arc[run[-1]] + 2.0 * extend, line))
+
+    def joined(active: list) -> np.ndarray:
+        pieces, last = [], -np.inf
+        for keep_before, keep_after, line in active:
+            pieces += [points[(arc > last) & (arc < keep_before)], line]
+            last = keep_after
+        return np.concatenate(pieces + [points[arc > last]])
+
+    active = [entry for entry in lines if entry[0] > 0.0 and entry[1] < arc[-1]]
+    while active:
+        path = joined(active)
+        dense, dense_arc = _resample(path, 2.0 * step_m)
+        bad = _blocked_at_any_yaw(scene, dense, grid.yaws, step_m)
+        if not np.any(bad):
+            return path
+        # drop the line nearest the first blocked point (its arc along the original path)
+        where = np.linalg.norm(points[:, None, :] - dense[bad][:1][None], axis=2).argmin()
+        middles = [0.5 * (entry[0] + entry[1]) for entry in active]
+        active.pop(int(np.argmin(np.abs(np.asarray(middles) - arc[where]))))
+    return None
 
 
 def _arc_lengths(points: np.ndarray) -> np.ndarray:
