@@ -75,11 +75,10 @@ import sensiplan
 ROOT = Path(__file__).resolve().parents[1]
 HARD_SCENES = ("two_openings", "slalom", "slot", "clutter", "three_openings", "zigzag",
                "slalom_reverse", "two_tight_openings", "three_tight_openings", "close_openings")
-#: Hard scenes written after the sampling was tuned (on the first four), to check generality
-#: (the tight and close openings, 6-8 cm per side, by reviews of 2026-12-21 that wrote them
-#: unseen).
-UNTUNED_SCENES = ("three_openings", "zigzag", "slalom_reverse", "two_tight_openings",
-                  "three_tight_openings", "close_openings")
+#: Hard scenes written after the sampling was tuned (on the first four), to check generality.
+#: The tight and close openings (6-8 cm per side, written unseen by reviews of 2026-12-21) are
+#: not among them: the guide's passage alignment was made on them.
+UNTUNED_SCENES = ("three_openings", "zigzag", "slalom_reverse")
 #: name -> (yaw mode, sampling: "guided", "uniform" or SamplingOptions overrides)
 CONFIGS = {
     "new": ("goal", "guided"),

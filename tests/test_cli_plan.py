@@ -205,8 +205,9 @@ def test_plan_solves_and_writes_outputs(tmp_path, capsys) -> None:
     result = json.loads((out / "result.json").read_text())
     assert result["status"] == "exact_solution"
     captured = capsys.readouterr()
-    if result["iterations"] == 0:  # a review read "0 iterations" as "no planning happened"
-        assert "before any iteration" in captured.out
+    # the open scene's direct goal connection solves it before any iteration; a review read
+    # "0 iterations" as "no planning happened"
+    assert result["iterations"] == 0 and "before any iteration" in captured.out
     assert result["verdict"]["runs"] == 3 and 0.0 <= result["verdict"]["success_rate"] <= 1.0
     assert result["duration_s"] > 0 and result["tree_size"] >= 2 and result["seed"] == 2
     assert result["parameters"]["estimator"] == "exact"
@@ -715,6 +716,7 @@ def test_a_robust_plan_failing_box_drawn_runs_says_why() -> None:
     note = _tube_note("r-sarrt", verdict)
     assert "inscribed in the delta_p box" in note and "(91.7 % of the poses" in note
     assert "--tube-bound box" in note and "--mc-sampling ellipsoid" in note
+    assert "--tubes exact --tube-bound box" in _tube_note("r-sarrt", verdict, "gru")
     assert _tube_note("rrt", verdict) == ""  # the nominal planners have their own note
     assert _tube_note("r-sarrt", {**verdict, "successes": 20}) == ""
     assert _tube_note("r-sarrt", {**verdict, "tube_bound": "box"}) == ""

@@ -638,3 +638,21 @@ def test_guide_chain_prescreens_each_edge_as_alone() -> None:
     one = iter([state(points[0]), None])
     chain, ended = planner._guide_chain(start, 4, lambda flat, range_s: next(one))
     assert len(chain) == 1 and chain[0][2] is None and ended
+
+
+def test_frontier_draws_of_a_long_stall_do_not_pile_onto_the_start() -> None:
+    """A review's three openings: after a long stall the frontier window reached back past the
+    start and clipped draws piled onto it (41 % of a 1,678-node tree at rest within 10 cm of
+    the start). The draws are uniform over the part of the window on the guide."""
+    scene = _scene("two_openings")
+    problem = PlanningProblem.from_scene(scene)
+    sampler = ModeSampler(problem, 0)
+    assert sampler.guide is not None
+    sampler._frontier = 0.5  # the frontier half a metre along, stalled for 2,000 draws
+    sampler._stall = 2000
+    arcs = np.array([sampler._frontier_arc() for _ in range(400)])
+    assert np.all((arcs >= 0.0) & (arcs <= sampler.guide.length_m))
+    assert np.mean(arcs < 1e-9) == 0.0  # clipped draws would put about 93 % here
+    high = min(0.5 + sampler._look_ahead_m(0.5), sampler.guide.length_m)
+    assert np.max(arcs) <= high  # uniform over [0, frontier + look-ahead]
+    assert abs(np.mean(arcs < 0.25) - 0.25 / high) < 0.07

@@ -31,7 +31,8 @@ def configure_jax(cache_dir: str | None = None, one_core: bool = False) -> None:
     """float64, XLA's flags (when the user set none) and the persistent compilation cache.
 
     cache_dir: the compilation cache folder (default: $SENSIPLAN_JAX_CACHE, else
-    ~/.cache/sensiplan/jax; "off" for none; a folder that cannot be made is skipped). It is
+    ~/.cache/sensiplan/jax, none when the home folder does not exist; "off" for none; a folder
+    that cannot be made is skipped). It is
     set as its real absolute path: JAX puts the folder's name into every program's cache key
     (as XLA's autotune-cache option), so two spellings of one folder (``tests/../.jax_cache``
     and ``.jax_cache``) would never share a compiled program between processes, such as Dask

@@ -155,9 +155,13 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(
                 f"DATA: {args.data} is not the dataset {args.model} was trained on: {differs}; "
                 "give the training dataset as DATA (other data go in TEST)")
+        recorded = card.get("dataset", {})
+        checked = ("its generation settings and size only"
+                   if "trajectories" in recorded or "config" in recorded.get("manifest", {})
+                   else "nothing: the card records no size or settings either")
         print(f"sensiplan evaluate-model: note: {args.model}/card.json records no dataset "
-              "digest (an earlier sensiplan trained it): DATA was checked against its "
-              "generation settings and size only", file=sys.stderr)
+              f"digest (an earlier sensiplan trained it): DATA was checked against {checked}",
+              file=sys.stderr)
     elif trained_on != digests["data_sha256"]:
         raise CliError(
             f"DATA: {args.data} holds other data ({digests['data_sha256'][:12]}...) than "

@@ -797,9 +797,7 @@ def _iterations_text(result: Any) -> str:
     iterations" as "no planning happened")."""
     if result.iterations > 0:
         return _count(result.iterations, "iteration")
-    how = ("the start's goal and guide connections"
-           if result.stats.get("guide_connections", 0) else "the start's goal connection")
-    return f"solved by {how} before any iteration"
+    return "solved by the start's goal connection before any iteration"
 
 
 def _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir) -> str:
@@ -848,7 +846,7 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
         f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
         f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "
         f"input saturation.{_nominal_note(planner_name, verdict)}"
-        f"{_tube_note(planner_name, verdict)} Files in {out_dir}: "
+        f"{_tube_note(planner_name, verdict, args.tubes)} Files in {out_dir}: "
         f"{', '.join(OUTPUT_FILES)}."
     )
 
@@ -861,7 +859,7 @@ NOMINAL_PLANNERS = ("rrt", "rrt-star")
 TUBE_PLANNERS = ("r-sarrt", "r-sarrt-star", "sarrt")
 
 
-def _tube_note(planner_name: str, verdict: dict) -> str:
+def _tube_note(planner_name: str, verdict: dict, tubes: str = "exact") -> str:
     """A tube planner's plan that collides in some runs of a box-drawn verdict says why (a
     review's plan through a 4.6 cm opening: 19/20 runs, -0.07 mm): the ellipsoid tubes (paper
     eq. 4) bound the parameters in the ellipsoid inscribed in the delta_p box, the verdict draws
@@ -871,9 +869,10 @@ def _tube_note(planner_name: str, verdict: dict) -> str:
         return ""
     contained = verdict.get("tube_containment")
     share = "" if contained is None else f" ({100 * contained:.1f} % of the poses inside the tube)"
+    remedy = ("--tubes exact --tube-bound box" if tubes == "gru" else "--tube-bound box")
     return (" The ellipsoid tubes (paper eq. 4) bound the deviations of parameters inside the "
             "ellipsoid inscribed in the delta_p box, and the verdict draws from the whole box"
-            f"{share}: --tube-bound box plans with tubes over the box (larger, so tight "
+            f"{share}: {remedy} plans with tubes over the box (larger, so tight "
             "openings may not fit); --mc-sampling ellipsoid verifies against the ellipsoid.")
 
 

@@ -734,6 +734,9 @@ def _centre(
 #: box's reach along the passage's axis at both ends.
 ALIGN_STRAIGHT_M = 0.005
 ALIGN_MARGIN_M = 0.05
+#: The ends of the free intervals that centre a passage's line are bisected to this [m] (the
+#: 2.5 mm steps alone, over probes 1 cm apart in a thin wall, tilt the line by up to 0.1 rad).
+ALIGN_RESOLUTION_M = 1e-4
 
 
 def _align_passages(
@@ -746,17 +749,20 @@ def _align_passages(
 
     A passage is a run of points where the robot box is held on both sides across the path on
     both perpendicular axes (``free_interval_across`` every probe_step_m: all four ends within
-    reach_m; only where the grid clearance is below narrow_m). Its axis is the line through
-    the middle half of the run (those points inside the opening; near its ends the box is only
-    partly in it and the axes across a skewed tangent read skewed intervals). Where the middle
-    half is straight (ALIGN_STRAIGHT_M), the points from the run's start less the robot box's
-    reach along the axis (at the grid's yaws, plus ALIGN_MARGIN_M) to its end plus as much are
-    replaced by that line, joined straight to the path before and after it over as much again,
-    or to the next passage's line where they are closer: the robot is aligned before any part
-    of it enters (a diagonal approach had left the entrance of a 6 cm opening 1.2-3.3 cm off
-    its middle, where the centring's skewed intervals had been dropped). The result is checked
-    every 2 step_m with a step_m margin; a passage whose line makes it blocked is left as it
-    was, the others are kept."""
+    reach_m; only where the grid clearance is below narrow_m). Its axis is the principal
+    direction of the middle third of the run (those points inside the opening; near its ends
+    the box is only partly in it and the axes across a skewed tangent read skewed intervals),
+    its centre the middle of the free interval across that axis. Where the middle third is
+    straight (ALIGN_STRAIGHT_M), the points from the run's start less the robot box's reach
+    along the axis (at the grid's yaws, plus ALIGN_MARGIN_M) to its end plus as much are
+    replaced by that line, joined straight to the path before and after it over as much again:
+    the robot is aligned before any part of it enters (a diagonal approach had left the
+    entrance of a 6 cm opening 1.2-3.3 cm off its middle). Two passages closer than their
+    extensions share the distance between them along their axes (walls 0.8 m apart face to
+    face), so the path never turns back; near the start or the goal a line stops a sample short
+    of it. Not aligned: curved passages (a bent corridor), a passage whose interval across its
+    axis is open, and a line that makes the path blocked (checked every 2 step_m with a step_m
+    margin, the start and goal voxels excepted); the other passages are kept."""
     narrow = grid.clearance_at(points) < narrow_m
     narrow[[0, -1]] = False
     if not np.any(narrow):
@@ -770,47 +776,95 @@ def _align_passages(
     offset = np.asarray(scene.robot.center, float)
     arc = _arc_lengths(points)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], held.astype(int), [0]])))
-    lines = []  # (arc before which the path is kept, arc after which it is kept, line points)
+    passages = []  # [centre, axis, t of the run's first point, t of its last, reach, run]
     for first, stop in zip(edges[0::2], edges[1::2], strict=True):
         run = np.arange(first, stop)
-        middle = run[len(run) // 4 : len(run) - len(run) // 4]
+        middle = run[len(run) // 3 : len(run) - len(run) // 3]
         if len(middle) < 2:
             continue
         centre = points[middle].mean(axis=0)
-        axis = points[middle[-1]] - points[middle[0]]
-        if np.linalg.norm(axis) < 1e-9:
-            continue
-        axis = axis / np.linalg.norm(axis)
         offsets = points[middle] - centre
+        axis = np.linalg.svd(offsets, full_matrices=False)[2][0]
+        axis = axis if axis @ (points[middle[-1]] - points[middle[0]]) > 0 else -axis
         off_line = offsets - (offsets @ axis)[:, None] * axis
         if np.max(np.linalg.norm(off_line, axis=1)) > ALIGN_STRAIGHT_M:
-            continue  # a curved passage (a bent corridor) keeps its centred points
+            continue
+        # the centred points were centred across their own tangents: centre across the axis
+        axes, ends = free_interval_across(scene, centre, axis, grid.yaws, reach_m, step_m,
+                                          resolution_m=ALIGN_RESOLUTION_M)
+        if not (np.all(ends > 0.0) and np.all(ends < reach_m - 1e-9)):
+            continue
+        centre = centre + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(axis=0)
+        # and the axis through two points centred the same way at both ends of the middle third
+        # (the principal direction of the centred points keeps their skew: up to 7 mm off the
+        # middle of a 6 cm opening in a 0.1 m wall), three times: the intervals across a
+        # tilted axis are measured tilted, so each round takes out most of the tilt left
+        for _ in range(3):
+            ends_points = []
+            for span in max(float(np.ptp(offsets @ axis)) / 2.0, 0.01) * 0.5 ** np.arange(4):
+                ends_points = []  # both probes inside the passage (a thin wall: a shorter span)
+                for sign in (-1.0, 1.0):
+                    probe = centre + sign * span * axis
+                    axes_k, ends_k = free_interval_across(scene, probe, axis, grid.yaws,
+                                                          reach_m, step_m,
+                                                          resolution_m=ALIGN_RESOLUTION_M)
+                    if np.all(ends_k > 0.0) and np.all(ends_k < reach_m - 1e-9):
+                        ends_points.append(probe + 0.5 * (
+                            (ends_k[:, 0] - ends_k[:, 1])[:, None] * axes_k).sum(axis=0))
+                if len(ends_points) == 2:
+                    break
+            if len(ends_points) < 2:
+                break
+            axis = (ends_points[1] - ends_points[0]) / np.linalg.norm(
+                ends_points[1] - ends_points[0])
+            centre = 0.5 * (ends_points[0] + ends_points[1])
         # how far the robot box reaches along the axis from its body origin, at every grid yaw
-        extend = ALIGN_MARGIN_M + max(
+        reach = ALIGN_MARGIN_M + max(
             float(np.abs(axis @ rotation_z(yaw)) @ half + abs(axis @ rotation_z(yaw) @ offset))
             for yaw in grid.yaws)
-        t_lo = (points[run[0]] - centre) @ axis - extend
-        t_hi = (points[run[-1]] - centre) @ axis + extend
+        t_first = float((points[run[0]] - centre) @ axis)
+        t_last = float((points[run[-1]] - centre) @ axis)
+        passages.append([centre, axis, t_first, t_last, reach, run])
+    if not passages:
+        return None
+    # extensions before (lo) and after (hi) each run, shared with a neighbour closer than both
+    lo = [p[4] for p in passages]
+    hi = [p[4] for p in passages]
+    for k in range(len(passages) - 1):
+        (c_a, a_a, _, t_a, _, _), (c_b, a_b, t_b, _, _, _) = passages[k], passages[k + 1]
+        end_a, start_b = c_a + t_a * a_a, c_b + t_b * a_b
+        gap = max(0.0, min(float((start_b - end_a) @ a_a), float((start_b - end_a) @ a_b)))
+        if hi[k] + lo[k + 1] > gap:
+            hi[k] = lo[k + 1] = min(hi[k], lo[k + 1], 0.5 * gap)
+    lines = []  # (arc before which the path is kept, arc after which it is kept, line points)
+    for k, (centre, axis, t_first, t_last, _, run) in enumerate(passages):
+        t_lo = max(t_first - lo[k], float((points[0] - centre) @ axis) + GUIDE_SPACING_M)
+        t_hi = min(t_last + hi[k], float((points[-1] - centre) @ axis) - GUIDE_SPACING_M)
+        if t_hi <= t_lo:
+            continue
         count = max(int(math.ceil((t_hi - t_lo) / GUIDE_SPACING_M)), 1)
         line = centre + np.linspace(t_lo, t_hi, count + 1)[:, None] * axis
-        lines.append((arc[run[0]] - 2.0 * extend, arc[run[-1]] + 2.0 * extend, line))
+        lines.append((arc[run[0]] - 2.0 * lo[k], arc[run[-1]] + 2.0 * hi[k], line))
 
     def joined(active: list) -> np.ndarray:
-        pieces, last = [], -np.inf
+        inner = (arc > 0.0) & (arc < arc[-1])
+        pieces, last = [points[:1]], 0.0
         for keep_before, keep_after, line in active:
-            pieces += [points[(arc > last) & (arc < keep_before)], line]
+            pieces += [points[inner & (arc > last) & (arc < keep_before)], line]
             last = keep_after
-        return np.concatenate(pieces + [points[arc > last]])
+        return np.concatenate(pieces + [points[inner & (arc > last)], points[-1:]])
 
-    active = [entry for entry in lines if entry[0] > 0.0 and entry[1] < arc[-1]]
+    active = list(lines)
     while active:
         path = joined(active)
-        dense, dense_arc = _resample(path, 2.0 * step_m)
-        bad = _blocked_at_any_yaw(scene, dense, grid.yaws, step_m)
+        dense, _ = _resample(path, 2.0 * step_m)
+        near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
+            np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m)
+        bad = _blocked_at_any_yaw(scene, dense, grid.yaws, step_m) & ~near_end
         if not np.any(bad):
             return path
         # drop the line nearest the first blocked point (its arc along the original path)
-        where = np.linalg.norm(points[:, None, :] - dense[bad][:1][None], axis=2).argmin()
+        where = np.linalg.norm(points - dense[bad][0], axis=1).argmin()
         middles = [0.5 * (entry[0] + entry[1]) for entry in active]
         active.pop(int(np.argmin(np.abs(np.asarray(middles) - arc[where]))))
     return None

@@ -126,7 +126,7 @@ from typing import Any
 
 import numpy as np
 
-from sensiplan.planners.core import TreeSampler
+from sensiplan.planners.core import TreeSampler, flat_vector
 from sensiplan.steering.kinospline import wrap_angle
 from sensiplan.steering.sampler import StateSampler
 from sensiplan.steering.state import FlatState
@@ -260,9 +260,8 @@ def yaw_corridor(mode: str, start: Any, goal: Any) -> YawCorridor | None:
     check_yaw_mode(mode)
     if mode == "free":
         return None
-    vector = lambda state: state.vector if isinstance(state, FlatState) else state  # noqa: E731
-    start_yaw = float(np.asarray(vector(start))[3])
-    turn = float(wrap_angle(float(np.asarray(vector(goal))[3]) - start_yaw))
+    start_yaw = float(flat_vector(start)[3])
+    turn = float(wrap_angle(float(flat_vector(goal)[3]) - start_yaw))
     if mode == "velocity":
         centre = start_yaw + turn / 2.0
         half = math.pi - VELOCITY_CORRIDOR_MARGIN
