@@ -180,20 +180,28 @@ def test_the_guide_enters_tight_openings_along_their_axis() -> None:
             assert off.max() < 0.002, (name, wall, middle, off.max())
 
 
-@pytest.mark.parametrize("name", ["two_tight_openings", "close_openings"])
-def test_r_sarrt_solves_tight_openings_in_series_within_a_small_budget(name: str) -> None:
+def _r_sarrt_within_40_iterations(name: str, seeds: int) -> tuple:
+    """(problem, exact estimator, [result per seed]) of R-SARRT with the defaults, at most 40
+    iterations per seed (the time limit only guards a stuck run)."""
     scene = _scene(name)
     problem = PlanningProblem.from_scene(scene)
     context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
     estimators = {"nominal": make_estimator("nominal", context),
                   "exact": make_estimator("exact", context)}
-    for seed in range(2):
+    results = []
+    for seed in range(seeds):
         planner = build_planner("r-sarrt", problem, context, estimators=estimators,
                                 parameters=planner_parameters("r-sarrt", seed=seed))
-        result = planner.solve(time_limit_s=600.0, max_iterations=40)
+        results.append(planner.solve(time_limit_s=600.0, max_iterations=40))
+    return problem, estimators["exact"], results
+
+
+@pytest.mark.parametrize("name", ["two_tight_openings", "close_openings"])
+def test_r_sarrt_solves_tight_openings_in_series_within_a_small_budget(name: str) -> None:
+    problem, exact, results = _r_sarrt_within_40_iterations(name, 2)
+    for seed, result in enumerate(results):
         assert result.solved, (seed, result.reason)
         assert result.iterations >= 1 and len(result.path) >= 8  # a chain, not one edge
-        exact = estimators["exact"]
         verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
         assert verdict.valid, verdict.reason
         x = result.trajectory.position[:, 0]
@@ -354,21 +362,13 @@ def test_r_sarrt_solves_two_openings_within_a_small_budget() -> None:
     iterations on every seed tried (the guided sampling without the frontier draws, guide
     connections and narrow speed needed 150-260 iterations, docs/results.md); the chain of guide
     connections makes a tree that follows the guide, not one edge."""
-    scene = _scene("two_openings")
-    problem = PlanningProblem.from_scene(scene)
-    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
-    estimators = {"nominal": make_estimator("nominal", context),
-                  "exact": make_estimator("exact", context)}
-    for seed in range(3):
-        planner = build_planner("r-sarrt", problem, context, estimators=estimators,
-                                parameters=planner_parameters("r-sarrt", seed=seed))
-        result = planner.solve(time_limit_s=600.0, max_iterations=40)
+    problem, exact, results = _r_sarrt_within_40_iterations("two_openings", 3)
+    for seed, result in enumerate(results):
         assert result.solved, (seed, result.reason)
         assert result.stats["guide_connections_valid"] >= 5
         assert len(result.path) >= 8
         yaw = result.trajectory.yaw
         assert np.all(yaw == 0.0), "yaw goal 0 -> 0: the yaw never turns"
-        exact = estimators["exact"]
         verdict = exact.evaluate([exact.root(problem.start)], [result.trajectory])[0]
         assert verdict.valid, verdict.reason
         x = result.trajectory.position[:, 0]
