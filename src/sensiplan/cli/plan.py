@@ -580,7 +580,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     through has a tube of its own (larger with tracking error, smaller where it has not yet
     built up). None without a guide, without frontier draws (the frontier is not tracked),
     or when nothing within the look-ahead is narrower than the interval search's reach."""
-    from sensiplan.planners.guide import free_interval_across
+    from sensiplan.planners.guide import free_interval_across, interval_middle
     from sensiplan.planners.sampling import problem_guide
 
     sampler = result.stats.get("sampler", {})
@@ -603,7 +603,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
         axes, ends = free_interval_across(problem.scene, point, tangent / np.linalg.norm(tangent),
                                           guide.grid.yaws, reach_m, step_m,
                                           resolution_m=STALL_RESOLUTION_M)  # fmt: skip
-        centre = point + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(0)
+        centre = interval_middle(point, axes, ends)
         for k in range(2):
             if np.all(ends[k] < reach_m - 1e-12):  # open on a side: no narrow interval there
                 candidates.append((float(0.5 * ends[k].sum()), axes[k], centre, float(at)))
@@ -855,16 +855,15 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
 NOMINAL_PLANNERS = ("rrt", "rrt-star")
 
 
-#: Planners whose edges are checked with sensitivity tubes (exact or gru).
-TUBE_PLANNERS = ("r-sarrt", "r-sarrt-star", "sarrt")
-
-
 def _tube_note(planner_name: str, verdict: dict, tubes: str = "exact") -> str:
     """A tube planner's plan that collides in some runs of a box-drawn verdict says why (a
     review's plan through a 4.6 cm opening: 19/20 runs, -0.07 mm): the ellipsoid tubes (paper
     eq. 4) bound the parameters in the ellipsoid inscribed in the delta_p box, the verdict draws
     from the whole box; box tubes planned the same scene with 100/100 runs."""
-    if (planner_name not in TUBE_PLANNERS or verdict["successes"] == verdict["runs"]
+    from sensiplan.planners import planner_estimators
+
+    if (tubes not in planner_estimators(planner_name, tubes).values()
+            or verdict["successes"] == verdict["runs"]
             or verdict.get("tube_bound") != "ellipsoid" or verdict.get("sampling") != "box"):
         return ""
     contained = verdict.get("tube_containment")

@@ -639,6 +639,17 @@ def _blocked_at_any_yaw(
     return out
 
 
+def interval_middle(point: np.ndarray, axes: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """The middle (3,) [m] of the free interval ``free_interval_across`` returned at ``point``:
+    the point moved along each axis by half the difference of its two ends."""
+    return point + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(axis=0)
+
+
+def _closed(ends: np.ndarray, reach_m: float) -> bool:
+    """Both axes' intervals end on an obstacle on both sides within reach_m (a passage)."""
+    return bool(np.all(ends > 0.0) and np.all(ends < reach_m - 1e-9))
+
+
 def free_interval_across(
     scene: Scene, point: np.ndarray, tangent: np.ndarray, yaws: tuple[float, ...],
     reach_m: float = 0.4, step_m: float = 0.0025, resolution_m: float | None = None,
@@ -729,7 +740,7 @@ def _centre(
     return None
 
 
-#: Passage alignment (``_align_passages``): a passage's middle half must lie within this of a
+#: Passage alignment (``_align_passages``): a passage's middle third must lie within this of a
 #: straight line [m] to be aligned, and the aligned line runs this much [m] beyond the robot
 #: box's reach along the passage's axis at both ends.
 ALIGN_STRAIGHT_M = 0.005
@@ -771,7 +782,7 @@ def _align_passages(
     for i in np.flatnonzero(narrow):
         _, ends = free_interval_across(scene, points[i], tangents[i], grid.yaws, reach_m,
                                        probe_step_m)
-        held[i] = bool(np.all(ends > 0.0) and np.all(ends < reach_m - 1e-9))
+        held[i] = _closed(ends, reach_m)
     half = np.asarray(scene.robot.half_extents, float)
     offset = np.asarray(scene.robot.center, float)
     arc = _arc_lengths(points)
@@ -792,9 +803,9 @@ def _align_passages(
         # the centred points were centred across their own tangents: centre across the axis
         axes, ends = free_interval_across(scene, centre, axis, grid.yaws, reach_m, step_m,
                                           resolution_m=ALIGN_RESOLUTION_M)
-        if not (np.all(ends > 0.0) and np.all(ends < reach_m - 1e-9)):
+        if not _closed(ends, reach_m):
             continue
-        centre = centre + 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(axis=0)
+        centre = interval_middle(centre, axes, ends)
         # and the axis through two points centred the same way at both ends of the middle third
         # (the principal direction of the centred points keeps their skew: up to 7 mm off the
         # middle of a 6 cm opening in a 0.1 m wall), three times: the intervals across a
@@ -808,9 +819,8 @@ def _align_passages(
                     axes_k, ends_k = free_interval_across(scene, probe, axis, grid.yaws,
                                                           reach_m, step_m,
                                                           resolution_m=ALIGN_RESOLUTION_M)
-                    if np.all(ends_k > 0.0) and np.all(ends_k < reach_m - 1e-9):
-                        ends_points.append(probe + 0.5 * (
-                            (ends_k[:, 0] - ends_k[:, 1])[:, None] * axes_k).sum(axis=0))
+                    if _closed(ends_k, reach_m):
+                        ends_points.append(interval_middle(probe, axes_k, ends_k))
                 if len(ends_points) == 2:
                     break
             if len(ends_points) < 2:
