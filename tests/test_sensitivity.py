@@ -15,9 +15,11 @@ from sensiplan.sensitivity import (
     batched_closed_loop_rollout,
     closed_loop_rollout,
     compute_tubes,
+    dense_reference,
     initial_rollout_state,
     pad_reference,
     parameter_batch_rollout,
+    sample_references,
     stack_rollout_states,
     tube_radii,
 )
@@ -82,6 +84,45 @@ def test_tiny_system_sensitivity_matches_central_differences():
         q=jnp.array([0.1, -0.2]), xi=jnp.array([0.05])
     )
     _fd_check(TINY, ref, np.full(20, 0.05), init, 1e-3, 1e-5, "double integrator")
+
+
+def test_dense_outputs_are_the_controller_evaluated_afresh_at_every_substep():
+    """u_dense and Theta_dense come from the first RK4 stage of each substep (no second pass
+    over the controller); they, u_before and Theta_before must equal the controller and its
+    Jacobian evaluated afresh at q_dense, Pi_dense with the interpolant's reference there (the
+    flown one at a sample; the end of the interval before it for the "before" side), on an
+    edge with padding after it."""
+    import jax
+
+    ref, dt = EDGE.reference_samples(), EDGE.intervals_s()
+    n_real, n_sub = len(ref), 3
+    ref, dt = pad_reference(ref, dt, n_real + 4)
+    init = initial_rollout_state(QUAD, ref[0])
+    out = closed_loop_rollout(QUAD, ref, dt, init, dense=True, substeps=n_sub)
+    flown, before = (np.asarray(r) for r in sample_references(ref, dt))
+    refs = np.array(dense_reference(ref, dt, n_sub))
+    refs[::n_sub] = flown
+    xi = jnp.zeros(QUAD.controller_state_dim)
+    h = lambda q, r: QUAD.controller_output(xi, q, r, QUAD.nominal_params, QUAD.default_gains)
+    real = (n_real - 1) * n_sub + 1  # the dense rows up to the last real sample
+    q_dense, pi_dense = np.asarray(out.q_dense)[:real], np.asarray(out.Pi_dense)[:real]
+    u = np.asarray(jax.vmap(h)(q_dense, refs[:real]))
+    theta = np.einsum("kuq,kqp->kup", np.asarray(jax.vmap(jax.jacfwd(h))(q_dense, refs[:real])),
+                      pi_dense)
+    q_s, pi_s = np.asarray(out.q)[:n_real], np.asarray(out.Pi)[:n_real]
+    u_b = np.asarray(jax.vmap(h)(q_s, before[:n_real]))
+    theta_b = np.einsum("kuq,kqp->kup",
+                        np.asarray(jax.vmap(jax.jacfwd(h))(q_s, before[:n_real])), pi_s)
+    for name, got, want in (("u_dense", out.u_dense[:real], u),
+                            ("Theta_dense", out.Theta_dense[:real], theta),
+                            ("u_before", out.u_before[:n_real], u_b),
+                            ("Theta_before", out.Theta_before[:n_real], theta_b)):
+        scale = np.max(np.abs(want))
+        assert_close(np.asarray(got), want, rtol=0, atol=1e-11 * scale, what=name)
+    assert np.max(np.abs(theta)) > 1.0  # a sensitivity worth comparing
+    # past the end, the padding repeats the last real substep's outputs exactly
+    assert np.array_equal(np.asarray(out.u_dense)[real:],
+                          np.repeat(np.asarray(out.u_dense)[real - 1:real], 4 * n_sub, 0))
 
 
 def _halves(traj, split):

@@ -252,37 +252,56 @@ def _rollout_single(
     eye_p = jnp.eye(npar)
     stage_refs = _stage_references(system, n_sub, ref, intervals_s, p_c, gains)
 
-    def closed_loop(q, xi, p, r):
-        u = system.controller_output(xi, q, r, p_c, gains)
-        return system.dynamics(q, u, p), system.controller_dynamics(xi, q, r, p_c, gains)
-
     # Inside the loop the sensitivities are carried transposed, (np, nq) and (np, nxi), so the
     # vmapped tangent axis is the leading one and no transposes are needed per stage. All
     # parameters ride in one vmap: groups of 3 (each buffer <= 512 bytes, which lets XLA's CPU
     # runtime run a loop body sequentially) were 13-20 % faster with the yaw-only feed-forward,
     # but with the Lee feed-forward's larger stage they run 2 % faster at most and take 25-50 %
     # longer to compile (one copy of the tangent code per group; sensitivity/README.md).
+    # The right-hand side also returns the controller's output (and with sensitivity its
+    # tangents, Theta^T (np, nu)) at the stage's state: stage 0 of a substep is the output at
+    # the substep's start, so the dense outputs come from the integration itself instead of a
+    # second linearisation of the controller at every substep (a third of the edge's work).
     if with_sensitivity:
 
         def rhs(zz, r, p):
             q, xi, pi_t, pi_xi_t = zz
-            fn = lambda a, b, c: closed_loop(a, b, c, r)
-            (dq, dxi), lin = jax.linearize(fn, q, xi, p)
-            d_pi_t, d_pi_xi_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
-            return dq, dxi, d_pi_t, d_pi_xi_t
+
+            def fn(a, b, c):
+                u_ = system.controller_output(b, a, r, p_c, gains)
+                dxi_ = system.controller_dynamics(b, a, r, p_c, gains)
+                return system.dynamics(a, u_, c), dxi_, u_
+
+            (dq, dxi, u_), lin = jax.linearize(fn, q, xi, p)
+            d_pi_t, d_pi_xi_t, theta_t = jax.vmap(lin)(pi_t, pi_xi_t, eye_p)
+            return (dq, dxi, d_pi_t, d_pi_xi_t), (u_, theta_t)
 
         z0 = (init.q, init.xi, init.Pi.T, init.Pi_xi.T)
+        aux0 = (jnp.zeros(system.input_dim), jnp.zeros((npar, system.input_dim)))
     else:
 
         def rhs(zz, r, p):
-            return closed_loop(zz[0], zz[1], p, r)
+            u_ = system.controller_output(zz[1], zz[0], r, p_c, gains)
+            dxi = system.controller_dynamics(zz[1], zz[0], r, p_c, gains)
+            return (system.dynamics(zz[0], u_, p), dxi), u_
 
         z0 = (init.q, init.xi)
+        aux0 = jnp.zeros(system.input_dim)
 
     # One flat scan over all RK4 substeps; the state is kept at the end of every interval.
     n_int = intervals_s.shape[0]
     sub_dt = jnp.repeat(intervals_s / n_sub, n_sub)
     sub_p = jnp.repeat(p_schedule, n_sub, axis=0)
+    # The reference at each sample as the integration saw it (sample_references), with the
+    # system's reference features. The first stage of an interval that is not real (zero
+    # length: no integration) takes the sample's flown reference, so that its stage-0 output
+    # is the sample's (for a real interval the two are the same interpolant at 0).
+    flown_refs, before_refs = sample_references(ref, intervals_s)
+    if system.reference_features is not None:
+        feats = lambda r: jnp.concatenate([r, system.reference_features(r, p_c, gains)])
+        flown_refs, before_refs = jax.vmap(feats)(flown_refs), jax.vmap(feats)(before_refs)
+    real = (intervals_s > 0)[:, None]
+    stage_refs = stage_refs.at[:, 0].set(jnp.where(real, stage_refs[:, 0], flown_refs[:-1]))
     # Stage references of substep i of interval k: stage times 2i, 2i+1, 2i+2, kept as three
     # separate (nr,) rows per substep rather than one (3, nr) block: XLA's CPU runtime runs a
     # loop body sequentially (without its concurrent scheduler's per-thunk overhead) only when
@@ -293,7 +312,8 @@ def _rollout_single(
     )
 
     # RK4 (stages c = 0, 1/2, 1/2, 1; weights 1/6, 1/3, 1/3, 1/6) with the four stages in a
-    # fori_loop: one copy of the stage in the compiled program instead of four.
+    # fori_loop: one copy of the stage in the compiled program instead of four. The output of
+    # stage 0 (at the substep's start) is kept.
     def substep(zz, inputs):
         refs, dt, p = inputs
         c = jnp.array([0.0, 0.5, 0.5, 1.0])
@@ -302,48 +322,37 @@ def _rollout_single(
         ref_of = lambda i: jax.lax.select_n(r_idx[i], *refs)
 
         def stage(i, carry):
-            k, acc = carry
+            k, acc, aux = carry
             y = jax.tree_util.tree_map(lambda x, kk: x + c[i] * dt * kk, zz, k)
-            k = rhs(y, ref_of(i), p)
+            k, aux_i = rhs(y, ref_of(i), p)
             acc = jax.tree_util.tree_map(lambda a, kk: a + b[i] * kk, acc, k)
-            return k, acc
+            aux = jax.tree_util.tree_map(lambda o, n: jnp.where(i == 0, n, o), aux, aux_i)
+            return k, acc, aux
 
         zero = jax.tree_util.tree_map(jnp.zeros_like, zz)
-        _, acc = jax.lax.fori_loop(0, 4, stage, (zero, zero))
+        _, acc, aux = jax.lax.fori_loop(0, 4, stage, (zero, zero, aux0))
         out = jax.tree_util.tree_map(lambda x, a: x + dt * a, zz, acc)
-        return out, out
+        return out, (out, aux)
 
-    z_final, z_sub = jax.lax.scan(substep, z0, (sub_refs, sub_dt, sub_p))
+    z_final, (z_sub, aux_sub) = jax.lax.scan(substep, z0, (sub_refs, sub_dt, sub_p))
     zs = jax.tree_util.tree_map(lambda a: a[n_sub - 1 :: n_sub], z_sub)
     stack = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)
     states = jax.tree_util.tree_map(stack, z0, zs)
-    q_dense = pi_dense = xi_dense = pi_t_dense = pi_xi_t_dense = None
+    q_dense = pi_dense = None
     if dense:
         q_dense = stack(z0[0], z_sub[0])
-        xi_dense = stack(z0[1], z_sub[1])
         if with_sensitivity:
-            pi_t_dense, pi_xi_t_dense = stack(z0[2], z_sub[2]), stack(z0[3], z_sub[3])
-            pi_dense = jnp.swapaxes(pi_t_dense, 1, 2)
+            pi_dense = jnp.swapaxes(stack(z0[2], z_sub[2]), 1, 2)
     q, xi = states[0], states[1]
     t_len = ref.shape[0]
     nq, nxi, nu = system.state_dim, system.controller_state_dim, system.input_dim
     h_out = lambda q_, xi_, r: system.controller_output(xi_, q_, r, p_c, gains)
-    # The reference at each sample as the integration saw it (sample_references), with the
-    # system's reference features.
-    flown_refs, before_refs = sample_references(ref, intervals_s)
-    if system.reference_features is not None:
-        feats = lambda r: jnp.concatenate([r, system.reference_features(r, p_c, gains)])
-        flown_refs, before_refs = jax.vmap(feats)(flown_refs), jax.vmap(feats)(before_refs)
+    # The outputs the integration did not give: the last sample (no substep starts there) and,
+    # dense, every sample's "before" side (the end of the interval that ends there), in one
+    # vmapped call (one copy of the controller in the program).
+    last = lambda a: a[-1:]
+    side = lambda a, b: jnp.concatenate([last(a), b]) if dense else last(a)
     u_before = theta_before = u_dense = theta_dense = None
-    if dense and t_len > 1:
-        # the reference at every substep: the sample's flown one, then the interpolant
-        interior = stage_refs[:, 2 * jnp.arange(1, n_sub)]  # (T-1, n_sub - 1, nr)
-        per_interval = jnp.concatenate([flown_refs[:-1, None], interior], axis=1)
-        dense_refs = jnp.concatenate(
-            [per_interval.reshape(-1, per_interval.shape[-1]), flown_refs[-1:]], axis=0
-        )
-    elif dense:
-        dense_refs = flown_refs
     if with_sensitivity:
         pi = jnp.swapaxes(states[2], 1, 2)
         pi_xi = jnp.swapaxes(states[3], 1, 2)
@@ -352,32 +361,26 @@ def _rollout_single(
             u_, lin = jax.linearize(lambda a, b: h_out(a, b, r), q_, xi_)
             return u_, jax.vmap(lin)(pi_t, pi_xi_t).T
 
+        u_rest, theta_rest = jax.vmap(output)(
+            side(q, q), side(xi, xi), side(states[2], states[2]), side(states[3], states[3]),
+            side(flown_refs, before_refs),
+        )
+        u_dense = jnp.concatenate([aux_sub[0], u_rest[:1]])
+        theta_dense = jnp.concatenate([jnp.swapaxes(aux_sub[1], 1, 2), theta_rest[:1]])
+        u, theta = u_dense[::n_sub], theta_dense[::n_sub]
         if dense:
-            # One vmapped output over every substep and the samples' "before" side: one copy of
-            # the linearised controller in the program instead of three (compile time). A
-            # sample's u is its substep's (the same state and flown reference).
-            u_all, theta_all = jax.vmap(output)(
-                *(jnp.concatenate(pair) for pair in ((q_dense, q), (xi_dense, xi),
-                                                     (pi_t_dense, states[2]),
-                                                     (pi_xi_t_dense, states[3]),
-                                                     (dense_refs, before_refs)))
-            )
-            k = q_dense.shape[0]
-            u_dense, theta_dense = u_all[:k], theta_all[:k]
-            u_before, theta_before = u_all[k:], theta_all[k:]
-            u, theta = u_dense[::n_sub], theta_dense[::n_sub]
+            u_before, theta_before = u_rest[1:], theta_rest[1:]
         else:
-            u, theta = jax.vmap(output)(q, xi, states[2], states[3], flown_refs)
+            u_dense = theta_dense = None
         final = RolloutState(z_final[0], z_final[1], z_final[2].T, z_final[3].T)
     else:
+        u_rest = jax.vmap(h_out)(side(q, q), side(xi, xi), side(flown_refs, before_refs))
+        u_dense = jnp.concatenate([aux_sub, u_rest[:1]])
+        u = u_dense[::n_sub]
         if dense:
-            k = q_dense.shape[0]
-            u_all = jax.vmap(h_out)(jnp.concatenate([q_dense, q]), jnp.concatenate([xi_dense, xi]),
-                                    jnp.concatenate([dense_refs, before_refs]))
-            u_dense, u_before = u_all[:k], u_all[k:]
-            u = u_dense[::n_sub]
+            u_before = u_rest[1:]
         else:
-            u = jax.vmap(h_out)(q, xi, flown_refs)
+            u_dense = None
         pi = jnp.zeros((t_len, nq, npar))
         pi_xi = jnp.zeros((t_len, nxi, npar))
         theta = jnp.zeros((t_len, nu, npar))
