@@ -139,6 +139,25 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     assert "guide search found no free path for the robot box" in printed  # the wall's hint
     # and said before planning, not only after the limit (a review waited 60 s for it)
     assert any("the guide search found no free path" in w for w in result["warnings"])
+    assert not any("one exists at yaw" in w for w in result["warnings"]), "closed at every yaw"
+
+
+def test_plan_names_the_yaw_an_opening_needs_when_the_yaw_mode_holds_another(
+    tmp_path, capsys
+) -> None:
+    """`rotated_wall` in goal mode (start and goal at yaw 0): no guide at yaw 0, but free
+    mode's search finds one at the wall's yaw, -30 deg; the warning names it and the option
+    that plans through it (a review's user got only "an opening may be too small")."""
+    scene = Path(__file__).parent / "scenes" / "rotated_wall.toml"
+    out = tmp_path / "out"
+    code = main(["plan", str(scene), "--planner", "rrt", "--yaw", "goal", "--max-iterations",
+                 "3", "--out", str(out)])
+    assert code == 1
+    warnings = json.loads((out / "result.json").read_text())["warnings"]
+    named = [w for w in warnings if "the guide search found no free path" in w]
+    assert len(named) == 1 and "one exists at yaw -30.0 deg" in named[0], warnings
+    assert "--yaw free plans through it" in named[0]
+    assert "one exists at yaw -30.0 deg" in capsys.readouterr().err
 
 
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:

@@ -230,3 +230,62 @@ def test_a_scene_closed_at_every_yaw_is_known_before_the_yaw_search(tmp_path) ->
         start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
         assert _connected_at_some_yaw(problem, start, goal) == open_
     assert _free_yaw_guide(problem) is None
+
+
+def test_free_yaw_searches_the_guide_at_the_yaw_of_a_rotated_wall() -> None:
+    """`rotated_wall` (free mode, start and goal at yaw 0): a wall yawed -30 deg whose opening
+    the robot box passes with 10 cm per side square to the wall, 0.85 cm at yaw 0 and 6.2 cm at
+    -45 deg. The guide search tries the wall's yaw (``aligned_yaws``: 60 deg modulo a quarter
+    turn, nearest to the start yaw -30 deg) before the 22.5 deg steps, and r-sarrt's plan
+    passes the wall at that yaw, robustly. Before, the guide was found at -45 deg and R-SARRT
+    timed out at 60 s on seeds 0 and 1."""
+    from sensiplan.planners.sampling import aligned_yaws, free_mode_guide_yaw
+
+    scene = load_scene(SCENES / "rotated_wall.toml")
+    (wall_yaw,) = aligned_yaws(scene)
+    assert math.degrees(wall_yaw) == pytest.approx(60.0, abs=1e-9)
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.yaw == "free"
+    passing = free_mode_guide_yaw(problem)
+    assert math.degrees(passing) == pytest.approx(-30.0, abs=0.5)
+    # the goal mode holds yaw 0, which does not pass: `plan` names the yaw that does
+    held = PlanningProblem.from_scene(scene, yaw="goal")
+    from sensiplan.planners.sampling import problem_guide
+
+    assert problem_guide(held) is None
+    assert math.degrees(free_mode_guide_yaw(held)) == pytest.approx(-30.0, abs=0.5)
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=40)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    position = result.trajectory.position
+    normal = np.array([math.cos(math.radians(-30.0)), math.sin(math.radians(-30.0))])
+    crossing = np.argmin(np.abs(position[:, :2] @ normal))
+    assert abs(math.degrees(_wrap(result.trajectory.yaw[crossing] + math.radians(30.0)))) < 5.0
+    assert np.max(np.abs(result.trajectory.yaw)) <= math.radians(30.0 + 10.0)  # steering overshoot
+
+
+def test_aligned_yaws_of_boxes_drawn_along_other_axes() -> None:
+    """Rotated boxes give the azimuths of their horizontal axes modulo a quarter turn, most
+    shared first; axis-aligned boxes, tilted axes and other obstacle kinds give none."""
+    from sensiplan.planners.sampling import aligned_yaws
+    from sensiplan.scenes import scene_from_dict
+
+    def box(yaw_pitch_roll):
+        return {"kind": "box", "center": [0.0, 0.0, 1.0], "half_extents": [0.1, 0.5, 0.5],
+                "yaw_pitch_roll_deg": yaw_pitch_roll}
+
+    data = {
+        "name": "aligned",
+        "workspace": {"min": [-3.0, -3.0, 0.0], "max": [3.0, 3.0, 3.0]},
+        "start": {"position": [-2.0, -2.0, 1.0]},
+        "goal": {"position": [2.0, 2.0, 1.0]},
+        "obstacles": [box([20.0, 0.0, 0.0]), box([110.0, 0.0, 0.0]), box([-70.0, 0.0, 0.0]),
+                      box([0.0, 0.0, 0.0]), box([90.0, 0.0, 0.0]), box([40.0, 30.0, 0.0]),
+                      {"kind": "cylinder", "center": [1.0, 1.0, 1.0], "radius": 0.1,
+                       "length": 1.0, "axis": [1.0, 1.0, 0.0]}],
+    }
+    yaws = [math.degrees(y) for y in aligned_yaws(scene_from_dict(data, "aligned.toml"))]
+    # 20, 110 and -70 deg are one alignment (three boxes); the pitched box keeps one horizontal
+    # axis (its y axis, at 40 + 90 deg), tilted ones give nothing
+    assert yaws == pytest.approx([20.0, 40.0])

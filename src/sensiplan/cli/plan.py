@@ -413,7 +413,8 @@ def unflown_targets(scene: Any) -> str | None:
 def run(args: argparse.Namespace) -> int:
     from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
-    from sensiplan.planners.sampling import problem_guide
+    from sensiplan.planners.sampling import free_mode_guide_yaw, problem_guide
+    from sensiplan.steering.kinospline import wrap_angle
 
     planner_name = check_planner(args.planner)
     check_tubes(args)
@@ -474,9 +475,17 @@ def run(args: argparse.Namespace) -> int:
     no_guide = guided and problem_guide(problem) is None
     guide_s = time.perf_counter() - guide_started
     if no_guide:
-        warnings.append("the guide search found no free path for the robot box from start to "
-                        "goal (an opening on the way may be too small for it); the planner "
-                        "searches without a guide until its limit")
+        # A goal or fixed yaw may be what blocks (a wall at 30 deg): say which yaw passes.
+        other_yaw = free_mode_guide_yaw(problem) if problem.yaw in ("goal", "fixed") else None
+        guide_s = time.perf_counter() - guide_started
+        warnings.append(
+            "the guide search found no free path for the robot box from start to goal "
+            + ("at the yaws the --yaw mode allows, but one exists at yaw "
+               f"{math.degrees(float(wrap_angle(other_yaw))):.1f} deg (a turn the {problem.yaw} "
+               "mode does not fly): --yaw free plans through it"
+               if other_yaw is not None else
+               "(an opening on the way may be too small for it)")
+            + "; the planner searches without a guide until its limit")
         status.done()
         print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     if exact is not None and args.steering == "ruckig":

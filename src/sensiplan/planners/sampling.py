@@ -8,7 +8,8 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
 * ``free``: yaw uniform in [-pi, pi] with random yaw rate and acceleration (``StateSampler``,
   the paper). Nothing limits how the yaw winds along a plan. With guided sampling, where no
   guide exists at the start yaw (a slot only another yaw passes), the guide is searched at the
-  goal yaw and at the start yaw +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
+  goal yaw, at the yaws of the scene's rotated boxes (``aligned_yaws``) and at the start yaw
+  +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
   guide connections follow a yaw plan along it (``free_yaw_schedule``): a turn to that yaw
   where the box is free at every yaw of it, and a turn to the goal yaw after the narrow part.
   ``velocity`` mode takes the same guide for its positions.
@@ -420,6 +421,31 @@ def problem_guide(problem: Any) -> Any:
     return found
 
 
+#: Obstacle axes within this of horizontal give ``aligned_yaws`` an alignment [rad of tilt].
+ALIGNED_AXIS_TILT = math.radians(5.0)
+
+
+def aligned_yaws(scene: Any) -> tuple[float, ...]:
+    """World yaws in (0, 90) deg [rad] that the scene's rotated boxes are drawn along: the
+    azimuth, modulo a quarter turn, of every box axis within ALIGNED_AXIS_TILT of horizontal,
+    most shared first (one per degree; axis-aligned boxes give none: multiples of 90 deg are
+    tried anyway). An opening in a wall built of rotated boxes is square to that wall, so
+    these are the yaws at which a robot box passes it with the most room."""
+    counts: dict[int, list[float]] = {}
+    for obstacle in scene.obstacles:
+        if obstacle.kind != "box":
+            continue
+        for axis in np.asarray(obstacle.rotation, float).T:
+            if abs(axis[2]) > math.sin(ALIGNED_AXIS_TILT):
+                continue
+            yaw = math.atan2(axis[1], axis[0]) % (math.pi / 2)
+            if min(yaw, math.pi / 2 - yaw) < math.radians(1.0):
+                continue
+            counts.setdefault(int(round(math.degrees(yaw))) % 90, []).append(yaw)
+    ranked = sorted(counts.values(), key=lambda yaws: (-len(yaws), float(np.mean(yaws))))
+    return tuple(float(np.mean(yaws)) for yaws in ranked)
+
+
 #: ``free`` mode without a guide at the start yaw: the guide is searched at the goal yaw, then
 #: at the start yaw plus k of these steps (k = +-1, +-2, ... up to half a turn) [rad].
 FREE_GUIDE_YAW_STEP = math.pi / 8
@@ -444,31 +470,57 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
     the start yaw +- k FREE_GUIDE_YAW_STEP (half and quarter turns first), where a guide exists
     and two turns fit along it (``_two_turn_guide``; cached)."""
     start_yaw, goal_yaw = float(problem.start.vector[3]), float(problem.goal.vector[3])
-    # quarter turns first (openings are mostly drawn along the axes), then finer steps
+    offsets = [float(wrap_angle(goal_yaw - start_yaw))]
+    # the yaws the scene's rotated boxes are drawn along (the nearest to the start yaw first,
+    # then a quarter turn either side of it, for a robot box that is not square) ...
+    nearest = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+               for yaw in aligned_yaws(problem.scene)]  # fmt: skip
+    offsets += nearest + [o + sign * math.pi / 2 for o in nearest for sign in (1.0, -1.0)]
+    # ... then quarter turns (openings are mostly drawn along the axes), then finer steps
     steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
     order = sorted(range(1, steps + 1), key=lambda k: (-math.gcd(k, steps), k))
-    offsets = [float(wrap_angle(goal_yaw - start_yaw))]
     for k in order:
         offsets += [k * FREE_GUIDE_YAW_STEP] + ([-k * FREE_GUIDE_YAW_STEP] if k < steps else [])
     return _two_turn_guide(problem, "free-yaw", offsets)
 
 
-def _goal_yaw_offsets(start_yaw: float, turn: float) -> list[float]:
+def free_mode_guide_yaw(problem: Any) -> float | None:
+    """The yaw [rad] at which ``free`` mode's guide search (``_free_yaw_guide``: the goal yaw,
+    the scene's aligned yaws, steps of 22.5 deg) finds a guide with room for its turns, held
+    at the guide's narrowest point; None if it finds none. For a ``goal`` or ``fixed`` problem
+    without a guide it tells the user which yaw an opening needs (``sensiplan plan``)."""
+    if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
+        return None
+    placed = _free_yaw_guide(problem)
+    if placed is None:
+        return None
+    guide, (at, offset) = placed
+    narrowest = int(np.argmin(guide.clearance_m))
+    progress = float(guide.arc_length_m[narrowest]) / max(float(guide.length_m), 1e-9)
+    return float(problem.start.vector[3]) + float(np.interp(progress, at, offset))
+
+
+def _goal_yaw_offsets(
+    start_yaw: float, turn: float, aligned: tuple[float, ...] = ()
+) -> list[float]:
     """The yaws strictly inside a ``goal``-mode turn (offsets from the start yaw, in (0, turn)
     or (turn, 0)) where ``_intermediate_yaw_guide`` looks for a guide: the world yaws that are
-    multiples of 90 deg, then of 45 deg, then the turn cut into ceil(|turn| / 22.5 deg) equal
-    steps, from its middle outwards (openings are mostly drawn along the axes)."""
+    multiples of 90 deg, then those of the ``aligned`` yaws (``aligned_yaws``: rotated walls)
+    plus multiples of 90 deg, then multiples of 45 deg, then the turn cut into
+    ceil(|turn| / 22.5 deg) equal steps, from its middle outwards (openings are mostly drawn
+    along the axes)."""
 
     def inside(offset: float) -> bool:  # strictly inside, 1 deg from either end
         return 0.0 < offset / turn < 1.0 and abs(offset) >= math.radians(1.0) and (
             abs(turn - offset) >= math.radians(1.0))
 
     offsets: list[float] = []
-    for step in (math.pi / 2, math.pi / 4):
-        low, high = sorted((start_yaw, start_yaw + turn))
-        k = math.ceil(low / step - 1e-9)
-        while k * step <= high + 1e-9:
-            offset = k * step - start_yaw
+    low, high = sorted((start_yaw, start_yaw + turn))
+    for base, step in ((0.0, math.pi / 2), *((a, math.pi / 2) for a in aligned),
+                       (0.0, math.pi / 4)):  # fmt: skip
+        k = math.ceil((low - base) / step - 1e-9)
+        while base + k * step <= high + 1e-9:
+            offset = base + k * step - start_yaw
             if inside(offset) and all(abs(offset - o) > 1e-9 for o in offsets):
                 offsets.append(offset)
             k += 1
@@ -488,7 +540,8 @@ def _intermediate_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.nda
     schedule's yaw never leaves the turn nor turns against it, as the mode's corridor asks."""
     start_yaw = float(problem.start.vector[3])
     turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
-    offsets = _goal_yaw_offsets(start_yaw, turn) if abs(turn) >= math.radians(1.0) else []
+    offsets = _goal_yaw_offsets(start_yaw, turn, aligned_yaws(problem.scene)) if abs(turn) >= (
+        math.radians(1.0)) else []
     return _two_turn_guide(problem, "goal-yaw", offsets) if offsets else None
 
 
