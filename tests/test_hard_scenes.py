@@ -656,3 +656,33 @@ def test_frontier_draws_of_a_long_stall_do_not_pile_onto_the_start() -> None:
     high = min(0.5 + sampler._look_ahead_m(0.5), sampler.guide.length_m)
     assert np.max(arcs) <= high  # uniform over [0, frontier + look-ahead]
     assert abs(np.mean(arcs < 0.25) - 0.25 / high) < 0.07
+
+
+def test_a_slow_robot_flies_its_guide_near_its_speed_bound() -> None:
+    """`slow_hall` (v_max 1 m/s): the guided speeds' cap is min(2.5 m/s, 0.9 v_max) instead of
+    half of v_max (a review's 18 m hall at 1 m/s took 36.3 s, 25.7 s with this), the profile
+    reaches it on the straight, and R-SARRT's plan passes the exact check at a mean speed
+    above 0.65 m/s (0.57 m/s with half of v_max); the default bounds keep 2.5 m/s."""
+    from sensiplan.planners.sampling import guide_speed_cap
+
+    assert guide_speed_cap(5.0, 0.5) == pytest.approx(2.5)
+    assert guide_speed_cap(1.0, 0.5) == pytest.approx(0.9)
+    assert guide_speed_cap(3.0, 0.5) == pytest.approx(2.5)
+    assert guide_speed_cap(10.0, 0.5) == pytest.approx(5.0)
+    scene = _scene("slow_hall")
+    problem = PlanningProblem.from_scene(scene)
+    sampler = ModeSampler(problem, seed=0)
+    assert np.max(sampler._profile) == pytest.approx(0.9, abs=1e-9)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    estimators = {"nominal": make_estimator("nominal", context),
+                  "exact": make_estimator("exact", context)}
+    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
+                            parameters=planner_parameters("r-sarrt", seed=0))
+    result = planner.solve(time_limit_s=600.0, max_iterations=40)
+    assert result.solved, result.reason
+    exact = estimators["exact"]
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    position = result.trajectory.position
+    length = float(np.sum(np.linalg.norm(np.diff(position, axis=0), axis=1)))
+    assert np.max(np.abs(result.trajectory.velocity)) <= 1.0 + 1e-6  # per axis
+    assert length / result.trajectory.t_s[-1] > 0.65

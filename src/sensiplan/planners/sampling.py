@@ -45,7 +45,8 @@ standard deviation clip(0.25 d, 3 mm, 0.3 m) per axis, d the smallest clearance 
 within ``narrow_window_m`` (0.5 m) of that point (so states are tight on the guide before and
 in a narrow opening, loose in the open); velocity along the guide's tangent at 50-100 % of the
 guide's speed profile (``guide_speed_profile``: at most ``speed_cap_fraction`` v_max = 2.5 m/s,
-slower where a turn is tight and narrow, reachable from the start and down to the goal with
+at least min(2.5 m/s, 0.9 v_max) for a slower robot (``guide_speed_cap``), slower where a turn
+is tight and narrow, reachable from the start and down to the goal with
 a_max / 2), plus isotropic noise of 10 % of the speed scaled down in narrow parts;
 acceleration 0. With probability ``goal_fraction`` (0.1) it is the goal state itself
 (goal-biased connection attempts, on top of the planners' own ``goal_bias``); otherwise a
@@ -186,23 +187,41 @@ CONNECT_FIT_SPAN = 0.25
 CONNECT_FIT_BELOW = 0.5
 
 
+#: The guided speeds' cap (``guide_speed_cap``): at least this [m/s] (the default bounds' cap,
+#: 0.5 x 5 m/s, on which the guided sampling was tuned) where v_max allows it, and never above
+#: SPEED_CAP_MAX_FRACTION v_max (room for the steering to change direction).
+SPEED_CAP_FLOOR_MPS = 2.5
+SPEED_CAP_MAX_FRACTION = 0.9
+
+
+def guide_speed_cap(v_max_mps: float, cap_fraction: float) -> float:
+    """The cap [m/s] of the guided speeds for a speed bound v_max_mps [m/s] (the smallest of
+    x, y, z): cap_fraction v_max, raised to min(SPEED_CAP_FLOOR_MPS, SPEED_CAP_MAX_FRACTION
+    v_max) for a slow robot. With the default bounds (5 m/s) it is 2.5 m/s either way; with a
+    1 m/s bound half of v_max made a review's 18 m hall take 36.3 s, 0.9 m/s takes 25.7 s."""
+    v_max_mps = float(v_max_mps)
+    return max(cap_fraction * v_max_mps,
+               min(SPEED_CAP_FLOOR_MPS, SPEED_CAP_MAX_FRACTION * v_max_mps))
+
+
 def guide_speed_profile(
     guide: Any, bounds: Any, cap_fraction: float, start_speed: float = 0.0,
     goal_speed: float = 0.0, narrow_clearance: np.ndarray | None = None,
     narrow_speed: float | None = None,
 ) -> np.ndarray:
-    """Speeds (K,) [m/s] along the guide's points: at most cap_fraction v_max, at most
+    """Speeds (K,) [m/s] along the guide's points: at most ``guide_speed_cap`` (v_max,
+    cap_fraction), at most
     sqrt(a_lat / curvature) with a_lat = PROFILE_ACCELERATION_FRACTION a_max scaled by
     clip(clearance / PROFILE_CLEARANCE_M, 0.1, 1) (slow where a turn is tight and narrow), and
     reachable from the start speed and down to the goal speed with PROFILE_ACCELERATION_FRACTION
     a_max along the path (forward and backward passes). With ``narrow_clearance`` (K,) [m] (the
     smallest clearance near each point) and ``narrow_speed`` [m/s], the cap falls linearly from
-    cap_fraction v_max at NARROW_OPEN_M to narrow_speed at NARROW_TIGHT_M and below: one
+    that cap at NARROW_OPEN_M to narrow_speed at NARROW_TIGHT_M and below: one
     constant speed through and around a narrow opening, so states drawn there ask for no
     acceleration where the robust check leaves the least room."""
     s = np.asarray(guide.arc_length_m, float)
     a = PROFILE_ACCELERATION_FRACTION * float(np.min(bounds.a_max[:3]))
-    cap = cap_fraction * float(np.min(bounds.v_max[:3]))
+    cap = guide_speed_cap(float(np.min(bounds.v_max[:3])), cap_fraction)
     if len(s) < 2:
         return np.zeros(len(s))
     curvature = np.linalg.norm(np.gradient(guide.tangents, s, axis=0), axis=1)
@@ -278,7 +297,8 @@ class SamplingOptions:
     """Guided sampling (module docstring). guide: draw near the guide path (guide_fraction of the
     draws); goal_fraction: draws of the goal state; informed: informed sampling once a
     solution exists; resolution_m: the guide grid; speed_cap_fraction: cap of guided speeds as a
-    fraction of v_max; speeds: "profile" or "clearance" (GUIDE_SPEEDS); centre: the guide is
+    fraction of v_max (raised for a slow robot, ``guide_speed_cap``); speeds: "profile" or
+    "clearance" (GUIDE_SPEEDS); centre: the guide is
     moved to the middle of narrow openings (guide.py); narrow_window_m: the position spread
     uses the smallest clearance within this arc length (0: the local clearance); speeds,
     centre and narrow_window_m exist to measure each part's effect (benchmarks/hard_scenes.py).
@@ -1101,7 +1121,7 @@ class ModeSampler(TreeSampler):
             speed = top * self._rng.uniform(PROFILE_MIN_FRACTION, 1.0)
         else:
             a_max = float(np.min(bounds.a_max[:3]))
-            cap = self.options.speed_cap_fraction * float(np.min(bounds.v_max[:3]))
+            cap = guide_speed_cap(float(np.min(bounds.v_max[:3])), self.options.speed_cap_fraction)
             speed = self._rng.uniform(0.0, min(cap, math.sqrt(2.0 * a_max * max(clearance, 0.0))))
         noise = 0.1 * speed * float(np.clip(narrow / PROFILE_CLEARANCE_M, 0.05, 1.0))
         velocity = speed * tangent + self._rng.normal(0.0, noise + 1e-12, 3)
