@@ -140,6 +140,7 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     # and said before planning, not only after the limit (a review waited 60 s for it)
     assert any("the guide search found no free path" in w for w in result["warnings"])
     assert not any("one exists at yaw" in w for w in result["warnings"]), "closed at every yaw"
+    assert any("at any yaw it tries" in w for w in result["warnings"])
 
 
 def test_plan_names_the_yaw_an_opening_needs_when_the_yaw_mode_holds_another(

@@ -484,7 +484,8 @@ def run(args: argparse.Namespace) -> int:
                f"{math.degrees(float(wrap_angle(other_yaw))):.1f} deg (a turn the {problem.yaw} "
                "mode does not fly): --yaw free plans through it"
                if other_yaw is not None else
-               "(an opening on the way may be too small for it)")
+               "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
+               "steps of 22.5 deg): an opening on the way may be too small for it")
             + "; the planner searches without a guide until its limit")
         status.done()
         print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
