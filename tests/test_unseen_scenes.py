@@ -289,3 +289,45 @@ def test_aligned_yaws_of_boxes_drawn_along_other_axes() -> None:
     # 20, 110 and -70 deg are one alignment (three boxes); the pitched box keeps one horizontal
     # axis (its y axis, at 40 + 90 deg), tilted ones give nothing
     assert yaws == pytest.approx([20.0, 40.0])
+
+
+def test_free_yaw_prefers_a_rotated_walls_yaw_to_a_tight_guide_at_the_start_yaw() -> None:
+    """`slightly_rotated_wall` (free mode, a wall at 12 deg): a guide exists at the start yaw 0
+    with 3.7 cm of room per side in the opening, 6.5 cm square to the wall. The guide at the
+    wall's yaw is taken (its narrowest point has more room, measured by ``_guide_room_m`` to
+    1 mm, which the 4 cm voxel grid's clearance does not resolve) and r-sarrt's plan passes
+    the wall near 12 deg, robustly. Before, the guide at yaw 0 was kept and R-SARRT timed out
+    at 60 s on seeds 0 and 1."""
+    from sensiplan.planners.sampling import (
+        _cached_guide,
+        _free_mode_guide,
+        _guide_room_m,
+        free_yaw_schedule,
+    )
+
+    scene = load_scene(SCENES / "slightly_rotated_wall.toml")
+    problem = PlanningProblem.from_scene(scene)
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    at_start = _cached_guide(problem, start, goal, (start[3],))
+    assert at_start is not None
+    guide, schedule = _free_mode_guide(problem)
+    assert schedule is not None and guide is not at_start
+    at, offset = schedule
+    assert np.allclose(free_yaw_schedule(problem)[1], offset)
+    yaws = start[3] + np.interp(guide.arc_length_m / guide.length_m, at, offset)
+    room_aligned = _guide_room_m(scene, guide.points, yaws)
+    room_start = _guide_room_m(scene, at_start.points, np.zeros(len(at_start.points)))
+    assert room_aligned >= room_start + 0.01
+    # the room is what the box check says: free at it, blocked 2 mm beyond it
+    from sensiplan.planners.guide import robot_blocked
+
+    assert not np.any(robot_blocked(scene, at_start.points, 0.0, room_start))
+    assert np.any(robot_blocked(scene, at_start.points, 0.0, room_start + 0.002))
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=40)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    position = result.trajectory.position
+    normal = np.array([math.cos(math.radians(12.0)), math.sin(math.radians(12.0))])
+    crossing = np.argmin(np.abs(position[:, :2] @ normal))
+    assert abs(math.degrees(_wrap(result.trajectory.yaw[crossing] - math.radians(12.0)))) < 5.0

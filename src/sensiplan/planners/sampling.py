@@ -434,9 +434,9 @@ def problem_guide(problem: Any) -> Any:
     if found is None and len(yaws) > 1:
         placed = _turn_guide(problem)
         found = None if placed is None else placed[0]
-    if found is None and problem.yaw in ("free", "velocity"):
+    if problem.yaw in ("free", "velocity"):
         # velocity mode takes only the guide's positions: its yaw follows the travel direction
-        placed = _free_yaw_guide(problem)
+        placed = _free_mode_guide(problem)
         found = None if placed is None else placed[0]
     return found
 
@@ -478,11 +478,66 @@ def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     ``_free_yaw_guide``); None otherwise."""
     if problem.yaw != "free" or problem.scene is None or problem.sampling is None:
         return None
-    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
-    if _cached_guide(problem, start, goal, (float(start[3]),)) is not None:
-        return None
-    placed = _free_yaw_guide(problem)
+    placed = _free_mode_guide(problem)
     return None if placed is None else placed[1]
+
+
+#: ``free`` mode: a guide at an aligned yaw (``aligned_yaws``) replaces the one at the start
+#: yaw when its narrowest point has at least this much more room [m] (a wall at 10 deg whose
+#: opening leaves 2.5 cm per side at the start yaw and 6.5 cm at the wall's).
+ALIGNED_PREFERENCE_M = 0.01
+
+
+def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None] | None:
+    """(guide, yaw schedule or None) of ``free`` and ``velocity`` mode: the guide at the start
+    yaw (no schedule), unless one at an aligned yaw with its two turns placed has
+    ALIGNED_PREFERENCE_M more room at its narrowest point; without a guide at the start yaw,
+    ``_free_yaw_guide``; None if neither exists."""
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    at_start = _cached_guide(problem, start, goal, (float(start[3]),))
+    if at_start is None:
+        return _free_yaw_guide(problem)
+    start_yaw = float(start[3])
+    nearest = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+               for yaw in aligned_yaws(problem.scene)]  # fmt: skip
+    if nearest:
+        other = _two_turn_guide(problem, "aligned-yaw", nearest)
+        if other is not None:
+            guide, (at, offset) = other
+            progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
+            yaws = start_yaw + np.interp(progress, at, offset)
+            room = _guide_room_m(problem.scene, at_start.points, np.full(len(at_start.points),
+                                                                         start_yaw))
+            if _guide_room_m(problem.scene, guide.points, yaws) >= room + ALIGNED_PREFERENCE_M:
+                return other
+    return at_start, None
+
+
+#: ``_guide_room_m``: the largest margin it looks for [m] and its resolution [m].
+GUIDE_ROOM_MAX_M = 0.2
+GUIDE_ROOM_RESOLUTION_M = 0.001
+
+
+def _guide_room_m(scene: Any, points: np.ndarray, yaws: np.ndarray) -> float:
+    """The largest margin [m] (to GUIDE_ROOM_RESOLUTION_M, at most GUIDE_ROOM_MAX_M) by which
+    the robot box, at body-origin ``points`` (K, 3) with yaws (K,) [rad] (rounded to 0.5 deg),
+    can grow (``robot_blocked``'s margin) and stay free at all of them: the room at the guide's
+    narrowest point, which the voxel grid's clearance (steps of its resolution) cannot tell."""
+    from sensiplan.planners.guide import robot_blocked
+
+    keys = np.round(np.degrees(np.asarray(yaws, float)) * 2.0) / 2.0
+    groups = [(math.radians(float(k)), points[keys == k]) for k in np.unique(keys)]
+
+    def free(margin: float) -> bool:
+        return not any(np.any(robot_blocked(scene, group, yaw, margin)) for yaw, group in groups)
+
+    if not free(0.0):
+        return 0.0
+    low, high = 0.0, GUIDE_ROOM_MAX_M
+    while high - low > GUIDE_ROOM_RESOLUTION_M:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if free(middle) else (low, middle)
+    return low
 
 
 def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
