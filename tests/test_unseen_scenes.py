@@ -331,3 +331,30 @@ def test_free_yaw_prefers_a_rotated_walls_yaw_to_a_tight_guide_at_the_start_yaw(
     normal = np.array([math.cos(math.radians(12.0)), math.sin(math.radians(12.0))])
     crossing = np.argmin(np.abs(position[:, :2] @ normal))
     assert abs(math.degrees(_wrap(result.trajectory.yaw[crossing] - math.radians(12.0)))) < 5.0
+
+
+def test_aligned_yaws_of_a_mesh_come_from_its_upright_faces(tmp_path) -> None:
+    """A mesh (a cube's OBJ placed at yaw 25 deg) gives the azimuth of its upright faces,
+    25 deg; the same cube unrotated gives nothing (its faces are axis-aligned), and the top and
+    bottom faces never count."""
+    from sensiplan.planners.sampling import aligned_yaws
+    from sensiplan.scenes import scene_from_dict
+
+    corners = [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    faces = [(1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2),
+             (3, 4, 8), (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4)]
+    (tmp_path / "cube.obj").write_text(
+        "".join(f"v {x} {y} {z}\n" for x, y, z in corners)
+        + "".join(f"f {a} {b} {c}\n" for a, b, c in faces))
+    data = {
+        "name": "mesh",
+        "workspace": {"min": [-3.0, -3.0, 0.0], "max": [3.0, 3.0, 3.0]},
+        "start": {"position": [-2.0, -2.0, 1.0]},
+        "goal": {"position": [2.0, 2.0, 1.0]},
+        "obstacles": [{"kind": "mesh", "path": "cube.obj", "position": [0.0, 0.0, 1.0],
+                       "yaw_pitch_roll_deg": [25.0, 0.0, 0.0]},
+                      {"kind": "mesh", "path": "cube.obj", "position": [1.5, 1.5, 0.3],
+                       "scale": 0.5}],
+    }
+    scene = scene_from_dict(data, str(tmp_path / "mesh.toml"), base_dir=tmp_path)
+    assert [math.degrees(y) for y in aligned_yaws(scene)] == pytest.approx([25.0])

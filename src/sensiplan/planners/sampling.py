@@ -443,25 +443,43 @@ def problem_guide(problem: Any) -> Any:
 
 #: Obstacle axes within this of horizontal give ``aligned_yaws`` an alignment [rad of tilt].
 ALIGNED_AXIS_TILT = math.radians(5.0)
+#: ... and a mesh direction (to a degree) the share of its upright triangles' area it needs.
+ALIGNED_MESH_SHARE = 0.1
 
 
 def aligned_yaws(scene: Any) -> tuple[float, ...]:
-    """World yaws in (0, 90) deg [rad] that the scene's rotated boxes are drawn along: the
-    azimuth, modulo a quarter turn, of every box axis within ALIGNED_AXIS_TILT of horizontal,
-    most shared first (one per degree; axis-aligned boxes give none: multiples of 90 deg are
-    tried anyway). An opening in a wall built of rotated boxes is square to that wall, so
-    these are the yaws at which a robot box passes it with the most room."""
+    """World yaws in (0, 90) deg [rad] that the scene's rotated boxes and meshes are drawn
+    along: the azimuth, modulo a quarter turn, of every box axis within ALIGNED_AXIS_TILT of
+    horizontal, and of a mesh's walls (its triangles' normals within ALIGNED_AXIS_TILT of
+    horizontal, each direction that holds at least ALIGNED_MESH_SHARE of their area), most
+    shared first (one per degree; axis-aligned ones give none: multiples of 90 deg are tried
+    anyway). An opening in a rotated wall is square to it, so these are the yaws at which a
+    robot box passes it with the most room."""
     counts: dict[int, list[float]] = {}
-    for obstacle in scene.obstacles:
-        if obstacle.kind != "box":
-            continue
-        for axis in np.asarray(obstacle.rotation, float).T:
-            if abs(axis[2]) > math.sin(ALIGNED_AXIS_TILT):
-                continue
-            yaw = math.atan2(axis[1], axis[0]) % (math.pi / 2)
-            if min(yaw, math.pi / 2 - yaw) < math.radians(1.0):
-                continue
+
+    def add(direction: np.ndarray) -> None:
+        yaw = math.atan2(direction[1], direction[0]) % (math.pi / 2)
+        if min(yaw, math.pi / 2 - yaw) >= math.radians(1.0):
             counts.setdefault(int(round(math.degrees(yaw))) % 90, []).append(yaw)
+
+    for obstacle in scene.obstacles:
+        if obstacle.kind == "box":
+            for axis in np.asarray(obstacle.rotation, float).T:
+                if abs(axis[2]) <= math.sin(ALIGNED_AXIS_TILT):
+                    add(axis)
+        elif obstacle.kind == "mesh":
+            triangles = np.asarray(obstacle.triangles, float)
+            normal = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+            area = np.linalg.norm(normal, axis=1)
+            upright = (area > 0) & (np.abs(normal[:, 2]) <= math.sin(ALIGNED_AXIS_TILT) * area)
+            if not np.any(upright):
+                continue
+            yaw = np.arctan2(normal[upright, 1], normal[upright, 0]) % (math.pi / 2)
+            degree = np.round(np.degrees(yaw)).astype(int) % 90
+            weight = np.bincount(degree, weights=area[upright], minlength=90)
+            for d in np.flatnonzero(weight >= ALIGNED_MESH_SHARE * weight.sum()):
+                mean = float(np.mean(yaw[degree == d]))
+                add(np.array([math.cos(mean), math.sin(mean)]))
     ranked = sorted(counts.values(), key=lambda yaws: (-len(yaws), float(np.mean(yaws))))
     return tuple(float(np.mean(yaws)) for yaws in ranked)
 
