@@ -669,6 +669,8 @@ def test_a_slow_robot_flies_its_guide_near_its_speed_bound() -> None:
     assert guide_speed_cap(1.0, 0.5) == pytest.approx(0.9)
     assert guide_speed_cap(3.0, 0.5) == pytest.approx(2.5)
     assert guide_speed_cap(10.0, 0.5) == pytest.approx(5.0)
+    assert guide_speed_cap(5.0, 0.2) == pytest.approx(2.5)  # the floor
+    assert guide_speed_cap(5.0, 0.2, floor_mps=0.0) == pytest.approx(1.0)  # the fraction alone
     scene = _scene("slow_hall")
     problem = PlanningProblem.from_scene(scene)
     sampler = ModeSampler(problem, seed=0)

@@ -331,6 +331,12 @@ def test_free_yaw_prefers_a_rotated_walls_yaw_to_a_tight_guide_at_the_start_yaw(
     normal = np.array([math.cos(math.radians(12.0)), math.sin(math.radians(12.0))])
     crossing = np.argmin(np.abs(position[:, :2] @ normal))
     assert abs(math.degrees(_wrap(result.trajectory.yaw[crossing] - math.radians(12.0)))) < 5.0
+    # velocity mode holds no yaw: it keeps the start yaw's guide (positions only)
+    from sensiplan.planners.sampling import problem_guide
+
+    moving = PlanningProblem.from_scene(scene, yaw="velocity")
+    assert problem_guide(moving) is _cached_guide(moving, start, goal, (start[3],))
+    assert problem_guide(moving) is not None
 
 
 def test_aligned_yaws_of_a_mesh_come_from_its_upright_faces(tmp_path) -> None:

@@ -187,27 +187,30 @@ CONNECT_FIT_SPAN = 0.25
 CONNECT_FIT_BELOW = 0.5
 
 
-#: The guided speeds' cap (``guide_speed_cap``): at least this [m/s] (the default bounds' cap,
-#: 0.5 x 5 m/s, on which the guided sampling was tuned) where v_max allows it, and never above
-#: SPEED_CAP_MAX_FRACTION v_max (room for the steering to change direction).
+#: The guided speeds' cap (``guide_speed_cap``): at least ``SamplingOptions.speed_cap_floor_mps``
+#: (default SPEED_CAP_FLOOR_MPS: the default bounds' cap, 0.5 x 5 m/s, on which the guided
+#: sampling was tuned) where v_max allows it, and never above SPEED_CAP_MAX_FRACTION v_max
+#: (room for the steering to change direction).
 SPEED_CAP_FLOOR_MPS = 2.5
 SPEED_CAP_MAX_FRACTION = 0.9
 
 
-def guide_speed_cap(v_max_mps: float, cap_fraction: float) -> float:
+def guide_speed_cap(
+    v_max_mps: float, cap_fraction: float, floor_mps: float = SPEED_CAP_FLOOR_MPS
+) -> float:
     """The cap [m/s] of the guided speeds for a speed bound v_max_mps [m/s] (the smallest of
-    x, y, z): cap_fraction v_max, raised to min(SPEED_CAP_FLOOR_MPS, SPEED_CAP_MAX_FRACTION
-    v_max) for a slow robot. With the default bounds (5 m/s) it is 2.5 m/s either way; with a
-    1 m/s bound half of v_max made a review's 18 m hall take 36.3 s, 0.9 m/s takes 25.7 s."""
+    x, y, z): cap_fraction v_max, raised to min(floor_mps, SPEED_CAP_MAX_FRACTION v_max) for
+    a slow robot (floor_mps = 0: the fraction alone). With the default bounds (5 m/s) it is
+    2.5 m/s either way; with a 1 m/s bound half of v_max made a review's 18 m hall take 36.3 s,
+    0.9 m/s takes 25.7 s."""
     v_max_mps = float(v_max_mps)
-    return max(cap_fraction * v_max_mps,
-               min(SPEED_CAP_FLOOR_MPS, SPEED_CAP_MAX_FRACTION * v_max_mps))
+    return max(cap_fraction * v_max_mps, min(floor_mps, SPEED_CAP_MAX_FRACTION * v_max_mps))
 
 
 def guide_speed_profile(
     guide: Any, bounds: Any, cap_fraction: float, start_speed: float = 0.0,
     goal_speed: float = 0.0, narrow_clearance: np.ndarray | None = None,
-    narrow_speed: float | None = None,
+    narrow_speed: float | None = None, cap_floor_mps: float = SPEED_CAP_FLOOR_MPS,
 ) -> np.ndarray:
     """Speeds (K,) [m/s] along the guide's points: at most ``guide_speed_cap`` (v_max,
     cap_fraction), at most
@@ -221,7 +224,7 @@ def guide_speed_profile(
     acceleration where the robust check leaves the least room."""
     s = np.asarray(guide.arc_length_m, float)
     a = PROFILE_ACCELERATION_FRACTION * float(np.min(bounds.a_max[:3]))
-    cap = guide_speed_cap(float(np.min(bounds.v_max[:3])), cap_fraction)
+    cap = guide_speed_cap(float(np.min(bounds.v_max[:3])), cap_fraction, cap_floor_mps)
     if len(s) < 2:
         return np.zeros(len(s))
     curvature = np.linalg.norm(np.gradient(guide.tangents, s, axis=0), axis=1)
@@ -297,7 +300,8 @@ class SamplingOptions:
     """Guided sampling (module docstring). guide: draw near the guide path (guide_fraction of the
     draws); goal_fraction: draws of the goal state; informed: informed sampling once a
     solution exists; resolution_m: the guide grid; speed_cap_fraction: cap of guided speeds as a
-    fraction of v_max (raised for a slow robot, ``guide_speed_cap``); speeds: "profile" or
+    fraction of v_max, raised to min(speed_cap_floor_mps, 0.9 v_max) for a slow robot
+    (``guide_speed_cap``; 0: the fraction alone); speeds: "profile" or
     "clearance" (GUIDE_SPEEDS); centre: the guide is
     moved to the middle of narrow openings (guide.py); narrow_window_m: the position spread
     uses the smallest clearance within this arc length (0: the local clearance); speeds,
@@ -328,6 +332,7 @@ class SamplingOptions:
     informed: bool = True
     resolution_m: float = 0.04
     speed_cap_fraction: float = 0.5
+    speed_cap_floor_mps: float = SPEED_CAP_FLOOR_MPS
     speeds: str = "profile"
     centre: bool = True
     narrow_window_m: float = 0.5
@@ -354,6 +359,9 @@ class SamplingOptions:
             raise ValueError(
                 f"SamplingOptions.narrow_speed must be > 0 m/s or None, got {self.narrow_speed}"
             )
+        if not (self.speed_cap_floor_mps >= 0 and math.isfinite(self.speed_cap_floor_mps)):
+            raise ValueError("SamplingOptions.speed_cap_floor_mps must be a finite number >= 0 "
+                             f"m/s, got {self.speed_cap_floor_mps}")
         if self.prescreen_ahead < 1:
             raise ValueError(
                 f"SamplingOptions.prescreen_ahead must be >= 1, got {self.prescreen_ahead}"
@@ -425,18 +433,23 @@ def problem_guide(problem: Any) -> Any:
     connects nothing (a door that only the start and goal yaws pass), the guide is searched at
     the start yaw alone, then at the goal yaw alone, and the turn is placed along the first of
     them where it fits, else at a yaw inside the turn with the turn in two parts
-    (``turn_schedule``)."""
+    (``turn_schedule``). In ``free`` mode, ``_free_mode_guide`` (the start yaw's guide, or one
+    at another yaw where it has more room or the start yaw has none); in ``velocity`` mode the
+    start yaw's guide, else ``_free_yaw_guide``'s (its positions only: the yaw follows the
+    travel direction, so the room at a held yaw does not choose between them)."""
     if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
         return None
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    if problem.yaw == "free":
+        placed = _free_mode_guide(problem)
+        return None if placed is None else placed[0]
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
     found = _cached_guide(problem, start, goal, yaws)
     if found is None and len(yaws) > 1:
         placed = _turn_guide(problem)
         found = None if placed is None else placed[0]
-    if problem.yaw in ("free", "velocity"):
-        # velocity mode takes only the guide's positions: its yaw follows the travel direction
-        placed = _free_mode_guide(problem)
+    if found is None and problem.yaw == "velocity":
+        placed = _free_yaw_guide(problem)
         found = None if placed is None else placed[0]
     return found
 
@@ -490,10 +503,10 @@ FREE_GUIDE_YAW_STEP = math.pi / 8
 
 
 def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """``free`` mode where no guide exists at the start yaw (a slot that only another yaw
-    passes): (progress (M,), yaw offset from the start yaw (M,) [rad]) for np.interp, the yaw
-    the guided draws and guide connections take along the guide found at another yaw (see
-    ``_free_yaw_guide``); None otherwise."""
+    """``free`` mode where the guide is one at another yaw than the start's (``_free_mode_guide``:
+    a slot that only another yaw passes, or a rotated wall with more room at its yaw):
+    (progress (M,), yaw offset from the start yaw (M,) [rad]) for np.interp, the yaw the guided
+    draws and guide connections take along it; None otherwise."""
     if problem.yaw != "free" or problem.scene is None or problem.sampling is None:
         return None
     placed = _free_mode_guide(problem)
@@ -501,34 +514,53 @@ def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 #: ``free`` mode: a guide at an aligned yaw (``aligned_yaws``) replaces the one at the start
-#: yaw when its narrowest point has at least this much more room [m] (a wall at 10 deg whose
-#: opening leaves 2.5 cm per side at the start yaw and 6.5 cm at the wall's).
+#: yaw when its narrowest point has at least this much more room [m]
+#: (``tests/scenes/slightly_rotated_wall.toml``: 3.7 cm per side at the start yaw, 6.5 cm at
+#: the wall's 12 deg).
 ALIGNED_PREFERENCE_M = 0.01
 
 
 def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None] | None:
-    """(guide, yaw schedule or None) of ``free`` and ``velocity`` mode: the guide at the start
-    yaw (no schedule), unless one at an aligned yaw with its two turns placed has
-    ALIGNED_PREFERENCE_M more room at its narrowest point; without a guide at the start yaw,
-    ``_free_yaw_guide``; None if neither exists."""
+    """(guide, yaw schedule or None) of ``free`` mode: the guide at the start yaw (no
+    schedule), unless one at an aligned yaw (the nearest to the start yaw of each of
+    ``aligned_yaws``, and a quarter turn either side of it for a robot box that is not square)
+    with its two turns placed has ALIGNED_PREFERENCE_M more room at its narrowest point (the
+    one with the most); without a guide at the start yaw, ``_free_yaw_guide``; None if neither
+    exists. Cached in ``problem.cache``."""
+    key = ("free-mode", tuple(np.round(problem.start.vector, 9)),
+           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
+           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    if key in problem.cache:
+        return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     at_start = _cached_guide(problem, start, goal, (float(start[3]),))
     if at_start is None:
-        return _free_yaw_guide(problem)
-    start_yaw = float(start[3])
-    nearest = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
-               for yaw in aligned_yaws(problem.scene)]  # fmt: skip
-    if nearest:
-        other = _two_turn_guide(problem, "aligned-yaw", nearest)
-        if other is not None:
-            guide, (at, offset) = other
-            progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
-            yaws = start_yaw + np.interp(progress, at, offset)
-            room = _guide_room_m(problem.scene, at_start.points, np.full(len(at_start.points),
-                                                                         start_yaw))
-            if _guide_room_m(problem.scene, guide.points, yaws) >= room + ALIGNED_PREFERENCE_M:
-                return other
-    return at_start, None
+        chosen = _free_yaw_guide(problem)
+    else:
+        chosen = (at_start, None)
+        start_yaw = float(start[3])
+        scene = problem.scene
+        offsets = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+                   for yaw in aligned_yaws(scene)]  # fmt: skip
+        half = np.asarray(scene.robot.half_extents, float)
+        square = abs(half[0] - half[1]) < 1e-6 and np.allclose(scene.robot.center[:2], 0.0)
+        if not square:
+            offsets += [o + sign * math.pi / 2 for o in offsets for sign in (1.0, -1.0)]
+        if offsets:
+            best = _guide_room_m(scene, at_start.points, np.full(len(at_start.points), start_yaw))
+            best += ALIGNED_PREFERENCE_M
+            for offset in offsets:
+                other = _two_turn_guide(problem, f"aligned-yaw {offset:.9f}", [offset])
+                if other is None:
+                    continue
+                guide, (at, schedule) = other
+                progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
+                room = _guide_room_m(scene, guide.points,
+                                     start_yaw + np.interp(progress, at, schedule))
+                if room >= best:
+                    chosen, best = other, room
+    problem.cache[key] = chosen
+    return chosen
 
 
 #: ``_guide_room_m``: the largest margin it looks for [m] and its resolution [m].
@@ -559,9 +591,11 @@ def _guide_room_m(scene: Any, points: np.ndarray, yaws: np.ndarray) -> float:
 
 
 def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
-    """(guide at a yaw psi, yaw schedule) for ``free`` mode: the first psi of the goal yaw, then
-    the start yaw +- k FREE_GUIDE_YAW_STEP (half and quarter turns first), where a guide exists
-    and two turns fit along it (``_two_turn_guide``; cached)."""
+    """(guide at a yaw psi, yaw schedule) for ``free`` and ``velocity`` mode without a guide at
+    the start yaw: the first psi of the goal yaw, the ``aligned_yaws`` (the nearest to the start
+    yaw, then a quarter turn either side), then the start yaw +- k FREE_GUIDE_YAW_STEP (half
+    and quarter turns first), where a guide exists and two turns fit along it
+    (``_two_turn_guide``; cached)."""
     start_yaw, goal_yaw = float(problem.start.vector[3]), float(problem.goal.vector[3])
     offsets = [float(wrap_angle(goal_yaw - start_yaw))]
     # the yaws the scene's rotated boxes are drawn along (the nearest to the start yaw first,
@@ -923,6 +957,7 @@ class ModeSampler(TreeSampler):
                 self.guide, self.bounds, self.options.speed_cap_fraction,
                 float(np.linalg.norm(self.start[4:7])), float(np.linalg.norm(self.goal[4:7])),
                 self._window_clearance, self.options.narrow_speed,
+                self.options.speed_cap_floor_mps,
             )
         segment = self.goal[:3] - self.start[:3]
         self._segment = segment
@@ -1194,7 +1229,8 @@ class ModeSampler(TreeSampler):
             speed = top * self._rng.uniform(PROFILE_MIN_FRACTION, 1.0)
         else:
             a_max = float(np.min(bounds.a_max[:3]))
-            cap = guide_speed_cap(float(np.min(bounds.v_max[:3])), self.options.speed_cap_fraction)
+            cap = guide_speed_cap(float(np.min(bounds.v_max[:3])), self.options.speed_cap_fraction,
+                                  self.options.speed_cap_floor_mps)
             speed = self._rng.uniform(0.0, min(cap, math.sqrt(2.0 * a_max * max(clearance, 0.0))))
         noise = 0.1 * speed * float(np.clip(narrow / PROFILE_CLEARANCE_M, 0.05, 1.0))
         velocity = speed * tangent + self._rng.normal(0.0, noise + 1e-12, 3)
