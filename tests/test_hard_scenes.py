@@ -671,18 +671,10 @@ def test_a_slow_robot_flies_its_guide_near_its_speed_bound() -> None:
     assert guide_speed_cap(10.0, 0.5) == pytest.approx(5.0)
     assert guide_speed_cap(5.0, 0.2) == pytest.approx(2.5)  # the floor
     assert guide_speed_cap(5.0, 0.2, floor_mps=0.0) == pytest.approx(1.0)  # the fraction alone
-    scene = _scene("slow_hall")
-    problem = PlanningProblem.from_scene(scene)
+    problem, exact, (result,) = _r_sarrt_within_40_iterations("slow_hall", 1)
     sampler = ModeSampler(problem, seed=0)
     assert np.max(sampler._profile) == pytest.approx(0.9, abs=1e-9)
-    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
-    estimators = {"nominal": make_estimator("nominal", context),
-                  "exact": make_estimator("exact", context)}
-    planner = build_planner("r-sarrt", problem, context, estimators=estimators,
-                            parameters=planner_parameters("r-sarrt", seed=0))
-    result = planner.solve(time_limit_s=600.0, max_iterations=40)
     assert result.solved, result.reason
-    exact = estimators["exact"]
     assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
     position = result.trajectory.position
     length = float(np.sum(np.linalg.norm(np.diff(position, axis=0), axis=1)))
