@@ -158,7 +158,10 @@ def test_plan_names_the_yaw_an_opening_needs_when_the_yaw_mode_holds_another(
     named = [w for w in warnings if "the guide search found no free path" in w]
     assert len(named) == 1 and "one exists at yaw -30.0 deg" in named[0], warnings
     assert "--yaw free plans through it" in named[0]
-    assert "one exists at yaw -30.0 deg" in capsys.readouterr().err
+    printed = capsys.readouterr()
+    assert "one exists at yaw -30.0 deg" in printed.err
+    # and the summary line after the limit says it too (a review found only generic advice)
+    assert "but one at yaw -30.0 deg: --yaw free plans through it." in printed.out
 
 
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:

@@ -474,6 +474,7 @@ def run(args: argparse.Namespace) -> int:
     guided = problem.sampling is not None and problem.sampling.guide
     no_guide = guided and problem_guide(problem) is None
     guide_s = time.perf_counter() - guide_started
+    other_yaw = None
     if no_guide:
         # A goal or fixed yaw may be what blocks (a wall at 30 deg): say which yaw passes.
         other_yaw = free_mode_guide_yaw(problem) if problem.yaw in ("goal", "fixed") else None
@@ -544,7 +545,8 @@ def run(args: argparse.Namespace) -> int:
         payload["nominal_tracking_error_max_m"] = float(np.max(error))
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
     write_json_atomic(out_dir / "result.json", payload)
-    summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir)
+    summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir,
+                       passing_yaw=other_yaw)
     print(summary if stall is None else f"{summary} {stall['text']}")
     return 0 if result.solved else 1
 
@@ -810,12 +812,24 @@ def _iterations_text(result: Any) -> str:
     return "solved by the start's goal connection before any iteration"
 
 
-def _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir) -> str:
+def _summary(
+    planner_name, args, scene, result, verdict, compile_time, total, out_dir,
+    passing_yaw: float | None = None,
+) -> str:
+    """The one-line summary; ``passing_yaw`` [rad]: where the yaw mode found no guide, the yaw
+    at which free mode's search found one (``free_mode_guide_yaw``)."""
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
         sampler = result.stats.get("sampler", {})
+        no_guide = (result.status == "timeout" and sampler.get("sampling") == "guided"
+                    and sampler.get("guide_found") is False)
         # The guide's grid is conservative (grown by half a voxel), so no guide is a hint only.
         hint = (
+            f" The guide search found no free path for the robot box at the yaws the "
+            f"{sampler.get('yaw')} mode allows, but one at yaw "
+            f"{(math.degrees(passing_yaw) + 180.0) % 360.0 - 180.0:.1f} deg: --yaw free plans "
+            "through it."
+            if no_guide and passing_yaw is not None else
             " The guide search found no free path for the robot box from start to goal (voxel "
             "grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, at the "
             "start or goal yaw with a stretch on the way where it can turn, or at a yaw inside "
@@ -825,8 +839,7 @@ def _summary(planner_name, args, scene, result, verdict, compile_time, total, ou
                "searches the guide at other yaws too)"
                if sampler.get("yaw") in ("goal", "fixed") else "")
             + "."
-            if result.status == "timeout" and sampler.get("sampling") == "guided"
-            and sampler.get("guide_found") is False
+            if no_guide
             else ""
         )
         return (
