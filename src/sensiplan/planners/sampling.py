@@ -518,11 +518,18 @@ def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
 #: (``tests/scenes/slightly_rotated_wall.toml``: 3.7 cm per side at the start yaw, 6.5 cm at
 #: the wall's 12 deg).
 ALIGNED_PREFERENCE_M = 0.01
+#: ... unless the start yaw's guide has this much room [m] anyway (a tube of the default
+#: uncertainty box is 4-6 cm wide at hover), and at most this many alignments are tried, the
+#: most shared first (a guide search each: a clutter of boxes at random yaws must not search
+#: at every one of them).
+ALIGNED_ENOUGH_ROOM_M = 0.1
+ALIGNED_MAX_TRIED = 4
 
 
 def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None] | None:
     """(guide, yaw schedule or None) of ``free`` mode: the guide at the start yaw (no
-    schedule), unless one at an aligned yaw (the nearest to the start yaw of each of
+    schedule), unless it has less than ALIGNED_ENOUGH_ROOM_M of room and one at an aligned
+    yaw (the nearest to the start yaw of each of the first ALIGNED_MAX_TRIED
     ``aligned_yaws``, and a quarter turn either side of it for a robot box that is not square)
     with its two turns placed has ALIGNED_PREFERENCE_M more room at its narrowest point (the
     one with the most); without a guide at the start yaw, ``_free_yaw_guide``; None if neither
@@ -541,13 +548,15 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
         start_yaw = float(start[3])
         scene = problem.scene
         offsets = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
-                   for yaw in aligned_yaws(scene)]  # fmt: skip
+                   for yaw in aligned_yaws(scene)[:ALIGNED_MAX_TRIED]]  # fmt: skip
         half = np.asarray(scene.robot.half_extents, float)
         square = abs(half[0] - half[1]) < 1e-6 and np.allclose(scene.robot.center[:2], 0.0)
         if not square:
             offsets += [o + sign * math.pi / 2 for o in offsets for sign in (1.0, -1.0)]
+        best = 0.0
         if offsets:
             best = _guide_room_m(scene, at_start.points, np.full(len(at_start.points), start_yaw))
+        if offsets and best < ALIGNED_ENOUGH_ROOM_M:
             best += ALIGNED_PREFERENCE_M
             for offset in offsets:
                 other = _two_turn_guide(problem, f"aligned-yaw {offset:.9f}", [offset])
