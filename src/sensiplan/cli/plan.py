@@ -414,7 +414,6 @@ def run(args: argparse.Namespace) -> int:
     from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
     from sensiplan.planners.sampling import free_mode_guide_yaw, problem_guide
-    from sensiplan.steering.kinospline import wrap_angle
 
     planner_name = check_planner(args.planner)
     check_tubes(args)
@@ -482,7 +481,7 @@ def run(args: argparse.Namespace) -> int:
         warnings.append(
             "the guide search found no free path for the robot box from start to goal "
             + ("at the yaws the --yaw mode allows, but one exists at yaw "
-               f"{math.degrees(float(wrap_angle(other_yaw))):.1f} deg (a turn the {problem.yaw} "
+               f"{_wrapped_deg(other_yaw):.1f} deg (a turn the {problem.yaw} "
                "mode does not fly): --yaw free plans through it"
                if other_yaw is not None else
                "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
@@ -812,6 +811,11 @@ def _iterations_text(result: Any) -> str:
     return "solved by the start's goal connection before any iteration"
 
 
+def _wrapped_deg(yaw_rad: float) -> float:
+    """A yaw [rad] in degrees, wrapped to [-180, 180)."""
+    return (math.degrees(float(yaw_rad)) + 180.0) % 360.0 - 180.0
+
+
 def _summary(
     planner_name, args, scene, result, verdict, compile_time, total, out_dir,
     passing_yaw: float | None = None,
@@ -827,7 +831,7 @@ def _summary(
         hint = (
             f" The guide search found no free path for the robot box at the yaws the "
             f"{sampler.get('yaw')} mode allows, but one at yaw "
-            f"{(math.degrees(passing_yaw) + 180.0) % 360.0 - 180.0:.1f} deg: --yaw free plans "
+            f"{_wrapped_deg(passing_yaw):.1f} deg: --yaw free plans "
             "through it."
             if no_guide and passing_yaw is not None else
             " The guide search found no free path for the robot box from start to goal (voxel "

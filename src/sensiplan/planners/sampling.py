@@ -526,6 +526,13 @@ ALIGNED_ENOUGH_ROOM_M = 0.1
 ALIGNED_MAX_TRIED = 4
 
 
+def _aligned_offsets(scene: Any, start_yaw: float) -> list[float]:
+    """The ``aligned_yaws`` as offsets [rad] from start_yaw, each at its quarter-turn
+    equivalent nearest to it (in [-45, 45) deg), in aligned_yaws' order."""
+    return [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+            for yaw in aligned_yaws(scene)]  # fmt: skip
+
+
 def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None] | None:
     """(guide, yaw schedule or None) of ``free`` mode: the guide at the start yaw (no
     schedule), unless it has less than ALIGNED_ENOUGH_ROOM_M of room and one at an aligned
@@ -547,8 +554,7 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
         chosen = (at_start, None)
         start_yaw = float(start[3])
         scene = problem.scene
-        offsets = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
-                   for yaw in aligned_yaws(scene)[:ALIGNED_MAX_TRIED]]  # fmt: skip
+        offsets = _aligned_offsets(scene, start_yaw)[:ALIGNED_MAX_TRIED]
         half = np.asarray(scene.robot.half_extents, float)
         square = abs(half[0] - half[1]) < 1e-6 and np.allclose(scene.robot.center[:2], 0.0)
         if not square:
@@ -609,8 +615,7 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
     offsets = [float(wrap_angle(goal_yaw - start_yaw))]
     # the yaws the scene's rotated boxes are drawn along (the nearest to the start yaw first,
     # then a quarter turn either side of it, for a robot box that is not square) ...
-    nearest = [(yaw - start_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
-               for yaw in aligned_yaws(problem.scene)]  # fmt: skip
+    nearest = _aligned_offsets(problem.scene, start_yaw)
     offsets += nearest + [o + sign * math.pi / 2 for o in nearest for sign in (1.0, -1.0)]
     # ... then quarter turns (openings are mostly drawn along the axes), then finer steps
     steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
