@@ -364,3 +364,119 @@ def test_aligned_yaws_of_a_mesh_come_from_its_upright_faces(tmp_path) -> None:
     }
     scene = scene_from_dict(data, str(tmp_path / "mesh.toml"), base_dir=tmp_path)
     assert [math.degrees(y) for y in aligned_yaws(scene)] == pytest.approx([25.0])
+
+
+def _brute_force_passage_plans(level, offsets, first, last, turn_level, top):
+    """Every plan of ``passage_yaw_path``'s kind, enumerated: (best bottleneck, least cost
+    among the plans with it), or None; the same rules, written out plan by plan."""
+    import itertools
+
+    from sensiplan.planners.sampling import PASSAGE_TIGHT_COST_RAD
+
+    level = np.minimum(level, top)
+    n_yaws, n_points = level.shape
+
+    def turn_room(a, b, k):
+        return min(level[min(a, b):max(a, b) + 1, k])
+
+    for needed in (turn_level, 0):
+        plans = []
+        for inner in itertools.product(range(n_yaws), repeat=n_points - 2):
+            plan = (first, *inner, last)
+            rooms = [level[j, k] for k, j in enumerate(plan)]
+            ok = min(rooms) >= 0
+            for k in range(1, n_points):
+                a, b = plan[k - 1], plan[k]
+                if a != b:
+                    step = min(turn_room(a, b, k - 1), turn_room(a, b, k))
+                    ok &= step >= needed
+                    rooms.append(step)
+            if ok:
+                cost = sum(abs(offsets[plan[k]] - offsets[plan[k - 1]])
+                           for k in range(1, n_points))
+                cost += sum(PASSAGE_TIGHT_COST_RAD * ((top - level[j, k]) / top) ** 2
+                            for k, j in enumerate(plan))
+                plans.append((min(rooms), cost))
+        if plans:
+            bottleneck = max(p[0] for p in plans)
+            return bottleneck, min(p[1] for p in plans if p[0] == bottleneck)
+    return None
+
+
+def test_passage_yaw_plan_is_the_best_of_all_plans_enumerated() -> None:
+    """``passage_yaw_path``'s two dynamic programmes against every plan enumerated, on random
+    rooms (4 yaws, 6 points, blocked places and tight turns among them): the same largest
+    bottleneck, the same least cost, and the plan it returns has both."""
+    from sensiplan.planners.sampling import PASSAGE_TIGHT_COST_RAD, passage_yaw_path
+
+    rng = np.random.default_rng(7)
+    found = infeasible = 0
+    for _ in range(60):
+        offsets = np.sort(rng.uniform(-math.pi, math.pi, 4))
+        level = rng.integers(-1, 6, size=(4, 6))
+        first, last = (int(x) for x in rng.integers(0, 4, 2))
+        expected = _brute_force_passage_plans(level, offsets, first, last, 3, 5)
+        got = passage_yaw_path(level, offsets, first, last, 3, 5)
+        if expected is None:
+            assert got is None
+            infeasible += 1
+            continue
+        found += 1
+        path, bottleneck, _ = got
+        assert path[0] == first and path[-1] == last
+        assert bottleneck == expected[0]
+        capped = np.minimum(level, 5)
+        rooms = capped[path, np.arange(6)]
+        cost = float(np.sum(np.abs(np.diff(offsets[path]))))
+        cost += float(np.sum(PASSAGE_TIGHT_COST_RAD * ((5 - rooms) / 5.0) ** 2))
+        assert rooms.min() >= bottleneck
+        assert cost == pytest.approx(expected[1], abs=1e-9)
+    assert found >= 20 and infeasible >= 5, (found, infeasible)
+
+
+def test_free_yaw_plans_a_yaw_per_wall_for_rotated_walls_in_series() -> None:
+    """`rotated_walls_in_series` (walls at +25 and -35 deg): no one yaw passes both openings
+    with room, so free mode plans a yaw per passage. Checked independently of the planner's
+    box test: coal finds the robot box free, at the scheduled yaw, every 1 cm along the guide
+    (turns included); the yaw held at each wall is within 5 deg of that wall's own yaw, modulo
+    a quarter turn; the yaw travels no farther than turning to each wall's yaw and back
+    requires, plus 10 deg; the plan has more room than the guide at any single yaw."""
+    from sensiplan.planners.sampling import (
+        _free_mode_guide,
+        _free_yaw_guide,
+        _scheduled_room_m,
+        free_yaw_schedule,
+    )
+    from sensiplan.scenes import CollisionChecker
+    from sensiplan.scenes.geometry import rotation_z
+
+    scene = load_scene(SCENES / "rotated_walls_in_series.toml")
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.yaw == "free"
+    guide, schedule = _free_mode_guide(problem)
+    assert schedule is not None and np.allclose(free_yaw_schedule(problem)[1], schedule[1])
+    at, offset = schedule
+    start_yaw = float(problem.start.vector[3])
+    s = np.linspace(0.0, guide.length_m, int(guide.length_m / 0.01) + 2)
+    dense = np.stack([np.interp(s, guide.arc_length_m, guide.points[:, d]) for d in range(3)], 1)
+    yaws = start_yaw + np.interp(s / guide.length_m, at, offset)
+    checker = CollisionChecker(scene, backend="coal")
+    free = checker.collision_free(dense, np.stack([rotation_z(y) for y in yaws]))
+    assert free.all(), f"blocked at {dense[~free][:3]}"
+    for wall_x, wall_yaw in ((-1.4, 25.0), (1.4, -35.0)):
+        held = math.degrees(yaws[np.argmin(np.abs(dense[:, 0] - wall_x))])
+        assert abs((held - wall_yaw + 45.0) % 90.0 - 45.0) < 5.0, (wall_x, held)
+    assert np.sum(np.abs(np.diff(offset))) <= math.radians(2 * 25 + 2 * 35 + 10)
+    one_yaw = _free_yaw_guide(problem)
+    room = _scheduled_room_m(scene, guide, start_yaw, schedule)
+    if one_yaw is not None:
+        assert room >= _scheduled_room_m(scene, one_yaw[0], start_yaw, one_yaw[1]) + 0.01
+    # and r-sarrt's plan passes both walls at their yaws, robustly, from this guide
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=30)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    position, flown = result.trajectory.position, np.degrees(result.trajectory.yaw)
+    for wall_x, wall_yaw in ((-1.4, 25.0), (1.4, -35.0)):
+        held = flown[np.argmin(np.abs(position[:, 0] - wall_x))]
+        assert abs((held - wall_yaw + 45.0) % 90.0 - 45.0) < 5.0, (wall_x, held)

@@ -582,7 +582,8 @@ def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
 def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     """Where a robust planner that timed out on a guided problem stalled, and whether a tube
     fits there: the narrowest point along the guide, measured every STALL_STEP_M (exact free
-    interval of the robot box across the path at the guide grid's yaws,
+    interval of the robot box across the path at the guide grid's yaws, or in ``free`` mode
+    with a yaw plan at the yaw it plans there,
     ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
     (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there from
     rest, at the grid yaw where it is smallest, projected on each axis across the path (sum_i
@@ -592,7 +593,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     built up). None without a guide, without frontier draws (the frontier is not tracked),
     or when nothing within the look-ahead is narrower than the interval search's reach."""
     from sensiplan.planners.guide import free_interval_across, interval_middle
-    from sensiplan.planners.sampling import problem_guide
+    from sensiplan.planners.sampling import free_yaw_schedule, problem_guide
 
     sampler = result.stats.get("sampler", {})
     guide = problem_guide(problem)
@@ -609,10 +610,20 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     points = np.stack([np.interp(at_arc, arc, guide.points[:, i]) for i in range(3)], axis=1)
     tangents = np.stack([np.interp(at_arc, arc, guide.tangents[:, i]) for i in range(3)], axis=1)
     reach_m, step_m = 0.4, 0.0025
+    # free mode's yaw plan along the guide (a yaw per passage: the guide's grid is the
+    # inscribed square's), else the grid's yaws
+    schedule = free_yaw_schedule(problem)
+
+    def yaws_at(arc_m: float) -> tuple[float, ...]:
+        if schedule is None:
+            return guide.grid.yaws
+        progress = arc_m / max(float(guide.length_m), 1e-9)
+        return (float(problem.start.vector[3] + np.interp(progress, *schedule)),)
+
     candidates = []  # (room per side [m], axis, centre, arc length) of each closed interval
     for point, tangent, at in zip(points, tangents, at_arc, strict=True):
         axes, ends = free_interval_across(problem.scene, point, tangent / np.linalg.norm(tangent),
-                                          guide.grid.yaws, reach_m, step_m,
+                                          yaws_at(float(at)), reach_m, step_m,
                                           resolution_m=STALL_RESOLUTION_M)  # fmt: skip
         centre = interval_middle(point, axes, ends)
         for k in range(2):
@@ -621,9 +632,9 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     if not candidates:
         return None
 
-    def hover_tubes(centre: np.ndarray) -> list[np.ndarray]:
+    def hover_tubes(centre: np.ndarray, at: float) -> list[np.ndarray]:
         return [np.abs(np.asarray(exact.tubes(_hover(centre, yaw, GOAL_HOVER_S)).r_pos))
-                for yaw in guide.grid.yaws]
+                for yaw in yaws_at(at)]
 
     def reach_along(tubes: list[np.ndarray], axis: np.ndarray) -> float:
         # projected on the axis (sum_i |a_i| r_i), at the grid yaw where it is smallest
@@ -633,9 +644,9 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     # smaller tube (a review: z with 4.0 cm of room and a 3.0 cm tube was reported, y with 4.0
     # cm and a 3.9 cm tube was the limit). The hover tube is taken at the narrowest point for
     # every candidate, then recomputed where the spare is least.
-    tubes = hover_tubes(min(candidates, key=lambda c: c[0])[2])
+    tubes = hover_tubes(*min(candidates, key=lambda c: c[0])[2:])
     room, axis, centre, at = min(candidates, key=lambda c: c[0] - reach_along(tubes, c[1]))
-    radius = reach_along(hover_tubes(centre), axis)
+    radius = reach_along(hover_tubes(centre, at), axis)
     events = bool(np.any(exact.context.event_margin))
     where = ", ".join(f"{v:.2f}" for v in centre)
     text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "

@@ -48,6 +48,7 @@ curvature, so the waypoints and the chained guide connections fly such turns fas
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import time
@@ -753,10 +754,14 @@ ALIGN_RESOLUTION_M = 1e-4
 def _align_passages(
     scene: Scene, points: np.ndarray, tangents: np.ndarray, grid: FreeSpaceGrid,
     narrow_m: float = 0.15, reach_m: float = 0.4, step_m: float = 0.0025,
-    probe_step_m: float = 0.01,
+    probe_step_m: float = 0.01, point_yaws: np.ndarray | None = None,
+    narrow: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The path with every straight passage entered and left along its own axis, or None
-    when no passage was aligned.
+    when no passage was aligned. ``point_yaws`` (K,) [rad]: the robot box is at that yaw at
+    each point (a passage at its middle point's) instead of at every grid yaw; ``narrow``
+    (K,) bool: the points that may belong to a passage instead of those whose grid clearance
+    is below narrow_m.
 
     A passage is a run of points where the robot box is held on both sides across the path on
     both perpendicular axes (``free_interval_across`` every probe_step_m: all four ends within
@@ -774,13 +779,16 @@ def _align_passages(
     of it. Not aligned: curved passages (a bent corridor), a passage whose interval across its
     axis is open, and a line that makes the path blocked (checked every 2 step_m with a step_m
     margin, the start and goal voxels excepted); the other passages are kept."""
-    narrow = grid.clearance_at(points) < narrow_m
+    narrow = (grid.clearance_at(points) < narrow_m if narrow is None
+              else np.asarray(narrow, bool).copy())  # fmt: skip
     narrow[[0, -1]] = False
     if not np.any(narrow):
         return None
+    yaws_at = (lambda i: grid.yaws) if point_yaws is None else (
+        lambda i: (float(point_yaws[i]),))  # fmt: skip
     held = np.zeros(len(points), dtype=bool)
     for i in np.flatnonzero(narrow):
-        _, ends = free_interval_across(scene, points[i], tangents[i], grid.yaws, reach_m,
+        _, ends = free_interval_across(scene, points[i], tangents[i], yaws_at(i), reach_m,
                                        probe_step_m)
         held[i] = _closed(ends, reach_m)
     half = np.asarray(scene.robot.half_extents, float)
@@ -793,6 +801,7 @@ def _align_passages(
         middle = run[len(run) // 3 : len(run) - len(run) // 3]
         if len(middle) < 2:
             continue
+        yaws = yaws_at(int(middle[len(middle) // 2]))
         centre = points[middle].mean(axis=0)
         offsets = points[middle] - centre
         axis = np.linalg.svd(offsets, full_matrices=False)[2][0]
@@ -801,7 +810,7 @@ def _align_passages(
         if np.max(np.linalg.norm(off_line, axis=1)) > ALIGN_STRAIGHT_M:
             continue
         # the centred points were centred across their own tangents: centre across the axis
-        axes, ends = free_interval_across(scene, centre, axis, grid.yaws, reach_m, step_m,
+        axes, ends = free_interval_across(scene, centre, axis, yaws, reach_m, step_m,
                                           resolution_m=ALIGN_RESOLUTION_M)
         if not _closed(ends, reach_m):
             continue
@@ -816,7 +825,7 @@ def _align_passages(
                 ends_points = []  # both probes inside the passage (a thin wall: a shorter span)
                 for sign in (-1.0, 1.0):
                     probe = centre + sign * span * axis
-                    axes_k, ends_k = free_interval_across(scene, probe, axis, grid.yaws,
+                    axes_k, ends_k = free_interval_across(scene, probe, axis, yaws,
                                                           reach_m, step_m,
                                                           resolution_m=ALIGN_RESOLUTION_M)
                     if _closed(ends_k, reach_m):
@@ -831,7 +840,7 @@ def _align_passages(
         # how far the robot box reaches along the axis from its body origin, at every grid yaw
         reach = ALIGN_MARGIN_M + max(
             float(np.abs(axis @ rotation_z(yaw)) @ half + abs(axis @ rotation_z(yaw) @ offset))
-            for yaw in grid.yaws)
+            for yaw in yaws)
         t_first = float((points[run[0]] - centre) @ axis)
         t_last = float((points[run[-1]] - centre) @ axis)
         passages.append([centre, axis, t_first, t_last, reach, run])
@@ -870,7 +879,15 @@ def _align_passages(
         dense, _ = _resample(path, 2.0 * step_m)
         near_end = (np.linalg.norm(dense - points[0], axis=1) <= grid.resolution_m) | (
             np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m)
-        bad = _blocked_at_any_yaw(scene, dense, grid.yaws, step_m) & ~near_end
+        if point_yaws is None:
+            bad = _blocked_at_any_yaw(scene, dense, grid.yaws, step_m)
+        else:  # each dense point at the yaw of the original point nearest to it
+            nearest = np.argmin(np.linalg.norm(dense[:, None] - points[None], axis=2), axis=1)
+            bad = np.zeros(len(dense), dtype=bool)
+            for yaw in np.unique(point_yaws[nearest]):
+                at = point_yaws[nearest] == yaw
+                bad[at] = robot_blocked(scene, dense[at], float(yaw), step_m)
+        bad &= ~near_end
         if not np.any(bad):
             return path
         # drop the line nearest the first blocked point (its arc along the original path)
@@ -878,6 +895,26 @@ def _align_passages(
         middles = [0.5 * (entry[0] + entry[1]) for entry in active]
         active.pop(int(np.argmin(np.abs(np.asarray(middles) - arc[where]))))
     return None
+
+
+def align_guide_passages(
+    scene: Scene, guide: GuidePath, point_yaws: np.ndarray, narrow: np.ndarray
+) -> GuidePath | None:
+    """``guide`` with its straight passages entered and left along their axes for the robot
+    box at ``point_yaws`` (K,) [rad], one per guide point (``_align_passages``, the passages
+    sought among the ``narrow`` (K,) points), resampled, with the clearance of its grid; None
+    when no passage was aligned. For a guide whose yaw changes along it (``free`` mode's yaw
+    per passage)."""
+    aligned = _align_passages(scene, guide.points, guide.tangents, guide.grid,
+                              point_yaws=np.asarray(point_yaws, float), narrow=narrow)
+    if aligned is None:
+        return None
+    points, arc = _resample(aligned, GUIDE_SPACING_M)
+    return dataclasses.replace(
+        guide, points=points, arc_length_m=arc,
+        tangents=_tangents(points, arc, TANGENT_HALF_WINDOW_M),
+        clearance_m=guide.grid.clearance_at(points),
+    )
 
 
 def _arc_lengths(points: np.ndarray) -> np.ndarray:

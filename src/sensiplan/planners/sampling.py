@@ -539,41 +539,54 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     yaw (the nearest to the start yaw of each of the first ALIGNED_MAX_TRIED
     ``aligned_yaws``, and a quarter turn either side of it for a robot box that is not square)
     with its two turns placed has ALIGNED_PREFERENCE_M more room at its narrowest point (the
-    one with the most); without a guide at the start yaw, ``_free_yaw_guide``; None if neither
-    exists. Cached in ``problem.cache``."""
+    one with the most); without a guide at the start yaw, ``_free_yaw_guide``. Where the guide
+    so chosen (or none) has less than ALIGNED_ENOUGH_ROOM_M, the yaw-per-passage plan
+    (``_passage_yaw_guide``: walls in series that need different yaws) replaces it when it has
+    ALIGNED_PREFERENCE_M more room. None if no guide exists. Cached in ``problem.cache``."""
     key = ("free-mode", tuple(np.round(problem.start.vector, 9)),
            tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
            problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
-    at_start = _cached_guide(problem, start, goal, (float(start[3]),))
+    start_yaw = float(start[3])
+    scene = problem.scene
+    at_start = _cached_guide(problem, start, goal, (start_yaw,))
     if at_start is None:
         chosen = _free_yaw_guide(problem)
+        room = -math.inf if chosen is None else _scheduled_room_m(
+            scene, chosen[0], start_yaw, chosen[1])  # fmt: skip
+        if room < ALIGNED_ENOUGH_ROOM_M:
+            # no one yaw has room enough: a yaw per passage, where it has more
+            other = _passage_yaw_guide(problem)
+            if other is not None and _scheduled_room_m(
+                    scene, other[0], start_yaw, other[1]) >= room + ALIGNED_PREFERENCE_M:
+                chosen = other
     else:
         chosen = (at_start, None)
-        start_yaw = float(start[3])
-        scene = problem.scene
         offsets = _aligned_offsets(scene, start_yaw)[:ALIGNED_MAX_TRIED]
         half = np.asarray(scene.robot.half_extents, float)
         square = abs(half[0] - half[1]) < 1e-6 and np.allclose(scene.robot.center[:2], 0.0)
         if not square:
             offsets += [o + sign * math.pi / 2 for o in offsets for sign in (1.0, -1.0)]
-        best = 0.0
+        room = 0.0
         if offsets:
-            best = _guide_room_m(scene, at_start.points, np.full(len(at_start.points), start_yaw))
-        if offsets and best < ALIGNED_ENOUGH_ROOM_M:
-            best += ALIGNED_PREFERENCE_M
+            room = _guide_room_m(scene, at_start.points, np.full(len(at_start.points), start_yaw))
+        if offsets and room < ALIGNED_ENOUGH_ROOM_M:
+            best = room + ALIGNED_PREFERENCE_M
             for offset in offsets:
                 other = _two_turn_guide(problem, f"aligned-yaw {offset:.9f}", [offset])
                 if other is None:
                     continue
-                guide, (at, schedule) = other
-                progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
-                room = _guide_room_m(scene, guide.points,
-                                     start_yaw + np.interp(progress, at, schedule))
-                if room >= best:
-                    chosen, best = other, room
+                other_room = _scheduled_room_m(scene, other[0], start_yaw, other[1])
+                if other_room >= best:
+                    chosen, best, room = other, other_room, other_room
+            if room < ALIGNED_ENOUGH_ROOM_M:
+                # no one yaw has room enough: a yaw per passage, where it has more
+                other = _passage_yaw_guide(problem)
+                if other is not None and _scheduled_room_m(
+                        scene, other[0], start_yaw, other[1]) >= room + ALIGNED_PREFERENCE_M:
+                    chosen = other
     problem.cache[key] = chosen
     return chosen
 
@@ -623,6 +636,239 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
     for k in order:
         offsets += [k * FREE_GUIDE_YAW_STEP] + ([-k * FREE_GUIDE_YAW_STEP] if k < steps else [])
     return _two_turn_guide(problem, "free-yaw", offsets)
+
+
+#: ``_passage_yaw_guide``: the margins [m] at which the robot box's room is measured at every
+#: guide point and candidate yaw (its room: the largest of them at which it is free); a room
+#: above the last counts as the last (the yaw plan turns as little as it can where every yaw
+#: has that much).
+PASSAGE_ROOM_MARGINS_M = (0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08,
+                          0.1)  # fmt: skip
+#: ... and the cost, in radians of yaw travel, of a guide point with no room (falling with the
+#: square of the room's shortfall from the last margin, to 0 there): of plans with the same
+#: narrowest room the plan takes the roomier yaw through each passage (a rotated wall's 10 cm
+#: per side at its own yaw against 3 cm at the start yaw outweighs a 40 deg turn there and back).
+PASSAGE_TIGHT_COST_RAD = 2.0
+
+
+def _scheduled_room_m(scene: Any, guide: Any, start_yaw: float,
+                      schedule: tuple[np.ndarray, np.ndarray] | None) -> float:
+    """``_guide_room_m`` along ``guide`` at the yaws of ``schedule`` (progress, offset from
+    start_yaw [rad]; None: start_yaw throughout)."""
+    yaws = np.full(len(guide.points), float(start_yaw))
+    if schedule is not None:
+        progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
+        yaws = yaws + np.interp(progress, *schedule)
+    return _guide_room_m(scene, guide.points, yaws)
+
+
+def _passage_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
+    """``free`` mode where no one yaw passes every narrow part with room (two rotated walls in
+    series, each square to its own yaw): (guide, yaw schedule) with a yaw per passage.
+
+    The guide is the inscribed square's (``_inscribed_square_scene``: inside the robot box at
+    every yaw), its clearance replaced by the robot box's room at the scheduled yaw where that
+    is below the last PASSAGE_ROOM_MARGINS_M. The yaw plan holds at every guide point one of
+    the candidate offsets from the start yaw (0, the goal yaw's, the ``aligned_yaws`` and a
+    quarter turn either side, every 22.5 deg in [-180, 180] deg) and turns between two of them
+    only between points where the box is free at every candidate between them with
+    TURN_MARGIN_M (where no plan has such places: free at all); it ends on the goal yaw. Of
+    those plans the one whose narrowest room (in PASSAGE_ROOM_MARGINS_M steps, turns
+    included) is largest, and of those the one of least yaw travel plus
+    PASSAGE_TIGHT_COST_RAD per point by its want of room, squared (``passage_yaw_path``). Each
+    turn is spread over the points around it where it may happen, at most halfway to the
+    turns before and after it. None when the square has no guide or no plan keeps the box free
+    at every point. Cached."""
+    key = ("passage-yaw", tuple(np.round(problem.start.vector, 9)),
+           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
+           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    if key in problem.cache:
+        return problem.cache[key]
+    from sensiplan.planners.guide import guide_path
+
+    placed = None
+    square = _inscribed_square_scene(problem.scene)
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    if square is not None:
+        guide = guide_path(square, start[:3], goal[:3], (0.0,), problem.sampling.resolution_m,
+                           centre=problem.sampling.centre,
+                           widen_arcs=problem.sampling.guide_arcs)  # fmt: skip
+        if guide is not None:
+            placed = _place_passage_yaws(problem.scene, guide, float(start[3]), float(goal[3]))
+    problem.cache[key] = placed
+    return placed
+
+
+def _passage_candidates(scene: Any, start_yaw: float, goal_yaw: float) -> np.ndarray:
+    """The candidate yaw offsets [rad] of ``_passage_yaw_guide``, ascending, in [-pi, pi]."""
+    turn = float(wrap_angle(goal_yaw - start_yaw))
+    nearest = _aligned_offsets(scene, start_yaw)
+    aligned = nearest + [o + sign * math.pi / 2 for o in nearest for sign in (1.0, -1.0)]
+    steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
+    grid = [k * FREE_GUIDE_YAW_STEP for k in range(-steps, steps + 1)]
+    offsets: list[float] = []
+    for value in [0.0, turn] + [float(wrap_angle(o)) for o in aligned] + grid:
+        if all(abs(value - o) > math.radians(0.5) for o in offsets):
+            offsets.append(value)
+    return np.array(sorted(offsets))
+
+
+def passage_yaw_path(
+    level: np.ndarray, offsets: np.ndarray, first: int, last: int, turn_level: int, top: int
+) -> tuple[np.ndarray, int, int] | None:
+    """The dynamic programmes of ``_passage_yaw_guide`` over rooms already measured.
+
+    level (J, K): at guide point k, the room of the robot box at candidate offset j, as the
+    index of the largest free margin of an ascending list (-1: blocked; ``top`` and above:
+    room enough); offsets (J,) ascending [rad]; first, last: the candidates
+    of the start and goal yaw. A plan holds one candidate per point, starts at ``first`` and
+    ends at ``last``; it may change from a to b between points k-1 and k only, and that step's
+    room is the least level of the candidates from a to b at both points (it must be at least
+    ``turn_level``; where no plan has that, at least 0). Returns (plan (K,) candidate indices,
+    its bottleneck level, the least room of a turn it allowed), the plan being one whose
+    least room over held points and turn steps is largest, and of those one of least
+    sum |offset change| + PASSAGE_TIGHT_COST_RAD ((top - level) / top)^2 over its points;
+    None if no plan keeps every point free."""
+    level = np.minimum(np.asarray(level, int), top)
+    n_yaws, n_points = level.shape
+    # span[a, b, k]: the least level at point k of the candidates a..b (a <= b), what a turn
+    # between candidates a and b leaves there
+    span = np.full((n_yaws, n_yaws, n_points), -1)
+    for a in range(n_yaws):
+        span[a, a:] = np.minimum.accumulate(level[a:], axis=0)
+    span = np.maximum(span, np.swapaxes(span, 0, 1))
+    value = np.where(level < 0, -np.inf, level.astype(float))
+    # the room a turn leaves on the step from point k-1 to k (the bottleneck counts it too: a
+    # turn next to a wall is as tight as a yaw held there)
+    step_room = np.minimum(span[:, :, :-1], span[:, :, 1:]).astype(float)
+    step_room[np.eye(n_yaws, dtype=bool)] = np.inf
+    for needed in (turn_level, 0):
+        room = np.where(step_room >= needed, step_room, -np.inf)
+        best = np.full(n_yaws, -np.inf)
+        best[first] = value[first, 0]
+        for k in range(1, n_points):
+            reach = np.max(np.minimum(best[:, None], room[:, :, k - 1]), axis=0)
+            best = np.minimum(reach, value[:, k])
+        if best[last] >= 0:
+            break
+    else:
+        return None
+    bottleneck = int(best[last])
+    allowed = room >= bottleneck
+    cost = np.where(value >= bottleneck,
+                    PASSAGE_TIGHT_COST_RAD * ((top - level) / top) ** 2, np.inf)  # fmt: skip
+    travel = np.abs(offsets[:, None] - offsets[None, :])
+    total = np.full(n_yaws, np.inf)
+    total[first] = cost[first, 0]
+    back = np.zeros((n_points, n_yaws), dtype=int)
+    for k in range(1, n_points):
+        step = np.where(allowed[:, :, k - 1], total[:, None] + travel, np.inf)
+        back[k] = np.argmin(step, axis=0)
+        total = step[back[k], np.arange(n_yaws)] + cost[:, k]
+    path = np.empty(n_points, dtype=int)
+    path[-1] = last
+    for k in range(n_points - 1, 0, -1):
+        path[k - 1] = back[k, path[k]]
+    return path, bottleneck, max(needed, bottleneck)
+
+
+def _place_passage_yaws(
+    scene: Any, guide: Any, start_yaw: float, goal_yaw: float
+) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
+    """The yaw plan of ``_passage_yaw_guide`` along ``guide``: (guide with the box's
+    clearance, (progress (M,), offset from start_yaw (M,) [rad])), or None. The guide's
+    passages are then aligned for the box at the planned yaws (``align_guide_passages``: the
+    inscribed square's path crosses a rotated wall skewed, which leaves the box less room at
+    the wall's yaw than at one nearer the path's heading), and the yaws planned again along
+    the aligned guide."""
+    import dataclasses
+
+    from sensiplan.planners.guide import align_guide_passages
+
+    offsets = _passage_candidates(scene, start_yaw, goal_yaw)
+    turn = float(wrap_angle(goal_yaw - start_yaw))
+    margins = np.asarray(PASSAGE_ROOM_MARGINS_M)
+    top = len(margins) - 1
+    ends = (int(np.argmin(np.abs(offsets))), int(np.argmin(np.abs(offsets - turn))))
+    turn_level = int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12))
+
+    def plan(path_guide: Any) -> tuple | None:
+        level = _passage_levels(scene, path_guide.points, start_yaw, offsets)
+        found = passage_yaw_path(level, offsets, *ends, turn_level, top)
+        if found is None:
+            return None
+        return _passage_schedule(path_guide, level, offsets, found[0], found[2], turn)
+
+    placed = plan(guide)
+    if placed is None:
+        return None
+    progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
+    yaws = start_yaw + np.interp(progress, placed[0], placed[1])
+    aligned = align_guide_passages(scene, guide, yaws, placed[2] < top)
+    again = None if aligned is None else plan(aligned)
+    if again is not None:
+        guide, placed = aligned, again
+    at, offset, held = placed
+    clearance = np.where(held < top, margins[np.maximum(held, 0)], guide.clearance_m)
+    clearance = np.minimum(clearance, guide.clearance_m)
+    return dataclasses.replace(guide, clearance_m=clearance), (at, offset)
+
+
+def _passage_levels(
+    scene: Any, points: np.ndarray, start_yaw: float, offsets: np.ndarray
+) -> np.ndarray:
+    """(J, K): the room of the robot box at each of the points (K, 3) and yaw start_yaw +
+    offsets (J,), as the index of the largest PASSAGE_ROOM_MARGINS_M at which ``robot_blocked``
+    finds it free (-1: blocked)."""
+    from sensiplan.planners.guide import robot_blocked
+
+    level = np.full((len(offsets), len(points)), -1)
+    for j, offset in enumerate(offsets):
+        free = np.arange(len(points))
+        for m, margin in enumerate(PASSAGE_ROOM_MARGINS_M):
+            ok = ~robot_blocked(scene, points[free], start_yaw + offset, float(margin))
+            level[j, free[ok]] = m
+            free = free[ok]
+            if not len(free):
+                break
+    return level
+
+
+def _passage_schedule(
+    guide: Any, level: np.ndarray, offsets: np.ndarray, path: np.ndarray, needed: int,
+    turn: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(progress (M,), offset (M,) [rad], room level at each guide point (K,)) of a plan of
+    ``passage_yaw_path`` along ``guide``: each turn spread over the points around it whose
+    turn room is at least ``needed``, at most halfway to the turns before and after it, the
+    sixth of that stretch at either end held at the yaw before or after it."""
+    arc, n_points = guide.arc_length_m, len(guide.points)
+    span = lambda a, b, k: int(np.min(level[min(a, b):max(a, b) + 1, k]))  # noqa: E731
+    held = level[path, np.arange(n_points)]
+    switches = [int(k) for k in np.flatnonzero(path[1:] != path[:-1]) + 1]
+    knots = [(0.0, 0.0)]
+    for i, k in enumerate(switches):
+        a, b = int(path[k - 1]), int(path[k])
+        low = 0 if i == 0 else (switches[i - 1] + k) // 2
+        high = n_points - 1 if i == len(switches) - 1 else (k + switches[i + 1] - 1) // 2
+        lo, hi = k - 1, k
+        while lo > low and span(a, b, lo - 1) >= needed:
+            lo -= 1
+        while hi < high and span(a, b, hi + 1) >= needed:
+            hi += 1
+        held[lo:hi + 1] = [span(a, b, j) for j in range(lo, hi + 1)]
+        inset = (arc[hi] - arc[lo]) / 6.0
+        knots += [(arc[lo] + inset, offsets[a]), (arc[hi] - inset, offsets[b])]
+    knots.append((float(guide.length_m), turn))
+    length = max(float(guide.length_m), 1e-9)
+    at, offset = [], []
+    for where, yaw_offset in knots:  # strictly increasing progress for np.interp
+        if at and where / length <= at[-1]:
+            offset[-1] = float(yaw_offset)
+            continue
+        at.append(where / length)
+        offset.append(float(yaw_offset))
+    return np.asarray(at), np.asarray(offset), held
 
 
 def free_mode_guide_yaw(problem: Any) -> float | None:
@@ -728,21 +974,31 @@ def _connected_at_some_yaw(problem: Any, start: np.ndarray, goal: np.ndarray) ->
     (min(a, b) - |c_xy|) / sqrt(2) about the body origin (a, b the box's half extents in x, y,
     c its centre offset), which lies inside the robot box at every yaw, so wherever the box is
     free at some yaw the square is free too. True when that square would be empty."""
-    import dataclasses
-
     from sensiplan.planners.guide import guide_connects
 
-    robot = problem.scene.robot
+    scene = _inscribed_square_scene(problem.scene)
+    if scene is None:
+        return True
+    return guide_connects(scene, start[:3], goal[:3], (0.0,), problem.sampling.resolution_m)
+
+
+def _inscribed_square_scene(scene: Any) -> Any:
+    """The scene with the robot box replaced by the square of half side
+    (min(a, b) - |c_xy|) / sqrt(2) about the body origin (a, b the box's half extents in x, y,
+    c its centre offset), which lies inside the robot box at every yaw; None when that square
+    would be empty."""
+    import dataclasses
+
+    robot = scene.robot
     half = np.asarray(robot.half_extents, float)
     center = np.asarray(robot.center, float)
     radius = min(half[0], half[1]) - float(np.hypot(center[0], center[1]))
     if radius <= 0.0:
-        return True
+        return None
     side = radius / math.sqrt(2.0)
     square = dataclasses.replace(robot, half_extents=np.array([side, side, half[2]]),
                                  center=np.array([0.0, 0.0, center[2]]))  # fmt: skip
-    scene = dataclasses.replace(problem.scene, robot=square)
-    return guide_connects(scene, start[:3], goal[:3], (0.0,), problem.sampling.resolution_m)
+    return dataclasses.replace(scene, robot=square)
 
 
 def _turn_yaws(first: float, last: float) -> np.ndarray:
@@ -811,6 +1067,16 @@ def _place_two_turns(
 
 
 def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple) -> Any:
+    """``guide_path`` for the problem's scene at ``yaws``, cached. A robot box that is square
+    in x-y about its body origin is the same box a quarter turn on, so its yaws are taken
+    modulo 90 deg (the yaw searches of free mode would otherwise build the same grid at yaw,
+    yaw + 90 and yaw + 180 deg)."""
+    robot = problem.scene.robot
+    half = np.asarray(robot.half_extents, float)
+    if abs(half[0] - half[1]) < 1e-12 and np.allclose(np.asarray(robot.center)[:2], 0.0):
+        quarter = np.round(np.mod(np.asarray(yaws, float), math.pi / 2), 9)
+        yaws = tuple(float(y) for y in np.unique(np.where(quarter >= math.pi / 2 - 1e-9, 0.0,
+                                                          quarter)))  # fmt: skip
     key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
            tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre,
            problem.sampling.guide_arcs)
