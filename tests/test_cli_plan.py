@@ -12,7 +12,10 @@ import pytest
 from helpers import assert_close, one_line, run_cli
 
 from sensiplan.cli import main
+from sensiplan.planners.sampling import CLOSED_REASON
 from sensiplan.scenes import load_scene, scene_digest
+
+SCENES = Path(__file__).parent / "scenes"
 
 OPEN_SCENE = """
 name = "open-test"
@@ -30,9 +33,15 @@ BLOCKED_SCENE = (
     + """
 [[obstacles]]
 kind = "box"
-name = "wall without a gap"
-center = [0.0, 0.0, 1.1]
-half_extents = [0.05, 1.2, 1.1]
+name = "wall left of a 5 cm slit"
+center = [0.0, -0.6125, 1.1]
+half_extents = [0.05, 0.5875, 1.1]
+
+[[obstacles]]
+kind = "box"
+name = "wall right of the slit"
+center = [0.0, 0.6125, 1.1]
+half_extents = [0.05, 0.5875, 1.1]
 """
 )
 
@@ -141,6 +150,26 @@ def test_plan_writes_failed_status_on_impossible_scene(tmp_path, capsys) -> None
     assert any("the guide search found no free path" in w for w in result["warnings"])
     assert not any("one exists at yaw" in w for w in result["warnings"]), "closed at every yaw"
     assert any("at any yaw it tries" in w for w in result["warnings"])
+
+
+def test_plan_says_at_once_that_a_caged_goal_is_unreachable(tmp_path, capsys) -> None:
+    """`caged_goal`: the goal hovers in a closed cage. `plan` warns before planning, the
+    planner stops before its first iteration with status infeasible (exit 1), and the summary
+    says why; with the 5 cm slit of BLOCKED_SCENE (narrower than the robot, wider than the
+    proof's voxel cube) nothing is proven and the planner searches until its limit (the test
+    above)."""
+    out = tmp_path / "out"
+    code, printed, err = run_cli(["plan", str(SCENES / "caged_goal.toml"), "--out", str(out),
+                                  "--time-limit", "60"], capsys)  # fmt: skip
+    assert code == 1
+    result = json.loads((out / "result.json").read_text())
+    assert result["status"] == "infeasible" and result["iterations"] == 0
+    assert result["reason"] == CLOSED_REASON
+    assert result["planning_time_s"] < 1.0 and result["verdict"] is None
+    assert result["stats"]["sampler"]["proven_closed"] is True
+    assert any(w.startswith(CLOSED_REASON) for w in result["warnings"])
+    assert "the start or the goal is enclosed" in err and "stops at once" in err
+    assert "no trajectory (infeasible: no path exists for the robot box" in printed
 
 
 def test_plan_names_the_yaw_an_opening_needs_when_the_yaw_mode_holds_another(

@@ -5,6 +5,7 @@ equals the pointwise test (numpy) on every voxel, exact contacts of boxes includ
 from __future__ import annotations
 
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +198,49 @@ def test_the_flood_fill_refuses_exactly_the_grids_where_a_star_finds_no_path() -
             assert np.all(free[tuple(index.T)])
             assert np.all(np.abs(np.diff(index, axis=0)) <= 1)
     assert 10 < reachable < 50, reachable  # both outcomes tested
+
+
+def test_a_caged_goal_is_proven_unreachable_and_an_open_cage_is_not() -> None:
+    """`caged_goal` (the goal inside a closed cage): ``proven_closed`` holds and r-sarrt stops
+    before its first iteration with status infeasible. With the cage's +x side removed, nothing
+    is proven, and coal finds the robot box free every 1 cm along a path into the cage (over
+    it, down beside it, in through the missing side): the proof is not one that always says
+    closed."""
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.planners import (
+        EstimatorContext,
+        PlannerStatus,
+        PlanningProblem,
+        build_planner,
+        make_estimator,
+        planner_parameters,
+    )
+    from sensiplan.planners.sampling import CLOSED_REASON, problem_guide, proven_closed
+
+    text = (SCENES / "caged_goal.toml").read_text()
+    scene = scene_from_dict(tomllib.loads(text), "caged_goal.toml", SCENES)
+    problem = PlanningProblem.from_scene(scene)
+    assert problem_guide(problem) is None and proven_closed(problem)
+    context = EstimatorContext.from_scene(scene, system=make_quadrotor_system(), seed=0)
+    planner = build_planner("r-sarrt", problem, context,
+                            estimators={"nominal": make_estimator("nominal", context),
+                                        "exact": make_estimator("exact", context)},
+                            parameters=planner_parameters("r-sarrt", seed=0))  # fmt: skip
+    result = planner.solve(time_limit_s=60.0)
+    assert result.status == PlannerStatus.INFEASIBLE and result.reason == CLOSED_REASON
+    assert result.iterations == 0 and not result.solved
+
+    data = tomllib.loads(text)
+    data["obstacles"] = [o for o in data["obstacles"] if o["name"] != "cage +x"]
+    opened = scene_from_dict(data, "open_cage.toml", SCENES)
+    assert not proven_closed(PlanningProblem.from_scene(opened))
+    corners = np.array([opened.start.position, [-1.2, 0.0, 2.1], [1.7, 0.0, 2.1],
+                        [1.7, 0.0, 1.1], opened.goal.position])  # fmt: skip
+    dense = np.concatenate([np.linspace(a, b, int(np.linalg.norm(b - a) / 0.01) + 2)
+                            for a, b in zip(corners[:-1], corners[1:], strict=True)])
+    free = CollisionChecker(opened, backend="coal").collision_free(
+        dense, np.repeat(rotation_z(0.0)[None], len(dense), 0))
+    assert free.all(), dense[~free][:3]
+    closed_free = CollisionChecker(scene, backend="coal").collision_free(
+        dense, np.repeat(rotation_z(0.0)[None], len(dense), 0))
+    assert not closed_free.all(), "the same path hits the closed cage"

@@ -413,7 +413,12 @@ def unflown_targets(scene: Any) -> str | None:
 def run(args: argparse.Namespace) -> int:
     from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
-    from sensiplan.planners.sampling import free_mode_guide_yaw, problem_guide
+    from sensiplan.planners.sampling import (
+        CLOSED_REASON,
+        free_mode_guide_yaw,
+        problem_guide,
+        proven_closed,
+    )
 
     planner_name = check_planner(args.planner)
     check_tubes(args)
@@ -474,7 +479,12 @@ def run(args: argparse.Namespace) -> int:
     no_guide = guided and problem_guide(problem) is None
     guide_s = time.perf_counter() - guide_started
     other_yaw = None
-    if no_guide:
+    if no_guide and proven_closed(problem):
+        guide_s = time.perf_counter() - guide_started
+        warnings.append(f"{CLOSED_REASON}; the planner stops at once")
+        status.done()
+        print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+    elif no_guide:
         # A goal or fixed yaw may be what blocks (a wall at 30 deg): say which yaw passes.
         other_yaw = free_mode_guide_yaw(problem) if problem.yaw in ("goal", "fixed") else None
         guide_s = time.perf_counter() - guide_started

@@ -311,6 +311,12 @@ class TreeSampler(abc.ABC):
         """(edges per chain of guide connections, edges prescreened ahead); (0, 1): none."""
         return 0, 1
 
+    def infeasibility(self) -> str | None:
+        """Why no path from the start to the goal can exist, where the sampler has proven it
+        (``ModeSampler``: ``planners.guide.passes_nowhere``); None otherwise. The planner then
+        returns ``infeasible`` before its first iteration."""
+        return None
+
     def connection_target(self, flat: np.ndarray, range_s: float | None = None
                           ) -> np.ndarray | None:
         """The guide waypoint a node at ``flat`` (12,) connects to, None for none."""
@@ -490,9 +496,11 @@ class PlannerStatus(StrEnum):
 
     exact_solution: a path reaching the goal state exactly; timeout: the time or iteration
     limit came first; invalid_start / invalid_goal: the start / goal state itself fails the
-    planner's stateless check. approximate_solution and infeasible are never returned by these
-    planners (the goal connection is exact, and sampling cannot prove infeasibility) but belong
-    to the vocabulary, e.g. of OMPL benchmark logs.
+    planner's stateless check; infeasible: the sampler proved before the first iteration that
+    no path for the robot box exists (``TreeSampler.infeasibility``; guided sampling only,
+    where no guide was found: ``planners.guide.passes_nowhere``). approximate_solution is never
+    returned by these planners (the goal connection is exact) but belongs to the vocabulary,
+    e.g. of OMPL benchmark logs.
     """
 
     EXACT_SOLUTION = "exact_solution"
@@ -1007,6 +1015,9 @@ class TreePlanner:
         self._time_limit_s = float(time_limit_s)
         if not self._root_ready:
             invalid = self._invalid_endpoint()
+            reason = self.sampler.infeasibility() if invalid is None else None
+            if reason is not None:
+                invalid = (PlannerStatus.INFEASIBLE, reason)
             if invalid is not None:
                 compiled = compile_seconds() - compiled_before
                 self._solving = False

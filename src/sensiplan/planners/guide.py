@@ -1103,6 +1103,55 @@ def _resolutions(scene: Scene, resolution_m: float, fallback: bool) -> list[floa
     return resolutions
 
 
+#: ``passes_nowhere``: the grid resolutions it may use [m], finest first (the first with a
+#: non-empty inner cube and at most MAX_FALLBACK_VOXELS voxels).
+PASSES_NOWHERE_RESOLUTIONS_M = (0.02, 0.04, 0.08)
+
+
+def passes_nowhere(
+    scene: Scene, start: np.ndarray, goal: np.ndarray, radius_m: float
+) -> bool:
+    """True only when it is proven that no ball of radius ``radius_m`` [m] moves continuously
+    from centre ``start`` to centre ``goal`` (3,) [m] inside the workspace touching no
+    obstacle; False when that is not proven. With a ball that lies inside the robot box at
+    every attitude (``sampling.proven_closed``), no path exists for the box either.
+
+    The grid (``free_space_grid``, resolution h) is built for the cube of half side
+    s = radius / sqrt(3) - 2.5 h grown by h / 2: a point p of a path lies within h / 2 per axis
+    of its nearest voxel's centre (within 1.5 h in a last, partial layer of voxels at the
+    workspace's upper faces), so that grown cube lies inside the cube of half side s + 2 h
+    about p, which lies inside the ball about p at least h sqrt(3) / 2 from its surface (room
+    for the grid's one conservative shape: a cylinder that is not upright is tested as its
+    circumscribed prism, larger by r (1 / cos(pi / CYLINDER_PRISM_SIDES) - 1), which must not
+    exceed it). Along a free path every point's nearest voxel is then free, and consecutive
+    points' nearest voxels are 26-neighbours: if the grid connects the start's nearest voxel to
+    the goal's by no 26-neighbour chain, no path exists. Not proven (False): the grid connects
+    them, s <= 0 at every resolution, the grid would have more than MAX_FALLBACK_VOXELS voxels,
+    a prism is larger than that room, or the start's or goal's nearest voxel is blocked (then
+    the start or goal itself is not free, which other checks report)."""
+    extent = np.asarray(scene.workspace_max, float) - np.asarray(scene.workspace_min, float)
+    prism_excess = max((obstacle.radius * (1.0 / math.cos(math.pi / CYLINDER_PRISM_SIDES) - 1.0)
+                        for obstacle in scene.obstacles
+                        if isinstance(obstacle, Cylinder) and not _is_upright(obstacle)),
+                       default=0.0)  # fmt: skip
+    for h in PASSES_NOWHERE_RESOLUTIONS_M:
+        side = float(radius_m) / math.sqrt(3.0) - 2.5 * h
+        if (side > 0.0 and float(np.prod(np.ceil(extent / h))) <= MAX_FALLBACK_VOXELS
+                and prism_excess <= 0.5 * math.sqrt(3.0) * h):
+            break
+    else:
+        return False
+    cube = dataclasses.replace(scene.robot, half_extents=np.full(3, side), center=np.zeros(3))
+    grid = free_space_grid(dataclasses.replace(scene, robot=cube), (0.0,), h)
+    ends = grid.nearest_index(np.stack([np.asarray(start, float)[:3],
+                                        np.asarray(goal, float)[:3]]))  # fmt: skip
+    if not (grid.free[tuple(ends[0])] and grid.free[tuple(ends[1])]):
+        return False
+    ny, nz = grid.shape[1], grid.shape[2]
+    first, last = ((int(i) * ny + int(j)) * nz + int(k) for i, j, k in ends)
+    return not _connected(grid.free, first, last, _NEIGHBOURS)
+
+
 def guide_connects(
     scene: Scene,
     start: np.ndarray,

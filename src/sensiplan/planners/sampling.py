@@ -12,7 +12,10 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
   guide connections follow a yaw plan along it (``free_yaw_schedule``): a turn to that yaw
   where the box is free at every yaw of it, and a turn to the goal yaw after the narrow part.
-  ``velocity`` mode takes the same guide for its positions.
+  Where that guide (or the start yaw's) leaves less than 10 cm of room, a yaw per passage is
+  planned (``_passage_yaw_guide``: two rotated walls in series, each passed square to it)
+  and taken when it has 1 cm more. ``velocity`` mode takes the one-yaw guide for its
+  positions.
 * ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
   connection turns to the goal yaw.
 * ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
@@ -452,6 +455,41 @@ def problem_guide(problem: Any) -> Any:
         placed = _free_yaw_guide(problem)
         found = None if placed is None else placed[0]
     return found
+
+
+#: ``ModeSampler.infeasibility`` where ``proven_closed`` holds.
+CLOSED_REASON = (
+    "no path exists for the robot box between the start and the goal at any attitude (proven "
+    "on a voxel grid for a ball inside the box): the start or the goal is enclosed")
+
+
+def proven_closed(problem: Any) -> bool:
+    """Whether ``planners.guide.passes_nowhere`` proves that no path takes the robot box from
+    the problem's start to its goal (cached in ``problem.cache``); False without a scene or
+    guided sampling (the check is made only where a guide is sought). The ball: where the
+    start and the goal are at rest (upright, so the box's centre is body origin + Rz(yaw) c),
+    the one of radius min(half extents) about the box's centre, which the box contains at every
+    attitude and whose centre moves continuously with it; otherwise, the one of radius
+    min(half extents) - |c| about the body origin."""
+    if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
+        return False
+    start, goal = np.asarray(problem.start.vector, float), np.asarray(problem.goal.vector, float)
+    key = ("closed", tuple(np.round(start, 9)), tuple(np.round(goal, 9)))
+    if key not in problem.cache:
+        from sensiplan.planners.guide import passes_nowhere
+        from sensiplan.scenes.geometry import rotation_z
+
+        robot = problem.scene.robot
+        half, offset = np.asarray(robot.half_extents, float), np.asarray(robot.center, float)
+        at_rest = all(not np.any(s[4:7]) and not np.any(s[8:11]) for s in (start, goal))
+        if at_rest:
+            centres = [s[:3] + rotation_z(float(s[3])) @ offset for s in (start, goal)]
+            radius = float(np.min(half))
+        else:
+            centres = [start[:3], goal[:3]]
+            radius = float(np.min(half)) - float(np.linalg.norm(offset))
+        problem.cache[key] = radius > 0.0 and passes_nowhere(problem.scene, *centres, radius)
+    return problem.cache[key]
 
 
 #: Obstacle axes within this of horizontal give ``aligned_yaws`` an alignment [rad of tilt].
@@ -1199,12 +1237,15 @@ class ModeSampler(TreeSampler):
         self._turn = turn_schedule(problem) if self.guide is not None else None
         # free mode whose guide needs another yaw: the guided draws follow this yaw plan
         self._yaw_plan = free_yaw_schedule(problem) if self.guide is not None else None
+        # without a guide, whether the scene is closed for the robot box (a proof, at once)
+        self._closed = self.guide is None and proven_closed(problem)
         self.best_cost_s = math.inf
         self.stats: dict[str, Any] = {
             "yaw": self.mode,
             "sampling": "uniform" if self.options is None else "guided",
             "guide_found": self.guide is not None,
             "turn_placed": self._turn is not None or self._yaw_plan is not None,
+            "proven_closed": self._closed,
             "guide_length_m": None if self.guide is None else self.guide.length_m,
             "guide_time_s": time.perf_counter() - started,
             "draws_guided": 0,
@@ -1244,6 +1285,9 @@ class ModeSampler(TreeSampler):
         self._segment_length = float(np.linalg.norm(segment))
 
     # -- planner hook ------------------------------------------------------------------------
+    def infeasibility(self) -> str | None:
+        return CLOSED_REASON if self._closed else None
+
     def guide_connections(self) -> tuple[int, int]:
         """(SamplingOptions.guide_connections, .prescreen_ahead); (0, 1) without options."""
         if self.options is None:
