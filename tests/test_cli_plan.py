@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tomllib
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -14,6 +15,7 @@ from helpers import assert_close, one_line, run_cli
 from sensiplan.cli import main
 from sensiplan.planners.sampling import CLOSED_REASON
 from sensiplan.scenes import load_scene, scene_digest
+from sensiplan.scenes.scene import scene_from_dict
 
 SCENES = Path(__file__).parent / "scenes"
 
@@ -773,3 +775,22 @@ def test_a_robust_plan_failing_box_drawn_runs_says_why() -> None:
     assert _tube_note("r-sarrt", {**verdict, "successes": 20}) == ""
     assert _tube_note("r-sarrt", {**verdict, "tube_bound": "box"}) == ""
     assert _tube_note("r-sarrt", {**verdict, "sampling": "ellipsoid"}) == ""
+
+
+def test_a_timed_out_goal_mode_plan_names_the_yaws_of_rotated_walls() -> None:
+    """`slightly_rotated_wall` (a wall at 12 deg, a guide at yaw 0 with 3.7 cm per side) in
+    goal mode: the hint after a timeout names the wall's yaw and --yaw free; none for free mode,
+    nor for a scene without rotated obstacles, nor where the mode's yaw is the wall's."""
+    from sensiplan.cli.plan import aligned_yaw_hint
+    from sensiplan.planners import PlanningProblem
+
+    scene = load_scene(SCENES / "slightly_rotated_wall.toml")
+    hint = aligned_yaw_hint(PlanningProblem.from_scene(scene, yaw="goal"))
+    assert hint is not None and "yaw 12.0 deg" in hint and "--yaw free" in hint
+    assert aligned_yaw_hint(PlanningProblem.from_scene(scene, yaw="free")) is None
+    assert aligned_yaw_hint(PlanningProblem.from_scene(load_scene("window"), yaw="goal")) is None
+    text = (SCENES / "slightly_rotated_wall.toml").read_text()
+    turned = text.replace("yaw_deg = 0", "yaw_deg = 102")  # a quarter turn off the wall's yaw
+    assert turned != text
+    held = scene_from_dict(tomllib.loads(turned), "turned.toml", SCENES)
+    assert aligned_yaw_hint(PlanningProblem.from_scene(held, yaw="goal")) is None

@@ -366,7 +366,7 @@ def test_aligned_yaws_of_a_mesh_come_from_its_upright_faces(tmp_path) -> None:
     assert [math.degrees(y) for y in aligned_yaws(scene)] == pytest.approx([25.0])
 
 
-def _brute_force_passage_plans(level, offsets, first, last, turn_level, top):
+def _brute_force_passage_plans(level, offsets, first, last, turn_level, top, direction=0.0):
     """Every plan of ``passage_yaw_path``'s kind, enumerated: (best bottleneck, least cost
     among the plans with it), or None; the same rules, written out plan by plan."""
     import itertools
@@ -389,7 +389,7 @@ def _brute_force_passage_plans(level, offsets, first, last, turn_level, top):
                 a, b = plan[k - 1], plan[k]
                 if a != b:
                     step = min(turn_room(a, b, k - 1), turn_room(a, b, k))
-                    ok &= step >= needed
+                    ok &= step >= needed and (offsets[b] - offsets[a]) * direction >= 0
                     rooms.append(step)
             if ok:
                 cost = sum(abs(offsets[plan[k]] - offsets[plan[k - 1]])
@@ -405,18 +405,20 @@ def _brute_force_passage_plans(level, offsets, first, last, turn_level, top):
 
 def test_passage_yaw_plan_is_the_best_of_all_plans_enumerated() -> None:
     """``passage_yaw_path``'s two dynamic programmes against every plan enumerated, on random
-    rooms (4 yaws, 6 points, blocked places and tight turns among them): the same largest
-    bottleneck, the same least cost, and the plan it returns has both."""
+    rooms (4 yaws, 6 points, blocked places and tight turns among them), free to turn either
+    way or (``goal`` mode's turn) only one way: the same largest bottleneck, the same least
+    cost, and the plan it returns has both."""
     from sensiplan.planners.sampling import PASSAGE_TIGHT_COST_RAD, passage_yaw_path
 
     rng = np.random.default_rng(7)
     found = infeasible = 0
-    for _ in range(60):
+    for trial in range(90):
+        direction = (0.0, 1.0, -1.0)[trial % 3]
         offsets = np.sort(rng.uniform(-math.pi, math.pi, 4))
         level = rng.integers(-1, 6, size=(4, 6))
         first, last = (int(x) for x in rng.integers(0, 4, 2))
-        expected = _brute_force_passage_plans(level, offsets, first, last, 3, 5)
-        got = passage_yaw_path(level, offsets, first, last, 3, 5)
+        expected = _brute_force_passage_plans(level, offsets, first, last, 3, 5, direction)
+        got = passage_yaw_path(level, offsets, first, last, 3, 5, direction)
         if expected is None:
             assert got is None
             infeasible += 1
@@ -425,13 +427,14 @@ def test_passage_yaw_plan_is_the_best_of_all_plans_enumerated() -> None:
         path, bottleneck, _ = got
         assert path[0] == first and path[-1] == last
         assert bottleneck == expected[0]
+        assert np.all(np.diff(offsets[path]) * direction >= 0)
         capped = np.minimum(level, 5)
         rooms = capped[path, np.arange(6)]
         cost = float(np.sum(np.abs(np.diff(offsets[path]))))
         cost += float(np.sum(PASSAGE_TIGHT_COST_RAD * ((5 - rooms) / 5.0) ** 2))
         assert rooms.min() >= bottleneck
         assert cost == pytest.approx(expected[1], abs=1e-9)
-    assert found >= 20 and infeasible >= 5, (found, infeasible)
+    assert found >= 30 and infeasible >= 10, (found, infeasible)
 
 
 def test_free_yaw_plans_a_yaw_per_wall_for_rotated_walls_in_series() -> None:

@@ -553,11 +553,39 @@ def run(args: argparse.Namespace) -> int:
         error = np.linalg.norm(np.asarray(tubes.q)[:, 0:3] - result.trajectory.position, axis=1)
         payload["nominal_tracking_error_max_m"] = float(np.max(error))
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
+    hint = aligned_yaw_hint(problem) if result.status == "timeout" and other_yaw is None else None
+    if hint is not None:
+        warnings.append(hint)
     write_json_atomic(out_dir / "result.json", payload)
     summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir,
                        passing_yaw=other_yaw)
-    print(summary if stall is None else f"{summary} {stall['text']}")
+    if stall is not None:
+        summary = f"{summary} {stall['text']}"
+    if hint is not None:
+        summary = f"{summary} {hint}"
+    print(summary)
     return 0 if result.solved else 1
+
+
+def aligned_yaw_hint(problem: Any) -> str | None:
+    """For a ``goal`` or ``fixed`` problem that timed out: where the scene's rotated boxes or
+    meshes are drawn at yaws (``aligned_yaws``, modulo 90 deg) more than 2 deg from the start
+    and goal yaws, a sentence naming them and ``--yaw free`` (which turns the robot square to
+    an opening in such a wall); None otherwise."""
+    from sensiplan.planners.sampling import aligned_yaws
+
+    if problem.yaw not in ("goal", "fixed") or problem.scene is None:
+        return None
+    held = (float(problem.start.vector[3]), float(problem.goal.vector[3]))
+    quarter = lambda a: abs((a + math.pi / 4) % (math.pi / 2) - math.pi / 4)  # noqa: E731
+    other = [y for y in aligned_yaws(problem.scene)
+             if min(quarter(y - h) for h in held) > math.radians(2.0)]  # fmt: skip
+    if not other:
+        return None
+    listed = ", ".join(f"{math.degrees(y):.1f}" for y in other[:3])
+    return (f"The scene's rotated obstacles are drawn at yaw {listed} deg (modulo 90 deg), "
+            f"which the {problem.yaw} yaw mode does not hold: --yaw free turns the robot "
+            "square to an opening in such a wall.")
 
 
 #: Planners whose every edge passes a robust check (the goal pre-check applies to them).

@@ -336,6 +336,10 @@ def robot_blocked(
             hit = _upright_cylinder_blocked(centres[near], rotation, half, obstacle)
             blocked[np.flatnonzero(near)[hit]] = True
             continue
+        if not isinstance(obstacle, (Box, Cylinder)):  # a mesh: all its triangles at once
+            blocked |= _mesh_blocked(scene, index, obstacle, float(yaw), float(margin_m),
+                                     centres, rotation, half, extent)  # fmt: skip
+            continue
         for low, high, axes, sat_low, sat_high in _polytope_tests(
             scene, index, obstacle, float(yaw), float(margin_m), rotation, half, extent
         ):
@@ -343,6 +347,51 @@ def robot_blocked(
             if np.any(near):
                 hit = _sat_blocked(centres[near], axes, sat_low, sat_high)
                 blocked[np.flatnonzero(near)[hit]] = True
+    return blocked
+
+
+#: (id(scene), obstacle index, yaw, margin) -> (scene, stacked tests) of ``_mesh_blocked``.
+_MESH_TESTS: dict[tuple, tuple[Scene, tuple]] = {}
+
+
+def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, extent) -> np.ndarray:
+    """bool (N,): the box at centres (N, 3) touches a triangle of the mesh: the separating-axis
+    test of ``_sat_intervals`` for every triangle at once (its 3 body axes, normal and 9 edge
+    crosses, stacked; a degenerate axis never separates), instead of one Python-level test per
+    triangle (a mesh wall of 48 triangles took most of a free-mode guide search)."""
+    key = (id(scene), index, yaw, margin)
+    kept = _MESH_TESTS.get(key)
+    if kept is None or kept[0] is not scene:
+        triangles = np.asarray(mesh.triangles, float)  # (T, 3, 3)
+        body = rotation.T  # rows = body axes in world coordinates
+        edges = triangles[:, [1, 2, 0]] - triangles
+        normals = np.cross(edges[:, 0], edges[:, 1])[:, None]
+        crosses = np.cross(body[None, :, None, :], edges[:, None, :, :]).reshape(-1, 9, 3)
+        axes = np.concatenate([np.broadcast_to(body, (len(triangles), 3, 3)), normals, crosses],
+                              axis=1)  # (T, 13, 3)  # fmt: skip
+        norms = np.linalg.norm(axes, axis=2)
+        usable = norms > 1e-9
+        axes = np.where(usable[..., None], axes / np.maximum(norms, 1e-300)[..., None], 0.0)
+        radius = np.abs(axes @ body.T) @ half  # (T, 13)
+        projected = np.einsum("tvd,tkd->tvk", triangles, axes)
+        low = np.where(usable, projected.min(axis=1) - radius, -np.inf)
+        high = np.where(usable, projected.max(axis=1) + radius, np.inf)
+        box_low = triangles.min(axis=1) - extent - 1e-9
+        box_high = triangles.max(axis=1) + extent + 1e-9
+        kept = (scene, (axes, low, high, box_low, box_high))
+        if len(_MESH_TESTS) > 4096:
+            _MESH_TESTS.clear()
+        _MESH_TESTS[key] = kept
+    axes, low, high, box_low, box_high = kept[1]
+    near = np.all((centres[:, None] >= box_low) & (centres[:, None] <= box_high), axis=2)
+    rows, tris = np.nonzero(near)
+    if not len(rows):
+        return np.zeros(len(centres), dtype=bool)
+    along = np.einsum("pd,pkd->pk", centres[rows], axes[tris])
+    tol = SAT_TOLERANCE_M
+    hit = np.all((along >= low[tris] - tol) & (along <= high[tris] + tol), axis=1)
+    blocked = np.zeros(len(centres), dtype=bool)
+    blocked[rows[hit]] = True
     return blocked
 
 

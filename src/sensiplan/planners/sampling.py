@@ -578,8 +578,8 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     ``aligned_yaws``, and a quarter turn either side of it for a robot box that is not square)
     with its two turns placed has ALIGNED_PREFERENCE_M more room at its narrowest point (the
     one with the most); without a guide at the start yaw, ``_free_yaw_guide``. Where the guide
-    so chosen (or none) has less than ALIGNED_ENOUGH_ROOM_M, the yaw-per-passage plan
-    (``_passage_yaw_guide``: walls in series that need different yaws) replaces it when it has
+    so chosen (or none) has less than PASSAGE_TRIGGER_ROOM_M, a yaw-per-passage plan
+    (``_passage_rival``: walls in series that need different yaws) replaces it when it has
     ALIGNED_PREFERENCE_M more room. None if no guide exists. Cached in ``problem.cache``."""
     key = ("free-mode", tuple(np.round(problem.start.vector, 9)),
            tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
@@ -594,12 +594,8 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
         chosen = _free_yaw_guide(problem)
         room = -math.inf if chosen is None else _scheduled_room_m(
             scene, chosen[0], start_yaw, chosen[1])  # fmt: skip
-        if room < ALIGNED_ENOUGH_ROOM_M:
-            # no one yaw has room enough: a yaw per passage, where it has more
-            other = _passage_yaw_guide(problem)
-            if other is not None and _scheduled_room_m(
-                    scene, other[0], start_yaw, other[1]) >= room + ALIGNED_PREFERENCE_M:
-                chosen = other
+        if room < PASSAGE_TRIGGER_ROOM_M:
+            chosen = _passage_rival(problem, chosen, room)
     else:
         chosen = (at_start, None)
         offsets = _aligned_offsets(scene, start_yaw)[:ALIGNED_MAX_TRIED]
@@ -619,13 +615,34 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
                 other_room = _scheduled_room_m(scene, other[0], start_yaw, other[1])
                 if other_room >= best:
                     chosen, best, room = other, other_room, other_room
-            if room < ALIGNED_ENOUGH_ROOM_M:
-                # no one yaw has room enough: a yaw per passage, where it has more
-                other = _passage_yaw_guide(problem)
-                if other is not None and _scheduled_room_m(
-                        scene, other[0], start_yaw, other[1]) >= room + ALIGNED_PREFERENCE_M:
-                    chosen = other
+            if room < PASSAGE_TRIGGER_ROOM_M:
+                chosen = _passage_rival(problem, chosen, room)
     problem.cache[key] = chosen
+    return chosen
+
+
+#: ``free`` mode: a yaw per passage is planned where the one-yaw guide has less room than this
+#: [m] (measured as the robust check grows the box, along the world axes: a rotated wall's
+#: opening with 10 cm per side at its yaw reads 7.3 cm at 30 deg).
+PASSAGE_TRIGGER_ROOM_M = 0.06
+
+
+def _passage_rival(problem: Any, chosen: Any, room: float) -> Any:
+    """``chosen`` (guide, schedule or None; or None) of ``_free_mode_guide`` with ``room`` [m],
+    or the yaw-per-passage plan with the most room where it has ALIGNED_PREFERENCE_M more: the
+    plan along the inscribed square's guide (``_passage_yaw_guide``) and the one along
+    ``chosen``'s own guide (whose positions keep the box's room around other obstacles, a
+    pillar beside the path, where the square's path may pass closer)."""
+    start_yaw, goal_yaw = float(problem.start.vector[3]), float(problem.goal.vector[3])
+    rivals = [_passage_yaw_guide(problem)]
+    if chosen is not None:
+        rivals.append(_place_passage_yaws(problem.scene, chosen[0], start_yaw, goal_yaw))
+    best = room + ALIGNED_PREFERENCE_M
+    for rival in rivals:
+        if rival is not None:
+            rival_room = _scheduled_room_m(problem.scene, rival[0], start_yaw, rival[1])
+            if rival_room >= best:
+                chosen, best = rival, rival_room
     return chosen
 
 
@@ -644,15 +661,21 @@ def _guide_room_m(scene: Any, points: np.ndarray, yaws: np.ndarray) -> float:
     keys = np.round(np.degrees(np.asarray(yaws, float)) * 2.0) / 2.0
     groups = [(math.radians(float(k)), points[keys == k]) for k in np.unique(keys)]
 
-    def free(margin: float) -> bool:
-        return not any(np.any(robot_blocked(scene, group, yaw, margin)) for yaw, group in groups)
+    def blocked(margin: float) -> list:
+        """The groups' points blocked at ``margin`` (empty groups dropped)."""
+        out = [(yaw, group[robot_blocked(scene, group, yaw, margin)]) for yaw, group in groups]
+        return [(yaw, group) for yaw, group in out if len(group)]
 
-    if not free(0.0):
+    if blocked(0.0):
         return 0.0
     low, high = 0.0, GUIDE_ROOM_MAX_M
     while high - low > GUIDE_ROOM_RESOLUTION_M:
         middle = 0.5 * (low + high)
-        low, high = (middle, high) if free(middle) else (low, middle)
+        hit = blocked(middle)
+        if hit:  # the narrowest point is among those blocked here: only they are searched on
+            high, groups = middle, hit
+        else:
+            low = middle
     return low
 
 
@@ -680,13 +703,16 @@ def _free_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] |
 #: guide point and candidate yaw (its room: the largest of them at which it is free); a room
 #: above the last counts as the last (the yaw plan turns as little as it can where every yaw
 #: has that much).
-PASSAGE_ROOM_MARGINS_M = (0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08,
-                          0.1)  # fmt: skip
+PASSAGE_ROOM_MARGINS_M = (0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.035, 0.04, 0.045, 0.05,
+                          0.055, 0.06, 0.065, 0.07, 0.075, 0.08, 0.09, 0.1)  # fmt: skip
 #: ... and the cost, in radians of yaw travel, of a guide point with no room (falling with the
 #: square of the room's shortfall from the last margin, to 0 there): of plans with the same
 #: narrowest room the plan takes the roomier yaw through each passage (a rotated wall's 10 cm
 #: per side at its own yaw against 3 cm at the start yaw outweighs a 40 deg turn there and back).
 PASSAGE_TIGHT_COST_RAD = 2.0
+#: ... and a turn is spread over points where every yaw of it leaves the box this much room
+#: [m], or as much as the plan's own yaw there (a turn spread into a passage would narrow it).
+PASSAGE_TURN_ROOM_M = 0.06
 
 
 def _scheduled_room_m(scene: Any, guide: Any, start_yaw: float,
@@ -752,7 +778,8 @@ def _passage_candidates(scene: Any, start_yaw: float, goal_yaw: float) -> np.nda
 
 
 def passage_yaw_path(
-    level: np.ndarray, offsets: np.ndarray, first: int, last: int, turn_level: int, top: int
+    level: np.ndarray, offsets: np.ndarray, first: int, last: int, turn_level: int, top: int,
+    direction: float = 0.0,
 ) -> tuple[np.ndarray, int, int] | None:
     """The dynamic programmes of ``_passage_yaw_guide`` over rooms already measured.
 
@@ -762,7 +789,8 @@ def passage_yaw_path(
     of the start and goal yaw. A plan holds one candidate per point, starts at ``first`` and
     ends at ``last``; it may change from a to b between points k-1 and k only, and that step's
     room is the least level of the candidates from a to b at both points (it must be at least
-    ``turn_level``; where no plan has that, at least 0). Returns (plan (K,) candidate indices,
+    ``turn_level``; where no plan has that, at least 0); with ``direction`` +1 (-1) it never
+    changes to a smaller (larger) offset (``goal`` mode's turn). Returns (plan (K,) candidates,
     its bottleneck level, the least room of a turn it allowed), the plan being one whose
     least room over held points and turn steps is largest, and of those one of least
     sum |offset change| + PASSAGE_TIGHT_COST_RAD ((top - level) / top)^2 over its points;
@@ -780,6 +808,8 @@ def passage_yaw_path(
     # turn next to a wall is as tight as a yaw held there)
     step_room = np.minimum(span[:, :, :-1], span[:, :, 1:]).astype(float)
     step_room[np.eye(n_yaws, dtype=bool)] = np.inf
+    if direction:
+        step_room[(offsets[None, :] - offsets[:, None]) * direction < 0] = -np.inf
     for needed in (turn_level, 0):
         room = np.where(step_room >= needed, step_room, -np.inf)
         best = np.full(n_yaws, -np.inf)
@@ -877,22 +907,40 @@ def _passage_schedule(
     turn: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(progress (M,), offset (M,) [rad], room level at each guide point (K,)) of a plan of
-    ``passage_yaw_path`` along ``guide``: each turn spread over the points around it whose
-    turn room is at least ``needed``, at most halfway to the turns before and after it, the
-    sixth of that stretch at either end held at the yaw before or after it."""
+    ``passage_yaw_path`` along ``guide``. A turn may cover a point where the box has, at every
+    candidate between its first and last yaw, the turn room ``needed`` and the room of the
+    plan's own yaw there, up to PASSAGE_TURN_ROOM_M. Consecutive changes of candidate are
+    one turn where it may cover every point between them (a 90 deg turn through 22.5 and 45 deg
+    in one go); each turn is spread over the points around it that it may cover, at most
+    halfway to the turns before and after it, the sixth of that stretch at either end held at
+    the yaw before or after it."""
     arc, n_points = guide.arc_length_m, len(guide.points)
     span = lambda a, b, k: int(np.min(level[min(a, b):max(a, b) + 1, k]))  # noqa: E731
     held = level[path, np.arange(n_points)]
-    switches = [int(k) for k in np.flatnonzero(path[1:] != path[:-1]) + 1]
+    # a turn may cover a point where the box has, at every yaw of the turn, the turn room and
+    # the room of the plan's own yaw there up to PASSAGE_TURN_ROOM_M (a turn spread into a
+    # passage would narrow it)
+    comfortable = int(np.searchsorted(PASSAGE_ROOM_MARGINS_M, PASSAGE_TURN_ROOM_M - 1e-12))
+    floor = np.maximum(needed, np.minimum(held, comfortable))
+    fits = lambda a, b, k: span(a, b, k) >= floor[k]  # noqa: E731
+    turns: list[list[int]] = []  # [first point after the first change, last change's point]
+    for k in (int(k) for k in np.flatnonzero(path[1:] != path[:-1]) + 1):
+        if turns:
+            first = turns[-1][0]
+            a, b = int(path[first - 1]), int(path[k])
+            if all(fits(a, b, j) for j in range(first - 1, k + 1)):
+                turns[-1][1] = k
+                continue
+        turns.append([k, k])
     knots = [(0.0, 0.0)]
-    for i, k in enumerate(switches):
-        a, b = int(path[k - 1]), int(path[k])
-        low = 0 if i == 0 else (switches[i - 1] + k) // 2
-        high = n_points - 1 if i == len(switches) - 1 else (k + switches[i + 1] - 1) // 2
-        lo, hi = k - 1, k
-        while lo > low and span(a, b, lo - 1) >= needed:
+    for i, (k_first, k_last) in enumerate(turns):
+        a, b = int(path[k_first - 1]), int(path[k_last])
+        low = 0 if i == 0 else (turns[i - 1][1] + k_first) // 2
+        high = n_points - 1 if i == len(turns) - 1 else (k_last + turns[i + 1][0] - 1) // 2
+        lo, hi = k_first - 1, k_last
+        while lo > low and fits(a, b, lo - 1):
             lo -= 1
-        while hi < high and span(a, b, hi + 1) >= needed:
+        while hi < high and fits(a, b, hi + 1):
             hi += 1
         held[lo:hi + 1] = [span(a, b, j) for j in range(lo, hi + 1)]
         inset = (arc[hi] - arc[lo]) / 6.0
@@ -1149,10 +1197,51 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     within the last two thirds of one after it (``_place_two_turns``)."""
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
-    if len(yaws) < 2 or _cached_guide(problem, start, goal, yaws) is not None:
+    if len(yaws) < 2:
         return None
+    if _cached_guide(problem, start, goal, yaws) is not None:
+        return _roomy_turn(problem)
     placed = _turn_guide(problem)
     return None if placed is None else placed[1]
+
+
+def _roomy_turn(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """``goal`` mode where the guide at every yaw of the turn exists: (progress, turn fraction)
+    placing the turn where the robot box has the most room (``passage_yaw_path`` over the
+    guide's points with the turn's yaws every 22.5 deg as candidates, never turning back), when
+    the turn spread along the whole guide leaves less than ALIGNED_ENOUGH_ROOM_M and this one
+    ALIGNED_PREFERENCE_M more (a 90 deg turn in a 0.8 m corridor: 4.6 cm per side at 45 deg in
+    the corridor, 15 cm at the corner); None otherwise (the turn follows the progress). Cached."""
+    key = ("roomy-turn", tuple(np.round(problem.start.vector, 9)),
+           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
+           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    if key in problem.cache:
+        return problem.cache[key]
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    start_yaw = float(start[3])
+    turn = float(wrap_angle(goal[3] - start_yaw))
+    guide = _cached_guide(problem, start, goal, guide_yaws(problem.yaw, start_yaw, goal[3]))
+    spread = (np.array([0.0, 1.0]), np.array([0.0, turn]))
+    placed = None
+    linear = _scheduled_room_m(problem.scene, guide, start_yaw, spread)
+    if linear < ALIGNED_ENOUGH_ROOM_M:
+        offsets = np.sort(np.asarray(guide_yaws(problem.yaw, start_yaw, goal[3])) - start_yaw)
+        margins = np.asarray(PASSAGE_ROOM_MARGINS_M)
+        level = _passage_levels(problem.scene, guide.points, start_yaw, offsets)
+        found = passage_yaw_path(
+            level, offsets, int(np.argmin(np.abs(offsets))),
+            int(np.argmin(np.abs(offsets - turn))),
+            int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12)), len(margins) - 1,
+            direction=math.copysign(1.0, turn))
+        if found is not None:
+            at, offset, _ = _passage_schedule(guide, level, offsets, found[0], found[2], turn)
+            if _scheduled_room_m(problem.scene, guide, start_yaw, (at, offset)) >= (
+                    linear + ALIGNED_PREFERENCE_M):
+                fraction = np.clip(offset / turn, 0.0, 1.0)
+                fraction[0], fraction[-1] = 0.0, 1.0
+                placed = (at, fraction)
+    problem.cache[key] = placed
+    return placed
 
 
 def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
