@@ -483,3 +483,44 @@ def test_free_yaw_plans_a_yaw_per_wall_for_rotated_walls_in_series() -> None:
     for wall_x, wall_yaw in ((-1.4, 25.0), (1.4, -35.0)):
         held = flown[np.argmin(np.abs(position[:, 0] - wall_x))]
         assert abs((held - wall_yaw + 45.0) % 90.0 - 45.0) < 5.0, (wall_x, held)
+
+
+def test_goal_mode_turns_where_the_corridor_has_room() -> None:
+    """`corridor_turn` (0.8 m L corridor, yaw 0 -> 90 deg): the guide at every yaw of the turn
+    exists, but the turn spread along it would leave 4.6 cm per side; the turn is placed at the
+    corner instead. Checked with coal: the box at the planned yaw is free every 1 cm along the
+    guide with 3 cm to spare per axis; the whole turn happens within 0.5 m of the corner; and
+    r-sarrt's plan, robust from the start, turns the robot there."""
+    from sensiplan.planners.sampling import _cached_guide, guide_yaws, turn_schedule
+    from sensiplan.scenes import CollisionChecker
+    from sensiplan.scenes.geometry import rotation_z
+
+    scene = load_scene(SCENES / "corridor_turn.toml")
+    problem = PlanningProblem.from_scene(scene)
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    guide = _cached_guide(problem, start, goal, guide_yaws("goal", start[3], goal[3]))
+    assert guide is not None
+    at, fraction = turn_schedule(problem)
+    assert np.all(np.diff(fraction) >= 0) and fraction[0] == 0.0 and fraction[-1] == 1.0
+    s = np.linspace(0.0, guide.length_m, int(guide.length_m / 0.01) + 2)
+    dense = np.stack([np.interp(s, guide.arc_length_m, guide.points[:, d]) for d in range(3)], 1)
+    yaws = start[3] + math.radians(90.0) * np.interp(s / guide.length_m, at, fraction)
+    rotations = np.stack([rotation_z(y) for y in yaws])
+    checker = CollisionChecker(scene, backend="coal")
+    assert checker.collision_free(dense, rotations, radii=np.full((len(dense), 3), 0.03)).all()
+    turning = (yaws > start[3] + 1e-6) & (yaws < goal[3] - 1e-6)
+    corner = np.array([0.9, 0.0])
+    assert np.max(np.linalg.norm(dense[turning, :2] - corner, axis=1)) < 0.5
+    # spread along the guide instead, the box would touch with that margin somewhere
+    spread = start[3] + math.radians(90.0) * s / guide.length_m
+    assert not checker.collision_free(dense, np.stack([rotation_z(y) for y in spread]),
+                                      radii=np.full((len(dense), 3), 0.03)).all()
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=30)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    flown = result.trajectory.yaw
+    assert np.all(flown >= start[3] - 1e-6) and np.all(flown <= goal[3] + 1e-6)
+    moving = (flown > start[3] + math.radians(5.0)) & (flown < goal[3] - math.radians(5.0))
+    where = result.trajectory.position[moving, :2]
+    assert np.max(np.linalg.norm(where - corner, axis=1)) < 0.6

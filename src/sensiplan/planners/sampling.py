@@ -12,9 +12,9 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
   guide connections follow a yaw plan along it (``free_yaw_schedule``): a turn to that yaw
   where the box is free at every yaw of it, and a turn to the goal yaw after the narrow part.
-  Where that guide (or the start yaw's) leaves less than 10 cm of room, a yaw per passage is
-  planned (``_passage_yaw_guide``: two rotated walls in series, each passed square to it)
-  and taken when it has 1 cm more. ``velocity`` mode takes the one-yaw guide for its
+  Where that guide (or the start yaw's) leaves less than 6 cm of room, a yaw per passage is
+  planned (``_passage_rival``: two rotated walls in series, each passed square to it) and
+  taken when it has 1 cm more. ``velocity`` mode takes the one-yaw guide for its
   positions.
 * ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
   connection turns to the goal yaw.
@@ -25,7 +25,9 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   p is mapped to the turn placed along the guide: 0 before that stretch, 1 after it; where only
   a yaw inside the turn passes (a slot at 90 deg on the way from 0 to 180 deg), the guide is
   searched at such yaws and the turn made in two parts, up to that yaw before the narrow part
-  and on to the goal yaw after it (``_intermediate_yaw_guide``).
+  and on to the goal yaw after it (``_intermediate_yaw_guide``). Where the guide at every yaw
+  of the turn exists but the turn spread along it leaves the box little room (a 90 deg turn in
+  a 0.8 m corridor), the turn is placed where the box has room (``_roomy_turn``: the corner).
 * ``velocity``: drawn states face the direction of travel where moving (|v_xy| >=
   ``VELOCITY_YAW_MIN_SPEED``; between them the yaw is steered on its own): yaw = atan2(v_y,
   v_x), yaw rate the heading rate (v_x a_y - v_y a_x) / |v_xy|^2, both within the corridor and
@@ -581,9 +583,7 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     so chosen (or none) has less than PASSAGE_TRIGGER_ROOM_M, a yaw-per-passage plan
     (``_passage_rival``: walls in series that need different yaws) replaces it when it has
     ALIGNED_PREFERENCE_M more room. None if no guide exists. Cached in ``problem.cache``."""
-    key = ("free-mode", tuple(np.round(problem.start.vector, 9)),
-           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
-           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    key = _guide_cache_key(problem, "free-mode")
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
@@ -743,9 +743,7 @@ def _passage_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]
     turn is spread over the points around it where it may happen, at most halfway to the
     turns before and after it. None when the square has no guide or no plan keeps the box free
     at every point. Cached."""
-    key = ("passage-yaw", tuple(np.round(problem.start.vector, 9)),
-           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
-           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    key = _guide_cache_key(problem, "passage-yaw")
     if key in problem.cache:
         return problem.cache[key]
     from sensiplan.planners.guide import guide_path
@@ -1028,9 +1026,7 @@ def _two_turn_guide(
     longest such stretch, each turn made within TURN_SETTLE_FRACTION of it (the first at its
     start, the second at its end); None if no offset has both. The schedule is (progress
     (M,), yaw offset from the start yaw (M,) [rad]) for np.interp. Cached under ``tag``."""
-    key = (tag, tuple(np.round(problem.start.vector, 9)),
-           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
-           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    key = _guide_cache_key(problem, tag)
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
@@ -1152,6 +1148,14 @@ def _place_two_turns(
     return None
 
 
+def _guide_cache_key(problem: Any, *tag: Any) -> tuple:
+    """The ``problem.cache`` key of a guide-derived result: the tag, the start and goal, and
+    the sampling options the guide depends on."""
+    return (*tag, tuple(np.round(problem.start.vector, 9)),
+            tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
+            problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+
+
 def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple) -> Any:
     """``guide_path`` for the problem's scene at ``yaws``, cached. A robot box that is square
     in x-y about its body origin is the same box a quarter turn on, so its yaws are taken
@@ -1212,9 +1216,7 @@ def _roomy_turn(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     the turn spread along the whole guide leaves less than ALIGNED_ENOUGH_ROOM_M and this one
     ALIGNED_PREFERENCE_M more (a 90 deg turn in a 0.8 m corridor: 4.6 cm per side at 45 deg in
     the corridor, 15 cm at the corner); None otherwise (the turn follows the progress). Cached."""
-    key = ("roomy-turn", tuple(np.round(problem.start.vector, 9)),
-           tuple(np.round(problem.goal.vector, 9)), problem.sampling.resolution_m,
-           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    key = _guide_cache_key(problem, "roomy-turn")
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
@@ -1248,9 +1250,7 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
     """(guide, turn schedule) of ``turn_schedule``: the guide at the start yaw if the turn fits
     along it, else the guide at the goal yaw if it fits there, else a guide at a yaw inside the
     turn with the turn in two parts (``_intermediate_yaw_guide``); None if none (cached)."""
-    key = ("turn", tuple(np.round(problem.start.vector, 9)),
-           tuple(np.round(problem.goal.vector, 9)), problem.yaw, problem.sampling.resolution_m,
-           problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
+    key = _guide_cache_key(problem, "turn", problem.yaw)
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
