@@ -350,8 +350,10 @@ def robot_blocked(
     return blocked
 
 
-#: (id(scene), obstacle index, yaw, margin) -> (scene, stacked tests) of ``_mesh_blocked``.
+#: (id(scene), obstacle index, yaw, margin) -> (scene, stacked tests) of ``_mesh_blocked``,
+#: at most MESH_CACHE_SIZE of them (each holds 13 axes per triangle).
 _MESH_TESTS: dict[tuple, tuple[Scene, tuple]] = {}
+MESH_CACHE_SIZE = 1024
 
 
 def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, extent) -> np.ndarray:
@@ -379,7 +381,7 @@ def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, exte
         box_low = triangles.min(axis=1) - extent - 1e-9
         box_high = triangles.max(axis=1) + extent + 1e-9
         kept = (scene, (axes, low, high, box_low, box_high))
-        if len(_MESH_TESTS) > 4096:
+        if len(_MESH_TESTS) > MESH_CACHE_SIZE:
             _MESH_TESTS.clear()
         _MESH_TESTS[key] = kept
     axes, low, high, box_low, box_high = kept[1]
@@ -399,6 +401,9 @@ def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, exte
 #: obstacle's polytopes for one robot attitude, kept because the guide's centring calls
 #: ``robot_blocked`` hundreds of times with a few points each.
 _POLYTOPE_TESTS: dict[tuple, tuple[Scene, list[tuple]]] = {}
+#: Entries kept before the caches are cleared: free mode's yaw plans measure the room at ~25
+#: yaws x 19 margins per obstacle (4,096 were cleared within one guide search of 12 boxes).
+POLYTOPE_CACHE_SIZE = 1 << 16
 
 
 def _polytope_tests(scene, index, obstacle, yaw, margin, rotation, half, extent) -> list[tuple]:
@@ -420,7 +425,7 @@ def _polytope_tests(scene, index, obstacle, yaw, margin, rotation, half, extent)
          *_sat_intervals(rotation, half, *p))
         for p in pieces
     ]
-    if len(_POLYTOPE_TESTS) > 4096:
+    if len(_POLYTOPE_TESTS) > POLYTOPE_CACHE_SIZE:
         _POLYTOPE_TESTS.clear()
     _POLYTOPE_TESTS[key] = (scene, tests)
     return tests
