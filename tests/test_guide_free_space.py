@@ -244,3 +244,65 @@ def test_a_caged_goal_is_proven_unreachable_and_an_open_cage_is_not() -> None:
     closed_free = CollisionChecker(scene, backend="coal").collision_free(
         dense, np.repeat(rotation_z(0.0)[None], len(dense), 0))
     assert not closed_free.all(), "the same path hits the closed cage"
+
+
+def test_mesh_triangles_tested_at_once_agree_with_one_by_one_and_with_coal(
+    tmp_path, monkeypatch
+) -> None:
+    """``robot_blocked`` tests a mesh's triangles in stacked blocks (``_mesh_blocked``): on
+    random poses near a tilted, rotated cube mesh (and a degenerate, zero-area triangle) it
+    equals the separating-axis test triangle by triangle, with blocks of a few triangles as with
+    one block, and coal agrees wherever the box is more than 1 mm from contact."""
+    import sensiplan.planners.guide as guide_module
+
+    corners = [(x, y, z) for x in (-0.4, 0.4) for y in (-0.3, 0.3) for z in (-0.5, 0.5)]
+    faces = [(1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2),
+             (3, 4, 8), (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4), (1, 1, 2)]
+    (tmp_path / "box.obj").write_text(
+        "".join(f"v {x} {y} {z}\n" for x, y, z in corners)
+        + "".join(f"f {a} {b} {c}\n" for a, b, c in faces))
+    data = {
+        "name": "mesh", "workspace": {"min": [-3.0, -3.0, 0.0], "max": [3.0, 3.0, 3.0]},
+        "start": {"position": [-2.0, -2.0, 1.0]}, "goal": {"position": [2.0, 2.0, 1.0]},
+        "obstacles": [{"kind": "mesh", "path": "box.obj", "position": [0.0, 0.0, 1.5],
+                       "yaw_pitch_roll_deg": [25.0, 10.0, -5.0]}],
+    }
+    scene = scene_from_dict(data, str(tmp_path / "mesh.toml"), base_dir=tmp_path)
+    mesh = scene.obstacles[0]
+    rng = np.random.default_rng(3)
+    checker = CollisionChecker(scene, backend="coal")
+    compared = hits = 0
+    for _ in range(24):
+        yaw, margin = float(rng.uniform(-math.pi, math.pi)), float(rng.choice([0.0, 0.02]))
+        points = rng.uniform([-1.2, -1.2, 0.6], [1.2, 1.2, 2.4], (300, 3))
+        rotation = rotation_z(yaw)
+        half = guide_module.grown_half_extents(
+            np.asarray(scene.robot.half_extents, float), rotation[None], np.full((1, 3), margin)
+        )[0]
+        centres = points + rotation @ np.asarray(scene.robot.center, float)
+        extent = np.abs(rotation) @ half
+        one_by_one = np.zeros(len(points), dtype=bool)
+        for low, high, axes, sat_low, sat_high in guide_module._polytope_tests(
+                scene, 0, mesh, yaw, margin, rotation, half, extent):
+            near = np.all((centres >= low) & (centres <= high), axis=1)
+            one_by_one[np.flatnonzero(near)[
+                guide_module._sat_blocked(centres[near], axes, sat_low, sat_high)]] = True
+        monkeypatch.setattr(guide_module, "MESH_BLOCK_PAIRS", 3 * len(points))
+        guide_module._MESH_TESTS.clear()
+        in_blocks = robot_blocked(scene, points, yaw, margin)
+        monkeypatch.undo()
+        guide_module._MESH_TESTS.clear()
+        at_once = robot_blocked(scene, points, yaw, margin)
+        assert np.array_equal(in_blocks, one_by_one) and np.array_equal(at_once, one_by_one)
+        hits += int(one_by_one.sum())
+        if margin == 0.0:
+            rotations = np.repeat(rotation[None], len(points), 0)
+            free = checker.collision_free(points, rotations)
+            grown = checker.collision_free(points, rotations, radii=np.full((len(points), 3),
+                                                                            0.001))
+            shrunk_blocked = ~checker.collision_free(
+                points, rotations, body_growth=np.full((len(points), 3), -0.001))
+            sure = grown | shrunk_blocked  # more than 1 mm from contact
+            assert np.array_equal(at_once[sure], ~free[sure])
+            compared += int(sure.sum())
+    assert hits > 500 and compared > 2000, (hits, compared)

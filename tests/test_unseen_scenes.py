@@ -411,11 +411,15 @@ def test_passage_yaw_plan_is_the_best_of_all_plans_enumerated() -> None:
     from sensiplan.planners.sampling import PASSAGE_TIGHT_COST_RAD, passage_yaw_path
 
     rng = np.random.default_rng(7)
-    found = infeasible = 0
-    for trial in range(90):
+    found = infeasible = rule_matters = direction_binds = 0
+    for trial in range(240):
         direction = (0.0, 1.0, -1.0)[trial % 3]
         offsets = np.sort(rng.uniform(-math.pi, math.pi, 4))
-        level = rng.integers(-1, 6, size=(4, 6))
+        if trial < 90:  # uniform rooms: many blocked places, many infeasible draws
+            level = rng.integers(-1, 6, size=(4, 6))
+        else:  # mostly free and roomy: the turn-room rule and the direction decide
+            level = rng.choice([-1, 0, 1, 2, 3, 4, 5], p=[.05, .1, .15, .15, .2, .15, .2],
+                               size=(4, 6))  # fmt: skip
         first, last = (int(x) for x in rng.integers(0, 4, 2))
         expected = _brute_force_passage_plans(level, offsets, first, last, 3, 5, direction)
         got = passage_yaw_path(level, offsets, first, last, 3, 5, direction)
@@ -424,17 +428,25 @@ def test_passage_yaw_plan_is_the_best_of_all_plans_enumerated() -> None:
             infeasible += 1
             continue
         found += 1
+        rule_matters += expected != _brute_force_passage_plans(level, offsets, first, last, 0,
+                                                               5, direction)  # fmt: skip
+        direction_binds += bool(direction) and expected != _brute_force_passage_plans(
+            level, offsets, first, last, 3, 5, 0.0)
         path, bottleneck, _ = got
         assert path[0] == first and path[-1] == last
         assert bottleneck == expected[0]
         assert np.all(np.diff(offsets[path]) * direction >= 0)
         capped = np.minimum(level, 5)
         rooms = capped[path, np.arange(6)]
+        steps = [min(capped[min(a, b):max(a, b) + 1, k - 1].min(),
+                     capped[min(a, b):max(a, b) + 1, k].min())
+                 for k, (a, b) in enumerate(zip(path[:-1], path[1:], strict=True), 1) if a != b]
         cost = float(np.sum(np.abs(np.diff(offsets[path]))))
         cost += float(np.sum(PASSAGE_TIGHT_COST_RAD * ((5 - rooms) / 5.0) ** 2))
-        assert rooms.min() >= bottleneck
+        assert rooms.min() >= bottleneck and min(steps, default=5) >= bottleneck
         assert cost == pytest.approx(expected[1], abs=1e-9)
-    assert found >= 30 and infeasible >= 10, (found, infeasible)
+    assert found >= 100 and infeasible >= 10, (found, infeasible)
+    assert rule_matters >= 5 and direction_binds >= 5, (rule_matters, direction_binds)
 
 
 def test_free_yaw_plans_a_yaw_per_wall_for_rotated_walls_in_series() -> None:

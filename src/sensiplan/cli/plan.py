@@ -8,8 +8,9 @@ RRT, solution path checked with tubes, non-robust nodes cut), randup-rrt (20 par
 is r-sarrt with exact tubes, the fastest robust setup.
 
 DIR receives:
-  result.json    status (exact_solution | timeout | invalid_start | invalid_goal, OMPL's
-                 words, see planners/README.md) and why, planning_time_s (JIT compilation
+  result.json    status (exact_solution | timeout | invalid_start | invalid_goal |
+                 infeasible, OMPL's words, see planners/README.md) and why,
+                 planning_time_s (JIT compilation
                  and the guide search excluded: compile_time_s before it,
                  stats.jit_compile_time_s what compiled inside planning,
                  stats.sampler.guide_time_s the guide; total_time_s beside it), iterations,
@@ -19,7 +20,9 @@ DIR receives:
                  through, and, for r-sarrt and r-sarrt-star (exact or gru tubes), a goal whose
                  robot, held at rest there for 2 s, fails the exact robust check, and with
                  --steering ruckig a direct start-to-goal edge that fails it on the inputs;
-                 a guided problem whose guide search finds no free path),
+                 a guided problem whose guide search finds no free path, or that is proven
+                 closed; after a goal- or fixed-mode timeout, the yaws of the scene's
+                 rotated walls, which --yaw free turns to, printed with the summary),
                  the seed, versions and every parameter;
   trajectory.csv the planned desired trajectory (t,x,y,z,yaw,vx,vy,vz,yaw_rate,ax,ay,az,...);
   tubes.csv      the nominal closed loop and its exact tubes along the whole trajectory (with
@@ -620,8 +623,8 @@ def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
 def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     """Where a robust planner that timed out on a guided problem stalled, and whether a tube
     fits there: the narrowest point along the guide, measured every STALL_STEP_M (exact free
-    interval of the robot box across the path at the guide grid's yaws, or in ``free`` mode
-    with a yaw plan at the yaw it plans there,
+    interval of the robot box across the path at the yaw the sampler gives the guide there:
+    free mode's yaw plan, goal mode's turn, the fixed yaw; in velocity mode the grid's yaws;
     ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
     (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there from
     rest, at the grid yaw where it is smallest, projected on each axis across the path (sum_i
@@ -631,7 +634,8 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     built up). None without a guide, without frontier draws (the frontier is not tracked),
     or when nothing within the look-ahead is narrower than the interval search's reach."""
     from sensiplan.planners.guide import free_interval_across, interval_middle
-    from sensiplan.planners.sampling import free_yaw_schedule, problem_guide
+    from sensiplan.planners.sampling import free_yaw_schedule, problem_guide, turn_schedule
+    from sensiplan.steering.kinospline import wrap_angle
 
     sampler = result.stats.get("sampler", {})
     guide = problem_guide(problem)
@@ -648,15 +652,24 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     points = np.stack([np.interp(at_arc, arc, guide.points[:, i]) for i in range(3)], axis=1)
     tangents = np.stack([np.interp(at_arc, arc, guide.tangents[:, i]) for i in range(3)], axis=1)
     reach_m, step_m = 0.4, 0.0025
-    # free mode's yaw plan along the guide (a yaw per passage: the guide's grid is the
-    # inscribed square's), else the grid's yaws
+    # The yaw the sampler gives the guide there: free mode's yaw plan (a yaw per passage: the
+    # guide's grid is then the inscribed square's), goal mode's turn (placed, or with the
+    # progress), the fixed yaw; velocity mode: the grid's yaws.
     schedule = free_yaw_schedule(problem)
+    turn_plan = turn_schedule(problem) if problem.yaw == "goal" else None
+    start_yaw = float(problem.start.vector[3])
+    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
 
     def yaws_at(arc_m: float) -> tuple[float, ...]:
-        if schedule is None:
-            return guide.grid.yaws
-        progress = arc_m / max(float(guide.length_m), 1e-9)
-        return (float(problem.start.vector[3] + np.interp(progress, *schedule)),)
+        progress = float(np.clip(arc_m / max(float(guide.length_m), 1e-9), 0.0, 1.0))
+        if schedule is not None:
+            return (start_yaw + float(np.interp(progress, *schedule)),)
+        if problem.yaw == "goal":
+            fraction = progress if turn_plan is None else float(np.interp(progress, *turn_plan))
+            return (start_yaw + turn * fraction,)
+        if problem.yaw == "fixed":
+            return (start_yaw,)
+        return guide.grid.yaws
 
     candidates = []  # (room per side [m], axis, centre, arc length) of each closed interval
     for point, tangent, at in zip(points, tangents, at_arc, strict=True):

@@ -527,7 +527,8 @@ def planner_status(word: str) -> PlannerStatus:
 class PlannerResult:
     """What ``solve`` returns.
 
-    status: a ``PlannerStatus`` (exact_solution, timeout, invalid_start, invalid_goal).
+    status: a ``PlannerStatus`` (exact_solution, timeout, invalid_start, invalid_goal,
+    infeasible).
     trajectory: the desired trajectory from start to goal (None unless solved).
     path: node indices root -> goal; edges: the desired trajectory of each path edge.
     planning_time_s: wall time of ``solve`` [s] less the JIT compilation inside it (in

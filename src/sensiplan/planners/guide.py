@@ -351,9 +351,12 @@ def robot_blocked(
 
 
 #: (id(scene), obstacle index, yaw, margin) -> (scene, stacked tests) of ``_mesh_blocked``,
-#: at most MESH_CACHE_SIZE of them (each holds 13 axes per triangle).
+#: cleared when its arrays (13 axes and their intervals per triangle) pass MESH_CACHE_BYTES.
 _MESH_TESTS: dict[tuple, tuple[Scene, tuple]] = {}
-MESH_CACHE_SIZE = 1024
+MESH_CACHE_BYTES = 256 * 2**20
+#: Triangles (times positions) per block of ``_mesh_blocked``'s tests, which bounds its
+#: temporary arrays for a large mesh.
+MESH_BLOCK_PAIRS = 1 << 18
 
 
 def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, extent) -> np.ndarray:
@@ -381,19 +384,26 @@ def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, exte
         box_low = triangles.min(axis=1) - extent - 1e-9
         box_high = triangles.max(axis=1) + extent + 1e-9
         kept = (scene, (axes, low, high, box_low, box_high))
-        if len(_MESH_TESTS) > MESH_CACHE_SIZE:
+        size = sum(a.nbytes for a in kept[1])
+        if sum(sum(a.nbytes for a in v[1]) for v in _MESH_TESTS.values()) + size > (
+                MESH_CACHE_BYTES):
             _MESH_TESTS.clear()
         _MESH_TESTS[key] = kept
     axes, low, high, box_low, box_high = kept[1]
-    near = np.all((centres[:, None] >= box_low) & (centres[:, None] <= box_high), axis=2)
-    rows, tris = np.nonzero(near)
-    if not len(rows):
-        return np.zeros(len(centres), dtype=bool)
-    along = np.einsum("pd,pkd->pk", centres[rows], axes[tris])
-    tol = SAT_TOLERANCE_M
-    hit = np.all((along >= low[tris] - tol) & (along <= high[tris] + tol), axis=1)
     blocked = np.zeros(len(centres), dtype=bool)
-    blocked[rows[hit]] = True
+    tol = SAT_TOLERANCE_M
+    step = max(1, MESH_BLOCK_PAIRS // max(len(centres), 1))
+    for first in range(0, len(axes), step):
+        part = slice(first, first + step)
+        near = np.all((centres[:, None] >= box_low[part]) & (centres[:, None] <= box_high[part]),
+                      axis=2)  # fmt: skip
+        rows, tris = np.nonzero(near)
+        if not len(rows):
+            continue
+        tris = tris + first
+        along = np.einsum("pd,pkd->pk", centres[rows], axes[tris])
+        hit = np.all((along >= low[tris] - tol) & (along <= high[tris] + tol), axis=1)
+        blocked[rows[hit]] = True
     return blocked
 
 
@@ -935,8 +945,10 @@ def _align_passages(
             np.linalg.norm(dense - points[-1], axis=1) <= grid.resolution_m)
         if point_yaws is None:
             bad = _blocked_at_any_yaw(scene, dense, grid.yaws, step_m)
-        else:  # each dense point at the yaw of the original point nearest to it
-            nearest = np.argmin(np.linalg.norm(dense[:, None] - points[None], axis=2), axis=1)
+        else:  # each dense point at the yaw of the original point nearest to it (in blocks)
+            nearest = np.concatenate([
+                np.argmin(np.linalg.norm(block[:, None] - points[None], axis=2), axis=1)
+                for block in np.array_split(dense, max(1, len(dense) // 256))])  # fmt: skip
             bad = np.zeros(len(dense), dtype=bool)
             for yaw in np.unique(point_yaws[nearest]):
                 at = point_yaws[nearest] == yaw

@@ -582,7 +582,9 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     one with the most); without a guide at the start yaw, ``_free_yaw_guide``. Where the guide
     so chosen (or none) has less than PASSAGE_TRIGGER_ROOM_M, a yaw-per-passage plan
     (``_passage_rival``: walls in series that need different yaws) replaces it when it has
-    ALIGNED_PREFERENCE_M more room. None if no guide exists. Cached in ``problem.cache``."""
+    ALIGNED_PREFERENCE_M more room; where the start yaw's guide exists, only in a scene with
+    aligned yaws (elsewhere its room is not measured: a guide search and a bisection saved).
+    None if no guide exists. Cached in ``problem.cache``."""
     key = _guide_cache_key(problem, "free-mode")
     if key in problem.cache:
         return problem.cache[key]
@@ -947,10 +949,12 @@ def _passage_schedule(
     length = max(float(guide.length_m), 1e-9)
     at, offset = [], []
     for where, yaw_offset in knots:  # strictly increasing progress for np.interp
-        if at and where / length <= at[-1]:
-            offset[-1] = float(yaw_offset)
-            continue
-        at.append(where / length)
+        progress = where / length
+        if at and progress <= at[-1]:
+            if yaw_offset == offset[-1]:
+                continue
+            progress = at[-1] + 1e-9  # a knot at the same place: a step, both values kept
+        at.append(progress)
         offset.append(float(yaw_offset))
     return np.asarray(at), np.asarray(offset), held
 
@@ -1189,8 +1193,9 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     """Where a ``goal``-mode turn happens along a guide found at the start yaw alone (or, where
     that guide passes nowhere or leaves no place for the turn, at the goal yaw alone, or at a
     yaw inside the turn, ``_intermediate_yaw_guide``): (progress (M,), turn fraction (M,)),
-    nondecreasing, for np.interp; None when the guide at every yaw of the turn exists (the turn
-    then follows the progress) or no place fits.
+    nondecreasing, for np.interp; where the guide at every yaw of the turn exists, the turn
+    placed where the box has room (``_roomy_turn``), else None (the turn then follows the
+    progress); None when no place fits.
 
     The turn must happen on one stretch of guide points where the robot box is free at every
     yaw of the turn with TURN_MARGIN_M (without it if no stretch has that room), with every
