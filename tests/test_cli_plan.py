@@ -794,3 +794,9 @@ def test_a_timed_out_goal_mode_plan_names_the_yaws_of_rotated_walls() -> None:
     assert turned != text
     held = scene_from_dict(tomllib.loads(turned), "turned.toml", SCENES)
     assert aligned_yaw_hint(PlanningProblem.from_scene(held, yaw="goal")) is None
+    # a goal-mode turn from 0 to 90 deg passes 12 deg: goal mode can hold it, no hint; fixed
+    # mode holds 0 deg only
+    head, tail = text.rsplit("yaw_deg = 0", 1)
+    turning = scene_from_dict(tomllib.loads(head + "yaw_deg = 90" + tail), "turning.toml", SCENES)
+    assert aligned_yaw_hint(PlanningProblem.from_scene(turning, yaw="goal")) is None
+    assert aligned_yaw_hint(PlanningProblem.from_scene(turning, yaw="fixed")) is not None

@@ -229,6 +229,11 @@ def test_a_caged_goal_is_proven_unreachable_and_an_open_cage_is_not() -> None:
     result = planner.solve(time_limit_s=60.0)
     assert result.status == PlannerStatus.INFEASIBLE and result.reason == CLOSED_REASON
     assert result.iterations == 0 and not result.solved
+    # a start that moves without accelerating is level too: the same ball, the same proof
+    moving = tomllib.loads(text)
+    moving["start"]["velocity"] = [0.5, 0.0, 0.0]
+    assert proven_closed(PlanningProblem.from_scene(
+        scene_from_dict(moving, "moving.toml", SCENES)))
 
     data = tomllib.loads(text)
     data["obstacles"] = [o for o in data["obstacles"] if o["name"] != "cage +x"]

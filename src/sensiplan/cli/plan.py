@@ -572,17 +572,25 @@ def run(args: argparse.Namespace) -> int:
 
 def aligned_yaw_hint(problem: Any) -> str | None:
     """For a ``goal`` or ``fixed`` problem that timed out: where the scene's rotated boxes or
-    meshes are drawn at yaws (``aligned_yaws``, modulo 90 deg) more than 2 deg from the start
-    and goal yaws, a sentence naming them and ``--yaw free`` (which turns the robot square to
-    an opening in such a wall); None otherwise."""
+    meshes are drawn at yaws (``aligned_yaws``, modulo 90 deg) more than 2 deg outside the
+    yaws the mode flies (the start yaw; in goal mode, the turn to the goal yaw), a sentence
+    naming them and ``--yaw free`` (which turns the robot square to an opening in such a
+    wall); None otherwise."""
     from sensiplan.planners.sampling import aligned_yaws
+    from sensiplan.steering.kinospline import wrap_angle
 
     if problem.yaw not in ("goal", "fixed") or problem.scene is None:
         return None
-    held = (float(problem.start.vector[3]), float(problem.goal.vector[3]))
-    quarter = lambda a: abs((a + math.pi / 4) % (math.pi / 2) - math.pi / 4)  # noqa: E731
-    other = [y for y in aligned_yaws(problem.scene)
-             if min(quarter(y - h) for h in held) > math.radians(2.0)]  # fmt: skip
+    start_yaw = float(problem.start.vector[3])
+    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw)) if (
+        problem.yaw == "goal") else 0.0
+
+    def held(yaw: float) -> bool:  # some quarter-turn equivalent within 2 deg of the turn
+        offset = (yaw - start_yaw) % (math.pi / 2)
+        low, high = min(0.0, turn) - math.radians(2.0), max(0.0, turn) + math.radians(2.0)
+        return any(low <= offset + k * math.pi / 2 <= high for k in range(-5, 6))
+
+    other = [y for y in aligned_yaws(problem.scene) if not held(y)]
     if not other:
         return None
     listed = ", ".join(f"{math.degrees(y):.1f}" for y in other[:3])

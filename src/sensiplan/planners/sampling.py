@@ -469,7 +469,8 @@ def proven_closed(problem: Any) -> bool:
     """Whether ``planners.guide.passes_nowhere`` proves that no path takes the robot box from
     the problem's start to its goal (cached in ``problem.cache``); False without a scene or
     guided sampling (the check is made only where a guide is sought). The ball: where the
-    start and the goal are at rest (upright, so the box's centre is body origin + Rz(yaw) c),
+    start and the goal have no acceleration (upright, so the box's centre is body origin +
+    Rz(yaw) c, whatever their velocity),
     the one of radius min(half extents) about the box's centre, which the box contains at every
     attitude and whose centre moves continuously with it; otherwise, the one of radius
     min(half extents) - |c| about the body origin."""
@@ -483,8 +484,8 @@ def proven_closed(problem: Any) -> bool:
 
         robot = problem.scene.robot
         half, offset = np.asarray(robot.half_extents, float), np.asarray(robot.center, float)
-        at_rest = all(not np.any(s[4:7]) and not np.any(s[8:11]) for s in (start, goal))
-        if at_rest:
+        level = all(not np.any(s[8:11]) for s in (start, goal))  # no acceleration: upright
+        if level:
             centres = [s[:3] + rotation_z(float(s[3])) @ offset for s in (start, goal)]
             radius = float(np.min(half))
         else:
@@ -721,11 +722,16 @@ def _scheduled_room_m(scene: Any, guide: Any, start_yaw: float,
                       schedule: tuple[np.ndarray, np.ndarray] | None) -> float:
     """``_guide_room_m`` along ``guide`` at the yaws of ``schedule`` (progress, offset from
     start_yaw [rad]; None: start_yaw throughout)."""
+    return _guide_room_m(scene, guide.points, _scheduled_yaws(guide, start_yaw, schedule))
+
+
+def _scheduled_yaws(guide: Any, start_yaw: float,
+                    schedule: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """The yaw (K,) [rad] of ``schedule`` (or start_yaw throughout) at the guide's points."""
     yaws = np.full(len(guide.points), float(start_yaw))
     if schedule is not None:
-        progress = guide.arc_length_m / max(float(guide.length_m), 1e-9)
-        yaws = yaws + np.interp(progress, *schedule)
-    return _guide_room_m(scene, guide.points, yaws)
+        yaws = yaws + np.interp(guide.arc_length_m / max(float(guide.length_m), 1e-9), *schedule)
+    return yaws
 
 
 def _passage_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | None:
@@ -1208,27 +1214,40 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     yaws = guide_yaws(problem.yaw, start[3], goal[3])
     if len(yaws) < 2:
         return None
-    if _cached_guide(problem, start, goal, yaws) is not None:
-        return _roomy_turn(problem)
+    every = _cached_guide(problem, start, goal, yaws)
+    if every is not None:
+        return _roomy_turn(problem, "roomy-turn", every, None)
     placed = _turn_guide(problem)
     return None if placed is None else placed[1]
 
 
-def _roomy_turn(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """``goal`` mode where the guide at every yaw of the turn exists: (progress, turn fraction)
-    placing the turn where the robot box has the most room (``passage_yaw_path`` over the
-    guide's points with the turn's yaws every 22.5 deg as candidates, never turning back), when
-    the turn spread along the whole guide leaves less than ALIGNED_ENOUGH_ROOM_M and this one
-    ALIGNED_PREFERENCE_M more (a 90 deg turn in a 0.8 m corridor: 4.6 cm per side at 45 deg in
-    the corridor, 15 cm at the corner); None otherwise (the turn follows the progress). Cached."""
-    key = _guide_cache_key(problem, "roomy-turn")
+#: ``_roomy_turn``: how much smaller its sum of squared want of room (in points without room)
+#: must be than the base turn's.
+PLACED_TURN_GAIN = 0.25
+
+
+def _roomy_turn(
+    problem: Any, tag: str, guide: Any, base: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``goal`` mode: (progress, turn fraction) placing the turn along ``guide`` where the
+    robot box has the most room (``passage_yaw_path`` over the guide's points with the turn's
+    yaws every 22.5 deg as candidates, never turning back), when the turn of ``base``
+    (progress, fraction; None: spread along the whole guide) leaves less than
+    ALIGNED_ENOUGH_ROOM_M and this one is better by the programmes' own measure: no less room at
+    its narrowest point, and the sum over the points of their squared want of room
+    (``passage_yaw_path``'s cost, the base's room at a point taken as the lesser of the two
+    candidate yaws around its yaw) smaller by PLACED_TURN_GAIN (a 90 deg turn in a 0.8 m
+    corridor: 4.6 cm per side at 45 deg in the corridor, 15 cm at the corner; a start at 45 deg
+    in a 0.8 m corridor, tight for every plan, turned at once); None otherwise. Cached under
+    ``tag``."""
+    key = _guide_cache_key(problem, tag)
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     start_yaw = float(start[3])
     turn = float(wrap_angle(goal[3] - start_yaw))
-    guide = _cached_guide(problem, start, goal, guide_yaws(problem.yaw, start_yaw, goal[3]))
-    spread = (np.array([0.0, 1.0]), np.array([0.0, turn]))
+    spread = ((np.array([0.0, 1.0]), np.array([0.0, turn])) if base is None
+              else (base[0], turn * np.asarray(base[1])))  # fmt: skip
     placed = None
     linear = _scheduled_room_m(problem.scene, guide, start_yaw, spread)
     if linear < ALIGNED_ENOUGH_ROOM_M:
@@ -1241,9 +1260,20 @@ def _roomy_turn(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
             int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12)), len(margins) - 1,
             direction=math.copysign(1.0, turn))
         if found is not None:
-            at, offset, _ = _passage_schedule(guide, level, offsets, found[0], found[2], turn)
-            if _scheduled_room_m(problem.scene, guide, start_yaw, (at, offset)) >= (
-                    linear + ALIGNED_PREFERENCE_M):
+            at, offset, held = _passage_schedule(guide, level, offsets, found[0], found[2], turn)
+            # the base's room at each point: the lesser of the two candidates around its yaw
+            # (the programmes' own measure, so a quick turn cannot slip between the points)
+            base_offset = _scheduled_yaws(guide, 0.0, spread)
+            above = np.clip(np.searchsorted(offsets, base_offset - 1e-9), 0, len(offsets) - 1)
+            below = np.clip(np.searchsorted(offsets, base_offset + 1e-9) - 1, 0,
+                            len(offsets) - 1)  # fmt: skip
+            columns = np.arange(len(guide.points))
+            base_held = np.minimum(level[above, columns], level[below, columns])
+            top = len(margins) - 1
+            cost = lambda rooms: float(np.sum(  # noqa: E731
+                ((top - np.clip(rooms, 0, top)) / top) ** 2))
+            if (held.min() >= base_held.min() and cost(held) + PLACED_TURN_GAIN
+                    <= cost(base_held)):
                 fraction = np.clip(offset / turn, 0.0, 1.0)
                 fraction[0], fraction[-1] = 0.0, 1.0
                 placed = (at, fraction)
