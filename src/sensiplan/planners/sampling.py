@@ -1216,7 +1216,7 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     every = _cached_guide(problem, start, goal, yaws)
     if every is not None:
-        return _roomy_turn(problem, "roomy-turn", every, None)
+        return _roomy_turn(problem, every)
     placed = _turn_guide(problem)
     return None if placed is None else placed[1]
 
@@ -1226,28 +1226,24 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
 PLACED_TURN_GAIN = 0.25
 
 
-def _roomy_turn(
-    problem: Any, tag: str, guide: Any, base: tuple[np.ndarray, np.ndarray] | None
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``goal`` mode: (progress, turn fraction) placing the turn along ``guide`` where the
-    robot box has the most room (``passage_yaw_path`` over the guide's points with the turn's
-    yaws every 22.5 deg as candidates, never turning back), when the turn of ``base``
-    (progress, fraction; None: spread along the whole guide) leaves less than
-    ALIGNED_ENOUGH_ROOM_M and this one is better by the programmes' own measure: no less room at
-    its narrowest point, and the sum over the points of their squared want of room
-    (``passage_yaw_path``'s cost, the base's room at a point taken as the lesser of the two
-    candidate yaws around its yaw) smaller by PLACED_TURN_GAIN (a 90 deg turn in a 0.8 m
+def _roomy_turn(problem: Any, guide: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """``goal`` mode with the guide at every yaw of the turn: (progress, turn fraction) placing
+    the turn along ``guide`` where the robot box has the most room (``passage_yaw_path`` over
+    the guide's points with the turn's yaws every 22.5 deg as candidates, never turning back),
+    when the turn spread along the whole guide leaves less than ALIGNED_ENOUGH_ROOM_M and this
+    one is better by the programmes' own measure: no less room at its narrowest point, and the
+    sum over the points of their squared want of room (``passage_yaw_path``'s cost, the spread
+    turn's room at a point taken as the lesser of the two candidate yaws around its yaw)
+    smaller by PLACED_TURN_GAIN (a 90 deg turn in a 0.8 m
     corridor: 4.6 cm per side at 45 deg in the corridor, 15 cm at the corner; a start at 45 deg
-    in a 0.8 m corridor, tight for every plan, turned at once); None otherwise. Cached under
-    ``tag``."""
-    key = _guide_cache_key(problem, tag)
+    in a 0.8 m corridor, tight for every plan, turned at once); None otherwise. Cached."""
+    key = _guide_cache_key(problem, "roomy-turn")
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     start_yaw = float(start[3])
     turn = float(wrap_angle(goal[3] - start_yaw))
-    spread = ((np.array([0.0, 1.0]), np.array([0.0, turn])) if base is None
-              else (base[0], turn * np.asarray(base[1])))  # fmt: skip
+    spread = (np.array([0.0, 1.0]), np.array([0.0, turn]))
     placed = None
     linear = _scheduled_room_m(problem.scene, guide, start_yaw, spread)
     if linear < ALIGNED_ENOUGH_ROOM_M:
@@ -1261,7 +1257,7 @@ def _roomy_turn(
             direction=math.copysign(1.0, turn))
         if found is not None:
             at, offset, held = _passage_schedule(guide, level, offsets, found[0], found[2], turn)
-            # the base's room at each point: the lesser of the two candidates around its yaw
+            # the spread turn's room at each point: the lesser of the candidates around its yaw
             # (the programmes' own measure, so a quick turn cannot slip between the points)
             base_offset = _scheduled_yaws(guide, 0.0, spread)
             above = np.clip(np.searchsorted(offsets, base_offset - 1e-9), 0, len(offsets) - 1)
