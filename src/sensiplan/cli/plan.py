@@ -498,7 +498,8 @@ def run(args: argparse.Namespace) -> int:
                "mode does not fly): --yaw free plans through it"
                if other_yaw is not None else
                "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
-               "steps of 22.5 deg): an opening on the way may be too small for it")
+               "steps of 22.5 deg, a yaw per passage): an opening on the way may be too "
+               "small for it, or a corner may need the robot to turn while it moves round it")
             + "; the planner searches without a guide until its limit")
         status.done()
         print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
@@ -908,7 +909,8 @@ def _summary(
             "grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, at the "
             "start or goal yaw with a stretch on the way where it can turn, or at a yaw inside "
             "the turn with two such stretches): an opening on the way may be too small for it, "
-            "or the turn may not fit anywhere (--yaw fixed turns only at the goal)"
+            "or the turn may not fit anywhere (--yaw fixed turns only at the goal) or only "
+            "while the robot moves round a corner (the guide holds one yaw along each stretch)"
             + (", or the opening may need a yaw outside the start-to-goal turn (--yaw free "
                "searches the guide at other yaws too)"
                if sampler.get("yaw") in ("goal", "fixed") else "")
