@@ -498,8 +498,9 @@ def run(args: argparse.Namespace) -> int:
                "mode does not fly): --yaw free plans through it"
                if other_yaw is not None else
                "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
-               "steps of 22.5 deg, a yaw per passage): an opening on the way may be too "
-               "small for it, or a corner may need the robot to turn while it moves round it")
+               "steps of 22.5 deg" + (", a yaw per passage" if problem.yaw == "free" else "")
+               + "): an opening on the way may be too small for it, or a corner may need the "
+               "robot to turn while it moves round it")
             + "; the planner searches without a guide until its limit")
         status.done()
         print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
