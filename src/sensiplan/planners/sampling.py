@@ -863,12 +863,9 @@ def _place_passage_yaws(
     turn = float(wrap_angle(goal_yaw - start_yaw))
     margins = np.asarray(PASSAGE_ROOM_MARGINS_M)
     top = len(margins) - 1
-    ends = (int(np.argmin(np.abs(offsets))), int(np.argmin(np.abs(offsets - turn))))
-    turn_level = int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12))
 
     def plan(path_guide: Any) -> tuple | None:
-        level = _passage_levels(scene, path_guide.points, start_yaw, offsets)
-        found = passage_yaw_path(level, offsets, *ends, turn_level, top)
+        level, found = _plan_passage_yaws(scene, path_guide, start_yaw, offsets, turn)
         if found is None:
             return None
         return _passage_schedule(path_guide, level, offsets, found[0], found[2], turn)
@@ -886,6 +883,20 @@ def _place_passage_yaws(
     clearance = np.where(held < top, margins[np.maximum(held, 0)], guide.clearance_m)
     clearance = np.minimum(clearance, guide.clearance_m)
     return dataclasses.replace(guide, clearance_m=clearance), (at, offset)
+
+
+def _plan_passage_yaws(
+    scene: Any, guide: Any, start_yaw: float, offsets: np.ndarray, turn: float,
+    direction: float = 0.0,
+) -> tuple[np.ndarray, tuple[np.ndarray, int, int] | None]:
+    """(rooms ``_passage_levels`` measured along ``guide``, ``passage_yaw_path``'s plan from
+    the start yaw's candidate to the goal yaw's or None), turns with TURN_MARGIN_M of room."""
+    margins = np.asarray(PASSAGE_ROOM_MARGINS_M)
+    level = _passage_levels(scene, guide.points, start_yaw, offsets)
+    found = passage_yaw_path(
+        level, offsets, int(np.argmin(np.abs(offsets))), int(np.argmin(np.abs(offsets - turn))),
+        int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12)), len(margins) - 1, direction)
+    return level, found
 
 
 def _passage_levels(
@@ -1248,13 +1259,8 @@ def _roomy_turn(problem: Any, guide: Any) -> tuple[np.ndarray, np.ndarray] | Non
     linear = _scheduled_room_m(problem.scene, guide, start_yaw, spread)
     if linear < ALIGNED_ENOUGH_ROOM_M:
         offsets = np.sort(np.asarray(guide_yaws(problem.yaw, start_yaw, goal[3])) - start_yaw)
-        margins = np.asarray(PASSAGE_ROOM_MARGINS_M)
-        level = _passage_levels(problem.scene, guide.points, start_yaw, offsets)
-        found = passage_yaw_path(
-            level, offsets, int(np.argmin(np.abs(offsets))),
-            int(np.argmin(np.abs(offsets - turn))),
-            int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12)), len(margins) - 1,
-            direction=math.copysign(1.0, turn))
+        level, found = _plan_passage_yaws(problem.scene, guide, start_yaw, offsets, turn,
+                                          direction=math.copysign(1.0, turn))  # fmt: skip
         if found is not None:
             at, offset, held = _passage_schedule(guide, level, offsets, found[0], found[2], turn)
             # the spread turn's room at each point: the lesser of the candidates around its yaw
@@ -1265,7 +1271,7 @@ def _roomy_turn(problem: Any, guide: Any) -> tuple[np.ndarray, np.ndarray] | Non
                             len(offsets) - 1)  # fmt: skip
             columns = np.arange(len(guide.points))
             base_held = np.minimum(level[above, columns], level[below, columns])
-            top = len(margins) - 1
+            top = len(PASSAGE_ROOM_MARGINS_M) - 1
             cost = lambda rooms: float(np.sum(  # noqa: E731
                 ((top - np.clip(rooms, 0, top)) / top) ** 2))
             if (held.min() >= base_held.min() and cost(held) + PLACED_TURN_GAIN
