@@ -254,7 +254,7 @@ def test_a_caged_goal_is_proven_unreachable_and_an_open_cage_is_not() -> None:
 def test_mesh_triangles_tested_at_once_agree_with_one_by_one_and_with_coal(
     tmp_path, monkeypatch
 ) -> None:
-    """``robot_blocked`` tests a mesh's triangles in stacked blocks (``_mesh_blocked``): on
+    """``robot_blocked`` tests a mesh's triangles in stacked blocks (``_robot_tests``): on
     random poses near a tilted, rotated cube mesh (and a degenerate, zero-area triangle) it
     equals the separating-axis test triangle by triangle, with blocks of a few triangles as with
     one block, and coal agrees wherever the box is more than 1 mm from contact."""
@@ -292,11 +292,11 @@ def test_mesh_triangles_tested_at_once_agree_with_one_by_one_and_with_coal(
             near = np.all((centres >= low) & (centres <= high), axis=1)
             one_by_one[np.flatnonzero(near)[
                 guide_module._sat_blocked(centres[near], axes, sat_low, sat_high)]] = True
-        monkeypatch.setattr(guide_module, "MESH_BLOCK_PAIRS", 3 * len(points))
-        guide_module._MESH_TESTS.clear()
+        monkeypatch.setattr(guide_module, "ROBOT_TEST_BLOCK_PAIRS", 3 * len(points))
+        guide_module._ROBOT_TESTS.clear()
         in_blocks = robot_blocked(scene, points, yaw, margin)
         monkeypatch.undo()
-        guide_module._MESH_TESTS.clear()
+        guide_module._ROBOT_TESTS.clear()
         at_once = robot_blocked(scene, points, yaw, margin)
         assert np.array_equal(in_blocks, one_by_one) and np.array_equal(at_once, one_by_one)
         hits += int(one_by_one.sum())
@@ -311,3 +311,57 @@ def test_mesh_triangles_tested_at_once_agree_with_one_by_one_and_with_coal(
             assert np.array_equal(at_once[sure], ~free[sure])
             compared += int(sure.sum())
     assert hits > 500 and compared > 2000, (hits, compared)
+
+
+def test_every_kind_tested_at_once_agrees_with_coal_and_in_blocks(tmp_path, monkeypatch) -> None:
+    """``robot_blocked`` tests all obstacles of a kind at once: on a scene of rotated boxes,
+    spheres, upright and tilted cylinders, random poses, yaws and margins, splitting the
+    (position, obstacle) pairs into blocks of a few obstacles gives the same answer, and coal
+    agrees wherever the grown box is more than 1 mm from contact (the tilted cylinder's prism is
+    at most 0.3 mm wider here)."""
+    import sensiplan.planners.guide as guide_module
+
+    rng = np.random.default_rng(11)
+    obstacles = []
+    for k in range(12):
+        centre = rng.uniform([-1.5, -1.5, 0.4], [1.5, 1.5, 2.0]).tolist()
+        if k % 4 == 0:
+            obstacles.append({"kind": "box", "center": centre,
+                              "half_extents": rng.uniform(0.05, 0.3, 3).tolist(),
+                              "yaw_pitch_roll_deg": rng.uniform([-90, -20, -20],
+                                                                [90, 20, 20]).tolist()})
+        elif k % 4 == 1:
+            obstacles.append({"kind": "sphere", "center": centre,
+                              "radius": float(rng.uniform(0.05, 0.3))})
+        else:
+            obstacles.append({"kind": "cylinder", "center": centre,
+                              "radius": float(rng.uniform(0.05, 0.25)),
+                              "length": float(rng.uniform(0.3, 1.2)),
+                              "axis": [0.0, 0.0, 1.0] if k % 4 == 2 else [0.3, 0.2, 1.0]})
+    data = {"name": "mixed", "workspace": {"min": [-2.0, -2.0, 0.0], "max": [2.0, 2.0, 2.5]},
+            "start": {"position": [-1.6, -1.6, 1.0]}, "goal": {"position": [1.6, 1.6, 1.0]},
+            "obstacles": obstacles}
+    scene = scene_from_dict(data, str(tmp_path / "mixed.toml"), base_dir=tmp_path)
+    checker = CollisionChecker(scene, backend="coal")
+    compared = hits = 0
+    for _ in range(16):
+        yaw, margin = float(rng.uniform(-math.pi, math.pi)), float(rng.choice([0.0, 0.03]))
+        points = rng.uniform([-1.7, -1.7, 0.2], [1.7, 1.7, 2.3], (400, 3))
+        monkeypatch.setattr(guide_module, "ROBOT_TEST_BLOCK_PAIRS", 2 * len(points))
+        guide_module._ROBOT_TESTS.clear()
+        in_blocks = robot_blocked(scene, points, yaw, margin)
+        monkeypatch.undo()
+        guide_module._ROBOT_TESTS.clear()
+        at_once = robot_blocked(scene, points, yaw, margin)
+        assert np.array_equal(in_blocks, at_once)
+        hits += int(at_once.sum())
+        rotations = np.repeat(rotation_z(yaw)[None], len(points), 0)
+        growth = np.full((len(points), 3), margin)
+        sure_free = checker.collision_free(points, rotations, radii=growth + 0.001)
+        sure_blocked = ~checker.collision_free(points, rotations, radii=growth,
+                                               body_growth=np.full((len(points), 3), -0.001))
+        assert not np.any(at_once & sure_free)
+        assert not np.any(~at_once & sure_blocked)
+        compared += int((sure_free | sure_blocked).sum())
+    assert hits > 1000 and compared > 5000, (hits, compared)
+

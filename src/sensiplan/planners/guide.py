@@ -311,7 +311,13 @@ def robot_blocked(
 ) -> np.ndarray:
     """bool (N,): the robot box at body-origin positions (N, 3), attitude Rz(yaw), grown by
     margin_m per world axis, touches an obstacle or leaves the workspace (the grid's test at
-    arbitrary points)."""
+    arbitrary points).
+
+    Every obstacle of a kind is tested at once (``_robot_tests``: spheres, upright cylinders,
+    and the polytopes of boxes, tilted cylinders and mesh triangles stacked by their number of
+    separating axes), in blocks of at most ROBOT_TEST_BLOCK_PAIRS (position, obstacle) pairs:
+    the yaw plans of free mode call it thousands of times on a few hundred points, where one
+    Python-level test per obstacle cost most of the guide search."""
     positions = np.asarray(positions, float).reshape(-1, 3)
     rotation = rotation_z(yaw)
     half = grown_half_extents(
@@ -322,89 +328,137 @@ def robot_blocked(
     blocked = np.any(
         (centres - extent < scene.workspace_min) | (centres + extent > scene.workspace_max), axis=1
     )
-    for index, obstacle in enumerate(scene.obstacles):
-        if isinstance(obstacle, Sphere):
-            near = np.all(np.abs(centres - obstacle.center) <= obstacle.radius + extent, axis=1)
-            local = (obstacle.center - centres[near]) @ rotation
+    spheres, uprights, polytopes = _robot_tests(scene, float(yaw), rotation)
+
+    def pairs(size: int, near_fn, hit_fn) -> None:
+        """Mark the positions not yet blocked that ``hit_fn`` finds touching one of ``size``
+        obstacles, among the (position, obstacle) pairs ``near_fn`` lets through."""
+        todo = np.flatnonzero(~blocked)
+        if not size or not len(todo):
+            return
+        step = max(1, ROBOT_TEST_BLOCK_PAIRS // len(todo))
+        for first in range(0, size, step):
+            part = slice(first, min(first + step, size))
+            rows, kept = np.nonzero(near_fn(centres[todo], part))
+            if len(rows):
+                hit = hit_fn(centres[todo[rows]], kept + first)
+                blocked[todo[rows[hit]]] = True
+
+    if spheres is not None:
+        sphere_centre, sphere_radius = spheres
+
+        def sphere_hit(at, which):
+            local = np.einsum("pd,de->pe", sphere_centre[which] - at, rotation)
             closest = np.clip(local, -half, half)
-            hit = np.sum((local - closest) ** 2, axis=1) <= obstacle.radius**2
-            blocked[np.flatnonzero(near)[hit]] = True
-            continue
-        if isinstance(obstacle, Cylinder) and _is_upright(obstacle):
-            size = np.array([obstacle.radius, obstacle.radius, obstacle.half_length])
-            near = np.all(np.abs(centres - obstacle.center) <= size + extent, axis=1)
-            hit = _upright_cylinder_blocked(centres[near], rotation, half, obstacle)
-            blocked[np.flatnonzero(near)[hit]] = True
-            continue
-        if not isinstance(obstacle, (Box, Cylinder)):  # a mesh: all its triangles at once
-            blocked |= _mesh_blocked(scene, index, obstacle, float(yaw), float(margin_m),
-                                     centres, rotation, half, extent)  # fmt: skip
-            continue
-        for low, high, axes, sat_low, sat_high in _polytope_tests(
-            scene, index, obstacle, float(yaw), float(margin_m), rotation, half, extent
-        ):
-            near = np.all((centres >= low) & (centres <= high), axis=1)
-            if np.any(near):
-                hit = _sat_blocked(centres[near], axes, sat_low, sat_high)
-                blocked[np.flatnonzero(near)[hit]] = True
+            return np.sum((local - closest) ** 2, axis=1) <= sphere_radius[which] ** 2
+
+        pairs(len(sphere_radius), lambda at, part: np.all(
+            np.abs(at[:, None] - sphere_centre[part]) <= sphere_radius[part, None] + extent,
+            axis=2), sphere_hit)  # fmt: skip
+    if uprights is not None:
+        cylinder_centre, cylinder_size = uprights
+
+        def upright_hit(at, which):
+            local = np.einsum("pd,de->pe", cylinder_centre[which] - at, rotation)
+            closest = np.clip(local[:, :2], -half[:2], half[:2])
+            disk = np.sum((local[:, :2] - closest) ** 2, axis=1) <= cylinder_size[which, 0] ** 2
+            return disk & (np.abs(local[:, 2]) <= half[2] + cylinder_size[which, 2])
+
+        pairs(len(cylinder_size), lambda at, part: np.all(
+            np.abs(at[:, None] - cylinder_centre[part]) <= cylinder_size[part] + extent,
+            axis=2), upright_hit)  # fmt: skip
+    tol = SAT_TOLERANCE_M
+    for axes, abs_body, low0, high0, corner_low, corner_high in polytopes:
+        radius = abs_body @ half  # (P, K) the robot box's support radius on each axis
+        low, high = low0 - radius - tol, high0 + radius + tol
+        # The bounding box only culls: widened so that it never drops a touching pose.
+        box_low, box_high = corner_low - extent - 1e-9, corner_high + extent + 1e-9
+
+        def polytope_hit(at, which, axes=axes, low=low, high=high):
+            along = np.einsum("pd,pkd->pk", at, axes[which])
+            return np.all((along >= low[which]) & (along <= high[which]), axis=1)
+
+        pairs(len(axes), lambda at, part, box_low=box_low, box_high=box_high: np.all(
+            (at[:, None] >= box_low[part]) & (at[:, None] <= box_high[part]), axis=2),
+            polytope_hit)  # fmt: skip
     return blocked
 
 
-#: (id(scene), obstacle index, yaw, margin) -> (scene, stacked tests) of ``_mesh_blocked``,
-#: cleared when its arrays (13 axes and their intervals per triangle) pass MESH_CACHE_BYTES.
-_MESH_TESTS: dict[tuple, tuple[Scene, tuple]] = {}
-MESH_CACHE_BYTES = 256 * 2**20
-#: Triangles (times positions) per block of ``_mesh_blocked``'s tests, which bounds its
-#: temporary arrays for a large mesh.
-MESH_BLOCK_PAIRS = 1 << 18
+#: (id(scene), yaw) -> (scene, tests) of ``_robot_tests``, cleared when its arrays pass
+#: ROBOT_TEST_CACHE_BYTES (a mesh of 10,000 triangles keeps about 8 MB per yaw).
+_ROBOT_TESTS: dict[tuple, tuple[Scene, tuple]] = {}
+ROBOT_TEST_CACHE_BYTES = 256 * 2**20
+#: (position, obstacle) pairs per block of ``robot_blocked``'s tests, which bounds its
+#: temporary arrays for a large scene or mesh.
+ROBOT_TEST_BLOCK_PAIRS = 1 << 18
 
 
-def _mesh_blocked(scene, index, mesh, yaw, margin, centres, rotation, half, extent) -> np.ndarray:
-    """bool (N,): the box at centres (N, 3) touches a triangle of the mesh: the separating-axis
-    test of ``_sat_intervals`` for every triangle at once (its 3 body axes, normal and 9 edge
-    crosses, stacked; a degenerate axis never separates), instead of one Python-level test per
-    triangle (a mesh wall of 48 triangles took most of a free-mode guide search)."""
-    key = (id(scene), index, yaw, margin)
-    kept = _MESH_TESTS.get(key)
-    if kept is None or kept[0] is not scene:
-        triangles = np.asarray(mesh.triangles, float)  # (T, 3, 3)
-        body = rotation.T  # rows = body axes in world coordinates
-        edges = triangles[:, [1, 2, 0]] - triangles
-        normals = np.cross(edges[:, 0], edges[:, 1])[:, None]
-        crosses = np.cross(body[None, :, None, :], edges[:, None, :, :]).reshape(-1, 9, 3)
-        axes = np.concatenate([np.broadcast_to(body, (len(triangles), 3, 3)), normals, crosses],
-                              axis=1)  # (T, 13, 3)  # fmt: skip
+def _robot_tests(scene: Scene, yaw: float, rotation: np.ndarray) -> tuple:
+    """(spheres, upright cylinders, polytopes) of the scene for the robot box at Rz(yaw), the
+    margin left out (``robot_blocked`` adds the grown box's support radii): spheres as (centres
+    (S, 3), radii (S,)), upright cylinders as (centres (C, 3), [radius, radius, half length]
+    (C, 3)), None where there are none; polytopes (boxes, tilted cylinders as the circumscribed
+    prism, mesh triangles) as a list, one entry per number K of separating axes, of (axes (P,
+    K, 3), |axes . body axes| (P, K, 3), lowest and highest projection of the polytope (P, K),
+    its bounding box's corners (P, 3) x 2): the separating-axis test of ``_sat_intervals``
+    with the box's 3 axes, the polytope's face normals and their 3 x edges crosses, a
+    degenerate axis (norm <= 1e-9) never separating. Cached per scene and yaw."""
+    key = (id(scene), yaw)
+    kept = _ROBOT_TESTS.get(key)
+    if kept is not None and kept[0] is scene:
+        return kept[1]
+    body = rotation.T  # rows = body axes in world coordinates
+    sphere_list, upright_list, pieces = [], [], {}
+    for obstacle in scene.obstacles:
+        if isinstance(obstacle, Sphere):
+            sphere_list.append((obstacle.center, obstacle.radius))
+            continue
+        if isinstance(obstacle, Cylinder) and _is_upright(obstacle):
+            upright_list.append((obstacle.center, [obstacle.radius, obstacle.radius,
+                                                   obstacle.half_length]))  # fmt: skip
+            continue
+        if isinstance(obstacle, Box):
+            polytopes = [_box_polytope(obstacle)]
+        elif isinstance(obstacle, Cylinder):
+            polytopes = [_cylinder_polytope(obstacle)]
+        else:
+            triangles = np.asarray(obstacle.triangles, float)  # (T, 3, 3), stacked below
+            edges = triangles[:, [1, 2, 0]] - triangles
+            normals = np.cross(edges[:, 0], edges[:, 1])[:, None]
+            pieces.setdefault((13, 3), []).append((triangles, normals, edges))
+            continue
+        for vertices, normals, edges in polytopes:
+            count = 3 + len(normals) + 3 * len(edges)
+            pieces.setdefault((count, len(vertices)), []).append(
+                (vertices[None], normals[None], edges[None]))
+    polytope_tests = []
+    for _, group in sorted(pieces.items()):
+        vertices = np.concatenate([g[0] for g in group])  # (P, V, 3)
+        normals = np.concatenate([g[1] for g in group])
+        edges = np.concatenate([g[2] for g in group])
+        crosses = np.cross(body[None, :, None, :], edges[:, None, :, :]).reshape(
+            len(vertices), -1, 3)
+        axes = np.concatenate([np.broadcast_to(body, (len(vertices), 3, 3)), normals, crosses],
+                              axis=1)  # fmt: skip
         norms = np.linalg.norm(axes, axis=2)
         usable = norms > 1e-9
         axes = np.where(usable[..., None], axes / np.maximum(norms, 1e-300)[..., None], 0.0)
-        radius = np.abs(axes @ body.T) @ half  # (T, 13)
-        projected = np.einsum("tvd,tkd->tvk", triangles, axes)
-        low = np.where(usable, projected.min(axis=1) - radius, -np.inf)
-        high = np.where(usable, projected.max(axis=1) + radius, np.inf)
-        box_low = triangles.min(axis=1) - extent - 1e-9
-        box_high = triangles.max(axis=1) + extent + 1e-9
-        kept = (scene, (axes, low, high, box_low, box_high))
-        size = sum(a.nbytes for a in kept[1])
-        if sum(sum(a.nbytes for a in v[1]) for v in _MESH_TESTS.values()) + size > (
-                MESH_CACHE_BYTES):
-            _MESH_TESTS.clear()
-        _MESH_TESTS[key] = kept
-    axes, low, high, box_low, box_high = kept[1]
-    blocked = np.zeros(len(centres), dtype=bool)
-    tol = SAT_TOLERANCE_M
-    step = max(1, MESH_BLOCK_PAIRS // max(len(centres), 1))
-    for first in range(0, len(axes), step):
-        part = slice(first, first + step)
-        near = np.all((centres[:, None] >= box_low[part]) & (centres[:, None] <= box_high[part]),
-                      axis=2)  # fmt: skip
-        rows, tris = np.nonzero(near)
-        if not len(rows):
-            continue
-        tris = tris + first
-        along = np.einsum("pd,pkd->pk", centres[rows], axes[tris])
-        hit = np.all((along >= low[tris] - tol) & (along <= high[tris] + tol), axis=1)
-        blocked[rows[hit]] = True
-    return blocked
+        projected = np.einsum("pvd,pkd->pvk", vertices, axes)
+        polytope_tests.append((
+            axes, np.abs(axes @ body.T),
+            np.where(usable, projected.min(axis=1), -np.inf),
+            np.where(usable, projected.max(axis=1), np.inf),
+            vertices.min(axis=1), vertices.max(axis=1),
+        ))
+    stack = lambda rows: None if not rows else (  # noqa: E731
+        np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float))
+    tests = (stack(sphere_list), stack(upright_list), polytope_tests)
+    size = sum(a.nbytes for entry in polytope_tests for a in entry)
+    held = sum(sum(a.nbytes for entry in v[1][2] for a in entry) for v in _ROBOT_TESTS.values())
+    if held + size > ROBOT_TEST_CACHE_BYTES:
+        _ROBOT_TESTS.clear()
+    _ROBOT_TESTS[key] = (scene, tests)
+    return tests
 
 
 #: (id(scene), obstacle index, yaw, margin) -> (scene, tests): the separating-axis data of an
