@@ -694,11 +694,132 @@ def test_a_large_mesh_is_checked_in_smaller_chunks_and_agrees_with_coal(tmp_path
     growth = rng.uniform(0.0, 0.05, (600, 3))
     order = np.argsort(positions[:, 0])  # chunks of 64 then span x-slabs of ~0.35 m
     positions, rotations = positions[order], rotations[order]
-    from sensiplan.scenes.collision import _near_triangles
+    from sensiplan.scenes.collision import _near_world
 
-    near = _near_triangles(world, positions[:64], rotations[:64], radii[:64], growth[:64])
+    near = _near_world(world, positions[:64], rotations[:64], radii[:64], growth[:64])
     assert near.triangles.shape[0] < world.triangles.shape[0], "the broad phase drops some"
     whole = np.asarray(world_collision_free(world, positions, rotations, radii, growth))
     chunked = chunked_check(world_collision_free, positions, rotations, radii, growth, chunk=64,
                             world=world)  # fmt: skip
     assert np.array_equal(chunked, whole) and whole.sum() < free.sum()
+
+
+def _brute_clearance(checker, positions, rotations):
+    """The clearance of ``CollisionChecker.clearance`` asking coal about every obstacle."""
+    import coal
+
+    scene = checker.scene
+    half = scene.robot.half_extents
+    robot, request = coal.Box(*(2.0 * half)), coal.DistanceRequest()
+    out = []
+    for p, rot in zip(positions, rotations, strict=True):
+        center = p + rot @ scene.robot.center
+        tf = coal.Transform3s(rot, center)
+        best = np.inf
+        for index, (geometry, obstacle_tf) in enumerate(checker._coal_objects()):
+            d = coal.distance(robot, tf, geometry, obstacle_tf, request, coal.DistanceResult())
+            if d > 0 and checker._inside_solid(index, center):
+                d = -d
+            best = min(best, d)
+        extent = np.abs(rot) @ half
+        out.append(min(best, np.min(center - extent - scene.workspace_min),
+                       np.min(scene.workspace_max - center - extent)))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def many_scene(tmp_path_factory):
+    """150 boxes (some long and slender: their circumscribed spheres are loose), spheres and
+    tilted cylinders along a 12 m hall, and a closed icosphere mesh of 320 triangles."""
+    import trimesh
+
+    folder: Path = tmp_path_factory.mktemp("many")
+    rng = np.random.default_rng(5)
+    trimesh.creation.icosphere(subdivisions=2, radius=0.3).export(folder / "ball.obj")
+    lines = ['name = "many"', "[workspace]", "min = [0.0, -1.5, 0.0]", "max = [12.0, 1.5, 3.0]",
+             "[start]", "position = [0.3, 0.0, 0.3]", "[goal]", "position = [11.7, 0.0, 0.3]"]
+    for k in range(150):
+        c = [float(rng.uniform(1.0, 11.0)), float(rng.uniform(-1.2, 1.2)),
+             float(rng.uniform(1.0, 2.6))]
+        kind = ("box", "sphere", "cylinder")[k % 3]
+        lines += ["[[obstacles]]", f'kind = "{kind}"', f"center = {c}"]
+        if kind == "box":
+            half = [1.2, 0.03, 0.03] if k % 9 == 0 else rng.uniform(0.05, 0.25, 3).tolist()
+            lines += [f"half_extents = {half}",
+                      f"yaw_pitch_roll_deg = {rng.uniform(-40, 40, 3).tolist()}"]
+        else:
+            lines += [f"radius = {float(rng.uniform(0.05, 0.2))}"]
+        if kind == "cylinder":
+            lines += [f"length = {float(rng.uniform(0.2, 0.8))}",
+                      f"axis = {rng.normal(size=3).tolist()}"]
+    lines += ["[[obstacles]]", 'kind = "mesh"', 'path = "ball.obj"', "position = [6.0, 0.0, 1.5]"]
+    (folder / "many.toml").write_text("\n".join(lines) + "\n")
+    return load_scene(folder / "many.toml")
+
+
+def _near_contact_poses(scene, n, seed):
+    """Poses in spatial (x) order, most within a few cm of some obstacle's surface: each robot
+    box centre put at the coal contact distance from a random obstacle along a random ray."""
+    import coal
+
+    rng = np.random.default_rng(seed)
+    checker = CollisionChecker(scene, "coal")
+    objects = checker._coal_objects()
+    rotations = Rotation.random(n, random_state=seed).as_matrix()
+    robot = coal.Box(*(2.0 * scene.robot.half_extents))
+    positions = np.empty((n, 3))
+    for k in range(n):
+        index = int(rng.integers(len(objects)))
+        geometry, tf = objects[index]
+        ray = rng.normal(size=3)
+        ray /= np.linalg.norm(ray)
+        inside, outside = 0.0, 3.0
+        for _ in range(20):  # bisect the contact distance along the ray
+            middle = 0.5 * (inside + outside)
+            centre = tf.getTranslation() + middle * ray
+            hit = coal.collide(robot, coal.Transform3s(rotations[k], centre), geometry, tf,
+                               coal.CollisionRequest(), coal.CollisionResult())
+            inside, outside = (middle, outside) if hit else (inside, middle)
+        centre = tf.getTranslation() + (outside + rng.normal(0.0, 0.03)) * ray
+        positions[k] = centre - rotations[k] @ scene.robot.center
+    order = np.argsort(positions[:, 0])
+    return positions[order], rotations[order]
+
+
+@pytest.mark.parametrize("fixture", ["kinds_scene", "solids_scene", "many_scene"])
+def test_clearance_asks_few_obstacles_and_equals_asking_all(fixture, request):
+    """``clearance`` skips obstacles whose circumscribed sphere is farther than the best distance
+    found: on random and near-contact poses (penetrations and boxes inside closed meshes
+    included) it equals asking coal about every obstacle."""
+    scene = request.getfixturevalue(fixture)
+    checker = CollisionChecker(scene, "coal")
+    centers = np.array([o.center if hasattr(o, "center") else o.vertices.mean(0)
+                        for o in scene.obstacles])  # fmt: skip
+    positions, rotations, _ = _random_poses(scene, 200, 7, centers)
+    if fixture == "many_scene":
+        positions, rotations = _near_contact_poses(scene, 200, 8)
+    fast = checker.clearance(positions, rotations)
+    assert np.array_equal(fast, _brute_clearance(checker, positions, rotations))
+    assert (fast < 0).sum() > 20 and (fast > 0).sum() > 20
+
+
+def test_the_broad_phase_gives_each_chunk_the_near_obstacles_of_every_kind(many_scene):
+    """``chunked_check`` with a world passes each chunk only the boxes, spheres, cylinders and
+    mesh triangles near its poses (``_near_world``): on 150 obstacles and near-contact poses in
+    spatial order, every chunk's world is smaller and the verdict equals one call on the whole
+    world, with tube radii and body growth."""
+    from sensiplan.scenes.collision import _near_world, chunked_check, world_obstacle_free
+
+    rng = np.random.default_rng(5)
+    world = CollisionChecker(many_scene, "jax").world
+    positions, rotations = _near_contact_poses(many_scene, 1024, 9)
+    radii = rng.uniform(0.0, 0.02, (1024, 3))
+    growth = rng.uniform(0.0, 0.01, (1024, 3))
+    near = _near_world(world, positions[:128], rotations[:128], radii[:128], growth[:128])
+    for name in ("box_valid", "sphere_valid", "cylinder_valid", "triangle_valid"):
+        assert getattr(near, name).shape[0] < getattr(world, name).shape[0], name
+    whole = np.asarray(world_obstacle_free(world, positions, rotations, radii, growth))
+    chunked = chunked_check(world_obstacle_free, positions, rotations, radii, growth, chunk=128,
+                            world=world)  # fmt: skip
+    assert np.array_equal(chunked, whole)
+    assert 50 < whole.sum() < 970, ("poses both free and in collision", whole.sum())

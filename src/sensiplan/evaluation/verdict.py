@@ -350,16 +350,15 @@ def monte_carlo_verdict(
         )
         n, k = finite.shape
         margin_max = max(margin_max, float(np.max(translation[finite], initial=0.0)))
-        poses = (
-            positions.reshape(n * k, 3),
-            rotations.reshape(n * k, 3, 3),
-            translation.reshape(n * k, 3),
-            growth.reshape(n * k, 3),
-        )
+        # time-major (the runs' poses at one step, then the next): a chunk of poses then covers
+        # a short stretch of the flight, and the broad phase gives it only the obstacles there
+        poses = tuple(np.swapaxes(a, 0, 1).reshape((n * k,) + a.shape[2:])
+                      for a in (positions, rotations, translation, growth))  # fmt: skip
         world = checker.world  # an argument: every scene of the same sizes shares the program
         free = chunked_check(world_obstacle_free, *poses, chunk=CHECK_CHUNK, world=world)
-        inside = chunked_check(world_inside_workspace, *poses, chunk=CHECK_CHUNK, world=world)
-        free, inside = free.reshape(n, k) & finite, inside.reshape(n, k) & finite
+        inside = chunked_check(world_inside_workspace, *poses, chunk=CHECK_CHUNK, world=world,
+                               broad_phase=False)  # fmt: skip
+        free, inside = free.reshape(k, n).T & finite, inside.reshape(k, n).T & finite
         good = free & inside
         ok_runs[rows] = good.all(axis=1)
         hit_runs[rows] = (~free).any(axis=1)

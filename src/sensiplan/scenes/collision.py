@@ -563,31 +563,71 @@ def mesh_chunk(chunk: int, world: WorldArrays) -> int:
     return min(chunk, 1 << (fit.bit_length() - 1))
 
 
-def _near_triangles(world: WorldArrays, positions, rotations, radii, body_growth=None):
-    """``world`` with only the mesh surface triangles whose bounding box meets the chunk's (the
-    poses' body origins grown by the largest grown robot box's half diagonal), padded to a power
-    of two (at least 8) with far triangles: a broad phase for the (poses, triangles) test. The
-    closed meshes' inside test keeps every triangle (it needs the whole surface)."""
-    triangles = np.asarray(world.triangles)
-    if triangles.shape[0] <= 64:
-        return world
-    valid = np.asarray(world.triangle_valid)
+#: The padding row of each obstacle field of ``WorldArrays`` (``WorldArrays.from_scene``).
+_PADDING_ROWS = {
+    "box_centers": np.full(3, _FAR_M), "box_rotations": np.eye(3),
+    "box_half_extents": np.full(3, 1.0), "sphere_centers": np.full(3, _FAR_M),
+    "sphere_radii": np.array(1.0), "cylinder_centers": np.full(3, _FAR_M),
+    "cylinder_rotations": np.eye(3), "cylinder_radii": np.array(1.0),
+    "cylinder_half_lengths": np.array(1.0), "triangles": _FAR_TRIANGLE,
+}
+
+
+def _near_world(world: WorldArrays, positions, rotations, radii, body_growth=None):
+    """``world`` with only the obstacles that may touch a pose of the chunk: a broad phase for
+    the (poses, obstacles) tests. An obstacle is kept when its bounding box (boxes, spheres and
+    cylinders: a cube of their circumscribed radius; mesh surface triangles: their own) meets
+    the chunk's (the poses' body origins grown by the largest grown robot box's half diagonal).
+    Each kind is then padded to its bucket (``OBSTACLE_BUCKETS``; triangles to a power of two, at
+    least 8) with far-away copies, and left as it was where that saves nothing, so a chunk far
+    from everything runs the smallest program. The closed meshes' inside test keeps every
+    triangle (it needs the whole surface). The poses are rows of the padded chunk, so a
+    trajectory checked in time order (``monte_carlo_verdict``) culls most of a large scene."""
     # world radii r grow each body half extent by sum_j |R_ji| r_j <= |r|
     grow = np.max(np.linalg.norm(radii, axis=1), initial=0.0) + (
         0.0 if body_growth is None else np.max(np.abs(body_growth), initial=0.0))
     reach = float(np.linalg.norm(np.abs(np.asarray(world.robot_center)) + np.asarray(
         world.robot_half_extents) + grow)) + 1e-6
     lo, hi = positions.min(axis=0) - reach, positions.max(axis=0) + reach
-    near = valid & np.all(triangles.max(axis=1) >= lo, axis=1) & np.all(
-        triangles.min(axis=1) <= hi, axis=1)
-    kept = triangles[near]
-    size = max(8, 1 << max(0, int(len(kept) - 1).bit_length()))
-    if size >= triangles.shape[0]:
-        return world
-    padded = np.concatenate([kept, np.broadcast_to(_FAR_TRIANGLE, (size - len(kept), 3, 3))])
-    mask = np.concatenate([np.ones(len(kept), bool), np.zeros(size - len(kept), bool)])
-    return world._replace(triangles=jnp.asarray(padded, dtype=_world_float()),
-                          triangle_valid=jnp.asarray(mask))
+    replaced = {}
+
+    def cull(fields: tuple[str, ...], valid_name: str, low, high, size_of) -> None:
+        valid = np.asarray(getattr(world, valid_name))
+        if not len(valid):
+            return
+        near = valid & np.all(high >= lo, axis=1) & np.all(low <= hi, axis=1)
+        count = int(near.sum())
+        size = size_of(count)
+        if size >= len(valid):
+            return
+        keep = np.flatnonzero(near)
+        for name in fields:
+            values = np.asarray(getattr(world, name))
+            fill = _PADDING_ROWS[name]  # as WorldArrays.from_scene pads (far away, masked out)
+            rows = np.concatenate([values[keep], np.broadcast_to(fill, (size - count,)
+                                                                  + values.shape[1:])])
+            replaced[name] = jnp.asarray(rows, dtype=values.dtype)
+        replaced[valid_name] = jnp.asarray(np.arange(size) < count)
+
+    bucket = lambda n: max(_bucket(n), OBSTACLE_BUCKETS[0])  # noqa: E731
+    centres = np.asarray(world.box_centers)
+    extent = np.linalg.norm(np.asarray(world.box_half_extents), axis=1)[:, None]
+    cull(("box_centers", "box_rotations", "box_half_extents"), "box_valid",
+         centres - extent, centres + extent, bucket)
+    centres = np.asarray(world.sphere_centers)
+    extent = np.asarray(world.sphere_radii).reshape(-1, 1)
+    cull(("sphere_centers", "sphere_radii"), "sphere_valid", centres - extent, centres + extent,
+         bucket)
+    centres = np.asarray(world.cylinder_centers)
+    extent = np.hypot(np.asarray(world.cylinder_radii),
+                      np.asarray(world.cylinder_half_lengths)).reshape(-1, 1)
+    cull(("cylinder_centers", "cylinder_rotations", "cylinder_radii", "cylinder_half_lengths"),
+         "cylinder_valid", centres - extent, centres + extent, bucket)
+    triangles = np.asarray(world.triangles)
+    if triangles.shape[0] > 64:
+        cull(("triangles",), "triangle_valid", triangles.min(axis=1), triangles.max(axis=1),
+             lambda n: max(8, 1 << max(0, int(n - 1).bit_length())))
+    return world._replace(**replaced) if replaced else world
 
 
 def chunked_check(
@@ -598,6 +638,7 @@ def chunked_check(
     body_growth=None,
     chunk: int = 4096,
     world: WorldArrays | None = None,
+    broad_phase: bool = True,
 ) -> np.ndarray:
     """Evaluate a pure JAX pose check in fixed-size chunks: bool (N,), the same as ``fn`` on all
     N poses at once, with the check's work arrays bounded by one chunk.
@@ -612,7 +653,10 @@ def chunked_check(
     world of many mesh triangles fewer, ``mesh_chunk``; cached per
     ``fn`` object: pass the same object to reuse the compilation); the last chunk is padded with
     copies of the last pose and the padding is dropped. Call it from Python (numpy or JAX arrays
-    in, numpy out), not inside a jitted function.
+    in, numpy out), not inside a jitted function. With ``world`` and ``broad_phase`` each chunk
+    gets only the obstacles near its poses (``_near_world``); pass False for a check that reads
+    no obstacles (``world_inside_workspace``), whose program would otherwise compile again for
+    every culled size.
     """
     if chunk < 1:
         raise ValueError(f"chunk must be a positive number of poses, got {chunk}")
@@ -633,7 +677,8 @@ def chunked_check(
         stop = min(n, start + chunk)
         index = np.minimum(np.arange(start, start + chunk), n - 1)
         chunk_arrays = [x[index] for x in arrays]
-        lead = () if world is None else (_near_triangles(world, *chunk_arrays),)
+        lead = () if world is None else (
+            (_near_world(world, *chunk_arrays) if broad_phase else world),)
         out[start:stop] = np.asarray(check(*lead, *chunk_arrays))[: stop - start]
     return out
 
@@ -683,6 +728,7 @@ class CollisionChecker:
         self.jax_inside_workspace = functools.partial(world_inside_workspace, self.world)
         self._jitted = jax.jit(self.jax_collision_free)
         self._coal = None
+        self._spheres: tuple[np.ndarray, np.ndarray] | None = None
         #: obstacle index -> triangles (M, 3, 3) of the meshes that bound a solid
         self._solids = {
             index: obstacle.triangles
@@ -789,15 +835,29 @@ class CollisionChecker:
         half = self.scene.robot.half_extents
         robot = coal.Box(*(2.0 * half))
         request = coal.DistanceRequest()
+        # Obstacles by a lower bound on their distance (circumscribed spheres), stopping where
+        # the bound passes the best distance found: the same minimum (a convex primitive's
+        # penetration depth is at most its spheres' overlap), a few queries per pose in a large
+        # scene instead of one per obstacle. Solid meshes (their inside test) are always asked.
+        sphere_centres, sphere_radii = self._bounding_spheres()
+        robot_radius = float(np.linalg.norm(half))
+        solid = np.array([index in self._solids for index in range(len(obstacles))], bool)
         out = np.empty(len(positions))
         for k, (p, rot) in enumerate(zip(positions, rotations, strict=True)):
             center = p + rot @ self.scene.robot.center
             tf = coal.Transform3s(rot, center)
             best = np.inf
-            for index, (geometry, obstacle_tf) in enumerate(obstacles):
+            bound = (np.linalg.norm(sphere_centres - center, axis=1) - sphere_radii
+                     - robot_radius)  # fmt: skip
+            order = np.concatenate([np.flatnonzero(solid),
+                                    np.flatnonzero(~solid)[np.argsort(bound[~solid])]])
+            for index in order:
+                if not solid[index] and bound[index] >= best:
+                    break
+                geometry, obstacle_tf = obstacles[index]
                 result = coal.DistanceResult()
                 d = coal.distance(robot, tf, geometry, obstacle_tf, request, result)
-                if d > 0 and self._inside_solid(index, center):
+                if d > 0 and self._inside_solid(int(index), center):
                     d = -d
                 best = min(best, d)
             extent = np.abs(rot) @ half
@@ -807,6 +867,28 @@ class CollisionChecker:
             )
             out[k] = min(best, margin)
         return out
+
+    def _bounding_spheres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (M, 3) [m] and radii (M,) [m] of spheres enclosing each obstacle."""
+        if self._spheres is None:
+            centres, radii = [], []
+            for obstacle in self.scene.obstacles:
+                if isinstance(obstacle, Box):
+                    centre, radius = obstacle.center, np.linalg.norm(obstacle.half_extents)
+                elif isinstance(obstacle, Sphere):
+                    centre, radius = obstacle.center, obstacle.radius
+                elif isinstance(obstacle, Cylinder):
+                    centre, radius = obstacle.center, np.hypot(obstacle.radius,
+                                                                 obstacle.half_length)
+                else:
+                    vertices = np.asarray(obstacle.vertices, float)
+                    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+                    radius = np.max(np.linalg.norm(vertices - centre, axis=1), initial=0.0)
+                centres.append(np.asarray(centre, float))
+                radii.append(float(radius) * (1.0 + 1e-9) + 1e-9)
+            self._spheres = (np.reshape(np.array(centres, float), (-1, 3)),
+                             np.array(radii, float))  # fmt: skip
+        return self._spheres
 
     def _inside_solid(self, index: int, center: np.ndarray) -> bool:
         """Obstacle ``index`` is a closed mesh and the point ``center`` (3,) [m] is inside it
