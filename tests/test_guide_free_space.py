@@ -137,17 +137,21 @@ def test_a_big_hall_is_searched_on_the_coarser_grid_first(tmp_path) -> None:
     assert door.any() and np.all((dense[door, 1] > 2.0) & (dense[door, 1] < 3.2))
 
 
-@pytest.mark.parametrize("detour_factor", [1.5, math.inf])
+@pytest.mark.parametrize("detour_factor,grid_voxels", [(1.5, 12_000_000), (math.inf, 12_000_000),
+                                                       (1.5, 400_000)])
 def test_a_coarse_detour_is_searched_again_at_the_requested_resolution(
-    tmp_path, monkeypatch, detour_factor
+    tmp_path, monkeypatch, detour_factor, grid_voxels
 ) -> None:
     # A 0.55 m slot on the start-goal line: free for the 0.50 m robot grown by the 0.02 m margin
     # of 0.04 m voxels, closed by the larger margin of the coarse grid (MAX_FIRST_VOXELS made
     # small here), which then finds the far door only: a detour of twice the start-goal distance.
+    # With MAX_GRID_VOXELS below the 0.04 m grid's 625,000 voxels the second search is made at
+    # the finest resolution with that many (memory stays bounded in a big site).
     from sensiplan.planners import guide as guide_module
 
     monkeypatch.setattr(guide_module, "MAX_FIRST_VOXELS", 100_000)
     monkeypatch.setattr(guide_module, "COARSE_DETOUR_FACTOR", detour_factor)
+    monkeypatch.setattr(guide_module, "MAX_GRID_VOXELS", grid_voxels)
     slot = (-0.955, -0.405)  # centred on a row of 0.04 m voxel centres (y = -0.68)
     data = {
         "name": "slot-and-door",
@@ -166,7 +170,10 @@ def test_a_coarse_detour_is_searched_again_at_the_requested_resolution(
     guide = guide_module.guide_path(scene, scene.start.position, scene.goal.position)
     assert_guide_free_on_coal(scene, guide, "slot-and-door")
     crossing = guide.points[np.argmin(np.abs(guide.points[:, 0]))]
-    if math.isfinite(detour_factor):  # the requested 0.04 m grid finds the slot
+    if grid_voxels < 625_000:  # searched again, on the capped grid
+        assert np.prod(guide.grid.shape) <= grid_voxels
+        assert guide.grid.resolution_m == pytest.approx((40.0 / grid_voxels) ** (1 / 3))
+    elif math.isfinite(detour_factor):  # the requested 0.04 m grid finds the slot
         assert guide.grid.resolution_m == 0.04 and abs(crossing[1] + 0.68) < 0.05
         assert guide.length_m < 3.2
     else:  # the coarse path is kept whatever its length: through the far door

@@ -73,6 +73,10 @@ MAX_FALLBACK_VOXELS = 20_000_000
 #: guide's time in a big hall (5.8 of 6.3 s for 15 million voxels).
 MAX_FIRST_VOXELS = 4_000_000
 COARSE_DETOUR_FACTOR = 1.5
+#: ... and that second search is made at the requested resolution only where its grid has at
+#: most this many voxels, else at the finest resolution whose grid has that many (a grid costs
+#: about 50 bytes per voxel with its search: a 40 x 30 x 12 m site at 0.04 m took 8 GB and 173 s).
+MAX_GRID_VOXELS = 12_000_000
 #: Path spacing after resampling [m] and the half window of the tangent differences [m].
 GUIDE_SPACING_M = 0.05
 TANGENT_HALF_WINDOW_M = 0.15
@@ -1211,12 +1215,14 @@ def _tangents(points: np.ndarray, arc: np.ndarray, half_window: float) -> np.nda
 
 def _resolutions(scene: Scene, resolution_m: float, fallback: bool) -> list[float]:
     """The grid resolutions [m] guide_path tries in order: a coarser one first for a workspace
-    of more than MAX_FIRST_VOXELS voxels, ``resolution_m``, and with ``fallback`` the finer
-    FALLBACK_RESOLUTION_M where its grid stays within MAX_FALLBACK_VOXELS."""
+    of more than MAX_FIRST_VOXELS voxels, ``resolution_m`` (there no finer than gives
+    MAX_GRID_VOXELS voxels), and with ``fallback`` the finer FALLBACK_RESOLUTION_M where its
+    grid stays within MAX_FALLBACK_VOXELS."""
     resolutions = [float(resolution_m)]
     volume = float(np.prod(scene.workspace_max - scene.workspace_min))
     if volume / resolution_m**3 > MAX_FIRST_VOXELS:
-        resolutions.insert(0, (volume / MAX_FIRST_VOXELS) ** (1.0 / 3.0))
+        resolutions = [(volume / MAX_FIRST_VOXELS) ** (1.0 / 3.0),
+                       max(float(resolution_m), (volume / MAX_GRID_VOXELS) ** (1.0 / 3.0))]
     if fallback and FALLBACK_RESOLUTION_M < resolution_m:
         if volume / FALLBACK_RESOLUTION_M**3 <= MAX_FALLBACK_VOXELS:
             resolutions.append(FALLBACK_RESOLUTION_M)
@@ -1308,8 +1314,8 @@ def guide_path(
     given yaws (module docstring), or None when the free-space grid connects them at neither
     ``resolution_m`` nor, if ``fallback``, the finer FALLBACK_RESOLUTION_M (a workspace of
     more than MAX_FIRST_VOXELS voxels is searched on a coarser grid of that many first, and at
-    ``resolution_m`` too when that path is longer than COARSE_DETOUR_FACTOR x the start-goal
-    distance).
+    ``resolution_m``, or the finest resolution with MAX_GRID_VOXELS voxels, too when that finds
+    none or a path longer than COARSE_DETOUR_FACTOR x the start-goal distance).
     ``centre``: move the points of narrow parts to the middle of the free interval (module
     docstring).
     ``widen_arcs``: then bend the path onto wider arcs where the free space has room
