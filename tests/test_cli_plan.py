@@ -195,6 +195,29 @@ def test_plan_names_the_yaw_an_opening_needs_when_the_yaw_mode_holds_another(
     assert "but one at yaw -30.0 deg: --yaw free plans through it." in printed.out
 
 
+def test_the_default_goal_mode_gives_way_to_free_mode_where_only_a_turn_passes(
+    tmp_path, capsys
+) -> None:
+    """`rotated_wall` with no yaw mode chosen (neither --yaw nor the scene's [planning]): the
+    default goal mode finds no guide at yaw 0, free mode's search finds one at -30 deg, so the
+    plan is made in free mode, says so, and records it (a review's user spent 60 s on a rotated
+    hole in goal mode); r-sarrt then plans through the wall robustly."""
+    text = (Path(__file__).parent / "scenes" / "rotated_wall.toml").read_text()
+    assert '[planning]\nyaw = "free"\n' in text
+    scene = tmp_path / "rotated_wall.toml"
+    scene.write_text(text.replace('[planning]\nyaw = "free"\n', ""))
+    out = tmp_path / "out"
+    code = main(["plan", str(scene), "--mc-runs", "10", "--time-limit", "60",
+                 "--out", str(out)])
+    result = json.loads((out / "result.json").read_text())
+    switched = [w for w in result["warnings"] if "planning with --yaw free" in w]
+    assert len(switched) == 1 and "one at yaw -30.0 deg" in switched[0], result["warnings"]
+    assert result["parameters"]["yaw"] == "free"
+    assert code == 0 and result["verdict"]["success_rate"] == 1.0
+    assert "planning with --yaw free (pass --yaw goal to keep the goal mode)" in (
+        capsys.readouterr().err)
+
+
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:
     # The goal's box top 1 cm under the ceiling: nominally valid, but the mass uncertainty
     # moves the hovering robot by more than that, so its tube leaves the workspace.

@@ -372,3 +372,30 @@ def test_every_kind_tested_at_once_agrees_with_coal_and_in_blocks(tmp_path, monk
         compared += int((sure_free | sure_blocked).sum())
     assert hits > 1000 and compared > 5000, (hits, compared)
 
+
+
+def test_a_rotated_hole_in_a_slab_is_passed_through_its_middle(tmp_path) -> None:
+    """A 0.62 m square hole turned 45 deg in a horizontal slab, start below and goal above,
+    both off its axis: the guide at yaw 45 deg passes the slab on the hole's axis (6 cm of room
+    per side there). Its entrance point's free interval is open on one side (the path is still
+    tilted there); centring it blocked the path, and dropping every shift around it had left
+    the guide 2-3 cm off the axis (a review's R-SARRT then timed out)."""
+    from sensiplan.planners.guide import guide_path
+
+    c = 2.6941  # slab pieces around the hole, in the frame turned by 45 deg
+    pieces = [((-c, -c), (3.5, 7.0)), ((c, c), (3.5, 7.0)), ((c, -c), (0.31, 3.5)),
+              ((-c, c), (0.31, 3.5))]
+    data = {
+        "name": "rotated-hole", "workspace": {"min": [-2.0, -2.0, 0.0], "max": [2.0, 2.0, 4.0]},
+        "start": {"position": [-1.2, -1.2, 0.8]}, "goal": {"position": [1.2, 1.2, 3.2]},
+        "obstacles": [{"kind": "box", "center": [x, y, 2.0], "half_extents": [hx, hy, 0.1],
+                       "yaw_pitch_roll_deg": [45.0, 0.0, 0.0]} for (x, y), (hx, hy) in pieces],
+    }
+    scene = scene_from_dict(data, str(tmp_path / "hole.toml"), base_dir=tmp_path)
+    yaw = math.radians(45.0)
+    guide = guide_path(scene, scene.start.position, scene.goal.position, (yaw,))
+    in_slab = (guide.points[:, 2] > 1.86) & (guide.points[:, 2] < 2.25)  # body z -0.15..0.04
+    assert in_slab.sum() >= 6
+    assert np.max(np.abs(guide.points[in_slab, :2])) < 0.005
+    assert not robot_blocked(scene, guide.points[in_slab], yaw, 0.035).any()
+    assert robot_blocked(scene, guide.points[in_slab] + [0.047, 0.047, 0.0], yaw).all()  # 6.6 cm

@@ -70,6 +70,7 @@ writing before any work and locked while the run writes (a second run into it is
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -490,20 +491,37 @@ def run(args: argparse.Namespace) -> int:
     elif no_guide:
         # A goal or fixed yaw may be what blocks (a wall at 30 deg): say which yaw passes.
         other_yaw = free_mode_guide_yaw(problem) if problem.yaw in ("goal", "fixed") else None
+        if other_yaw is not None and args.yaw is None and scene.yaw_mode is None:
+            # The default mode, not the user's choice, is what blocks: plan in free mode (the
+            # guides found so far are shared through the cache).
+            warnings.append(
+                "the guide search found no free path for the robot box at the yaws the default "
+                f"{problem.yaw} mode allows, but one at yaw {_wrapped_deg(other_yaw):.1f} deg: "
+                f"planning with --yaw free (pass --yaw {problem.yaw} to keep the "
+                f"{problem.yaw} mode)")
+            status.done()
+            print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+            problem = dataclasses.replace(PlanningProblem.from_scene(
+                scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering,
+                yaw="free", sampling=args.sampling), cache=problem.cache)
+            other_yaw = None
+            no_guide = problem_guide(problem) is None
         guide_s = time.perf_counter() - guide_started
-        warnings.append(
-            "the guide search found no free path for the robot box from start to goal "
-            + ("at the yaws the --yaw mode allows, but one exists at yaw "
-               f"{_wrapped_deg(other_yaw):.1f} deg (a turn the {problem.yaw} "
-               "mode does not fly): --yaw free plans through it"
-               if other_yaw is not None else
-               "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
-               "steps of 22.5 deg" + (", a yaw per passage" if problem.yaw == "free" else "")
-               + "): an opening on the way may be too small for it, or a corner may need the "
-               "robot to turn while it moves round it")
-            + "; the planner searches without a guide until its limit")
-        status.done()
-        print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+        if no_guide:
+            warnings.append(
+                "the guide search found no free path for the robot box from start to goal "
+                + ("at the yaws the --yaw mode allows, but one exists at yaw "
+                   f"{_wrapped_deg(other_yaw):.1f} deg (a turn the {problem.yaw} "
+                   "mode does not fly): --yaw free plans through it"
+                   if other_yaw is not None else
+                   "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
+                   "steps of 22.5 deg" + (", a yaw per passage" if problem.yaw == "free"
+                                          else "")
+                   + "): an opening on the way may be too small for it, or a corner may need "
+                   "the robot to turn while it moves round it")
+                + "; the planner searches without a guide until its limit")
+            status.done()
+            print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     if exact is not None and args.steering == "ruckig":
         at_s = direct_edge_input_failure(exact, problem)
         if at_s is not None:
@@ -906,16 +924,21 @@ def _summary(
             f"{_wrapped_deg(passing_yaw):.1f} deg: --yaw free plans "
             "through it."
             if no_guide and passing_yaw is not None else
-            " The guide search found no free path for the robot box from start to goal (voxel "
-            "grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, at the "
-            "start or goal yaw with a stretch on the way where it can turn, or at a yaw inside "
-            "the turn with two such stretches): an opening on the way may be too small for it, "
-            "or the turn may not fit anywhere (--yaw fixed turns only at the goal) or only "
-            "while the robot moves round a corner (the guide holds one yaw along each stretch)"
-            + (", or the opening may need a yaw outside the start-to-goal turn (--yaw free "
-               "searches the guide at other yaws too)"
-               if sampler.get("yaw") in ("goal", "fixed") else "")
-            + "."
+            " The guide search found no free path for the robot box from start to goal ("
+            + ("voxel grids at the start and goal yaws, the yaws of rotated boxes, steps of "
+               "22.5 deg and a yaw per passage): an opening on the way may be too small for "
+               "the robot box at any yaw, or a corner may need the robot to turn while it "
+               "moves round it."
+               if sampler.get("yaw") in ("free", "velocity") else
+               "voxel grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, at "
+               "the start or goal yaw with a stretch on the way where it can turn, or at a yaw "
+               "inside the turn with two such stretches): an opening on the way may be too "
+               "small for it, or the turn may not fit anywhere (--yaw fixed turns only at the "
+               "goal) or only while the robot moves round a corner (the guide holds one yaw "
+               "along each stretch)"
+               + (", or the opening may need a yaw outside the start-to-goal turn; --yaw free "
+                  "searched the guide at other yaws and found none either."
+                  if sampler.get("yaw") in ("goal", "fixed") else "."))
             if no_guide
             else ""
         )

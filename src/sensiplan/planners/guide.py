@@ -821,7 +821,8 @@ def _centre(
     grid yaw, every step_m up to reach_m; an interval open on one side ends at reach_m), the
     shifts blended along the path. The result is checked every 2 step_m with a step_m margin
     (so the points between checks are covered too); where it is not free, the shifts of the
-    points beside the blocked stretch are dropped and the rest kept (up to
+    points beside the blocked stretch whose interval is open on one side are dropped, or where
+    there are none those of all points beside it, and the rest kept (the latter up to
     CENTRE_REPAIR_ROUNDS times: an entrance point moved into a wall corner used to cost every
     opening of the path its centring). None when nothing moved or no free result was found."""
     narrow = grid.clearance_at(points) < narrow_m
@@ -832,15 +833,20 @@ def _centre(
     blocked = lambda positions, margin: _blocked_at_any_yaw(  # noqa: E731
         scene, positions, grid.yaws, margin)
     shift = np.zeros_like(points)
+    one_sided = np.zeros(len(points), dtype=bool)
     for i in np.flatnonzero(narrow):
         if blocked(points[i][None], 0.0)[0]:
             continue
         axes, ends = free_interval_across(scene, points[i], tangents[i], grid.yaws, reach_m,
                                           step_m)  # fmt: skip
         shift[i] = 0.5 * ((ends[:, 0] - ends[:, 1])[:, None] * axes).sum(axis=0)
+        # an interval open on one side within reach_m: its "middle" may be no middle (a hole's
+        # entrance, where the path is tilted to the hole's axis)
+        one_sided[i] = bool(np.any((ends >= reach_m - 1e-9).sum(axis=1) == 1))
     kernel = np.ones(5) / 5.0
     keep = np.ones(len(points), dtype=bool)
-    for _ in range(CENTRE_REPAIR_ROUNDS):
+    rounds = 0
+    while rounds < CENTRE_REPAIR_ROUNDS:
         kept = np.where(keep[:, None], shift, 0.0)
         if not np.any(kept):
             return None
@@ -856,10 +862,19 @@ def _centre(
         bad = blocked(dense, step_m) & ~near_end
         if not np.any(bad):
             return centred
-        # drop the shifts of the points around the blocked stretch (the blend reaches 2 points)
-        worst = np.searchsorted(_arc_lengths(centred), dense_arc[bad])
-        for j in np.unique(worst):
-            keep[max(0, j - 3) : j + 3] = False
+        # drop the shifts of the points around the blocked stretch (the blend reaches 2 points):
+        # first only those of one-sided intervals there (a rotated hole's entrance point moved
+        # 10 cm aside had cost the whole hole its centring), then all
+        worst = np.unique(np.searchsorted(_arc_lengths(centred), dense_arc[bad]))
+        around = np.zeros(len(points), dtype=bool)
+        for j in worst:
+            around[max(0, j - 3) : j + 3] = True
+        weak = around & keep & one_sided & np.any(shift != 0.0, axis=1)
+        if np.any(weak):
+            keep &= ~weak
+        else:
+            keep &= ~around
+            rounds += 1
     return None
 
 
