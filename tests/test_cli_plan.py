@@ -214,8 +214,11 @@ def test_the_default_goal_mode_gives_way_to_free_mode_where_only_a_turn_passes(
     assert len(switched) == 1 and "one at yaw -30.0 deg" in switched[0], result["warnings"]
     assert result["parameters"]["yaw"] == "free"
     assert code == 0 and result["verdict"]["success_rate"] == 1.0
-    assert "planning with --yaw free (pass --yaw goal to keep the goal mode)" in (
-        capsys.readouterr().err)
+    # the verdict's time is its own field and in the summary
+    assert 0.0 < result["verification_time_s"] < result["total_time_s"]
+    printed = capsys.readouterr()
+    assert "planning with --yaw free (pass --yaw goal to keep the goal mode)" in printed.err
+    assert f"{result['verification_time_s']:.1f} s of verification)" in printed.out
 
 
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:

@@ -34,7 +34,8 @@ SCENES = Path(__file__).parent / "scenes"
 
 
 #: Iteration budgets (30 unless named): three_holes took 16-49 iterations on seeds 0-2, nooks
-#: 12-49.
+#: 12-49; tight_hatch 3 and 1 on seeds 0-1 (94 on seed 0 before steep passages were entered
+#: upright, ``guide.ALIGN_STEEP_MARGIN_M``).
 BUDGET = {"three_holes": 150, "nooks": 150}
 
 
@@ -43,7 +44,7 @@ def _wrap(angle: float) -> float:
 
 
 @pytest.mark.parametrize("name", ["shaft", "slanted", "doors", "three_holes", "nooks",
-                                  "door_turn", "turn_door"])
+                                  "door_turn", "turn_door", "tight_hatch"])
 def test_r_sarrt_solves_an_untuned_scene_robustly(name) -> None:
     scene = load_scene(SCENES / f"{name}.toml")
     problem = PlanningProblem.from_scene(scene)

@@ -551,12 +551,15 @@ def run(args: argparse.Namespace) -> int:
         result.stats["sampler"]["guide_time_s"] += guide_s
     verdict = None
     tubes = None
+    verification_s = None
     if result.solved:
         print(f"verifying with {args.mc_runs} Monte Carlo runs ...", file=sys.stderr)
         exact = exact if exact is not None else _exact_estimator(context, estimators)
+        verify_started = time.perf_counter()
         verdict, run_positions = judge_plan(
             result, context, scene, args.mc_runs, args.seed, exact, sampling=args.mc_sampling
         )
+        verification_s = time.perf_counter() - verify_started
         # the earlier result.json goes first, so that a run stopped while writing leaves no
         # result.json beside files of two runs (it is written last, with their SHA-256)
         (out_dir / "result.json").unlink(missing_ok=True)
@@ -565,6 +568,7 @@ def run(args: argparse.Namespace) -> int:
         remove_unchanged_outputs(out_dir, earlier_files, OUTPUT_FILES[1:])
     total = time.perf_counter() - started
     payload = _result_payload(args, scene, context, planner, result, verdict, compile_time, total)
+    payload["verification_time_s"] = verification_s
     payload["warnings"] = warnings
     stall = None
     if not result.solved and exact is not None:
@@ -581,7 +585,7 @@ def run(args: argparse.Namespace) -> int:
         warnings.append(hint)
     write_json_atomic(out_dir / "result.json", payload)
     summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir,
-                       passing_yaw=other_yaw)
+                       passing_yaw=other_yaw, verification_s=verification_s)
     if stall is not None:
         summary = f"{summary} {stall['text']}"
     if hint is not None:
@@ -908,10 +912,11 @@ def _wrapped_deg(yaw_rad: float) -> float:
 
 def _summary(
     planner_name, args, scene, result, verdict, compile_time, total, out_dir,
-    passing_yaw: float | None = None,
+    passing_yaw: float | None = None, verification_s: float | None = None,
 ) -> str:
     """The one-line summary; ``passing_yaw`` [rad]: where the yaw mode found no guide, the yaw
-    at which free mode's search found one (``free_mode_guide_yaw``)."""
+    at which free mode's search found one (``free_mode_guide_yaw``); ``verification_s``: the
+    Monte Carlo verdict's time [s]."""
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
         sampler = result.stats.get("sampler", {})
@@ -964,7 +969,9 @@ def _summary(
             if (inside := result.stats.get("jit_compile_time_s", 0.0)) >= 0.05
             else ""
         )
-        + f"; {total:.1f} s in all including verification). Monte Carlo verdict: "
+        + f"; {total:.1f} s in all including "
+        + (f"{verification_s:.1f} s of " if verification_s is not None else "")
+        + "verification). Monte Carlo verdict: "
         f"{verdict['successes']}/{verdict['runs']} runs without collision "
         f"({100 * verdict['success_rate']:.1f} %), minimum clearance "
         f"{1000 * verdict['min_clearance_m']:.1f} mm, {verdict['saturated_runs']} runs with "

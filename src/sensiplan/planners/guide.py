@@ -883,6 +883,12 @@ def _centre(
 #: box's reach along the passage's axis at both ends.
 ALIGN_STRAIGHT_M = 0.005
 ALIGN_MARGIN_M = 0.05
+#: ... and for a steep passage (its axis within 45 deg of the vertical: a hole in a slab) the
+#: line runs this much beyond the reach: a quadrotor turns by tilting, a hole with little room
+#: asks for no tilt inside it, and the box's reach along z is only its half height (a 0.60 m
+#: hole with 5 cm per side timed out with 0.05 m and planned at once with 0.3 m).
+ALIGN_STEEP_MARGIN_M = 0.3
+STEEP_AXIS_COS = math.cos(math.radians(45.0))
 #: The ends of the free intervals that centre a passage's line are bisected to this [m] (the
 #: 2.5 mm steps alone, over probes 1 cm apart in a thin wall, tilt the line by up to 0.1 rad).
 ALIGN_RESOLUTION_M = 1e-4
@@ -907,7 +913,8 @@ def _align_passages(
     the box is only partly in it and the axes across a skewed tangent read skewed intervals),
     its centre the middle of the free interval across that axis. Where the middle third is
     straight (ALIGN_STRAIGHT_M), the points from the run's start less the robot box's reach
-    along the axis (at the grid's yaws, plus ALIGN_MARGIN_M) to its end plus as much are
+    along the axis (at the grid's yaws, plus ALIGN_MARGIN_M, ALIGN_STEEP_MARGIN_M for a steep
+    axis) to its end plus as much are
     replaced by that line, joined straight to the path before and after it over as much again:
     the robot is aligned before any part of it enters (a diagonal approach had left the
     entrance of a 6 cm opening 1.2-3.3 cm off its middle). Two passages closer than their
@@ -975,7 +982,8 @@ def _align_passages(
                 ends_points[1] - ends_points[0])
             centre = 0.5 * (ends_points[0] + ends_points[1])
         # how far the robot box reaches along the axis from its body origin, at every grid yaw
-        reach = ALIGN_MARGIN_M + max(
+        margin = ALIGN_STEEP_MARGIN_M if abs(float(axis[2])) >= STEEP_AXIS_COS else ALIGN_MARGIN_M
+        reach = margin + max(
             float(np.abs(axis @ rotation_z(yaw)) @ half + abs(axis @ rotation_z(yaw) @ offset))
             for yaw in yaws)
         t_first = float((points[run[0]] - centre) @ axis)
