@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tomllib
 from pathlib import Path
 from types import SimpleNamespace
@@ -187,12 +188,13 @@ def test_plan_names_the_yaw_an_opening_needs_when_the_yaw_mode_holds_another(
     assert code == 1
     warnings = json.loads((out / "result.json").read_text())["warnings"]
     named = [w for w in warnings if "the guide search found no free path" in w]
-    assert len(named) == 1 and "one exists at yaw -30.0 deg" in named[0], warnings
+    assert len(named) == 1 and "free mode's search finds one at yaw -30.0 deg" in named[0]
     assert "--yaw free plans through it" in named[0]
     printed = capsys.readouterr()
-    assert "one exists at yaw -30.0 deg" in printed.err
+    assert "finds one at yaw -30.0 deg" in printed.err
     # and the summary line after the limit says it too (a review found only generic advice)
-    assert "but one at yaw -30.0 deg: --yaw free plans through it." in printed.out
+    assert ("but free mode's search found one at yaw -30.0 deg: --yaw free plans through it."
+            in printed.out)
 
 
 def test_the_default_goal_mode_gives_way_to_free_mode_where_only_a_turn_passes(
@@ -219,6 +221,46 @@ def test_the_default_goal_mode_gives_way_to_free_mode_where_only_a_turn_passes(
     printed = capsys.readouterr()
     assert "planning with --yaw free (pass --yaw goal to keep the goal mode)" in printed.err
     assert f"{result['verification_time_s']:.1f} s of verification)" in printed.out
+
+
+def test_the_default_mode_also_gives_way_where_free_mode_plans_a_yaw_per_passage(
+    tmp_path, capsys
+) -> None:
+    """Two walls yawed 0 and 45 deg with 0.56 m openings (3 cm per side at each wall's own yaw):
+    no one yaw passes both, so free mode's single-yaw search finds nothing and its yaw per
+    passage does (a review: `plan` had kept the default goal mode and said free mode found
+    none). With no yaw mode chosen, `plan` switches; with --yaw goal it keeps goal mode and
+    names free mode's passage plan."""
+    def wall(x, yaw_deg, half=0.28, side=3.5):
+        c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+        along = lambda d: [x - s * d, c * d]  # noqa: E731
+        turn = {"yaw_pitch_roll_deg": [yaw_deg, 0.0, 0.0]}
+        return [*({"kind": "box", "center": along(sign * (half + side / 2)) + [1.25],
+                   "half_extents": [0.1, side / 2, 1.25], **turn} for sign in (1, -1)),
+                {"kind": "box", "center": [x, 0.0, 0.4], "half_extents": [0.1, half, 0.4],
+                 **turn},
+                {"kind": "box", "center": [x, 0.0, 1.875], "half_extents": [0.1, half, 0.625],
+                 **turn}]
+
+    lines = ['name = "walls_0_45"', "[workspace]", "min = [-4.0, -2.0, 0.0]",
+             "max = [4.0, 2.0, 2.5]", "[start]", "position = [-3.2, -0.9, 1.05]", "[goal]",
+             "position = [3.3, 0.9, 1.1]"]
+    for box in wall(-1.8, 0.0) + wall(1.8, 45.0):
+        lines += ["[[obstacles]]", 'kind = "box"'] + [f"{k} = {v}" for k, v in box.items()
+                                                      if k != "kind"]
+    scene = tmp_path / "walls.toml"
+    scene.write_text("\n".join(lines).replace("'", '"') + "\n")
+    for extra, mode in (([], "free"), (["--yaw", "goal"], "goal")):
+        out = tmp_path / f"out-{mode}"
+        main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "2", *extra,
+              "--out", str(out)])
+        result = json.loads((out / "result.json").read_text())
+        assert result["parameters"]["yaw"] == mode
+        said = [w for w in result["warnings"] if "with a yaw per passage" in w]
+        assert len(said) == 1, result["warnings"]
+        assert ("planning with --yaw free" in said[0]) == (mode == "free")
+    assert "found one with a yaw per passage: --yaw free plans through it" in (
+        capsys.readouterr().out)
 
 
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:

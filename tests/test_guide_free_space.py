@@ -258,6 +258,18 @@ def test_a_caged_goal_is_proven_unreachable_and_an_open_cage_is_not() -> None:
     assert not closed_free.all(), "the same path hits the closed cage"
 
 
+def _three_ways(monkeypatch, guide_module, scene, points, yaw, margin, block_elements):
+    """``robot_blocked`` with every obstacle of a kind in one block, in blocks of
+    ``block_elements`` pair numbers (a few obstacles), and obstacle by obstacle."""
+    out = []
+    for many, elements in ((10**9, 10**12), (10**9, block_elements), (0, 10**12)):
+        monkeypatch.setattr(guide_module, "ROBOT_TEST_MANY_POINTS", many)
+        monkeypatch.setattr(guide_module, "ROBOT_TEST_BLOCK_ELEMENTS", elements)
+        out.append(robot_blocked(scene, points, yaw, margin))
+    monkeypatch.undo()
+    return out
+
+
 def test_mesh_triangles_tested_at_once_agree_with_one_by_one_and_with_coal(
     tmp_path, monkeypatch
 ) -> None:
@@ -299,13 +311,10 @@ def test_mesh_triangles_tested_at_once_agree_with_one_by_one_and_with_coal(
             near = np.all((centres >= low) & (centres <= high), axis=1)
             one_by_one[np.flatnonzero(near)[
                 guide_module._sat_blocked(centres[near], axes, sat_low, sat_high)]] = True
-        monkeypatch.setattr(guide_module, "ROBOT_TEST_BLOCK_PAIRS", 3 * len(points))
-        guide_module._ROBOT_TESTS.clear()
-        in_blocks = robot_blocked(scene, points, yaw, margin)
-        monkeypatch.undo()
-        guide_module._ROBOT_TESTS.clear()
-        at_once = robot_blocked(scene, points, yaw, margin)
+        at_once, in_blocks, singly = _three_ways(monkeypatch, guide_module, scene, points, yaw,
+                                                 margin, 3 * 13 * 3 * len(points))
         assert np.array_equal(in_blocks, one_by_one) and np.array_equal(at_once, one_by_one)
+        assert np.array_equal(singly, one_by_one)
         hits += int(one_by_one.sum())
         if margin == 0.0:
             rotations = np.repeat(rotation[None], len(points), 0)
@@ -354,13 +363,9 @@ def test_every_kind_tested_at_once_agrees_with_coal_and_in_blocks(tmp_path, monk
     for _ in range(16):
         yaw, margin = float(rng.uniform(-math.pi, math.pi)), float(rng.choice([0.0, 0.03]))
         points = rng.uniform([-1.7, -1.7, 0.2], [1.7, 1.7, 2.3], (400, 3))
-        monkeypatch.setattr(guide_module, "ROBOT_TEST_BLOCK_PAIRS", 2 * len(points))
-        guide_module._ROBOT_TESTS.clear()
-        in_blocks = robot_blocked(scene, points, yaw, margin)
-        monkeypatch.undo()
-        guide_module._ROBOT_TESTS.clear()
-        at_once = robot_blocked(scene, points, yaw, margin)
-        assert np.array_equal(in_blocks, at_once)
+        at_once, in_blocks, singly = _three_ways(monkeypatch, guide_module, scene, points, yaw,
+                                                 margin, 2 * 15 * 3 * len(points))
+        assert np.array_equal(in_blocks, at_once) and np.array_equal(singly, at_once)
         hits += int(at_once.sum())
         rotations = np.repeat(rotation_z(yaw)[None], len(points), 0)
         growth = np.full((len(points), 3), margin)
@@ -371,7 +376,6 @@ def test_every_kind_tested_at_once_agrees_with_coal_and_in_blocks(tmp_path, monk
         assert not np.any(~at_once & sure_blocked)
         compared += int((sure_free | sure_blocked).sum())
     assert hits > 1000 and compared > 5000, (hits, compared)
-
 
 
 def test_a_rotated_hole_in_a_slab_is_passed_through_its_middle(tmp_path) -> None:
@@ -399,3 +403,31 @@ def test_a_rotated_hole_in_a_slab_is_passed_through_its_middle(tmp_path) -> None
     assert np.max(np.abs(guide.points[in_slab, :2])) < 0.005
     assert not robot_blocked(scene, guide.points[in_slab], yaw, 0.035).any()
     assert robot_blocked(scene, guide.points[in_slab] + [0.047, 0.047, 0.0], yaw).all()  # 6.6 cm
+
+
+@pytest.mark.parametrize("beam_bottom", [None, 2.2])
+def test_a_hatch_is_entered_upright_and_a_blocked_long_line_falls_back(beam_bottom) -> None:
+    """tests/scenes/tight_hatch.toml (a 0.60 m hatch, axis x = 0.3, y = -0.2, the body origin in
+    the slab for z in (1.56, 1.95)): the guide runs on the hatch's axis through the slab and
+    ALIGN_STEEP_MARGIN_M below it, so the robot climbs into it upright. With a beam 0.4 m above
+    the slab the long line is blocked, and the short one of level openings is kept (a review:
+    the whole alignment had been dropped, 14 mm off the axis in the hatch)."""
+    import tomllib
+
+    from sensiplan.planners.guide import ALIGN_STEEP_MARGIN_M, guide_path
+
+    data = tomllib.loads((SCENES / "tight_hatch.toml").read_text())
+    if beam_bottom is not None:
+        data["obstacles"].append({"kind": "box", "name": "beam",
+                                  "center": [0.3, -0.1, beam_bottom + 0.1],
+                                  "half_extents": [0.6, 0.6, 0.1]})
+    scene = scene_from_dict(data, "hatch.toml", base_dir=SCENES)
+    guide = guide_path(scene, scene.start.position, scene.goal.position, (0.0,))
+    off = np.linalg.norm(guide.points[:, :2] - [0.3, -0.2], axis=1)
+    z = guide.points[:, 2]
+    assert np.max(off[(z > 1.56) & (z < 1.95)]) < 1e-3
+    approach = (z > 1.56 - ALIGN_STEEP_MARGIN_M + 0.05) & (z <= 1.56)
+    if beam_bottom is None:  # straight up from 0.3 m below the box's first contact
+        assert approach.sum() >= 4 and np.max(off[approach]) < 1e-3
+    else:
+        assert np.max(off[approach]) > 0.01, "the long line was not kept"

@@ -483,40 +483,45 @@ def run(args: argparse.Namespace) -> int:
     no_guide = guided and problem_guide(problem) is None
     guide_s = time.perf_counter() - guide_started
     other_yaw = None
+    free_found = None  # in goal or fixed mode without a guide: free mode's search found one
     if no_guide and proven_closed(problem):
         guide_s = time.perf_counter() - guide_started
         warnings.append(f"{CLOSED_REASON}; the planner stops at once")
         status.done()
         print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     elif no_guide:
-        # A goal or fixed yaw may be what blocks (a wall at 30 deg): say which yaw passes.
-        other_yaw = free_mode_guide_yaw(problem) if problem.yaw in ("goal", "fixed") else None
-        if other_yaw is not None and args.yaw is None and scene.yaw_mode is None:
-            # The default mode, not the user's choice, is what blocks: plan in free mode (the
-            # guides found so far are shared through the cache).
-            warnings.append(
-                "the guide search found no free path for the robot box at the yaws the default "
-                f"{problem.yaw} mode allows, but one at yaw {_wrapped_deg(other_yaw):.1f} deg: "
-                f"planning with --yaw free (pass --yaw {problem.yaw} to keep the "
-                f"{problem.yaw} mode)")
-            status.done()
-            print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
-            problem = dataclasses.replace(PlanningProblem.from_scene(
+        # A goal or fixed yaw may be what blocks (a wall at 30 deg): free mode's own search
+        # (a yaw held between two turns, or a yaw per passage) says whether a turn passes.
+        if problem.yaw in ("goal", "fixed"):
+            free_problem = dataclasses.replace(PlanningProblem.from_scene(
                 scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering,
                 yaw="free", sampling=args.sampling), cache=problem.cache)
-            other_yaw = None
-            no_guide = problem_guide(problem) is None
+            free_found = problem_guide(free_problem) is not None
+            other_yaw = free_mode_guide_yaw(problem) if free_found else None
+            where = ("at yaw " + f"{_wrapped_deg(other_yaw):.1f} deg" if other_yaw is not None
+                     else "with a yaw per passage")
+            if free_found and args.yaw is None and scene.yaw_mode is None:
+                # The default mode, not the user's choice, is what blocks: plan in free mode
+                # (the guides found so far are shared through the cache).
+                warnings.append(
+                    "the guide search found no free path for the robot box at the yaws the "
+                    f"default {problem.yaw} mode allows, but free mode's search finds one "
+                    f"{where}: planning with --yaw free (pass --yaw {problem.yaw} to keep the "
+                    f"{problem.yaw} mode)")
+                status.done()
+                print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+                problem, no_guide, other_yaw, free_found = free_problem, False, None, None
         guide_s = time.perf_counter() - guide_started
         if no_guide:
             warnings.append(
                 "the guide search found no free path for the robot box from start to goal "
-                + ("at the yaws the --yaw mode allows, but one exists at yaw "
-                   f"{_wrapped_deg(other_yaw):.1f} deg (a turn the {problem.yaw} "
-                   "mode does not fly): --yaw free plans through it"
-                   if other_yaw is not None else
+                + (f"at the yaws the --yaw mode allows, but free mode's search finds one "
+                   f"{where} (a turn the {problem.yaw} mode does not fly): --yaw free plans "
+                   "through it"
+                   if free_found else
                    "at any yaw it tries (the start and goal yaws, the yaws of rotated boxes, "
-                   "steps of 22.5 deg" + (", a yaw per passage" if problem.yaw == "free"
-                                          else "")
+                   "steps of 22.5 deg" + (", a yaw per passage" if problem.yaw in (
+                       "free", "goal", "fixed") else "")
                    + "): an opening on the way may be too small for it, or a corner may need "
                    "the robot to turn while it moves round it")
                 + "; the planner searches without a guide until its limit")
@@ -580,12 +585,13 @@ def run(args: argparse.Namespace) -> int:
         error = np.linalg.norm(np.asarray(tubes.q)[:, 0:3] - result.trajectory.position, axis=1)
         payload["nominal_tracking_error_max_m"] = float(np.max(error))
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
-    hint = aligned_yaw_hint(problem) if result.status == "timeout" and other_yaw is None else None
+    hint = aligned_yaw_hint(problem) if result.status == "timeout" and not free_found else None
     if hint is not None:
         warnings.append(hint)
     write_json_atomic(out_dir / "result.json", payload)
     summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir,
-                       passing_yaw=other_yaw, verification_s=verification_s)
+                       passing_yaw=other_yaw, free_found=free_found,
+                       verification_s=verification_s)
     if stall is not None:
         summary = f"{summary} {stall['text']}"
     if hint is not None:
@@ -912,11 +918,13 @@ def _wrapped_deg(yaw_rad: float) -> float:
 
 def _summary(
     planner_name, args, scene, result, verdict, compile_time, total, out_dir,
-    passing_yaw: float | None = None, verification_s: float | None = None,
+    passing_yaw: float | None = None, free_found: bool | None = None,
+    verification_s: float | None = None,
 ) -> str:
-    """The one-line summary; ``passing_yaw`` [rad]: where the yaw mode found no guide, the yaw
-    at which free mode's search found one (``free_mode_guide_yaw``); ``verification_s``: the
-    Monte Carlo verdict's time [s]."""
+    """The one-line summary; where the yaw mode found no guide, ``free_found``: whether free
+    mode's search found one, ``passing_yaw`` [rad]: the yaw it holds at the guide's narrowest
+    point (``free_mode_guide_yaw``; None for a yaw per passage); ``verification_s``: the Monte
+    Carlo verdict's time [s]."""
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
         sampler = result.stats.get("sampler", {})
@@ -925,15 +933,16 @@ def _summary(
         # The guide's grid is conservative (grown by half a voxel), so no guide is a hint only.
         hint = (
             f" The guide search found no free path for the robot box at the yaws the "
-            f"{sampler.get('yaw')} mode allows, but one at yaw "
-            f"{_wrapped_deg(passing_yaw):.1f} deg: --yaw free plans "
-            "through it."
-            if no_guide and passing_yaw is not None else
+            f"{sampler.get('yaw')} mode allows, but free mode's search found one "
+            + (f"at yaw {_wrapped_deg(passing_yaw):.1f} deg" if passing_yaw is not None
+               else "with a yaw per passage")
+            + ": --yaw free plans through it."
+            if no_guide and free_found else
             " The guide search found no free path for the robot box from start to goal ("
             + ("voxel grids at the start and goal yaws, the yaws of rotated boxes, steps of "
-               "22.5 deg and a yaw per passage): an opening on the way may be too small for "
-               "the robot box at any yaw, or a corner may need the robot to turn while it "
-               "moves round it."
+               "22.5 deg" + (" and a yaw per passage" if sampler.get("yaw") == "free" else "")
+               + "): an opening on the way may be too small for the robot box at any yaw, or a "
+               "corner may need the robot to turn while it moves round it."
                if sampler.get("yaw") in ("free", "velocity") else
                "voxel grid at the start yaw; with a goal-mode turn at every 22.5 deg of it, at "
                "the start or goal yaw with a stretch on the way where it can turn, or at a yaw "

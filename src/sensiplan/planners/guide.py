@@ -319,7 +319,8 @@ def robot_blocked(
 
     Every obstacle of a kind is tested at once (``_robot_tests``: spheres, upright cylinders,
     and the polytopes of boxes, tilted cylinders and mesh triangles stacked by their number of
-    separating axes), in blocks of at most ROBOT_TEST_BLOCK_PAIRS (position, obstacle) pairs:
+    separating axes), one by one for many positions, else in blocks of (position, obstacle)
+    pairs of at most ROBOT_TEST_BLOCK_ELEMENTS numbers:
     the yaw plans of free mode call it thousands of times on a few hundred points, where one
     Python-level test per obstacle cost most of the guide search."""
     positions = np.asarray(positions, float).reshape(-1, 3)
@@ -334,13 +335,23 @@ def robot_blocked(
     )
     spheres, uprights, polytopes = _robot_tests(scene, float(yaw), rotation)
 
-    def pairs(size: int, near_fn, hit_fn) -> None:
+    def pairs(size: int, width: int, near_fn, hit_fn) -> None:
         """Mark the positions not yet blocked that ``hit_fn`` finds touching one of ``size``
-        obstacles, among the (position, obstacle) pairs ``near_fn`` lets through."""
+        obstacles (``width`` numbers per pair), among the (position, obstacle) pairs
+        ``near_fn`` lets through: obstacle by obstacle for many positions, else in blocks of
+        obstacles of at most ROBOT_TEST_BLOCK_ELEMENTS pair numbers."""
         todo = np.flatnonzero(~blocked)
         if not size or not len(todo):
             return
-        step = max(1, ROBOT_TEST_BLOCK_PAIRS // len(todo))
+        if len(todo) > ROBOT_TEST_MANY_POINTS:
+            for obstacle in range(size):
+                near = near_fn(centres[todo], slice(obstacle, obstacle + 1))[:, 0]
+                if np.any(near):
+                    hit = hit_fn(centres[todo[near]], obstacle)
+                    blocked[todo[near][hit]] = True
+                    todo = todo[~blocked[todo]]
+            return
+        step = max(1, ROBOT_TEST_BLOCK_ELEMENTS // (len(todo) * width))
         for first in range(0, size, step):
             part = slice(first, min(first + step, size))
             rows, kept = np.nonzero(near_fn(centres[todo], part))
@@ -356,7 +367,7 @@ def robot_blocked(
             closest = np.clip(local, -half, half)
             return np.sum((local - closest) ** 2, axis=1) <= sphere_radius[which] ** 2
 
-        pairs(len(sphere_radius), lambda at, part: np.all(
+        pairs(len(sphere_radius), 3, lambda at, part: np.all(
             np.abs(at[:, None] - sphere_centre[part]) <= sphere_radius[part, None] + extent,
             axis=2), sphere_hit)  # fmt: skip
     if uprights is not None:
@@ -368,7 +379,7 @@ def robot_blocked(
             disk = np.sum((local[:, :2] - closest) ** 2, axis=1) <= cylinder_size[which, 0] ** 2
             return disk & (np.abs(local[:, 2]) <= half[2] + cylinder_size[which, 2])
 
-        pairs(len(cylinder_size), lambda at, part: np.all(
+        pairs(len(cylinder_size), 3, lambda at, part: np.all(
             np.abs(at[:, None] - cylinder_centre[part]) <= cylinder_size[part] + extent,
             axis=2), upright_hit)  # fmt: skip
     tol = SAT_TOLERANCE_M
@@ -379,22 +390,33 @@ def robot_blocked(
         box_low, box_high = corner_low - extent - 1e-9, corner_high + extent + 1e-9
 
         def polytope_hit(at, which, axes=axes, low=low, high=high):
-            along = np.einsum("pd,pkd->pk", at, axes[which])
+            """which: one obstacle (int) for all of ``at``, or one per row (int array)."""
+            along = (at @ axes[which].T if np.ndim(which) == 0
+                     else np.einsum("pd,pkd->pk", at, axes[which]))  # fmt: skip
             return np.all((along >= low[which]) & (along <= high[which]), axis=1)
 
-        pairs(len(axes), lambda at, part, box_low=box_low, box_high=box_high: np.all(
-            (at[:, None] >= box_low[part]) & (at[:, None] <= box_high[part]), axis=2),
-            polytope_hit)  # fmt: skip
+        def polytope_near(at, part, box_low=box_low, box_high=box_high):
+            return np.all((at[:, None] >= box_low[part]) & (at[:, None] <= box_high[part]),
+                          axis=2)  # fmt: skip
+
+        pairs(len(axes), 3 * axes.shape[1], polytope_near, polytope_hit)
     return blocked
 
 
-#: (id(scene), yaw) -> (scene, tests) of ``_robot_tests``, cleared when its arrays pass
-#: ROBOT_TEST_CACHE_BYTES (a mesh of 10,000 triangles keeps about 8 MB per yaw).
-_ROBOT_TESTS: dict[tuple, tuple[Scene, tuple]] = {}
+#: (id(scene), yaw) -> (scene, tests, bytes) of ``_robot_tests``, cleared when its arrays pass
+#: ROBOT_TEST_CACHE_BYTES (a mesh of 10,000 triangles keeps about 8 MB per yaw) or its entries
+#: ROBOT_TEST_CACHE_ENTRIES; ``_ROBOT_TEST_BYTES`` holds their running total.
+_ROBOT_TESTS: dict[tuple, tuple[Scene, tuple, int]] = {}
+_ROBOT_TEST_BYTES = [0]
 ROBOT_TEST_CACHE_BYTES = 256 * 2**20
-#: (position, obstacle) pairs per block of ``robot_blocked``'s tests, which bounds its
-#: temporary arrays for a large scene or mesh.
-ROBOT_TEST_BLOCK_PAIRS = 1 << 18
+ROBOT_TEST_CACHE_ENTRIES = 4096
+#: Numbers per block of ``robot_blocked``'s (position, obstacle) pairs (a pair of a polytope
+#: with K axes holds 3 K), which bounds its temporary arrays for a large scene or mesh ...
+ROBOT_TEST_BLOCK_ELEMENTS = 1 << 21
+#: ... and above this many positions the obstacles are tested one by one (one product of the
+#: positions with an obstacle's axes, without per-pair copies: 3,000 points near 16 tilted
+#: cylinders took 43 ms in blocks against 6 ms so).
+ROBOT_TEST_MANY_POINTS = 256
 
 
 def _robot_tests(scene: Scene, yaw: float, rotation: np.ndarray) -> tuple:
@@ -411,6 +433,8 @@ def _robot_tests(scene: Scene, yaw: float, rotation: np.ndarray) -> tuple:
     kept = _ROBOT_TESTS.get(key)
     if kept is not None and kept[0] is scene:
         return kept[1]
+    if kept is not None:  # a scene since collected whose id was reused
+        _ROBOT_TEST_BYTES[0] -= _ROBOT_TESTS.pop(key)[2]
     body = rotation.T  # rows = body axes in world coordinates
     sphere_list, upright_list, pieces = [], [], {}
     for obstacle in scene.obstacles:
@@ -457,11 +481,14 @@ def _robot_tests(scene: Scene, yaw: float, rotation: np.ndarray) -> tuple:
     stack = lambda rows: None if not rows else (  # noqa: E731
         np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float))
     tests = (stack(sphere_list), stack(upright_list), polytope_tests)
-    size = sum(a.nbytes for entry in polytope_tests for a in entry)
-    held = sum(sum(a.nbytes for entry in v[1][2] for a in entry) for v in _ROBOT_TESTS.values())
-    if held + size > ROBOT_TEST_CACHE_BYTES:
+    size = 1024 + sum(a.nbytes for group in (tests[0], tests[1], *polytope_tests)
+                      if group is not None for a in group)  # fmt: skip
+    if (_ROBOT_TEST_BYTES[0] + size > ROBOT_TEST_CACHE_BYTES
+            or len(_ROBOT_TESTS) >= ROBOT_TEST_CACHE_ENTRIES):
         _ROBOT_TESTS.clear()
-    _ROBOT_TESTS[key] = (scene, tests)
+        _ROBOT_TEST_BYTES[0] = 0
+    _ROBOT_TESTS[key] = (scene, tests, size)
+    _ROBOT_TEST_BYTES[0] += size
     return tests
 
 
@@ -914,7 +941,7 @@ def _align_passages(
     its centre the middle of the free interval across that axis. Where the middle third is
     straight (ALIGN_STRAIGHT_M), the points from the run's start less the robot box's reach
     along the axis (at the grid's yaws, plus ALIGN_MARGIN_M, ALIGN_STEEP_MARGIN_M for a steep
-    axis) to its end plus as much are
+    axis, or ALIGN_MARGIN_M where that longer line is blocked) to its end plus as much are
     replaced by that line, joined straight to the path before and after it over as much again:
     the robot is aligned before any part of it enters (a diagonal approach had left the
     entrance of a 6 cm opening 1.2-3.3 cm off its middle). Two passages closer than their
@@ -982,33 +1009,47 @@ def _align_passages(
                 ends_points[1] - ends_points[0])
             centre = 0.5 * (ends_points[0] + ends_points[1])
         # how far the robot box reaches along the axis from its body origin, at every grid yaw
-        margin = ALIGN_STEEP_MARGIN_M if abs(float(axis[2])) >= STEEP_AXIS_COS else ALIGN_MARGIN_M
-        reach = margin + max(
+        box_reach = max(
             float(np.abs(axis @ rotation_z(yaw)) @ half + abs(axis @ rotation_z(yaw) @ offset))
             for yaw in yaws)
+        steep = abs(float(axis[2])) >= STEEP_AXIS_COS
         t_first = float((points[run[0]] - centre) @ axis)
         t_last = float((points[run[-1]] - centre) @ axis)
-        passages.append([centre, axis, t_first, t_last, reach, run])
+        passages.append([centre, axis, t_first, t_last, box_reach, run, steep])
     if not passages:
         return None
-    # extensions before (lo) and after (hi) each run, shared with a neighbour closer than both
-    lo = [p[4] for p in passages]
-    hi = [p[4] for p in passages]
-    for k in range(len(passages) - 1):
-        (c_a, a_a, _, t_a, _, _), (c_b, a_b, t_b, _, _, _) = passages[k], passages[k + 1]
-        end_a, start_b = c_a + t_a * a_a, c_b + t_b * a_b
-        gap = max(0.0, min(float((start_b - end_a) @ a_a), float((start_b - end_a) @ a_b)))
-        if hi[k] + lo[k + 1] > gap:
-            hi[k] = lo[k + 1] = min(hi[k], lo[k + 1], 0.5 * gap)
-    lines = []  # (arc before which the path is kept, arc after which it is kept, line points)
-    for k, (centre, axis, t_first, t_last, _, run) in enumerate(passages):
-        t_lo = max(t_first - lo[k], float((points[0] - centre) @ axis) + GUIDE_SPACING_M)
-        t_hi = min(t_last + hi[k], float((points[-1] - centre) @ axis) - GUIDE_SPACING_M)
-        if t_hi <= t_lo:
-            continue
-        count = max(int(math.ceil((t_hi - t_lo) / GUIDE_SPACING_M)), 1)
-        line = centre + np.linspace(t_lo, t_hi, count + 1)[:, None] * axis
-        lines.append((arc[run[0]] - 2.0 * lo[k], arc[run[-1]] + 2.0 * hi[k], line))
+
+    def passage_lines(long: bool) -> list:
+        """(arc before which the path is kept, arc after which it is kept, line points) or
+        None per passage, steep ones extended by ALIGN_STEEP_MARGIN_M if ``long``."""
+        # extensions before (lo) and after (hi) each run, shared with a neighbour closer than
+        # both
+        lo = [p[4] + (ALIGN_STEEP_MARGIN_M if long and p[6] else ALIGN_MARGIN_M)
+              for p in passages]
+        hi = list(lo)
+        for k in range(len(passages) - 1):
+            (c_a, a_a, _, t_a, *_), (c_b, a_b, t_b, *_) = passages[k], passages[k + 1]
+            end_a, start_b = c_a + t_a * a_a, c_b + t_b * a_b
+            gap = max(0.0, min(float((start_b - end_a) @ a_a), float((start_b - end_a) @ a_b)))
+            if hi[k] + lo[k + 1] > gap:
+                hi[k] = lo[k + 1] = min(hi[k], lo[k + 1], 0.5 * gap)
+        out = []
+        for k, (centre, axis, t_first, t_last, _, run, _) in enumerate(passages):
+            t_lo = max(t_first - lo[k], float((points[0] - centre) @ axis) + GUIDE_SPACING_M)
+            t_hi = min(t_last + hi[k], float((points[-1] - centre) @ axis) - GUIDE_SPACING_M)
+            if t_hi <= t_lo:
+                out.append(None)
+                continue
+            count = max(int(math.ceil((t_hi - t_lo) / GUIDE_SPACING_M)), 1)
+            line = centre + np.linspace(t_lo, t_hi, count + 1)[:, None] * axis
+            out.append((arc[run[0]] - 2.0 * lo[k], arc[run[-1]] + 2.0 * hi[k], line))
+        return out
+
+    # a steep passage's long line that makes the path blocked falls back to the short one
+    longer, shorter = passage_lines(True), passage_lines(False)
+    fallback = {id(a): b for a, b, p in zip(longer, shorter, passages, strict=True)
+                if a is not None and b is not None and p[6]}
+    lines = [line for line in longer if line is not None]
 
     def joined(active: list) -> np.ndarray:
         inner = (arc > 0.0) & (arc < arc[-1])
@@ -1037,10 +1078,16 @@ def _align_passages(
         bad &= ~near_end
         if not np.any(bad):
             return path
-        # drop the line nearest the first blocked point (its arc along the original path)
+        # drop the line nearest the first blocked point (its arc along the original path), or
+        # shorten it if it is a steep passage's long one
         where = np.linalg.norm(points - dense[bad][0], axis=1).argmin()
         middles = [0.5 * (entry[0] + entry[1]) for entry in active]
-        active.pop(int(np.argmin(np.abs(np.asarray(middles) - arc[where]))))
+        nearest = int(np.argmin(np.abs(np.asarray(middles) - arc[where])))
+        short = fallback.pop(id(active[nearest]), None)
+        if short is not None:
+            active[nearest] = short
+        else:
+            active.pop(nearest)
     return None
 
 
