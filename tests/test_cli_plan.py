@@ -714,6 +714,21 @@ def test_the_stall_room_is_measured_where_a_diagonal_wall_is_narrowest(tmp_path)
     assert stall["room_per_side_m"] == pytest.approx(room, abs=2e-4), stall["room_per_side_m"]
     assert abs(stall["arc_length_m"] - crossing) < 0.03
     assert stall["tube_fits"] == (stall["hover_tube_m"] < stall["room_per_side_m"])
+    assert ("unlikely to pass" in stall["text"]) == (not stall["tube_fits"])
+    # tests/scenes/tight_hatch.toml: 5 cm per side in the hatch against a 4.1 cm hover tube;
+    # under 1.5 cm to spare a longer time limit is not the only advice
+    scene = load_scene(Path(__file__).parent / "scenes" / "tight_hatch.toml")
+    problem = PlanningProblem.from_scene(scene)
+    guide = problem_guide(problem)
+    below = guide.arc_length_m[np.argmin(np.abs(guide.points[:, 2] - 1.4))]
+    result = SimpleNamespace(status="timeout", stats={"sampler": {"frontier_m": below}})
+    exact = make_estimator("exact", EstimatorContext.from_scene(scene,
+                                                                system=make_quadrotor_system()))
+    stall = stall_diagnosis(problem, result, exact)
+    spare = stall["room_per_side_m"] - stall["hover_tube_m"]
+    assert stall["room_per_side_m"] == pytest.approx(0.05, abs=2e-4) and 0.0 < spare < 0.015
+    assert "to spare: a longer --time-limit may find it (with so little" in stall["text"]
+    assert "a wider opening or a narrower delta_p helps more" in stall["text"]
 
 
 def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_path) -> None:

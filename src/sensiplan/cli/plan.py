@@ -658,6 +658,12 @@ def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
     )
 
 
+#: ``stall_diagnosis``: below this spare room [m] (room per side less the hover tube) a longer
+#: time limit is not the only advice (a review's hatch with 0.9 cm to spare stalled the same at
+#: 60 and 180 s).
+STALL_LITTLE_SPARE_M = 0.015
+
+
 def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     """Where a robust planner that timed out on a guided problem stalled, and whether a tube
     fits there: the narrowest point along the guide, measured every STALL_STEP_M (exact free
@@ -747,7 +753,10 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     text += ("; a robust trajectory is unlikely to pass there: widen the opening or narrow "
              "delta_p" + (" or the events' changes." if events else ".")
              if radius >= room else
-             f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it.")
+             f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it"
+             + (" (with so little, a plan must fly that stretch nearly at rest and on its "
+                "centre line, which the tree rarely draws: a wider opening or a narrower "
+                "delta_p helps more)." if room - radius < STALL_LITTLE_SPARE_M else "."))
     return {"frontier_m": front, "guide_length_m": guide.length_m, "position_m": centre.tolist(),
             "arc_length_m": at, "room_per_side_m": room, "hover_tube_m": radius,
             "tube_fits": bool(radius < room), "text": text}
