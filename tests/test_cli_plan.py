@@ -263,6 +263,36 @@ def test_the_default_mode_also_gives_way_where_free_mode_plans_a_yaw_per_passage
         capsys.readouterr().out)
 
 
+def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, capsys) -> None:
+    """A 0.62 m hatch turned 7 deg in a slab (6 cm per side at yaw 7, 3.1 cm at yaw 0):
+    goal mode's guide at yaw 0 exists but leaves less room than the hover tube; with no yaw mode
+    chosen `plan` compares it with free mode's and plans in free mode (a review's hatch at 8 deg
+    timed out at 60 s in goal mode and planned in 0.08 s with --yaw free); a chosen mode stays."""
+    c, s_ = math.cos(math.radians(7.0)), math.sin(math.radians(7.0))
+    lines = ['name = "turned_hatch"', "[workspace]", "min = [-1.5, -1.5, 0.0]",
+             "max = [1.5, 1.5, 3.2]", "[start]", "position = [-0.9, -0.8, 0.7]", "[goal]",
+             "position = [0.9, 0.8, 2.6]"]
+    # four slab pieces around the hatch, in the frame turned by 7 deg (u along the hatch)
+    for (u, v), (hu, hv) in (((-1.41, 0.0), (1.1, 2.5)), ((1.41, 0.0), (1.1, 2.5)),
+                             ((0.0, -1.41), (0.31, 1.1)), ((0.0, 1.41), (0.31, 1.1))):
+        lines += ["[[obstacles]]", 'kind = "box"', f"center = [{c * u - s_ * v:.4f}, "
+                  f"{s_ * u + c * v:.4f}, 1.6]", f"half_extents = [{hu}, {hv}, 0.1]",
+                  "yaw_pitch_roll_deg = [7.0, 0.0, 0.0]"]
+    scene = tmp_path / "hatch.toml"
+    scene.write_text("\n".join(lines) + "\n")
+    for extra, mode in (([], "free"), (["--yaw", "goal"], "goal")):
+        out = tmp_path / f"out-{mode}"
+        main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "2", *extra,
+              "--out", str(out)])
+        result = json.loads((out / "result.json").read_text())
+        assert result["parameters"]["yaw"] == mode
+        said = [w for w in result["warnings"] if "free mode's" in w and "cm at yaw 7.0" in w]
+        assert len(said) == (mode == "free"), result["warnings"]
+    printed = capsys.readouterr()
+    assert "planning with --yaw free (pass --yaw goal to keep the goal mode)" in printed.err
+    assert "Planned with --yaw free: the default goal mode's guide path leaves" in printed.out
+
+
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:
     # The goal's box top 1 cm under the ceiling: nominally valid, but the mass uncertainty
     # moves the hovering robot by more than that, so its tube leaves the workspace.

@@ -410,8 +410,8 @@ def test_a_hatch_is_entered_upright_and_a_blocked_long_line_falls_back(beam_bott
     """tests/scenes/tight_hatch.toml (a 0.60 m hatch, axis x = 0.3, y = -0.2, the body origin in
     the slab for z in (1.56, 1.95)): the guide runs on the hatch's axis through the slab and
     ALIGN_STEEP_MARGIN_M below it, so the robot climbs into it upright. With a beam 0.4 m above
-    the slab the long line is blocked, and the short one of level openings is kept (a review:
-    the whole alignment had been dropped, 14 mm off the axis in the hatch)."""
+    the slab the long line is blocked, and a shorter one is kept (a review: the whole alignment
+    had been dropped, 14 mm off the axis in the hatch)."""
     import tomllib
 
     from sensiplan.planners.guide import ALIGN_STEEP_MARGIN_M, guide_path
@@ -429,5 +429,7 @@ def test_a_hatch_is_entered_upright_and_a_blocked_long_line_falls_back(beam_bott
     approach = (z > 1.56 - ALIGN_STEEP_MARGIN_M + 0.05) & (z <= 1.56)
     if beam_bottom is None:  # straight up from 0.3 m below the box's first contact
         assert approach.sum() >= 4 and np.max(off[approach]) < 1e-3
-    else:
-        assert np.max(off[approach]) > 0.01, "the long line was not kept"
+    else:  # a shorter line (ALIGN_STEEP_FALLBACK_M) fits under the beam
+        assert not robot_blocked(scene, guide.points, 0.0).any()
+        top = z[(off < 1e-3) & (z > 1.95)]
+        assert len(top) and top.max() < beam_bottom - 0.04 + 1e-9  # the box top below the beam

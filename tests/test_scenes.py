@@ -452,3 +452,19 @@ def test_a_local_file_named_like_a_builtin_scene_is_not_silently_shadowed(tmp_pa
         load_scene("./window")
     (tmp_path / "window").unlink()
     assert load_scene("window").name == "window"
+
+
+def test_a_robot_box_of_its_own_size_is_centred_on_the_body_origin():
+    """[robot] with half_extents and no center: the box is centred on the body origin (the
+    reference body's 5.5 cm offset had put a 12 cm drone's box below its body origin); with no
+    half_extents the reference body's centre stays, and a given centre is kept."""
+    base = {"name": "x", "workspace": {"min": [0, 0, 0], "max": [2, 2, 2]},
+            "start": {"position": [0.5, 0.5, 1.0]}, "goal": {"position": [1.5, 1.5, 1.0]}}
+    own = scene_from_dict({**base, "robot": {"half_extents": [0.06, 0.06, 0.025]}}, "x.toml")
+    assert np.array_equal(own.robot.center, [0.0, 0.0, 0.0])
+    kept = scene_from_dict({**base, "robot": {"half_extents": [0.06, 0.06, 0.025],
+                                              "center": [0.0, 0.0, -0.01]}}, "x.toml")
+    assert np.array_equal(kept.robot.center, [0.0, 0.0, -0.01])
+    for robot in ({}, {"perch_tip": [0.1, 0.0, 0.0]}):
+        default = scene_from_dict({**base, "robot": robot} if robot else base, "x.toml")
+        assert np.array_equal(default.robot.center, [0.0, 0.0, -0.055])

@@ -418,8 +418,11 @@ def run(args: argparse.Namespace) -> int:
     from sensiplan.experiments.benchmark import judge_plan, plan_once, warm_up
     from sensiplan.planners import PlanningProblem
     from sensiplan.planners.sampling import (
+        ALIGNED_ENOUGH_ROOM_M,
+        ALIGNED_PREFERENCE_M,
         CLOSED_REASON,
-        free_mode_guide_yaw,
+        free_mode_yaw_plan,
+        guide_room_m,
         problem_guide,
         proven_closed,
     )
@@ -484,6 +487,19 @@ def run(args: argparse.Namespace) -> int:
     guide_s = time.perf_counter() - guide_started
     other_yaw = None
     free_found = None  # in goal or fixed mode without a guide: free mode's search found one
+    switched = None  # why the default yaw mode gave way to free mode
+    default_mode = args.yaw is None and scene.yaw_mode is None
+
+    def free_copy() -> Any:
+        """The problem in free mode, sharing the guides found so far (``problem.cache``)."""
+        return dataclasses.replace(PlanningProblem.from_scene(
+            scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering, yaw="free",
+            sampling=args.sampling), cache=problem.cache)
+
+    def where_free(plan_yaw: tuple[float, bool]) -> str:
+        return ("with a yaw per passage" if plan_yaw[1] else
+                f"at yaw {_wrapped_deg(plan_yaw[0]):.1f} deg")
+
     if no_guide and proven_closed(problem):
         guide_s = time.perf_counter() - guide_started
         warnings.append(f"{CLOSED_REASON}; the planner stops at once")
@@ -493,16 +509,15 @@ def run(args: argparse.Namespace) -> int:
         # A goal or fixed yaw may be what blocks (a wall at 30 deg): free mode's own search
         # (a yaw held between two turns, or a yaw per passage) says whether a turn passes.
         if problem.yaw in ("goal", "fixed"):
-            free_problem = dataclasses.replace(PlanningProblem.from_scene(
-                scene, jerk_max=parse_jerk_max(args.jerk_max), steering=args.steering,
-                yaw="free", sampling=args.sampling), cache=problem.cache)
-            free_found = problem_guide(free_problem) is not None
-            other_yaw = free_mode_guide_yaw(problem) if free_found else None
-            where = ("at yaw " + f"{_wrapped_deg(other_yaw):.1f} deg" if other_yaw is not None
-                     else "with a yaw per passage")
-            if free_found and args.yaw is None and scene.yaw_mode is None:
-                # The default mode, not the user's choice, is what blocks: plan in free mode
-                # (the guides found so far are shared through the cache).
+            free_problem = free_copy()
+            plan_yaw = free_mode_yaw_plan(free_problem)
+            free_found = plan_yaw is not None
+            where = where_free(plan_yaw) if free_found else ""
+            other_yaw = plan_yaw[0] if free_found and not plan_yaw[1] else None
+            if free_found and default_mode:
+                # The default mode, not the user's choice, is what blocks: plan in free mode.
+                switched = (f"the default {problem.yaw} mode finds no guide path for the robot "
+                            f"box, free mode's search finds one {where}")
                 warnings.append(
                     "the guide search found no free path for the robot box at the yaws the "
                     f"default {problem.yaw} mode allows, but free mode's search finds one "
@@ -527,6 +542,25 @@ def run(args: argparse.Namespace) -> int:
                 + "; the planner searches without a guide until its limit")
             status.done()
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+    elif (guided and default_mode and problem.yaw in ("goal", "fixed")
+          and aligned_yaw_hint(problem) is not None):
+        # Rotated obstacles at yaws the default mode does not hold (a hatch turned 8 deg): its
+        # guide may pass with less room than free mode's, which turns square to them.
+        room = guide_room_m(problem)
+        if room is not None and room < ALIGNED_ENOUGH_ROOM_M:
+            free_problem = free_copy()
+            free_room = guide_room_m(free_problem)
+            if free_room is not None and free_room >= room + ALIGNED_PREFERENCE_M:
+                where = where_free(free_mode_yaw_plan(free_problem))
+                switched = (f"the default {problem.yaw} mode's guide path leaves the robot box "
+                            f"{100 * room:.1f} cm of room at its narrowest point, free mode's "
+                            f"{100 * free_room:.1f} cm {where}")
+                warnings.append(f"{switched}: planning with --yaw free (pass --yaw "
+                                f"{problem.yaw} to keep the {problem.yaw} mode)")
+                status.done()
+                print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
+                problem = free_problem
+        guide_s = time.perf_counter() - guide_started
     if exact is not None and args.steering == "ruckig":
         at_s = direct_edge_input_failure(exact, problem)
         if at_s is not None:
@@ -585,7 +619,8 @@ def run(args: argparse.Namespace) -> int:
         error = np.linalg.norm(np.asarray(tubes.q)[:, 0:3] - result.trajectory.position, axis=1)
         payload["nominal_tracking_error_max_m"] = float(np.max(error))
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
-    hint = aligned_yaw_hint(problem) if result.status == "timeout" and not free_found else None
+    # (not where free mode's search ran and found no guide either: it would contradict that)
+    hint = aligned_yaw_hint(problem) if result.status == "timeout" and free_found is None else None
     if hint is not None:
         warnings.append(hint)
     write_json_atomic(out_dir / "result.json", payload)
@@ -596,6 +631,8 @@ def run(args: argparse.Namespace) -> int:
         summary = f"{summary} {stall['text']}"
     if hint is not None:
         summary = f"{summary} {hint}"
+    if switched is not None:
+        summary = f"{summary} Planned with --yaw free: {switched}."
     print(summary)
     return 0 if result.solved else 1
 
@@ -638,6 +675,8 @@ GOAL_HOVER_S = 2.0
 
 #: ``stall_diagnosis``: how far past the tree's frontier along the guide it looks [m].
 STALL_LOOKAHEAD_M = 0.6
+#: ``stall_diagnosis``: the turns of the axes across the path it measures along [rad].
+STALL_SPINS_RAD = (0.0, math.pi / 8, math.pi / 4, 3 * math.pi / 8)
 #: ``stall_diagnosis``: the spacing of the points it measures along the guide [m].
 STALL_STEP_M = 0.005
 #: ``stall_diagnosis``: how finely it finds each end of the room [m] (the 2.5 mm search steps
@@ -717,13 +756,16 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
 
     candidates = []  # (room per side [m], axis, centre, arc length) of each closed interval
     for point, tangent, at in zip(points, tangents, at_arc, strict=True):
-        axes, ends = free_interval_across(problem.scene, point, tangent / np.linalg.norm(tangent),
-                                          yaws_at(float(at)), reach_m, step_m,
-                                          resolution_m=STALL_RESOLUTION_M)  # fmt: skip
-        centre = interval_middle(point, axes, ends)
-        for k in range(2):
-            if np.all(ends[k] < reach_m - 1e-12):  # open on a side: no narrow interval there
-                candidates.append((float(0.5 * ends[k].sum()), axes[k], centre, float(at)))
+        # across axes turned about the path too: a hole turned in a slab is narrowest square
+        # to its sides (a review's 45 deg hole read 4.2 cm of room along x and y for 3.0 cm)
+        for spin in STALL_SPINS_RAD:
+            axes, ends = free_interval_across(
+                problem.scene, point, tangent / np.linalg.norm(tangent), yaws_at(float(at)),
+                reach_m, step_m, resolution_m=STALL_RESOLUTION_M, spin_rad=spin)
+            centre = interval_middle(point, axes, ends)
+            for k in range(2):
+                if np.all(ends[k] < reach_m - 1e-12):  # open on a side: no narrow interval
+                    candidates.append((float(0.5 * ends[k].sum()), axes[k], centre, float(at)))
     if not candidates:
         return None
 
@@ -732,8 +774,10 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
                 for yaw in yaws_at(at)]
 
     def reach_along(tubes: list[np.ndarray], axis: np.ndarray) -> float:
-        # projected on the axis (sum_i |a_i| r_i), at the grid yaw where it is smallest
-        return min(float(np.max(r @ np.abs(axis))) for r in tubes)
+        # along the axis, the support sqrt(sum_i (a_i r_i)^2) of the ellipsoid with the tube's
+        # radii as semi-axes (r_i itself on a world axis; the box bound sum_i |a_i| r_i would
+        # read sqrt(2) r across a hole turned 45 deg), at the grid yaw where it is smallest
+        return min(float(np.max(np.sqrt((r**2) @ (axis**2)))) for r in tubes)
 
     # The spare room decides, on both axes across the path: the narrower axis can hold the
     # smaller tube (a review: z with 4.0 cm of room and a 3.0 cm tube was reported, y with 4.0
@@ -932,7 +976,7 @@ def _summary(
 ) -> str:
     """The one-line summary; where the yaw mode found no guide, ``free_found``: whether free
     mode's search found one, ``passing_yaw`` [rad]: the yaw it holds at the guide's narrowest
-    point (``free_mode_guide_yaw``; None for a yaw per passage); ``verification_s``: the Monte
+    point (``free_mode_yaw_plan``; None for a yaw per passage); ``verification_s``: the Monte
     Carlo verdict's time [s]."""
     head = f"{planner_name} on scene {scene.name} (seed {args.seed}): "
     if not result.solved:
@@ -1020,7 +1064,8 @@ def _tube_note(planner_name: str, verdict: dict, tubes: str = "exact") -> str:
     return (" The ellipsoid tubes (paper eq. 4) bound the deviations of parameters inside the "
             "ellipsoid inscribed in the delta_p box, and the verdict draws from the whole box"
             f"{share}: {remedy} plans with tubes over the box (larger, so tight "
-            "openings may not fit); --mc-sampling ellipsoid verifies against the ellipsoid.")
+            "openings may not fit; both are first-order bounds, so a run may still leave "
+            "them); --mc-sampling ellipsoid verifies against the ellipsoid.")
 
 
 def _nominal_note(planner_name: str, verdict: dict) -> str:

@@ -803,6 +803,7 @@ def _closed(ends: np.ndarray, reach_m: float) -> bool:
 def free_interval_across(
     scene: Scene, point: np.ndarray, tangent: np.ndarray, yaws: tuple[float, ...],
     reach_m: float = 0.4, step_m: float = 0.0025, resolution_m: float | None = None,
+    spin_rad: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The robot box's free interval across a path at ``point`` (3,) [m] with unit ``tangent``:
     (axes (2, 3), ends (2, 2) [m]), for each of the two perpendicular axes
@@ -811,11 +812,15 @@ def free_interval_across(
     reach_m; 0 when the first step is blocked). The interval of the second axis is taken from
     the first axis's middle, as the guide centring moves the point there. resolution_m: each
     blocked end is then bisected between its last free step and the first blocked one down to
-    this [m] (the steps alone read up to step_m short)."""
+    this [m] (the steps alone read up to step_m short). spin_rad: both axes turned about the
+    tangent by this [rad] (an opening turned about the path's axis, a hole turned 45 deg in a
+    slab, reads sqrt(2) x its room along axes that are not square to it)."""
     steps = np.arange(1, int(reach_m / step_m) + 1) * step_m
     blocked = lambda positions: _blocked_at_any_yaw(scene, positions, yaws, 0.0)  # noqa: E731
     point = np.asarray(point, float).copy()
-    axes = np.stack(_perpendicular_axes(np.asarray(tangent, float)))
+    first, second = _perpendicular_axes(np.asarray(tangent, float))
+    c, s_ = math.cos(spin_rad), math.sin(spin_rad)
+    axes = np.stack([c * first + s_ * second, c * second - s_ * first])
     ends = np.zeros((2, 2))
     for k, axis in enumerate(axes):
         for j, sign in enumerate((1.0, -1.0)):
@@ -916,6 +921,9 @@ ALIGN_MARGIN_M = 0.05
 #: hole with 5 cm per side timed out with 0.05 m and planned at once with 0.3 m).
 ALIGN_STEEP_MARGIN_M = 0.3
 STEEP_AXIS_COS = math.cos(math.radians(45.0))
+#: ... and where that line makes the path blocked (a beam over the hatch), the margins tried
+#: after it, down to the level openings' [m].
+ALIGN_STEEP_FALLBACK_M = (ALIGN_STEEP_MARGIN_M, 0.2, 0.1, ALIGN_MARGIN_M)
 #: The ends of the free intervals that centre a passage's line are bisected to this [m] (the
 #: 2.5 mm steps alone, over probes 1 cm apart in a thin wall, tilt the line by up to 0.1 rad).
 ALIGN_RESOLUTION_M = 1e-4
@@ -941,7 +949,8 @@ def _align_passages(
     its centre the middle of the free interval across that axis. Where the middle third is
     straight (ALIGN_STRAIGHT_M), the points from the run's start less the robot box's reach
     along the axis (at the grid's yaws, plus ALIGN_MARGIN_M, ALIGN_STEEP_MARGIN_M for a steep
-    axis, or ALIGN_MARGIN_M where that longer line is blocked) to its end plus as much are
+    axis, or the next of ALIGN_STEEP_FALLBACK_M where that line is blocked) to its end plus as
+    much are
     replaced by that line, joined straight to the path before and after it over as much again:
     the robot is aligned before any part of it enters (a diagonal approach had left the
     entrance of a 6 cm opening 1.2-3.3 cm off its middle). Two passages closer than their
@@ -1019,13 +1028,12 @@ def _align_passages(
     if not passages:
         return None
 
-    def passage_lines(long: bool) -> list:
+    def passage_lines(steep_margin: float) -> list:
         """(arc before which the path is kept, arc after which it is kept, line points) or
-        None per passage, steep ones extended by ALIGN_STEEP_MARGIN_M if ``long``."""
+        None per passage, steep ones extended by ``steep_margin`` [m]."""
         # extensions before (lo) and after (hi) each run, shared with a neighbour closer than
         # both
-        lo = [p[4] + (ALIGN_STEEP_MARGIN_M if long and p[6] else ALIGN_MARGIN_M)
-              for p in passages]
+        lo = [p[4] + (steep_margin if p[6] else ALIGN_MARGIN_M) for p in passages]
         hi = list(lo)
         for k in range(len(passages) - 1):
             (c_a, a_a, _, t_a, *_), (c_b, a_b, t_b, *_) = passages[k], passages[k + 1]
@@ -1045,11 +1053,13 @@ def _align_passages(
             out.append((arc[run[0]] - 2.0 * lo[k], arc[run[-1]] + 2.0 * hi[k], line))
         return out
 
-    # a steep passage's long line that makes the path blocked falls back to the short one
-    longer, shorter = passage_lines(True), passage_lines(False)
-    fallback = {id(a): b for a, b, p in zip(longer, shorter, passages, strict=True)
-                if a is not None and b is not None and p[6]}
-    lines = [line for line in longer if line is not None]
+    # a steep passage's long line that makes the path blocked falls back to shorter ones
+    variants = [passage_lines(m) for m in ALIGN_STEEP_FALLBACK_M]
+    fallback = {}
+    for k, passage in enumerate(passages):
+        chain = [v[k] for v in variants if v[k] is not None] if passage[6] else []
+        fallback.update({id(a): b for a, b in zip(chain[:-1], chain[1:], strict=True)})
+    lines = [line for line in variants[0] if line is not None]
 
     def joined(active: list) -> np.ndarray:
         inner = (arc > 0.0) & (arc < arc[-1])

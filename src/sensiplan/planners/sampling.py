@@ -554,6 +554,48 @@ def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     return None if placed is None else placed[1]
 
 
+def guide_room_m(problem: Any) -> float | None:
+    """The robot box's room [m] (``_guide_room_m``) along the problem's guide at the yaws its
+    mode gives the guide: free mode's yaw plan, goal mode's turn (placed, or with the
+    progress), the start yaw in fixed mode; None without a guide or in velocity mode (its yaw
+    follows the travel direction)."""
+    guide = problem_guide(problem)
+    if guide is None or problem.yaw == "velocity":
+        return None
+    start_yaw = float(problem.start.vector[3])
+    if problem.yaw == "free":
+        schedule = _free_mode_guide(problem)[1]
+    elif problem.yaw == "goal":
+        turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+        placed = turn_schedule(problem)
+        at, fraction = placed if placed is not None else (np.array([0.0, 1.0]),
+                                                          np.array([0.0, 1.0]))
+        schedule = (at, turn * np.asarray(fraction))
+    else:
+        schedule = None
+    return _scheduled_room_m(problem.scene, guide, start_yaw, schedule)
+
+
+def free_mode_yaw_plan(problem: Any) -> tuple[float, bool] | None:
+    """For a ``free`` problem with a guide: (the yaw [rad] its yaw plan holds at the guide's
+    narrowest point, whether the plan holds different yaws in different narrow stretches of
+    the guide (clearance below NARROW_OPEN_M; compared at each stretch's narrowest point, to
+    0.5 deg): a yaw per passage); None without a guide."""
+    placed = _free_mode_guide(problem)
+    if placed is None:
+        return None
+    guide, schedule = placed
+    yaws = _scheduled_yaws(guide, float(problem.start.vector[3]), schedule)
+    clearance = np.asarray(guide.clearance_m)
+    narrow = clearance < NARROW_OPEN_M
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], narrow.astype(int), [0]])))
+    held = set()
+    for first, stop in zip(edges[::2], edges[1::2], strict=True):
+        at = first + int(np.argmin(clearance[first:stop]))
+        held.add(round(float(np.degrees(wrap_angle(yaws[at]))) * 2.0) / 2.0)
+    return float(yaws[int(np.argmin(clearance))]), len(held) > 1
+
+
 #: ``free`` mode: a guide at an aligned yaw (``aligned_yaws``) replaces the one at the start
 #: yaw when its narrowest point has at least this much more room [m]
 #: (``tests/scenes/slightly_rotated_wall.toml``: 3.7 cm per side at the start yaw, 6.5 cm at

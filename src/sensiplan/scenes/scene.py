@@ -248,6 +248,15 @@ class RobotSpec(_Strict):
     center: Point3 = list(DEFAULT_ROBOT_CENTER)
     perch_tip: Point3 | None = None
 
+    @model_validator(mode="after")
+    def _centre_of_own_box(self):
+        # The default centre offset is the reference body's (its box hangs 5.5 cm below the
+        # body origin); a box of the user's own size without a centre is centred on the body
+        # origin (a 12 cm drone's box had sat 3-8 cm below it, not containing it).
+        if "half_extents" in self.model_fields_set and "center" not in self.model_fields_set:
+            self.center = [0.0, 0.0, 0.0]
+        return self
+
 
 class StateSpec(_Strict):
     position: Point3
