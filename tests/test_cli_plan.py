@@ -223,6 +223,20 @@ def test_the_default_goal_mode_gives_way_to_free_mode_where_only_a_turn_passes(
     assert f"{result['verification_time_s']:.1f} s of verification)" in printed.out
 
 
+def _plan_with_and_without_a_mode(scene: Path, tmp_path: Path) -> list[tuple[str, list]]:
+    """(yaw mode recorded, warnings) of two 2-iteration rrt plans of ``scene``: with no yaw
+    mode chosen (which must become free) and with --yaw goal (which must stay)."""
+    out = []
+    for extra, mode in (([], "free"), (["--yaw", "goal"], "goal")):
+        folder = tmp_path / f"out-{mode}"
+        main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "2", *extra,
+              "--out", str(folder)])
+        result = json.loads((folder / "result.json").read_text())
+        assert result["parameters"]["yaw"] == mode
+        out.append((mode, result["warnings"]))
+    return out
+
+
 def test_the_default_mode_also_gives_way_where_free_mode_plans_a_yaw_per_passage(
     tmp_path, capsys
 ) -> None:
@@ -250,14 +264,9 @@ def test_the_default_mode_also_gives_way_where_free_mode_plans_a_yaw_per_passage
                                                       if k != "kind"]
     scene = tmp_path / "walls.toml"
     scene.write_text("\n".join(lines).replace("'", '"') + "\n")
-    for extra, mode in (([], "free"), (["--yaw", "goal"], "goal")):
-        out = tmp_path / f"out-{mode}"
-        main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "2", *extra,
-              "--out", str(out)])
-        result = json.loads((out / "result.json").read_text())
-        assert result["parameters"]["yaw"] == mode
-        said = [w for w in result["warnings"] if "with a yaw per passage" in w]
-        assert len(said) == 1, result["warnings"]
+    for mode, warnings in _plan_with_and_without_a_mode(scene, tmp_path):
+        said = [w for w in warnings if "with a yaw per passage" in w]
+        assert len(said) == 1, warnings
         assert ("planning with --yaw free" in said[0]) == (mode == "free")
     assert "found one with a yaw per passage: --yaw free plans through it" in (
         capsys.readouterr().out)
@@ -280,14 +289,9 @@ def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, caps
                   "yaw_pitch_roll_deg = [7.0, 0.0, 0.0]"]
     scene = tmp_path / "hatch.toml"
     scene.write_text("\n".join(lines) + "\n")
-    for extra, mode in (([], "free"), (["--yaw", "goal"], "goal")):
-        out = tmp_path / f"out-{mode}"
-        main(["plan", str(scene), "--planner", "rrt", "--max-iterations", "2", *extra,
-              "--out", str(out)])
-        result = json.loads((out / "result.json").read_text())
-        assert result["parameters"]["yaw"] == mode
-        said = [w for w in result["warnings"] if "free mode's" in w and "cm at yaw 7.0" in w]
-        assert len(said) == (mode == "free"), result["warnings"]
+    for mode, warnings in _plan_with_and_without_a_mode(scene, tmp_path):
+        said = [w for w in warnings if "free mode's" in w and "cm at yaw 7.0" in w]
+        assert len(said) == (mode == "free"), warnings
     printed = capsys.readouterr()
     assert "planning with --yaw free (pass --yaw goal to keep the goal mode)" in printed.err
     assert "Planned with --yaw free: the default goal mode's guide path leaves" in printed.out
