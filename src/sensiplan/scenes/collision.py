@@ -573,6 +573,12 @@ _PADDING_ROWS = {
 }
 
 
+#: ``_near_world`` leaves a world of at most this many padded boxes, spheres and cylinders
+#: (and at most 64 mesh triangles) whole: each culled size compiles the check once (`window`,
+#: 8 padded boxes, had compiled a 4-box program too).
+BROAD_PHASE_MIN_OBSTACLES = 16
+
+
 def _near_world(world: WorldArrays, positions, rotations, radii, body_growth=None):
     """``world`` with only the obstacles that may touch a pose of the chunk: a broad phase for
     the (poses, obstacles) tests. An obstacle is kept when its bounding box (boxes, spheres and
@@ -583,6 +589,10 @@ def _near_world(world: WorldArrays, positions, rotations, radii, body_growth=Non
     from everything runs the smallest program. The closed meshes' inside test keeps every
     triangle (it needs the whole surface). The poses are rows of the padded chunk, so a
     trajectory checked in time order (``monte_carlo_verdict``) culls most of a large scene."""
+    solids = sum(getattr(world, name).shape[0]
+                 for name in ("box_valid", "sphere_valid", "cylinder_valid"))
+    if solids <= BROAD_PHASE_MIN_OBSTACLES and world.triangle_valid.shape[0] <= 64:
+        return world  # too few to pay for the culled sizes' own compilations
     # world radii r grow each body half extent by sum_j |R_ji| r_j <= |r|
     grow = np.max(np.linalg.norm(radii, axis=1), initial=0.0) + (
         0.0 if body_growth is None else np.max(np.abs(body_growth), initial=0.0))
