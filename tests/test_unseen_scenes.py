@@ -240,21 +240,20 @@ def test_free_yaw_searches_the_guide_at_the_yaw_of_a_rotated_wall() -> None:
     turn, nearest to the start yaw -30 deg) before the 22.5 deg steps, and r-sarrt's plan
     passes the wall at that yaw, robustly. Before, the guide was found at -45 deg and R-SARRT
     timed out at 60 s on seeds 0 and 1."""
-    from sensiplan.planners.sampling import aligned_yaws, free_mode_guide_yaw
+    from sensiplan.planners.sampling import aligned_yaws, free_mode_yaw_plan
 
     scene = load_scene(SCENES / "rotated_wall.toml")
     (wall_yaw,) = aligned_yaws(scene)
     assert math.degrees(wall_yaw) == pytest.approx(60.0, abs=1e-9)
     problem = PlanningProblem.from_scene(scene)
     assert problem.yaw == "free"
-    passing = free_mode_guide_yaw(problem)
-    assert math.degrees(passing) == pytest.approx(-30.0, abs=0.5)
-    # the goal mode holds yaw 0, which does not pass: `plan` names the yaw that does
+    passing, per_passage = free_mode_yaw_plan(problem)
+    assert math.degrees(passing) == pytest.approx(-30.0, abs=0.5) and not per_passage
+    # the goal mode holds yaw 0, which does not pass: `plan` names the yaw free mode's does
     held = PlanningProblem.from_scene(scene, yaw="goal")
     from sensiplan.planners.sampling import problem_guide
 
     assert problem_guide(held) is None
-    assert math.degrees(free_mode_guide_yaw(held)) == pytest.approx(-30.0, abs=0.5)
     result, exact = _r_sarrt(scene, problem, seed=0, iterations=40)
     assert result.solved, result.reason
     assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"

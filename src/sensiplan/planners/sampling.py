@@ -1018,22 +1018,6 @@ def _passage_schedule(
     return np.asarray(at), np.asarray(offset), held
 
 
-def free_mode_guide_yaw(problem: Any) -> float | None:
-    """The yaw [rad] at which ``free`` mode's guide search (``_free_yaw_guide``: the goal yaw,
-    the scene's aligned yaws, steps of 22.5 deg) finds a guide with room for its turns, held
-    at the guide's narrowest point; None if it finds none. For a ``goal`` or ``fixed`` problem
-    without a guide it tells the user which yaw an opening needs (``sensiplan plan``)."""
-    if problem.scene is None or problem.sampling is None or not problem.sampling.guide:
-        return None
-    placed = _free_yaw_guide(problem)
-    if placed is None:
-        return None
-    guide, (at, offset) = placed
-    narrowest = int(np.argmin(guide.clearance_m))
-    progress = float(guide.arc_length_m[narrowest]) / max(float(guide.length_m), 1e-9)
-    return float(problem.start.vector[3]) + float(np.interp(progress, at, offset))
-
-
 def _goal_yaw_offsets(
     start_yaw: float, turn: float, aligned: tuple[float, ...] = ()
 ) -> list[float]:
