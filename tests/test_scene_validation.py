@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sensiplan.cli import main
-from sensiplan.dynamics.quadrotor import make_quadrotor_system
+from sensiplan.dynamics.quadrotor import ARM_LENGTH_M, make_quadrotor_system
 from sensiplan.scenes import BUILTIN_SCENES, SceneError, load_scene, scene_from_dict
 from sensiplan.scenes.scene import MAX_ANGLE_DEG, MAX_COORDINATE_M, check_scene_parameters
 
@@ -109,8 +109,35 @@ def test_quadrotor_declares_mass_and_inertias_positive():
     assert bounds is not None and bounds.shape == (system.param_dim,)
     by_name = dict(zip(system.param_names, bounds, strict=True))
     assert by_name["m"] == 0 and by_name["J_x"] == by_name["J_y"] == by_name["J_z"] == 0
-    assert by_name["x_cx"] == by_name["x_cy"] == -np.inf
+    assert by_name["x_cx"] == by_name["x_cy"] == -ARM_LENGTH_M
+    upper = dict(zip(system.param_names, system.param_upper_bounds, strict=True))
+    assert upper["x_cx"] == upper["x_cy"] == ARM_LENGTH_M and upper["m"] == np.inf
     assert system.parameter_bound_violation(system.delta_p) is None
+
+
+def test_a_centre_of_mass_box_beyond_the_rotor_arms_is_refused(tmp_path, capsys):
+    """A CoM half-range that puts the centre of mass outside the rotor arms (a review gave
+    5 m and 1e308 m: accepted, then a timeout blaming the goal) is refused before any work,
+    by ``plan`` (one line naming the scene field, exit 2) and by ``simulate --delta-p``; an
+    event pushing the CoM out is refused at the box corner nominal + delta_p with it."""
+    text = (resources.files("sensiplan.scenes") / "builtin" / "window.toml").read_text()
+    (tmp_path / "com.toml").write_text(
+        text + "\n[overrides]\ndelta_p = [0.07, 5.0, 0.03, 0.0015, 0.0015, 0.0007]\n")
+    capsys.readouterr()
+    code = main(["plan", str(tmp_path / "com.toml"), "--out", str(tmp_path / "o"),
+                 "--max-iterations", "1"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err, err
+    assert "com.toml: overrides.delta_p: the true x_cx reaches -5 (box corner nominal - " \
+           "delta_p); it must stay above -0.23" in err, err
+    assert not (tmp_path / "o").exists()
+    system = make_quadrotor_system()
+    scene = _event_scene(tmp_path, [[0.0, 0.0, 0.25, 0, 0, 0]])
+    with pytest.raises(SceneError) as info:
+        check_scene_parameters(scene, system, system.delta_p)
+    message = str(info.value)
+    assert "events[0].delta_param: the true x_cy reaches 0.28 (box corner nominal + delta_p " \
+           "plus the increases of events[0]); it must stay below 0.23" in message, message
 
 
 def test_an_event_that_makes_the_mass_negative_is_refused(tmp_path):
@@ -138,9 +165,12 @@ def test_events_are_checked_cumulatively_in_order(tmp_path):
     # a drop that leaves the mass positive is fine
     fine = _event_scene(tmp_path, [[0.5, 0, 0, 0, 0, 0], [-1.0, 0, 0, 0, 0, 0]])
     check_scene_parameters(fine, system, system.delta_p)
-    # the centre-of-mass offsets have no bound
-    check_scene_parameters(_event_scene(tmp_path, [[0, -5.0, 5.0, 0, 0, 0]]), system,
+    # the centre of mass may move anywhere inside the rotor arms (0.23 m), not beyond
+    check_scene_parameters(_event_scene(tmp_path, [[0, -0.15, 0.15, 0, 0, 0]]), system,
                            system.delta_p)  # fmt: skip
+    with pytest.raises(SceneError, match=r"the true x_cx reaches -5.03"):
+        check_scene_parameters(_event_scene(tmp_path, [[0, -5.0, 5.0, 0, 0, 0]]), system,
+                               system.delta_p)  # fmt: skip
 
 
 def test_a_delta_p_box_below_zero_mass_is_refused(tmp_path):

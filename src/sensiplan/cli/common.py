@@ -380,10 +380,9 @@ def check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -
     found = system.parameter_bound_violation(delta_p)
     if found is not None:
         _, index, value = found
-        bound = float(np.asarray(system.param_lower_bounds)[index])
+        corner, bound = system.parameter_bound_text(index, value)
         raise CliError(f"{field}: the true {system.param_names[index]} reaches {value:.6g} "
-                       f"(nominal - delta_p); it must stay above {bound:g}, "
-                       f"got {np.asarray(delta_p, float).tolist()}")
+                       f"({corner}); {bound}, got {np.asarray(delta_p, float).tolist()}")
 
 
 def check_rk4_step(system: Any, gains: np.ndarray, traj: Any, step_s: float, field: str,

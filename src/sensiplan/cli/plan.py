@@ -322,11 +322,11 @@ def build_context(scene: Any, args: argparse.Namespace) -> Any:
     found = context.system.parameter_bound_violation(context.planning_delta_p)
     if found is not None:  # the planners' box (tubes, RandUP particles) must stay physical too
         _, index, value = found
+        _, bound = context.system.parameter_bound_text(index, value)
         raise CliError(
             f"{scene.source or scene.name}: events: the planners cover the scene's box widened "
             f"by the events' changes (delta_p + {context.event_margin.tolist()}), whose corner "
-            f"takes the true {context.system.param_names[index]} to {value:.6g}; it must stay "
-            f"above {float(np.asarray(context.system.param_lower_bounds)[index]):g}"
+            f"takes the true {context.system.param_names[index]} to {value:.6g}; {bound}"
         )
     context.options["steering"] = args.steering  # the GRU refuses a card of another steering
     context.options["randup_padding_m"] = args.randup_padding

@@ -52,7 +52,11 @@ ROTOR_YAW_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
 NOMINAL_PARAMS = np.array([1.113, 0.0, 0.0, 0.015, 0.015, 0.007])
 DELTA_P = np.array([0.07 * 1.113, 0.03, 0.03, 0.1 * 0.015, 0.1 * 0.015, 0.1 * 0.007])
 # Exclusive physical lower bounds of p: mass and inertias > 0; the CoM offsets are unbounded.
-PARAM_LOWER_BOUNDS = np.array([0.0, -np.inf, -np.inf, 0.0, 0.0, 0.0])
+PARAM_LOWER_BOUNDS = np.array([0.0, -ARM_LENGTH_M, -ARM_LENGTH_M, 0.0, 0.0, 0.0])
+#: The centre of mass must stay inside the rotor arms (beyond them a rotor would have to pull
+#: down to hover); mass and inertia have no upper bound here (the input bounds refuse what
+#: the rotors cannot lift).
+PARAM_UPPER_BOUNDS = np.array([np.inf, ARM_LENGTH_M, ARM_LENGTH_M, np.inf, np.inf, np.inf])
 INPUT_MIN = np.zeros(4)
 INPUT_MAX = np.full(4, 20000.0)
 
@@ -254,5 +258,6 @@ def _build_quadrotor_system(gains, delta_p, input_min, input_max, feedforward):
         gain_names=lee.GAIN_NAMES,
         reference_features=lee.REFERENCE_FEATURES.get(feedforward),
         param_lower_bounds=PARAM_LOWER_BOUNDS.copy(),
+        param_upper_bounds=PARAM_UPPER_BOUNDS.copy(),
         input_lower_bounds=np.zeros(4),  # squared rotor speeds
     )

@@ -54,6 +54,9 @@ class ClosedLoopSystem:
         parameters (e.g. a mass must stay > 0); -inf for a parameter with no bound, None for
         none at all. ``parameter_bound_violation`` checks an uncertainty box and parameter
         changes against them, so a caller can refuse what the dynamics cannot represent.
+    param_upper_bounds (param_dim,) or None: exclusive physical upper bounds of the true
+        parameters (e.g. the quadrotor's centre of mass must stay inside its rotor arms); inf
+        for a parameter with no bound, None for none at all; checked with the lower ones.
     input_lower_bounds (input_dim,) or None: the lowest inputs the actuators can produce (e.g.
         the quadrotor's squared rotor speeds >= 0); input bounds below them are refused
         (``EstimatorContext.from_scene``), since the robust check and the verdict would then
@@ -85,6 +88,7 @@ class ClosedLoopSystem:
     reference_features: Callable | None = None
     param_lower_bounds: np.ndarray | None = None
     input_lower_bounds: np.ndarray | None = None
+    param_upper_bounds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         # a size that disagrees with the names would be broadcast or indexed silently by JAX
@@ -95,6 +99,8 @@ class ClosedLoopSystem:
             "input_min": (self.input_min, len(self.input_names), "input_names"),
             "input_max": (self.input_max, len(self.input_names), "input_names"),
             "param_lower_bounds": (self.param_lower_bounds, len(self.param_names),
+                                   "param_names"),
+            "param_upper_bounds": (self.param_upper_bounds, len(self.param_names),
                                    "param_names"),
             "input_lower_bounds": (self.input_lower_bounds, len(self.input_names),
                                    "input_names"),
@@ -135,25 +141,47 @@ class ClosedLoopSystem:
     def parameter_bound_violation(
         self, delta_p: np.ndarray, deltas: Sequence[np.ndarray] = ()
     ) -> tuple[int, int, float] | None:
-        """The first place where the lowest true parameters reach a lower bound, or None.
+        """The first place where the lowest true parameters reach a lower bound or the
+        highest an upper bound, or None.
 
         The lowest parameters are the box corner nominal_params - delta_p (the Monte Carlo draws
         reach it), then that corner plus the decreases (negative parts) of deltas[0], of
         deltas[0] and deltas[1], ...: the parameter changes can fire in any order (events at
         times in any list order, ring events when a ring is caught), so a later increase never
-        excuses a decrease. Returns (step, index, value): step -1 for the corner itself, k after
-        the decreases of deltas[0..k]; index of the parameter; the value it reaches."""
-        if self.param_lower_bounds is None:
+        excuses a decrease; the highest likewise from nominal_params + delta_p with the
+        increases. Returns (step, index, value): step -1 for the corner itself, k after the
+        changes of deltas[0..k]; index of the parameter; the value it reaches
+        (``parameter_bound_text`` says which bound)."""
+        if self.param_lower_bounds is None and self.param_upper_bounds is None:
             return None
-        bounds = np.asarray(self.param_lower_bounds, dtype=float)
-        lowest = np.asarray(self.nominal_params, float) - np.asarray(delta_p, float)
+        n = len(self.param_names)
+        lower = np.full(n, -np.inf) if self.param_lower_bounds is None else np.asarray(
+            self.param_lower_bounds, dtype=float)  # fmt: skip
+        upper = np.full(n, np.inf) if self.param_upper_bounds is None else np.asarray(
+            self.param_upper_bounds, dtype=float)  # fmt: skip
+        nominal, box = np.asarray(self.nominal_params, float), np.asarray(delta_p, float)
+        lowest, highest = nominal - box, nominal + box
         for step, delta in enumerate([np.zeros_like(lowest), *deltas]):
-            lowest = lowest + np.minimum(np.asarray(delta, dtype=float), 0.0)
-            bad = ~(lowest > bounds)  # NaN counts as a violation
-            if bad.any():
-                index = int(np.argmax(bad))
-                return step - 1, index, float(lowest[index])
+            delta = np.asarray(delta, dtype=float)
+            lowest = lowest + np.minimum(delta, 0.0)
+            highest = highest + np.maximum(delta, 0.0)
+            for values, bad in ((lowest, ~(lowest > lower)), (highest, ~(highest < upper))):
+                if bad.any():  # NaN counts as a violation
+                    index = int(np.argmax(bad))
+                    return step - 1, index, float(values[index])
         return None
+
+    def parameter_bound_text(self, index: int, value: float) -> tuple[str, str]:
+        """For a violation of ``parameter_bound_violation``: (the box corner it is at,
+        "nominal - delta_p" or "nominal + delta_p"; the bound, "it must stay above 0" or
+        "it must stay below 0.23")."""
+        lower = -np.inf if self.param_lower_bounds is None else float(
+            np.asarray(self.param_lower_bounds)[index])  # fmt: skip
+        upper = np.inf if self.param_upper_bounds is None else float(
+            np.asarray(self.param_upper_bounds)[index])  # fmt: skip
+        if not value < upper:
+            return "nominal + delta_p", f"it must stay below {upper:g}"
+        return "nominal - delta_p", f"it must stay above {lower:g}"
 
     def poses(self, q: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Positions (..., 3) and rotations (..., 3, 3) of states q (..., nq) (vmapped pose)."""

@@ -156,10 +156,10 @@ class EstimatorContext:
         found = system.parameter_bound_violation(self.planning_delta_p)
         if found is not None:
             _, index, value = found
+            _, bound = system.parameter_bound_text(index, value)
             raise ValueError(
                 f"EstimatorContext: the box delta_p + event_margin takes the true "
-                f"{system.param_names[index]} to {value:.6g}, at or below its lower bound "
-                f"{float(np.asarray(system.param_lower_bounds)[index]):g}"
+                f"{system.param_names[index]} to {value:.6g}; {bound}"
             )
 
     @classmethod
@@ -207,11 +207,11 @@ class EstimatorContext:
             found = system.parameter_bound_violation(box + margin)
         if found is not None:
             _, index, value = found
+            _, bound = system.parameter_bound_text(index, value)
             raise ValueError(
                 f"{scene.source or scene.name}: events: the planners cover the scene's box "
                 f"widened by the events' changes (delta_p + {margin.tolist()}), whose corner "
-                f"takes the true {system.param_names[index]} to {value:.6g}; it must stay "
-                f"above {float(np.asarray(system.param_lower_bounds)[index]):g}"
+                f"takes the true {system.param_names[index]} to {value:.6g}; {bound}"
             )
         gains = pick(gains, scene.gains, system.default_gains)
         if not np.all(np.isfinite(gains)):

@@ -1026,27 +1026,29 @@ def check_scene_parameters(
     ``delta_p`` is the uncertainty box in use, ``delta_p_field`` where it came from (a scene
     field or an option, for the message). Checked with
     ``system.parameter_bound_violation``: the box corner nominal - delta_p, then that corner
-    plus the decreases of every event's delta_param (events may fire in any order). Generic:
-    the bounds are the system's ``param_lower_bounds`` (nothing is checked without them)."""
+    plus the decreases of every event's delta_param (events may fire in any order), and the
+    corner nominal + delta_p with the increases. Generic: the bounds are the system's
+    ``param_lower_bounds`` and ``param_upper_bounds`` (nothing is checked without them)."""
     deltas = [event.delta_param for event in scene.events]
     found = system.parameter_bound_violation(delta_p, deltas)
     if found is None:
         return
     step, index, value = found
     name = system.param_names[index]
-    bound = float(np.asarray(system.param_lower_bounds)[index])
+    corner, bound = system.parameter_bound_text(index, value)
+    changes = "decreases" if corner.endswith("- delta_p") else "increases"
     if step < 0:
         where = delta_p_field
         got = np.asarray(delta_p, dtype=float).tolist()
-        how = "box corner nominal - delta_p"
+        how = f"box corner {corner}"
     else:
         where = f"events[{step}].delta_param"
         got = np.asarray(scene.events[step].delta_param, dtype=float).tolist()
-        how = "box corner nominal - delta_p plus the decreases of " + (
+        how = f"box corner {corner} plus the {changes} of " + (
             f"events[0..{step}]" if step else "events[0]"
         )
     prefix = "" if where.startswith("--") else f"{scene.source or '<scene>'}: "
     raise SceneError(
         f"{prefix}{where}: the true {name} reaches {value:.6g} ({how}); "
-        f"it must stay above {bound:g}, got {_format_value(got)}"
+        f"{bound}, got {_format_value(got)}"
     )

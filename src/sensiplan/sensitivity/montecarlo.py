@@ -55,10 +55,10 @@ def sample_parameters(
     found = system.parameter_bound_violation(np.asarray(system.nominal_params) - center + dp)
     if found is not None:
         _, index, value = found
+        _, bound = system.parameter_bound_text(index, value)
         raise ValueError(
             f"sample_parameters: the box reaches {system.param_names[index]} = {value:.6g}, "
-            f"at or below its physical lower bound "
-            f"{float(np.asarray(system.param_lower_bounds)[index]):g}"
+            f"outside its physical range: {bound}"
         )
     rng = np.random.default_rng(seed)
     n = int(n)
