@@ -170,8 +170,8 @@ def test_verdict_rejects_bad_arguments(system, window):
 
 def test_tube_containment_counts_boxes_inside_the_grown_nominal_box() -> None:
     """tube_containment against a hand count: unrotated robot box, tube radii 1 cm in x only;
-    runs at the nominal pose (inside, also 1e-5 m off: the RK4-step difference between the
-    tubes and the runs with zero uncertainty), 0.9 cm off in x (inside), 1.1 cm off (outside)."""
+    runs at the nominal pose (inside), 1e-5 m off (inside the tube, outside a tube of zero
+    radius: the slack is rounding only), 0.9 cm off in x (inside), 1.1 cm off (outside)."""
     from sensiplan.evaluation.verdict import CONTAINMENT_SLACK_M, tube_containment
     from sensiplan.scenes import load_scene
     from sensiplan.sensitivity import Tubes
@@ -188,9 +188,27 @@ def test_tube_containment_counts_boxes_inside_the_grown_nominal_box() -> None:
     runs = nominal[None] + offsets[:, None, None] * np.array([1.0, 0.0, 0.0])
     rotations = np.tile(np.eye(3), (4, t, 1, 1))
     finite = np.ones((4, t), bool)
-    assert 1e-5 < CONTAINMENT_SLACK_M < 1e-3
+    assert 0.0 < CONTAINMENT_SLACK_M < 1e-6
     assert tube_containment(scene, tubes, runs, rotations, finite) == 0.75
     assert tube_containment(scene, tubes, runs[3:], rotations[3:], finite[3:]) == 0.0
-    # zero radii: only the runs on the nominal pose (within the slack) are inside
+    # zero radii: only the run on the nominal pose is inside
     zero = Tubes(**{**tubes.__dict__, "r_pos": np.zeros((t, 3))})
-    assert tube_containment(scene, zero, runs, rotations, finite) == 0.5
+    assert tube_containment(scene, zero, runs, rotations, finite) == 0.25
+
+
+def test_a_robot_without_uncertainty_stays_in_its_tube_on_a_fast_flight(system, window):
+    """delta_p = 0: every run is the nominal loop, so the share inside the tubes is exactly 1,
+    also on a fast flight (4.1 m in 2 s) where the planners' 0.025 s integration of the
+    nominal loop, on which the tube was centred before, and the runs' 2.5 ms one differ by
+    more than the 2e-5 m slack it had: 0.976 (a review read 0.98 on an 8.1 s plan); with the
+    default box the same flight's runs mostly stay inside."""
+    from sensiplan.sensitivity import compute_tubes
+
+    traj = quintic_line([-2.8, -1.5, 0.5], [-0.5, 1.5, 2.2], duration_s=2.0)
+    zero = np.zeros(system.param_dim)
+    tubes = compute_tubes(system, traj, delta_p=zero, max_step_s=0.025)
+    verdict = monte_carlo_verdict(system, window, traj, runs=4, delta_p=zero, tubes=tubes)
+    assert verdict.tube_containment == 1.0
+    boxed = compute_tubes(system, traj, max_step_s=0.025)
+    verdict = monte_carlo_verdict(system, window, traj, runs=4, tubes=boxed)
+    assert 0.8 < verdict.tube_containment <= 1.0

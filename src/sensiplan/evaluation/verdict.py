@@ -66,12 +66,12 @@ CHECK_CHUNK = 4096
 #: substep within one stride of the run's three smallest strided values.
 CLEARANCE_POSES_PER_RUN = 400
 #: How far [m] a run's box corner may lie outside the tube and still count as inside
-#: (tube_containment): the planners' tubes (RK4 step 0.025 s) and the verdict's runs (2.5 ms)
-#: are integrated with different steps, so with zero uncertainty the runs, which are then the
-#: nominal loop, differ from the tubes' nominal poses by the integration difference (on a
-#: 5.15 s window plan: 4.1e-6 m in position, 2.6e-5 in the quaternion, about 1e-5 m at the
-#: corners). With a 1e-12 m slack such a plan read 1 % contained.
-CONTAINMENT_SLACK_M = 2e-5
+#: (tube_containment): rounding only. The tube is centred on the nominal loop flown like the
+#: runs (``monte_carlo_verdict``), not on the tubes' own nominal poses: the planners integrate
+#: those with 0.025 s RK4 steps, the runs with 2.5 ms ones, and the difference (about 1e-5 m
+#: at the corners on a 5.15 s plan, more on longer ones) had counted the runs of a robot with
+#: no uncertainty as outside (0.98 contained on a review's 8.1 s plan).
+CONTAINMENT_SLACK_M = 1e-9
 CHECK_METHOD = "substeps+motion-margin"
 
 
@@ -339,6 +339,18 @@ def monte_carlo_verdict(
     contained = 0
     contained_of = 0
     kept = np.full((runs, t_len, 3), np.nan) if keep_positions else None
+    if tubes is not None:
+        # the tubes' box is centred on the nominal loop flown like the runs (one chunk of the
+        # same program: nothing compiles for it)
+        nominal = np.broadcast_to(np.asarray(system.nominal_params, float),
+                                  (min(run_chunk, runs),) + schedule.shape[1:])  # fmt: skip
+        out = parameter_batch_rollout(
+            system, ref, traj.intervals_s(), init, np.array(nominal), gains=gains,
+            substeps=n_sub, dense=True,
+        )  # fmt: skip
+        positions, rotations = (np.asarray(a)[0, ::n_sub] for a in
+                                _margined_poses(system, out.q_dense, half, centre)[:2])
+        tubes = dataclasses.replace(tubes, positions=positions, rotations=rotations)
     for idx, rows in _padded_chunks(runs, min(run_chunk, runs)):
         count = len(rows)
         out = parameter_batch_rollout(
