@@ -536,3 +536,65 @@ def test_goal_mode_turns_where_the_corridor_has_room() -> None:
     moving = (flown > start[3] + math.radians(5.0)) & (flown < goal[3] - math.radians(5.0))
     where = result.trajectory.position[moving, :2]
     assert np.max(np.linalg.norm(where - corner, axis=1)) < 0.6
+
+
+def test_velocity_mode_turns_the_way_the_course_turns() -> None:
+    """`radial_uturn` (goal yaw 180 deg, a U-turn course flown anticlockwise through three
+    radial walls' openings): the wrapped turn is -180 deg, whose velocity corridor (its middle
+    +- 170 deg) leaves out the +90 deg heading through the middle wall's opening (two review
+    seeds timed out with thousands of yaw refusals); ``velocity_turn`` takes the turn the way
+    the guide turns (+180 deg), and r-sarrt's plan flies through the middle opening facing its
+    travel direction, robustly."""
+    from sensiplan.planners.sampling import velocity_turn
+    from sensiplan.steering import wrap_angle
+
+    scene = load_scene(SCENES / "radial_uturn.toml")
+    problem = PlanningProblem.from_scene(scene, yaw="velocity")
+    assert velocity_turn(problem) == pytest.approx(math.pi)
+    corridor = problem.yaw_corridor()
+    assert corridor.low < math.pi / 2 - math.radians(10) and math.pi < corridor.high
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=30)
+    assert result.solved, result.reason
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    traj = result.trajectory
+    middle = np.argmin(np.abs(traj.position[:, 1]) + 10.0 * (traj.position[:, 0] < 0))
+    assert traj.position[middle, 0] > 2.0  # through the opening at (3, 0), not around
+    heading = math.atan2(traj.velocity[middle, 1], traj.velocity[middle, 0])
+    assert abs(float(wrap_angle(traj.yaw[middle] - heading))) < math.radians(15.0)
+    assert abs(traj.yaw[middle] - math.pi / 2) < math.radians(15.0)
+
+
+def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
+    """`u_corridor` (0.9 m wide, yaw 0 -> 180 deg): goal mode places the turn at the first
+    corner, on under 10 cm of guide, which at the 0.5 rad/s yaw bound takes seconds. Those
+    pieces are turn stations: a draw or a guide waypoint there is the piece's middle point at
+    rest, at the schedule's yaw (drawn on the move, they asked for yaw rates the robot cannot
+    fly; a review's seed stalled there for 40 s). r-sarrt's plan turns there nearly at rest
+    and passes the exact check."""
+    from sensiplan.planners.sampling import STATION_SPEED_MPS, TURN_RATE_FRACTION, ModeSampler
+
+    scene = load_scene(SCENES / "u_corridor.toml")
+    problem = PlanningProblem.from_scene(scene)
+    sampler = ModeSampler(problem, seed=0)
+    assert sampler.stats["turn_stations"] == len(sampler._stations) >= 1
+    at, offset = sampler._schedule_offsets()
+    length = sampler.guide.length_m
+    rate = TURN_RATE_FRACTION * problem.bounds.v_max[3]
+    for arc_lo, arc_hi, point in sampler._stations:
+        ends = np.interp(np.array([arc_lo, arc_hi]) / length, at, offset)
+        change = abs(ends[1] - ends[0])
+        assert (arc_hi - arc_lo) * rate < STATION_SPEED_MPS * change  # too steep to fly through
+        for s in np.linspace(arc_lo, arc_hi, 5):
+            for state in (sampler._guided(float(s)),
+                          sampler._waypoints(np.array([s]), np.zeros(12))[0]):
+                assert np.array_equal(state[0:3], point) and not np.any(state[4:])
+                yaw = problem.start.vector[3] + np.interp(s / length, at, offset)
+                assert state[3] == pytest.approx(yaw, abs=1e-12)
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=60)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    traj = result.trajectory
+    station = sampler._stations[-1][2]
+    near = np.linalg.norm(traj.position - station, axis=1) < 0.1
+    assert near.any() and np.min(np.linalg.norm(traj.velocity[near], axis=1)) < 0.05

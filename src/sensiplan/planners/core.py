@@ -285,9 +285,10 @@ class PlanningProblem:
 
     def yaw_corridor(self) -> Any:
         """The yaw corridor every edge keeps to (None for "free"; planners/sampling.py)."""
-        from sensiplan.planners.sampling import yaw_corridor
+        from sensiplan.planners.sampling import velocity_turn, yaw_corridor
 
-        return yaw_corridor(self.yaw, self.start, self.goal)
+        turn = velocity_turn(self) if self.yaw == "velocity" else None
+        return yaw_corridor(self.yaw, self.start, self.goal, turn)
 
 
 class TreeSampler(abc.ABC):
@@ -679,6 +680,7 @@ class TreePlanner:
             "prescreen_rejections": 0,
             "steer_failures": 0,
             "yaw_rejections": 0,
+            "rejection_reasons": {},
             "goal_attempts": 0,
             "goal_screened": 0,
             "guide_connections": 0,
@@ -738,6 +740,10 @@ class TreePlanner:
             self.stats["edge_evaluations"] += len(todo)
             for i, verdict in zip(todo, verdicts, strict=True):
                 results[i] = verdict
+        reasons = self.stats["rejection_reasons"]
+        for result in results:
+            if not result.valid:  # what refuses the edges (a stall's diagnosis)
+                reasons[result.reason] = reasons.get(result.reason, 0) + 1
         return results  # type: ignore[return-value]
 
     # -- sampling and neighbours ---------------------------------------------------------------

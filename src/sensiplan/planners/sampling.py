@@ -283,13 +283,18 @@ class YawCorridor:
         )
 
 
-def yaw_corridor(mode: str, start: Any, goal: Any) -> YawCorridor | None:
-    """The corridor of a yaw mode between start and goal flat states (None for ``free``)."""
+def yaw_corridor(
+    mode: str, start: Any, goal: Any, turn: float | None = None
+) -> YawCorridor | None:
+    """The corridor of a yaw mode between start and goal flat states (None for ``free``);
+    ``turn`` [rad]: the turn from the start yaw to the goal yaw (default: the shortest,
+    wrapped to [-pi, pi); ``velocity_turn`` for velocity mode)."""
     check_yaw_mode(mode)
     if mode == "free":
         return None
     start_yaw = float(flat_vector(start)[3])
-    turn = float(wrap_angle(float(flat_vector(goal)[3]) - start_yaw))
+    if turn is None:
+        turn = float(wrap_angle(float(flat_vector(goal)[3]) - start_yaw))
     if mode == "velocity":
         centre = start_yaw + turn / 2.0
         half = math.pi - VELOCITY_CORRIDOR_MARGIN
@@ -297,6 +302,34 @@ def yaw_corridor(mode: str, start: Any, goal: Any) -> YawCorridor | None:
     direction = 0 if abs(turn) <= YAW_TOLERANCE else (1 if turn > 0 else -1)
     return YawCorridor(mode, min(start_yaw, start_yaw + turn), max(start_yaw, start_yaw + turn),
                        direction)
+
+
+#: ``velocity_turn``: guide tangents with less horizontal component than this have no heading.
+HEADING_MIN_HORIZONTAL = 0.3
+
+
+def velocity_turn(problem: Any) -> float:
+    """The turn [rad] from the start yaw to the goal yaw that ``velocity`` mode's corridor is
+    centred on: of wrap(goal - start) and the same turn a full turn either way, the one whose
+    goal yaw is nearest the guide's last heading unwrapped along the guide from the start yaw
+    (the travel direction the yaw follows); the wrapped turn without a guide. The corridor
+    spans the turn's middle +- (180 - 10) deg, so a 180 deg turn wrapped the wrong way (a
+    U-turn course flown anticlockwise, wrapped to -180 deg) left the heading through its middle
+    gate in the corridor's gap: two review seeds timed out with 4,700-16,000 yaw refusals."""
+    start_yaw = float(problem.start.vector[3])
+    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+    guide = problem_guide(problem)
+    if guide is None:
+        return turn
+    tangents = np.asarray(guide.tangents, float)
+    horizontal = np.linalg.norm(tangents[:, :2], axis=1) >= HEADING_MIN_HORIZONTAL
+    if not np.any(horizontal):
+        return turn
+    headings = np.unwrap(np.arctan2(tangents[horizontal, 1], tangents[horizontal, 0]))
+    first = start_yaw + float(wrap_angle(headings[0] - start_yaw))
+    last = first + float(headings[-1] - headings[0])
+    options = [turn + k * 2.0 * math.pi for k in (0, -1, 1)]
+    return min(options, key=lambda t: abs(start_yaw + t - last))
 
 
 # ----------------------------------------------------------------------------- options
@@ -1364,6 +1397,17 @@ def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.nda
     return progress, np.array([0.0, 0.0, 1.0, 1.0])
 
 
+#: Turn stations: a piece of a placed yaw schedule (goal mode's placed turn, free mode's yaw
+#: plan) that turns its yaw change over so little guide that flying it takes the robot below
+#: this speed [m/s] (at TURN_RATE_FRACTION of the yaw rate bound) is turned at rest at the
+#: piece's middle point (``ModeSampler``: draws and guide waypoints there are that point at
+#: rest, at the schedule's yaw).
+STATION_SPEED_MPS = 0.1
+#: ... the fraction of the yaw rate bound the schedule's turns are planned at (the drawn yaw
+#: rates are clipped to it as well).
+TURN_RATE_FRACTION = 0.9
+
+
 # ----------------------------------------------------------------------------- the sampler
 class ModeSampler(TreeSampler):
     """Random flat states for a PlanningProblem: its yaw mode and, when ``problem.sampling`` is
@@ -1378,7 +1422,9 @@ class ModeSampler(TreeSampler):
         self.start = np.array(problem.start.vector, float)
         self.goal = np.array(problem.goal.vector, float)
         self.turn = float(wrap_angle(self.goal[3] - self.start[3]))
-        self.corridor = yaw_corridor(self.mode, self.start, self.goal)
+        if self.mode == "velocity":
+            self.turn = velocity_turn(problem)
+        self.corridor = yaw_corridor(self.mode, self.start, self.goal, self.turn)
         self._rng = np.random.default_rng(seed)
         self._uniform = StateSampler(
             problem.workspace_min, problem.workspace_max, problem.bounds,
@@ -1435,6 +1481,57 @@ class ModeSampler(TreeSampler):
         segment = self.goal[:3] - self.start[:3]
         self._segment = segment
         self._segment_length = float(np.linalg.norm(segment))
+        self._stations = self._turn_stations()
+        self.stats["turn_stations"] = len(self._stations)
+
+    def _schedule_offsets(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The placed yaw schedule as (progress (M,), yaw offset from the start yaw (M,)
+        [rad]): free mode's yaw plan, goal mode's placed turn; None without one."""
+        if self.guide is None:
+            return None
+        if self.mode == "free" and self._yaw_plan is not None:
+            return np.asarray(self._yaw_plan[0], float), np.asarray(self._yaw_plan[1], float)
+        if self.mode == "goal" and self._turn is not None:
+            return (np.asarray(self._turn[0], float),
+                    self.turn * np.asarray(self._turn[1], float))  # fmt: skip
+        return None
+
+    def _turn_stations(self) -> list[tuple[float, float, np.ndarray]]:
+        """(first arc, last arc [m], station point (3,)) of each piece of the placed yaw
+        schedule whose yaw change, at TURN_RATE_FRACTION of the yaw rate bound, takes longer
+        than flying its guide at STATION_SPEED_MPS (a 67.5 deg turn placed on 3.4 cm of
+        guide in the corner of an L corridor, where only the corner has room for it): the
+        turn is made at rest at the piece's middle point. Draws and guide waypoints on the
+        piece are that point at rest with the schedule's yaw there, so the tree arrives,
+        turns in place and leaves; drawn on the move, they had asked for yaw rates the
+        robot cannot fly and left nodes turning that no edge could take into the next leg."""
+        schedule = self._schedule_offsets()
+        if schedule is None:
+            return []
+        length = float(self.guide.length_m)
+        rate = TURN_RATE_FRACTION * float(self.bounds.v_max[3])
+        at, offset = schedule
+        stations = []
+        for k in range(len(at) - 1):
+            change = abs(float(offset[k + 1] - offset[k]))
+            arc_lo, arc_hi = float(at[k]) * length, float(at[k + 1]) * length
+            if change > 1e-9 and (arc_hi - arc_lo) * rate < STATION_SPEED_MPS * change:
+                point = self.guide.at(np.array([0.5 * (arc_lo + arc_hi)]))[0][0]
+                stations.append((arc_lo, arc_hi, np.asarray(point, float)))
+        return stations
+
+    def _station_state(self, s: float) -> np.ndarray | None:
+        """The state (12,) at rest at the turn station whose piece holds arc length s [m],
+        at the schedule's yaw at s; None off the stations."""
+        for arc_lo, arc_hi, point in self._stations:
+            if arc_lo <= s <= arc_hi:
+                state = np.zeros(12)
+                state[0:3] = point
+                at, offset = self._schedule_offsets()
+                progress = s / max(float(self.guide.length_m), 1e-9)
+                state[3] = self.start[3] + float(np.interp(progress, at, offset))
+                return state
+        return None
 
     # -- planner hook ------------------------------------------------------------------------
     def infeasibility(self) -> str | None:
@@ -1665,6 +1762,9 @@ class ModeSampler(TreeSampler):
     def _waypoint_state(self, base: tuple[np.ndarray, ...], k: int, flat: np.ndarray) -> np.ndarray:
         """The flat state (12,) of waypoint k of ``_waypoint_base``."""
         s, points, tangents, speeds = base
+        station = self._station_state(float(s[k]))
+        if station is not None:
+            return station
         state = np.zeros(12)
         state[0:3] = points[k]
         state[4:7] = speeds[k] * tangents[k]
@@ -1695,6 +1795,9 @@ class ModeSampler(TreeSampler):
         guide, bounds = self.guide, self.bounds
         if s is None:
             s = self._rng.uniform(0.0, guide.length_m)
+        station = self._station_state(s)
+        if station is not None:
+            return station
         point, tangent, clearance = (a[0] for a in guide.at(np.array([s])))
         narrow = float(np.interp(s, guide.arc_length_m, self._window_clearance))
         sigma = float(np.clip(POSITION_SIGMA_FRACTION * narrow, 0.003, 0.3))
@@ -1738,7 +1841,7 @@ class ModeSampler(TreeSampler):
 
     def _set_yaw(self, state: np.ndarray, progress: float, progress_rate: float) -> None:
         """Yaw, yaw rate and yaw acceleration of ``state`` (12,) for the yaw mode."""
-        yaw_max_rate = 0.9 * float(self.bounds.v_max[3])
+        yaw_max_rate = TURN_RATE_FRACTION * float(self.bounds.v_max[3])
         start_yaw = self.start[3]
         progress = float(np.clip(progress, 0.0, 1.0))
         if self.mode == "free" and self._yaw_plan is not None:
