@@ -272,15 +272,13 @@ def test_the_default_mode_also_gives_way_where_free_mode_plans_a_yaw_per_passage
         capsys.readouterr().out)
 
 
-def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, capsys) -> None:
-    """A 0.62 m hatch turned 7 deg in a slab (6 cm per side at yaw 7, 3.1 cm at yaw 0):
-    goal mode's guide at yaw 0 exists but leaves less room than the hover tube; with no yaw mode
-    chosen `plan` compares it with free mode's and plans in free mode (a review's hatch at 8 deg
-    timed out at 60 s in goal mode and planned in 0.08 s with --yaw free); a chosen mode stays."""
+def _turned_hatch(tmp_path: Path, goal_yaw_deg: float = 0.0) -> Path:
+    """A 0.62 m hatch turned 7 deg in a slab (6 cm per side at yaw 7, 3.1 cm at yaw 0), the
+    start at yaw 0 below it, the goal above at ``goal_yaw_deg``."""
     c, s_ = math.cos(math.radians(7.0)), math.sin(math.radians(7.0))
     lines = ['name = "turned_hatch"', "[workspace]", "min = [-1.5, -1.5, 0.0]",
              "max = [1.5, 1.5, 3.2]", "[start]", "position = [-0.9, -0.8, 0.7]", "[goal]",
-             "position = [0.9, 0.8, 2.6]"]
+             "position = [0.9, 0.8, 2.6]", f"yaw_deg = {goal_yaw_deg}"]
     # four slab pieces around the hatch, in the frame turned by 7 deg (u along the hatch)
     for (u, v), (hu, hv) in (((-1.41, 0.0), (1.1, 2.5)), ((1.41, 0.0), (1.1, 2.5)),
                              ((0.0, -1.41), (0.31, 1.1)), ((0.0, 1.41), (0.31, 1.1))):
@@ -289,6 +287,29 @@ def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, caps
                   "yaw_pitch_roll_deg = [7.0, 0.0, 0.0]"]
     scene = tmp_path / "hatch.toml"
     scene.write_text("\n".join(lines) + "\n")
+    return scene
+
+
+def test_the_default_mode_gives_way_inside_its_own_turn(tmp_path, capsys) -> None:
+    """The turned hatch with a goal yaw of 60 deg: the hatch's 7 deg lies inside goal mode's
+    turn, which need not hold it there (its yaws are the turn's every 22.5 deg, placed or
+    spread; a review's apartment turned 30 deg, with a turn from 0 to 90 deg done before its
+    first door, timed out on every seed), so with no yaw mode chosen `plan` compares the
+    rooms here too and plans in free mode; a chosen goal mode stays."""
+    scene = _turned_hatch(tmp_path, goal_yaw_deg=60.0)
+    for mode, warnings in _plan_with_and_without_a_mode(scene, tmp_path):
+        said = [w for w in warnings if "free mode's" in w and "planning with --yaw free" in w]
+        assert len(said) == (mode == "free"), warnings
+    assert "Planned with --yaw free: the default goal mode's guide path leaves" in (
+        capsys.readouterr().out)
+
+
+def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, capsys) -> None:
+    """A 0.62 m hatch turned 7 deg in a slab (6 cm per side at yaw 7, 3.1 cm at yaw 0):
+    goal mode's guide at yaw 0 exists but leaves less room than the hover tube; with no yaw mode
+    chosen `plan` compares it with free mode's and plans in free mode (a review's hatch at 8 deg
+    timed out at 60 s in goal mode and planned in 0.08 s with --yaw free); a chosen mode stays."""
+    scene = _turned_hatch(tmp_path)
     for mode, warnings in _plan_with_and_without_a_mode(scene, tmp_path):
         said = [w for w in warnings if "free mode's" in w and "cm at yaw 7.0" in w]
         assert len(said) == (mode == "free"), warnings
@@ -917,3 +938,30 @@ def test_a_timed_out_goal_mode_plan_names_the_yaws_of_rotated_walls() -> None:
     turning = scene_from_dict(tomllib.loads(head + "yaw_deg = 90" + tail), "turning.toml", SCENES)
     assert aligned_yaw_hint(PlanningProblem.from_scene(turning, yaw="goal")) is None
     assert aligned_yaw_hint(PlanningProblem.from_scene(turning, yaw="fixed")) is not None
+
+
+def test_a_plan_whose_every_edge_the_input_bounds_refuse_says_so(tmp_path, capsys):
+    """Input bounds just above hover (4,800 against the 4,626 (rad/s)^2 a rotor needs): every
+    edge's input tube leaves them, the tree stays at the root, and the summary and result.json
+    say what refused the edges and what gives them room (a review's too stiff gains had ended
+    in a bare timeout)."""
+    from importlib import resources
+
+    text = (resources.files("sensiplan.scenes") / "builtin" / "window.toml").read_text()
+    (tmp_path / "tight.toml").write_text(
+        text + "\n[overrides]\ninput_max = [4800.0, 4800.0, 4800.0, 4800.0]\n")
+    capsys.readouterr()
+    code = main(["plan", str(tmp_path / "tight.toml"), "--max-iterations", "6", "--mc-runs", "2",
+                 "--out", str(tmp_path / "o")])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 1
+    result = json.loads((tmp_path / "o" / "result.json").read_text())
+    reasons = result["stats"]["rejection_reasons"]
+    assert result["tree_size"] == 1 and reasons.get("input bounds", 0) >= 6, reasons
+    assert sum(reasons.values()) == result["stats"]["edge_evaluations"] + result["stats"][
+        "prescreen_rejections"]
+    assert result["refusals"].startswith(
+        f"No edge left the start: all {sum(reasons.values())} edges tried were refused (input "
+        "bounds "), result["refusals"]
+    assert "softer gains, a narrower delta_p or wider input bounds" in result["refusals"]
+    assert result["refusals"] in out

@@ -228,7 +228,8 @@ def add_planning_arguments(parser: argparse.ArgumentParser, planner_option: bool
         choices=("ellipsoid", "box"),
         default="ellipsoid",
         help="tube radii: ellipsoid (paper eq. 4, default) or box (sum_j |Pi_ij| delta_p_j, "
-        "covers the whole delta_p box)",
+        "covers the whole delta_p box to first order: a review's large box, mass +-25 %% and "
+        "inertia +-40 %%, had runs up to 1.06x past it)",
     )
     parser.add_argument(
         "--yaw",
@@ -421,6 +422,7 @@ def run(args: argparse.Namespace) -> int:
         ALIGNED_ENOUGH_ROOM_M,
         ALIGNED_PREFERENCE_M,
         CLOSED_REASON,
+        aligned_yaws,
         free_mode_yaw_plan,
         guide_room_m,
         problem_guide,
@@ -543,9 +545,12 @@ def run(args: argparse.Namespace) -> int:
             status.done()
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     elif (guided and default_mode and problem.yaw in ("goal", "fixed")
-          and aligned_yaw_hint(problem) is not None):
-        # Rotated obstacles at yaws the default mode does not hold (a hatch turned 8 deg): its
-        # guide may pass with less room than free mode's, which turns square to them.
+          and (aligned_yaw_hint(problem) is not None
+               or (problem.yaw == "goal" and aligned_yaws(problem.scene)))):
+        # Rotated obstacles at yaws the default mode does not hold (a hatch turned 8 deg), or,
+        # in goal mode, at yaws inside its turn that its turn may pass elsewhere (doors at
+        # 30 deg on a turn from 0 to 90 deg, the turn done before the first): its guide may
+        # pass with less room than free mode's, which turns square to them.
         room = guide_room_m(problem)
         if room is not None and room < ALIGNED_ENOUGH_ROOM_M:
             free_problem = free_copy()
@@ -613,6 +618,8 @@ def run(args: argparse.Namespace) -> int:
     if not result.solved and exact is not None:
         stall = stall_diagnosis(problem, result, exact)
     payload["stall"] = stall
+    refused = refusal_diagnosis(result, scene)
+    payload["refusals"] = refused
     if tubes is not None:
         payload["max_position_radius_m"] = float(np.max(tubes.r_q[:, 0:3]))
         # max over samples of |x - x_d| of the nominal closed loop (the tubes' nominal states)
@@ -627,6 +634,8 @@ def run(args: argparse.Namespace) -> int:
     summary = _summary(planner_name, args, scene, result, verdict, compile_time, total, out_dir,
                        passing_yaw=other_yaw, free_found=free_found,
                        verification_s=verification_s)
+    if refused is not None:
+        summary = f"{summary} {refused}"
     if stall is not None:
         summary = f"{summary} {stall['text']}"
     if hint is not None:
@@ -635,6 +644,25 @@ def run(args: argparse.Namespace) -> int:
         summary = f"{summary} Planned with --yaw free: {switched}."
     print(summary)
     return 0 if result.solved else 1
+
+
+def refusal_diagnosis(result: Any, scene: Any) -> str | None:
+    """For a plan that timed out with a tree of the root alone: what refused every edge it
+    tried (``stats["rejection_reasons"]``, most frequent first) and, where the input bounds
+    refused them, what widens that room (gains whose input tube leaves the bounds on every
+    edge made a review's run end silently); None otherwise."""
+    reasons = result.stats.get("rejection_reasons") or {}
+    total = sum(reasons.values())
+    if result.status != "timeout" or result.tree_size > 1 or total == 0:
+        return None
+    ranked = sorted(reasons.items(), key=lambda item: -item[1])
+    listed = ", ".join(f"{reason} {count}" for reason, count in ranked)
+    text = f"No edge left the start: all {total} edges tried were refused ({listed})."
+    if ranked[0][0] == "input bounds":
+        gains = " (overrides.gains)" if scene.gains is not None else ""
+        text += (" Their input tubes leave the input bounds: softer gains" + gains + ", a "
+                 "narrower delta_p or wider input bounds give them room.")
+    return text
 
 
 def aligned_yaw_hint(problem: Any) -> str | None:
@@ -794,8 +822,10 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
             f"{GOAL_HOVER_S:g} s its position tube reaches {100 * radius:.1f} cm to either side "
             "(exact tubes over the planners' delta_p"
             + (", widened by the scene's events, which is conservative" if events else "") + ")")
+    # the gains set the tube too: where the scene softened them, stiffer ones narrow it
+    gains = " or stiffen overrides.gains" if problem.scene.gains is not None else ""
     text += ("; a robust trajectory is unlikely to pass there: widen the opening or narrow "
-             "delta_p" + (" or the events' changes." if events else ".")
+             "delta_p" + (" or the events' changes" if events else "") + gains + "."
              if radius >= room else
              f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it"
              + (" (with so little, a plan must fly that stretch nearly at rest and on its "
