@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from sensiplan.cli import main
-from sensiplan.dynamics.quadrotor import ARM_LENGTH_M, make_quadrotor_system
+from sensiplan.dynamics.quadrotor import (
+    COM_OFFSET_LIMIT_M,
+    GRAVITY_M_S2,
+    inverse_allocation,
+    make_quadrotor_system,
+)
 from sensiplan.scenes import BUILTIN_SCENES, SceneError, load_scene, scene_from_dict
 from sensiplan.scenes.scene import MAX_ANGLE_DEG, MAX_COORDINATE_M, check_scene_parameters
 
@@ -109,14 +114,37 @@ def test_quadrotor_declares_mass_and_inertias_positive():
     assert bounds is not None and bounds.shape == (system.param_dim,)
     by_name = dict(zip(system.param_names, bounds, strict=True))
     assert by_name["m"] == 0 and by_name["J_x"] == by_name["J_y"] == by_name["J_z"] == 0
-    assert by_name["x_cx"] == by_name["x_cy"] == -ARM_LENGTH_M
+    assert by_name["x_cx"] == by_name["x_cy"] == -COM_OFFSET_LIMIT_M
     upper = dict(zip(system.param_names, system.param_upper_bounds, strict=True))
-    assert upper["x_cx"] == upper["x_cy"] == ARM_LENGTH_M and upper["m"] == np.inf
+    assert upper["x_cx"] == upper["x_cy"] == COM_OFFSET_LIMIT_M and upper["m"] == np.inf
     assert system.parameter_bound_violation(system.delta_p) is None
 
 
-def test_a_centre_of_mass_box_beyond_the_rotor_arms_is_refused(tmp_path, capsys):
-    """A CoM half-range that puts the centre of mass outside the rotor arms (a review gave
+def test_the_centre_of_mass_limit_is_where_hover_needs_a_negative_rotor_speed():
+    """The quadrotor's CoM offset bound against its own allocation: hovering (thrust m g, no
+    torque about the CoM) needs only non-negative squared rotor speeds just inside the limit,
+    and a negative one just beyond it, on either axis and both sides."""
+    weight = 1.113 * GRAVITY_M_S2
+    hover = np.array([weight, 0.0, 0.0, 0.0])
+    for axis in (0, 1):
+        for sign in (1.0, -1.0):
+            for factor, ok in ((0.999, True), (1.001, False)):
+                com = np.zeros(2)
+                com[axis] = sign * factor * COM_OFFSET_LIMIT_M
+                u = np.asarray(inverse_allocation(hover, com))
+                assert bool(np.all(u >= 0.0)) == ok, (axis, sign, factor, u)
+    # a box about another centre is checked at its own corners (centre 0.1 m + 0.03 m)
+    from sensiplan.sensitivity import sample_parameters
+
+    system = make_quadrotor_system()
+    centre = np.asarray(system.nominal_params, float) + [0.0, 0.1, 0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"x_cx = 0.13, outside its physical range: it must "
+                                         r"stay below 0.115"):  # fmt: skip
+        sample_parameters(system, 4, 0, p_c=centre)
+
+
+def test_a_centre_of_mass_box_beyond_the_hover_limit_is_refused(tmp_path, capsys):
+    """A CoM half-range that puts the centre of mass beyond the hover limit (a review gave
     5 m and 1e308 m: accepted, then a timeout blaming the goal) is refused before any work,
     by ``plan`` (one line naming the scene field, exit 2) and by ``simulate --delta-p``; an
     event pushing the CoM out is refused at the box corner nominal + delta_p with it."""
@@ -129,15 +157,15 @@ def test_a_centre_of_mass_box_beyond_the_rotor_arms_is_refused(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err, err
     assert "com.toml: overrides.delta_p: the true x_cx reaches -5 (box corner nominal - " \
-           "delta_p); it must stay above -0.23" in err, err
+           "delta_p); it must stay above -0.115" in err, err
     assert not (tmp_path / "o").exists()
     system = make_quadrotor_system()
-    scene = _event_scene(tmp_path, [[0.0, 0.0, 0.25, 0, 0, 0]])
+    scene = _event_scene(tmp_path, [[0.0, 0.0, 0.1, 0, 0, 0]])
     with pytest.raises(SceneError) as info:
         check_scene_parameters(scene, system, system.delta_p)
     message = str(info.value)
-    assert "events[0].delta_param: the true x_cy reaches 0.28 (box corner nominal + delta_p " \
-           "plus the increases of events[0]); it must stay below 0.23" in message, message
+    assert "events[0].delta_param: the true x_cy reaches 0.13 (box corner nominal + delta_p " \
+           "plus the increases of events[0]); it must stay below 0.115" in message, message
 
 
 def test_an_event_that_makes_the_mass_negative_is_refused(tmp_path):
@@ -165,8 +193,8 @@ def test_events_are_checked_cumulatively_in_order(tmp_path):
     # a drop that leaves the mass positive is fine
     fine = _event_scene(tmp_path, [[0.5, 0, 0, 0, 0, 0], [-1.0, 0, 0, 0, 0, 0]])
     check_scene_parameters(fine, system, system.delta_p)
-    # the centre of mass may move anywhere inside the rotor arms (0.23 m), not beyond
-    check_scene_parameters(_event_scene(tmp_path, [[0, -0.15, 0.15, 0, 0, 0]]), system,
+    # the centre of mass may move anywhere within its hover limit (0.115 m), not beyond
+    check_scene_parameters(_event_scene(tmp_path, [[0, -0.08, 0.08, 0, 0, 0]]), system,
                            system.delta_p)  # fmt: skip
     with pytest.raises(SceneError, match=r"the true x_cx reaches -5.03"):
         check_scene_parameters(_event_scene(tmp_path, [[0, -5.0, 5.0, 0, 0, 0]]), system,

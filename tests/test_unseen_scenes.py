@@ -562,6 +562,21 @@ def test_velocity_mode_turns_the_way_the_course_turns() -> None:
     heading = math.atan2(traj.velocity[middle, 1], traj.velocity[middle, 0])
     assert abs(float(wrap_angle(traj.yaw[middle] - heading))) < math.radians(15.0)
     assert abs(traj.yaw[middle] - math.pi / 2) < math.radians(15.0)
+    # a full turn more is never taken where its corridor would leave out the start yaw: window
+    # with start and goal yaw at -140 deg, whose guide heads across the start's reverse (48
+    # -> 27 deg), had every edge refused
+    import tomllib
+    from importlib import resources
+
+    from sensiplan.scenes.scene import scene_from_dict
+
+    data = tomllib.loads((resources.files("sensiplan.scenes") / "builtin" / "window.toml")
+                         .read_text())  # fmt: skip
+    data["start"]["yaw_deg"] = data["goal"]["yaw_deg"] = -140.0
+    back = PlanningProblem.from_scene(scene_from_dict(data, "back.toml"), yaw="velocity")
+    assert velocity_turn(back) == 0.0
+    corridor = back.yaw_corridor()
+    assert corridor.low < back.start.vector[3] < corridor.high
 
 
 def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
@@ -571,7 +586,12 @@ def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
     rest, at the schedule's yaw (drawn on the move, they asked for yaw rates the robot cannot
     fly; a review's seed stalled there for 40 s). r-sarrt's plan turns there nearly at rest
     and passes the exact check."""
-    from sensiplan.planners.sampling import STATION_SPEED_MPS, TURN_RATE_FRACTION, ModeSampler
+    from sensiplan.planners.sampling import (
+        STATION_HALF_M,
+        STATION_SPEED_MPS,
+        TURN_RATE_FRACTION,
+        ModeSampler,
+    )
 
     scene = load_scene(SCENES / "u_corridor.toml")
     problem = PlanningProblem.from_scene(scene)
@@ -590,6 +610,20 @@ def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
                 assert np.array_equal(state[0:3], point) and not np.any(state[4:])
                 yaw = problem.start.vector[3] + np.interp(s / length, at, offset)
                 assert state[3] == pytest.approx(yaw, abs=1e-12)
+    # a step of the schedule (free mode's yaw plans make them: a piece of 1e-9 of the guide)
+    # is a station too, reached by the draws within STATION_HALF_M of it, at the yaw before
+    # or after the step
+    stepped = ModeSampler(problem, seed=1)
+    stepped._turn = (np.array([0.0, 0.4, 0.4 + 1e-9, 1.0]), np.array([0.0, 0.0, 1.0, 1.0]))
+    stepped._stations = stepped._turn_stations()
+    (arc_lo, arc_hi, point), = stepped._stations
+    assert arc_hi - arc_lo == pytest.approx(2 * STATION_HALF_M, abs=1e-6)
+    before = stepped._guided(0.4 * length - 0.01)
+    after = stepped._guided(0.4 * length + 0.01)
+    assert np.array_equal(before[0:3], point) and np.array_equal(after[0:3], point)
+    assert before[3] == problem.start.vector[3] and not np.any(before[4:])
+    assert after[3] == pytest.approx(problem.start.vector[3] + sampler.turn)
+    assert stepped._station_state(0.4 * length + 2 * STATION_HALF_M) is None
     result, exact = _r_sarrt(scene, problem, seed=0, iterations=60)
     assert result.solved, result.reason
     assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"

@@ -367,7 +367,8 @@ def write_npz_atomic(path: str | os.PathLike[str], arrays: Mapping[str, Any],
 
 def check_parameters(system: Any, scene: Any, delta_p: np.ndarray, field: str) -> None:
     """Refuse (CliError) a delta_p box, or a scene's events on top of it, that takes a true
-    parameter to the system's physical lower bound (a negative mass flies nowhere); field: the
+    parameter to a physical bound of the system (a negative mass flies nowhere, a centre of
+    mass beyond the quadrotor's hover limit hovers nowhere); field: the
     option or scene field that set delta_p, named in the message."""
     from sensiplan.scenes.scene import SceneError, check_scene_parameters
 

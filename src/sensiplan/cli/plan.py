@@ -548,9 +548,10 @@ def run(args: argparse.Namespace) -> int:
           and (aligned_yaw_hint(problem) is not None
                or (problem.yaw == "goal" and aligned_yaws(problem.scene)))):
         # Rotated obstacles at yaws the default mode does not hold (a hatch turned 8 deg), or,
-        # in goal mode, at yaws inside its turn that its turn may pass elsewhere (doors at
-        # 30 deg on a turn from 0 to 90 deg, the turn done before the first): its guide may
-        # pass with less room than free mode's, which turns square to them.
+        # in goal mode, any rotated obstacles (also at yaws inside its turn, which the turn
+        # need not hold where they are: doors at 30 deg on a turn from 0 to 90 deg, the turn
+        # done before the first): its guide may pass with less room than free mode's, which
+        # turns square to them (the rooms decide; a free-mode guide search more).
         room = guide_room_m(problem)
         if room is not None and room < ALIGNED_ENOUGH_ROOM_M:
             free_problem = free_copy()
@@ -648,10 +649,15 @@ def run(args: argparse.Namespace) -> int:
 
 def refusal_diagnosis(result: Any, scene: Any) -> str | None:
     """For a plan that timed out with a tree of the root alone: what refused every edge it
-    tried (``stats["rejection_reasons"]``, most frequent first) and, where the input bounds
+    tried (``stats["rejection_reasons"]`` and the yaw corridor's and steering's refusals,
+    most frequent first) and, where the input bounds
     refused them, what widens that room (gains whose input tube leaves the bounds on every
     edge made a review's run end silently); None otherwise."""
-    reasons = result.stats.get("rejection_reasons") or {}
+    reasons = dict(result.stats.get("rejection_reasons") or {})
+    # edges refused before any check: the yaw mode's corridor, the steering
+    for key, name in (("yaw_rejections", "yaw corridor"), ("steer_failures", "steering")):
+        if result.stats.get(key):
+            reasons[name] = int(result.stats[key])
     total = sum(reasons.values())
     if result.status != "timeout" or result.tree_size > 1 or total == 0:
         return None

@@ -51,12 +51,16 @@ ROTOR_YAW_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
 
 NOMINAL_PARAMS = np.array([1.113, 0.0, 0.0, 0.015, 0.015, 0.007])
 DELTA_P = np.array([0.07 * 1.113, 0.03, 0.03, 0.1 * 0.015, 0.1 * 0.015, 0.1 * 0.007])
-# Exclusive physical lower bounds of p: mass and inertias > 0; the CoM offsets are unbounded.
-PARAM_LOWER_BOUNDS = np.array([0.0, -ARM_LENGTH_M, -ARM_LENGTH_M, 0.0, 0.0, 0.0])
-#: The centre of mass must stay inside the rotor arms (beyond them a rotor would have to pull
-#: down to hover); mass and inertia have no upper bound here (the input bounds refuse what
-#: the rotors cannot lift).
-PARAM_UPPER_BOUNDS = np.array([np.inf, ARM_LENGTH_M, ARM_LENGTH_M, np.inf, np.inf, np.inf])
+#: The centre-of-mass offsets' hover limit [m]: with no yaw torque each rotor pair carries half
+#: the weight W, and the pitch balance about the CoM asks T1 - T3 = x_c W / L, so the rotor on
+#: the far side has T3 = W / 4 - x_c W / (2 L) >= 0 only for |x_c| <= L / 2 (likewise y).
+COM_OFFSET_LIMIT_M = ARM_LENGTH_M / 2.0
+# Exclusive physical bounds of p: mass and inertias > 0, the CoM offsets within the hover limit
+# (mass and inertia have no upper bound here: the input bounds refuse what the rotors cannot
+# lift).
+PARAM_LOWER_BOUNDS = np.array([0.0, -COM_OFFSET_LIMIT_M, -COM_OFFSET_LIMIT_M, 0.0, 0.0, 0.0])
+PARAM_UPPER_BOUNDS = np.array([np.inf, COM_OFFSET_LIMIT_M, COM_OFFSET_LIMIT_M, np.inf, np.inf,
+                               np.inf])  # fmt: skip
 INPUT_MIN = np.zeros(4)
 INPUT_MAX = np.full(4, 20000.0)
 

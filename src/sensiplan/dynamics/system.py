@@ -12,6 +12,7 @@ Systems with fewer flat outputs simply ignore the components they do not use.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -152,23 +153,33 @@ class ClosedLoopSystem:
         increases. Returns (step, index, value): step -1 for the corner itself, k after the
         changes of deltas[0..k]; index of the parameter; the value it reaches
         (``parameter_bound_text`` says which bound)."""
-        if self.param_lower_bounds is None and self.param_upper_bounds is None:
-            return None
-        n = len(self.param_names)
-        lower = np.full(n, -np.inf) if self.param_lower_bounds is None else np.asarray(
-            self.param_lower_bounds, dtype=float)  # fmt: skip
-        upper = np.full(n, np.inf) if self.param_upper_bounds is None else np.asarray(
-            self.param_upper_bounds, dtype=float)  # fmt: skip
         nominal, box = np.asarray(self.nominal_params, float), np.asarray(delta_p, float)
         lowest, highest = nominal - box, nominal + box
         for step, delta in enumerate([np.zeros_like(lowest), *deltas]):
             delta = np.asarray(delta, dtype=float)
             lowest = lowest + np.minimum(delta, 0.0)
             highest = highest + np.maximum(delta, 0.0)
-            for values, bad in ((lowest, ~(lowest > lower)), (highest, ~(highest < upper))):
-                if bad.any():  # NaN counts as a violation
-                    index = int(np.argmax(bad))
-                    return step - 1, index, float(values[index])
+            found = self.parameter_range_violation(lowest, highest)
+            if found is not None:
+                return step - 1, *found
+        return None
+
+    def parameter_range_violation(
+        self, lowest: np.ndarray, highest: np.ndarray
+    ) -> tuple[int, float] | None:
+        """(index, value) of the first of the lowest (param_dim,) parameters at or below its
+        lower bound, else of the highest at or above its upper bound (NaN counts as either);
+        None when both lie within the physical bounds (or the system declares none)."""
+        n = len(self.param_names)
+        lower = np.full(n, -np.inf) if self.param_lower_bounds is None else np.asarray(
+            self.param_lower_bounds, dtype=float)  # fmt: skip
+        upper = np.full(n, np.inf) if self.param_upper_bounds is None else np.asarray(
+            self.param_upper_bounds, dtype=float)  # fmt: skip
+        lowest, highest = np.asarray(lowest, float), np.asarray(highest, float)
+        for values, bad in ((lowest, ~(lowest > lower)), (highest, ~(highest < upper))):
+            if bad.any():
+                index = int(np.argmax(bad))
+                return index, float(values[index])
         return None
 
     def parameter_bound_text(self, index: int, value: float) -> tuple[str, str]:
@@ -179,6 +190,8 @@ class ClosedLoopSystem:
             np.asarray(self.param_lower_bounds)[index])  # fmt: skip
         upper = np.inf if self.param_upper_bounds is None else float(
             np.asarray(self.param_upper_bounds)[index])  # fmt: skip
+        if math.isnan(value):
+            return "nominal +- delta_p", f"it must be a number between {lower:g} and {upper:g}"
         if not value < upper:
             return "nominal + delta_p", f"it must stay below {upper:g}"
         return "nominal - delta_p", f"it must stay above {lower:g}"

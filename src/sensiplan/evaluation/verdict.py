@@ -348,8 +348,11 @@ def monte_carlo_verdict(
             system, ref, traj.intervals_s(), init, np.array(nominal), gains=gains,
             substeps=n_sub, dense=True,
         )  # fmt: skip
-        positions, rotations = (np.asarray(a)[0, ::n_sub] for a in
-                                _margined_poses(system, out.q_dense, half, centre)[:2])
+        positions, rotations, finite = (np.asarray(a)[0, ::n_sub] for a in
+                                        _margined_poses(system, out.q_dense, half, centre)[:3])
+        # where the nominal run diverged (it then has no pose), the tubes' own nominal poses
+        positions = np.where(finite[:, None], positions, tubes.positions)
+        rotations = np.where(finite[:, None, None], rotations, tubes.rotations)
         tubes = dataclasses.replace(tubes, positions=positions, rotations=rotations)
     for idx, rows in _padded_chunks(runs, min(run_chunk, runs)):
         count = len(rows)

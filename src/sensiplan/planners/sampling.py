@@ -328,7 +328,10 @@ def velocity_turn(problem: Any) -> float:
     headings = np.unwrap(np.arctan2(tangents[horizontal, 1], tangents[horizontal, 0]))
     first = start_yaw + float(wrap_angle(headings[0] - start_yaw))
     last = first + float(headings[-1] - headings[0])
-    options = [turn + k * 2.0 * math.pi for k in (0, -1, 1)]
+    # only turns whose corridor holds the start and the goal yaw (at most 340 deg): a full
+    # turn more on a course whose heading ends behind the start refused every edge
+    widest = 2.0 * (math.pi - VELOCITY_CORRIDOR_MARGIN)
+    options = [t for t in (turn + k * 2.0 * math.pi for k in (0, -1, 1)) if abs(t) <= widest]
     return min(options, key=lambda t: abs(start_yaw + t - last))
 
 
@@ -1406,6 +1409,9 @@ STATION_SPEED_MPS = 0.1
 #: ... the fraction of the yaw rate bound the schedule's turns are planned at (the drawn yaw
 #: rates are clipped to it as well).
 TURN_RATE_FRACTION = 0.9
+#: ... and a station covers at least this much guide either side of its middle [m] (half the
+#: guide's point spacing).
+STATION_HALF_M = 0.025
 
 
 # ----------------------------------------------------------------------------- the sampler
@@ -1502,7 +1508,8 @@ class ModeSampler(TreeSampler):
         than flying its guide at STATION_SPEED_MPS (a 67.5 deg turn placed on 3.4 cm of
         guide in the corner of an L corridor, where only the corner has room for it): the
         turn is made at rest at the piece's middle point. Draws and guide waypoints on the
-        piece are that point at rest with the schedule's yaw there, so the tree arrives,
+        piece (at least STATION_HALF_M either side of its middle) are that point at rest with
+        the schedule's yaw there, so the tree arrives,
         turns in place and leaves; drawn on the move, they had asked for yaw rates the
         robot cannot fly and left nodes turning that no edge could take into the next leg."""
         schedule = self._schedule_offsets()
@@ -1516,8 +1523,15 @@ class ModeSampler(TreeSampler):
             change = abs(float(offset[k + 1] - offset[k]))
             arc_lo, arc_hi = float(at[k]) * length, float(at[k + 1]) * length
             if change > 1e-9 and (arc_hi - arc_lo) * rate < STATION_SPEED_MPS * change:
-                point = self.guide.at(np.array([0.5 * (arc_lo + arc_hi)]))[0][0]
-                stations.append((arc_lo, arc_hi, np.asarray(point, float)))
+                middle = 0.5 * (arc_lo + arc_hi)
+                point = self.guide.at(np.array([middle]))[0][0]
+                # at least STATION_HALF_M either side of the middle, so that draws and
+                # waypoints reach a short piece too (free mode's yaw plans step the yaw at a
+                # point: a piece of 1e-9 of the guide); there the schedule gives the yaw
+                # before or after the step
+                stations.append((min(arc_lo, middle - STATION_HALF_M),
+                                 max(arc_hi, middle + STATION_HALF_M),
+                                 np.asarray(point, float)))  # fmt: skip
         return stations
 
     def _station_state(self, s: float) -> np.ndarray | None:

@@ -52,9 +52,9 @@ def sample_parameters(
             f"({', '.join(system.param_names)}), got {delta_p!r}"
         )
     center = np.asarray(system.nominal_params if p_c is None else p_c, dtype=float)
-    found = system.parameter_bound_violation(np.asarray(system.nominal_params) - center + dp)
+    found = system.parameter_range_violation(center - dp, center + dp)
     if found is not None:
-        _, index, value = found
+        index, value = found
         _, bound = system.parameter_bound_text(index, value)
         raise ValueError(
             f"sample_parameters: the box reaches {system.param_names[index]} = {value:.6g}, "
