@@ -302,6 +302,16 @@ def test_the_default_mode_gives_way_inside_its_own_turn(tmp_path, capsys) -> Non
         assert len(said) == (mode == "free"), warnings
     assert "Planned with --yaw free: the default goal mode's guide path leaves" in (
         capsys.readouterr().out)
+    # ... but not where goal mode has room enough (6 cm or more) for a turn it plans well:
+    # `rotated_corridor_turn` (an L corridor turned 20 deg, the start and goal yaws square to
+    # its legs): goal mode 7.0 cm, free mode 9.1 cm; goal mode planned it in 0.14-0.21 s, free
+    # mode in 2.7-22 s with 128-135 deg of yaw travel for the 90 deg turn
+    folder = tmp_path / "corridor"
+    main(["plan", str(SCENES / "rotated_corridor_turn.toml"), "--planner", "rrt",
+          "--max-iterations", "2", "--out", str(folder)])  # fmt: skip
+    result = json.loads((folder / "result.json").read_text())
+    assert result["parameters"]["yaw"] == "goal", result["warnings"]
+    assert not any("planning with --yaw free" in w for w in result["warnings"])
 
 
 def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, capsys) -> None:

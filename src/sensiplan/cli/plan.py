@@ -422,6 +422,7 @@ def run(args: argparse.Namespace) -> int:
         ALIGNED_ENOUGH_ROOM_M,
         ALIGNED_PREFERENCE_M,
         CLOSED_REASON,
+        PASSAGE_TRIGGER_ROOM_M,
         aligned_yaws,
         free_mode_yaw_plan,
         guide_room_m,
@@ -551,9 +552,14 @@ def run(args: argparse.Namespace) -> int:
         # in goal mode, any rotated obstacles (also at yaws inside its turn, which the turn
         # need not hold where they are: doors at 30 deg on a turn from 0 to 90 deg, the turn
         # done before the first): its guide may pass with less room than free mode's, which
-        # turns square to them (the rooms decide; a free-mode guide search more).
+        # turns square to them (the rooms decide; a free-mode guide search more). With the
+        # rotated obstacles' yaws inside the turn only, goal mode's room must be tighter
+        # (PASSAGE_TRIGGER_ROOM_M): an L corridor turned 20 deg, 7.0 cm against free mode's
+        # 9.1, planned in 0.2 s in goal mode and in 2.7-22 s with more yaw travel in free mode.
         room = guide_room_m(problem)
-        if room is not None and room < ALIGNED_ENOUGH_ROOM_M:
+        tight = (ALIGNED_ENOUGH_ROOM_M if aligned_yaw_hint(problem) is not None
+                 else PASSAGE_TRIGGER_ROOM_M)  # fmt: skip
+        if room is not None and room < tight:
             free_problem = free_copy()
             free_room = guide_room_m(free_problem)
             if free_room is not None and free_room >= room + ALIGNED_PREFERENCE_M:

@@ -1400,8 +1400,8 @@ def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.nda
     return progress, np.array([0.0, 0.0, 1.0, 1.0])
 
 
-#: Turn stations: a piece of a placed yaw schedule (goal mode's placed turn, free mode's yaw
-#: plan) that turns its yaw change over so little guide that flying it takes the robot below
+#: Turn stations: a piece of goal mode's placed turn that turns its yaw change over so little
+#: guide that flying it takes the robot below
 #: this speed [m/s] (at TURN_RATE_FRACTION of the yaw rate bound) is turned at rest at the
 #: piece's middle point (``ModeSampler``: draws and guide waypoints there are that point at
 #: rest, at the schedule's yaw).
@@ -1503,16 +1503,18 @@ class ModeSampler(TreeSampler):
         return None
 
     def _turn_stations(self) -> list[tuple[float, float, np.ndarray]]:
-        """(first arc, last arc [m], station point (3,)) of each piece of the placed yaw
-        schedule whose yaw change, at TURN_RATE_FRACTION of the yaw rate bound, takes longer
+        """(first arc, last arc [m], station point (3,)) of each piece of goal mode's placed
+        turn whose yaw change, at TURN_RATE_FRACTION of the yaw rate bound, takes longer
         than flying its guide at STATION_SPEED_MPS (a 67.5 deg turn placed on 3.4 cm of
         guide in the corner of an L corridor, where only the corner has room for it): the
         turn is made at rest at the piece's middle point. Draws and guide waypoints on the
         piece (at least STATION_HALF_M either side of its middle) are that point at rest with
         the schedule's yaw there, so the tree arrives,
         turns in place and leaves; drawn on the move, they had asked for yaw rates the
-        robot cannot fly and left nodes turning that no edge could take into the next leg."""
-        schedule = self._schedule_offsets()
+        robot cannot fly and left nodes turning that no edge could take into the next leg.
+        Not for free mode's yaw plans: in a review's rotated apartment (a yaw per door) they
+        took planning from 0.6 to 27 s."""
+        schedule = self._schedule_offsets() if self.mode == "goal" else None
         if schedule is None:
             return []
         length = float(self.guide.length_m)
@@ -1526,7 +1528,7 @@ class ModeSampler(TreeSampler):
                 middle = 0.5 * (arc_lo + arc_hi)
                 point = self.guide.at(np.array([middle]))[0][0]
                 # at least STATION_HALF_M either side of the middle, so that draws and
-                # waypoints reach a short piece too (free mode's yaw plans step the yaw at a
+                # waypoints reach a short piece too (a placed turn may step the yaw at a
                 # point: a piece of 1e-9 of the guide); there the schedule gives the yaw
                 # before or after the step
                 stations.append((min(arc_lo, middle - STATION_HALF_M),
