@@ -56,7 +56,7 @@ class ClosedLoopSystem:
         none at all. ``parameter_bound_violation`` checks an uncertainty box and parameter
         changes against them, so a caller can refuse what the dynamics cannot represent.
     param_upper_bounds (param_dim,) or None: exclusive physical upper bounds of the true
-        parameters (e.g. the quadrotor's centre of mass must stay inside its rotor arms); inf
+        parameters (e.g. the quadrotor's centre of mass must stay within its hover limit); inf
         for a parameter with no bound, None for none at all; checked with the lower ones.
     input_lower_bounds (input_dim,) or None: the lowest inputs the actuators can produce (e.g.
         the quadrotor's squared rotor speeds >= 0); input bounds below them are refused
@@ -185,7 +185,7 @@ class ClosedLoopSystem:
     def parameter_bound_text(self, index: int, value: float) -> tuple[str, str]:
         """For a violation of ``parameter_bound_violation``: (the box corner it is at,
         "nominal - delta_p" or "nominal + delta_p"; the bound, "it must stay above 0" or
-        "it must stay below 0.23")."""
+        "it must stay below 0.115")."""
         lower = -np.inf if self.param_lower_bounds is None else float(
             np.asarray(self.param_lower_bounds)[index])  # fmt: skip
         upper = np.inf if self.param_upper_bounds is None else float(

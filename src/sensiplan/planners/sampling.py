@@ -1491,16 +1491,12 @@ class ModeSampler(TreeSampler):
         self.stats["turn_stations"] = len(self._stations)
 
     def _schedule_offsets(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The placed yaw schedule as (progress (M,), yaw offset from the start yaw (M,)
-        [rad]): free mode's yaw plan, goal mode's placed turn; None without one."""
-        if self.guide is None:
+        """Goal mode's placed turn as (progress (M,), yaw offset from the start yaw (M,)
+        [rad]); None without one (or in another mode)."""
+        if self.guide is None or self.mode != "goal" or self._turn is None:
             return None
-        if self.mode == "free" and self._yaw_plan is not None:
-            return np.asarray(self._yaw_plan[0], float), np.asarray(self._yaw_plan[1], float)
-        if self.mode == "goal" and self._turn is not None:
-            return (np.asarray(self._turn[0], float),
-                    self.turn * np.asarray(self._turn[1], float))  # fmt: skip
-        return None
+        return (np.asarray(self._turn[0], float),
+                self.turn * np.asarray(self._turn[1], float))  # fmt: skip
 
     def _turn_stations(self) -> list[tuple[float, float, np.ndarray]]:
         """(first arc, last arc [m], station point (3,)) of each piece of goal mode's placed
@@ -1514,7 +1510,7 @@ class ModeSampler(TreeSampler):
         robot cannot fly and left nodes turning that no edge could take into the next leg.
         Not for free mode's yaw plans: in a review's rotated apartment (a yaw per door) they
         took planning from 0.6 to 27 s."""
-        schedule = self._schedule_offsets() if self.mode == "goal" else None
+        schedule = self._schedule_offsets()
         if schedule is None:
             return []
         length = float(self.guide.length_m)
