@@ -207,6 +207,75 @@ def test_the_flood_fill_refuses_exactly_the_grids_where_a_star_finds_no_path() -
     assert 10 < reachable < 50, reachable  # both outcomes tested
 
 
+def _path_cost(weight: np.ndarray, path: np.ndarray) -> float:
+    index = np.stack(np.unravel_index(path, weight.shape), axis=1)
+    step = np.linalg.norm(np.diff(index, axis=0), axis=1)
+    w = weight[tuple(index.T)]
+    return float(np.sum(step * 0.5 * (w[1:] + w[:-1])))
+
+
+def test_the_banded_search_costs_what_the_full_search_costs_through_a_tight_door(
+    tmp_path,
+) -> None:
+    """Two rooms joined by a door 0.62 m wide for the 0.5 m robot, on the 0.02 m grid (1.2
+    million voxels): the search in the band about the block path (guide._banded_search) finds a
+    path of the full A*'s least cost, through free 26-neighbours and the door."""
+    from sensiplan.planners import guide as guide_module
+
+    data = {
+        "name": "rooms",
+        "workspace": {"min": [-2.0, -1.0, 0.0], "max": [2.0, 1.0, 1.5]},
+        "start": {"position": [-1.4, -0.5, 0.75]},
+        "goal": {"position": [1.4, 0.6, 0.75]},
+        "obstacles": [
+            {"kind": "box", "center": [0.0, -0.62, 0.75], "half_extents": [0.05, 0.38, 0.75]},
+            {"kind": "box", "center": [0.0, 0.69, 0.75], "half_extents": [0.05, 0.31, 0.75]},
+        ],
+    }
+    scene = scene_from_dict(data, "rooms.toml", tmp_path)
+    grid = free_space_grid(scene, (0.0,), 0.02)
+    assert grid.free.size >= guide_module.SEARCH_BAND_MIN_VOXELS
+    weight = 1.0 + 4.0 * np.maximum(0.0, 1.0 - grid.clearance_m / 0.4)
+    start, goal = (int(np.ravel_multi_index(tuple(grid.nearest_index(p[None])[0]),
+                                            grid.shape))
+                   for p in (scene.start.position, scene.goal.position))  # fmt: skip
+    banded = guide_module._banded_search(grid.free, weight, start, goal, 0.02)
+    full = guide_module._search(grid.free, weight, start, goal, guide_module._NEIGHBOURS)
+    assert len(full) > 0 and banded[0] == start and banded[-1] == goal
+    index = np.stack(np.unravel_index(banded, grid.shape), axis=1)
+    assert np.all(grid.free[tuple(index.T)]) and np.all(np.abs(np.diff(index, axis=0)) <= 1)
+    assert _path_cost(weight, banded) == pytest.approx(_path_cost(weight, full), rel=1e-12)
+    door = np.abs(grid.centres(index)[:, 0]) < 0.05
+    assert door.any() and np.all(np.abs(grid.centres(index)[door, 1] - 0.07) < 0.06)
+
+
+def test_the_banded_search_falls_back_where_blocks_connect_and_voxels_do_not(
+    monkeypatch,
+) -> None:
+    """A wall two voxels thick with a free voxel on each face at different places: the blocks of
+    2^3 voxels connect through it, the voxels do not. The band about the block path holds no
+    path, so the search runs again over the whole grid and finds the real hole far away."""
+    from sensiplan.planners import guide as guide_module
+
+    monkeypatch.setattr(guide_module, "SEARCH_BAND_MIN_VOXELS", 0)
+    calls = []
+    search = guide_module._search
+    monkeypatch.setattr(guide_module, "_search",
+                        lambda *a: calls.append(a[0].sum()) or search(*a))  # fmt: skip
+    free = np.ones((24, 40, 2), dtype=bool)
+    free[10:12] = False
+    free[10, 4, :] = True  # a leak of the blocks: (10, 4) and (11, 7) lie in neighbouring
+    free[11, 7, :] = True  # blocks, and are not neighbours
+    free[10:12, 36, :] = True  # the hole
+    start = int(np.ravel_multi_index((2, 4, 0), free.shape))
+    goal = int(np.ravel_multi_index((21, 4, 0), free.shape))
+    path = guide_module._banded_search(free, np.ones(free.shape), start, goal, 0.04)
+    index = np.stack(np.unravel_index(path, free.shape), axis=1)
+    assert len(calls) == 3  # blocks, band, whole grid
+    assert path[0] == start and path[-1] == goal and np.all(free[tuple(index.T)])
+    assert np.all(index[(index[:, 0] >= 10) & (index[:, 0] <= 11), 1] == 36)
+
+
 def test_a_caged_goal_is_proven_unreachable_and_an_open_cage_is_not() -> None:
     """`caged_goal` (the goal inside a closed cage): ``proven_closed`` holds and r-sarrt stops
     before its first iteration with status infeasible. With the cage's +x side removed, nothing

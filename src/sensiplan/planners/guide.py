@@ -27,14 +27,16 @@ so the straight segment between two 26-neighbouring free centres is free, and so
 Search: Dijkstra with the Euclidean A* heuristic over the 26-neighbourhood, the cost of a step its
 length times the mean of ``1 + clearance_weight * max(0, 1 - d / clearance_ref_m)`` at its two
 voxels, d the voxel's clearance (chamfer distance to the nearest blocked voxel): the path keeps to
-the middle of openings where it can. It is then smoothed (kept only if every point, checked
-every h / 4, still has a free nearest voxel), resampled every ``spacing_m`` with unit tangents
-(central differences over +-0.15 m) and the clearance at each point; where the clearance is
-below 0.3 m each point is moved across the tangent to the middle of the free interval on both
-perpendicular axes (a voxel path is otherwise up to h / 2 off the middle of a narrow opening).
-Each straight passage is then entered and left along its own axis over the robot's reach
-(``_align_passages``): a robot box whose front is in an opening must already fly along its
-axis, at its middle.
+the middle of openings where it can. On large grids the search runs first in a band about the path
+of a grid of 0.08 m blocks (``_banded_search``), which finds the same least cost where the best
+path lies in the band and spares flooding a room before its tight door. It is then smoothed (kept
+only if every point, checked every h / 4, still has a free nearest voxel), resampled every
+``spacing_m`` with unit tangents (central differences over +-0.15 m) and the clearance at each
+point; where the clearance is below 0.3 m each point is moved across the tangent to the middle of
+the free interval on both perpendicular axes (a voxel path is otherwise up to h / 2 off the middle
+of a narrow opening). Each straight passage is then entered and left along its own axis over the
+robot's reach (``_align_passages``): a robot box whose front is in an opening must already fly
+along its axis, at its middle.
 
 Wider arcs (``guide_path(widen_arcs=True)``, ``SamplingOptions.guide_arcs``, on by default):
 the centred path is then bent onto wider arcs where the free space has room (``_widen_arcs``: a
@@ -651,6 +653,55 @@ def _search(free, weight, start, goal, neighbours):
         path[m] = v
         v = parent[v]
     return path
+
+
+#: The search's coarse pass (``_banded_search``): blocks of SEARCH_BLOCK_M [m] (2 voxels of the
+#: default grid, 4 of the fallback one), a block free where any of its voxels is, each with the
+#: least weight of its free voxels, so the blocks connect wherever the voxels do; the voxel search
+#: then runs in the blocks within SEARCH_BAND_BLOCKS (per axis) of the block path and, where it
+#: finds none there, over the whole grid. Grids of fewer than SEARCH_BAND_MIN_VOXELS voxels are
+#: searched in one pass. Two rooms joined by a tight door (10 million voxels at 0.02 m) took
+#: 6.2 s in one pass, which floods the first room: the door's weight is far above the heuristic.
+SEARCH_BLOCK_M = 0.08
+SEARCH_BAND_BLOCKS = 3
+SEARCH_BAND_MIN_VOXELS = 500_000
+
+
+def _blocks(free: np.ndarray, weight: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
+    """Blocks of block^3 voxels: (free where any voxel is, least weight of the free voxels)."""
+    pad = [(0, (-n) % block) for n in free.shape]
+    padded = np.pad(free, pad)
+    least = np.pad(np.where(free, weight, np.inf), pad, constant_values=np.inf)
+    shape = [n // block for n in padded.shape]
+    split = (shape[0], block, shape[1], block, shape[2], block)
+    any_free = padded.reshape(split).any(axis=(1, 3, 5))
+    least = least.reshape(split).min(axis=(1, 3, 5))
+    return any_free, np.where(any_free, least, 1.0)
+
+
+def _banded_search(free, weight, start: int, goal: int, resolution_m: float) -> np.ndarray:
+    """``_search`` from the flat voxel ``start`` to ``goal``, first in a band about the path of a
+    coarse block grid (see SEARCH_BLOCK_M): the path of the least cost inside the band, which is
+    the grid's best path where that lies inside the band, else the whole grid's."""
+    block = int(round(SEARCH_BLOCK_M / resolution_m))
+    if block >= 2 and free.size >= SEARCH_BAND_MIN_VOXELS:
+        any_free, least = _blocks(free, weight, block)
+        ny, nz = free.shape[1], free.shape[2]
+        ends = [np.array([v // (ny * nz), (v // nz) % ny, v % nz]) // block for v in (start, goal)]
+        by, bz = any_free.shape[1], any_free.shape[2]
+        coarse = _search(any_free, least, int((ends[0][0] * by + ends[0][1]) * bz + ends[0][2]),
+                         int((ends[1][0] * by + ends[1][1]) * bz + ends[1][2]), _NEIGHBOURS)
+        if len(coarse) > 0:
+            band = np.zeros(any_free.shape, dtype=bool)
+            for index in np.stack([coarse // (by * bz), (coarse // bz) % by, coarse % bz], 1):
+                low = np.maximum(index - SEARCH_BAND_BLOCKS, 0)
+                band[tuple(slice(a, b) for a, b in zip(low, index + SEARCH_BAND_BLOCKS + 1,
+                                                       strict=True))] = True
+            inside = band[np.ix_(*[np.arange(n) // block for n in free.shape])]
+            path = _search(free & inside, weight, start, goal, _NEIGHBOURS)
+            if len(path) > 0:
+                return path
+    return _search(free, weight, start, goal, _NEIGHBOURS)
 
 
 @njit(cache=True)
@@ -1415,7 +1466,7 @@ def guide_path(
         if not _connected(grid.free, first, last, _NEIGHBOURS):
             continue
         weight = 1.0 + clearance_weight * np.maximum(0.0, 1.0 - grid.clearance_m / clearance_ref_m)
-        flat = _search(grid.free, weight, first, last, _NEIGHBOURS)
+        flat = _banded_search(grid.free, weight, first, last, h)
         if len(flat) == 0:
             continue
         ny, nz = grid.shape[1], grid.shape[2]
