@@ -779,7 +779,8 @@ def test_the_stall_room_is_measured_where_a_diagonal_wall_is_narrowest(tmp_path)
     assert stall["room_per_side_m"] == pytest.approx(room, abs=2e-4), stall["room_per_side_m"]
     assert abs(stall["arc_length_m"] - crossing) < 0.03
     assert stall["tube_fits"] == (stall["hover_tube_m"] < stall["room_per_side_m"])
-    assert ("unlikely to pass" in stall["text"]) == (not stall["tube_fits"])
+    assert ("unlikely to pass" in stall["text"]) == (
+        not stall["tube_fits"] or stall["hover_refused_s"] is not None)
     # tests/scenes/tight_hatch.toml: 5 cm per side in the hatch against a 4.1 cm hover tube;
     # under 1.5 cm to spare a longer time limit is not the only advice
     scene = load_scene(Path(__file__).parent / "scenes" / "tight_hatch.toml")
@@ -794,6 +795,50 @@ def test_the_stall_room_is_measured_where_a_diagonal_wall_is_narrowest(tmp_path)
     assert stall["room_per_side_m"] == pytest.approx(0.05, abs=2e-4) and 0.0 < spare < 0.015
     assert "to spare: a longer --time-limit may find it (with so little" in stall["text"]
     assert "a wider opening or a narrower delta_p helps more" in stall["text"]
+
+
+TURNED_START = """
+name = "turned_start"
+[workspace]
+min = [0.0, -{half}, 0.0]
+max = [4.0, {half}, 2.0]
+[start]
+position = [0.5, 0.0, 1.0]
+yaw_deg = 45.0
+[goal]
+position = [3.5, 0.0, 1.0]
+"""
+
+
+@pytest.mark.parametrize("half_width_m", [0.4, 0.6])
+def test_the_stall_diagnosis_says_when_the_box_turned_in_a_corridor_is_refused(
+    tmp_path, half_width_m
+) -> None:
+    """A review: the robot box at yaw 45 deg in a 0.8 m corridor (4.6 cm per side) refused every
+    edge from the start, and the diagnosis said its 3.9 cm position tube fit with 0.8 cm to
+    spare: the yaw tube swings the corners into the walls. The diagnosis now runs the robust
+    check on that hover and says when it is refused; in a 1.2 m corridor it passes."""
+    from sensiplan.cli.plan import GOAL_HOVER_S, stall_diagnosis
+    from sensiplan.dynamics import make_quadrotor_system
+    from sensiplan.planners import EstimatorContext, PlanningProblem, make_estimator
+
+    scene = load_scene(_write(tmp_path, "turned.toml", TURNED_START.format(half=half_width_m)))
+    problem = PlanningProblem.from_scene(scene)
+    result = SimpleNamespace(status="timeout", stats={"sampler": {"frontier_m": 0.0}})
+    exact = make_estimator("exact", EstimatorContext.from_scene(scene,
+                                                                system=make_quadrotor_system()))
+    stall = stall_diagnosis(problem, result, exact)
+    assert stall["arc_length_m"] < 0.1  # at the start, where the box is turned most
+    assert stall["room_per_side_m"] == pytest.approx(half_width_m - 0.25 * np.sqrt(2.0),
+                                                     abs=3e-3)  # fmt: skip
+    assert stall["tube_fits"]
+    if half_width_m == 0.4:
+        assert 0.0 < stall["hover_refused_s"] < GOAL_HOVER_S
+        assert f"refuses that hover after {stall['hover_refused_s']:.2f} s" in stall["text"]
+        assert "unlikely to pass" in stall["text"]
+    else:
+        assert stall["hover_refused_s"] is None
+        assert "a longer --time-limit may find it." in stall["text"]
 
 
 def test_scene_events_are_planned_as_uncertainty_and_flown_at_their_time(tmp_path) -> None:

@@ -751,7 +751,10 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     ``guide.free_interval_across``) within STALL_LOOKAHEAD_M past the tree's frontier
     (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there from
     rest, at the grid yaw where it is smallest, projected on each axis across the path (sum_i
-    |a_i| r_i): the point and axis with the least room to spare are reported. The hover is a
+    |a_i| r_i): the point and axis with the least room to spare are reported, and whether the
+    exact robust check (attitude tube included) refuses that hover (``hover_refused_s``: a box
+    turned 45 deg in a corridor had a position tube 0.8 cm narrower than its room and was
+    refused after 0.55 s at rest, its corners swung by the yaw tube). The hover is a
     hint, not a bound: a trajectory flying
     through has a tube of its own (larger with tracking error, smaller where it has not yet
     built up). None without a guide, without frontier draws (the frontier is not tracked),
@@ -826,6 +829,8 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     tubes = hover_tubes(*min(candidates, key=lambda c: c[0])[2:])
     room, axis, centre, at = min(candidates, key=lambda c: c[0] - reach_along(tubes, c[1]))
     radius = reach_along(hover_tubes(centre, at), axis)
+    refused_s = hover_refused_s(exact, centre, yaws_at(at))
+    fits = radius < room and refused_s is None
     events = bool(np.any(exact.context.event_margin))
     where = ", ".join(f"{v:.2f}" for v in centre)
     text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "
@@ -836,16 +841,39 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
             + (", widened by the scene's events, which is conservative" if events else "") + ")")
     # the gains set the tube too: where the scene softened them, stiffer ones narrow it
     gains = " or stiffen overrides.gains" if problem.scene.gains is not None else ""
+    if radius < room and refused_s is not None:
+        # the position tube fits, the box does not: its attitude tube turns it into the walls
+        text += (f", {100 * (room - radius):.1f} cm less than the room, but the robust check "
+                 "(position and attitude tubes on the robot box) refuses that hover after "
+                 f"{refused_s:.2f} s")
     text += ("; a robust trajectory is unlikely to pass there: widen the opening or narrow "
              "delta_p" + (" or the events' changes" if events else "") + gains + "."
-             if radius >= room else
+             if not fits else
              f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it"
              + (" (with so little, a plan must fly that stretch nearly at rest and on its "
                 "centre line, which the tree rarely draws: a wider opening or a narrower "
                 "delta_p helps more)." if room - radius < STALL_LITTLE_SPARE_M else "."))
     return {"frontier_m": front, "guide_length_m": guide.length_m, "position_m": centre.tolist(),
             "arc_length_m": at, "room_per_side_m": room, "hover_tube_m": radius,
-            "tube_fits": bool(radius < room), "text": text}
+            "tube_fits": bool(radius < room), "hover_refused_s": refused_s, "text": text}
+
+
+def hover_refused_s(exact: Any, position: np.ndarray, yaws: tuple[float, ...]) -> float | None:
+    """When [s] the exact robust check first refuses a GOAL_HOVER_S hover from rest at
+    ``position`` (3,) [m], at the yaw of ``yaws`` [rad] where it holds longest; None when it
+    passes at one of them."""
+    from sensiplan.planners.core import make_flat_state
+
+    latest = 0.0
+    for yaw in yaws:
+        hover = _hover(position, yaw, GOAL_HOVER_S)
+        flat = np.zeros(12)
+        flat[0:3], flat[3] = position, yaw
+        verdict = exact.evaluate([exact.root(make_flat_state(flat))], [hover])[0]
+        if verdict.valid:
+            return None
+        latest = max(latest, float(hover.t_s[max(verdict.first_invalid_sample, 0)]))
+    return latest
 
 
 def goal_hover_failure(exact: Any, goal: Any) -> str | None:
