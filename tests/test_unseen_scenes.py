@@ -632,3 +632,54 @@ def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
     station = sampler._stations[-1][2]
     near = np.linalg.norm(traj.position - station, axis=1) < 0.1
     assert near.any() and np.min(np.linalg.norm(traj.velocity[near], axis=1)) < 0.05
+
+
+def _prism_obj(sides: int, radius_m: float, half_height_m: float) -> str:
+    """An OBJ of an upright regular prism about the origin (its faces every 360 / sides deg)."""
+    angles = 2.0 * math.pi * np.arange(sides) / sides
+    lines = [f"v {radius_m * math.cos(a):.6f} {radius_m * math.sin(a):.6f} {z}"
+             for z in (-half_height_m, half_height_m) for a in angles]  # fmt: skip
+    for i in range(sides):
+        j = (i + 1) % sides
+        lines += [f"f {i + 1} {j + 1} {j + sides + 1}",
+                  f"f {i + 1} {j + sides + 1} {i + sides + 1}"]
+    for i in range(1, sides - 1):
+        lines += [f"f 1 {i + 2} {i + 1}", f"f {sides + 1} {sides + i + 1} {sides + i + 2}"]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_square_box_turns_the_short_way_round_a_many_sided_pillar(tmp_path) -> None:
+    """A review: `pillar_window` with the pillar as a 16-sided mesh prism (its faces every 22.5
+    deg from 11.25 deg, which ``aligned_yaws`` lists): free mode's yaw per passage turned the
+    square robot box 0 -> 180 -> 157.5 -> 180 -> 0 deg (405 deg of yaw travel, a 23.6 s plan),
+    through a gap in its candidate yaws (168.75 deg, -11.25's equivalent, was missing, so the turn
+    from 157.5 to 180 deg skipped the yaw with no room). Every candidate now comes with its
+    equivalents a quarter turn apart, which share their rooms, and the plan keeps within 45 deg
+    of the start and goal yaw 0 (the default mode's plan of `pillar_window`:
+    tests/test_cli_plan.py)."""
+    from sensiplan.planners.sampling import (
+        _free_mode_guide,
+        _passage_candidates,
+        aligned_yaws,
+        robot_yaw_period,
+    )
+
+    text = (SCENES / "pillar_window.toml").read_text()
+    pillar = text.index('[[obstacles]]\nkind="cylinder"')
+    (tmp_path / "pillar.obj").write_text(_prism_obj(16, 0.3, 1.25))
+    text = text[:pillar] + ('[[obstacles]]\nkind="mesh"\npath="pillar.obj"\n'
+                            'position=[-1.0, 0.0, 1.25]\n')  # fmt: skip
+    (tmp_path / "mesh_pillar.toml").write_text(text)
+    scene = load_scene(tmp_path / "mesh_pillar.toml")
+    assert robot_yaw_period(scene.robot) == pytest.approx(math.pi / 2)
+    assert sorted(round(math.degrees(y), 2) for y in aligned_yaws(scene)) == [11.25, 33.75,
+                                                                             56.25, 78.75]
+    candidates = _passage_candidates(scene, 0.0, 0.0)
+    for c in candidates:
+        for other in (c - math.pi / 2, c + math.pi / 2):
+            if abs(other) <= math.pi:
+                assert np.min(np.abs(candidates - other)) < 1e-9, math.degrees(other)
+    problem = PlanningProblem.from_scene(scene, yaw="free")
+    guide, schedule = _free_mode_guide(problem)
+    assert schedule is not None
+    assert np.max(np.abs(np.degrees(schedule[1]))) <= 45.0, np.degrees(schedule[1])

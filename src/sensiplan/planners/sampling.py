@@ -614,9 +614,9 @@ def guide_room_m(problem: Any) -> float | None:
 
 def free_mode_yaw_plan(problem: Any) -> tuple[float, bool] | None:
     """For a ``free`` problem with a guide: (the yaw [rad] its yaw plan holds at the guide's
-    narrowest point, whether the plan holds different yaws in different narrow stretches of
-    the guide (clearance below NARROW_OPEN_M; compared at each stretch's narrowest point, to
-    0.5 deg): a yaw per passage); None without a guide."""
+    narrowest point, whether the plan's yaw differs between the guide's narrow points
+    (clearance below NARROW_OPEN_M; to 0.5 deg): a yaw per passage, or a turn inside a narrow
+    stretch, as between a pillar and the window beyond it); None without a guide."""
     placed = _free_mode_guide(problem)
     if placed is None:
         return None
@@ -624,11 +624,7 @@ def free_mode_yaw_plan(problem: Any) -> tuple[float, bool] | None:
     yaws = _scheduled_yaws(guide, float(problem.start.vector[3]), schedule)
     clearance = np.asarray(guide.clearance_m)
     narrow = clearance < NARROW_OPEN_M
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], narrow.astype(int), [0]])))
-    held = set()
-    for first, stop in zip(edges[::2], edges[1::2], strict=True):
-        at = first + int(np.argmin(clearance[first:stop]))
-        held.add(round(float(np.degrees(wrap_angle(yaws[at]))) * 2.0) / 2.0)
+    held = {round(float(np.degrees(wrap_angle(y))) * 2.0) / 2.0 for y in yaws[narrow]}
     return float(yaws[int(np.argmin(clearance))]), len(held) > 1
 
 
@@ -661,9 +657,10 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     one with the most); without a guide at the start yaw, ``_free_yaw_guide``. Where the guide
     so chosen (or none) has less than PASSAGE_TRIGGER_ROOM_M, a yaw-per-passage plan
     (``_passage_rival``: walls in series that need different yaws) replaces it when it has
-    ALIGNED_PREFERENCE_M more room; where the start yaw's guide exists, only in a scene with
-    aligned yaws (elsewhere its room is not measured: a guide search and a bisection saved).
-    None if no guide exists. Cached in ``problem.cache``."""
+    ALIGNED_PREFERENCE_M more room (also in a scene without rotated boxes: a gap between a
+    pillar and a window's corner is square to neither axis, and the box passes it with 1.8 cm
+    per side at yaw 0 and 10 cm turned 27 deg). None if no guide exists. Cached in
+    ``problem.cache``."""
     key = _guide_cache_key(problem, "free-mode")
     if key in problem.cache:
         return problem.cache[key]
@@ -684,9 +681,7 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
         square = abs(half[0] - half[1]) < 1e-6 and np.allclose(scene.robot.center[:2], 0.0)
         if not square:
             offsets += [o + sign * math.pi / 2 for o in offsets for sign in (1.0, -1.0)]
-        room = 0.0
-        if offsets:
-            room = _guide_room_m(scene, at_start.points, np.full(len(at_start.points), start_yaw))
+        room = _guide_room_m(scene, at_start.points, np.full(len(at_start.points), start_yaw))
         if offsets and room < ALIGNED_ENOUGH_ROOM_M:
             best = room + ALIGNED_PREFERENCE_M
             for offset in offsets:
@@ -696,8 +691,8 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
                 other_room = _scheduled_room_m(scene, other[0], start_yaw, other[1])
                 if other_room >= best:
                     chosen, best, room = other, other_room, other_room
-            if room < PASSAGE_TRIGGER_ROOM_M:
-                chosen = _passage_rival(problem, chosen, room)
+        if room < PASSAGE_TRIGGER_ROOM_M:
+            chosen = _passage_rival(problem, chosen, room)
     problem.cache[key] = chosen
     return chosen
 
@@ -854,10 +849,17 @@ def _passage_candidates(scene: Any, start_yaw: float, goal_yaw: float) -> np.nda
     aligned = nearest + [o + sign * math.pi / 2 for o in nearest for sign in (1.0, -1.0)]
     steps = int(round(math.pi / FREE_GUIDE_YAW_STEP))
     grid = [k * FREE_GUIDE_YAW_STEP for k in range(-steps, steps + 1)]
+    # with each its equivalents (``robot_yaw_period``): a turn between two candidates needs room
+    # at those between them, and where an equivalent was missing (168.75 deg for -11.25) the plan
+    # took the gap, turning a square box 0 -> 157.5 -> 180 deg instead of 0 -> -22.5 -> 0 deg
+    period = robot_yaw_period(scene.robot)
+    shifts = [k * period for k in range(-int(2 * math.pi / period), int(2 * math.pi / period) + 1)]
     offsets: list[float] = []
     for value in [0.0, turn] + [float(wrap_angle(o)) for o in aligned] + grid:
-        if all(abs(value - o) > math.radians(0.5) for o in offsets):
-            offsets.append(value)
+        for shifted in (value + shift for shift in shifts):
+            if (abs(shifted) <= math.pi + 1e-9
+                    and all(abs(shifted - o) > math.radians(0.5) for o in offsets)):
+                offsets.append(shifted)
     return np.array(sorted(offsets))
 
 
@@ -986,7 +988,15 @@ def _passage_levels(
     from sensiplan.planners.guide import robot_blocked
 
     level = np.full((len(offsets), len(points)), -1)
+    # equivalent yaws (a half turn on, a quarter for a square box) share their rooms: measured
+    # apart, rounding gave a plan through 180 and 157.5 deg a 5 mm level more than through 0 and
+    # -22.5 deg, and the plan turned the robot 0 -> 180 -> 0 deg for nothing
+    same = equivalent_yaws(scene.robot, start_yaw + np.asarray(offsets, float))
     for j, offset in enumerate(offsets):
+        earlier = np.flatnonzero(same[:j] == same[j])
+        if len(earlier):
+            level[j] = level[earlier[0]]
+            continue
         free = np.arange(len(points))
         for m, margin in enumerate(PASSAGE_ROOM_MARGINS_M):
             ok = ~robot_blocked(scene, points[free], start_yaw + offset, float(margin))
@@ -1239,17 +1249,29 @@ def _guide_cache_key(problem: Any, *tag: Any) -> tuple:
             problem.sampling.centre, problem.sampling.guide_arcs)  # fmt: skip
 
 
-def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple) -> Any:
-    """``guide_path`` for the problem's scene at ``yaws``, cached. A robot box that is square
-    in x-y about its body origin is the same box a quarter turn on, so its yaws are taken
-    modulo 90 deg (the yaw searches of free mode would otherwise build the same grid at yaw,
-    yaw + 90 and yaw + 180 deg)."""
-    robot = problem.scene.robot
+def robot_yaw_period(robot: Any) -> float:
+    """The yaw turn [rad] after which the robot box covers the same space: a quarter turn for a
+    box square in x-y about its body origin, a half turn for any other box centred there in
+    x-y, else a full turn."""
     half = np.asarray(robot.half_extents, float)
-    if abs(half[0] - half[1]) < 1e-12 and np.allclose(np.asarray(robot.center)[:2], 0.0):
-        quarter = np.round(np.mod(np.asarray(yaws, float), math.pi / 2), 9)
-        yaws = tuple(float(y) for y in np.unique(np.where(quarter >= math.pi / 2 - 1e-9, 0.0,
-                                                          quarter)))  # fmt: skip
+    if not np.allclose(np.asarray(robot.center, float)[:2], 0.0):
+        return 2.0 * math.pi
+    return math.pi / 2 if abs(half[0] - half[1]) < 1e-12 else math.pi
+
+
+def equivalent_yaws(robot: Any, yaws: Any) -> np.ndarray:
+    """``yaws`` [rad] modulo ``robot_yaw_period``, in [0, period), rounded to 1e-9 rad: equal
+    values put the robot box on the same space."""
+    period = robot_yaw_period(robot)
+    reduced = np.round(np.mod(np.asarray(yaws, float), period), 9)
+    return np.where(reduced >= period - 1e-9, 0.0, reduced)
+
+
+def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple) -> Any:
+    """``guide_path`` for the problem's scene at ``yaws``, cached. Yaws are taken modulo
+    ``robot_yaw_period`` (the yaw searches of free mode would otherwise build the same grid at
+    yaw, yaw + 90 and yaw + 180 deg for a square box)."""
+    yaws = tuple(float(y) for y in np.unique(equivalent_yaws(problem.scene.robot, yaws)))
     key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
            tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre,
            problem.sampling.guide_arcs)
