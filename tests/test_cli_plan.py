@@ -328,6 +328,26 @@ def test_the_default_mode_gives_way_where_free_mode_has_more_room(tmp_path, caps
     assert "Planned with --yaw free: the default goal mode's guide path leaves" in printed.out
 
 
+def test_the_default_mode_gives_way_where_a_gap_is_square_to_no_axis(tmp_path, capsys) -> None:
+    """tests/scenes/pillar_window.toml (a review): start and goal yaw 0, no rotated obstacle,
+    and the gap between a pillar and a window's corner leaves the box at yaw 0 3.8 cm (the
+    default goal mode timed out at 30 s on seeds 0 and 1). With no yaw mode chosen `plan`
+    compares the rooms also where goal mode holds one yaw and plans in free mode, whose yaw
+    per passage turns the box about 20 deg there: solved, robust in every Monte Carlo run,
+    within 45 deg of yaw 0 throughout; a chosen goal mode stays."""
+    for mode, warnings in _plan_with_and_without_a_mode(SCENES / "pillar_window.toml", tmp_path):
+        said = [w for w in warnings if "free mode's" in w and "with a yaw per passage" in w]
+        assert len(said) == (mode == "free"), warnings
+    out = tmp_path / "solved"
+    assert main(["plan", str(SCENES / "pillar_window.toml"), "--seed", "1", "--max-iterations",
+                 "150", "--mc-runs", "10", "--out", str(out)]) == 0  # fmt: skip
+    result = json.loads((out / "result.json").read_text())
+    assert result["parameters"]["yaw"] == "free" and result["verdict"]["success_rate"] == 1.0
+    yaw = np.degrees(np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1, usecols=4))
+    assert np.max(np.abs(yaw)) <= 45.0 and np.ptp(yaw) > 10.0  # it turned, not too far
+    assert "Planned with --yaw free" in capsys.readouterr().out
+
+
 def test_plan_warns_when_the_goal_at_rest_is_not_robust(tmp_path, capsys) -> None:
     # The goal's box top 1 cm under the ceiling: nominally valid, but the mass uncertainty
     # moves the hovering robot by more than that, so its tube leaves the workspace.

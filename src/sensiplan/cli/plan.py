@@ -547,7 +547,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"sensiplan plan: warning: {warnings[-1]}", file=sys.stderr)
     elif (guided and default_mode and problem.yaw in ("goal", "fixed")
           and (aligned_yaw_hint(problem) is not None
-               or (problem.yaw == "goal" and aligned_yaws(problem.scene)))):
+               or (problem.yaw == "goal" and aligned_yaws(problem.scene))
+               or not _turns(problem))):
         # Rotated obstacles at yaws the default mode does not hold (a hatch turned 8 deg), or,
         # in goal mode, any rotated obstacles (also at yaws inside its turn, which the turn
         # need not hold where they are: doors at 30 deg on a turn from 0 to 90 deg, the turn
@@ -556,6 +557,9 @@ def run(args: argparse.Namespace) -> int:
         # rotated obstacles' yaws inside the turn only, goal mode's room must be tighter
         # (PASSAGE_TRIGGER_ROOM_M): an L corridor turned 20 deg, 7.0 cm against free mode's
         # 9.1, planned in 0.2 s in goal mode and in 2.7-22 s with more yaw travel in free mode.
+        # Without a turn, goal mode holds one yaw, and a gap square to no axis (between a pillar
+        # and a window's corner) may want another: 3.8 cm at yaw 0 timed out, free mode's yaw
+        # per passage (4.8 cm at -22.5 deg) planned in 0.2-1.2 s.
         room = guide_room_m(problem)
         tight = (ALIGNED_ENOUGH_ROOM_M if aligned_yaw_hint(problem) is not None
                  else PASSAGE_TRIGGER_ROOM_M)  # fmt: skip
@@ -722,6 +726,13 @@ STALL_STEP_M = 0.005
 #: ``stall_diagnosis``: how finely it finds each end of the room [m] (the 2.5 mm search steps
 #: alone read it up to a step short: a review's 3.25 cm read 3.0, below a 3.04 cm tube).
 STALL_RESOLUTION_M = 1e-4
+
+
+def _turns(problem: Any) -> bool:
+    """Whether the problem's goal yaw differs from its start yaw (modulo a full turn)."""
+    from sensiplan.steering.kinospline import wrap_angle
+
+    return abs(float(wrap_angle(float(problem.goal.vector[3] - problem.start.vector[3])))) > 1e-9
 
 
 def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
