@@ -650,19 +650,24 @@ def _prism_obj(sides: int, radius_m: float, half_height_m: float) -> str:
 
 def test_a_square_box_turns_the_short_way_round_a_many_sided_pillar(tmp_path) -> None:
     """A review: `pillar_window` with the pillar as a 16-sided mesh prism (its faces every 22.5
-    deg from 11.25 deg, which ``aligned_yaws`` lists): free mode's yaw per passage turned the
+    deg from 11.25 deg, which ``aligned_yaws`` listed): free mode's yaw per passage turned the
     square robot box 0 -> 180 -> 157.5 -> 180 -> 0 deg (405 deg of yaw travel, a 23.6 s plan),
     through a gap in its candidate yaws (168.75 deg, -11.25's equivalent, was missing, so the turn
     from 157.5 to 180 deg skipped the yaw with no room). Every candidate now comes with its
-    equivalents a quarter turn apart, which share their rooms, and the plan keeps within 45 deg
-    of the start and goal yaw 0 (the default mode's plan of `pillar_window`:
-    tests/test_cli_plan.py)."""
+    equivalents a quarter turn apart (here for a box turned 11.25 deg), which share their rooms;
+    a round mesh gives no aligned yaws (its faces are no walls to be square to); and the plan
+    keeps within 45 deg of the start and goal yaw 0 (the default mode's plan of
+    `pillar_window`: tests/test_cli_plan.py)."""
+    import dataclasses
+
     from sensiplan.planners.sampling import (
         _free_mode_guide,
         _passage_candidates,
         aligned_yaws,
         robot_yaw_period,
     )
+    from sensiplan.scenes.geometry import rotation_z
+    from sensiplan.scenes.scene import Box
 
     text = (SCENES / "pillar_window.toml").read_text()
     pillar = text.index('[[obstacles]]\nkind="cylinder"')
@@ -672,13 +677,23 @@ def test_a_square_box_turns_the_short_way_round_a_many_sided_pillar(tmp_path) ->
     (tmp_path / "mesh_pillar.toml").write_text(text)
     scene = load_scene(tmp_path / "mesh_pillar.toml")
     assert robot_yaw_period(scene.robot) == pytest.approx(math.pi / 2)
-    assert sorted(round(math.degrees(y), 2) for y in aligned_yaws(scene)) == [11.25, 33.75,
-                                                                             56.25, 78.75]
-    candidates = _passage_candidates(scene, 0.0, 0.0)
+    assert aligned_yaws(scene) == ()
+    boxed = load_scene(SCENES / "pillar_window.toml")
+    pillar = Box(center=np.array([-1.0, 0.0, 1.25]), rotation=rotation_z(math.radians(11.25)),
+                 half_extents=np.array([0.25, 0.25, 1.25]))  # fmt: skip
+    boxed = dataclasses.replace(boxed, obstacles=(*boxed.obstacles[:-1], pillar))
+    assert [round(math.degrees(y), 2) for y in aligned_yaws(boxed)] == [11.25]
+    candidates = _passage_candidates(boxed, 0.0, 0.0)
+    assert np.min(np.abs(candidates - math.radians(-168.75))) < 1e-9
     for c in candidates:
         for other in (c - math.pi / 2, c + math.pi / 2):
             if abs(other) <= math.pi:
                 assert np.min(np.abs(candidates - other)) < 1e-9, math.degrees(other)
+    rectangle = dataclasses.replace(boxed, robot=dataclasses.replace(
+        boxed.robot, half_extents=np.array([0.3, 0.2, 0.1])))  # fmt: skip
+    assert robot_yaw_period(rectangle.robot) == pytest.approx(math.pi)
+    candidates = _passage_candidates(rectangle, 0.0, 0.0)
+    assert np.min(np.abs(candidates - math.radians(11.25 - 180.0))) < 1e-9
     problem = PlanningProblem.from_scene(scene, yaw="free")
     guide, schedule = _free_mode_guide(problem)
     assert schedule is not None

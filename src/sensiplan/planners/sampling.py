@@ -533,18 +533,20 @@ def proven_closed(problem: Any) -> bool:
 
 #: Obstacle axes within this of horizontal give ``aligned_yaws`` an alignment [rad of tilt].
 ALIGNED_AXIS_TILT = math.radians(5.0)
-#: ... and a mesh direction (to a degree) the share of its upright triangles' area it needs.
+#: ... and a mesh direction (to a degree) the share of its upright triangles' area it needs;
+#: a mesh with more such directions than this (modulo 90 deg) gives none: it is round.
 ALIGNED_MESH_SHARE = 0.1
+ALIGNED_MESH_DIRECTIONS = 2
 
 
 def aligned_yaws(scene: Any) -> tuple[float, ...]:
-    """World yaws in (0, 90) deg [rad] that the scene's rotated boxes and meshes are drawn
-    along: the azimuth, modulo a quarter turn, of every box axis within ALIGNED_AXIS_TILT of
-    horizontal, and of a mesh's walls (its triangles' normals within ALIGNED_AXIS_TILT of
-    horizontal, each direction that holds at least ALIGNED_MESH_SHARE of their area), most
-    shared first (one per degree; axis-aligned ones give none: multiples of 90 deg are tried
-    anyway). An opening in a rotated wall is square to it, so these are the yaws at which a
-    robot box passes it with the most room."""
+    """World yaws in (0, 90) deg [rad] that the scene's rotated boxes and meshes are drawn along:
+    the azimuth, modulo a quarter turn, of every box axis within ALIGNED_AXIS_TILT of horizontal,
+    and of a mesh's walls (its triangles' normals within ALIGNED_AXIS_TILT of horizontal, each
+    direction that holds at least ALIGNED_MESH_SHARE of their area, none for a mesh with more than
+    ALIGNED_MESH_DIRECTIONS such directions), most shared first (one per degree; axis-aligned ones
+    give none: multiples of 90 deg are tried anyway). An opening in a rotated wall is square to it,
+    so these are the yaws at which a robot box passes it with the most room."""
     counts: dict[int, list[float]] = {}
 
     def add(direction: np.ndarray) -> None:
@@ -567,7 +569,14 @@ def aligned_yaws(scene: Any) -> tuple[float, ...]:
             yaw = np.arctan2(normal[upright, 1], normal[upright, 0]) % (math.pi / 2)
             degree = np.round(np.degrees(yaw)).astype(int) % 90
             weight = np.bincount(degree, weights=area[upright], minlength=90)
-            for d in np.flatnonzero(weight >= ALIGNED_MESH_SHARE * weight.sum()):
+            significant = np.flatnonzero(weight >= ALIGNED_MESH_SHARE * weight.sum())
+            # a round mesh (a pillar of 16 faces: 4 directions modulo 90 deg) has no walls to be
+            # square to; directions within 2 deg of each other are one (a wall's faces at 25.4
+            # and 25.6 deg fall in two bins)
+            gaps = np.diff(np.concatenate([significant, significant[:1] + 90]))
+            if np.sum(gaps > 2) > ALIGNED_MESH_DIRECTIONS:
+                continue
+            for d in significant:
                 mean = float(np.mean(yaw[degree == d]))
                 add(np.array([math.cos(mean), math.sin(mean)]))
     ranked = sorted(counts.values(), key=lambda yaws: (-len(yaws), float(np.mean(yaws))))
