@@ -799,8 +799,7 @@ def test_the_stall_room_is_measured_where_a_diagonal_wall_is_narrowest(tmp_path)
     assert stall["room_per_side_m"] == pytest.approx(room, abs=2e-4), stall["room_per_side_m"]
     assert abs(stall["arc_length_m"] - crossing) < 0.03
     assert stall["tube_fits"] == (stall["hover_tube_m"] < stall["room_per_side_m"])
-    assert ("unlikely to pass" in stall["text"]) == (
-        not stall["tube_fits"] or stall["hover_refused_s"] is not None)
+    assert ("unlikely to pass" in stall["text"]) == (stall["hover_refused_s"] is not None)
     # tests/scenes/tight_hatch.toml: 5 cm per side in the hatch against a 4.1 cm hover tube;
     # under 1.5 cm to spare a longer time limit is not the only advice
     scene = load_scene(Path(__file__).parent / "scenes" / "tight_hatch.toml")
@@ -854,7 +853,8 @@ def test_the_stall_diagnosis_says_when_the_box_turned_in_a_corridor_is_refused(
     assert stall["tube_fits"]
     if half_width_m == 0.4:
         assert 0.0 < stall["hover_refused_s"] < GOAL_HOVER_S
-        assert f"refuses that hover after {stall['hover_refused_s']:.2f} s" in stall["text"]
+        assert f"refuses that hover after {stall['hover_refused_s']:.2f} s (collision)" in (
+            stall["text"]) and stall["hover_refusal"] == "collision"
         assert "unlikely to pass" in stall["text"]
     else:
         assert stall["hover_refused_s"] is None

@@ -215,11 +215,12 @@ def _path_cost(weight: np.ndarray, path: np.ndarray) -> float:
 
 
 def test_the_banded_search_costs_what_the_full_search_costs_through_a_tight_door(
-    tmp_path,
+    tmp_path, monkeypatch
 ) -> None:
     """Two rooms joined by a door 0.62 m wide for the 0.5 m robot, on the 0.02 m grid (1.2
     million voxels): the search in the band about the block path (guide._banded_search) finds a
-    path of the full A*'s least cost, through free 26-neighbours and the door."""
+    path of the full A*'s least cost, through free 26-neighbours and the door, searching a band
+    of a fifth of the free voxels."""
     from sensiplan.planners import guide as guide_module
 
     data = {
@@ -239,8 +240,13 @@ def test_the_banded_search_costs_what_the_full_search_costs_through_a_tight_door
     start, goal = (int(np.ravel_multi_index(tuple(grid.nearest_index(p[None])[0]),
                                             grid.shape))
                    for p in (scene.start.position, scene.goal.position))  # fmt: skip
-    banded = guide_module._banded_search(grid.free, weight, start, goal, 0.02)
     full = guide_module._search(grid.free, weight, start, goal, guide_module._NEIGHBOURS)
+    calls = []
+    search = guide_module._search
+    monkeypatch.setattr(guide_module, "_search",
+                        lambda *a: calls.append(a[0].sum()) or search(*a))  # fmt: skip
+    banded = guide_module._banded_search(grid.free, weight, start, goal, 0.02)
+    assert len(calls) == 2 and calls[1] < 0.25 * grid.free.sum()  # blocks, then a band
     assert len(full) > 0 and banded[0] == start and banded[-1] == goal
     index = np.stack(np.unravel_index(banded, grid.shape), axis=1)
     assert np.all(grid.free[tuple(index.T)]) and np.all(np.abs(np.diff(index, axis=0)) <= 1)

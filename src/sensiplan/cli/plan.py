@@ -729,10 +729,12 @@ STALL_RESOLUTION_M = 1e-4
 
 
 def _turns(problem: Any) -> bool:
-    """Whether the problem's goal yaw differs from its start yaw (modulo a full turn)."""
+    """Whether the problem's goal yaw differs from its start yaw by 1 deg or more (modulo a
+    full turn; ``guide_yaws`` counts less as no turn)."""
     from sensiplan.steering.kinospline import wrap_angle
 
-    return abs(float(wrap_angle(float(problem.goal.vector[3] - problem.start.vector[3])))) > 1e-9
+    turn = float(wrap_angle(float(problem.goal.vector[3] - problem.start.vector[3])))
+    return abs(turn) >= math.radians(1.0)
 
 
 def _hover(position: np.ndarray, yaw: float, seconds: float) -> Any:
@@ -763,7 +765,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     (``stats["sampler"]["frontier_m"]``), and the exact position tube of a 2 s hover there from
     rest, at the grid yaw where it is smallest, projected on each axis across the path (sum_i
     |a_i| r_i): the point and axis with the least room to spare are reported, and whether the
-    exact robust check (attitude tube included) refuses that hover (``hover_refused_s``: a box
+    exact robust check (attitude tube included) refuses that hover (``hover_refusal``: a box
     turned 45 deg in a corridor had a position tube 0.8 cm narrower than its room and was
     refused after 0.55 s at rest, its corners swung by the yaw tube). The hover is a
     hint, not a bound: a trajectory flying
@@ -840,8 +842,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     tubes = hover_tubes(*min(candidates, key=lambda c: c[0])[2:])
     room, axis, centre, at = min(candidates, key=lambda c: c[0] - reach_along(tubes, c[1]))
     radius = reach_along(hover_tubes(centre, at), axis)
-    refused_s = hover_refused_s(exact, centre, yaws_at(at))
-    fits = radius < room and refused_s is None
+    refused = hover_refusal(exact, centre, yaws_at(at))
     events = bool(np.any(exact.context.event_margin))
     where = ", ".join(f"{v:.2f}" for v in centre)
     text = (f"The tree reached {front:.2f} m of the guide path's {guide.length_m:.2f} m; "
@@ -852,30 +853,39 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
             + (", widened by the scene's events, which is conservative" if events else "") + ")")
     # the gains set the tube too: where the scene softened them, stiffer ones narrow it
     gains = " or stiffen overrides.gains" if problem.scene.gains is not None else ""
-    if radius < room and refused_s is not None:
-        # the position tube fits, the box does not: its attitude tube turns it into the walls
-        text += (f", {100 * (room - radius):.1f} cm less than the room, but the robust check "
-                 "(position and attitude tubes on the robot box) refuses that hover after "
-                 f"{refused_s:.2f} s")
-    text += ("; a robust trajectory is unlikely to pass there: widen the opening or narrow "
-             "delta_p" + (" or the events' changes" if events else "") + gains + "."
-             if not fits else
-             f", {100 * (room - radius):.1f} cm to spare: a longer --time-limit may find it"
-             + (" (with so little, a plan must fly that stretch nearly at rest and on its "
-                "centre line, which the tree rarely draws: a wider opening or a narrower "
-                "delta_p helps more)." if room - radius < STALL_LITTLE_SPARE_M else "."))
+    if refused is not None:  # the exact check decides, the tube's reach says by how much
+        # with the position tube inside the room the box may still not fit: the attitude tube
+        # turns it into the walls (or the inputs leave their bounds)
+        text += ((f", {100 * (room - radius):.1f} cm less than the room, but" if radius < room
+                  else ", and") + f" the robust check refuses that hover after {refused[0]:.2f} s"
+                 f" ({refused[1]})")
+        text += ("; a robust trajectory is unlikely to pass there: widen the opening or narrow "
+                 "delta_p" + (" or the events' changes" if events else "") + gains + ".")
+    else:
+        spare = room - radius
+        text += ((f", {100 * spare:.1f} cm to spare" if spare > 0.0 else
+                  ", wider than the room along that axis, but the robust check accepts that "
+                  f"hover for {GOAL_HOVER_S:g} s")
+                 + ": a longer --time-limit may find it"
+                 + (" (with so little, a plan must fly that stretch nearly at rest and on its "
+                    "centre line, which the tree rarely draws: a wider opening or a narrower "
+                    "delta_p helps more)." if spare < STALL_LITTLE_SPARE_M else "."))
     return {"frontier_m": front, "guide_length_m": guide.length_m, "position_m": centre.tolist(),
             "arc_length_m": at, "room_per_side_m": room, "hover_tube_m": radius,
-            "tube_fits": bool(radius < room), "hover_refused_s": refused_s, "text": text}
+            "tube_fits": bool(radius < room),
+            "hover_refused_s": None if refused is None else refused[0],
+            "hover_refusal": None if refused is None else refused[1], "text": text}
 
 
-def hover_refused_s(exact: Any, position: np.ndarray, yaws: tuple[float, ...]) -> float | None:
-    """When [s] the exact robust check first refuses a GOAL_HOVER_S hover from rest at
-    ``position`` (3,) [m], at the yaw of ``yaws`` [rad] where it holds longest; None when it
-    passes at one of them."""
+def hover_refusal(
+    exact: Any, position: np.ndarray, yaws: tuple[float, ...]
+) -> tuple[float, str] | None:
+    """(when [s] the exact robust check first refuses a GOAL_HOVER_S hover from rest at
+    ``position`` (3,) [m], and why), at the yaw of ``yaws`` [rad] where it holds longest; None
+    when it passes at one of them."""
     from sensiplan.planners.core import make_flat_state
 
-    latest = 0.0
+    latest: tuple[float, str] | None = None
     for yaw in yaws:
         hover = _hover(position, yaw, GOAL_HOVER_S)
         flat = np.zeros(12)
@@ -883,7 +893,9 @@ def hover_refused_s(exact: Any, position: np.ndarray, yaws: tuple[float, ...]) -
         verdict = exact.evaluate([exact.root(make_flat_state(flat))], [hover])[0]
         if verdict.valid:
             return None
-        latest = max(latest, float(hover.t_s[max(verdict.first_invalid_sample, 0)]))
+        at = float(hover.t_s[max(verdict.first_invalid_sample, 0)])
+        if latest is None or at > latest[0]:
+            latest = (at, verdict.reason)
     return latest
 
 

@@ -28,9 +28,9 @@ Search: Dijkstra with the Euclidean A* heuristic over the 26-neighbourhood, the 
 length times the mean of ``1 + clearance_weight * max(0, 1 - d / clearance_ref_m)`` at its two
 voxels, d the voxel's clearance (chamfer distance to the nearest blocked voxel): the path keeps to
 the middle of openings where it can. On large grids the search runs first in a band about the path
-of a grid of 0.08 m blocks (``_banded_search``), which finds the same least cost where the best
-path lies in the band and spares flooding a room before its tight door. It is then smoothed (kept
-only if every point, checked every h / 4, still has a free nearest voxel), resampled every
+of a grid of 0.08 m blocks (``_banded_search``): the band's least cost, the whole grid's where its
+best path lies in the band, and no flooding of a room before its tight door. It is then smoothed
+(kept only if every point, checked every h / 4, still has a free nearest voxel), resampled every
 ``spacing_m`` with unit tangents (central differences over +-0.15 m) and the clearance at each
 point; where the clearance is below 0.3 m each point is moved across the tangent to the middle of
 the free interval on both perpendicular axes (a voxel path is otherwise up to h / 2 off the middle
@@ -659,7 +659,8 @@ def _search(free, weight, start, goal, neighbours):
 #: default grid, 4 of the fallback one), a block free where any of its voxels is, each with the
 #: least weight of its free voxels, so the blocks connect wherever the voxels do; the voxel search
 #: then runs in the blocks within SEARCH_BAND_BLOCKS (per axis) of the block path and, where it
-#: finds none there, over the whole grid. Grids of fewer than SEARCH_BAND_MIN_VOXELS voxels are
+#: finds none there, over the whole grid (three blocks: +-0.24 m where 0.08 m is a whole number
+#: of voxels). Grids of fewer than SEARCH_BAND_MIN_VOXELS voxels are
 #: searched in one pass. Two rooms joined by a tight door (10 million voxels at 0.02 m) took
 #: 6.2 s in one pass, which floods the first room: the door's weight is far above the heuristic.
 SEARCH_BLOCK_M = 0.08
@@ -681,8 +682,10 @@ def _blocks(free: np.ndarray, weight: np.ndarray, block: int) -> tuple[np.ndarra
 
 def _banded_search(free, weight, start: int, goal: int, resolution_m: float) -> np.ndarray:
     """``_search`` from the flat voxel ``start`` to ``goal``, first in a band about the path of a
-    coarse block grid (see SEARCH_BLOCK_M): the path of the least cost inside the band, which is
-    the grid's best path where that lies inside the band, else the whole grid's."""
+    coarse block grid (see SEARCH_BLOCK_M): the path of the least cost inside the band (the
+    grid's least cost where its best path lies in the band; not always elsewhere: a review's
+    random grids of walls with holes of different widths had 6 of 300 paths costlier, up to
+    1.35x), and the whole grid's where the band holds none."""
     block = int(round(SEARCH_BLOCK_M / resolution_m))
     if block >= 2 and free.size >= SEARCH_BAND_MIN_VOXELS:
         any_free, least = _blocks(free, weight, block)

@@ -1000,7 +1000,7 @@ def _passage_levels(
     # equivalent yaws (a half turn on, a quarter for a square box) share their rooms: measured
     # apart, rounding gave a plan through 180 and 157.5 deg a 5 mm level more than through 0 and
     # -22.5 deg, and the plan turned the robot 0 -> 180 -> 0 deg for nothing
-    same = equivalent_yaws(scene.robot, start_yaw + np.asarray(offsets, float))
+    same = np.round(equivalent_yaws(scene.robot, start_yaw + np.asarray(offsets, float)), 9)
     for j, offset in enumerate(offsets):
         earlier = np.flatnonzero(same[:j] == same[j])
         if len(earlier):
@@ -1269,10 +1269,11 @@ def robot_yaw_period(robot: Any) -> float:
 
 
 def equivalent_yaws(robot: Any, yaws: Any) -> np.ndarray:
-    """``yaws`` [rad] modulo ``robot_yaw_period``, in [0, period), rounded to 1e-9 rad: equal
-    values put the robot box on the same space."""
+    """``yaws`` [rad] modulo ``robot_yaw_period``, in [0, period) (within 1e-9 rad of the
+    period: 0), not rounded (-90 deg is pi / 2 exactly, which the grid's exact contacts need);
+    equal values put the robot box on the same space (compare them rounded)."""
     period = robot_yaw_period(robot)
-    reduced = np.round(np.mod(np.asarray(yaws, float), period), 9)
+    reduced = np.mod(np.asarray(yaws, float), period)
     return np.where(reduced >= period - 1e-9, 0.0, reduced)
 
 
@@ -1280,7 +1281,9 @@ def _cached_guide(problem: Any, start: np.ndarray, goal: np.ndarray, yaws: tuple
     """``guide_path`` for the problem's scene at ``yaws``, cached. Yaws are taken modulo
     ``robot_yaw_period`` (the yaw searches of free mode would otherwise build the same grid at
     yaw, yaw + 90 and yaw + 180 deg for a square box)."""
-    yaws = tuple(float(y) for y in np.unique(equivalent_yaws(problem.scene.robot, yaws)))
+    reduced = equivalent_yaws(problem.scene.robot, yaws)
+    _, first = np.unique(np.round(reduced, 9), return_index=True)
+    yaws = tuple(float(y) for y in reduced[first])  # ascending, as np.unique sorts
     key = ("guide", tuple(np.round(start[:3], 9)), tuple(np.round(goal[:3], 9)),
            tuple(np.round(yaws, 9)), problem.sampling.resolution_m, problem.sampling.centre,
            problem.sampling.guide_arcs)
