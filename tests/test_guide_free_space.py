@@ -217,7 +217,7 @@ def _path_cost(weight: np.ndarray, path: np.ndarray) -> float:
 def test_the_banded_search_costs_what_the_full_search_costs_through_a_tight_door(
     tmp_path, monkeypatch
 ) -> None:
-    """Two rooms joined by a door 0.62 m wide for the 0.5 m robot, on the 0.02 m grid (1.2
+    """Two rooms joined by a door 0.62 m wide for the 0.5 m robot, on the 0.02 m grid (2.4
     million voxels): the search in the band about the block path (guide._banded_search) finds a
     path of the full A*'s least cost, through free 26-neighbours and the door, searching a band
     of a fifth of the free voxels."""
@@ -225,12 +225,12 @@ def test_the_banded_search_costs_what_the_full_search_costs_through_a_tight_door
 
     data = {
         "name": "rooms",
-        "workspace": {"min": [-2.0, -1.0, 0.0], "max": [2.0, 1.0, 1.5]},
+        "workspace": {"min": [-2.0, -1.2, 0.0], "max": [2.0, 1.2, 2.0]},
         "start": {"position": [-1.4, -0.5, 0.75]},
         "goal": {"position": [1.4, 0.6, 0.75]},
         "obstacles": [
-            {"kind": "box", "center": [0.0, -0.62, 0.75], "half_extents": [0.05, 0.38, 0.75]},
-            {"kind": "box", "center": [0.0, 0.69, 0.75], "half_extents": [0.05, 0.31, 0.75]},
+            {"kind": "box", "center": [0.0, -0.72, 1.0], "half_extents": [0.05, 0.48, 1.0]},
+            {"kind": "box", "center": [0.0, 0.79, 1.0], "half_extents": [0.05, 0.41, 1.0]},
         ],
     }
     scene = scene_from_dict(data, "rooms.toml", tmp_path)

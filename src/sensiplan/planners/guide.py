@@ -663,9 +663,12 @@ def _search(free, weight, start, goal, neighbours):
 #: of voxels). Grids of fewer than SEARCH_BAND_MIN_VOXELS voxels are
 #: searched in one pass. Two rooms joined by a tight door (10 million voxels at 0.02 m) took
 #: 6.2 s in one pass, which floods the first room: the door's weight is far above the heuristic.
+#: The default grids of the hard test scenes (about a million voxels at 0.04 m) take 0.2-0.4 s
+#: in one pass; banded, they got paths of the same cost but other ties, and three_openings
+#: planned in 0.12 s against 0.10 s (10 seeds), so they keep the one pass.
 SEARCH_BLOCK_M = 0.08
 SEARCH_BAND_BLOCKS = 3
-SEARCH_BAND_MIN_VOXELS = 500_000
+SEARCH_BAND_MIN_VOXELS = 2_000_000
 
 
 def _blocks(free: np.ndarray, weight: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
