@@ -334,10 +334,13 @@ def test_the_default_mode_gives_way_where_a_gap_is_square_to_no_axis(tmp_path, c
     default goal mode timed out at 30 s on seeds 0 and 1). With no yaw mode chosen `plan`
     compares the rooms also where goal mode holds one yaw and plans in free mode, whose yaw
     per passage turns the box about 20 deg there: solved, robust in every Monte Carlo run,
-    within 45 deg of yaw 0 throughout; a chosen goal mode stays."""
+    within 45 deg of yaw 0 throughout; a chosen goal mode stays, and when it times out the
+    summary names free mode's room (a review's slot had read "widen the opening" alone)."""
     for mode, warnings in _plan_with_and_without_a_mode(SCENES / "pillar_window.toml", tmp_path):
-        said = [w for w in warnings if "free mode's" in w and "with a yaw per passage" in w]
-        assert len(said) == (mode == "free"), warnings
+        said = [w for w in warnings if "free mode's 4.8 cm with a yaw per passage" in w]
+        assert len(said) == 1, warnings
+        assert ("planning with --yaw free" in said[0]) == (mode == "free")
+        assert ("--yaw free may plan it" in said[0]) == (mode == "goal")
     out = tmp_path / "solved"
     assert main(["plan", str(SCENES / "pillar_window.toml"), "--seed", "1", "--max-iterations",
                  "150", "--mc-runs", "10", "--out", str(out)]) == 0  # fmt: skip

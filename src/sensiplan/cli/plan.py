@@ -639,6 +639,19 @@ def run(args: argparse.Namespace) -> int:
     payload["files"] = file_manifest(out_dir, OUTPUT_FILES[1:]) if tubes is not None else {}
     # (not where free mode's search ran and found no guide either: it would contradict that)
     hint = aligned_yaw_hint(problem) if result.status == "timeout" and free_found is None else None
+    if (hint is None and result.status == "timeout" and free_found is None and guided
+            and switched is None and problem.yaw in ("goal", "fixed")):
+        # a yaw mode the user chose timed out: where free mode's guide has more room, say so
+        # (a review's slot with 2.4 cm at goal mode's yaws and 8.8 cm in free mode had read
+        # "widen the opening or narrow delta_p" alone)
+        room = guide_room_m(problem)
+        free_problem = free_copy()
+        free_room = guide_room_m(free_problem) if room is not None else None
+        if free_room is not None and free_room >= room + ALIGNED_PREFERENCE_M:
+            hint = (f"The {problem.yaw} yaw mode's guide path leaves the robot box "
+                    f"{100 * room:.1f} cm of room at its narrowest point, free mode's "
+                    f"{100 * free_room:.1f} cm {where_free(free_mode_yaw_plan(free_problem))}: "
+                    "--yaw free may plan it.")
     if hint is not None:
         warnings.append(hint)
     write_json_atomic(out_dir / "result.json", payload)
