@@ -667,9 +667,9 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     so chosen (or none) has less than PASSAGE_TRIGGER_ROOM_M, a yaw-per-passage plan
     (``_passage_rival``: walls in series that need different yaws) replaces it when it has
     ALIGNED_PREFERENCE_M more room (also in a scene without rotated boxes: a gap between a
-    pillar and a window's corner is square to neither axis, and the box passes it with 1.8 cm
-    per side at yaw 0 and 10 cm turned 27 deg). None if no guide exists. Cached in
-    ``problem.cache``."""
+    pillar and a window's corner is square to neither axis; ``tests/scenes/pillar_window.toml``
+    has 3.8 cm along the guide at yaw 0, 4.8 cm with the yaw plan's -22.5 deg there). None if
+    no guide exists. Cached in ``problem.cache``."""
     key = _guide_cache_key(problem, "free-mode")
     if key in problem.cache:
         return problem.cache[key]
@@ -997,9 +997,8 @@ def _passage_levels(
     from sensiplan.planners.guide import robot_blocked
 
     level = np.full((len(offsets), len(points)), -1)
-    # equivalent yaws (a half turn on, a quarter for a square box) share their rooms: measured
-    # apart, rounding gave a plan through 180 and 157.5 deg a 5 mm level more than through 0 and
-    # -22.5 deg, and the plan turned the robot 0 -> 180 -> 0 deg for nothing
+    # equivalent yaws (a half turn on, a quarter for a square box) put the box on the same
+    # space: their rooms are measured once
     same = np.round(equivalent_yaws(scene.robot, start_yaw + np.asarray(offsets, float)), 9)
     for j, offset in enumerate(offsets):
         earlier = np.flatnonzero(same[:j] == same[j])
