@@ -698,3 +698,40 @@ def test_a_square_box_turns_the_short_way_round_a_many_sided_pillar(tmp_path) ->
     guide, schedule = _free_mode_guide(problem)
     assert schedule is not None
     assert np.max(np.abs(np.degrees(schedule[1]))) <= 45.0, np.degrees(schedule[1])
+
+
+@pytest.mark.parametrize("half_extents,centre,period_deg", [
+    ((0.25, 0.25, 0.095), (0.0, 0.0, -0.055), 90.0),
+    ((0.35, 0.2, 0.1), (0.0, 0.0, 0.0), 180.0),
+    ((0.35, 0.2, 0.1), (0.05, 0.0, 0.0), 360.0),
+])
+def test_free_mode_draws_the_yaw_nearest_goal_modes_among_the_same_box(
+    half_extents, centre, period_deg
+) -> None:
+    """A review: free mode's uniform yaw turned a square box to -73 deg where +17 deg is the
+    same box (150 deg of yaw travel). Its guided draws (no yaw plan: `window` has room) now take,
+    of the yaws that put the box on the same space, the one nearest goal mode's yaw there: within
+    half the box's symmetry period of it, and still spread over that whole period (the paper's
+    uniform draw of the footprint); a box with an x-y centre offset keeps the full turn."""
+    import dataclasses
+
+    from sensiplan.planners.sampling import ModeSampler
+    from sensiplan.steering.kinospline import wrap_angle
+
+    scene = load_scene("window")
+    robot = dataclasses.replace(scene.robot, half_extents=np.array(half_extents),
+                                center=np.array(centre))  # fmt: skip
+    scene = dataclasses.replace(scene, robot=robot)
+    problem = PlanningProblem.from_scene(scene, yaw="free")
+    sampler = ModeSampler(problem, seed=3)
+    assert sampler.guide is not None and sampler._yaw_plan is None
+    start_yaw = float(problem.start.vector[3])
+    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+    offsets = []
+    for s in np.linspace(0.0, sampler.guide.length_m, 400):
+        state = sampler._guided(float(s))
+        reference = start_yaw + turn * float(s) / sampler.guide.length_m
+        offsets.append(math.degrees(float(state[3]) - reference))
+    offsets = np.array(offsets)
+    assert np.all(np.abs(offsets) <= period_deg / 2.0 + 1e-9)
+    assert np.ptp(offsets) > 0.9 * period_deg  # the whole period, not a narrower spread

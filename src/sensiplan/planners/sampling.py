@@ -1814,7 +1814,7 @@ class ModeSampler(TreeSampler):
         state[0:3] = points[k]
         state[4:7] = speeds[k] * tangents[k]
         if self.mode == "free" and self._yaw_plan is None:
-            state[3] = flat[3]
+            state[3] = self._nearest_equivalent(float(flat[3]), float(s[k]))
         else:
             length = max(self.guide.length_m, 1e-9)
             self._set_yaw(state, float(s[k]) / length, float(speeds[k]) / length)
@@ -1864,7 +1864,7 @@ class ModeSampler(TreeSampler):
         state[4:7] = velocity
         if self.mode == "free" and self._yaw_plan is None:
             yaw = self._uniform.sample_many(1)[0]  # the paper's yaw DOF draw
-            state[3], state[7], state[11] = yaw[3], yaw[7], yaw[11]
+            state[3], state[7], state[11] = self._nearest_equivalent(yaw[3], s), yaw[7], yaw[11]
         else:
             length = max(guide.length_m, 1e-9)
             rate = float(velocity @ tangent) / length
@@ -1883,6 +1883,19 @@ class ModeSampler(TreeSampler):
         progress = float((position - self.start[:3]) @ direction) / self._segment_length
         return float(np.clip(progress, 0.0, 1.0)), float(velocity @ direction) / (
             self._segment_length)
+
+    def _nearest_equivalent(self, yaw: float, s: float) -> float:
+        """The yaw [rad] that puts the robot box on the same space as ``yaw`` (a quarter turn on
+        for a square box, ``robot_yaw_period``) nearest to goal mode's yaw at arc length ``s``
+        along the guide: free mode's guided draws keep the paper's uniform yaw of the box's
+        footprint without turning the robot further for it (a review's square box turned to -73
+        deg where +17 deg is the same box, 150 deg of yaw travel for a 34 deg need)."""
+        period = robot_yaw_period(self.problem.scene.robot)
+        if period >= 2.0 * math.pi - 1e-9:
+            return float(yaw)
+        progress = float(np.clip(s / max(self.guide.length_m, 1e-9), 0.0, 1.0))
+        reference = float(self.start[3]) + self.turn * progress
+        return reference + float(np.mod(yaw - reference + period / 2.0, period)) - period / 2.0
 
     def _set_yaw(self, state: np.ndarray, progress: float, progress_rate: float) -> None:
         """Yaw, yaw rate and yaw acceleration of ``state`` (12,) for the yaw mode."""
