@@ -5,17 +5,18 @@ extension, estimator checks, goal connection and stop rules are those of ``plann
 
 Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
 
-* ``free``: yaw uniform in [-pi, pi] with random yaw rate and acceleration (``StateSampler``,
-  the paper). Nothing limits how the yaw winds along a plan. With guided sampling, where no
-  guide exists at the start yaw (a slot only another yaw passes), the guide is searched at the
-  goal yaw, at the yaws of the scene's rotated boxes (``aligned_yaws``) and at the start yaw
-  +- k 22.5 deg (``_free_yaw_guide``), and the guided draws and
-  guide connections follow a yaw plan along it (``free_yaw_schedule``): a turn to that yaw
-  where the box is free at every yaw of it, and a turn to the goal yaw after the narrow part.
-  Where that guide (or the start yaw's) leaves less than 6 cm of room, a yaw per passage is
-  planned (``_passage_rival``: two rotated walls in series, each passed square to it) and
-  taken when it has 1 cm more. ``velocity`` mode takes the one-yaw guide for its
-  positions.
+* ``free``: yaw uniform in [-pi, pi] with random yaw rate and acceleration (``StateSampler``, the
+  paper). Nothing limits how the yaw winds along a plan. Guided draws and waypoints without a yaw
+  plan take, of the yaws that put the box on the same space (``robot_yaw_period``), the one nearest
+  the ``goal`` yaw there (``ModeSampler._nearest_equivalent``). With guided sampling, where no
+  guide exists at the start yaw (a slot only another yaw passes), the guide is searched at the goal
+  yaw, at the yaws of the scene's rotated boxes (``aligned_yaws``) and at the start yaw +- k 22.5
+  deg (``_free_yaw_guide``), and the guided draws and guide connections follow a yaw plan along it
+  (``free_yaw_schedule``): a turn to that yaw where the box is free at every yaw of it, and a turn
+  to the goal yaw after the narrow part. Where that guide (or the start yaw's) leaves less than 6
+  cm of room, a yaw per passage is planned (``_passage_rival``: two rotated walls in series, each
+  passed square to it) and taken when it has 1 cm more. ``velocity`` mode takes the one-yaw guide
+  for its positions.
 * ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
   connection turns to the goal yaw.
 * ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
