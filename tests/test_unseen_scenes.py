@@ -368,7 +368,8 @@ def test_aligned_yaws_of_a_mesh_come_from_its_upright_faces(tmp_path) -> None:
 
 def _brute_force_passage_plans(level, offsets, first, last, turn_level, top, direction=0.0):
     """Every plan of ``passage_yaw_path``'s kind, enumerated: (best bottleneck, least cost
-    among the plans with it), or None; the same rules, written out plan by plan."""
+    among the plans with it), or None; the same rules, written out plan by plan. ``last``: one
+    end, or a tuple of ends any plan may take."""
     import itertools
 
     from sensiplan.planners.sampling import PASSAGE_TIGHT_COST_RAD
@@ -381,8 +382,11 @@ def _brute_force_passage_plans(level, offsets, first, last, turn_level, top, dir
 
     for needed in (turn_level, 0):
         plans = []
-        for inner in itertools.product(range(n_yaws), repeat=n_points - 2):
-            plan = (first, *inner, last)
+        ends = last if isinstance(last, tuple) else (last,)
+        for *inner, end in itertools.product(range(n_yaws), repeat=n_points - 1):
+            if end not in ends:
+                continue
+            plan = (first, *inner, end)
             rooms = [level[j, k] for k, j in enumerate(plan)]
             ok = min(rooms) >= 0
             for k in range(1, n_points):
@@ -447,6 +451,44 @@ def test_passage_yaw_plan_is_the_best_of_all_plans_enumerated() -> None:
         assert cost == pytest.approx(expected[1], abs=1e-9)
     assert found >= 100 and infeasible >= 10, (found, infeasible)
     assert rule_matters >= 5 and direction_binds >= 5, (rule_matters, direction_binds)
+
+
+def test_a_half_turn_plan_ends_at_whichever_of_plus_and_minus_180_deg_is_best() -> None:
+    """A goal yaw half a turn from the start is the candidate at -180 deg and the one at +180:
+    ``passage_yaw_path`` given both ends returns the best plan over either (bottleneck, then
+    cost), as enumeration finds it, on random rooms; and on a passage that only +90 deg passes,
+    it ends at +180 (travel 180 deg), where the -180 end alone turns back through 0 (360)."""
+    from sensiplan.planners.sampling import PASSAGE_TIGHT_COST_RAD, passage_yaw_path
+
+    offsets = np.radians([-180.0, -90.0, 0.0, 90.0, 180.0])
+    level = np.full((5, 5), 5)
+    level[:, 2] = np.where(np.arange(5) == 3, 5, -1)  # the middle point: only +90 deg is free
+    both = passage_yaw_path(level, offsets, 2, [0, 4], 3, 5)
+    minus = passage_yaw_path(level, offsets, 2, 0, 3, 5)
+    assert both[0][-1] == 4 and minus[0][-1] == 0
+    assert np.sum(np.abs(np.diff(offsets[both[0]]))) == pytest.approx(math.pi)
+    assert np.sum(np.abs(np.diff(offsets[minus[0]]))) == pytest.approx(2 * math.pi)
+
+    rng = np.random.default_rng(11)
+    differ = 0
+    for _ in range(120):
+        offsets = np.sort(np.concatenate([[-math.pi, math.pi], rng.uniform(-math.pi, math.pi,
+                                                                          3)]))  # fmt: skip
+        level = rng.choice([-1, 0, 1, 2, 3, 4, 5], p=[.1, .1, .15, .15, .2, .1, .2], size=(5, 5))
+        first = int(rng.integers(1, 4))
+        expected = _brute_force_passage_plans(level, offsets, first, (0, 4), 3, 5)
+        got = passage_yaw_path(level, offsets, first, [0, 4], 3, 5)
+        if expected is None:
+            assert got is None
+            continue
+        path, bottleneck, _ = got
+        assert path[0] == first and path[-1] in (0, 4) and bottleneck == expected[0]
+        rooms = np.minimum(level, 5)[path, np.arange(5)]
+        cost = float(np.sum(np.abs(np.diff(offsets[path]))))
+        cost += float(np.sum(PASSAGE_TIGHT_COST_RAD * ((5 - rooms) / 5.0) ** 2))
+        assert cost == pytest.approx(expected[1], abs=1e-9)
+        differ += expected != _brute_force_passage_plans(level, offsets, first, 0, 3, 5)
+    assert differ >= 10, differ
 
 
 def test_free_yaw_plans_a_yaw_per_wall_for_rotated_walls_in_series() -> None:

@@ -129,6 +129,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -874,16 +875,17 @@ def _passage_candidates(scene: Any, start_yaw: float, goal_yaw: float) -> np.nda
 
 
 def passage_yaw_path(
-    level: np.ndarray, offsets: np.ndarray, first: int, last: int, turn_level: int, top: int,
-    direction: float = 0.0,
+    level: np.ndarray, offsets: np.ndarray, first: int, last: int | Sequence[int],
+    turn_level: int, top: int, direction: float = 0.0,
 ) -> tuple[np.ndarray, int, int] | None:
     """The dynamic programmes of ``_passage_yaw_guide`` over rooms already measured.
 
     level (J, K): at guide point k, the room of the robot box at candidate offset j, as the
     index of the largest free margin of an ascending list (-1: blocked; ``top`` and above:
     room enough); offsets (J,) ascending [rad]; first, last: the candidates
-    of the start and goal yaw. A plan holds one candidate per point, starts at ``first`` and
-    ends at ``last``; it may change from a to b between points k-1 and k only, and that step's
+    of the start and goal yaw (last: one, or several that are the same yaw, as -180 and 180
+    deg). A plan holds one candidate per point, starts at ``first`` and ends at one of
+    ``last`` (the best); it may change from a to b between points k-1 and k only, and that step's
     room is the least level of the candidates from a to b at both points (it must be at least
     ``turn_level``; where no plan has that, at least 0); with ``direction`` +1 (-1) it never
     changes to a smaller (larger) offset (``goal`` mode's turn). Returns (plan (K,) candidates,
@@ -892,6 +894,7 @@ def passage_yaw_path(
     sum |offset change| + PASSAGE_TIGHT_COST_RAD ((top - level) / top)^2 over its points;
     None if no plan keeps every point free."""
     level = np.minimum(np.asarray(level, int), top)
+    ends = np.atleast_1d(np.asarray(last, int))
     n_yaws, n_points = level.shape
     # span[a, b, k]: the least level at point k of the candidates a..b (a <= b), what a turn
     # between candidates a and b leaves there
@@ -913,11 +916,11 @@ def passage_yaw_path(
         for k in range(1, n_points):
             reach = np.max(np.minimum(best[:, None], room[:, :, k - 1]), axis=0)
             best = np.minimum(reach, value[:, k])
-        if best[last] >= 0:
+        if np.max(best[ends]) >= 0:
             break
     else:
         return None
-    bottleneck = int(best[last])
+    bottleneck = int(np.max(best[ends]))
     allowed = room >= bottleneck
     cost = np.where(value >= bottleneck,
                     PASSAGE_TIGHT_COST_RAD * ((top - level) / top) ** 2, np.inf)  # fmt: skip
@@ -930,7 +933,7 @@ def passage_yaw_path(
         back[k] = np.argmin(step, axis=0)
         total = step[back[k], np.arange(n_yaws)] + cost[:, k]
     path = np.empty(n_points, dtype=int)
-    path[-1] = last
+    path[-1] = ends[int(np.argmin(total[ends]))]
     for k in range(n_points - 1, 0, -1):
         path[k - 1] = back[k, path[k]]
     return path, bottleneck, max(needed, bottleneck)
@@ -983,8 +986,14 @@ def _plan_passage_yaws(
     the start yaw's candidate to the goal yaw's or None), turns with TURN_MARGIN_M of room."""
     margins = np.asarray(PASSAGE_ROOM_MARGINS_M)
     level = _passage_levels(scene, guide.points, start_yaw, offsets)
+    last = [int(np.argmin(np.abs(offsets - turn)))]
+    if not direction:
+        # a half turn ends as well at +180 as at -180 deg: the plan takes the end that needs
+        # less travel (a rectangular offset box's slot at 110-157 deg and a goal at 180 deg was
+        # planned 0 -> 157.5 -> 67.5 -> -112.5 -> -180 deg, 495 deg of travel in the plan)
+        last = [int(j) for j in np.flatnonzero(np.abs(wrap_angle(offsets - turn)) < 1e-9)]
     found = passage_yaw_path(
-        level, offsets, int(np.argmin(np.abs(offsets))), int(np.argmin(np.abs(offsets - turn))),
+        level, offsets, int(np.argmin(np.abs(offsets))), last,
         int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12)), len(margins) - 1, direction)
     return level, found
 
@@ -1059,7 +1068,7 @@ def _passage_schedule(
         held[lo:hi + 1] = [span(a, b, j) for j in range(lo, hi + 1)]
         inset = (arc[hi] - arc[lo]) / 6.0
         knots += [(arc[lo] + inset, offsets[a]), (arc[hi] - inset, offsets[b])]
-    knots.append((float(guide.length_m), turn))
+    knots.append((float(guide.length_m), float(offsets[path[-1]])))
     length = max(float(guide.length_m), 1e-9)
     at, offset = [], []
     for where, yaw_offset in knots:  # strictly increasing progress for np.interp
