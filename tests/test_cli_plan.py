@@ -332,12 +332,12 @@ def test_the_default_mode_gives_way_where_a_gap_is_square_to_no_axis(tmp_path, c
     """tests/scenes/pillar_window.toml (a review): start and goal yaw 0, no rotated obstacle,
     and the gap between a pillar and a window's corner leaves the box at yaw 0 3.8 cm (the
     default goal mode timed out at 30 s on seeds 0 and 1). With no yaw mode chosen `plan`
-    compares the rooms also where goal mode holds one yaw and plans in free mode, whose yaw
-    per passage turns the box about 20 deg there: solved, robust in every Monte Carlo run,
+    compares the rooms also where goal mode holds one yaw and plans in free mode, whose guide
+    holds the box at 22.5 deg there: solved, robust in every Monte Carlo run,
     within 45 deg of yaw 0 throughout; a chosen goal mode stays, and when it times out the
     summary names free mode's room (a review's slot had read "widen the opening" alone)."""
     for mode, warnings in _plan_with_and_without_a_mode(SCENES / "pillar_window.toml", tmp_path):
-        said = [w for w in warnings if "free mode's 4.8 cm with a yaw per passage" in w]
+        said = [w for w in warnings if "free mode's 7.4 cm with a yaw per passage" in w]
         assert len(said) == 1, warnings
         assert ("planning with --yaw free" in said[0]) == (mode == "free")
         assert ("--yaw free may plan it" in said[0]) == (mode == "goal")

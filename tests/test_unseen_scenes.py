@@ -291,6 +291,71 @@ def test_aligned_yaws_of_boxes_drawn_along_other_axes() -> None:
     assert yaws == pytest.approx([20.0, 40.0])
 
 
+def test_free_yaw_searches_another_yaw_where_a_gap_is_square_to_no_axis() -> None:
+    """`pillar_door` (no obstacle rotated, so no aligned yaw): the start yaw's guide leaves the
+    box little room between the pillar and the door's jamb and no yaw per passage along it has
+    more, so free mode searches guides at the 22.5 deg steps (the narrowest points touch the
+    pillar, which is square to no yaw) and keeps the one held at 22.5 deg, with at least 1 cm
+    more room. Checked independently: coal finds the robot box free at the scheduled yaw every
+    1 cm along that guide, and r-sarrt's plan from it passes the gap turned, robustly. Where
+    only boxes square to the start yaw bound the narrowest points (`slot`), no other yaw is
+    searched."""
+    from sensiplan.planners.guide import robot_blocked
+    from sensiplan.planners.sampling import (
+        _cached_guide,
+        _free_mode_guide,
+        _guide_room_m,
+        _probed_offsets,
+        _scheduled_room_m,
+        _unsquare_scene,
+    )
+    from sensiplan.scenes import CollisionChecker
+    from sensiplan.scenes.geometry import rotation_z
+
+    scene = load_scene(SCENES / "pillar_door.toml")
+    problem = PlanningProblem.from_scene(scene, yaw="free")
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    at_start = _cached_guide(problem, start, goal, (0.0,))
+    start_room = _guide_room_m(scene, at_start.points, np.zeros(len(at_start.points)))
+    assert start_room < 0.05
+    offsets = _probed_offsets(scene, at_start, 0.0, start_room, [0.0])
+    assert any(abs(math.degrees(o) - 22.5) < 1e-6 for o in offsets), np.degrees(offsets)
+    guide, schedule = _free_mode_guide(problem)
+    assert schedule is not None
+    room = _scheduled_room_m(scene, guide, 0.0, schedule)
+    assert room >= start_room + 0.01
+    at, offset = schedule
+    s = np.linspace(0.0, guide.length_m, int(guide.length_m / 0.01) + 2)
+    dense = np.stack([np.interp(s, guide.arc_length_m, guide.points[:, d]) for d in range(3)], 1)
+    yaws = np.interp(s / guide.length_m, at, offset)
+    checker = CollisionChecker(scene, backend="coal")
+    assert checker.collision_free(dense, np.stack([rotation_z(y) for y in yaws])).all()
+    narrowest = np.argmin(np.linalg.norm(dense[:, :2] - [0.3, 0.3], axis=1))  # pillar and jamb
+    assert abs(math.degrees(yaws[narrowest]) - 22.5) < 1.0
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=20)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    flown = np.degrees(result.trajectory.yaw)
+    position = result.trajectory.position
+    assert abs(flown[np.argmin(np.linalg.norm(position[:, :2] - [0.3, 0.3], axis=1))]) > 10.0
+    assert np.max(np.abs(flown)) <= 45.0
+    # an axis-aligned slot: the start yaw's narrowest points touch only square boxes
+    slot = load_scene(SCENES / "slot.toml")
+    assert _unsquare_scene(slot, 0.0) is None
+    slot_problem = PlanningProblem.from_scene(slot, yaw="free")
+    slot_start, slot_goal = np.asarray(slot_problem.start.vector), np.asarray(
+        slot_problem.goal.vector)  # fmt: skip
+    slot_guide = _cached_guide(slot_problem, slot_start, slot_goal, (float(slot_start[3]),))
+    yaw0 = float(slot_start[3])
+    slot_room = _guide_room_m(slot, slot_guide.points, np.full(len(slot_guide.points), yaw0))
+    assert _probed_offsets(slot, slot_guide, yaw0, slot_room, [0.0]) == []
+    # the screen keeps what is square to no yaw: the pillar, not the walls
+    unsquare = _unsquare_scene(scene, 0.0)
+    assert [o.kind for o in unsquare.obstacles] == ["cylinder"]
+    assert not robot_blocked(unsquare, np.array([[-2.0, 0.2, 1.2]]), 0.0, 0.0)[0]
+
+
 def test_free_yaw_prefers_a_rotated_walls_yaw_to_a_tight_guide_at_the_start_yaw() -> None:
     """`slightly_rotated_wall` (free mode, a wall at 12 deg): a guide exists at the start yaw 0
     with 3.7 cm of room per side in the opening, 6.5 cm square to the wall. The guide at the

@@ -559,7 +559,8 @@ def run(args: argparse.Namespace) -> int:
         # 9.1, planned in 0.2 s in goal mode and in 2.7-22 s with more yaw travel in free mode.
         # Without a turn, goal mode holds one yaw, and a gap square to no axis (between a pillar
         # and a window's corner) may want another: 3.8 cm at yaw 0 timed out, free mode's yaw
-        # per passage (4.8 cm at -22.5 deg) planned in 0.2-1.2 s.
+        # per passage (4.8 cm at -22.5 deg) planned in 0.2-1.2 s, its guide held at 22.5 deg
+        # (7.4 cm; ``_probed_offsets``) in 0.14 s.
         room = guide_room_m(problem)
         tight = (ALIGNED_ENOUGH_ROOM_M if aligned_yaw_hint(problem) is not None
                  else PASSAGE_TRIGGER_ROOM_M)  # fmt: skip

@@ -670,7 +670,10 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     (``_passage_rival``: walls in series that need different yaws) replaces it when it has
     ALIGNED_PREFERENCE_M more room (also in a scene without rotated boxes: a gap between a
     pillar and a window's corner is square to neither axis; ``tests/scenes/pillar_window.toml``
-    has 3.8 cm along the guide at yaw 0, 4.8 cm with the yaw plan's -22.5 deg there). None if
+    has 3.8 cm along the guide at yaw 0, 4.8 cm with the yaw plan's -22.5 deg there). Where
+    that still leaves less than PASSAGE_TRIGGER_ROOM_M, guides held at other yaws
+    (``_probed_offsets``) compete as the aligned ones do (pillar_window: 7.4 cm held at 22.5
+    deg; pillar_door, where no yaw per passage gave more: 4.6 -> 6.6 cm). None if
     no guide exists. Cached in ``problem.cache``."""
     key = _guide_cache_key(problem, "free-mode")
     if key in problem.cache:
@@ -704,8 +707,118 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
                     chosen, best, room = other, other_room, other_room
         if room < PASSAGE_TRIGGER_ROOM_M:
             chosen = _passage_rival(problem, chosen, room)
+            room = _scheduled_room_m(scene, chosen[0], start_yaw, chosen[1])
+        if room < PASSAGE_TRIGGER_ROOM_M:
+            # still tight: a gap square to no axis (a pillar behind a door's jamb: 4.6 cm at
+            # yaw 0, no better yaw per passage along that guide; 6.6 cm on the guide at 22.5)
+            best = room + ALIGNED_PREFERENCE_M
+            for offset in _probed_offsets(scene, at_start, start_yaw, room, [0.0, *offsets]):
+                other = _two_turn_guide(problem, f"aligned-yaw {offset:.9f}", [offset])
+                if other is None:
+                    continue
+                other_room = _scheduled_room_m(scene, other[0], start_yaw, other[1])
+                if other_room >= best:
+                    chosen, best = other, other_room
     problem.cache[key] = chosen
     return chosen
+
+
+#: ``_probed_offsets``: the radius [m] of the horizontal disc about a narrow guide point it
+#: probes, the probe's step [m], the narrow points it probes at most, and the guide searches
+#: it asks for at most (a second or two each on the reviews' scenes).
+NARROW_PROBE_RADIUS_M = 0.05
+NARROW_PROBE_STEP_M = 0.01
+NARROW_PROBE_POINTS = 5
+NARROW_PROBE_SEARCHES = 3
+
+
+def _probed_offsets(
+    scene: Any, guide: Any, start_yaw: float, room: float, tried: list[float]
+) -> list[float]:
+    """Yaw offsets [rad] from start_yaw for guide searches of their own where the start yaw's
+    guide has only ``room`` [m] and neither an aligned yaw nor a yaw per passage gave more:
+    the FREE_GUIDE_YAW_STEP steps within one ``robot_yaw_period`` (not within 1 deg of
+    ``tried``), at most NARROW_PROBE_SEARCHES of them (all three for a square box), those
+    first at which the robot box has the most room (``_local_room_m``) somewhere within
+    NARROW_PROBE_RADIUS_M of each of the guide's narrowest points (up to NARROW_PROBE_POINTS).
+    The probe only orders them: a point's room is not a passage's (at ``pillar_window``'s
+    narrowest point 22.5 deg has 2.0 cm within 5 cm, -22.5 deg 7.7, and the guide at 22.5 deg
+    7.4 cm all along)."""
+    from sensiplan.planners.guide import robot_blocked
+
+    period = robot_yaw_period(scene.robot)
+    steps = int(round(period / FREE_GUIDE_YAW_STEP))
+    candidates = [k * FREE_GUIDE_YAW_STEP for k in range(-((steps - 1) // 2), steps // 2 + 1)]
+    candidates = [c for c in candidates
+                  if all(abs(wrap_angle(c - t)) > math.radians(1.0) for t in tried)]  # fmt: skip
+    points = np.asarray(guide.points, float)
+    narrow = points[robot_blocked(scene, points, start_yaw, room + 2 * GUIDE_ROOM_RESOLUTION_M)]
+    if not candidates or not len(narrow):
+        return []
+    # where only boxes square to the start yaw (and the workspace's walls) bound the narrowest
+    # points, the start yaw is the one that fits (slots and windows in axis-aligned walls: the
+    # hard scenes spent 1-3 s more on searches that found nothing)
+    unsquare = _unsquare_scene(scene, start_yaw)
+    if unsquare is None or not np.any(robot_blocked(unsquare, narrow, start_yaw,
+                                                    room + NARROW_PROBE_RADIUS_M)):
+        return []
+    narrow = narrow[np.unique(np.linspace(0, len(narrow) - 1, NARROW_PROBE_POINTS).astype(int))]
+    rooms = [min(_local_room_m(scene, point, start_yaw + c) for point in narrow)
+             for c in candidates]  # fmt: skip
+    order = np.argsort(-np.asarray(rooms), kind="stable")
+    return [float(candidates[j]) for j in order[:NARROW_PROBE_SEARCHES]]
+
+
+def _unsquare_scene(scene: Any, yaw: float) -> Any:
+    """The scene with only its obstacles that are not boxes square to ``yaw`` [rad] (an upright
+    axis and the others within 1 deg of yaw modulo a quarter turn), its workspace unbounded
+    where yaw is square to the world axes; None when it has no such obstacle."""
+    import dataclasses
+
+    def square(obstacle: Any) -> bool:
+        if obstacle.kind != "box":
+            return False
+        axes = np.asarray(obstacle.rotation, float).T
+        upright = [axis for axis in axes if abs(axis[2]) >= 1.0 - 1e-9]
+        level = [axis for axis in axes if abs(axis[2]) <= 1e-9]
+        if len(upright) != 1 or len(level) != 2:
+            return False
+        off = (math.atan2(level[0][1], level[0][0]) - yaw) % (math.pi / 2)
+        return min(off, math.pi / 2 - off) <= math.radians(1.0)
+
+    kept = tuple(o for o in scene.obstacles if not square(o))
+    if not kept:
+        return None
+    off = yaw % (math.pi / 2)
+    if min(off, math.pi / 2 - off) > math.radians(1.0):
+        return dataclasses.replace(scene, obstacles=kept, obstacle_labels=())
+    return dataclasses.replace(scene, obstacles=kept, obstacle_labels=(),
+                               workspace_min=np.full(3, -1e9), workspace_max=np.full(3, 1e9))
+
+
+def _local_room_m(scene: Any, point: np.ndarray, yaw: float) -> float:
+    """The most room [m] (``_guide_room_m``'s margin, to 2 GUIDE_ROOM_RESOLUTION_M) the robot
+    box at ``yaw`` [rad] has at some body-origin position within NARROW_PROBE_RADIUS_M of
+    ``point`` (3,) in the horizontal plane, on a grid of NARROW_PROBE_STEP_M."""
+    from sensiplan.planners.guide import robot_blocked
+
+    ticks = np.arange(-NARROW_PROBE_RADIUS_M, NARROW_PROBE_RADIUS_M + 1e-9, NARROW_PROBE_STEP_M)
+    dx, dy = (a.ravel() for a in np.meshgrid(ticks, ticks))
+    inside = dx**2 + dy**2 <= NARROW_PROBE_RADIUS_M**2 + 1e-12
+    positions = np.asarray(point, float) + np.stack(
+        [dx[inside], dy[inside], np.zeros(int(inside.sum()))], axis=1)
+    free = positions[~robot_blocked(scene, positions, yaw, 0.0)]
+    if not len(free):
+        return 0.0
+    low, high = 0.0, GUIDE_ROOM_MAX_M
+    while high - low > 2 * GUIDE_ROOM_RESOLUTION_M:
+        middle = 0.5 * (low + high)
+        ok = ~robot_blocked(scene, free, yaw, middle)
+        if np.any(ok):
+            low, free = middle, free[ok]
+        else:
+            high = middle
+    return low
 
 
 #: ``free`` mode: a yaw per passage is planned where the one-yaw guide has less room than this
