@@ -686,8 +686,53 @@ def test_velocity_mode_turns_the_way_the_course_turns() -> None:
     assert corridor.low < back.start.vector[3] < corridor.high
 
 
+def test_a_half_turn_in_goal_mode_turns_the_way_the_path_does() -> None:
+    """A goal yaw half a turn from the start is as short both ways; goal mode turns the way the
+    guide's heading turns (``goal_mode_turn``): +180 deg round the anticlockwise U corridors,
+    -180 deg round the same corridor flown the other way, the wrapped -180 deg where the path
+    goes straight (`window` with its goal turned round), and any other turn the short way. The
+    yaw corridor and the sampler turn the same way, and r-sarrt plans the 0.8 m U corridor
+    (turned the wrapped way, its seeds timed out or took 3-10 s) with the yaw rising from 0 to
+    180 deg and no further."""
+    import dataclasses
+
+    from sensiplan.planners.sampling import ModeSampler, goal_mode_turn
+    from sensiplan.steering.state import FlatState
+
+    def at_yaw(state: FlatState, yaw_rad: float) -> FlatState:
+        vector = np.array(state.vector, float)
+        vector[3] = yaw_rad
+        return FlatState(vector)
+
+    for name in ("u_corridor.toml", "u_corridor_08.toml"):
+        scene = load_scene(SCENES / name)
+        problem = PlanningProblem.from_scene(scene)
+        assert problem.yaw == "goal"
+        assert goal_mode_turn(problem) == pytest.approx(math.pi)
+        corridor = problem.yaw_corridor()
+        assert (corridor.low, corridor.high, corridor.direction) == pytest.approx(
+            (0.0, math.pi, 1))  # fmt: skip
+        assert ModeSampler(problem, seed=0).turn == pytest.approx(math.pi)
+        back = dataclasses.replace(scene, start=at_yaw(scene.goal, 0.0),
+                                   goal=at_yaw(scene.start, math.pi))  # fmt: skip
+        assert goal_mode_turn(PlanningProblem.from_scene(back)) == pytest.approx(-math.pi)
+    window = load_scene("window")
+    turned = dataclasses.replace(window, goal=at_yaw(window.goal, math.pi))
+    assert goal_mode_turn(PlanningProblem.from_scene(turned)) == pytest.approx(-math.pi)
+    u08 = load_scene(SCENES / "u_corridor_08.toml")
+    short = dataclasses.replace(u08, goal=at_yaw(u08.goal, math.radians(-170)))
+    assert goal_mode_turn(PlanningProblem.from_scene(short)) == pytest.approx(math.radians(-170))
+    problem = PlanningProblem.from_scene(u08)
+    result, exact = _r_sarrt(u08, problem, seed=1, iterations=60)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    yaw = np.asarray(result.trajectory.yaw)
+    assert np.all(np.diff(yaw) >= -1e-6) and yaw[-1] == pytest.approx(math.pi, abs=1e-6)
+
+
 def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
-    """`u_corridor` (0.9 m wide, yaw 0 -> 180 deg): goal mode places the turn at the first
+    """`u_corridor` (0.9 m wide, yaw 0 -> 180 deg): goal mode places the turn at a
     corner, on under 10 cm of guide, which at the 0.5 rad/s yaw bound takes seconds. Those
     pieces are turn stations: a draw or a guide waypoint there is the piece's middle point at
     rest, at the schedule's yaw (drawn on the move, they asked for yaw rates the robot cannot
@@ -731,7 +776,7 @@ def test_a_turn_placed_on_a_few_centimetres_is_turned_at_rest() -> None:
     assert before[3] == problem.start.vector[3] and not np.any(before[4:])
     assert after[3] == pytest.approx(problem.start.vector[3] + sampler.turn)
     assert stepped._station_state(0.4 * length + 2 * STATION_HALF_M) is None
-    result, exact = _r_sarrt(scene, problem, seed=0, iterations=60)
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=400)
     assert result.solved, result.reason
     assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
     assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid

@@ -787,8 +787,12 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     built up). None without a guide, without frontier draws (the frontier is not tracked),
     or when nothing within the look-ahead is narrower than the interval search's reach."""
     from sensiplan.planners.guide import free_interval_across, interval_middle
-    from sensiplan.planners.sampling import free_yaw_schedule, problem_guide, turn_schedule
-    from sensiplan.steering.kinospline import wrap_angle
+    from sensiplan.planners.sampling import (
+        free_yaw_schedule,
+        mode_turn,
+        problem_guide,
+        turn_schedule,
+    )
 
     sampler = result.stats.get("sampler", {})
     guide = problem_guide(problem)
@@ -811,7 +815,7 @@ def stall_diagnosis(problem: Any, result: Any, exact: Any) -> dict | None:
     schedule = free_yaw_schedule(problem)
     turn_plan = turn_schedule(problem) if problem.yaw == "goal" else None
     start_yaw = float(problem.start.vector[3])
-    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+    turn = mode_turn(problem)
 
     def yaws_at(arc_m: float) -> tuple[float, ...]:
         progress = float(np.clip(arc_m / max(float(guide.length_m), 1e-9), 0.0, 1.0))

@@ -285,9 +285,9 @@ class PlanningProblem:
 
     def yaw_corridor(self) -> Any:
         """The yaw corridor every edge keeps to (None for "free"; planners/sampling.py)."""
-        from sensiplan.planners.sampling import velocity_turn, yaw_corridor
+        from sensiplan.planners.sampling import mode_turn, yaw_corridor
 
-        turn = velocity_turn(self) if self.yaw == "velocity" else None
+        turn = mode_turn(self) if self.yaw in ("velocity", "goal") else None
         return yaw_corridor(self.yaw, self.start, self.goal, turn)
 
 

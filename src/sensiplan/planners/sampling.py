@@ -337,6 +337,68 @@ def velocity_turn(problem: Any) -> float:
     return min(options, key=lambda t: abs(start_yaw + t - last))
 
 
+#: ``goal_mode_turn``: a guide whose heading turns by less than this [rad] either way leaves a
+#: half turn to the wrapped direction (an L corridor's one corner, heading 90 deg, planned
+#: worse turned with it: 2 of 2 seeds timed out, against 4.8-6.8 s).
+HALF_TURN_HEADING_MIN = 0.75 * math.pi
+
+
+def goal_mode_turn(problem: Any) -> float:
+    """The turn [rad] from the start yaw to the goal yaw that ``goal`` mode flies: the shortest
+    (wrapped to [-pi, pi)), except for a half turn, both ways equally short, which turns the way
+    the guide's heading turns (by HALF_TURN_HEADING_MIN or more; unwrapped along the guide at
+    the wrapped turn's yaws, else the start yaw's): a square box carried round the two corners
+    of a 0.8 m U corridor, heading +180 deg, turned -180 deg against it and passed each corner
+    at 90 deg to the path, 45 deg halfway (20 s timeouts; +180: 0.22 s). Only for a robot box
+    that a half turn maps onto itself (``robot_yaw_period`` at most a half turn), whose guide
+    grid is then the same either way. Cached."""
+    start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
+    turn = float(wrap_angle(goal[3] - start[3]))
+    if (abs(abs(turn) - math.pi) > 1e-9 or problem.scene is None or problem.sampling is None
+            or not problem.sampling.guide
+            or robot_yaw_period(problem.scene.robot) > math.pi + 1e-9):
+        return turn
+    key = _guide_cache_key(problem, "goal-mode-turn")
+    if key not in problem.cache:
+        guide = _cached_guide(problem, start, goal, guide_yaws("goal", start[3], goal[3]))
+        if guide is None:
+            guide = _cached_guide(problem, start, goal, (float(start[3]),))
+        heading = 0.0
+        if guide is not None:
+            tangents = np.asarray(guide.tangents, float)
+            horizontal = np.linalg.norm(tangents[:, :2], axis=1) >= HEADING_MIN_HORIZONTAL
+            if np.count_nonzero(horizontal) >= 2:
+                headings = np.unwrap(np.arctan2(tangents[horizontal, 1], tangents[horizontal, 0]))
+                heading = float(headings[-1] - headings[0])
+        problem.cache[key] = (math.copysign(math.pi, heading)
+                              if abs(heading) >= HALF_TURN_HEADING_MIN else turn)  # fmt: skip
+    return problem.cache[key]
+
+
+#: ``_short_of_a_half_turn``: how far short of a half turn [rad] goal mode's drawn yaws stop.
+HALF_TURN_SHORT_RAD = 1e-9
+
+
+def _short_of_a_half_turn(offset: Any) -> np.ndarray:
+    """Yaw offsets [rad] from the start yaw clipped to +-(pi - HALF_TURN_SHORT_RAD): steering
+    unwraps a target's yaw to the shortest turn, wrapped to [-pi, pi), so a state a half turn
+    from a node at the start yaw would be reached by turning -180 deg, against a +180 deg turn
+    (round a U corridor that the heading turns anticlockwise: 1,110 edges refused by the yaw
+    corridor in 1,773 iterations)."""
+    limit = math.pi - HALF_TURN_SHORT_RAD
+    return np.clip(np.asarray(offset, float), -limit, limit)
+
+
+def mode_turn(problem: Any) -> float:
+    """The turn [rad] from the start yaw to the goal yaw that the problem's yaw mode flies:
+    ``velocity_turn``, ``goal_mode_turn``, else the shortest (wrapped)."""
+    if problem.yaw == "velocity":
+        return velocity_turn(problem)
+    if problem.yaw == "goal":
+        return goal_mode_turn(problem)
+    return float(wrap_angle(float(problem.goal.vector[3]) - float(problem.start.vector[3])))
+
+
 # ----------------------------------------------------------------------------- options
 @dataclass(frozen=True)
 class SamplingOptions:
@@ -459,10 +521,14 @@ def resolve_planning_modes(
     return yaw, sampling
 
 
-def guide_yaws(mode: str, start_yaw: float, goal_yaw: float) -> tuple[float, ...]:
+def guide_yaws(
+    mode: str, start_yaw: float, goal_yaw: float, turn: float | None = None
+) -> tuple[float, ...]:
     """The robot yaws the guide grid is built for: the start yaw, and for ``goal`` every
-    22.5 deg of the turn to the goal yaw (free only if free at all of them)."""
-    turn = float(wrap_angle(goal_yaw - start_yaw))
+    22.5 deg of the turn to the goal yaw (free only if free at all of them); ``turn`` [rad]:
+    the turn flown (default: the shortest, wrapped; ``goal_mode_turn``)."""
+    if turn is None:
+        turn = float(wrap_angle(goal_yaw - start_yaw))
     if mode != "goal" or abs(turn) < math.radians(1.0):
         return (float(start_yaw),)
     count = int(math.ceil(abs(turn) / (math.pi / 8))) + 1
@@ -486,7 +552,8 @@ def problem_guide(problem: Any) -> Any:
     if problem.yaw == "free":
         placed = _free_mode_guide(problem)
         return None if placed is None else placed[0]
-    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    turn = goal_mode_turn(problem) if problem.yaw == "goal" else None
+    yaws = guide_yaws(problem.yaw, start[3], goal[3], turn)
     found = _cached_guide(problem, start, goal, yaws)
     if found is None and len(yaws) > 1:
         placed = _turn_guide(problem)
@@ -613,7 +680,7 @@ def guide_room_m(problem: Any) -> float | None:
     if problem.yaw == "free":
         schedule = _free_mode_guide(problem)[1]
     elif problem.yaw == "goal":
-        turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+        turn = goal_mode_turn(problem)
         placed = turn_schedule(problem)
         at, fraction = placed if placed is not None else (np.array([0.0, 1.0]),
                                                           np.array([0.0, 1.0]))
@@ -1234,7 +1301,7 @@ def _intermediate_yaw_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.nda
     before the narrow part and from psi to the goal yaw after it (``_two_turn_guide``); the
     schedule's yaw never leaves the turn nor turns against it, as the mode's corridor asks."""
     start_yaw = float(problem.start.vector[3])
-    turn = float(wrap_angle(float(problem.goal.vector[3]) - start_yaw))
+    turn = goal_mode_turn(problem)
     offsets = _goal_yaw_offsets(start_yaw, turn, aligned_yaws(problem.scene)) if abs(turn) >= (
         math.radians(1.0)) else []
     return _two_turn_guide(problem, "goal-yaw", offsets) if offsets else None
@@ -1440,7 +1507,7 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     to that yaw's within the first two thirds of a stretch before the narrow part and to 1
     within the last two thirds of one after it (``_place_two_turns``)."""
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
-    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    yaws = guide_yaws(problem.yaw, start[3], goal[3], goal_mode_turn(problem))
     if len(yaws) < 2:
         return None
     every = _cached_guide(problem, start, goal, yaws)
@@ -1471,12 +1538,12 @@ def _roomy_turn(problem: Any, guide: Any) -> tuple[np.ndarray, np.ndarray] | Non
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
     start_yaw = float(start[3])
-    turn = float(wrap_angle(goal[3] - start_yaw))
+    turn = goal_mode_turn(problem)
     spread = (np.array([0.0, 1.0]), np.array([0.0, turn]))
     placed = None
     linear = _scheduled_room_m(problem.scene, guide, start_yaw, spread)
     if linear < ALIGNED_ENOUGH_ROOM_M:
-        offsets = np.sort(np.asarray(guide_yaws(problem.yaw, start_yaw, goal[3])) - start_yaw)
+        offsets = np.sort(np.asarray(guide_yaws(problem.yaw, start_yaw, goal[3], turn)) - start_yaw)
         level, found = _plan_passage_yaws(problem.scene, guide, start_yaw, offsets, turn,
                                           direction=math.copysign(1.0, turn))  # fmt: skip
         if found is not None:
@@ -1509,7 +1576,7 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
     if key in problem.cache:
         return problem.cache[key]
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
-    yaws = guide_yaws(problem.yaw, start[3], goal[3])
+    yaws = guide_yaws(problem.yaw, start[3], goal[3], goal_mode_turn(problem))
     placed = None
     for alone in (yaws[:1], yaws[-1:]):
         guide = _cached_guide(problem, start, goal, alone)
@@ -1520,7 +1587,7 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
     if placed is None:
         two = _intermediate_yaw_guide(problem)
         if two is not None:  # yaw offsets -> fractions of the turn (monotone, within [0, 1])
-            turn = float(wrap_angle(goal[3] - start[3]))
+            turn = goal_mode_turn(problem)
             at, offset = two[1]
             fraction = np.clip(offset / turn, 0.0, 1.0)
             fraction[0], fraction[-1] = 0.0, 1.0  # exact ends (the division may miss by an ulp)
@@ -1583,9 +1650,7 @@ class ModeSampler(TreeSampler):
         self.bounds = problem.bounds
         self.start = np.array(problem.start.vector, float)
         self.goal = np.array(problem.goal.vector, float)
-        self.turn = float(wrap_angle(self.goal[3] - self.start[3]))
-        if self.mode == "velocity":
-            self.turn = velocity_turn(problem)
+        self.turn = mode_turn(problem)
         self.corridor = yaw_corridor(self.mode, self.start, self.goal, self.turn)
         self._rng = np.random.default_rng(seed)
         self._uniform = StateSampler(
@@ -1652,7 +1717,7 @@ class ModeSampler(TreeSampler):
         if self.guide is None or self.mode != "goal" or self._turn is None:
             return None
         return (np.asarray(self._turn[0], float),
-                self.turn * np.asarray(self._turn[1], float))  # fmt: skip
+                _short_of_a_half_turn(self.turn * np.asarray(self._turn[1], float)))
 
     def _turn_stations(self) -> list[tuple[float, float, np.ndarray]]:
         """(first arc, last arc [m], station point (3,)) of each piece of goal mode's placed
@@ -2040,7 +2105,7 @@ class ModeSampler(TreeSampler):
             slope = (fraction[piece + 1] - fraction[piece]) / max(at[piece + 1] - at[piece], 1e-12)
             progress = float(np.interp(progress, at, fraction))
             progress_rate *= float(slope)
-        yaw = start_yaw + self.turn * progress
+        yaw = start_yaw + float(_short_of_a_half_turn(self.turn * progress))
         rate = self.turn * max(progress_rate, 0.0) if 0.0 < progress < 1.0 else 0.0
         if self.mode == "fixed":
             yaw, rate = start_yaw, 0.0
