@@ -318,7 +318,8 @@ def test_free_yaw_searches_another_yaw_where_a_gap_is_square_to_no_axis() -> Non
     at_start = _cached_guide(problem, start, goal, (0.0,))
     start_room = _guide_room_m(scene, at_start.points, np.zeros(len(at_start.points)))
     assert start_room < 0.05
-    offsets = _probed_offsets(scene, at_start, 0.0, start_room, [0.0])
+    offsets = _probed_offsets(scene, at_start, np.zeros(len(at_start.points)), start_room, 0.0,
+                              [0.0])  # fmt: skip
     assert any(abs(math.degrees(o) - 22.5) < 1e-6 for o in offsets), np.degrees(offsets)
     guide, schedule = _free_mode_guide(problem)
     assert schedule is not None
@@ -349,11 +350,73 @@ def test_free_yaw_searches_another_yaw_where_a_gap_is_square_to_no_axis() -> Non
     slot_guide = _cached_guide(slot_problem, slot_start, slot_goal, (float(slot_start[3]),))
     yaw0 = float(slot_start[3])
     slot_room = _guide_room_m(slot, slot_guide.points, np.full(len(slot_guide.points), yaw0))
-    assert _probed_offsets(slot, slot_guide, yaw0, slot_room, [0.0]) == []
+    assert _probed_offsets(slot, slot_guide, np.full(len(slot_guide.points), yaw0), slot_room,
+                           yaw0, [0.0]) == []  # fmt: skip
     # the screen keeps what is square to no yaw: the pillar, not the walls
     unsquare = _unsquare_scene(scene, 0.0)
     assert [o.kind for o in unsquare.obstacles] == ["cylinder"]
     assert not robot_blocked(unsquare, np.array([[-2.0, 0.2, 1.2]]), 0.0, 0.0)[0]
+
+
+def test_goal_mode_turns_where_its_turn_leaves_the_slot_the_most_room() -> None:
+    """`slot_turn_175`: a rectangular box passes a 0.5 m slot only near yaw 0 or 180 deg and
+    the goal yaw is -175 deg. The turn fits in the open before the slot and after it; done
+    before, the slot is passed 5 deg off its axis (1.7 cm of room, every seed of a review timed
+    out), so goal mode takes the stretch whose turn leaves the most room: after the slot.
+    Checked independently: coal finds the box free at the scheduled yaw every 1 cm along the
+    guide; r-sarrt's plan passes the slot within 1 deg of yaw 0 and turns 175 deg, no more."""
+    from sensiplan.planners.sampling import guide_room_m, problem_guide, turn_schedule
+    from sensiplan.scenes import CollisionChecker
+    from sensiplan.scenes.geometry import rotation_z
+
+    scene = load_scene(SCENES / "slot_turn_175.toml")
+    problem = PlanningProblem.from_scene(scene)
+    assert problem.yaw == "goal"
+    guide = problem_guide(problem)
+    at, fraction = turn_schedule(problem)
+    slot = np.argmin(np.abs(guide.points[:, 0]))
+    assert np.interp(guide.arc_length_m[slot] / guide.length_m, at, fraction) == 0.0
+    assert guide_room_m(problem) >= 0.045
+    s = np.linspace(0.0, guide.length_m, int(guide.length_m / 0.01) + 2)
+    dense = np.stack([np.interp(s, guide.arc_length_m, guide.points[:, d]) for d in range(3)], 1)
+    yaws = math.radians(-175.0) * np.interp(s / guide.length_m, at, fraction)
+    checker = CollisionChecker(scene, backend="coal")
+    assert checker.collision_free(dense, np.stack([rotation_z(y) for y in yaws])).all()
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=30)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    flown = np.degrees(np.asarray(result.trajectory.yaw))
+    position = result.trajectory.position
+    assert abs(flown[np.argmin(np.abs(position[:, 0]))]) < 1.0
+    assert np.sum(np.abs(np.diff(flown))) == pytest.approx(175.0, abs=1e-6)
+
+
+def test_free_yaw_without_a_guide_at_the_start_yaw_takes_the_roomiest_held_yaw() -> None:
+    """`pillar_before_door`: no guide passes at yaw 0, and the first held yaw whose guide exists
+    (quarter and eighth turns first: 45 deg) left the box 1.6 cm between the pillar and the
+    jamb, whose gap is square to about -26 deg. Free mode now also searches the other 22.5 deg
+    steps and turns the best of them along its guide, and holds a yaw within 5 deg of -26 with
+    at least 1 cm more room than at 45 deg. Checked independently: coal finds the box free at
+    the scheduled yaw every 1 cm along the guide."""
+    from sensiplan.planners.sampling import _free_mode_guide, _scheduled_room_m, _two_turn_guide
+    from sensiplan.scenes import CollisionChecker
+    from sensiplan.scenes.geometry import rotation_z
+
+    scene = load_scene(SCENES / "pillar_before_door.toml")
+    problem = PlanningProblem.from_scene(scene, yaw="free")
+    guide, schedule = _free_mode_guide(problem)
+    at, offset = schedule
+    held = offset[np.argmax(np.abs(offset))]
+    assert abs((math.degrees(held) + 26.0 + 45.0) % 90.0 - 45.0) < 5.0, math.degrees(held)
+    room = _scheduled_room_m(scene, guide, 0.0, schedule)
+    quarter = _two_turn_guide(problem, "forty-five", [math.pi / 4])
+    assert room >= _scheduled_room_m(scene, quarter[0], 0.0, quarter[1]) + 0.01
+    s = np.linspace(0.0, guide.length_m, int(guide.length_m / 0.01) + 2)
+    dense = np.stack([np.interp(s, guide.arc_length_m, guide.points[:, d]) for d in range(3)], 1)
+    yaws = np.interp(s / guide.length_m, at, offset)
+    checker = CollisionChecker(scene, backend="coal")
+    assert checker.collision_free(dense, np.stack([rotation_z(y) for y in yaws])).all()
 
 
 def test_free_yaw_prefers_a_rotated_walls_yaw_to_a_tight_guide_at_the_start_yaw() -> None:

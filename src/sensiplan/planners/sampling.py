@@ -15,15 +15,19 @@ Yaw modes (``YAW_MODES``; scene ``[planning] yaw``, CLI ``--yaw``):
   (``free_yaw_schedule``): a turn to that yaw where the box is free at every yaw of it, and a turn
   to the goal yaw after the narrow part. Where that guide (or the start yaw's) leaves less than 6
   cm of room, a yaw per passage is planned (``_passage_rival``: two rotated walls in series, each
-  passed square to it) and taken when it has 1 cm more. ``velocity`` mode takes the one-yaw guide
-  for its positions.
+  passed square to it) and taken when it has 1 cm more; where it still leaves less, guides held at
+  other 22.5 deg steps, and the best of them turned by up to 10 deg, compete in turn
+  (``_held_yaw_rival``: a gap between a pillar and a door's jamb is square to no axis).
+  ``velocity`` mode takes the one-yaw guide for its positions.
 * ``fixed``: every drawn state has the start yaw, yaw rate and acceleration 0; only the final
   connection turns to the goal yaw.
 * ``goal`` (default): the yaw goes from the start yaw to the goal yaw with the progress p in [0, 1]
   of the drawn state (its arc-length fraction along the guide path, else its projection on the
   start-goal segment): yaw = yaw_s + p wrap(yaw_g - yaw_s), yaw rate = wrap(...) dp/dt (0 when
-  moving backwards), yaw acceleration 0. When the turn fits only in the open (``turn_schedule``),
-  p is mapped to the turn placed along the guide: 0 before that stretch, 1 after it; where only
+  moving backwards), yaw acceleration 0; a half turn turns the way the guide's heading does
+  where it turns by 135 deg or more (``goal_mode_turn``: round a U corridor). When the turn
+  fits only in the open (``turn_schedule``), p is mapped to the turn placed along the guide
+  (on the stretch whose turn leaves the most room): 0 before that stretch, 1 after it; where only
   a yaw inside the turn passes (a slot at 90 deg on the way from 0 to 180 deg), the guide is
   searched at such yaws and the turn made in two parts, up to that yaw before the narrow part
   and on to the goal yaw after it (``_intermediate_yaw_guide``). Where the guide at every yaw
@@ -755,6 +759,13 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
             scene, chosen[0], start_yaw, chosen[1])  # fmt: skip
         if room < PASSAGE_TRIGGER_ROOM_M:
             chosen = _passage_rival(problem, chosen, room)
+        if chosen is not None and chosen[1] is not None:
+            room = _scheduled_room_m(scene, chosen[0], start_yaw, chosen[1])
+            if room < PASSAGE_TRIGGER_ROOM_M:
+                # the first yaw whose guide exists (quarter and eighth turns first) may not be
+                # the roomiest: a door with a pillar behind its jamb, closed at yaw 0, took 45
+                # deg (3.2 cm) where -22.5 deg has 5 cm
+                chosen = _held_yaw_rival(problem, chosen, room, [0.0])
     else:
         chosen = (at_start, None)
         offsets = _aligned_offsets(scene, start_yaw)[:ALIGNED_MAX_TRIED]
@@ -778,16 +789,52 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
         if room < PASSAGE_TRIGGER_ROOM_M:
             # still tight: a gap square to no axis (a pillar behind a door's jamb: 4.6 cm at
             # yaw 0, no better yaw per passage along that guide; 6.6 cm on the guide at 22.5)
-            best = room + ALIGNED_PREFERENCE_M
-            for offset in _probed_offsets(scene, at_start, start_yaw, room, [0.0, *offsets]):
-                other = _two_turn_guide(problem, f"aligned-yaw {offset:.9f}", [offset])
-                if other is None:
-                    continue
-                other_room = _scheduled_room_m(scene, other[0], start_yaw, other[1])
-                if other_room >= best:
-                    chosen, best = other, other_room
+            chosen = _held_yaw_rival(problem, chosen, room, [0.0, *offsets])
     problem.cache[key] = chosen
     return chosen
+
+
+def _held_yaw_rival(problem: Any, chosen: Any, room: float, tried: list[float]) -> Any:
+    """``chosen`` (guide, schedule or None) of ``_free_mode_guide`` with ``room`` [m], or the
+    guide held at another yaw (``_probed_offsets``, not the offsets ``tried`` [rad] from the
+    start yaw; ``_two_turn_guide``) with the most room where it has ALIGNED_PREFERENCE_M
+    more."""
+    start_yaw = float(problem.start.vector[3])
+    guide, schedule = chosen
+    yaws = (np.full(len(guide.points), start_yaw) if schedule is None
+            else _scheduled_yaws(guide, start_yaw, schedule))  # fmt: skip
+    best = room + ALIGNED_PREFERENCE_M
+    found = []  # (room [m], offset [rad], guide and schedule) of each held yaw searched
+    for offset in _probed_offsets(problem.scene, guide, yaws, room, start_yaw, tried):
+        other = _two_turn_guide(problem, f"aligned-yaw {offset:.9f}", [offset])
+        if other is not None:
+            found.append((_scheduled_room_m(problem.scene, other[0], start_yaw, other[1]),
+                          offset, other))  # fmt: skip
+    if not found:
+        return chosen
+    top_room, offset, other = max(found, key=lambda entry: entry[0])
+    if top_room >= best:
+        chosen, best = other, top_room
+    # the gap's own yaw lies between the steps (a door's jamb and a pillar: -26 deg, where
+    # -22.5 deg leaves 3.0 cm): the held yaw is turned in HELD_YAW_REFINE_STEPS along the
+    # guide found and searched again at the turn with the most room there
+    held = np.abs(other[1][1] - offset) < 1e-12
+    shifted = []
+    for step in HELD_YAW_REFINE_STEPS:
+        schedule = (other[1][0], np.where(held, other[1][1] + step, other[1][1]))
+        shifted.append((_scheduled_room_m(problem.scene, other[0], start_yaw, schedule), step))
+    shifted_room, step = max(shifted)
+    if shifted_room >= top_room + GUIDE_ROOM_RESOLUTION_M * 2:
+        refined = _two_turn_guide(problem, f"aligned-yaw {offset + step:.9f}", [offset + step])
+        if refined is not None:
+            refined_room = _scheduled_room_m(problem.scene, refined[0], start_yaw, refined[1])
+            if refined_room >= max(best, top_room + GUIDE_ROOM_RESOLUTION_M * 2):
+                chosen = refined
+    return chosen
+
+
+#: ``_held_yaw_rival``: the turns [rad] of the best held yaw it measures along that yaw's guide.
+HELD_YAW_REFINE_STEPS = tuple(math.radians(d) for d in np.arange(-10.0, 10.01, 1.25) if d)
 
 
 #: ``_probed_offsets``: the radius [m] of the horizontal disc about a narrow guide point it
@@ -800,14 +847,15 @@ NARROW_PROBE_SEARCHES = 3
 
 
 def _probed_offsets(
-    scene: Any, guide: Any, start_yaw: float, room: float, tried: list[float]
+    scene: Any, guide: Any, yaws: np.ndarray, room: float, start_yaw: float, tried: list[float]
 ) -> list[float]:
-    """Yaw offsets [rad] from start_yaw for guide searches of their own where the start yaw's
-    guide has only ``room`` [m] and neither an aligned yaw nor a yaw per passage gave more:
-    the FREE_GUIDE_YAW_STEP steps within one ``robot_yaw_period`` (not within 1 deg of
-    ``tried``), at most NARROW_PROBE_SEARCHES of them (all three for a square box), those
-    first at which the robot box has the most room (``_local_room_m``) somewhere within
-    NARROW_PROBE_RADIUS_M of each of the guide's narrowest points (up to NARROW_PROBE_POINTS).
+    """Yaw offsets [rad] from start_yaw for guide searches of their own where ``guide``, at
+    ``yaws`` (K,) [rad], has only ``room`` [m] and neither an aligned yaw nor a yaw per
+    passage gave more: the FREE_GUIDE_YAW_STEP steps within one ``robot_yaw_period`` (not
+    within 1 deg of ``tried`` modulo that period), at most NARROW_PROBE_SEARCHES of them (all
+    three for a square box), those first at which the robot box has the most room
+    (``_local_room_m``) somewhere within NARROW_PROBE_RADIUS_M of each of the guide's
+    narrowest points (up to NARROW_PROBE_POINTS).
     The probe only orders them: a point's room is not a passage's (at ``pillar_window``'s
     narrowest point 22.5 deg has 2.0 cm within 5 cm, -22.5 deg 7.7, and the guide at 22.5 deg
     7.4 cm all along)."""
@@ -816,17 +864,24 @@ def _probed_offsets(
     period = robot_yaw_period(scene.robot)
     steps = int(round(period / FREE_GUIDE_YAW_STEP))
     candidates = [k * FREE_GUIDE_YAW_STEP for k in range(-((steps - 1) // 2), steps // 2 + 1)]
-    candidates = [c for c in candidates
-                  if all(abs(wrap_angle(c - t)) > math.radians(1.0) for t in tried)]  # fmt: skip
-    points = np.asarray(guide.points, float)
-    narrow = points[robot_blocked(scene, points, start_yaw, room + 2 * GUIDE_ROOM_RESOLUTION_M)]
+    candidates = [c for c in candidates if all(
+        abs((c - t + period / 2) % period - period / 2) > math.radians(1.0) for t in tried)]
+    points, yaws = np.asarray(guide.points, float), np.asarray(yaws, float)
+    keys = np.round(np.degrees(yaws) * 2.0) / 2.0
+    margin = room + 2 * GUIDE_ROOM_RESOLUTION_M
+    tight = np.zeros(len(points), dtype=bool)
+    for key in np.unique(keys):
+        at = keys == key
+        tight[at] = robot_blocked(scene, points[at], math.radians(float(key)), margin)
+    narrow = points[tight]
     if not candidates or not len(narrow):
         return []
+    narrow_yaw = float(yaws[np.flatnonzero(tight)[0]])
     # where only boxes square to the start yaw (and the workspace's walls) bound the narrowest
     # points, the start yaw is the one that fits (slots and windows in axis-aligned walls: the
     # hard scenes spent 1-3 s more on searches that found nothing)
-    unsquare = _unsquare_scene(scene, start_yaw)
-    if unsquare is None or not np.any(robot_blocked(unsquare, narrow, start_yaw,
+    unsquare = _unsquare_scene(scene, narrow_yaw)
+    if unsquare is None or not np.any(robot_blocked(unsquare, narrow, narrow_yaw,
                                                     room + NARROW_PROBE_RADIUS_M)):
         return []
     narrow = narrow[np.unique(np.linspace(0, len(narrow) - 1, NARROW_PROBE_POINTS).astype(int))]
@@ -1597,30 +1652,43 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
 
 
 def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.ndarray] | None:
+    """``turn_schedule``'s turn through ``yaws`` [rad] (start yaw first, goal yaw last) along
+    ``guide``: (progress (4,), turn fraction (4,)) rising linearly across a stretch of points
+    where the box is free at every yaw with TURN_MARGIN_M (without it where none is), every
+    point before it free at the start yaw and every point after it at the goal yaw; of those
+    stretches the one whose turn leaves the box the most room along the guide
+    (``_scheduled_room_m``, to the millimetre), then the longest. None if none fits."""
     from sensiplan.planners.guide import robot_blocked
 
     points, arc = guide.points, guide.arc_length_m
     at_start = ~robot_blocked(scene, points, yaws[0])
     at_goal = ~robot_blocked(scene, points, yaws[-1])
-    best = None
+    total = max(guide.length_m, 1e-9)
+    fraction = np.array([0.0, 0.0, 1.0, 1.0])
+    best = None  # (room [m] to the millimetre, length [m], progress (4,))
     for margin in (TURN_MARGIN_M, 0.0):  # no room with the margin: the robust check decides
         turnable = np.ones(len(points), dtype=bool)
         for yaw in yaws:
             turnable &= ~robot_blocked(scene, points, yaw, margin)
-        best_length = 0.0
         edges = np.flatnonzero(np.diff(np.concatenate([[0], turnable.astype(int), [0]])))
         for first, stop in zip(edges[::2], edges[1::2], strict=True):
             last = stop - 1
-            length = float(arc[last] - arc[first])
-            if length > best_length and np.all(at_start[:first]) and np.all(at_goal[last + 1 :]):
-                best, best_length = (first, last), length
+            if not (np.all(at_start[:first]) and np.all(at_goal[last + 1 :])):
+                continue
+            progress = np.array([0.0, arc[first], arc[last], total]) / total
+            # of the stretches, the one whose turn leaves the most room (a slot passed at the
+            # start yaw, 4.9 cm, rather than at a goal yaw 5 deg off its axis, 1.7 cm, the turn
+            # done before it), then the longest
+            room = round(_scheduled_room_m(scene, guide, float(yaws[0]), (
+                progress, (float(yaws[-1]) - float(yaws[0])) * fraction)), 3)
+            entry = (room, float(arc[last] - arc[first]), progress)
+            if best is None or entry[:2] > best[:2]:
+                best = entry
         if best is not None:
             break
     if best is None:
         return None
-    total = max(guide.length_m, 1e-9)
-    progress = np.array([0.0, arc[best[0]], arc[best[1]], total]) / total
-    return progress, np.array([0.0, 0.0, 1.0, 1.0])
+    return best[2], fraction
 
 
 #: Turn stations: a piece of goal mode's placed turn that turns its yaw change over so little
