@@ -355,7 +355,10 @@ def test_free_yaw_searches_another_yaw_where_a_gap_is_square_to_no_axis() -> Non
     # the screen keeps what is square to no yaw: the pillar, not the walls
     unsquare = _unsquare_scene(scene, 0.0)
     assert [o.kind for o in unsquare.obstacles] == ["cylinder"]
-    assert not robot_blocked(unsquare, np.array([[-2.0, 0.2, 1.2]]), 0.0, 0.0)[0]
+    inside_wall, at_pillar, past_workspace = [0.0, -1.0, 1.2], [0.45, -0.27, 1.2], [-2.9, 0.2, 1.2]
+    probes = np.array([inside_wall, at_pillar, past_workspace])
+    assert robot_blocked(scene, probes, 0.0, 0.0).tolist() == [True, True, True]
+    assert robot_blocked(unsquare, probes, 0.0, 0.0).tolist() == [False, True, False]
 
 
 def test_goal_mode_turns_where_its_turn_leaves_the_slot_the_most_room() -> None:
@@ -390,6 +393,37 @@ def test_goal_mode_turns_where_its_turn_leaves_the_slot_the_most_room() -> None:
     position = result.trajectory.position
     assert abs(flown[np.argmin(np.abs(position[:, 0]))]) < 1.0
     assert np.sum(np.abs(np.diff(flown))) == pytest.approx(175.0, abs=1e-6)
+
+
+def test_free_mode_holds_the_yaw_its_tight_guide_was_measured_at() -> None:
+    """`slot_turn_175` with the goal yaw at 180 deg, in free mode: the guide at the start yaw
+    leaves the rectangular box 4.9 cm in the slot, which it passes only near yaw 0 or 180 deg,
+    and no plan has 1 cm more, so its draws took the paper's uniform yaw (about the half turn's
+    middle: nearly every yaw puts the box across the slot; every seed of a review timed out).
+    The yaw per passage along that same guide now replaces it with no more room than it: it
+    holds a yaw the slot passes, and r-sarrt's plan passes the slot within 1 deg of its axis."""
+    import dataclasses
+
+    from sensiplan.planners.sampling import _free_mode_guide, _scheduled_yaws
+    from sensiplan.steering.state import FlatState
+
+    scene = load_scene(SCENES / "slot_turn_175.toml")
+    goal = np.array(scene.goal.vector, float)
+    goal[3] = math.pi
+    scene = dataclasses.replace(scene, goal=FlatState(goal))
+    problem = PlanningProblem.from_scene(scene, yaw="free")
+    guide, schedule = _free_mode_guide(problem)
+    assert schedule is not None
+    yaws = np.degrees(_scheduled_yaws(guide, 0.0, schedule))
+    slot = np.abs(guide.points[:, 0]) <= 0.35  # the box's half length either side of the wall
+    assert np.all(np.abs((yaws[slot] + 90.0) % 180.0 - 90.0) < 1e-6), yaws[slot]
+    result, exact = _r_sarrt(scene, problem, seed=0, iterations=30)
+    assert result.solved, result.reason
+    assert result.iterations >= 1 and len(result.path) >= 4, "a tree, not one edge"
+    assert exact.evaluate([exact.root(problem.start)], [result.trajectory])[0].valid
+    flown = np.degrees(np.asarray(result.trajectory.yaw))
+    at_slot = flown[np.argmin(np.abs(result.trajectory.position[:, 0]))]
+    assert abs((at_slot + 90.0) % 180.0 - 90.0) < 1.0, at_slot
 
 
 def test_free_yaw_without_a_guide_at_the_start_yaw_takes_the_roomiest_held_yaw() -> None:
@@ -617,6 +651,24 @@ def test_a_half_turn_plan_ends_at_whichever_of_plus_and_minus_180_deg_is_best() 
         assert cost == pytest.approx(expected[1], abs=1e-9)
         differ += expected != _brute_force_passage_plans(level, offsets, first, 0, 3, 5)
     assert differ >= 10, differ
+
+
+def test_a_yaw_plan_ends_on_a_goal_yaw_that_is_no_candidate() -> None:
+    """A goal yaw within 0.5 deg of a candidate (0.3 deg, next to 0) is left out of the
+    candidates; the yaw per passage then ends on the candidates nearest it and the schedule on
+    the goal yaw itself (a review: no end was left, and the plan raised on `pillar_window`)."""
+    import dataclasses
+
+    from sensiplan.planners.sampling import _free_mode_guide
+    from sensiplan.steering.state import FlatState
+
+    scene = load_scene(SCENES / "pillar_window.toml")
+    goal = np.array(scene.goal.vector, float)
+    goal[3] = math.radians(0.3)
+    scene = dataclasses.replace(scene, goal=FlatState(goal))
+    guide, schedule = _free_mode_guide(PlanningProblem.from_scene(scene, yaw="free"))
+    assert schedule is not None
+    assert schedule[1][-1] == pytest.approx(math.radians(0.3), abs=1e-12)
 
 
 def test_free_yaw_plans_a_yaw_per_wall_for_rotated_walls_in_series() -> None:

@@ -294,7 +294,8 @@ def yaw_corridor(
 ) -> YawCorridor | None:
     """The corridor of a yaw mode between start and goal flat states (None for ``free``);
     ``turn`` [rad]: the turn from the start yaw to the goal yaw (default: the shortest,
-    wrapped to [-pi, pi); ``velocity_turn`` for velocity mode)."""
+    wrapped to [-pi, pi); the problem's ``mode_turn``: ``velocity_turn`` for velocity mode,
+    ``goal_mode_turn`` for goal mode)."""
     check_yaw_mode(mode)
     if mode == "free":
         return None
@@ -344,16 +345,17 @@ def velocity_turn(problem: Any) -> float:
 #: ``goal_mode_turn``: a guide whose heading turns by less than this [rad] either way leaves a
 #: half turn to the wrapped direction (an L corridor's one corner, heading 90 deg, planned
 #: worse turned with it: 2 of 2 seeds timed out, against 4.8-6.8 s).
-HALF_TURN_HEADING_MIN = 0.75 * math.pi
+HALF_TURN_HEADING_MIN_RAD = 0.75 * math.pi
 
 
 def goal_mode_turn(problem: Any) -> float:
     """The turn [rad] from the start yaw to the goal yaw that ``goal`` mode flies: the shortest
     (wrapped to [-pi, pi)), except for a half turn, both ways equally short, which turns the way
-    the guide's heading turns (by HALF_TURN_HEADING_MIN or more; unwrapped along the guide at
+    the guide's heading turns (by HALF_TURN_HEADING_MIN_RAD or more; unwrapped along the guide at
     the wrapped turn's yaws, else the start yaw's): a square box carried round the two corners
     of a 0.8 m U corridor, heading +180 deg, turned -180 deg against it and passed each corner
-    at 90 deg to the path, 45 deg halfway (20 s timeouts; +180: 0.22 s). Only for a robot box
+    at 90 deg to the path, 45 deg halfway (2.7 s, 10.9 s and a 20 s timeout on three seeds;
+    +180: 0.16-0.23 s). Only for a robot box
     that a half turn maps onto itself (``robot_yaw_period`` at most a half turn), whose guide
     grid is then the same either way. Cached."""
     start, goal = np.asarray(problem.start.vector), np.asarray(problem.goal.vector)
@@ -375,7 +377,7 @@ def goal_mode_turn(problem: Any) -> float:
                 headings = np.unwrap(np.arctan2(tangents[horizontal, 1], tangents[horizontal, 0]))
                 heading = float(headings[-1] - headings[0])
         problem.cache[key] = (math.copysign(math.pi, heading)
-                              if abs(heading) >= HALF_TURN_HEADING_MIN else turn)  # fmt: skip
+                              if abs(heading) >= HALF_TURN_HEADING_MIN_RAD else turn)  # fmt: skip
     return problem.cache[key]
 
 
@@ -662,10 +664,12 @@ FREE_GUIDE_YAW_STEP = math.pi / 8
 
 
 def free_yaw_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """``free`` mode where the guide is one at another yaw than the start's (``_free_mode_guide``:
-    a slot that only another yaw passes, or a rotated wall with more room at its yaw):
-    (progress (M,), yaw offset from the start yaw (M,) [rad]) for np.interp, the yaw the guided
-    draws and guide connections take along it; None otherwise."""
+    """``free`` mode where ``_free_mode_guide`` plans the yaw (a guide at another yaw than the
+    start's: a slot that only another yaw passes, a rotated wall with more room at its yaw; a
+    yaw per passage; or, where the start yaw's guide is tight, the yaw its room was measured
+    at): (progress (M,), yaw offset from the start yaw (M,) [rad]) for np.interp, the yaw the
+    guided draws and guide connections take along it; None otherwise (the draws take the
+    paper's uniform yaw)."""
     if problem.yaw != "free" or problem.scene is None or problem.sampling is None:
         return None
     placed = _free_mode_guide(problem)
@@ -739,13 +743,14 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
     one with the most); without a guide at the start yaw, ``_free_yaw_guide``. Where the guide
     so chosen (or none) has less than PASSAGE_TRIGGER_ROOM_M, a yaw-per-passage plan
     (``_passage_rival``: walls in series that need different yaws) replaces it when it has
-    ALIGNED_PREFERENCE_M more room (also in a scene without rotated boxes: a gap between a
-    pillar and a window's corner is square to neither axis; ``tests/scenes/pillar_window.toml``
-    has 3.8 cm along the guide at yaw 0, 4.8 cm with the yaw plan's -22.5 deg there). Where
-    that still leaves less than PASSAGE_TRIGGER_ROOM_M, guides held at other yaws
-    (``_probed_offsets``) compete as the aligned ones do (pillar_window: 7.4 cm held at 22.5
-    deg; pillar_door, where no yaw per passage gave more: 4.6 -> 6.6 cm). None if
-    no guide exists. Cached in ``problem.cache``."""
+    ALIGNED_PREFERENCE_M more room, or as much where the guide had no schedule (also in a scene
+    without rotated boxes: a gap between a pillar and a window's corner is square to neither
+    axis; ``tests/scenes/pillar_window.toml`` has 3.8 cm along the guide at yaw 0, 4.8 cm with
+    the yaw plan's -22.5 deg there). Where that still leaves less than PASSAGE_TRIGGER_ROOM_M,
+    guides held at other yaws (``_held_yaw_rival``) compete as the aligned ones do
+    (pillar_window: 7.4 cm held at 22.5 deg; pillar_door, where no yaw per passage gave more:
+    4.6 -> 6.6 cm; without a guide at the start yaw too). None if no guide exists. Cached in
+    ``problem.cache``."""
     key = _guide_cache_key(problem, "free-mode")
     if key in problem.cache:
         return problem.cache[key]
@@ -763,9 +768,10 @@ def _free_mode_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] |
             room = _scheduled_room_m(scene, chosen[0], start_yaw, chosen[1])
             if room < PASSAGE_TRIGGER_ROOM_M:
                 # the first yaw whose guide exists (quarter and eighth turns first) may not be
-                # the roomiest: a door with a pillar behind its jamb, closed at yaw 0, took 45
-                # deg (3.2 cm) where -22.5 deg has 5 cm
-                chosen = _held_yaw_rival(problem, chosen, room, [0.0])
+                # the roomiest: a door with a pillar before its jamb, closed at yaw 0, took 45
+                # deg (1.6 cm) where -22.5 deg has 2.6 cm and -25 deg 3.4
+                held = chosen[1][1][np.argmax(np.abs(chosen[1][1]))]
+                chosen = _held_yaw_rival(problem, chosen, room, [0.0, float(held)])
     else:
         chosen = (at_start, None)
         offsets = _aligned_offsets(scene, start_yaw)[:ALIGNED_MAX_TRIED]
@@ -815,12 +821,13 @@ def _held_yaw_rival(problem: Any, chosen: Any, room: float, tried: list[float]) 
     top_room, offset, other = max(found, key=lambda entry: entry[0])
     if top_room >= best:
         chosen, best = other, top_room
-    # the gap's own yaw lies between the steps (a door's jamb and a pillar: -26 deg, where
-    # -22.5 deg leaves 3.0 cm): the held yaw is turned in HELD_YAW_REFINE_STEPS along the
-    # guide found and searched again at the turn with the most room there
+    # the gap's own yaw lies between the steps (a door's jamb and a pillar: about -26 deg,
+    # where -22.5 deg leaves 2.6 cm and -25 deg 3.4): the held yaw is turned in
+    # HELD_YAW_REFINE_STEPS_RAD along the guide found and searched again at the turn with the
+    # most room there
     held = np.abs(other[1][1] - offset) < 1e-12
     shifted = []
-    for step in HELD_YAW_REFINE_STEPS:
+    for step in HELD_YAW_REFINE_STEPS_RAD:
         schedule = (other[1][0], np.where(held, other[1][1] + step, other[1][1]))
         shifted.append((_scheduled_room_m(problem.scene, other[0], start_yaw, schedule), step))
     shifted_room, step = max(shifted)
@@ -834,7 +841,7 @@ def _held_yaw_rival(problem: Any, chosen: Any, room: float, tried: list[float]) 
 
 
 #: ``_held_yaw_rival``: the turns [rad] of the best held yaw it measures along that yaw's guide.
-HELD_YAW_REFINE_STEPS = tuple(math.radians(d) for d in np.arange(-10.0, 10.01, 1.25) if d)
+HELD_YAW_REFINE_STEPS_RAD = tuple(math.radians(d) for d in np.arange(-10.0, 10.01, 1.25) if d)
 
 
 #: ``_probed_offsets``: the radius [m] of the horizontal disc about a narrow guide point it
@@ -954,17 +961,25 @@ def _passage_rival(problem: Any, chosen: Any, room: float) -> Any:
     or the yaw-per-passage plan with the most room where it has ALIGNED_PREFERENCE_M more: the
     plan along the inscribed square's guide (``_passage_yaw_guide``) and the one along
     ``chosen``'s own guide (whose positions keep the box's room around other obstacles, a
-    pillar beside the path, where the square's path may pass closer)."""
+    pillar beside the path, where the square's path may pass closer). Where ``chosen`` has no
+    schedule (its draws take the paper's uniform yaw), the plan along its own guide needs no
+    more room than it: it holds the yaw its room was measured at where the guide is narrow (a
+    rectangular box through a 0.5 m slot only yaw 0 and 180 deg pass, goal yaw 180 deg: the
+    uniform yaws around the half turn's middle put nearly every draw in the slot across it,
+    and every seed timed out)."""
     start_yaw, goal_yaw = float(problem.start.vector[3]), float(problem.goal.vector[3])
-    rivals = [_passage_yaw_guide(problem)]
-    if chosen is not None:
-        rivals.append(_place_passage_yaws(problem.scene, chosen[0], start_yaw, goal_yaw))
-    best = room + ALIGNED_PREFERENCE_M
-    for rival in rivals:
-        if rival is not None:
-            rival_room = _scheduled_room_m(problem.scene, rival[0], start_yaw, rival[1])
-            if rival_room >= best:
-                chosen, best = rival, rival_room
+    needed = room + ALIGNED_PREFERENCE_M  # what the next rival must reach
+    own = None if chosen is None else _place_passage_yaws(
+        problem.scene, chosen[0], start_yaw, goal_yaw)  # fmt: skip
+    square = _passage_yaw_guide(problem)
+    square_room = -math.inf if square is None else _scheduled_room_m(
+        problem.scene, square[0], start_yaw, square[1])  # fmt: skip
+    if square_room >= needed:
+        chosen, needed = square, square_room
+    elif chosen is not None and chosen[1] is None:
+        needed = room
+    if own is not None and _scheduled_room_m(problem.scene, own[0], start_yaw, own[1]) >= needed:
+        chosen = own
     return chosen
 
 
@@ -1226,7 +1241,9 @@ def _plan_passage_yaws(
         # a half turn ends as well at +180 as at -180 deg: the plan takes the end that needs
         # less travel (a rectangular offset box's slot at 110-157 deg and a goal at 180 deg was
         # planned 0 -> 157.5 -> 67.5 -> -112.5 -> -180 deg, 495 deg of travel in the plan)
-        last = [int(j) for j in np.flatnonzero(np.abs(wrap_angle(offsets - turn)) < 1e-9)]
+        # (the goal yaw itself may be no candidate: within 0.5 deg of one it is left out)
+        away = np.abs(wrap_angle(offsets - turn))
+        last = [int(j) for j in np.flatnonzero(away <= away.min() + 1e-9)]
     found = passage_yaw_path(
         level, offsets, int(np.argmin(np.abs(offsets))), last,
         int(np.searchsorted(margins, TURN_MARGIN_M - 1e-12)), len(margins) - 1, direction)
@@ -1303,7 +1320,8 @@ def _passage_schedule(
         held[lo:hi + 1] = [span(a, b, j) for j in range(lo, hi + 1)]
         inset = (arc[hi] - arc[lo]) / 6.0
         knots += [(arc[lo] + inset, offsets[a]), (arc[hi] - inset, offsets[b])]
-    knots.append((float(guide.length_m), float(offsets[path[-1]])))
+    end = float(offsets[path[-1]])  # the goal yaw, unwrapped next to the plan's last candidate
+    knots.append((float(guide.length_m), end + float(wrap_angle(turn - end))))
     length = max(float(guide.length_m), 1e-9)
     at, offset = [], []
     for where, yaw_offset in knots:  # strictly increasing progress for np.interp
@@ -1557,7 +1575,8 @@ def turn_schedule(problem: Any) -> tuple[np.ndarray, np.ndarray] | None:
     The turn must happen on one stretch of guide points where the robot box is free at every
     yaw of the turn with TURN_MARGIN_M (without it if no stretch has that room), with every
     point before it free at the start yaw and every point after it free at the goal yaw; of
-    those stretches the longest is taken, and the turn fraction rises linearly in arc length
+    those stretches the one whose turn leaves the most room along the guide, then the
+    longest, is taken (``_place_turn``), and the turn fraction rises linearly in arc length
     across it (0 before, 1 after). With the guide at a yaw inside the turn, the fraction rises
     to that yaw's within the first two thirds of a stretch before the narrow part and to 1
     within the last two thirds of one after it (``_place_two_turns``)."""
@@ -1654,10 +1673,10 @@ def _turn_guide(problem: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray]] | Non
 def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.ndarray] | None:
     """``turn_schedule``'s turn through ``yaws`` [rad] (start yaw first, goal yaw last) along
     ``guide``: (progress (4,), turn fraction (4,)) rising linearly across a stretch of points
-    where the box is free at every yaw with TURN_MARGIN_M (without it where none is), every
-    point before it free at the start yaw and every point after it at the goal yaw; of those
-    stretches the one whose turn leaves the box the most room along the guide
-    (``_scheduled_room_m``, to the millimetre), then the longest. None if none fits."""
+    (of more than one point) where the box is free at every yaw with TURN_MARGIN_M (without it
+    where none is), every point before it free at the start yaw and every point after it at
+    the goal yaw; of those stretches the one whose turn leaves the box the most room along the
+    guide (``_scheduled_room_m``, to the millimetre), then the longest. None if none fits."""
     from sensiplan.planners.guide import robot_blocked
 
     points, arc = guide.points, guide.arc_length_m
@@ -1673,7 +1692,8 @@ def _place_turn(scene: Any, guide: Any, yaws: tuple) -> tuple[np.ndarray, np.nda
         edges = np.flatnonzero(np.diff(np.concatenate([[0], turnable.astype(int), [0]])))
         for first, stop in zip(edges[::2], edges[1::2], strict=True):
             last = stop - 1
-            if not (np.all(at_start[:first]) and np.all(at_goal[last + 1 :])):
+            if arc[last] <= arc[first] or not (np.all(at_start[:first])
+                                                and np.all(at_goal[last + 1 :])):
                 continue
             progress = np.array([0.0, arc[first], arc[last], total]) / total
             # of the stretches, the one whose turn leaves the most room (a slot passed at the
@@ -2173,7 +2193,8 @@ class ModeSampler(TreeSampler):
             slope = (fraction[piece + 1] - fraction[piece]) / max(at[piece + 1] - at[piece], 1e-12)
             progress = float(np.interp(progress, at, fraction))
             progress_rate *= float(slope)
-        yaw = start_yaw + float(_short_of_a_half_turn(self.turn * progress))
+        yaw = start_yaw + (float(_short_of_a_half_turn(self.turn * progress))
+                           if self.mode == "goal" else self.turn * progress)
         rate = self.turn * max(progress_rate, 0.0) if 0.0 < progress < 1.0 else 0.0
         if self.mode == "fixed":
             yaw, rate = start_yaw, 0.0
