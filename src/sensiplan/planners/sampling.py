@@ -884,9 +884,9 @@ def _probed_offsets(
     if not candidates or not len(narrow):
         return []
     narrow_yaw = float(yaws[np.flatnonzero(tight)[0]])
-    # where only boxes square to the start yaw (and the workspace's walls) bound the narrowest
-    # points, the start yaw is the one that fits (slots and windows in axis-aligned walls: the
-    # hard scenes spent 1-3 s more on searches that found nothing)
+    # where only boxes square to the yaw held there (and the workspace's walls) bound the
+    # narrowest points, that yaw is the one that fits (slots and windows in axis-aligned walls:
+    # the hard scenes spent 1-3 s more on searches that found nothing)
     unsquare = _unsquare_scene(scene, narrow_yaw)
     if unsquare is None or not np.any(robot_blocked(unsquare, narrow, narrow_yaw,
                                                     room + NARROW_PROBE_RADIUS_M)):
